@@ -1,0 +1,3 @@
+//! Task definitions: each gives ground truth or a reward, and a database generator.
+
+pub mod obstacle;
