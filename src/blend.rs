@@ -347,17 +347,16 @@ impl BlendedPolicy {
         let h = dt / self.tau_blend;
         let (f, b) = (self.dofs, self.basis_len);
         let use_cache = self.f_cache_phase == self.phase;
-        if !use_cache {
-            self.basis.activations(canonical(self.phase), &mut self.psi0);
-        }
-        self.basis.activations(canonical(self.phase + 0.5 * h), &mut self.psim);
-        self.basis.activations(canonical(self.phase + h), &mut self.psi1);
+        let r0 = if use_cache { 0..0 } else { self.basis.activations(canonical(self.phase), &mut self.psi0) };
+        let rm = self.basis.activations(canonical(self.phase + 0.5 * h), &mut self.psim);
+        let r1 = self.basis.activations(canonical(self.phase + h), &mut self.psi1);
+        let (psi0, psim, psi1) = (&self.psi0[r0.clone()], &self.psim[rm.clone()], &self.psi1[r1.clone()]);
         for k in 0..self.entries * f {
             let w = &self.dmp_w[k * b..(k + 1) * b];
             let a = self.amp[k];
-            let f0 = if use_cache { self.f_cache[k] } else { a * dot(w, &self.psi0) };
-            let fm = a * dot(w, &self.psim);
-            let f1 = a * dot(w, &self.psi1);
+            let f0 = if use_cache { self.f_cache[k] } else { a * dot(&w[r0.clone()], psi0) };
+            let fm = a * dot(&w[rm.clone()], psim);
+            let f1 = a * dot(&w[r1.clone()], psi1);
             self.f_cache[k] = f1;
             rk4_transform(&mut self.y[k], &mut self.z[k], self.goal[k], h, f0, fm, f1);
         }

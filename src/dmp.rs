@@ -96,23 +96,38 @@ impl Basis {
     /// Writes `x · ψ_i(x) / Σ_j ψ_j(x)` into `out` (length `len()`): the factor that
     /// multiplies the weights in the forcing term. Computed max-shifted in the log
     /// domain, so it stays finite and well defined for any `x ≥ 0`, also after the
-    /// movement (`x < c_last`), where raw `ψ` underflow. Allocation-free.
-    pub fn activations(&self, x: f64, out: &mut [f64]) {
+    /// movement (`x < c_last`), where raw `ψ` underflow.
+    ///
+    /// Activations below `e^{-40}` (4e-18) of the largest are set to exactly 0: with
+    /// narrow widths only a handful of functions are active at any `x`, and the rest
+    /// would otherwise be subnormal numbers that slow every multiply by two orders of
+    /// magnitude. Returns the window `lo..hi` outside which `out` is zero, so callers
+    /// can dot only over it. Allocation-free.
+    pub fn activations(&self, x: f64, out: &mut [f64]) -> std::ops::Range<usize> {
+        const CUTOFF: f64 = -40.0;
         let mut max = f64::NEG_INFINITY;
         for ((o, &c), &h) in out.iter_mut().zip(&self.centres).zip(&self.widths) {
             let d = x - c;
             *o = -h * d * d;
             max = max.max(*o);
         }
-        let mut sum = 0.0;
-        for o in out.iter_mut() {
-            *o = (*o - max).exp();
-            sum += *o;
+        let (mut lo, mut hi, mut sum) = (out.len(), 0, 0.0);
+        for (i, o) in out.iter_mut().enumerate() {
+            let l = *o - max;
+            if l >= CUTOFF {
+                *o = l.exp();
+                sum += *o;
+                lo = lo.min(i);
+                hi = i + 1;
+            } else {
+                *o = 0.0;
+            }
         }
         let scale = x / sum;
-        for o in out.iter_mut() {
+        for o in &mut out[lo..hi] {
             *o *= scale;
         }
+        lo..hi
     }
 
     /// Raw (unnormalised) activations `ψ_i(x)`, for fitting.
@@ -376,12 +391,14 @@ impl Dmp {
         let (p0, rest) = state.psi.split_at_mut(b);
         let (pm, p1) = rest.split_at_mut(b);
         let bf = &state.basis;
-        bf.activations(canonical(state.phase), p0);
-        bf.activations(canonical(state.phase + 0.5 * h), pm);
-        bf.activations(canonical(state.phase + h), p1);
+        let r0 = bf.activations(canonical(state.phase), p0);
+        let rm = bf.activations(canonical(state.phase + 0.5 * h), pm);
+        let r1 = bf.activations(canonical(state.phase + h), p1);
         for n in 0..f {
             let (w, a) = (self.weights(n), self.amplitude(n));
-            let (f0, fm, f1) = (a * dot(w, p0), a * dot(w, pm), a * dot(w, p1));
+            let f0 = a * dot(&w[r0.clone()], &p0[r0.clone()]);
+            let fm = a * dot(&w[rm.clone()], &pm[rm.clone()]);
+            let f1 = a * dot(&w[r1.clone()], &p1[r1.clone()]);
             rk4_transform(&mut state.y[n], &mut state.z[n], self.goal[n], h, f0, fm, f1);
         }
         state.phase += h;

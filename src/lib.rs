@@ -7,7 +7,8 @@
 //! - [`metric`]: the Mahalanobis metric `M = ZᵀZ` and blend weights (eqs. 3–4);
 //! - [`blend`]: the blended policy (eq. 2) and the smooth switch (eq. 12);
 //! - [`model`]: the versioned model file;
-//! - [`tasks`]: the synthetic obstacle task of Sec. VI-A.
+//! - [`tasks`]: the synthetic obstacle task of Sec. VI-A and generated databases;
+//! - [`rng`]: a seeded, bit-reproducible random-number generator.
 //!
 //! The blended policy allocates nothing after construction: it is built to be stepped
 //! from a real-time loop.
@@ -18,5 +19,6 @@ pub mod db;
 pub mod dmp;
 pub mod metric;
 pub mod model;
+pub mod rng;
 pub mod tasks;
 pub mod trajectory;

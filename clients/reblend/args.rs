@@ -1,0 +1,68 @@
+//! Shared argument types and parsers.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use reblend::model::Model;
+use reblend::tasks::obstacle;
+
+/// A comma-separated vector of finite numbers, e.g. `1.4,5.1`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Vector(pub Vec<f64>);
+
+impl std::str::FromStr for Vector {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let mut v = Vec::new();
+        for (i, part) in s.split(',').enumerate() {
+            let part = part.trim();
+            let x: f64 = part.parse().map_err(|_| format!("component {i} `{part}` is not a number"))?;
+            if !x.is_finite() {
+                return Err(format!("component {i} `{part}` is not finite"));
+            }
+            v.push(x);
+        }
+        Ok(Vector(v))
+    }
+}
+
+/// Built-in tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Task {
+    /// Synthetic obstacle avoidance of Sec. VI-A (eq. 14).
+    Obstacle,
+}
+
+impl Task {
+    /// The task's name as stored in model files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Obstacle => obstacle::NAME,
+        }
+    }
+
+    /// The task's default model.
+    pub fn model(self) -> Result<Model> {
+        match self {
+            Task::Obstacle => obstacle::model().context("building the obstacle task's database"),
+        }
+    }
+}
+
+/// Loads a model file, or builds the task's default model when no file is given.
+pub fn load_model(path: Option<&Path>, task: Option<Task>) -> Result<Model> {
+    match (path, task) {
+        (Some(p), _) => Ok(Model::load(p)?),
+        (None, Some(t)) => t.model(),
+        (None, None) => Task::Obstacle.model(),
+    }
+}
+
+/// Checks `q` has the model's state dimension.
+pub fn check_dim(name: &str, q: &Vector, model: &Model) -> Result<()> {
+    let n = model.db.state_dim();
+    if q.0.len() != n {
+        bail!("{name} has {} components; the model's environment state has {n}", q.0.len());
+    }
+    Ok(())
+}

@@ -1,0 +1,83 @@
+//! `reblend fit`: build a model from a built-in task or from demonstrations.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use reblend::db::{TrajectoryDb, read_manifest};
+use reblend::model::Model;
+use reblend::trajectory::distance;
+
+use crate::args::Task;
+
+/// Arguments of `reblend fit`.
+#[derive(clap::Args)]
+pub struct FitArgs {
+    /// Built-in task whose database to generate (eq. 14 ground truth for `obstacle`).
+    #[arg(long, conflicts_with = "demos", required_unless_present = "demos")]
+    task: Option<Task>,
+    /// Manifest TOML listing demonstration CSVs (`t, dof0, …`) and the q of each.
+    #[arg(long)]
+    demos: Option<PathBuf>,
+    /// Basis functions per DMP [default: 16 for the obstacle task, 30 for demonstrations].
+    #[arg(long)]
+    basis: Option<usize>,
+    /// α_s of eq. 12 stored in the model [1/s].
+    #[arg(long, default_value_t = 1.0)]
+    alpha_s: f64,
+    /// Where to write the model (JSON).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(a: FitArgs) -> Result<()> {
+    if !(a.alpha_s.is_finite() && a.alpha_s > 0.0) {
+        bail!("--alpha-s must be a positive number of 1/s, got {}", a.alpha_s);
+    }
+    let mut model = match (&a.task, &a.demos) {
+        (Some(task), _) => {
+            let mut model = task.model()?;
+            if let Some(b) = a.basis {
+                model.db = match task {
+                    Task::Obstacle => reblend::tasks::obstacle::database(b)?,
+                };
+            }
+            model
+        }
+        (None, Some(manifest)) => {
+            let demos = read_manifest(manifest)?;
+            let basis = a.basis.unwrap_or(30);
+            let db = TrajectoryDb::fit(&demos, basis).with_context(|| format!("fitting {}", manifest.display()))?;
+            let mut worst = (0.0f64, 0usize);
+            for (k, ((_, demo), e)) in demos.iter().zip(db.entries()).enumerate() {
+                let r = e.dmp.rollout(e.dmp.tau(), demo.len())?;
+                let d = distance(&r, demo, None, demo.len())?;
+                if d >= worst.0 {
+                    worst = (d, k);
+                }
+            }
+            println!(
+                "fitted {} demonstrations; worst reproduction: demo {} with mean squared error {:.3e}",
+                db.len(),
+                worst.1,
+                worst.0
+            );
+            Model::new(db, None)
+        }
+        (None, None) => bail!("give --task or --demos"),
+    };
+    model.alpha_s = a.alpha_s;
+    model.save(&a.out)?;
+    let db = &model.db;
+    println!(
+        "wrote {}: {} entries, state dimension {}, {} DoF, {} basis functions, identity metric",
+        a.out.display(),
+        db.len(),
+        db.state_dim(),
+        db.dofs(),
+        db.basis()
+    );
+    if let Some(t) = a.task {
+        println!("task: {}", t.name());
+    }
+    Ok(())
+}

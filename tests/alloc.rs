@@ -1,0 +1,106 @@
+//! The blended policy allocates nothing after construction: a counting global
+//! allocator watches the stepping thread while it runs 10,000 steps with 50 target
+//! changes. Counting is per thread, so other tests running in parallel cannot disturb it.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use reblend::blend::{BlendParams, BlendedPolicy, WeightFilter};
+use reblend::db::TrajectoryDb;
+use reblend::metric::Metric;
+use reblend::tasks::{generated, obstacle};
+
+struct Counting;
+
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+fn note() {
+    // try_with: no panic during thread teardown.
+    let _ = ARMED.try_with(|a| {
+        if a.get() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        }
+    });
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(p, l, n) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        note();
+        unsafe { System.dealloc(p, l) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations (and frees) made by this thread while `f` runs.
+fn count_allocations(f: impl FnOnce()) -> u64 {
+    COUNT.with(|c| c.set(0));
+    ARMED.with(|a| a.set(true));
+    f();
+    ARMED.with(|a| a.set(false));
+    COUNT.with(|c| c.get())
+}
+
+fn run_10k_steps(db: &TrajectoryDb, filter: WeightFilter) -> u64 {
+    let n = db.state_dim();
+    let mut policy =
+        BlendedPolicy::new(db, &Metric::identity(n), BlendParams { filter, ..Default::default() }).unwrap();
+    let mut out = policy.output();
+    let targets: Vec<Vec<f64>> = (0..50).map(|k| (0..n).map(|i| 0.1 * (k * (i + 1)) as f64 % 3.0).collect()).collect();
+    let sharper = Metric::from_z(n, &vec![2.0; n * n]).unwrap();
+    count_allocations(|| {
+        policy.restart(&targets[0]).unwrap();
+        for k in 0..10_000 {
+            if k % 200 == 0 {
+                policy.set_target(&targets[k / 200]).unwrap();
+            }
+            if k == 5000 {
+                policy.set_metric(&sharper).unwrap();
+            }
+            policy.step(1e-3, &mut out).unwrap();
+            policy.evaluate(&mut out).unwrap();
+        }
+        std::hint::black_box(&out);
+    })
+}
+
+#[test]
+fn the_counter_sees_allocations() {
+    // Guard against a counter that cannot fail.
+    let n = count_allocations(|| {
+        std::hint::black_box(vec![1u8; 16]);
+    });
+    assert!(n >= 1);
+}
+
+#[test]
+fn synthetic_18_entry_policy_steps_without_allocating() {
+    let db = obstacle::database(obstacle::BASIS).unwrap();
+    for filter in [WeightFilter::First, WeightFilter::Second, WeightFilter::None] {
+        assert_eq!(run_10k_steps(&db, filter), 0, "{filter:?}");
+    }
+}
+
+#[test]
+fn pouring_sized_12x7x74_policy_steps_without_allocating() {
+    let db = generated::database(12, 7, 74, 2, 3).unwrap();
+    for filter in [WeightFilter::First, WeightFilter::Second] {
+        assert_eq!(run_10k_steps(&db, filter), 0, "{filter:?}");
+    }
+}
