@@ -23,6 +23,7 @@
 
 use crate::db::TrajectoryDb;
 use crate::dmp::{Basis, canonical, dot, rk4_transform};
+
 use crate::metric::Metric;
 
 /// How the weights follow their target when `q` changes.
@@ -81,7 +82,7 @@ pub enum BlendError {
 pub struct BlendParams {
     /// `α_m` of eq. 3 (≥ 0).
     pub alpha_m: f64,
-    /// `α_s` of eq. 12 [1/s] (> 0).
+    /// `α_s` of eq. 12 \[1/s\] (> 0).
     pub alpha_s: f64,
     /// Which weight filter.
     pub filter: WeightFilter,
@@ -98,7 +99,7 @@ impl Default for BlendParams {
 pub struct BlendOutput {
     /// Positions.
     pub y: Vec<f64>,
-    /// Velocities [unit/s]: the time derivative of `y`.
+    /// Velocities \[unit/s\]: the time derivative of `y`.
     pub dy: Vec<f64>,
 }
 
@@ -108,7 +109,6 @@ pub struct BlendedPolicy {
     entries: usize,
     dofs: usize,
     state_dim: usize,
-    basis_len: usize,
     qs: Vec<f64>,
     metric: Metric,
     params: BlendParams,
@@ -117,6 +117,9 @@ pub struct BlendedPolicy {
     z0: Vec<f64>,
     goal: Vec<f64>,
     amp: Vec<f64>,
+    /// DMP weights, *basis-major*: row `b` holds basis `b`'s weight for every
+    /// `(entry, DoF)` pair. A forcing evaluation touches only the rows of the active basis
+    /// window, each a contiguous run the compiler vectorises.
     dmp_w: Vec<f64>,
     basis: Basis,
     // state
@@ -133,6 +136,8 @@ pub struct BlendedPolicy {
     psi1: Vec<f64>,
     f_cache: Vec<f64>,
     f_cache_phase: f64,
+    fm: Vec<f64>,
+    f1: Vec<f64>,
 }
 
 fn check_params(p: &BlendParams) -> Result<(), BlendError> {
@@ -143,6 +148,23 @@ fn check_params(p: &BlendParams) -> Result<(), BlendError> {
         return Err(BlendError::BadParameter("alpha_s"));
     }
     Ok(())
+}
+
+/// Forcing terms of every `(entry, DoF)` row at one phase: `out = amp ⊙ Σ_{b ∈ window}
+/// psi[b] · W[b, :]`, with `W` basis-major. Contiguous axpys: vectorised, no subnormals.
+#[inline]
+fn forcing(w: &[f64], amp: &[f64], psi: &[f64], window: std::ops::Range<usize>, out: &mut [f64]) {
+    let rows = out.len();
+    out.fill(0.0);
+    for bi in window {
+        let p = psi[bi];
+        for (o, &wk) in out.iter_mut().zip(&w[bi * rows..(bi + 1) * rows]) {
+            *o += p * wk;
+        }
+    }
+    for (o, &a) in out.iter_mut().zip(amp) {
+        *o *= a;
+    }
 }
 
 impl BlendedPolicy {
@@ -158,7 +180,6 @@ impl BlendedPolicy {
             entries: m,
             dofs: f,
             state_dim: n,
-            basis_len: b,
             qs: db.qs_flat(),
             metric: metric.clone(),
             params,
@@ -167,7 +188,9 @@ impl BlendedPolicy {
             z0: db.entries().iter().flat_map(|e| e.dmp.z0().iter().copied()).collect(),
             goal: db.entries().iter().flat_map(|e| e.dmp.goal().iter().copied()).collect(),
             amp: db.entries().iter().flat_map(|e| (0..f).map(|j| e.dmp.amplitude(j))).collect(),
-            dmp_w: db.entries().iter().flat_map(|e| (0..f).flat_map(|j| e.dmp.weights(j).iter().copied())).collect(),
+            dmp_w: (0..b)
+                .flat_map(|bi| db.entries().iter().flat_map(move |e| (0..f).map(move |j| e.dmp.weights(j)[bi])))
+                .collect(),
             basis: Basis::new(b).map_err(|_| BlendError::BadParameter("basis"))?,
             phase: 0.0,
             y: vec![0.0; m * f],
@@ -181,6 +204,8 @@ impl BlendedPolicy {
             psi1: vec![0.0; b],
             f_cache: vec![0.0; m * f],
             f_cache_phase: f64::NAN,
+            fm: vec![0.0; m * f],
+            f1: vec![0.0; m * f],
         };
         let q0 = db.entries()[0].q.clone();
         p.restart(&q0)?;
@@ -222,7 +247,7 @@ impl BlendedPolicy {
         self.phase
     }
 
-    /// Blended duration `τ = Σ w_i τ_i` [s] at the current weights.
+    /// Blended duration `τ = Σ w_i τ_i` \[s\] at the current weights.
     pub fn duration(&self) -> f64 {
         self.tau_blend
     }
@@ -334,7 +359,7 @@ impl BlendedPolicy {
         }
     }
 
-    /// Advances the blend by `dt` [s] and writes the blended position and velocity to
+    /// Advances the blend by `dt` \[s\] and writes the blended position and velocity to
     /// `out`: filters the weights (eq. 12 or the second-order filter), steps every DMP one
     /// phase step `dt / τ` (RK4) and blends (eq. 2). Allocation-free; never panics.
     pub fn step(&mut self, dt: f64, out: &mut BlendOutput) -> Result<(), BlendError> {
@@ -345,21 +370,20 @@ impl BlendedPolicy {
         self.filter_weights(dt);
         self.update_tau();
         let h = dt / self.tau_blend;
-        let (f, b) = (self.dofs, self.basis_len);
         let use_cache = self.f_cache_phase == self.phase;
-        let r0 = if use_cache { 0..0 } else { self.basis.activations(canonical(self.phase), &mut self.psi0) };
-        let rm = self.basis.activations(canonical(self.phase + 0.5 * h), &mut self.psim);
-        let r1 = self.basis.activations(canonical(self.phase + h), &mut self.psi1);
-        let (psi0, psim, psi1) = (&self.psi0[r0.clone()], &self.psim[rm.clone()], &self.psi1[r1.clone()]);
-        for k in 0..self.entries * f {
-            let w = &self.dmp_w[k * b..(k + 1) * b];
-            let a = self.amp[k];
-            let f0 = if use_cache { self.f_cache[k] } else { a * dot(&w[r0.clone()], psi0) };
-            let fm = a * dot(&w[rm.clone()], psim);
-            let f1 = a * dot(&w[r1.clone()], psi1);
-            self.f_cache[k] = f1;
-            rk4_transform(&mut self.y[k], &mut self.z[k], self.goal[k], h, f0, fm, f1);
+        if !use_cache {
+            let r0 = self.basis.activations(canonical(self.phase), &mut self.psi0);
+            forcing(&self.dmp_w, &self.amp, &self.psi0, r0, &mut self.f_cache);
         }
+        let rm = self.basis.activations(canonical(self.phase + 0.5 * h), &mut self.psim);
+        forcing(&self.dmp_w, &self.amp, &self.psim, rm, &mut self.fm);
+        let r1 = self.basis.activations(canonical(self.phase + h), &mut self.psi1);
+        forcing(&self.dmp_w, &self.amp, &self.psi1, r1, &mut self.f1);
+        for k in 0..self.entries * self.dofs {
+            rk4_transform(&mut self.y[k], &mut self.z[k], self.goal[k], h, self.f_cache[k], self.fm[k], self.f1[k]);
+        }
+        // The end-of-step forcing is the next step's start value.
+        std::mem::swap(&mut self.f_cache, &mut self.f1);
         self.phase += h;
         self.f_cache_phase = self.phase;
         self.evaluate(out)

@@ -1,6 +1,6 @@
 //! Multi-DoF discrete dynamic movement primitive (Ijspeert et al., 2013).
 //!
-//! Per degree of freedom, with duration `τ` [s]:
+//! Per degree of freedom, with duration `τ` \[s\]:
 //!
 //! ```text
 //! τ ż = α_z (β_z (g − y) − z) + f(x)      τ ẏ = z      τ ẋ = −α_x x
@@ -185,7 +185,7 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Dmp {
-    /// Duration τ [s].
+    /// Duration τ \[s\].
     tau: f64,
     /// Number of basis functions per DoF.
     basis: usize,
@@ -321,7 +321,7 @@ impl Dmp {
         self.basis
     }
 
-    /// Duration τ [s].
+    /// Duration τ \[s\].
     pub fn tau(&self) -> f64 {
         self.tau
     }
@@ -363,7 +363,7 @@ impl Dmp {
         Ok(())
     }
 
-    /// Changes the duration τ [s]; takes effect at the next step (same shape, new speed).
+    /// Changes the duration τ \[s\]; takes effect at the next step (same shape, new speed).
     pub fn set_tau(&mut self, tau: f64) -> Result<(), DmpError> {
         if !(tau.is_finite() && tau > 0.0) {
             return Err(DmpError::BadDuration(tau));
@@ -380,7 +380,7 @@ impl Dmp {
         DmpState { phase: 0.0, y: self.y0.clone(), z: self.z0.clone(), basis, psi: vec![0.0; 3 * self.basis] }
     }
 
-    /// Advances `state` by `dt` [s] (a phase step `dt / τ`, RK4). Allocation-free.
+    /// Advances `state` by `dt` \[s\] (a phase step `dt / τ`, RK4). Allocation-free.
     /// A state built by another DMP with a different shape is left untouched.
     pub fn step(&self, state: &mut DmpState, dt: f64) {
         let (b, f) = (self.basis, self.dofs());
@@ -404,7 +404,7 @@ impl Dmp {
         state.phase += h;
     }
 
-    /// Rolls out from the start for `duration` [s], sampled at `samples` evenly spaced
+    /// Rolls out from the start for `duration` \[s\], sampled at `samples` evenly spaced
     /// stamps (the first is the initial state). Fails only if the roll-out diverges to a
     /// non-finite value (absurd weights).
     pub fn rollout(&self, duration: f64, samples: usize) -> Result<Trajectory, crate::trajectory::TrajectoryError> {

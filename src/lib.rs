@@ -12,6 +12,26 @@
 //!
 //! The blended policy allocates nothing after construction: it is built to be stepped
 //! from a real-time loop.
+//!
+//! ```
+//! use reblend::blend::WeightFilter;
+//! use reblend::tasks::obstacle;
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let model = obstacle::model()?; // 18 DMPs fitted to eq. 14, identity metric
+//! let mut policy = model.policy(None, WeightFilter::First)?;
+//! let mut out = policy.output(); // caller-owned buffer, allocated once
+//! policy.restart(&[1.4, 6.0])?;
+//! for tick in 0..4000 {
+//!     if tick == 1500 {
+//!         policy.set_target(&[1.4, 7.0])?; // the obstacle moved: weights glide (eq. 12)
+//!     }
+//!     policy.step(1e-3, &mut out)?; // out.y: position, out.dy: velocity
+//! }
+//! assert!(policy.is_finished() && out.y[0].is_finite());
+//! # Ok(())
+//! # }
+//! ```
 #![deny(missing_docs)]
 
 pub mod blend;

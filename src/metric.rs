@@ -292,8 +292,9 @@ mod tests {
         let metric = Metric::identity(2);
         let qs = [0.0, 0.0, 1.0, 0.0, 5.0, 5.0];
         let mut w = [0.0; 3];
+        // From (1e6, 0) the entry (5, 5) is nearest: m² = 1e12 − 1e7 + 50 vs 1e12 − 2e6 + 1.
         metric.weights(&[1e6, 0.0], &qs, 1.0, &mut w);
-        assert_eq!(w, [0.0, 1.0, 0.0]);
+        assert_eq!(w, [0.0, 0.0, 1.0]);
         metric.weights(&[f64::MAX, -f64::MAX], &qs, 1.0, &mut w);
         assert!(w.iter().all(|v| v.is_finite() && *v >= 0.0));
         assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12);

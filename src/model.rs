@@ -92,7 +92,7 @@ pub struct Model {
     pub initial_metric: Option<Metric>,
     /// `α_m` of eq. 3.
     pub alpha_m: f64,
-    /// `α_s` of eq. 12 [1/s].
+    /// `α_s` of eq. 12 \[1/s\].
     pub alpha_s: f64,
     /// Accepted environment states.
     pub q_bounds: StateBounds,
@@ -105,7 +105,7 @@ struct Header {
 }
 
 impl Model {
-    /// A model with the identity metric, `α_m = 1`, `α_s = 1` [1/s] and bounds around
+    /// A model with the identity metric, `α_m = 1`, `α_s = 1` \[1/s\] and bounds around
     /// the database.
     pub fn new(db: TrajectoryDb, task: Option<String>) -> Self {
         let n = db.state_dim();

@@ -1,6 +1,6 @@
 //! Sampled multi-DoF trajectories, resampling, and the trajectory distance of eq. 5.
 //!
-//! A [`Trajectory`] is a strictly increasing sequence of time stamps [s] with `F`
+//! A [`Trajectory`] is a strictly increasing sequence of time stamps \[s\] with `F`
 //! positions per stamp, stored row-major (`T × F`). Trajectories of different
 //! lengths or durations are compared on a common *normalised phase*: both are
 //! resampled to `T` samples evenly spaced over their own `[t_0, t_end]`.
@@ -34,7 +34,7 @@ pub enum TrajectoryError {
     BadDofWeights { got: usize, dofs: usize },
 }
 
-/// A sampled trajectory: `T` strictly increasing time stamps [s] and `T × F` positions.
+/// A sampled trajectory: `T` strictly increasing time stamps \[s\] and `T × F` positions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Trajectory {
     times: Vec<f64>,
@@ -102,7 +102,7 @@ impl Trajectory {
         self.dofs
     }
 
-    /// Time stamps [s].
+    /// Time stamps \[s\].
     pub fn times(&self) -> &[f64] {
         &self.times
     }
@@ -117,7 +117,7 @@ impl Trajectory {
         &self.positions[k * self.dofs..(k + 1) * self.dofs]
     }
 
-    /// Duration `t_end − t_0` [s].
+    /// Duration `t_end − t_0` \[s\].
     pub fn duration(&self) -> f64 {
         self.times[self.times.len() - 1] - self.times[0]
     }

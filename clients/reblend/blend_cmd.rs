@@ -36,22 +36,22 @@ pub struct BlendArgs {
     #[arg(long, value_enum, default_value = "model")]
     metric: MetricChoice,
     /// Time [s] at which the environment state changes to --q2.
-    #[arg(long, requires = "q2")]
+    #[arg(long, requires = "q2", allow_negative_numbers = true)]
     switch_at: Option<f64>,
     /// Environment state after the switch.
     #[arg(long, requires = "switch_at", allow_hyphen_values = true)]
     q2: Option<Vector>,
     /// α_s of eq. 12 [1/s] [default: the model's].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     alpha_s: Option<f64>,
     /// Weight filter at a switch: eq. 12 (first), critically damped (second), or none.
     #[arg(long, default_value = "first")]
     filter: WeightFilter,
     /// Duration [s] [default: the blended duration at q].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// Control rate [Hz].
-    #[arg(long, default_value_t = 1000.0)]
+    #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
     rate: f64,
     /// Write t, positions and velocities per control period to this CSV file.
     #[arg(long)]

@@ -22,7 +22,7 @@ pub struct FitArgs {
     #[arg(long)]
     basis: Option<usize>,
     /// α_s of eq. 12 stored in the model [1/s].
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     alpha_s: f64,
     /// Where to write the model (JSON).
     #[arg(long)]

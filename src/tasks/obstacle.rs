@@ -11,11 +11,11 @@ use crate::trajectory::{Trajectory, distance_same_base};
 
 /// Name of the task in model files and on the command line.
 pub const NAME: &str = "obstacle";
-/// Duration [s].
+/// Duration \[s\].
 pub const DURATION: f64 = 4.0;
 /// Samples over `[0, DURATION]` at 1 kHz.
 pub const SAMPLES: usize = 4001;
-/// Control period [s].
+/// Control period \[s\].
 pub const DT: f64 = DURATION / (SAMPLES - 1) as f64;
 /// Basis functions per DMP.
 pub const BASIS: usize = 16;

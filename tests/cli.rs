@@ -1,0 +1,166 @@
+//! The `reblend` CLI end to end: fitting, blending, and clear errors with a non-zero
+//! exit for every kind of bad input.
+
+mod util;
+
+use std::time::Duration;
+
+use reblend::model::Model;
+use util::{TempDir, reblend, stderr, stdout};
+
+const T: Duration = Duration::from_secs(60);
+
+/// Runs and expects failure whose stderr contains every one of `needles`.
+fn fails_with(dir: &TempDir, args: &[&str], needles: &[&str]) {
+    let o = reblend(dir.path(), args, T);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{args:?} succeeded; stdout: {}", stdout(&o));
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: stderr lacks {n:?}:\n{err}");
+    }
+}
+
+fn csv(rows: &[(f64, f64, f64)]) -> String {
+    let mut s = String::from("t, dof0, dof1\n");
+    for (t, a, b) in rows {
+        s += &format!("{t}, {a}, {b}\n");
+    }
+    s
+}
+
+fn smooth_demo(scale: f64) -> String {
+    csv(&(0..=200)
+        .map(|k| {
+            let t = k as f64 / 100.0;
+            (t, scale * (t * 1.3).sin(), scale * t * t)
+        })
+        .collect::<Vec<_>>())
+}
+
+#[test]
+fn fit_task_then_blend_writes_the_trajectory() {
+    let d = TempDir::new("fit-blend");
+    let o = reblend(d.path(), &["fit", "--task", "obstacle", "--out", "m.json"], T);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let model = Model::load(&d.join("m.json")).unwrap();
+    assert_eq!(model.db.len(), 18);
+    assert_eq!(model.task.as_deref(), Some("obstacle"));
+
+    let o = reblend(d.path(), &["blend", "--model", "m.json", "--q", "1.4,5.1", "--csv", "out.csv"], T);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("reward against eq. 14 ground truth"), "{}", stdout(&o));
+    let text = std::fs::read_to_string(d.join("out.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("t,pos0,vel0"));
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 4001);
+    assert_eq!(rows[4000][0], 4.0);
+    // The blended trajectory starts near eq. 14 at (1.4, 5.1): y(0) = 5.1 e^{-0.98} = 1.91.
+    assert!((rows[0][1] - 1.91).abs() < 0.3, "{}", rows[0][1]);
+}
+
+#[test]
+fn blend_with_switch_reports_continuity() {
+    let d = TempDir::new("switch");
+    for (filter, ok) in [("first", true), ("second", true), ("none", true), ("third", false)] {
+        let o = reblend(
+            d.path(),
+            &[
+                "blend",
+                "--q",
+                "1.4,6.0",
+                "--switch-at",
+                "1.5",
+                "--q2",
+                "1.4,7.0",
+                "--alpha-s",
+                "0.8",
+                "--filter",
+                filter,
+            ],
+            T,
+        );
+        assert_eq!(o.status.success(), ok, "{filter}: {}", stderr(&o));
+        if ok {
+            assert!(stdout(&o).contains("switch at 1.5 s"), "{}", stdout(&o));
+        }
+    }
+}
+
+#[test]
+fn fit_from_demonstrations() {
+    let d = TempDir::new("demos");
+    d.write("a.csv", &smooth_demo(1.0));
+    d.write("b.csv", &smooth_demo(2.0));
+    d.write("m.toml", "[[demo]]\ncsv = \"a.csv\"\nq = [0.0]\n\n[[demo]]\ncsv = \"b.csv\"\nq = [1.0]\n");
+    let o = reblend(d.path(), &["fit", "--demos", "m.toml", "--basis", "20", "--out", "m.json"], T);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m = Model::load(&d.join("m.json")).unwrap();
+    assert_eq!((m.db.len(), m.db.dofs(), m.db.basis(), m.db.state_dim()), (2, 2, 20, 1));
+    let o = reblend(d.path(), &["blend", "--model", "m.json", "--q", "0.5", "--csv", "o.csv"], T);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::read_to_string(d.join("o.csv")).unwrap().starts_with("t,pos0,pos1,vel0,vel1\n"));
+}
+
+#[test]
+fn bad_demonstrations_are_named_with_file_and_line() {
+    let d = TempDir::new("bad-demos");
+    d.write("good.csv", &smooth_demo(1.0));
+    let cases: [(&str, String, &[&str]); 6] = [
+        ("nan.csv", "t, a\n0, 1\n0.5, NaN\n1, 2\n".into(), &["nan.csv:3", "not finite"]),
+        ("word.csv", "t, a\n0, 1\n0.5, x\n1, 2\n".into(), &["word.csv:3", "not a number"]),
+        ("time.csv", "t, a\n0, 1\n0.5, 2\n0.5, 3\n".into(), &["time.csv:4", "does not increase"]),
+        ("cols.csv", "t, a\n0, 1\n0.5, 2, 3\n1, 2\n".into(), &["cols.csv:3", "columns"]),
+        ("header.csv", "a, b\n0, 1\n".into(), &["header.csv:1", "header"]),
+        ("short.csv", "t, a\n0, 1\n1, 2\n".into(), &["short.csv", "at least 3"]),
+    ];
+    for (name, text, needles) in cases {
+        d.write(name, &text);
+        d.write("m.toml", &format!("[[demo]]\ncsv = \"{name}\"\nq = [0.0]\n"));
+        fails_with(&d, &["fit", "--demos", "m.toml", "--out", "m.json"], needles);
+    }
+    d.write("m.toml", "[[demo]]\ncsv = \"missing.csv\"\nq = [0.0]\n");
+    fails_with(&d, &["fit", "--demos", "m.toml", "--out", "m.json"], &["missing.csv"]);
+    d.write("m.toml", "[[demo]]\ncsv = \"good.csv\"\nq = [0.0]\n[[demo]]\ncsv = \"good.csv\"\nq = [0.0]\n");
+    fails_with(&d, &["fit", "--demos", "m.toml", "--out", "m.json"], &["same q"]);
+    d.write("m.toml", "[[demo]]\ncsv = \"good.csv\"\nq = [0.0]\n[[demo]]\ncsv = \"good.csv\"\nq = [1.0, 2.0]\n");
+    fails_with(&d, &["fit", "--demos", "m.toml", "--out", "m.json"], &["state dimension"]);
+    d.write("one.csv", "t, a\n0, 1\n0.5, 2\n1, 3\n");
+    d.write("m.toml", "[[demo]]\ncsv = \"good.csv\"\nq = [0.0]\n[[demo]]\ncsv = \"one.csv\"\nq = [1.0]\n");
+    fails_with(&d, &["fit", "--demos", "m.toml", "--out", "m.json"], &["DoF count"]);
+    d.write("m.toml", "[[demo]]\ncsv = \"good.csv\"\nq = [0.0]\nspeed = 3\n");
+    fails_with(&d, &["fit", "--demos", "m.toml", "--out", "m.json"], &["m.toml", "speed"]);
+    fails_with(&d, &["fit", "--demos", "nope.toml", "--out", "m.json"], &["nope.toml"]);
+    fails_with(&d, &["fit", "--task", "obstacle", "--basis", "1", "--out", "m.json"], &["basis"]);
+    assert!(!d.join("m.json").exists(), "no model may be written on failure");
+}
+
+#[test]
+fn bad_blend_input_is_a_clear_error() {
+    let d = TempDir::new("bad-blend");
+    fails_with(&d, &["blend", "--q", "1.4"], &["--q has 1 components", "2"]);
+    fails_with(&d, &["blend", "--q", "1.4,nan"], &["not finite"]);
+    fails_with(&d, &["blend", "--q", "1.4,inf"], &["not finite"]);
+    fails_with(&d, &["blend", "--q", "1.4,abc"], &["not a number"]);
+    fails_with(&d, &["blend", "--q", "1,2", "--switch-at", "1.5", "--q2", "1,2,3"], &["--q2 has 3"]);
+    fails_with(&d, &["blend", "--q", "1,2", "--switch-at", "9", "--q2", "1,2"], &["--switch-at"]);
+    fails_with(&d, &["blend", "--q", "1,2", "--alpha-s", "-1"], &["--alpha-s"]);
+    fails_with(&d, &["blend", "--q", "1,2", "--rate", "0"], &["--rate"]);
+    fails_with(&d, &["blend", "--model", "missing.json", "--q", "1,2"], &["missing.json"]);
+    d.write("garbage.json", "{ not json");
+    fails_with(&d, &["blend", "--model", "garbage.json", "--q", "1,2"], &["garbage.json", "not a valid model"]);
+    d.write("other.json", r#"{"format": "something-else", "version": 1}"#);
+    fails_with(&d, &["blend", "--model", "other.json", "--q", "1,2"], &["format"]);
+
+    // A real model file with its version bumped: a clear version error.
+    let o = reblend(d.path(), &["fit", "--task", "obstacle", "--out", "m.json"], T);
+    assert!(o.status.success());
+    let text = std::fs::read_to_string(d.join("m.json")).unwrap();
+    d.write("v9.json", &text.replacen("\"version\": 1", "\"version\": 9", 1));
+    fails_with(&d, &["blend", "--model", "v9.json", "--q", "1,2"], &["version 9", "reads version 1"]);
+    // A model whose metric is not square.
+    let bad = text.replacen("\"z\": [", "\"z\": [[1.0],", 1);
+    d.write("badmetric.json", &bad);
+    fails_with(&d, &["blend", "--model", "badmetric.json", "--q", "1,2"], &["badmetric.json"]);
+}
