@@ -252,9 +252,10 @@ impl BlendedPolicy {
         self.tau_blend
     }
 
-    /// True once the phase has passed the nominal end.
+    /// True once the phase has reached the nominal end (within 1e-9, so that stepping
+    /// exactly τ in many small steps counts despite round-off in the phase sum).
     pub fn is_finished(&self) -> bool {
-        self.phase >= 1.0
+        self.phase >= 1.0 - 1e-9
     }
 
     /// Blend parameters in force.
