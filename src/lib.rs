@@ -6,6 +6,7 @@
 //! - [`db`]: the database of `(q_k, DMP)` entries and demonstration import;
 //! - [`metric`]: the Mahalanobis metric `M = ZᵀZ` and blend weights (eqs. 3–4);
 //! - [`blend`]: the blended policy (eq. 2) and the smooth switch (eq. 12);
+//! - [`learn`]: metric initialisation (MDS, least squares) and PoWER;
 //! - [`model`]: the versioned model file;
 //! - [`tasks`]: the synthetic obstacle task of Sec. VI-A and generated databases;
 //! - [`rng`]: a seeded, bit-reproducible random-number generator.
@@ -37,6 +38,7 @@
 pub mod blend;
 pub mod db;
 pub mod dmp;
+pub mod learn;
 pub mod metric;
 pub mod model;
 pub mod rng;

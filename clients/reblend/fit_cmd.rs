@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use reblend::db::{TrajectoryDb, read_manifest};
+use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::model::Model;
 use reblend::trajectory::distance;
 
@@ -21,6 +22,10 @@ pub struct FitArgs {
     /// Basis functions per DMP [default: 16 for the obstacle task, 30 for demonstrations].
     #[arg(long)]
     basis: Option<usize>,
+    /// Initial metric from the trajectory distances: mds, lsq, corner (the paper's literal
+    /// variant) or identity.
+    #[arg(long, default_value = "mds")]
+    init: InitMethod,
     /// α_s of eq. 12 stored in the model [1/s].
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     alpha_s: f64,
@@ -66,15 +71,18 @@ pub fn run(a: FitArgs) -> Result<()> {
         (None, None) => bail!("give --task or --demos"),
     };
     model.alpha_s = a.alpha_s;
+    model.metric = initial_metric(&model.db, a.init, 1001).context("computing the initial metric")?;
     model.save(&a.out)?;
     let db = &model.db;
     println!(
-        "wrote {}: {} entries, state dimension {}, {} DoF, {} basis functions, identity metric",
+        "wrote {}: {} entries, state dimension {}, {} DoF, {} basis functions, {:?} metric M = {:?}",
         a.out.display(),
         db.len(),
         db.state_dim(),
         db.dofs(),
-        db.basis()
+        db.basis(),
+        a.init,
+        model.metric.m_rows()
     );
     if let Some(t) = a.task {
         println!("task: {}", t.name());

@@ -1,8 +1,12 @@
-//! `reblend`: offline tools — fit a model, blend trajectories.
+//! `reblend`: offline tools — fit a model, blend trajectories, learn and evaluate the
+//! metric, reproduce the paper's synthetic experiment.
 
 mod args;
 mod blend_cmd;
 mod fit_cmd;
+mod learn_cmd;
+mod plot;
+mod reproduce;
 
 use std::process::ExitCode;
 
@@ -23,6 +27,12 @@ enum Command {
     Fit(fit_cmd::FitArgs),
     /// Blend the database at a state q (optionally switching to q2 mid-run) and write the trajectory.
     Blend(blend_cmd::BlendArgs),
+    /// Refine a model's metric by PoWER reinforcement learning at one state.
+    Learn(learn_cmd::LearnArgs),
+    /// Score blending methods (learned, initial, identity metric, nearest neighbour) at states.
+    Eval(learn_cmd::EvalArgs),
+    /// Reproduce an experiment of the paper: tables, JSON of every number, figures.
+    Reproduce(reproduce::ReproduceArgs),
 }
 
 fn main() -> ExitCode {
@@ -30,6 +40,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Fit(a) => fit_cmd::run(a),
         Command::Blend(a) => blend_cmd::run(a),
+        Command::Learn(a) => learn_cmd::learn(a),
+        Command::Eval(a) => learn_cmd::eval(a),
+        Command::Reproduce(a) => reproduce::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -57,3 +57,86 @@ pub fn reward(q: &[f64], y: &[f64]) -> f64 {
     let gt = ground_truth(q);
     (-distance_same_base(y, gt.positions(), 1, None)).exp()
 }
+
+/// The obstacle task as a reward for learning. At a fixed `q` the blend weights are
+/// constant, and all DMPs share τ = 4 s, so the blended trajectory is exactly
+/// `Σ w_i y_i(t)` of the DMPs' own roll-outs: those are integrated once here, and a
+/// roll-out costs one weighted sum of `M × 4001` samples instead of `4000` blend steps.
+pub struct ObstacleTask {
+    qs: Vec<f64>,
+    rollouts: Vec<f64>,
+    blended: Vec<f64>,
+    gt_q: [f64; 2],
+    gt: Vec<f64>,
+}
+
+/// Why a database does not fit the obstacle task.
+#[derive(Debug, thiserror::Error)]
+pub enum TaskError {
+    /// Wrong shape.
+    #[error("the obstacle task needs a 1-DoF database with 2-D states and τ = 4 s; got {0}")]
+    Shape(String),
+    /// A roll-out failed.
+    #[error(transparent)]
+    Db(#[from] DbError),
+}
+
+impl ObstacleTask {
+    /// Precomputes the roll-outs of `db`'s DMPs on the task's time base.
+    pub fn new(db: &TrajectoryDb) -> Result<Self, TaskError> {
+        let bad_tau = db.entries().iter().any(|e| (e.dmp.tau() - DURATION).abs() > 1e-9);
+        if db.dofs() != 1 || db.state_dim() != 2 || bad_tau {
+            return Err(TaskError::Shape(format!(
+                "{} DoF, {}-D states{}",
+                db.dofs(),
+                db.state_dim(),
+                if bad_tau { ", a DMP with another duration" } else { "" }
+            )));
+        }
+        let mut rollouts = Vec::with_capacity(db.len() * SAMPLES);
+        for t in db.rollouts(SAMPLES)? {
+            rollouts.extend_from_slice(t.positions());
+        }
+        Ok(Self {
+            qs: db.qs_flat(),
+            rollouts,
+            blended: vec![0.0; SAMPLES],
+            gt_q: [f64::NAN; 2],
+            gt: vec![0.0; SAMPLES],
+        })
+    }
+
+    /// The blended trajectory (4001 samples) for fixed `weights`.
+    pub fn blend(&mut self, weights: &[f64]) -> &[f64] {
+        self.blended.fill(0.0);
+        for (w, y) in weights.iter().zip(self.rollouts.chunks_exact(SAMPLES)) {
+            if *w > 0.0 {
+                for (b, v) in self.blended.iter_mut().zip(y) {
+                    *b += w * v;
+                }
+            }
+        }
+        &self.blended
+    }
+}
+
+impl crate::learn::power::Task for ObstacleTask {
+    fn state_dim(&self) -> usize {
+        2
+    }
+
+    fn database_states(&self) -> &[f64] {
+        &self.qs
+    }
+
+    fn reward_with_weights(&mut self, q: &[f64], weights: &[f64]) -> f64 {
+        if self.gt_q != [q[0], q[1]] {
+            self.gt_q = [q[0], q[1]];
+            for (k, g) in self.gt.iter_mut().enumerate() {
+                *g = ground_truth_at(q, k as f64 * DT);
+            }
+        }
+        self.blend(weights);
+        (-distance_same_base(&self.blended, &self.gt, 1, None)).exp()
+    }
+}

@@ -1,0 +1,253 @@
+//! Figures 1–3 of the synthetic experiment, drawn once per backend (SVG and PNG).
+//! Text uses DejaVu Sans embedded in the binary, so no system fonts are needed.
+
+use std::path::PathBuf;
+use std::sync::Once;
+
+use anyhow::{Result, anyhow};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use reblend::tasks::obstacle;
+
+const FONT: &str = "sans-serif";
+const GT: RGBColor = RGBColor(214, 39, 40);
+const INIT: RGBColor = RGBColor(44, 160, 44);
+const LEARNED: RGBColor = RGBColor(31, 119, 180);
+
+fn register_font() -> Result<()> {
+    static ONCE: Once = Once::new();
+    let mut result = Ok(());
+    ONCE.call_once(|| {
+        result = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular())
+            .map_err(|_| anyhow!("the embedded DejaVu font could not be registered"));
+    });
+    result
+}
+
+fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow!("drawing failed: {e:?}")
+}
+
+/// Every 10th sample of the 4001-sample time base, as (t, y) points.
+fn series(y: &[f64]) -> Vec<(f64, f64)> {
+    y.iter().enumerate().step_by(10).map(|(k, v)| (k as f64 * obstacle::DT, *v)).collect()
+}
+
+fn y_range<'a>(ys: impl IntoIterator<Item = &'a [f64]>) -> std::ops::Range<f64> {
+    let (lo, hi) =
+        ys.into_iter().flatten().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+    let pad = 0.05 * (hi - lo).max(1e-9);
+    (lo - pad)..(hi + pad)
+}
+
+/// One curve: points, colour, stroke width, legend label ("" for none).
+pub type Line = (Vec<(f64, f64)>, RGBColor, u32, &'static str);
+
+/// Fig. 1 panel: state, ground truth, initial-metric blend, learned-metric blend (4001 samples each).
+pub struct Fig1Row {
+    pub q: [f64; 2],
+    pub ground_truth: Vec<f64>,
+    pub initial: Vec<f64>,
+    pub learned: Vec<f64>,
+}
+
+/// Fig. 3 panel: label, blend at q1, blend at q2, the executed switched blend.
+pub struct SwitchRow {
+    pub label: &'static str,
+    pub q1: Vec<f64>,
+    pub q2: Vec<f64>,
+    pub executed: Vec<f64>,
+}
+
+/// Where figures go.
+pub struct Figures {
+    pub dir: PathBuf,
+}
+
+impl Figures {
+    fn both(
+        &self,
+        name: &str,
+        size: (u32, u32),
+        draw: impl Fn(&mut dyn FnMut(Panel) -> Result<()>) -> Result<()>,
+    ) -> Result<()> {
+        register_font()?;
+        let svg = self.dir.join(format!("{name}.svg"));
+        let png = self.dir.join(format!("{name}.png"));
+        {
+            let root = SVGBackend::new(&svg, size).into_drawing_area();
+            root.fill(&WHITE).map_err(err)?;
+            draw(&mut |p| p.draw(&root))?;
+            root.present().map_err(err)?;
+        }
+        {
+            let root = BitMapBackend::new(&png, size).into_drawing_area();
+            root.fill(&WHITE).map_err(err)?;
+            draw(&mut |p| p.draw(&root))?;
+            root.present().map_err(err)?;
+        }
+        Ok(())
+    }
+
+    /// Fig. 1: ground truth (red), initial metric (green), after RL (blue) at each state.
+    pub fn fig1(&self, rows: &[Fig1Row]) -> Result<()> {
+        self.both("fig1", (1200, 720), |emit| {
+            emit(Panel::Title("Fig. 1 — ground truth (red), initial metric (green), after RL (blue)".into()))?;
+            for (i, Fig1Row { q, ground_truth: gt, initial: init, learned: after }) in rows.iter().enumerate() {
+                emit(Panel::Lines {
+                    grid: (2, 3, i),
+                    caption: format!("q = ({}, {})", q[0], q[1]),
+                    x: (0.0..obstacle::DURATION, "t [s]"),
+                    y: (y_range([gt.as_slice(), init, after]), "y"),
+                    lines: vec![
+                        (series(gt), GT, 2, "ground truth"),
+                        (series(init), INIT, 2, "initial"),
+                        (series(after), LEARNED, 2, "after RL"),
+                    ],
+                    vline: None,
+                    hline: None,
+                })?;
+            }
+            Ok(())
+        })
+    }
+
+    /// Fig. 2: reward of the mean parameters per update at (1.9, 3.1), every seed (thin)
+    /// and their mean (thick), with the paper's final reward dashed.
+    pub fn fig2(&self, seeds: &[Vec<f64>], paper_final: f64) -> Result<()> {
+        let n = seeds.first().map_or(0, Vec::len);
+        let mean: Vec<(f64, f64)> =
+            (0..n).map(|u| (u as f64, seeds.iter().map(|s| s[u]).sum::<f64>() / seeds.len() as f64)).collect();
+        let mut lines: Vec<Line> = seeds
+            .iter()
+            .map(|s| (s.iter().enumerate().map(|(u, r)| (u as f64, *r)).collect(), RGBColor(170, 190, 215), 1, ""))
+            .collect();
+        lines.push((mean, LEARNED, 3, "mean of seeds"));
+        let lowest = seeds.iter().flatten().copied().fold(paper_final, f64::min);
+        let y_lo = (lowest - 0.1 * (1.0 - lowest)).clamp(0.0, 0.99);
+        self.both("fig2", (900, 560), |emit| {
+            emit(Panel::Title("Fig. 2 — convergence of PoWER at q = (1.9, 3.1)".into()))?;
+            emit(Panel::Lines {
+                grid: (1, 1, 0),
+                caption: format!(
+                    "reward of the mean parameters per update ({} seeds); dashed: paper's final {paper_final}",
+                    seeds.len()
+                ),
+                x: (0.0..(n.max(2) - 1) as f64, "update"),
+                y: (y_lo..1.0, "reward"),
+                lines: lines.clone(),
+                vline: None,
+                hline: Some(paper_final),
+            })
+        })
+    }
+
+    /// Fig. 3: switching from q1 (green) to q2 (blue) at 1.5 s; the executed blend in red.
+    pub fn fig3(&self, rows: &[SwitchRow]) -> Result<()> {
+        self.both("fig3", (1200, 420), |emit| {
+            emit(Panel::Title(
+                "Fig. 3 — switching (1.4, 6.0) → (1.4, 7.0) at 1.5 s: green q1, blue q2, red executed".into(),
+            ))?;
+            for (i, SwitchRow { label, q1: a, q2: b, executed: sw }) in rows.iter().enumerate() {
+                emit(Panel::Lines {
+                    grid: (1, 3, i),
+                    caption: label.to_string(),
+                    x: (0.0..obstacle::DURATION, "t [s]"),
+                    y: (y_range([a.as_slice(), b, sw]), "y"),
+                    lines: vec![
+                        (series(a), INIT, 1, "q1"),
+                        (series(b), LEARNED, 1, "q2"),
+                        (series(sw), GT, 2, "executed"),
+                    ],
+                    vline: Some(1.5),
+                    hline: None,
+                })?;
+            }
+            Ok(())
+        })
+    }
+}
+
+/// One drawing instruction, replayed on each backend.
+pub enum Panel {
+    Title(String),
+    Lines {
+        grid: (usize, usize, usize),
+        caption: String,
+        x: (std::ops::Range<f64>, &'static str),
+        y: (std::ops::Range<f64>, &'static str),
+        lines: Vec<Line>,
+        vline: Option<f64>,
+        hline: Option<f64>,
+    },
+}
+
+impl Panel {
+    fn draw<DB: DrawingBackend>(self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        match self {
+            Panel::Title(t) => {
+                root.draw(&Text::new(t, (20, 8), (FONT, 20).into_font())).map_err(err)?;
+            }
+            Panel::Lines { grid: (rows, cols, i), caption, x, y, lines, vline, hline } => {
+                let body = root.margin(36, 6, 6, 6);
+                let cells = body.split_evenly((rows, cols));
+                let cell = &cells[i];
+                let mut chart = ChartBuilder::on(cell)
+                    .caption(caption, (FONT, 16))
+                    .margin(8)
+                    .x_label_area_size(36)
+                    .y_label_area_size(48)
+                    .build_cartesian_2d(x.0.clone(), y.0.clone())
+                    .map_err(err)?;
+                chart
+                    .configure_mesh()
+                    .x_desc(x.1)
+                    .y_desc(y.1)
+                    .label_style((FONT, 13))
+                    .light_line_style(RGBColor(235, 235, 235))
+                    .draw()
+                    .map_err(err)?;
+                if let Some(v) = vline {
+                    chart
+                        .draw_series(LineSeries::new([(v, y.0.start), (v, y.0.end)], BLACK.mix(0.4).stroke_width(1)))
+                        .map_err(err)?;
+                }
+                if let Some(h) = hline {
+                    let dashes: Vec<_> = (0..40)
+                        .filter(|k| k % 2 == 0)
+                        .map(|k| {
+                            let w = (x.0.end - x.0.start) / 40.0;
+                            let a = x.0.start + k as f64 * w;
+                            PathElement::new(vec![(a, h), (a + w, h)], BLACK.stroke_width(1))
+                        })
+                        .collect();
+                    chart.draw_series(dashes).map_err(err)?;
+                }
+                let mut labelled = false;
+                for (pts, color, width, label) in lines {
+                    let s = chart.draw_series(LineSeries::new(pts, color.stroke_width(width))).map_err(err)?;
+                    if !label.is_empty() {
+                        labelled = true;
+                        s.label(label).legend(move |(lx, ly)| {
+                            PathElement::new(vec![(lx, ly), (lx + 18, ly)], color.stroke_width(2))
+                        });
+                    }
+                }
+                if labelled {
+                    chart
+                        .configure_series_labels()
+                        .label_font((FONT, 13))
+                        .background_style(WHITE.mix(0.8))
+                        .border_style(BLACK.mix(0.3))
+                        .position(SeriesLabelPosition::LowerRight)
+                        .draw()
+                        .map_err(err)?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
