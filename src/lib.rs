@@ -9,6 +9,7 @@
 //! - [`learn`]: metric initialisation (MDS, least squares) and PoWER;
 //! - [`model`]: the versioned model file;
 //! - [`tasks`]: the synthetic obstacle task of Sec. VI-A and generated databases;
+//! - [`ipc`], [`rt`]: the daemon's payloads and its real-time path (the controller tick);
 //! - [`rng`]: a seeded, bit-reproducible random-number generator.
 //!
 //! The blended policy allocates nothing after construction: it is built to be stepped
@@ -38,9 +39,11 @@
 pub mod blend;
 pub mod db;
 pub mod dmp;
+pub mod ipc;
 pub mod learn;
 pub mod metric;
 pub mod model;
+pub mod rt;
 pub mod rng;
 pub mod tasks;
 pub mod trajectory;

@@ -1,0 +1,65 @@
+//! A counting global allocator: counts the allocations (and reallocations and frees) made
+//! on threads that called [`watch_this_thread`]. The daemon installs it and reports the
+//! count for its RT thread in telemetry; the count must stay 0 after warm-up.
+//!
+//! ```ignore
+//! #[global_allocator]
+//! static ALLOC: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingAlloc;
+//! ```
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+static WATCHED: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static ON: Cell<bool> = const { Cell::new(false) };
+}
+
+/// The system allocator, counting on watched threads.
+pub struct CountingAlloc;
+
+#[inline]
+fn note() {
+    // try_with: no panic during thread teardown; const thread-local: no allocation.
+    if ON.try_with(Cell::get).unwrap_or(false) {
+        WATCHED.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: forwards every call to `System` unchanged; the bookkeeping neither allocates
+// nor touches the memory handed out.
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(p, l, n) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        note();
+        unsafe { System.dealloc(p, l) }
+    }
+}
+
+/// From now on, count this thread's allocations (call after warm-up).
+pub fn watch_this_thread() {
+    ON.with(|c| c.set(true));
+}
+
+/// Stop counting this thread (before deliberately allocating, e.g. at shutdown).
+pub fn unwatch_this_thread() {
+    ON.with(|c| c.set(false));
+}
+
+/// Allocations counted on watched threads since start.
+pub fn watched_allocations() -> u64 {
+    WATCHED.load(Ordering::Relaxed)
+}

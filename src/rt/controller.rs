@@ -1,0 +1,549 @@
+//! The tick: [`Controller`] — drain environment updates and keep the newest valid one,
+//! retarget and filter the weights, step the policy, limit, send to the robot.
+//!
+//! The controller never reads the clock, allocates, locks, logs, formats or panics: time
+//! comes in as arguments, faults come back as `Copy` values, and every buffer is fixed-size
+//! or sized before the loop. It talks to the robot through [`RobotLink`] and reads updates
+//! through [`EnvSource`], so tests drive it with in-process links.
+
+use crate::blend::{BlendOutput, BlendedPolicy, WeightFilter};
+use crate::ipc::{self, EnvUpdate, MAX_DOF, MAX_Q, RejectReason, State, TOP_WEIGHTS, Telemetry};
+use crate::metric::Metric;
+use crate::model::{Model, StateBounds};
+
+/// Why the robot link failed this tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkError {
+    /// No measurement arrived in time / the peer is gone.
+    Lost,
+    /// The robot is not accepting commands (FRI monitor mode, or stopped).
+    NotCommanding,
+    /// The transport failed.
+    Io,
+}
+
+impl LinkError {
+    /// Human-readable.
+    pub fn describe(self) -> &'static str {
+        match self {
+            LinkError::Lost => "robot link lost",
+            LinkError::NotCommanding => "robot is not accepting commands",
+            LinkError::Io => "robot link I/O error",
+        }
+    }
+}
+
+/// The robot as the controller sees it.
+pub trait RobotLink {
+    /// Joints of the robot.
+    fn dofs(&self) -> usize;
+    /// Writes the newest measured joint positions \[rad\] into `q` (length `dofs()`).
+    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), LinkError>;
+    /// Sends a joint-position setpoint \[rad\]; `now_ns` is the controller's clock.
+    fn try_send(&mut self, setpoint: &[f64], now_ns: u64) -> Result<(), LinkError>;
+}
+
+/// Where environment updates come from (the iceoryx2 subscriber in the daemon).
+pub trait EnvSource {
+    /// The next pending update, if any. Never blocks.
+    fn try_next(&mut self) -> Option<EnvUpdate>;
+}
+
+/// A robot whose measurement is its last setpoint (so the daemon can run alone).
+#[derive(Debug, Clone)]
+pub struct LoopbackLink {
+    q: [f64; MAX_DOF],
+    dofs: usize,
+}
+
+impl LoopbackLink {
+    /// A loopback robot starting at `home` (at most `MAX_DOF` joints).
+    pub fn new(home: &[f64]) -> Self {
+        let mut q = [0.0; MAX_DOF];
+        let dofs = home.len().min(MAX_DOF);
+        q[..dofs].copy_from_slice(&home[..dofs]);
+        Self { q, dofs }
+    }
+}
+
+impl RobotLink for LoopbackLink {
+    fn dofs(&self) -> usize {
+        self.dofs
+    }
+    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), LinkError> {
+        let n = q.len().min(self.dofs);
+        q[..n].copy_from_slice(&self.q[..n]);
+        Ok(())
+    }
+    fn try_send(&mut self, setpoint: &[f64], _now_ns: u64) -> Result<(), LinkError> {
+        let n = setpoint.len().min(self.dofs);
+        self.q[..n].copy_from_slice(&setpoint[..n]);
+        Ok(())
+    }
+}
+
+/// Joint limits: position, velocity and acceleration, per joint.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointLimits {
+    /// Lower position limit \[rad\].
+    pub pos_min: [f64; MAX_DOF],
+    /// Upper position limit \[rad\].
+    pub pos_max: [f64; MAX_DOF],
+    /// Velocity limit \[rad/s\] (symmetric).
+    pub vel_max: [f64; MAX_DOF],
+    /// Acceleration limit \[rad/s²\] (symmetric).
+    pub acc_max: [f64; MAX_DOF],
+}
+
+impl JointLimits {
+    /// KUKA LWR 4+: positions ±170, ±120, ±170, ±120, ±170, ±120, ±170° (facts §3.3);
+    /// velocities 112.5, 112.5, 112.5, 112.5, 180, 112.5, 112.5 °/s (the facts doc's S9,
+    /// "from the KUKA manual": the most conservative of its three sets); acceleration
+    /// `acc` \[rad/s²\] on every joint (no source gives one: an assumption, configurable).
+    pub fn lwr4(acc: f64) -> Self {
+        let d = std::f64::consts::PI / 180.0;
+        let mut l = Self { pos_min: [0.0; MAX_DOF], pos_max: [0.0; MAX_DOF], vel_max: [0.0; MAX_DOF], acc_max: [0.0; MAX_DOF] };
+        let pos = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0];
+        let vel = [112.5, 112.5, 112.5, 112.5, 180.0, 112.5, 112.5];
+        for j in 0..7 {
+            l.pos_min[j] = -pos[j] * d;
+            l.pos_max[j] = pos[j] * d;
+            l.vel_max[j] = vel[j] * d;
+            l.acc_max[j] = acc;
+        }
+        l
+    }
+
+    /// One limited step for joint `j` from `(p, v)` toward `target` over `dt`: velocity
+    /// clamped to ±`vel_max`, its change to ±`acc_max·dt`, and to what can still stop
+    /// before the position limit (`|v| ≤ √(2 a d)`); the position clamped to its limits.
+    #[inline]
+    fn step(&self, j: usize, p: f64, v: f64, target: f64, dt: f64) -> (f64, f64) {
+        let (lo, hi, vmax, a) = (self.pos_min[j], self.pos_max[j], self.vel_max[j], self.acc_max[j]);
+        let mut v_des = (target - p) / dt;
+        // Braking distance: never approach a limit faster than we can stop.
+        let v_up = (2.0 * a * (hi - p).max(0.0)).sqrt();
+        let v_down = -(2.0 * a * (p - lo).max(0.0)).sqrt();
+        v_des = v_des.clamp(v_down.min(v + a * dt).max(-vmax), v_up.max(v - a * dt).min(vmax));
+        let v_new = v_des.clamp(v - a * dt, v + a * dt).clamp(-vmax, vmax);
+        let p_new = (p + v_new * dt).clamp(lo, hi);
+        (p_new, (p_new - p) / dt)
+    }
+}
+
+/// A policy ready to run: built off the real-time thread, handed over at a tick boundary.
+pub struct PreparedPolicy {
+    /// The blend.
+    pub policy: BlendedPolicy,
+    /// Its output buffer.
+    pub out: BlendOutput,
+    /// Accepted environment states.
+    pub bounds: StateBounds,
+}
+
+impl PreparedPolicy {
+    /// Builds from a loaded model (allocates: call off the RT thread).
+    pub fn from_model(model: &Model, filter: WeightFilter) -> Result<Self, String> {
+        if model.db.state_dim() > MAX_Q {
+            return Err(format!("the model's state has {} components; at most {MAX_Q} are supported", model.db.state_dim()));
+        }
+        if model.db.dofs() > MAX_DOF {
+            return Err(format!("the model has {} DoF; at most {MAX_DOF} are supported", model.db.dofs()));
+        }
+        let policy = model.policy(None, filter).map_err(|e| e.to_string())?;
+        let out = policy.output();
+        Ok(Self { policy, out, bounds: model.q_bounds.clone() })
+    }
+}
+
+/// What a command asked of the controller, decoded (the daemon builds it off the RT thread).
+pub enum RtCommand {
+    /// Start executing.
+    Start,
+    /// Decelerate to a hold.
+    Stop,
+    /// Back to Ready at the measured pose.
+    Reset,
+    /// New α_s \[1/s\].
+    SetAlphaS(f64),
+    /// New metric (same dimension).
+    SetMetric(Box<Metric>),
+    /// Swap in a new policy.
+    Swap(Box<PreparedPolicy>),
+    /// Only read the status.
+    Status,
+}
+
+/// Something the RT thread must hand back for freeing off the RT thread.
+pub enum Garbage {
+    /// A replaced policy.
+    Policy(Box<PreparedPolicy>),
+    /// A metric already copied in.
+    Metric(Box<Metric>),
+}
+
+/// Outcome of a command: accepted, or refused with a static reason.
+pub type CommandResult = Result<&'static str, &'static str>;
+
+/// Settings of the controller (validated by the daemon's config).
+#[derive(Debug, Clone, Copy)]
+pub struct ControllerParams {
+    /// Joint limits.
+    pub limits: JointLimits,
+    /// Time over which the start offset (measured pose − blend start) fades out \[s\].
+    pub start_blend: f64,
+    /// Weight filter.
+    pub filter: WeightFilter,
+}
+
+/// The allocation-free controller.
+pub struct Controller {
+    dofs: usize,
+    params: ControllerParams,
+    state: State,
+    policy: Option<Box<PreparedPolicy>>,
+    measured: [f64; MAX_DOF],
+    setpoint: [f64; MAX_DOF],
+    velocity: [f64; MAX_DOF],
+    target: [f64; MAX_DOF],
+    offset: [f64; MAX_DOF],
+    initialised: bool,
+    t_run: f64,
+    q: [f64; MAX_Q],
+    q_dim: usize,
+    has_q: bool,
+    /// Sender stamp of the newest applied update not yet used by a setpoint (0 = none).
+    pending_stamp_ns: u64,
+    telemetry: Telemetry,
+}
+
+/// Per-tick facts for the statistics thread.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TickReport {
+    /// Sender stamp of an env update first used by this tick's setpoint (0 = none).
+    pub env_stamp_ns: u64,
+    /// True if the controller entered Fault this tick.
+    pub faulted: bool,
+}
+
+impl Controller {
+    /// A controller for a robot with `dofs` joints (at most `MAX_DOF`).
+    pub fn new(dofs: usize, params: ControllerParams) -> Self {
+        let mut telemetry = Telemetry::empty();
+        telemetry.dofs = dofs.min(MAX_DOF) as u32;
+        Self {
+            dofs: dofs.min(MAX_DOF),
+            params,
+            state: State::Idle,
+            policy: None,
+            measured: [0.0; MAX_DOF],
+            setpoint: [0.0; MAX_DOF],
+            velocity: [0.0; MAX_DOF],
+            target: [0.0; MAX_DOF],
+            offset: [0.0; MAX_DOF],
+            initialised: false,
+            t_run: 0.0,
+            q: [0.0; MAX_Q],
+            q_dim: 0,
+            has_q: false,
+            pending_stamp_ns: 0,
+            telemetry,
+        }
+    }
+
+    /// Current state.
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    /// The telemetry as of the last tick.
+    pub fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+
+    /// Mutable telemetry, for the loop to fill in timing fields.
+    pub fn telemetry_mut(&mut self) -> &mut Telemetry {
+        &mut self.telemetry
+    }
+
+    /// The last setpoint sent.
+    pub fn setpoint(&self) -> &[f64] {
+        &self.setpoint[..self.dofs]
+    }
+
+    fn hold_at_measured(&mut self) {
+        self.setpoint = self.measured;
+        self.velocity = [0.0; MAX_DOF];
+    }
+
+    fn fault(&mut self, report: &mut TickReport) {
+        if self.state != State::Fault {
+            self.state = State::Fault;
+            self.telemetry.faults += 1;
+            report.faulted = true;
+        }
+    }
+
+    /// Applies a command at a tick boundary. Returns what to free off the RT thread.
+    pub fn command(&mut self, cmd: RtCommand) -> (CommandResult, Option<Garbage>) {
+        match cmd {
+            RtCommand::Status => (Ok("status"), None),
+            RtCommand::Start => (self.start(), None),
+            RtCommand::Stop => match self.state {
+                State::Running => {
+                    self.state = State::Stopping;
+                    (Ok("stopping: decelerating to a hold"), None)
+                }
+                State::Stopping => (Ok("already stopping"), None),
+                _ => (Err("not running"), None),
+            },
+            RtCommand::Reset => match self.state {
+                State::Idle => (Err("no model loaded"), None),
+                State::Running | State::Stopping => (Err("running: stop first"), None),
+                _ => {
+                    self.state = State::Ready;
+                    self.hold_at_measured();
+                    (Ok("ready, holding the measured pose"), None)
+                }
+            },
+            RtCommand::SetAlphaS(a) => match self.policy.as_mut() {
+                None => (Err("no model loaded"), None),
+                Some(p) => {
+                    let mut params = p.policy.params();
+                    params.alpha_s = a;
+                    match p.policy.set_params(params) {
+                        Ok(()) => (Ok("alpha_s set"), None),
+                        Err(_) => (Err("alpha_s must be positive and finite"), None),
+                    }
+                }
+            },
+            RtCommand::SetMetric(m) => {
+                let r = match self.policy.as_mut() {
+                    None => Err("no model loaded"),
+                    Some(p) => match p.policy.set_metric(&m) {
+                        Ok(()) => {
+                            if self.has_q {
+                                let _ = p.policy.set_target(&self.q[..self.q_dim]);
+                            }
+                            Ok("metric set")
+                        }
+                        Err(_) => Err("metric dimension differs from the model's state"),
+                    },
+                };
+                (r, Some(Garbage::Metric(m)))
+            }
+            RtCommand::Swap(new) => {
+                if new.policy.dofs() != self.dofs {
+                    return (Err("model DoF count differs from the robot's"), Some(Garbage::Policy(new)));
+                }
+                let old = self.policy.replace(new);
+                self.telemetry.model_generation += 1;
+                // A q of another dimension no longer applies.
+                if let Some(p) = self.policy.as_mut() {
+                    if self.has_q && self.q_dim == p.policy.state_dim() && p.bounds.contains(&self.q[..self.q_dim]) {
+                        let _ = p.policy.set_target(&self.q[..self.q_dim]);
+                    } else {
+                        self.has_q = false;
+                    }
+                }
+                self.state = match self.state {
+                    State::Running | State::Stopping => State::Stopping,
+                    State::Fault => State::Fault,
+                    _ => State::Ready,
+                };
+                (Ok("model swapped in"), old.map(Garbage::Policy))
+            }
+        }
+    }
+
+    fn start(&mut self) -> CommandResult {
+        match self.state {
+            State::Idle => return Err("no model loaded"),
+            State::Fault => return Err("in fault: reset first"),
+            State::Running | State::Stopping => return Err("already running"),
+            State::Ready | State::Done => {}
+        }
+        if !self.has_q {
+            return Err("no environment state received yet");
+        }
+        let Some(p) = self.policy.as_mut() else { return Err("no model loaded") };
+        if p.policy.restart(&self.q[..self.q_dim]).is_err() || p.policy.evaluate(&mut p.out).is_err() {
+            return Err("the policy cannot start at this state");
+        }
+        // Bumpless: start from the measured pose; the offset to the blend's start fades out.
+        for j in 0..self.dofs {
+            self.offset[j] = self.measured[j] - p.out.y[j];
+        }
+        self.hold_at_measured();
+        self.t_run = 0.0;
+        self.state = State::Running;
+        Ok("running")
+    }
+
+    fn take_env(&mut self, env: &mut dyn EnvSource) -> Option<u64> {
+        let mut newest: Option<EnvUpdate> = None;
+        let t = &mut self.telemetry;
+        while let Some(u) = env.try_next() {
+            t.env_received += 1;
+            let reason = match &self.policy {
+                _ if u.schema != ipc::SCHEMA => Some(RejectReason::Schema),
+                None => Some(RejectReason::NoModel),
+                Some(p) => {
+                    let dim = u.dim as usize;
+                    if dim != p.policy.state_dim() || dim > MAX_Q {
+                        Some(RejectReason::Dim)
+                    } else if u.q[..dim].iter().any(|v| !v.is_finite()) {
+                        Some(RejectReason::NonFinite)
+                    } else if !p.bounds.contains(&u.q[..dim]) {
+                        Some(RejectReason::OutOfBounds)
+                    } else {
+                        None
+                    }
+                }
+            };
+            match reason {
+                Some(r) => {
+                    t.env_rejected += 1;
+                    t.last_reject = r as u32;
+                }
+                None => {
+                    if newest.is_some() {
+                        t.env_superseded += 1;
+                    }
+                    newest = Some(u);
+                }
+            }
+        }
+        let u = newest?;
+        self.telemetry.env_applied += 1;
+        let dim = u.dim as usize;
+        self.q[..dim].copy_from_slice(&u.q[..dim]);
+        self.q_dim = dim;
+        self.has_q = true;
+        if let Some(p) = self.policy.as_mut() {
+            let _ = p.policy.set_target(&self.q[..dim]);
+        }
+        Some(u.stamp_ns)
+    }
+
+    /// Brakes every joint toward zero velocity at the acceleration limit.
+    fn brake_targets(&mut self, dt: f64) {
+        for j in 0..self.dofs {
+            let a = self.params.limits.acc_max[j] * dt;
+            let v = self.velocity[j];
+            let v_new = v - v.clamp(-a, a);
+            self.target[j] = self.setpoint[j] + v_new * dt;
+        }
+    }
+
+    /// One tick of `dt` \[s\] at controller time `now_ns`. Allocation-free; never panics.
+    pub fn tick(&mut self, dt: f64, now_ns: u64, env: &mut dyn EnvSource, robot: &mut dyn RobotLink) -> TickReport {
+        let mut report = TickReport::default();
+        let dt = if dt.is_finite() && dt > 0.0 { dt.min(0.1) } else { 1e-3 };
+        self.telemetry.tick += 1;
+
+        match robot.try_measure(&mut self.measured[..self.dofs]) {
+            Ok(()) => {
+                if !self.initialised || self.measured[..self.dofs].iter().any(|v| !v.is_finite()) {
+                    if self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
+                        self.hold_at_measured();
+                        self.initialised = true;
+                    } else {
+                        self.fault(&mut report);
+                    }
+                }
+            }
+            Err(_) => self.fault(&mut report),
+        }
+        if let Some(stamp) = self.take_env(env) {
+            self.pending_stamp_ns = stamp;
+        }
+        if self.state == State::Idle && self.policy.is_some() {
+            self.state = State::Ready;
+        }
+
+        // Desired setpoint.
+        let mut moving = false;
+        if self.state == State::Running {
+            let mut stepped = None;
+            if let Some(p) = self.policy.as_mut()
+                && p.policy.step(dt, &mut p.out).is_ok()
+            {
+                self.t_run += dt;
+                let u = (self.t_run / self.params.start_blend.max(1e-9)).min(1.0);
+                let fade = 1.0 - u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
+                for j in 0..self.dofs {
+                    self.target[j] = p.out.y[j] + self.offset[j] * fade;
+                }
+                stepped = Some(p.policy.is_finished());
+            }
+            match stepped {
+                Some(finished) => {
+                    moving = true;
+                    if finished {
+                        self.state = State::Done;
+                    }
+                }
+                None => self.fault(&mut report),
+            }
+        }
+        if !moving {
+            self.brake_targets(dt);
+        }
+        if self.state == State::Stopping && self.velocity[..self.dofs].iter().all(|v| v.abs() < 1e-9) {
+            self.state = State::Ready;
+        }
+
+        // Limit.
+        let mut limited = false;
+        for j in 0..self.dofs {
+            let (p, v) = self.params.limits.step(j, self.setpoint[j], self.velocity[j], self.target[j], dt);
+            limited |= (p - self.target[j]).abs() > 1e-9;
+            self.setpoint[j] = p;
+            self.velocity[j] = v;
+        }
+        if limited && moving {
+            self.telemetry.limited_ticks += 1;
+        }
+
+        // Send (in Fault too: holding is a command as well).
+        if robot.try_send(&self.setpoint[..self.dofs], now_ns).is_err() {
+            self.fault(&mut report);
+        }
+        if moving && self.pending_stamp_ns != 0 {
+            report.env_stamp_ns = self.pending_stamp_ns;
+            self.pending_stamp_ns = 0;
+        }
+        self.fill_telemetry();
+        report
+    }
+
+    fn fill_telemetry(&mut self) {
+        let t = &mut self.telemetry;
+        t.state = self.state as u32;
+        t.q_dim = self.q_dim as u32;
+        t.q = self.q;
+        t.setpoint = self.setpoint;
+        t.dofs = self.dofs as u32;
+        t.top_index = [0; TOP_WEIGHTS];
+        t.top_weight = [0.0; TOP_WEIGHTS];
+        if let Some(p) = &self.policy {
+            t.phase = p.policy.phase();
+            for (i, &w) in p.policy.weights().iter().enumerate() {
+                // insertion into the small sorted top list
+                let mut k = TOP_WEIGHTS;
+                while k > 0 && w > t.top_weight[k - 1] {
+                    k -= 1;
+                }
+                if k < TOP_WEIGHTS {
+                    for m in (k + 1..TOP_WEIGHTS).rev() {
+                        t.top_weight[m] = t.top_weight[m - 1];
+                        t.top_index[m] = t.top_index[m - 1];
+                    }
+                    t.top_weight[k] = w;
+                    t.top_index[k] = i as u32;
+                }
+            }
+        }
+    }
+}

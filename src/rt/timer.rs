@@ -1,0 +1,142 @@
+//! Absolute-deadline pacing on CLOCK_MONOTONIC and real-time thread setup.
+
+/// CLOCK_MONOTONIC now \[ns\].
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// One wake-up of the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Wake {
+    /// The deadline this wake-up served \[ns, CLOCK_MONOTONIC\].
+    pub deadline_ns: u64,
+    /// When the thread actually woke \[ns\].
+    pub woke_ns: u64,
+    /// Periods skipped because the previous tick ran late (0 normally).
+    pub missed: u64,
+}
+
+impl Wake {
+    /// Actual − scheduled \[ns\].
+    pub fn latency_ns(&self) -> i64 {
+        self.woke_ns as i64 - self.deadline_ns as i64
+    }
+}
+
+/// Fixed-rate pacing with absolute deadlines (`clock_nanosleep(TIMER_ABSTIME)`): the period
+/// never drifts by the work's length, and a late tick skips to the next deadline and
+/// counts what it missed; it never bursts.
+#[derive(Debug, Clone)]
+pub struct DeadlineTimer {
+    period_ns: u64,
+    next_ns: u64,
+}
+
+impl DeadlineTimer {
+    /// First deadline one period from now.
+    pub fn new(period_ns: u64) -> Self {
+        let period_ns = period_ns.max(1);
+        Self { period_ns, next_ns: monotonic_ns() + period_ns }
+    }
+
+    /// The period \[ns\].
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// Sleeps until the next deadline and returns the wake-up. If that deadline has already
+    /// passed by a whole period or more, the missed deadlines are skipped (counted in
+    /// `missed`) and the latest passed one is served at once.
+    pub fn wait(&mut self) -> Wake {
+        let now = monotonic_ns();
+        let mut missed = 0;
+        if now >= self.next_ns + self.period_ns {
+            missed = (now - self.next_ns) / self.period_ns;
+            self.next_ns += missed * self.period_ns;
+        }
+        let deadline = self.next_ns;
+        let ts = libc::timespec { tv_sec: (deadline / 1_000_000_000) as libc::time_t, tv_nsec: (deadline % 1_000_000_000) as libc::c_long };
+        loop {
+            // SAFETY: plain syscall with a valid timespec; EINTR restarts it.
+            let rc = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+            if rc != libc::EINTR {
+                break;
+            }
+        }
+        let woke = monotonic_ns();
+        self.next_ns = deadline + self.period_ns;
+        Wake { deadline_ns: deadline, woke_ns: woke, missed }
+    }
+}
+
+/// What the RT thread asked for and what it got, to be said loudly at start.
+#[derive(Debug, Clone, Default)]
+pub struct RtSetup {
+    /// One line per request: what was asked, and the result.
+    pub report: Vec<String>,
+    /// True if any request failed.
+    pub failed: bool,
+}
+
+impl RtSetup {
+    fn note(&mut self, ok: bool, what: String) {
+        self.failed |= !ok;
+        self.report.push(format!("{} {what}", if ok { "ok:    " } else { "FAILED:" }));
+    }
+
+    /// Applies the requested settings to the calling thread: timer slack 1 ns always;
+    /// `mlockall`, SCHED_FIFO at `priority` and CPU affinity when asked.
+    pub fn apply(fifo_priority: Option<i32>, lock_memory: bool, cpu: Option<usize>) -> Self {
+        let mut s = Self::default();
+        // SAFETY: prctl/mlockall/sched_* on the calling thread with valid arguments.
+        unsafe {
+            let ok = libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) == 0;
+            s.note(ok, "timer slack 1 ns (PR_SET_TIMERSLACK)".into());
+            if lock_memory {
+                let ok = libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0;
+                s.note(ok, format!("mlockall(MCL_CURRENT | MCL_FUTURE){}", errno_suffix(ok)));
+            }
+            if let Some(prio) = fifo_priority {
+                let param = libc::sched_param { sched_priority: prio };
+                let ok = libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0;
+                s.note(ok, format!("SCHED_FIFO priority {prio}{}", errno_suffix(ok)));
+            }
+            if let Some(c) = cpu {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(c, &mut set);
+                let ok = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0;
+                s.note(ok, format!("CPU affinity {c}{}", errno_suffix(ok)));
+            }
+        }
+        s
+    }
+}
+
+fn errno_suffix(ok: bool) -> String {
+    if ok { String::new() } else { format!(" ({})", std::io::Error::last_os_error()) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn deadlines_are_absolute_and_late_ticks_skip() {
+        let mut t = DeadlineTimer::new(2_000_000);
+        let a = t.wait();
+        let b = t.wait();
+        assert_eq!(b.deadline_ns - a.deadline_ns, 2_000_000, "the period does not drift");
+        assert!(a.woke_ns >= a.deadline_ns && b.woke_ns >= b.deadline_ns, "never wakes early");
+        std::thread::sleep(std::time::Duration::from_millis(9));
+        let c = t.wait();
+        assert!(c.missed >= 3, "a 9 ms stall at 2 ms skips at least 3 periods, got {}", c.missed);
+        assert_eq!((c.deadline_ns - b.deadline_ns) % 2_000_000, 0, "still on the grid");
+        let d = t.wait();
+        assert_eq!(d.missed, 0);
+        assert_eq!(d.deadline_ns - c.deadline_ns, 2_000_000, "no burst after a skip");
+    }
+}
