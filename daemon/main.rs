@@ -1,1 +1,62 @@
-fn main() {}
+//! `reblendd`: the fixed-rate control daemon. This file stays a shell: arguments and
+//! config, then [`service::run`].
+
+mod config;
+mod service;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+
+#[global_allocator]
+static ALLOC: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingAlloc;
+
+/// The reblend control daemon: runs the blended policy at a fixed rate (default 1 kHz),
+/// takes environment updates and commands from clients over iceoryx2 and streams joint
+/// setpoints to the robot. SIGINT/SIGTERM stop the motion, hold, write statistics and exit 0.
+#[derive(Parser)]
+#[command(name = "reblendd", version, about, long_about = None)]
+struct Args {
+    /// Configuration file (TOML); without it the built-in defaults apply
+    /// (see config/reblendd.toml for every key with its default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Instance name (services live under reblend/<instance>/); overrides the config.
+    #[arg(long)]
+    instance: Option<String>,
+    /// Model file to load at start; overrides the config's `model`.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Directory for the .hgrm statistics files; overrides the config's `stats.dir`.
+    #[arg(long)]
+    stats_dir: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let result = (|| -> anyhow::Result<()> {
+        let mut cfg = match &args.config {
+            Some(p) => config::Config::load(p)?,
+            None => config::Config::defaults()?,
+        };
+        if let Some(i) = args.instance {
+            reblend::ipc::check_instance(&i).map_err(|e| anyhow::anyhow!("--instance: {e}"))?;
+            cfg.instance = i;
+        }
+        if let Some(m) = args.model {
+            cfg.model = Some(m);
+        }
+        if let Some(d) = args.stats_dir {
+            cfg.stats_dir = Some(d);
+        }
+        service::run(cfg)
+    })();
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("reblendd: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

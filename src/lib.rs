@@ -43,7 +43,7 @@ pub mod ipc;
 pub mod learn;
 pub mod metric;
 pub mod model;
-pub mod rt;
 pub mod rng;
+pub mod rt;
 pub mod tasks;
 pub mod trajectory;

@@ -31,6 +31,8 @@ impl std::str::FromStr for Vector {
 pub enum Task {
     /// Synthetic obstacle avoidance of Sec. VI-A (eq. 14).
     Obstacle,
+    /// 7-DoF joint-space stand-in for reaching (no kinematics; no reward).
+    ReachStandin,
 }
 
 impl Task {
@@ -38,6 +40,7 @@ impl Task {
     pub fn name(self) -> &'static str {
         match self {
             Task::Obstacle => obstacle::NAME,
+            Task::ReachStandin => reblend::tasks::reach_standin::NAME,
         }
     }
 
@@ -45,6 +48,9 @@ impl Task {
     pub fn model(self) -> Result<Model> {
         match self {
             Task::Obstacle => obstacle::model().context("building the obstacle task's database"),
+            Task::ReachStandin => {
+                reblend::tasks::reach_standin::model().context("building the reaching stand-in's database")
+            }
         }
     }
 }

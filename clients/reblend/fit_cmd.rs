@@ -44,6 +44,9 @@ pub fn run(a: FitArgs) -> Result<()> {
             if let Some(b) = a.basis {
                 model.db = match task {
                     Task::Obstacle => reblend::tasks::obstacle::database(b)?,
+                    Task::ReachStandin => {
+                        bail!("--basis is fixed at {} for the reaching stand-in", reblend::tasks::reach_standin::BASIS)
+                    }
                 };
             }
             model

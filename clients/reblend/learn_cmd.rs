@@ -50,6 +50,9 @@ pub struct LearnArgs {
 fn task_for(task: Task, model: &Model) -> Result<ObstacleTask> {
     match task {
         Task::Obstacle => Ok(ObstacleTask::new(&model.db)?),
+        Task::ReachStandin => {
+            bail!("the reaching stand-in defines no reward: learning and evaluation need --task obstacle")
+        }
     }
 }
 

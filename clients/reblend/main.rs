@@ -5,6 +5,7 @@ mod args;
 mod blend_cmd;
 mod fit_cmd;
 mod learn_cmd;
+mod online;
 mod plot;
 mod reproduce;
 
@@ -33,6 +34,26 @@ enum Command {
     Eval(learn_cmd::EvalArgs),
     /// Reproduce an experiment of the paper: tables, JSON of every number, figures.
     Reproduce(reproduce::ReproduceArgs),
+    /// Send environment states to a running reblendd (one, or streamed from a CSV file).
+    State(online::StateArgs),
+    /// Make reblendd load a model file (parsed off its real-time thread, swapped in at a tick boundary).
+    Load(online::LoadArgs),
+    /// Start executing from the robot's measured pose.
+    Start(online::Target),
+    /// Stop: decelerate to a hold.
+    Stop(online::Target),
+    /// Leave Fault or Done: back to Ready, holding the measured pose.
+    Reset(online::Target),
+    /// Print reblendd's state, counters and latencies.
+    Status(online::Target),
+    /// Live view of reblendd's telemetry.
+    Monitor(online::MonitorArgs),
+    /// Set α_s of eq. 12 on the running policy.
+    SetAlphaS(online::AlphaArgs),
+    /// Make reblendd write its .hgrm latency statistics now.
+    WriteStats(online::Target),
+    /// Stop the motion, hold, write statistics and end reblendd.
+    Shutdown(online::Target),
 }
 
 fn main() -> ExitCode {
@@ -43,6 +64,16 @@ fn main() -> ExitCode {
         Command::Learn(a) => learn_cmd::learn(a),
         Command::Eval(a) => learn_cmd::eval(a),
         Command::Reproduce(a) => reproduce::run(a),
+        Command::State(a) => online::state(a),
+        Command::Load(a) => online::load(a),
+        Command::Start(t) => online::simple(online::Simple::Start, t),
+        Command::Stop(t) => online::simple(online::Simple::Stop, t),
+        Command::Reset(t) => online::simple(online::Simple::Reset, t),
+        Command::Status(t) => online::simple(online::Simple::Status, t),
+        Command::Monitor(a) => online::monitor(a),
+        Command::SetAlphaS(a) => online::set_alpha_s(a),
+        Command::WriteStats(t) => online::simple(online::Simple::WriteStats, t),
+        Command::Shutdown(t) => online::simple(online::Simple::Shutdown, t),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

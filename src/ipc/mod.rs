@@ -81,8 +81,14 @@ impl ServiceNames {
 
 /// Checks an instance name: 1–64 characters of `[A-Za-z0-9_-]`.
 pub fn check_instance(name: &str) -> Result<(), String> {
-    let ok = !name.is_empty() && name.len() <= 64 && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-    if ok { Ok(()) } else { Err(format!("instance name {name:?} must be 1–64 characters of letters, digits, '_' or '-'")) }
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("instance name {name:?} must be 1–64 characters of letters, digits, '_' or '-'"))
+    }
 }
 
 /// Every QoS value of every service, in one place, used identically by every process.
@@ -413,7 +419,14 @@ pub struct Request {
 impl Request {
     /// A request with no arguments.
     pub fn new(code: CommandCode) -> Self {
-        Self { schema: SCHEMA, code: code as u32, value: 0.0, text: Text::new(""), metric_dim: 0, metric: [0.0; MAX_METRIC] }
+        Self {
+            schema: SCHEMA,
+            code: code as u32,
+            value: 0.0,
+            text: Text::new(""),
+            metric_dim: 0,
+            metric: [0.0; MAX_METRIC],
+        }
     }
 }
 
@@ -466,6 +479,78 @@ impl Reply {
     }
 }
 
+/// The iceoryx2 service type every reblend process uses (inter-process, not thread-safe).
+pub type Iox = iceoryx2::service::ipc::Service;
+/// The env service.
+pub type EnvService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, EnvUpdate, ()>;
+/// The telemetry service.
+pub type TelemetryService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, Telemetry, ()>;
+/// The command service.
+pub type CommandService = iceoryx2::service::port_factory::request_response::PortFactory<Iox, Request, (), Reply, ()>;
+
+fn service_name(name: &str) -> Result<ServiceName, String> {
+    name.try_into().map_err(|e| format!("service name {name:?}: {e:?}"))
+}
+
+/// Opens (or, with `create`, creates) the env service with reblend's QoS.
+pub fn env_service(node: &Node<Iox>, names: &ServiceNames, create: bool) -> Result<EnvService, String> {
+    let b = node
+        .service_builder(&service_name(&names.env)?)
+        .publish_subscribe::<EnvUpdate>()
+        .max_publishers(qos::ENV_MAX_PUBLISHERS)
+        .max_subscribers(qos::ENV_MAX_SUBSCRIBERS)
+        .max_nodes(qos::ENV_MAX_NODES)
+        .subscriber_max_buffer_size(qos::ENV_BUFFER)
+        .subscriber_max_borrowed_samples(1)
+        .history_size(0)
+        .enable_safe_overflow(true);
+    if create {
+        b.open_or_create().map_err(|e| format!("{}: {e:?}", names.env))
+    } else {
+        b.open().map_err(|e| format!("{}: {e:?}", names.env))
+    }
+}
+
+/// Opens (or creates) the telemetry service with reblend's QoS.
+pub fn telemetry_service(node: &Node<Iox>, names: &ServiceNames, create: bool) -> Result<TelemetryService, String> {
+    let b = node
+        .service_builder(&service_name(&names.telemetry)?)
+        .publish_subscribe::<Telemetry>()
+        .max_publishers(qos::TELEMETRY_MAX_PUBLISHERS)
+        .max_subscribers(qos::TELEMETRY_MAX_SUBSCRIBERS)
+        .max_nodes(qos::TELEMETRY_MAX_NODES)
+        .subscriber_max_buffer_size(qos::TELEMETRY_BUFFER)
+        .subscriber_max_borrowed_samples(2)
+        .history_size(1)
+        .enable_safe_overflow(true);
+    if create {
+        b.open_or_create().map_err(|e| format!("{}: {e:?}", names.telemetry))
+    } else {
+        b.open().map_err(|e| format!("{}: {e:?}", names.telemetry))
+    }
+}
+
+/// Opens (or creates) the command service with reblend's QoS (one server: the daemon).
+pub fn command_service(node: &Node<Iox>, names: &ServiceNames, create: bool) -> Result<CommandService, String> {
+    let b = node
+        .service_builder(&service_name(&names.command)?)
+        .request_response::<Request, Reply>()
+        .max_servers(1)
+        .max_clients(qos::COMMAND_MAX_CLIENTS)
+        .max_nodes(qos::COMMAND_MAX_NODES)
+        .max_active_requests_per_client(qos::COMMAND_MAX_ACTIVE_PER_CLIENT)
+        .max_response_buffer_size(qos::COMMAND_RESPONSE_BUFFER)
+        .max_loaned_requests(qos::COMMAND_MAX_ACTIVE_PER_CLIENT)
+        .enable_safe_overflow_for_requests(false)
+        .enable_safe_overflow_for_responses(false)
+        .enable_fire_and_forget_requests(false);
+    if create {
+        b.open_or_create().map_err(|e| format!("{}: {e:?}", names.command))
+    } else {
+        b.open().map_err(|e| format!("{}: {e:?}", names.command))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -493,6 +578,8 @@ mod tests {
     #[test]
     fn instance_names_are_checked() {
         assert!(check_instance("test-1_a").is_ok());
-        assert!(check_instance("").is_err() && check_instance("a/b").is_err() && check_instance(&"x".repeat(65)).is_err());
+        assert!(
+            check_instance("").is_err() && check_instance("a/b").is_err() && check_instance(&"x".repeat(65)).is_err()
+        );
     }
 }

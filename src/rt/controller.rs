@@ -102,7 +102,8 @@ impl JointLimits {
     /// `acc` \[rad/s²\] on every joint (no source gives one: an assumption, configurable).
     pub fn lwr4(acc: f64) -> Self {
         let d = std::f64::consts::PI / 180.0;
-        let mut l = Self { pos_min: [0.0; MAX_DOF], pos_max: [0.0; MAX_DOF], vel_max: [0.0; MAX_DOF], acc_max: [0.0; MAX_DOF] };
+        let mut l =
+            Self { pos_min: [0.0; MAX_DOF], pos_max: [0.0; MAX_DOF], vel_max: [0.0; MAX_DOF], acc_max: [0.0; MAX_DOF] };
         let pos = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0];
         let vel = [112.5, 112.5, 112.5, 112.5, 180.0, 112.5, 112.5];
         for j in 0..7 {
@@ -145,7 +146,10 @@ impl PreparedPolicy {
     /// Builds from a loaded model (allocates: call off the RT thread).
     pub fn from_model(model: &Model, filter: WeightFilter) -> Result<Self, String> {
         if model.db.state_dim() > MAX_Q {
-            return Err(format!("the model's state has {} components; at most {MAX_Q} are supported", model.db.state_dim()));
+            return Err(format!(
+                "the model's state has {} components; at most {MAX_Q} are supported",
+                model.db.state_dim()
+            ));
         }
         if model.db.dofs() > MAX_DOF {
             return Err(format!("the model has {} DoF; at most {MAX_DOF} are supported", model.db.dofs()));

@@ -13,7 +13,7 @@ pub fn percentile_distribution(h: &Histogram<u64>, scaling: f64, ticks_per_half:
     let mut s = String::new();
     let _ = write!(s, "{:>12} {:>14} {:>10} {:>14}\n\n", "Value", "Percentile", "TotalCount", "1/(1-Percentile)");
     let mut total = 0u64;
-    if h.len() > 0 {
+    if !h.is_empty() {
         for v in h.iter_quantiles(ticks_per_half.max(1)) {
             total += v.count_since_last_iteration();
             let value = v.value_iterated_to() as f64 / scaling;
@@ -25,8 +25,8 @@ pub fn percentile_distribution(h: &Histogram<u64>, scaling: f64, ticks_per_half:
             }
         }
     }
-    let (mean, sd) = if h.len() > 0 { (h.mean() / scaling, h.stdev() / scaling) } else { (0.0, 0.0) };
-    let max = if h.len() > 0 { h.max() as f64 / scaling } else { 0.0 };
+    let (mean, sd) = if !h.is_empty() { (h.mean() / scaling, h.stdev() / scaling) } else { (0.0, 0.0) };
+    let max = if !h.is_empty() { h.max() as f64 / scaling } else { 0.0 };
     let _ = writeln!(s, "#[Mean    = {mean:>12.digits$}, StdDeviation   = {sd:>12.digits$}]");
     let _ = writeln!(s, "#[Max     = {max:>12.digits$}, Total count    = {:>12}]", h.len());
     let sub_buckets = (2.0 * 10f64.powi(h.sigfig() as i32)).log2().ceil().exp2() as u64;
@@ -47,7 +47,11 @@ pub fn parse(text: &str) -> Result<Vec<(f64, f64, u64)>, String> {
             return Err(format!("line {}: expected value, percentile, count", i + 1));
         }
         let bad = |what: &str| format!("line {}: bad {what}", i + 1);
-        rows.push((f[0].parse().map_err(|_| bad("value"))?, f[1].parse().map_err(|_| bad("percentile"))?, f[2].parse().map_err(|_| bad("count"))?));
+        rows.push((
+            f[0].parse().map_err(|_| bad("value"))?,
+            f[1].parse().map_err(|_| bad("percentile"))?,
+            f[2].parse().map_err(|_| bad("count"))?,
+        ));
     }
     Ok(rows)
 }

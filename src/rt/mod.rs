@@ -16,7 +16,7 @@ pub mod hgrm;
 pub mod timer;
 
 pub use controller::{
-    CommandResult, Controller, ControllerParams, EnvSource, Garbage, JointLimits, LinkError, LoopbackLink, PreparedPolicy,
-    RobotLink, RtCommand, TickReport,
+    CommandResult, Controller, ControllerParams, EnvSource, Garbage, JointLimits, LinkError, LoopbackLink,
+    PreparedPolicy, RobotLink, RtCommand, TickReport,
 };
 pub use timer::{DeadlineTimer, RtSetup, monotonic_ns};

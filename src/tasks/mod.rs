@@ -2,3 +2,4 @@
 
 pub mod generated;
 pub mod obstacle;
+pub mod reach_standin;

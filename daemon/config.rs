@@ -1,0 +1,265 @@
+//! reblendd's configuration: `RawConfig` (serde, every key optional) → `validate()` →
+//! `Config` (typed, checked). A bad file fails at start naming the file, key and reason.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use reblend::blend::WeightFilter;
+use reblend::ipc::MAX_DOF;
+use reblend::rt::JointLimits;
+use serde::Deserialize;
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawConfig {
+    instance: Option<String>,
+    model: Option<PathBuf>,
+    #[serde(rename = "loop")]
+    loop_: RawLoop,
+    realtime: RawRealtime,
+    robot: RawRobot,
+    limits: RawLimits,
+    blend: RawBlend,
+    telemetry: RawTelemetry,
+    stats: RawStats,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawLoop {
+    rate_hz: Option<f64>,
+    pacing: Option<String>,
+    warmup_ticks: Option<u64>,
+    env_poll: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawRealtime {
+    fifo_priority: Option<i64>,
+    lock_memory: Option<bool>,
+    cpu: Option<i64>,
+    enforce: Option<bool>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawRobot {
+    link: Option<String>,
+    home_deg: Option<Vec<f64>>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawLimits {
+    position_deg: Option<Vec<f64>>,
+    velocity_deg_s: Option<Vec<f64>>,
+    acceleration_deg_s2: Option<Vec<f64>>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawBlend {
+    filter: Option<String>,
+    start_blend: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawTelemetry {
+    rate_hz: Option<f64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawStats {
+    dir: Option<String>,
+}
+
+/// The robot link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Link {
+    /// The setpoint becomes the measurement.
+    Loopback,
+}
+
+/// The validated configuration.
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub instance: String,
+    pub model: Option<PathBuf>,
+    pub rate_hz: f64,
+    pub warmup_ticks: u64,
+    pub env_poll: Duration,
+    pub fifo_priority: Option<i32>,
+    pub lock_memory: bool,
+    pub cpu: Option<usize>,
+    pub enforce: bool,
+    pub link: Link,
+    pub home: Vec<f64>,
+    pub limits: JointLimits,
+    pub filter: WeightFilter,
+    pub start_blend: Duration,
+    pub telemetry_every: u64,
+    pub stats_dir: Option<PathBuf>,
+}
+
+/// Parses `"1s"`, `"500ms"`, `"250us"`, `"2.5s"`.
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let split = s.find(|c: char| c.is_ascii_alphabetic()).ok_or_else(|| format!("{s:?} has no unit (s, ms, us)"))?;
+    let (num, unit) = s.split_at(split);
+    let v: f64 = num.trim().parse().map_err(|_| format!("{s:?}: `{num}` is not a number"))?;
+    let scale = match unit {
+        "s" => 1.0,
+        "ms" => 1e-3,
+        "us" | "µs" => 1e-6,
+        _ => return Err(format!("{s:?}: unknown unit `{unit}` (s, ms, us)")),
+    };
+    if !(v.is_finite() && v >= 0.0) {
+        return Err(format!("{s:?} must be a non-negative finite duration"));
+    }
+    Ok(Duration::from_secs_f64(v * scale))
+}
+
+fn seven(key: &str, v: Option<Vec<f64>>, default: [f64; 7], positive: bool) -> Result<[f64; 7], String> {
+    let Some(v) = v else { return Ok(default) };
+    if v.len() != 7 {
+        return Err(format!("{key}: {} values given, the LWR 4+ has 7 joints", v.len()));
+    }
+    let mut out = [0.0; 7];
+    for (j, x) in v.iter().enumerate() {
+        if !x.is_finite() || (positive && *x <= 0.0) {
+            return Err(format!(
+                "{key}[{j}] = {x} must be {}",
+                if positive { "positive and finite" } else { "finite" }
+            ));
+        }
+        out[j] = *x;
+    }
+    Ok(out)
+}
+
+impl Config {
+    /// Built-in defaults (what an empty file gives).
+    pub fn defaults() -> Result<Self> {
+        Self::from_raw(RawConfig::default(), Path::new(".")).map_err(|e| anyhow!("built-in defaults: {e}"))
+    }
+
+    /// Reads and validates `path`.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+        let raw: RawConfig = toml::from_str(&text).map_err(|e| anyhow!("config {}: {e}", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Self::from_raw(raw, base).map_err(|e| anyhow!("config {}: {e}", path.display()))
+    }
+
+    fn from_raw(raw: RawConfig, base: &Path) -> Result<Self, String> {
+        let instance = raw.instance.unwrap_or_else(|| "default".into());
+        reblend::ipc::check_instance(&instance).map_err(|e| format!("instance: {e}"))?;
+        let rate_hz = raw.loop_.rate_hz.unwrap_or(1000.0);
+        if !(rate_hz.is_finite() && (1.0..=10_000.0).contains(&rate_hz)) {
+            return Err(format!("loop.rate_hz = {rate_hz}: must be between 1 and 10000 Hz"));
+        }
+        match raw.loop_.pacing.as_deref().unwrap_or("timer") {
+            "timer" => {}
+            "robot" => {
+                return Err("loop.pacing = \"robot\" needs the FRI link, which this build does not have yet".into());
+            }
+            other => return Err(format!("loop.pacing = {other:?}: expected \"timer\"")),
+        }
+        let env_poll = parse_duration(raw.loop_.env_poll.as_deref().unwrap_or("100us"))
+            .map_err(|e| format!("loop.env_poll: {e}"))?;
+        if env_poll < Duration::from_micros(10) || env_poll > Duration::from_millis(100) {
+            return Err(format!("loop.env_poll = {env_poll:?}: must be between 10 µs and 100 ms"));
+        }
+        let fifo_priority = match raw.realtime.fifo_priority.unwrap_or(0) {
+            0 => None,
+            p @ 1..=99 => Some(p as i32),
+            p => return Err(format!("realtime.fifo_priority = {p}: must be 0 (SCHED_OTHER) or 1..99")),
+        };
+        let cpu = match raw.realtime.cpu.unwrap_or(-1) {
+            -1 => None,
+            c if c >= 0 && (c as usize) < 1024 => Some(c as usize),
+            c => return Err(format!("realtime.cpu = {c}: must be -1 (any) or a CPU number")),
+        };
+        let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
+            "loopback" => Link::Loopback,
+            other => {
+                return Err(format!(
+                    "robot.link = {other:?}: expected \"loopback\" (the simulator links come with lwr-sim)"
+                ));
+            }
+        };
+        let d2r = std::f64::consts::PI / 180.0;
+        let home = seven("robot.home_deg", raw.robot.home_deg, [0.0, 30.0, 0.0, -70.0, 0.0, 35.0, 0.0], false)?;
+        let lwr = JointLimits::lwr4(0.0);
+        let r2d = |a: [f64; MAX_DOF]| -> [f64; 7] { std::array::from_fn(|j| a[j] / d2r) };
+        let pos = seven("limits.position_deg", raw.limits.position_deg, r2d(lwr.pos_max), true)?;
+        let vel = seven("limits.velocity_deg_s", raw.limits.velocity_deg_s, r2d(lwr.vel_max), true)?;
+        let acc = seven("limits.acceleration_deg_s2", raw.limits.acceleration_deg_s2, [300.0; 7], true)?;
+        let mut limits = JointLimits::lwr4(0.0);
+        for j in 0..7 {
+            limits.pos_min[j] = -pos[j] * d2r;
+            limits.pos_max[j] = pos[j] * d2r;
+            limits.vel_max[j] = vel[j] * d2r;
+            limits.acc_max[j] = acc[j] * d2r;
+            if home[j].abs() > pos[j] {
+                return Err(format!("robot.home_deg[{j}] = {} lies outside limits.position_deg ±{}", home[j], pos[j]));
+            }
+        }
+        let filter: WeightFilter =
+            raw.blend.filter.as_deref().unwrap_or("first").parse().map_err(|e| format!("blend.filter: {e}"))?;
+        let start_blend = parse_duration(raw.blend.start_blend.as_deref().unwrap_or("1s"))
+            .map_err(|e| format!("blend.start_blend: {e}"))?;
+        if start_blend > Duration::from_secs(60) {
+            return Err("blend.start_blend: at most 60 s".into());
+        }
+        let telemetry_hz = raw.telemetry.rate_hz.unwrap_or(50.0);
+        if !(telemetry_hz.is_finite() && telemetry_hz > 0.0 && telemetry_hz <= rate_hz) {
+            return Err(format!(
+                "telemetry.rate_hz = {telemetry_hz}: must be positive and at most loop.rate_hz ({rate_hz})"
+            ));
+        }
+        let stats_dir = match raw.stats.dir.as_deref().unwrap_or("stats") {
+            "" => None,
+            d => Some(PathBuf::from(d)),
+        };
+        Ok(Self {
+            instance,
+            model: raw.model.map(|m| if m.is_relative() { base.join(m) } else { m }),
+            rate_hz,
+            warmup_ticks: raw.loop_.warmup_ticks.unwrap_or(100),
+            env_poll,
+            fifo_priority,
+            lock_memory: raw.realtime.lock_memory.unwrap_or(false),
+            cpu,
+            enforce: raw.realtime.enforce.unwrap_or(false),
+            link,
+            home: home.iter().map(|h| h * d2r).collect(),
+            limits,
+            filter,
+            start_blend,
+            telemetry_every: (rate_hz / telemetry_hz).round().max(1.0) as u64,
+            stats_dir,
+        })
+    }
+
+    /// The period \[ns\].
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+}
+
+/// Fails unless `dir` can hold statistics files (used at start, so the user hears early).
+pub fn check_writable(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating stats directory {}", dir.display()))?;
+    let probe = dir.join(".reblendd-write-test");
+    std::fs::write(&probe, b"").with_context(|| format!("stats directory {} is not writable", dir.display()))?;
+    let _ = std::fs::remove_file(probe);
+    if !dir.is_dir() {
+        bail!("{} is not a directory", dir.display());
+    }
+    Ok(())
+}

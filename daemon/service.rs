@@ -1,0 +1,592 @@
+//! reblendd's threads: the RT loop, the command server (also the model-loading worker)
+//! and the statistics writer. They talk over lock-free SPSC rings (rtrb); only the RT
+//! thread touches the controller.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use hdrhistogram::Histogram;
+use reblend::ipc::{self, CommandCode, EnvUpdate, MAX_DOF, Reply, ReplyCode, Request, ServiceNames, State, Telemetry};
+use reblend::metric::Metric;
+use reblend::model::Model;
+use reblend::rt::{
+    self, Controller, ControllerParams, EnvSource, Garbage, LoopbackLink, PreparedPolicy, RobotLink, RtCommand,
+};
+
+use crate::config::{Config, Link};
+
+/// One tick's numbers for the statistics thread.
+#[derive(Debug, Clone, Copy, Default)]
+struct TickSample {
+    wake_latency_ns: i64,
+    compute_ns: u64,
+    missed: u64,
+    env_age_ns: u64,
+}
+
+/// A reply from the RT thread to the command thread.
+struct RtReply {
+    result: rt::CommandResult,
+    status: Telemetry,
+}
+
+const RING: usize = 64;
+const STATS_RING: usize = 1 << 16;
+const ENV_RING: usize = 1 << 14;
+
+/// Everything shared between threads.
+struct Shared {
+    shutdown: AtomicBool,
+    rt_ready: AtomicBool,
+    rt_failed: AtomicBool,
+    ingest_ready: AtomicBool,
+}
+
+pub fn run(cfg: Config) -> Result<()> {
+    let names = ServiceNames::new(&cfg.instance);
+    let cleaned = ipc::remove_stale_resources();
+    if cleaned > 0 {
+        eprintln!("reblendd: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
+    }
+    let shared = Arc::new(Shared {
+        shutdown: AtomicBool::new(false),
+        rt_ready: AtomicBool::new(false),
+        rt_failed: AtomicBool::new(false),
+        ingest_ready: AtomicBool::new(false),
+    });
+    {
+        let s = shared.clone();
+        ctrlc::set_handler(move || s.shutdown.store(true, Ordering::SeqCst))
+            .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    if let Some(dir) = &cfg.stats_dir {
+        crate::config::check_writable(dir)?;
+    }
+
+    // The command server first: a second daemon on the same instance fails here.
+    let cmd_node = ipc::node(&format!("reblendd-{}-cmd", cfg.instance)).map_err(|e| anyhow!(e))?;
+    let cmd_service =
+        ipc::command_service(&cmd_node, &names, true).map_err(|e| anyhow!("opening the command service: {e}"))?;
+    let server = cmd_service
+        .server_builder()
+        .create()
+        .map_err(|e| anyhow!("another reblendd already serves instance '{}' ({e:?})", cfg.instance))?;
+
+    let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::<RtCommand>::new(RING);
+    let (reply_tx, mut reply_rx) = rtrb::RingBuffer::<RtReply>::new(RING);
+    let (garbage_tx, mut garbage_rx) = rtrb::RingBuffer::<Garbage>::new(RING);
+    let (stats_tx, stats_rx) = rtrb::RingBuffer::<TickSample>::new(STATS_RING);
+    let (tel_tx, tel_rx) = rtrb::RingBuffer::<Telemetry>::new(RING);
+    let (env_tx, env_rx) = rtrb::RingBuffer::<EnvUpdate>::new(ENV_RING);
+    let (write_tx, write_rx) = std::sync::mpsc::channel::<std::sync::mpsc::Sender<Result<String, String>>>();
+
+    let stats = {
+        let (cfg, shared) = (cfg.clone(), shared.clone());
+        std::thread::Builder::new()
+            .name("reblendd-stats".into())
+            .spawn(move || stats_thread(cfg, shared, stats_rx, write_rx))?
+    };
+    let rt = {
+        let (cfg, shared) = (cfg.clone(), shared.clone());
+        std::thread::Builder::new()
+            .name("reblendd-rt".into())
+            .spawn(move || rt_thread(cfg, shared, cmd_rx, reply_tx, garbage_tx, stats_tx, tel_tx, env_rx))?
+    };
+    let ingest = {
+        let (shared, names, instance, poll) = (shared.clone(), names.clone(), cfg.instance.clone(), cfg.env_poll);
+        std::thread::Builder::new()
+            .name("reblendd-env".into())
+            .spawn(move || ingest_thread(&instance, &names, shared, env_tx, poll))?
+    };
+    let telemetry = {
+        let (shared, names, instance) = (shared.clone(), names.clone(), cfg.instance.clone());
+        std::thread::Builder::new()
+            .name("reblendd-telemetry".into())
+            .spawn(move || telemetry_thread(&instance, &names, shared, tel_rx))?
+    };
+    let setup_deadline = Instant::now() + Duration::from_secs(10);
+    while !(shared.rt_ready.load(Ordering::SeqCst) && shared.ingest_ready.load(Ordering::SeqCst))
+        && !shared.rt_failed.load(Ordering::SeqCst)
+        && !ingest.is_finished()
+    {
+        if Instant::now() > setup_deadline {
+            shared.rt_failed.store(true, Ordering::SeqCst);
+            eprintln!("reblendd: the RT or env thread did not come up within 10 s");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    if ingest.is_finished() && !shared.rt_failed.load(Ordering::SeqCst) {
+        shared.rt_failed.store(true, Ordering::SeqCst);
+    }
+    if shared.rt_failed.load(Ordering::SeqCst) {
+        shared.shutdown.store(true, Ordering::SeqCst);
+        let _ = stats.join();
+        let _ = telemetry.join();
+        if let Ok(Err(e)) = ingest.join() {
+            return Err(anyhow!("env thread: {e}"));
+        }
+        return match rt.join() {
+            Ok(r) => r,
+            Err(_) => Err(anyhow!("the RT thread panicked during setup")),
+        };
+    }
+
+    let mut rtc = RtClient { tx: &mut cmd_tx, rx: &mut reply_rx };
+    if let Some(path) = &cfg.model {
+        match prepare(path, &cfg) {
+            Ok(p) => match rtc.call(RtCommand::Swap(Box::new(p))) {
+                Some(RtReply { result: Ok(_), .. }) => eprintln!("reblendd: loaded model {}", path.display()),
+                Some(RtReply { result: Err(e), .. }) => eprintln!("reblendd: model {} refused: {e}", path.display()),
+                None => eprintln!("reblendd: the RT thread did not answer the model swap"),
+            },
+            Err(e) => {
+                shared.shutdown.store(true, Ordering::SeqCst);
+                let _ = rt.join();
+                let _ = stats.join();
+                return Err(anyhow!("loading model {}: {e}", path.display()));
+            }
+        }
+    }
+    eprintln!(
+        "reblendd: instance '{}' running at {} Hz; services under reblend/{}/",
+        cfg.instance, cfg.rate_hz, cfg.instance
+    );
+
+    // The command loop (this thread is also the worker that parses and builds models).
+    while !shared.shutdown.load(Ordering::SeqCst) {
+        while let Ok(g) = garbage_rx.pop() {
+            drop(g); // freed here, never on the RT thread
+        }
+        let mut served = false;
+        loop {
+            let active = match server.receive() {
+                Ok(Some(a)) => a,
+                Ok(None) => break,
+                Err(e) => {
+                    eprintln!("reblendd: command receive failed: {e:?}");
+                    break;
+                }
+            };
+            served = true;
+            let req = *active.payload();
+            let reply = handle(&req, &cfg, &mut rtc, &shared, &write_tx);
+            match active.loan_uninit() {
+                Ok(r) => {
+                    if let Err(e) = r.write_payload(reply).send() {
+                        eprintln!("reblendd: could not send a reply: {e:?}");
+                    }
+                }
+                Err(e) => eprintln!("reblendd: could not loan a reply: {e:?}"),
+            }
+        }
+        if !served {
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    eprintln!("reblendd: shutting down: stopping, holding, writing statistics");
+    let rt_result = rt.join().map_err(|_| anyhow!("the RT thread panicked"))?;
+    if let Ok(Err(e)) = telemetry.join() {
+        eprintln!("reblendd: telemetry: {e}");
+    }
+    if let Ok(Err(e)) = ingest.join() {
+        eprintln!("reblendd: env thread: {e}");
+    }
+    while let Ok(g) = garbage_rx.pop() {
+        drop(g);
+    }
+    let stats_result = stats.join().map_err(|_| anyhow!("the statistics thread panicked"))?;
+    rt_result?;
+    if let Err(e) = stats_result {
+        eprintln!("reblendd: {e}");
+    }
+    eprintln!("reblendd: stopped");
+    Ok(())
+}
+
+struct RtClient<'a> {
+    tx: &'a mut rtrb::Producer<RtCommand>,
+    rx: &'a mut rtrb::Consumer<RtReply>,
+}
+
+impl RtClient<'_> {
+    /// Hands a command to the RT thread and waits (1 s at most) for its reply.
+    fn call(&mut self, cmd: RtCommand) -> Option<RtReply> {
+        while self.rx.pop().is_ok() {} // drop stale replies of timed-out calls
+        if self.tx.push(cmd).is_err() {
+            return None;
+        }
+        let deadline = Instant::now() + Duration::from_secs(1);
+        while Instant::now() < deadline {
+            if let Ok(r) = self.rx.pop() {
+                return Some(r);
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        None
+    }
+}
+
+fn prepare(path: &Path, cfg: &Config) -> Result<PreparedPolicy, String> {
+    let model = Model::load(path).map_err(|e| e.to_string())?;
+    if model.db.dofs() != cfg.home.len() {
+        return Err(format!("the model has {} DoF; the robot has {}", model.db.dofs(), cfg.home.len()));
+    }
+    PreparedPolicy::from_model(&model, cfg.filter)
+}
+
+fn handle(
+    req: &Request,
+    cfg: &Config,
+    rtc: &mut RtClient,
+    shared: &Shared,
+    write_tx: &std::sync::mpsc::Sender<std::sync::mpsc::Sender<Result<String, String>>>,
+) -> Reply {
+    let status = |rtc: &mut RtClient| rtc.call(RtCommand::Status).map_or_else(Telemetry::empty, |r| r.status);
+    let bad = |rtc: &mut RtClient, msg: &str| Reply::new(ReplyCode::BadRequest, msg, status(rtc));
+    if req.schema != ipc::SCHEMA {
+        return bad(rtc, &format!("schema version {} (this reblendd speaks {})", req.schema, ipc::SCHEMA));
+    }
+    let Some(code) = CommandCode::from_code(req.code) else {
+        return bad(rtc, &format!("unknown command code {}", req.code));
+    };
+    let rt_cmd = match code {
+        CommandCode::Status => RtCommand::Status,
+        CommandCode::Start => RtCommand::Start,
+        CommandCode::Stop => RtCommand::Stop,
+        CommandCode::Reset => RtCommand::Reset,
+        CommandCode::SetAlphaS => {
+            if !(req.value.is_finite() && req.value > 0.0 && req.value <= 1e3) {
+                return bad(rtc, &format!("alpha_s = {} must be in (0, 1000] 1/s", req.value));
+            }
+            RtCommand::SetAlphaS(req.value)
+        }
+        CommandCode::SetMetric => {
+            let n = req.metric_dim as usize;
+            if n == 0 || n > ipc::MAX_Q {
+                return bad(rtc, &format!("metric dimension {n} must be 1..{}", ipc::MAX_Q));
+            }
+            match Metric::from_z(n, &req.metric[..n * n]) {
+                Ok(m) => RtCommand::SetMetric(Box::new(m)),
+                Err(e) => return bad(rtc, &format!("metric: {e}")),
+            }
+        }
+        CommandCode::LoadModel => {
+            let path = match req.text.get() {
+                Ok(p) if !p.is_empty() => PathBuf::from(p),
+                Ok(_) => return bad(rtc, "load-model needs a path"),
+                Err(e) => return bad(rtc, e),
+            };
+            match prepare(&path, cfg) {
+                Ok(p) => RtCommand::Swap(Box::new(p)),
+                Err(e) => return Reply::new(ReplyCode::Failed, &format!("{}: {e}", path.display()), status(rtc)),
+            }
+        }
+        CommandCode::WriteStats => {
+            let (tx, rx) = std::sync::mpsc::channel();
+            let msg = if write_tx.send(tx).is_ok() {
+                rx.recv_timeout(Duration::from_secs(5))
+                    .unwrap_or_else(|_| Err("the statistics thread did not answer".into()))
+            } else {
+                Err("the statistics thread is gone".into())
+            };
+            return match msg {
+                Ok(m) => Reply::new(ReplyCode::Ok, &m, status(rtc)),
+                Err(e) => Reply::new(ReplyCode::Failed, &e, status(rtc)),
+            };
+        }
+        CommandCode::Shutdown => {
+            shared.shutdown.store(true, Ordering::SeqCst);
+            return Reply::new(ReplyCode::Ok, "shutting down", status(rtc));
+        }
+    };
+    match rtc.call(rt_cmd) {
+        Some(RtReply { result: Ok(m), status }) => Reply::new(ReplyCode::Ok, m, status),
+        Some(RtReply { result: Err(m), status }) => Reply::new(ReplyCode::Refused, m, status),
+        None => Reply::new(ReplyCode::Failed, "the RT thread did not answer within 1 s", Telemetry::empty()),
+    }
+}
+
+/// The RT thread's view of environment updates: copies forwarded by the ingest thread.
+struct RingEnv {
+    rx: rtrb::Consumer<EnvUpdate>,
+}
+
+impl EnvSource for RingEnv {
+    fn try_next(&mut self) -> Option<EnvUpdate> {
+        self.rx.pop().ok()
+    }
+}
+
+/// Owns the env subscriber and forwards every update to the RT thread. iceoryx2 0.10's
+/// `receive()` allocates when a publisher connects (67 allocations for its first sample)
+/// or leaves, so it must not run on the RT thread. Polls every `poll`; never drops an
+/// update: when the ring is full it waits for the RT thread to drain it.
+fn ingest_thread(
+    instance: &str,
+    names: &ServiceNames,
+    shared: Arc<Shared>,
+    mut tx: rtrb::Producer<EnvUpdate>,
+    poll: Duration,
+) -> Result<(), String> {
+    let _ = rt::RtSetup::apply(None, false, None); // timer slack 1 ns: short, regular polls
+    let node = ipc::node(&format!("reblendd-{instance}-env"))?;
+    let service = ipc::env_service(&node, names, true)?;
+    let sub = service
+        .subscriber_builder()
+        .buffer_size(ipc::qos::ENV_BUFFER)
+        .create()
+        .map_err(|e| format!("env subscriber: {e:?}"))?;
+    shared.ingest_ready.store(true, Ordering::SeqCst);
+    while !shared.shutdown.load(Ordering::Relaxed) {
+        loop {
+            match sub.receive() {
+                Ok(Some(sample)) => {
+                    let mut u = *sample.payload();
+                    while let Err(rtrb::PushError::Full(back)) = tx.push(u) {
+                        if shared.shutdown.load(Ordering::Relaxed) {
+                            return Ok(());
+                        }
+                        u = back;
+                        std::thread::sleep(poll);
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    eprintln!("reblendd: env receive failed: {e:?}");
+                    break;
+                }
+            }
+        }
+        std::thread::sleep(poll);
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn rt_thread(
+    cfg: Config,
+    shared: Arc<Shared>,
+    mut cmd_rx: rtrb::Consumer<RtCommand>,
+    mut reply_tx: rtrb::Producer<RtReply>,
+    mut garbage_tx: rtrb::Producer<Garbage>,
+    mut stats_tx: rtrb::Producer<TickSample>,
+    mut tel_tx: rtrb::Producer<Telemetry>,
+    env_rx: rtrb::Consumer<EnvUpdate>,
+) -> Result<()> {
+    let fail = |e: anyhow::Error| {
+        shared.rt_failed.store(true, Ordering::SeqCst);
+        e
+    };
+    // Setup (allocates freely).
+    let setup = rt::RtSetup::apply(cfg.fifo_priority, cfg.lock_memory, cfg.cpu);
+    for line in &setup.report {
+        eprintln!("reblendd: realtime {line}");
+    }
+    if setup.failed {
+        if cfg.enforce {
+            return Err(fail(anyhow!("a requested real-time setting failed and realtime.enforce = true")));
+        }
+        eprintln!("reblendd: WARNING: running without every requested real-time setting (realtime.enforce = false)");
+    }
+
+    let mut robot: Box<dyn RobotLink> = match cfg.link {
+        Link::Loopback => Box::new(LoopbackLink::new(&cfg.home)),
+    };
+    let params =
+        ControllerParams { limits: cfg.limits, start_blend: cfg.start_blend.as_secs_f64(), filter: cfg.filter };
+    let mut ctl = Controller::new(robot.dofs().min(MAX_DOF), params);
+    let mut timer = rt::DeadlineTimer::new(cfg.period_ns());
+    let dt = cfg.period_ns() as f64 * 1e-9;
+    let mut env = RingEnv { rx: env_rx };
+    shared.rt_ready.store(true, Ordering::SeqCst);
+
+    let mut stopping_since: Option<u64> = None;
+    let mut ticks = 0u64;
+    loop {
+        let wake = timer.wait();
+        let t0 = rt::monotonic_ns();
+        ticks += 1;
+        if ticks == cfg.warmup_ticks {
+            rt::alloc::watch_this_thread();
+        }
+        // Commands at the tick boundary.
+        while let Ok(cmd) = cmd_rx.pop() {
+            let (result, garbage) = ctl.command(cmd);
+            if let Some(g) = garbage
+                && let Err(rtrb::PushError::Full(g)) = garbage_tx.push(g)
+            {
+                // The ring is full: keep the object alive rather than free it here.
+                std::mem::forget(g);
+            }
+            let _ = reply_tx.push(RtReply { result, status: *ctl.telemetry() });
+        }
+        let report = ctl.tick(dt, t0, &mut env, robot.as_mut());
+        let t1 = rt::monotonic_ns();
+        {
+            let t = ctl.telemetry_mut();
+            t.wake_latency_ns = wake.latency_ns();
+            t.wake_latency_max_ns = t.wake_latency_max_ns.max(wake.latency_ns());
+            t.compute_ns = t1 - t0;
+            t.compute_max_ns = t.compute_max_ns.max(t1 - t0);
+            t.missed_periods += wake.missed;
+            t.rt_allocations = rt::alloc::watched_allocations();
+        }
+        if ticks % cfg.telemetry_every == 0 {
+            // iceoryx2 0.10 allocates an Arc per loaned sample: publishing happens on the
+            // telemetry thread; a full ring drops the snapshot (monitors see the next one).
+            let _ = tel_tx.push(*ctl.telemetry());
+        }
+        let env_age_ns = if report.env_stamp_ns != 0 { t1.saturating_sub(report.env_stamp_ns) } else { 0 };
+        let _ = stats_tx.push(TickSample {
+            wake_latency_ns: wake.latency_ns(),
+            compute_ns: t1 - t0,
+            missed: wake.missed,
+            env_age_ns,
+        });
+
+        // Shutdown: stop, hold until still (2 s at most), then leave.
+        if shared.shutdown.load(Ordering::Relaxed) {
+            let since = *stopping_since.get_or_insert(ticks);
+            if ctl.state() == State::Running {
+                let _ = ctl.command(RtCommand::Stop);
+            }
+            let still = ctl.state() != State::Stopping;
+            if still || (ticks - since) as f64 * dt > 2.0 {
+                break;
+            }
+        }
+    }
+    rt::alloc::unwatch_this_thread();
+    let final_tel = *ctl.telemetry();
+    eprintln!(
+        "reblendd: {} ticks, {} missed periods, env updates {} received = {} applied + {} rejected + {} superseded, {} RT allocations after warm-up",
+        final_tel.tick,
+        final_tel.missed_periods,
+        final_tel.env_received,
+        final_tel.env_applied,
+        final_tel.env_rejected,
+        final_tel.env_superseded,
+        final_tel.rt_allocations
+    );
+    Ok(())
+}
+
+/// Publishes the RT thread's telemetry snapshots to every monitor.
+fn telemetry_thread(
+    instance: &str,
+    names: &ServiceNames,
+    shared: Arc<Shared>,
+    mut rx: rtrb::Consumer<Telemetry>,
+) -> Result<(), String> {
+    let node = ipc::node(&format!("reblendd-{instance}-tel"))?;
+    let service = ipc::telemetry_service(&node, names, true)?;
+    let publisher = service
+        .publisher_builder()
+        .max_loaned_samples(2)
+        .create()
+        .map_err(|e| format!("telemetry publisher: {e:?}"))?;
+    loop {
+        let mut latest = None;
+        while let Ok(t) = rx.pop() {
+            latest = Some(t);
+        }
+        if let Some(t) = latest
+            && let Ok(sample) = publisher.loan_uninit()
+        {
+            let _ = sample.write_payload(t).send();
+        }
+        if shared.shutdown.load(Ordering::SeqCst) && rx.is_abandoned() {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+struct Histograms {
+    wake: Histogram<u64>,
+    wake_corrected: Histogram<u64>,
+    compute: Histogram<u64>,
+    env_age: Histogram<u64>,
+    missed: u64,
+}
+
+impl Histograms {
+    fn new() -> Result<Self> {
+        let h = || Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("histogram: {e:?}"));
+        Ok(Self { wake: h()?, wake_corrected: h()?, compute: h()?, env_age: h()?, missed: 0 })
+    }
+
+    fn write(&self, dir: &Path) -> Result<String, String> {
+        std::fs::create_dir_all(dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+        let mut written = Vec::new();
+        for (name, h) in [
+            ("wake_latency", &self.wake),
+            ("wake_latency_corrected", &self.wake_corrected),
+            ("compute", &self.compute),
+            ("env_to_setpoint", &self.env_age),
+        ] {
+            let path = dir.join(format!("{name}.hgrm"));
+            let tmp = dir.join(format!(".{name}.hgrm.tmp"));
+            std::fs::write(&tmp, rt::hgrm::percentile_distribution(h, 1000.0, 5))
+                .and_then(|()| std::fs::rename(&tmp, &path))
+                .map_err(|e| format!("writing {}: {e}", path.display()))?;
+            written.push(path.display().to_string());
+        }
+        Ok(format!(
+            "wrote {} ({} ticks, {} missed periods; values in µs)",
+            written.join(", "),
+            self.wake.len(),
+            self.missed
+        ))
+    }
+}
+
+fn stats_thread(
+    cfg: Config,
+    shared: Arc<Shared>,
+    mut rx: rtrb::Consumer<TickSample>,
+    write_rx: std::sync::mpsc::Receiver<std::sync::mpsc::Sender<Result<String, String>>>,
+) -> Result<(), String> {
+    let mut h = Histograms::new().map_err(|e| e.to_string())?;
+    let period = cfg.period_ns();
+    let drain = |h: &mut Histograms, rx: &mut rtrb::Consumer<TickSample>| {
+        while let Ok(s) = rx.pop() {
+            let wake = s.wake_latency_ns.max(0) as u64;
+            h.wake.saturating_record(wake.max(1));
+            let _ = h.wake_corrected.record_correct(wake.max(1), period);
+            h.compute.saturating_record(s.compute_ns.max(1));
+            if s.env_age_ns > 0 {
+                h.env_age.saturating_record(s.env_age_ns);
+            }
+            h.missed += s.missed;
+        }
+    };
+    let dir = cfg.stats_dir.clone();
+    loop {
+        drain(&mut h, &mut rx);
+        while let Ok(reply) = write_rx.try_recv() {
+            let r = match &dir {
+                Some(d) => h.write(d),
+                None => Err("statistics are disabled (stats.dir = \"\")".into()),
+            };
+            if let Err(e) = &r {
+                eprintln!("reblendd: {e}");
+            }
+            let _ = reply.send(r);
+        }
+        if shared.shutdown.load(Ordering::SeqCst) && rx.is_abandoned() {
+            drain(&mut h, &mut rx);
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    match &dir {
+        Some(d) => h.write(d).map(|m| {
+            eprintln!("reblendd: {m}");
+        }),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,60 @@
+//! A joint-space stand-in for the reaching task (Sec. VI-B), so the daemon has a 7-DoF
+//! model before the simulator exists: 15 demonstrations on the paper's grid
+//! `q = (x, y) ∈ {0.6, 0.7, 0.8, 0.9, 1.0} × {0.5, 0.6, 0.7}` m, each a minimum-jerk joint
+//! motion from a home pose to a goal pose that varies smoothly with `q`, with a lift on A3,
+//! lasting 3–5 s (durations differ, so the blend's shared phase is exercised).
+//!
+//! **Not kinematics**: the goal poses are an analytic map, not inverse kinematics; the
+//! simulator issue replaces this with IK-generated demonstrations. No reward is defined.
+
+use crate::db::{DbError, TrajectoryDb};
+use crate::model::Model;
+use crate::trajectory::Trajectory;
+
+/// Name on the command line and in model files.
+pub const NAME: &str = "reach-standin";
+/// Basis functions per DMP (the paper's reaching task used 30).
+pub const BASIS: usize = 30;
+/// Home pose \[rad\]: 0, 30, 0, −70, 0, 35, 0 degrees (reblendd's default `robot.home_deg`).
+pub const HOME_DEG: [f64; 7] = [0.0, 30.0, 0.0, -70.0, 0.0, 35.0, 0.0];
+
+/// Goal joint pose \[rad\] for a table position `q = (x, y)` \[m\].
+pub fn goal(q: &[f64]) -> [f64; 7] {
+    let (x, y) = (q[0], q[1]);
+    let r = (x * x + (y - 0.6) * (y - 0.6)).sqrt();
+    let yaw = (y - 0.6).atan2(x);
+    [yaw, 0.35 + 0.9 * (r - 0.6), 0.2 * (y - 0.6), -1.9 + 1.6 * (r - 0.6), 0.1 * x, 0.8 - 0.5 * (r - 0.6), yaw]
+}
+
+/// Duration \[s\] of the demonstration at `q`.
+pub fn duration(q: &[f64]) -> f64 {
+    3.0 + 2.0 * ((q[0] - 0.6) / 0.4).clamp(0.0, 1.0)
+}
+
+/// The demonstration at `q`, sampled at 200 Hz.
+pub fn demonstration(q: &[f64]) -> Trajectory {
+    let home: Vec<f64> = HOME_DEG.iter().map(|d| d.to_radians()).collect();
+    let g = goal(q);
+    let t_end = duration(q);
+    let samples = (t_end * 200.0).round() as usize + 1;
+    Trajectory::from_fn(0.0, t_end, samples, 7, |t, out| {
+        let s = t / t_end;
+        let mj = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+        for j in 0..7 {
+            out[j] = home[j] + (g[j] - home[j]) * mj;
+        }
+        out[3] += 0.25 * (std::f64::consts::PI * s).sin().powi(2); // lift the elbow mid-way
+    })
+    .expect("the stand-in demonstrations are finite and monotonic")
+}
+
+/// The 15 database states.
+pub fn database_states() -> Vec<[f64; 2]> {
+    [0.6, 0.7, 0.8, 0.9, 1.0].iter().flat_map(|&x| [0.5, 0.6, 0.7].map(move |y| [x, y])).collect()
+}
+
+/// The task's default model (identity metric).
+pub fn model() -> Result<Model, DbError> {
+    let demos: Vec<(Vec<f64>, Trajectory)> = database_states().iter().map(|q| (q.to_vec(), demonstration(q))).collect();
+    Ok(Model::new(TrajectoryDb::fit(&demos, BASIS)?, Some(NAME.into())))
+}
