@@ -108,10 +108,9 @@ pub fn run(cfg: Config) -> Result<()> {
             .spawn(move || telemetry_thread(&instance, &names, shared, tel_rx))?
     };
     let setup_deadline = Instant::now() + Duration::from_secs(10);
-    while !(shared.rt_ready.load(Ordering::SeqCst) && shared.ingest_ready.load(Ordering::SeqCst))
-        && !shared.rt_failed.load(Ordering::SeqCst)
-        && !ingest.is_finished()
-    {
+    let up = || shared.rt_ready.load(Ordering::SeqCst) && shared.ingest_ready.load(Ordering::SeqCst);
+    let failed = || shared.rt_failed.load(Ordering::SeqCst) || ingest.is_finished();
+    while !up() && !failed() {
         if Instant::now() > setup_deadline {
             shared.rt_failed.store(true, Ordering::SeqCst);
             eprintln!("reblendd: the RT or env thread did not come up within 10 s");
@@ -434,7 +433,7 @@ fn rt_thread(
             t.missed_periods += wake.missed;
             t.rt_allocations = rt::alloc::watched_allocations();
         }
-        if ticks % cfg.telemetry_every == 0 {
+        if ticks.is_multiple_of(cfg.telemetry_every) {
             // iceoryx2 0.10 allocates an Arc per loaned sample: publishing happens on the
             // telemetry thread; a full ring drops the snapshot (monitors see the next one).
             let _ = tel_tx.push(*ctl.telemetry());
