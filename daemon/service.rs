@@ -422,7 +422,9 @@ fn rt_thread(
             }
             let _ = reply_tx.push(RtReply { result, status: *ctl.telemetry() });
         }
-        let report = ctl.tick(dt, t0, &mut env, robot.as_mut());
+        // Step the time that actually passed: after missed periods the movement stays on
+        // wall-clock time (eq. 12 and the DMP step are exact for any dt).
+        let report = ctl.tick(dt * (wake.missed + 1) as f64, t0, &mut env, robot.as_mut());
         let t1 = rt::monotonic_ns();
         {
             let t = ctl.telemetry_mut();
@@ -488,14 +490,10 @@ fn telemetry_thread(
         .create()
         .map_err(|e| format!("telemetry publisher: {e:?}"))?;
     loop {
-        let mut latest = None;
         while let Ok(t) = rx.pop() {
-            latest = Some(t);
-        }
-        if let Some(t) = latest
-            && let Ok(sample) = publisher.loan_uninit()
-        {
-            let _ = sample.write_payload(t).send();
+            if let Ok(sample) = publisher.loan_uninit() {
+                let _ = sample.write_payload(t).send();
+            }
         }
         if shared.shutdown.load(Ordering::SeqCst) && rx.is_abandoned() {
             return Ok(());

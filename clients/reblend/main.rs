@@ -3,6 +3,7 @@
 
 mod args;
 mod blend_cmd;
+mod demo;
 mod fit_cmd;
 mod learn_cmd;
 mod online;
@@ -24,6 +25,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the whole system once: reblendd on a loopback robot with a default model, a moving target, live status, a latency summary.
+    Demo(demo::DemoArgs),
     /// Fit a model (database of DMPs + metric) from a built-in task or recorded demonstrations.
     Fit(fit_cmd::FitArgs),
     /// Blend the database at a state q (optionally switching to q2 mid-run) and write the trajectory.
@@ -59,6 +62,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(a) => demo::run(a),
         Command::Fit(a) => fit_cmd::run(a),
         Command::Blend(a) => blend_cmd::run(a),
         Command::Learn(a) => learn_cmd::learn(a),

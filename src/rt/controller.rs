@@ -514,10 +514,12 @@ impl Controller {
         if robot.try_send(&self.setpoint[..self.dofs], now_ns).is_err() {
             self.fault(&mut report);
         }
-        if moving && self.pending_stamp_ns != 0 {
+        // Env → setpoint latency is measured only for updates a moving setpoint uses; one
+        // applied while holding is not "used" by the hold.
+        if moving {
             report.env_stamp_ns = self.pending_stamp_ns;
-            self.pending_stamp_ns = 0;
         }
+        self.pending_stamp_ns = 0;
         self.fill_telemetry();
         report
     }
