@@ -22,7 +22,7 @@ struct Args {
     /// (see config/reblendd.toml for every key with its default).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Instance name (services live under reblend/<instance>/); overrides the config.
+    /// Instance name (services live under reblend/INSTANCE/); overrides the config.
     #[arg(long)]
     instance: Option<String>,
     /// Model file to load at start; overrides the config's `model`.

@@ -17,7 +17,7 @@ use crate::online::{Daemon, Target};
 /// Arguments of `reblend demo`.
 #[derive(clap::Args)]
 pub struct DemoArgs {
-    /// Instance name for the demo's daemon [default: demo-<pid>].
+    /// Instance name for the demo's daemon [default: demo-PID].
     #[arg(long)]
     instance: Option<String>,
     /// Directory for the model, the daemon's log and statistics [default: a new temp dir].
@@ -83,7 +83,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
     // The stand-in has no reward to learn the metric's scale from: choose α_m so that an
     // entry one grid step (0.1 m in x) away weighs e^-1 of one at the query.
     model.alpha_m = 1.0 / model.metric.dist_sq(&[0.1, 0.0], &[0.0, 0.0]);
-    println!("    MDS metric M = {:.3?}, α_m = {:.0} (one grid step away weighs e^-1)", model.metric.m_rows(), model.alpha_m);
+    println!(
+        "    MDS metric M = {:.3?}, α_m = {:.0} (one grid step away weighs e^-1)",
+        model.metric.m_rows(),
+        model.alpha_m
+    );
     let model_path = dir.join("model.json");
     model.save(&model_path)?;
 
@@ -120,7 +124,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
     };
 
     println!("3/4 streaming a moving target at 10 Hz and executing (live status every 0.5 s)");
-    let env = ipc::env_service(&daemon_node(&daemon)?, &ipc::ServiceNames::new(&instance), false).map_err(|e| anyhow!(e))?;
+    let env =
+        ipc::env_service(&daemon_node(&daemon)?, &ipc::ServiceNames::new(&instance), false).map_err(|e| anyhow!(e))?;
     let publisher = env.publisher_builder().create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
     let path = |t: f64| [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()];
     publisher.send_copy(EnvUpdate::new(0, monotonic_ns(), &path(0.0))).map_err(|e| anyhow!("{e:?}"))?;
@@ -177,7 +182,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
     );
     let stats = dir.join("stats");
     println!("  {:<26} {:>9} {:>9} {:>9} {:>9}", "", "p50", "p99", "p99.9", "max");
-    for (label, name) in [("wake-up latency", "wake_latency"), ("tick compute time", "compute"), ("env update → setpoint", "env_to_setpoint")] {
+    for (label, name) in [
+        ("wake-up latency", "wake_latency"),
+        ("tick compute time", "compute"),
+        ("env update → setpoint", "env_to_setpoint"),
+    ] {
         println!("  {label:<26} {}", summary(&stats, name)?);
     }
     println!("  files: {} (model, reblendd.log, stats/*.hgrm)", dir.display());

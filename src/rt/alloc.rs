@@ -2,7 +2,7 @@
 //! on threads that called [`watch_this_thread`]. The daemon installs it and reports the
 //! count for its RT thread in telemetry; the count must stay 0 after warm-up.
 //!
-//! ```ignore
+//! ```text
 //! #[global_allocator]
 //! static ALLOC: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingAlloc;
 //! ```

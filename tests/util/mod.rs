@@ -74,3 +74,101 @@ pub fn stdout(o: &Output) -> String {
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
+
+/// A unique instance name for this process and call.
+pub fn unique_instance(tag: &str) -> String {
+    static N: AtomicU64 = AtomicU64::new(0);
+    format!("t{}-{tag}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+}
+
+/// A running reblendd with its own instance and directory; killed and reaped on drop.
+pub struct Daemon {
+    pub child: Option<std::process::Child>,
+    pub instance: String,
+    pub dir: TempDir,
+}
+
+impl Daemon {
+    /// Starts reblendd with `config` (TOML text, written to the daemon's directory) and waits
+    /// (at most 20 s) until it answers `status`.
+    pub fn start(tag: &str, config: &str, extra: &[&str]) -> Self {
+        let dir = TempDir::new(tag);
+        let instance = unique_instance(tag);
+        let cfg = dir.write("reblendd.toml", config);
+        let log = std::fs::File::create(dir.join("reblendd.log")).expect("log file");
+        let child = Command::new(env!("CARGO_BIN_EXE_reblendd"))
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--instance", &instance])
+            .arg("--stats-dir")
+            .arg(dir.join("stats"))
+            .args(extra)
+            .current_dir(dir.path())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("spawn reblendd");
+        let mut d = Self { child: Some(child), instance, dir };
+        let start = Instant::now();
+        loop {
+            let o = d.cli(&["status"]);
+            if o.status.success() {
+                return d;
+            }
+            if let Some(Ok(Some(st))) = d.child.as_mut().map(|c| c.try_wait()) {
+                panic!("reblendd exited at start with {st}: {}", d.log());
+            }
+            assert!(start.elapsed() < Duration::from_secs(20), "reblendd did not answer: {}", d.log());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Runs `reblend <args> --instance <this>` (60 s deadline).
+    pub fn cli(&self, args: &[&str]) -> Output {
+        let mut a: Vec<&str> = args.to_vec();
+        a.extend(["--instance", &self.instance]);
+        reblend(self.dir.path(), &a, Duration::from_secs(60))
+    }
+
+    /// Runs a CLI command that must succeed; returns stdout.
+    pub fn ok(&self, args: &[&str]) -> String {
+        let o = self.cli(args);
+        assert!(o.status.success(), "reblend {args:?} failed: {}\n--- daemon log:\n{}", stderr(&o), self.log());
+        stdout(&o)
+    }
+
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(self.dir.join("reblendd.log")).unwrap_or_default()
+    }
+
+    /// Sends a signal and waits (at most `deadline`) for the exit status.
+    pub fn signal_and_wait(&mut self, sig: &str, deadline: Duration) -> std::process::ExitStatus {
+        let child = self.child.as_mut().expect("running");
+        let pid = child.id().to_string();
+        let _ = Command::new("kill").args([sig, &pid]).status();
+        let start = Instant::now();
+        loop {
+            if let Ok(Some(st)) = child.try_wait() {
+                self.child = None;
+                return st;
+            }
+            if start.elapsed() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                self.child = None;
+                panic!("reblendd did not exit within {deadline:?} of {sig}: {}", self.log());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}

@@ -1,0 +1,475 @@
+//! reblendd end to end: real binaries, a unique instance and directory per test, a
+//! deadline on every wait.
+
+mod util;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use reblend::blend::WeightFilter;
+use reblend::ipc::{self, CommandCode, EnvUpdate, Reply, ReplyCode, Request, ServiceNames, State, Telemetry};
+use reblend::learn::init::{InitMethod, initial_metric};
+use reblend::model::Model;
+use reblend::rt::{JointLimits, monotonic_ns};
+use reblend::tasks::{generated, reach_standin};
+use util::{Daemon, TempDir, stderr};
+
+/// Telemetry at the full loop rate, so tests see every tick.
+const CONFIG: &str = "[telemetry]\nrate_hz = 1000\n";
+
+/// The reaching stand-in with the demo's α_m, saved in `dir`.
+fn model_file(dir: &TempDir) -> PathBuf {
+    let mut m = reach_standin::model().unwrap();
+    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
+    m.alpha_m = 1.0 / m.metric.dist_sq(&[0.1, 0.0], &[0.0, 0.0]);
+    let p = dir.join("model.json");
+    m.save(&p).unwrap();
+    p
+}
+
+/// Collects every telemetry sample of `instance` on its own thread until stopped.
+struct Collector {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<Vec<Telemetry>>>,
+}
+
+impl Collector {
+    fn start(instance: &str) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (s, names) = (stop.clone(), ServiceNames::new(instance));
+        let ready = Arc::new(AtomicBool::new(false));
+        let r = ready.clone();
+        let handle = std::thread::spawn(move || {
+            let node = ipc::node(&format!("test-collector-{}", std::process::id())).unwrap();
+            let svc = ipc::telemetry_service(&node, &names, false).unwrap();
+            let sub = svc.subscriber_builder().buffer_size(ipc::qos::TELEMETRY_BUFFER).create().unwrap();
+            r.store(true, Ordering::SeqCst);
+            let mut out = Vec::new();
+            let deadline = Instant::now() + Duration::from_secs(120);
+            while !s.load(Ordering::SeqCst) && Instant::now() < deadline {
+                while let Ok(Some(t)) = sub.receive() {
+                    out.push(*t.payload());
+                }
+                std::thread::sleep(Duration::from_micros(300));
+            }
+            out
+        });
+        let t0 = Instant::now();
+        while !ready.load(Ordering::SeqCst) {
+            assert!(t0.elapsed() < Duration::from_secs(10), "collector did not start");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Self { stop, handle: Some(handle) }
+    }
+
+    fn finish(mut self) -> Vec<Telemetry> {
+        self.stop.store(true, Ordering::SeqCst);
+        self.handle.take().unwrap().join().unwrap()
+    }
+}
+
+/// Raw access for payloads the CLI refuses to send.
+struct Raw {
+    node: iceoryx2::node::Node<ipc::Iox>,
+    names: ServiceNames,
+}
+
+impl Raw {
+    fn new(instance: &str) -> Self {
+        Self {
+            node: ipc::node(&format!("test-raw-{}", std::process::id())).unwrap(),
+            names: ServiceNames::new(instance),
+        }
+    }
+
+    fn send_env(&self, updates: &[EnvUpdate]) {
+        let svc = ipc::env_service(&self.node, &self.names, false).unwrap();
+        let p = svc.publisher_builder().create().unwrap();
+        for u in updates {
+            p.send_copy(*u).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(100)); // keep the publisher until drained
+    }
+
+    fn request(&self, req: Request) -> Reply {
+        let svc = ipc::command_service(&self.node, &self.names, false).unwrap();
+        let client = svc.client_builder().create().unwrap();
+        let pending = client.send_copy(req).unwrap();
+        let t0 = Instant::now();
+        loop {
+            if let Ok(Some(r)) = pending.receive() {
+                return *r.payload();
+            }
+            assert!(t0.elapsed() < Duration::from_secs(5), "no reply");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
+
+fn status(d: &Daemon) -> Telemetry {
+    Raw::new(&d.instance).request(Request::new(CommandCode::Status)).status
+}
+
+fn wait_for(d: &Daemon, what: &str, deadline: Duration, f: impl Fn(&Telemetry) -> bool) -> Telemetry {
+    let t0 = Instant::now();
+    loop {
+        let s = status(d);
+        if f(&s) {
+            return s;
+        }
+        assert!(t0.elapsed() < deadline, "timed out waiting for {what}; last state {}\n{}", s.state, d.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn counters_add_up(t: &Telemetry) {
+    assert_eq!(
+        t.env_received,
+        t.env_applied + t.env_rejected + t.env_superseded,
+        "received = applied + rejected + superseded"
+    );
+}
+
+/// Offline reference: the blend of `model` at `q`, stepped at 1 ms: (phase, positions) per step.
+fn offline(model: &Path, q: &[f64], steps: usize) -> Vec<(f64, Vec<f64>)> {
+    let m = Model::load(model).unwrap();
+    let mut p = m.policy(None, WeightFilter::First).unwrap();
+    p.restart(q).unwrap();
+    let mut out = p.output();
+    (0..steps)
+        .map(|_| {
+            p.step(1e-3, &mut out).unwrap();
+            (p.phase(), out.y.clone())
+        })
+        .collect()
+}
+
+#[test]
+fn setpoints_follow_the_offline_blend_and_react_smoothly_within_limits() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("follow", CONFIG, &["--model", model.to_str().unwrap()]);
+    let (q1, q2) = ([0.75, 0.55], [0.95, 0.68]);
+    d.ok(&["state", "0.75,0.55"]);
+    let col = Collector::start(&d.instance);
+    d.ok(&["start"]);
+    std::thread::sleep(Duration::from_millis(1500));
+    d.ok(&["state", "0.95,0.68"]);
+    wait_for(&d, "done", Duration::from_secs(20), |s| s.state == State::Done as u32);
+    std::thread::sleep(Duration::from_millis(100));
+    let tel = col.finish();
+    let run: Vec<&Telemetry> =
+        tel.iter().filter(|t| t.state == State::Running as u32 || t.state == State::Done as u32).collect();
+    assert!(run.len() > 2000, "saw {} running samples", run.len());
+
+    // 1. Before the switch: equal to the offline blend at the same phase.
+    let reference = offline(&model, &q1, 6000);
+    let h = reference[0].0;
+    let before: Vec<&&Telemetry> = run.iter().filter(|t| t.q[..2] == q1).collect();
+    assert!(before.len() > 1000, "{} samples before the switch", before.len());
+    let mut worst = 0.0f64;
+    for t in &before {
+        let k = ((t.phase / h).round() as usize).max(1) - 1;
+        for j in 0..7 {
+            worst = worst.max((t.setpoint[j] - reference[k].1[j]).abs());
+        }
+    }
+    println!("largest |daemon − offline blend| before the switch: {worst:.2e} rad over {} ticks", before.len());
+    assert!(worst < 1e-6, "setpoints differ from the offline blend by {worst} rad");
+
+    // 2. Across the switch: every consecutive pair of ticks within the velocity limit, every
+    //    triple within the acceleration limit; the motion reacted (ends away from the q1 blend).
+    let lim = JointLimits::lwr4(300f64.to_radians());
+    let (mut vmax_seen, mut amax_seen) = (0.0f64, 0.0f64);
+    for w in run.windows(3) {
+        if w[1].tick != w[0].tick + 1 || w[2].tick != w[1].tick + 1 {
+            continue;
+        }
+        // A tick after missed periods spans (1 + missed) periods: that is the dt it used.
+        let dt1 = 1e-3 * (1 + w[1].missed_periods - w[0].missed_periods) as f64;
+        let dt2 = 1e-3 * (1 + w[2].missed_periods - w[1].missed_periods) as f64;
+        for j in 0..7 {
+            let v1 = (w[1].setpoint[j] - w[0].setpoint[j]) / dt1;
+            let v2 = (w[2].setpoint[j] - w[1].setpoint[j]) / dt2;
+            assert!(w[2].setpoint[j].is_finite());
+            assert!(v2.abs() <= lim.vel_max[j] + 1e-9, "joint {j} at {} rad/s", v2);
+            assert!((v2 - v1).abs() <= lim.acc_max[j] * dt2 + 1e-6, "joint {j} accelerates {} rad/s²", (v2 - v1) / dt2);
+            vmax_seen = vmax_seen.max(v2.abs());
+            amax_seen = amax_seen.max(((v2 - v1) / dt2).abs());
+        }
+    }
+    println!("largest joint speed {vmax_seen:.3} rad/s, acceleration {amax_seen:.2} rad/s²");
+    let last = run.last().unwrap();
+    assert_eq!(last.q[..2], q2);
+    let end_q1 = &reference.iter().rev().find(|r| r.0 <= last.phase).unwrap().1;
+    let moved = (0..7).map(|j| (last.setpoint[j] - end_q1[j]).abs()).fold(0.0, f64::max);
+    assert!(moved > 0.05, "the motion did not react to the new q (differs by {moved} rad)");
+    let s = status(&d);
+    counters_add_up(&s);
+    assert_eq!(s.rt_allocations, 0);
+}
+
+#[test]
+fn bad_updates_and_commands_are_refused_counted_and_the_run_goes_on() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("bad", CONFIG, &["--model", model.to_str().unwrap()]);
+    let raw = Raw::new(&d.instance);
+    let mut bad_schema = EnvUpdate::new(1, monotonic_ns(), &[0.8, 0.6]);
+    bad_schema.schema = 77;
+    let mut bad_dim = EnvUpdate::new(2, monotonic_ns(), &[0.8, 0.6]);
+    bad_dim.dim = 200; // more than MAX_Q: must not index out of bounds
+    raw.send_env(&[
+        EnvUpdate::new(0, monotonic_ns(), &[0.8, f64::NAN]),
+        EnvUpdate::new(0, monotonic_ns(), &[0.8]),
+        EnvUpdate::new(0, monotonic_ns(), &[50.0, 0.6]),
+        bad_schema,
+        bad_dim,
+        EnvUpdate::new(3, monotonic_ns(), &[0.8, 0.6]),
+        EnvUpdate::new(4, monotonic_ns(), &[0.85, 0.62]),
+    ]);
+    let s = wait_for(&d, "7 updates", Duration::from_secs(5), |s| s.env_received >= 7);
+    assert_eq!((s.env_received, s.env_rejected), (7, 5), "{s:?}");
+    counters_add_up(&s);
+    assert_eq!(&s.q[..2], &[0.85, 0.62], "the newest valid update applies");
+
+    // Commands: unknown code, bad schema, bad arguments, wrong state — every one answered.
+    let mut r = Request::new(CommandCode::Status);
+    r.code = 999;
+    assert_eq!(raw.request(r).code, ReplyCode::BadRequest as u32);
+    let mut r = Request::new(CommandCode::Status);
+    r.schema = 0;
+    assert_eq!(raw.request(r).code, ReplyCode::BadRequest as u32);
+    for v in [f64::NAN, -1.0, 0.0, f64::INFINITY] {
+        let mut r = Request::new(CommandCode::SetAlphaS);
+        r.value = v;
+        assert_eq!(raw.request(r).code, ReplyCode::BadRequest as u32, "alpha_s {v}");
+    }
+    let mut r = Request::new(CommandCode::SetMetric);
+    r.metric_dim = 3;
+    assert_eq!(raw.request(r).code, ReplyCode::Refused as u32, "a 3-D metric for a 2-D model");
+    let mut r = Request::new(CommandCode::SetMetric);
+    r.metric_dim = 2;
+    r.metric[0] = f64::NAN;
+    assert_eq!(raw.request(r).code, ReplyCode::BadRequest as u32);
+    let mut r = Request::new(CommandCode::LoadModel);
+    r.text.len = 9999;
+    r.text.bytes[0] = 0xff;
+    assert_eq!(raw.request(r).code, ReplyCode::BadRequest as u32, "non-UTF-8 path");
+    let mut r = Request::new(CommandCode::LoadModel);
+    r.text = ipc::Text::new("/nonexistent/model.json");
+    let reply = raw.request(r);
+    assert_eq!(reply.code, ReplyCode::Failed as u32);
+    assert!(reply.message.get().unwrap().contains("nonexistent"), "{:?}", reply.message.get());
+    assert_eq!(raw.request(Request::new(CommandCode::Reset)).code, ReplyCode::Ok as u32);
+    assert_eq!(raw.request(Request::new(CommandCode::Stop)).code, ReplyCode::Refused as u32, "stop while not running");
+
+    // The CLI prints the daemon's message and exits non-zero.
+    let o = d.cli(&["state", "50,0.6"]);
+    assert!(!o.status.success() && stderr(&o).contains("outside the model's state bounds"), "{}", stderr(&o));
+    let o = d.cli(&["stop"]);
+    assert!(!o.status.success() && stderr(&o).contains("not running"), "{}", stderr(&o));
+
+    // And the run goes on.
+    d.ok(&["start"]);
+    let s = wait_for(&d, "running", Duration::from_secs(5), |s| s.state == State::Running as u32);
+    let o = d.cli(&["start"]);
+    assert!(!o.status.success() && stderr(&o).contains("already running"));
+    d.ok(&["set-alpha-s", "0.8"]);
+    let later = wait_for(&d, "ticks", Duration::from_secs(5), |t| t.tick > s.tick + 200);
+    counters_add_up(&later);
+    assert_eq!(later.rt_allocations, 0);
+}
+
+#[test]
+fn killing_a_client_mid_stream_leaves_the_daemon_running() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("kill-client", CONFIG, &["--model", model.to_str().unwrap()]);
+    let rows: String = (0..2000).map(|k| format!("{:.4},0.6\n", 0.7 + 0.1 * (k as f64 * 0.01).sin())).collect();
+    let q = d.dir.write("q.csv", &rows);
+    d.ok(&["state", "0.7,0.6"]);
+    d.ok(&["start"]);
+    let mut client = std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+        .args(["state", "--from", q.to_str().unwrap(), "--rate", "200", "--instance", &d.instance])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let before = wait_for(&d, "streamed updates", Duration::from_secs(10), |s| s.env_received > 50);
+    client.kill().unwrap(); // SIGKILL
+    let _ = client.wait();
+    let after = wait_for(&d, "ticks after the kill", Duration::from_secs(5), |s| s.tick > before.tick + 500);
+    assert_ne!(after.state, State::Fault as u32);
+    counters_add_up(&after);
+    assert_eq!(after.rt_allocations, 0);
+    // A new client can still talk to it.
+    d.ok(&["state", "0.8,0.6"]);
+}
+
+#[test]
+fn sigterm_stops_and_exits_zero_with_parseable_statistics() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let mut d = Daemon::start("sigterm", CONFIG, &["--model", model.to_str().unwrap()]);
+    d.ok(&["state", "0.8,0.6"]);
+    d.ok(&["start"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let st = d.signal_and_wait("-TERM", Duration::from_secs(10));
+    assert!(st.success(), "exit status {st}: {}", d.log());
+    for name in ["wake_latency", "wake_latency_corrected", "compute", "env_to_setpoint"] {
+        let text = std::fs::read_to_string(d.dir.join(&format!("stats/{name}.hgrm"))).unwrap();
+        let rows = reblend::rt::hgrm::parse(&text).unwrap();
+        if name != "env_to_setpoint" {
+            assert!(rows.len() > 10 && rows.last().unwrap().2 > 400, "{name}: {} rows", rows.len());
+            assert_eq!(rows.last().unwrap().1, 1.0);
+        }
+    }
+    assert!(d.log().contains("0 RT allocations after warm-up"), "{}", d.log());
+    // The instance is free again: a new client says nobody is running.
+    let o = util::reblend(d.dir.path(), &["status", "--instance", &d.instance], Duration::from_secs(30));
+    assert!(!o.status.success() && stderr(&o).contains("is running"), "{}", stderr(&o));
+}
+
+#[test]
+fn no_allocations_on_the_rt_thread_over_ten_seconds_of_updates_and_commands() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("alloc", CONFIG, &["--model", model.to_str().unwrap()]);
+    let rows: String = (0..1000)
+        .map(|k| format!("{:.4},{:.4}\n", 0.8 + 0.15 * (k as f64 * 0.02).sin(), 0.6 + 0.05 * (k as f64 * 0.03).cos()))
+        .collect();
+    let q = d.dir.write("q.csv", &rows);
+    d.ok(&["state", "0.8,0.6"]);
+    let t0 = Instant::now();
+    let streamer = std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+        .args(["state", "--from", q.to_str().unwrap(), "--rate", "100", "--repeat", "2", "--instance", &d.instance])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut streamer = util_guard(streamer);
+    let mut k = 0;
+    while t0.elapsed() < Duration::from_secs(11) {
+        let s = status(&d);
+        match s.state {
+            x if x == State::Ready as u32 || x == State::Done as u32 => {
+                let _ = d.cli(&["start"]);
+            }
+            _ if k % 7 == 3 => {
+                let _ = d.cli(&["stop"]);
+            }
+            _ => {
+                let _ = d.cli(&["set-alpha-s", if k % 2 == 0 { "0.8" } else { "1.3" }]);
+            }
+        }
+        k += 1;
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let s = status(&d);
+    let _ = streamer.0.kill();
+    println!(
+        "{} ticks, {} env updates, {k} command rounds, {} RT allocations",
+        s.tick, s.env_received, s.rt_allocations
+    );
+    assert!(s.tick >= 10_000, "ran {} ticks", s.tick);
+    assert!(s.env_received >= 900, "{} env updates", s.env_received);
+    assert_eq!(s.rt_allocations, 0, "the RT thread allocated after warm-up");
+    counters_add_up(&s);
+}
+
+struct ChildGuard(std::process::Child);
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+fn util_guard(c: std::process::Child) -> ChildGuard {
+    ChildGuard(c)
+}
+
+#[test]
+fn loading_a_model_while_running_keeps_every_tick() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    // A big model: parsing and building it takes far longer than a period.
+    let mut big = Model::new(generated::database(400, 7, 30, 2, 5).unwrap(), None);
+    big.q_bounds = reblend::model::StateBounds { lo: vec![-10.0; 2], hi: vec![10.0; 2] };
+    let big_path = models.join("big.json");
+    big.save(&big_path).unwrap();
+    let t_parse = Instant::now();
+    let _ = reblend::rt::PreparedPolicy::from_model(&Model::load(&big_path).unwrap(), WeightFilter::First).unwrap();
+    let parse = t_parse.elapsed();
+
+    let d = Daemon::start("load", CONFIG, &["--model", model.to_str().unwrap()]);
+    d.ok(&["state", "0.8,0.6"]);
+    d.ok(&["start"]);
+    let col = Collector::start(&d.instance);
+    std::thread::sleep(Duration::from_millis(300));
+    let t0 = Instant::now();
+    d.ok(&["load", big_path.to_str().unwrap()]);
+    let load_time = t0.elapsed();
+    std::thread::sleep(Duration::from_millis(300));
+    let tel = col.finish();
+    let s = status(&d);
+    assert_eq!(s.model_generation, 2);
+    // Every tick number appears: the RT thread never stalled for the load.
+    let ticks: Vec<u64> = tel.iter().map(|t| t.tick).collect();
+    let gaps = ticks.windows(2).filter(|w| w[1] != w[0] + 1).count();
+    let max_compute = tel.iter().map(|t| t.compute_ns).max().unwrap();
+    println!(
+        "load took {load_time:?} (parse + build alone {parse:?}); {} telemetry ticks, {gaps} gaps, max tick compute {} µs",
+        ticks.len(),
+        max_compute / 1000
+    );
+    assert_eq!(gaps, 0, "telemetry skipped ticks");
+    assert!(
+        (max_compute as u128) < parse.as_nanos() / 2,
+        "a tick took {} µs: comparable to the {parse:?} parse, so the load ran on the RT thread",
+        max_compute / 1000
+    );
+    // The swap while running stops the motion smoothly and the new model is ready.
+    let s = wait_for(&d, "ready", Duration::from_secs(10), |s| s.state == State::Ready as u32);
+    assert_eq!(s.rt_allocations, 0);
+}
+
+#[test]
+fn bad_configs_name_the_file_key_and_reason_and_no_daemon_is_a_clear_error() {
+    let dir = TempDir::new("cfg");
+    for (text, needles) in [
+        ("[loop]\nrate_hz = 0\n", &["bad.toml", "loop.rate_hz", "between 1 and 10000"][..]),
+        ("[loop]\nspeed = 3\n", &["bad.toml", "speed"]),
+        ("[blend]\nstart_blend = \"1 parsec\"\n", &["bad.toml", "blend.start_blend", "unit"]),
+        ("[limits]\nvelocity_deg_s = [1.0, 2.0]\n", &["limits.velocity_deg_s", "7 joints"]),
+        ("[realtime]\nfifo_priority = 200\n", &["realtime.fifo_priority"]),
+        ("[robot]\nlink = \"carrier-pigeon\"\n", &["robot.link"]),
+        ("instance = \"a/b\"\n", &["instance"]),
+        ("not toml at all [", &["bad.toml"]),
+    ] {
+        dir.write("bad.toml", text);
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
+            .args(["--config", dir.join("bad.toml").to_str().unwrap(), "--instance", &util::unique_instance("cfg")])
+            .output()
+            .unwrap();
+        let err = stderr(&o);
+        assert!(!o.status.success(), "{text:?} was accepted");
+        for n in needles {
+            assert!(err.contains(n), "{text:?}: stderr lacks {n:?}: {err}");
+        }
+    }
+    // The shipped config parses and equals the defaults' behaviour (it starts).
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/reblendd.toml");
+    let text = std::fs::read_to_string(&shipped).unwrap();
+    let mut d = Daemon::start("shipped", &text, &[]);
+    assert_eq!(status(&d).state, State::Idle as u32);
+    assert!(d.signal_and_wait("-INT", Duration::from_secs(10)).success());
+
+    let o =
+        util::reblend(dir.path(), &["status", "--instance", &util::unique_instance("nobody")], Duration::from_secs(30));
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("no reblendd instance"), "{}", stderr(&o));
+}
