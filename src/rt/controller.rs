@@ -459,6 +459,11 @@ impl Controller {
             }
             Err(_) => self.fault(&mut report),
         }
+        // In Fault, mirror the measured pose whenever there is one (FRI's rule in monitor
+        // mode): never command the robot back to a setpoint computed before the fault.
+        if self.state == State::Fault && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
+            self.hold_at_measured();
+        }
         if let Some(stamp) = self.take_env(env) {
             self.pending_stamp_ns = stamp;
         }

@@ -1,0 +1,256 @@
+//! rt::Controller in-process: faults, reset, bumpless start, limits, allocation-free
+//! ticks and commands — driven by a test robot link.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use reblend::blend::WeightFilter;
+use reblend::ipc::{EnvUpdate, MAX_DOF, State};
+use reblend::learn::init::{InitMethod, initial_metric};
+use reblend::metric::Metric;
+use reblend::rt::{
+    Controller, ControllerParams, EnvSource, JointLimits, LinkError, PreparedPolicy, RobotLink, RtCommand,
+};
+use reblend::tasks::reach_standin;
+
+struct Counting;
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+fn note() {
+    let _ = ARMED.try_with(|a| {
+        if a.get() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        }
+    });
+}
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        note();
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// A robot that tracks its setpoint exactly and can be made to fail.
+struct TestRobot {
+    q: [f64; 7],
+    lost: bool,
+    sent: Vec<[f64; 7]>,
+    record: bool,
+}
+
+impl RobotLink for TestRobot {
+    fn dofs(&self) -> usize {
+        7
+    }
+    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), LinkError> {
+        if self.lost {
+            return Err(LinkError::Lost);
+        }
+        q.copy_from_slice(&self.q);
+        Ok(())
+    }
+    fn try_send(&mut self, s: &[f64], _now: u64) -> Result<(), LinkError> {
+        if self.lost {
+            return Err(LinkError::Lost);
+        }
+        self.q.copy_from_slice(s);
+        if self.record {
+            self.sent.push(self.q);
+        }
+        Ok(())
+    }
+}
+
+/// A queue of updates (preallocated).
+struct Updates {
+    queue: Vec<EnvUpdate>,
+}
+impl EnvSource for Updates {
+    fn try_next(&mut self) -> Option<EnvUpdate> {
+        self.queue.pop()
+    }
+}
+
+fn limits() -> JointLimits {
+    let mut l = JointLimits::lwr4(300f64.to_radians());
+    for a in &mut l.acc_max[..7] {
+        *a = 300f64.to_radians();
+    }
+    l
+}
+
+fn setup(home: [f64; 7]) -> (Controller, TestRobot, Updates) {
+    let mut m = reach_standin::model().unwrap();
+    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
+    m.alpha_m = 400.0;
+    let prepared = PreparedPolicy::from_model(&m, WeightFilter::First).unwrap();
+    let mut c =
+        Controller::new(7, ControllerParams { limits: limits(), start_blend: 1.0, filter: WeightFilter::First });
+    let mut robot = TestRobot { q: home, lost: false, sent: Vec::with_capacity(100_000), record: true };
+    let mut env = Updates { queue: Vec::with_capacity(64) };
+    assert!(c.command(RtCommand::Swap(Box::new(prepared))).0.is_ok());
+    c.tick(1e-3, 0, &mut env, &mut robot);
+    (c, robot, env)
+}
+
+fn max_step(sent: &[[f64; 7]]) -> f64 {
+    sent.windows(2).flat_map(|w| (0..7).map(move |j| (w[1][j] - w[0][j]).abs())).fold(0.0, f64::max)
+}
+
+fn check_limits(sent: &[[f64; 7]]) {
+    let l = limits();
+    for w in sent.windows(3) {
+        for j in 0..7 {
+            let (v1, v2) = ((w[1][j] - w[0][j]) / 1e-3, (w[2][j] - w[1][j]) / 1e-3);
+            assert!(w[2][j].is_finite());
+            assert!(v2.abs() <= l.vel_max[j] + 1e-9, "joint {j}: {v2} rad/s");
+            assert!((v2 - v1).abs() <= l.acc_max[j] * 1e-3 + 1e-9, "joint {j}: {} rad/s²", (v2 - v1) / 1e-3);
+            assert!(w[2][j] >= l.pos_min[j] - 1e-12 && w[2][j] <= l.pos_max[j] + 1e-12);
+        }
+    }
+}
+
+#[test]
+fn start_is_bumpless_from_a_pose_far_from_the_blend_start() {
+    let home: [f64; 7] = std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians() + 0.3);
+    let (mut c, mut robot, mut env) = setup(home);
+    env.queue.push(EnvUpdate::new(0, 1, &[0.8, 0.6]));
+    c.tick(1e-3, 1, &mut env, &mut robot);
+    robot.sent.clear();
+    assert_eq!(c.command(RtCommand::Start).0, Ok("running"));
+    for k in 0..6000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+    }
+    assert_eq!(c.state(), State::Done);
+    let first = robot.sent[0];
+    for j in 0..7 {
+        assert!((first[j] - home[j]).abs() < 1e-5, "first setpoint jumped on joint {j}: {} vs {}", first[j], home[j]);
+    }
+    check_limits(&robot.sent);
+    println!("largest per-tick change over a start 0.3 rad off the blend: {:.2e} rad", max_step(&robot.sent));
+}
+
+#[test]
+fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured_pose() {
+    let (mut c, mut robot, mut env) = setup(std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians()));
+    env.queue.push(EnvUpdate::new(0, 1, &[0.9, 0.55]));
+    c.tick(1e-3, 1, &mut env, &mut robot);
+    c.command(RtCommand::Start).0.unwrap();
+    for k in 0..1500 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+    }
+    let before = robot.q;
+    robot.lost = true;
+    c.tick(1e-3, 0, &mut env, &mut robot);
+    assert_eq!(c.state(), State::Fault);
+    assert_eq!(c.telemetry().faults, 1);
+    // While lost, the controller decelerates its own setpoint: no jump from the last good one.
+    for k in 0..500 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        assert_eq!(c.state(), State::Fault);
+    }
+    for j in 0..7 {
+        assert!((c.setpoint()[j] - before[j]).abs() < 0.05, "held setpoint drifted on joint {j}");
+    }
+    assert_eq!(c.command(RtCommand::Start).0, Err("in fault: reset first"));
+    // The robot comes back somewhere else (it was moved by hand): reset holds *that* pose.
+    robot.lost = false;
+    robot.q[0] += 0.2;
+    let measured = robot.q;
+    c.tick(1e-3, 0, &mut env, &mut robot); // measures
+    robot.sent.clear();
+    assert!(c.command(RtCommand::Reset).0.is_ok());
+    c.tick(1e-3, 0, &mut env, &mut robot);
+    assert_eq!(c.state(), State::Ready);
+    for j in 0..7 {
+        assert!((robot.sent[0][j] - measured[j]).abs() < 1e-9, "reset replayed an old setpoint on joint {j}");
+    }
+    c.command(RtCommand::Start).0.unwrap();
+    for k in 0..6000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+    }
+    assert_eq!(c.state(), State::Done);
+    check_limits(&robot.sent);
+}
+
+#[test]
+fn stop_decelerates_to_a_hold_within_the_limits() {
+    let (mut c, mut robot, mut env) = setup(std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians()));
+    env.queue.push(EnvUpdate::new(0, 1, &[1.0, 0.7]));
+    c.tick(1e-3, 1, &mut env, &mut robot);
+    c.command(RtCommand::Start).0.unwrap();
+    for k in 0..1800 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+    }
+    assert!(c.command(RtCommand::Stop).0.is_ok());
+    let mut k = 0;
+    while c.state() == State::Stopping {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        k += 1;
+        assert!(k < 5000, "never came to rest");
+    }
+    assert_eq!(c.state(), State::Ready);
+    let n = robot.sent.len();
+    assert!(max_step(&robot.sent[n - 2..]) < 1e-12, "not at rest");
+    check_limits(&robot.sent);
+}
+
+#[test]
+fn ticks_and_commands_do_not_allocate() {
+    let (mut c, mut robot, mut env) = setup(std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians()));
+    robot.record = false;
+    let metric = Box::new(Metric::from_m_rows(&[vec![0.3, 0.0], vec![0.0, 0.2]]).unwrap());
+    let mut metric = Some(metric);
+    let mut garbage = Vec::with_capacity(4);
+    COUNT.with(|n| n.set(0));
+    ARMED.with(|a| a.set(true));
+    for k in 0..10_000u64 {
+        if k % 100 == 0 {
+            let x = 0.6 + 0.4 * ((k / 100) % 5) as f64 / 4.0;
+            env.queue.push(EnvUpdate::new(k, k, &[x, 0.6]));
+            env.queue.push(EnvUpdate::new(k, k, &[f64::NAN, 0.6]));
+        }
+        let cmd = match k % 1000 {
+            10 => Some(RtCommand::Start),
+            500 => Some(RtCommand::SetAlphaS(0.8)),
+            700 => Some(RtCommand::Stop),
+            900 => Some(RtCommand::Status),
+            950 => metric.take().map(RtCommand::SetMetric),
+            _ => None,
+        };
+        if let Some(cmd) = cmd {
+            let (_r, g) = c.command(cmd);
+            if let Some(g) = g {
+                garbage.push(g); // capacity reserved: no allocation
+            }
+        }
+        if k == 5000 {
+            robot.lost = true;
+        }
+        if k == 5100 {
+            robot.lost = false;
+            let _ = c.command(RtCommand::Reset);
+        }
+        c.tick(1e-3, k, &mut env, &mut robot);
+    }
+    ARMED.with(|a| a.set(false));
+    let n = COUNT.with(|n| n.get());
+    drop(garbage);
+    let t = c.telemetry();
+    assert_eq!(t.env_received, t.env_applied + t.env_rejected + t.env_superseded);
+    assert!(t.faults >= 1 && t.env_rejected >= 100);
+    assert_eq!(n, 0, "{n} allocations in 10,000 ticks with commands, a fault and a reset");
+    let _ = MAX_DOF;
+}
