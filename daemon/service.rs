@@ -397,6 +397,7 @@ fn rt_thread(
     let params =
         ControllerParams { limits: cfg.limits, start_blend: cfg.start_blend.as_secs_f64(), filter: cfg.filter };
     let mut ctl = Controller::new(robot.dofs().min(MAX_DOF), params);
+    ctl.telemetry_mut().realtime_ok = u32::from(!setup.failed);
     let mut timer = rt::DeadlineTimer::new(cfg.period_ns());
     let dt = cfg.period_ns() as f64 * 1e-9;
     let mut env = RingEnv { rx: env_rx };

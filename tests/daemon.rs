@@ -473,3 +473,40 @@ fn bad_configs_name_the_file_key_and_reason_and_no_daemon_is_a_clear_error() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no reblendd instance"), "{}", stderr(&o));
 }
+
+#[test]
+fn a_killed_daemon_restarts_on_the_same_instance_and_clients_reconnect() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let mut d = Daemon::start("restart", CONFIG, &["--model", model.to_str().unwrap()]);
+    d.ok(&["state", "0.8,0.6"]);
+    let st = d.signal_and_wait("-KILL", Duration::from_secs(10));
+    assert!(!st.success());
+    // Same instance, same directory: stale iceoryx2 resources of the dead node are cleaned.
+    let instance = d.instance.clone();
+    let log = std::fs::File::create(d.dir.join("reblendd2.log")).unwrap();
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
+        .args(["--instance", &instance, "--model", model.to_str().unwrap(), "--stats-dir"])
+        .arg(d.dir.join("stats"))
+        .current_dir(d.dir.path())
+        .stdin(std::process::Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    d.child = Some(child);
+    let t0 = Instant::now();
+    loop {
+        if d.cli(&["status"]).status.success() {
+            break;
+        }
+        let log = std::fs::read_to_string(d.dir.join("reblendd2.log")).unwrap_or_default();
+        assert!(t0.elapsed() < Duration::from_secs(20), "restart failed: {log}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    d.ok(&["state", "0.85,0.62"]);
+    d.ok(&["start"]);
+    let s = wait_for(&d, "running", Duration::from_secs(5), |s| s.state == State::Running as u32);
+    counters_add_up(&s);
+    // set-metric through the CLI: the model's own metric is accepted.
+    d.ok(&["set-metric", "--model", model.to_str().unwrap()]);
+}

@@ -53,6 +53,8 @@ enum Command {
     Monitor(online::MonitorArgs),
     /// Set α_s of eq. 12 on the running policy.
     SetAlphaS(online::AlphaArgs),
+    /// Send a model file's metric to the running policy (same state dimension).
+    SetMetric(online::MetricArgs),
     /// Make reblendd write its .hgrm latency statistics now.
     WriteStats(online::Target),
     /// Stop the motion, hold, write statistics and end reblendd.
@@ -76,6 +78,7 @@ fn main() -> ExitCode {
         Command::Status(t) => online::simple(online::Simple::Status, t),
         Command::Monitor(a) => online::monitor(a),
         Command::SetAlphaS(a) => online::set_alpha_s(a),
+        Command::SetMetric(a) => online::set_metric(a),
         Command::WriteStats(t) => online::simple(online::Simple::WriteStats, t),
         Command::Shutdown(t) => online::simple(online::Simple::Shutdown, t),
     };

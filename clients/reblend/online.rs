@@ -94,7 +94,7 @@ pub fn describe(t: &Telemetry) -> String {
          env updates: {} received = {} applied + {} rejected + {} superseded (last rejection: {})\n\
          q = [{}]  weights {}\n\
          setpoint [rad] = [{}]\n\
-         RT allocations after warm-up: {}  faults: {}  limited ticks: {}",
+         RT allocations after warm-up: {}  faults: {}  limited ticks: {}  real-time settings: {}",
         state_name(t),
         t.tick,
         t.phase,
@@ -114,7 +114,8 @@ pub fn describe(t: &Telemetry) -> String {
         sp.join(", "),
         t.rt_allocations,
         t.faults,
-        t.limited_ticks
+        t.limited_ticks,
+        if t.realtime_ok != 0 { "as requested" } else { "DEGRADED (see the daemon's start-up log)" }
     )
 }
 
@@ -368,4 +369,36 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Arguments of `reblend set-metric`.
+#[derive(clap::Args)]
+pub struct MetricArgs {
+    /// Model file whose metric to send (e.g. the output of `reblend learn`).
+    #[arg(long)]
+    model: PathBuf,
+    /// Send the model's metric before RL (`initial_metric`) instead.
+    #[arg(long)]
+    initial: bool,
+    #[command(flatten)]
+    target: Target,
+}
+
+pub fn set_metric(a: MetricArgs) -> Result<()> {
+    let m = Model::load(&a.model)?;
+    let metric = if a.initial {
+        m.initial_metric.as_ref().ok_or_else(|| anyhow!("{} has no initial_metric", a.model.display()))?
+    } else {
+        &m.metric
+    };
+    let n = metric.dim();
+    if n > ipc::MAX_Q {
+        bail!("metric dimension {n} exceeds {}", ipc::MAX_Q);
+    }
+    let d = Daemon::connect(&a.target)?;
+    let mut req = Request::new(CommandCode::SetMetric);
+    req.metric_dim = n as u32;
+    req.metric[..n * n].copy_from_slice(metric.z());
+    println!("{}", d.call(req)?.message.get().unwrap_or(""));
+    Ok(())
 }

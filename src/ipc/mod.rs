@@ -321,6 +321,8 @@ pub struct Telemetry {
     pub faults: u64,
     /// Ticks whose setpoint the joint limiter changed.
     pub limited_ticks: u64,
+    /// 1 if every requested real-time setting (SCHED_FIFO, mlockall, affinity) was granted.
+    pub realtime_ok: u32,
 }
 
 impl Telemetry {
@@ -351,6 +353,7 @@ impl Telemetry {
             model_generation: 0,
             faults: 0,
             limited_ticks: 0,
+            realtime_ok: 1,
         }
     }
 }
