@@ -41,6 +41,7 @@ pub mod db;
 pub mod dmp;
 pub mod ipc;
 pub mod learn;
+pub mod lwr;
 pub mod metric;
 pub mod model;
 pub mod rng;
