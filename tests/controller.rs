@@ -109,6 +109,7 @@ fn max_step(sent: &[[f64; 7]]) -> f64 {
     sent.windows(2).flat_map(|w| (0..7).map(move |j| (w[1][j] - w[0][j]).abs())).fold(0.0, f64::max)
 }
 
+#[allow(clippy::needless_range_loop)] // j indexes three setpoints and three limit arrays in parallel
 fn check_limits(sent: &[[f64; 7]]) {
     let l = limits();
     for w in sent.windows(3) {
@@ -161,8 +162,8 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
         c.tick(1e-3, k, &mut env, &mut robot);
         assert_eq!(c.state(), State::Fault);
     }
-    for j in 0..7 {
-        assert!((c.setpoint()[j] - before[j]).abs() < 0.05, "held setpoint drifted on joint {j}");
+    for (j, (s, b)) in c.setpoint().iter().zip(&before).enumerate() {
+        assert!((s - b).abs() < 0.05, "held setpoint drifted on joint {j}");
     }
     assert_eq!(c.command(RtCommand::Start).0, Err("in fault: reset first"));
     // The robot comes back somewhere else (it was moved by hand): reset holds *that* pose.
@@ -174,8 +175,8 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
     assert!(c.command(RtCommand::Reset).0.is_ok());
     c.tick(1e-3, 0, &mut env, &mut robot);
     assert_eq!(c.state(), State::Ready);
-    for j in 0..7 {
-        assert!((robot.sent[0][j] - measured[j]).abs() < 1e-9, "reset replayed an old setpoint on joint {j}");
+    for (j, (s, m)) in robot.sent[0].iter().zip(&measured).enumerate() {
+        assert!((s - m).abs() < 1e-9, "reset replayed an old setpoint on joint {j}");
     }
     c.command(RtCommand::Start).0.unwrap();
     for k in 0..6000 {

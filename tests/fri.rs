@@ -48,8 +48,7 @@ fn sizes_and_constants_match_the_facts() {
 
 #[test]
 fn fields_sit_at_the_documented_offsets() {
-    let mut m = Msr::default();
-    m.header = Header { send_seq: 0x1234, refl_seq: 0xBEEF };
+    let mut m = Msr { header: Header { send_seq: 0x1234, refl_seq: 0xBEEF }, ..Default::default() };
     m.krl.real[0] = 1.5;
     m.krl.bools = 0xA5A5;
     m.timestamp = 2.5;
@@ -74,8 +73,7 @@ fn fields_sit_at_the_documented_offsets() {
     assert_eq!((f32_at(&b, 216), f32_at(&b, 244 + 12), f32_at(&b, 292 + 24)), (0.125, 0.25, -0.5));
     assert_eq!((f32_at(&b, 524 + 41 * 4), f32_at(&b, 692), f32_at(&b, 888 + 24)), (9.0, 3.0, -7.0));
 
-    let mut c = Cmd::default();
-    c.cmd_flags = flags::JNTPOS | flags::JNTSTIFF;
+    let mut c = Cmd { cmd_flags: flags::JNTPOS | flags::JNTSTIFF, ..Default::default() };
     c.jnt_pos[0] = 0.5;
     c.cart_pos[0] = 1.0;
     c.jnt_damping[6] = 0.7;
@@ -99,8 +97,7 @@ proptest! {
 
     #[test]
     fn msr_round_trips(seq in any::<(u16, u16)>(), v in proptest::collection::vec(finite(), 175), ints in any::<[i32; 16]>(), bits in any::<u16>(), st in 0u16..3, q in 0u16..4, words in any::<[u16; 4]>(), miss in any::<u32>()) {
-        let mut m = Msr::default();
-        m.header = Header { send_seq: seq.0, refl_seq: seq.1 };
+        let mut m = Msr { header: Header { send_seq: seq.0, refl_seq: seq.1 }, ..Default::default() };
         m.krl.real.copy_from_slice(&v[..16]);
         m.krl.int = ints;
         m.krl.bools = bits;
@@ -121,9 +118,7 @@ proptest! {
 
     #[test]
     fn cmd_round_trips(seq in any::<(u16, u16)>(), v in proptest::collection::vec(finite(), 74), flags_v in any::<u32>()) {
-        let mut c = Cmd::default();
-        c.header = Header { send_seq: seq.0, refl_seq: seq.1 };
-        c.cmd_flags = flags_v;
+        let mut c = Cmd { header: Header { send_seq: seq.0, refl_seq: seq.1 }, cmd_flags: flags_v, ..Default::default() };
         c.krl.real.copy_from_slice(&v[..16]);
         c.jnt_pos.copy_from_slice(&v[16..23]);
         c.cart_pos.copy_from_slice(&v[23..35]);

@@ -41,7 +41,7 @@ pub fn forward(q: &[f64; JOINTS]) -> DAffine3 {
 
 /// The pose as FRI's 3×4 row-major frame `[r11 r12 r13 px, r21 r22 r23 py, r31 r32 r33 pz]`.
 pub fn to_fri_frame(t: &DAffine3) -> [f32; 12] {
-    let m: DMat3 = t.matrix3.into();
+    let m: DMat3 = t.matrix3;
     let p = t.translation;
     let mut f = [0.0f32; 12];
     for r in 0..3 {
@@ -134,10 +134,10 @@ mod tests {
             assert!((t - DVec3::from_array(p)).length() < 1e-6, "{q:?}: {t} vs {p:?}");
         }
         // Rotations of the table.
-        let r: DMat3 = forward(&deg([0.0, 90.0, 0.0, 0.0, 0.0, 0.0, 0.0])).matrix3.into();
+        let r: DMat3 = forward(&deg([0.0, 90.0, 0.0, 0.0, 0.0, 0.0, 0.0])).matrix3;
         let want = DMat3::from_cols_array(&[0.0, 0.0, 1.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0]); // rows [0 0 −1; 0 1 0; 1 0 0]
         assert!((r - want).to_cols_array().iter().all(|d| d.abs() < 1e-12), "{r}");
-        let r0: DMat3 = forward(&[0.0; 7]).matrix3.into();
+        let r0: DMat3 = forward(&[0.0; 7]).matrix3;
         assert!((r0 - DMat3::IDENTITY).to_cols_array().iter().all(|d| d.abs() < 1e-12));
         // The facts doc's rad (0.1, …, 0.7) pose is given to 4 digits.
         let t = forward(&[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7]).translation;
@@ -156,8 +156,7 @@ mod tests {
             let (tp, tm) = (forward(&qp), forward(&qm));
             let dv = (tp.translation - tm.translation) / (2.0 * h);
             // Angular: ω from dR Rᵀ (skew-symmetric part).
-            let (rp, rm, r0): (DMat3, DMat3, DMat3) =
-                (tp.matrix3.into(), tm.matrix3.into(), forward(&q).matrix3.into());
+            let (rp, rm, r0): (DMat3, DMat3, DMat3) = (tp.matrix3, tm.matrix3, forward(&q).matrix3);
             let w = ((rp - rm) * (1.0 / (2.0 * h))) * r0.transpose();
             let omega = DVec3::new(w.y_axis.z, w.z_axis.x, w.x_axis.y);
             for r in 0..3 {
