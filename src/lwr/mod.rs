@@ -2,3 +2,4 @@
 
 pub mod fri;
 pub mod kinematics;
+pub mod sim;
