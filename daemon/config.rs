@@ -8,6 +8,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use reblend::blend::WeightFilter;
 use reblend::ipc::MAX_DOF;
 use reblend::rt::JointLimits;
+use reblend::rt::timer::parse_duration;
 use serde::Deserialize;
 
 #[derive(Debug, Default, Deserialize)]
@@ -48,6 +49,8 @@ struct RawRealtime {
 struct RawRobot {
     link: Option<String>,
     home_deg: Option<Vec<f64>>,
+    fri_address: Option<String>,
+    timeout: Option<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -82,6 +85,17 @@ struct RawStats {
 pub enum Link {
     /// The setpoint becomes the measurement.
     Loopback,
+    /// FRI 1.x over UDP: reblendd is the remote, bound to `fri_address`.
+    FriUdp,
+}
+
+/// What paces the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pacing {
+    /// Absolute deadlines on CLOCK_MONOTONIC.
+    Timer,
+    /// One tick per robot measurement (FRI); a timeout is a fault.
+    Robot,
 }
 
 /// The validated configuration.
@@ -97,30 +111,15 @@ pub struct Config {
     pub cpu: Option<usize>,
     pub enforce: bool,
     pub link: Link,
+    pub pacing: Pacing,
+    pub fri_address: std::net::SocketAddr,
+    pub robot_timeout: Duration,
     pub home: Vec<f64>,
     pub limits: JointLimits,
     pub filter: WeightFilter,
     pub start_blend: Duration,
     pub telemetry_every: u64,
     pub stats_dir: Option<PathBuf>,
-}
-
-/// Parses `"1s"`, `"500ms"`, `"250us"`, `"2.5s"`.
-pub fn parse_duration(s: &str) -> Result<Duration, String> {
-    let s = s.trim();
-    let split = s.find(|c: char| c.is_ascii_alphabetic()).ok_or_else(|| format!("{s:?} has no unit (s, ms, us)"))?;
-    let (num, unit) = s.split_at(split);
-    let v: f64 = num.trim().parse().map_err(|_| format!("{s:?}: `{num}` is not a number"))?;
-    let scale = match unit {
-        "s" => 1.0,
-        "ms" => 1e-3,
-        "us" | "µs" => 1e-6,
-        _ => return Err(format!("{s:?}: unknown unit `{unit}` (s, ms, us)")),
-    };
-    if !(v.is_finite() && v >= 0.0) {
-        return Err(format!("{s:?} must be a non-negative finite duration"));
-    }
-    Ok(Duration::from_secs_f64(v * scale))
 }
 
 fn seven(key: &str, v: Option<Vec<f64>>, default: [f64; 7], positive: bool) -> Result<[f64; 7], String> {
@@ -162,13 +161,11 @@ impl Config {
         if !(rate_hz.is_finite() && (1.0..=10_000.0).contains(&rate_hz)) {
             return Err(format!("loop.rate_hz = {rate_hz}: must be between 1 and 10000 Hz"));
         }
-        match raw.loop_.pacing.as_deref().unwrap_or("timer") {
-            "timer" => {}
-            "robot" => {
-                return Err("loop.pacing = \"robot\" needs the FRI link, which this build does not have yet".into());
-            }
-            other => return Err(format!("loop.pacing = {other:?}: expected \"timer\"")),
-        }
+        let pacing = match raw.loop_.pacing.as_deref().unwrap_or("timer") {
+            "timer" => Pacing::Timer,
+            "robot" => Pacing::Robot,
+            other => return Err(format!("loop.pacing = {other:?}: expected \"timer\" or \"robot\"")),
+        };
         let env_poll = parse_duration(raw.loop_.env_poll.as_deref().unwrap_or("100us"))
             .map_err(|e| format!("loop.env_poll: {e}"))?;
         if env_poll < Duration::from_micros(10) || env_poll > Duration::from_millis(100) {
@@ -186,12 +183,29 @@ impl Config {
         };
         let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
             "loopback" => Link::Loopback,
-            other => {
-                return Err(format!(
-                    "robot.link = {other:?}: expected \"loopback\" (the simulator links come with lwr-sim)"
-                ));
-            }
+            "fri-udp" => Link::FriUdp,
+            other => return Err(format!("robot.link = {other:?}: expected \"loopback\" or \"fri-udp\"")),
         };
+        match (link, pacing) {
+            (Link::FriUdp, Pacing::Timer) => {
+                return Err(
+                    "robot.link = \"fri-udp\" needs loop.pacing = \"robot\": the robot is the clock master".into()
+                );
+            }
+            (Link::Loopback, Pacing::Robot) => {
+                return Err("loop.pacing = \"robot\" needs a robot with a clock: robot.link = \"fri-udp\"".into());
+            }
+            _ => {}
+        }
+        let fri_text = raw.robot.fri_address.as_deref().unwrap_or("127.0.0.1:49938");
+        let fri_address: std::net::SocketAddr = fri_text
+            .parse()
+            .map_err(|_| format!("robot.fri_address = {fri_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49938\""))?;
+        let robot_timeout = parse_duration(raw.robot.timeout.as_deref().unwrap_or("10ms"))
+            .map_err(|e| format!("robot.timeout: {e}"))?;
+        if robot_timeout < Duration::from_millis(1) || robot_timeout > Duration::from_secs(1) {
+            return Err(format!("robot.timeout = {robot_timeout:?}: must be between 1 ms and 1 s"));
+        }
         let d2r = std::f64::consts::PI / 180.0;
         let home = seven("robot.home_deg", raw.robot.home_deg, [0.0, 30.0, 0.0, -70.0, 0.0, 35.0, 0.0], false)?;
         let lwr = JointLimits::lwr4(0.0);
@@ -237,6 +251,9 @@ impl Config {
             cpu,
             enforce: raw.realtime.enforce.unwrap_or(false),
             link,
+            pacing,
+            fri_address,
+            robot_timeout,
             home: home.iter().map(|h| h * d2r).collect(),
             limits,
             filter,

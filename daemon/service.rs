@@ -16,7 +16,7 @@ use reblend::rt::{
     self, Controller, ControllerParams, EnvSource, Garbage, LoopbackLink, PreparedPolicy, RobotLink, RtCommand,
 };
 
-use crate::config::{Config, Link};
+use crate::config::{Config, Link, Pacing};
 
 /// One tick's numbers for the statistics thread.
 #[derive(Debug, Clone, Copy, Default)]
@@ -393,6 +393,10 @@ fn rt_thread(
 
     let mut robot: Box<dyn RobotLink> = match cfg.link {
         Link::Loopback => Box::new(LoopbackLink::new(&cfg.home)),
+        Link::FriUdp => Box::new(
+            rt::FriUdpLink::bind(cfg.fri_address, cfg.robot_timeout)
+                .map_err(|e| fail(anyhow!("binding the FRI socket {}: {e}", cfg.fri_address)))?,
+        ),
     };
     let params =
         ControllerParams { limits: cfg.limits, start_blend: cfg.start_blend.as_secs_f64(), filter: cfg.filter };
@@ -405,8 +409,22 @@ fn rt_thread(
 
     let mut stopping_since: Option<u64> = None;
     let mut ticks = 0u64;
+    let mut last_woke = rt::monotonic_ns();
     loop {
-        let wake = timer.wait();
+        let wake = match cfg.pacing {
+            Pacing::Timer => timer.wait(),
+            Pacing::Robot => {
+                // The robot's measurement is the clock: "latency" is how late it came
+                // against one period after the previous one. A timeout is a fault (the
+                // controller sees no fresh measurement).
+                let _ = robot.wait_for_measurement();
+                let woke = rt::monotonic_ns();
+                let w =
+                    rt::timer::Wake { deadline_ns: (last_woke + cfg.period_ns()).min(woke), woke_ns: woke, missed: 0 };
+                last_woke = woke;
+                w
+            }
+        };
         let t0 = rt::monotonic_ns();
         ticks += 1;
         if ticks == cfg.warmup_ticks {
@@ -462,6 +480,7 @@ fn rt_thread(
         }
     }
     rt::alloc::unwatch_this_thread();
+    robot.release();
     let final_tel = *ctl.telemetry();
     eprintln!(
         "reblendd: {} ticks, {} missed periods, env updates {} received = {} applied + {} rejected + {} superseded, {} RT allocations after warm-up",

@@ -41,6 +41,18 @@ pub trait RobotLink {
     fn try_measure(&mut self, q: &mut [f64]) -> Result<(), LinkError>;
     /// Sends a joint-position setpoint \[rad\]; `now_ns` is the controller's clock.
     fn try_send(&mut self, setpoint: &[f64], now_ns: u64) -> Result<(), LinkError>;
+    /// For robot pacing: blocks until the robot's next measurement (or its timeout, a
+    /// fault). Links without a clock of their own return at once.
+    fn wait_for_measurement(&mut self) -> Result<(), LinkError> {
+        Ok(())
+    }
+    /// True if the robot executes commands now (FRI: state CMD). A start needs it; losing it
+    /// while running is a fault.
+    fn is_commanding(&self) -> bool {
+        true
+    }
+    /// Called once when the daemon stops (FRI: request monitor mode).
+    fn release(&mut self) {}
 }
 
 /// Where environment updates come from (the iceoryx2 subscriber in the daemon).
@@ -218,6 +230,7 @@ pub struct Controller {
     has_q: bool,
     /// Sender stamp of the newest applied update not yet used by a setpoint (0 = none).
     pending_stamp_ns: u64,
+    robot_commanding: bool,
     telemetry: Telemetry,
 }
 
@@ -251,6 +264,7 @@ impl Controller {
             q_dim: 0,
             has_q: false,
             pending_stamp_ns: 0,
+            robot_commanding: false,
             telemetry,
         }
     }
@@ -370,6 +384,9 @@ impl Controller {
         if !self.has_q {
             return Err("no environment state received yet");
         }
+        if !self.robot_commanding {
+            return Err("the robot is not in command mode (yet)");
+        }
         let Some(p) = self.policy.as_mut() else { return Err("no model loaded") };
         if p.policy.restart(&self.q[..self.q_dim]).is_err() || p.policy.evaluate(&mut p.out).is_err() {
             return Err("the policy cannot start at this state");
@@ -457,7 +474,13 @@ impl Controller {
                     }
                 }
             }
-            Err(_) => self.fault(&mut report),
+            // Before the first measurement there is no link to lose: wait, don't fault.
+            Err(_) if self.initialised => self.fault(&mut report),
+            Err(_) => {}
+        }
+        self.robot_commanding = robot.is_commanding();
+        if matches!(self.state, State::Running | State::Stopping) && !self.robot_commanding {
+            self.fault(&mut report); // FRI dropped to monitor mode under us
         }
         // In Fault, mirror the measured pose whenever there is one (FRI's rule in monitor
         // mode): never command the robot back to a setpoint computed before the fault.
@@ -516,7 +539,7 @@ impl Controller {
         }
 
         // Send (in Fault too: holding is a command as well).
-        if robot.try_send(&self.setpoint[..self.dofs], now_ns).is_err() {
+        if self.initialised && robot.try_send(&self.setpoint[..self.dofs], now_ns).is_err() {
             self.fault(&mut report);
         }
         // Env → setpoint latency is measured only for updates a moving setpoint uses; one

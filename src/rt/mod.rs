@@ -12,6 +12,7 @@
 
 pub mod alloc;
 pub mod controller;
+pub mod fri_link;
 pub mod hgrm;
 pub mod timer;
 
@@ -19,4 +20,5 @@ pub use controller::{
     CommandResult, Controller, ControllerParams, EnvSource, Garbage, JointLimits, LinkError, LoopbackLink,
     PreparedPolicy, RobotLink, RtCommand, TickReport,
 };
+pub use fri_link::FriUdpLink;
 pub use timer::{DeadlineTimer, RtSetup, monotonic_ns};

@@ -1,5 +1,25 @@
 //! Absolute-deadline pacing on CLOCK_MONOTONIC and real-time thread setup.
 
+use std::time::Duration;
+
+/// Parses `"1s"`, `"500ms"`, `"250us"`, `"2.5s"`.
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let split = s.find(|c: char| c.is_ascii_alphabetic()).ok_or_else(|| format!("{s:?} has no unit (s, ms, us)"))?;
+    let (num, unit) = s.split_at(split);
+    let v: f64 = num.trim().parse().map_err(|_| format!("{s:?}: `{num}` is not a number"))?;
+    let scale = match unit {
+        "s" => 1.0,
+        "ms" => 1e-3,
+        "us" | "µs" => 1e-6,
+        _ => return Err(format!("{s:?}: unknown unit `{unit}` (s, ms, us)")),
+    };
+    if !(v.is_finite() && v >= 0.0) {
+        return Err(format!("{s:?} must be a non-negative finite duration"));
+    }
+    Ok(Duration::from_secs_f64(v * scale))
+}
+
 /// CLOCK_MONOTONIC now \[ns\].
 #[inline]
 pub fn monotonic_ns() -> u64 {

@@ -1,0 +1,328 @@
+//! `lwr-sim`: a simulated KUKA LWR 4+ behind FRI 1.x, speaking the real UDP datagrams.
+//! It is the clock master: one 916-byte measurement per sample time to the remote
+//! (reblendd), one 376-byte answer expected back within the cycle. See `reblend::lwr::sim`
+//! for the robot and the emulated KRL side.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::Parser;
+use hdrhistogram::Histogram;
+use reblend::lwr::fri::{self, Cmd, FriState, Quality};
+use reblend::lwr::sim::{FriRobot, SimParams};
+use reblend::rng::Rng;
+use reblend::rt::timer::parse_duration;
+use reblend::rt::{self, JointLimits};
+use serde::Deserialize;
+
+/// A simulated KUKA LWR 4+ behind the Fast Research Interface (FRI 1.x UDP datagrams).
+#[derive(Parser)]
+#[command(name = "lwr-sim", version, about, long_about = None)]
+struct Args {
+    /// Configuration file (TOML); without it the built-in defaults apply (see config/lwr-sim.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Instance name (for logs; the UDP addresses select the peer).
+    #[arg(long, default_value = "default")]
+    instance: String,
+    /// Where the remote (reblendd) listens; overrides fri.remote.
+    #[arg(long)]
+    remote: Option<SocketAddr>,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Directory for the .hgrm statistics of the answers received; overrides stats.dir.
+    #[arg(long)]
+    stats_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct Raw {
+    fri: RawFri,
+    joints: RawJoints,
+    faults: RawFaults,
+    stats: RawStats,
+    realtime: RawRealtime,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawRealtime {
+    fifo_priority: Option<i64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawFri {
+    sample_time: Option<String>,
+    remote: Option<String>,
+    bind: Option<String>,
+    cycles_to_cmd: Option<u32>,
+    misses_to_mon: Option<u32>,
+    min_quality: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawJoints {
+    bandwidth_hz: Option<f64>,
+    home_deg: Option<Vec<f64>>,
+    noise_std_deg: Option<f64>,
+    seed: Option<u64>,
+    acceleration_deg_s2: Option<f64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawFaults {
+    drop_rate: Option<f64>,
+    extra_latency: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawStats {
+    dir: Option<String>,
+}
+
+struct Config {
+    params: SimParams,
+    remote: SocketAddr,
+    bind: SocketAddr,
+    drop_rate: f64,
+    extra_latency: f64,
+    stats_dir: Option<PathBuf>,
+    fifo_priority: Option<i32>,
+}
+
+fn config(raw: Raw) -> Result<Config, String> {
+    let t =
+        parse_duration(raw.fri.sample_time.as_deref().unwrap_or("1ms")).map_err(|e| format!("fri.sample_time: {e}"))?;
+    if t < Duration::from_millis(1) || t > Duration::from_millis(100) {
+        return Err(format!("fri.sample_time = {t:?}: FRI allows 1 to 100 ms"));
+    }
+    let addr = |key: &str, v: Option<&str>, d: &str| -> Result<SocketAddr, String> {
+        let text = v.unwrap_or(d);
+        text.parse().map_err(|_| format!("{key} = {text:?}: expected IP:PORT"))
+    };
+    let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
+    let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:0")?;
+    let min_quality = match raw.fri.min_quality.as_deref().unwrap_or("ok") {
+        "bad" => Quality::Bad,
+        "ok" => Quality::Ok,
+        "perfect" => Quality::Perfect,
+        other => return Err(format!("fri.min_quality = {other:?}: expected \"bad\", \"ok\" or \"perfect\"")),
+    };
+    let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(20.0);
+    if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
+        return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
+    }
+    let home_deg = raw.joints.home_deg.unwrap_or_else(|| reblend::tasks::reach_standin::HOME_DEG.to_vec());
+    if home_deg.len() != 7 || home_deg.iter().any(|v| !v.is_finite()) {
+        return Err("joints.home_deg: 7 finite angles [deg]".into());
+    }
+    let acc = raw.joints.acceleration_deg_s2.unwrap_or(600.0);
+    if !(acc.is_finite() && acc > 0.0) {
+        return Err(format!("joints.acceleration_deg_s2 = {acc}: must be positive"));
+    }
+    let noise = raw.joints.noise_std_deg.unwrap_or(0.0);
+    if !(noise.is_finite() && (0.0..=1.0).contains(&noise)) {
+        return Err(format!("joints.noise_std_deg = {noise}: must be in [0, 1]"));
+    }
+    let drop_rate = raw.faults.drop_rate.unwrap_or(0.0);
+    if !(0.0..=1.0).contains(&drop_rate) {
+        return Err(format!("faults.drop_rate = {drop_rate}: must be in [0, 1]"));
+    }
+    let extra_latency = parse_duration(raw.faults.extra_latency.as_deref().unwrap_or("0us"))
+        .map_err(|e| format!("faults.extra_latency: {e}"))?;
+    let home: [f64; 7] = std::array::from_fn(|j| home_deg[j].to_radians());
+    let limits = JointLimits::lwr4(acc.to_radians());
+    for (j, h) in home.iter().enumerate() {
+        if *h < limits.pos_min[j] || *h > limits.pos_max[j] {
+            return Err(format!("joints.home_deg[{j}] lies outside the joint limits"));
+        }
+    }
+    Ok(Config {
+        params: SimParams {
+            sample_time: t.as_secs_f64(),
+            bandwidth_hz,
+            limits,
+            noise_std: noise.to_radians(),
+            seed: raw.joints.seed.unwrap_or(1),
+            cycles_to_cmd: raw.fri.cycles_to_cmd.unwrap_or(100),
+            misses_to_mon: raw.fri.misses_to_mon.unwrap_or(3).max(2),
+            min_quality,
+            home,
+            step_tolerance: 1.5,
+        },
+        remote,
+        bind,
+        drop_rate,
+        extra_latency: extra_latency.as_secs_f64(),
+        fifo_priority: match raw.realtime.fifo_priority.unwrap_or(0) {
+            0 => None,
+            p @ 1..=99 => Some(p as i32),
+            p => return Err(format!("realtime.fifo_priority = {p}: must be 0 or 1..99")),
+        },
+        stats_dir: match raw.stats.dir.as_deref().unwrap_or("") {
+            "" => None,
+            d => Some(PathBuf::from(d)),
+        },
+    })
+}
+
+fn run(args: Args) -> Result<()> {
+    let raw: Raw = match &args.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+            toml::from_str(&text).map_err(|e| anyhow!("config {}: {e}", p.display()))?
+        }
+        None => Raw::default(),
+    };
+    let where_ = args.config.as_ref().map_or("built-in defaults".to_string(), |p| p.display().to_string());
+    let mut cfg = config(raw).map_err(|e| anyhow!("config {where_}: {e}"))?;
+    if let Some(r) = args.remote {
+        cfg.remote = r;
+    }
+    if let Some(d) = args.stats_dir {
+        cfg.stats_dir = Some(d);
+    }
+    if let Some(s) = args.seconds
+        && !(s.is_finite() && s > 0.0)
+    {
+        bail!("--seconds must be positive");
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
+    }
+    let sock = UdpSocket::bind(cfg.bind).with_context(|| format!("binding {}", cfg.bind))?;
+    sock.set_nonblocking(true).context("making the socket non-blocking")?;
+    let setup = rt::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), None);
+    for line in &setup.report {
+        eprintln!("lwr-sim: realtime {line}");
+    }
+    let period_ns = (cfg.params.sample_time * 1e9).round() as u64;
+    let mut robot = FriRobot::new(cfg.params.clone());
+    let mut timer = rt::DeadlineTimer::new(period_ns);
+    let mut rng = Rng::new(cfg.params.seed ^ 0x5eed);
+    let (mut buf, mut out) = ([0u8; 2048], [0u8; fri::MSR_SIZE]);
+    let mut latency = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("{e:?}"))?;
+    let mut jitter = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("{e:?}"))?;
+    let mut answer: Option<(Cmd, f64)> = None;
+    let (mut last_state, mut cycles, mut answers, mut stale) = (FriState::Off, 0u64, 0u64, 0u64);
+    let mut prev_latency: Option<u64> = None;
+    // Largest joint motion after the last CMD → MON drop (the hold check).
+    let (mut mon_pose, mut moved_after_mon): (Option<[f64; 7]>, f64) = (None, 0.0);
+    let end_cycles = args.seconds.map(|s| (s / cfg.params.sample_time).round() as u64);
+    eprintln!(
+        "lwr-sim '{}': sample time {} ms, measurements to {}, from {}",
+        args.instance,
+        cfg.params.sample_time * 1e3,
+        cfg.remote,
+        sock.local_addr()?
+    );
+    while !stop.load(Ordering::SeqCst) && end_cycles.is_none_or(|n| cycles < n) {
+        let wake = timer.wait();
+        let msr = robot.cycle(answer.as_ref().map(|(c, l)| (c, *l)));
+        if msr.state == FriState::Mon && last_state == FriState::Cmd {
+            mon_pose = Some(*robot.joints());
+            moved_after_mon = 0.0;
+        }
+        if let (Some(p), FriState::Mon) = (mon_pose, msr.state) {
+            for (q, h) in robot.joints().iter().zip(&p) {
+                moved_after_mon = moved_after_mon.max((q - h).abs());
+            }
+        }
+        if msr.state != last_state {
+            eprintln!(
+                "lwr-sim: cycle {cycles}: {:?} → {:?} (quality {:?}, reason {:?})",
+                last_state, msr.state, msr.quality, robot.mon_reason
+            );
+            last_state = msr.state;
+        }
+        msr.encode(&mut out);
+        let sent = rt::monotonic_ns();
+        let _ = sock.send_to(&out, cfg.remote);
+        cycles += 1;
+        answer = None;
+        // Collect the answer until the next deadline (ppoll: nanosecond timeouts;
+        // SO_RCVTIMEO would round up to the kernel tick and overshoot a 1 ms cycle).
+        let deadline = wake.deadline_ns + period_ns;
+        while answer.is_none() {
+            let now = rt::monotonic_ns();
+            if now + 20_000 >= deadline || !readable(&sock, deadline - now - 20_000) {
+                break;
+            }
+            match sock.recv_from(&mut buf) {
+                Ok((n, _)) => match Cmd::decode(&buf[..n]) {
+                    Ok(c) if c.header.refl_seq == robot.last_seq() && answer.is_none() => {
+                        let lat_ns = rt::monotonic_ns() - sent;
+                        answers += 1;
+                        latency.saturating_record(lat_ns.max(1));
+                        if let Some(p) = prev_latency {
+                            jitter.saturating_record(p.abs_diff(lat_ns).max(1));
+                        }
+                        prev_latency = Some(lat_ns);
+                        if rng.uniform() >= cfg.drop_rate {
+                            answer = Some((c, lat_ns as f64 * 1e-9 + cfg.extra_latency));
+                        }
+                    }
+                    Ok(_) => stale += 1,
+                    Err(e) => robot.rejected.count(e),
+                },
+                Err(_) => break,
+            }
+        }
+    }
+    let rate = answers as f64 / cycles.max(1) as f64;
+    eprintln!(
+        "lwr-sim: {cycles} cycles, {answers} answers (rate {rate:.4}), {stale} stale, {} rejected datagrams, final state {:?}",
+        robot.rejected.total(),
+        robot.state()
+    );
+    println!(
+        "answer_rate {rate:.6} cycles {cycles} answers {answers} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6}",
+        robot.rejected.total(),
+        robot.state(),
+        robot.mon_reason
+    );
+    if let Some(dir) = &cfg.stats_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for (name, h) in [("answer_latency", &latency), ("answer_jitter", &jitter)] {
+            let path = dir.join(format!("{name}.hgrm"));
+            std::fs::write(&path, rt::hgrm::percentile_distribution(h, 1000.0, 5))
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Waits until `sock` has a datagram or `timeout_ns` passes.
+fn readable(sock: &UdpSocket, timeout_ns: u64) -> bool {
+    use std::os::fd::AsRawFd;
+    let mut pfd = libc::pollfd { fd: sock.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+    unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) > 0 }
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("lwr-sim: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
