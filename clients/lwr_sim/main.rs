@@ -114,10 +114,15 @@ fn config(raw: Raw) -> Result<Config, String> {
     let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
     let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:0")?;
     let min_quality = match raw.fri.min_quality.as_deref().unwrap_or("ok") {
+        "unacceptable" => Quality::Unacceptable,
         "bad" => Quality::Bad,
         "ok" => Quality::Ok,
         "perfect" => Quality::Perfect,
-        other => return Err(format!("fri.min_quality = {other:?}: expected \"bad\", \"ok\" or \"perfect\"")),
+        other => {
+            return Err(format!(
+                "fri.min_quality = {other:?}: expected \"unacceptable\", \"bad\", \"ok\" or \"perfect\""
+            ));
+        }
     };
     let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(20.0);
     if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
@@ -289,10 +294,11 @@ fn run(args: Args) -> Result<()> {
         robot.state()
     );
     println!(
-        "answer_rate {rate:.6} cycles {cycles} answers {answers} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6}",
+        "answer_rate {rate:.6} cycles {cycles} answers {answers} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6} joints {}",
         robot.rejected.total(),
         robot.state(),
-        robot.mon_reason
+        robot.mon_reason,
+        robot.joints().iter().map(|q| format!("{q:.6}")).collect::<Vec<_>>().join(",")
     );
     if let Some(dir) = &cfg.stats_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
