@@ -148,19 +148,30 @@ fn errno_suffix(ok: bool) -> String {
 mod tests {
     use super::*;
 
+    /// Invariants that hold however the test thread is scheduled (CI runs tests in
+    /// parallel on 2 cores, so any wait may be late).
     #[test]
     fn deadlines_are_absolute_and_late_ticks_skip() {
-        let mut t = DeadlineTimer::new(2_000_000);
-        let a = t.wait();
-        let b = t.wait();
-        assert_eq!(b.deadline_ns - a.deadline_ns, 2_000_000, "the period does not drift");
-        assert!(a.woke_ns >= a.deadline_ns && b.woke_ns >= b.deadline_ns, "never wakes early");
-        std::thread::sleep(std::time::Duration::from_millis(9));
-        let c = t.wait();
-        assert!(c.missed >= 3, "a 9 ms stall at 2 ms skips at least 3 periods, got {}", c.missed);
-        assert_eq!((c.deadline_ns - b.deadline_ns) % 2_000_000, 0, "still on the grid");
-        let d = t.wait();
-        assert_eq!(d.missed, 0);
-        assert_eq!(d.deadline_ns - c.deadline_ns, 2_000_000, "no burst after a skip");
+        const P: u64 = 2_000_000;
+        let mut t = DeadlineTimer::new(P);
+        let mut prev: Option<Wake> = None;
+        for k in 0..20 {
+            if k == 10 {
+                std::thread::sleep(std::time::Duration::from_millis(9));
+            }
+            let called = monotonic_ns();
+            let w = t.wait();
+            assert!(w.woke_ns >= w.deadline_ns, "woke early");
+            // Never bursts: the deadline served is at most one period older than the call.
+            assert!(w.deadline_ns + P > called, "served a deadline {} ns stale", called - w.deadline_ns);
+            if let Some(p) = prev {
+                // On the grid, exactly (missed + 1) periods after the previous one: no drift.
+                assert_eq!(w.deadline_ns - p.deadline_ns, (w.missed + 1) * P);
+            }
+            if k == 10 {
+                assert!(w.missed >= 3, "a 9 ms stall at 2 ms skips at least 3 periods, got {}", w.missed);
+            }
+            prev = Some(w);
+        }
     }
 }
