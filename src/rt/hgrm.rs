@@ -8,22 +8,45 @@ use hdrhistogram::Histogram;
 
 /// The `.hgrm` text of `h`, values divided by `scaling` (e.g. 1000 for ns → µs), with
 /// `ticks_per_half` percentile ticks per half distance (Java's default: 5).
+///
+/// The percentile steps follow Java's `PercentileIterator` exactly, in *percent* (the
+/// Rust crate's quantile iterator sums steps in [0, 1], where 0.1 + 0.1 + 0.1 > 0.3, and
+/// lands one value later at some levels): byte-identical to HdrHistogram 2.1.11's output,
+/// checked against a file it wrote (`tests/data/`).
 pub fn percentile_distribution(h: &Histogram<u64>, scaling: f64, ticks_per_half: u32) -> String {
     let digits = h.sigfig() as usize;
     let mut s = String::new();
     let _ = write!(s, "{:>12} {:>14} {:>10} {:>14}\n\n", "Value", "Percentile", "TotalCount", "1/(1-Percentile)");
-    let mut total = 0u64;
-    if !h.is_empty() {
-        for v in h.iter_quantiles(ticks_per_half.max(1)) {
-            total += v.count_since_last_iteration();
-            let value = v.value_iterated_to() as f64 / scaling;
-            let p = v.quantile_iterated_to();
-            if p != 1.0 {
-                let _ = writeln!(s, "{value:>12.digits$} {p:>2.12} {total:>10} {:>14.2}", 1.0 / (1.0 - p));
-            } else {
-                let _ = writeln!(s, "{value:>12.digits$} {p:>2.12} {total:>10}");
+    let total = h.len();
+    let ticks_per_half = u64::from(ticks_per_half.max(1));
+    let row = |s: &mut String, value: u64, level: f64, count: u64| {
+        let v = value as f64 / scaling;
+        let p = level / 100.0;
+        if level != 100.0 {
+            let _ = writeln!(s, "{v:>12.digits$} {p:>2.12} {count:>10} {:>14.2}", 1.0 / (1.0 - p));
+        } else {
+            let _ = writeln!(s, "{v:>12.digits$} {p:>2.12} {count:>10}");
+        }
+    };
+    if total > 0 {
+        let mut level = 0.0f64; // percent
+        let mut cum = 0u64;
+        let mut last = 0u64;
+        for v in h.iter_recorded() {
+            cum += v.count_at_value();
+            last = v.value_iterated_to();
+            while 100.0 * cum as f64 / total as f64 >= level {
+                row(&mut s, last, level, cum);
+                if cum == total {
+                    break; // Java's iterator has no next once every count is consumed
+                }
+                // Java: ticks = perHalf · 2^(⌊log2(100 / (100 − level))⌋ + 1)
+                let exp = ((100.0 / (100.0 - level)).ln() / 2f64.ln()) as i64 + 1;
+                let ticks = ticks_per_half * 2f64.powi(exp as i32) as u64;
+                level += 100.0 / ticks as f64;
             }
         }
+        row(&mut s, last, 100.0, total);
     }
     let (mean, sd) = if !h.is_empty() { (h.mean() / scaling, h.stdev() / scaling) } else { (0.0, 0.0) };
     let max = if !h.is_empty() { h.max() as f64 / scaling } else { 0.0 };
@@ -59,6 +82,22 @@ pub fn parse(text: &str) -> Result<Vec<(f64, f64, u64)>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// HdrHistogram 2.1.11 (Java) wrote `tests/data/golden.hgrm` for these values with
+    /// `outputPercentileDistribution(out, 5, 1000.0)` (`tests/data/HgrmGolden.java`).
+    #[test]
+    fn byte_identical_to_hdrhistogram_java() {
+        let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
+        for v in 1..=10_000u64 {
+            h.record(v * 1000 + (v * 7919) % 1000).unwrap();
+        }
+        let golden = include_str!("../../tests/data/golden.hgrm");
+        let ours = percentile_distribution(&h, 1000.0, 5);
+        for (i, (a, b)) in ours.lines().zip(golden.lines()).enumerate() {
+            assert_eq!(a, b, "line {}", i + 1);
+        }
+        assert_eq!(ours, golden);
+    }
 
     #[test]
     fn format_matches_the_java_layout() {

@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# reblendd driving lwr-sim over FRI-UDP on loopback: the robot-side answer rate and the
+# round trip (measurement sent → answer received) from lwr-sim's own histograms.
+# Both processes SCHED_FIFO (root); a movement runs and q streams at 10 Hz.
+#   usage: scripts/bench-fri.sh [SECONDS=10] [OUT_DIR=target/bench-fri]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+secs=${1:-10}
+out=${2:-target/bench-fri}
+mkdir -p "$out"
+cargo build --release --quiet
+bin=target/release
+port=$(python3 -c 'import socket; s=socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+inst="benchfri-$$"
+cat > "$out/reblendd.toml" <<TOML
+[loop]
+pacing = "robot"
+[robot]
+link = "fri-udp"
+fri_address = "127.0.0.1:$port"
+[realtime]
+fifo_priority = 80
+lock_memory = true
+TOML
+cat > "$out/lwr-sim.toml" <<TOML
+[fri]
+remote = "127.0.0.1:$port"
+[realtime]
+fifo_priority = 79
+[stats]
+dir = "$out/sim-stats"
+TOML
+"$bin/reblend" fit --task reach-standin --out "$out/model.json" >/dev/null
+"$bin/reblendd" --config "$out/reblendd.toml" --instance "$inst" --model "$out/model.json" --stats-dir "$out/stats" 2> "$out/reblendd.log" &
+dpid=$!
+trap 'kill $dpid 2>/dev/null || true' EXIT
+sleep 0.3
+"$bin/lwr-sim" --config "$out/lwr-sim.toml" --seconds "$secs" > "$out/sim.out" 2> "$out/sim.log" &
+spid=$!
+"$bin/reblend" state 0.8,0.6 --instance "$inst" >/dev/null
+for _ in $(seq 50); do "$bin/reblend" start --instance "$inst" >/dev/null 2>&1 && break; sleep 0.1; done
+wait $spid
+"$bin/reblend" shutdown --instance "$inst" >/dev/null || true
+wait $dpid || true
+trap - EXIT
+python3 - "$out" <<'PY'
+import sys, pathlib
+out = pathlib.Path(sys.argv[1])
+summary = (out / "sim.out").read_text().split()
+kv = dict(zip(summary[::2], summary[1::2]))
+rows = []
+for l in (out / "sim-stats/answer_latency.hgrm").read_text().splitlines()[2:]:
+    f = l.split()
+    if len(f) >= 3 and not l.startswith("#"):
+        rows.append((float(f[0]), float(f[1])))
+def p(q):
+    return next((v for v, pp in rows if pp >= q), rows[-1][0])
+print(f"| answer rate | round trip p50 | p99 | p99.9 | max | cycles |")
+print(f"|---|---|---|---|---|---|")
+print(f"| {float(kv['answer_rate']):.4f} | {p(.5):.0f} µs | {p(.99):.0f} µs | {p(.999):.0f} µs | {rows[-1][0]:.0f} µs | {kv['cycles']} |")
+print()
+print("lwr-sim transitions:")
+for l in (out / "sim.log").read_text().splitlines():
+    if "→" in l:
+        print("  " + l)
+PY
