@@ -39,6 +39,10 @@ struct Args {
     /// Directory for the .hgrm statistics of the answers received; overrides stats.dir.
     #[arg(long)]
     stats_dir: Option<PathBuf>,
+    /// Write the reaching demonstrations (IK + minimum-jerk joint trajectories, CSV +
+    /// manifest.toml) into this directory and exit.
+    #[arg(long)]
+    write_reaching_demos: Option<PathBuf>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -183,6 +187,11 @@ fn config(raw: Raw) -> Result<Config, String> {
 }
 
 fn run(args: Args) -> Result<()> {
+    if let Some(dir) = &args.write_reaching_demos {
+        let files = reblend::lwr::reaching::write_demos(dir).map_err(|e| anyhow!(e))?;
+        println!("wrote {} files to {}", files.len(), dir.display());
+        return Ok(());
+    }
     let raw: Raw = match &args.config {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;

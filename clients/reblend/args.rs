@@ -33,6 +33,8 @@ pub enum Task {
     Obstacle,
     /// 7-DoF joint-space stand-in for reaching (no kinematics; no reward).
     ReachStandin,
+    /// Reaching with the LWR 4+ (Sec. VI-B): reward on the final Cartesian position; fit it from config/reach/manifest.toml.
+    Reach,
 }
 
 impl Task {
@@ -41,6 +43,7 @@ impl Task {
         match self {
             Task::Obstacle => obstacle::NAME,
             Task::ReachStandin => reblend::tasks::reach_standin::NAME,
+            Task::Reach => "reach",
         }
     }
 
@@ -50,6 +53,11 @@ impl Task {
             Task::Obstacle => obstacle::model().context("building the obstacle task's database"),
             Task::ReachStandin => {
                 reblend::tasks::reach_standin::model().context("building the reaching stand-in's database")
+            }
+            Task::Reach => {
+                anyhow::bail!(
+                    "the reaching task is fitted from its demonstrations: reblend fit --demos config/reach/manifest.toml"
+                )
             }
         }
     }

@@ -34,6 +34,10 @@ pub struct FitArgs {
     out: PathBuf,
 }
 
+fn unreachable_task() -> Result<reblend::db::TrajectoryDb> {
+    bail!("the reaching task is fitted from its demonstrations: reblend fit --demos config/reach/manifest.toml")
+}
+
 pub fn run(a: FitArgs) -> Result<()> {
     if !(a.alpha_s.is_finite() && a.alpha_s > 0.0) {
         bail!("--alpha-s must be a positive number of 1/s, got {}", a.alpha_s);
@@ -47,6 +51,7 @@ pub fn run(a: FitArgs) -> Result<()> {
                     Task::ReachStandin => {
                         bail!("--basis is fixed at {} for the reaching stand-in", reblend::tasks::reach_standin::BASIS)
                     }
+                    Task::Reach => unreachable_task()?,
                 };
             }
             model

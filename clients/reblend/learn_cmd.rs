@@ -5,7 +5,7 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use reblend::learn::power::{PowerConfig, Task as _, power};
+use reblend::learn::power::{PowerConfig, power};
 use reblend::metric::Metric;
 use reblend::model::Model;
 use reblend::tasks::obstacle::ObstacleTask;
@@ -47,11 +47,12 @@ pub struct LearnArgs {
     out: PathBuf,
 }
 
-fn task_for(task: Task, model: &Model) -> Result<ObstacleTask> {
+fn task_for(task: Task, model: &Model) -> Result<Box<dyn reblend::learn::power::Task>> {
     match task {
-        Task::Obstacle => Ok(ObstacleTask::new(&model.db)?),
+        Task::Obstacle => Ok(Box::new(ObstacleTask::new(&model.db)?)),
+        Task::Reach => Ok(Box::new(reblend::lwr::reaching::ReachTask::new(&model.db).map_err(|e| anyhow::anyhow!(e))?)),
         Task::ReachStandin => {
-            bail!("the reaching stand-in defines no reward: learning and evaluation need --task obstacle")
+            bail!("the reaching stand-in defines no reward: learning and evaluation need --task obstacle or reach")
         }
     }
 }
@@ -86,7 +87,7 @@ pub fn learn(a: LearnArgs) -> Result<()> {
         b
     });
     let start = model.metric.clone();
-    let result = power(&mut task, &a.q_rl.0, &start, model.alpha_m, &cfg, |r| match &bar {
+    let result = power(task.as_mut(), &a.q_rl.0, &start, model.alpha_m, &cfg, |r| match &bar {
         Some(b) => {
             b.set_message(format!("mean reward {:.4}", r.mean_reward));
             b.inc(1);

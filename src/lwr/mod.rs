@@ -2,4 +2,5 @@
 
 pub mod fri;
 pub mod kinematics;
+pub mod reaching;
 pub mod sim;
