@@ -68,6 +68,7 @@ struct RawFri {
     remote: Option<String>,
     bind: Option<String>,
     cycles_to_cmd: Option<u32>,
+    start_quality: Option<String>,
     misses_to_mon: Option<u32>,
     min_quality: Option<String>,
 }
@@ -117,6 +118,12 @@ fn config(raw: Raw) -> Result<Config, String> {
     };
     let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
     let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:0")?;
+    let start_quality = match raw.fri.start_quality.as_deref().unwrap_or("perfect") {
+        "bad" => Quality::Bad,
+        "ok" => Quality::Ok,
+        "perfect" => Quality::Perfect,
+        other => return Err(format!("fri.start_quality = {other:?}: expected \"bad\", \"ok\" or \"perfect\"")),
+    };
     let min_quality = match raw.fri.min_quality.as_deref().unwrap_or("ok") {
         "unacceptable" => Quality::Unacceptable,
         "bad" => Quality::Bad,
@@ -165,6 +172,7 @@ fn config(raw: Raw) -> Result<Config, String> {
             noise_std: noise.to_radians(),
             seed: raw.joints.seed.unwrap_or(1),
             cycles_to_cmd: raw.fri.cycles_to_cmd.unwrap_or(100),
+            start_quality,
             misses_to_mon: raw.fri.misses_to_mon.unwrap_or(3).max(2),
             min_quality,
             home,
@@ -260,6 +268,12 @@ fn run(args: Args) -> Result<()> {
                 "lwr-sim: cycle {cycles}: {:?} → {:?} (quality {:?}, reason {:?})",
                 last_state, msr.state, msr.quality, robot.mon_reason
             );
+            if robot.mon_reason == reblend::lwr::sim::MonReason::Limits
+                && msr.state == FriState::Mon
+                && let Some((j, step, allowed)) = robot.limit_detail
+            {
+                eprintln!("lwr-sim:   joint {j} commanded a step of {step:+.6} rad, {allowed:.6} allowed");
+            }
             last_state = msr.state;
         }
         msr.encode(&mut out);

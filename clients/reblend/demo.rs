@@ -14,9 +14,21 @@ use reblend::tasks::reach_standin;
 
 use crate::online::{Daemon, Target};
 
+/// Which robot the demo drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Robot {
+    /// lwr-sim: a simulated LWR 4+ over FRI 1.x UDP datagrams, with the IK reaching model.
+    LwrSim,
+    /// A loopback robot (the setpoint is the measurement), with the joint-space stand-in model.
+    Loopback,
+}
+
 /// Arguments of `reblend demo`.
 #[derive(clap::Args)]
 pub struct DemoArgs {
+    /// Robot to drive.
+    #[arg(long, value_enum, default_value = "lwr-sim")]
+    robot: Robot,
     /// Instance name for the demo's daemon [default: demo-PID].
     #[arg(long)]
     instance: Option<String>,
@@ -77,24 +89,66 @@ pub fn run(a: DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let daemon_bin = reblendd_path()?;
 
-    println!("1/4 fitting the default model: {} (15 joint-space demonstrations, 7 DoF, 30 basis)", reach_standin::NAME);
-    let mut model = reach_standin::model()?;
-    model.metric = initial_metric(&model.db, InitMethod::Mds, 1001)?;
-    // The stand-in has no reward to learn the metric's scale from: choose α_m so that an
-    // entry one grid step (0.1 m in x) away weighs e^-1 of one at the query.
-    model.alpha_m = 1.0 / model.metric.dist_sq(&[0.1, 0.0], &[0.0, 0.0]);
-    println!(
-        "    MDS metric M = {:.3?}, α_m = {:.0} (one grid step away weighs e^-1)",
-        model.metric.m_rows(),
-        model.alpha_m
-    );
+    let model = match a.robot {
+        Robot::LwrSim => reaching_model()?,
+        Robot::Loopback => {
+            println!(
+                "1/4 fitting the default model: {} (15 joint-space demonstrations, 7 DoF, 30 basis)",
+                reach_standin::NAME
+            );
+            let mut model = reach_standin::model()?;
+            model.metric = initial_metric(&model.db, InitMethod::Mds, 1001)?;
+            // The stand-in has no reward to learn the metric's scale from: choose α_m so that
+            // an entry one grid step (0.1 m in x) away weighs e^-1 of one at the query.
+            model.alpha_m = 1.0 / model.metric.dist_sq(&[0.1, 0.0], &[0.0, 0.0]);
+            println!(
+                "    MDS metric M = {:.3?}, α_m = {:.0} (one grid step away weighs e^-1)",
+                model.metric.m_rows(),
+                model.alpha_m
+            );
+            model
+        }
+    };
     let model_path = dir.join("model.json");
     model.save(&model_path)?;
 
-    println!("2/4 starting reblendd (instance '{instance}', loopback robot, 1 kHz)");
+    let mut sim_guard = Guard(None);
+    let mut daemon_args: Vec<String> = vec!["--instance".into(), instance.clone()];
+    if a.robot == Robot::LwrSim {
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
+        let fifo = if unsafe { libc::geteuid() } == 0 { "80" } else { "0" };
+        std::fs::write(
+            dir.join("reblendd.toml"),
+            format!(
+                "[loop]\npacing = \"robot\"\n[robot]\nlink = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\n[realtime]\nfifo_priority = {fifo}\nlock_memory = {}\n",
+                fifo != "0"
+            ),
+        )?;
+        // A tolerant communication policy, so a shared machine's hiccup does not end the
+        // show; the strict defaults are in config/lwr-sim.toml.
+        std::fs::write(
+            dir.join("lwr-sim.toml"),
+            format!(
+                "[fri]\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n[realtime]\nfifo_priority = {}\n[stats]\ndir = \"{}\"\n",
+                if fifo == "0" { "0" } else { "79" },
+                dir.join("sim-stats").display()
+            ),
+        )?;
+        daemon_args.extend(["--config".into(), dir.join("reblendd.toml").display().to_string()]);
+        println!(
+            "2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over UDP 127.0.0.1:{port}, 1 ms) and reblendd (robot-paced)"
+        );
+        println!(
+            "    demo policy: command mode after 100 cycles at OK quality (default: PERFECT); never left for poor"
+        );
+        println!("    timing, only after 50 missed answers in a row (defaults: below OK, or 3 in a row)");
+    } else {
+        println!("2/4 starting reblendd (instance '{instance}', loopback robot, 1 kHz)");
+    }
     let log = std::fs::File::create(dir.join("reblendd.log"))?;
     let child = Command::new(&daemon_bin)
-        .args(["--instance", &instance, "--model"])
+        .args(&daemon_args)
+        .arg("--model")
         .arg(&model_path)
         .arg("--stats-dir")
         .arg(dir.join("stats"))
@@ -104,6 +158,20 @@ pub fn run(a: DemoArgs) -> Result<()> {
         .spawn()
         .with_context(|| format!("starting {}", daemon_bin.display()))?;
     let mut guard = Guard(Some(child));
+    if a.robot == Robot::LwrSim {
+        let sim_bin = daemon_bin.with_file_name("lwr-sim");
+        let sim = Command::new(&sim_bin)
+            .arg("--config")
+            .arg(dir.join("lwr-sim.toml"))
+            .arg("--seconds")
+            .arg((a.seconds + 5.0).to_string())
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(dir.join("lwr-sim.out"))?)
+            .stderr(std::fs::File::create(dir.join("lwr-sim.log"))?)
+            .spawn()
+            .with_context(|| format!("starting {}", sim_bin.display()))?;
+        sim_guard.0 = Some(sim);
+    }
     let target = Target { instance: instance.clone() };
     let deadline = Instant::now() + Duration::from_secs(10);
     let daemon = loop {
@@ -130,7 +198,19 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let path = |t: f64| [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()];
     publisher.send_copy(EnvUpdate::new(0, monotonic_ns(), &path(0.0))).map_err(|e| anyhow!("{e:?}"))?;
     std::thread::sleep(Duration::from_millis(50));
-    daemon.call(Request::new(CommandCode::Start))?;
+    // The robot grants command mode after 100 cycles of perfect communication.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while let Err(e) = daemon.call(Request::new(CommandCode::Start)) {
+        if e.to_string().contains("reset first") {
+            // The link timed out while the robot was still in monitor mode: reset, like an operator.
+            println!("    reblendd reports a robot-link fault before the start: reset");
+            let _ = daemon.call(Request::new(CommandCode::Reset));
+        }
+        if Instant::now() > deadline {
+            return Err(e.context("the robot did not grant command mode within 20 s"));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let t0 = Instant::now();
     let (mut seq, mut last_print) = (1u64, Instant::now());
     loop {
@@ -189,8 +269,60 @@ pub fn run(a: DemoArgs) -> Result<()> {
     ] {
         println!("  {label:<26} {}", summary(&stats, name)?);
     }
-    println!("  files: {} (model, reblendd.log, stats/*.hgrm)", dir.display());
+    if a.robot == Robot::LwrSim && State::from_code(s.state) == Some(State::Done) {
+        let final_q = [s.q[0], s.q[1]];
+        let joints: [f64; 7] = std::array::from_fn(|j| s.setpoint[j]);
+        println!(
+            "  final flange position vs the table target at q = ({:.3}, {:.3}): {:.1} mm",
+            final_q[0],
+            final_q[1],
+            1000.0 * reblend::lwr::reaching::error(&final_q, &joints)
+        );
+    }
+    if a.robot == Robot::LwrSim {
+        if let Some(mut c) = sim_guard.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        for l in
+            std::fs::read_to_string(dir.join("lwr-sim.log")).unwrap_or_default().lines().filter(|l| l.contains('→'))
+        {
+            println!("  {l}");
+        }
+    }
+    println!("  files: {} (model, logs, stats/*.hgrm)", dir.display());
     Ok(())
+}
+
+/// The reaching model: the IK demonstrations of `lwr-sim --write-reaching-demos`, fitted,
+/// with the metric learned by PoWER on the paper's reward.
+fn reaching_model() -> Result<reblend::model::Model> {
+    use reblend::learn::power::{PowerConfig, Task as _, power};
+    use reblend::lwr::reaching::{self, ReachTask};
+    println!(
+        "1/4 fitting the reaching model (15 IK demonstrations on the LWR 4+, 7 DoF, 30 basis) and learning its metric"
+    );
+    let demos = reaching::demo_states()
+        .iter()
+        .map(|q| reaching::demonstration(q).map(|d| (q.to_vec(), d)))
+        .collect::<Result<Vec<_>, String>>()
+        .map_err(|e| anyhow!(e))?;
+    let mut model = reblend::model::Model::new(reblend::db::TrajectoryDb::fit(&demos, 30)?, Some("reach".into()));
+    let init = initial_metric(&model.db, InitMethod::Lsq, 1001)?;
+    let mut task = ReachTask::new(&model.db).map_err(|e| anyhow!(e))?;
+    let cfg = PowerConfig { updates: 30, rollouts: 5, sigma: 1.0, learn_alpha: true, seed: 1, ..Default::default() };
+    let r = power(&mut task, &[0.85, 0.55], &init, 1.0, &cfg, |_| {})?;
+    let nn = task.reward_nearest(&[0.85, 0.55]);
+    println!(
+        "    PoWER at q = (0.85, 0.55): final error {:.1} mm → {:.1} mm in 30 updates (nearest neighbour: {:.1} mm)",
+        -1000.0 * r.initial_reward.ln(),
+        -1000.0 * r.history.last().map_or(r.initial_reward, |h| h.mean_reward).ln(),
+        -1000.0 * nn.ln()
+    );
+    model.initial_metric = Some(init);
+    model.metric = r.metric;
+    model.alpha_m = r.alpha_m;
+    Ok(model)
 }
 
 fn daemon_node(_d: &Daemon) -> Result<iceoryx2::node::Node<ipc::Iox>> {

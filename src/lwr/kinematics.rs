@@ -85,14 +85,35 @@ pub fn to_fri_jacobian(j: &[[f64; JOINTS]; 6]) -> [f32; 42] {
 /// Damped least-squares inverse kinematics for the flange *position* only: from `q0`,
 /// iterate `Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e` until the position error is below `tol` \[m\] or
 /// `iterations` run out. Returns the joints and the final error \[m\]. Not for the RT path.
+/// Joint limits are not considered: see [`ik_position_within`].
 pub fn ik_position(target: DVec3, q0: &[f64; JOINTS], tol: f64, iterations: usize) -> ([f64; JOINTS], f64) {
+    ik_iterate(target, q0, tol, iterations, None)
+}
+
+/// As [`ik_position`], but every iterate is projected into `±limit_rad` per joint, so the
+/// solution is a valid pose. Returns the joints and the final error \[m\].
+pub fn ik_position_within(
+    target: DVec3,
+    q0: &[f64; JOINTS],
+    limit_rad: &[f64; JOINTS],
+    tol: f64,
+    iterations: usize,
+) -> ([f64; JOINTS], f64) {
+    ik_iterate(target, q0, tol, iterations, Some(limit_rad))
+}
+
+fn ik_iterate(
+    target: DVec3,
+    q0: &[f64; JOINTS],
+    tol: f64,
+    iterations: usize,
+    limits: Option<&[f64; JOINTS]>,
+) -> ([f64; JOINTS], f64) {
     let mut q = *q0;
     let lambda2 = 1e-4;
-    let mut err = f64::INFINITY;
     for _ in 0..iterations {
         let e = target - forward(&q).translation;
-        err = e.length();
-        if err < tol {
+        if e.length() < tol {
             break;
         }
         let j = jacobian(&q);
@@ -107,8 +128,12 @@ pub fn ik_position(target: DVec3, q0: &[f64; JOINTS], tol: f64, iterations: usiz
         let y = a.inverse() * e;
         for k in 0..JOINTS {
             q[k] += j[0][k] * y.x + j[1][k] * y.y + j[2][k] * y.z;
+            if let Some(l) = limits {
+                q[k] = q[k].clamp(-l[k], l[k]);
+            }
         }
     }
+    let err = (target - forward(&q).translation).length();
     (q, err)
 }
 

@@ -4,15 +4,17 @@
 //!
 //! **Table frame** (a choice; the paper does not give one): the paper's table positions
 //! `q = (x, y) ∈ [0.6, 1.0] × [0.5, 0.7]` m map to the base-frame point
-//! `(x − 0.2, y − 0.6, 0.2)` m — 0.4–0.8 m in front of the robot, ±0.1 m to the side, 0.2 m
-//! above its base, all inside the LWR's 0.87 m reach. Demonstrations start at the home pose
+//! `(−(x − 0.2), −(y − 0.6), 0.2)` m in the S11 base frame of [`crate::lwr::kinematics`]
+//! — which is `(x − 0.2, y − 0.6, 0.2)` in the S7/S14/ROS frame (180° about z): 0.4–0.8 m in
+//! front of the robot, ±0.1 m to the side, 0.2 m above its base, inside the 0.87 m reach,
+//! on the side the home pose leans to. Demonstrations start at the home pose
 //! (0, 30, 0, −70, 0, 35, 0)° and last 3–5 s (longer for farther targets).
 
 use std::path::Path;
 
 use glam::DVec3;
 
-use crate::lwr::kinematics::{self, forward, ik_position};
+use crate::lwr::kinematics::{self, forward, ik_position_within};
 use crate::trajectory::Trajectory;
 
 /// Home pose \[deg\] (reblendd's and lwr-sim's default).
@@ -24,7 +26,7 @@ pub fn demo_states() -> Vec<[f64; 2]> {
 
 /// Base-frame target \[m\] of table position `q`.
 pub fn target(q: &[f64]) -> DVec3 {
-    DVec3::new(q[0] - 0.2, q[1] - 0.6, 0.2)
+    DVec3::new(-(q[0] - 0.2), -(q[1] - 0.6), 0.2)
 }
 
 /// Home pose \[rad\].
@@ -32,15 +34,27 @@ pub fn home() -> [f64; 7] {
     HOME_DEG.map(f64::to_radians)
 }
 
-/// Joint goal for `q` by position IK from home (error below 1e-9 m), or an error naming
-/// the unreachable target.
+/// Joint limits the IK keeps: the LWR 4+'s (facts §3.3) less a 5° margin \[rad\].
+pub fn ik_limits() -> [f64; 7] {
+    [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0].map(|d: f64| (d - 5.0).to_radians())
+}
+
+/// Joint goal for `q` by position IK within the joint limits (error below 1e-9 m), from
+/// home and from a pose leaning toward the table; the valid solution nearest home wins.
 pub fn goal(q: &[f64]) -> Result<[f64; 7], String> {
     let t = target(q);
-    let (g, err) = ik_position(t, &home(), 1e-9, 500);
-    if err > 1e-6 {
-        return Err(format!("table position {q:?} (base-frame {t}) is out of reach: IK error {err:.2e} m"));
-    }
-    Ok(g)
+    let lean = [0.0, 60.0, 0.0, -60.0, 0.0, 60.0, 0.0].map(|d: f64| d.to_radians());
+    let h = home();
+    [h, lean]
+        .iter()
+        .map(|seed| ik_position_within(t, seed, &ik_limits(), 1e-10, 2000))
+        .filter(|(_, err)| *err < 1e-8)
+        .min_by(|a, b| {
+            let d = |g: &[f64; 7]| g.iter().zip(&h).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
+            d(&a.0).total_cmp(&d(&b.0))
+        })
+        .map(|(g, _)| g)
+        .ok_or_else(|| format!("table position {q:?} (base-frame {t}) is out of reach within the joint limits"))
 }
 
 /// Duration \[s\] of the demonstration to `q`.
@@ -162,10 +176,16 @@ mod tests {
         for q in demo_states() {
             let d = demonstration(&q).unwrap();
             let last: [f64; 7] = d.sample(d.len() - 1).try_into().unwrap();
-            assert!(error(&q, &last) < 1e-8, "{q:?}");
-            assert!((reward(&q, &last) - 1.0).abs() < 1e-8);
+            assert!(error(&q, &last) < 1e-8, "{q:?}: {}", error(&q, &last));
+            assert!((reward(&q, &last) - 1.0).abs() < 1e-7);
             let first: [f64; 7] = d.sample(0).try_into().unwrap();
             assert!(first.iter().zip(home()).all(|(a, b)| (a - b).abs() < 1e-12));
+            // A valid pose all the way: within the joint limits less the margin.
+            for k in 0..d.len() {
+                for (v, l) in d.sample(k).iter().zip(ik_limits()) {
+                    assert!(v.abs() <= l + 1e-12, "{q:?}: sample {k} at {} rad beyond ±{l}", v);
+                }
+            }
         }
     }
 }

@@ -62,15 +62,18 @@ pub struct SimParams {
     pub noise_std: f64,
     /// Seed of the noise.
     pub seed: u64,
-    /// Consecutive PERFECT cycles before `friStart` is granted.
+    /// Consecutive cycles at `start_quality` or better before `friStart` is granted.
     pub cycles_to_cmd: u32,
+    /// Quality `friStart` requires (PERFECT by default, as S6 waits for).
+    pub start_quality: Quality,
     /// Consecutive missing answers that drop CMD to MON (1 is always bridged).
     pub misses_to_mon: u32,
     /// Lowest quality at which CMD continues.
     pub min_quality: Quality,
     /// Joint pose at start \[rad\].
     pub home: [f64; 7],
-    /// A command may move a joint at most this factor × `vel_max × T` per cycle.
+    /// A command may move a joint at most this factor × `vel_max × T` per cycle since the
+    /// last accepted command.
     pub step_tolerance: f64,
 }
 
@@ -101,6 +104,8 @@ pub struct FriRobot {
     rng: Rng,
     /// Why the robot last left CMD.
     pub mon_reason: MonReason,
+    /// The last limit violation: (joint, commanded step \[rad\], allowed step \[rad\]).
+    pub limit_detail: Option<(usize, f64, f64)>,
     /// Datagrams the robot rejected (counted by the binary's receiver).
     pub rejected: fri::RejectCounts,
 }
@@ -132,6 +137,7 @@ impl FriRobot {
             time: 0.0,
             rng,
             mon_reason: MonReason::None,
+            limit_detail: None,
             rejected: fri::RejectCounts::default(),
         }
     }
@@ -217,6 +223,9 @@ impl FriRobot {
             self.filled = (self.filled + 1).min(WINDOW);
             match answer {
                 Some((cmd, _)) => {
+                    // Cycles since the last accepted command: the remote kept ticking through
+                    // missed answers, so its command may legitimately be that many steps on.
+                    let gap = f64::from(self.miss_run + 1);
                     self.miss_run = 0;
                     self.refl = cmd.header.send_seq;
                     self.request = cmd.krl.int[0];
@@ -224,10 +233,14 @@ impl FriRobot {
                         let mut ok = true;
                         for j in 0..7 {
                             let v = f64::from(cmd.jnt_pos[j]);
-                            let max_step = self.p.step_tolerance * self.p.limits.vel_max[j] * t;
-                            ok &= v >= self.p.limits.pos_min[j]
+                            let max_step = self.p.step_tolerance * self.p.limits.vel_max[j] * t * gap;
+                            let fine = v >= self.p.limits.pos_min[j]
                                 && v <= self.p.limits.pos_max[j]
                                 && (v - self.q_cmd[j]).abs() <= max_step;
+                            if !fine && ok {
+                                self.limit_detail = Some((j, v - self.q_cmd[j], max_step));
+                            }
+                            ok &= fine;
                         }
                         if ok {
                             for j in 0..7 {
@@ -327,6 +340,7 @@ mod tests {
             noise_std: 0.0,
             seed: 1,
             cycles_to_cmd: 100,
+            start_quality: Quality::Perfect,
             misses_to_mon: 3,
             min_quality: Quality::Ok,
             home: [0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0],
