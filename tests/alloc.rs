@@ -1,61 +1,17 @@
 //! The blended policy allocates nothing after construction: a counting global
 //! allocator watches the stepping thread while it runs 10,000 steps with 50 target
-//! changes. Counting is per thread, so other tests running in parallel cannot disturb it.
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+//! changes. The allocator is the daemon's own (`reblend::rt::alloc`); counting is per
+//! thread, so other tests running in parallel cannot disturb it.
 
 use reblend::blend::{BlendParams, BlendedPolicy, WeightFilter};
 use reblend::db::TrajectoryDb;
 use reblend::metric::Metric;
+use reblend::rt::alloc::{CountingAlloc, count_in as count_allocations};
 use reblend::tasks::{generated, obstacle};
 
-struct Counting;
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    // try_with: no panic during thread teardown.
-    let _ = ARMED.try_with(|a| {
-        if a.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        note();
-        unsafe { System.dealloc(p, l) }
-    }
-}
-
+/// The daemon's own counting allocator; counts are per thread.
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-/// Allocations (and frees) made by this thread while `f` runs.
-fn count_allocations(f: impl FnOnce()) -> u64 {
-    COUNT.with(|c| c.set(0));
-    ARMED.with(|a| a.set(true));
-    f();
-    ARMED.with(|a| a.set(false));
-    COUNT.with(|c| c.get())
-}
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 fn run_10k_steps(db: &TrajectoryDb, filter: WeightFilter) -> u64 {
     let n = db.state_dim();

@@ -1,9 +1,6 @@
 //! rt::Controller in-process: faults, reset, bumpless start, limits, allocation-free
 //! ticks and commands — driven by a test robot link.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use reblend::blend::WeightFilter;
 use reblend::ipc::{EnvUpdate, MAX_DOF, State};
 use reblend::learn::init::{InitMethod, initial_metric};
@@ -13,34 +10,9 @@ use reblend::rt::{
 };
 use reblend::tasks::reach_standin;
 
-struct Counting;
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-fn note() {
-    let _ = ARMED.try_with(|a| {
-        if a.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        note();
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+/// The daemon's own counting allocator; counts are per thread.
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingAlloc;
 
 /// A robot that tracks its setpoint exactly and can be made to fail.
 struct TestRobot {
@@ -215,39 +187,37 @@ fn ticks_and_commands_do_not_allocate() {
     let metric = Box::new(Metric::from_m_rows(&[vec![0.3, 0.0], vec![0.0, 0.2]]).unwrap());
     let mut metric = Some(metric);
     let mut garbage = Vec::with_capacity(4);
-    COUNT.with(|n| n.set(0));
-    ARMED.with(|a| a.set(true));
-    for k in 0..10_000u64 {
-        if k % 100 == 0 {
-            let x = 0.6 + 0.4 * ((k / 100) % 5) as f64 / 4.0;
-            env.queue.push(EnvUpdate::new(k, k, &[x, 0.6]));
-            env.queue.push(EnvUpdate::new(k, k, &[f64::NAN, 0.6]));
-        }
-        let cmd = match k % 1000 {
-            10 => Some(RtCommand::Start),
-            500 => Some(RtCommand::SetAlphaS(0.8)),
-            700 => Some(RtCommand::Stop),
-            900 => Some(RtCommand::Status),
-            950 => metric.take().map(RtCommand::SetMetric),
-            _ => None,
-        };
-        if let Some(cmd) = cmd {
-            let (_r, g) = c.command(cmd);
-            if let Some(g) = g {
-                garbage.push(g); // capacity reserved: no allocation
+    let n = reblend::rt::alloc::count_in(|| {
+        for k in 0..10_000u64 {
+            if k % 100 == 0 {
+                let x = 0.6 + 0.4 * ((k / 100) % 5) as f64 / 4.0;
+                env.queue.push(EnvUpdate::new(k, k, &[x, 0.6]));
+                env.queue.push(EnvUpdate::new(k, k, &[f64::NAN, 0.6]));
             }
+            let cmd = match k % 1000 {
+                10 => Some(RtCommand::Start),
+                500 => Some(RtCommand::SetAlphaS(0.8)),
+                700 => Some(RtCommand::Stop),
+                900 => Some(RtCommand::Status),
+                950 => metric.take().map(RtCommand::SetMetric),
+                _ => None,
+            };
+            if let Some(cmd) = cmd {
+                let (_r, g) = c.command(cmd);
+                if let Some(g) = g {
+                    garbage.push(g); // capacity reserved: no allocation
+                }
+            }
+            if k == 5000 {
+                robot.lost = true;
+            }
+            if k == 5100 {
+                robot.lost = false;
+                let _ = c.command(RtCommand::Reset);
+            }
+            c.tick(1e-3, k, &mut env, &mut robot);
         }
-        if k == 5000 {
-            robot.lost = true;
-        }
-        if k == 5100 {
-            robot.lost = false;
-            let _ = c.command(RtCommand::Reset);
-        }
-        c.tick(1e-3, k, &mut env, &mut robot);
-    }
-    ARMED.with(|a| a.set(false));
-    let n = COUNT.with(|n| n.get());
+    });
     drop(garbage);
     let t = c.telemetry();
     assert_eq!(t.env_received, t.env_applied + t.env_rejected + t.env_superseded);

@@ -15,6 +15,7 @@ static WATCHED: AtomicU64 = AtomicU64::new(0);
 
 thread_local! {
     static ON: Cell<bool> = const { Cell::new(false) };
+    static MINE: Cell<u64> = const { Cell::new(0) };
 }
 
 /// The system allocator, counting on watched threads.
@@ -25,6 +26,7 @@ fn note() {
     // try_with: no panic during thread teardown; const thread-local: no allocation.
     if ON.try_with(Cell::get).unwrap_or(false) {
         WATCHED.fetch_add(1, Ordering::Relaxed);
+        let _ = MINE.try_with(|c| c.set(c.get() + 1));
     }
 }
 
@@ -62,4 +64,19 @@ pub fn unwatch_this_thread() {
 /// Allocations counted on watched threads since start.
 pub fn watched_allocations() -> u64 {
     WATCHED.load(Ordering::Relaxed)
+}
+
+/// Allocations counted on *this* thread while it was watched (tests run in parallel
+/// threads: this count is not disturbed by the others).
+pub fn this_thread_allocations() -> u64 {
+    MINE.try_with(Cell::get).unwrap_or(0)
+}
+
+/// Allocations (and frees) this thread makes while `f` runs.
+pub fn count_in(f: impl FnOnce()) -> u64 {
+    let before = this_thread_allocations();
+    watch_this_thread();
+    f();
+    unwatch_this_thread();
+    this_thread_allocations() - before
 }
