@@ -207,7 +207,7 @@ impl Config {
             return Err(format!("robot.timeout = {robot_timeout:?}: must be between 1 ms and 1 s"));
         }
         let d2r = std::f64::consts::PI / 180.0;
-        let home = seven("robot.home_deg", raw.robot.home_deg, [0.0, 30.0, 0.0, -70.0, 0.0, 35.0, 0.0], false)?;
+        let home = seven("robot.home_deg", raw.robot.home_deg, reblend::lwr::HOME_DEG, false)?;
         let lwr = JointLimits::lwr4(0.0);
         let r2d = |a: [f64; MAX_DOF]| -> [f64; 7] { std::array::from_fn(|j| a[j] / d2r) };
         let pos = seven("limits.position_deg", raw.limits.position_deg, r2d(lwr.pos_max), true)?;

@@ -162,6 +162,13 @@ impl Trajectory {
     }
 }
 
+/// The minimum-jerk (quintic smoothstep) profile `s³(10 − 15s + 6s²)` for `s ∈ [0, 1]`:
+/// 0 → 1 with zero velocity and acceleration at both ends.
+#[inline]
+pub fn min_jerk(s: f64) -> f64 {
+    s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+}
+
 /// Time stamp `k` of `n` evenly spaced over `[t0, t1]`, exact at both ends.
 pub(crate) fn lerp_time(t0: f64, t1: f64, k: usize, n: usize) -> f64 {
     if k + 1 == n { t1 } else { t0 + (t1 - t0) * (k as f64) / ((n - 1) as f64) }

@@ -139,7 +139,7 @@ fn config(raw: Raw) -> Result<Config, String> {
     if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
         return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
     }
-    let home_deg = raw.joints.home_deg.unwrap_or_else(|| reblend::tasks::reach_standin::HOME_DEG.to_vec());
+    let home_deg = raw.joints.home_deg.unwrap_or_else(|| reblend::lwr::HOME_DEG.to_vec());
     if home_deg.len() != 7 || home_deg.iter().any(|v| !v.is_finite()) {
         return Err("joints.home_deg: 7 finite angles [deg]".into());
     }

@@ -15,10 +15,10 @@ use std::path::Path;
 use glam::DVec3;
 
 use crate::lwr::kinematics::{self, forward, ik_position_within};
-use crate::trajectory::Trajectory;
+use crate::trajectory::{Trajectory, min_jerk};
 
-/// Home pose \[deg\] (reblendd's and lwr-sim's default).
-pub const HOME_DEG: [f64; 7] = [0.0, 30.0, 0.0, -70.0, 0.0, 35.0, 0.0];
+pub use crate::lwr::HOME_DEG;
+
 /// The paper's 15 demonstration states.
 pub fn demo_states() -> Vec<[f64; 2]> {
     [0.6, 0.7, 0.8, 0.9, 1.0].iter().flat_map(|&x| [0.5, 0.6, 0.7].map(move |y| [x, y])).collect()
@@ -67,8 +67,7 @@ pub fn demonstration(q: &[f64]) -> Result<Trajectory, String> {
     let (h, g, t_end) = (home(), goal(q)?, duration(q));
     let samples = (t_end * 200.0).round() as usize + 1;
     Trajectory::from_fn(0.0, t_end, samples, 7, |t, out| {
-        let s = t / t_end;
-        let mj = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+        let mj = min_jerk(t / t_end);
         for j in 0..7 {
             out[j] = h[j] + (g[j] - h[j]) * mj;
         }

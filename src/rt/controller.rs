@@ -503,7 +503,7 @@ impl Controller {
             {
                 self.t_run += dt;
                 let u = (self.t_run / self.params.start_blend.max(1e-9)).min(1.0);
-                let fade = 1.0 - u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
+                let fade = 1.0 - crate::trajectory::min_jerk(u);
                 for j in 0..self.dofs {
                     self.target[j] = p.out.y[j] + self.offset[j] * fade;
                 }

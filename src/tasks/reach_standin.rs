@@ -9,26 +9,21 @@
 
 use crate::db::{DbError, TrajectoryDb};
 use crate::model::Model;
-use crate::trajectory::Trajectory;
+use crate::trajectory::{Trajectory, min_jerk};
+
+/// The same grid, home pose and durations as the IK reaching task.
+pub use crate::lwr::reaching::{HOME_DEG, demo_states as database_states, duration};
 
 /// Name on the command line and in model files.
 pub const NAME: &str = "reach-standin";
 /// Basis functions per DMP (the paper's reaching task used 30).
 pub const BASIS: usize = 30;
-/// Home pose \[rad\]: 0, 30, 0, −70, 0, 35, 0 degrees (reblendd's default `robot.home_deg`).
-pub const HOME_DEG: [f64; 7] = [0.0, 30.0, 0.0, -70.0, 0.0, 35.0, 0.0];
-
 /// Goal joint pose \[rad\] for a table position `q = (x, y)` \[m\].
 pub fn goal(q: &[f64]) -> [f64; 7] {
     let (x, y) = (q[0], q[1]);
     let r = (x * x + (y - 0.6) * (y - 0.6)).sqrt();
     let yaw = (y - 0.6).atan2(x);
     [yaw, 0.35 + 0.9 * (r - 0.6), 0.2 * (y - 0.6), -1.9 + 1.6 * (r - 0.6), 0.1 * x, 0.8 - 0.5 * (r - 0.6), yaw]
-}
-
-/// Duration \[s\] of the demonstration at `q`.
-pub fn duration(q: &[f64]) -> f64 {
-    3.0 + 2.0 * ((q[0] - 0.6) / 0.4).clamp(0.0, 1.0)
 }
 
 /// The demonstration at `q`, sampled at 200 Hz.
@@ -39,18 +34,13 @@ pub fn demonstration(q: &[f64]) -> Trajectory {
     let samples = (t_end * 200.0).round() as usize + 1;
     Trajectory::from_fn(0.0, t_end, samples, 7, |t, out| {
         let s = t / t_end;
-        let mj = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+        let mj = min_jerk(s);
         for j in 0..7 {
             out[j] = home[j] + (g[j] - home[j]) * mj;
         }
         out[3] += 0.25 * (std::f64::consts::PI * s).sin().powi(2); // lift the elbow mid-way
     })
     .expect("the stand-in demonstrations are finite and monotonic")
-}
-
-/// The 15 database states.
-pub fn database_states() -> Vec<[f64; 2]> {
-    [0.6, 0.7, 0.8, 0.9, 1.0].iter().flat_map(|&x| [0.5, 0.6, 0.7].map(move |y| [x, y])).collect()
 }
 
 /// The task's default model (identity metric).
