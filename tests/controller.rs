@@ -2,7 +2,7 @@
 //! ticks and commands — driven by a test robot link.
 
 use reblend::blend::WeightFilter;
-use reblend::ipc::{EnvUpdate, MAX_DOF, State};
+use reblend::ipc::{EnvUpdate, State};
 use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::metric::Metric;
 use reblend::rt::{
@@ -223,5 +223,4 @@ fn ticks_and_commands_do_not_allocate() {
     assert_eq!(t.env_received, t.env_applied + t.env_rejected + t.env_superseded);
     assert!(t.faults >= 1 && t.env_rejected >= 100);
     assert_eq!(n, 0, "{n} allocations in 10,000 ticks with commands, a fault and a reset");
-    let _ = MAX_DOF;
 }

@@ -351,7 +351,7 @@ fn no_allocations_on_the_rt_thread_over_ten_seconds_of_updates_and_commands() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let mut streamer = util_guard(streamer);
+    let mut streamer = ChildGuard(streamer);
     let mut k = 0;
     while t0.elapsed() < Duration::from_secs(11) {
         let s = status(&d);
@@ -387,9 +387,6 @@ impl Drop for ChildGuard {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
-}
-fn util_guard(c: std::process::Child) -> ChildGuard {
-    ChildGuard(c)
 }
 
 #[test]

@@ -10,7 +10,7 @@ use std::net::UdpSocket;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use reblend::ipc::{CommandCode, Request, State};
+use reblend::ipc::State;
 use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::tasks::reach_standin;
 use util::{Daemon, TempDir};
@@ -99,7 +99,6 @@ fn fri_config(port: u16) -> String {
 fn status(d: &Daemon) -> reblend::ipc::Telemetry {
     let o = d.cli(&["status"]);
     assert!(o.status.success(), "{}", util::stderr(&o));
-    let _ = Request::new(CommandCode::Status);
     // Parse the few fields we need from the CLI's text.
     let text = util::stdout(&o);
     let mut t = reblend::ipc::Telemetry::empty();

@@ -192,8 +192,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     };
 
     println!("3/4 streaming a moving target at 10 Hz and executing (live status every 0.5 s)");
-    let env =
-        ipc::env_service(&daemon_node(&daemon)?, &ipc::ServiceNames::new(&instance), false).map_err(|e| anyhow!(e))?;
+    let env = daemon.env_service()?;
     let publisher = env.publisher_builder().create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
     let path = |t: f64| [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()];
     publisher.send_copy(EnvUpdate::new(0, monotonic_ns(), &path(0.0))).map_err(|e| anyhow!("{e:?}"))?;
@@ -323,8 +322,4 @@ fn reaching_model() -> Result<reblend::model::Model> {
     model.metric = r.metric;
     model.alpha_m = r.alpha_m;
     Ok(model)
-}
-
-fn daemon_node(_d: &Daemon) -> Result<iceoryx2::node::Node<ipc::Iox>> {
-    ipc::node(&format!("reblend-demo-{}", std::process::id())).map_err(|e| anyhow!(e))
 }

@@ -76,6 +76,11 @@ impl Daemon {
     pub fn status(&self) -> Result<Telemetry> {
         Ok(self.call(Request::new(CommandCode::Status))?.status)
     }
+
+    /// The instance's env service (to publish environment updates).
+    pub fn env_service(&self) -> Result<ipc::EnvService> {
+        ipc::env_service(&self.node, &self.names, false).map_err(|_| not_running(&self.instance))
+    }
 }
 
 fn state_name(t: &Telemetry) -> &'static str {
@@ -266,7 +271,7 @@ pub fn state(a: StateArgs) -> Result<()> {
     }
     let d = Daemon::connect(&a.target)?;
     let before = d.status()?;
-    let env = ipc::env_service(&d.node, &d.names, false).map_err(|_| not_running(&d.instance))?;
+    let env = d.env_service()?;
     let publisher =
         env.publisher_builder().max_loaned_samples(1).create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
     let period = Duration::from_secs_f64(1.0 / a.rate);

@@ -383,6 +383,18 @@ mod tests {
         }
     }
 
+    /// A robot answered perfectly for 300 cycles: in CMD.
+    fn in_cmd() -> (FriRobot, Msr) {
+        let mut r = FriRobot::new(params());
+        let mut m = r.cycle(None);
+        for k in 0..300u16 {
+            let c = answer(&m, k, None);
+            m = r.cycle(Some((&c, 0.0002)));
+        }
+        assert_eq!(m.state, FriState::Cmd);
+        (r, m)
+    }
+
     fn step_toward(m: &Msr, target: &[f32; 7]) -> [f32; 7] {
         let mut out = [0.0f32; 7];
         for j in 0..7 {
@@ -394,14 +406,8 @@ mod tests {
 
     #[test]
     fn one_miss_is_bridged_a_run_drops_to_mon_and_the_arm_holds() {
-        let mut r = FriRobot::new(params());
+        let (mut r, _) = in_cmd();
         let mut m = r.cycle(None);
-        for k in 0..300u16 {
-            let c = answer(&m, k, None);
-            m = r.cycle(Some((&c, 0.0002)));
-        }
-        assert_eq!(m.state, FriState::Cmd);
-        m = r.cycle(None);
         assert_eq!(m.state, FriState::Cmd, "a single miss is bridged");
         let c = answer(&m, 400, None);
         m = r.cycle(Some((&c, 0.0002)));
@@ -421,13 +427,7 @@ mod tests {
 
     #[test]
     fn a_command_beyond_the_limits_drops_to_mon() {
-        let mut r = FriRobot::new(params());
-        let mut m = r.cycle(None);
-        for k in 0..300u16 {
-            let c = answer(&m, k, None);
-            m = r.cycle(Some((&c, 0.0002)));
-        }
-        assert_eq!(m.state, FriState::Cmd);
+        let (mut r, mut m) = in_cmd();
         let mut jump = answer(&m, 999, None);
         jump.jnt_pos[3] += 0.5; // far beyond one cycle at the velocity limit
         m = r.cycle(Some((&jump, 0.0002)));
@@ -442,13 +442,7 @@ mod tests {
 
     #[test]
     fn late_answers_degrade_quality_and_drop_cmd() {
-        let mut r = FriRobot::new(params());
-        let mut m = r.cycle(None);
-        for k in 0..300u16 {
-            let c = answer(&m, k, None);
-            m = r.cycle(Some((&c, 0.0002)));
-        }
-        assert_eq!(m.state, FriState::Cmd);
+        let (mut r, mut m) = in_cmd();
         // Every 4th answer missing: answer rate 0.75 over the window → UNACCEPTABLE.
         for k in 0..200u16 {
             if k % 4 == 0 {
