@@ -51,6 +51,7 @@ struct RawRobot {
     home_deg: Option<Vec<f64>>,
     fri_address: Option<String>,
     timeout: Option<String>,
+    spin: Option<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -87,6 +88,8 @@ pub enum Link {
     Loopback,
     /// FRI 1.x over UDP: reblendd is the remote, bound to `fri_address`.
     FriUdp,
+    /// FRI 1.x frames over iceoryx2 shared memory (lwr-sim on the same instance).
+    Iceoryx2,
 }
 
 /// What paces the loop.
@@ -114,6 +117,8 @@ pub struct Config {
     pub pacing: Pacing,
     pub fri_address: std::net::SocketAddr,
     pub robot_timeout: Duration,
+    /// iceoryx2 link: how long the bridge busy-waits for the RT thread's answer.
+    pub robot_spin: Duration,
     pub home: Vec<f64>,
     pub limits: JointLimits,
     pub filter: WeightFilter,
@@ -184,16 +189,23 @@ impl Config {
         let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
             "loopback" => Link::Loopback,
             "fri-udp" => Link::FriUdp,
-            other => return Err(format!("robot.link = {other:?}: expected \"loopback\" or \"fri-udp\"")),
+            "iceoryx2" => Link::Iceoryx2,
+            other => {
+                return Err(format!("robot.link = {other:?}: expected \"loopback\", \"iceoryx2\" or \"fri-udp\""));
+            }
         };
         match (link, pacing) {
-            (Link::FriUdp, Pacing::Timer) => {
-                return Err(
-                    "robot.link = \"fri-udp\" needs loop.pacing = \"robot\": the robot is the clock master".into()
-                );
+            (Link::FriUdp | Link::Iceoryx2, Pacing::Timer) => {
+                return Err(format!(
+                    "robot.link = {:?} needs loop.pacing = \"robot\": the robot is the clock master",
+                    raw.robot.link.as_deref().unwrap_or_default()
+                ));
             }
             (Link::Loopback, Pacing::Robot) => {
-                return Err("loop.pacing = \"robot\" needs a robot with a clock: robot.link = \"fri-udp\"".into());
+                return Err(
+                    "loop.pacing = \"robot\" needs a robot with a clock: robot.link = \"iceoryx2\" or \"fri-udp\""
+                        .into(),
+                );
             }
             _ => {}
         }
@@ -205,6 +217,11 @@ impl Config {
             .map_err(|e| format!("robot.timeout: {e}"))?;
         if robot_timeout < Duration::from_millis(1) || robot_timeout > Duration::from_secs(1) {
             return Err(format!("robot.timeout = {robot_timeout:?}: must be between 1 ms and 1 s"));
+        }
+        let robot_spin =
+            parse_duration(raw.robot.spin.as_deref().unwrap_or("0us")).map_err(|e| format!("robot.spin: {e}"))?;
+        if robot_spin > Duration::from_millis(1) {
+            return Err(format!("robot.spin = {robot_spin:?}: at most 1 ms"));
         }
         let d2r = std::f64::consts::PI / 180.0;
         let home = seven("robot.home_deg", raw.robot.home_deg, reblend::lwr::HOME_DEG, false)?;
@@ -254,6 +271,7 @@ impl Config {
             pacing,
             fri_address,
             robot_timeout,
+            robot_spin,
             home: home.iter().map(|h| h * d2r).collect(),
             limits,
             filter,

@@ -391,12 +391,34 @@ fn rt_thread(
         eprintln!("reblendd: WARNING: running without every requested real-time setting (realtime.enforce = false)");
     }
 
+    // The iceoryx2 link's bridge thread lives exactly as long as this thread's robot link.
+    let bridge_stop = Arc::new(AtomicBool::new(false));
+    let mut bridge_thread = None;
     let mut robot: Box<dyn RobotLink> = match cfg.link {
         Link::Loopback => Box::new(LoopbackLink::new(&cfg.home)),
         Link::FriUdp => Box::new(
             rt::FriUdpLink::bind(cfg.fri_address, cfg.robot_timeout)
                 .map_err(|e| fail(anyhow!("binding the FRI socket {}: {e}", cfg.fri_address)))?,
         ),
+        Link::Iceoryx2 => {
+            let (link, ends) = rt::iox_link::link(cfg.robot_timeout).map_err(|e| fail(anyhow!(e)))?;
+            // The hop is on the loop's critical path: same priority as the RT thread.
+            let prio = cfg.fifo_priority;
+            let setup = move || {
+                let _ = rt::RtSetup::apply(prio, false, None);
+            };
+            let (t, _counters) = rt::iox_link::spawn_bridge(
+                "reblendd-robot",
+                &cfg.instance,
+                ends,
+                cfg.robot_spin,
+                setup,
+                bridge_stop.clone(),
+            )
+            .map_err(|e| fail(anyhow!("opening the iceoryx2 robot link: {e}")))?;
+            bridge_thread = Some(t);
+            Box::new(link)
+        }
     };
     let params =
         ControllerParams { limits: cfg.limits, start_blend: cfg.start_blend.as_secs_f64(), filter: cfg.filter };
@@ -481,6 +503,10 @@ fn rt_thread(
     }
     rt::alloc::unwatch_this_thread();
     robot.release();
+    bridge_stop.store(true, Ordering::SeqCst);
+    if let Some(t) = bridge_thread {
+        let _ = t.join();
+    }
     let final_tel = *ctl.telemetry();
     eprintln!(
         "reblendd: {} ticks, {} missed periods, env updates {} received = {} applied + {} rejected + {} superseded, {} RT allocations after warm-up",

@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# reblendd driving lwr-sim over FRI-UDP on loopback: the robot-side answer rate and the
-# round trip (measurement sent → answer received) from lwr-sim's own histograms.
-# Both processes SCHED_FIFO (root); a movement runs and q streams at 10 Hz.
-#   usage: scripts/bench-fri.sh [SECONDS=10] [OUT_DIR=target/bench-fri]
+# reblendd driving lwr-sim over one FRI link: the robot-side answer rate and the round
+# trip (measurement sent → answer received) from lwr-sim's own histograms.
+# Both processes SCHED_FIFO (root); a movement runs.
+#   usage: [SIM_SPIN=300us] [BRIDGE_SPIN=300us] scripts/bench-fri.sh [SECONDS=10] [OUT_DIR=target/bench-fri] [LINK=iceoryx2|fri-udp]
+# SIM_SPIN / BRIDGE_SPIN: lwr-sim's realtime.spin and reblendd's robot.spin (default 0us).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-10}
 out=${2:-target/bench-fri}
+link=${3:-iceoryx2}
 mkdir -p "$out"
 cargo build --release --quiet
 bin=target/release
@@ -16,17 +18,20 @@ cat > "$out/reblendd.toml" <<TOML
 [loop]
 pacing = "robot"
 [robot]
-link = "fri-udp"
+link = "$link"
 fri_address = "127.0.0.1:$port"
+spin = "${BRIDGE_SPIN:-0us}"
 [realtime]
 fifo_priority = 80
 lock_memory = true
 TOML
 cat > "$out/lwr-sim.toml" <<TOML
 [fri]
+link = "$link"
 remote = "127.0.0.1:$port"
 [realtime]
 fifo_priority = 79
+spin = "${SIM_SPIN:-0us}"
 [stats]
 dir = "$out/sim-stats"
 TOML
@@ -35,7 +40,7 @@ TOML
 dpid=$!
 trap 'kill $dpid 2>/dev/null || true' EXIT
 sleep 0.3
-"$bin/lwr-sim" --config "$out/lwr-sim.toml" --seconds "$secs" > "$out/sim.out" 2> "$out/sim.log" &
+"$bin/lwr-sim" --config "$out/lwr-sim.toml" --instance "$inst" --seconds "$secs" > "$out/sim.out" 2> "$out/sim.log" &
 spid=$!
 "$bin/reblend" state 0.8,0.6 --instance "$inst" >/dev/null
 for _ in $(seq 50); do "$bin/reblend" start --instance "$inst" >/dev/null 2>&1 && break; sleep 0.1; done
@@ -43,7 +48,7 @@ wait $spid
 "$bin/reblend" shutdown --instance "$inst" >/dev/null || true
 wait $dpid || true
 trap - EXIT
-python3 - "$out" <<'PY'
+python3 - "$out" "$link" <<'PY'
 import sys, pathlib
 out = pathlib.Path(sys.argv[1])
 summary = (out / "sim.out").read_text().split()
@@ -55,12 +60,13 @@ for l in (out / "sim-stats/answer_latency.hgrm").read_text().splitlines()[2:]:
         rows.append((float(f[0]), float(f[1])))
 def p(q):
     return next((v for v, pp in rows if pp >= q), rows[-1][0])
+print(f"link: {sys.argv[2]}")
 print(f"| answer rate | round trip p50 | p99 | p99.9 | max | cycles |")
 print(f"|---|---|---|---|---|---|")
 print(f"| {float(kv['answer_rate']):.4f} | {p(.5):.0f} µs | {p(.99):.0f} µs | {p(.999):.0f} µs | {rows[-1][0]:.0f} µs | {kv['cycles']} |")
 print()
 print("lwr-sim transitions:")
 for l in (out / "sim.log").read_text().splitlines():
-    if "→" in l:
+    if "(quality" in l:
         print("  " + l)
 PY

@@ -1,4 +1,5 @@
-//! reblendd + lwr-sim over FRI 1.x UDP datagrams on loopback, end to end. Timing quality
+//! reblendd + lwr-sim over both FRI links (UDP datagrams on loopback, and the same frames
+//! over iceoryx2 shared memory), end to end. Timing quality
 //! is relaxed in the simulator (`min_quality = "unacceptable"`: CMD never drops for
 //! quality): on a 2-core machine the test's own process spawns stall the loop for tens of
 //! milliseconds. These tests check the protocol and the behaviour; answer rates are
@@ -19,6 +20,33 @@ fn free_port() -> u16 {
     UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
+/// Which link a test runs over.
+#[derive(Clone, Copy)]
+enum Link {
+    Udp(u16),
+    Iox,
+}
+
+impl Link {
+    fn udp() -> Self {
+        Link::Udp(free_port())
+    }
+    /// The daemon's `[robot]` lines.
+    fn daemon(self) -> String {
+        match self {
+            Link::Udp(port) => format!("link = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\n"),
+            Link::Iox => "link = \"iceoryx2\"\n".into(),
+        }
+    }
+    /// The simulator's `[fri]` lines.
+    fn sim(self) -> String {
+        match self {
+            Link::Udp(port) => format!("link = \"fri-udp\"\nremote = \"127.0.0.1:{port}\"\n"),
+            Link::Iox => "link = \"iceoryx2\"\n".into(),
+        }
+    }
+}
+
 struct Sim(Option<Child>);
 impl Drop for Sim {
     fn drop(&mut self) {
@@ -30,21 +58,44 @@ impl Drop for Sim {
 }
 
 impl Sim {
-    fn start(dir: &TempDir, port: u16, seconds: f64, misses_to_mon: u32) -> Self {
+    fn start(d: &Daemon, link: Link, seconds: f64, misses_to_mon: u32) -> Self {
+        let tolerant = format!("min_quality = \"unacceptable\"\nmisses_to_mon = {misses_to_mon}\n");
+        Self::start_with(d, link, seconds, &tolerant, "")
+    }
+
+    /// `fri` and `rest`: extra lines of the `[fri]` section and further sections.
+    fn start_with(d: &Daemon, link: Link, seconds: f64, fri: &str, rest: &str) -> Self {
+        let dir = &d.dir;
         let cfg = dir.write(
             "lwr-sim.toml",
-            &format!("[fri]\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nmisses_to_mon = {misses_to_mon}\ncycles_to_cmd = 50\n[realtime]\nfifo_priority = 70\n"),
+            &format!("[fri]\n{}cycles_to_cmd = 50\n{fri}[realtime]\nfifo_priority = 70\n{rest}", link.sim()),
         );
         let out = std::fs::File::create(dir.join("sim.out")).unwrap();
         let err = std::fs::File::create(dir.join("sim.log")).unwrap();
         let child = Command::new(env!("CARGO_BIN_EXE_lwr-sim"))
             .args(["--config", cfg.to_str().unwrap(), "--seconds", &seconds.to_string()])
+            .args(["--instance", &d.instance])
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
             .spawn()
             .unwrap();
         Sim(Some(child))
+    }
+
+    fn pid(&self) -> String {
+        self.0.as_ref().unwrap().id().to_string()
+    }
+
+    /// Sends `sig` (e.g. "-USR1") to the simulator.
+    fn signal(&self, sig: &str) {
+        assert!(Command::new("kill").args([sig, &self.pid()]).status().unwrap().success());
+    }
+
+    /// Asks the simulator to stop (SIGTERM) and returns its summary line.
+    fn stop(&mut self, dir: &TempDir) -> String {
+        self.signal("-TERM");
+        self.finish(dir, Duration::from_secs(20))
     }
 
     /// Waits for the simulator to finish (deadline) and returns its summary line.
@@ -90,9 +141,10 @@ fn model(dir: &TempDir) -> String {
     p.to_str().unwrap().to_string()
 }
 
-fn fri_config(port: u16) -> String {
+fn fri_config(link: Link) -> String {
     format!(
-        "[loop]\npacing = \"robot\"\n[robot]\nlink = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\ntimeout = \"50ms\"\n[telemetry]\nrate_hz = 100\n[realtime]\nfifo_priority = 71\n"
+        "[loop]\npacing = \"robot\"\n[robot]\n{}timeout = \"50ms\"\n[telemetry]\nrate_hz = 100\n[realtime]\nfifo_priority = 71\n",
+        link.daemon()
     )
 }
 
@@ -118,10 +170,18 @@ fn status(d: &Daemon) -> reblend::ipc::Telemetry {
 
 #[test]
 fn reblendd_drives_lwr_sim_over_fri_udp_to_the_end_of_the_movement() {
+    drives_to_the_end(Link::udp());
+}
+
+#[test]
+fn reblendd_drives_lwr_sim_over_iceoryx2_to_the_end_of_the_movement() {
+    drives_to_the_end(Link::Iox);
+}
+
+fn drives_to_the_end(link: Link) {
     let models = TempDir::new("fri-models");
-    let port = free_port();
-    let d = Daemon::start("fri", &fri_config(port), &["--model", &model(&models)]);
-    let mut sim = Sim::start(&d.dir, port, 12.0, 1000);
+    let d = Daemon::start("fri", &fri_config(link), &["--model", &model(&models)]);
+    let mut sim = Sim::start(&d, link, 12.0, 1000);
     d.ok(&["state", "0.85,0.62"]);
     // Command mode is granted after 50 PERFECT (here: BAD-or-better) cycles.
     let t0 = Instant::now();
@@ -155,6 +215,9 @@ fn reblendd_drives_lwr_sim_over_fri_udp_to_the_end_of_the_movement() {
     let summary = sim.finish(&d.dir, Duration::from_secs(20));
     println!("lwr-sim: {summary}\nreblendd: {text}");
     assert_eq!(field(&summary, "rejected"), "0", "the simulator rejected reblendd's datagrams");
+    // No jump: every command steps within the velocity limit (≤ 3.2 rad/s · 1 ms).
+    let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
+    assert!(step > 0.0 && step < 3.2e-3, "largest command step {step} rad");
     assert_eq!(field(&summary, "reason"), "Requested", "reblendd's shutdown asks for monitor mode (friStop)");
     // Tracking: the arm settled on the final setpoint (1 mrad: the position loop's
     // steady state; documented in ARCHITECTURE.md).
@@ -177,9 +240,9 @@ fn reblendd_drives_lwr_sim_over_fri_udp_to_the_end_of_the_movement() {
 #[test]
 fn killing_reblendd_drops_the_robot_to_monitor_mode_and_it_holds() {
     let models = TempDir::new("fri-models");
-    let port = free_port();
-    let mut d = Daemon::start("fri-kill", &fri_config(port), &["--model", &model(&models)]);
-    let mut sim = Sim::start(&d.dir, port, 6.0, 3);
+    let link = Link::udp();
+    let mut d = Daemon::start("fri-kill", &fri_config(link), &["--model", &model(&models)]);
+    let mut sim = Sim::start(&d, link, 6.0, 3);
     d.ok(&["state", "1.0,0.7"]);
     let t0 = Instant::now();
     while !d.cli(&["start"]).status.success() {
@@ -198,4 +261,125 @@ fn killing_reblendd_drops_the_robot_to_monitor_mode_and_it_holds() {
     assert!(moved < 0.01, "the arm moved {moved} rad after dropping to MON");
     let log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap();
     assert!(log.contains("Cmd → Mon (quality") && log.contains("reason Misses"), "{log}");
+}
+
+/// Waits (deadline 10 s) until `what` appears in the simulator's log after byte `from`.
+fn wait_sim_log(d: &Daemon, from: usize, what: &str) -> usize {
+    let t0 = Instant::now();
+    loop {
+        let log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap_or_default();
+        if let Some(i) = log.get(from..).and_then(|l| l.find(what)) {
+            return from + i + what.len();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "lwr-sim never logged {what:?}:\n{log}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_state(d: &Daemon, want: State, within: Duration) {
+    let t0 = Instant::now();
+    while status(d).state != want as u32 {
+        assert!(t0.elapsed() < within, "never {want:?}: {}\n--- daemon:\n{}", d.ok(&["status"]), d.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The movement's phase, from `reblend status`.
+fn phase(d: &Daemon) -> f64 {
+    let text = d.ok(&["status"]);
+    text.split("phase ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap()
+}
+
+/// `reset` and `start` until the robot grants command mode (deadline 15 s).
+fn reset_and_start(d: &Daemon) {
+    let t0 = Instant::now();
+    loop {
+        let _ = d.cli(&["reset"]);
+        if d.cli(&["start"]).status.success() {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(15),
+            "start never succeeded:\n{}\n--- sim:\n{}",
+            d.log(),
+            std::fs::read_to_string(d.dir.join("sim.log")).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_jump() {
+    let models = TempDir::new("fri-models");
+    let link = Link::Iox;
+    let d = Daemon::start("fri-faults", &fri_config(link), &["--model", &model(&models)]);
+    // Strict enough to react to the injected faults (CMD continues down to BAD), lenient
+    // enough for a loaded CI machine; a run of 50 misses never happens at 60 % drops, so
+    // the drop to MON is the quality's doing.
+    let mut sim = Sim::start_with(
+        &d,
+        link,
+        60.0,
+        "min_quality = \"bad\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n",
+        "[faults]\nwhen = \"sigusr1\"\ndrop_rate = 0.6\nextra_latency = \"600us\"\n",
+    );
+    d.ok(&["state", "0.85,0.62"]);
+    reset_and_start(&d);
+    std::thread::sleep(Duration::from_millis(300));
+    let log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap();
+    sim.signal("-USR1");
+    let on = wait_sim_log(&d, log.len(), "injected faults on");
+    // The quality steps down (to UNACCEPTABLE: the answer rate falls to about 0.4; a
+    // loaded machine alone flaps between OK and BAD at most), the robot drops to MON for
+    // quality, reblendd enters Fault.
+    let bad = wait_sim_log(&d, on, "→ Unacceptable");
+    wait_sim_log(&d, bad, "Cmd → Mon");
+    wait_sim_log(&d, bad, "reason Quality");
+    wait_state(&d, State::Fault, Duration::from_secs(10));
+    sim.signal("-USR1");
+    let off = wait_sim_log(&d, on, "injected faults off");
+    // The link is good again: reset + start resume from the measured pose.
+    reset_and_start(&d);
+    wait_sim_log(&d, off, "Mon → Cmd");
+    // The movement runs again (a loaded CI machine may fault it later: not asserted here).
+    let p0 = phase(&d);
+    std::thread::sleep(Duration::from_millis(1000));
+    let p1 = phase(&d);
+    assert!(p1 > p0, "the movement did not resume: phase {p0} → {p1}\n{}", d.log());
+    d.ok(&["shutdown"]);
+    let summary = sim.stop(&d.dir);
+    println!("lwr-sim: {summary}");
+    assert!(field(&summary, "dropped").parse::<u64>().unwrap() > 10, "{summary}");
+    // No jump at the fault, the reset or the restart: every command within the velocity limit.
+    let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
+    assert!(step < 3.2e-3, "largest command step {step} rad");
+}
+
+#[test]
+fn killing_reblendd_over_iceoryx2_drops_to_mon_and_a_restart_on_the_same_instance_reconnects() {
+    let models = TempDir::new("fri-models");
+    let link = Link::Iox;
+    let model = model(&models);
+    let mut d = Daemon::start("fri-iox-kill", &fri_config(link), &["--model", &model]);
+    // 50 misses: 50 ms without answers is a dead remote, not a CI machine's stall.
+    let mut sim = Sim::start(&d, link, 60.0, 50);
+    d.ok(&["state", "1.0,0.7"]);
+    reset_and_start(&d);
+    std::thread::sleep(Duration::from_millis(1000)); // mid-movement
+    let st = d.signal_and_wait("-KILL", Duration::from_secs(10));
+    assert!(!st.success());
+    let at = wait_sim_log(&d, 0, "reason Misses");
+    // Restarted on the same instance: the dead node's ports are cleaned, the robot's frames
+    // reach the new daemon, and a new movement runs to its end.
+    d.restart(&["--model", &model]);
+    d.ok(&["state", "0.8,0.6"]);
+    reset_and_start(&d);
+    wait_sim_log(&d, at, "Mon → Cmd");
+    wait_state(&d, State::Done, Duration::from_secs(20));
+    d.ok(&["shutdown"]);
+    let summary = sim.stop(&d.dir);
+    println!("lwr-sim: {summary}");
+    let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
+    assert!(step < 3.2e-3, "largest command step {step} rad");
+    assert_eq!(field(&summary, "reason"), "Requested", "the second daemon's shutdown asks for MON");
 }

@@ -1,7 +1,8 @@
-//! `lwr-sim`: a simulated KUKA LWR 4+ behind FRI 1.x, speaking the real UDP datagrams.
-//! It is the clock master: one 916-byte measurement per sample time to the remote
-//! (reblendd), one 376-byte answer expected back within the cycle. See `reblend::lwr::sim`
-//! for the robot and the emulated KRL side.
+//! `lwr-sim`: a simulated KUKA LWR 4+ behind FRI 1.x. It is the clock master: one 916-byte
+//! measurement per sample time to the remote (reblendd), one 376-byte answer expected back
+//! within the cycle. The frames travel as UDP datagrams (`fri-udp`, the real KRC's wire) or
+//! as iceoryx2 shared-memory payloads on `--instance` (`iceoryx2`, the default); the bytes
+//! are the same. See `reblend::lwr::sim` for the robot and the emulated KRL side.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::PathBuf;
@@ -13,6 +14,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Parser;
 use hdrhistogram::Histogram;
+use reblend::ipc::FriFrame;
 use reblend::lwr::fri::{self, Cmd, FriState, Quality};
 use reblend::lwr::sim::{FriRobot, SimParams};
 use reblend::rng::Rng;
@@ -27,10 +29,14 @@ struct Args {
     /// Configuration file (TOML); without it the built-in defaults apply (see config/lwr-sim.toml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Instance name (for logs; the UDP addresses select the peer).
+    /// Instance name: selects the iceoryx2 robot-link services (`reblend/<instance>/robot/…`),
+    /// the same name as reblendd's `--instance`. Unused by fri-udp, where the addresses do.
     #[arg(long, default_value = "default")]
     instance: String,
-    /// Where the remote (reblendd) listens; overrides fri.remote.
+    /// The link to the remote, "iceoryx2" or "fri-udp"; overrides fri.link.
+    #[arg(long)]
+    link: Option<String>,
+    /// Where the remote (reblendd) listens, for fri-udp; overrides fri.remote.
     #[arg(long)]
     remote: Option<SocketAddr>,
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
@@ -59,11 +65,13 @@ struct Raw {
 #[serde(default, deny_unknown_fields)]
 struct RawRealtime {
     fifo_priority: Option<i64>,
+    spin: Option<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 struct RawFri {
+    link: Option<String>,
     sample_time: Option<String>,
     remote: Option<String>,
     bind: Option<String>,
@@ -88,6 +96,7 @@ struct RawJoints {
 struct RawFaults {
     drop_rate: Option<f64>,
     extra_latency: Option<String>,
+    when: Option<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -96,14 +105,40 @@ struct RawStats {
     dir: Option<String>,
 }
 
+/// When the injected faults apply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FaultWindow {
+    /// From start to end.
+    Always,
+    /// Off at start; every SIGUSR1 toggles them.
+    Sigusr1,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LinkKind {
+    Iceoryx2,
+    FriUdp,
+}
+
+fn link_kind(key: &str, v: &str) -> Result<LinkKind, String> {
+    match v {
+        "iceoryx2" => Ok(LinkKind::Iceoryx2),
+        "fri-udp" => Ok(LinkKind::FriUdp),
+        other => Err(format!("{key} = {other:?}: expected \"iceoryx2\" or \"fri-udp\"")),
+    }
+}
+
 struct Config {
+    link: LinkKind,
     params: SimParams,
     remote: SocketAddr,
     bind: SocketAddr,
     drop_rate: f64,
     extra_latency: f64,
+    fault_window: FaultWindow,
     stats_dir: Option<PathBuf>,
     fifo_priority: Option<i32>,
+    spin_ns: u64,
 }
 
 fn config(raw: Raw) -> Result<Config, String> {
@@ -116,6 +151,7 @@ fn config(raw: Raw) -> Result<Config, String> {
         let text = v.unwrap_or(d);
         text.parse().map_err(|_| format!("{key} = {text:?}: expected IP:PORT"))
     };
+    let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2"))?;
     let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
     let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:0")?;
     let start_quality = match raw.fri.start_quality.as_deref().unwrap_or("perfect") {
@@ -157,6 +193,11 @@ fn config(raw: Raw) -> Result<Config, String> {
     }
     let extra_latency = parse_duration(raw.faults.extra_latency.as_deref().unwrap_or("0us"))
         .map_err(|e| format!("faults.extra_latency: {e}"))?;
+    let fault_window = match raw.faults.when.as_deref().unwrap_or("always") {
+        "always" => FaultWindow::Always,
+        "sigusr1" => FaultWindow::Sigusr1,
+        other => return Err(format!("faults.when = {other:?}: expected \"always\" or \"sigusr1\"")),
+    };
     let home: [f64; 7] = std::array::from_fn(|j| home_deg[j].to_radians());
     let limits = JointLimits::lwr4(acc.to_radians());
     for (j, h) in home.iter().enumerate() {
@@ -165,6 +206,7 @@ fn config(raw: Raw) -> Result<Config, String> {
         }
     }
     Ok(Config {
+        link,
         params: SimParams {
             sample_time: t.as_secs_f64(),
             bandwidth_hz,
@@ -182,6 +224,15 @@ fn config(raw: Raw) -> Result<Config, String> {
         bind,
         drop_rate,
         extra_latency: extra_latency.as_secs_f64(),
+        fault_window,
+        spin_ns: {
+            let d = parse_duration(raw.realtime.spin.as_deref().unwrap_or("0us"))
+                .map_err(|e| format!("realtime.spin: {e}"))?;
+            if d >= t {
+                return Err(format!("realtime.spin = {d:?}: must be shorter than the sample time"));
+            }
+            d.as_nanos() as u64
+        },
         fifo_priority: match raw.realtime.fifo_priority.unwrap_or(0) {
             0 => None,
             p @ 1..=99 => Some(p as i32),
@@ -212,6 +263,10 @@ fn run(args: Args) -> Result<()> {
     if let Some(r) = args.remote {
         cfg.remote = r;
     }
+    if let Some(l) = &args.link {
+        cfg.link = link_kind("--link", l).map_err(|e| anyhow!(e))?;
+    }
+    reblend::ipc::check_instance(&args.instance).map_err(|e| anyhow!("--instance: {e}"))?;
     if let Some(d) = args.stats_dir {
         cfg.stats_dir = Some(d);
     }
@@ -225,8 +280,17 @@ fn run(args: Args) -> Result<()> {
         let s = stop.clone();
         ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     }
-    let sock = UdpSocket::bind(cfg.bind).with_context(|| format!("binding {}", cfg.bind))?;
-    sock.set_nonblocking(true).context("making the socket non-blocking")?;
+    if cfg.fault_window == FaultWindow::Sigusr1 {
+        install_sigusr1();
+    }
+    let mut link = match cfg.link {
+        LinkKind::FriUdp => {
+            let sock = UdpSocket::bind(cfg.bind).with_context(|| format!("binding {}", cfg.bind))?;
+            sock.set_nonblocking(true).context("making the socket non-blocking")?;
+            SimLink::Udp { sock, remote: cfg.remote }
+        }
+        LinkKind::Iceoryx2 => SimLink::Iox(Box::new(IoxSim::open(&args.instance).map_err(|e| anyhow!(e))?)),
+    };
     let setup = rt::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), None);
     for line in &setup.report {
         eprintln!("lwr-sim: realtime {line}");
@@ -241,19 +305,39 @@ fn run(args: Args) -> Result<()> {
     let mut answer: Option<(Cmd, f64)> = None;
     let (mut last_state, mut cycles, mut answers, mut stale) = (FriState::Off, 0u64, 0u64, 0u64);
     let mut prev_latency: Option<u64> = None;
+    // Largest step of the remote's commands (a jump at a fault, reset, start or model swap
+    // shows here), and the quality seen last.
+    let (mut prev_cmd, mut max_cmd_step): (Option<[f32; 7]>, f64) = (None, 0.0);
+    let mut last_quality = Quality::Unacceptable;
+    let (mut faults_on, mut dropped) = (cfg.fault_window == FaultWindow::Always, 0u64);
     // Largest joint motion after the last CMD → MON drop (the hold check).
     let (mut mon_pose, mut moved_after_mon): (Option<[f64; 7]>, f64) = (None, 0.0);
     let end_cycles = args.seconds.map(|s| (s / cfg.params.sample_time).round() as u64);
-    eprintln!(
-        "lwr-sim '{}': sample time {} ms, measurements to {}, from {}",
-        args.instance,
-        cfg.params.sample_time * 1e3,
-        cfg.remote,
-        sock.local_addr()?
-    );
+    eprintln!("lwr-sim '{}': sample time {} ms, {}", args.instance, cfg.params.sample_time * 1e3, link.describe());
     while !stop.load(Ordering::SeqCst) && end_cycles.is_none_or(|n| cycles < n) {
         let wake = timer.wait();
+        if cfg.fault_window == FaultWindow::Sigusr1 && SIGUSR1.swap(false, Ordering::SeqCst) {
+            faults_on = !faults_on;
+            eprintln!("lwr-sim: cycle {cycles}: injected faults {}", if faults_on { "on" } else { "off" });
+        }
         let msr = robot.cycle(answer.as_ref().map(|(c, l)| (c, *l)));
+        // In CMD: the remote's command against the previous one or, entering CMD, against
+        // the measured pose the robot held in MON.
+        if msr.state == FriState::Cmd {
+            let cmd: [f32; 7] = std::array::from_fn(|j| msr.cmd_jnt_pos[j] + msr.cmd_jnt_pos_fri_offset[j]);
+            if let Some(p) = prev_cmd {
+                for (a, b) in cmd.iter().zip(&p) {
+                    max_cmd_step = max_cmd_step.max(f64::from((a - b).abs()));
+                }
+            }
+            prev_cmd = Some(cmd);
+        } else {
+            prev_cmd = Some(msr.msr_jnt_pos);
+        }
+        if msr.quality != last_quality {
+            eprintln!("lwr-sim: cycle {cycles}: quality {last_quality:?} → {:?}", msr.quality);
+            last_quality = msr.quality;
+        }
         if msr.state == FriState::Mon && last_state == FriState::Cmd {
             mon_pose = Some(*robot.joints());
             moved_after_mon = 0.0;
@@ -278,19 +362,30 @@ fn run(args: Args) -> Result<()> {
         }
         msr.encode(&mut out);
         let sent = rt::monotonic_ns();
-        let _ = sock.send_to(&out, cfg.remote);
+        link.send(&out);
         cycles += 1;
         answer = None;
         // Collect the answer until the next deadline (ppoll: nanosecond timeouts;
         // SO_RCVTIMEO would round up to the kernel tick and overshoot a 1 ms cycle).
         let deadline = wake.deadline_ns + period_ns;
+        let spin_until = sent + cfg.spin_ns;
         while answer.is_none() {
-            let now = rt::monotonic_ns();
-            if now + 20_000 >= deadline || !readable(&sock, deadline - now - 20_000) {
-                break;
-            }
-            match sock.recv_from(&mut buf) {
-                Ok((n, _)) => match Cmd::decode(&buf[..n]) {
+            let Some(n) = link.try_recv(&mut buf) else {
+                let now = rt::monotonic_ns();
+                if now + 20_000 >= deadline {
+                    break;
+                }
+                if now < spin_until {
+                    std::hint::spin_loop(); // busy-wait: no wake-up latency for a prompt answer
+                    continue;
+                }
+                if !link.wait(deadline - now - 20_000) {
+                    break;
+                }
+                continue;
+            };
+            {
+                match Cmd::decode(&buf[..n]) {
                     Ok(c) if c.header.refl_seq == robot.last_seq() && answer.is_none() => {
                         let lat_ns = rt::monotonic_ns() - sent;
                         answers += 1;
@@ -299,14 +394,17 @@ fn run(args: Args) -> Result<()> {
                             jitter.saturating_record(p.abs_diff(lat_ns).max(1));
                         }
                         prev_latency = Some(lat_ns);
-                        if rng.uniform() >= cfg.drop_rate {
+                        if !faults_on {
+                            answer = Some((c, lat_ns as f64 * 1e-9));
+                        } else if rng.uniform() >= cfg.drop_rate {
                             answer = Some((c, lat_ns as f64 * 1e-9 + cfg.extra_latency));
+                        } else {
+                            dropped += 1;
                         }
                     }
                     Ok(_) => stale += 1,
                     Err(e) => robot.rejected.count(e),
-                },
-                Err(_) => break,
+                }
             }
         }
     }
@@ -317,7 +415,7 @@ fn run(args: Args) -> Result<()> {
         robot.state()
     );
     println!(
-        "answer_rate {rate:.6} cycles {cycles} answers {answers} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6} joints {}",
+        "answer_rate {rate:.6} cycles {cycles} answers {answers} dropped {dropped} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6} max_cmd_step_rad {max_cmd_step:.6} joints {}",
         robot.rejected.total(),
         robot.state(),
         robot.mon_reason,
@@ -334,16 +432,117 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Waits until `sock` has a datagram or `timeout_ns` passes.
-fn readable(sock: &UdpSocket, timeout_ns: u64) -> bool {
-    use std::os::fd::AsRawFd;
-    let mut pfd = libc::pollfd { fd: sock.as_raw_fd(), events: libc::POLLIN, revents: 0 };
-    let ts = libc::timespec {
-        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-    };
-    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
-    unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) > 0 }
+static SIGUSR1: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_sigusr1(_: libc::c_int) {
+    SIGUSR1.store(true, Ordering::SeqCst); // async-signal-safe: one atomic store
+}
+
+fn install_sigusr1() {
+    // SAFETY: the handler only stores to an atomic.
+    unsafe { libc::signal(libc::SIGUSR1, on_sigusr1 as *const () as libc::sighandler_t) };
+}
+
+/// The simulator's end of the link: the same FRI bytes over UDP or iceoryx2.
+enum SimLink {
+    Udp { sock: UdpSocket, remote: SocketAddr },
+    Iox(Box<IoxSim>),
+}
+
+/// The robot's iceoryx2 ports: it publishes measurements and reads commands.
+struct IoxSim {
+    _node: reblend::ipc::IoxNode,
+    msr_pub: iceoryx2::port::publisher::Publisher<reblend::ipc::Iox, FriFrame, ()>,
+    msr_notifier: iceoryx2::port::notifier::Notifier<reblend::ipc::Iox>,
+    cmd_sub: iceoryx2::port::subscriber::Subscriber<reblend::ipc::Iox, FriFrame, ()>,
+    cmd_listener: iceoryx2::port::listener::Listener<reblend::ipc::Iox>,
+    foreign: u64,
+}
+
+impl IoxSim {
+    fn open(instance: &str) -> Result<Self, String> {
+        // A crashed predecessor (of either side) leaves its ports behind: clean them first.
+        let cleaned = reblend::ipc::remove_stale_resources();
+        if cleaned > 0 {
+            eprintln!("lwr-sim: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
+        }
+        let names = reblend::ipc::ServiceNames::new(instance);
+        let node = reblend::ipc::node(&format!("lwr-sim-{instance}"))?;
+        let sv = reblend::ipc::robot_services(&node, &names)?;
+        let msr_pub = sv.msr.publisher_builder().create().map_err(|e| format!("measurement publisher: {e:?}"))?;
+        let msr_notifier =
+            sv.msr_event.notifier_builder().create().map_err(|e| format!("measurement notifier: {e:?}"))?;
+        let cmd_sub = sv
+            .cmd
+            .subscriber_builder()
+            .buffer_size(reblend::ipc::qos::ROBOT_BUFFER)
+            .create()
+            .map_err(|e| format!("command subscriber: {e:?}"))?;
+        let cmd_listener = sv.cmd_event.listener_builder().create().map_err(|e| format!("command listener: {e:?}"))?;
+        Ok(Self { _node: node, msr_pub, msr_notifier, cmd_sub, cmd_listener, foreign: 0 })
+    }
+}
+
+impl SimLink {
+    fn describe(&self) -> String {
+        match self {
+            SimLink::Udp { sock, remote } => format!(
+                "fri-udp: measurements to {remote}, from {}",
+                sock.local_addr().map_or("?".into(), |a| a.to_string())
+            ),
+            SimLink::Iox(_) => "iceoryx2: FRI frames in shared memory".into(),
+        }
+    }
+
+    /// Sends one measurement (a lost datagram is the remote's problem, as on the wire).
+    fn send(&mut self, frame: &[u8]) {
+        match self {
+            SimLink::Udp { sock, remote } => {
+                let _ = sock.send_to(frame, *remote);
+            }
+            SimLink::Iox(x) => {
+                if x.msr_pub.send_copy(FriFrame::new(frame)).is_ok() {
+                    let _ = x.msr_notifier.notify();
+                }
+            }
+        }
+    }
+
+    /// One pending answer, without waiting.
+    fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
+        match self {
+            SimLink::Udp { sock, .. } => sock.recv_from(buf).ok().map(|(n, _)| n),
+            SimLink::Iox(x) => loop {
+                let sample = x.cmd_sub.receive().ok()??;
+                match sample.payload().frame() {
+                    Ok(bytes) => {
+                        let n = bytes.len().min(buf.len());
+                        buf[..n].copy_from_slice(&bytes[..n]);
+                        return Some(n);
+                    }
+                    Err(_) => x.foreign += 1,
+                }
+            },
+        }
+    }
+
+    /// Waits until an answer may be pending or `timeout_ns` passes.
+    fn wait(&mut self, timeout_ns: u64) -> bool {
+        use iceoryx2::prelude::FileDescriptorBased;
+        use std::os::fd::AsRawFd;
+        match self {
+            SimLink::Udp { sock, .. } => rt::fri_link::wait_readable(sock.as_raw_fd(), timeout_ns),
+            SimLink::Iox(x) => {
+                // SAFETY: the listener owns the descriptor for as long as `x` lives; only polled.
+                let fd = unsafe { x.cmd_listener.file_descriptor().native_handle() };
+                let woke = rt::fri_link::wait_readable(fd, timeout_ns);
+                if woke {
+                    let _ = x.cmd_listener.try_wait(|_| {});
+                }
+                woke
+            }
+        }
+    }
 }
 
 fn main() -> ExitCode {

@@ -17,10 +17,19 @@ use crate::online::{Daemon, Target};
 /// Which robot the demo drives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Robot {
-    /// lwr-sim: a simulated LWR 4+ over FRI 1.x UDP datagrams, with the IK reaching model.
+    /// lwr-sim: a simulated LWR 4+ behind FRI 1.x (link: --link), with the IK reaching model.
     LwrSim,
     /// A loopback robot (the setpoint is the measurement), with the joint-space stand-in model.
     Loopback,
+}
+
+/// How reblendd and lwr-sim exchange FRI frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FriLink {
+    /// iceoryx2 shared memory on the demo's instance.
+    Iceoryx2,
+    /// UDP datagrams on 127.0.0.1 (the real KRC's wire).
+    FriUdp,
 }
 
 /// Arguments of `reblend demo`.
@@ -29,6 +38,9 @@ pub struct DemoArgs {
     /// Robot to drive.
     #[arg(long, value_enum, default_value = "lwr-sim")]
     robot: Robot,
+    /// FRI link to lwr-sim: FRI frames over iceoryx2 shared memory, or FRI-UDP datagrams on loopback.
+    #[arg(long, value_enum, default_value = "iceoryx2")]
+    link: FriLink,
     /// Instance name for the demo's daemon [default: demo-PID].
     #[arg(long)]
     instance: Option<String>,
@@ -116,11 +128,15 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let mut daemon_args: Vec<String> = vec!["--instance".into(), instance.clone()];
     if a.robot == Robot::LwrSim {
         let port = std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
+        let (link, wire) = match a.link {
+            FriLink::Iceoryx2 => ("iceoryx2", format!("iceoryx2 shared memory on instance '{instance}'")),
+            FriLink::FriUdp => ("fri-udp", format!("UDP 127.0.0.1:{port}")),
+        };
         let fifo = if unsafe { libc::geteuid() } == 0 { "80" } else { "0" };
         std::fs::write(
             dir.join("reblendd.toml"),
             format!(
-                "[loop]\npacing = \"robot\"\n[robot]\nlink = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\n[realtime]\nfifo_priority = {fifo}\nlock_memory = {}\n",
+                "[loop]\npacing = \"robot\"\n[robot]\nlink = \"{link}\"\nfri_address = \"127.0.0.1:{port}\"\n[realtime]\nfifo_priority = {fifo}\nlock_memory = {}\n",
                 fifo != "0"
             ),
         )?;
@@ -129,15 +145,13 @@ pub fn run(a: DemoArgs) -> Result<()> {
         std::fs::write(
             dir.join("lwr-sim.toml"),
             format!(
-                "[fri]\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n[realtime]\nfifo_priority = {}\n[stats]\ndir = \"{}\"\n",
+                "[fri]\nlink = \"{link}\"\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n[realtime]\nfifo_priority = {}\n[stats]\ndir = \"{}\"\n",
                 if fifo == "0" { "0" } else { "79" },
                 dir.join("sim-stats").display()
             ),
         )?;
         daemon_args.extend(["--config".into(), dir.join("reblendd.toml").display().to_string()]);
-        println!(
-            "2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over UDP 127.0.0.1:{port}, 1 ms) and reblendd (robot-paced)"
-        );
+        println!("2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over {wire}, 1 ms) and reblendd (robot-paced)");
         println!(
             "    demo policy: command mode after 100 cycles at OK quality (default: PERFECT); never left for poor"
         );
@@ -163,6 +177,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         let sim = Command::new(&sim_bin)
             .arg("--config")
             .arg(dir.join("lwr-sim.toml"))
+            .args(["--instance", &instance])
             .arg("--seconds")
             .arg((a.seconds + 5.0).to_string())
             .stdin(Stdio::null())
@@ -283,8 +298,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
             let _ = c.kill();
             let _ = c.wait();
         }
-        for l in
-            std::fs::read_to_string(dir.join("lwr-sim.log")).unwrap_or_default().lines().filter(|l| l.contains('→'))
+        for l in std::fs::read_to_string(dir.join("lwr-sim.log"))
+            .unwrap_or_default()
+            .lines()
+            .filter(|l| l.contains("(quality"))
         {
             println!("  {l}");
         }

@@ -69,13 +69,29 @@ pub struct ServiceNames {
     pub command: String,
     /// Telemetry, daemon → monitors.
     pub telemetry: String,
+    /// FRI measurement frames, robot (lwr-sim) → daemon.
+    pub robot_msr: String,
+    /// FRI command frames, daemon → robot.
+    pub robot_cmd: String,
+    /// Event: a measurement frame was published.
+    pub robot_msr_event: String,
+    /// Event: a command frame was published.
+    pub robot_cmd_event: String,
 }
 
 impl ServiceNames {
     /// Names under `reblend/<instance>/`.
     pub fn new(instance: &str) -> Self {
         let p = format!("reblend/{instance}");
-        Self { env: format!("{p}/env"), command: format!("{p}/command"), telemetry: format!("{p}/telemetry") }
+        Self {
+            env: format!("{p}/env"),
+            command: format!("{p}/command"),
+            telemetry: format!("{p}/telemetry"),
+            robot_msr: format!("{p}/robot/msr"),
+            robot_cmd: format!("{p}/robot/cmd"),
+            robot_msr_event: format!("{p}/robot/msr-ready"),
+            robot_cmd_event: format!("{p}/robot/cmd-ready"),
+        }
     }
 }
 
@@ -117,6 +133,18 @@ pub mod qos {
     pub const COMMAND_MAX_ACTIVE_PER_CLIENT: usize = 4;
     /// command: responses buffered per pending request.
     pub const COMMAND_RESPONSE_BUFFER: usize = 2;
+    /// robot frames: one publisher per side, plus one spare so a restarted peer can
+    /// connect before its dead predecessor's port is cleaned.
+    pub const ROBOT_MAX_PUBLISHERS: usize = 2;
+    /// robot frames: one subscriber per side, plus a spare (as above).
+    pub const ROBOT_MAX_SUBSCRIBERS: usize = 2;
+    /// robot frames and events: nodes (two peers, their restarts, a diagnostic tool).
+    pub const ROBOT_MAX_NODES: usize = 8;
+    /// robot frames buffered per subscriber: only the newest matters (one answer per
+    /// measurement); a few absorb a late reader, older ones are overwritten.
+    pub const ROBOT_BUFFER: usize = 4;
+    /// robot events: notifiers and listeners per event (one per side plus a spare).
+    pub const ROBOT_MAX_EVENT_PORTS: usize = 2;
 }
 
 /// A fixed-capacity UTF-8 string: any bytes and any length value are accepted and
@@ -148,6 +176,43 @@ impl Text {
     pub fn get(&self) -> Result<&str, &'static str> {
         let n = (self.len as usize).min(TEXT);
         std::str::from_utf8(&self.bytes[..n]).map_err(|_| "text is not valid UTF-8")
+    }
+}
+
+/// One FRI frame as shared-memory payload: the bytes of the UDP datagram, so both robot
+/// links decode (and validate) with the same codec, [`crate::lwr::fri`]. `len` and the bytes
+/// are untrusted like every payload: [`FriFrame::frame`] clamps, the codec checks the rest.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("reblend::FriFrame")]
+pub struct FriFrame {
+    /// Must be [`SCHEMA`].
+    pub schema: u32,
+    /// Bytes used.
+    pub len: u32,
+    /// The datagram (a measurement is [`crate::lwr::fri::MSR_SIZE`] bytes, a command
+    /// [`crate::lwr::fri::CMD_SIZE`]).
+    pub bytes: [u8; FRI_FRAME],
+}
+
+/// Capacity of a [`FriFrame`]: the larger FRI datagram, the measurement.
+pub const FRI_FRAME: usize = crate::lwr::fri::MSR_SIZE;
+
+impl FriFrame {
+    /// A frame holding `bytes` (cut to [`FRI_FRAME`]).
+    pub fn new(bytes: &[u8]) -> Self {
+        let n = bytes.len().min(FRI_FRAME);
+        let mut f = FriFrame { schema: SCHEMA, len: n as u32, bytes: [0; FRI_FRAME] };
+        f.bytes[..n].copy_from_slice(&bytes[..n]);
+        f
+    }
+
+    /// The frame's bytes (length clamped), or an error for a foreign schema.
+    pub fn frame(&self) -> Result<&[u8], &'static str> {
+        if self.schema != SCHEMA {
+            return Err("FRI frame of an unknown schema version");
+        }
+        Ok(&self.bytes[..(self.len as usize).min(FRI_FRAME)])
     }
 }
 
@@ -484,12 +549,64 @@ impl Reply {
 
 /// The iceoryx2 service type every reblend process uses (inter-process, not thread-safe).
 pub type Iox = iceoryx2::service::ipc::Service;
+/// A node of reblend's service type.
+pub type IoxNode = Node<Iox>;
 /// The env service.
 pub type EnvService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, EnvUpdate, ()>;
 /// The telemetry service.
 pub type TelemetryService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, Telemetry, ()>;
 /// The command service.
 pub type CommandService = iceoryx2::service::port_factory::request_response::PortFactory<Iox, Request, (), Reply, ()>;
+
+/// A robot frame service (measurements or commands).
+pub type FrameService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, FriFrame, ()>;
+/// A robot event service.
+pub type EventService = iceoryx2::service::port_factory::event::PortFactory<Iox>;
+
+/// The four services of the iceoryx2 robot link (either side may come up first: both
+/// open or create with the same QoS).
+pub struct RobotServices {
+    /// Measurement frames, robot → remote.
+    pub msr: FrameService,
+    /// Command frames, remote → robot.
+    pub cmd: FrameService,
+    /// "A measurement was published".
+    pub msr_event: EventService,
+    /// "A command was published".
+    pub cmd_event: EventService,
+}
+
+/// Opens (or creates) the robot-link services with reblend's QoS.
+pub fn robot_services(node: &Node<Iox>, names: &ServiceNames) -> Result<RobotServices, String> {
+    let frames = |name: &str| {
+        node.service_builder(&service_name(name)?)
+            .publish_subscribe::<FriFrame>()
+            .max_publishers(qos::ROBOT_MAX_PUBLISHERS)
+            .max_subscribers(qos::ROBOT_MAX_SUBSCRIBERS)
+            .max_nodes(qos::ROBOT_MAX_NODES)
+            .subscriber_max_buffer_size(qos::ROBOT_BUFFER)
+            .subscriber_max_borrowed_samples(1)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| format!("{name}: {e:?}"))
+    };
+    let event = |name: &str| {
+        node.service_builder(&service_name(name)?)
+            .event()
+            .max_notifiers(qos::ROBOT_MAX_EVENT_PORTS)
+            .max_listeners(qos::ROBOT_MAX_EVENT_PORTS)
+            .max_nodes(qos::ROBOT_MAX_NODES)
+            .open_or_create()
+            .map_err(|e| format!("{name}: {e:?}"))
+    };
+    Ok(RobotServices {
+        msr: frames(&names.robot_msr)?,
+        cmd: frames(&names.robot_cmd)?,
+        msr_event: event(&names.robot_msr_event)?,
+        cmd_event: event(&names.robot_cmd_event)?,
+    })
+}
 
 fn service_name(name: &str) -> Result<ServiceName, String> {
     name.try_into().map_err(|e| format!("service name {name:?}: {e:?}"))

@@ -1,42 +1,138 @@
-//! The FRI-UDP robot link: reblendd as the FRI *remote* of a KUKA controller (or lwr-sim).
-//! The robot is the clock master: [`RobotLink::wait_for_measurement`] blocks on the socket
-//! for its next 916-byte measurement (`pacing = "robot"`), and every measurement gets one
-//! 376-byte answer: the setpoint while the robot is in CMD, the mirrored KRL command
+//! The FRI robot link: reblendd as the FRI *remote* of a KUKA controller (or lwr-sim).
+//!
+//! The robot is the clock master: [`RobotLink::wait_for_measurement`] blocks for its next
+//! 916-byte measurement (`pacing = "robot"`), and every measurement gets one 376-byte answer:
+//! the setpoint while the robot is in CMD, the mirrored KRL command
 //! (`cmdJntPos + cmdJntPosFriOffset`) otherwise. Command mode is requested through
-//! `$FRI_FRM_INT[1]` (see [`crate::lwr::sim`] for the emulated KRL side). The receive path
-//! allocates nothing: fixed buffers, a read timeout set once.
+//! `$FRI_FRM_INT[1]` (see [`crate::lwr::sim`] for the emulated KRL side).
+//!
+//! The FRI semantics live once, in [`FriLink`]; how the bytes travel is a [`FrameTransport`]:
+//! UDP datagrams ([`UdpTransport`], the real robot's wire) or iceoryx2 shared memory
+//! ([`crate::rt::iox_link`], the same bytes as payload). Both decode with the same codec,
+//! so both validate the same way. The RT-thread side of either allocates nothing: fixed
+//! buffers, `ppoll` for the timeout (nanosecond resolution; `SO_RCVTIMEO` rounds up to the
+//! kernel tick).
 
 use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::{AsRawFd, RawFd};
 use std::time::Duration;
 
 use crate::lwr::fri::{self, Cmd, FriState, Msr};
 use crate::lwr::sim::request;
 use crate::rt::{LinkError, RobotLink};
 
-/// FRI-UDP link state.
-pub struct FriUdpLink {
+/// Why a frame did not arrive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecvError {
+    /// Nothing within the timeout (or, non-blocking, nothing pending).
+    Empty,
+    /// The transport failed.
+    Io,
+}
+
+/// Moves FRI frames between the remote and the robot. Implementations used on the RT
+/// thread allocate nothing and never block longer than their timeout.
+pub trait FrameTransport {
+    /// Receives one frame into `buf`, returning its length. With `block`, waits up to the
+    /// link timeout; without, returns [`RecvError::Empty`] if nothing is pending.
+    fn recv(&mut self, buf: &mut [u8], block: bool) -> Result<usize, RecvError>;
+    /// Sends one frame to the robot that sent the last measurement.
+    fn send(&mut self, frame: &[u8]) -> Result<(), LinkError>;
+}
+
+/// Waits until `fd` is readable or `timeout_ns` passes; true if readable.
+pub fn wait_readable(fd: RawFd, timeout_ns: u64) -> bool {
+    let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+    unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) > 0 }
+}
+
+/// FRI over UDP datagrams (the real KRC's wire): a non-blocking socket and `ppoll`.
+pub struct UdpTransport {
     sock: UdpSocket,
     peer: Option<SocketAddr>,
+    timeout_ns: u64,
+}
+
+impl UdpTransport {
+    /// Binds `addr` (e.g. 127.0.0.1:49938); a blocking receive waits at most `timeout`.
+    pub fn bind(addr: SocketAddr, timeout: Duration) -> std::io::Result<Self> {
+        let sock = UdpSocket::bind(addr)?;
+        sock.set_nonblocking(true)?;
+        Ok(Self { sock, peer: None, timeout_ns: timeout.max(Duration::from_micros(100)).as_nanos() as u64 })
+    }
+}
+
+impl FrameTransport for UdpTransport {
+    fn recv(&mut self, buf: &mut [u8], block: bool) -> Result<usize, RecvError> {
+        let deadline = crate::rt::monotonic_ns() + self.timeout_ns;
+        loop {
+            match self.sock.recv_from(buf) {
+                Ok((n, from)) => {
+                    self.peer = Some(from);
+                    return Ok(n);
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    let now = crate::rt::monotonic_ns();
+                    if !block || now >= deadline {
+                        return Err(RecvError::Empty);
+                    }
+                    wait_readable(self.sock.as_raw_fd(), deadline - now);
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(_) => return Err(RecvError::Io),
+            }
+        }
+    }
+
+    fn send(&mut self, frame: &[u8]) -> Result<(), LinkError> {
+        let Some(peer) = self.peer else { return Err(LinkError::Lost) };
+        self.sock.send_to(frame, peer).map(|_| ()).map_err(|_| LinkError::Io)
+    }
+}
+
+/// The FRI remote over any transport.
+pub struct FriLink<T: FrameTransport> {
+    transport: T,
     last: Option<Msr>,
     fresh: bool,
     buf: [u8; 2048],
     out: [u8; fri::CMD_SIZE],
     seq: u16,
     request: i32,
-    /// Datagrams rejected by the decoder, by reason.
+    /// Frames rejected by the decoder, by reason.
     pub rejected: fri::RejectCounts,
-    /// Measurements received.
+    /// Measurements received (and decoded).
     pub received: u64,
+    /// Measurements skipped because a newer one was already waiting (the answer goes to
+    /// the newest: an answer to an old one would arrive after its cycle anyway).
+    pub skipped: u64,
 }
 
-impl FriUdpLink {
+/// The FRI remote over UDP.
+pub type FriUdpLink = FriLink<UdpTransport>;
+
+impl FriLink<UdpTransport> {
     /// Binds `addr` (e.g. 127.0.0.1:49938) and waits at most `timeout` per measurement.
     pub fn bind(addr: SocketAddr, timeout: Duration) -> std::io::Result<Self> {
-        let sock = UdpSocket::bind(addr)?;
-        sock.set_read_timeout(Some(timeout.max(Duration::from_micros(100))))?;
-        Ok(Self {
-            sock,
-            peer: None,
+        Ok(Self::new(UdpTransport::bind(addr, timeout)?))
+    }
+
+    /// The local address (useful with port 0).
+    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.transport.sock.local_addr()
+    }
+}
+
+impl<T: FrameTransport> FriLink<T> {
+    /// A remote on `transport`, asking for command mode.
+    pub fn new(transport: T) -> Self {
+        Self {
+            transport,
             last: None,
             fresh: false,
             buf: [0; 2048],
@@ -45,12 +141,8 @@ impl FriUdpLink {
             request: request::CMD,
             rejected: fri::RejectCounts::default(),
             received: 0,
-        })
-    }
-
-    /// The local address (useful with port 0).
-    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.sock.local_addr()
+            skipped: 0,
+        }
     }
 
     /// The last measurement.
@@ -58,8 +150,27 @@ impl FriUdpLink {
         self.last.as_ref()
     }
 
+    /// Receives and decodes one measurement; bad frames are counted and skipped.
+    fn take(&mut self, block: bool) -> Result<(), RecvError> {
+        loop {
+            let n = self.transport.recv(&mut self.buf, block)?;
+            match Msr::decode(&self.buf[..n]) {
+                Ok(m) => {
+                    if self.fresh {
+                        self.skipped += 1;
+                    }
+                    self.last = Some(m);
+                    self.fresh = true;
+                    self.received += 1;
+                    return Ok(());
+                }
+                Err(e) => self.rejected.count(e), // keep waiting for a good one
+            }
+        }
+    }
+
     fn answer(&mut self, setpoint: Option<&[f64]>) -> Result<(), LinkError> {
-        let (Some(m), Some(peer)) = (self.last.as_ref(), self.peer) else { return Err(LinkError::Lost) };
+        let Some(m) = self.last.as_ref() else { return Err(LinkError::Lost) };
         self.seq = self.seq.wrapping_add(1);
         let mut c =
             Cmd { header: fri::Header { send_seq: self.seq, refl_seq: m.header.send_seq }, ..Default::default() };
@@ -71,35 +182,25 @@ impl FriUdpLink {
             };
         }
         c.encode(&mut self.out);
-        self.sock.send_to(&self.out, peer).map(|_| ()).map_err(|_| LinkError::Io)
+        self.transport.send(&self.out)
     }
 }
 
-impl RobotLink for FriUdpLink {
+impl<T: FrameTransport> RobotLink for FriLink<T> {
     fn dofs(&self) -> usize {
         fri::JOINTS
     }
 
     fn wait_for_measurement(&mut self) -> Result<(), LinkError> {
         self.fresh = false;
-        loop {
-            match self.sock.recv_from(&mut self.buf) {
-                Ok((n, from)) => match Msr::decode(&self.buf[..n]) {
-                    Ok(m) => {
-                        self.last = Some(m);
-                        self.peer = Some(from);
-                        self.fresh = true;
-                        self.received += 1;
-                        return Ok(());
-                    }
-                    Err(e) => self.rejected.count(e), // keep waiting for a good one
-                },
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
-                    return Err(LinkError::Lost);
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                Err(_) => return Err(LinkError::Io),
+        match self.take(true) {
+            Ok(()) => {
+                // Answer the newest: drain what queued up while we were late.
+                while self.take(false).is_ok() {}
+                Ok(())
             }
+            Err(RecvError::Empty) => Err(LinkError::Lost),
+            Err(RecvError::Io) => Err(LinkError::Io),
         }
     }
 

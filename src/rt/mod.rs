@@ -14,11 +14,13 @@ pub mod alloc;
 pub mod controller;
 pub mod fri_link;
 pub mod hgrm;
+pub mod iox_link;
 pub mod timer;
 
 pub use controller::{
     CommandResult, Controller, ControllerParams, EnvSource, Garbage, JointLimits, LinkError, LoopbackLink,
     PreparedPolicy, RobotLink, RtCommand, TickReport,
 };
-pub use fri_link::FriUdpLink;
+pub use fri_link::{FriLink, FriUdpLink};
+pub use iox_link::FriIoxLink;
 pub use timer::{DeadlineTimer, RtSetup, monotonic_ns};

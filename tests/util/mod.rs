@@ -94,12 +94,28 @@ impl Daemon {
     pub fn start(tag: &str, config: &str, extra: &[&str]) -> Self {
         let dir = TempDir::new(tag);
         let instance = unique_instance(tag);
-        let cfg = dir.write("reblendd.toml", config);
-        let log = std::fs::File::create(dir.join("reblendd.log")).expect("log file");
+        dir.write("reblendd.toml", config);
+        let mut d = Self { child: None, instance, dir };
+        d.spawn(extra);
+        d
+    }
+
+    /// Starts the daemon again on the same instance, directory and configuration (after
+    /// it exited or was killed); its log is appended to the same file.
+    pub fn restart(&mut self, extra: &[&str]) {
+        assert!(self.child.is_none(), "restart of a running daemon");
+        self.spawn(extra);
+    }
+
+    fn spawn(&mut self, extra: &[&str]) {
+        let (dir, instance) = (&self.dir, &self.instance);
+        let cfg = dir.join("reblendd.toml");
+        let log =
+            std::fs::OpenOptions::new().create(true).append(true).open(dir.join("reblendd.log")).expect("log file");
         let child = Command::new(env!("CARGO_BIN_EXE_reblendd"))
             .arg("--config")
             .arg(&cfg)
-            .args(["--instance", &instance])
+            .args(["--instance", instance.as_str()])
             .arg("--stats-dir")
             .arg(dir.join("stats"))
             .args(extra)
@@ -109,17 +125,17 @@ impl Daemon {
             .stderr(log)
             .spawn()
             .expect("spawn reblendd");
-        let mut d = Self { child: Some(child), instance, dir };
+        self.child = Some(child);
         let start = Instant::now();
         loop {
-            let o = d.cli(&["status"]);
+            let o = self.cli(&["status"]);
             if o.status.success() {
-                return d;
+                return;
             }
-            if let Some(Ok(Some(st))) = d.child.as_mut().map(|c| c.try_wait()) {
-                panic!("reblendd exited at start with {st}: {}", d.log());
+            if let Some(Ok(Some(st))) = self.child.as_mut().map(|c| c.try_wait()) {
+                panic!("reblendd exited at start with {st}: {}", self.log());
             }
-            assert!(start.elapsed() < Duration::from_secs(20), "reblendd did not answer: {}", d.log());
+            assert!(start.elapsed() < Duration::from_secs(20), "reblendd did not answer: {}", self.log());
             std::thread::sleep(Duration::from_millis(50));
         }
     }
