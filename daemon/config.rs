@@ -125,6 +125,9 @@ pub struct Config {
     pub start_blend: Duration,
     pub telemetry_every: u64,
     pub stats_dir: Option<PathBuf>,
+    /// `REBLENDD_TEST_PANIC_HOOK=1`: loading the model path "@panic" panics in the command
+    /// worker (the test that shows the panic is caught).
+    pub test_panic_hook: bool,
 }
 
 fn seven(key: &str, v: Option<Vec<f64>>, default: [f64; 7], positive: bool) -> Result<[f64; 7], String> {
@@ -278,6 +281,7 @@ impl Config {
             start_blend,
             telemetry_every: (rate_hz / telemetry_hz).round().max(1.0) as u64,
             stats_dir,
+            test_panic_hook: std::env::var_os("REBLENDD_TEST_PANIC_HOOK").is_some_and(|v| v == "1"),
         })
     }
 

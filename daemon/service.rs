@@ -171,7 +171,20 @@ pub fn run(cfg: Config) -> Result<()> {
             };
             served = true;
             let req = *active.payload();
-            let reply = handle(&req, &cfg, &mut rtc, &shared, &write_tx);
+            // A panic while serving one request (a bug) must not take the daemon down: the
+            // RT thread keeps holding, the client gets a Failed reply, the log says what.
+            let served_ok = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                handle(&req, &cfg, &mut rtc, &shared, &write_tx)
+            }));
+            let reply = served_ok.unwrap_or_else(|panic| {
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic".into());
+                eprintln!("reblendd: BUG: serving a request panicked ({what}); the daemon keeps running");
+                Reply::new(ReplyCode::Failed, &format!("internal error: {what}"), Telemetry::empty())
+            });
             match active.loan_uninit() {
                 Ok(r) => {
                     if let Err(e) = r.write_payload(reply).send() {
@@ -204,6 +217,10 @@ pub fn run(cfg: Config) -> Result<()> {
     eprintln!("reblendd: stopped");
     Ok(())
 }
+
+/// With `REBLENDD_TEST_PANIC_HOOK=1` in the environment, loading this path panics in the
+/// command worker (only for the test that proves such a panic is caught).
+const PANIC_HOOK_PATH: &str = "@panic";
 
 struct RtClient<'a> {
     tx: &'a mut rtrb::Producer<RtCommand>,
@@ -274,6 +291,8 @@ fn handle(
         }
         CommandCode::LoadModel => {
             let path = match req.text.get() {
+                // Test hook (RELIABILITY.md): proves a worker panic is caught.
+                Ok(p) if cfg.test_panic_hook && p == PANIC_HOOK_PATH => panic!("test hook: {PANIC_HOOK_PATH}"),
                 Ok(p) if !p.is_empty() => PathBuf::from(p),
                 Ok(_) => return bad(rtc, "load-model needs a path"),
                 Err(e) => return bad(rtc, e),

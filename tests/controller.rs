@@ -224,3 +224,57 @@ fn ticks_and_commands_do_not_allocate() {
     assert!(t.faults >= 1 && t.env_rejected >= 100);
     assert_eq!(n, 0, "{n} allocations in 10,000 ticks with commands, a fault and a reset");
 }
+
+/// Fault scenario 8 (RELIABILITY.md): adversarial environment states every tick — jumps
+/// across the whole state space, values at and beyond the bounds, NaN and ±inf mixed in —
+/// while running. Every setpoint the robot receives stays finite and within the position,
+/// velocity and acceleration limits; bad updates are rejected and counted, none lost.
+#[test]
+fn adversarial_states_every_tick_keep_every_setpoint_within_the_limits() {
+    let home: [f64; 7] = std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians());
+    let (mut c, mut robot, mut env) = setup(home);
+    env.queue.push(EnvUpdate::new(0, 1, &[0.8, 0.6]));
+    c.tick(1e-3, 1, &mut env, &mut robot);
+    assert_eq!(c.command(RtCommand::Start).0, Ok("running"));
+    robot.sent.clear();
+    let mut rng = reblend::rng::Rng::new(7);
+    let specials = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, f64::MAX, -f64::MAX, 0.0, -0.0, 1e-308];
+    let (mut sent, mut runs) = (1u64, 0); // the first update, before the start
+    for k in 0..20_000u64 {
+        // 1–3 updates per tick, each of one adversarial kind.
+        for _ in 0..1 + (rng.uniform() * 3.0) as usize {
+            let mut q = [0.0f64; 2];
+            for v in &mut q {
+                *v = match (rng.uniform() * 5.0) as u32 {
+                    0 => specials[(rng.uniform() * specials.len() as f64) as usize % specials.len()],
+                    1 => rng.uniform() * 4.0 - 2.0, // across and beyond the state bounds
+                    2 => 0.5 + rng.uniform() * 0.6,
+                    3 => (rng.uniform() - 0.5) * 1e6,
+                    _ => 0.7 + 0.3 * (rng.uniform() - 0.5),
+                };
+            }
+            env.queue.insert(0, EnvUpdate::new(k, k + 2, &q));
+            sent += 1;
+        }
+        c.tick(1e-3, k + 2, &mut env, &mut robot);
+        if c.state() == State::Done {
+            // Run again: restarts happen under the same storm.
+            runs += 1;
+            assert!(c.command(RtCommand::Start).0.is_ok(), "restart after done");
+        }
+        assert!(c.state() != State::Fault, "bad env input must be rejected, never fault the robot");
+    }
+    check_limits(&robot.sent);
+    let t = c.telemetry();
+    assert_eq!(t.env_received, sent, "every update reached the controller");
+    assert_eq!(t.env_received, t.env_applied + t.env_rejected + t.env_superseded);
+    assert!(t.env_rejected > 1000 && t.env_applied > 1000, "{} rejected, {} applied", t.env_rejected, t.env_applied);
+    println!(
+        "adversarial q: {} ticks, {runs} restarts, {sent} updates = {} applied + {} rejected + {} superseded; largest per-tick change {:.2e} rad",
+        robot.sent.len(),
+        t.env_applied,
+        t.env_rejected,
+        t.env_superseded,
+        max_step(&robot.sent)
+    );
+}

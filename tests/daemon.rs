@@ -3,135 +3,18 @@
 
 mod util;
 
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use reblend::blend::WeightFilter;
-use reblend::ipc::{self, CommandCode, EnvUpdate, Reply, ReplyCode, Request, ServiceNames, State, Telemetry};
-use reblend::learn::init::{InitMethod, initial_metric};
+use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, State, Telemetry};
 use reblend::model::Model;
 use reblend::rt::{JointLimits, monotonic_ns};
-use reblend::tasks::{generated, reach_standin};
-use util::{Daemon, TempDir, stderr};
+use reblend::tasks::generated;
+use util::{Collector, Daemon, Raw, TempDir, counters_add_up, model_file, status, stderr, wait_for};
 
 /// Telemetry at the full loop rate, so tests see every tick.
 const CONFIG: &str = "[telemetry]\nrate_hz = 1000\n";
-
-/// The reaching stand-in with the demo's α_m, saved in `dir`.
-fn model_file(dir: &TempDir) -> PathBuf {
-    let mut m = reach_standin::model().unwrap();
-    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
-    m.alpha_m = 1.0 / m.metric.dist_sq(&[0.1, 0.0], &[0.0, 0.0]);
-    let p = dir.join("model.json");
-    m.save(&p).unwrap();
-    p
-}
-
-/// Collects every telemetry sample of `instance` on its own thread until stopped.
-struct Collector {
-    stop: Arc<AtomicBool>,
-    handle: Option<JoinHandle<Vec<Telemetry>>>,
-}
-
-impl Collector {
-    fn start(instance: &str) -> Self {
-        let stop = Arc::new(AtomicBool::new(false));
-        let (s, names) = (stop.clone(), ServiceNames::new(instance));
-        let ready = Arc::new(AtomicBool::new(false));
-        let r = ready.clone();
-        let handle = std::thread::spawn(move || {
-            let node = ipc::node(&format!("test-collector-{}", std::process::id())).unwrap();
-            let svc = ipc::telemetry_service(&node, &names, false).unwrap();
-            let sub = svc.subscriber_builder().buffer_size(ipc::qos::TELEMETRY_BUFFER).create().unwrap();
-            r.store(true, Ordering::SeqCst);
-            let mut out = Vec::new();
-            let deadline = Instant::now() + Duration::from_secs(120);
-            while !s.load(Ordering::SeqCst) && Instant::now() < deadline {
-                while let Ok(Some(t)) = sub.receive() {
-                    out.push(*t.payload());
-                }
-                std::thread::sleep(Duration::from_micros(300));
-            }
-            out
-        });
-        let t0 = Instant::now();
-        while !ready.load(Ordering::SeqCst) {
-            assert!(t0.elapsed() < Duration::from_secs(10), "collector did not start");
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        Self { stop, handle: Some(handle) }
-    }
-
-    fn finish(mut self) -> Vec<Telemetry> {
-        self.stop.store(true, Ordering::SeqCst);
-        self.handle.take().unwrap().join().unwrap()
-    }
-}
-
-/// Raw access for payloads the CLI refuses to send.
-struct Raw {
-    node: iceoryx2::node::Node<ipc::Iox>,
-    names: ServiceNames,
-}
-
-impl Raw {
-    fn new(instance: &str) -> Self {
-        Self {
-            node: ipc::node(&format!("test-raw-{}", std::process::id())).unwrap(),
-            names: ServiceNames::new(instance),
-        }
-    }
-
-    fn send_env(&self, updates: &[EnvUpdate]) {
-        let svc = ipc::env_service(&self.node, &self.names, false).unwrap();
-        let p = svc.publisher_builder().create().unwrap();
-        for u in updates {
-            p.send_copy(*u).unwrap();
-        }
-        std::thread::sleep(Duration::from_millis(100)); // keep the publisher until drained
-    }
-
-    fn request(&self, req: Request) -> Reply {
-        let svc = ipc::command_service(&self.node, &self.names, false).unwrap();
-        let client = svc.client_builder().create().unwrap();
-        let pending = client.send_copy(req).unwrap();
-        let t0 = Instant::now();
-        loop {
-            if let Ok(Some(r)) = pending.receive() {
-                return *r.payload();
-            }
-            assert!(t0.elapsed() < Duration::from_secs(5), "no reply");
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    }
-}
-
-fn status(d: &Daemon) -> Telemetry {
-    Raw::new(&d.instance).request(Request::new(CommandCode::Status)).status
-}
-
-fn wait_for(d: &Daemon, what: &str, deadline: Duration, f: impl Fn(&Telemetry) -> bool) -> Telemetry {
-    let t0 = Instant::now();
-    loop {
-        let s = status(d);
-        if f(&s) {
-            return s;
-        }
-        assert!(t0.elapsed() < deadline, "timed out waiting for {what}; last state {}\n{}", s.state, d.log());
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-fn counters_add_up(t: &Telemetry) {
-    assert_eq!(
-        t.env_received,
-        t.env_applied + t.env_rejected + t.env_superseded,
-        "received = applied + rejected + superseded"
-    );
-}
 
 /// Offline reference: the blend of `model` at `q`, stepped at 1 ms: (phase, positions) per step.
 fn offline(model: &Path, q: &[f64], steps: usize) -> Vec<(f64, Vec<f64>)> {

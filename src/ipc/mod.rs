@@ -115,8 +115,10 @@ pub mod qos {
     pub const ENV_MAX_SUBSCRIBERS: usize = 2;
     /// env: nodes that may open the service.
     pub const ENV_MAX_NODES: usize = 20;
-    /// env: updates buffered per publisher for the daemon between two ticks.
-    pub const ENV_BUFFER: usize = 64;
+    /// env: updates buffered per publisher for the ingest thread: 100 ms of a 10 kHz client,
+    /// so a stalled ingest thread loses nothing short of a 100 ms stall (iceoryx2's safe
+    /// overflow would overwrite the oldest silently).
+    pub const ENV_BUFFER: usize = 1024;
     /// telemetry: monitors at most.
     pub const TELEMETRY_MAX_SUBSCRIBERS: usize = 16;
     /// telemetry: the daemon publishes.

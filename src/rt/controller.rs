@@ -391,11 +391,16 @@ impl Controller {
         if p.policy.restart(&self.q[..self.q_dim]).is_err() || p.policy.evaluate(&mut p.out).is_err() {
             return Err("the policy cannot start at this state");
         }
-        // Bumpless: start from the measured pose; the offset to the blend's start fades out.
+        // Bumpless: start from the command the robot is tracking now — position *and*
+        // velocity (a start right after Done may come while still braking); the offset to
+        // the blend's start fades out. (Starting from the measured pose instead would jump
+        // by the tracking error, and resetting the velocity would step it: both were
+        // caught by the adversarial-state test.) Whenever the robot was not commanded —
+        // before the first measurement, in Fault, in FRI monitor mode — the setpoint
+        // mirrors the measured pose, so it is never stale here.
         for j in 0..self.dofs {
-            self.offset[j] = self.measured[j] - p.out.y[j];
+            self.offset[j] = self.setpoint[j] - p.out.y[j];
         }
-        self.hold_at_measured();
         self.t_run = 0.0;
         self.state = State::Running;
         Ok("running")
@@ -482,9 +487,11 @@ impl Controller {
         if matches!(self.state, State::Running | State::Stopping) && !self.robot_commanding {
             self.fault(&mut report); // FRI dropped to monitor mode under us
         }
-        // In Fault, mirror the measured pose whenever there is one (FRI's rule in monitor
-        // mode): never command the robot back to a setpoint computed before the fault.
-        if self.state == State::Fault && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
+        // In Fault, and whenever the robot does not execute our commands (FRI monitor mode),
+        // mirror the measured pose (FRI's rule in monitor mode): never command the robot
+        // back to a setpoint computed before the fault, or before it was moved in MON.
+        let mirror = self.state == State::Fault || !self.robot_commanding;
+        if mirror && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
             self.hold_at_measured();
         }
         if let Some(stamp) = self.take_env(env) {

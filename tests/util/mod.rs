@@ -5,8 +5,14 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+use reblend::ipc::{self, CommandCode, EnvUpdate, Reply, Request, ServiceNames, Telemetry};
+use reblend::learn::init::{InitMethod, initial_metric};
+use reblend::tasks::reach_standin;
 
 /// A directory under the system temp dir, unique to this process and call, removed on drop.
 pub struct TempDir(PathBuf);
@@ -86,18 +92,30 @@ pub struct Daemon {
     pub child: Option<std::process::Child>,
     pub instance: String,
     pub dir: TempDir,
+    env: Vec<(String, String)>,
 }
 
 impl Daemon {
     /// Starts reblendd with `config` (TOML text, written to the daemon's directory) and waits
     /// (at most 20 s) until it answers `status`.
     pub fn start(tag: &str, config: &str, extra: &[&str]) -> Self {
+        Self::start_env(tag, config, extra, &[])
+    }
+
+    /// As [`Daemon::start`], with extra environment variables for the daemon.
+    pub fn start_env(tag: &str, config: &str, extra: &[&str], env: &[(&str, &str)]) -> Self {
         let dir = TempDir::new(tag);
         let instance = unique_instance(tag);
         dir.write("reblendd.toml", config);
-        let mut d = Self { child: None, instance, dir };
+        let mut d =
+            Self { child: None, instance, dir, env: env.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect() };
         d.spawn(extra);
         d
+    }
+
+    /// The daemon's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().expect("running").id()
     }
 
     /// Starts the daemon again on the same instance, directory and configuration (after
@@ -119,6 +137,7 @@ impl Daemon {
             .arg("--stats-dir")
             .arg(dir.join("stats"))
             .args(extra)
+            .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .current_dir(dir.path())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -187,4 +206,130 @@ impl Drop for Daemon {
             let _ = c.wait();
         }
     }
+}
+
+/// The reaching stand-in with the demo's α_m, saved in `dir`.
+pub fn model_file(dir: &TempDir) -> PathBuf {
+    let mut m = reach_standin::model().unwrap();
+    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
+    m.alpha_m = 1.0 / m.metric.dist_sq(&[0.1, 0.0], &[0.0, 0.0]);
+    let p = dir.join("model.json");
+    m.save(&p).unwrap();
+    p
+}
+
+/// Collects every telemetry sample of `instance` on its own thread until stopped.
+pub struct Collector {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<Vec<Telemetry>>>,
+}
+
+impl Collector {
+    pub fn start(instance: &str) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (s, names) = (stop.clone(), ServiceNames::new(instance));
+        let ready = Arc::new(AtomicBool::new(false));
+        let r = ready.clone();
+        let handle = std::thread::spawn(move || {
+            let node = ipc::node(&format!("test-collector-{}", std::process::id())).unwrap();
+            let svc = ipc::telemetry_service(&node, &names, false).unwrap();
+            let sub = svc.subscriber_builder().buffer_size(ipc::qos::TELEMETRY_BUFFER).create().unwrap();
+            r.store(true, Ordering::SeqCst);
+            let mut out = Vec::new();
+            let deadline = Instant::now() + Duration::from_secs(120);
+            while !s.load(Ordering::SeqCst) && Instant::now() < deadline {
+                while let Ok(Some(t)) = sub.receive() {
+                    out.push(*t.payload());
+                }
+                std::thread::sleep(Duration::from_micros(300));
+            }
+            out
+        });
+        let t0 = Instant::now();
+        while !ready.load(Ordering::SeqCst) {
+            assert!(t0.elapsed() < Duration::from_secs(10), "collector did not start");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Self { stop, handle: Some(handle) }
+    }
+
+    pub fn finish(mut self) -> Vec<Telemetry> {
+        self.stop.store(true, Ordering::SeqCst);
+        self.handle.take().unwrap().join().unwrap()
+    }
+}
+
+/// Raw access for payloads the CLI refuses to send.
+pub struct Raw {
+    node: iceoryx2::node::Node<ipc::Iox>,
+    names: ServiceNames,
+}
+
+impl Raw {
+    pub fn new(instance: &str) -> Self {
+        Self {
+            node: ipc::node(&format!("test-raw-{}", std::process::id())).unwrap(),
+            names: ServiceNames::new(instance),
+        }
+    }
+
+    pub fn send_env(&self, updates: &[EnvUpdate]) {
+        let svc = ipc::env_service(&self.node, &self.names, false).unwrap();
+        let p = svc.publisher_builder().create().unwrap();
+        for u in updates {
+            p.send_copy(*u).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(100)); // keep the publisher until drained
+    }
+
+    pub fn request(&self, req: Request) -> Reply {
+        let svc = ipc::command_service(&self.node, &self.names, false).unwrap();
+        let client = svc.client_builder().create().unwrap();
+        let pending = client.send_copy(req).unwrap();
+        let t0 = Instant::now();
+        loop {
+            if let Ok(Some(r)) = pending.receive() {
+                return *r.payload();
+            }
+            assert!(t0.elapsed() < Duration::from_secs(5), "no reply");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
+
+pub fn status(d: &Daemon) -> Telemetry {
+    Raw::new(&d.instance).request(Request::new(CommandCode::Status)).status
+}
+
+pub fn wait_for(d: &Daemon, what: &str, deadline: Duration, f: impl Fn(&Telemetry) -> bool) -> Telemetry {
+    let t0 = Instant::now();
+    loop {
+        let s = status(d);
+        if f(&s) {
+            return s;
+        }
+        assert!(t0.elapsed() < deadline, "timed out waiting for {what}; last state {}\n{}", s.state, d.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+pub fn counters_add_up(t: &Telemetry) {
+    assert_eq!(
+        t.env_received,
+        t.env_applied + t.env_rejected + t.env_superseded,
+        "received = applied + rejected + superseded"
+    );
+}
+
+/// A process's resident set size \[KiB\] and open file descriptors, from /proc.
+pub fn resources(pid: u32) -> (u64, usize) {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("/proc/PID/status");
+    let rss = status
+        .lines()
+        .find(|l| l.starts_with("VmRSS:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|v| v.parse().ok())
+        .expect("VmRSS");
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).expect("/proc/PID/fd").count();
+    (rss, fds)
 }
