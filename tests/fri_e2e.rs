@@ -312,7 +312,7 @@ fn reset_and_start(d: &Daemon) {
 fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_jump() {
     let models = TempDir::new("fri-models");
     let link = Link::Iox;
-    let d = Daemon::start("fri-faults", &fri_config(link), &["--model", &model(&models)]);
+    let mut d = Daemon::start("fri-faults", &fri_config(link), &["--model", &model(&models)]);
     // Strict enough to react to the injected faults (CMD continues down to BAD), lenient
     // enough for a loaded CI machine; a run of 50 misses never happens at 60 % drops, so
     // the drop to MON is the quality's doing.
@@ -347,6 +347,8 @@ fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_j
     let p1 = phase(&d);
     assert!(p1 > p0, "the movement did not resume: phase {p0} → {p1}\n{}", d.log());
     d.ok(&["shutdown"]);
+    // The daemon brakes, asks for MON (friStop) and exits; then the simulator stops.
+    assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
     let summary = sim.stop(&d.dir);
     println!("lwr-sim: {summary}");
     assert!(field(&summary, "dropped").parse::<u64>().unwrap() > 10, "{summary}");
@@ -377,9 +379,47 @@ fn killing_reblendd_over_iceoryx2_drops_to_mon_and_a_restart_on_the_same_instanc
     wait_sim_log(&d, at, "Mon → Cmd");
     wait_state(&d, State::Done, Duration::from_secs(20));
     d.ok(&["shutdown"]);
+    // The daemon brakes, asks for MON (friStop) and exits; then the simulator stops.
+    assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
     let summary = sim.stop(&d.dir);
     println!("lwr-sim: {summary}");
     let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
     assert!(step < 3.2e-3, "largest command step {step} rad");
     assert_eq!(field(&summary, "reason"), "Requested", "the second daemon's shutdown asks for MON");
+}
+
+#[test]
+fn killing_lwr_sim_faults_reblendd_and_a_restarted_sim_resumes_after_reset_and_start() {
+    let models = TempDir::new("fri-models");
+    let link = Link::Iox;
+    let mut d = Daemon::start("fri-sim-kill", &fri_config(link), &["--model", &model(&models)]);
+    let mut sim = Sim::start(&d, link, 60.0, 50);
+    d.ok(&["state", "0.9,0.65"]);
+    reset_and_start(&d);
+    std::thread::sleep(Duration::from_millis(800)); // mid-movement
+    let mut child = sim.0.take().unwrap();
+    child.kill().unwrap(); // SIGKILL
+    let _ = child.wait();
+    // No measurements: the link times out (robot.timeout 50 ms) and the daemon faults and
+    // stays up, holding (nothing is sent without a measurement to answer).
+    wait_state(&d, State::Fault, Duration::from_secs(10));
+    let held = status(&d);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(status(&d).state, State::Fault as u32, "still in Fault without a robot");
+    assert_eq!(held.rt_allocations, 0);
+    // A new simulator on the same instance (its dead predecessor's ports are cleaned):
+    // reset + start resume from the measured pose, without restarting the daemon.
+    let mut sim = Sim::start(&d, link, 60.0, 50);
+    reset_and_start(&d);
+    let p0 = phase(&d);
+    std::thread::sleep(Duration::from_millis(800));
+    assert!(phase(&d) > p0, "the movement did not resume");
+    d.ok(&["shutdown"]);
+    // The daemon brakes, asks for MON (friStop) and exits; then the simulator stops.
+    assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
+    let summary = sim.stop(&d.dir);
+    println!("lwr-sim (restarted): {summary}");
+    let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
+    assert!(step < 3.2e-3, "largest command step {step} rad");
+    assert_eq!(field(&summary, "reason"), "Requested");
 }

@@ -1,0 +1,361 @@
+//! Fault scenarios of RELIABILITY.md against the real daemon: every client killed at once,
+//! overload, a command storm, clients connecting and leaving in a loop, statistics to a
+//! directory that cannot take them, and a panic in the command worker. Each scenario has a
+//! deadline on every wait; the long variants are `#[ignore]`d (RELIABILITY.md has the
+//! command) and run the same code for longer.
+
+mod util;
+
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, ServiceNames, State, Telemetry};
+use reblend::rt::monotonic_ns;
+use util::{Daemon, Raw, TempDir, counters_add_up, model_file, resources, status, wait_for};
+
+/// Telemetry at 100 Hz is plenty here; statistics on.
+const CONFIG: &str = "[telemetry]\nrate_hz = 100\n";
+
+struct Children(Vec<Child>);
+impl Drop for Children {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn streaming_client(d: &Daemon, csv: &std::path::Path, rate: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_reblend"))
+        .args(["state", "--from", csv.to_str().unwrap(), "--rate", rate, "--repeat", "100"])
+        .args(["--instance", &d.instance])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Scenario 1: kill -9 of every client at once (four streaming, one monitor).
+#[test]
+fn killing_every_client_at_once_leaves_the_daemon_running_and_serving() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("kill-all", CONFIG, &["--model", model.to_str().unwrap()]);
+    let rows: String = (0..500).map(|k| format!("{:.4},0.6\n", 0.7 + 0.1 * (k as f64 * 0.02).sin())).collect();
+    let csv = d.dir.write("q.csv", &rows);
+    d.ok(&["state", "0.7,0.6"]);
+    d.ok(&["start"]);
+    let mut clients = Children((0..4).map(|_| streaming_client(&d, &csv, "500")).collect());
+    clients.0.push(
+        Command::new(env!("CARGO_BIN_EXE_reblend"))
+            .args(["monitor", "--instance", &d.instance])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let before = wait_for(&d, "four clients streaming", Duration::from_secs(20), |s| s.env_received > 400);
+    for c in &mut clients.0 {
+        c.kill().unwrap(); // SIGKILL, all within microseconds
+    }
+    for c in &mut clients.0 {
+        let _ = c.wait();
+    }
+    let after = wait_for(&d, "ticks after the kill", Duration::from_secs(10), |s| s.tick > before.tick + 1000);
+    assert_ne!(after.state, State::Fault as u32);
+    counters_add_up(&after);
+    assert_eq!(after.rt_allocations, 0);
+    // New clients connect where the dead ones were.
+    d.ok(&["state", "0.8,0.6"]);
+    let again = wait_for(&d, "the new update", Duration::from_secs(5), |s| s.env_received > after.env_received);
+    counters_add_up(&again);
+}
+
+/// Publishes env updates at `rate_hz` from `threads` threads for `secs`; returns how many.
+fn flood(instance: &str, threads: usize, rate_hz: f64, secs: f64, bad_every: u64) -> u64 {
+    let sent = Arc::new(AtomicU64::new(0));
+    let handles: Vec<_> = (0..threads)
+        .map(|t| {
+            let (sent, names) = (sent.clone(), ServiceNames::new(instance));
+            std::thread::spawn(move || {
+                let node = ipc::node(&format!("test-flood-{}-{t}", std::process::id())).unwrap();
+                let svc = ipc::env_service(&node, &names, false).unwrap();
+                let p = svc.publisher_builder().create().unwrap();
+                let period = Duration::from_secs_f64(1.0 / rate_hz);
+                let (t0, mut next, mut k) = (Instant::now(), Instant::now(), 0u64);
+                while t0.elapsed().as_secs_f64() < secs {
+                    let x = 0.7 + 0.2 * ((k as f64) * 1e-3 + t as f64).sin();
+                    let q = if bad_every > 0 && k % bad_every == 0 { [f64::NAN, 0.6] } else { [x, 0.6] };
+                    p.send_copy(EnvUpdate::new(k, monotonic_ns(), &q)).unwrap();
+                    sent.fetch_add(1, Ordering::Relaxed);
+                    k += 1;
+                    next += period;
+                    if let Some(w) = next.checked_duration_since(Instant::now()) {
+                        std::thread::sleep(w);
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(200)); // keep the publisher until drained
+            })
+        })
+        .collect();
+    for h in handles {
+        h.join().unwrap();
+    }
+    sent.load(Ordering::Relaxed)
+}
+
+/// Scenario 4: four clients at 10 kHz each. Every update is accounted for, exactly; the
+/// loop keeps ticking; the daemon's memory does not grow.
+fn overload(secs: f64) {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("overload", CONFIG, &["--model", model.to_str().unwrap()]);
+    d.ok(&["state", "0.7,0.6"]);
+    d.ok(&["start"]);
+    // Warm up (the first connection maps its segments), then measure.
+    flood(&d.instance, 4, 10_000.0, 0.5, 0);
+    let t0 = status(&d);
+    let (rss0, fds0) = resources(d.pid());
+    let sent = flood(&d.instance, 4, 10_000.0, secs, 97);
+    let t1 =
+        wait_for(&d, "every update received", Duration::from_secs(10), |s| s.env_received - t0.env_received >= sent);
+    let (rss1, fds1) = resources(d.pid());
+    counters_add_up(&t1);
+    assert_eq!(t1.env_received - t0.env_received, sent, "received = sent: nothing lost");
+    assert!(t1.env_rejected - t0.env_rejected >= sent / 97 - 4, "the NaN updates were rejected");
+    let ticks = t1.tick - t0.tick;
+    let elapsed_periods = ticks + (t1.missed_periods - t0.missed_periods);
+    assert!(ticks > (secs * 500.0) as u64, "the loop kept ticking: {ticks} ticks in {secs} s");
+    assert_eq!(t1.rt_allocations, 0);
+    assert!(rss1 <= rss0 + 2048, "RSS grew from {rss0} to {rss1} KiB");
+    assert!(fds1 <= fds0 + 2, "open descriptors grew from {fds0} to {fds1}");
+    println!(
+        "overload {secs} s: {sent} updates sent ({:.0}/s) = {} applied + {} rejected + {} superseded; {ticks} ticks, {} missed periods of {elapsed_periods}; RSS {rss0} → {rss1} KiB, fds {fds0} → {fds1}",
+        sent as f64 / secs,
+        t1.env_applied - t0.env_applied,
+        t1.env_rejected - t0.env_rejected,
+        t1.env_superseded - t0.env_superseded,
+        t1.missed_periods - t0.missed_periods,
+    );
+}
+
+#[test]
+fn overload_four_clients_at_10_khz_loses_nothing_and_grows_nothing() {
+    overload(3.0);
+}
+
+#[test]
+#[ignore = "long variant (30 s): cargo test --release --test faults -- --ignored"]
+fn overload_four_clients_at_10_khz_for_30_s() {
+    overload(30.0);
+}
+
+/// Scenario 5: a storm of valid and invalid requests from four clients while running;
+/// every request gets its own reply with the right code.
+fn command_storm(secs: f64) {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("storm", CONFIG, &["--model", model.to_str().unwrap()]);
+    d.ok(&["state", "0.7,0.6"]);
+    d.ok(&["start"]);
+    let before = status(&d);
+    let stop = Arc::new(AtomicBool::new(false));
+    let handles: Vec<_> = (0..4)
+        .map(|c| {
+            let (names, stop) = (ServiceNames::new(&d.instance), stop.clone());
+            std::thread::spawn(move || {
+                let node = ipc::node(&format!("test-storm-{}-{c}", std::process::id())).unwrap();
+                let svc = ipc::command_service(&node, &names, false).unwrap();
+                let client = svc.client_builder().create().unwrap();
+                let (mut sent, mut ok, mut bad) = (0u64, 0u64, 0u64);
+                while !stop.load(Ordering::Relaxed) {
+                    let (req, want) = match sent % 4 {
+                        0 => (Request::new(CommandCode::Status), ReplyCode::Ok),
+                        1 => (Request { code: 99, ..Request::new(CommandCode::Status) }, ReplyCode::BadRequest),
+                        2 => {
+                            (Request { value: f64::NAN, ..Request::new(CommandCode::SetAlphaS) }, ReplyCode::BadRequest)
+                        }
+                        _ => (Request { schema: 77, ..Request::new(CommandCode::Status) }, ReplyCode::BadRequest),
+                    };
+                    let pending = client.send_copy(req).unwrap();
+                    sent += 1;
+                    let t0 = Instant::now();
+                    let reply = loop {
+                        if let Some(r) = pending.receive().unwrap() {
+                            break *r.payload();
+                        }
+                        assert!(t0.elapsed() < Duration::from_secs(10), "request {sent} got no reply");
+                        std::thread::yield_now();
+                    };
+                    assert_eq!(ReplyCode::from_code(reply.code), Some(want), "request {sent}");
+                    if want == ReplyCode::Ok { ok += 1 } else { bad += 1 }
+                }
+                (sent, ok, bad)
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_secs_f64(secs));
+    stop.store(true, Ordering::SeqCst);
+    let (mut sent, mut ok, mut bad) = (0, 0, 0);
+    for h in handles {
+        let (s, o, b) = h.join().unwrap();
+        sent += s;
+        ok += o;
+        bad += b;
+    }
+    let after = status(&d);
+    assert_eq!(sent, ok + bad, "every request got its reply");
+    assert!(sent > 100, "only {sent} requests in {secs} s");
+    assert_ne!(after.state, State::Fault as u32);
+    assert_eq!(after.rt_allocations, 0);
+    println!(
+        "command storm {secs} s: {sent} requests ({:.0}/s), {ok} ok + {bad} refused as bad; {} ticks, {} missed periods",
+        sent as f64 / secs,
+        after.tick - before.tick,
+        after.missed_periods - before.missed_periods
+    );
+}
+
+#[test]
+fn a_command_storm_gets_every_request_answered() {
+    command_storm(2.0);
+}
+
+#[test]
+#[ignore = "long variant (30 s): cargo test --release --test faults -- --ignored"]
+fn a_command_storm_for_30_s() {
+    command_storm(30.0);
+}
+
+/// Scenario 6: 200 clients connect, send, and leave, one after the other, with both
+/// messaging patterns; no "exceeds max publishers/clients", no growth.
+#[test]
+fn clients_connecting_and_leaving_200_times_leave_no_trace() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("churn", CONFIG, &["--model", model.to_str().unwrap()]);
+    let names = ServiceNames::new(&d.instance);
+    let raw = Raw::new(&d.instance);
+    raw.request(Request::new(CommandCode::Status)); // warm up: first mappings
+    let (rss0, fds0) = resources(d.pid());
+    let t0 = status(&d);
+    let node = ipc::node(&format!("test-churn-{}", std::process::id())).unwrap();
+    for k in 0..200u64 {
+        // A new env publisher and a new command client every round (the 17th would fail
+        // if the departed ones were not released: qos allows 16 of each).
+        let env = ipc::env_service(&node, &names, false).unwrap();
+        let p = env.publisher_builder().create().unwrap_or_else(|e| panic!("round {k}: env publisher: {e:?}"));
+        p.send_copy(EnvUpdate::new(k, monotonic_ns(), &[0.7 + (k % 10) as f64 * 0.01, 0.6])).unwrap();
+        let reply = raw.request(Request::new(CommandCode::Status)); // a fresh client each call
+        assert_eq!(ReplyCode::from_code(reply.code), Some(ReplyCode::Ok), "round {k}");
+        // Hold the publisher until the daemon took the sample, then leave.
+        let want = t0.env_received + k + 1;
+        wait_for(&d, "the round's update", Duration::from_secs(5), |s| s.env_received >= want);
+        drop(p);
+    }
+    let t1 = status(&d);
+    counters_add_up(&t1);
+    assert_eq!(t1.env_received - t0.env_received, 200);
+    std::thread::sleep(Duration::from_millis(300));
+    let (rss1, fds1) = resources(d.pid());
+    assert!(rss1 <= rss0 + 4096, "RSS grew from {rss0} to {rss1} KiB over 200 connections");
+    assert!(fds1 <= fds0 + 4, "open descriptors grew from {fds0} to {fds1} over 200 connections");
+    assert!(!d.log().contains("exceeds"), "{}", d.log());
+    println!("200 connect/leave rounds: RSS {rss0} → {rss1} KiB, fds {fds0} → {fds1}");
+}
+
+fn write_stats(d: &Daemon) -> (ReplyCode, String) {
+    let r = Raw::new(&d.instance).request(Request::new(CommandCode::WriteStats));
+    (ReplyCode::from_code(r.code).unwrap(), r.message.get().unwrap().to_string())
+}
+
+fn ticks_on(d: &Daemon, from: &Telemetry) {
+    let t = wait_for(d, "the loop ticking on", Duration::from_secs(5), |s| s.tick > from.tick + 200);
+    assert_ne!(t.state, State::Fault as u32);
+    assert_eq!(t.rt_allocations, 0);
+}
+
+/// Scenario 7a: the statistics directory is replaced by a file (unwritable) → `write-stats`
+/// reports the error; the loop is unaffected; a later write to a good directory works.
+#[test]
+fn statistics_to_an_unwritable_directory_report_an_error_and_the_loop_goes_on() {
+    let d = Daemon::start("stats-ro", CONFIG, &[]);
+    let stats = d.dir.join("stats");
+    std::fs::remove_dir_all(&stats).unwrap();
+    std::fs::write(&stats, "in the way").unwrap();
+    let before = status(&d);
+    let (code, msg) = write_stats(&d);
+    assert_eq!(code, ReplyCode::Failed, "{msg}");
+    assert!(msg.contains("stats"), "the error names the path: {msg}");
+    ticks_on(&d, &before);
+    std::fs::remove_file(&stats).unwrap();
+    let (code, msg) = write_stats(&d);
+    assert_eq!(code, ReplyCode::Ok, "{msg}");
+}
+
+/// Scenario 7b: a full file system (a small tmpfs mounted over the statistics directory,
+/// then filled) → the error is reported, the old files stay intact (each is written to a
+/// temporary name, then renamed), the loop goes on. Needs root for the mount; CI runs as
+/// root (a non-root run says so and skips).
+#[test]
+fn statistics_to_a_full_file_system_report_an_error_and_the_loop_goes_on() {
+    if unsafe { libc::geteuid() } != 0 {
+        println!("SKIPPED: mounting a tmpfs needs root");
+        return;
+    }
+    let d = Daemon::start("stats-full", CONFIG, &[]);
+    let mnt = d.dir.join("stats");
+    let ok = Command::new("mount").args(["-t", "tmpfs", "-o", "size=256k", "tmpfs"]).arg(&mnt).status().unwrap();
+    assert!(ok.success(), "mount tmpfs");
+    struct Unmount(std::path::PathBuf);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg(&self.0).status();
+        }
+    }
+    let _guard = Unmount(mnt.clone());
+    let before = status(&d);
+    let (code, msg) = write_stats(&d);
+    assert_eq!(code, ReplyCode::Ok, "an empty tmpfs takes one set: {msg}");
+    let good = std::fs::read_to_string(mnt.join("compute.hgrm")).unwrap();
+    // Fill it up.
+    let _ = std::fs::write(mnt.join("filler"), vec![0u8; 1024 * 1024]);
+    let (code, msg) = write_stats(&d);
+    assert_eq!(code, ReplyCode::Failed, "{msg}");
+    assert!(msg.contains("No space left"), "{msg}");
+    assert_eq!(std::fs::read_to_string(mnt.join("compute.hgrm")).unwrap(), good, "the old file is intact");
+    ticks_on(&d, &before);
+    drop(d); // before the unmount
+}
+
+/// A panic in the command worker is caught: the client gets an internal-error reply, the
+/// RT thread holds on, the daemon keeps serving and exits cleanly.
+#[test]
+fn a_panic_in_the_command_worker_is_caught_and_the_rt_thread_holds() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let mut d =
+        Daemon::start_env("panic", CONFIG, &["--model", model.to_str().unwrap()], &[("REBLENDD_TEST_PANIC_HOOK", "1")]);
+    d.ok(&["state", "0.7,0.6"]);
+    d.ok(&["start"]);
+    let before = status(&d);
+    let mut req = Request::new(CommandCode::LoadModel);
+    req.text = ipc::Text::new("@panic");
+    let r = Raw::new(&d.instance).request(req);
+    assert_eq!(ReplyCode::from_code(r.code), Some(ReplyCode::Failed));
+    assert!(r.message.get().unwrap().contains("internal error"), "{:?}", r.message.get());
+    let after = wait_for(&d, "ticks after the panic", Duration::from_secs(5), |s| s.tick > before.tick + 500);
+    assert!(
+        after.state == State::Running as u32 || after.state == State::Done as u32,
+        "the movement went on: state {}",
+        after.state
+    );
+    assert!(d.log().contains("BUG: serving a request panicked"), "{}", d.log());
+    d.ok(&["status"]);
+    d.ok(&["shutdown"]);
+    let st = d.signal_and_wait("-0", Duration::from_secs(10));
+    assert!(st.success(), "exit status {st}");
+}
