@@ -157,7 +157,13 @@ impl Config {
     /// Reads and validates `path`.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
-        let raw: RawConfig = toml::from_str(&text).map_err(|e| anyhow!("config {}: {e}", path.display()))?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Parses and validates a configuration's text; errors name `path` (relative paths in
+    /// it resolve against its folder).
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
+        let raw: RawConfig = toml::from_str(text).map_err(|e| anyhow!("config {}: {e}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
         Self::from_raw(raw, base).map_err(|e| anyhow!("config {}: {e}", path.display()))
     }

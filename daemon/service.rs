@@ -2,15 +2,14 @@
 //! and the statistics writer. They talk over lock-free SPSC rings (rtrb); only the RT
 //! thread touches the controller.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use hdrhistogram::Histogram;
-use reblend::ipc::{self, CommandCode, EnvUpdate, MAX_DOF, Reply, ReplyCode, Request, ServiceNames, State, Telemetry};
-use reblend::metric::Metric;
+use reblend::ipc::{self, EnvUpdate, MAX_DOF, Reply, ReplyCode, Request, ServiceNames, State, Telemetry};
 use reblend::model::Model;
 use reblend::rt::{
     self, Controller, ControllerParams, EnvSource, Garbage, LoopbackLink, PreparedPolicy, RobotLink, RtCommand,
@@ -262,47 +261,26 @@ fn handle(
 ) -> Reply {
     let status = |rtc: &mut RtClient| rtc.call(RtCommand::Status).map_or_else(Telemetry::empty, |r| r.status);
     let bad = |rtc: &mut RtClient, msg: &str| Reply::new(ReplyCode::BadRequest, msg, status(rtc));
-    if req.schema != ipc::SCHEMA {
-        return bad(rtc, &format!("schema version {} (this reblendd speaks {})", req.schema, ipc::SCHEMA));
-    }
-    let Some(code) = CommandCode::from_code(req.code) else {
-        return bad(rtc, &format!("unknown command code {}", req.code));
+    let cmd = match req.decode() {
+        Ok(c) => c,
+        Err(e) => return bad(rtc, &e),
     };
-    let rt_cmd = match code {
-        CommandCode::Status => RtCommand::Status,
-        CommandCode::Start => RtCommand::Start,
-        CommandCode::Stop => RtCommand::Stop,
-        CommandCode::Reset => RtCommand::Reset,
-        CommandCode::SetAlphaS => {
-            if !(req.value.is_finite() && req.value > 0.0 && req.value <= 1e3) {
-                return bad(rtc, &format!("alpha_s = {} must be in (0, 1000] 1/s", req.value));
-            }
-            RtCommand::SetAlphaS(req.value)
+    let rt_cmd = match cmd {
+        ipc::Command::Status => RtCommand::Status,
+        ipc::Command::Start => RtCommand::Start,
+        ipc::Command::Stop => RtCommand::Stop,
+        ipc::Command::Reset => RtCommand::Reset,
+        ipc::Command::SetAlphaS(a) => RtCommand::SetAlphaS(a),
+        ipc::Command::SetMetric(m) => RtCommand::SetMetric(Box::new(m)),
+        // Test hook (RELIABILITY.md): proves a worker panic is caught.
+        ipc::Command::LoadModel(p) if cfg.test_panic_hook && p.as_os_str() == PANIC_HOOK_PATH => {
+            panic!("test hook: {PANIC_HOOK_PATH}")
         }
-        CommandCode::SetMetric => {
-            let n = req.metric_dim as usize;
-            if n == 0 || n > ipc::MAX_Q {
-                return bad(rtc, &format!("metric dimension {n} must be 1..{}", ipc::MAX_Q));
-            }
-            match Metric::from_z(n, &req.metric[..n * n]) {
-                Ok(m) => RtCommand::SetMetric(Box::new(m)),
-                Err(e) => return bad(rtc, &format!("metric: {e}")),
-            }
-        }
-        CommandCode::LoadModel => {
-            let path = match req.text.get() {
-                // Test hook (RELIABILITY.md): proves a worker panic is caught.
-                Ok(p) if cfg.test_panic_hook && p == PANIC_HOOK_PATH => panic!("test hook: {PANIC_HOOK_PATH}"),
-                Ok(p) if !p.is_empty() => PathBuf::from(p),
-                Ok(_) => return bad(rtc, "load-model needs a path"),
-                Err(e) => return bad(rtc, e),
-            };
-            match prepare(&path, cfg) {
-                Ok(p) => RtCommand::Swap(Box::new(p)),
-                Err(e) => return Reply::new(ReplyCode::Failed, &format!("{}: {e}", path.display()), status(rtc)),
-            }
-        }
-        CommandCode::WriteStats => {
+        ipc::Command::LoadModel(path) => match prepare(&path, cfg) {
+            Ok(p) => RtCommand::Swap(Box::new(p)),
+            Err(e) => return Reply::new(ReplyCode::Failed, &format!("{}: {e}", path.display()), status(rtc)),
+        },
+        ipc::Command::WriteStats => {
             let (tx, rx) = std::sync::mpsc::channel();
             let msg = if write_tx.send(tx).is_ok() {
                 rx.recv_timeout(Duration::from_secs(5))
@@ -315,7 +293,7 @@ fn handle(
                 Err(e) => Reply::new(ReplyCode::Failed, &e, status(rtc)),
             };
         }
-        CommandCode::Shutdown => {
+        ipc::Command::Shutdown => {
             shared.shutdown.store(true, Ordering::SeqCst);
             return Reply::new(ReplyCode::Ok, "shutting down", status(rtc));
         }

@@ -194,12 +194,18 @@ struct RawDemo {
 /// the manifest's folder.
 pub fn read_manifest(path: &Path) -> Result<Vec<(Vec<f64>, Trajectory)>, DbError> {
     let text = std::fs::read_to_string(path).map_err(|source| DbError::Io { path: path.into(), source })?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    parse_manifest(&text, path)?.into_iter().map(|(q, csv)| Ok((q, read_csv(&dir.join(csv))?))).collect()
+}
+
+/// Parses a manifest's text (errors name `path`): the `(q, csv path)` of every `[[demo]]`,
+/// with every `q` finite. The CSV paths are returned as written (relative to the manifest).
+pub fn parse_manifest(text: &str, path: &Path) -> Result<Vec<(Vec<f64>, PathBuf)>, DbError> {
     let raw: RawManifest =
-        toml::from_str(&text).map_err(|e| DbError::Manifest { path: path.into(), reason: e.to_string() })?;
+        toml::from_str(text).map_err(|e| DbError::Manifest { path: path.into(), reason: e.to_string() })?;
     if raw.demo.is_empty() {
         return Err(DbError::Manifest { path: path.into(), reason: "no [[demo]] entries".into() });
     }
-    let dir = path.parent().unwrap_or(Path::new("."));
     raw.demo
         .into_iter()
         .enumerate()
@@ -210,8 +216,7 @@ pub fn read_manifest(path: &Path) -> Result<Vec<(Vec<f64>, Trajectory)>, DbError
                     reason: format!("demo {k} ({}): q[{i}] is not finite", d.csv.display()),
                 });
             }
-            let csv = dir.join(&d.csv);
-            Ok((d.q, read_csv(&csv)?))
+            Ok((d.q, d.csv))
         })
         .collect()
 }
@@ -221,6 +226,11 @@ pub fn read_manifest(path: &Path) -> Result<Vec<(Vec<f64>, Trajectory)>, DbError
 /// lines starting with `#` are skipped. Errors name the file and line.
 pub fn read_csv(path: &Path) -> Result<Trajectory, DbError> {
     let text = std::fs::read_to_string(path).map_err(|source| DbError::Io { path: path.into(), source })?;
+    parse_csv(&text, path)
+}
+
+/// Parses a demonstration CSV's text (see [`read_csv`]); errors name `path` and the line.
+pub fn parse_csv(text: &str, path: &Path) -> Result<Trajectory, DbError> {
     let err = |line: usize, reason: String| DbError::Csv { path: path.into(), line, reason };
     let mut lines =
         text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));

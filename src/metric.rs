@@ -31,6 +31,9 @@ pub enum MetricError {
     /// `M` has a clearly negative eigenvalue.
     #[error("M is not positive semi-definite: eigenvalue {eigenvalue:e}")]
     NotPsd { eigenvalue: f64 },
+    /// `M = ZᵀZ` overflows: some entry of `Z` is too large.
+    #[error("M = ZᵀZ overflows at ({row}, {col}): the entries of Z are too large")]
+    Overflow { row: usize, col: usize },
 }
 
 /// A Mahalanobis metric `M = ZᵀZ` of dimension `N`. Stores both `Z` and `M`, row-major.
@@ -106,6 +109,10 @@ impl Metric {
             for j in 0..n {
                 m[i * n + j] = (0..n).map(|k| z[k * n + i] * z[k * n + j]).sum();
             }
+        }
+        // Found by the arbitrary-command proptest: finite Z entries of 1e231 give M = inf.
+        if let Some(i) = m.iter().position(|v| !v.is_finite()) {
+            return Err(MetricError::Overflow { row: i / n, col: i % n });
         }
         Ok(Self { n, z: z.to_vec(), m })
     }
@@ -255,6 +262,13 @@ impl Metric {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_z_whose_m_overflows_is_refused() {
+        // Regression (arbitrary-command proptest): finite Z, infinite M.
+        let e = Metric::from_z(2, &[0.0, -4.4e231, 0.0, 0.0]).unwrap_err();
+        assert!(matches!(e, MetricError::Overflow { row: 1, col: 1 }), "{e}");
+    }
 
     #[test]
     fn from_m_takes_the_symmetric_square_root() {

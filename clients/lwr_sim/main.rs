@@ -9,18 +9,15 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Parser;
 use hdrhistogram::Histogram;
 use reblend::ipc::FriFrame;
 use reblend::lwr::fri::{self, Cmd, FriState, Quality};
-use reblend::lwr::sim::{FriRobot, SimParams};
+use reblend::lwr::sim::FriRobot;
 use reblend::rng::Rng;
-use reblend::rt::timer::parse_duration;
-use reblend::rt::{self, JointLimits};
-use serde::Deserialize;
+use reblend::rt;
 
 /// A simulated KUKA LWR 4+ behind the Fast Research Interface (FRI 1.x UDP datagrams).
 #[derive(Parser)]
@@ -51,199 +48,9 @@ struct Args {
     write_reaching_demos: Option<PathBuf>,
 }
 
-#[derive(Debug, Default, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-struct Raw {
-    fri: RawFri,
-    joints: RawJoints,
-    faults: RawFaults,
-    stats: RawStats,
-    realtime: RawRealtime,
-}
+mod config;
 
-#[derive(Debug, Default, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-struct RawRealtime {
-    fifo_priority: Option<i64>,
-    spin: Option<String>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-struct RawFri {
-    link: Option<String>,
-    sample_time: Option<String>,
-    remote: Option<String>,
-    bind: Option<String>,
-    cycles_to_cmd: Option<u32>,
-    start_quality: Option<String>,
-    misses_to_mon: Option<u32>,
-    min_quality: Option<String>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-struct RawJoints {
-    bandwidth_hz: Option<f64>,
-    home_deg: Option<Vec<f64>>,
-    noise_std_deg: Option<f64>,
-    seed: Option<u64>,
-    acceleration_deg_s2: Option<f64>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-struct RawFaults {
-    drop_rate: Option<f64>,
-    extra_latency: Option<String>,
-    when: Option<String>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-struct RawStats {
-    dir: Option<String>,
-}
-
-/// When the injected faults apply.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum FaultWindow {
-    /// From start to end.
-    Always,
-    /// Off at start; every SIGUSR1 toggles them.
-    Sigusr1,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum LinkKind {
-    Iceoryx2,
-    FriUdp,
-}
-
-fn link_kind(key: &str, v: &str) -> Result<LinkKind, String> {
-    match v {
-        "iceoryx2" => Ok(LinkKind::Iceoryx2),
-        "fri-udp" => Ok(LinkKind::FriUdp),
-        other => Err(format!("{key} = {other:?}: expected \"iceoryx2\" or \"fri-udp\"")),
-    }
-}
-
-struct Config {
-    link: LinkKind,
-    params: SimParams,
-    remote: SocketAddr,
-    bind: SocketAddr,
-    drop_rate: f64,
-    extra_latency: f64,
-    fault_window: FaultWindow,
-    stats_dir: Option<PathBuf>,
-    fifo_priority: Option<i32>,
-    spin_ns: u64,
-}
-
-fn config(raw: Raw) -> Result<Config, String> {
-    let t =
-        parse_duration(raw.fri.sample_time.as_deref().unwrap_or("1ms")).map_err(|e| format!("fri.sample_time: {e}"))?;
-    if t < Duration::from_millis(1) || t > Duration::from_millis(100) {
-        return Err(format!("fri.sample_time = {t:?}: FRI allows 1 to 100 ms"));
-    }
-    let addr = |key: &str, v: Option<&str>, d: &str| -> Result<SocketAddr, String> {
-        let text = v.unwrap_or(d);
-        text.parse().map_err(|_| format!("{key} = {text:?}: expected IP:PORT"))
-    };
-    let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2"))?;
-    let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
-    let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:0")?;
-    let start_quality = match raw.fri.start_quality.as_deref().unwrap_or("perfect") {
-        "bad" => Quality::Bad,
-        "ok" => Quality::Ok,
-        "perfect" => Quality::Perfect,
-        other => return Err(format!("fri.start_quality = {other:?}: expected \"bad\", \"ok\" or \"perfect\"")),
-    };
-    let min_quality = match raw.fri.min_quality.as_deref().unwrap_or("ok") {
-        "unacceptable" => Quality::Unacceptable,
-        "bad" => Quality::Bad,
-        "ok" => Quality::Ok,
-        "perfect" => Quality::Perfect,
-        other => {
-            return Err(format!(
-                "fri.min_quality = {other:?}: expected \"unacceptable\", \"bad\", \"ok\" or \"perfect\""
-            ));
-        }
-    };
-    let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(20.0);
-    if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
-        return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
-    }
-    let home_deg = raw.joints.home_deg.unwrap_or_else(|| reblend::lwr::HOME_DEG.to_vec());
-    if home_deg.len() != 7 || home_deg.iter().any(|v| !v.is_finite()) {
-        return Err("joints.home_deg: 7 finite angles [deg]".into());
-    }
-    let acc = raw.joints.acceleration_deg_s2.unwrap_or(600.0);
-    if !(acc.is_finite() && acc > 0.0) {
-        return Err(format!("joints.acceleration_deg_s2 = {acc}: must be positive"));
-    }
-    let noise = raw.joints.noise_std_deg.unwrap_or(0.0);
-    if !(noise.is_finite() && (0.0..=1.0).contains(&noise)) {
-        return Err(format!("joints.noise_std_deg = {noise}: must be in [0, 1]"));
-    }
-    let drop_rate = raw.faults.drop_rate.unwrap_or(0.0);
-    if !(0.0..=1.0).contains(&drop_rate) {
-        return Err(format!("faults.drop_rate = {drop_rate}: must be in [0, 1]"));
-    }
-    let extra_latency = parse_duration(raw.faults.extra_latency.as_deref().unwrap_or("0us"))
-        .map_err(|e| format!("faults.extra_latency: {e}"))?;
-    let fault_window = match raw.faults.when.as_deref().unwrap_or("always") {
-        "always" => FaultWindow::Always,
-        "sigusr1" => FaultWindow::Sigusr1,
-        other => return Err(format!("faults.when = {other:?}: expected \"always\" or \"sigusr1\"")),
-    };
-    let home: [f64; 7] = std::array::from_fn(|j| home_deg[j].to_radians());
-    let limits = JointLimits::lwr4(acc.to_radians());
-    for (j, h) in home.iter().enumerate() {
-        if *h < limits.pos_min[j] || *h > limits.pos_max[j] {
-            return Err(format!("joints.home_deg[{j}] lies outside the joint limits"));
-        }
-    }
-    Ok(Config {
-        link,
-        params: SimParams {
-            sample_time: t.as_secs_f64(),
-            bandwidth_hz,
-            limits,
-            noise_std: noise.to_radians(),
-            seed: raw.joints.seed.unwrap_or(1),
-            cycles_to_cmd: raw.fri.cycles_to_cmd.unwrap_or(100),
-            start_quality,
-            misses_to_mon: raw.fri.misses_to_mon.unwrap_or(3).max(2),
-            min_quality,
-            home,
-            step_tolerance: 1.5,
-        },
-        remote,
-        bind,
-        drop_rate,
-        extra_latency: extra_latency.as_secs_f64(),
-        fault_window,
-        spin_ns: {
-            let d = parse_duration(raw.realtime.spin.as_deref().unwrap_or("0us"))
-                .map_err(|e| format!("realtime.spin: {e}"))?;
-            if d >= t {
-                return Err(format!("realtime.spin = {d:?}: must be shorter than the sample time"));
-            }
-            d.as_nanos() as u64
-        },
-        fifo_priority: match raw.realtime.fifo_priority.unwrap_or(0) {
-            0 => None,
-            p @ 1..=99 => Some(p as i32),
-            p => return Err(format!("realtime.fifo_priority = {p}: must be 0 or 1..99")),
-        },
-        stats_dir: match raw.stats.dir.as_deref().unwrap_or("") {
-            "" => None,
-            d => Some(PathBuf::from(d)),
-        },
-    })
-}
+use config::{FaultWindow, LinkKind, Raw, link_kind};
 
 fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.write_reaching_demos {
@@ -251,15 +58,13 @@ fn run(args: Args) -> Result<()> {
         println!("wrote {} files to {}", files.len(), dir.display());
         return Ok(());
     }
-    let raw: Raw = match &args.config {
+    let mut cfg = match &args.config {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-            toml::from_str(&text).map_err(|e| anyhow!("config {}: {e}", p.display()))?
+            config::from_toml(&text).map_err(|e| anyhow!("config {}: {e}", p.display()))?
         }
-        None => Raw::default(),
+        None => config::config(Raw::default()).map_err(|e| anyhow!("built-in defaults: {e}"))?,
     };
-    let where_ = args.config.as_ref().map_or("built-in defaults".to_string(), |p| p.display().to_string());
-    let mut cfg = config(raw).map_err(|e| anyhow!("config {where_}: {e}"))?;
     if let Some(r) = args.remote {
         cfg.remote = r;
     }

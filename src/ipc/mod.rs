@@ -486,7 +486,65 @@ pub struct Request {
     pub metric: [f64; MAX_METRIC],
 }
 
+/// A request, validated: what the daemon acts on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    /// Report telemetry.
+    Status,
+    /// Start the movement.
+    Start,
+    /// Stop (brake to a hold).
+    Stop,
+    /// Leave Fault / Done.
+    Reset,
+    /// Set α_s \[1/s\], in (0, 1000].
+    SetAlphaS(f64),
+    /// Replace the metric.
+    SetMetric(crate::metric::Metric),
+    /// Load the model at this (non-empty) path.
+    LoadModel(std::path::PathBuf),
+    /// Write the statistics files.
+    WriteStats,
+    /// Shut the daemon down.
+    Shutdown,
+}
+
 impl Request {
+    /// Validates a request read from shared memory (any bit pattern): the schema, the code
+    /// and each argument. The error says what was wrong, for the reply.
+    pub fn decode(&self) -> Result<Command, String> {
+        if self.schema != SCHEMA {
+            return Err(format!("schema version {} (this reblendd speaks {SCHEMA})", self.schema));
+        }
+        let code = CommandCode::from_code(self.code).ok_or_else(|| format!("unknown command code {}", self.code))?;
+        Ok(match code {
+            CommandCode::Status => Command::Status,
+            CommandCode::Start => Command::Start,
+            CommandCode::Stop => Command::Stop,
+            CommandCode::Reset => Command::Reset,
+            CommandCode::SetAlphaS => {
+                if !(self.value.is_finite() && self.value > 0.0 && self.value <= 1e3) {
+                    return Err(format!("alpha_s = {} must be in (0, 1000] 1/s", self.value));
+                }
+                Command::SetAlphaS(self.value)
+            }
+            CommandCode::SetMetric => {
+                let n = self.metric_dim as usize;
+                if n == 0 || n > MAX_Q {
+                    return Err(format!("metric dimension {n} must be 1..{MAX_Q}"));
+                }
+                let m = crate::metric::Metric::from_z(n, &self.metric[..n * n]).map_err(|e| format!("metric: {e}"))?;
+                Command::SetMetric(m)
+            }
+            CommandCode::LoadModel => match self.text.get()? {
+                "" => return Err("load-model needs a path".into()),
+                p => Command::LoadModel(p.into()),
+            },
+            CommandCode::WriteStats => Command::WriteStats,
+            CommandCode::Shutdown => Command::Shutdown,
+        })
+    }
+
     /// A request with no arguments.
     pub fn new(code: CommandCode) -> Self {
         Self {

@@ -1,0 +1,212 @@
+//! lwr-sim's configuration: the TOML file (config/lwr-sim.toml documents every key), read
+//! into raw optional values and validated into [`Config`] with errors that name the key.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use reblend::lwr::fri::Quality;
+use reblend::lwr::sim::SimParams;
+use reblend::rt::JointLimits;
+use reblend::rt::timer::parse_duration;
+use serde::Deserialize;
+
+/// Parses and validates a configuration's text.
+pub fn from_toml(text: &str) -> Result<Config, String> {
+    let raw: Raw = toml::from_str(text).map_err(|e| e.to_string())?;
+    config(raw)
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Raw {
+    fri: RawFri,
+    joints: RawJoints,
+    faults: RawFaults,
+    stats: RawStats,
+    realtime: RawRealtime,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawRealtime {
+    fifo_priority: Option<i64>,
+    spin: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawFri {
+    link: Option<String>,
+    sample_time: Option<String>,
+    remote: Option<String>,
+    bind: Option<String>,
+    cycles_to_cmd: Option<u32>,
+    start_quality: Option<String>,
+    misses_to_mon: Option<u32>,
+    min_quality: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawJoints {
+    bandwidth_hz: Option<f64>,
+    home_deg: Option<Vec<f64>>,
+    noise_std_deg: Option<f64>,
+    seed: Option<u64>,
+    acceleration_deg_s2: Option<f64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawFaults {
+    drop_rate: Option<f64>,
+    extra_latency: Option<String>,
+    when: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawStats {
+    dir: Option<String>,
+}
+
+/// When the injected faults apply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultWindow {
+    /// From start to end.
+    Always,
+    /// Off at start; every SIGUSR1 toggles them.
+    Sigusr1,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkKind {
+    Iceoryx2,
+    FriUdp,
+}
+
+pub fn link_kind(key: &str, v: &str) -> Result<LinkKind, String> {
+    match v {
+        "iceoryx2" => Ok(LinkKind::Iceoryx2),
+        "fri-udp" => Ok(LinkKind::FriUdp),
+        other => Err(format!("{key} = {other:?}: expected \"iceoryx2\" or \"fri-udp\"")),
+    }
+}
+
+pub struct Config {
+    pub link: LinkKind,
+    pub params: SimParams,
+    pub remote: SocketAddr,
+    pub bind: SocketAddr,
+    pub drop_rate: f64,
+    pub extra_latency: f64,
+    pub fault_window: FaultWindow,
+    pub stats_dir: Option<PathBuf>,
+    pub fifo_priority: Option<i32>,
+    pub spin_ns: u64,
+}
+
+pub fn config(raw: Raw) -> Result<Config, String> {
+    let t =
+        parse_duration(raw.fri.sample_time.as_deref().unwrap_or("1ms")).map_err(|e| format!("fri.sample_time: {e}"))?;
+    if t < Duration::from_millis(1) || t > Duration::from_millis(100) {
+        return Err(format!("fri.sample_time = {t:?}: FRI allows 1 to 100 ms"));
+    }
+    let addr = |key: &str, v: Option<&str>, d: &str| -> Result<SocketAddr, String> {
+        let text = v.unwrap_or(d);
+        text.parse().map_err(|_| format!("{key} = {text:?}: expected IP:PORT"))
+    };
+    let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2"))?;
+    let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
+    let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:0")?;
+    let start_quality = match raw.fri.start_quality.as_deref().unwrap_or("perfect") {
+        "bad" => Quality::Bad,
+        "ok" => Quality::Ok,
+        "perfect" => Quality::Perfect,
+        other => return Err(format!("fri.start_quality = {other:?}: expected \"bad\", \"ok\" or \"perfect\"")),
+    };
+    let min_quality = match raw.fri.min_quality.as_deref().unwrap_or("ok") {
+        "unacceptable" => Quality::Unacceptable,
+        "bad" => Quality::Bad,
+        "ok" => Quality::Ok,
+        "perfect" => Quality::Perfect,
+        other => {
+            return Err(format!(
+                "fri.min_quality = {other:?}: expected \"unacceptable\", \"bad\", \"ok\" or \"perfect\""
+            ));
+        }
+    };
+    let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(20.0);
+    if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
+        return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
+    }
+    let home_deg = raw.joints.home_deg.unwrap_or_else(|| reblend::lwr::HOME_DEG.to_vec());
+    if home_deg.len() != 7 || home_deg.iter().any(|v| !v.is_finite()) {
+        return Err("joints.home_deg: 7 finite angles [deg]".into());
+    }
+    let acc = raw.joints.acceleration_deg_s2.unwrap_or(600.0);
+    if !(acc.is_finite() && acc > 0.0) {
+        return Err(format!("joints.acceleration_deg_s2 = {acc}: must be positive"));
+    }
+    let noise = raw.joints.noise_std_deg.unwrap_or(0.0);
+    if !(noise.is_finite() && (0.0..=1.0).contains(&noise)) {
+        return Err(format!("joints.noise_std_deg = {noise}: must be in [0, 1]"));
+    }
+    let drop_rate = raw.faults.drop_rate.unwrap_or(0.0);
+    if !(0.0..=1.0).contains(&drop_rate) {
+        return Err(format!("faults.drop_rate = {drop_rate}: must be in [0, 1]"));
+    }
+    let extra_latency = parse_duration(raw.faults.extra_latency.as_deref().unwrap_or("0us"))
+        .map_err(|e| format!("faults.extra_latency: {e}"))?;
+    let fault_window = match raw.faults.when.as_deref().unwrap_or("always") {
+        "always" => FaultWindow::Always,
+        "sigusr1" => FaultWindow::Sigusr1,
+        other => return Err(format!("faults.when = {other:?}: expected \"always\" or \"sigusr1\"")),
+    };
+    let home: [f64; 7] = std::array::from_fn(|j| home_deg[j].to_radians());
+    let limits = JointLimits::lwr4(acc.to_radians());
+    for (j, h) in home.iter().enumerate() {
+        if *h < limits.pos_min[j] || *h > limits.pos_max[j] {
+            return Err(format!("joints.home_deg[{j}] lies outside the joint limits"));
+        }
+    }
+    Ok(Config {
+        link,
+        params: SimParams {
+            sample_time: t.as_secs_f64(),
+            bandwidth_hz,
+            limits,
+            noise_std: noise.to_radians(),
+            seed: raw.joints.seed.unwrap_or(1),
+            cycles_to_cmd: raw.fri.cycles_to_cmd.unwrap_or(100),
+            start_quality,
+            misses_to_mon: raw.fri.misses_to_mon.unwrap_or(3).max(2),
+            min_quality,
+            home,
+            step_tolerance: 1.5,
+        },
+        remote,
+        bind,
+        drop_rate,
+        extra_latency: extra_latency.as_secs_f64(),
+        fault_window,
+        spin_ns: {
+            let d = parse_duration(raw.realtime.spin.as_deref().unwrap_or("0us"))
+                .map_err(|e| format!("realtime.spin: {e}"))?;
+            if d >= t {
+                return Err(format!("realtime.spin = {d:?}: must be shorter than the sample time"));
+            }
+            d.as_nanos() as u64
+        },
+        fifo_priority: match raw.realtime.fifo_priority.unwrap_or(0) {
+            0 => None,
+            p @ 1..=99 => Some(p as i32),
+            p => return Err(format!("realtime.fifo_priority = {p}: must be 0 or 1..99")),
+        },
+        stats_dir: match raw.stats.dir.as_deref().unwrap_or("") {
+            "" => None,
+            d => Some(PathBuf::from(d)),
+        },
+    })
+}
