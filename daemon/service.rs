@@ -34,6 +34,8 @@ struct RtReply {
 
 const RING: usize = 64;
 const STATS_RING: usize = 1 << 16;
+/// Request ids whose replies the command loop remembers (per daemon, all clients).
+const REPLY_CACHE: usize = 256;
 const ENV_RING: usize = 1 << 14;
 
 /// Everything shared between threads.
@@ -77,9 +79,14 @@ pub fn run(cfg: Config) -> Result<()> {
     let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::<RtCommand>::new(RING);
     let (reply_tx, mut reply_rx) = rtrb::RingBuffer::<RtReply>::new(RING);
     let (garbage_tx, mut garbage_rx) = rtrb::RingBuffer::<Garbage>::new(RING);
-    let (stats_tx, stats_rx) = rtrb::RingBuffer::<TickSample>::new(STATS_RING);
+    let (mut stats_tx, mut stats_rx) = rtrb::RingBuffer::<TickSample>::new(STATS_RING);
     let (tel_tx, tel_rx) = rtrb::RingBuffer::<Telemetry>::new(RING);
-    let (env_tx, env_rx) = rtrb::RingBuffer::<EnvUpdate>::new(ENV_RING);
+    let (mut env_tx, mut env_rx) = rtrb::RingBuffer::<EnvUpdate>::new(ENV_RING);
+    // Touch every page of the large rings now: otherwise the RT thread takes a page fault
+    // each time its writes reach a fresh page (the stats ring is 2 MiB: one fault every
+    // 128 ticks for its first 65 s, seen as RSS growing by 31 KiB/s).
+    prefault(&mut stats_tx, &mut stats_rx, TickSample::default());
+    prefault(&mut env_tx, &mut env_rx, EnvUpdate::new(0, 0, &[]));
     let (write_tx, write_rx) = std::sync::mpsc::channel::<std::sync::mpsc::Sender<Result<String, String>>>();
 
     let stats = {
@@ -154,6 +161,9 @@ pub fn run(cfg: Config) -> Result<()> {
     );
 
     // The command loop (this thread is also the worker that parses and builds models).
+    // Replies to the last REPLY_CACHE request ids: a client that resends a request it got
+    // no answer to gets the first answer again, and nothing runs twice.
+    let mut replied: std::collections::VecDeque<(u64, Reply)> = std::collections::VecDeque::with_capacity(REPLY_CACHE);
     while !shared.shutdown.load(Ordering::SeqCst) {
         while let Ok(g) = garbage_rx.pop() {
             drop(g); // freed here, never on the RT thread
@@ -170,6 +180,15 @@ pub fn run(cfg: Config) -> Result<()> {
             };
             served = true;
             let req = *active.payload();
+            if let Some((_, cached)) = replied.iter().find(|(id, _)| req.id != 0 && *id == req.id) {
+                let cached = *cached;
+                if let Ok(r) = active.loan_uninit()
+                    && let Err(e) = r.write_payload(cached).send()
+                {
+                    eprintln!("reblendd: could not send a reply: {e:?}");
+                }
+                continue;
+            }
             // A panic while serving one request (a bug) must not take the daemon down: the
             // RT thread keeps holding, the client gets a Failed reply, the log says what.
             let served_ok = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -184,6 +203,12 @@ pub fn run(cfg: Config) -> Result<()> {
                 eprintln!("reblendd: BUG: serving a request panicked ({what}); the daemon keeps running");
                 Reply::new(ReplyCode::Failed, &format!("internal error: {what}"), Telemetry::empty())
             });
+            if req.id != 0 {
+                if replied.len() == REPLY_CACHE {
+                    replied.pop_front();
+                }
+                replied.push_back((req.id, reply));
+            }
             match active.loan_uninit() {
                 Ok(r) => {
                     if let Err(e) = r.write_payload(reply).send() {
@@ -220,6 +245,12 @@ pub fn run(cfg: Config) -> Result<()> {
 /// With `REBLENDD_TEST_PANIC_HOOK=1` in the environment, loading this path panics in the
 /// command worker (only for the test that proves such a panic is caught).
 const PANIC_HOOK_PATH: &str = "@panic";
+
+/// Fills a fresh ring and drains it, so all its memory is resident before the loop starts.
+fn prefault<T: Copy>(tx: &mut rtrb::Producer<T>, rx: &mut rtrb::Consumer<T>, v: T) {
+    while tx.push(v).is_ok() {}
+    while rx.pop().is_ok() {}
+}
 
 struct RtClient<'a> {
     tx: &'a mut rtrb::Producer<RtCommand>,

@@ -17,6 +17,9 @@ use util::{Daemon, Raw, TempDir, counters_add_up, model_file, resources, status,
 
 /// Telemetry at 100 Hz is plenty here; statistics on.
 const CONFIG: &str = "[telemetry]\nrate_hz = 100\n";
+/// The same with the RT thread at SCHED_FIFO, for the load scenarios: the test's own
+/// client threads then cannot take its CPU, so missed periods are the daemon's own.
+const CONFIG_FIFO: &str = "[telemetry]\nrate_hz = 100\n[realtime]\nfifo_priority = 60\n";
 
 struct Children(Vec<Child>);
 impl Drop for Children {
@@ -112,7 +115,7 @@ fn flood(instance: &str, threads: usize, rate_hz: f64, secs: f64, bad_every: u64
 fn overload(secs: f64) {
     let models = TempDir::new("models");
     let model = model_file(&models);
-    let d = Daemon::start("overload", CONFIG, &["--model", model.to_str().unwrap()]);
+    let d = Daemon::start("overload", CONFIG_FIFO, &["--model", model.to_str().unwrap()]);
     d.ok(&["state", "0.7,0.6"]);
     d.ok(&["start"]);
     // Warm up (the first connection maps its segments), then measure.
@@ -130,7 +133,7 @@ fn overload(secs: f64) {
     let elapsed_periods = ticks + (t1.missed_periods - t0.missed_periods);
     assert!(ticks > (secs * 500.0) as u64, "the loop kept ticking: {ticks} ticks in {secs} s");
     assert_eq!(t1.rt_allocations, 0);
-    assert!(rss1 <= rss0 + 2048, "RSS grew from {rss0} to {rss1} KiB");
+    assert!(rss1 <= rss0 + 256, "RSS grew from {rss0} to {rss1} KiB");
     assert!(fds1 <= fds0 + 2, "open descriptors grew from {fds0} to {fds1}");
     println!(
         "overload {secs} s: {sent} updates sent ({:.0}/s) = {} applied + {} rejected + {} superseded; {ticks} ticks, {} missed periods of {elapsed_periods}; RSS {rss0} → {rss1} KiB, fds {fds0} → {fds1}",
@@ -158,7 +161,7 @@ fn overload_four_clients_at_10_khz_for_30_s() {
 fn command_storm(secs: f64) {
     let models = TempDir::new("models");
     let model = model_file(&models);
-    let d = Daemon::start("storm", CONFIG, &["--model", model.to_str().unwrap()]);
+    let d = Daemon::start("storm", CONFIG_FIFO, &["--model", model.to_str().unwrap()]);
     d.ok(&["state", "0.7,0.6"]);
     d.ok(&["start"]);
     let before = status(&d);
@@ -170,9 +173,9 @@ fn command_storm(secs: f64) {
                 let node = ipc::node(&format!("test-storm-{}-{c}", std::process::id())).unwrap();
                 let svc = ipc::command_service(&node, &names, false).unwrap();
                 let client = svc.client_builder().create().unwrap();
-                let (mut sent, mut ok, mut bad) = (0u64, 0u64, 0u64);
+                let (mut sent, mut ok, mut bad, mut resent) = (0u64, 0u64, 0u64, 0u64);
                 while !stop.load(Ordering::Relaxed) {
-                    let (req, want) = match sent % 4 {
+                    let (mut req, want) = match sent % 4 {
                         0 => (Request::new(CommandCode::Status), ReplyCode::Ok),
                         1 => (Request { code: 99, ..Request::new(CommandCode::Status) }, ReplyCode::BadRequest),
                         2 => {
@@ -180,31 +183,42 @@ fn command_storm(secs: f64) {
                         }
                         _ => (Request { schema: 77, ..Request::new(CommandCode::Status) }, ReplyCode::BadRequest),
                     };
-                    let pending = client.send_copy(req).unwrap();
                     sent += 1;
+                    req.id = ((c as u64 + 1) << 48) | sent;
+                    // As the CLI: resend the same request (same id) after 500 ms without a reply.
                     let t0 = Instant::now();
-                    let reply = loop {
-                        if let Some(r) = pending.receive().unwrap() {
-                            break *r.payload();
+                    let reply = 'reply: loop {
+                        let pending = client.send_copy(req).unwrap();
+                        let at = Instant::now();
+                        while at.elapsed() < Duration::from_millis(500) {
+                            if let Some(r) = pending.receive().unwrap() {
+                                break 'reply *r.payload();
+                            }
+                            if t0.elapsed() > Duration::from_secs(10) {
+                                return Err(format!("client {c}: request {sent} (code {}) got no reply", req.code));
+                            }
+                            std::thread::yield_now();
                         }
-                        assert!(t0.elapsed() < Duration::from_secs(10), "request {sent} got no reply");
-                        std::thread::yield_now();
+                        resent += 1;
                     };
-                    assert_eq!(ReplyCode::from_code(reply.code), Some(want), "request {sent}");
+                    if ReplyCode::from_code(reply.code) != Some(want) {
+                        return Err(format!("client {c}: request {sent}: reply {} instead of {want:?}", reply.code));
+                    }
                     if want == ReplyCode::Ok { ok += 1 } else { bad += 1 }
                 }
-                (sent, ok, bad)
+                Ok((sent, ok, bad, resent))
             })
         })
         .collect();
     std::thread::sleep(Duration::from_secs_f64(secs));
     stop.store(true, Ordering::SeqCst);
-    let (mut sent, mut ok, mut bad) = (0, 0, 0);
+    let (mut sent, mut ok, mut bad, mut resent) = (0, 0, 0, 0);
     for h in handles {
-        let (s, o, b) = h.join().unwrap();
+        let (s, o, b, r) = h.join().unwrap().unwrap_or_else(|e| panic!("{e}\n--- daemon:\n{}", d.log()));
         sent += s;
         ok += o;
         bad += b;
+        resent += r;
     }
     let after = status(&d);
     assert_eq!(sent, ok + bad, "every request got its reply");
@@ -212,7 +226,7 @@ fn command_storm(secs: f64) {
     assert_ne!(after.state, State::Fault as u32);
     assert_eq!(after.rt_allocations, 0);
     println!(
-        "command storm {secs} s: {sent} requests ({:.0}/s), {ok} ok + {bad} refused as bad; {} ticks, {} missed periods",
+        "command storm {secs} s: {sent} requests ({:.0}/s), {ok} ok + {bad} refused as bad, {resent} resent after 500 ms without a reply; {} ticks, {} missed periods",
         sent as f64 / secs,
         after.tick - before.tick,
         after.missed_periods - before.missed_periods
@@ -261,7 +275,7 @@ fn clients_connecting_and_leaving_200_times_leave_no_trace() {
     assert_eq!(t1.env_received - t0.env_received, 200);
     std::thread::sleep(Duration::from_millis(300));
     let (rss1, fds1) = resources(d.pid());
-    assert!(rss1 <= rss0 + 4096, "RSS grew from {rss0} to {rss1} KiB over 200 connections");
+    assert!(rss1 <= rss0 + 512, "RSS grew from {rss0} to {rss1} KiB over 200 connections");
     assert!(fds1 <= fds0 + 4, "open descriptors grew from {fds0} to {fds1} over 200 connections");
     assert!(!d.log().contains("exceeds"), "{}", d.log());
     println!("200 connect/leave rounds: RSS {rss0} → {rss1} KiB, fds {fds0} → {fds1}");
@@ -358,4 +372,40 @@ fn a_panic_in_the_command_worker_is_caught_and_the_rt_thread_holds() {
     d.ok(&["shutdown"]);
     let st = d.signal_and_wait("-0", Duration::from_secs(10));
     assert!(st.success(), "exit status {st}");
+}
+
+/// A resent request (same id) is answered from the daemon's cache, never executed twice:
+/// a second `start` with the same id gets the first reply ("running"), not "already running".
+#[test]
+fn a_resent_request_is_answered_once_and_executed_once() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("resend", CONFIG, &["--model", model.to_str().unwrap()]);
+    d.ok(&["state", "0.7,0.6"]);
+    let node = ipc::node(&format!("test-resend-{}", std::process::id())).unwrap();
+    let svc = ipc::command_service(&node, &ServiceNames::new(&d.instance), false).unwrap();
+    let client = svc.client_builder().create().unwrap();
+    let ask = |req: Request| {
+        let t0 = Instant::now();
+        loop {
+            let pending = client.send_copy(req).unwrap();
+            let at = Instant::now();
+            while at.elapsed() < Duration::from_millis(500) {
+                if let Some(r) = pending.receive().unwrap() {
+                    return *r.payload();
+                }
+                assert!(t0.elapsed() < Duration::from_secs(10), "no reply");
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+    };
+    let start = Request { id: 4242, ..Request::new(CommandCode::Start) };
+    let first = ask(start);
+    assert_eq!(ReplyCode::from_code(first.code), Some(ReplyCode::Ok), "{:?}", first.message.get());
+    let again = ask(start);
+    assert_eq!(again.message.get(), first.message.get(), "the cached reply");
+    assert_eq!(ReplyCode::from_code(again.code), Some(ReplyCode::Ok));
+    // A new id executes: now it is already running.
+    let other = ask(Request { id: 4243, ..Request::new(CommandCode::Start) });
+    assert_eq!(ReplyCode::from_code(other.code), Some(ReplyCode::Refused), "{:?}", other.message.get());
 }

@@ -15,6 +15,20 @@ use crate::args::Vector;
 
 /// How long a client waits for the daemon before saying it is not running.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long a request waits for its reply before it is sent again.
+const RESEND_AFTER: Duration = Duration::from_millis(500);
+
+/// A request id unique across clients: this process's id and start time, and a counter.
+fn next_request_id() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    static BASE: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    let base = *BASE.get_or_init(|| {
+        let pid = u64::from(std::process::id());
+        (pid << 40) ^ (reblend::rt::monotonic_ns() << 8).rotate_left(17)
+    });
+    (base ^ N.fetch_add(1, Ordering::Relaxed).wrapping_mul(0x9E37_79B9_7F4A_7C15)) | 1
+}
 
 /// `--instance` for every online command.
 #[derive(clap::Args, Clone)]
@@ -47,15 +61,21 @@ impl Daemon {
         Ok(Self { instance: t.instance.clone(), names, node, client })
     }
 
-    /// Sends a request and waits for the reply.
-    pub fn request(&self, req: Request) -> Result<Reply> {
-        let pending = self.client.send_copy(req).map_err(|e| anyhow!("sending the request: {e:?}"))?;
+    /// Sends a request and waits for the reply. Without one within [`RESEND_AFTER`] the
+    /// same request (same id) goes again: iceoryx2 0.10 can drop a request silently, and
+    /// the daemon answers a repeated id from its cache, so nothing runs twice.
+    pub fn request(&self, mut req: Request) -> Result<Reply> {
+        req.id = next_request_id();
         let deadline = Instant::now() + ANSWER_TIMEOUT;
         while Instant::now() < deadline {
-            match pending.receive() {
-                Ok(Some(r)) => return Ok(*r.payload()),
-                Ok(None) => std::thread::sleep(Duration::from_millis(1)),
-                Err(e) => bail!("receiving the reply: {e:?}"),
+            let pending = self.client.send_copy(req).map_err(|e| anyhow!("sending the request: {e:?}"))?;
+            let resend = Instant::now() + RESEND_AFTER;
+            while Instant::now() < resend.min(deadline) {
+                match pending.receive() {
+                    Ok(Some(r)) => return Ok(*r.payload()),
+                    Ok(None) => std::thread::sleep(Duration::from_millis(1)),
+                    Err(e) => bail!("receiving the reply: {e:?}"),
+                }
             }
         }
         Err(anyhow!("{} (no answer within {} s)", not_running(&self.instance), ANSWER_TIMEOUT.as_secs()))

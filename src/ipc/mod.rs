@@ -14,7 +14,7 @@
 use iceoryx2::prelude::*;
 
 /// Schema version carried by every payload; bumped on any layout change.
-pub const SCHEMA: u32 = 1;
+pub const SCHEMA: u32 = 2;
 /// Largest environment-state dimension a payload carries.
 pub const MAX_Q: usize = 8;
 /// Largest DoF count a payload carries (the LWR 4+ has 7).
@@ -476,6 +476,11 @@ pub struct Request {
     pub schema: u32,
     /// [`CommandCode`].
     pub code: u32,
+    /// The client's id for this request (0: none). A client that got no reply sends the
+    /// same request again with the same id; the daemon answers a repeated id from its
+    /// cache instead of executing it twice. (iceoryx2 0.10 drops a request silently when
+    /// its server has no response connection to the client yet: see ARCHITECTURE.md.)
+    pub id: u64,
     /// Scalar argument (α_s).
     pub value: f64,
     /// Path argument (load-model).
@@ -550,6 +555,7 @@ impl Request {
         Self {
             schema: SCHEMA,
             code: code as u32,
+            id: 0,
             value: 0.0,
             text: Text::new(""),
             metric_dim: 0,

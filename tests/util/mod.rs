@@ -282,17 +282,24 @@ impl Raw {
         std::thread::sleep(Duration::from_millis(100)); // keep the publisher until drained
     }
 
-    pub fn request(&self, req: Request) -> Reply {
+    /// Sends `req` (with a fresh id) and waits for the reply, resending the same request
+    /// after 500 ms without one, as the CLI does (iceoryx2 0.10 can drop a request).
+    pub fn request(&self, mut req: Request) -> Reply {
+        static ID: AtomicU64 = AtomicU64::new(1);
+        req.id = (u64::from(std::process::id()) << 32) | ID.fetch_add(1, Ordering::Relaxed);
         let svc = ipc::command_service(&self.node, &self.names, false).unwrap();
         let client = svc.client_builder().create().unwrap();
-        let pending = client.send_copy(req).unwrap();
         let t0 = Instant::now();
         loop {
-            if let Ok(Some(r)) = pending.receive() {
-                return *r.payload();
+            let pending = client.send_copy(req).unwrap();
+            let sent = Instant::now();
+            while sent.elapsed() < Duration::from_millis(500) {
+                if let Ok(Some(r)) = pending.receive() {
+                    return *r.payload();
+                }
+                assert!(t0.elapsed() < Duration::from_secs(5), "no reply");
+                std::thread::sleep(Duration::from_millis(1));
             }
-            assert!(t0.elapsed() < Duration::from_secs(5), "no reply");
-            std::thread::sleep(Duration::from_millis(1));
         }
     }
 }
