@@ -28,47 +28,47 @@ trait End {
     fn recv(&mut self, buf: &mut [u8]) -> usize;
 }
 
-struct Udp {
-    sock: UdpSocket,
-    poll: bool,
+/// A connected datagram socket of either kind.
+trait Datagram: AsRawFd {
+    fn send_bytes(&self, b: &[u8]) -> std::io::Result<usize>;
+    fn recv_bytes(&self, b: &mut [u8]) -> std::io::Result<usize>;
 }
-impl End for Udp {
-    fn send(&mut self, b: &[u8]) {
-        self.sock.send(b).unwrap();
+impl Datagram for UdpSocket {
+    fn send_bytes(&self, b: &[u8]) -> std::io::Result<usize> {
+        self.send(b)
     }
-    fn recv(&mut self, buf: &mut [u8]) -> usize {
-        loop {
-            match self.sock.recv(buf) {
-                Ok(n) => return n,
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    if !self.poll {
-                        wait_readable(self.sock.as_raw_fd(), 1_000_000_000);
-                    }
-                }
-                Err(e) => panic!("udp: {e}"),
-            }
-        }
+    fn recv_bytes(&self, b: &mut [u8]) -> std::io::Result<usize> {
+        self.recv(b)
+    }
+}
+impl Datagram for UnixDatagram {
+    fn send_bytes(&self, b: &[u8]) -> std::io::Result<usize> {
+        self.send(b)
+    }
+    fn recv_bytes(&self, b: &mut [u8]) -> std::io::Result<usize> {
+        self.recv(b)
     }
 }
 
-struct Unix {
-    sock: UnixDatagram,
+/// A non-blocking datagram socket that waits in `ppoll` (blocking) or spins (polling).
+struct Sock<S: Datagram> {
+    sock: S,
     poll: bool,
 }
-impl End for Unix {
+impl<S: Datagram> End for Sock<S> {
     fn send(&mut self, b: &[u8]) {
-        self.sock.send(b).unwrap();
+        self.sock.send_bytes(b).unwrap();
     }
     fn recv(&mut self, buf: &mut [u8]) -> usize {
         loop {
-            match self.sock.recv(buf) {
+            match self.sock.recv_bytes(buf) {
                 Ok(n) => return n,
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                     if !self.poll {
                         wait_readable(self.sock.as_raw_fd(), 1_000_000_000);
                     }
                 }
-                Err(e) => panic!("unix: {e}"),
+                Err(e) => panic!("socket: {e}"),
             }
         }
     }
@@ -167,21 +167,21 @@ fn run(
     h
 }
 
-fn udp_pair(poll: bool) -> (Udp, Udp) {
+fn udp_pair(poll: bool) -> (Sock<UdpSocket>, Sock<UdpSocket>) {
     let a = UdpSocket::bind("127.0.0.1:0").unwrap();
     let b = UdpSocket::bind("127.0.0.1:0").unwrap();
     a.connect(b.local_addr().unwrap()).unwrap();
     b.connect(a.local_addr().unwrap()).unwrap();
     a.set_nonblocking(true).unwrap();
     b.set_nonblocking(true).unwrap();
-    (Udp { sock: a, poll }, Udp { sock: b, poll })
+    (Sock { sock: a, poll }, Sock { sock: b, poll })
 }
 
-fn unix_pair(poll: bool) -> (Unix, Unix) {
+fn unix_pair(poll: bool) -> (Sock<UnixDatagram>, Sock<UnixDatagram>) {
     let (a, b) = UnixDatagram::pair().unwrap();
     a.set_nonblocking(true).unwrap();
     b.set_nonblocking(true).unwrap();
-    (Unix { sock: a, poll }, Unix { sock: b, poll })
+    (Sock { sock: a, poll }, Sock { sock: b, poll })
 }
 
 fn main() {
