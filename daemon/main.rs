@@ -16,7 +16,12 @@ static ALLOC: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingAl
 /// takes environment updates and commands from clients over iceoryx2 and streams joint
 /// setpoints to the robot. SIGINT/SIGTERM stop the motion, hold, write statistics and exit 0.
 #[derive(Parser)]
-#[command(name = "reblendd", version, about, long_about = None)]
+#[command(
+    name = "reblendd",
+    version,
+    about = "The reblend control daemon: blends demonstrated DMPs under a learned metric and streams joint setpoints at a fixed rate (1 kHz)",
+    long_about = None
+)]
 struct Args {
     /// Configuration file (TOML); without it the built-in defaults apply
     /// (see config/reblendd.toml for every key with its default).

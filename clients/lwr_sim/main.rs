@@ -21,7 +21,12 @@ use reblend::rt;
 
 /// A simulated KUKA LWR 4+ behind the Fast Research Interface (FRI 1.x UDP datagrams).
 #[derive(Parser)]
-#[command(name = "lwr-sim", version, about, long_about = None)]
+#[command(
+    name = "lwr-sim",
+    version,
+    about = "A simulated KUKA LWR 4+ behind the Fast Research Interface (FRI 1.x): FRI frames over iceoryx2 shared memory or UDP datagrams",
+    long_about = None
+)]
 struct Args {
     /// Configuration file (TOML); without it the built-in defaults apply (see config/lwr-sim.toml).
     #[arg(long)]
