@@ -169,6 +169,15 @@ proptest! {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 1000, ..ProptestConfig::default() })]
 
+    /// Every duration in every config goes through this parser.
+    #[test]
+    fn durations_any_text(num in prop_oneof!["[0-9]{1,30}(\\.[0-9]{0,10})?", "[-+.eE0-9]{1,12}", any::<f64>().prop_map(|v| v.to_string())], unit in prop_oneof![Just("s".to_string()), Just("ms".to_string()), Just("us".to_string()), Just("µs".to_string()), Just(String::new()), "[a-z]{1,3}"]) {
+        let text = format!("{num}{unit}");
+        if let Ok(d) = reblend::rt::timer::parse_duration(&text) {
+            prop_assert!(d.as_secs_f64().is_finite());
+        }
+    }
+
     /// reblendd's configuration: arbitrary text and mutations of the shipped file.
     #[test]
     fn daemon_config_text(at in any::<usize>(), len in 0usize..40, junk in junk(), noise in "[ -~\n]{0,200}") {

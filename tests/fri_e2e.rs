@@ -16,6 +16,13 @@ use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::tasks::reach_standin;
 use util::{Daemon, TempDir};
 
+/// One robot at a time: six simulators and daemons at SCHED_FIFO on two cores would test
+/// the machine's scheduler, not the protocol. Each test holds this for its whole run.
+fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn free_port() -> u16 {
     UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
@@ -59,7 +66,10 @@ impl Drop for Sim {
 
 impl Sim {
     fn start(d: &Daemon, link: Link, seconds: f64, misses_to_mon: u32) -> Self {
-        let tolerant = format!("min_quality = \"unacceptable\"\nmisses_to_mon = {misses_to_mon}\n");
+        // Protocol tests: command mode from BAD quality on (a loaded CI machine rarely gives
+        // 50 PERFECT cycles in a row over the two-wake-up iceoryx2 link), never left for quality.
+        let tolerant =
+            format!("min_quality = \"unacceptable\"\nstart_quality = \"bad\"\nmisses_to_mon = {misses_to_mon}\n");
         Self::start_with(d, link, seconds, &tolerant, "")
     }
 
@@ -170,11 +180,13 @@ fn status(d: &Daemon) -> reblend::ipc::Telemetry {
 
 #[test]
 fn reblendd_drives_lwr_sim_over_fri_udp_to_the_end_of_the_movement() {
+    let _one = one_robot_at_a_time();
     drives_to_the_end(Link::udp());
 }
 
 #[test]
 fn reblendd_drives_lwr_sim_over_iceoryx2_to_the_end_of_the_movement() {
+    let _one = one_robot_at_a_time();
     drives_to_the_end(Link::Iox);
 }
 
@@ -239,6 +251,7 @@ fn drives_to_the_end(link: Link) {
 
 #[test]
 fn killing_reblendd_drops_the_robot_to_monitor_mode_and_it_holds() {
+    let _one = one_robot_at_a_time();
     let models = TempDir::new("fri-models");
     let link = Link::udp();
     let mut d = Daemon::start("fri-kill", &fri_config(link), &["--model", &model(&models)]);
@@ -310,6 +323,7 @@ fn reset_and_start(d: &Daemon) {
 
 #[test]
 fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_jump() {
+    let _one = one_robot_at_a_time();
     let models = TempDir::new("fri-models");
     let link = Link::Iox;
     let mut d = Daemon::start("fri-faults", &fri_config(link), &["--model", &model(&models)]);
@@ -359,6 +373,7 @@ fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_j
 
 #[test]
 fn killing_reblendd_over_iceoryx2_drops_to_mon_and_a_restart_on_the_same_instance_reconnects() {
+    let _one = one_robot_at_a_time();
     let models = TempDir::new("fri-models");
     let link = Link::Iox;
     let model = model(&models);
@@ -390,6 +405,7 @@ fn killing_reblendd_over_iceoryx2_drops_to_mon_and_a_restart_on_the_same_instanc
 
 #[test]
 fn killing_lwr_sim_faults_reblendd_and_a_restarted_sim_resumes_after_reset_and_start() {
+    let _one = one_robot_at_a_time();
     let models = TempDir::new("fri-models");
     let link = Link::Iox;
     let mut d = Daemon::start("fri-sim-kill", &fri_config(link), &["--model", &model(&models)]);

@@ -219,6 +219,12 @@ fn run(args: Args) -> Result<()> {
         }
     }
     let rate = answers as f64 / cycles.max(1) as f64;
+    if let SimLink::Iox(x) = &link {
+        eprintln!(
+            "lwr-sim: iceoryx2: {} measurement sends failed, {} notifications failed, {} foreign frames",
+            x.send_errors, x.notify_errors, x.foreign
+        );
+    }
     eprintln!(
         "lwr-sim: {cycles} cycles, {answers} answers (rate {rate:.4}), {stale} stale, {} rejected datagrams, final state {:?}",
         robot.rejected.total(),
@@ -267,6 +273,8 @@ struct IoxSim {
     cmd_sub: iceoryx2::port::subscriber::Subscriber<reblend::ipc::Iox, FriFrame, ()>,
     cmd_listener: iceoryx2::port::listener::Listener<reblend::ipc::Iox>,
     foreign: u64,
+    send_errors: u64,
+    notify_errors: u64,
 }
 
 impl IoxSim {
@@ -289,7 +297,16 @@ impl IoxSim {
             .create()
             .map_err(|e| format!("command subscriber: {e:?}"))?;
         let cmd_listener = sv.cmd_event.listener_builder().create().map_err(|e| format!("command listener: {e:?}"))?;
-        Ok(Self { _node: node, msr_pub, msr_notifier, cmd_sub, cmd_listener, foreign: 0 })
+        Ok(Self {
+            _node: node,
+            msr_pub,
+            msr_notifier,
+            cmd_sub,
+            cmd_listener,
+            foreign: 0,
+            send_errors: 0,
+            notify_errors: 0,
+        })
     }
 }
 
@@ -311,8 +328,10 @@ impl SimLink {
                 let _ = sock.send_to(frame, *remote);
             }
             SimLink::Iox(x) => {
-                if x.msr_pub.send_copy(FriFrame::new(frame)).is_ok() {
-                    let _ = x.msr_notifier.notify();
+                if x.msr_pub.send_copy(FriFrame::new(frame)).is_err() {
+                    x.send_errors += 1;
+                } else if x.msr_notifier.notify().is_err() {
+                    x.notify_errors += 1;
                 }
             }
         }

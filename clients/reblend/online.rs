@@ -351,9 +351,9 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
         bail!("--refresh must be between 0 and 100 per second");
     }
     if let Some(s) = a.seconds
-        && !(s.is_finite() && s > 0.0)
+        && !(s.is_finite() && s > 0.0 && s <= 1e9)
     {
-        bail!("--seconds must be positive");
+        bail!("--seconds must be positive (and at most 1e9)");
     }
     let d = Daemon::connect(&a.target)?;
     d.status()?; // is it alive?

@@ -93,7 +93,7 @@ pub struct FriRobot {
     at: usize,
     miss_counter: u32,
     miss_run: u32,
-    perfect_run: u32,
+    good_run: u32,
     request: i32,
     q: [f64; 7],
     dq: [f64; 7],
@@ -127,7 +127,7 @@ impl FriRobot {
             at: 0,
             miss_counter: 0,
             miss_run: 0,
-            perfect_run: 0,
+            good_run: 0,
             request: request::NONE,
             q: home,
             dq: [0.0; 7],
@@ -203,7 +203,7 @@ impl FriRobot {
     fn enter_mon(&mut self, why: MonReason) {
         self.state = FriState::Mon;
         self.mon_reason = why;
-        self.perfect_run = 0; // friStart again only after a fresh run of PERFECT cycles
+        self.good_run = 0; // friStart again only after a fresh run of good cycles
         self.q_krl = self.q;
         self.q_cmd = self.q; // hold where the arm is
         self.last_delta = [0.0; 7];
@@ -270,10 +270,12 @@ impl FriRobot {
         }
         let stats = self.stats();
         self.quality = self.grade(&stats);
-        self.perfect_run =
-            if self.quality == Quality::Perfect && self.state != FriState::Off { self.perfect_run + 1 } else { 0 };
+        // Consecutive cycles at `start_quality` or better (this ignored start_quality and
+        // required PERFECT until the e2e tests ran on a loaded machine).
+        self.good_run =
+            if self.quality >= self.p.start_quality && self.state != FriState::Off { self.good_run + 1 } else { 0 };
         match self.state {
-            FriState::Mon if self.request == request::CMD && self.perfect_run >= self.p.cycles_to_cmd => {
+            FriState::Mon if self.request == request::CMD && self.good_run >= self.p.cycles_to_cmd => {
                 self.state = FriState::Cmd; // friStart
                 self.mon_reason = MonReason::None;
                 self.q_krl = self.q_cmd;
@@ -437,6 +439,22 @@ mod tests {
             let c = answer(&m, k, None);
             m = r.cycle(Some((&c, 0.0002)));
             assert_eq!(m.state, FriState::Mon);
+        }
+    }
+
+    /// Answers that come at 0.7 T are OK, never PERFECT (latency ≥ 0.5 T): friStart is
+    /// granted with `start_quality = Ok` and withheld with the default PERFECT.
+    #[test]
+    fn fri_start_honours_the_configured_start_quality() {
+        for (start_quality, granted) in [(Quality::Ok, true), (Quality::Perfect, false)] {
+            let mut r = FriRobot::new(SimParams { start_quality, ..params() });
+            let mut m = r.cycle(None);
+            for k in 0..1000u16 {
+                let c = answer(&m, k, None);
+                m = r.cycle(Some((&c, 0.0007)));
+            }
+            assert_eq!(m.quality, Quality::Ok);
+            assert_eq!(m.state == FriState::Cmd, granted, "start_quality {start_quality:?}");
         }
     }
 

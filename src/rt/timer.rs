@@ -17,7 +17,8 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
     if !(v.is_finite() && v >= 0.0) {
         return Err(format!("{s:?} must be a non-negative finite duration"));
     }
-    Ok(Duration::from_secs_f64(v * scale))
+    // Found by the config proptest: "99999999999999999999ms" is finite but beyond Duration.
+    Duration::try_from_secs_f64(v * scale).map_err(|_| format!("{s:?} is too long a duration"))
 }
 
 /// CLOCK_MONOTONIC now \[ns\].
@@ -147,6 +148,13 @@ fn errno_suffix(ok: bool) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn durations_beyond_range_are_an_error_not_a_panic() {
+        assert!(parse_duration("99999999999999999999s").unwrap_err().contains("too long"));
+        assert!(parse_duration("1e400s").is_err());
+        assert_eq!(parse_duration("2.5ms"), Ok(Duration::from_micros(2500)));
+    }
 
     /// Invariants that hold however the test thread is scheduled (CI runs tests in
     /// parallel on 2 cores, so any wait may be late).
