@@ -175,9 +175,13 @@ fn run(args: Args) -> Result<()> {
         link.send(&out);
         cycles += 1;
         answer = None;
-        // Collect the answer until the next deadline (ppoll: nanosecond timeouts;
-        // SO_RCVTIMEO would round up to the kernel tick and overshoot a 1 ms cycle).
-        let deadline = wake.deadline_ns + period_ns;
+        // Collect the answer for one sample time after the measurement actually left
+        // (ppoll: nanosecond timeouts; SO_RCVTIMEO would round up to the kernel tick).
+        // From the send, not from the nominal deadline: a KRC's clock is exact, so when
+        // this process wakes late that is the simulator's delay, and it must not shorten
+        // the remote's window. The next measurement then leaves at once (the timer's
+        // absolute deadlines catch up; a whole period late counts as missed).
+        let deadline = sent.max(wake.deadline_ns) + period_ns;
         let spin_until = sent + cfg.spin_ns;
         while answer.is_none() {
             let Some(n) = link.try_recv(&mut buf) else {
