@@ -435,7 +435,7 @@ fn rt_thread(
             let setup = move || {
                 let _ = rt::RtSetup::apply(prio, false, None);
             };
-            let (t, _counters) = rt::iox_link::spawn_bridge(
+            let (t, counters) = rt::iox_link::spawn_bridge(
                 "reblendd-robot",
                 &cfg.instance,
                 ends,
@@ -444,7 +444,7 @@ fn rt_thread(
                 bridge_stop.clone(),
             )
             .map_err(|e| fail(anyhow!("opening the iceoryx2 robot link: {e}")))?;
-            bridge_thread = Some(t);
+            bridge_thread = Some((t, counters));
             Box::new(link)
         }
     };
@@ -532,8 +532,16 @@ fn rt_thread(
     rt::alloc::unwatch_this_thread();
     robot.release();
     bridge_stop.store(true, Ordering::SeqCst);
-    if let Some(t) = bridge_thread {
+    if let Some((t, c)) = bridge_thread {
         let _ = t.join();
+        let n = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+        eprintln!(
+            "reblendd: iceoryx2 robot link: {} measurements forwarded, {} dropped (RT ring full), {} commands published, {} iceoryx2 errors",
+            n(&c.measurements),
+            n(&c.measurements_dropped),
+            n(&c.commands),
+            n(&c.errors)
+        );
     }
     let final_tel = *ctl.telemetry();
     eprintln!(
