@@ -180,35 +180,20 @@ pub fn run(cfg: Config) -> Result<()> {
             };
             served = true;
             let req = *active.payload();
-            if let Some((_, cached)) = replied.iter().find(|(id, _)| req.id != 0 && *id == req.id) {
-                let cached = *cached;
-                if let Ok(r) = active.loan_uninit()
-                    && let Err(e) = r.write_payload(cached).send()
-                {
-                    eprintln!("reblendd: could not send a reply: {e:?}");
+            let cached = replied.iter().find(|(id, _)| req.id != 0 && *id == req.id).map(|(_, r)| *r);
+            let reply = match cached {
+                Some(first) => first, // a resend: the first answer again, nothing runs twice
+                None => {
+                    let reply = serve(&req, &cfg, &mut rtc, &shared, &write_tx);
+                    if req.id != 0 {
+                        if replied.len() == REPLY_CACHE {
+                            replied.pop_front();
+                        }
+                        replied.push_back((req.id, reply));
+                    }
+                    reply
                 }
-                continue;
-            }
-            // A panic while serving one request (a bug) must not take the daemon down: the
-            // RT thread keeps holding, the client gets a Failed reply, the log says what.
-            let served_ok = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                handle(&req, &cfg, &mut rtc, &shared, &write_tx)
-            }));
-            let reply = served_ok.unwrap_or_else(|panic| {
-                let what = panic
-                    .downcast_ref::<&str>()
-                    .map(|s| s.to_string())
-                    .or_else(|| panic.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "a panic".into());
-                eprintln!("reblendd: BUG: serving a request panicked ({what}); the daemon keeps running");
-                Reply::new(ReplyCode::Failed, &format!("internal error: {what}"), Telemetry::empty())
-            });
-            if req.id != 0 {
-                if replied.len() == REPLY_CACHE {
-                    replied.pop_front();
-                }
-                replied.push_back((req.id, reply));
-            }
+            };
             match active.loan_uninit() {
                 Ok(r) => {
                     if let Err(e) = r.write_payload(reply).send() {
@@ -281,6 +266,29 @@ fn prepare(path: &Path, cfg: &Config) -> Result<PreparedPolicy, String> {
         return Err(format!("the model has {} DoF; the robot has {}", model.db.dofs(), cfg.home.len()));
     }
     PreparedPolicy::from_model(&model, cfg.filter)
+}
+
+/// [`handle`], with a panic while serving one request (a bug) caught: it must not take
+/// the daemon down. The RT thread keeps holding, the client gets a Failed reply, the log
+/// says what.
+fn serve(
+    req: &Request,
+    cfg: &Config,
+    rtc: &mut RtClient,
+    shared: &Shared,
+    write_tx: &std::sync::mpsc::Sender<std::sync::mpsc::Sender<Result<String, String>>>,
+) -> Reply {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| handle(req, cfg, rtc, shared, write_tx))).unwrap_or_else(
+        |panic| {
+            let what = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "a panic".into());
+            eprintln!("reblendd: BUG: serving a request panicked ({what}); the daemon keeps running");
+            Reply::new(ReplyCode::Failed, &format!("internal error: {what}"), Telemetry::empty())
+        },
+    )
 }
 
 fn handle(

@@ -11,7 +11,7 @@ use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, State, Tele
 use reblend::model::Model;
 use reblend::rt::{JointLimits, monotonic_ns};
 use reblend::tasks::generated;
-use util::{Collector, Daemon, Raw, TempDir, counters_add_up, model_file, status, stderr, wait_for};
+use util::{Collector, Daemon, Raw, TempDir, counters_add_up, model_file, status, stderr, streaming_client, wait_for};
 
 /// Telemetry at the full loop rate, so tests see every tick.
 const CONFIG: &str = "[telemetry]\nrate_hz = 1000\n";
@@ -176,12 +176,7 @@ fn killing_a_client_mid_stream_leaves_the_daemon_running() {
     let q = d.dir.write("q.csv", &rows);
     d.ok(&["state", "0.7,0.6"]);
     d.ok(&["start"]);
-    let mut client = std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
-        .args(["state", "--from", q.to_str().unwrap(), "--rate", "200", "--instance", &d.instance])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut client = streaming_client(&d, &q, "200", "1");
     let before = wait_for(&d, "streamed updates", Duration::from_secs(10), |s| s.env_received > 50);
     client.kill().unwrap(); // SIGKILL
     let _ = client.wait();

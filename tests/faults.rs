@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, ServiceNames, State, Telemetry};
 use reblend::rt::monotonic_ns;
-use util::{Daemon, Raw, TempDir, counters_add_up, model_file, resources, status, wait_for};
+use util::{Daemon, Raw, TempDir, counters_add_up, model_file, resources, status, streaming_client, wait_for};
 
 /// Telemetry at 100 Hz is plenty here; statistics on.
 const CONFIG: &str = "[telemetry]\nrate_hz = 100\n";
@@ -31,16 +31,6 @@ impl Drop for Children {
     }
 }
 
-fn streaming_client(d: &Daemon, csv: &std::path::Path, rate: &str) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_reblend"))
-        .args(["state", "--from", csv.to_str().unwrap(), "--rate", rate, "--repeat", "100"])
-        .args(["--instance", &d.instance])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
-
 /// Scenario 1: kill -9 of every client at once (four streaming, one monitor).
 #[test]
 fn killing_every_client_at_once_leaves_the_daemon_running_and_serving() {
@@ -51,7 +41,7 @@ fn killing_every_client_at_once_leaves_the_daemon_running_and_serving() {
     let csv = d.dir.write("q.csv", &rows);
     d.ok(&["state", "0.7,0.6"]);
     d.ok(&["start"]);
-    let mut clients = Children((0..4).map(|_| streaming_client(&d, &csv, "500")).collect());
+    let mut clients = Children((0..4).map(|_| streaming_client(&d, &csv, "500", "100")).collect());
     clients.0.push(
         Command::new(env!("CARGO_BIN_EXE_reblend"))
             .args(["monitor", "--instance", &d.instance])
@@ -402,23 +392,8 @@ fn a_resent_request_is_answered_once_and_executed_once() {
     let model = model_file(&models);
     let d = Daemon::start("resend", CONFIG, &["--model", model.to_str().unwrap()]);
     d.ok(&["state", "0.7,0.6"]);
-    let node = ipc::node(&format!("test-resend-{}", std::process::id())).unwrap();
-    let svc = ipc::command_service(&node, &ServiceNames::new(&d.instance), false).unwrap();
-    let client = svc.client_builder().create().unwrap();
-    let ask = |req: Request| {
-        let t0 = Instant::now();
-        loop {
-            let pending = client.send_copy(req).unwrap();
-            let at = Instant::now();
-            while at.elapsed() < Duration::from_millis(500) {
-                if let Some(r) = pending.receive().unwrap() {
-                    return *r.payload();
-                }
-                assert!(t0.elapsed() < Duration::from_secs(10), "no reply");
-                std::thread::sleep(Duration::from_millis(1));
-            }
-        }
-    };
+    let raw = Raw::new(&d.instance);
+    let ask = |req: Request| raw.request_as(req);
     let start = Request { id: 4242, ..Request::new(CommandCode::Start) };
     let first = ask(start);
     assert_eq!(ReplyCode::from_code(first.code), Some(ReplyCode::Ok), "{:?}", first.message.get());

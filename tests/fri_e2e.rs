@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use reblend::ipc::State;
 use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::tasks::reach_standin;
-use util::{Daemon, TempDir};
+use util::{Daemon, TempDir, status, wait_for};
 
 /// One robot at a time: six simulators and daemons at SCHED_FIFO on two cores would test
 /// the machine's scheduler, not the protocol. Each test holds this for its whole run.
@@ -158,26 +158,6 @@ fn fri_config(link: Link) -> String {
     )
 }
 
-fn status(d: &Daemon) -> reblend::ipc::Telemetry {
-    let o = d.cli(&["status"]);
-    assert!(o.status.success(), "{}", util::stderr(&o));
-    // Parse the few fields we need from the CLI's text.
-    let text = util::stdout(&o);
-    let mut t = reblend::ipc::Telemetry::empty();
-    let state = text.split_whitespace().nth(1).unwrap();
-    t.state = match state {
-        "idle" => State::Idle,
-        "ready" => State::Ready,
-        "running" => State::Running,
-        "done" => State::Done,
-        "fault" => State::Fault,
-        _ => State::Stopping,
-    } as u32;
-    let alloc = text.split("RT allocations after warm-up: ").nth(1).unwrap().split_whitespace().next().unwrap();
-    t.rt_allocations = alloc.parse().unwrap();
-    t
-}
-
 #[test]
 fn reblendd_drives_lwr_sim_over_fri_udp_to_the_end_of_the_movement() {
     let _one = one_robot_at_a_time();
@@ -221,11 +201,11 @@ fn drives_to_the_end(link: Link) {
     }
     // Measured joints track the setpoint: read both from the daemon's status.
     std::thread::sleep(Duration::from_millis(500)); // let the arm settle on the final pose
-    let text = d.ok(&["status"]);
-    assert_eq!(status(&d).rt_allocations, 0);
+    let last = status(&d);
+    assert_eq!(last.rt_allocations, 0);
     d.ok(&["shutdown"]);
     let summary = sim.finish(&d.dir, Duration::from_secs(20));
-    println!("lwr-sim: {summary}\nreblendd: {text}");
+    println!("lwr-sim: {summary}\nreblendd setpoint [rad]: {:?}", &last.setpoint[..7]);
     assert_eq!(field(&summary, "rejected"), "0", "the simulator rejected reblendd's datagrams");
     // No jump: every command steps within the velocity limit (≤ 3.2 rad/s · 1 ms).
     let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
@@ -233,18 +213,8 @@ fn drives_to_the_end(link: Link) {
     assert_eq!(field(&summary, "reason"), "Requested", "reblendd's shutdown asks for monitor mode (friStop)");
     // Tracking: the arm settled on the final setpoint (1 mrad: the position loop's
     // steady state; documented in ARCHITECTURE.md).
-    let setpoint: Vec<f64> = text
-        .split("setpoint [rad] = [")
-        .nth(1)
-        .unwrap()
-        .split(']')
-        .next()
-        .unwrap()
-        .split(", ")
-        .map(|v| v.parse().unwrap())
-        .collect();
     let joints: Vec<f64> = field(&summary, "joints").split(',').map(|v| v.parse().unwrap()).collect();
-    for (j, (s, q)) in setpoint.iter().zip(&joints).enumerate() {
+    for (j, (s, q)) in last.setpoint.iter().zip(&joints).enumerate() {
         assert!((s - q).abs() < 1e-3, "joint {j}: measured {q} vs setpoint {s}");
     }
 }
@@ -290,17 +260,7 @@ fn wait_sim_log(d: &Daemon, from: usize, what: &str) -> usize {
 }
 
 fn wait_state(d: &Daemon, want: State, within: Duration) {
-    let t0 = Instant::now();
-    while status(d).state != want as u32 {
-        assert!(t0.elapsed() < within, "never {want:?}: {}\n--- daemon:\n{}", d.ok(&["status"]), d.log());
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// The movement's phase, from `reblend status`.
-fn phase(d: &Daemon) -> f64 {
-    let text = d.ok(&["status"]);
-    text.split("phase ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap()
+    wait_for(d, &format!("{want:?}"), within, |s| s.state == want as u32);
 }
 
 /// `reset` and `start` until the robot grants command mode (deadline 15 s).
@@ -356,9 +316,9 @@ fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_j
     reset_and_start(&d);
     wait_sim_log(&d, off, "Mon → Cmd");
     // The movement runs again (a loaded CI machine may fault it later: not asserted here).
-    let p0 = phase(&d);
+    let p0 = status(&d).phase;
     std::thread::sleep(Duration::from_millis(1000));
-    let p1 = phase(&d);
+    let p1 = status(&d).phase;
     assert!(p1 > p0, "the movement did not resume: phase {p0} → {p1}\n{}", d.log());
     d.ok(&["shutdown"]);
     // The daemon brakes, asks for MON (friStop) and exits; then the simulator stops.
@@ -427,9 +387,9 @@ fn killing_lwr_sim_faults_reblendd_and_a_restarted_sim_resumes_after_reset_and_s
     // reset + start resume from the measured pose, without restarting the daemon.
     let mut sim = Sim::start(&d, link, 60.0, 50);
     reset_and_start(&d);
-    let p0 = phase(&d);
+    let p0 = status(&d).phase;
     std::thread::sleep(Duration::from_millis(800));
-    assert!(phase(&d) > p0, "the movement did not resume");
+    assert!(status(&d).phase > p0, "the movement did not resume");
     d.ok(&["shutdown"]);
     // The daemon brakes, asks for MON (friStop) and exits; then the simulator stops.
     assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());

@@ -287,6 +287,11 @@ impl Raw {
     pub fn request(&self, mut req: Request) -> Reply {
         static ID: AtomicU64 = AtomicU64::new(1);
         req.id = (u64::from(std::process::id()) << 32) | ID.fetch_add(1, Ordering::Relaxed);
+        self.request_as(req)
+    }
+
+    /// As [`Raw::request`], keeping the id `req` carries (to send the same request twice).
+    pub fn request_as(&self, req: Request) -> Reply {
         let svc = ipc::command_service(&self.node, &self.names, false).unwrap();
         let client = svc.client_builder().create().unwrap();
         let t0 = Instant::now();
@@ -326,6 +331,17 @@ pub fn counters_add_up(t: &Telemetry) {
         t.env_applied + t.env_rejected + t.env_superseded,
         "received = applied + rejected + superseded"
     );
+}
+
+/// `reblend state --from CSV --rate RATE --repeat REPEAT` against the daemon's instance.
+pub fn streaming_client(d: &Daemon, csv: &Path, rate: &str, repeat: &str) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_reblend"))
+        .args(["state", "--from", csv.to_str().unwrap(), "--rate", rate, "--repeat", repeat])
+        .args(["--instance", &d.instance])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn reblend state")
 }
 
 /// A process's resident set size \[KiB\] and open file descriptors, from /proc.
