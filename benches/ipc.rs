@@ -15,10 +15,9 @@ use std::os::unix::net::UnixDatagram;
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
-use iceoryx2::prelude::*;
-use reblend::ipc::{self, FriFrame, Iox};
 use reblend::lwr::fri::{CMD_SIZE, MSR_SIZE};
 use reblend::rt::fri_link::wait_readable;
+use reblend::rt::iox_link::FrameEnd;
 use reblend::rt::{RtSetup, monotonic_ns};
 
 /// One side of a ping-pong.
@@ -74,53 +73,32 @@ impl<S: Datagram> End for Sock<S> {
     }
 }
 
-/// iceoryx2: a publisher and notifier out, a subscriber and listener in — the robot
-/// link's own services and QoS (`ipc::robot_services`), one instance per run.
+/// iceoryx2: the robot link's own ports and QoS (`FrameEnd`), one instance per run;
+/// polling skips the notification and the wait.
 struct Iceoryx {
-    _node: Node<Iox>,
-    publisher: iceoryx2::port::publisher::Publisher<Iox, FriFrame, ()>,
-    notifier: iceoryx2::port::notifier::Notifier<Iox>,
-    subscriber: iceoryx2::port::subscriber::Subscriber<Iox, FriFrame, ()>,
-    listener: iceoryx2::port::listener::Listener<Iox>,
+    end: FrameEnd,
     poll: bool,
 }
 impl Iceoryx {
     /// The "robot" side publishes measurements; the other side commands.
     fn open(instance: &str, robot: bool, poll: bool) -> Self {
-        let node = ipc::node(&format!("bench-ipc-{}-{robot}", std::process::id())).unwrap();
-        let sv = ipc::robot_services(&node, &ipc::ServiceNames::new(instance)).unwrap();
-        let (out, out_ev, inp, inp_ev) = if robot {
-            (&sv.msr, &sv.msr_event, &sv.cmd, &sv.cmd_event)
-        } else {
-            (&sv.cmd, &sv.cmd_event, &sv.msr, &sv.msr_event)
-        };
-        let publisher = out.publisher_builder().create().unwrap();
-        let notifier = out_ev.notifier_builder().create().unwrap();
-        let subscriber = inp.subscriber_builder().buffer_size(ipc::qos::ROBOT_BUFFER).create().unwrap();
-        let listener = inp_ev.listener_builder().create().unwrap();
-        Self { _node: node, publisher, notifier, subscriber, listener, poll }
+        let mut end = FrameEnd::open(&format!("bench-ipc-{}-{robot}", std::process::id()), instance, robot).unwrap();
+        end.notify = !poll;
+        Self { end, poll }
     }
 }
 impl End for Iceoryx {
     fn send(&mut self, b: &[u8]) {
-        self.publisher.send_copy(FriFrame::new(b)).unwrap();
-        if !self.poll {
-            self.notifier.notify().unwrap();
-        }
+        self.end.send(b);
+        assert_eq!(self.end.send_errors + self.end.notify_errors, 0);
     }
     fn recv(&mut self, buf: &mut [u8]) -> usize {
         loop {
-            if let Some(s) = self.subscriber.receive().unwrap() {
-                let f = s.payload().frame().unwrap();
-                buf[..f.len()].copy_from_slice(f);
-                return f.len();
+            if let Some(n) = self.end.try_recv(buf) {
+                return n;
             }
             if !self.poll {
-                // SAFETY: the listener owns the descriptor while `self` lives; only polled.
-                let fd = unsafe { self.listener.file_descriptor().native_handle() };
-                if wait_readable(fd, 1_000_000_000) {
-                    let _ = self.listener.try_wait(|_| {});
-                }
+                self.end.wait(1_000_000_000);
             }
         }
     }

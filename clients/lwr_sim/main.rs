@@ -13,11 +13,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Parser;
 use hdrhistogram::Histogram;
-use reblend::ipc::FriFrame;
 use reblend::lwr::fri::{self, Cmd, FriState, Quality};
 use reblend::lwr::sim::FriRobot;
 use reblend::rng::Rng;
 use reblend::rt;
+use reblend::rt::iox_link::FrameEnd;
 
 /// A simulated KUKA LWR 4+ behind the Fast Research Interface (FRI 1.x UDP datagrams).
 #[derive(Parser)]
@@ -99,7 +99,7 @@ fn run(args: Args) -> Result<()> {
             sock.set_nonblocking(true).context("making the socket non-blocking")?;
             SimLink::Udp { sock, remote: cfg.remote }
         }
-        LinkKind::Iceoryx2 => SimLink::Iox(Box::new(IoxSim::open(&args.instance).map_err(|e| anyhow!(e))?)),
+        LinkKind::Iceoryx2 => SimLink::Iox(Box::new(open_iox(&args.instance).map_err(|e| anyhow!(e))?)),
     };
     let setup = rt::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), None);
     for line in &setup.report {
@@ -266,52 +266,17 @@ fn install_sigusr1() {
 /// The simulator's end of the link: the same FRI bytes over UDP or iceoryx2.
 enum SimLink {
     Udp { sock: UdpSocket, remote: SocketAddr },
-    Iox(Box<IoxSim>),
+    Iox(Box<FrameEnd>),
 }
 
-/// The robot's iceoryx2 ports: it publishes measurements and reads commands.
-struct IoxSim {
-    _node: reblend::ipc::IoxNode,
-    msr_pub: iceoryx2::port::publisher::Publisher<reblend::ipc::Iox, FriFrame, ()>,
-    msr_notifier: iceoryx2::port::notifier::Notifier<reblend::ipc::Iox>,
-    cmd_sub: iceoryx2::port::subscriber::Subscriber<reblend::ipc::Iox, FriFrame, ()>,
-    cmd_listener: iceoryx2::port::listener::Listener<reblend::ipc::Iox>,
-    foreign: u64,
-    send_errors: u64,
-    notify_errors: u64,
-}
-
-impl IoxSim {
-    fn open(instance: &str) -> Result<Self, String> {
-        // A crashed predecessor (of either side) leaves its ports behind: clean them first.
-        let cleaned = reblend::ipc::remove_stale_resources();
-        if cleaned > 0 {
-            eprintln!("lwr-sim: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
-        }
-        let names = reblend::ipc::ServiceNames::new(instance);
-        let node = reblend::ipc::node(&format!("lwr-sim-{instance}"))?;
-        let sv = reblend::ipc::robot_services(&node, &names)?;
-        let msr_pub = sv.msr.publisher_builder().create().map_err(|e| format!("measurement publisher: {e:?}"))?;
-        let msr_notifier =
-            sv.msr_event.notifier_builder().create().map_err(|e| format!("measurement notifier: {e:?}"))?;
-        let cmd_sub = sv
-            .cmd
-            .subscriber_builder()
-            .buffer_size(reblend::ipc::qos::ROBOT_BUFFER)
-            .create()
-            .map_err(|e| format!("command subscriber: {e:?}"))?;
-        let cmd_listener = sv.cmd_event.listener_builder().create().map_err(|e| format!("command listener: {e:?}"))?;
-        Ok(Self {
-            _node: node,
-            msr_pub,
-            msr_notifier,
-            cmd_sub,
-            cmd_listener,
-            foreign: 0,
-            send_errors: 0,
-            notify_errors: 0,
-        })
+/// Opens the robot's iceoryx2 ports, after cleaning what a crashed predecessor (of either
+/// side) left behind.
+fn open_iox(instance: &str) -> Result<FrameEnd, String> {
+    let cleaned = reblend::ipc::remove_stale_resources();
+    if cleaned > 0 {
+        eprintln!("lwr-sim: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
     }
+    FrameEnd::open(&format!("lwr-sim-{instance}"), instance, true)
 }
 
 impl SimLink {
@@ -331,13 +296,7 @@ impl SimLink {
             SimLink::Udp { sock, remote } => {
                 let _ = sock.send_to(frame, *remote);
             }
-            SimLink::Iox(x) => {
-                if x.msr_pub.send_copy(FriFrame::new(frame)).is_err() {
-                    x.send_errors += 1;
-                } else if x.msr_notifier.notify().is_err() {
-                    x.notify_errors += 1;
-                }
-            }
+            SimLink::Iox(x) => x.send(frame),
         }
     }
 
@@ -345,35 +304,16 @@ impl SimLink {
     fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
         match self {
             SimLink::Udp { sock, .. } => sock.recv_from(buf).ok().map(|(n, _)| n),
-            SimLink::Iox(x) => loop {
-                let sample = x.cmd_sub.receive().ok()??;
-                match sample.payload().frame() {
-                    Ok(bytes) => {
-                        let n = bytes.len().min(buf.len());
-                        buf[..n].copy_from_slice(&bytes[..n]);
-                        return Some(n);
-                    }
-                    Err(_) => x.foreign += 1,
-                }
-            },
+            SimLink::Iox(x) => x.try_recv(buf),
         }
     }
 
     /// Waits until an answer may be pending or `timeout_ns` passes.
     fn wait(&mut self, timeout_ns: u64) -> bool {
-        use iceoryx2::prelude::FileDescriptorBased;
         use std::os::fd::AsRawFd;
         match self {
             SimLink::Udp { sock, .. } => rt::fri_link::wait_readable(sock.as_raw_fd(), timeout_ns),
-            SimLink::Iox(x) => {
-                // SAFETY: the listener owns the descriptor for as long as `x` lives; only polled.
-                let fd = unsafe { x.cmd_listener.file_descriptor().native_handle() };
-                let woke = rt::fri_link::wait_readable(fd, timeout_ns);
-                if woke {
-                    let _ = x.cmd_listener.try_wait(|_| {});
-                }
-                woke
-            }
+            SimLink::Iox(x) => x.wait(timeout_ns),
         }
     }
 }

@@ -329,3 +329,89 @@ impl Bridge {
         }
     }
 }
+
+/// One side's iceoryx2 ports for FRI frames, without rings: for a process that may call
+/// iceoryx2 directly (lwr-sim, the IPC benchmark). The robot side (`robot = true`)
+/// publishes measurements and reads commands; the other side the reverse.
+pub struct FrameEnd {
+    _node: Node<Iox>,
+    publisher: Publisher<Iox, FriFrame, ()>,
+    notifier: Notifier<Iox>,
+    subscriber: Subscriber<Iox, FriFrame, ()>,
+    listener: Listener<Iox>,
+    /// Notify the peer after each publish (false: the peer polls).
+    pub notify: bool,
+    /// Received frames of a foreign schema version (dropped).
+    pub foreign: u64,
+    /// Publishes that failed.
+    pub send_errors: u64,
+    /// Notifications that failed.
+    pub notify_errors: u64,
+}
+
+impl FrameEnd {
+    /// Opens the robot-link services of `instance` as node `node_name`.
+    pub fn open(node_name: &str, instance: &str, robot: bool) -> Result<Self, String> {
+        let node = ipc::node(node_name)?;
+        let sv = ipc::robot_services(&node, &ServiceNames::new(instance))?;
+        let (out, out_event, inp, inp_event, what) = if robot {
+            (&sv.msr, &sv.msr_event, &sv.cmd, &sv.cmd_event, ["measurement", "command"])
+        } else {
+            (&sv.cmd, &sv.cmd_event, &sv.msr, &sv.msr_event, ["command", "measurement"])
+        };
+        let publisher = out.publisher_builder().create().map_err(|e| format!("{} publisher: {e:?}", what[0]))?;
+        let notifier = out_event.notifier_builder().create().map_err(|e| format!("{} notifier: {e:?}", what[0]))?;
+        let subscriber = inp
+            .subscriber_builder()
+            .buffer_size(ipc::qos::ROBOT_BUFFER)
+            .create()
+            .map_err(|e| format!("{} subscriber: {e:?}", what[1]))?;
+        let listener = inp_event.listener_builder().create().map_err(|e| format!("{} listener: {e:?}", what[1]))?;
+        Ok(Self {
+            _node: node,
+            publisher,
+            notifier,
+            subscriber,
+            listener,
+            notify: true,
+            foreign: 0,
+            send_errors: 0,
+            notify_errors: 0,
+        })
+    }
+
+    /// Publishes one frame (and notifies the peer, if `notify`); failures are counted.
+    pub fn send(&mut self, bytes: &[u8]) {
+        if self.publisher.send_copy(FriFrame::new(bytes)).is_err() {
+            self.send_errors += 1;
+        } else if self.notify && self.notifier.notify().is_err() {
+            self.notify_errors += 1;
+        }
+    }
+
+    /// One pending frame's bytes into `buf`, without waiting.
+    pub fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
+        loop {
+            let sample = self.subscriber.receive().ok()??;
+            match sample.payload().frame() {
+                Ok(bytes) => {
+                    let n = bytes.len().min(buf.len());
+                    buf[..n].copy_from_slice(&bytes[..n]);
+                    return Some(n);
+                }
+                Err(_) => self.foreign += 1,
+            }
+        }
+    }
+
+    /// Waits until the peer notified or `timeout_ns` passes; true if notified.
+    pub fn wait(&mut self, timeout_ns: u64) -> bool {
+        // SAFETY: the listener owns the descriptor for as long as `self` lives; only polled.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let woke = wait_readable(fd, timeout_ns);
+        if woke {
+            let _ = self.listener.try_wait(|_| {});
+        }
+        woke
+    }
+}
