@@ -87,7 +87,7 @@ pub fn run(cfg: Config) -> Result<()> {
     // 128 ticks for its first 65 s, seen as RSS growing by 31 KiB/s).
     prefault(&mut stats_tx, &mut stats_rx, TickSample::default());
     prefault(&mut env_tx, &mut env_rx, EnvUpdate::new(0, 0, &[]));
-    let (write_tx, write_rx) = std::sync::mpsc::channel::<std::sync::mpsc::Sender<Result<String, String>>>();
+    let (write_tx, write_rx) = std::sync::mpsc::channel::<StatsRequest>();
 
     let stats = {
         let (cfg, shared) = (cfg.clone(), shared.clone());
@@ -276,7 +276,7 @@ fn serve(
     cfg: &Config,
     rtc: &mut RtClient,
     shared: &Shared,
-    write_tx: &std::sync::mpsc::Sender<std::sync::mpsc::Sender<Result<String, String>>>,
+    write_tx: &std::sync::mpsc::Sender<StatsRequest>,
 ) -> Reply {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| handle(req, cfg, rtc, shared, write_tx))).unwrap_or_else(
         |panic| {
@@ -296,7 +296,7 @@ fn handle(
     cfg: &Config,
     rtc: &mut RtClient,
     shared: &Shared,
-    write_tx: &std::sync::mpsc::Sender<std::sync::mpsc::Sender<Result<String, String>>>,
+    write_tx: &std::sync::mpsc::Sender<StatsRequest>,
 ) -> Reply {
     let status = |rtc: &mut RtClient| rtc.call(RtCommand::Status).map_or_else(Telemetry::empty, |r| r.status);
     let bad = |rtc: &mut RtClient, msg: &str| Reply::new(ReplyCode::BadRequest, msg, status(rtc));
@@ -319,9 +319,9 @@ fn handle(
             Ok(p) => RtCommand::Swap(Box::new(p)),
             Err(e) => return Reply::new(ReplyCode::Failed, &format!("{}: {e}", path.display()), status(rtc)),
         },
-        ipc::Command::WriteStats => {
+        ipc::Command::WriteStats { reset } => {
             let (tx, rx) = std::sync::mpsc::channel();
-            let msg = if write_tx.send(tx).is_ok() {
+            let msg = if write_tx.send(StatsRequest { reset, reply: tx }).is_ok() {
                 rx.recv_timeout(Duration::from_secs(5))
                     .unwrap_or_else(|_| Err("the statistics thread did not answer".into()))
             } else {
@@ -472,13 +472,17 @@ fn rt_thread(
         let wake = match cfg.pacing {
             Pacing::Timer => timer.wait(),
             Pacing::Robot => {
-                // The robot's measurement is the clock: "latency" is how late it came
-                // against one period after the previous one. A timeout is a fault (the
+                // The robot's measurement is the clock: the tick was due when the robot
+                // sent it (its stamp, on this host's clock, when it has one: lwr-sim),
+                // else one period after the previous wake-up. A timeout is a fault (the
                 // controller sees no fresh measurement).
                 let _ = robot.wait_for_measurement();
                 let woke = rt::monotonic_ns();
-                let w =
-                    rt::timer::Wake { deadline_ns: (last_woke + cfg.period_ns()).min(woke), woke_ns: woke, missed: 0 };
+                let due = match robot.measurement_age_ns(woke) {
+                    Some(age) => woke - age,
+                    None => (last_woke + cfg.period_ns()).min(woke),
+                };
+                let w = rt::timer::Wake { deadline_ns: due, woke_ns: woke, missed: 0 };
                 last_woke = woke;
                 w
             }
@@ -592,18 +596,53 @@ fn telemetry_thread(
     }
 }
 
+/// The loop's statistics, each raw and corrected for coordinated omission at the period
+/// (HdrHistogram's `recordValueWithExpectedInterval`: a sample longer than a period also
+/// stands for the samples its delay kept from being taken).
+/// A `write-stats` request to the statistics thread.
+struct StatsRequest {
+    /// Empty the histograms after writing them.
+    reset: bool,
+    reply: std::sync::mpsc::Sender<Result<String, String>>,
+}
+
 struct Histograms {
     wake: Histogram<u64>,
     wake_corrected: Histogram<u64>,
     compute: Histogram<u64>,
+    compute_corrected: Histogram<u64>,
     env_age: Histogram<u64>,
+    env_age_corrected: Histogram<u64>,
     missed: u64,
 }
 
 impl Histograms {
     fn new() -> Result<Self> {
         let h = || Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("histogram: {e:?}"));
-        Ok(Self { wake: h()?, wake_corrected: h()?, compute: h()?, env_age: h()?, missed: 0 })
+        Ok(Self {
+            wake: h()?,
+            wake_corrected: h()?,
+            compute: h()?,
+            compute_corrected: h()?,
+            env_age: h()?,
+            env_age_corrected: h()?,
+            missed: 0,
+        })
+    }
+
+    /// Empties every histogram: a new measurement window.
+    fn reset(&mut self) {
+        for h in [
+            &mut self.wake,
+            &mut self.wake_corrected,
+            &mut self.compute,
+            &mut self.compute_corrected,
+            &mut self.env_age,
+            &mut self.env_age_corrected,
+        ] {
+            h.reset();
+        }
+        self.missed = 0;
     }
 
     fn write(&self, dir: &Path) -> Result<String, String> {
@@ -613,7 +652,9 @@ impl Histograms {
             ("wake_latency", &self.wake),
             ("wake_latency_corrected", &self.wake_corrected),
             ("compute", &self.compute),
+            ("compute_corrected", &self.compute_corrected),
             ("env_to_setpoint", &self.env_age),
+            ("env_to_setpoint_corrected", &self.env_age_corrected),
         ] {
             let path = dir.join(format!("{name}.hgrm"));
             let tmp = dir.join(format!(".{name}.hgrm.tmp"));
@@ -635,7 +676,7 @@ fn stats_thread(
     cfg: Config,
     shared: Arc<Shared>,
     mut rx: rtrb::Consumer<TickSample>,
-    write_rx: std::sync::mpsc::Receiver<std::sync::mpsc::Sender<Result<String, String>>>,
+    write_rx: std::sync::mpsc::Receiver<StatsRequest>,
 ) -> Result<(), String> {
     let mut h = Histograms::new().map_err(|e| e.to_string())?;
     let period = cfg.period_ns();
@@ -645,8 +686,10 @@ fn stats_thread(
             h.wake.saturating_record(wake.max(1));
             let _ = h.wake_corrected.record_correct(wake.max(1), period);
             h.compute.saturating_record(s.compute_ns.max(1));
+            let _ = h.compute_corrected.record_correct(s.compute_ns.max(1), period);
             if s.env_age_ns > 0 {
                 h.env_age.saturating_record(s.env_age_ns);
+                let _ = h.env_age_corrected.record_correct(s.env_age_ns, period);
             }
             h.missed += s.missed;
         }
@@ -654,10 +697,18 @@ fn stats_thread(
     let dir = cfg.stats_dir.clone();
     loop {
         drain(&mut h, &mut rx);
-        while let Ok(reply) = write_rx.try_recv() {
+        while let Ok(StatsRequest { reset, reply }) = write_rx.try_recv() {
+            drain(&mut h, &mut rx);
             let r = match &dir {
                 Some(d) => h.write(d),
                 None => Err("statistics are disabled (stats.dir = \"\")".into()),
+            };
+            let r = match r {
+                Ok(m) if reset => {
+                    h.reset();
+                    Ok(format!("histograms reset (a new window) after this: {m}"))
+                }
+                other => other,
             };
             if let Err(e) = &r {
                 eprintln!("reblendd: {e}");

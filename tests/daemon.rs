@@ -198,10 +198,17 @@ fn sigterm_stops_and_exits_zero_with_parseable_statistics() {
     std::thread::sleep(Duration::from_millis(500));
     let st = d.signal_and_wait("-TERM", Duration::from_secs(10));
     assert!(st.success(), "exit status {st}: {}", d.log());
-    for name in ["wake_latency", "wake_latency_corrected", "compute", "env_to_setpoint"] {
+    for name in [
+        "wake_latency",
+        "wake_latency_corrected",
+        "compute",
+        "compute_corrected",
+        "env_to_setpoint",
+        "env_to_setpoint_corrected",
+    ] {
         let text = std::fs::read_to_string(d.dir.join(&format!("stats/{name}.hgrm"))).unwrap();
         let rows = reblend::rt::hgrm::parse(&text).unwrap();
-        if name != "env_to_setpoint" {
+        if !name.starts_with("env_to_setpoint") {
             assert!(rows.len() > 10 && rows.last().unwrap().2 > 400, "{name}: {} rows", rows.len());
             assert_eq!(rows.last().unwrap().1, 1.0);
         }
@@ -393,4 +400,36 @@ fn a_killed_daemon_restarts_on_the_same_instance_and_clients_reconnect() {
     counters_add_up(&s);
     // set-metric through the CLI: the model's own metric is accepted.
     d.ok(&["set-metric", "--model", model.to_str().unwrap()]);
+}
+
+/// `write-stats --reset` writes the files, then starts a new measurement window (what the
+/// latency harness uses to leave the warm-up out); any other value is refused.
+#[test]
+fn write_stats_reset_starts_a_new_measurement_window() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("window", CONFIG, &["--model", model.to_str().unwrap()]);
+    let samples = |d: &Daemon| {
+        let text = std::fs::read_to_string(d.dir.join("stats/wake_latency.hgrm")).unwrap();
+        reblend::rt::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
+    };
+    let t0 = status(&d);
+    wait_for(&d, "2000 ticks", Duration::from_secs(30), |s| s.tick > t0.tick + 2000);
+    let msg = d.ok(&["write-stats", "--reset"]);
+    assert!(msg.contains("histograms reset"), "{msg}");
+    let before = samples(&d);
+    assert!(before > 2000, "{before} samples before the reset");
+    let t1 = status(&d);
+    wait_for(&d, "some ticks", Duration::from_secs(10), |s| s.tick > t1.tick + 50);
+    d.ok(&["write-stats"]);
+    let t2 = status(&d);
+    let after = samples(&d);
+    // Only the ticks since the reset: at least the 50 waited for, at most those up to now.
+    assert!(after >= 50 && after <= t2.tick - before + 20, "{after} samples after the reset, tick {}", t2.tick);
+    assert!(after < before);
+    let mut bad = Request::new(CommandCode::WriteStats);
+    bad.value = 2.0;
+    let r = Raw::new(&d.instance).request(bad);
+    assert_eq!(ReplyCode::from_code(r.code), Some(ReplyCode::BadRequest), "{:?}", r.message.get());
+    assert!(r.message.get().unwrap().contains("write-stats value"), "{:?}", r.message.get());
 }

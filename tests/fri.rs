@@ -185,3 +185,34 @@ fn malformed_datagrams_are_rejected_with_a_counted_reason() {
     Cmd::default().encode(&mut cmd);
     assert!(matches!(Msr::decode(&cmd), Err(FriError::WrongSize { .. })));
 }
+
+/// reblend's send stamp in the KRL integers survives the wire and is believed only when
+/// plausible on this host's clock.
+#[test]
+fn send_stamps_round_trip_and_implausible_ones_are_no_stamp() {
+    let now = reblend::rt::monotonic_ns();
+    let mut c = Cmd::default();
+    c.krl.set_stamp(now - 250_000);
+    let mut buf = [0u8; CMD_SIZE];
+    c.encode(&mut buf);
+    let d = Cmd::decode(&buf).unwrap();
+    assert_eq!(d.krl.stamp(), now - 250_000);
+    assert_eq!(d.krl.stamp_age_ns(now), Some(250_000));
+    // $FRI_FRM_INT[13..14] (KRL is 1-based): the stamp's two halves, little end first.
+    assert_eq!(d.krl.int[STAMP_INT] as u32, (now - 250_000) as u32);
+    assert_eq!(d.krl.int[STAMP_INT + 1] as u32, ((now - 250_000) >> 32) as u32);
+    assert_eq!(d.krl.int[0], 0, "the command-mode handshake variable is untouched");
+    // None, from the future, or older than a second: no stamp.
+    let mut k = Krl::default();
+    assert_eq!(k.stamp_age_ns(now), None);
+    k.set_stamp(now + 1_000);
+    assert_eq!(k.stamp_age_ns(now), None);
+    k.set_stamp(now - 2_000_000_000);
+    assert_eq!(k.stamp_age_ns(now), None);
+    // A measurement carries one the same way.
+    let mut m = Msr::default();
+    m.krl.set_stamp(u64::MAX - 1);
+    let mut mb = [0u8; MSR_SIZE];
+    m.encode(&mut mb);
+    assert_eq!(Msr::decode(&mb).unwrap().krl.stamp(), u64::MAX - 1);
+}

@@ -41,10 +41,12 @@ struct Args {
     /// Where the remote (reblendd) listens, for fri-udp; overrides fri.remote.
     #[arg(long)]
     remote: Option<SocketAddr>,
-    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM). SIGUSR2 starts a new
+    /// measurement window: the histograms and the answer-rate counts restart.
     #[arg(long)]
     seconds: Option<f64>,
-    /// Directory for the .hgrm statistics of the answers received; overrides stats.dir.
+    /// Directory for the .hgrm statistics (wake-up, answer round trip and jitter, setpoint
+    /// receipt); overrides stats.dir.
     #[arg(long)]
     stats_dir: Option<PathBuf>,
     /// Write the reaching demonstrations (IK + minimum-jerk joint trajectories, CSV +
@@ -91,8 +93,9 @@ fn run(args: Args) -> Result<()> {
         ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     }
     if cfg.fault_window == FaultWindow::Sigusr1 {
-        install_sigusr1();
+        install_handler(libc::SIGUSR1, on_sigusr1);
     }
+    install_handler(libc::SIGUSR2, on_sigusr2);
     let mut link = match cfg.link {
         LinkKind::FriUdp => {
             let sock = UdpSocket::bind(cfg.bind).with_context(|| format!("binding {}", cfg.bind))?;
@@ -110,10 +113,11 @@ fn run(args: Args) -> Result<()> {
     let mut timer = rt::DeadlineTimer::new(period_ns);
     let mut rng = Rng::new(cfg.params.seed ^ 0x5eed);
     let (mut buf, mut out) = ([0u8; 2048], [0u8; fri::MSR_SIZE]);
-    let mut latency = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("{e:?}"))?;
-    let mut jitter = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("{e:?}"))?;
+    let mut hist = Hists::new()?;
     let mut answer: Option<(Cmd, f64)> = None;
     let (mut last_state, mut cycles, mut answers, mut stale) = (FriState::Off, 0u64, 0u64, 0u64);
+    // The measurement window (SIGUSR2 opens a new one): cycles and answers at its start.
+    let (mut win_cycles, mut win_answers) = (0u64, 0u64);
     let mut prev_latency: Option<u64> = None;
     // Largest step of the remote's commands (a jump at a fault, reset, start or model swap
     // shows here), and the quality seen last.
@@ -126,11 +130,19 @@ fn run(args: Args) -> Result<()> {
     eprintln!("lwr-sim '{}': sample time {} ms, {}", args.instance, cfg.params.sample_time * 1e3, link.describe());
     while !stop.load(Ordering::SeqCst) && end_cycles.is_none_or(|n| cycles < n) {
         let wake = timer.wait();
+        if SIGUSR2.swap(false, Ordering::SeqCst) {
+            hist.reset();
+            (win_cycles, win_answers, prev_latency) = (cycles, answers, None);
+            eprintln!("lwr-sim: cycle {cycles}: statistics reset (a new measurement window)");
+        }
+        let late = wake.latency_ns().max(1) as u64;
+        hist.wake.saturating_record(late);
+        let _ = hist.wake_corrected.record_correct(late, period_ns);
         if cfg.fault_window == FaultWindow::Sigusr1 && SIGUSR1.swap(false, Ordering::SeqCst) {
             faults_on = !faults_on;
             eprintln!("lwr-sim: cycle {cycles}: injected faults {}", if faults_on { "on" } else { "off" });
         }
-        let msr = robot.cycle(answer.as_ref().map(|(c, l)| (c, *l)));
+        let mut msr = robot.cycle(answer.as_ref().map(|(c, l)| (c, *l)));
         // In CMD: the remote's command against the previous one or, entering CMD, against
         // the measured pose the robot held in MON.
         if msr.state == FriState::Cmd {
@@ -170,6 +182,7 @@ fn run(args: Args) -> Result<()> {
             }
             last_state = msr.state;
         }
+        msr.krl.set_stamp(rt::monotonic_ns());
         msr.encode(&mut out);
         let sent = rt::monotonic_ns();
         link.send(&out);
@@ -201,11 +214,18 @@ fn run(args: Args) -> Result<()> {
             {
                 match Cmd::decode(&buf[..n]) {
                     Ok(c) if c.header.refl_seq == robot.last_seq() && answer.is_none() => {
-                        let lat_ns = rt::monotonic_ns() - sent;
+                        let now = rt::monotonic_ns();
+                        let lat_ns = now - sent;
                         answers += 1;
-                        latency.saturating_record(lat_ns.max(1));
+                        hist.latency.saturating_record(lat_ns.max(1));
+                        let _ = hist.latency_corrected.record_correct(lat_ns.max(1), period_ns);
                         if let Some(p) = prev_latency {
-                            jitter.saturating_record(p.abs_diff(lat_ns).max(1));
+                            hist.jitter.saturating_record(p.abs_diff(lat_ns).max(1));
+                        }
+                        // Setpoint → robot receipt, from the remote's send stamp (reblendd's).
+                        if let Some(age) = c.krl.stamp_age_ns(now) {
+                            hist.receipt.saturating_record(age.max(1));
+                            let _ = hist.receipt_corrected.record_correct(age.max(1), period_ns);
                         }
                         prev_latency = Some(lat_ns);
                         if !faults_on {
@@ -222,6 +242,7 @@ fn run(args: Args) -> Result<()> {
             }
         }
     }
+    let (cycles, answers) = (cycles - win_cycles, answers - win_answers);
     let rate = answers as f64 / cycles.max(1) as f64;
     if let SimLink::Iox(x) = &link {
         eprintln!(
@@ -243,7 +264,7 @@ fn run(args: Args) -> Result<()> {
     );
     if let Some(dir) = &cfg.stats_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        for (name, h) in [("answer_latency", &latency), ("answer_jitter", &jitter)] {
+        for (name, h) in hist.named() {
             let path = dir.join(format!("{name}.hgrm"));
             std::fs::write(&path, rt::hgrm::percentile_distribution(h, 1000.0, 5))
                 .with_context(|| format!("writing {}", path.display()))?;
@@ -252,15 +273,77 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// The simulator's statistics \[ns\]; the `_corrected` ones are corrected for coordinated
+/// omission at the sample time.
+struct Hists {
+    /// The robot's own cycle wake-up, actual − scheduled (the clock master's loop).
+    wake: Histogram<u64>,
+    wake_corrected: Histogram<u64>,
+    /// Measurement sent → matching answer received (answers in time only).
+    latency: Histogram<u64>,
+    latency_corrected: Histogram<u64>,
+    /// |Δ| of consecutive answer latencies.
+    jitter: Histogram<u64>,
+    /// The answer's send stamp → its receipt here ("setpoint → robot receipt").
+    receipt: Histogram<u64>,
+    receipt_corrected: Histogram<u64>,
+}
+
+impl Hists {
+    fn new() -> Result<Self> {
+        let h = || Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("histogram: {e:?}"));
+        Ok(Self {
+            wake: h()?,
+            wake_corrected: h()?,
+            latency: h()?,
+            latency_corrected: h()?,
+            jitter: h()?,
+            receipt: h()?,
+            receipt_corrected: h()?,
+        })
+    }
+
+    fn reset(&mut self) {
+        for h in [
+            &mut self.wake,
+            &mut self.wake_corrected,
+            &mut self.latency,
+            &mut self.latency_corrected,
+            &mut self.jitter,
+            &mut self.receipt,
+            &mut self.receipt_corrected,
+        ] {
+            h.reset();
+        }
+    }
+
+    fn named(&self) -> [(&'static str, &Histogram<u64>); 7] {
+        [
+            ("wake_latency", &self.wake),
+            ("wake_latency_corrected", &self.wake_corrected),
+            ("answer_latency", &self.latency),
+            ("answer_latency_corrected", &self.latency_corrected),
+            ("answer_jitter", &self.jitter),
+            ("setpoint_receipt", &self.receipt),
+            ("setpoint_receipt_corrected", &self.receipt_corrected),
+        ]
+    }
+}
+
 static SIGUSR1: AtomicBool = AtomicBool::new(false);
+static SIGUSR2: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_sigusr1(_: libc::c_int) {
     SIGUSR1.store(true, Ordering::SeqCst); // async-signal-safe: one atomic store
 }
 
-fn install_sigusr1() {
-    // SAFETY: the handler only stores to an atomic.
-    unsafe { libc::signal(libc::SIGUSR1, on_sigusr1 as *const () as libc::sighandler_t) };
+extern "C" fn on_sigusr2(_: libc::c_int) {
+    SIGUSR2.store(true, Ordering::SeqCst);
+}
+
+fn install_handler(sig: libc::c_int, handler: extern "C" fn(libc::c_int)) {
+    // SAFETY: the handlers only store to an atomic.
+    unsafe { libc::signal(sig, handler as *const () as libc::sighandler_t) };
 }
 
 /// The simulator's end of the link: the same FRI bytes over UDP or iceoryx2.

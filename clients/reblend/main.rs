@@ -55,8 +55,8 @@ enum Command {
     SetAlphaS(online::AlphaArgs),
     /// Send a model file's metric to the running policy (same state dimension).
     SetMetric(online::MetricArgs),
-    /// Make reblendd write its .hgrm latency statistics now.
-    WriteStats(online::Target),
+    /// Make reblendd write its .hgrm latency statistics now (--reset: then start a new window).
+    WriteStats(online::WriteStatsArgs),
     /// Stop the motion, hold, write statistics and end reblendd.
     Shutdown(online::Target),
 }
@@ -79,7 +79,7 @@ fn main() -> ExitCode {
         Command::Monitor(a) => online::monitor(a),
         Command::SetAlphaS(a) => online::set_alpha_s(a),
         Command::SetMetric(a) => online::set_metric(a),
-        Command::WriteStats(t) => online::simple(online::Simple::WriteStats, t),
+        Command::WriteStats(a) => online::write_stats(a),
         Command::Shutdown(t) => online::simple(online::Simple::Shutdown, t),
     };
     match result {

@@ -97,6 +97,14 @@ impl Daemon {
         Ok(self.call(Request::new(CommandCode::Status))?.status)
     }
 
+    /// Makes the daemon write its `.hgrm` files (and, with `reset`, empty its histograms);
+    /// returns its message naming the files.
+    pub fn write_stats(&self, reset: bool) -> Result<String> {
+        let mut req = Request::new(CommandCode::WriteStats);
+        req.value = if reset { 1.0 } else { 0.0 };
+        Ok(self.call(req)?.message.get().unwrap_or("").to_string())
+    }
+
     /// The instance's env service (to publish environment updates).
     pub fn env_service(&self) -> Result<ipc::EnvService> {
         ipc::env_service(&self.node, &self.names, false).map_err(|_| not_running(&self.instance))
@@ -152,7 +160,6 @@ pub enum Simple {
     Reset,
     Status,
     Shutdown,
-    WriteStats,
 }
 
 pub fn simple(cmd: Simple, t: Target) -> Result<()> {
@@ -163,7 +170,6 @@ pub fn simple(cmd: Simple, t: Target) -> Result<()> {
         Simple::Reset => CommandCode::Reset,
         Simple::Status => CommandCode::Status,
         Simple::Shutdown => CommandCode::Shutdown,
-        Simple::WriteStats => CommandCode::WriteStats,
     };
     let r = d.call(Request::new(code))?;
     if let Simple::Status = cmd {
@@ -171,6 +177,22 @@ pub fn simple(cmd: Simple, t: Target) -> Result<()> {
     } else {
         println!("{}", r.message.get().unwrap_or(""));
     }
+    Ok(())
+}
+
+/// Arguments of `reblend write-stats`.
+#[derive(clap::Args)]
+pub struct WriteStatsArgs {
+    /// After writing, empty the histograms: the next files cover only what follows.
+    #[arg(long)]
+    reset: bool,
+    #[command(flatten)]
+    target: Target,
+}
+
+pub fn write_stats(a: WriteStatsArgs) -> Result<()> {
+    let d = Daemon::connect(&a.target)?;
+    println!("{}", d.write_stats(a.reset)?);
     Ok(())
 }
 

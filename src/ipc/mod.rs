@@ -445,7 +445,8 @@ pub enum CommandCode {
     Status = 7,
     /// Stop, hold, flush statistics and exit.
     Shutdown = 8,
-    /// Write the `.hgrm` statistics files now.
+    /// Write the `.hgrm` statistics files now; `value` 1 then empties the histograms (a
+    /// new measurement window), 0 keeps them.
     WriteStats = 9,
 }
 
@@ -508,8 +509,11 @@ pub enum Command {
     SetMetric(crate::metric::Metric),
     /// Load the model at this (non-empty) path.
     LoadModel(std::path::PathBuf),
-    /// Write the statistics files.
-    WriteStats,
+    /// Write the statistics files; with `reset`, empty the histograms afterwards.
+    WriteStats {
+        /// Start a new measurement window after writing.
+        reset: bool,
+    },
     /// Shut the daemon down.
     Shutdown,
 }
@@ -545,7 +549,13 @@ impl Request {
                 "" => return Err("load-model needs a path".into()),
                 p => Command::LoadModel(p.into()),
             },
-            CommandCode::WriteStats => Command::WriteStats,
+            CommandCode::WriteStats => match self.value {
+                0.0 => Command::WriteStats { reset: false },
+                1.0 => Command::WriteStats { reset: true },
+                v => {
+                    return Err(format!("write-stats value = {v}: expected 0 (keep the histograms) or 1 (reset them)"));
+                }
+            },
             CommandCode::Shutdown => Command::Shutdown,
         })
     }

@@ -192,6 +192,36 @@ pub struct Krl {
     pub bools: u16,
 }
 
+/// reblend's timing stamp in the KRL integer block: `int[STAMP_INT]` (low half) and
+/// `int[STAMP_INT + 1]` (high half) hold the sender's `CLOCK_MONOTONIC` time \[ns\] when the
+/// frame left (`$FRI_TO_INT[13..14]` in a measurement, `$FRI_FRM_INT[13..14]` in a command).
+/// lwr-sim stamps its measurements and reblendd its commands, so both ends on one host can
+/// time the hops; a real KRC leaves the measurement's pair 0 (or whatever its KRL program
+/// writes), which [`Krl::stamp_age_ns`] treats as "no stamp" unless it is plausible.
+pub const STAMP_INT: usize = 12;
+
+impl Krl {
+    /// Writes the send stamp `ns`.
+    pub fn set_stamp(&mut self, ns: u64) {
+        self.int[STAMP_INT] = ns as u32 as i32;
+        self.int[STAMP_INT + 1] = (ns >> 32) as u32 as i32;
+    }
+
+    /// The send stamp (0 = none).
+    pub fn stamp(&self) -> u64 {
+        u64::from(self.int[STAMP_INT] as u32) | (u64::from(self.int[STAMP_INT + 1] as u32) << 32)
+    }
+
+    /// `now_ns − stamp` if the stamp is plausible on this host's clock: set, not in the
+    /// future, and less than a second old. Anything else (another host, a KRL program's own
+    /// use of these variables) is no stamp.
+    pub fn stamp_age_ns(&self, now_ns: u64) -> Option<u64> {
+        let s = self.stamp();
+        let age = now_ns.checked_sub(s)?;
+        (s != 0 && age < 1_000_000_000).then_some(age)
+    }
+}
+
 /// Communication statistics over the last 100 packets.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Statistics {

@@ -53,6 +53,12 @@ pub trait RobotLink {
     }
     /// Called once when the daemon stops (FRI: request monitor mode).
     fn release(&mut self) {}
+    /// How long ago (at `now_ns`, `CLOCK_MONOTONIC`) the robot sent the newest measurement,
+    /// when the robot stamps its measurements on this host's clock (lwr-sim does:
+    /// [`crate::lwr::fri::STAMP_INT`]). `None` when unknown.
+    fn measurement_age_ns(&self, _now_ns: u64) -> Option<u64> {
+        None
+    }
 }
 
 /// Where environment updates come from (the iceoryx2 subscriber in the daemon).

@@ -181,6 +181,7 @@ impl<T: FrameTransport> FriLink<T> {
                 _ => m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j],
             };
         }
+        c.krl.set_stamp(crate::rt::monotonic_ns());
         c.encode(&mut self.out);
         self.transport.send(&self.out)
     }
@@ -226,6 +227,10 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
 
     fn is_commanding(&self) -> bool {
         self.last.as_ref().is_some_and(|m| m.state == FriState::Cmd)
+    }
+
+    fn measurement_age_ns(&self, now_ns: u64) -> Option<u64> {
+        self.last.as_ref()?.krl.stamp_age_ns(now_ns)
     }
 
     fn release(&mut self) {
