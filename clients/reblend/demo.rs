@@ -102,7 +102,12 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let daemon_bin = reblendd_path()?;
 
     let model = match a.robot {
-        Robot::LwrSim => reaching_model()?,
+        Robot::LwrSim => {
+            println!(
+                "1/4 fitting the reaching model (15 IK demonstrations on the LWR 4+, 7 DoF, 30 basis) and learning its metric"
+            );
+            reaching_model()?
+        }
         Robot::Loopback => {
             println!(
                 "1/4 fitting the default model: {} (15 joint-space demonstrations, 7 DoF, 30 basis)",
@@ -312,12 +317,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
 
 /// The reaching model: the IK demonstrations of `lwr-sim --write-reaching-demos`, fitted,
 /// with the metric learned by PoWER on the paper's reward.
-fn reaching_model() -> Result<reblend::model::Model> {
+pub(crate) fn reaching_model() -> Result<reblend::model::Model> {
     use reblend::learn::power::{PowerConfig, Task as _, power};
     use reblend::lwr::reaching::{self, ReachTask};
-    println!(
-        "1/4 fitting the reaching model (15 IK demonstrations on the LWR 4+, 7 DoF, 30 basis) and learning its metric"
-    );
     let demos = reaching::demo_states()
         .iter()
         .map(|q| reaching::demonstration(q).map(|d| (q.to_vec(), d)))

@@ -2,6 +2,7 @@
 //! metric, reproduce the paper's synthetic experiment.
 
 mod args;
+mod bench;
 mod blend_cmd;
 mod demo;
 mod fit_cmd;
@@ -25,6 +26,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The latency harness: reblendd, lwr-sim and a streaming client against cyclictest's floor, idle and under load.
+    Bench(bench::BenchArgs),
     /// Run the whole system once: reblendd on a loopback robot with a default model, a moving target, live status, a latency summary.
     Demo(demo::DemoArgs),
     /// Fit a model (database of DMPs + metric) from a built-in task or recorded demonstrations.
@@ -64,6 +67,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Bench(a) => bench::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Fit(a) => fit_cmd::run(a),
         Command::Blend(a) => blend_cmd::run(a),

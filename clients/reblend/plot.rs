@@ -14,7 +14,7 @@ const GT: RGBColor = RGBColor(214, 39, 40);
 const INIT: RGBColor = RGBColor(44, 160, 44);
 const LEARNED: RGBColor = RGBColor(31, 119, 180);
 
-fn register_font() -> Result<()> {
+pub(crate) fn register_font() -> Result<()> {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
     ONCE.call_once(|| {

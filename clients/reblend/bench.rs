@@ -1,0 +1,689 @@
+//! `reblend bench`: the latency harness of the whole loop.
+//!
+//! Every scenario starts its own reblendd (and, for the robot links, its own lwr-sim) on a
+//! fresh instance, streams q from a client thread at the scenario's rate, keeps a movement
+//! running (start again on Done, reset on Fault, counted), and measures for `--seconds`
+//! after a warm-up: `write-stats --reset` opens the window, `write-stats` closes it. The
+//! histograms come from the processes themselves (`.hgrm`, raw and corrected for
+//! coordinated omission at the 1 ms period); the floor is cyclictest with the same
+//! priority, interval and duration, run in the same invocation; the load is
+//! `stress-ng --cpu 2` beside the run. Output: one directory per scenario, a percentile plot
+//! per metric (SVG + PNG, x = 1/(1−p) on a log axis) and `summary.md`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use hdrhistogram::Histogram;
+use reblend::ipc::{CommandCode, EnvUpdate, Request, State, Telemetry};
+use reblend::rt::{hgrm, monotonic_ns};
+
+use crate::online::{Daemon, Target};
+
+mod report;
+
+/// Arguments of `reblend bench`.
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Measurement window of each scenario [s] (after a warm-up of about 2 s).
+    #[arg(long, default_value_t = 60.0, allow_negative_numbers = true)]
+    seconds: f64,
+    /// 10 s per scenario: proves the harness works end to end; too short to quote tails from.
+    #[arg(long, conflicts_with = "seconds")]
+    quick: bool,
+    /// Output directory (scenario directories, plots, summary.md).
+    #[arg(long, default_value = "target/bench-latency")]
+    out: PathBuf,
+    /// Skip the scenarios under load (stress-ng).
+    #[arg(long)]
+    no_load: bool,
+    /// Run only the scenarios whose names contain one of these words (comma-separated),
+    /// e.g. `--only floor,loop`. `--list` shows the names.
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
+    /// List the scenarios and exit.
+    #[arg(long)]
+    list: bool,
+    /// SCHED_FIFO priority of cyclictest and reblendd's RT thread (lwr-sim runs one below).
+    #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(2..=98))]
+    priority: u8,
+}
+
+/// The model a daemon scenario runs.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum ModelKind {
+    /// The IK reaching model of lwr-sim (15 entries × 7 DoF × 30 basis).
+    Reach,
+    /// A generated database of 1000 entries × 7 DoF × 30 basis (the compute goal's size).
+    Db1000,
+}
+
+/// What a scenario runs.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Kind {
+    /// cyclictest alone: the machine's floor.
+    Floor,
+    /// reblendd on its own timer with the loopback robot.
+    Loop(ModelKind),
+    /// reblendd paced by lwr-sim over a robot link ("iceoryx2" or "fri-udp").
+    Robot(&'static str),
+}
+
+/// One run of the matrix.
+#[derive(Clone, Debug)]
+pub struct Scenario {
+    pub name: String,
+    pub kind: Kind,
+    /// Env updates per second from the streaming client.
+    pub rate: f64,
+    /// stress-ng --cpu 2 beside it.
+    pub load: bool,
+    /// SCHED_FIFO (else SCHED_OTHER).
+    pub fifo: bool,
+}
+
+fn rate_name(rate: f64) -> String {
+    if rate >= 1000.0 { format!("{}khz", rate / 1000.0) } else { format!("{rate}hz") }
+}
+
+/// The whole matrix, idle first, then under load.
+pub fn scenarios() -> Vec<Scenario> {
+    let s = |kind: Kind, rate: f64, load: bool, fifo: bool| {
+        let base = match kind {
+            Kind::Floor => "floor".to_string(),
+            Kind::Loop(ModelKind::Reach) => format!("loop-reach-{}", rate_name(rate)),
+            Kind::Loop(ModelKind::Db1000) => format!("loop-db1000-{}", rate_name(rate)),
+            Kind::Robot(link) => format!("{link}-{}", rate_name(rate)),
+        };
+        let name = format!("{base}{}{}", if load { "-load" } else { "" }, if fifo { "" } else { "-nofifo" });
+        Scenario { name, kind, rate, load, fifo }
+    };
+    let mut v = vec![
+        s(Kind::Floor, 0.0, false, true),
+        s(Kind::Loop(ModelKind::Reach), 10.0, false, true),
+        s(Kind::Loop(ModelKind::Db1000), 10.0, false, true),
+    ];
+    for link in ["iceoryx2", "fri-udp"] {
+        for rate in [10.0, 1000.0, 10_000.0] {
+            v.push(s(Kind::Robot(link), rate, false, true));
+        }
+    }
+    for fifo in [true, false] {
+        v.push(s(Kind::Floor, 0.0, true, fifo));
+        v.push(s(Kind::Loop(ModelKind::Reach), 10.0, true, fifo));
+        v.push(s(Kind::Robot("iceoryx2"), 1000.0, true, fifo));
+    }
+    v
+}
+
+/// What one scenario produced.
+pub struct Outcome {
+    pub scenario: Scenario,
+    pub dir: PathBuf,
+    /// Why the scenario produced no figures (a tool missing, a process failing).
+    pub error: Option<String>,
+    /// Counters over the window (daemon telemetry at its end minus at its start).
+    pub counters: BTreeMap<&'static str, f64>,
+    /// lwr-sim's summary line, key → value.
+    pub sim: BTreeMap<String, String>,
+}
+
+impl Outcome {
+    /// The `.hgrm` rows of a metric, if this scenario has it.
+    pub fn rows(&self, m: report::Metric, corrected: bool) -> Option<Vec<(f64, f64, u64)>> {
+        let (sub, file) = m.file(&self.scenario.kind)?;
+        let name = if corrected { format!("{file}_corrected.hgrm") } else { format!("{file}.hgrm") };
+        let text = std::fs::read_to_string(self.dir.join(sub).join(name)).ok()?;
+        hgrm::parse(&text).ok().filter(|r| !r.is_empty())
+    }
+}
+
+/// Kills and reaps a child on every exit path.
+struct Proc {
+    child: Option<Child>,
+}
+
+impl Proc {
+    fn pid(&self) -> i32 {
+        self.child.as_ref().map_or(0, |c| c.id() as i32)
+    }
+
+    /// Sends `sig`, waits up to `within`, then kills; the exit status if it exited by itself.
+    fn stop(&mut self, sig: i32, within: Duration) -> Option<ExitStatus> {
+        let mut c = self.child.take()?;
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(c.id() as i32, sig) };
+        let deadline = Instant::now() + within;
+        while Instant::now() < deadline {
+            if let Ok(Some(st)) = c.try_wait() {
+                return Some(st);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+        None
+    }
+
+    fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.as_mut().and_then(|c| c.try_wait().ok().flatten())
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn spawn(cmd: &mut Command, log: &Path, what: &str) -> Result<Proc> {
+    let err = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+    let child = cmd
+        .stdin(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting {what} ({:?})", cmd.get_program()))?;
+    Ok(Proc { child: Some(child) })
+}
+
+fn which(cmd: &str) -> Option<PathBuf> {
+    std::env::var_os("PATH")?.to_str()?.split(':').map(|d| Path::new(d).join(cmd)).find(|p| p.is_file())
+}
+
+/// cyclictest and stress-ng, installed from Debian (rt-tests, stress-ng) when missing and
+/// this process is root. Each is its path or why it is unavailable.
+struct Tools {
+    cyclictest: Result<PathBuf, String>,
+    stress: Result<PathBuf, String>,
+}
+
+fn tools(root: bool, need_stress: bool) -> Tools {
+    let missing: Vec<&str> = [("cyclictest", "rt-tests"), ("stress-ng", "stress-ng")]
+        .iter()
+        .filter(|(c, _)| which(c).is_none() && (need_stress || *c == "cyclictest"))
+        .map(|(_, p)| *p)
+        .collect();
+    let mut note = String::new();
+    if !missing.is_empty() {
+        if root {
+            println!("installing {} from Debian (apt-get)…", missing.join(", "));
+            let ok = Command::new("apt-get")
+                .args(["update", "-qq"])
+                .stdout(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+                && Command::new("apt-get")
+                    .args(["install", "-y", "-qq"])
+                    .args(&missing)
+                    .env("DEBIAN_FRONTEND", "noninteractive")
+                    .stdout(Stdio::null())
+                    .status()
+                    .is_ok_and(|s| s.success());
+            if !ok {
+                note = format!(" (apt-get install {} failed)", missing.join(" "));
+            }
+        } else {
+            note = format!(" (not root: install {} to measure it)", missing.join(" "));
+        }
+    }
+    let find = |c: &str| which(c).ok_or_else(|| format!("{c} not found{note}"));
+    Tools {
+        cyclictest: find("cyclictest"),
+        stress: if need_stress { find("stress-ng") } else { Err("not requested".into()) },
+    }
+}
+
+/// Everything the scenarios share.
+struct Ctx {
+    bin_dir: PathBuf,
+    out: PathBuf,
+    seconds: f64,
+    priority: u8,
+    tools: Tools,
+    reach_model: PathBuf,
+    db1000_model: PathBuf,
+}
+
+pub fn run(a: BenchArgs) -> Result<()> {
+    let seconds = if a.quick { 10.0 } else { a.seconds };
+    if !(seconds.is_finite() && (1.0..=3600.0).contains(&seconds)) {
+        bail!("--seconds must be between 1 and 3600, got {seconds}");
+    }
+    let all = scenarios();
+    if a.list {
+        for s in &all {
+            println!("{}", s.name);
+        }
+        return Ok(());
+    }
+    let chosen: Vec<Scenario> = all
+        .into_iter()
+        .filter(|s| !(a.no_load && s.load))
+        .filter(|s| a.only.is_empty() || a.only.iter().any(|w| s.name.contains(w.as_str())))
+        .collect();
+    if chosen.is_empty() {
+        bail!("no scenario matches --only {} (see reblend bench --list)", a.only.join(","));
+    }
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    let me = std::env::current_exe().context("locating this executable")?;
+    let bin_dir = me.parent().context("this executable's directory")?.to_path_buf();
+    for b in ["reblendd", "lwr-sim"] {
+        if !bin_dir.join(b).exists() {
+            bail!("{} not found: build it first (cargo build --release)", bin_dir.join(b).display());
+        }
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let tools = tools(root, chosen.iter().any(|s| s.load));
+    let per_run = seconds + 4.0;
+    println!(
+        "reblend bench: {} scenarios × {seconds} s measured (about {:.0} min in all), output in {}",
+        chosen.len(),
+        chosen.len() as f64 * per_run / 60.0,
+        a.out.display()
+    );
+    if !root {
+        println!("  not root: every run is SCHED_OTHER without mlockall (the FIFO rows say so)");
+    }
+
+    println!("  models: the reaching model (IK demonstrations, PoWER metric) and a 1000-entry database");
+    let reach_model = a.out.join("reach.json");
+    crate::demo::reaching_model()?.save(&reach_model)?;
+    let db1000_model = a.out.join("db1000.json");
+    let db = reblend::tasks::generated::database(1000, 7, 30, 2, 2)?;
+    reblend::model::Model::new(db, Some("generated-1000".into())).save(&db1000_model)?;
+
+    let ctx = Ctx { bin_dir, out: a.out.clone(), seconds, priority: a.priority, tools, reach_model, db1000_model };
+    let mut outcomes = Vec::new();
+    for (i, s) in chosen.iter().enumerate() {
+        let mut s = s.clone();
+        s.fifo &= root;
+        let dir = ctx.out.join(&s.name);
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        println!("[{}/{}] {} …", i + 1, chosen.len(), s.name);
+        let t0 = Instant::now();
+        let o = run_one(&ctx, &s, &dir);
+        let o = match o {
+            Ok(o) => o,
+            Err(e) => Outcome {
+                scenario: s.clone(),
+                dir: dir.clone(),
+                error: Some(format!("{e:#}")),
+                counters: BTreeMap::new(),
+                sim: BTreeMap::new(),
+            },
+        };
+        match &o.error {
+            Some(e) => println!("    failed after {:.1} s: {e}", t0.elapsed().as_secs_f64()),
+            None => println!("    {} ({:.1} s)", report::headline(&o), t0.elapsed().as_secs_f64()),
+        }
+        outcomes.push(o);
+    }
+    let md = report::write(&ctx.out, &outcomes, seconds, root, a.quick)?;
+    println!("\n{md}");
+    println!("wrote {} (summary.md, plot_*.svg/png, one directory per scenario)", ctx.out.display());
+    if outcomes.iter().all(|o| o.error.is_some()) {
+        bail!("every scenario failed");
+    }
+    Ok(())
+}
+
+fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
+    let mut stress = None;
+    if s.load {
+        let bin = ctx.tools.stress.as_ref().map_err(|e| anyhow!("{e}"))?;
+        let mut cmd = Command::new(bin);
+        cmd.args(["--cpu", "2", "--timeout"]).arg(format!("{}s", (ctx.seconds + 60.0).ceil())).arg("--quiet");
+        stress = Some(spawn(cmd.stdout(Stdio::null()), &dir.join("stress-ng.log"), "stress-ng")?);
+        std::thread::sleep(Duration::from_millis(500)); // let the load settle
+    }
+    let result = match s.kind {
+        Kind::Floor => floor(ctx, s, dir),
+        _ => daemon_run(ctx, s, dir),
+    };
+    if let Some(mut p) = stress {
+        p.stop(libc::SIGTERM, Duration::from_secs(5));
+    }
+    result
+}
+
+/// cyclictest with the daemon's priority, interval and duration; its histogram (1 µs bins)
+/// becomes the same `.hgrm` files as the daemon's.
+fn floor(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
+    let bin = ctx.tools.cyclictest.as_ref().map_err(|e| anyhow!("{e}"))?;
+    let hist = dir.join("cyclictest.hist");
+    let prio = if s.fifo { ctx.priority } else { 0 };
+    let mut cmd = Command::new(bin);
+    cmd.args(["-m", "-i", "1000", "-q", "-h", "20000"])
+        .arg(format!("-p{prio}"))
+        .arg(format!("-D{}", ctx.seconds.ceil() as u64))
+        .arg(format!("--histfile={}", hist.display()));
+    let out = cmd.output().with_context(|| format!("running {}", bin.display()))?;
+    std::fs::write(dir.join("cyclictest.txt"), &out.stdout)?;
+    if !out.status.success() {
+        bail!("cyclictest failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim());
+    }
+    let text = std::fs::read_to_string(&hist).with_context(|| format!("reading {}", hist.display()))?;
+    let (raw, corrected) = cyclictest_histograms(&text, 1_000_000)?;
+    let sub = dir.join("floor");
+    std::fs::create_dir_all(&sub)?;
+    std::fs::write(sub.join("wake_latency.hgrm"), hgrm::percentile_distribution(&raw, 1000.0, 5))?;
+    std::fs::write(sub.join("wake_latency_corrected.hgrm"), hgrm::percentile_distribution(&corrected, 1000.0, 5))?;
+    let mut counters = BTreeMap::new();
+    counters.insert("samples", raw.len() as f64);
+    Ok(Outcome { scenario: s.clone(), dir: dir.to_path_buf(), error: None, counters, sim: BTreeMap::new() })
+}
+
+/// Parses cyclictest's `--histfile` (`µs count…` per line, one column per thread, `#`
+/// comments with the overflow count and maximum) into histograms in ns: raw, and corrected
+/// for coordinated omission at `interval_ns`. Overflowing samples count at the maximum.
+pub fn cyclictest_histograms(text: &str, interval_ns: u64) -> Result<(Histogram<u64>, Histogram<u64>)> {
+    let new = || Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("histogram: {e:?}"));
+    let (mut raw, mut corrected) = (new()?, new()?);
+    let sum_after_colon = |l: &str| -> Result<Vec<u64>> {
+        let rest = l.split_once(':').map_or("", |x| x.1);
+        rest.split_whitespace().map(|x| x.parse::<u64>().map_err(|_| anyhow!("cyclictest: bad number {x:?}"))).collect()
+    };
+    let (mut overflow, mut max_us) = (0u64, 0u64);
+    for line in text.lines() {
+        let l = line.trim();
+        if l.starts_with("# Histogram Overflows") {
+            overflow = sum_after_colon(l)?.iter().sum();
+        } else if l.starts_with("# Max Latencies") {
+            max_us = sum_after_colon(l)?.into_iter().max().unwrap_or(0);
+        }
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let mut f = l.split_whitespace().map(|x| x.parse::<u64>());
+        let us = f.next().and_then(|x| x.ok()).ok_or_else(|| anyhow!("cyclictest: bad histogram line {l:?}"))?;
+        let n: u64 = f.map(|x| x.unwrap_or(0)).sum();
+        if n > 0 {
+            let v = (us * 1000).max(1);
+            raw.saturating_record_n(v, n);
+            corrected.record_n_correct(v, n, interval_ns).map_err(|e| anyhow!("histogram: {e:?}"))?;
+        }
+    }
+    if overflow > 0 {
+        let v = (max_us * 1000).max(1);
+        raw.saturating_record_n(v, overflow);
+        corrected.record_n_correct(v, overflow, interval_ns).map_err(|e| anyhow!("histogram: {e:?}"))?;
+    }
+    if raw.is_empty() {
+        bail!("cyclictest: the histogram holds no samples");
+    }
+    Ok((raw, corrected))
+}
+
+/// The client's q path: inside each model's bounds, never still.
+fn q_path(model: ModelKind, t: f64) -> [f64; 2] {
+    match model {
+        ModelKind::Reach => [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()],
+        ModelKind::Db1000 => [0.5 + 0.3 * (0.4 * t).sin(), 0.5 + 0.3 * (0.9 * t).cos()],
+    }
+}
+
+/// Streams q at `rate` until `stop`; `sent` counts updates published.
+fn stream(target: Target, model: ModelKind, rate: f64, stop: Arc<AtomicBool>, sent: Arc<AtomicU64>) -> Result<()> {
+    let d = Daemon::connect(&target)?;
+    let env = d.env_service()?;
+    let publisher = env.publisher_builder().create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
+    let period = 1.0 / rate;
+    let t0 = Instant::now();
+    let mut k = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let now = t0.elapsed().as_secs_f64();
+        let due = k as f64 * period;
+        if now < due {
+            std::thread::sleep(Duration::from_secs_f64((due - now).min(0.05)));
+            continue;
+        }
+        publisher
+            .send_copy(EnvUpdate::new(k, monotonic_ns(), &q_path(model, now)))
+            .map_err(|e| anyhow!("sending an env update: {e:?}"))?;
+        k += 1;
+        sent.store(k, Ordering::Relaxed);
+    }
+    Ok(())
+}
+
+fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
+    let instance = format!("bench-{}-{}", std::process::id(), s.name);
+    let (model_kind, link) = match s.kind {
+        Kind::Loop(m) => (m, None),
+        Kind::Robot(l) => (ModelKind::Reach, Some(l)),
+        Kind::Floor => unreachable!("floor runs no daemon"),
+    };
+    let model = match model_kind {
+        ModelKind::Reach => &ctx.reach_model,
+        ModelKind::Db1000 => &ctx.db1000_model,
+    };
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
+    let prio = if s.fifo { ctx.priority } else { 0 };
+    let mut toml = String::new();
+    if let Some(l) = link {
+        toml += &format!("[loop]\npacing = \"robot\"\n[robot]\nlink = \"{l}\"\nfri_address = \"127.0.0.1:{port}\"\n");
+    }
+    toml += &format!("[realtime]\nfifo_priority = {prio}\nlock_memory = {}\n", s.fifo);
+    std::fs::write(dir.join("reblendd.toml"), &toml)?;
+    let live = dir.join("daemon-live");
+    let mut daemon = spawn(
+        Command::new(ctx.bin_dir.join("reblendd"))
+            .arg("--config")
+            .arg(dir.join("reblendd.toml"))
+            .args(["--instance", &instance, "--model"])
+            .arg(model)
+            .arg("--stats-dir")
+            .arg(&live)
+            .stdout(Stdio::null()),
+        &dir.join("reblendd.log"),
+        "reblendd",
+    )?;
+    let target = Target { instance: instance.clone() };
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let d = loop {
+        if let Ok(d) = Daemon::connect(&target)
+            && d.status().is_ok()
+        {
+            break d;
+        }
+        if let Some(st) = daemon.exited() {
+            bail!("reblendd exited at start ({st}); see {}", dir.join("reblendd.log").display());
+        }
+        if Instant::now() > deadline {
+            bail!("reblendd did not answer within 15 s; see {}", dir.join("reblendd.log").display());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut sim = None;
+    if let Some(l) = link {
+        // The tolerant policy of the demo: the run measures timing, it does not end at the
+        // first poor-quality window (misses and resets are counted instead).
+        std::fs::write(
+            dir.join("lwr-sim.toml"),
+            format!(
+                "[fri]\nlink = \"{l}\"\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n[realtime]\nfifo_priority = {}\n[stats]\ndir = \"{}\"\n",
+                if s.fifo { prio - 1 } else { 0 },
+                dir.join("sim").display()
+            ),
+        )?;
+        sim = Some(spawn(
+            Command::new(ctx.bin_dir.join("lwr-sim"))
+                .arg("--config")
+                .arg(dir.join("lwr-sim.toml"))
+                .args(["--instance", &instance])
+                .stdout(std::fs::File::create(dir.join("lwr-sim.out"))?),
+            &dir.join("lwr-sim.log"),
+            "lwr-sim",
+        )?);
+    }
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let sent = Arc::new(AtomicU64::new(0));
+    let streamer = {
+        let (t, stop, sent, rate) = (target.clone(), stop.clone(), sent.clone(), s.rate);
+        std::thread::Builder::new()
+            .name("bench-client".into())
+            .spawn(move || stream(t, model_kind, rate, stop, sent))?
+    };
+    let result = measure(ctx, &d, dir, &live, &sent, sim.as_mut(), &mut daemon);
+    stop.store(true, Ordering::Relaxed);
+    let streamed = streamer.join().map_err(|_| anyhow!("the client thread panicked"))?;
+    // End: the robot first (its histograms and summary), then the daemon.
+    let mut sim_summary = BTreeMap::new();
+    if let Some(mut p) = sim {
+        p.stop(libc::SIGINT, Duration::from_secs(5));
+        let text = std::fs::read_to_string(dir.join("lwr-sim.out")).unwrap_or_default();
+        let f: Vec<&str> = text.split_whitespace().collect();
+        for kv in f.chunks(2) {
+            if let [k, v] = kv {
+                sim_summary.insert(k.to_string(), v.to_string());
+            }
+        }
+    }
+    let _ = d.call(Request::new(CommandCode::Shutdown));
+    if daemon.stop(0, Duration::from_secs(10)).is_none() {
+        eprintln!("    reblendd did not exit within 10 s of shutdown: killed");
+    }
+    let counters = result?;
+    streamed.context("the streaming client")?;
+    Ok(Outcome { scenario: s.clone(), dir: dir.to_path_buf(), error: None, counters, sim: sim_summary })
+}
+
+/// Warm-up (movement running), the window, the snapshot; counters over the window.
+fn measure(
+    ctx: &Ctx,
+    d: &Daemon,
+    dir: &Path,
+    live: &Path,
+    sent: &AtomicU64,
+    mut sim: Option<&mut Proc>,
+    daemon: &mut Proc,
+) -> Result<BTreeMap<&'static str, f64>> {
+    // Warm-up: until the movement runs (the robot grants command mode after its quality
+    // window), then one more second.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut k = Keeper::default();
+    while k.keep_moving(d)? != State::Running {
+        if let Some(p) = sim.as_deref_mut()
+            && let Some(st) = p.exited()
+        {
+            bail!("lwr-sim exited ({st}); see {}", dir.join("lwr-sim.log").display());
+        }
+        if Instant::now() > deadline {
+            bail!("the movement did not start within 30 s; see {}", dir.join("reblendd.log").display());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    k = Keeper::default();
+    d.write_stats(true).context("opening the window (write-stats --reset)")?;
+    if let Some(p) = sim {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(p.pid(), libc::SIGUSR2) }; // the robot opens its window too
+    }
+    let t0 = Instant::now();
+    let (s0, sent0) = (d.status()?, sent.load(Ordering::Relaxed));
+    while t0.elapsed().as_secs_f64() < ctx.seconds {
+        if let Some(st) = daemon.exited() {
+            bail!("reblendd exited during the run ({st}); see {}", dir.join("reblendd.log").display());
+        }
+        k.keep_moving(d)?;
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    d.write_stats(false).context("closing the window (write-stats)")?;
+    let (s1, sent1, secs) = (d.status()?, sent.load(Ordering::Relaxed), t0.elapsed().as_secs_f64());
+    let out = dir.join("daemon");
+    std::fs::create_dir_all(&out)?;
+    for e in std::fs::read_dir(live).with_context(|| format!("reading {}", live.display()))? {
+        let p = e?.path();
+        if p.extension().is_some_and(|x| x == "hgrm") {
+            std::fs::copy(&p, out.join(p.file_name().unwrap_or_default()))?;
+        }
+    }
+    Ok(window_counters(&s0, &s1, sent1 - sent0, secs, k.starts, k.resets))
+}
+
+/// Keeps a movement running: start on Ready or Done, reset a Fault; counts both.
+#[derive(Default)]
+struct Keeper {
+    starts: u64,
+    resets: u64,
+}
+
+impl Keeper {
+    fn keep_moving(&mut self, d: &Daemon) -> Result<State> {
+        let state = State::from_code(d.status()?.state).unwrap_or(State::Idle);
+        match state {
+            State::Ready | State::Done if d.call(Request::new(CommandCode::Start)).is_ok() => self.starts += 1,
+            State::Fault => {
+                let _ = d.call(Request::new(CommandCode::Reset));
+                self.resets += 1;
+            }
+            _ => {}
+        }
+        Ok(state)
+    }
+}
+
+fn window_counters(
+    a: &Telemetry,
+    b: &Telemetry,
+    sent: u64,
+    secs: f64,
+    starts: u64,
+    resets: u64,
+) -> BTreeMap<&'static str, f64> {
+    let d = |x: u64, y: u64| y.saturating_sub(x) as f64;
+    BTreeMap::from([
+        ("seconds", secs),
+        ("ticks", d(a.tick, b.tick)),
+        ("missed_periods", d(a.missed_periods, b.missed_periods)),
+        ("rt_allocations", b.rt_allocations as f64),
+        ("env_sent", sent as f64),
+        ("env_received", d(a.env_received, b.env_received)),
+        ("env_applied", d(a.env_applied, b.env_applied)),
+        ("env_rejected", d(a.env_rejected, b.env_rejected)),
+        ("env_superseded", d(a.env_superseded, b.env_superseded)),
+        ("starts", starts as f64),
+        ("resets", resets as f64),
+    ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cyclictest_histogram_file_becomes_hdr_histograms() {
+        // Two threads' columns, an overflow counted at the maximum.
+        let text = "# comment\n000010 5 5\n000020 0 10\n000030 0 0\n# Total: 000000010 000000015\n# Max Latencies: 00025 25000\n# Histogram Overflows: 00000 00001\n";
+        let (raw, corrected) = cyclictest_histograms(text, 1_000_000).unwrap();
+        assert_eq!(raw.len(), 21);
+        assert_eq!(raw.value_at_quantile(0.4), raw.highest_equivalent(10_000));
+        assert_eq!(raw.max(), raw.highest_equivalent(25_000_000));
+        // 25 ms at a 1 ms interval stands for 24 more samples (24 ms, 23 ms, … 1 ms).
+        assert_eq!(corrected.len(), 21 + 24);
+        assert!(cyclictest_histograms("# nothing\n", 1_000_000).is_err());
+        assert!(cyclictest_histograms("abc 1\n", 1_000_000).is_err());
+    }
+
+    #[test]
+    fn scenario_names_are_unique_and_say_what_runs() {
+        let all = scenarios();
+        let mut names: Vec<&str> = all.iter().map(|s| s.name.as_str()).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), all.len());
+        assert!(names.contains(&"floor") && names.contains(&"iceoryx2-10khz") && names.contains(&"fri-udp-1khz"));
+        assert!(names.contains(&"loop-reach-10hz-load-nofifo") && names.contains(&"floor-load"));
+    }
+}

@@ -1,0 +1,485 @@
+//! The harness's report: markdown tables, the goals evaluated from the measured figures,
+//! and one percentile plot per metric.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Result, anyhow};
+use plotters::prelude::*;
+
+use super::{Kind, ModelKind, Outcome};
+
+/// The five measured quantities, plus the robot's own timer.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Metric {
+    Wake,
+    Compute,
+    EnvToSetpoint,
+    SetpointReceipt,
+    RoundTrip,
+    RobotWake,
+}
+
+pub const METRICS: [Metric; 6] = [
+    Metric::Wake,
+    Metric::Compute,
+    Metric::EnvToSetpoint,
+    Metric::SetpointReceipt,
+    Metric::RoundTrip,
+    Metric::RobotWake,
+];
+
+impl Metric {
+    /// (subdirectory, file stem) of this metric for a scenario kind, if it has it.
+    pub fn file(self, kind: &Kind) -> Option<(&'static str, &'static str)> {
+        match (self, kind) {
+            (Metric::Wake, Kind::Floor) => Some(("floor", "wake_latency")),
+            (Metric::Wake, _) => Some(("daemon", "wake_latency")),
+            (_, Kind::Floor) => None,
+            (Metric::Compute, _) => Some(("daemon", "compute")),
+            (Metric::EnvToSetpoint, _) => Some(("daemon", "env_to_setpoint")),
+            (Metric::SetpointReceipt, Kind::Robot(_)) => Some(("sim", "setpoint_receipt")),
+            (Metric::RoundTrip, Kind::Robot(_)) => Some(("sim", "answer_latency")),
+            (Metric::RobotWake, Kind::Robot(_)) => Some(("sim", "wake_latency")),
+            _ => None,
+        }
+    }
+
+    fn title(self) -> &'static str {
+        match self {
+            Metric::Wake => "1. Loop wake-up latency (actual − scheduled)",
+            Metric::Compute => "2. Tick compute time",
+            Metric::EnvToSetpoint => "3. Env update → first setpoint that uses it (client stamp → send)",
+            Metric::SetpointReceipt => "4. Setpoint → robot receipt (reblendd's send stamp → lwr-sim)",
+            Metric::RoundTrip => "5. Robot round trip (measurement sent → answer received, lwr-sim's clock)",
+            Metric::RobotWake => "lwr-sim's own cycle wake-up (the clock master's timer, actual − scheduled)",
+        }
+    }
+
+    fn slug(self) -> &'static str {
+        match self {
+            Metric::Wake => "wake",
+            Metric::Compute => "compute",
+            Metric::EnvToSetpoint => "env_to_setpoint",
+            Metric::SetpointReceipt => "setpoint_receipt",
+            Metric::RoundTrip => "round_trip",
+            Metric::RobotWake => "robot_wake",
+        }
+    }
+}
+
+/// The value at percentile `p` (0..1) of `.hgrm` rows.
+pub fn pct(rows: &[(f64, f64, u64)], p: f64) -> f64 {
+    rows.iter().find(|r| r.1 >= p).or(rows.last()).map_or(f64::NAN, |r| r.0)
+}
+
+fn max(rows: &[(f64, f64, u64)]) -> f64 {
+    rows.last().map_or(f64::NAN, |r| r.0)
+}
+
+fn count(rows: &[(f64, f64, u64)]) -> u64 {
+    rows.last().map_or(0, |r| r.2)
+}
+
+/// One line for the progress output.
+pub fn headline(o: &Outcome) -> String {
+    let mut parts = Vec::new();
+    for (label, m) in [("wake", Metric::Wake), ("compute", Metric::Compute), ("round trip", Metric::RoundTrip)] {
+        if let Some(r) = o.rows(m, false) {
+            parts.push(format!("{label} p50 {:.1} / p99 {:.1} / max {:.1} µs", pct(&r, 0.5), pct(&r, 0.99), max(&r)));
+        }
+    }
+    if let Some(rate) = o.sim.get("answer_rate") {
+        parts.push(format!("answer rate {rate}"));
+    }
+    parts.join("; ")
+}
+
+/// The scenario a load run degrades from: its name without `-load` and `-nofifo`.
+fn idle_name(name: &str) -> String {
+    name.replace("-load", "").replace("-nofifo", "")
+}
+
+/// The floor a scenario's wake-up is compared with: cyclictest under the same load and policy.
+fn floor_name(o: &Outcome) -> String {
+    let s = &o.scenario;
+    format!("floor{}{}", if s.load { "-load" } else { "" }, if s.fifo { "" } else { "-nofifo" })
+}
+
+fn find<'a>(all: &'a [Outcome], name: &str) -> Option<&'a Outcome> {
+    all.iter().find(|o| o.scenario.name == name && o.error.is_none())
+}
+
+fn ratio(a: f64, b: f64) -> String {
+    if a.is_finite() && b.is_finite() && b > 0.0 { format!("{:.2}", a / b) } else { "–".into() }
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let commit = std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map_or("unknown".into(), |o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    format!("{cpu}, {cores} cores, Linux {}, commit {commit}", kernel.trim())
+}
+
+/// Writes `summary.md` and the plots into `out`; returns the markdown.
+pub fn write(out: &Path, all: &[Outcome], seconds: f64, root: bool, quick: bool) -> Result<String> {
+    let mut md = String::new();
+    let _ = writeln!(md, "# reblend bench: latency of the whole loop\n");
+    let _ = writeln!(md, "- Machine: {}", machine());
+    let _ = writeln!(
+        md,
+        "- {} s measured per scenario{}; SCHED_FIFO {}",
+        seconds,
+        if quick { " (`--quick`: proves the harness works, too short for tails)" } else { "" },
+        if root { "available (root)" } else { "unavailable (not root): every row ran SCHED_OTHER" }
+    );
+    let _ = writeln!(
+        md,
+        "- Values in µs. Each scenario's window opens after a warm-up (`write-stats --reset`); \"corr.\" is the same \
+         histogram corrected for coordinated omission at the 1 ms period."
+    );
+    let failed: Vec<&Outcome> = all.iter().filter(|o| o.error.is_some()).collect();
+    if !failed.is_empty() {
+        let _ = writeln!(md, "\nScenarios that produced no figures:");
+        for o in failed {
+            let _ = writeln!(md, "- {}: {}", o.scenario.name, o.error.as_deref().unwrap_or(""));
+        }
+    }
+    goals(&mut md, all);
+
+    for m in METRICS {
+        let rows: Vec<&Outcome> = all.iter().filter(|o| o.error.is_none() && o.rows(m, false).is_some()).collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let _ = writeln!(md, "\n## {}\n", m.title());
+        match m {
+            Metric::Wake => {
+                let _ = writeln!(
+                    md,
+                    "Timer-paced rows (floor, loop-*): actual − scheduled wake-up of a 1 ms absolute timer. Robot-paced \
+                     rows: the robot's measurement send stamp → the daemon's tick start (transport plus wake-up). \
+                     \"÷ floor\": each percentile over cyclictest's in the same invocation, same load and policy.\n"
+                );
+                let _ = writeln!(
+                    md,
+                    "| scenario | p50 | p90 | p99 | p99.9 | max | samples | corr. p99 | corr. max | p50 ÷ floor | p99 ÷ floor | p99.9 ÷ floor | max ÷ floor |"
+                );
+                let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+            }
+            _ => {
+                let _ = writeln!(
+                    md,
+                    "| scenario | p50 | p90 | p99 | p99.9 | max | samples | corr. p99 | corr. p99.9 | corr. max |"
+                );
+                let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+            }
+        }
+        for o in &rows {
+            let r = o.rows(m, false).unwrap_or_default();
+            let c = o.rows(m, true).unwrap_or_default();
+            let _ = write!(
+                md,
+                "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {} |",
+                o.scenario.name,
+                pct(&r, 0.5),
+                pct(&r, 0.9),
+                pct(&r, 0.99),
+                pct(&r, 0.999),
+                max(&r),
+                count(&r)
+            );
+            if m == Metric::Wake {
+                let _ = write!(md, " {:.1} | {:.1} |", pct(&c, 0.99), max(&c));
+                let f = (o.scenario.kind != Kind::Floor)
+                    .then(|| find(all, &floor_name(o)).and_then(|f| f.rows(Metric::Wake, false)))
+                    .flatten();
+                match f {
+                    Some(f) => {
+                        let _ = writeln!(
+                            md,
+                            " {} | {} | {} | {} |",
+                            ratio(pct(&r, 0.5), pct(&f, 0.5)),
+                            ratio(pct(&r, 0.99), pct(&f, 0.99)),
+                            ratio(pct(&r, 0.999), pct(&f, 0.999)),
+                            ratio(max(&r), max(&f))
+                        );
+                    }
+                    None => {
+                        let _ = writeln!(md, " | | | |");
+                    }
+                }
+            } else {
+                let _ = writeln!(md, " {:.1} | {:.1} | {:.1} |", pct(&c, 0.99), pct(&c, 0.999), max(&c));
+            }
+        }
+        let series: Vec<(String, Vec<(f64, f64)>)> =
+            rows.iter().map(|o| (o.scenario.name.clone(), curve(&o.rows(m, false).unwrap_or_default()))).collect();
+        match plot(out, m, &series) {
+            Ok(()) => {
+                let _ = writeln!(md, "\n![{}](plot_{}.svg)", m.title(), m.slug());
+            }
+            Err(e) => {
+                let _ = writeln!(md, "\n(plot failed: {e})");
+            }
+        }
+    }
+
+    counters(&mut md, all);
+    degradation(&mut md, all);
+    std::fs::write(out.join("summary.md"), &md).map_err(|e| anyhow!("writing summary.md: {e}"))?;
+    Ok(md)
+}
+
+fn counters(md: &mut String, all: &[Outcome]) {
+    let _ = writeln!(md, "\n## Counters over each window\n");
+    let _ = writeln!(
+        md,
+        "Missed periods: the timer's skipped periods (timer pacing); for robot pacing, cycles the robot sent that \
+         got no answer in time are `unanswered`. Env: sent by the client = received; received = applied + rejected \
+         + superseded (several updates within one tick: the newest is applied). Starts: the movement restarted on \
+         Done; resets: a Fault (robot in monitor mode) cleared.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| scenario | s | ticks | missed periods | RT allocs | env sent | received | applied | rejected | superseded | starts | resets | answer rate | unanswered |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for o in all.iter().filter(|o| o.error.is_none() && o.scenario.kind != Kind::Floor) {
+        let c = |k: &str| o.counters.get(k).map_or("–".into(), |v| format!("{v:.0}"));
+        let (rate, unanswered) = match (o.sim.get("answer_rate"), o.sim.get("cycles"), o.sim.get("answers")) {
+            (Some(r), Some(c), Some(a)) => (
+                r.clone(),
+                c.parse::<u64>()
+                    .ok()
+                    .zip(a.parse::<u64>().ok())
+                    .map_or("–".into(), |(c, a)| (c - a.min(c)).to_string()),
+            ),
+            _ => ("–".into(), "–".into()),
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {rate} | {unanswered} |",
+            o.scenario.name,
+            o.counters.get("seconds").copied().unwrap_or(f64::NAN),
+            c("ticks"),
+            c("missed_periods"),
+            c("rt_allocations"),
+            c("env_sent"),
+            c("env_received"),
+            c("env_applied"),
+            c("env_rejected"),
+            c("env_superseded"),
+            c("starts"),
+            c("resets")
+        );
+    }
+}
+
+fn degradation(md: &mut String, all: &[Outcome]) {
+    let loaded: Vec<&Outcome> = all.iter().filter(|o| o.error.is_none() && o.scenario.load).collect();
+    if loaded.is_empty() {
+        return;
+    }
+    let _ = writeln!(md, "\n## Under load (`stress-ng --cpu 2`): each percentile over the idle SCHED_FIFO run's\n");
+    let _ = writeln!(md, "| scenario | metric | p50 × | p99 × | p99.9 × | max × |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    for o in loaded {
+        let Some(idle) = find(all, &idle_name(&o.scenario.name)) else { continue };
+        for m in [Metric::Wake, Metric::Compute, Metric::EnvToSetpoint, Metric::RoundTrip] {
+            if let (Some(a), Some(b)) = (o.rows(m, false), idle.rows(m, false)) {
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {} | {} | {} | {} |",
+                    o.scenario.name,
+                    m.slug(),
+                    ratio(pct(&a, 0.5), pct(&b, 0.5)),
+                    ratio(pct(&a, 0.99), pct(&b, 0.99)),
+                    ratio(pct(&a, 0.999), pct(&b, 0.999)),
+                    ratio(max(&a), max(&b))
+                );
+            }
+        }
+    }
+}
+
+fn verdict(ok: bool) -> &'static str {
+    if ok { "**met**" } else { "**not met**" }
+}
+
+/// The latency issue's goals, evaluated from this run's figures (reported, never asserted).
+fn goals(md: &mut String, all: &[Outcome]) {
+    let _ = writeln!(md, "\n## Goals (from this run's figures; reported, never asserted)\n");
+    let floor = find(all, "floor").and_then(|o| o.rows(Metric::Wake, false));
+    let lp = find(all, "loop-reach-10hz").and_then(|o| o.rows(Metric::Wake, false));
+    match (&floor, &lp) {
+        (Some(f), Some(l)) => {
+            let (r99, rmax) = (pct(l, 0.99) / pct(f, 0.99), max(l) / max(f));
+            let _ = writeln!(
+                md,
+                "- Wake-up p99 within 1.2× of cyclictest's, max within 1.5× (loop-reach-10hz vs floor): p99 {:.1} vs \
+                 {:.1} µs = {r99:.2}× {}; max {:.1} vs {:.1} µs = {rmax:.2}× {}.",
+                pct(l, 0.99),
+                pct(f, 0.99),
+                verdict(r99 <= 1.2),
+                max(l),
+                max(f),
+                verdict(rmax <= 1.5)
+            );
+        }
+        _ => {
+            let _ = writeln!(md, "- Wake-up vs cyclictest: not measured (floor or loop-reach-10hz missing).");
+        }
+    }
+    let rt = |n: &str| find(all, n).and_then(|o| o.rows(Metric::RoundTrip, false));
+    match (rt("iceoryx2-1khz"), rt("fri-udp-1khz")) {
+        (Some(i), Some(u)) => {
+            let r = pct(&u, 0.5) / pct(&i, 0.5);
+            let _ = writeln!(
+                md,
+                "- iceoryx2 round trip p50 at least 5× lower than UDP (whole loop, 1 kHz client): {:.1} vs {:.1} µs, \
+                 UDP/iceoryx2 = {r:.2}× {}. (The bare transport comparison is `cargo bench --bench ipc`.)",
+                pct(&i, 0.5),
+                pct(&u, 0.5),
+                verdict(r >= 5.0)
+            );
+        }
+        _ => {
+            let _ = writeln!(md, "- iceoryx2 vs UDP round trip: not measured (iceoryx2-1khz or fri-udp-1khz missing).");
+        }
+    }
+    for o in all.iter().filter(|o| o.error.is_none() && !o.scenario.load && o.scenario.kind != Kind::Floor) {
+        if let (Some(e), Some(w)) = (o.rows(Metric::EnvToSetpoint, false), o.rows(Metric::Wake, false)) {
+            let bound = 1000.0 + pct(&w, 0.99);
+            let _ = writeln!(
+                md,
+                "- {}: env → setpoint p99 {:.1} µs ≤ one period + wake-up p99 = {bound:.1} µs: {} ({} samples).",
+                o.scenario.name,
+                pct(&e, 0.99),
+                verdict(pct(&e, 0.99) <= bound),
+                count(&e)
+            );
+        }
+    }
+    for o in all.iter().filter(|o| o.error.is_none() && !o.scenario.load && o.scenario.kind != Kind::Floor) {
+        if let Some(c) = o.rows(Metric::Compute, false) {
+            let (limit, what) = match o.scenario.kind {
+                Kind::Loop(ModelKind::Db1000) => (250.0, "1000-entry database"),
+                _ => (10.0, "reaching model"),
+            };
+            let _ = writeln!(
+                md,
+                "- {}: tick compute p99 {:.1} µs ≤ {limit} µs ({what}): {}.",
+                o.scenario.name,
+                pct(&c, 0.99),
+                verdict(pct(&c, 0.99) <= limit)
+            );
+        }
+    }
+}
+
+/// (1/(1−p), value) points of a percentile distribution, as HdrHistogram's plotter draws
+/// it; the 100th percentile sits at the sample count.
+pub fn curve(rows: &[(f64, f64, u64)]) -> Vec<(f64, f64)> {
+    let n = count(rows).max(1) as f64;
+    rows.iter().map(|&(v, p, _)| (if p < 1.0 { (1.0 / (1.0 - p)).min(n) } else { n }, v.max(0.1))).collect()
+}
+
+fn plot(out: &Path, m: Metric, series: &[(String, Vec<(f64, f64)>)]) -> Result<()> {
+    crate::plot::register_font()?;
+    let svg = out.join(format!("plot_{}.svg", m.slug()));
+    let png = out.join(format!("plot_{}.png", m.slug()));
+    draw(SVGBackend::new(&svg, (1000, 600)).into_drawing_area(), m, series)?;
+    draw(BitMapBackend::new(&png, (1000, 600)).into_drawing_area(), m, series)?;
+    Ok(())
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    m: Metric,
+    series: &[(String, Vec<(f64, f64)>)],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: &dyn std::fmt::Debug| anyhow!("drawing: {e:?}");
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let pts = series.iter().flat_map(|s| s.1.iter());
+    let (xmax, ymin, ymax) =
+        pts.fold((10.0f64, f64::INFINITY, 1.0f64), |(x, lo, hi), &(px, py)| (x.max(px), lo.min(py), hi.max(py)));
+    let ymin = (ymin.min(ymax) * 0.7).max(0.1);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(m.title(), ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d((1.0..xmax * 1.2).log_scale(), (ymin..ymax * 1.5).log_scale())
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("1/(1 − percentile): 10 = p90, 100 = p99, 1000 = p99.9")
+        .y_desc("latency [µs]")
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| if *v >= 10.0 { format!("{v:.0}") } else { format!("{v:.1}") })
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(|x| e(&x))?;
+    for (i, (name, pts)) in series.iter().enumerate() {
+        let colour = Palette99::pick(i).to_rgba();
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))
+            .map_err(|x| e(&x))?
+            .label(name.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 12))
+        .draw()
+        .map_err(|x| e(&x))?;
+    root.present().map_err(|x| e(&x))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_and_curve_follow_the_rows() {
+        let rows = vec![(1.0, 0.0, 1), (2.0, 0.5, 50), (5.0, 0.99, 99), (9.0, 1.0, 100)];
+        assert_eq!(pct(&rows, 0.5), 2.0);
+        assert_eq!(pct(&rows, 0.9), 5.0);
+        assert_eq!(pct(&rows, 1.0), 9.0);
+        assert_eq!(max(&rows), 9.0);
+        let c = curve(&rows);
+        assert_eq!(c[0], (1.0, 1.0));
+        assert_eq!(c[1], (2.0, 2.0));
+        assert!((c[2].0 - 100.0).abs() < 1e-9);
+        assert_eq!(c[3], (100.0, 9.0));
+    }
+
+    #[test]
+    fn load_runs_compare_with_their_idle_counterpart() {
+        assert_eq!(idle_name("loop-reach-10hz-load-nofifo"), "loop-reach-10hz");
+        assert_eq!(idle_name("iceoryx2-1khz-load"), "iceoryx2-1khz");
+        assert_eq!(ratio(3.0, 2.0), "1.50");
+        assert_eq!(ratio(3.0, 0.0), "–");
+    }
+}

@@ -1,0 +1,106 @@
+//! The latency harness end to end on a small matrix: every scenario starts its own
+//! processes on its own instance, and leaves histograms, plots, counters and a summary.
+//! No timing is asserted (the machine is shared); what is checked is that each metric was
+//! measured and that the counters account for every update.
+
+mod util;
+
+use std::path::Path;
+use std::time::Duration;
+
+use util::TempDir;
+
+fn samples(path: &Path) -> u64 {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    reblend::rt::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
+}
+
+/// The cells of the counters table's row for `scenario`.
+fn counters_row(summary: &str, scenario: &str) -> Vec<String> {
+    let section = summary.split("## Counters over each window").nth(1).expect("counters section");
+    let line = section
+        .lines()
+        .find(|l| l.starts_with(&format!("| {scenario} |")))
+        .unwrap_or_else(|| panic!("no counters row for {scenario}"));
+    line.trim_matches('|').split('|').map(|c| c.trim().to_string()).collect()
+}
+
+#[test]
+fn the_harness_measures_every_metric_on_a_small_matrix() {
+    let dir = TempDir::new("bench");
+    let out = dir.join("out");
+    let o = util::reblend(
+        dir.path(),
+        &[
+            "bench",
+            "--seconds",
+            "1",
+            "--no-load",
+            "--only",
+            "floor,loop-reach-10hz,fri-udp-1khz,iceoryx2-10khz",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Duration::from_secs(240),
+    );
+    let text = util::stdout(&o);
+    assert!(o.status.success(), "{text}\n{}", util::stderr(&o));
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    for heading in [
+        "## Goals",
+        "## 1. Loop wake-up",
+        "## 2. Tick compute",
+        "## 3. Env update",
+        "## 4. Setpoint",
+        "## 5. Robot round trip",
+    ] {
+        assert!(summary.contains(heading), "summary lacks {heading}:\n{summary}");
+    }
+    // The timer-paced loop: wake-up, compute and env → setpoint (the movement was kept running).
+    for f in ["wake_latency", "wake_latency_corrected", "compute", "compute_corrected", "env_to_setpoint"] {
+        assert!(samples(&out.join(format!("loop-reach-10hz/daemon/{f}.hgrm"))) > 0, "{f}");
+    }
+    // The robot runs: the robot's stamps reach the daemon and the daemon's reach the robot.
+    for s in ["fri-udp-1khz", "iceoryx2-10khz"] {
+        let d = out.join(s);
+        assert!(samples(&d.join("daemon/wake_latency.hgrm")) > 500, "{s}: daemon wake-up");
+        for f in ["answer_latency", "setpoint_receipt", "setpoint_receipt_corrected", "wake_latency"] {
+            assert!(samples(&d.join(format!("sim/{f}.hgrm"))) > 500, "{s}: sim {f}");
+        }
+        // The window's counters: nothing lost, nothing rejected, no allocation on the RT thread.
+        let row = counters_row(&summary, s);
+        let n = |i: usize| row[i].parse::<f64>().unwrap_or_else(|_| panic!("{s}: column {i} = {:?}", row[i]));
+        let (allocs, sent, received, applied, rejected, superseded) = (n(4), n(5), n(6), n(7), n(8), n(9));
+        assert_eq!(allocs, 0.0, "{s}: RT allocations");
+        assert_eq!(rejected, 0.0, "{s}: the client's states are inside the model's bounds");
+        assert_eq!(received, applied + rejected + superseded, "{s}: {row:?}");
+        assert!(sent > 0.0 && (received - sent).abs() <= 0.01 * sent + 20.0, "{s}: sent {sent}, received {received}");
+        assert!(n(12) > 0.5, "{s}: answer rate {}", row[12]);
+    }
+    // The floor, where cyclictest is installed (.ci/run installs it); else the reason is reported.
+    if out.join("floor/floor/wake_latency.hgrm").exists() {
+        assert!(samples(&out.join("floor/floor/wake_latency.hgrm")) > 500);
+        assert!(summary.contains("÷ floor"));
+    } else {
+        assert!(summary.contains("- floor: "), "a missing floor must say why:\n{summary}");
+    }
+    for m in ["wake", "compute", "env_to_setpoint", "setpoint_receipt", "round_trip"] {
+        for ext in ["svg", "png"] {
+            let p = out.join(format!("plot_{m}.{ext}"));
+            assert!(std::fs::metadata(&p).map(|m| m.len() > 1000).unwrap_or(false), "{}", p.display());
+        }
+    }
+}
+
+#[test]
+fn bad_arguments_are_refused_with_a_reason() {
+    let dir = TempDir::new("bench-args");
+    let o = util::reblend(dir.path(), &["bench", "--only", "nonesuch"], Duration::from_secs(30));
+    assert!(!o.status.success());
+    assert!(util::stderr(&o).contains("no scenario matches --only nonesuch"), "{}", util::stderr(&o));
+    let o = util::reblend(dir.path(), &["bench", "--seconds", "0"], Duration::from_secs(30));
+    assert!(!o.status.success());
+    assert!(util::stderr(&o).contains("--seconds must be between 1 and 3600"), "{}", util::stderr(&o));
+    let o = util::reblend(dir.path(), &["bench", "--list"], Duration::from_secs(30));
+    assert!(o.status.success() && util::stdout(&o).lines().any(|l| l == "iceoryx2-1khz-load-nofifo"));
+}
