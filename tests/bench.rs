@@ -104,3 +104,55 @@ fn bad_arguments_are_refused_with_a_reason() {
     let o = util::reblend(dir.path(), &["bench", "--list"], Duration::from_secs(30));
     assert!(o.status.success() && util::stdout(&o).lines().any(|l| l == "iceoryx2-1khz-load-nofifo"));
 }
+
+/// Every process whose command line mentions `needle` (from /proc).
+fn processes_with(needle: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        if let Ok(cmd) = std::fs::read(e.path().join("cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            if cmd.contains(needle) {
+                found.push(cmd);
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn sigterm_ends_the_run_with_its_processes_and_keeps_the_summary() {
+    let dir = TempDir::new("bench-term");
+    let out = dir.join("out");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+        .args(["bench", "--seconds", "60", "--no-load", "--only", "fri-udp-10hz", "--out", out.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let instance = format!("bench-{}-", child.id());
+    // Until the scenario's processes run (the model fit comes first).
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while processes_with(&instance).len() < 2 {
+        assert!(std::time::Instant::now() < deadline, "the scenario's processes never started");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("reblend bench did not end within 30 s of SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(!status.success(), "an interrupted run must not report success");
+    assert!(processes_with(&instance).is_empty(), "left behind: {:?}", processes_with(&instance));
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(summary.contains("- fri-udp-10hz: interrupted"), "{summary}");
+}

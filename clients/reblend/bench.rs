@@ -26,6 +26,14 @@ use crate::online::{Daemon, Target};
 
 mod report;
 
+/// Set by SIGINT/SIGTERM: the harness stops after the current scenario's processes are
+/// ended, and reports what it has.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+fn interrupted() -> bool {
+    INTERRUPTED.load(Ordering::SeqCst)
+}
+
 /// Arguments of `reblend bench`.
 #[derive(clap::Args)]
 pub struct BenchArgs {
@@ -84,6 +92,9 @@ pub struct Scenario {
     pub load: bool,
     /// SCHED_FIFO (else SCHED_OTHER).
     pub fifo: bool,
+    /// Busy-wait for the answer instead of sleeping [µs]: reblendd's `robot.spin` (its
+    /// iceoryx2 bridge) and lwr-sim's `realtime.spin`; 0 = block.
+    pub spin_us: u32,
 }
 
 fn rate_name(rate: f64) -> String {
@@ -92,30 +103,37 @@ fn rate_name(rate: f64) -> String {
 
 /// The whole matrix, idle first, then under load.
 pub fn scenarios() -> Vec<Scenario> {
-    let s = |kind: Kind, rate: f64, load: bool, fifo: bool| {
+    let s = |kind: Kind, rate: f64, load: bool, fifo: bool, spin_us: u32| {
         let base = match kind {
             Kind::Floor => "floor".to_string(),
             Kind::Loop(ModelKind::Reach) => format!("loop-reach-{}", rate_name(rate)),
             Kind::Loop(ModelKind::Db1000) => format!("loop-db1000-{}", rate_name(rate)),
             Kind::Robot(link) => format!("{link}-{}", rate_name(rate)),
         };
-        let name = format!("{base}{}{}", if load { "-load" } else { "" }, if fifo { "" } else { "-nofifo" });
-        Scenario { name, kind, rate, load, fifo }
+        let name = format!(
+            "{base}{}{}{}",
+            if spin_us > 0 { format!("-spin{spin_us}") } else { String::new() },
+            if load { "-load" } else { "" },
+            if fifo { "" } else { "-nofifo" }
+        );
+        Scenario { name, kind, rate, load, fifo, spin_us }
     };
     let mut v = vec![
-        s(Kind::Floor, 0.0, false, true),
-        s(Kind::Loop(ModelKind::Reach), 10.0, false, true),
-        s(Kind::Loop(ModelKind::Db1000), 10.0, false, true),
+        s(Kind::Floor, 0.0, false, true, 0),
+        s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0),
+        s(Kind::Loop(ModelKind::Db1000), 10.0, false, true, 0),
     ];
     for link in ["iceoryx2", "fri-udp"] {
         for rate in [10.0, 1000.0, 10_000.0] {
-            v.push(s(Kind::Robot(link), rate, false, true));
+            v.push(s(Kind::Robot(link), rate, false, true, 0));
         }
+        // The documented mitigation for slow wake-ups: busy-wait for the answer.
+        v.push(s(Kind::Robot(link), 1000.0, false, true, 400));
     }
     for fifo in [true, false] {
-        v.push(s(Kind::Floor, 0.0, true, fifo));
-        v.push(s(Kind::Loop(ModelKind::Reach), 10.0, true, fifo));
-        v.push(s(Kind::Robot("iceoryx2"), 1000.0, true, fifo));
+        v.push(s(Kind::Floor, 0.0, true, fifo, 0));
+        v.push(s(Kind::Loop(ModelKind::Reach), 10.0, true, fifo, 0));
+        v.push(s(Kind::Robot("iceoryx2"), 1000.0, true, fifo, 0));
     }
     v
 }
@@ -148,14 +166,23 @@ struct Proc {
 }
 
 impl Proc {
-    fn pid(&self) -> i32 {
-        self.child.as_ref().map_or(0, |c| c.id() as i32)
+    /// Sends `sig` if the child has not been reaped (else its pid may be another's now).
+    fn signal(&mut self, sig: i32) {
+        if let Some(c) = self.child.as_mut()
+            && matches!(c.try_wait(), Ok(None))
+        {
+            // SAFETY: kill(2) on our own child, not yet reaped.
+            unsafe { libc::kill(c.id() as i32, sig) };
+        }
     }
 
     /// Sends `sig`, waits up to `within`, then kills; the exit status if it exited by itself.
     fn stop(&mut self, sig: i32, within: Duration) -> Option<ExitStatus> {
         let mut c = self.child.take()?;
-        // SAFETY: kill(2) on our own child's pid.
+        if let Ok(Some(st)) = c.try_wait() {
+            return Some(st); // reaped already: its pid may belong to another process now
+        }
+        // SAFETY: kill(2) on our own child, not yet reaped, so the pid is still its own.
         unsafe { libc::kill(c.id() as i32, sig) };
         let deadline = Instant::now() + within;
         while Instant::now() < deadline {
@@ -300,9 +327,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let db = reblend::tasks::generated::database(1000, 7, 30, 2, 2)?;
     reblend::model::Model::new(db, Some("generated-1000".into())).save(&db1000_model)?;
 
+    ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     let ctx = Ctx { bin_dir, out: a.out.clone(), seconds, priority: a.priority, tools, reach_model, db1000_model };
     let mut outcomes = Vec::new();
     for (i, s) in chosen.iter().enumerate() {
+        if interrupted() {
+            println!("interrupted: {} of {} scenarios ran", outcomes.len(), chosen.len());
+            break;
+        }
         let mut s = s.clone();
         s.fifo &= root;
         let dir = ctx.out.join(&s.name);
@@ -330,6 +362,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let md = report::write(&ctx.out, &outcomes, seconds, root, a.quick)?;
     println!("\n{md}");
     println!("wrote {} (summary.md, plot_*.svg/png, one directory per scenario)", ctx.out.display());
+    if interrupted() {
+        bail!("interrupted: the summary covers the {} scenarios that ran", outcomes.len());
+    }
     if outcomes.iter().all(|o| o.error.is_some()) {
         bail!("every scenario failed");
     }
@@ -366,10 +401,22 @@ fn floor(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         .arg(format!("-p{prio}"))
         .arg(format!("-D{}", ctx.seconds.ceil() as u64))
         .arg(format!("--histfile={}", hist.display()));
-    let out = cmd.output().with_context(|| format!("running {}", bin.display()))?;
-    std::fs::write(dir.join("cyclictest.txt"), &out.stdout)?;
-    if !out.status.success() {
-        bail!("cyclictest failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim());
+    cmd.stdout(std::fs::File::create(dir.join("cyclictest.txt"))?);
+    let mut p = spawn(&mut cmd, &dir.join("cyclictest.log"), "cyclictest")?;
+    let deadline = Instant::now() + Duration::from_secs_f64(ctx.seconds + 30.0);
+    let status = loop {
+        if let Some(st) = p.exited() {
+            break st;
+        }
+        if interrupted() || Instant::now() > deadline {
+            p.stop(libc::SIGINT, Duration::from_secs(2));
+            bail!("cyclictest {}", if interrupted() { "interrupted" } else { "did not end in time" });
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    if !status.success() {
+        let log = std::fs::read_to_string(dir.join("cyclictest.log")).unwrap_or_default();
+        bail!("cyclictest failed ({status}): {}", log.trim());
     }
     let text = std::fs::read_to_string(&hist).with_context(|| format!("reading {}", hist.display()))?;
     let (raw, corrected) = cyclictest_histograms(&text, 1_000_000)?;
@@ -470,7 +517,10 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
     let prio = if s.fifo { ctx.priority } else { 0 };
     let mut toml = String::new();
     if let Some(l) = link {
-        toml += &format!("[loop]\npacing = \"robot\"\n[robot]\nlink = \"{l}\"\nfri_address = \"127.0.0.1:{port}\"\n");
+        toml += &format!(
+            "[loop]\npacing = \"robot\"\n[robot]\nlink = \"{l}\"\nfri_address = \"127.0.0.1:{port}\"\nspin = \"{}us\"\n",
+            s.spin_us
+        );
     }
     toml += &format!("[realtime]\nfifo_priority = {prio}\nlock_memory = {}\n", s.fifo);
     std::fs::write(dir.join("reblendd.toml"), &toml)?;
@@ -510,8 +560,9 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         std::fs::write(
             dir.join("lwr-sim.toml"),
             format!(
-                "[fri]\nlink = \"{l}\"\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n[realtime]\nfifo_priority = {}\n[stats]\ndir = \"{}\"\n",
+                "[fri]\nlink = \"{l}\"\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n[realtime]\nfifo_priority = {}\nspin = \"{}us\"\n[stats]\ndir = \"{}\"\n",
                 if s.fifo { prio - 1 } else { 0 },
+                s.spin_us,
                 dir.join("sim").display()
             ),
         )?;
@@ -573,6 +624,9 @@ fn measure(
     let deadline = Instant::now() + Duration::from_secs(30);
     let mut k = Keeper::default();
     while k.keep_moving(d)? != State::Running {
+        if interrupted() {
+            bail!("interrupted");
+        }
         if let Some(p) = sim.as_deref_mut()
             && let Some(st) = p.exited()
         {
@@ -587,12 +641,14 @@ fn measure(
     k = Keeper::default();
     d.write_stats(true).context("opening the window (write-stats --reset)")?;
     if let Some(p) = sim {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(p.pid(), libc::SIGUSR2) }; // the robot opens its window too
+        p.signal(libc::SIGUSR2); // the robot opens its window too
     }
     let t0 = Instant::now();
     let (s0, sent0) = (d.status()?, sent.load(Ordering::Relaxed));
     while t0.elapsed().as_secs_f64() < ctx.seconds {
+        if interrupted() {
+            bail!("interrupted");
+        }
         if let Some(st) = daemon.exited() {
             bail!("reblendd exited during the run ({st}); see {}", dir.join("reblendd.log").display());
         }
@@ -685,5 +741,6 @@ mod tests {
         assert_eq!(names.len(), all.len());
         assert!(names.contains(&"floor") && names.contains(&"iceoryx2-10khz") && names.contains(&"fri-udp-1khz"));
         assert!(names.contains(&"loop-reach-10hz-load-nofifo") && names.contains(&"floor-load"));
+        assert!(names.contains(&"iceoryx2-1khz-spin400") && names.contains(&"fri-udp-1khz-spin400"));
     }
 }

@@ -125,12 +125,20 @@ fn machine() -> String {
         .unwrap_or_else(|| "unknown CPU".into());
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
     let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
-    let commit = std::process::Command::new("git")
-        .args(["rev-parse", "--short", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map_or("unknown".into(), |o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let commit = match (git(&["rev-parse", "--short", "HEAD"]), git(&["status", "--porcelain", "--untracked-files=no"]))
+    {
+        (Some(c), Some(dirty)) if !dirty.is_empty() => format!("{c} with uncommitted changes"),
+        (Some(c), _) => c,
+        (None, _) => "unknown (not a git checkout)".into(),
+    };
     format!("{cpu}, {cores} cores, Linux {}, commit {commit}", kernel.trim())
 }
 
@@ -359,6 +367,17 @@ fn goals(md: &mut String, all: &[Outcome]) {
         }
         _ => {
             let _ = writeln!(md, "- iceoryx2 vs UDP round trip: not measured (iceoryx2-1khz or fri-udp-1khz missing).");
+        }
+    }
+    for o in all.iter().filter(|o| o.error.is_none() && !o.scenario.load && matches!(o.scenario.kind, Kind::Robot(_))) {
+        if let Some(rate) = o.sim.get("answer_rate").and_then(|r| r.parse::<f64>().ok()) {
+            let _ = writeln!(
+                md,
+                "- {}: robot-side answer rate {rate:.4} ≥ 0.99 (the simulator issue's bar, over {} cycles): {}.",
+                o.scenario.name,
+                o.sim.get("cycles").map_or("?", String::as_str),
+                verdict(rate >= 0.99)
+            );
         }
     }
     for o in all.iter().filter(|o| o.error.is_none() && !o.scenario.load && o.scenario.kind != Kind::Floor) {
