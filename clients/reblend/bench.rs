@@ -49,8 +49,9 @@ pub struct BenchArgs {
     /// Skip the scenarios under load (stress-ng).
     #[arg(long)]
     no_load: bool,
-    /// Run only the scenarios whose names contain one of these words (comma-separated),
-    /// e.g. `--only floor,loop`. `--list` shows the names.
+    /// Run only these scenarios (comma-separated): a scenario's full name selects just it,
+    /// any other word every scenario whose name contains it, e.g. `--only floor,loop`.
+    /// `--list` shows the names.
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
     /// List the scenarios and exit.
@@ -136,6 +137,12 @@ pub fn scenarios() -> Vec<Scenario> {
         v.push(s(Kind::Robot("iceoryx2"), 1000.0, true, fifo, 0));
     }
     v
+}
+
+/// Whether `--only` word `w` selects scenario `name`: a full name only itself, any other
+/// word each name containing it.
+fn selects(w: &str, name: &str, names: &[String]) -> bool {
+    if names.iter().any(|n| n == w) { name == w } else { name.contains(w) }
 }
 
 /// What one scenario produced.
@@ -290,10 +297,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
         }
         return Ok(());
     }
+    let names: Vec<String> = all.iter().map(|s| s.name.clone()).collect();
     let chosen: Vec<Scenario> = all
         .into_iter()
         .filter(|s| !(a.no_load && s.load))
-        .filter(|s| a.only.is_empty() || a.only.iter().any(|w| s.name.contains(w.as_str())))
+        .filter(|s| a.only.is_empty() || a.only.iter().any(|w| selects(w, &s.name, &names)))
         .collect();
     if chosen.is_empty() {
         bail!("no scenario matches --only {} (see reblend bench --list)", a.only.join(","));
@@ -730,6 +738,18 @@ mod tests {
         assert_eq!(corrected.len(), 21 + 24);
         assert!(cyclictest_histograms("# nothing\n", 1_000_000).is_err());
         assert!(cyclictest_histograms("abc 1\n", 1_000_000).is_err());
+    }
+
+    #[test]
+    fn only_takes_full_names_exactly_and_other_words_as_substrings() {
+        let names: Vec<String> = scenarios().into_iter().map(|s| s.name).collect();
+        let pick = |w: &str| names.iter().filter(|n| selects(w, n, &names)).count();
+        assert_eq!(pick("iceoryx2-1khz"), 1);
+        assert_eq!(pick("iceoryx2-1khz-spin400"), 1);
+        assert_eq!(pick("spin400"), 2);
+        assert_eq!(pick("floor"), 1);
+        assert_eq!(pick("floor-"), 2);
+        assert_eq!(pick("nonesuch"), 0);
     }
 
     #[test]

@@ -12,12 +12,15 @@
 //! The RT side ([`RingTransport`], a [`FrameTransport`] for [`FriLink`]) pops and pushes
 //! fixed-size frames and waits on an `eventfd` with `ppoll`: no allocation, no lock. The
 //! bridge blocks in `ppoll` on the iceoryx2 listener's file descriptor and the command
-//! eventfd together, so neither direction polls. The frames are the FRI datagrams' bytes
+//! eventfd together, so neither direction polls. The RT side also polls (never reads) the
+//! listener's descriptor while it waits for a measurement: the robot's event then wakes
+//! both threads at once, and the RT thread spins the few microseconds until the bridge
+//! has pushed the frame, instead of sleeping through a second wake-up. The frames are the FRI datagrams' bytes
 //! ([`FriFrame`]); the RT side decodes them with the same codec as UDP.
 
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::time::Duration;
 
 use iceoryx2::port::listener::Listener;
@@ -32,6 +35,10 @@ use crate::rt::{LinkError, monotonic_ns};
 
 /// Frames in flight per direction between the RT thread and the bridge.
 const RING: usize = 8;
+
+/// How long the RT thread spins for the bridge's hand-off after the robot's event woke
+/// them both [ns]: the bridge, awake at the same moment, needs microseconds to forward.
+const HANDOFF_SPIN_NS: u64 = 100_000;
 
 /// A non-blocking Linux eventfd: a wake-up signal between two threads without a lock.
 #[derive(Debug)]
@@ -76,6 +83,9 @@ pub struct RingTransport {
     cmd_tx: rtrb::Producer<FriFrame>,
     msr_ready: Arc<EventFd>,
     cmd_ready: Arc<EventFd>,
+    /// The bridge's iceoryx2 listener descriptor (−1 while it has none): polled, never
+    /// read, so the robot's event wakes this thread and the bridge in parallel.
+    robot_event: Arc<AtomicI32>,
     timeout_ns: u64,
     /// Frames of a foreign schema version (counted, dropped).
     pub foreign: u64,
@@ -87,6 +97,7 @@ pub struct RingTransport {
 impl FrameTransport for RingTransport {
     fn recv(&mut self, buf: &mut [u8], block: bool) -> Result<usize, RecvError> {
         let deadline = monotonic_ns() + self.timeout_ns;
+        let mut robot_event_used = false;
         loop {
             if let Ok(f) = self.msr_rx.pop() {
                 match f.frame() {
@@ -106,9 +117,20 @@ impl FrameTransport for RingTransport {
                 return Err(RecvError::Empty);
             }
             // The bridge pushes, then signals: a frame pushed after our pop leaves the
-            // eventfd readable, so this wait cannot miss it.
-            if wait_readable(self.msr_ready.raw(), deadline - now) {
-                self.msr_ready.clear();
+            // eventfd readable, so this wait cannot miss it. Until the robot's own event
+            // has woken us once for this frame, wait on it too: both threads then wake at
+            // once instead of one after the other, and the hand-off is a short spin.
+            let event = if robot_event_used { -1 } else { self.robot_event.load(Ordering::Relaxed) };
+            match wait_either(self.msr_ready.raw(), event, deadline - now) {
+                Woke::Ready => self.msr_ready.clear(),
+                Woke::RobotEvent => {
+                    robot_event_used = true;
+                    let until = monotonic_ns() + HANDOFF_SPIN_NS;
+                    while self.msr_rx.is_empty() && monotonic_ns() < until {
+                        std::hint::spin_loop();
+                    }
+                }
+                Woke::Timeout => {}
             }
         }
     }
@@ -126,6 +148,38 @@ impl FrameTransport for RingTransport {
                 Ok(())
             }
         }
+    }
+}
+
+/// What ended a [`wait_either`].
+enum Woke {
+    /// The bridge's eventfd: a frame is in the ring.
+    Ready,
+    /// Only the robot's iceoryx2 event: the bridge is forwarding a frame.
+    RobotEvent,
+    Timeout,
+}
+
+/// Waits until `ready` or `event` (skipped when negative) is readable, or `timeout_ns`.
+fn wait_either(ready: RawFd, event: RawFd, timeout_ns: u64) -> Woke {
+    let mut fds = [
+        libc::pollfd { fd: ready, events: libc::POLLIN, revents: 0 },
+        libc::pollfd { fd: event, events: libc::POLLIN, revents: 0 }, // fd < 0: ignored by poll
+    ];
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: two valid pollfds (a negative fd is skipped), a valid timespec, no signal mask.
+    if unsafe { libc::ppoll(fds.as_mut_ptr(), 2, &ts, std::ptr::null()) } <= 0 {
+        return Woke::Timeout;
+    }
+    if fds[0].revents != 0 {
+        Woke::Ready
+    } else if fds[1].revents & libc::POLLIN != 0 {
+        Woke::RobotEvent
+    } else {
+        Woke::Timeout // POLLNVAL/POLLERR on the event: treat as nothing; the eventfd still works
     }
 }
 
@@ -152,6 +206,7 @@ pub struct BridgeEnds {
     cmd_rx: rtrb::Consumer<FriFrame>,
     msr_ready: Arc<EventFd>,
     cmd_ready: Arc<EventFd>,
+    robot_event: Arc<AtomicI32>,
 }
 
 /// The bridge: iceoryx2 ports and the rings' other sides. Lives on its own thread.
@@ -173,16 +228,18 @@ pub fn link(timeout: Duration) -> Result<(FriIoxLink, BridgeEnds), String> {
     let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(RING);
     let msr_ready = Arc::new(EventFd::new().map_err(|e| format!("eventfd: {e}"))?);
     let cmd_ready = Arc::new(EventFd::new().map_err(|e| format!("eventfd: {e}"))?);
+    let robot_event = Arc::new(AtomicI32::new(-1));
     let transport = RingTransport {
         msr_rx,
         cmd_tx,
         msr_ready: msr_ready.clone(),
         cmd_ready: cmd_ready.clone(),
+        robot_event: robot_event.clone(),
         timeout_ns: timeout.max(Duration::from_micros(100)).as_nanos() as u64,
         foreign: 0,
         dropped: 0,
     };
-    Ok((FriLink::new(transport), BridgeEnds { msr_tx, cmd_rx, msr_ready, cmd_ready }))
+    Ok((FriLink::new(transport), BridgeEnds { msr_tx, cmd_rx, msr_ready, cmd_ready, robot_event }))
 }
 
 /// Spawns the bridge of `instance` on a thread named `name`, running `setup` first (e.g.
@@ -264,6 +321,7 @@ impl Bridge {
         // SAFETY: the listener owns the descriptor for its whole lifetime, which spans this
         // loop; we only poll it, never close it.
         let listener_fd = unsafe { self.msr_listener.file_descriptor().native_handle() };
+        self.ends.robot_event.store(listener_fd, Ordering::Relaxed);
         while !stop.load(Ordering::Relaxed) {
             let mut fds = [
                 libc::pollfd { fd: listener_fd, events: libc::POLLIN, revents: 0 },
@@ -287,6 +345,8 @@ impl Bridge {
             }
             self.publish_commands();
         }
+        // The listener closes when the bridge drops: the RT side must not poll its number.
+        self.ends.robot_event.store(-1, Ordering::Relaxed);
     }
 
     fn forward_measurements(&mut self) -> bool {
