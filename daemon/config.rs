@@ -180,7 +180,7 @@ impl Config {
             "robot" => Pacing::Robot,
             other => return Err(format!("loop.pacing = {other:?}: expected \"timer\" or \"robot\"")),
         };
-        let env_poll = parse_duration(raw.loop_.env_poll.as_deref().unwrap_or("100us"))
+        let env_poll = parse_duration(raw.loop_.env_poll.as_deref().unwrap_or("2ms"))
             .map_err(|e| format!("loop.env_poll: {e}"))?;
         if env_poll < Duration::from_micros(10) || env_poll > Duration::from_millis(100) {
             return Err(format!("loop.env_poll = {env_poll:?}: must be between 10 µs and 100 ms"));

@@ -32,6 +32,9 @@ struct RtReply {
     status: Telemetry,
 }
 
+/// The command thread's longest sleep without a client's command-ready event.
+const COMMAND_FALLBACK_POLL: Duration = Duration::from_millis(5);
+
 const RING: usize = 64;
 const STATS_RING: usize = 1 << 16;
 /// Request ids whose replies the command loop remembers (per daemon, all clients).
@@ -75,6 +78,8 @@ pub fn run(cfg: Config) -> Result<()> {
         .server_builder()
         .create()
         .map_err(|e| anyhow!("another reblendd already serves instance '{}' ({e:?})", cfg.instance))?;
+
+    let cmd_wake = ipc::WakeListener::open(&cmd_node, &names.command_ready).map_err(|e| anyhow!(e))?;
 
     let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::<RtCommand>::new(RING);
     let (reply_tx, mut reply_rx) = rtrb::RingBuffer::<RtReply>::new(RING);
@@ -204,7 +209,9 @@ pub fn run(cfg: Config) -> Result<()> {
             }
         }
         if !served {
-            std::thread::sleep(Duration::from_micros(500));
+            // Until a client's command-ready event; clients that do not notify are served
+            // within COMMAND_FALLBACK_POLL.
+            cmd_wake.wait(COMMAND_FALLBACK_POLL);
         }
     }
     eprintln!("reblendd: shutting down: stopping, holding, writing statistics");
@@ -357,8 +364,11 @@ impl EnvSource for RingEnv {
 
 /// Owns the env subscriber and forwards every update to the RT thread. iceoryx2 0.10's
 /// `receive()` allocates when a publisher connects (67 allocations for its first sample)
-/// or leaves, so it must not run on the RT thread. Polls every `poll`; never drops an
-/// update: when the ring is full it waits for the RT thread to drain it.
+/// or leaves, so it must not run on the RT thread. Sleeps until a client's env-ready event
+/// or `poll` (the fallback for clients that do not notify); never drops an update: when the
+/// ring is full it waits for the RT thread to drain it. Sleeping instead of polling every
+/// 100 µs matters to the RT thread's tail: a thread waking 10,000 times a second beside
+/// it more than doubled cyclictest's p99 on this VM (BENCHMARKS.md).
 fn ingest_thread(
     instance: &str,
     names: &ServiceNames,
@@ -374,6 +384,7 @@ fn ingest_thread(
         .buffer_size(ipc::qos::ENV_BUFFER)
         .create()
         .map_err(|e| format!("env subscriber: {e:?}"))?;
+    let wake = ipc::WakeListener::open(&node, &names.env_ready)?;
     shared.ingest_ready.store(true, Ordering::SeqCst);
     while !shared.shutdown.load(Ordering::Relaxed) {
         loop {
@@ -385,7 +396,7 @@ fn ingest_thread(
                             return Ok(());
                         }
                         u = back;
-                        std::thread::sleep(poll);
+                        std::thread::sleep(poll.min(Duration::from_micros(100)));
                     }
                 }
                 Ok(None) => break,
@@ -395,7 +406,8 @@ fn ingest_thread(
                 }
             }
         }
-        std::thread::sleep(poll);
+        // Until a client's wake-up event (clients that publish notify), at most `poll`.
+        wake.wait(poll);
     }
     Ok(())
 }

@@ -433,3 +433,38 @@ fn write_stats_reset_starts_a_new_measurement_window() {
     assert_eq!(ReplyCode::from_code(r.code), Some(ReplyCode::BadRequest), "{:?}", r.message.get());
     assert!(r.message.get().unwrap().contains("write-stats value"), "{:?}", r.message.get());
 }
+
+/// A client that sends the env-ready event is served at once; one that does not waits for
+/// the ingest thread's fallback poll (here 100 ms). Compared as a ratio within one run.
+#[test]
+fn a_client_that_notifies_does_not_wait_for_the_fallback_poll() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("wake", "[loop]\nenv_poll = \"100ms\"\n", &["--model", model.to_str().unwrap()]);
+    let raw = Raw::new(&d.instance);
+    let names = ipc::ServiceNames::new(&d.instance);
+    let node = ipc::node(&format!("test-wake-{}", std::process::id())).unwrap();
+    let svc = ipc::env_service(&node, &names, false).unwrap();
+    let p = svc.publisher_builder().create().unwrap();
+    let waker = ipc::Waker::open(&node, &names.env_ready);
+    assert!(waker.is_live(), "the daemon creates the env-ready event");
+    let received = || raw.request(Request::new(CommandCode::Status)).status.env_received;
+    let timed = |notify: bool| {
+        let t0 = Instant::now();
+        for k in 0..8u64 {
+            let before = received();
+            p.send_copy(EnvUpdate::new(k, monotonic_ns(), &[0.8, 0.6])).unwrap();
+            if notify {
+                waker.wake();
+            }
+            while received() <= before {
+                assert!(t0.elapsed() < Duration::from_secs(20), "update {k} never arrived");
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        t0.elapsed()
+    };
+    let polled = timed(false);
+    let woken = timed(true);
+    assert!(woken * 3 < polled, "8 updates: {woken:?} notified vs {polled:?} polled at 100 ms");
+}

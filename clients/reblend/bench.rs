@@ -491,6 +491,7 @@ fn stream(target: Target, model: ModelKind, rate: f64, stop: Arc<AtomicBool>, se
     let d = Daemon::connect(&target)?;
     let env = d.env_service()?;
     let publisher = env.publisher_builder().create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
+    let waker = d.env_waker();
     let period = 1.0 / rate;
     let t0 = Instant::now();
     let mut k = 0u64;
@@ -504,6 +505,7 @@ fn stream(target: Target, model: ModelKind, rate: f64, stop: Arc<AtomicBool>, se
         publisher
             .send_copy(EnvUpdate::new(k, monotonic_ns(), &q_path(model, now)))
             .map_err(|e| anyhow!("sending an env update: {e:?}"))?;
+        waker.wake();
         k += 1;
         sent.store(k, Ordering::Relaxed);
     }

@@ -215,7 +215,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let env = daemon.env_service()?;
     let publisher = env.publisher_builder().create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
     let path = |t: f64| [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()];
+    let waker = daemon.env_waker();
     publisher.send_copy(EnvUpdate::new(0, monotonic_ns(), &path(0.0))).map_err(|e| anyhow!("{e:?}"))?;
+    waker.wake();
     std::thread::sleep(Duration::from_millis(50));
     // The robot grants command mode after 100 cycles of perfect communication.
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -235,6 +237,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     loop {
         let t = t0.elapsed().as_secs_f64();
         publisher.send_copy(EnvUpdate::new(seq, monotonic_ns(), &path(t))).map_err(|e| anyhow!("{e:?}"))?;
+        waker.wake();
         seq += 1;
         std::thread::sleep(Duration::from_millis(100));
         let s = daemon.status()?;

@@ -44,6 +44,8 @@ pub struct Daemon {
     names: ServiceNames,
     node: iceoryx2::node::Node<ipc::Iox>,
     client: iceoryx2::port::client::Client<ipc::Iox, Request, (), Reply, ()>,
+    /// Wakes the daemon's command thread after each request.
+    wake: ipc::Waker,
 }
 
 fn not_running(instance: &str) -> anyhow::Error {
@@ -58,7 +60,8 @@ impl Daemon {
         let node = ipc::node(&format!("reblend-cli-{}", std::process::id())).map_err(|e| anyhow!(e))?;
         let service = ipc::command_service(&node, &names, false).map_err(|_| not_running(&t.instance))?;
         let client = service.client_builder().create().map_err(|e| anyhow!("command client: {e:?}"))?;
-        Ok(Self { instance: t.instance.clone(), names, node, client })
+        let wake = ipc::Waker::open(&node, &names.command_ready);
+        Ok(Self { instance: t.instance.clone(), names, node, client, wake })
     }
 
     /// Sends a request and waits for the reply. Without one within [`RESEND_AFTER`] the
@@ -69,6 +72,7 @@ impl Daemon {
         let deadline = Instant::now() + ANSWER_TIMEOUT;
         while Instant::now() < deadline {
             let pending = self.client.send_copy(req).map_err(|e| anyhow!("sending the request: {e:?}"))?;
+            self.wake.wake();
             let resend = Instant::now() + RESEND_AFTER;
             while Instant::now() < resend.min(deadline) {
                 match pending.receive() {
@@ -103,6 +107,11 @@ impl Daemon {
         let mut req = Request::new(CommandCode::WriteStats);
         req.value = if reset { 1.0 } else { 0.0 };
         Ok(self.call(req)?.message.get().unwrap_or("").to_string())
+    }
+
+    /// The notifier to wake the daemon's env thread after publishing updates.
+    pub fn env_waker(&self) -> ipc::Waker {
+        ipc::Waker::open(&self.node, &self.names.env_ready)
     }
 
     /// The instance's env service (to publish environment updates).
@@ -316,6 +325,7 @@ pub fn state(a: StateArgs) -> Result<()> {
     let env = d.env_service()?;
     let publisher =
         env.publisher_builder().max_loaned_samples(1).create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
+    let waker = d.env_waker();
     let period = Duration::from_secs_f64(1.0 / a.rate);
     let start = Instant::now();
     let mut sent = 0u64;
@@ -326,6 +336,7 @@ pub fn state(a: StateArgs) -> Result<()> {
                 std::thread::sleep(wait);
             }
             publisher.send_copy(EnvUpdate::new(sent, monotonic_ns(), q)).map_err(|e| anyhow!("sending: {e:?}"))?;
+            waker.wake();
             sent += 1;
         }
     }

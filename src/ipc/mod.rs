@@ -77,6 +77,10 @@ pub struct ServiceNames {
     pub robot_msr_event: String,
     /// Event: a command frame was published.
     pub robot_cmd_event: String,
+    /// Event: a client published env updates (wakes the daemon's ingest thread).
+    pub env_ready: String,
+    /// Event: a client sent a request (wakes the daemon's command thread).
+    pub command_ready: String,
 }
 
 impl ServiceNames {
@@ -91,6 +95,8 @@ impl ServiceNames {
             robot_cmd: format!("{p}/robot/cmd"),
             robot_msr_event: format!("{p}/robot/msr-ready"),
             robot_cmd_event: format!("{p}/robot/cmd-ready"),
+            env_ready: format!("{p}/env-ready"),
+            command_ready: format!("{p}/command-ready"),
         }
     }
 }
@@ -147,6 +153,14 @@ pub mod qos {
     pub const ROBOT_BUFFER: usize = 4;
     /// robot events: notifiers and listeners per event (one per side plus a spare).
     pub const ROBOT_MAX_EVENT_PORTS: usize = 2;
+    /// wake events (env-ready, command-ready): one notifier per client port, at most
+    /// those of the env or command service (16) and a margin for ports being replaced.
+    pub const WAKE_MAX_NOTIFIERS: usize = 32;
+    /// wake events: the daemon listens (+1 spare, so a restarted daemon can open before its
+    /// dead predecessor's port is cleaned).
+    pub const WAKE_MAX_LISTENERS: usize = 2;
+    /// wake events: nodes.
+    pub const WAKE_MAX_NODES: usize = 40;
 }
 
 /// A fixed-capacity UTF-8 string: any bytes and any length value are accepted and
@@ -633,6 +647,74 @@ pub type EnvService = iceoryx2::service::port_factory::publish_subscribe::PortFa
 pub type TelemetryService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, Telemetry, ()>;
 /// The command service.
 pub type CommandService = iceoryx2::service::port_factory::request_response::PortFactory<Iox, Request, (), Reply, ()>;
+
+/// A wake-up event service (env-ready, command-ready).
+pub type WakeService = iceoryx2::service::port_factory::event::PortFactory<Iox>;
+
+/// Opens (`create`: or creates) a wake-up event service with reblend's QoS.
+pub fn wake_service(node: &Node<Iox>, name: &str, create: bool) -> Result<WakeService, String> {
+    let b = node
+        .service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(qos::WAKE_MAX_NOTIFIERS)
+        .max_listeners(qos::WAKE_MAX_LISTENERS)
+        .max_nodes(qos::WAKE_MAX_NODES);
+    if create {
+        b.open_or_create().map_err(|e| format!("{name}: {e:?}"))
+    } else {
+        b.open().map_err(|e| format!("{name}: {e:?}"))
+    }
+}
+
+/// A client's side of a wake-up event: after publishing env updates or sending a request,
+/// [`Waker::wake`] lets the daemon's thread sleep until there is work instead of polling.
+/// Best effort: without the event (an older daemon, or no free notifier) the daemon still
+/// finds the work at its next fallback poll.
+pub struct Waker(Option<iceoryx2::port::notifier::Notifier<Iox>>);
+
+impl Waker {
+    /// The notifier of event `name` (see [`ServiceNames`]), or a no-op one.
+    pub fn open(node: &Node<Iox>, name: &str) -> Self {
+        Self(wake_service(node, name, false).ok().and_then(|s| s.notifier_builder().create().ok()))
+    }
+
+    /// Wakes the daemon's thread (errors ignored: it polls as a fallback).
+    pub fn wake(&self) {
+        if let Some(n) = &self.0 {
+            let _ = n.notify();
+        }
+    }
+
+    /// True if the event is connected (the daemon will wake at once).
+    pub fn is_live(&self) -> bool {
+        self.0.is_some()
+    }
+}
+
+/// The daemon's side of a wake-up event.
+pub struct WakeListener {
+    listener: iceoryx2::port::listener::Listener<Iox>,
+}
+
+impl WakeListener {
+    /// Opens or creates event `name` and listens on it.
+    pub fn open(node: &Node<Iox>, name: &str) -> Result<Self, String> {
+        let listener = wake_service(node, name, true)?
+            .listener_builder()
+            .create()
+            .map_err(|e| format!("{name}: listener: {e:?}"))?;
+        Ok(Self { listener })
+    }
+
+    /// Sleeps until a client's wake-up or `timeout`, then clears what is pending.
+    pub fn wait(&self, timeout: std::time::Duration) {
+        // SAFETY: the listener owns the descriptor for its lifetime, which spans this call.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        if crate::rt::fri_link::wait_readable(fd, timeout.as_nanos() as u64) {
+            let _ = self.listener.try_wait(|_| {});
+        }
+    }
+}
 
 /// A robot frame service (measurements or commands).
 pub type FrameService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, FriFrame, ()>;

@@ -276,8 +276,10 @@ impl Raw {
     pub fn send_env(&self, updates: &[EnvUpdate]) {
         let svc = ipc::env_service(&self.node, &self.names, false).unwrap();
         let p = svc.publisher_builder().create().unwrap();
+        let wake = ipc::Waker::open(&self.node, &self.names.env_ready);
         for u in updates {
             p.send_copy(*u).unwrap();
+            wake.wake();
         }
         std::thread::sleep(Duration::from_millis(100)); // keep the publisher until drained
     }
@@ -294,9 +296,11 @@ impl Raw {
     pub fn request_as(&self, req: Request) -> Reply {
         let svc = ipc::command_service(&self.node, &self.names, false).unwrap();
         let client = svc.client_builder().create().unwrap();
+        let wake = ipc::Waker::open(&self.node, &self.names.command_ready);
         let t0 = Instant::now();
         loop {
             let pending = client.send_copy(req).unwrap();
+            wake.wake();
             let sent = Instant::now();
             while sent.elapsed() < Duration::from_millis(500) {
                 if let Ok(Some(r)) = pending.receive() {
