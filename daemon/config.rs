@@ -42,6 +42,7 @@ struct RawRealtime {
     lock_memory: Option<bool>,
     cpu: Option<i64>,
     enforce: Option<bool>,
+    keep_awake: Option<bool>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -113,6 +114,8 @@ pub struct Config {
     pub lock_memory: bool,
     pub cpu: Option<usize>,
     pub enforce: bool,
+    /// One SCHED_IDLE busy thread per CPU, so no vCPU halts (see config/reblendd.toml).
+    pub keep_awake: bool,
     pub link: Link,
     pub pacing: Pacing,
     pub fri_address: std::net::SocketAddr,
@@ -276,6 +279,7 @@ impl Config {
             lock_memory: raw.realtime.lock_memory.unwrap_or(false),
             cpu,
             enforce: raw.realtime.enforce.unwrap_or(false),
+            keep_awake: raw.realtime.keep_awake.unwrap_or(false),
             link,
             pacing,
             fri_address,

@@ -70,6 +70,8 @@ pub fn run(cfg: Config) -> Result<()> {
         crate::config::check_writable(dir)?;
     }
 
+    let awake = if cfg.keep_awake { keep_awake(shared.clone()) } else { Vec::new() };
+
     // The command server first: a second daemon on the same instance fails here.
     let cmd_node = ipc::node(&format!("reblendd-{}-cmd", cfg.instance)).map_err(|e| anyhow!(e))?;
     let cmd_service =
@@ -230,8 +232,45 @@ pub fn run(cfg: Config) -> Result<()> {
     if let Err(e) = stats_result {
         eprintln!("reblendd: {e}");
     }
+    for t in awake {
+        let _ = t.join();
+    }
     eprintln!("reblendd: stopped");
     Ok(())
+}
+
+/// `realtime.keep_awake`: one SCHED_IDLE thread pinned to each CPU, spinning until
+/// shutdown, so that no vCPU halts between ticks (on a VM, waking a halted vCPU is what
+/// a wake-up costs). SCHED_IDLE runs only when no other thread wants the CPU.
+fn keep_awake(shared: Arc<Shared>) -> Vec<std::thread::JoinHandle<()>> {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut threads = Vec::new();
+    for cpu in 0..cpus {
+        let shared = shared.clone();
+        let t = std::thread::Builder::new().name(format!("reblendd-awake-{cpu}")).spawn(move || {
+            // SAFETY: scheduler calls on the calling thread with valid arguments.
+            let ok = unsafe {
+                let param = libc::sched_param { sched_priority: 0 };
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+                    && libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) == 0
+            };
+            if !ok {
+                eprintln!("reblendd: realtime.keep_awake: CPU {cpu}: {}", std::io::Error::last_os_error());
+                return;
+            }
+            while !shared.shutdown.load(Ordering::Relaxed) {
+                std::hint::spin_loop();
+            }
+        });
+        match t {
+            Ok(t) => threads.push(t),
+            Err(e) => eprintln!("reblendd: realtime.keep_awake: spawning for CPU {cpu}: {e}"),
+        }
+    }
+    eprintln!("reblendd: realtime keep_awake: {} SCHED_IDLE busy thread(s), one per CPU", threads.len());
+    threads
 }
 
 /// With `REBLENDD_TEST_PANIC_HOOK=1` in the environment, loading this path panics in the

@@ -468,3 +468,19 @@ fn a_client_that_notifies_does_not_wait_for_the_fallback_poll() {
     let woken = timed(true);
     assert!(woken * 3 < polled, "8 updates: {woken:?} notified vs {polled:?} polled at 100 ms");
 }
+
+/// `realtime.keep_awake` starts one SCHED_IDLE spinner per CPU and they end with the daemon.
+#[test]
+fn keep_awake_spinners_start_and_end_with_the_daemon() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let mut d = Daemon::start("awake", "[realtime]\nkeep_awake = true\n", &["--model", model.to_str().unwrap()]);
+    let cpus = std::thread::available_parallelism().unwrap().get();
+    let t0 = status(&d);
+    wait_for(&d, "ticks", Duration::from_secs(10), |s| s.tick > t0.tick + 200);
+    assert!(d.log().contains(&format!("keep_awake: {cpus} SCHED_IDLE busy thread(s)")), "{}", d.log());
+    let threads = std::fs::read_dir(format!("/proc/{}/task", d.pid())).unwrap().count();
+    assert!(threads >= cpus + 4, "{threads} threads");
+    let st = d.signal_and_wait("-TERM", Duration::from_secs(10));
+    assert!(st.success(), "exit status {st}: {}", d.log());
+}

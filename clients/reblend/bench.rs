@@ -96,6 +96,8 @@ pub struct Scenario {
     /// Busy-wait for the answer instead of sleeping [µs]: reblendd's `robot.spin` (its
     /// iceoryx2 bridge) and lwr-sim's `realtime.spin`; 0 = block.
     pub spin_us: u32,
+    /// reblendd's `realtime.keep_awake`: SCHED_IDLE busy threads keep every vCPU from halting.
+    pub awake: bool,
 }
 
 fn rate_name(rate: f64) -> String {
@@ -117,7 +119,12 @@ pub fn scenarios() -> Vec<Scenario> {
             if load { "-load" } else { "" },
             if fifo { "" } else { "-nofifo" }
         );
-        Scenario { name, kind, rate, load, fifo, spin_us }
+        Scenario { name, kind, rate, load, fifo, spin_us, awake: false }
+    };
+    let awake = |mut s: Scenario| {
+        s.name = s.name.replacen(&rate_name(s.rate), &format!("{}-awake", rate_name(s.rate)), 1);
+        s.awake = true;
+        s
     };
     let mut v = vec![
         s(Kind::Floor, 0.0, false, true, 0),
@@ -131,6 +138,9 @@ pub fn scenarios() -> Vec<Scenario> {
         // The documented mitigation for slow wake-ups: busy-wait for the answer.
         v.push(s(Kind::Robot(link), 1000.0, false, true, 400));
     }
+    // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
+    v.push(awake(s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0)));
+    v.push(awake(s(Kind::Robot("iceoryx2"), 1000.0, false, true, 0)));
     for fifo in [true, false] {
         v.push(s(Kind::Floor, 0.0, true, fifo, 0));
         v.push(s(Kind::Loop(ModelKind::Reach), 10.0, true, fifo, 0));
@@ -532,7 +542,7 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
             s.spin_us
         );
     }
-    toml += &format!("[realtime]\nfifo_priority = {prio}\nlock_memory = {}\n", s.fifo);
+    toml += &format!("[realtime]\nfifo_priority = {prio}\nlock_memory = {}\nkeep_awake = {}\n", s.fifo, s.awake);
     std::fs::write(dir.join("reblendd.toml"), &toml)?;
     let live = dir.join("daemon-live");
     let mut daemon = spawn(
@@ -764,5 +774,6 @@ mod tests {
         assert!(names.contains(&"floor") && names.contains(&"iceoryx2-10khz") && names.contains(&"fri-udp-1khz"));
         assert!(names.contains(&"loop-reach-10hz-load-nofifo") && names.contains(&"floor-load"));
         assert!(names.contains(&"iceoryx2-1khz-spin400") && names.contains(&"fri-udp-1khz-spin400"));
+        assert!(names.contains(&"loop-reach-10hz-awake") && names.contains(&"iceoryx2-1khz-awake"));
     }
 }

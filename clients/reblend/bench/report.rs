@@ -332,24 +332,26 @@ fn verdict(ok: bool) -> &'static str {
 fn goals(md: &mut String, all: &[Outcome]) {
     let _ = writeln!(md, "\n## Goals (from this run's figures; reported, never asserted)\n");
     let floor = find(all, "floor").and_then(|o| o.rows(Metric::Wake, false));
-    let lp = find(all, "loop-reach-10hz").and_then(|o| o.rows(Metric::Wake, false));
-    match (&floor, &lp) {
-        (Some(f), Some(l)) => {
-            let (r99, rmax) = (pct(l, 0.99) / pct(f, 0.99), max(l) / max(f));
-            let _ = writeln!(
-                md,
-                "- Wake-up p99 within 1.2× of cyclictest's, max within 1.5× (loop-reach-10hz vs floor): p99 {:.1} vs \
-                 {:.1} µs = {r99:.2}× {}; max {:.1} vs {:.1} µs = {rmax:.2}× {}.",
-                pct(l, 0.99),
-                pct(f, 0.99),
-                verdict(r99 <= 1.2),
-                max(l),
-                max(f),
-                verdict(rmax <= 1.5)
-            );
-        }
-        _ => {
-            let _ = writeln!(md, "- Wake-up vs cyclictest: not measured (floor or loop-reach-10hz missing).");
+    for name in ["loop-reach-10hz", "loop-reach-10hz-awake"] {
+        let lp = find(all, name).and_then(|o| o.rows(Metric::Wake, false));
+        match (&floor, &lp) {
+            (Some(f), Some(l)) => {
+                let (r99, rmax) = (pct(l, 0.99) / pct(f, 0.99), max(l) / max(f));
+                let _ = writeln!(
+                    md,
+                    "- Wake-up p99 within 1.2× of cyclictest's, max within 1.5× ({name} vs floor): p99 {:.1} vs \
+                     {:.1} µs = {r99:.2}× {}; max {:.1} vs {:.1} µs = {rmax:.2}× {}.",
+                    pct(l, 0.99),
+                    pct(f, 0.99),
+                    verdict(r99 <= 1.2),
+                    max(l),
+                    max(f),
+                    verdict(rmax <= 1.5)
+                );
+            }
+            _ => {
+                let _ = writeln!(md, "- Wake-up vs cyclictest ({name}): not measured (it or the floor is missing).");
+            }
         }
     }
     let rt = |n: &str| find(all, n).and_then(|o| o.rows(Metric::RoundTrip, false));
