@@ -163,6 +163,7 @@ fn command_storm(secs: f64, max_lost: usize) {
                 let node = ipc::node(&format!("test-storm-{}-{c}", std::process::id())).unwrap();
                 let svc = ipc::command_service(&node, &names, false).unwrap();
                 let mut client = svc.client_builder().create().unwrap();
+                let wake = ipc::Waker::open(&node, &names.command_ready); // as the CLI does
                 let (mut sent, mut ok, mut bad, mut resent, mut reconnected) = (0u64, 0u64, 0u64, 0u64, 0u64);
                 let mut lost = Vec::new();
                 while !stop.load(Ordering::Relaxed) {
@@ -189,6 +190,7 @@ fn command_storm(secs: f64, max_lost: usize) {
                             reconnected += 1;
                         }
                         let pending = client.send_copy(req).unwrap();
+                        wake.wake();
                         let at = Instant::now();
                         while at.elapsed() < Duration::from_millis(500) {
                             if let Some(r) = pending.receive().unwrap() {
