@@ -27,6 +27,11 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// The latency harness: reblendd, lwr-sim and a streaming client against cyclictest's floor, idle and under load.
+    ///
+    /// Run as root for SCHED_FIFO and mlockall (otherwise every run is SCHED_OTHER and the
+    /// summary says so); cyclictest (rt-tests) and stress-ng are installed with apt-get
+    /// when missing. Writes one directory per scenario (.hgrm files, logs), plot_*.svg/png
+    /// and summary.md into --out. See BENCHMARKS.md for a measured run.
     Bench(bench::BenchArgs),
     /// Run the whole system once: reblendd on a loopback robot with a default model, a moving target, live status, a latency summary.
     Demo(demo::DemoArgs),
