@@ -749,7 +749,6 @@ fn stats_thread(
     loop {
         drain(&mut h, &mut rx);
         while let Ok(StatsRequest { reset, reply }) = write_rx.try_recv() {
-            drain(&mut h, &mut rx);
             let r = match &dir {
                 Some(d) => h.write(d),
                 None => Err("statistics are disabled (stats.dir = \"\")".into()),

@@ -12,7 +12,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -22,6 +22,7 @@ use hdrhistogram::Histogram;
 use reblend::ipc::{CommandCode, EnvUpdate, Request, State, Telemetry};
 use reblend::rt::{hgrm, monotonic_ns};
 
+use crate::child::Proc;
 use crate::online::{Daemon, Target};
 
 mod report;
@@ -177,56 +178,6 @@ impl Outcome {
     }
 }
 
-/// Kills and reaps a child on every exit path.
-struct Proc {
-    child: Option<Child>,
-}
-
-impl Proc {
-    /// Sends `sig` if the child has not been reaped (else its pid may be another's now).
-    fn signal(&mut self, sig: i32) {
-        if let Some(c) = self.child.as_mut()
-            && matches!(c.try_wait(), Ok(None))
-        {
-            // SAFETY: kill(2) on our own child, not yet reaped.
-            unsafe { libc::kill(c.id() as i32, sig) };
-        }
-    }
-
-    /// Sends `sig`, waits up to `within`, then kills; the exit status if it exited by itself.
-    fn stop(&mut self, sig: i32, within: Duration) -> Option<ExitStatus> {
-        let mut c = self.child.take()?;
-        if let Ok(Some(st)) = c.try_wait() {
-            return Some(st); // reaped already: its pid may belong to another process now
-        }
-        // SAFETY: kill(2) on our own child, not yet reaped, so the pid is still its own.
-        unsafe { libc::kill(c.id() as i32, sig) };
-        let deadline = Instant::now() + within;
-        while Instant::now() < deadline {
-            if let Ok(Some(st)) = c.try_wait() {
-                return Some(st);
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = c.kill();
-        let _ = c.wait();
-        None
-    }
-
-    fn exited(&mut self) -> Option<ExitStatus> {
-        self.child.as_mut().and_then(|c| c.try_wait().ok().flatten())
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
 fn spawn(cmd: &mut Command, log: &Path, what: &str) -> Result<Proc> {
     let err = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
     let child = cmd
@@ -234,7 +185,7 @@ fn spawn(cmd: &mut Command, log: &Path, what: &str) -> Result<Proc> {
         .stderr(err)
         .spawn()
         .with_context(|| format!("starting {what} ({:?})", cmd.get_program()))?;
-    Ok(Proc { child: Some(child) })
+    Ok(Proc::new(child))
 }
 
 fn which(cmd: &str) -> Option<PathBuf> {
@@ -558,21 +509,7 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         "reblendd",
     )?;
     let target = Target { instance: instance.clone() };
-    let deadline = Instant::now() + Duration::from_secs(15);
-    let d = loop {
-        if let Ok(d) = Daemon::connect(&target)
-            && d.status().is_ok()
-        {
-            break d;
-        }
-        if let Some(st) = daemon.exited() {
-            bail!("reblendd exited at start ({st}); see {}", dir.join("reblendd.log").display());
-        }
-        if Instant::now() > deadline {
-            bail!("reblendd did not answer within 15 s; see {}", dir.join("reblendd.log").display());
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let d = crate::online::await_daemon(&target, &mut daemon, Duration::from_secs(15), &dir.join("reblendd.log"))?;
     let mut sim = None;
     if let Some(l) = link {
         // The tolerant policy of the demo: the run measures timing, it does not end at the

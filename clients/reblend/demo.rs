@@ -3,7 +3,7 @@
 //! and end with a latency summary from the daemon's own statistics.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -12,7 +12,8 @@ use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::rt::{hgrm, monotonic_ns};
 use reblend::tasks::reach_standin;
 
-use crate::online::{Daemon, Target};
+use crate::child::Proc;
+use crate::online::Target;
 
 /// Which robot the demo drives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -52,18 +53,6 @@ pub struct DemoArgs {
     seconds: f64,
 }
 
-/// Kills and reaps the daemon on every exit path.
-struct Guard(Option<Child>);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.0.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
 fn reblendd_path() -> Result<PathBuf> {
     let me = std::env::current_exe().context("locating this executable")?;
     let p = me.with_file_name("reblendd");
@@ -73,10 +62,6 @@ fn reblendd_path() -> Result<PathBuf> {
     Ok(p)
 }
 
-fn percentile(rows: &[(f64, f64, u64)], p: f64) -> f64 {
-    rows.iter().find(|r| r.1 >= p).or(rows.last()).map_or(f64::NAN, |r| r.0)
-}
-
 fn summary(dir: &Path, name: &str) -> Result<String> {
     let path = dir.join(format!("{name}.hgrm"));
     let rows = hgrm::parse(&std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?)
@@ -84,9 +69,9 @@ fn summary(dir: &Path, name: &str) -> Result<String> {
     let n = rows.last().map_or(0, |r| r.2);
     Ok(format!(
         "{:>9.1} {:>9.1} {:>9.1} {:>9.1}  µs  ({n} samples)",
-        percentile(&rows, 0.5),
-        percentile(&rows, 0.99),
-        percentile(&rows, 0.999),
+        hgrm::value_at(&rows, 0.5),
+        hgrm::value_at(&rows, 0.99),
+        hgrm::value_at(&rows, 0.999),
         rows.last().map_or(f64::NAN, |r| r.0)
     ))
 }
@@ -129,7 +114,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let model_path = dir.join("model.json");
     model.save(&model_path)?;
 
-    let mut sim_guard = Guard(None);
+    let mut sim_guard = None;
     let mut daemon_args: Vec<String> = vec!["--instance".into(), instance.clone()];
     if a.robot == Robot::LwrSim {
         let port = std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
@@ -176,7 +161,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         .stderr(log)
         .spawn()
         .with_context(|| format!("starting {}", daemon_bin.display()))?;
-    let mut guard = Guard(Some(child));
+    let mut guard = Proc::new(child);
     if a.robot == Robot::LwrSim {
         let sim_bin = daemon_bin.with_file_name("lwr-sim");
         let sim = Command::new(&sim_bin)
@@ -190,26 +175,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
             .stderr(std::fs::File::create(dir.join("lwr-sim.log"))?)
             .spawn()
             .with_context(|| format!("starting {}", sim_bin.display()))?;
-        sim_guard.0 = Some(sim);
+        sim_guard = Some(Proc::new(sim));
     }
     let target = Target { instance: instance.clone() };
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let daemon = loop {
-        if let Ok(d) = Daemon::connect(&target)
-            && d.status().is_ok()
-        {
-            break d;
-        }
-        if let Some(c) = guard.0.as_mut()
-            && let Ok(Some(st)) = c.try_wait()
-        {
-            bail!("reblendd exited at start ({st}); see {}", dir.join("reblendd.log").display());
-        }
-        if Instant::now() > deadline {
-            bail!("reblendd did not answer within 10 s; see {}", dir.join("reblendd.log").display());
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let daemon = crate::online::await_daemon(&target, &mut guard, Duration::from_secs(10), &dir.join("reblendd.log"))?;
 
     println!("3/4 streaming a moving target at 10 Hz and executing (live status every 0.5 s)");
     let env = daemon.env_service()?;
@@ -260,18 +229,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     let s = daemon.status()?;
     daemon.call(Request::new(CommandCode::Shutdown))?;
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let status = loop {
-        if let Some(c) = guard.0.as_mut()
-            && let Ok(Some(st)) = c.try_wait()
-        {
-            guard.0 = None;
-            break st;
-        }
-        if Instant::now() > deadline {
-            bail!("reblendd did not exit within 10 s of shutdown");
-        }
-        std::thread::sleep(Duration::from_millis(20));
+    // Signal 0 sends nothing: this only waits for the exit the shutdown asked for.
+    let Some(status) = guard.stop(0, Duration::from_secs(10)) else {
+        bail!("reblendd did not exit within 10 s of shutdown");
     };
     if !status.success() {
         bail!("reblendd exited with {status}; see {}", dir.join("reblendd.log").display());
@@ -302,10 +262,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         );
     }
     if a.robot == Robot::LwrSim {
-        if let Some(mut c) = sim_guard.0.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
+        drop(sim_guard.take()); // killed and reaped
         for l in std::fs::read_to_string(dir.join("lwr-sim.log"))
             .unwrap_or_default()
             .lines()

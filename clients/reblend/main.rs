@@ -4,6 +4,7 @@
 mod args;
 mod bench;
 mod blend_cmd;
+mod child;
 mod demo;
 mod fit_cmd;
 mod learn_cmd;

@@ -38,6 +38,31 @@ pub struct Target {
     pub instance: String,
 }
 
+/// Waits until the daemon just started as `child` answers on `target`, at most `within`;
+/// fails naming its log when it exits first or stays silent.
+pub fn await_daemon(
+    target: &Target,
+    child: &mut crate::child::Proc,
+    within: Duration,
+    log: &std::path::Path,
+) -> Result<Daemon> {
+    let deadline = Instant::now() + within;
+    loop {
+        if let Ok(d) = Daemon::connect(target)
+            && d.status().is_ok()
+        {
+            return Ok(d);
+        }
+        if let Some(st) = child.exited() {
+            bail!("reblendd exited at start ({st}); see {}", log.display());
+        }
+        if Instant::now() > deadline {
+            bail!("reblendd did not answer within {} s; see {}", within.as_secs(), log.display());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// A connection to one daemon instance.
 pub struct Daemon {
     instance: String,

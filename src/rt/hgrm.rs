@@ -57,6 +57,12 @@ pub fn percentile_distribution(h: &Histogram<u64>, scaling: f64, ticks_per_half:
     s
 }
 
+/// The value at percentile `p` (0..1) of parsed rows: the first row at or above `p`, the
+/// last row's (the maximum) beyond them, NaN for no rows.
+pub fn value_at(rows: &[(f64, f64, u64)], p: f64) -> f64 {
+    rows.iter().find(|r| r.1 >= p).or(rows.last()).map_or(f64::NAN, |r| r.0)
+}
+
 /// Parsed rows `(value, percentile, total_count)` of an `.hgrm` text (for tests and tools).
 pub fn parse(text: &str) -> Result<Vec<(f64, f64, u64)>, String> {
     let mut rows = Vec::new();

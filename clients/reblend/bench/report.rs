@@ -68,10 +68,7 @@ impl Metric {
     }
 }
 
-/// The value at percentile `p` (0..1) of `.hgrm` rows.
-pub fn pct(rows: &[(f64, f64, u64)], p: f64) -> f64 {
-    rows.iter().find(|r| r.1 >= p).or(rows.last()).map_or(f64::NAN, |r| r.0)
-}
+use reblend::rt::hgrm::value_at as pct;
 
 fn max(rows: &[(f64, f64, u64)]) -> f64 {
     rows.last().map_or(f64::NAN, |r| r.0)
