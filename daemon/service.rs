@@ -171,21 +171,29 @@ pub fn run(cfg: Config) -> Result<()> {
     // Replies to the last REPLY_CACHE request ids: a client that resends a request it got
     // no answer to gets the first answer again, and nothing runs twice.
     let mut replied: std::collections::VecDeque<(u64, Reply)> = std::collections::VecDeque::with_capacity(REPLY_CACHE);
+    let mut batch = Vec::with_capacity(ipc::qos::COMMAND_MAX_CLIENTS * ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT);
     while !shared.shutdown.load(Ordering::SeqCst) {
         while let Ok(g) = garbage_rx.pop() {
             drop(g); // freed here, never on the RT thread
         }
-        let mut served = false;
+        // Take every pending request first, then serve them in turn. iceoryx2 0.10's
+        // `Server::receive` returns the first connection with data in a fixed order, so
+        // serving as we receive let the first clients' next requests (sent the instant
+        // their replies arrived) come ahead of the others' for as long as they kept
+        // sending: under a storm two of four clients got nothing for seconds. A batch
+        // holds at most one request per client (each waits for its reply; resends aside).
         loop {
-            let active = match server.receive() {
-                Ok(Some(a)) => a,
+            match server.receive() {
+                Ok(Some(a)) => batch.push(a),
                 Ok(None) => break,
                 Err(e) => {
                     eprintln!("reblendd: command receive failed: {e:?}");
                     break;
                 }
-            };
-            served = true;
+            }
+        }
+        let served = !batch.is_empty();
+        for active in batch.drain(..) {
             let req = *active.payload();
             let cached = replied.iter().find(|(id, _)| req.id != 0 && *id == req.id).map(|(_, r)| *r);
             let reply = match cached {

@@ -2,8 +2,9 @@
 # reblendd driving lwr-sim over one FRI link: the robot-side answer rate and the round
 # trip (measurement sent → answer received) from lwr-sim's own histograms.
 # Both processes SCHED_FIFO (root); a movement runs.
-#   usage: [SIM_SPIN=300us] [BRIDGE_SPIN=300us] scripts/bench-fri.sh [SECONDS=10] [OUT_DIR=target/bench-fri] [LINK=iceoryx2|fri-udp]
+#   usage: [SIM_SPIN=300us] [BRIDGE_SPIN=300us] [SIM_CPU=0] [DAEMON_CPU=1] scripts/bench-fri.sh [SECONDS=10] [OUT_DIR=target/bench-fri] [LINK=iceoryx2|fri-udp]
 # SIM_SPIN / BRIDGE_SPIN: lwr-sim's realtime.spin and reblendd's robot.spin (default 0us).
+# SIM_CPU / DAEMON_CPU: lwr-sim's and reblendd's realtime.cpu (default -1: any CPU).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-10}
@@ -24,6 +25,7 @@ spin = "${BRIDGE_SPIN:-0us}"
 [realtime]
 fifo_priority = 80
 lock_memory = true
+cpu = ${DAEMON_CPU:--1}
 TOML
 cat > "$out/lwr-sim.toml" <<TOML
 [fri]
@@ -32,6 +34,7 @@ remote = "127.0.0.1:$port"
 [realtime]
 fifo_priority = 79
 spin = "${SIM_SPIN:-0us}"
+cpu = ${SIM_CPU:--1}
 [stats]
 dir = "$out/sim-stats"
 TOML
@@ -40,15 +43,19 @@ TOML
 dpid=$!
 trap 'kill $dpid 2>/dev/null || true' EXIT
 sleep 0.3
+steal0=$(awk '/^cpu /{print $9}' /proc/stat)
 "$bin/lwr-sim" --config "$out/lwr-sim.toml" --instance "$inst" --seconds "$secs" > "$out/sim.out" 2> "$out/sim.log" &
 spid=$!
 "$bin/reblend" state 0.8,0.6 --instance "$inst" >/dev/null
 for _ in $(seq 50); do "$bin/reblend" start --instance "$inst" >/dev/null 2>&1 && break; sleep 0.1; done
 wait $spid
+# Time the hypervisor kept this VM's vCPUs from running while they were runnable (steal,
+# /proc/stat, in USER_HZ ticks): a noisy host shows here, not in our code.
+steal=$(( ($(awk '/^cpu /{print $9}' /proc/stat) - steal0) * 1000 / $(getconf CLK_TCK) ))
 "$bin/reblend" shutdown --instance "$inst" >/dev/null || true
 wait $dpid || true
 trap - EXIT
-python3 - "$out" "$link" <<'PY'
+python3 - "$out" "$link" "$steal" <<'PY'
 import sys, pathlib
 out = pathlib.Path(sys.argv[1])
 summary = (out / "sim.out").read_text().split()
@@ -61,9 +68,9 @@ for l in (out / "sim-stats/answer_latency.hgrm").read_text().splitlines()[2:]:
 def p(q):
     return next((v for v, pp in rows if pp >= q), rows[-1][0])
 print(f"link: {sys.argv[2]}")
-print(f"| answer rate | round trip p50 | p99 | p99.9 | max | cycles |")
-print(f"|---|---|---|---|---|---|")
-print(f"| {float(kv['answer_rate']):.4f} | {p(.5):.0f} µs | {p(.99):.0f} µs | {p(.999):.0f} µs | {rows[-1][0]:.0f} µs | {kv['cycles']} |")
+print(f"| answer rate | round trip p50 | p99 | p99.9 | max | cycles | steal |")
+print(f"|---|---|---|---|---|---|---|")
+print(f"| {float(kv['answer_rate']):.4f} | {p(.5):.0f} µs | {p(.99):.0f} µs | {p(.999):.0f} µs | {rows[-1][0]:.0f} µs | {kv['cycles']} | {sys.argv[3]} ms |")
 print()
 print("lwr-sim transitions:")
 for l in (out / "sim.log").read_text().splitlines():

@@ -13,7 +13,9 @@ use std::time::{Duration, Instant};
 
 use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, ServiceNames, State, Telemetry};
 use reblend::rt::monotonic_ns;
-use util::{Daemon, Raw, TempDir, counters_add_up, model_file, resources, status, streaming_client, wait_for};
+use util::{
+    Daemon, Raw, TempDir, counters_add_up, descriptors, model_file, resources, status, streaming_client, wait_for,
+};
 
 /// Telemetry at 100 Hz is plenty here; statistics on.
 const CONFIG: &str = "[telemetry]\nrate_hz = 100\n";
@@ -115,7 +117,16 @@ fn overload(secs: f64) {
     let sent = flood(&d.instance, 4, 10_000.0, secs, 97);
     let t1 =
         wait_for(&d, "every update received", Duration::from_secs(10), |s| s.env_received - t0.env_received >= sent);
-    let (rss1, fds1) = resources(d.pid());
+    // The daemon lets go of a departed client's segments on its next receive: give the
+    // last flood's (and the status calls') ports a moment to go; a leak never settles.
+    let settle = Instant::now();
+    let (rss1, fds1) = loop {
+        let (rss, fds) = resources(d.pid());
+        if fds <= fds0 + 2 || settle.elapsed() > Duration::from_secs(3) {
+            break (rss, fds);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
     counters_add_up(&t1);
     assert_eq!(t1.env_received - t0.env_received, sent, "received = sent: nothing lost");
     assert!(t1.env_rejected - t0.env_rejected >= sent / 97 - 4, "the NaN updates were rejected");
@@ -124,7 +135,7 @@ fn overload(secs: f64) {
     assert!(ticks > (secs * 500.0) as u64, "the loop kept ticking: {ticks} ticks in {secs} s");
     assert_eq!(t1.rt_allocations, 0);
     assert!(rss1 <= rss0 + 256, "RSS grew from {rss0} to {rss1} KiB");
-    assert!(fds1 <= fds0 + 2, "open descriptors grew from {fds0} to {fds1}");
+    assert!(fds1 <= fds0 + 2, "open descriptors grew from {fds0} to {fds1}: {:?}", descriptors(d.pid()));
     println!(
         "overload {secs} s: {sent} updates sent ({:.0}/s) = {} applied + {} rejected + {} superseded; {ticks} ticks, {} missed periods of {elapsed_periods}; RSS {rss0} → {rss1} KiB, fds {fds0} → {fds1}",
         sent as f64 / secs,
@@ -148,7 +159,7 @@ fn overload_four_clients_at_10_khz_for_30_s() {
 
 /// Scenario 5: a storm of valid and invalid requests from four clients while running;
 /// every request gets its own reply with the right code.
-fn command_storm(secs: f64, max_lost: usize) {
+fn command_storm(secs: f64) {
     let models = TempDir::new("models");
     let model = model_file(&models);
     let d = Daemon::start("storm", CONFIG_FIFO, &["--model", model.to_str().unwrap()]);
@@ -162,9 +173,9 @@ fn command_storm(secs: f64, max_lost: usize) {
             std::thread::spawn(move || {
                 let node = ipc::node(&format!("test-storm-{}-{c}", std::process::id())).unwrap();
                 let svc = ipc::command_service(&node, &names, false).unwrap();
-                let mut client = svc.client_builder().create().unwrap();
+                let client = svc.client_builder().create().unwrap();
                 let wake = ipc::Waker::open(&node, &names.command_ready); // as the CLI does
-                let (mut sent, mut ok, mut bad, mut resent, mut reconnected) = (0u64, 0u64, 0u64, 0u64, 0u64);
+                let (mut sent, mut ok, mut bad, mut resent) = (0u64, 0u64, 0u64, 0u64);
                 let mut lost = Vec::new();
                 while !stop.load(Ordering::Relaxed) {
                     let (mut req, want) = match sent % 4 {
@@ -179,16 +190,7 @@ fn command_storm(secs: f64, max_lost: usize) {
                     req.id = ((c as u64 + 1) << 48) | sent;
                     // As the CLI: resend the same request (same id) after 500 ms without a reply.
                     let t0 = Instant::now();
-                    let mut tries = 0;
                     let reply = 'reply: loop {
-                        tries += 1;
-                        if tries > 2 {
-                            // Two resends unanswered: this client port lost its response
-                            // connection (iceoryx2 0.10); a new port gets a new one.
-                            drop(client);
-                            client = svc.client_builder().create().unwrap();
-                            reconnected += 1;
-                        }
                         let pending = client.send_copy(req).unwrap();
                         wake.wake();
                         let at = Instant::now();
@@ -210,31 +212,36 @@ fn command_storm(secs: f64, max_lost: usize) {
                     }
                     if want == ReplyCode::Ok { ok += 1 } else { bad += 1 }
                 }
-                Ok::<_, String>((sent, ok, bad, resent, reconnected, lost))
+                Ok::<_, String>((sent, ok, bad, resent, lost))
             })
         })
         .collect();
     std::thread::sleep(Duration::from_secs_f64(secs));
     stop.store(true, Ordering::SeqCst);
-    let (mut sent, mut ok, mut bad, mut resent, mut reconnected, mut lost) = (0, 0, 0, 0, 0, Vec::new());
+    let (mut sent, mut ok, mut bad, mut resent, mut lost, mut per_client) = (0, 0, 0, 0, Vec::new(), Vec::new());
     for h in handles {
-        let (s, o, b, r, n, l) = h.join().unwrap().unwrap_or_else(|e| panic!("{e}\n--- daemon:\n{}", d.log()));
+        let (s, o, b, r, l) = h.join().unwrap().unwrap_or_else(|e| panic!("{e}\n--- daemon:\n{}", d.log()));
         sent += s;
         ok += o;
         bad += b;
         resent += r;
-        reconnected += n;
         lost.extend(l);
+        per_client.push(s);
     }
     let after = status(&d);
     println!("lost (no reply within 5 s despite resends): {lost:?}");
     assert_eq!(sent, ok + bad + lost.len() as u64);
-    assert!(lost.len() <= max_lost, "{} requests got no reply: {lost:?}", lost.len());
+    assert!(lost.is_empty(), "{} requests got no reply: {lost:?}\n--- daemon:\n{}", lost.len(), d.log());
+    // Served in turn: every client gets a share (served in batches, a client whose reply
+    // comes last in one can miss the next: 1/6 at worst); a starved client, served only
+    // when the others happen to be idle, got 1 of 2000 (RELIABILITY.md).
+    let fewest = *per_client.iter().min().unwrap();
+    assert!(fewest * 20 >= sent, "a client was starved: requests per client {per_client:?}");
     assert!(sent > 100, "only {sent} requests in {secs} s");
     assert_ne!(after.state, State::Fault as u32);
     assert_eq!(after.rt_allocations, 0);
     println!(
-        "command storm {secs} s: {sent} requests ({:.0}/s), {ok} ok + {bad} refused as bad, {resent} resent after 500 ms without a reply, {reconnected} on a new client port, {} lost; {} ticks, {} missed periods",
+        "command storm {secs} s: {sent} requests ({:.0}/s; per client {per_client:?}), {ok} ok + {bad} refused as bad, {resent} resent after 500 ms without a reply, {} lost; {} ticks, {} missed periods",
         sent as f64 / secs,
         lost.len(),
         after.tick - before.tick,
@@ -242,18 +249,17 @@ fn command_storm(secs: f64, max_lost: usize) {
     );
 }
 
-/// Known limit (RELIABILITY.md): iceoryx2 0.10's server can lose its response connection
-/// to a client; resends and a new client port recover most, not all. The short run allows
-/// one lost request in ~2000, the long one none (it fails now and then: the bar not met).
+/// No request may go unanswered, and no client may be starved by the others (iceoryx2
+/// 0.10's server receives from its clients in a fixed order: RELIABILITY.md).
 #[test]
 fn a_command_storm_gets_every_request_answered() {
-    command_storm(2.0, 1);
+    command_storm(2.0);
 }
 
 #[test]
 #[ignore = "long variant (30 s): cargo test --release --test faults -- --ignored"]
 fn a_command_storm_for_30_s() {
-    command_storm(30.0, 0);
+    command_storm(30.0);
 }
 
 /// Scenario 6: 200 clients connect, send, and leave, one after the other, with both

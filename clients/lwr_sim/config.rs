@@ -32,6 +32,7 @@ pub struct Raw {
 struct RawRealtime {
     fifo_priority: Option<i64>,
     spin: Option<String>,
+    cpu: Option<i64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -105,6 +106,7 @@ pub struct Config {
     pub stats_dir: Option<PathBuf>,
     pub fifo_priority: Option<i32>,
     pub spin_ns: u64,
+    pub cpu: Option<usize>,
 }
 
 pub fn config(raw: Raw) -> Result<Config, String> {
@@ -203,6 +205,11 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             0 => None,
             p @ 1..=99 => Some(p as i32),
             p => return Err(format!("realtime.fifo_priority = {p}: must be 0 or 1..99")),
+        },
+        cpu: match raw.realtime.cpu.unwrap_or(-1) {
+            -1 => None,
+            c if c >= 0 && (c as usize) < 1024 => Some(c as usize),
+            c => return Err(format!("realtime.cpu = {c}: must be -1 (any) or a CPU number")),
         },
         stats_dir: match raw.stats.dir.as_deref().unwrap_or("") {
             "" => None,

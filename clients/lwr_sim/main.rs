@@ -104,7 +104,7 @@ fn run(args: Args) -> Result<()> {
         }
         LinkKind::Iceoryx2 => SimLink::Iox(Box::new(open_iox(&args.instance).map_err(|e| anyhow!(e))?)),
     };
-    let setup = rt::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), None);
+    let setup = rt::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), cfg.cpu);
     for line in &setup.report {
         eprintln!("lwr-sim: realtime {line}");
     }

@@ -90,8 +90,9 @@ impl Daemon {
     }
 
     /// Sends a request and waits for the reply. Without one within [`RESEND_AFTER`] the
-    /// same request (same id) goes again: iceoryx2 0.10 can drop a request silently, and
-    /// the daemon answers a repeated id from its cache, so nothing runs twice.
+    /// same request (same id) goes again: iceoryx2 0.10 drops a request without a reply
+    /// when the client's response connection is not up yet (and a daemon restarting loses
+    /// what it held); the daemon answers a repeated id from its cache, so nothing runs twice.
     pub fn request(&self, mut req: Request) -> Result<Reply> {
         req.id = next_request_id();
         let deadline = Instant::now() + ANSWER_TIMEOUT;

@@ -493,8 +493,8 @@ pub struct Request {
     pub code: u32,
     /// The client's id for this request (0: none). A client that got no reply sends the
     /// same request again with the same id; the daemon answers a repeated id from its
-    /// cache instead of executing it twice. (iceoryx2 0.10 drops a request silently when
-    /// its server has no response connection to the client yet: see ARCHITECTURE.md.)
+    /// cache instead of executing it twice. (iceoryx2 0.10 drops a request without a
+    /// reply when its client has no response connection yet: see ARCHITECTURE.md.)
     pub id: u64,
     /// Scalar argument (α_s).
     pub value: f64,
