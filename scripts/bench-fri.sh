@@ -38,7 +38,7 @@ cpu = ${SIM_CPU:--1}
 [stats]
 dir = "$out/sim-stats"
 TOML
-"$bin/reblend" fit --task reach-standin --out "$out/model.json" >/dev/null
+"$bin/reblend" fit --demos config/reach/manifest.toml --basis 30 --out "$out/model.json" >/dev/null
 "$bin/reblendd" --config "$out/reblendd.toml" --instance "$inst" --model "$out/model.json" --stats-dir "$out/stats" 2> "$out/reblendd.log" &
 dpid=$!
 trap 'kill $dpid 2>/dev/null || true' EXIT

@@ -11,9 +11,10 @@ use std::net::UdpSocket;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use reblend::db::TrajectoryDb;
 use reblend::ipc::State;
 use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::tasks::reach_standin;
+use reblend::model::Model;
 use util::{Daemon, TempDir, status, wait_for};
 
 /// One robot at a time: six simulators and daemons at SCHED_FIFO on two cores would test
@@ -142,8 +143,11 @@ fn field<'a>(summary: &'a str, key: &str) -> &'a str {
     panic!("{key} not in {summary}");
 }
 
+/// The reaching model: the IK demonstrations under `config/reach/`, fitted as
+/// `reblend fit --demos config/reach/manifest.toml --basis 30` does.
 fn model(dir: &TempDir) -> String {
-    let mut m = reach_standin::model().unwrap();
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/reach/manifest.toml");
+    let mut m = Model::new(TrajectoryDb::from_manifest(&manifest, 30).unwrap(), Some("reach".into()));
     m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
     m.alpha_m = 400.0;
     let p = dir.join("model.json");
