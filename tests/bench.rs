@@ -76,6 +76,10 @@ fn the_harness_measures_every_metric_on_a_small_matrix() {
         assert_eq!(received, applied + rejected + superseded, "{s}: {row:?}");
         assert!(sent > 0.0 && (received - sent).abs() <= 0.01 * sent + 20.0, "{s}: sent {sent}, received {received}");
         assert!(n(12) > 0.5, "{s}: answer rate {}", row[12]);
+        // The host's steal time over the window (Linux always reports it): at most the
+        // window's length on every vCPU.
+        let cpus = std::thread::available_parallelism().map_or(1, |c| c.get()) as f64;
+        assert!((0.0..=n(1) * cpus + 1.0).contains(&n(14)), "{s}: steal {} s", row[14]);
     }
     // The floor, where cyclictest is installed (.ci/run installs it); else the reason is reported.
     if out.join("floor/floor/wake_latency.hgrm").exists() {

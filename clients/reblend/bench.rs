@@ -31,6 +31,27 @@ mod report;
 /// ended, and reports what it has.
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
+/// Steal time [s] in a `/proc/stat` text: the hypervisor kept this VM's runnable vCPUs
+/// off a CPU this long, summed over all vCPUs (the `cpu` line's 8th value, in `tick_hz`
+/// ticks). `None` if the line is missing or malformed.
+pub fn parse_steal(stat: &str, tick_hz: f64) -> Option<f64> {
+    let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+    let ticks: u64 = line.split_whitespace().nth(8)?.parse().ok()?;
+    Some(ticks as f64 / tick_hz)
+}
+
+/// This machine's steal time so far [s] (`None` where /proc/stat does not tell).
+fn steal_s() -> Option<f64> {
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    parse_steal(&std::fs::read_to_string("/proc/stat").ok()?, if hz > 0 { hz as f64 } else { 100.0 })
+}
+
+/// The steal time between two readings, as a counter.
+fn steal_between(a: Option<f64>, b: Option<f64>) -> Option<(&'static str, f64)> {
+    Some(("steal_s", b? - a?))
+}
+
 fn interrupted() -> bool {
     INTERRUPTED.load(Ordering::SeqCst)
 }
@@ -371,6 +392,7 @@ fn floor(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         .arg(format!("-D{}", ctx.seconds.ceil() as u64))
         .arg(format!("--histfile={}", hist.display()));
     cmd.stdout(std::fs::File::create(dir.join("cyclictest.txt"))?);
+    let steal0 = steal_s();
     let mut p = spawn(&mut cmd, &dir.join("cyclictest.log"), "cyclictest")?;
     let deadline = Instant::now() + Duration::from_secs_f64(ctx.seconds + 30.0);
     let status = loop {
@@ -395,6 +417,7 @@ fn floor(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
     std::fs::write(sub.join("wake_latency_corrected.hgrm"), hgrm::percentile_distribution(&corrected, 1000.0, 5))?;
     let mut counters = BTreeMap::new();
     counters.insert("samples", raw.len() as f64);
+    counters.extend(steal_between(steal0, steal_s()));
     Ok(Outcome { scenario: s.clone(), dir: dir.to_path_buf(), error: None, counters, sim: BTreeMap::new() })
 }
 
@@ -601,6 +624,7 @@ fn measure(
         p.signal(libc::SIGUSR2); // the robot opens its window too
     }
     let t0 = Instant::now();
+    let steal0 = steal_s();
     let (s0, sent0) = (d.status()?, sent.load(Ordering::Relaxed));
     while t0.elapsed().as_secs_f64() < ctx.seconds {
         if interrupted() {
@@ -614,6 +638,7 @@ fn measure(
     }
     d.write_stats(false).context("closing the window (write-stats)")?;
     let (s1, sent1, secs) = (d.status()?, sent.load(Ordering::Relaxed), t0.elapsed().as_secs_f64());
+    let steal = steal_between(steal0, steal_s());
     let out = dir.join("daemon");
     std::fs::create_dir_all(&out)?;
     for e in std::fs::read_dir(live).with_context(|| format!("reading {}", live.display()))? {
@@ -622,7 +647,9 @@ fn measure(
             std::fs::copy(&p, out.join(p.file_name().unwrap_or_default()))?;
         }
     }
-    Ok(window_counters(&s0, &s1, sent1 - sent0, secs, k.starts, k.resets))
+    let mut counters = window_counters(&s0, &s1, sent1 - sent0, secs, k.starts, k.resets);
+    counters.extend(steal);
+    Ok(counters)
 }
 
 /// Keeps a movement running: start on Ready or Done, reset a Fault; counts both.
@@ -674,6 +701,15 @@ fn window_counters(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn steal_is_the_cpu_lines_eighth_value_in_ticks() {
+        let stat = "cpu  2300894 0 227168 2756944 38148 0 22180 761946 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n";
+        assert_eq!(parse_steal(stat, 100.0), Some(7619.46));
+        assert_eq!(parse_steal("cpu0 1 2 3 4 5 6 7 8\n", 100.0), None, "only the all-CPU line counts");
+        assert_eq!(parse_steal("cpu  1 2 3\n", 100.0), None, "a kernel without the column");
+        assert_eq!(parse_steal("cpu  1 2 3 4 5 6 7 x\n", 100.0), None);
+    }
 
     #[test]
     fn cyclictest_histogram_file_becomes_hdr_histograms() {

@@ -89,6 +89,9 @@ pub fn headline(o: &Outcome) -> String {
     if let Some(rate) = o.sim.get("answer_rate") {
         parts.push(format!("answer rate {rate}"));
     }
+    if let Some(steal) = o.counters.get("steal_s") {
+        parts.push(format!("host steal {steal:.2} s"));
+    }
     parts.join("; ")
 }
 
@@ -256,13 +259,15 @@ fn counters(md: &mut String, all: &[Outcome]) {
         "Missed periods: the timer's skipped periods (timer pacing); for robot pacing, cycles the robot sent that \
          got no answer in time are `unanswered`. Env: sent by the client = received; received = applied + rejected \
          + superseded (several updates within one tick: the newest is applied). Starts: the movement restarted on \
-         Done; resets: a Fault (robot in monitor mode) cleared.\n"
+         Done; resets: a Fault (robot in monitor mode) cleared. Steal: the time the hypervisor kept this VM's \
+         runnable vCPUs off a CPU during the window, summed over the vCPUs (/proc/stat): a busy host, not this \
+         machine, when it is large.\n"
     );
     let _ = writeln!(
         md,
-        "| scenario | s | ticks | missed periods | RT allocs | env sent | received | applied | rejected | superseded | starts | resets | answer rate | unanswered |"
+        "| scenario | s | ticks | missed periods | RT allocs | env sent | received | applied | rejected | superseded | starts | resets | answer rate | unanswered | steal [s] |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for o in all.iter().filter(|o| o.error.is_none() && o.scenario.kind != Kind::Floor) {
         let c = |k: &str| o.counters.get(k).map_or("–".into(), |v| format!("{v:.0}"));
         let (rate, unanswered) = match (o.sim.get("answer_rate"), o.sim.get("cycles"), o.sim.get("answers")) {
@@ -277,7 +282,7 @@ fn counters(md: &mut String, all: &[Outcome]) {
         };
         let _ = writeln!(
             md,
-            "| {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {rate} | {unanswered} |",
+            "| {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {rate} | {unanswered} | {} |",
             o.scenario.name,
             o.counters.get("seconds").copied().unwrap_or(f64::NAN),
             c("ticks"),
@@ -289,7 +294,8 @@ fn counters(md: &mut String, all: &[Outcome]) {
             c("env_rejected"),
             c("env_superseded"),
             c("starts"),
-            c("resets")
+            c("resets"),
+            o.counters.get("steal_s").map_or("–".into(), |v| format!("{v:.2}"))
         );
     }
 }
@@ -372,9 +378,10 @@ fn goals(md: &mut String, all: &[Outcome]) {
         if let Some(rate) = o.sim.get("answer_rate").and_then(|r| r.parse::<f64>().ok()) {
             let _ = writeln!(
                 md,
-                "- {}: robot-side answer rate {rate:.4} ≥ 0.99 (the simulator issue's bar, over {} cycles): {}.",
+                "- {}: robot-side answer rate {rate:.4} ≥ 0.99 (the simulator issue's bar, over {} cycles; host steal {}): {}.",
                 o.scenario.name,
                 o.sim.get("cycles").map_or("?", String::as_str),
+                o.counters.get("steal_s").map_or("unknown".into(), |v| format!("{v:.2} s")),
                 verdict(rate >= 0.99)
             );
         }
