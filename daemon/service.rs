@@ -172,6 +172,7 @@ pub fn run(cfg: Config) -> Result<()> {
     // no answer to gets the first answer again, and nothing runs twice.
     let mut replied: std::collections::VecDeque<(u64, Reply)> = std::collections::VecDeque::with_capacity(REPLY_CACHE);
     let mut batch = Vec::with_capacity(ipc::qos::COMMAND_MAX_CLIENTS * ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT);
+    let mut turn = 0usize;
     while !shared.shutdown.load(Ordering::SeqCst) {
         while let Ok(g) = garbage_rx.pop() {
             drop(g); // freed here, never on the RT thread
@@ -182,6 +183,7 @@ pub fn run(cfg: Config) -> Result<()> {
         // their replies arrived) come ahead of the others' for as long as they kept
         // sending: under a storm two of four clients got nothing for seconds. A batch
         // holds at most one request per client (each waits for its reply; resends aside).
+        // Its order rotates: the client answered last tends to miss the next batch.
         loop {
             match server.receive() {
                 Ok(Some(a)) => batch.push(a),
@@ -193,6 +195,11 @@ pub fn run(cfg: Config) -> Result<()> {
             }
         }
         let served = !batch.is_empty();
+        if served {
+            let first = turn % batch.len();
+            batch.rotate_left(first);
+            turn = turn.wrapping_add(1);
+        }
         for active in batch.drain(..) {
             let req = *active.payload();
             let cached = replied.iter().find(|(id, _)| req.id != 0 && *id == req.id).map(|(_, r)| *r);

@@ -232,9 +232,9 @@ fn command_storm(secs: f64) {
     println!("lost (no reply within 5 s despite resends): {lost:?}");
     assert_eq!(sent, ok + bad + lost.len() as u64);
     assert!(lost.is_empty(), "{} requests got no reply: {lost:?}\n--- daemon:\n{}", lost.len(), d.log());
-    // Served in turn: every client gets a share (served in batches, a client whose reply
-    // comes last in one can miss the next: 1/6 at worst); a starved client, served only
-    // when the others happen to be idle, got 1 of 2000 (RELIABILITY.md).
+    // Served in turn: every client gets a share (near a quarter; a client answered last in
+    // a batch can miss the next); a starved client, served only when the others happen to
+    // be idle, got 1 of 2000 (RELIABILITY.md).
     let fewest = *per_client.iter().min().unwrap();
     assert!(fewest * 20 >= sent, "a client was starved: requests per client {per_client:?}");
     assert!(sent > 100, "only {sent} requests in {secs} s");
