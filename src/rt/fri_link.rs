@@ -42,13 +42,21 @@ pub trait FrameTransport {
 
 /// Waits until `fd` is readable or `timeout_ns` passes; true if readable.
 pub fn wait_readable(fd: RawFd, timeout_ns: u64) -> bool {
-    let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+    poll_readable([fd], timeout_ns)[0] != 0
+}
+
+/// Waits until one of `fds` is readable or `timeout_ns` passes (a negative fd is skipped);
+/// returns each one's `revents` (0: nothing; `POLLIN`, or an error such as `POLLNVAL`).
+/// Nanosecond timeouts: `SO_RCVTIMEO` would round up to the kernel tick.
+pub fn poll_readable<const N: usize>(fds: [RawFd; N], timeout_ns: u64) -> [libc::c_short; N] {
+    let mut pfds = fds.map(|fd| libc::pollfd { fd, events: libc::POLLIN, revents: 0 });
     let ts = libc::timespec {
         tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
         tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
     };
-    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
-    unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) > 0 }
+    // SAFETY: N valid pollfds (ppoll skips a negative fd), a valid timespec, no signal mask.
+    let n = unsafe { libc::ppoll(pfds.as_mut_ptr(), N as libc::nfds_t, &ts, std::ptr::null()) };
+    pfds.map(|p| if n > 0 { p.revents } else { 0 })
 }
 
 /// FRI over UDP datagrams (the real KRC's wire): a non-blocking socket and `ppoll`.

@@ -30,7 +30,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use crate::ipc::{self, FriFrame, Iox, ServiceNames};
-use crate::rt::fri_link::{FrameTransport, FriLink, RecvError, wait_readable};
+use crate::rt::fri_link::{FrameTransport, FriLink, RecvError, poll_readable, wait_readable};
 use crate::rt::{LinkError, monotonic_ns};
 
 /// Frames in flight per direction between the RT thread and the bridge.
@@ -162,21 +162,10 @@ enum Woke {
 
 /// Waits until `ready` or `event` (skipped when negative) is readable, or `timeout_ns`.
 fn wait_either(ready: RawFd, event: RawFd, timeout_ns: u64) -> Woke {
-    let mut fds = [
-        libc::pollfd { fd: ready, events: libc::POLLIN, revents: 0 },
-        libc::pollfd { fd: event, events: libc::POLLIN, revents: 0 }, // fd < 0: ignored by poll
-    ];
-    let ts = libc::timespec {
-        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-    };
-    // SAFETY: two valid pollfds (a negative fd is skipped), a valid timespec, no signal mask.
-    if unsafe { libc::ppoll(fds.as_mut_ptr(), 2, &ts, std::ptr::null()) } <= 0 {
-        return Woke::Timeout;
-    }
-    if fds[0].revents != 0 {
+    let [ready, event] = poll_readable([ready, event], timeout_ns);
+    if ready != 0 {
         Woke::Ready
-    } else if fds[1].revents & libc::POLLIN != 0 {
+    } else if event & libc::POLLIN != 0 {
         Woke::RobotEvent
     } else {
         Woke::Timeout // POLLNVAL/POLLERR on the event: treat as nothing; the eventfd still works
@@ -323,18 +312,12 @@ impl Bridge {
         let listener_fd = unsafe { self.msr_listener.file_descriptor().native_handle() };
         self.ends.robot_event.store(listener_fd, Ordering::Relaxed);
         while !stop.load(Ordering::Relaxed) {
-            let mut fds = [
-                libc::pollfd { fd: listener_fd, events: libc::POLLIN, revents: 0 },
-                libc::pollfd { fd: self.ends.cmd_ready.raw(), events: libc::POLLIN, revents: 0 },
-            ];
-            let ts = libc::timespec { tv_sec: 0, tv_nsec: 20_000_000 };
-            // SAFETY: two valid pollfds, a valid timespec, no signal mask.
-            unsafe { libc::ppoll(fds.as_mut_ptr(), 2, &ts, std::ptr::null()) };
-            if fds[0].revents != 0 && self.msr_listener.try_wait(|_| {}).is_err() {
+            let [robot, rt] = poll_readable([listener_fd, self.ends.cmd_ready.raw()], 20_000_000);
+            if robot != 0 && self.msr_listener.try_wait(|_| {}).is_err() {
                 self.counters.errors.fetch_add(1, Ordering::Relaxed);
             }
             let forwarded = self.forward_measurements();
-            if fds[1].revents != 0 {
+            if rt != 0 {
                 self.ends.cmd_ready.clear();
             }
             if forwarded && self.spin_ns > 0 {
