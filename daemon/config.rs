@@ -193,11 +193,7 @@ impl Config {
             p @ 1..=99 => Some(p as i32),
             p => return Err(format!("realtime.fifo_priority = {p}: must be 0 (SCHED_OTHER) or 1..99")),
         };
-        let cpu = match raw.realtime.cpu.unwrap_or(-1) {
-            -1 => None,
-            c if c >= 0 && (c as usize) < 1024 => Some(c as usize),
-            c => return Err(format!("realtime.cpu = {c}: must be -1 (any) or a CPU number")),
-        };
+        let cpu = reblend::rt::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?;
         let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
             "loopback" => Link::Loopback,
             "fri-udp" => Link::FriUdp,

@@ -263,14 +263,9 @@ fn keep_awake(shared: Arc<Shared>) -> Vec<std::thread::JoinHandle<()>> {
     for cpu in 0..cpus {
         let shared = shared.clone();
         let t = std::thread::Builder::new().name(format!("reblendd-awake-{cpu}")).spawn(move || {
-            // SAFETY: scheduler calls on the calling thread with valid arguments.
-            let ok = unsafe {
-                let param = libc::sched_param { sched_priority: 0 };
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
-                    && libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) == 0
-            };
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: sched_setscheduler on the calling thread with a valid parameter.
+            let ok = rt::pin_to_cpu(cpu) && unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } == 0;
             if !ok {
                 eprintln!("reblendd: realtime.keep_awake: CPU {cpu}: {}", std::io::Error::last_os_error());
                 return;

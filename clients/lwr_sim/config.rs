@@ -206,11 +206,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             p @ 1..=99 => Some(p as i32),
             p => return Err(format!("realtime.fifo_priority = {p}: must be 0 or 1..99")),
         },
-        cpu: match raw.realtime.cpu.unwrap_or(-1) {
-            -1 => None,
-            c if c >= 0 && (c as usize) < 1024 => Some(c as usize),
-            c => return Err(format!("realtime.cpu = {c}: must be -1 (any) or a CPU number")),
-        },
+        cpu: reblend::rt::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?,
         stats_dir: match raw.stats.dir.as_deref().unwrap_or("") {
             "" => None,
             d => Some(PathBuf::from(d)),

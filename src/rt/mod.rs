@@ -23,4 +23,4 @@ pub use controller::{
 };
 pub use fri_link::{FriLink, FriUdpLink};
 pub use iox_link::FriIoxLink;
-pub use timer::{DeadlineTimer, RtSetup, monotonic_ns};
+pub use timer::{DeadlineTimer, RtSetup, cpu_setting, monotonic_ns, pin_to_cpu};

@@ -130,14 +130,31 @@ impl RtSetup {
                 let ok = libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0;
                 s.note(ok, format!("SCHED_FIFO priority {prio}{}", errno_suffix(ok)));
             }
-            if let Some(c) = cpu {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(c, &mut set);
-                let ok = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0;
-                s.note(ok, format!("CPU affinity {c}{}", errno_suffix(ok)));
-            }
+        }
+        if let Some(c) = cpu {
+            let ok = pin_to_cpu(c);
+            s.note(ok, format!("CPU affinity {c}{}", errno_suffix(ok)));
         }
         s
+    }
+}
+
+/// Pins the calling thread to CPU `cpu`; false (errno set) if the kernel refused.
+pub fn pin_to_cpu(cpu: usize) -> bool {
+    // SAFETY: a zeroed cpu_set_t is the empty set; sched_setaffinity on the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// The `realtime.cpu` setting of reblendd and lwr-sim: -1 for any CPU, else a CPU number.
+pub fn cpu_setting(raw: i64) -> Result<Option<usize>, String> {
+    match raw {
+        -1 => Ok(None),
+        c if c >= 0 && (c as usize) < 1024 => Ok(Some(c as usize)),
+        c => Err(format!("realtime.cpu = {c}: must be -1 (any) or a CPU number")),
     }
 }
 
