@@ -15,10 +15,10 @@ use std::os::unix::net::UnixDatagram;
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
+use reblend::ipc::robot::FrameEnd;
 use reblend::lwr::fri::{CMD_SIZE, MSR_SIZE};
-use reblend::rt::fri_link::wait_readable;
-use reblend::rt::iox_link::FrameEnd;
-use reblend::rt::{RtSetup, monotonic_ns};
+use reblend::sys::wait_readable;
+use reblend::sys::{RtSetup, monotonic_ns};
 
 /// One side of a ping-pong.
 trait End {
@@ -205,7 +205,7 @@ fn main() {
             h.value_at_quantile(0.5) as f64 / udp.value_at_quantile(0.5) as f64
         );
         let file = out.join(format!("{}.hgrm", name.replace([',', ' '], "_").replace("__", "_")));
-        std::fs::write(&file, reblend::rt::hgrm::percentile_distribution(h, 1000.0, 5)).unwrap();
+        std::fs::write(&file, reblend::stats::hgrm::percentile_distribution(h, 1000.0, 5)).unwrap();
     }
     println!("\n.hgrm files (µs): {}", out.display());
 }

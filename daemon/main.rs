@@ -1,8 +1,13 @@
 //! `reblendd`: the fixed-rate control daemon. This file stays a shell: arguments and
 //! config, then [`service::run`].
 
-mod config;
+mod awake;
+mod commands;
+mod env;
+mod rt;
 mod service;
+mod stats;
+mod telemetry;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -42,8 +47,8 @@ fn main() -> ExitCode {
     let args = Args::parse();
     let result = (|| -> anyhow::Result<()> {
         let mut cfg = match &args.config {
-            Some(p) => config::Config::load(p)?,
-            None => config::Config::defaults()?,
+            Some(p) => reblend::config::daemon::Config::load(p)?,
+            None => reblend::config::daemon::Config::defaults()?,
         };
         if let Some(i) = args.instance {
             reblend::ipc::check_instance(&i).map_err(|e| anyhow::anyhow!("--instance: {e}"))?;

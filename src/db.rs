@@ -232,17 +232,25 @@ pub fn read_csv(path: &Path) -> Result<Trajectory, DbError> {
 /// Parses a demonstration CSV's text (see [`read_csv`]); errors name `path` and the line.
 pub fn parse_csv(text: &str, path: &Path) -> Result<Trajectory, DbError> {
     let err = |line: usize, reason: String| DbError::Csv { path: path.into(), line, reason };
+    // Spreadsheets write a byte-order mark and quote fields: both are accepted.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let fields_of = |l: &str| -> Vec<String> { l.split(',').map(|f| unquote(f.trim()).to_string()).collect() };
     let mut lines =
         text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
     let (hline, header) = lines.next().ok_or_else(|| err(1, "empty file: expected a header `t, dof0, …`".into()))?;
-    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    let cols = fields_of(header);
     if cols[0] != "t" || cols.len() < 2 {
-        return Err(err(hline, format!("header must be `t, dof0, dof1, …`, got `{header}`")));
+        return Err(err(
+            hline,
+            format!(
+                "header must be `t, dof0, dof1, …` (comma-separated, first column `t`; fields may be double-quoted), got `{header}`"
+            ),
+        ));
     }
     let dofs = cols.len() - 1;
     let (mut times, mut pos) = (Vec::new(), Vec::new());
     for (line, l) in lines {
-        let fields: Vec<&str> = l.split(',').map(str::trim).collect();
+        let fields = fields_of(l);
         if fields.len() != cols.len() {
             return Err(err(line, format!("{} columns, the header has {}", fields.len(), cols.len())));
         }
@@ -268,4 +276,23 @@ pub fn parse_csv(text: &str, path: &Path) -> Result<Trajectory, DbError> {
         return Err(err(hline, format!("{} data rows; a demonstration needs at least 3", times.len())));
     }
     Trajectory::new(times, dofs, pos).map_err(|e| err(hline, e.to_string()))
+}
+
+/// A field without its surrounding double quotes, if it has them.
+fn unquote(f: &str) -> &str {
+    f.strip_prefix('"').and_then(|f| f.strip_suffix('"')).unwrap_or(f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_from_a_spreadsheet_with_a_byte_order_mark_and_quotes_is_read() {
+        let text = "\u{feff}\"t\",\"dof0\", \"dof1\"\n0,0,1\n0.5,\"0.5\",1\n1,1,1\n";
+        let t = parse_csv(text, Path::new("sheet.csv")).unwrap();
+        assert_eq!((t.len(), t.dofs()), (3, 2));
+        let e = parse_csv("time,a\n0,1\n", Path::new("x.csv")).unwrap_err().to_string();
+        assert!(e.contains("first column `t`") && e.contains("double-quoted"), "{e}");
+    }
 }

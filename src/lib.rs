@@ -9,8 +9,18 @@
 //! - [`learn`]: metric initialisation (MDS, least squares) and PoWER;
 //! - [`model`]: the versioned model file;
 //! - [`tasks`]: the synthetic obstacle task of Sec. VI-A and generated databases;
-//! - [`ipc`], [`rt`]: the daemon's payloads and its real-time path (the controller tick);
+//! - [`lwr`]: the KUKA LWR 4+ — limits, FRI 1.x codec, kinematics, the simulated arm;
+//! - [`sys`]: OS primitives (clock, waits, eventfd, CPU pinning, real-time setup);
+//! - [`stats`]: latency histograms and the `.hgrm` writer;
+//! - [`config`]: the typed configurations of reblendd and lwr-sim;
+//! - [`ipc`]: the IPC contract (payloads, services, wake events, robot-frame ports);
+//! - [`client`]: the typed client of reblendd that every Rust client uses;
+//! - [`rt`]: only what runs on the 1 kHz thread (the controller, the links' RT halves, the loop);
 //! - [`rng`]: a seeded, bit-reproducible random-number generator.
+//!
+//! Imports run one way (ARCHITECTURE.md draws it): `sys` ← everything; the maths ← `learn`,
+//! `tasks`, `rt`; `lwr` ← `tasks`, `rt`; `ipc`, `stats`, `config` ← `client`, `rt` and the
+//! binaries. `lwr` imports no maths and `ipc` imports no `rt`.
 //!
 //! The blended policy allocates nothing after construction: it is built to be stepped
 //! from a real-time loop.
@@ -37,6 +47,8 @@
 #![deny(missing_docs)]
 
 pub mod blend;
+pub mod client;
+pub mod config;
 pub mod db;
 pub mod dmp;
 pub mod ipc;
@@ -46,5 +58,7 @@ pub mod metric;
 pub mod model;
 pub mod rng;
 pub mod rt;
+pub mod stats;
+pub mod sys;
 pub mod tasks;
 pub mod trajectory;

@@ -12,12 +12,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Parser;
-use hdrhistogram::Histogram;
+use reblend::config::sim::{self as config, FaultWindow, LinkKind, Raw, link_kind};
+use reblend::ipc::robot::FrameEnd;
 use reblend::lwr::fri::{self, Cmd, FriState, Quality};
 use reblend::lwr::sim::FriRobot;
 use reblend::rng::Rng;
-use reblend::rt;
-use reblend::rt::iox_link::FrameEnd;
+use reblend::rt::DeadlineTimer;
+use reblend::stats::HistogramSet;
+use reblend::sys;
 
 /// A simulated KUKA LWR 4+ behind the Fast Research Interface (FRI 1.x UDP datagrams).
 #[derive(Parser)]
@@ -55,13 +57,9 @@ struct Args {
     write_reaching_demos: Option<PathBuf>,
 }
 
-mod config;
-
-use config::{FaultWindow, LinkKind, Raw, link_kind};
-
 fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.write_reaching_demos {
-        let files = reblend::lwr::reaching::write_demos(dir).map_err(|e| anyhow!(e))?;
+        let files = reblend::tasks::reach::write_demos(dir).map_err(|e| anyhow!(e))?;
         println!("wrote {} files to {}", files.len(), dir.display());
         return Ok(());
     }
@@ -104,16 +102,16 @@ fn run(args: Args) -> Result<()> {
         }
         LinkKind::Iceoryx2 => SimLink::Iox(Box::new(open_iox(&args.instance).map_err(|e| anyhow!(e))?)),
     };
-    let setup = rt::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), cfg.cpu);
+    let setup = sys::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), cfg.cpu);
     for line in &setup.report {
         eprintln!("lwr-sim: realtime {line}");
     }
     let period_ns = (cfg.params.sample_time * 1e9).round() as u64;
     let mut robot = FriRobot::new(cfg.params.clone());
-    let mut timer = rt::DeadlineTimer::new(period_ns);
+    let mut timer = DeadlineTimer::new(period_ns);
     let mut rng = Rng::new(cfg.params.seed ^ 0x5eed);
     let (mut buf, mut out) = ([0u8; 2048], [0u8; fri::MSR_SIZE]);
-    let mut hist = Hists::new()?;
+    let mut hist = histograms(period_ns);
     let mut answer: Option<(Cmd, f64)> = None;
     let (mut last_state, mut cycles, mut answers, mut stale) = (FriState::Off, 0u64, 0u64, 0u64);
     // The measurement window (SIGUSR2 opens a new one): cycles and answers at its start.
@@ -136,8 +134,7 @@ fn run(args: Args) -> Result<()> {
             eprintln!("lwr-sim: cycle {cycles}: statistics reset (a new measurement window)");
         }
         let late = wake.latency_ns().max(1) as u64;
-        hist.wake.saturating_record(late);
-        let _ = hist.wake_corrected.record_correct(late, period_ns);
+        hist.record(WAKE, late);
         if cfg.fault_window == FaultWindow::Sigusr1 && SIGUSR1.swap(false, Ordering::SeqCst) {
             faults_on = !faults_on;
             eprintln!("lwr-sim: cycle {cycles}: injected faults {}", if faults_on { "on" } else { "off" });
@@ -182,9 +179,9 @@ fn run(args: Args) -> Result<()> {
             }
             last_state = msr.state;
         }
-        msr.krl.set_stamp(rt::monotonic_ns());
+        msr.krl.set_stamp(sys::monotonic_ns());
         msr.encode(&mut out);
-        let sent = rt::monotonic_ns();
+        let sent = sys::monotonic_ns();
         link.send(&out);
         cycles += 1;
         answer = None;
@@ -198,7 +195,7 @@ fn run(args: Args) -> Result<()> {
         let spin_until = sent + cfg.spin_ns;
         while answer.is_none() {
             let Some(n) = link.try_recv(&mut buf) else {
-                let now = rt::monotonic_ns();
+                let now = sys::monotonic_ns();
                 if now + 20_000 >= deadline {
                     break;
                 }
@@ -214,18 +211,16 @@ fn run(args: Args) -> Result<()> {
             {
                 match Cmd::decode(&buf[..n]) {
                     Ok(c) if c.header.refl_seq == robot.last_seq() && answer.is_none() => {
-                        let now = rt::monotonic_ns();
+                        let now = sys::monotonic_ns();
                         let lat_ns = now - sent;
                         answers += 1;
-                        hist.latency.saturating_record(lat_ns.max(1));
-                        let _ = hist.latency_corrected.record_correct(lat_ns.max(1), period_ns);
+                        hist.record(ANSWER_LATENCY, lat_ns);
                         if let Some(p) = prev_latency {
-                            hist.jitter.saturating_record(p.abs_diff(lat_ns).max(1));
+                            hist.record(ANSWER_JITTER, p.abs_diff(lat_ns));
                         }
                         // Setpoint → robot receipt, from the remote's send stamp (reblendd's).
                         if let Some(age) = c.krl.stamp_age_ns(now) {
-                            hist.receipt.saturating_record(age.max(1));
-                            let _ = hist.receipt_corrected.record_correct(age.max(1), period_ns);
+                            hist.record(RECEIPT, age);
                         }
                         prev_latency = Some(lat_ns);
                         if !faults_on {
@@ -263,71 +258,32 @@ fn run(args: Args) -> Result<()> {
         robot.joints().iter().map(|q| format!("{q:.6}")).collect::<Vec<_>>().join(",")
     );
     if let Some(dir) = &cfg.stats_dir {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        for (name, h) in hist.named() {
-            let path = dir.join(format!("{name}.hgrm"));
-            std::fs::write(&path, rt::hgrm::percentile_distribution(h, 1000.0, 5))
-                .with_context(|| format!("writing {}", path.display()))?;
-        }
+        hist.write(dir).map_err(|e| anyhow!(e))?;
     }
     Ok(())
 }
 
-/// The simulator's statistics \[ns\]; the `_corrected` ones are corrected for coordinated
-/// omission at the sample time.
-struct Hists {
-    /// The robot's own cycle wake-up, actual − scheduled (the clock master's loop).
-    wake: Histogram<u64>,
-    wake_corrected: Histogram<u64>,
-    /// Measurement sent → matching answer received (answers in time only).
-    latency: Histogram<u64>,
-    latency_corrected: Histogram<u64>,
-    /// |Δ| of consecutive answer latencies.
-    jitter: Histogram<u64>,
-    /// The answer's send stamp → its receipt here ("setpoint → robot receipt").
-    receipt: Histogram<u64>,
-    receipt_corrected: Histogram<u64>,
-}
+/// The simulator's statistics \[ns\], by index; corrected ones for coordinated omission at
+/// the sample time.
+const WAKE: usize = 0;
+const ANSWER_LATENCY: usize = 1;
+const ANSWER_JITTER: usize = 2;
+const RECEIPT: usize = 3;
 
-impl Hists {
-    fn new() -> Result<Self> {
-        let h = || Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("histogram: {e:?}"));
-        Ok(Self {
-            wake: h()?,
-            wake_corrected: h()?,
-            latency: h()?,
-            latency_corrected: h()?,
-            jitter: h()?,
-            receipt: h()?,
-            receipt_corrected: h()?,
-        })
-    }
-
-    fn reset(&mut self) {
-        for h in [
-            &mut self.wake,
-            &mut self.wake_corrected,
-            &mut self.latency,
-            &mut self.latency_corrected,
-            &mut self.jitter,
-            &mut self.receipt,
-            &mut self.receipt_corrected,
-        ] {
-            h.reset();
-        }
-    }
-
-    fn named(&self) -> [(&'static str, &Histogram<u64>); 7] {
-        [
-            ("wake_latency", &self.wake),
-            ("wake_latency_corrected", &self.wake_corrected),
-            ("answer_latency", &self.latency),
-            ("answer_latency_corrected", &self.latency_corrected),
-            ("answer_jitter", &self.jitter),
-            ("setpoint_receipt", &self.receipt),
-            ("setpoint_receipt_corrected", &self.receipt_corrected),
-        ]
-    }
+fn histograms(period_ns: u64) -> HistogramSet {
+    HistogramSet::new(
+        period_ns,
+        &[
+            // The robot's own cycle wake-up, actual − scheduled (the clock master's loop).
+            ("wake_latency", true),
+            // Measurement sent → matching answer received (answers in time only).
+            ("answer_latency", true),
+            // |Δ| of consecutive answer latencies.
+            ("answer_jitter", false),
+            // The answer's send stamp → its receipt here ("setpoint → robot receipt").
+            ("setpoint_receipt", true),
+        ],
+    )
 }
 
 static SIGUSR1: AtomicBool = AtomicBool::new(false);
@@ -395,7 +351,7 @@ impl SimLink {
     fn wait(&mut self, timeout_ns: u64) -> bool {
         use std::os::fd::AsRawFd;
         match self {
-            SimLink::Udp { sock, .. } => rt::fri_link::wait_readable(sock.as_raw_fd(), timeout_ns),
+            SimLink::Udp { sock, .. } => sys::wait_readable(sock.as_raw_fd(), timeout_ns),
             SimLink::Iox(x) => x.wait(timeout_ns),
         }
     }

@@ -19,11 +19,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use hdrhistogram::Histogram;
-use reblend::ipc::{CommandCode, EnvUpdate, Request, State, Telemetry};
-use reblend::rt::{hgrm, monotonic_ns};
+use reblend::client::Daemon;
+use reblend::ipc::{State, Telemetry};
+use reblend::stats::hgrm;
 
 use crate::child::Proc;
-use crate::online::{Daemon, Target};
+use crate::configs;
+use crate::online::Target;
 
 mod report;
 
@@ -472,10 +474,8 @@ fn q_path(model: ModelKind, t: f64) -> [f64; 2] {
 
 /// Streams q at `rate` until `stop`; `sent` counts updates published.
 fn stream(target: Target, model: ModelKind, rate: f64, stop: Arc<AtomicBool>, sent: Arc<AtomicU64>) -> Result<()> {
-    let d = Daemon::connect(&target)?;
-    let env = d.env_service()?;
-    let publisher = env.publisher_builder().create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
-    let waker = d.env_waker();
+    let d = Daemon::connect(&target.instance)?;
+    let mut publisher = d.env_publisher()?;
     let period = 1.0 / rate;
     let t0 = Instant::now();
     let mut k = 0u64;
@@ -486,10 +486,7 @@ fn stream(target: Target, model: ModelKind, rate: f64, stop: Arc<AtomicBool>, se
             std::thread::sleep(Duration::from_secs_f64((due - now).min(0.05)));
             continue;
         }
-        publisher
-            .send_copy(EnvUpdate::new(k, monotonic_ns(), &q_path(model, now)))
-            .map_err(|e| anyhow!("sending an env update: {e:?}"))?;
-        waker.wake();
+        publisher.send(&q_path(model, now)).context("sending an env update")?;
         k += 1;
         sent.store(k, Ordering::Relaxed);
     }
@@ -509,15 +506,11 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
     };
     let port = std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
     let prio = if s.fifo { ctx.priority } else { 0 };
-    let mut toml = String::new();
-    if let Some(l) = link {
-        toml += &format!(
-            "[loop]\npacing = \"robot\"\n[robot]\nlink = \"{l}\"\nfri_address = \"127.0.0.1:{port}\"\nspin = \"{}us\"\n",
-            s.spin_us
-        );
-    }
-    toml += &format!("[realtime]\nfifo_priority = {prio}\nlock_memory = {}\nkeep_awake = {}\n", s.fifo, s.awake);
-    std::fs::write(dir.join("reblendd.toml"), &toml)?;
+    let daemon_cfg = match link {
+        Some(l) => configs::daemon_on_robot(l, port, prio.into(), s.spin_us.into(), s.awake),
+        None => configs::daemon_on_timer(prio.into(), s.awake),
+    };
+    configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
     let live = dir.join("daemon-live");
     let mut daemon = spawn(
         Command::new(ctx.bin_dir.join("reblendd"))
@@ -537,15 +530,9 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
     if let Some(l) = link {
         // The tolerant policy of the demo: the run measures timing, it does not end at the
         // first poor-quality window (misses and resets are counted instead).
-        std::fs::write(
-            dir.join("lwr-sim.toml"),
-            format!(
-                "[fri]\nlink = \"{l}\"\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n[realtime]\nfifo_priority = {}\nspin = \"{}us\"\n[stats]\ndir = \"{}\"\n",
-                if s.fifo { prio - 1 } else { 0 },
-                s.spin_us,
-                dir.join("sim").display()
-            ),
-        )?;
+        let fifo = if s.fifo { i64::from(prio) - 1 } else { 0 };
+        let sim_cfg = configs::tolerant_sim(l, port, fifo, s.spin_us.into(), &dir.join("sim"));
+        configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         sim = Some(spawn(
             Command::new(ctx.bin_dir.join("lwr-sim"))
                 .arg("--config")
@@ -580,7 +567,7 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
             }
         }
     }
-    let _ = d.call(Request::new(CommandCode::Shutdown));
+    let _ = d.shutdown();
     if daemon.stop(0, Duration::from_secs(10)).is_none() {
         eprintln!("    reblendd did not exit within 10 s of shutdown: killed");
     }
@@ -663,9 +650,9 @@ impl Keeper {
     fn keep_moving(&mut self, d: &Daemon) -> Result<State> {
         let state = State::from_code(d.status()?.state).unwrap_or(State::Idle);
         match state {
-            State::Ready | State::Done if d.call(Request::new(CommandCode::Start)).is_ok() => self.starts += 1,
+            State::Ready | State::Done if d.start().is_ok() => self.starts += 1,
             State::Fault => {
-                let _ = d.call(Request::new(CommandCode::Reset));
+                let _ = d.reset();
                 self.resets += 1;
             }
             _ => {}

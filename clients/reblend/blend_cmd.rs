@@ -23,7 +23,8 @@ pub enum MetricChoice {
 /// Arguments of `reblend blend`.
 #[derive(clap::Args)]
 pub struct BlendArgs {
-    /// Model file; without it the built-in task's model is built in memory.
+    /// Model file; without it the built-in task's database is built in memory with the
+    /// identity metric (no learning: fit and learn a model for the paper's blend).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Built-in task to use when no --model is given.

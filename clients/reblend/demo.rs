@@ -1,4 +1,5 @@
-//! `reblend demo`: start reblendd with the default robot (loopback) and a default model,
+//! `reblend demo`: start reblendd driving lwr-sim (or, with `--robot loopback`, alone) with a
+//! default model,
 //! stream a moving environment state at 10 Hz (the paper's update rate), show live status,
 //! and end with a latency summary from the daemon's own statistics.
 
@@ -7,12 +8,13 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
-use reblend::ipc::{self, CommandCode, EnvUpdate, Request, State};
+use reblend::ipc::{self, State};
 use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::rt::{hgrm, monotonic_ns};
+use reblend::stats::hgrm;
 use reblend::tasks::reach_standin;
 
 use crate::child::Proc;
+use crate::configs;
 use crate::online::Target;
 
 /// Which robot the demo drives.
@@ -122,24 +124,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
             FriLink::Iceoryx2 => ("iceoryx2", format!("iceoryx2 shared memory on instance '{instance}'")),
             FriLink::FriUdp => ("fri-udp", format!("UDP 127.0.0.1:{port}")),
         };
-        let fifo = if unsafe { libc::geteuid() } == 0 { "80" } else { "0" };
-        std::fs::write(
-            dir.join("reblendd.toml"),
-            format!(
-                "[loop]\npacing = \"robot\"\n[robot]\nlink = \"{link}\"\nfri_address = \"127.0.0.1:{port}\"\n[realtime]\nfifo_priority = {fifo}\nlock_memory = {}\n",
-                fifo != "0"
-            ),
-        )?;
-        // A tolerant communication policy, so a shared machine's hiccup does not end the
-        // show; the strict defaults are in config/lwr-sim.toml.
-        std::fs::write(
-            dir.join("lwr-sim.toml"),
-            format!(
-                "[fri]\nlink = \"{link}\"\nremote = \"127.0.0.1:{port}\"\nmin_quality = \"unacceptable\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n[realtime]\nfifo_priority = {}\n[stats]\ndir = \"{}\"\n",
-                if fifo == "0" { "0" } else { "79" },
-                dir.join("sim-stats").display()
-            ),
-        )?;
+        let fifo = if unsafe { libc::geteuid() } == 0 { 80 } else { 0 };
+        let daemon_cfg = configs::daemon_on_robot(link, port, fifo, 0, false);
+        configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
+        let sim_cfg = configs::tolerant_sim(link, port, (fifo - 1).max(0), 0, &dir.join("sim-stats"));
+        configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         daemon_args.extend(["--config".into(), dir.join("reblendd.toml").display().to_string()]);
         println!("2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over {wire}, 1 ms) and reblendd (robot-paced)");
         println!(
@@ -181,33 +170,28 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let daemon = crate::online::await_daemon(&target, &mut guard, Duration::from_secs(10), &dir.join("reblendd.log"))?;
 
     println!("3/4 streaming a moving target at 10 Hz and executing (live status every 0.5 s)");
-    let env = daemon.env_service()?;
-    let publisher = env.publisher_builder().create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
+    let mut publisher = daemon.env_publisher()?;
     let path = |t: f64| [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()];
-    let waker = daemon.env_waker();
-    publisher.send_copy(EnvUpdate::new(0, monotonic_ns(), &path(0.0))).map_err(|e| anyhow!("{e:?}"))?;
-    waker.wake();
+    publisher.send(&path(0.0))?;
     std::thread::sleep(Duration::from_millis(50));
     // The robot grants command mode after 100 cycles of perfect communication.
     let deadline = Instant::now() + Duration::from_secs(20);
-    while let Err(e) = daemon.call(Request::new(CommandCode::Start)) {
+    while let Err(e) = daemon.start() {
         if e.to_string().contains("reset first") {
             // The link timed out while the robot was still in monitor mode: reset, like an operator.
             println!("    reblendd reports a robot-link fault before the start: reset");
-            let _ = daemon.call(Request::new(CommandCode::Reset));
+            let _ = daemon.reset();
         }
         if Instant::now() > deadline {
-            return Err(e.context("the robot did not grant command mode within 20 s"));
+            return Err(anyhow::Error::new(e).context("the robot did not grant command mode within 20 s"));
         }
         std::thread::sleep(Duration::from_millis(100));
     }
     let t0 = Instant::now();
-    let (mut seq, mut last_print) = (1u64, Instant::now());
+    let mut last_print = Instant::now();
     loop {
         let t = t0.elapsed().as_secs_f64();
-        publisher.send_copy(EnvUpdate::new(seq, monotonic_ns(), &path(t))).map_err(|e| anyhow!("{e:?}"))?;
-        waker.wake();
-        seq += 1;
+        publisher.send(&path(t))?;
         std::thread::sleep(Duration::from_millis(100));
         let s = daemon.status()?;
         if last_print.elapsed() >= Duration::from_millis(500) {
@@ -228,7 +212,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         }
     }
     let s = daemon.status()?;
-    daemon.call(Request::new(CommandCode::Shutdown))?;
+    daemon.shutdown()?;
     // Signal 0 sends nothing: this only waits for the exit the shutdown asked for.
     let Some(status) = guard.stop(0, Duration::from_secs(10)) else {
         bail!("reblendd did not exit within 10 s of shutdown");
@@ -258,7 +242,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
             "  final flange position vs the table target at q = ({:.3}, {:.3}): {:.1} mm",
             final_q[0],
             final_q[1],
-            1000.0 * reblend::lwr::reaching::error(&final_q, &joints)
+            1000.0 * reblend::tasks::reach::error(&final_q, &joints)
         );
     }
     if a.robot == Robot::LwrSim {
@@ -279,7 +263,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
 /// with the metric learned by PoWER on the paper's reward.
 pub(crate) fn reaching_model() -> Result<reblend::model::Model> {
     use reblend::learn::power::{PowerConfig, Task as _, power};
-    use reblend::lwr::reaching::{self, ReachTask};
+    use reblend::tasks::reach::{self as reaching, ReachTask};
     let demos = reaching::demo_states()
         .iter()
         .map(|q| reaching::demonstration(q).map(|d| (q.to_vec(), d)))

@@ -50,7 +50,7 @@ pub struct LearnArgs {
 fn task_for(task: Task, model: &Model) -> Result<Box<dyn reblend::learn::power::Task>> {
     match task {
         Task::Obstacle => Ok(Box::new(ObstacleTask::new(&model.db)?)),
-        Task::Reach => Ok(Box::new(reblend::lwr::reaching::ReachTask::new(&model.db).map_err(|e| anyhow::anyhow!(e))?)),
+        Task::Reach => Ok(Box::new(reblend::tasks::reach::ReachTask::new(&model.db).map_err(|e| anyhow::anyhow!(e))?)),
         Task::ReachStandin => {
             bail!("the reaching stand-in defines no reward: learning and evaluation need --task obstacle or reach")
         }

@@ -5,6 +5,7 @@ mod args;
 mod bench;
 mod blend_cmd;
 mod child;
+mod configs;
 mod demo;
 mod fit_cmd;
 mod learn_cmd;
@@ -34,7 +35,7 @@ enum Command {
     /// when missing. Writes one directory per scenario (.hgrm files, logs), plot_*.svg/png
     /// and summary.md into --out. See BENCHMARKS.md for a measured run.
     Bench(bench::BenchArgs),
-    /// Run the whole system once: reblendd on a loopback robot with a default model, a moving target, live status, a latency summary.
+    /// Run the whole system once: reblendd driving lwr-sim (a simulated LWR 4+ over FRI; `--robot loopback` runs the daemon alone) with the reaching model, a moving target, live status, a latency summary.
     Demo(demo::DemoArgs),
     /// Fit a model (database of DMPs + metric) from a built-in task or recorded demonstrations.
     Fit(fit_cmd::FitArgs),

@@ -5,30 +5,11 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
-use reblend::ipc::{
-    self, CommandCode, EnvUpdate, RejectReason, Reply, ReplyCode, Request, ServiceNames, State, Telemetry,
-};
+use reblend::client::{ANSWER_TIMEOUT, Daemon, describe};
+use reblend::ipc::{self, Command, RejectReason, Telemetry};
 use reblend::model::Model;
-use reblend::rt::monotonic_ns;
 
 use crate::args::Vector;
-
-/// How long a client waits for the daemon before saying it is not running.
-const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
-/// How long a request waits for its reply before it is sent again.
-const RESEND_AFTER: Duration = Duration::from_millis(500);
-
-/// A request id unique across clients: this process's id and start time, and a counter.
-fn next_request_id() -> u64 {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static N: AtomicU64 = AtomicU64::new(0);
-    static BASE: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
-    let base = *BASE.get_or_init(|| {
-        let pid = u64::from(std::process::id());
-        (pid << 40) ^ (reblend::rt::monotonic_ns() << 8).rotate_left(17)
-    });
-    (base ^ N.fetch_add(1, Ordering::Relaxed).wrapping_mul(0x9E37_79B9_7F4A_7C15)) | 1
-}
 
 /// `--instance` for every online command.
 #[derive(clap::Args, Clone)]
@@ -48,7 +29,7 @@ pub fn await_daemon(
 ) -> Result<Daemon> {
     let deadline = Instant::now() + within;
     loop {
-        if let Ok(d) = Daemon::connect(target)
+        if let Ok(d) = Daemon::connect(&target.instance)
             && d.status().is_ok()
         {
             return Ok(d);
@@ -63,130 +44,6 @@ pub fn await_daemon(
     }
 }
 
-/// A connection to one daemon instance.
-pub struct Daemon {
-    instance: String,
-    names: ServiceNames,
-    node: iceoryx2::node::Node<ipc::Iox>,
-    client: iceoryx2::port::client::Client<ipc::Iox, Request, (), Reply, ()>,
-    /// Wakes the daemon's command thread after each request.
-    wake: ipc::Waker,
-}
-
-fn not_running(instance: &str) -> anyhow::Error {
-    anyhow!("no reblendd instance '{instance}' is running")
-}
-
-impl Daemon {
-    /// Opens the instance's command service; fails with "no reblendd instance 'X' is running".
-    pub fn connect(t: &Target) -> Result<Self> {
-        ipc::check_instance(&t.instance).map_err(|e| anyhow!("--instance: {e}"))?;
-        let names = ServiceNames::new(&t.instance);
-        let node = ipc::node(&format!("reblend-cli-{}", std::process::id())).map_err(|e| anyhow!(e))?;
-        let service = ipc::command_service(&node, &names, false).map_err(|_| not_running(&t.instance))?;
-        let client = service.client_builder().create().map_err(|e| anyhow!("command client: {e:?}"))?;
-        let wake = ipc::Waker::open(&node, &names.command_ready);
-        Ok(Self { instance: t.instance.clone(), names, node, client, wake })
-    }
-
-    /// Sends a request and waits for the reply. Without one within [`RESEND_AFTER`] the
-    /// same request (same id) goes again: iceoryx2 0.10 drops a request without a reply
-    /// when the client's response connection is not up yet (and a daemon restarting loses
-    /// what it held); the daemon answers a repeated id from its cache, so nothing runs twice.
-    pub fn request(&self, mut req: Request) -> Result<Reply> {
-        req.id = next_request_id();
-        let deadline = Instant::now() + ANSWER_TIMEOUT;
-        while Instant::now() < deadline {
-            let pending = self.client.send_copy(req).map_err(|e| anyhow!("sending the request: {e:?}"))?;
-            self.wake.wake();
-            let resend = Instant::now() + RESEND_AFTER;
-            while Instant::now() < resend.min(deadline) {
-                match pending.receive() {
-                    Ok(Some(r)) => return Ok(*r.payload()),
-                    Ok(None) => std::thread::sleep(Duration::from_millis(1)),
-                    Err(e) => bail!("receiving the reply: {e:?}"),
-                }
-            }
-        }
-        Err(anyhow!("{} (no answer within {} s)", not_running(&self.instance), ANSWER_TIMEOUT.as_secs()))
-    }
-
-    /// Sends a request; a reply other than Ok becomes an error carrying the daemon's message.
-    pub fn call(&self, req: Request) -> Result<Reply> {
-        let r = self.request(req)?;
-        let msg = r.message.get().unwrap_or("(unreadable message)").to_string();
-        match ReplyCode::from_code(r.code) {
-            Some(ReplyCode::Ok) => Ok(r),
-            Some(code) => bail!("reblendd refused ({code:?}): {msg}"),
-            None => bail!("reblendd answered with unknown code {}: {msg}", r.code),
-        }
-    }
-
-    /// Current telemetry.
-    pub fn status(&self) -> Result<Telemetry> {
-        Ok(self.call(Request::new(CommandCode::Status))?.status)
-    }
-
-    /// Makes the daemon write its `.hgrm` files (and, with `reset`, empty its histograms);
-    /// returns its message naming the files.
-    pub fn write_stats(&self, reset: bool) -> Result<String> {
-        let mut req = Request::new(CommandCode::WriteStats);
-        req.value = if reset { 1.0 } else { 0.0 };
-        Ok(self.call(req)?.message.get().unwrap_or("").to_string())
-    }
-
-    /// The notifier to wake the daemon's env thread after publishing updates.
-    pub fn env_waker(&self) -> ipc::Waker {
-        ipc::Waker::open(&self.node, &self.names.env_ready)
-    }
-
-    /// The instance's env service (to publish environment updates).
-    pub fn env_service(&self) -> Result<ipc::EnvService> {
-        ipc::env_service(&self.node, &self.names, false).map_err(|_| not_running(&self.instance))
-    }
-}
-
-fn state_name(t: &Telemetry) -> &'static str {
-    State::from_code(t.state).map_or("unknown", State::name)
-}
-
-/// One human-readable status block.
-pub fn describe(t: &Telemetry) -> String {
-    let q: Vec<String> = t.q[..(t.q_dim as usize).min(ipc::MAX_Q)].iter().map(|v| format!("{v:.3}")).collect();
-    let sp: Vec<String> = t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)].iter().map(|v| format!("{v:.3}")).collect();
-    let top: Vec<String> =
-        t.top_index.iter().zip(&t.top_weight).filter(|(_, w)| **w > 0.0).map(|(i, w)| format!("#{i}:{w:.3}")).collect();
-    format!(
-        "state {}  tick {}  phase {:.3}  model generation {}\n\
-         wake latency {:.1} µs (max {:.1})  compute {:.1} µs (max {:.1})  missed periods {}\n\
-         env updates: {} received = {} applied + {} rejected + {} superseded (last rejection: {})\n\
-         q = [{}]  weights {}\n\
-         setpoint [rad] = [{}]\n\
-         RT allocations after warm-up: {}  faults: {}  limited ticks: {}  real-time settings: {}",
-        state_name(t),
-        t.tick,
-        t.phase,
-        t.model_generation,
-        t.wake_latency_ns as f64 / 1e3,
-        t.wake_latency_max_ns as f64 / 1e3,
-        t.compute_ns as f64 / 1e3,
-        t.compute_max_ns as f64 / 1e3,
-        t.missed_periods,
-        t.env_received,
-        t.env_applied,
-        t.env_rejected,
-        t.env_superseded,
-        RejectReason::from_code(t.last_reject).map_or("unknown", RejectReason::describe),
-        q.join(", "),
-        top.join(" "),
-        sp.join(", "),
-        t.rt_allocations,
-        t.faults,
-        t.limited_ticks,
-        if t.realtime_ok != 0 { "as requested" } else { "DEGRADED (see the daemon's start-up log)" }
-    )
-}
-
 /// A simple command with no arguments.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum Simple {
@@ -198,15 +55,15 @@ pub enum Simple {
 }
 
 pub fn simple(cmd: Simple, t: Target) -> Result<()> {
-    let d = Daemon::connect(&t)?;
-    let code = match cmd {
-        Simple::Start => CommandCode::Start,
-        Simple::Stop => CommandCode::Stop,
-        Simple::Reset => CommandCode::Reset,
-        Simple::Status => CommandCode::Status,
-        Simple::Shutdown => CommandCode::Shutdown,
+    let d = Daemon::connect(&t.instance)?;
+    let command = match cmd {
+        Simple::Start => Command::Start,
+        Simple::Stop => Command::Stop,
+        Simple::Reset => Command::Reset,
+        Simple::Status => Command::Status,
+        Simple::Shutdown => Command::Shutdown,
     };
-    let r = d.call(Request::new(code))?;
+    let r = d.call(&command)?;
     if let Simple::Status = cmd {
         println!("{}", describe(&r.status));
     } else {
@@ -226,7 +83,7 @@ pub struct WriteStatsArgs {
 }
 
 pub fn write_stats(a: WriteStatsArgs) -> Result<()> {
-    let d = Daemon::connect(&a.target)?;
+    let d = Daemon::connect(&a.target.instance)?;
     println!("{}", d.write_stats(a.reset)?);
     Ok(())
 }
@@ -248,10 +105,8 @@ pub fn load(a: LoadArgs) -> Result<()> {
     if text.len() > ipc::TEXT {
         bail!("the model path is longer than {} bytes", ipc::TEXT);
     }
-    let d = Daemon::connect(&a.target)?;
-    let mut req = Request::new(CommandCode::LoadModel);
-    req.text = ipc::Text::new(text);
-    println!("{}", d.call(req)?.message.get().unwrap_or(""));
+    let d = Daemon::connect(&a.target.instance)?;
+    println!("{}", d.load(text)?);
     Ok(())
 }
 
@@ -269,10 +124,8 @@ pub fn set_alpha_s(a: AlphaArgs) -> Result<()> {
     if !(a.alpha_s.is_finite() && a.alpha_s > 0.0) {
         bail!("α_s must be a positive number of 1/s, got {}", a.alpha_s);
     }
-    let d = Daemon::connect(&a.target)?;
-    let mut req = Request::new(CommandCode::SetAlphaS);
-    req.value = a.alpha_s;
-    println!("{}", d.call(req)?.message.get().unwrap_or(""));
+    let d = Daemon::connect(&a.target.instance)?;
+    println!("{}", d.set_alpha_s(a.alpha_s)?);
     Ok(())
 }
 
@@ -346,12 +199,9 @@ pub fn state(a: StateArgs) -> Result<()> {
     if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) {
         bail!("--rate must be between 0 and 100000 Hz, got {}", a.rate);
     }
-    let d = Daemon::connect(&a.target)?;
+    let d = Daemon::connect(&a.target.instance)?;
     let before = d.status()?;
-    let env = d.env_service()?;
-    let publisher =
-        env.publisher_builder().max_loaned_samples(1).create().map_err(|e| anyhow!("env publisher: {e:?}"))?;
-    let waker = d.env_waker();
+    let mut publisher = d.env_publisher()?;
     let period = Duration::from_secs_f64(1.0 / a.rate);
     let start = Instant::now();
     let mut sent = 0u64;
@@ -361,8 +211,7 @@ pub fn state(a: StateArgs) -> Result<()> {
             if let Some(wait) = next.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
-            publisher.send_copy(EnvUpdate::new(sent, monotonic_ns(), q)).map_err(|e| anyhow!("sending: {e:?}"))?;
-            waker.wake();
+            publisher.send(q)?;
             sent += 1;
         }
     }
@@ -414,14 +263,9 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
     {
         bail!("--seconds must be positive (and at most 1e9)");
     }
-    let d = Daemon::connect(&a.target)?;
+    let d = Daemon::connect(&a.target.instance)?;
     d.status()?; // is it alive?
-    let tel = ipc::telemetry_service(&d.node, &d.names, false).map_err(|_| not_running(&d.instance))?;
-    let sub = tel
-        .subscriber_builder()
-        .buffer_size(ipc::qos::TELEMETRY_BUFFER)
-        .create()
-        .map_err(|e| anyhow!("telemetry subscriber: {e:?}"))?;
+    let sub = d.telemetry()?;
     let tty = std::io::stdout().is_terminal();
     let end = a.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let every = Duration::from_secs_f64(1.0 / a.refresh);
@@ -429,8 +273,8 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
     let mut last_seen = Instant::now();
     let mut latest: Option<Telemetry> = None;
     loop {
-        while let Ok(Some(s)) = sub.receive() {
-            latest = Some(*s.payload());
+        if let Some(t) = sub.latest()? {
+            latest = Some(t);
             last_seen = Instant::now();
         }
         if last_print.elapsed() >= every
@@ -438,7 +282,7 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
         {
             let text = describe(t);
             if tty {
-                print!("\x1b[2J\x1b[H{text}\n(instance '{}'; Ctrl-C to quit)\n", d.instance);
+                print!("\x1b[2J\x1b[H{text}\n(instance '{}'; Ctrl-C to quit)\n", d.instance());
             } else {
                 println!("{text}\n");
             }
@@ -446,7 +290,11 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
             last_print = Instant::now();
         }
         if last_seen.elapsed() > ANSWER_TIMEOUT {
-            bail!("no telemetry from instance '{}' for {} s: the daemon stopped", d.instance, ANSWER_TIMEOUT.as_secs());
+            bail!(
+                "no telemetry from instance '{}' for {} s: the daemon stopped",
+                d.instance(),
+                ANSWER_TIMEOUT.as_secs()
+            );
         }
         if end.is_some_and(|e| Instant::now() >= e) {
             return Ok(());
@@ -475,14 +323,7 @@ pub fn set_metric(a: MetricArgs) -> Result<()> {
     } else {
         &m.metric
     };
-    let n = metric.dim();
-    if n > ipc::MAX_Q {
-        bail!("metric dimension {n} exceeds {}", ipc::MAX_Q);
-    }
-    let d = Daemon::connect(&a.target)?;
-    let mut req = Request::new(CommandCode::SetMetric);
-    req.metric_dim = n as u32;
-    req.metric[..n * n].copy_from_slice(metric.z());
-    println!("{}", d.call(req)?.message.get().unwrap_or(""));
+    let d = Daemon::connect(&a.target.instance)?;
+    println!("{}", d.set_metric(metric)?);
     Ok(())
 }

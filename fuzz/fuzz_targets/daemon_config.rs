@@ -1,11 +1,8 @@
 //! Any text as reblendd's TOML configuration: a valid Config or an error naming the file.
 #![no_main]
 
-#[allow(dead_code)]
-#[path = "../../daemon/config.rs"]
-mod config;
-
 use libfuzzer_sys::fuzz_target;
+use reblend::config::daemon as config;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(text) = std::str::from_utf8(data)

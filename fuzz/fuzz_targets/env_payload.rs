@@ -6,7 +6,8 @@ use libfuzzer_sys::fuzz_target;
 use reblend::blend::WeightFilter;
 use reblend::ipc::EnvUpdate;
 use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::rt::{Controller, ControllerParams, EnvSource, JointLimits, LoopbackLink, PreparedPolicy, RtCommand};
+use reblend::lwr::limits::JointLimits;
+use reblend::rt::{Controller, ControllerParams, EnvSource, LoopbackLink, PreparedPolicy, RtCommand};
 use reblend::tasks::reach_standin;
 
 struct Queue(Vec<EnvUpdate>);

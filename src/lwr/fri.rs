@@ -40,6 +40,17 @@ pub const CMD_DATAGRAM_ID: u16 = 0x1005;
 /// Default UDP port of the remote side (`FRI_DEFAULT_SERVER_PORT`).
 pub const DEFAULT_PORT: u16 = 49938;
 
+/// KRL request codes in `$FRI_FRM_INT[1]` (`Cmd::krl.int[0]`), as the emulated KRL program
+/// (facts S7) reads them; acknowledged in `$FRI_TO_INT[1]`.
+pub mod request {
+    /// No request.
+    pub const NONE: i32 = 0;
+    /// Ask for command mode (`friStart`).
+    pub const CMD: i32 = 1;
+    /// Ask for monitor mode (`friStop`).
+    pub const MON: i32 = 2;
+}
+
 /// `cmdFlags` bits.
 pub mod flags {
     /// Joint position.

@@ -21,18 +21,10 @@
 
 use crate::lwr::fri::{self, Cmd, FriState, Msr, Quality};
 use crate::lwr::kinematics;
+use crate::lwr::limits::JointLimits;
 use crate::rng::Rng;
-use crate::rt::JointLimits;
 
-/// KRL request codes in `$FRI_FRM_INT[1]`.
-pub mod request {
-    /// No request.
-    pub const NONE: i32 = 0;
-    /// Ask for command mode (`friStart`).
-    pub const CMD: i32 = 1;
-    /// Ask for monitor mode (`friStop`).
-    pub const MON: i32 = 2;
-}
+pub use crate::lwr::fri::request;
 
 /// Why the robot left command mode (last reason, for logs and tests).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -6,8 +6,10 @@
 //! or sized before the loop. It talks to the robot through [`RobotLink`] and reads updates
 //! through [`EnvSource`], so tests drive it with in-process links.
 
+use crate::blend::BlendError;
 use crate::blend::{BlendOutput, BlendedPolicy, WeightFilter};
-use crate::ipc::{self, EnvUpdate, MAX_DOF, MAX_Q, RejectReason, State, TOP_WEIGHTS, Telemetry};
+use crate::ipc::{self, EnvUpdate, FaultCause, FaultCode, MAX_DOF, MAX_Q, RejectReason, State, TOP_WEIGHTS, Telemetry};
+use crate::lwr::limits::JointLimits;
 use crate::metric::Metric;
 use crate::model::{Model, StateBounds};
 
@@ -23,6 +25,15 @@ pub enum LinkError {
 }
 
 impl LinkError {
+    /// The fault this link error causes.
+    pub fn fault_code(self) -> FaultCode {
+        match self {
+            LinkError::Lost => FaultCode::RobotLost,
+            LinkError::NotCommanding => FaultCode::NotCommanding,
+            LinkError::Io => FaultCode::LinkIo,
+        }
+    }
+
     /// Human-readable.
     pub fn describe(self) -> &'static str {
         match self {
@@ -97,56 +108,6 @@ impl RobotLink for LoopbackLink {
         let n = setpoint.len().min(self.dofs);
         self.q[..n].copy_from_slice(&setpoint[..n]);
         Ok(())
-    }
-}
-
-/// Joint limits: position, velocity and acceleration, per joint.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct JointLimits {
-    /// Lower position limit \[rad\].
-    pub pos_min: [f64; MAX_DOF],
-    /// Upper position limit \[rad\].
-    pub pos_max: [f64; MAX_DOF],
-    /// Velocity limit \[rad/s\] (symmetric).
-    pub vel_max: [f64; MAX_DOF],
-    /// Acceleration limit \[rad/s²\] (symmetric).
-    pub acc_max: [f64; MAX_DOF],
-}
-
-impl JointLimits {
-    /// KUKA LWR 4+: positions ±170, ±120, ±170, ±120, ±170, ±120, ±170° (facts §3.3);
-    /// velocities 112.5, 112.5, 112.5, 112.5, 180, 112.5, 112.5 °/s (the facts doc's S9,
-    /// "from the KUKA manual": the most conservative of its three sets); acceleration
-    /// `acc` \[rad/s²\] on every joint (no source gives one: an assumption, configurable).
-    pub fn lwr4(acc: f64) -> Self {
-        let d = std::f64::consts::PI / 180.0;
-        let mut l =
-            Self { pos_min: [0.0; MAX_DOF], pos_max: [0.0; MAX_DOF], vel_max: [0.0; MAX_DOF], acc_max: [0.0; MAX_DOF] };
-        let pos = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0];
-        let vel = [112.5, 112.5, 112.5, 112.5, 180.0, 112.5, 112.5];
-        for j in 0..7 {
-            l.pos_min[j] = -pos[j] * d;
-            l.pos_max[j] = pos[j] * d;
-            l.vel_max[j] = vel[j] * d;
-            l.acc_max[j] = acc;
-        }
-        l
-    }
-
-    /// One limited step for joint `j` from `(p, v)` toward `target` over `dt`: velocity
-    /// clamped to ±`vel_max`, its change to ±`acc_max·dt`, and to what can still stop
-    /// before the position limit (`|v| ≤ √(2 a d)`); the position clamped to its limits.
-    #[inline]
-    fn step(&self, j: usize, p: f64, v: f64, target: f64, dt: f64) -> (f64, f64) {
-        let (lo, hi, vmax, a) = (self.pos_min[j], self.pos_max[j], self.vel_max[j], self.acc_max[j]);
-        let mut v_des = (target - p) / dt;
-        // Braking distance: never approach a limit faster than we can stop.
-        let v_up = (2.0 * a * (hi - p).max(0.0)).sqrt();
-        let v_down = -(2.0 * a * (p - lo).max(0.0)).sqrt();
-        v_des = v_des.clamp(v_down.min(v + a * dt).max(-vmax), v_up.max(v - a * dt).min(vmax));
-        let v_new = v_des.clamp(v - a * dt, v + a * dt).clamp(-vmax, vmax);
-        let p_new = (p + v_new * dt).clamp(lo, hi);
-        (p_new, (p_new - p) / dt)
     }
 }
 
@@ -247,6 +208,8 @@ pub struct TickReport {
     pub env_stamp_ns: u64,
     /// True if the controller entered Fault this tick.
     pub faulted: bool,
+    /// Why, when it did.
+    pub cause: Option<FaultCause>,
 }
 
 impl Controller {
@@ -300,11 +263,16 @@ impl Controller {
         self.velocity = [0.0; MAX_DOF];
     }
 
-    fn fault(&mut self, report: &mut TickReport) {
+    /// Enters Fault for `code` (on joint or entry `index`); the first cause of a fault is
+    /// the one recorded.
+    fn fault(&mut self, report: &mut TickReport, code: FaultCode, index: Option<usize>) {
         if self.state != State::Fault {
             self.state = State::Fault;
             self.telemetry.faults += 1;
+            let cause = FaultCause::new(code, index, self.telemetry.tick);
+            self.telemetry.last_fault = cause;
             report.faulted = true;
+            report.cause = Some(cause);
         }
     }
 
@@ -477,21 +445,22 @@ impl Controller {
         match robot.try_measure(&mut self.measured[..self.dofs]) {
             Ok(()) => {
                 if !self.initialised || self.measured[..self.dofs].iter().any(|v| !v.is_finite()) {
-                    if self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
-                        self.hold_at_measured();
-                        self.initialised = true;
-                    } else {
-                        self.fault(&mut report);
+                    match self.measured[..self.dofs].iter().position(|v| !v.is_finite()) {
+                        None => {
+                            self.hold_at_measured();
+                            self.initialised = true;
+                        }
+                        Some(j) => self.fault(&mut report, FaultCode::NonFiniteMeasurement, Some(j)),
                     }
                 }
             }
             // Before the first measurement there is no link to lose: wait, don't fault.
-            Err(_) if self.initialised => self.fault(&mut report),
+            Err(e) if self.initialised => self.fault(&mut report, e.fault_code(), None),
             Err(_) => {}
         }
         self.robot_commanding = robot.is_commanding();
         if matches!(self.state, State::Running | State::Stopping) && !self.robot_commanding {
-            self.fault(&mut report); // FRI dropped to monitor mode under us
+            self.fault(&mut report, FaultCode::NotCommanding, None); // FRI dropped to monitor mode under us
         }
         // In Fault, and whenever the robot does not execute our commands (FRI monitor mode),
         // mirror the measured pose (FRI's rule in monitor mode): never command the robot
@@ -510,26 +479,31 @@ impl Controller {
         // Desired setpoint.
         let mut moving = false;
         if self.state == State::Running {
-            let mut stepped = None;
-            if let Some(p) = self.policy.as_mut()
-                && p.policy.step(dt, &mut p.out).is_ok()
-            {
-                self.t_run += dt;
-                let u = (self.t_run / self.params.start_blend.max(1e-9)).min(1.0);
-                let fade = 1.0 - crate::trajectory::min_jerk(u);
-                for j in 0..self.dofs {
-                    self.target[j] = p.out.y[j] + self.offset[j] * fade;
+            let mut stepped = Err(FaultCode::BlendStep);
+            if let Some(p) = self.policy.as_mut() {
+                if let Err(e) = p.policy.step(dt, &mut p.out) {
+                    stepped = Err(match e {
+                        BlendError::NonFiniteOutput => FaultCode::NonFiniteBlend,
+                        _ => FaultCode::BlendStep,
+                    });
+                } else {
+                    self.t_run += dt;
+                    let u = (self.t_run / self.params.start_blend.max(1e-9)).min(1.0);
+                    let fade = 1.0 - crate::trajectory::min_jerk(u);
+                    for j in 0..self.dofs {
+                        self.target[j] = p.out.y[j] + self.offset[j] * fade;
+                    }
+                    stepped = Ok(p.policy.is_finished());
                 }
-                stepped = Some(p.policy.is_finished());
             }
             match stepped {
-                Some(finished) => {
+                Ok(finished) => {
                     moving = true;
                     if finished {
                         self.state = State::Done;
                     }
                 }
-                None => self.fault(&mut report),
+                Err(code) => self.fault(&mut report, code, None),
             }
         }
         if !moving {
@@ -552,8 +526,10 @@ impl Controller {
         }
 
         // Send (in Fault too: holding is a command as well).
-        if self.initialised && robot.try_send(&self.setpoint[..self.dofs], now_ns).is_err() {
-            self.fault(&mut report);
+        if self.initialised
+            && let Err(e) = robot.try_send(&self.setpoint[..self.dofs], now_ns)
+        {
+            self.fault(&mut report, e.fault_code(), None);
         }
         // Env → setpoint latency is measured only for updates a moving setpoint uses; one
         // applied while holding is not "used" by the hold.

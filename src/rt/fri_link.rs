@@ -14,12 +14,13 @@
 //! kernel tick).
 
 use std::net::{SocketAddr, UdpSocket};
-use std::os::fd::{AsRawFd, RawFd};
+use std::os::fd::AsRawFd;
 use std::time::Duration;
 
+use crate::lwr::fri::request;
 use crate::lwr::fri::{self, Cmd, FriState, Msr};
-use crate::lwr::sim::request;
 use crate::rt::{LinkError, RobotLink};
+use crate::sys::{monotonic_ns, wait_readable};
 
 /// Why a frame did not arrive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -40,25 +41,6 @@ pub trait FrameTransport {
     fn send(&mut self, frame: &[u8]) -> Result<(), LinkError>;
 }
 
-/// Waits until `fd` is readable or `timeout_ns` passes; true if readable.
-pub fn wait_readable(fd: RawFd, timeout_ns: u64) -> bool {
-    poll_readable([fd], timeout_ns)[0] != 0
-}
-
-/// Waits until one of `fds` is readable or `timeout_ns` passes (a negative fd is skipped);
-/// returns each one's `revents` (0: nothing; `POLLIN`, or an error such as `POLLNVAL`).
-/// Nanosecond timeouts: `SO_RCVTIMEO` would round up to the kernel tick.
-pub fn poll_readable<const N: usize>(fds: [RawFd; N], timeout_ns: u64) -> [libc::c_short; N] {
-    let mut pfds = fds.map(|fd| libc::pollfd { fd, events: libc::POLLIN, revents: 0 });
-    let ts = libc::timespec {
-        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-    };
-    // SAFETY: N valid pollfds (ppoll skips a negative fd), a valid timespec, no signal mask.
-    let n = unsafe { libc::ppoll(pfds.as_mut_ptr(), N as libc::nfds_t, &ts, std::ptr::null()) };
-    pfds.map(|p| if n > 0 { p.revents } else { 0 })
-}
-
 /// FRI over UDP datagrams (the real KRC's wire): a non-blocking socket and `ppoll`.
 pub struct UdpTransport {
     sock: UdpSocket,
@@ -77,7 +59,7 @@ impl UdpTransport {
 
 impl FrameTransport for UdpTransport {
     fn recv(&mut self, buf: &mut [u8], block: bool) -> Result<usize, RecvError> {
-        let deadline = crate::rt::monotonic_ns() + self.timeout_ns;
+        let deadline = monotonic_ns() + self.timeout_ns;
         loop {
             match self.sock.recv_from(buf) {
                 Ok((n, from)) => {
@@ -85,7 +67,7 @@ impl FrameTransport for UdpTransport {
                     return Ok(n);
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    let now = crate::rt::monotonic_ns();
+                    let now = monotonic_ns();
                     if !block || now >= deadline {
                         return Err(RecvError::Empty);
                     }
@@ -189,7 +171,7 @@ impl<T: FrameTransport> FriLink<T> {
                 _ => m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j],
             };
         }
-        c.krl.set_stamp(crate::rt::monotonic_ns());
+        c.krl.set_stamp(monotonic_ns());
         c.encode(&mut self.out);
         self.transport.send(&self.out)
     }

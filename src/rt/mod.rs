@@ -1,26 +1,34 @@
-//! The real-time path.
+//! The real-time path: only what runs on the 1 kHz thread. `use reblend::rt` means "this
+//! runs at 1 kHz".
 //!
-//! **Rules of this module** (copper-rs style: any change that breaks one is a design
-//! regression): code that runs per tick — [`Controller::tick`], [`Controller::command`],
-//! [`DeadlineTimer::wait`], the IPC try-receive/loan/send calls of the daemon's loop —
-//! allocates nothing, locks nothing, logs and formats nothing, makes no syscalls other than
-//! the clock, the sleep and the IPC send/receive, and never panics. Faults are `Copy`
-//! values; bad input is counted and dropped. Everything is allocated before the first
-//! tick; heavy work (parsing and building a model) happens on other threads and arrives as a
-//! prepared object at a tick boundary; what the RT thread replaces goes back to be freed
-//! elsewhere. [`alloc`] lets the daemon *prove* the first rule at run time.
+//! **The contract** (copper-rs style: any change that breaks it is a design regression):
+//! the code of this module that runs per tick — [`Controller::tick`],
+//! [`Controller::command`], [`DeadlineTimer::wait`], the RT halves of the robot links and
+//! [`run_loop`] around them — allocates nothing, locks nothing, logs and formats nothing,
+//! and never panics. Its only syscalls are the clock, the deadline sleep, `ppoll` on the
+//! robot link, and the robot link's send/receive (a UDP datagram or an SPSC ring plus an
+//! eventfd write). It makes **no iceoryx2 call**: iceoryx2 0.10 allocates on publish and
+//! when a subscriber first meets a publisher (ARCHITECTURE.md has the measurements), so
+//! env updates, telemetry and the iceoryx2 robot frames cross to IO threads through
+//! lock-free rings. Faults are `Copy` values ([`FaultCause`]); bad input is counted and
+//! dropped. Everything is allocated before the first tick; a model is parsed and built on
+//! another thread and arrives as a prepared object at a tick boundary; what the RT thread
+//! replaces goes back to be freed elsewhere. [`alloc`] lets the daemon *prove* the first
+//! rule at run time.
 
 pub mod alloc;
 pub mod controller;
 pub mod fri_link;
-pub mod hgrm;
 pub mod iox_link;
+pub mod run;
 pub mod timer;
 
+pub use crate::ipc::{FaultCause, FaultCode};
 pub use controller::{
-    CommandResult, Controller, ControllerParams, EnvSource, Garbage, JointLimits, LinkError, LoopbackLink,
-    PreparedPolicy, RobotLink, RtCommand, TickReport,
+    CommandResult, Controller, ControllerParams, EnvSource, Garbage, LinkError, LoopbackLink, PreparedPolicy,
+    RobotLink, RtCommand, TickReport,
 };
 pub use fri_link::{FriLink, FriUdpLink};
 pub use iox_link::FriIoxLink;
-pub use timer::{DeadlineTimer, RtSetup, cpu_setting, monotonic_ns, pin_to_cpu};
+pub use run::{LoopPorts, LoopSettings, RtReply, TickSample, run_loop};
+pub use timer::DeadlineTimer;

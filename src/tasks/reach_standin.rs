@@ -4,15 +4,17 @@
 //! motion from a home pose to a goal pose that varies smoothly with `q`, with a lift on A3,
 //! lasting 3–5 s (durations differ, so the blend's shared phase is exercised).
 //!
-//! **Not kinematics**: the goal poses are an analytic map, not inverse kinematics; the
-//! simulator issue replaces this with IK-generated demonstrations. No reward is defined.
+//! **A fixture, not the reaching task** (that is [`crate::tasks::reach`], with inverse
+//! kinematics and a reward): the goal poses are an analytic map, so the database builds in
+//! milliseconds with no IK. Tests, the fuzz targets and the loopback demo use it as a
+//! realistic 7-DoF model; no reward is defined.
 
 use crate::db::{DbError, TrajectoryDb};
 use crate::model::Model;
 use crate::trajectory::{Trajectory, min_jerk};
 
 /// The same grid, home pose and durations as the IK reaching task.
-pub use crate::lwr::reaching::{HOME_DEG, demo_states as database_states, duration};
+pub use crate::tasks::reach::{HOME_DEG, demo_states as database_states, duration};
 
 /// Name on the command line and in model files.
 pub const NAME: &str = "reach-standin";

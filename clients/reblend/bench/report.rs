@@ -68,7 +68,7 @@ impl Metric {
     }
 }
 
-use reblend::rt::hgrm::value_at as pct;
+use reblend::stats::hgrm::value_at as pct;
 
 fn max(rows: &[(f64, f64, u64)]) -> f64 {
     rows.last().map_or(f64::NAN, |r| r.0)

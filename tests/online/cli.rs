@@ -1,12 +1,10 @@
 //! The `reblend` CLI end to end: fitting, blending, and clear errors with a non-zero
 //! exit for every kind of bad input.
 
-mod util;
-
 use std::time::Duration;
 
+use crate::util::{TempDir, reblend, stderr, stdout};
 use reblend::model::Model;
-use util::{TempDir, reblend, stderr, stdout};
 
 const T: Duration = Duration::from_secs(60);
 

@@ -5,17 +5,15 @@
 //! milliseconds. These tests check the protocol and the behaviour; answer rates are
 //! measured in BENCHMARKS.md, not asserted.
 
-mod util;
-
 use std::net::UdpSocket;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::util::{Daemon, TempDir, status, wait_for};
 use reblend::db::TrajectoryDb;
 use reblend::ipc::State;
 use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::model::Model;
-use util::{Daemon, TempDir, status, wait_for};
 
 /// One robot at a time: six simulators and daemons at SCHED_FIFO on two cores would test
 /// the machine's scheduler, not the protocol. Each test holds this for its whole run.
@@ -186,7 +184,7 @@ fn drives_to_the_end(link: Link) {
         if o.status.success() {
             break;
         }
-        assert!(util::stderr(&o).contains("command mode"), "{}", util::stderr(&o));
+        assert!(crate::util::stderr(&o).contains("command mode"), "{}", crate::util::stderr(&o));
         assert!(t0.elapsed() < Duration::from_secs(10), "the robot never granted command mode");
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -314,6 +312,9 @@ fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_j
     wait_sim_log(&d, bad, "Cmd → Mon");
     wait_sim_log(&d, bad, "reason Quality");
     wait_state(&d, State::Fault, Duration::from_secs(10));
+    // The robot dropped to monitor mode under a running movement: that is the cause given.
+    let text = d.ok(&["status"]);
+    assert!(text.contains("last fault: the robot left command mode while moving"), "{text}");
     sim.signal("-USR1");
     let off = wait_sim_log(&d, on, "injected faults off");
     // The link is good again: reset + start resume from the measured pose.
@@ -384,6 +385,12 @@ fn killing_lwr_sim_faults_reblendd_and_a_restarted_sim_resumes_after_reset_and_s
     // stays up, holding (nothing is sent without a measurement to answer).
     wait_state(&d, State::Fault, Duration::from_secs(10));
     let held = status(&d);
+    // `reblend status` says why: the check that failed and the tick.
+    let text = d.ok(&["status"]);
+    let line =
+        format!("last fault: robot link lost: no measurement within robot.timeout (tick {})", held.last_fault.tick);
+    assert!(text.contains(&line), "{text}");
+    assert!(held.last_fault.tick <= held.tick);
     std::thread::sleep(Duration::from_millis(300));
     assert_eq!(status(&d).state, State::Fault as u32, "still in Fault without a robot");
     assert_eq!(held.rt_allocations, 0);

@@ -6,12 +6,8 @@
 use reblend::blend::{BlendParams, BlendedPolicy, WeightFilter};
 use reblend::db::TrajectoryDb;
 use reblend::metric::Metric;
-use reblend::rt::alloc::{CountingAlloc, count_in as count_allocations};
+use reblend::rt::alloc::count_in as count_allocations;
 use reblend::tasks::{generated, obstacle};
-
-/// The daemon's own counting allocator; counts are per thread.
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
 
 fn run_10k_steps(db: &TrajectoryDb, filter: WeightFilter) -> u64 {
     let n = db.state_dim();

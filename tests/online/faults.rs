@@ -1,21 +1,20 @@
 //! Fault scenarios of RELIABILITY.md against the real daemon: every client killed at once,
 //! overload, a command storm, clients connecting and leaving in a loop, statistics to a
-//! directory that cannot take them, and a panic in the command worker. Each scenario has a
+//! directory that cannot take them, and a resent request. (A panic in the command worker is
+//! `daemon/commands.rs`'s unit test: no test hook is compiled into the daemon.) Each scenario has a
 //! deadline on every wait; the long variants are `#[ignore]`d (RELIABILITY.md has the
 //! command) and run the same code for longer.
-
-mod util;
 
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, ServiceNames, State, Telemetry};
-use reblend::rt::monotonic_ns;
-use util::{
+use crate::util::{
     Daemon, Raw, TempDir, counters_add_up, descriptors, model_file, resources, status, streaming_client, wait_for,
 };
+use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, ServiceNames, State, Telemetry};
+use reblend::sys::monotonic_ns;
 
 /// Telemetry at 100 Hz is plenty here; statistics on.
 const CONFIG: &str = "[telemetry]\nrate_hz = 100\n";
@@ -77,7 +76,7 @@ fn flood(instance: &str, threads: usize, rate_hz: f64, secs: f64, bad_every: u64
             let (sent, names) = (sent.clone(), ServiceNames::new(instance));
             std::thread::spawn(move || {
                 let node = ipc::node(&format!("test-flood-{}-{t}", std::process::id())).unwrap();
-                let svc = ipc::env_service(&node, &names, false).unwrap();
+                let svc = ipc::env_service(&node, &names, ipc::Open::Existing).unwrap();
                 let p = svc.publisher_builder().create().unwrap();
                 let period = Duration::from_secs_f64(1.0 / rate_hz);
                 let (t0, mut next, mut k) = (Instant::now(), Instant::now(), 0u64);
@@ -172,7 +171,7 @@ fn command_storm(secs: f64) {
             let (names, stop) = (ServiceNames::new(&d.instance), stop.clone());
             std::thread::spawn(move || {
                 let node = ipc::node(&format!("test-storm-{}-{c}", std::process::id())).unwrap();
-                let svc = ipc::command_service(&node, &names, false).unwrap();
+                let svc = ipc::command_service(&node, &names, ipc::Open::Existing).unwrap();
                 let client = svc.client_builder().create().unwrap();
                 let wake = ipc::Waker::open(&node, &names.command_ready); // as the CLI does
                 let (mut sent, mut ok, mut bad, mut resent) = (0u64, 0u64, 0u64, 0u64);
@@ -278,7 +277,7 @@ fn clients_connecting_and_leaving_200_times_leave_no_trace() {
     for k in 0..200u64 {
         // A new env publisher and a new command client every round (the 17th would fail
         // if the departed ones were not released: qos allows 16 of each).
-        let env = ipc::env_service(&node, &names, false).unwrap();
+        let env = ipc::env_service(&node, &names, ipc::Open::Existing).unwrap();
         let p = env.publisher_builder().create().unwrap_or_else(|e| panic!("round {k}: env publisher: {e:?}"));
         p.send_copy(EnvUpdate::new(k, monotonic_ns(), &[0.7 + (k % 10) as f64 * 0.01, 0.6])).unwrap();
         let reply = raw.request(Request::new(CommandCode::Status)); // a fresh client each call
@@ -363,37 +362,6 @@ fn statistics_to_a_full_file_system_report_an_error_and_the_loop_goes_on() {
     drop(d); // before the unmount
 }
 
-/// A panic in the command worker is caught: the client gets an internal-error reply, the
-/// RT thread holds on, the daemon keeps serving and exits cleanly.
-#[test]
-fn a_panic_in_the_command_worker_is_caught_and_the_rt_thread_holds() {
-    let models = TempDir::new("models");
-    let model = model_file(&models);
-    let mut d =
-        Daemon::start_env("panic", CONFIG, &["--model", model.to_str().unwrap()], &[("REBLENDD_TEST_PANIC_HOOK", "1")]);
-    d.ok(&["state", "0.7,0.6"]);
-    d.ok(&["start"]);
-    let before = status(&d);
-    let mut req = Request::new(CommandCode::LoadModel);
-    req.text = ipc::Text::new("@panic");
-    let r = Raw::new(&d.instance).request(req);
-    assert_eq!(ReplyCode::from_code(r.code), Some(ReplyCode::Failed));
-    assert!(r.message.get().unwrap().contains("internal error"), "{:?}", r.message.get());
-    let after = wait_for(&d, "ticks after the panic", Duration::from_secs(5), |s| s.tick > before.tick + 500);
-    assert!(
-        after.state == State::Running as u32 || after.state == State::Done as u32,
-        "the movement went on: state {}",
-        after.state
-    );
-    assert!(d.log().contains("BUG: serving a request panicked"), "{}", d.log());
-    d.ok(&["status"]);
-    d.ok(&["shutdown"]);
-    let st = d.signal_and_wait("-0", Duration::from_secs(10));
-    assert!(st.success(), "exit status {st}");
-}
-
-/// A resent request (same id) is answered from the daemon's cache, never executed twice:
-/// a second `start` with the same id gets the first reply ("running"), not "already running".
 #[test]
 fn a_resent_request_is_answered_once_and_executed_once() {
     let models = TempDir::new("models");

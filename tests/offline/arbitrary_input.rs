@@ -4,13 +4,6 @@
 //! None may panic; each either accepts (and then its output is valid) or names the problem.
 //! The cargo-fuzz targets in `fuzz/` run the same decoders coverage-guided.
 
-#[allow(dead_code)]
-#[path = "../daemon/config.rs"]
-mod daemon_config;
-#[allow(dead_code)]
-#[path = "../clients/lwr_sim/config.rs"]
-mod sim_config;
-
 use std::path::Path;
 
 use proptest::prelude::*;
@@ -18,8 +11,9 @@ use reblend::blend::WeightFilter;
 use reblend::ipc::{self, Command, EnvUpdate, FriFrame, Request};
 use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::lwr::fri::{Cmd, Msr};
+use reblend::lwr::limits::JointLimits;
 use reblend::model::Model;
-use reblend::rt::{Controller, ControllerParams, EnvSource, JointLimits, LoopbackLink, PreparedPolicy, RtCommand};
+use reblend::rt::{Controller, ControllerParams, EnvSource, LoopbackLink, PreparedPolicy, RtCommand};
 use reblend::tasks::reach_standin;
 
 /// A plain-old-data payload from arbitrary bytes, as a client could leave it in shared memory.
@@ -173,7 +167,7 @@ proptest! {
     #[test]
     fn durations_any_text(num in prop_oneof!["[0-9]{1,30}(\\.[0-9]{0,10})?", "[-+.eE0-9]{1,12}", any::<f64>().prop_map(|v| v.to_string())], unit in prop_oneof![Just("s".to_string()), Just("ms".to_string()), Just("us".to_string()), Just("µs".to_string()), Just(String::new()), "[a-z]{1,3}"]) {
         let text = format!("{num}{unit}");
-        if let Ok(d) = reblend::rt::timer::parse_duration(&text) {
+        if let Ok(d) = reblend::config::parse_duration(&text) {
             prop_assert!(d.as_secs_f64().is_finite());
         }
     }
@@ -184,7 +178,7 @@ proptest! {
         let base = config_text("config/reblendd.toml");
         let path = Path::new("/nonexistent/reblendd.toml");
         for text in [mutate(&base, at, len, &junk), noise] {
-            if let Err(e) = daemon_config::Config::from_toml(&text, path) {
+            if let Err(e) = reblend::config::daemon::Config::from_toml(&text, path) {
                 let msg = format!("{e:#}");
                 prop_assert!(msg.starts_with("config /nonexistent/reblendd.toml: "), "{msg}");
             }
@@ -196,7 +190,7 @@ proptest! {
     fn sim_config_text(at in any::<usize>(), len in 0usize..40, junk in junk(), noise in "[ -~\n]{0,200}") {
         let base = config_text("config/lwr-sim.toml");
         for text in [mutate(&base, at, len, &junk), noise] {
-            if let Err(e) = sim_config::from_toml(&text) {
+            if let Err(e) = reblend::config::sim::from_toml(&text) {
                 prop_assert!(!e.is_empty());
             }
         }

@@ -10,7 +10,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use reblend::ipc::{self, CommandCode, EnvUpdate, Reply, Request, ServiceNames, Telemetry};
+use reblend::client;
+use reblend::ipc::{CommandCode, EnvUpdate, Reply, Request, Telemetry};
 use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::tasks::reach_standin;
 
@@ -227,19 +228,18 @@ pub struct Collector {
 impl Collector {
     pub fn start(instance: &str) -> Self {
         let stop = Arc::new(AtomicBool::new(false));
-        let (s, names) = (stop.clone(), ServiceNames::new(instance));
+        let (s, instance) = (stop.clone(), instance.to_string());
         let ready = Arc::new(AtomicBool::new(false));
         let r = ready.clone();
         let handle = std::thread::spawn(move || {
-            let node = ipc::node(&format!("test-collector-{}", std::process::id())).unwrap();
-            let svc = ipc::telemetry_service(&node, &names, false).unwrap();
-            let sub = svc.subscriber_builder().buffer_size(ipc::qos::TELEMETRY_BUFFER).create().unwrap();
+            let d = client::Daemon::connect(&instance).unwrap();
+            let sub = d.telemetry().unwrap();
             r.store(true, Ordering::SeqCst);
             let mut out = Vec::new();
             let deadline = Instant::now() + Duration::from_secs(120);
             while !s.load(Ordering::SeqCst) && Instant::now() < deadline {
-                while let Ok(Some(t)) = sub.receive() {
-                    out.push(*t.payload());
+                while let Ok(Some(t)) = sub.try_next() {
+                    out.push(t);
                 }
                 std::thread::sleep(Duration::from_micros(300));
             }
@@ -259,57 +259,40 @@ impl Collector {
     }
 }
 
-/// Raw access for payloads the CLI refuses to send.
+/// Requests and updates as they are, for payloads the CLI refuses to send: each call
+/// connects a fresh client (`reblend::client`), as a new CLI process would.
 pub struct Raw {
-    node: iceoryx2::node::Node<ipc::Iox>,
-    names: ServiceNames,
+    instance: String,
 }
 
 impl Raw {
     pub fn new(instance: &str) -> Self {
-        Self {
-            node: ipc::node(&format!("test-raw-{}", std::process::id())).unwrap(),
-            names: ServiceNames::new(instance),
-        }
+        Self { instance: instance.into() }
+    }
+
+    fn connect(&self) -> client::Daemon {
+        client::Daemon::connect(&self.instance).unwrap_or_else(|e| panic!("{e}"))
     }
 
     pub fn send_env(&self, updates: &[EnvUpdate]) {
-        let svc = ipc::env_service(&self.node, &self.names, false).unwrap();
-        let p = svc.publisher_builder().create().unwrap();
-        let wake = ipc::Waker::open(&self.node, &self.names.env_ready);
+        let d = self.connect();
+        let mut p = d.env_publisher().unwrap();
         for u in updates {
-            p.send_copy(*u).unwrap();
-            wake.wake();
+            p.send_update(*u).unwrap();
         }
         std::thread::sleep(Duration::from_millis(100)); // keep the publisher until drained
     }
 
-    /// Sends `req` (with a fresh id) and waits for the reply, resending the same request
-    /// after 500 ms without one, as the CLI does (iceoryx2 0.10 can drop a request).
+    /// Sends `req` with a fresh id and waits for the reply (resending the same request
+    /// after 500 ms without one, as every client does: `reblend::client`).
     pub fn request(&self, mut req: Request) -> Reply {
-        static ID: AtomicU64 = AtomicU64::new(1);
-        req.id = (u64::from(std::process::id()) << 32) | ID.fetch_add(1, Ordering::Relaxed);
+        req.id = client::next_request_id();
         self.request_as(req)
     }
 
     /// As [`Raw::request`], keeping the id `req` carries (to send the same request twice).
     pub fn request_as(&self, req: Request) -> Reply {
-        let svc = ipc::command_service(&self.node, &self.names, false).unwrap();
-        let client = svc.client_builder().create().unwrap();
-        let wake = ipc::Waker::open(&self.node, &self.names.command_ready);
-        let t0 = Instant::now();
-        loop {
-            let pending = client.send_copy(req).unwrap();
-            wake.wake();
-            let sent = Instant::now();
-            while sent.elapsed() < Duration::from_millis(500) {
-                if let Ok(Some(r)) = pending.receive() {
-                    return *r.payload();
-                }
-                assert!(t0.elapsed() < Duration::from_secs(5), "no reply");
-                std::thread::sleep(Duration::from_millis(1));
-            }
-        }
+        self.connect().request_raw(req).unwrap_or_else(|e| panic!("no reply: {e}"))
     }
 }
 

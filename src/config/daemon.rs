@@ -4,82 +4,120 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use crate::blend::WeightFilter;
+use crate::config::parse_duration;
+use crate::ipc::MAX_DOF;
+use crate::lwr::limits::JointLimits;
 use anyhow::{Context, Result, anyhow, bail};
-use reblend::blend::WeightFilter;
-use reblend::ipc::MAX_DOF;
-use reblend::rt::JointLimits;
-use reblend::rt::timer::parse_duration;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Default, Deserialize)]
+/// `config/reblendd.toml` as written: every key optional, unknown keys refused.
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawConfig {
-    instance: Option<String>,
-    model: Option<PathBuf>,
+pub struct RawConfig {
+    /// `instance`.
+    pub instance: Option<String>,
+    /// `model`.
+    pub model: Option<PathBuf>,
+    /// `loop`.
     #[serde(rename = "loop")]
-    loop_: RawLoop,
-    realtime: RawRealtime,
-    robot: RawRobot,
-    limits: RawLimits,
-    blend: RawBlend,
-    telemetry: RawTelemetry,
-    stats: RawStats,
+    pub loop_: RawLoop,
+    /// `realtime`.
+    pub realtime: RawRealtime,
+    /// `robot`.
+    pub robot: RawRobot,
+    /// `limits`.
+    pub limits: RawLimits,
+    /// `blend`.
+    pub blend: RawBlend,
+    /// `telemetry`.
+    pub telemetry: RawTelemetry,
+    /// `stats`.
+    pub stats: RawStats,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[loop]` table of `config/reblendd.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawLoop {
-    rate_hz: Option<f64>,
-    pacing: Option<String>,
-    warmup_ticks: Option<u64>,
-    env_poll: Option<String>,
+pub struct RawLoop {
+    /// `loop.rate_hz`.
+    pub rate_hz: Option<f64>,
+    /// `loop.pacing`.
+    pub pacing: Option<String>,
+    /// `loop.warmup_ticks`.
+    pub warmup_ticks: Option<u64>,
+    /// `loop.env_poll`.
+    pub env_poll: Option<String>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[realtime]` table of `config/reblendd.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawRealtime {
-    fifo_priority: Option<i64>,
-    lock_memory: Option<bool>,
-    cpu: Option<i64>,
-    enforce: Option<bool>,
-    keep_awake: Option<bool>,
+pub struct RawRealtime {
+    /// `realtime.fifo_priority`.
+    pub fifo_priority: Option<i64>,
+    /// `realtime.lock_memory`.
+    pub lock_memory: Option<bool>,
+    /// `realtime.cpu`.
+    pub cpu: Option<i64>,
+    /// `realtime.enforce`.
+    pub enforce: Option<bool>,
+    /// `realtime.keep_awake`.
+    pub keep_awake: Option<bool>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[robot]` table of `config/reblendd.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawRobot {
-    link: Option<String>,
-    home_deg: Option<Vec<f64>>,
-    fri_address: Option<String>,
-    timeout: Option<String>,
-    spin: Option<String>,
+pub struct RawRobot {
+    /// `robot.link`.
+    pub link: Option<String>,
+    /// `robot.home_deg`.
+    pub home_deg: Option<Vec<f64>>,
+    /// `robot.fri_address`.
+    pub fri_address: Option<String>,
+    /// `robot.timeout`.
+    pub timeout: Option<String>,
+    /// `robot.spin`.
+    pub spin: Option<String>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[limits]` table of `config/reblendd.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawLimits {
-    position_deg: Option<Vec<f64>>,
-    velocity_deg_s: Option<Vec<f64>>,
-    acceleration_deg_s2: Option<Vec<f64>>,
+pub struct RawLimits {
+    /// `limits.position_deg`.
+    pub position_deg: Option<Vec<f64>>,
+    /// `limits.velocity_deg_s`.
+    pub velocity_deg_s: Option<Vec<f64>>,
+    /// `limits.acceleration_deg_s2`.
+    pub acceleration_deg_s2: Option<Vec<f64>>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[blend]` table of `config/reblendd.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawBlend {
-    filter: Option<String>,
-    start_blend: Option<String>,
+pub struct RawBlend {
+    /// `blend.filter`.
+    pub filter: Option<String>,
+    /// `blend.start_blend`.
+    pub start_blend: Option<String>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[telemetry]` table of `config/reblendd.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawTelemetry {
-    rate_hz: Option<f64>,
+pub struct RawTelemetry {
+    /// `telemetry.rate_hz`.
+    pub rate_hz: Option<f64>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[stats]` table of `config/reblendd.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawStats {
-    dir: Option<String>,
+pub struct RawStats {
+    /// `stats.dir`.
+    pub dir: Option<String>,
 }
 
 /// The robot link.
@@ -105,32 +143,48 @@ pub enum Pacing {
 /// The validated configuration.
 #[derive(Debug, Clone)]
 pub struct Config {
+    /// Instance name: services live under `reblend/<instance>/`.
     pub instance: String,
+    /// Model file loaded at start (relative paths resolved against the config's folder).
     pub model: Option<PathBuf>,
+    /// Loop rate \[Hz\] (timer pacing; robot pacing follows the robot).
     pub rate_hz: f64,
+    /// Ticks before the allocation counter is armed.
     pub warmup_ticks: u64,
+    /// The env thread's longest sleep without a client's wake-up.
     pub env_poll: Duration,
+    /// SCHED_FIFO priority of the RT thread (`None`: SCHED_OTHER).
     pub fifo_priority: Option<i32>,
+    /// `mlockall` before the loop.
     pub lock_memory: bool,
+    /// CPU the RT thread is pinned to (`None`: any).
     pub cpu: Option<usize>,
+    /// Refuse to run when a requested real-time setting fails.
     pub enforce: bool,
     /// One SCHED_IDLE busy thread per CPU, so no vCPU halts (see config/reblendd.toml).
     pub keep_awake: bool,
+    /// The robot link.
     pub link: Link,
+    /// What paces the loop.
     pub pacing: Pacing,
+    /// FRI-UDP: the address reblendd binds (the KRC sends its measurements here).
     pub fri_address: std::net::SocketAddr,
+    /// Robot pacing: no measurement within this is a fault.
     pub robot_timeout: Duration,
     /// iceoryx2 link: how long the bridge busy-waits for the RT thread's answer.
     pub robot_spin: Duration,
+    /// Loopback robot's start pose \[rad\].
     pub home: Vec<f64>,
+    /// Joint limits every setpoint is held to.
     pub limits: JointLimits,
+    /// Weight filter of the blend.
     pub filter: WeightFilter,
+    /// Time over which a start's offset to the blend fades out.
     pub start_blend: Duration,
+    /// A telemetry snapshot every this many ticks.
     pub telemetry_every: u64,
+    /// Directory of the `.hgrm` files (`None`: statistics disabled).
     pub stats_dir: Option<PathBuf>,
-    /// `REBLENDD_TEST_PANIC_HOOK=1`: loading the model path "@panic" panics in the command
-    /// worker (the test that shows the panic is caught).
-    pub test_panic_hook: bool,
 }
 
 fn seven(key: &str, v: Option<Vec<f64>>, default: [f64; 7], positive: bool) -> Result<[f64; 7], String> {
@@ -171,9 +225,10 @@ impl Config {
         Self::from_raw(raw, base).map_err(|e| anyhow!("config {}: {e}", path.display()))
     }
 
-    fn from_raw(raw: RawConfig, base: &Path) -> Result<Self, String> {
+    /// Validates `raw`; relative paths in it resolve against `base`.
+    pub fn from_raw(raw: RawConfig, base: &Path) -> Result<Self, String> {
         let instance = raw.instance.unwrap_or_else(|| "default".into());
-        reblend::ipc::check_instance(&instance).map_err(|e| format!("instance: {e}"))?;
+        crate::ipc::check_instance(&instance).map_err(|e| format!("instance: {e}"))?;
         let rate_hz = raw.loop_.rate_hz.unwrap_or(1000.0);
         if !(rate_hz.is_finite() && (1.0..=10_000.0).contains(&rate_hz)) {
             return Err(format!("loop.rate_hz = {rate_hz}: must be between 1 and 10000 Hz"));
@@ -193,7 +248,7 @@ impl Config {
             p @ 1..=99 => Some(p as i32),
             p => return Err(format!("realtime.fifo_priority = {p}: must be 0 (SCHED_OTHER) or 1..99")),
         };
-        let cpu = reblend::rt::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?;
+        let cpu = crate::config::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?;
         let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
             "loopback" => Link::Loopback,
             "fri-udp" => Link::FriUdp,
@@ -232,7 +287,7 @@ impl Config {
             return Err(format!("robot.spin = {robot_spin:?}: at most 1 ms"));
         }
         let d2r = std::f64::consts::PI / 180.0;
-        let home = seven("robot.home_deg", raw.robot.home_deg, reblend::lwr::HOME_DEG, false)?;
+        let home = seven("robot.home_deg", raw.robot.home_deg, crate::lwr::HOME_DEG, false)?;
         let lwr = JointLimits::lwr4(0.0);
         let r2d = |a: [f64; MAX_DOF]| -> [f64; 7] { std::array::from_fn(|j| a[j] / d2r) };
         let pos = seven("limits.position_deg", raw.limits.position_deg, r2d(lwr.pos_max), true)?;
@@ -287,13 +342,20 @@ impl Config {
             start_blend,
             telemetry_every: (rate_hz / telemetry_hz).round().max(1.0) as u64,
             stats_dir,
-            test_panic_hook: std::env::var_os("REBLENDD_TEST_PANIC_HOOK").is_some_and(|v| v == "1"),
         })
     }
 
     /// The period \[ns\].
     pub fn period_ns(&self) -> u64 {
         (1e9 / self.rate_hz).round() as u64
+    }
+}
+
+impl RawConfig {
+    /// The TOML text of this configuration (unset keys left out), e.g. for a harness that
+    /// starts daemons with settings of its own.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a RawConfig always serialises: plain options, strings and numbers")
     }
 }
 

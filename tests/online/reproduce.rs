@@ -1,11 +1,9 @@
 //! The synthetic experiment end to end: `reblend reproduce synthetic` meets the bars of
 //! the metric-learning issue, and `learn` / `eval` work and refuse bad input.
 
-mod util;
-
 use std::time::Duration;
 
-use util::{TempDir, reblend, stderr, stdout};
+use crate::util::{TempDir, reblend, stderr, stdout};
 
 const T: Duration = Duration::from_secs(300);
 

@@ -5,11 +5,11 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use reblend::lwr::fri::Quality;
-use reblend::lwr::sim::SimParams;
-use reblend::rt::JointLimits;
-use reblend::rt::timer::parse_duration;
-use serde::Deserialize;
+use crate::config::parse_duration;
+use crate::lwr::fri::Quality;
+use crate::lwr::limits::JointLimits;
+use crate::lwr::sim::SimParams;
+use serde::{Deserialize, Serialize};
 
 /// Parses and validates a configuration's text.
 pub fn from_toml(text: &str) -> Result<Config, String> {
@@ -17,59 +17,97 @@ pub fn from_toml(text: &str) -> Result<Config, String> {
     config(raw)
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// `config/lwr-sim.toml` as written: every key optional, unknown keys refused.
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Raw {
-    fri: RawFri,
-    joints: RawJoints,
-    faults: RawFaults,
-    stats: RawStats,
-    realtime: RawRealtime,
+    /// `fri`.
+    pub fri: RawFri,
+    /// `joints`.
+    pub joints: RawJoints,
+    /// `faults`.
+    pub faults: RawFaults,
+    /// `stats`.
+    pub stats: RawStats,
+    /// `realtime`.
+    pub realtime: RawRealtime,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[realtime]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawRealtime {
-    fifo_priority: Option<i64>,
-    spin: Option<String>,
-    cpu: Option<i64>,
+pub struct RawRealtime {
+    /// `realtime.fifo_priority`.
+    pub fifo_priority: Option<i64>,
+    /// `realtime.spin`.
+    pub spin: Option<String>,
+    /// `realtime.cpu`.
+    pub cpu: Option<i64>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[fri]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawFri {
-    link: Option<String>,
-    sample_time: Option<String>,
-    remote: Option<String>,
-    bind: Option<String>,
-    cycles_to_cmd: Option<u32>,
-    start_quality: Option<String>,
-    misses_to_mon: Option<u32>,
-    min_quality: Option<String>,
+pub struct RawFri {
+    /// `fri.link`.
+    pub link: Option<String>,
+    /// `fri.sample_time`.
+    pub sample_time: Option<String>,
+    /// `fri.remote`.
+    pub remote: Option<String>,
+    /// `fri.bind`.
+    pub bind: Option<String>,
+    /// `fri.cycles_to_cmd`.
+    pub cycles_to_cmd: Option<u32>,
+    /// `fri.start_quality`.
+    pub start_quality: Option<String>,
+    /// `fri.misses_to_mon`.
+    pub misses_to_mon: Option<u32>,
+    /// `fri.min_quality`.
+    pub min_quality: Option<String>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[joints]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawJoints {
-    bandwidth_hz: Option<f64>,
-    home_deg: Option<Vec<f64>>,
-    noise_std_deg: Option<f64>,
-    seed: Option<u64>,
-    acceleration_deg_s2: Option<f64>,
+pub struct RawJoints {
+    /// `joints.bandwidth_hz`.
+    pub bandwidth_hz: Option<f64>,
+    /// `joints.home_deg`.
+    pub home_deg: Option<Vec<f64>>,
+    /// `joints.noise_std_deg`.
+    pub noise_std_deg: Option<f64>,
+    /// `joints.seed`.
+    pub seed: Option<u64>,
+    /// `joints.acceleration_deg_s2`.
+    pub acceleration_deg_s2: Option<f64>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[faults]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawFaults {
-    drop_rate: Option<f64>,
-    extra_latency: Option<String>,
-    when: Option<String>,
+pub struct RawFaults {
+    /// `faults.drop_rate`.
+    pub drop_rate: Option<f64>,
+    /// `faults.extra_latency`.
+    pub extra_latency: Option<String>,
+    /// `faults.when`.
+    pub when: Option<String>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// The `[stats]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-struct RawStats {
-    dir: Option<String>,
+pub struct RawStats {
+    /// `stats.dir`.
+    pub dir: Option<String>,
+}
+
+impl Raw {
+    /// The TOML text of this configuration (unset keys left out).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a Raw always serialises: plain options, strings and numbers")
+    }
 }
 
 /// When the injected faults apply.
@@ -81,12 +119,16 @@ pub enum FaultWindow {
     Sigusr1,
 }
 
+/// The transport of lwr-sim's FRI frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinkKind {
+    /// iceoryx2 shared memory (the services of `--instance`).
     Iceoryx2,
+    /// UDP datagrams, as a real KRC sends them.
     FriUdp,
 }
 
+/// Parses a link name for `key`.
 pub fn link_kind(key: &str, v: &str) -> Result<LinkKind, String> {
     match v {
         "iceoryx2" => Ok(LinkKind::Iceoryx2),
@@ -95,20 +137,33 @@ pub fn link_kind(key: &str, v: &str) -> Result<LinkKind, String> {
     }
 }
 
+/// lwr-sim's validated configuration.
 pub struct Config {
+    /// The transport.
     pub link: LinkKind,
+    /// The simulated arm and its FRI front.
     pub params: SimParams,
+    /// FRI-UDP: where measurements go (reblendd's `robot.fri_address`).
     pub remote: SocketAddr,
+    /// FRI-UDP: the address lwr-sim binds.
     pub bind: SocketAddr,
+    /// Injected: share of answers treated as missing.
     pub drop_rate: f64,
+    /// Injected: latency added to every answer \[s\].
     pub extra_latency: f64,
+    /// When the injected faults apply.
     pub fault_window: FaultWindow,
+    /// Directory of the `.hgrm` files (`None`: none written).
     pub stats_dir: Option<PathBuf>,
+    /// SCHED_FIFO priority (`None`: SCHED_OTHER).
     pub fifo_priority: Option<i32>,
+    /// Busy-wait for the answer this long before sleeping \[ns\].
     pub spin_ns: u64,
+    /// CPU to pin to (`None`: any).
     pub cpu: Option<usize>,
 }
 
+/// Validates `raw`.
 pub fn config(raw: Raw) -> Result<Config, String> {
     let t =
         parse_duration(raw.fri.sample_time.as_deref().unwrap_or("1ms")).map_err(|e| format!("fri.sample_time: {e}"))?;
@@ -143,7 +198,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
         return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
     }
-    let home_deg = raw.joints.home_deg.unwrap_or_else(|| reblend::lwr::HOME_DEG.to_vec());
+    let home_deg = raw.joints.home_deg.unwrap_or_else(|| crate::lwr::HOME_DEG.to_vec());
     if home_deg.len() != 7 || home_deg.iter().any(|v| !v.is_finite()) {
         return Err("joints.home_deg: 7 finite angles [deg]".into());
     }
@@ -206,7 +261,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             p @ 1..=99 => Some(p as i32),
             p => return Err(format!("realtime.fifo_priority = {p}: must be 0 or 1..99")),
         },
-        cpu: reblend::rt::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?,
+        cpu: crate::config::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?,
         stats_dir: match raw.stats.dir.as_deref().unwrap_or("") {
             "" => None,
             d => Some(PathBuf::from(d)),

@@ -2,17 +2,12 @@
 //! ticks and commands — driven by a test robot link.
 
 use reblend::blend::WeightFilter;
-use reblend::ipc::{EnvUpdate, State};
+use reblend::ipc::{EnvUpdate, FaultCause, FaultCode, State};
 use reblend::learn::init::{InitMethod, initial_metric};
+use reblend::lwr::limits::JointLimits;
 use reblend::metric::Metric;
-use reblend::rt::{
-    Controller, ControllerParams, EnvSource, JointLimits, LinkError, PreparedPolicy, RobotLink, RtCommand,
-};
+use reblend::rt::{Controller, ControllerParams, EnvSource, LinkError, PreparedPolicy, RobotLink, RtCommand};
 use reblend::tasks::reach_standin;
-
-/// The daemon's own counting allocator; counts are per thread.
-#[global_allocator]
-static GLOBAL: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingAlloc;
 
 /// A robot that tracks its setpoint exactly and can be made to fail.
 struct TestRobot {
@@ -126,9 +121,14 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
     }
     let before = robot.q;
     robot.lost = true;
-    c.tick(1e-3, 0, &mut env, &mut robot);
+    let report = c.tick(1e-3, 0, &mut env, &mut robot);
     assert_eq!(c.state(), State::Fault);
     assert_eq!(c.telemetry().faults, 1);
+    // The cause: which check, and the tick (the 1503rd: one in setup, one before the start).
+    let cause = FaultCause::new(FaultCode::RobotLost, None, 1503);
+    assert_eq!((report.faulted, report.cause), (true, Some(cause)));
+    assert_eq!(c.telemetry().last_fault, cause);
+    assert_eq!(cause.describe(), "robot link lost: no measurement within robot.timeout (tick 1503)");
     // While lost, the controller decelerates its own setpoint: no jump from the last good one.
     for k in 0..500 {
         c.tick(1e-3, k, &mut env, &mut robot);
@@ -156,6 +156,22 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
     }
     assert_eq!(c.state(), State::Done);
     check_limits(&robot.sent);
+    assert_eq!(c.telemetry().last_fault, cause, "the last fault's cause stays until the next fault");
+}
+
+#[test]
+fn a_non_finite_measurement_faults_naming_the_joint() {
+    let (mut c, mut robot, mut env) = setup(std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians()));
+    env.queue.push(EnvUpdate::new(0, 1, &[0.9, 0.55]));
+    c.tick(1e-3, 1, &mut env, &mut robot);
+    c.command(RtCommand::Start).0.unwrap();
+    c.tick(1e-3, 2, &mut env, &mut robot);
+    robot.q[4] = f64::NAN;
+    let report = c.tick(1e-3, 3, &mut env, &mut robot);
+    assert_eq!(c.state(), State::Fault);
+    let cause = report.cause.expect("a cause");
+    assert_eq!((cause.code, cause.index, cause.tick), (FaultCode::NonFiniteMeasurement as u32, 4, 4));
+    assert!(cause.describe().contains("joint 4"), "{}", cause.describe());
 }
 
 #[test]

@@ -3,16 +3,14 @@
 //! No timing is asserted (the machine is shared); what is checked is that each metric was
 //! measured and that the counters account for every update.
 
-mod util;
-
 use std::path::Path;
 use std::time::Duration;
 
-use util::TempDir;
+use crate::util::TempDir;
 
 fn samples(path: &Path) -> u64 {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    reblend::rt::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
+    reblend::stats::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
 }
 
 /// The cells of the counters table's row for `scenario`.
@@ -29,7 +27,7 @@ fn counters_row(summary: &str, scenario: &str) -> Vec<String> {
 fn the_harness_measures_every_metric_on_a_small_matrix() {
     let dir = TempDir::new("bench");
     let out = dir.join("out");
-    let o = util::reblend(
+    let o = crate::util::reblend(
         dir.path(),
         &[
             "bench",
@@ -43,8 +41,8 @@ fn the_harness_measures_every_metric_on_a_small_matrix() {
         ],
         Duration::from_secs(240),
     );
-    let text = util::stdout(&o);
-    assert!(o.status.success(), "{text}\n{}", util::stderr(&o));
+    let text = crate::util::stdout(&o);
+    assert!(o.status.success(), "{text}\n{}", crate::util::stderr(&o));
     let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
     for heading in [
         "## Goals",
@@ -99,14 +97,14 @@ fn the_harness_measures_every_metric_on_a_small_matrix() {
 #[test]
 fn bad_arguments_are_refused_with_a_reason() {
     let dir = TempDir::new("bench-args");
-    let o = util::reblend(dir.path(), &["bench", "--only", "nonesuch"], Duration::from_secs(30));
+    let o = crate::util::reblend(dir.path(), &["bench", "--only", "nonesuch"], Duration::from_secs(30));
     assert!(!o.status.success());
-    assert!(util::stderr(&o).contains("no scenario matches --only nonesuch"), "{}", util::stderr(&o));
-    let o = util::reblend(dir.path(), &["bench", "--seconds", "0"], Duration::from_secs(30));
+    assert!(crate::util::stderr(&o).contains("no scenario matches --only nonesuch"), "{}", crate::util::stderr(&o));
+    let o = crate::util::reblend(dir.path(), &["bench", "--seconds", "0"], Duration::from_secs(30));
     assert!(!o.status.success());
-    assert!(util::stderr(&o).contains("--seconds must be between 1 and 3600"), "{}", util::stderr(&o));
-    let o = util::reblend(dir.path(), &["bench", "--list"], Duration::from_secs(30));
-    assert!(o.status.success() && util::stdout(&o).lines().any(|l| l == "iceoryx2-1khz-load-nofifo"));
+    assert!(crate::util::stderr(&o).contains("--seconds must be between 1 and 3600"), "{}", crate::util::stderr(&o));
+    let o = crate::util::reblend(dir.path(), &["bench", "--list"], Duration::from_secs(30));
+    assert!(o.status.success() && crate::util::stdout(&o).lines().any(|l| l == "iceoryx2-1khz-load-nofifo"));
 }
 
 /// Every process whose command line mentions `needle` (from /proc).

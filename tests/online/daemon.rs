@@ -1,17 +1,18 @@
 //! reblendd end to end: real binaries, a unique instance and directory per test, a
 //! deadline on every wait.
 
-mod util;
-
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use crate::util::{
+    Collector, Daemon, Raw, TempDir, counters_add_up, model_file, status, stderr, streaming_client, wait_for,
+};
 use reblend::blend::WeightFilter;
 use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, State, Telemetry};
+use reblend::lwr::limits::JointLimits;
 use reblend::model::Model;
-use reblend::rt::{JointLimits, monotonic_ns};
+use reblend::sys::monotonic_ns;
 use reblend::tasks::generated;
-use util::{Collector, Daemon, Raw, TempDir, counters_add_up, model_file, status, stderr, streaming_client, wait_for};
 
 /// Telemetry at the full loop rate, so tests see every tick.
 const CONFIG: &str = "[telemetry]\nrate_hz = 1000\n";
@@ -207,7 +208,7 @@ fn sigterm_stops_and_exits_zero_with_parseable_statistics() {
         "env_to_setpoint_corrected",
     ] {
         let text = std::fs::read_to_string(d.dir.join(&format!("stats/{name}.hgrm"))).unwrap();
-        let rows = reblend::rt::hgrm::parse(&text).unwrap();
+        let rows = reblend::stats::hgrm::parse(&text).unwrap();
         if !name.starts_with("env_to_setpoint") {
             assert!(rows.len() > 10 && rows.last().unwrap().2 > 400, "{name}: {} rows", rows.len());
             assert_eq!(rows.last().unwrap().1, 1.0);
@@ -215,7 +216,7 @@ fn sigterm_stops_and_exits_zero_with_parseable_statistics() {
     }
     assert!(d.log().contains("0 RT allocations after warm-up"), "{}", d.log());
     // The instance is free again: a new client says nobody is running.
-    let o = util::reblend(d.dir.path(), &["status", "--instance", &d.instance], Duration::from_secs(30));
+    let o = crate::util::reblend(d.dir.path(), &["status", "--instance", &d.instance], Duration::from_secs(30));
     assert!(!o.status.success() && stderr(&o).contains("is running"), "{}", stderr(&o));
 }
 
@@ -343,7 +344,12 @@ fn bad_configs_name_the_file_key_and_reason_and_no_daemon_is_a_clear_error() {
     ] {
         dir.write("bad.toml", text);
         let o = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
-            .args(["--config", dir.join("bad.toml").to_str().unwrap(), "--instance", &util::unique_instance("cfg")])
+            .args([
+                "--config",
+                dir.join("bad.toml").to_str().unwrap(),
+                "--instance",
+                &crate::util::unique_instance("cfg"),
+            ])
             .output()
             .unwrap();
         let err = stderr(&o);
@@ -359,8 +365,11 @@ fn bad_configs_name_the_file_key_and_reason_and_no_daemon_is_a_clear_error() {
     assert_eq!(status(&d).state, State::Idle as u32);
     assert!(d.signal_and_wait("-INT", Duration::from_secs(10)).success());
 
-    let o =
-        util::reblend(dir.path(), &["status", "--instance", &util::unique_instance("nobody")], Duration::from_secs(30));
+    let o = crate::util::reblend(
+        dir.path(),
+        &["status", "--instance", &crate::util::unique_instance("nobody")],
+        Duration::from_secs(30),
+    );
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no reblendd instance"), "{}", stderr(&o));
 }
@@ -411,7 +420,7 @@ fn write_stats_reset_starts_a_new_measurement_window() {
     let d = Daemon::start("window", CONFIG, &["--model", model.to_str().unwrap()]);
     let samples = |d: &Daemon| {
         let text = std::fs::read_to_string(d.dir.join("stats/wake_latency.hgrm")).unwrap();
-        reblend::rt::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
+        reblend::stats::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
     };
     let t0 = status(&d);
     wait_for(&d, "2000 ticks", Duration::from_secs(30), |s| s.tick > t0.tick + 2000);
@@ -444,7 +453,7 @@ fn a_client_that_notifies_does_not_wait_for_the_fallback_poll() {
     let raw = Raw::new(&d.instance);
     let names = ipc::ServiceNames::new(&d.instance);
     let node = ipc::node(&format!("test-wake-{}", std::process::id())).unwrap();
-    let svc = ipc::env_service(&node, &names, false).unwrap();
+    let svc = ipc::env_service(&node, &names, ipc::Open::Existing).unwrap();
     let p = svc.publisher_builder().create().unwrap();
     let waker = ipc::Waker::open(&node, &names.env_ready);
     assert!(waker.is_live(), "the daemon creates the env-ready event");

@@ -1,0 +1,54 @@
+//! The configurations the demo and the latency harness start reblendd and lwr-sim with,
+//! built as the typed raw configs (the same types the daemon and the simulator parse), so
+//! no TOML is written by hand.
+
+use std::path::Path;
+
+use reblend::config::{daemon, sim};
+
+/// reblendd paced by a robot on `link` ("iceoryx2" or "fri-udp"; FRI-UDP on `port`),
+/// SCHED_FIFO at `fifo` (0: SCHED_OTHER, no memory lock), the bridge spinning `spin_us`.
+pub fn daemon_on_robot(link: &str, port: u16, fifo: i64, spin_us: u64, keep_awake: bool) -> daemon::RawConfig {
+    let mut c = daemon::RawConfig::default();
+    c.loop_.pacing = Some("robot".into());
+    c.robot.link = Some(link.into());
+    c.robot.fri_address = Some(format!("127.0.0.1:{port}"));
+    c.robot.spin = Some(format!("{spin_us}us"));
+    c.realtime = realtime(fifo, keep_awake);
+    c
+}
+
+/// reblendd on its own timer (the loopback robot), with the same real-time settings.
+pub fn daemon_on_timer(fifo: i64, keep_awake: bool) -> daemon::RawConfig {
+    daemon::RawConfig { realtime: realtime(fifo, keep_awake), ..Default::default() }
+}
+
+fn realtime(fifo: i64, keep_awake: bool) -> daemon::RawRealtime {
+    daemon::RawRealtime {
+        fifo_priority: Some(fifo),
+        lock_memory: Some(fifo > 0),
+        keep_awake: Some(keep_awake),
+        ..Default::default()
+    }
+}
+
+/// lwr-sim on `link` sending to reblendd's `port`, with a tolerant communication policy (a
+/// shared machine's hiccup is counted, not the end of the run; the strict defaults are in
+/// config/lwr-sim.toml), SCHED_FIFO at `fifo`, spinning `spin_us` for the answer.
+pub fn tolerant_sim(link: &str, port: u16, fifo: i64, spin_us: u64, stats_dir: &Path) -> sim::Raw {
+    let mut c = sim::Raw::default();
+    c.fri.link = Some(link.into());
+    c.fri.remote = Some(format!("127.0.0.1:{port}"));
+    c.fri.min_quality = Some("unacceptable".into());
+    c.fri.start_quality = Some("ok".into());
+    c.fri.misses_to_mon = Some(50);
+    c.realtime.fifo_priority = Some(fifo);
+    c.realtime.spin = Some(format!("{spin_us}us"));
+    c.stats.dir = Some(stats_dir.display().to_string());
+    c
+}
+
+/// Writes `text` to `path`, naming the file on failure.
+pub fn write(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+}

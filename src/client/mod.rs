@@ -1,0 +1,355 @@
+//! The typed client of reblendd: what every Rust client uses (the `reblend` CLI, the demo,
+//! the latency harness, the tests), and what the Python client mirrors.
+//!
+//! **The protocol.** Each request carries an id unique across clients
+//! ([`next_request_id`]). Without a reply within [`RESEND_AFTER`] the *same* request (same
+//! id) goes again: iceoryx2 0.10 drops a request without a reply while the client's
+//! response connection is not up yet, and a daemon that restarts loses what it held; the
+//! daemon answers a repeated id from its reply cache, so nothing runs twice. After
+//! [`ANSWER_TIMEOUT`] without a reply the call fails with [`ClientError::NotAnswering`];
+//! with no command service at all it fails at once with [`ClientError::NotRunning`].
+//! After each request and each env update the client notifies the daemon's wake-up event,
+//! so its threads sleep instead of polling.
+//!
+//! ```no_run
+//! use reblend::client::Daemon;
+//! # fn main() -> Result<(), reblend::client::ClientError> {
+//! let d = Daemon::connect("default")?;
+//! d.load("/var/lib/reblend/model.json")?;
+//! let mut env = d.env_publisher()?;
+//! env.send(&[0.8, 0.6])?;
+//! d.start()?;
+//! println!("{}", reblend::client::describe(&d.status()?));
+//! # Ok(())
+//! # }
+//! ```
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use crate::ipc::{
+    self, Command, EnvUpdate, FaultCause, Iox, Open, RejectReason, Reply, ReplyCode, Request, ServiceNames, State,
+    Telemetry, Waker,
+};
+use crate::metric::Metric;
+use crate::sys::monotonic_ns;
+
+/// How long a call waits for the daemon's reply before it says the daemon is not answering.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long a request waits for its reply before it is sent again (same id).
+pub const RESEND_AFTER: Duration = Duration::from_millis(500);
+
+/// What went wrong talking to reblendd. Each message says what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// No command service: nobody runs this instance.
+    #[error("no reblendd instance '{instance}' is running (start one with `reblendd --instance {instance}`)")]
+    NotRunning {
+        /// The instance asked for.
+        instance: String,
+    },
+    /// The service exists but no reply came in time (the daemon hangs, or is overloaded).
+    #[error(
+        "reblendd instance '{instance}' is not answering: no reply within {} s (is it overloaded or hung? see its log)",
+        timeout.as_secs_f64()
+    )]
+    NotAnswering {
+        /// The instance asked for.
+        instance: String,
+        /// How long the call waited.
+        timeout: Duration,
+    },
+    /// The daemon answered, but not Ok.
+    #[error("reblendd refused ({code:?}): {message}")]
+    Refused {
+        /// The reply code (never `Ok`).
+        code: ReplyCode,
+        /// The daemon's reason.
+        message: String,
+        /// The telemetry that came with the refusal.
+        status: Box<Telemetry>,
+    },
+    /// The daemon answered with a code this client does not know.
+    #[error("reblendd answered with unknown code {code}: {message}")]
+    UnknownReply {
+        /// The code.
+        code: u32,
+        /// The daemon's message.
+        message: String,
+    },
+    /// An argument this client cannot send (too long a path, too large a metric, …).
+    #[error("{0}")]
+    BadArgument(String),
+    /// iceoryx2 failed (creating a port, sending).
+    #[error("{0}")]
+    Ipc(String),
+}
+
+/// A request id unique across clients: this process's id and start time, and a counter.
+/// Never 0 (which means "no id").
+pub fn next_request_id() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    static BASE: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    let base = *BASE.get_or_init(|| {
+        let pid = u64::from(std::process::id());
+        (pid << 40) ^ (monotonic_ns() << 8).rotate_left(17)
+    });
+    (base ^ N.fetch_add(1, Ordering::Relaxed).wrapping_mul(0x9E37_79B9_7F4A_7C15)) | 1
+}
+
+/// A unique iceoryx2 node name for a client of this process.
+fn node_name(role: &str) -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    format!("reblend-{role}-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+}
+
+/// A connection to one daemon instance's command service.
+pub struct Daemon {
+    instance: String,
+    names: ServiceNames,
+    node: iceoryx2::node::Node<Iox>,
+    client: iceoryx2::port::client::Client<Iox, Request, (), Reply, ()>,
+    /// Wakes the daemon's command thread after each request.
+    wake: Waker,
+}
+
+impl Daemon {
+    /// Opens `instance`'s command service; [`ClientError::NotRunning`] if there is none.
+    pub fn connect(instance: &str) -> Result<Self, ClientError> {
+        ipc::check_instance(instance).map_err(|e| ClientError::BadArgument(format!("--instance: {e}")))?;
+        let names = ServiceNames::new(instance);
+        let node = ipc::node(&node_name("client")).map_err(ClientError::Ipc)?;
+        let service = ipc::command_service(&node, &names, Open::Existing)
+            .map_err(|_| ClientError::NotRunning { instance: instance.into() })?;
+        let client =
+            service.client_builder().create().map_err(|e| ClientError::Ipc(format!("command client: {e:?}")))?;
+        let wake = Waker::open(&node, &names.command_ready);
+        Ok(Self { instance: instance.into(), names, node, client, wake })
+    }
+
+    /// The instance this connection talks to.
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+
+    /// Sends `req` as it is (its id included: give a fresh one with [`next_request_id`],
+    /// or repeat one on purpose) and waits for the reply, resending the same request after
+    /// [`RESEND_AFTER`], for at most [`ANSWER_TIMEOUT`]. Any reply code is returned; this
+    /// is the raw form (tests use it for requests the typed calls would not build).
+    pub fn request_raw(&self, req: Request) -> Result<Reply, ClientError> {
+        let deadline = Instant::now() + ANSWER_TIMEOUT;
+        while Instant::now() < deadline {
+            let pending =
+                self.client.send_copy(req).map_err(|e| ClientError::Ipc(format!("sending the request: {e:?}")))?;
+            self.wake.wake();
+            let resend = Instant::now() + RESEND_AFTER;
+            while Instant::now() < resend.min(deadline) {
+                match pending.receive() {
+                    Ok(Some(r)) => return Ok(*r.payload()),
+                    Ok(None) => std::thread::sleep(Duration::from_millis(1)),
+                    Err(e) => return Err(ClientError::Ipc(format!("receiving the reply: {e:?}"))),
+                }
+            }
+        }
+        Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout: ANSWER_TIMEOUT })
+    }
+
+    /// Sends `cmd` with a fresh id; any reply code is returned.
+    pub fn request(&self, cmd: &Command) -> Result<Reply, ClientError> {
+        self.request_raw(cmd.encode(next_request_id()).map_err(ClientError::BadArgument)?)
+    }
+
+    /// Sends `cmd`; a reply other than Ok is [`ClientError::Refused`] with the daemon's reason.
+    pub fn call(&self, cmd: &Command) -> Result<Reply, ClientError> {
+        check(self.request(cmd)?)
+    }
+
+    /// Current telemetry.
+    pub fn status(&self) -> Result<Telemetry, ClientError> {
+        Ok(self.call(&Command::Status)?.status)
+    }
+
+    /// Starts the movement; returns the daemon's message.
+    pub fn start(&self) -> Result<String, ClientError> {
+        self.call(&Command::Start).map(|r| message(&r))
+    }
+
+    /// Stops (brakes to a hold); returns the daemon's message.
+    pub fn stop(&self) -> Result<String, ClientError> {
+        self.call(&Command::Stop).map(|r| message(&r))
+    }
+
+    /// Leaves Fault or Done; returns the daemon's message.
+    pub fn reset(&self) -> Result<String, ClientError> {
+        self.call(&Command::Reset).map(|r| message(&r))
+    }
+
+    /// Shuts the daemon down; returns its message.
+    pub fn shutdown(&self) -> Result<String, ClientError> {
+        self.call(&Command::Shutdown).map(|r| message(&r))
+    }
+
+    /// Makes the daemon load the model at `path` (a path the daemon can read).
+    pub fn load(&self, path: impl AsRef<Path>) -> Result<String, ClientError> {
+        self.call(&Command::LoadModel(path.as_ref().to_path_buf())).map(|r| message(&r))
+    }
+
+    /// Sets α_s \[1/s\].
+    pub fn set_alpha_s(&self, alpha_s: f64) -> Result<String, ClientError> {
+        self.call(&Command::SetAlphaS(alpha_s)).map(|r| message(&r))
+    }
+
+    /// Replaces the metric (swapped in at a tick boundary).
+    pub fn set_metric(&self, metric: &Metric) -> Result<String, ClientError> {
+        self.call(&Command::SetMetric(metric.clone())).map(|r| message(&r))
+    }
+
+    /// Makes the daemon write its `.hgrm` files (and, with `reset`, empty its histograms);
+    /// returns its message naming the files.
+    pub fn write_stats(&self, reset: bool) -> Result<String, ClientError> {
+        self.call(&Command::WriteStats { reset }).map(|r| message(&r))
+    }
+
+    /// A publisher of environment updates on this instance.
+    pub fn env_publisher(&self) -> Result<EnvPublisher, ClientError> {
+        let service = ipc::env_service(&self.node, &self.names, Open::Existing)
+            .map_err(|_| ClientError::NotRunning { instance: self.instance.clone() })?;
+        let publisher = service
+            .publisher_builder()
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| ClientError::Ipc(format!("env publisher: {e:?}")))?;
+        Ok(EnvPublisher { publisher, waker: Waker::open(&self.node, &self.names.env_ready), seq: 0 })
+    }
+
+    /// A subscriber to this instance's telemetry.
+    pub fn telemetry(&self) -> Result<TelemetryStream, ClientError> {
+        let service = ipc::telemetry_service(&self.node, &self.names, Open::Existing)
+            .map_err(|_| ClientError::NotRunning { instance: self.instance.clone() })?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(ipc::qos::TELEMETRY_BUFFER)
+            .create()
+            .map_err(|e| ClientError::Ipc(format!("telemetry subscriber: {e:?}")))?;
+        Ok(TelemetryStream { subscriber })
+    }
+}
+
+/// The reply, or [`ClientError::Refused`] when it is not Ok.
+pub fn check(r: Reply) -> Result<Reply, ClientError> {
+    let msg = message(&r);
+    match ReplyCode::from_code(r.code) {
+        Some(ReplyCode::Ok) => Ok(r),
+        Some(code) => Err(ClientError::Refused { code, message: msg, status: Box::new(r.status) }),
+        None => Err(ClientError::UnknownReply { code: r.code, message: msg }),
+    }
+}
+
+/// The reply's message (unreadable bytes said so).
+pub fn message(r: &Reply) -> String {
+    r.message.get().unwrap_or("(unreadable message)").to_string()
+}
+
+/// Publishes environment updates, numbered and stamped, and wakes the daemon's env thread.
+pub struct EnvPublisher {
+    publisher: iceoryx2::port::publisher::Publisher<Iox, EnvUpdate, ()>,
+    waker: Waker,
+    seq: u64,
+}
+
+impl EnvPublisher {
+    /// Publishes `q` (stamped now, on CLOCK_MONOTONIC) and wakes the daemon.
+    pub fn send(&mut self, q: &[f64]) -> Result<(), ClientError> {
+        if q.len() > ipc::MAX_Q {
+            return Err(ClientError::BadArgument(format!("a state has at most {} components", ipc::MAX_Q)));
+        }
+        self.send_update(EnvUpdate::new(self.seq, monotonic_ns(), q))
+    }
+
+    /// Publishes `u` exactly as given (any bytes: tests send invalid ones) and wakes the daemon.
+    pub fn send_update(&mut self, u: EnvUpdate) -> Result<(), ClientError> {
+        self.publisher.send_copy(u).map_err(|e| ClientError::Ipc(format!("sending an env update: {e:?}")))?;
+        self.waker.wake();
+        self.seq += 1;
+        Ok(())
+    }
+
+    /// Updates published so far.
+    pub fn sent(&self) -> u64 {
+        self.seq
+    }
+}
+
+/// Telemetry samples as the daemon publishes them (every `telemetry.rate_hz`).
+pub struct TelemetryStream {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Iox, Telemetry, ()>,
+}
+
+impl TelemetryStream {
+    /// The next pending sample, without waiting.
+    pub fn try_next(&self) -> Result<Option<Telemetry>, ClientError> {
+        match self.subscriber.receive() {
+            Ok(Some(s)) => Ok(Some(*s.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(ClientError::Ipc(format!("receiving telemetry: {e:?}"))),
+        }
+    }
+
+    /// The newest pending sample (older ones skipped), without waiting.
+    pub fn latest(&self) -> Result<Option<Telemetry>, ClientError> {
+        let mut latest = None;
+        while let Some(t) = self.try_next()? {
+            latest = Some(t);
+        }
+        Ok(latest)
+    }
+}
+
+/// The state's lower-case name.
+pub fn state_name(t: &Telemetry) -> &'static str {
+    State::from_code(t.state).map_or("unknown", State::name)
+}
+
+/// One human-readable status block (what `reblend status` and `monitor` print).
+pub fn describe(t: &Telemetry) -> String {
+    let q: Vec<String> = t.q[..(t.q_dim as usize).min(ipc::MAX_Q)].iter().map(|v| format!("{v:.3}")).collect();
+    let sp: Vec<String> = t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)].iter().map(|v| format!("{v:.3}")).collect();
+    let top: Vec<String> =
+        t.top_index.iter().zip(&t.top_weight).filter(|(_, w)| **w > 0.0).map(|(i, w)| format!("#{i}:{w:.3}")).collect();
+    let fault = if t.last_fault == FaultCause::NONE {
+        String::new()
+    } else {
+        format!("\nlast fault: {}", t.last_fault.describe())
+    };
+    format!(
+        "state {}  tick {}  phase {:.3}  model generation {}\n\
+         wake latency {:.1} µs (max {:.1})  compute {:.1} µs (max {:.1})  missed periods {}\n\
+         env updates: {} received = {} applied + {} rejected + {} superseded (last rejection: {})\n\
+         q = [{}]  weights {}\n\
+         setpoint [rad] = [{}]\n\
+         RT allocations after warm-up: {}  faults: {}  limited ticks: {}  real-time settings: {}{fault}",
+        state_name(t),
+        t.tick,
+        t.phase,
+        t.model_generation,
+        t.wake_latency_ns as f64 / 1e3,
+        t.wake_latency_max_ns as f64 / 1e3,
+        t.compute_ns as f64 / 1e3,
+        t.compute_max_ns as f64 / 1e3,
+        t.missed_periods,
+        t.env_received,
+        t.env_applied,
+        t.env_rejected,
+        t.env_superseded,
+        RejectReason::from_code(t.last_reject).map_or("unknown", RejectReason::describe),
+        q.join(", "),
+        top.join(" "),
+        sp.join(", "),
+        t.rt_allocations,
+        t.faults,
+        t.limited_ticks,
+        if t.realtime_ok != 0 { "as requested" } else { "DEGRADED (see the daemon's start-up log)" }
+    )
+}

@@ -1,0 +1,55 @@
+//! The joint limits of the arm: position, velocity and acceleration, and the one limited
+//! step that keeps a setpoint inside them (used by the controller on every tick and by the
+//! simulated arm).
+
+use crate::lwr::MAX_DOF;
+
+/// Joint limits: position, velocity and acceleration, per joint.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointLimits {
+    /// Lower position limit \[rad\].
+    pub pos_min: [f64; MAX_DOF],
+    /// Upper position limit \[rad\].
+    pub pos_max: [f64; MAX_DOF],
+    /// Velocity limit \[rad/s\] (symmetric).
+    pub vel_max: [f64; MAX_DOF],
+    /// Acceleration limit \[rad/s²\] (symmetric).
+    pub acc_max: [f64; MAX_DOF],
+}
+
+impl JointLimits {
+    /// KUKA LWR 4+: positions ±170, ±120, ±170, ±120, ±170, ±120, ±170° (facts §3.3);
+    /// velocities 112.5, 112.5, 112.5, 112.5, 180, 112.5, 112.5 °/s (the facts doc's S9,
+    /// "from the KUKA manual": the most conservative of its three sets); acceleration
+    /// `acc` \[rad/s²\] on every joint (no source gives one: an assumption, configurable).
+    pub fn lwr4(acc: f64) -> Self {
+        let d = std::f64::consts::PI / 180.0;
+        let mut l =
+            Self { pos_min: [0.0; MAX_DOF], pos_max: [0.0; MAX_DOF], vel_max: [0.0; MAX_DOF], acc_max: [0.0; MAX_DOF] };
+        let pos = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0];
+        let vel = [112.5, 112.5, 112.5, 112.5, 180.0, 112.5, 112.5];
+        for j in 0..7 {
+            l.pos_min[j] = -pos[j] * d;
+            l.pos_max[j] = pos[j] * d;
+            l.vel_max[j] = vel[j] * d;
+            l.acc_max[j] = acc;
+        }
+        l
+    }
+
+    /// One limited step for joint `j` from `(p, v)` toward `target` over `dt`: velocity
+    /// clamped to ±`vel_max`, its change to ±`acc_max·dt`, and to what can still stop
+    /// before the position limit (`|v| ≤ √(2 a d)`); the position clamped to its limits.
+    #[inline]
+    pub fn step(&self, j: usize, p: f64, v: f64, target: f64, dt: f64) -> (f64, f64) {
+        let (lo, hi, vmax, a) = (self.pos_min[j], self.pos_max[j], self.vel_max[j], self.acc_max[j]);
+        let mut v_des = (target - p) / dt;
+        // Braking distance: never approach a limit faster than we can stop.
+        let v_up = (2.0 * a * (hi - p).max(0.0)).sqrt();
+        let v_down = -(2.0 * a * (p - lo).max(0.0)).sqrt();
+        v_des = v_des.clamp(v_down.min(v + a * dt).max(-vmax), v_up.max(v - a * dt).min(vmax));
+        let v_new = v_des.clamp(v - a * dt, v + a * dt).clamp(-vmax, vmax);
+        let p_new = (p + v_new * dt).clamp(lo, hi);
+        (p_new, (p_new - p) / dt)
+    }
+}

@@ -1,0 +1,181 @@
+//! The 1 kHz loop itself: wait (deadline timer or the robot's measurement), apply the
+//! commands that arrived at the tick boundary, tick, publish a statistics sample and,
+//! every few ticks, a telemetry snapshot. reblendd's RT thread sets itself up (priority,
+//! memory lock, robot link) and then calls [`run_loop`]; tests drive it with an in-process
+//! robot. Everything it touches is passed in, sized before the first tick.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::config::daemon::Pacing;
+use crate::ipc::{EnvUpdate, State, Telemetry};
+use crate::rt::alloc;
+use crate::rt::controller::{CommandResult, Controller, EnvSource, Garbage, RobotLink, RtCommand};
+use crate::rt::timer::{DeadlineTimer, Wake};
+use crate::sys::{EventFd, monotonic_ns};
+
+/// One tick's numbers for the statistics thread.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TickSample {
+    /// Wake-up latency, actual − scheduled \[ns\].
+    pub wake_latency_ns: i64,
+    /// The tick's compute time \[ns\].
+    pub compute_ns: u64,
+    /// Periods missed before this tick.
+    pub missed: u64,
+    /// Age of the env update this tick's setpoint first used \[ns\] (0: none).
+    pub env_age_ns: u64,
+}
+
+/// The RT thread's answer to one [`RtCommand`].
+#[derive(Debug, Clone, Copy)]
+pub struct RtReply {
+    /// Accepted, or refused with a reason.
+    pub result: CommandResult,
+    /// The telemetry right after the command was applied.
+    pub status: Telemetry,
+}
+
+/// The RT thread's ends of its rings to the daemon's other threads, made before the loop.
+pub struct LoopPorts {
+    /// Commands from the command thread.
+    pub commands: rtrb::Consumer<RtCommand>,
+    /// Replies to it, one per command.
+    pub replies: rtrb::Producer<RtReply>,
+    /// Signalled after each reply, so the command thread sleeps instead of polling.
+    pub reply_ready: Arc<EventFd>,
+    /// What a command replaced, to be freed off this thread.
+    pub garbage: rtrb::Producer<Garbage>,
+    /// One sample per tick for the statistics thread (a full ring drops the sample).
+    pub samples: rtrb::Producer<TickSample>,
+    /// Telemetry snapshots for the telemetry thread (a full ring drops the snapshot).
+    pub telemetry: rtrb::Producer<Telemetry>,
+    /// Environment updates forwarded by the ingest thread.
+    pub env: rtrb::Consumer<EnvUpdate>,
+}
+
+/// How the loop runs.
+#[derive(Debug, Clone, Copy)]
+pub struct LoopSettings {
+    /// Timer or robot pacing.
+    pub pacing: Pacing,
+    /// The period \[ns\].
+    pub period_ns: u64,
+    /// The allocation counter is armed once this many ticks have run (0: before the
+    /// first tick).
+    pub warmup_ticks: u64,
+    /// A telemetry snapshot every this many ticks (≥ 1).
+    pub telemetry_every: u64,
+    /// On shutdown, how long a running movement may take to brake to a hold \[s\].
+    pub stop_within_s: f64,
+}
+
+/// The RT thread's view of environment updates: copies forwarded by the ingest thread.
+struct RingEnv<'a>(&'a mut rtrb::Consumer<EnvUpdate>);
+
+impl EnvSource for RingEnv<'_> {
+    fn try_next(&mut self) -> Option<EnvUpdate> {
+        self.0.pop().ok()
+    }
+}
+
+/// Runs ticks until `shutdown` is set and the movement has come to a hold (or
+/// `stop_within_s` has passed). Allocation-free once `warmup_ticks` have run; the
+/// allocation counter is armed for the rest of the loop and disarmed on return.
+pub fn run_loop(
+    ctl: &mut Controller,
+    robot: &mut dyn RobotLink,
+    ports: &mut LoopPorts,
+    settings: &LoopSettings,
+    shutdown: &AtomicBool,
+) {
+    let period_ns = settings.period_ns.max(1);
+    let dt = period_ns as f64 * 1e-9;
+    let mut timer = DeadlineTimer::new(period_ns);
+    let telemetry_every = settings.telemetry_every.max(1);
+    let mut stopping_since: Option<u64> = None;
+    let mut ticks = 0u64;
+    let mut last_woke = monotonic_ns();
+    if settings.warmup_ticks == 0 {
+        alloc::watch_this_thread();
+    }
+    loop {
+        let wake = match settings.pacing {
+            Pacing::Timer => timer.wait(),
+            Pacing::Robot => {
+                // The robot's measurement is the clock: the tick was due when the robot
+                // sent it (its stamp, on this host's clock, when it has one: lwr-sim),
+                // else one period after the previous wake-up. A timeout is a fault (the
+                // controller sees no fresh measurement).
+                let _ = robot.wait_for_measurement();
+                let woke = monotonic_ns();
+                let due = match robot.measurement_age_ns(woke) {
+                    Some(age) => woke - age,
+                    None => (last_woke + period_ns).min(woke),
+                };
+                last_woke = woke;
+                Wake { deadline_ns: due, woke_ns: woke, missed: 0 }
+            }
+        };
+        let t0 = monotonic_ns();
+        ticks += 1;
+        if ticks == settings.warmup_ticks {
+            alloc::watch_this_thread();
+        }
+        // Commands at the tick boundary.
+        let mut replied = false;
+        while let Ok(cmd) = ports.commands.pop() {
+            let (result, garbage) = ctl.command(cmd);
+            if let Some(g) = garbage
+                && let Err(rtrb::PushError::Full(g)) = ports.garbage.push(g)
+            {
+                // The ring is full: keep the object alive rather than free it here.
+                std::mem::forget(g);
+            }
+            let _ = ports.replies.push(RtReply { result, status: *ctl.telemetry() });
+            replied = true;
+        }
+        if replied {
+            ports.reply_ready.signal();
+        }
+        // Step the time that actually passed: after missed periods the movement stays on
+        // wall-clock time (eq. 12 and the DMP step are exact for any dt).
+        let report = ctl.tick(dt * (wake.missed + 1) as f64, t0, &mut RingEnv(&mut ports.env), robot);
+        let t1 = monotonic_ns();
+        {
+            let t = ctl.telemetry_mut();
+            t.wake_latency_ns = wake.latency_ns();
+            t.wake_latency_max_ns = t.wake_latency_max_ns.max(wake.latency_ns());
+            t.compute_ns = t1 - t0;
+            t.compute_max_ns = t.compute_max_ns.max(t1 - t0);
+            t.missed_periods += wake.missed;
+            t.rt_allocations = alloc::watched_allocations();
+        }
+        if ticks.is_multiple_of(telemetry_every) {
+            // Published by the telemetry thread; a full ring drops the snapshot (monitors
+            // see the next one).
+            let _ = ports.telemetry.push(*ctl.telemetry());
+        }
+        let env_age_ns = if report.env_stamp_ns != 0 { t1.saturating_sub(report.env_stamp_ns) } else { 0 };
+        let _ = ports.samples.push(TickSample {
+            wake_latency_ns: wake.latency_ns(),
+            compute_ns: t1 - t0,
+            missed: wake.missed,
+            env_age_ns,
+        });
+
+        // Shutdown: stop, hold until still (`stop_within_s` at most), then leave.
+        if shutdown.load(Ordering::Relaxed) {
+            let since = *stopping_since.get_or_insert(ticks);
+            if ctl.state() == State::Running {
+                let _ = ctl.command(RtCommand::Stop);
+            }
+            let still = ctl.state() != State::Stopping;
+            if still || (ticks - since) as f64 * dt > settings.stop_within_s {
+                break;
+            }
+        }
+    }
+    ctl.telemetry_mut().rt_allocations = alloc::watched_allocations();
+    alloc::unwatch_this_thread();
+}

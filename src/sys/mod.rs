@@ -1,0 +1,161 @@
+//! The floor: OS primitives every process and thread may use — the monotonic clock,
+//! `ppoll` waits, an eventfd, CPU pinning and real-time thread setup (SCHED_FIFO,
+//! `mlockall`, timer slack). It imports nothing of ours.
+//!
+//! Each call here is a plain syscall wrapper that allocates nothing, except
+//! [`RtSetup::apply`], which is setup code and reports in strings.
+
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+
+/// CLOCK_MONOTONIC now \[ns\].
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Waits until `fd` is readable or `timeout_ns` passes; true if readable.
+pub fn wait_readable(fd: RawFd, timeout_ns: u64) -> bool {
+    poll_readable([fd], timeout_ns)[0] != 0
+}
+
+/// Waits until one of `fds` is readable or `timeout_ns` passes (a negative fd is skipped);
+/// returns each one's `revents` (0: nothing; `POLLIN`, or an error such as `POLLNVAL`).
+/// Nanosecond timeouts: `SO_RCVTIMEO` would round up to the kernel tick.
+pub fn poll_readable<const N: usize>(fds: [RawFd; N], timeout_ns: u64) -> [libc::c_short; N] {
+    let mut pfds = fds.map(|fd| libc::pollfd { fd, events: libc::POLLIN, revents: 0 });
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: N valid pollfds (ppoll skips a negative fd), a valid timespec, no signal mask.
+    let n = unsafe { libc::ppoll(pfds.as_mut_ptr(), N as libc::nfds_t, &ts, std::ptr::null()) };
+    pfds.map(|p| if n > 0 { p.revents } else { 0 })
+}
+
+/// A non-blocking Linux eventfd: a wake-up signal between two threads without a lock.
+/// Signalling is one `write` syscall and allocates nothing, so the RT thread may do it.
+#[derive(Debug)]
+pub struct EventFd(OwnedFd);
+
+impl EventFd {
+    /// A new eventfd (non-blocking, close-on-exec).
+    pub fn new() -> std::io::Result<Self> {
+        // SAFETY: plain syscall; the result is checked before use.
+        let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
+        if fd < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        // SAFETY: `fd` is a fresh descriptor we own.
+        Ok(Self(unsafe { OwnedFd::from_raw_fd(fd) }))
+    }
+
+    /// Wakes the waiter.
+    pub fn signal(&self) {
+        let one: u64 = 1;
+        // SAFETY: writes 8 bytes from a valid u64 to our descriptor. A full counter
+        // (2^64 − 2 signals) cannot happen; the result needs no handling.
+        let _ = unsafe { libc::write(self.0.as_raw_fd(), (&one as *const u64).cast(), 8) };
+    }
+
+    /// Clears pending signals.
+    pub fn clear(&self) {
+        let mut v: u64 = 0;
+        // SAFETY: reads 8 bytes into a valid u64; EAGAIN (nothing pending) is fine.
+        let _ = unsafe { libc::read(self.0.as_raw_fd(), (&mut v as *mut u64).cast(), 8) };
+    }
+
+    /// Sleeps until signalled or `timeout_ns` passes, then clears; true if signalled.
+    pub fn wait(&self, timeout_ns: u64) -> bool {
+        let signalled = wait_readable(self.raw(), timeout_ns);
+        if signalled {
+            self.clear();
+        }
+        signalled
+    }
+
+    /// The descriptor, for `ppoll`.
+    pub fn raw(&self) -> RawFd {
+        self.0.as_raw_fd()
+    }
+}
+
+/// What a thread asked for and what it got, to be said loudly at start.
+#[derive(Debug, Clone, Default)]
+pub struct RtSetup {
+    /// One line per request: what was asked, and the result.
+    pub report: Vec<String>,
+    /// True if any request failed.
+    pub failed: bool,
+}
+
+impl RtSetup {
+    fn note(&mut self, ok: bool, what: String) {
+        self.failed |= !ok;
+        self.report.push(format!("{} {what}", if ok { "ok:    " } else { "FAILED:" }));
+    }
+
+    /// Applies the requested settings to the calling thread: timer slack 1 ns always;
+    /// `mlockall`, SCHED_FIFO at `priority` and CPU affinity when asked.
+    pub fn apply(fifo_priority: Option<i32>, lock_memory: bool, cpu: Option<usize>) -> Self {
+        let mut s = Self::default();
+        // SAFETY: prctl/mlockall/sched_* on the calling thread with valid arguments.
+        unsafe {
+            let ok = libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) == 0;
+            s.note(ok, "timer slack 1 ns (PR_SET_TIMERSLACK)".into());
+            if lock_memory {
+                let ok = libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0;
+                s.note(ok, format!("mlockall(MCL_CURRENT | MCL_FUTURE){}", errno_suffix(ok)));
+            }
+            if let Some(prio) = fifo_priority {
+                let param = libc::sched_param { sched_priority: prio };
+                let ok = libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0;
+                s.note(ok, format!("SCHED_FIFO priority {prio}{}", errno_suffix(ok)));
+            }
+        }
+        if let Some(c) = cpu {
+            let ok = pin_to_cpu(c);
+            s.note(ok, format!("CPU affinity {c}{}", errno_suffix(ok)));
+        }
+        s
+    }
+}
+
+/// Pins the calling thread to CPU `cpu`; false (errno set) if the kernel refused.
+pub fn pin_to_cpu(cpu: usize) -> bool {
+    // SAFETY: a zeroed cpu_set_t is the empty set; sched_setaffinity on the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// Makes the calling thread SCHED_IDLE (runs only when no other thread wants the CPU);
+/// false (errno set) if the kernel refused.
+pub fn set_sched_idle() -> bool {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler on the calling thread with a valid parameter.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) == 0 }
+}
+
+fn errno_suffix(ok: bool) -> String {
+    if ok { String::new() } else { format!(" ({})", std::io::Error::last_os_error()) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_eventfd_wakes_its_waiter_once() {
+        let e = EventFd::new().unwrap();
+        assert!(!e.wait(1_000_000), "nothing signalled yet");
+        e.signal();
+        e.signal();
+        assert!(e.wait(1_000_000));
+        assert!(!e.wait(0), "one wait clears every pending signal");
+    }
+}

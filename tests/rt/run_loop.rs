@@ -1,0 +1,134 @@
+//! `rt::run_loop`, the loop the daemon's RT thread runs, driven in-process with a loopback
+//! robot: commands in at tick boundaries with their replies (and the reply event), env
+//! updates applied, telemetry and statistics samples out, a clean stop on shutdown — and
+//! the allocation counter armed from the first tick (`warmup_ticks = 0`) counting 0.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use reblend::blend::WeightFilter;
+use reblend::config::daemon::Pacing;
+use reblend::ipc::{EnvUpdate, State, Telemetry};
+use reblend::learn::init::{InitMethod, initial_metric};
+use reblend::lwr::limits::JointLimits;
+use reblend::rt::{
+    Controller, ControllerParams, Garbage, LoopPorts, LoopSettings, LoopbackLink, PreparedPolicy, RtCommand, RtReply,
+    TickSample, run_loop,
+};
+use reblend::sys::EventFd;
+use reblend::tasks::reach_standin;
+
+struct Ends {
+    commands: rtrb::Producer<RtCommand>,
+    replies: rtrb::Consumer<RtReply>,
+    reply_ready: Arc<EventFd>,
+    garbage: rtrb::Consumer<Garbage>,
+    samples: rtrb::Consumer<TickSample>,
+    telemetry: rtrb::Consumer<Telemetry>,
+    env: rtrb::Producer<EnvUpdate>,
+}
+
+fn ports() -> (LoopPorts, Ends) {
+    let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(8);
+    let (rep_tx, rep_rx) = rtrb::RingBuffer::new(8);
+    let (g_tx, g_rx) = rtrb::RingBuffer::new(8);
+    let (s_tx, s_rx) = rtrb::RingBuffer::new(1 << 14);
+    let (t_tx, t_rx) = rtrb::RingBuffer::new(1024);
+    let (e_tx, e_rx) = rtrb::RingBuffer::new(64);
+    let ready = Arc::new(EventFd::new().unwrap());
+    let loop_ports = LoopPorts {
+        commands: cmd_rx,
+        replies: rep_tx,
+        reply_ready: ready.clone(),
+        garbage: g_tx,
+        samples: s_tx,
+        telemetry: t_tx,
+        env: e_rx,
+    };
+    let ends = Ends {
+        commands: cmd_tx,
+        replies: rep_rx,
+        reply_ready: ready,
+        garbage: g_rx,
+        samples: s_rx,
+        telemetry: t_rx,
+        env: e_tx,
+    };
+    (loop_ports, ends)
+}
+
+/// Sends a command and waits on the reply event (as the daemon's command thread does).
+fn call(e: &mut Ends, cmd: RtCommand) -> RtReply {
+    assert!(e.commands.push(cmd).is_ok());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Ok(r) = e.replies.pop() {
+            return r;
+        }
+        assert!(Instant::now() < deadline, "no reply from the loop");
+        e.reply_ready.wait(100_000_000);
+    }
+}
+
+#[test]
+fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating() {
+    let mut m = reach_standin::model().unwrap();
+    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
+    m.alpha_m = 400.0;
+    let prepared = PreparedPolicy::from_model(&m, WeightFilter::Second).unwrap();
+    let home: Vec<f64> = reach_standin::HOME_DEG.iter().map(|d| d.to_radians()).collect();
+    let (mut loop_ports, mut e) = ports();
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let settings = LoopSettings {
+        pacing: Pacing::Timer,
+        period_ns: 1_000_000,
+        warmup_ticks: 0,
+        telemetry_every: 10,
+        stop_within_s: 2.0,
+    };
+    let rt = {
+        let shutdown = shutdown.clone();
+        std::thread::spawn(move || {
+            let params = ControllerParams {
+                limits: JointLimits::lwr4(300f64.to_radians()),
+                start_blend: 1.0,
+                filter: WeightFilter::Second,
+            };
+            let mut ctl = Controller::new(7, params);
+            let mut robot = LoopbackLink::new(&home);
+            run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &shutdown);
+            // This thread's own count (the telemetry's is process-wide, and other tests of
+            // this binary allocate on purpose while watched).
+            (*ctl.telemetry(), reblend::rt::alloc::this_thread_allocations())
+        })
+    };
+    // The model goes in as a prepared object; the (absent) old one would come back as garbage.
+    let r = call(&mut e, RtCommand::Swap(Box::new(prepared)));
+    assert_eq!(r.result, Ok("model swapped in"));
+    assert_eq!(call(&mut e, RtCommand::Start).result, Err("no environment state received yet"));
+    assert!(e.env.push(EnvUpdate::new(0, 1, &[0.8, 0.6])).is_ok());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while call(&mut e, RtCommand::Status).status.env_applied == 0 {
+        assert!(Instant::now() < deadline, "the update was never applied");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let r = call(&mut e, RtCommand::Start);
+    assert_eq!(r.result, Ok("running"));
+    std::thread::sleep(Duration::from_millis(300));
+    let moving = call(&mut e, RtCommand::Status).status;
+    assert_eq!(moving.state, State::Running as u32);
+    assert!(moving.phase > 0.0 && moving.tick > 300 / 2, "phase {} after {} ticks", moving.phase, moving.tick);
+    shutdown.store(true, Ordering::SeqCst);
+    let (end, allocations) = rt.join().unwrap();
+    // Shutdown stopped the movement and braked to a hold before leaving.
+    assert_eq!(end.state, State::Ready as u32, "state {}", end.state);
+    assert_eq!(end.env_received, 1);
+    assert_eq!(allocations, 0, "the loop allocated with the counter armed from its first tick");
+    // One statistics sample per tick; a telemetry snapshot every 10 ticks.
+    let samples = e.samples.slots();
+    let snapshots = e.telemetry.slots();
+    assert_eq!(samples as u64, end.tick);
+    assert_eq!(snapshots as u64, end.tick / 10);
+    assert!(e.garbage.pop().is_err(), "nothing was replaced");
+}
