@@ -131,7 +131,7 @@ fn run(
     ready_rx.recv().unwrap();
     std::thread::sleep(Duration::from_millis(50)); // let iceoryx2 connect both ways
     let (mut buf, msr) = ([0u8; 2048], [3u8; MSR_SIZE]);
-    let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
+    let mut h = reblend::stats::histogram();
     for k in 0..n + n / 10 {
         let t0 = monotonic_ns();
         end.send(&msr);

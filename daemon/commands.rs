@@ -2,11 +2,14 @@
 //! and builds models (never the RT thread). Requests reach the RT thread as `RtCommand`s at
 //! a tick boundary; the reply carries the RT thread's status.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use iceoryx2::active_request::ActiveRequest;
+use iceoryx2::identifiers::UniqueClientId;
 use reblend::config::daemon::Config;
 use reblend::ipc::{self, Iox, Reply, ReplyCode, Request, Telemetry};
 use reblend::model::Model;
@@ -18,7 +21,7 @@ use crate::stats::StatsRequest;
 
 /// The command thread's longest sleep without a client's command-ready event.
 const COMMAND_FALLBACK_POLL: Duration = Duration::from_millis(5);
-/// Request ids whose replies the command loop remembers (per daemon, all clients).
+/// Replies the command loop remembers (per daemon, all clients).
 const REPLY_CACHE: usize = 256;
 
 /// The command thread's side of the RT thread's command and reply rings.
@@ -50,6 +53,100 @@ impl RtClient {
     }
 }
 
+/// A reply the daemon already sent, with the request it answered.
+struct Sent {
+    client: UniqueClientId,
+    request: Request,
+    reply: Reply,
+}
+
+/// Replies to the last [`REPLY_CACHE`] requests, by (client port, request id): a client
+/// that resends a request it got no answer to gets the first answer again, and nothing runs
+/// twice. A reused id with another request is not a resend: it is refused, never answered
+/// from the cache.
+#[derive(Default)]
+struct ReplyCache(std::collections::VecDeque<Sent>);
+
+enum Cached<'a> {
+    /// The same request again: its first answer.
+    Resend(&'a Reply),
+    /// The same id for a different request.
+    Conflict,
+}
+
+/// Two requests are the same if they decode to the same command.
+fn same_request(a: &Request, b: &Request) -> bool {
+    a.code == b.code && a.decode() == b.decode()
+}
+
+impl ReplyCache {
+    fn lookup(&self, client: UniqueClientId, req: &Request) -> Option<Cached<'_>> {
+        if req.id == 0 {
+            return None;
+        }
+        let sent = self.0.iter().rev().find(|s| s.client == client && s.request.id == req.id)?;
+        Some(if same_request(&sent.request, req) { Cached::Resend(&sent.reply) } else { Cached::Conflict })
+    }
+
+    fn insert(&mut self, client: UniqueClientId, request: Request, reply: Reply) {
+        if request.id == 0 {
+            return;
+        }
+        if self.0.len() == REPLY_CACHE {
+            self.0.pop_front();
+        }
+        self.0.push_back(Sent { client, request, reply });
+    }
+}
+
+type Active = ActiveRequest<Iox, Request, (), Reply, ()>;
+
+fn send_reply(active: Active, reply: Reply) {
+    match active.loan_uninit() {
+        Ok(r) => {
+            if let Err(e) = r.write_payload(reply).send() {
+                eprintln!("reblendd: could not send a reply: {e:?}");
+            }
+        }
+        Err(e) => eprintln!("reblendd: could not loan a reply: {e:?}"),
+    }
+}
+
+/// The model worker: reads, validates, builds and times models on a thread of its own, so
+/// the command loop keeps answering (stop, status, shutdown) while a load runs, and a load
+/// that never ends is abandoned at `models.load_timeout`.
+struct Loader {
+    jobs: mpsc::Sender<(u64, PathBuf)>,
+    done: mpsc::Receiver<(u64, Result<PreparedPolicy, String>)>,
+}
+
+impl Loader {
+    fn spawn(cfg: &Config) -> std::io::Result<Self> {
+        let (jobs, job_rx) = mpsc::channel::<(u64, PathBuf)>();
+        let (done_tx, done) = mpsc::channel();
+        let cfg = cfg.clone();
+        std::thread::Builder::new().name("reblendd-loader".into()).spawn(move || {
+            while let Ok((id, path)) = job_rx.recv() {
+                let result = guarded_load(|| prepare(&path, &cfg));
+                if done_tx.send((id, result)).is_err() {
+                    return; // abandoned: the command loop has a new worker
+                }
+            }
+        })?;
+        Ok(Self { jobs, done })
+    }
+}
+
+/// A load in progress: its request waits for the answer.
+struct PendingLoad {
+    job: u64,
+    active: Active,
+    client: UniqueClientId,
+    request: Request,
+    path: PathBuf,
+    deadline: Instant,
+}
+
 /// Serves requests until shutdown; frees what the RT thread hands back.
 pub fn command_loop(
     server: &iceoryx2::port::server::Server<Iox, Request, (), Reply, ()>,
@@ -60,16 +157,17 @@ pub fn command_loop(
     write_tx: &std::sync::mpsc::Sender<StatsRequest>,
     garbage_rx: &mut rtrb::Consumer<Garbage>,
 ) {
-    // The command loop (this thread is also the worker that parses and builds models).
-    // Replies to the last REPLY_CACHE request ids: a client that resends a request it got
-    // no answer to gets the first answer again, and nothing runs twice.
-    let mut replied: std::collections::VecDeque<(u64, Reply)> = std::collections::VecDeque::with_capacity(REPLY_CACHE);
+    let mut cache = ReplyCache::default();
     let mut batch = Vec::with_capacity(ipc::qos::COMMAND_MAX_CLIENTS * ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT);
     let mut turn = 0usize;
+    let mut loader = Loader::spawn(cfg).ok();
+    let mut pending: Option<PendingLoad> = None;
+    let mut jobs = 0u64;
     while !shared.shutdown.load(Ordering::SeqCst) {
         while let Ok(g) = garbage_rx.pop() {
             drop(g); // freed here, never on the RT thread
         }
+        finish_load(&mut pending, &mut loader, cfg, rtc, &mut cache);
         // Take every pending request first, then serve them in turn. iceoryx2 0.10's
         // `Server::receive` returns the first connection with data in a fixed order, so
         // serving as we receive let the first clients' next requests (sent the instant
@@ -95,68 +193,210 @@ pub fn command_loop(
         }
         for active in batch.drain(..) {
             let req = *active.payload();
-            let cached = replied.iter().find(|(id, _)| req.id != 0 && *id == req.id).map(|(_, r)| *r);
-            let reply = match cached {
-                Some(first) => first, // a resend: the first answer again, nothing runs twice
-                None => {
-                    let reply = serve(&req, cfg, rtc, shared, write_tx);
-                    if req.id != 0 {
-                        if replied.len() == REPLY_CACHE {
-                            replied.pop_front();
-                        }
-                        replied.push_back((req.id, reply));
-                    }
-                    reply
+            let client = active.origin();
+            match cache.lookup(client, &req) {
+                Some(Cached::Resend(first)) => {
+                    send_reply(active, *first); // the first answer again, nothing runs twice
+                    continue;
                 }
-            };
-            match active.loan_uninit() {
-                Ok(r) => {
-                    if let Err(e) = r.write_payload(reply).send() {
-                        eprintln!("reblendd: could not send a reply: {e:?}");
-                    }
+                Some(Cached::Conflict) => {
+                    let msg = format!(
+                        "request id {} was already used by this client for a different request: send it with a new id",
+                        req.id
+                    );
+                    send_reply(active, Reply::new(ReplyCode::BadRequest, &msg, status(rtc)));
+                    continue;
                 }
-                Err(e) => eprintln!("reblendd: could not loan a reply: {e:?}"),
+                None => {}
             }
+            if let Ok(ipc::Command::LoadModel(path)) = req.decode() {
+                match &mut pending {
+                    // A resend of the load in progress: the newest copy gets the answer.
+                    Some(p) if p.client == client && p.request.id == req.id && same_request(&p.request, &req) => {
+                        p.active = active;
+                    }
+                    Some(p) => {
+                        let msg = format!("a model load ({}) is in progress", p.path.display());
+                        send_reply(active, Reply::new(ReplyCode::Busy, &msg, status(rtc)));
+                    }
+                    None => {
+                        let started = loader.as_ref().is_some_and(|l| l.jobs.send((jobs + 1, path.clone())).is_ok());
+                        if started {
+                            jobs += 1;
+                            let deadline = Instant::now() + cfg.models.load_timeout;
+                            pending = Some(PendingLoad { job: jobs, active, client, request: req, path, deadline });
+                        } else {
+                            let reply = Reply::new(ReplyCode::Failed, "the model worker is not running", status(rtc));
+                            send_reply(active, reply);
+                        }
+                    }
+                }
+                continue;
+            }
+            let reply = guarded(|| handle(&req, cfg, rtc, shared, write_tx));
+            cache.insert(client, req, reply);
+            send_reply(active, reply);
         }
         if !served {
             // Until a client's command-ready event; clients that do not notify are served
-            // within COMMAND_FALLBACK_POLL.
+            // within COMMAND_FALLBACK_POLL (a load's end too).
             cmd_wake.wait(COMMAND_FALLBACK_POLL);
         }
     }
 }
 
-/// Reads, validates and builds the model at `path` for this daemon's robot.
-pub fn prepare(path: &Path, cfg: &Config) -> Result<PreparedPolicy, String> {
-    let model = Model::load(path).map_err(|e| e.to_string())?;
-    if model.db.dofs() != cfg.home.len() {
-        return Err(format!("the model has {} DoF; the robot has {}", model.db.dofs(), cfg.home.len()));
-    }
-    PreparedPolicy::from_model(&model, cfg.filter)
+/// The RT thread's telemetry now (empty if it does not answer).
+fn status(rtc: &mut RtClient) -> Telemetry {
+    rtc.call(RtCommand::Status).map_or_else(Telemetry::empty, |r| r.status)
 }
 
-/// [`handle`], with a panic while serving one request (a bug) caught: it must not take
-/// the daemon down. The RT thread keeps holding, the client gets a Failed reply, the log
-/// says what.
-fn serve(
-    req: &Request,
+/// Answers the load in progress if the worker finished it, or abandons it past its
+/// deadline (the worker may be stuck: a new one takes the next load).
+fn finish_load(
+    pending: &mut Option<PendingLoad>,
+    loader: &mut Option<Loader>,
     cfg: &Config,
     rtc: &mut RtClient,
-    shared: &Shared,
-    write_tx: &std::sync::mpsc::Sender<StatsRequest>,
-) -> Reply {
-    guarded(|| handle(req, cfg, rtc, shared, write_tx))
+    cache: &mut ReplyCache,
+) {
+    let Some(l) = loader.as_ref() else { return };
+    let result = match l.done.try_recv() {
+        Ok((job, result)) if pending.as_ref().is_some_and(|p| p.job == job) => Some(result),
+        Ok(_) => None, // the late result of an abandoned load: dropped here
+        Err(mpsc::TryRecvError::Empty) => None,
+        Err(mpsc::TryRecvError::Disconnected) => Some(Err("the model worker stopped".into())),
+    };
+    let Some(p) = pending.take_if(|p| result.is_some() || Instant::now() >= p.deadline) else { return };
+    let reply = match result {
+        Some(Ok(prepared)) => match rtc.call(RtCommand::Swap(Box::new(prepared))) {
+            Some(RtReply { result: Ok(m), status }) => Reply::new(ReplyCode::Ok, m, status),
+            Some(RtReply { result: Err(m), status }) => Reply::new(ReplyCode::Refused, m, status),
+            None => Reply::new(ReplyCode::Failed, "the RT thread did not answer within 1 s", Telemetry::empty()),
+        },
+        Some(Err(e)) => Reply::new(ReplyCode::Failed, &e, status(rtc)),
+        None => {
+            let msg = format!(
+                "{}: loading took longer than models.load_timeout ({:?}) and was abandoned",
+                p.path.display(),
+                cfg.models.load_timeout
+            );
+            eprintln!("reblendd: {msg}");
+            *loader = Loader::spawn(cfg).ok(); // the old worker may never return
+            Reply::new(ReplyCode::Failed, &msg, status(rtc))
+        }
+    };
+    cache.insert(p.client, p.request, reply);
+    send_reply(p.active, reply);
 }
 
-/// Runs `f`, turning a panic into a Failed reply ("internal error: …") and a BUG line in
-/// the log instead of unwinding out of the command thread.
+/// Reads, validates, builds and times the model at `path` for this daemon's robot (off the
+/// RT thread: on the model worker, or at start). Refused, with the reason: a path that is
+/// not a regular file or is too large, a model with more entries or basis functions than
+/// `[models]` allows, the wrong DoF, a start or goal outside the joint limits, a step that
+/// would not fit `models.tick_budget` of the period.
+pub fn prepare(path: &Path, cfg: &Config) -> Result<PreparedPolicy, String> {
+    // Errors of the file itself name the path already; the others get it here.
+    let checked = check_and_build(path, cfg);
+    checked.map_err(|(named, e)| if named { e } else { format!("{}: {e}", path.display()) })
+}
+
+fn check_and_build(path: &Path, cfg: &Config) -> Result<PreparedPolicy, (bool, String)> {
+    let limits = &cfg.models;
+    let model = Model::load_bounded(path, limits.max_file_bytes).map_err(|e| (true, e.to_string()))?;
+    let unnamed = |e: String| (false, e);
+    check_model(&model, cfg).map_err(unnamed)?;
+    let prepared = PreparedPolicy::from_model(&model, cfg.filter).map_err(unnamed)?;
+    let step_ns = trial_step_ns(&model, cfg).map_err(unnamed)?;
+    let budget_ns = limits.tick_budget * cfg.period_ns() as f64;
+    if step_ns > budget_ns {
+        return Err(unnamed(format!(
+            "a step of this model takes about {:.0} µs (timed off the RT thread), more than models.tick_budget = {} of the {:.0} µs period ({:.0} µs)",
+            step_ns / 1e3,
+            limits.tick_budget,
+            cfg.period_ns() as f64 / 1e3,
+            budget_ns / 1e3
+        )));
+    }
+    Ok(prepared)
+}
+
+/// The model's shape against `[models]` and the robot, its poses against the joint limits.
+fn check_model(model: &Model, cfg: &Config) -> Result<(), String> {
+    let limits = &cfg.models;
+    let db = &model.db;
+    if db.dofs() != cfg.home.len() {
+        return Err(format!("the model has {} DoF; the robot has {}", db.dofs(), cfg.home.len()));
+    }
+    if db.len() > limits.max_entries {
+        return Err(format!("the model has {} entries; models.max_entries allows {}", db.len(), limits.max_entries));
+    }
+    if db.basis() > limits.max_basis {
+        return Err(format!(
+            "the model's DMPs have {} basis functions; models.max_basis allows {}",
+            db.basis(),
+            limits.max_basis
+        ));
+    }
+    let jl = &cfg.limits;
+    for (k, e) in db.entries().iter().enumerate() {
+        for (what, pose) in [("start", e.dmp.y0()), ("goal", e.dmp.goal())] {
+            if let Some((j, v)) = pose.iter().enumerate().find(|&(j, v)| !(jl.pos_min[j]..=jl.pos_max[j]).contains(v)) {
+                let v = if v.abs() < 1e4 { format!("{v:.4}") } else { format!("{v:e}") };
+                return Err(format!(
+                    "entry {k}'s {what} puts joint {j} at {v} rad, outside the limits [{:.4}, {:.4}] rad",
+                    jl.pos_min[j], jl.pos_max[j]
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// What one step of `model`'s blend costs \[ns\]: the fastest of three timed batches of
+/// 50 steps at the centre of its state bounds (the fastest, so that another process taking
+/// the CPU meanwhile does not count against the model).
+fn trial_step_ns(model: &Model, cfg: &Config) -> Result<f64, String> {
+    let mut policy = model.policy(None, cfg.filter).map_err(|e| e.to_string())?;
+    let mut out = policy.output();
+    let b = &model.q_bounds;
+    let q: Vec<f64> = b.lo.iter().zip(&b.hi).map(|(lo, hi)| 0.5 * (lo + hi)).collect();
+    policy.restart(&q).map_err(|e| e.to_string())?;
+    let dt = cfg.period_ns() as f64 * 1e-9;
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        for _ in 0..50 {
+            policy.step(dt, &mut out).map_err(|e| e.to_string())?;
+        }
+        best = best.min(t0.elapsed().as_nanos() as f64 / 50.0);
+    }
+    Ok(best)
+}
+
+/// [`guarded`] for the model worker: a panic while loading is a Failed load, not a dead
+/// worker.
+fn guarded_load(f: impl FnOnce() -> Result<PreparedPolicy, String>) -> Result<PreparedPolicy, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|panic| {
+        let what = panic_message(&panic);
+        eprintln!("reblendd: BUG: loading a model panicked ({what}); the daemon keeps running");
+        Err(format!("internal error: {what}"))
+    })
+}
+
+fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic".into())
+}
+
+/// Runs `f` (serving one request), turning a panic — a bug — into a Failed reply
+/// ("internal error: …") and a BUG line in the log instead of unwinding out of the command
+/// thread: the daemon keeps serving, and the RT thread, another thread, keeps holding.
 fn guarded(f: impl FnOnce() -> Reply) -> Reply {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|panic| {
-        let what = panic
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| panic.downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "a panic".into());
+        let what = panic_message(&panic);
         eprintln!("reblendd: BUG: serving a request panicked ({what}); the daemon keeps running");
         Reply::new(ReplyCode::Failed, &format!("internal error: {what}"), Telemetry::empty())
     })
@@ -169,7 +409,6 @@ fn handle(
     shared: &Shared,
     write_tx: &std::sync::mpsc::Sender<StatsRequest>,
 ) -> Reply {
-    let status = |rtc: &mut RtClient| rtc.call(RtCommand::Status).map_or_else(Telemetry::empty, |r| r.status);
     let bad = |rtc: &mut RtClient, msg: &str| Reply::new(ReplyCode::BadRequest, msg, status(rtc));
     let cmd = match req.decode() {
         Ok(c) => c,
@@ -183,8 +422,10 @@ fn handle(
         ipc::Command::SetAlphaS(a) => RtCommand::SetAlphaS(a),
         ipc::Command::SetMetric(m) => RtCommand::SetMetric(Box::new(m)),
         ipc::Command::LoadModel(path) => match prepare(&path, cfg) {
+            // The command loop hands loads to the model worker; this path is for a caller
+            // that serves a load synchronously.
             Ok(p) => RtCommand::Swap(Box::new(p)),
-            Err(e) => return Reply::new(ReplyCode::Failed, &format!("{}: {e}", path.display()), status(rtc)),
+            Err(e) => return Reply::new(ReplyCode::Failed, &e, status(rtc)),
         },
         ipc::Command::WriteStats { reset } => {
             let (tx, rx) = std::sync::mpsc::channel();

@@ -35,7 +35,7 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
     let mut robot: Box<dyn RobotLink> = match cfg.link {
         Link::Loopback => Box::new(LoopbackLink::new(&cfg.home)),
         Link::FriUdp => Box::new(
-            rt::FriUdpLink::bind(cfg.fri_address, cfg.robot_timeout)
+            rt::FriUdpLink::bind(cfg.fri_address, cfg.krc_address, cfg.robot_timeout)
                 .map_err(|e| fail(anyhow!("binding the FRI socket {}: {e}", cfg.fri_address)))?,
         ),
         Link::Iceoryx2 => {
@@ -70,7 +70,7 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
         stop_within_s: 2.0,
     };
     shared.rt_ready.store(true, Ordering::SeqCst);
-    rt::run_loop(&mut ctl, robot.as_mut(), &mut ports, &settings, &shared.shutdown);
+    let end = rt::run_loop(&mut ctl, robot.as_mut(), &mut ports, &settings, &shared.shutdown);
 
     robot.release();
     bridge_stop.store(true, Ordering::SeqCst);
@@ -86,15 +86,22 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
         );
     }
     let final_tel = *ctl.telemetry();
+    let allocations = if end.armed {
+        format!("{} RT allocations after warm-up", final_tel.rt_allocations)
+    } else {
+        format!(
+            "RT allocations not counted: the loop stopped after {} ticks, before loop.warmup_ticks = {}",
+            end.ticks, cfg.warmup_ticks
+        )
+    };
     eprintln!(
-        "reblendd: {} ticks, {} missed periods, env updates {} received = {} applied + {} rejected + {} superseded, {} RT allocations after warm-up",
+        "reblendd: {} ticks, {} missed periods, env updates {} received = {} applied + {} rejected + {} superseded, {allocations}",
         final_tel.tick,
         final_tel.missed_periods,
         final_tel.env_received,
         final_tel.env_applied,
         final_tel.env_rejected,
         final_tel.env_superseded,
-        final_tel.rt_allocations
     );
     Ok(())
 }

@@ -146,7 +146,7 @@ pub fn run(cfg: Config) -> Result<()> {
                 shared.shutdown.store(true, Ordering::SeqCst);
                 let _ = rt.join();
                 let _ = stats.join();
-                return Err(anyhow!("loading model {}: {e}", path.display()));
+                return Err(anyhow!("loading the model: {e}"));
             }
         }
     }

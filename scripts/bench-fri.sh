@@ -13,7 +13,9 @@ link=${3:-iceoryx2}
 mkdir -p "$out"
 cargo build --release --quiet
 bin=target/release
-port=$(python3 -c 'import socket; s=socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+free_port() { python3 -c 'import socket; s=socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+port=$(free_port)
+krc=$(free_port)
 inst="benchfri-$$"
 cat > "$out/reblendd.toml" <<TOML
 [loop]
@@ -21,6 +23,7 @@ pacing = "robot"
 [robot]
 link = "$link"
 fri_address = "127.0.0.1:$port"
+krc_address = "127.0.0.1:$krc"
 spin = "${BRIDGE_SPIN:-0us}"
 [realtime]
 fifo_priority = 80
@@ -31,6 +34,7 @@ cat > "$out/lwr-sim.toml" <<TOML
 [fri]
 link = "$link"
 remote = "127.0.0.1:$port"
+bind = "127.0.0.1:$krc"
 [realtime]
 fifo_priority = 79
 spin = "${SIM_SPIN:-0us}"

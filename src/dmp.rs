@@ -55,7 +55,15 @@ pub enum DmpError {
     /// A parameter is NaN or infinite.
     #[error("{0} contains a non-finite value")]
     NonFinite(&'static str),
+    /// A count beyond what a DMP may have.
+    #[error("{what} = {got} is more than the {max} a DMP may have")]
+    TooLarge { what: &'static str, got: usize, max: usize },
 }
+
+/// Most basis functions a DMP may have (the paper uses 16–74).
+pub const MAX_BASIS: usize = 10_000;
+/// Most degrees of freedom a DMP may have.
+pub const MAX_DOFS: usize = 64;
 
 /// Gaussian basis over the canonical variable `x`, centres evenly spaced in time.
 #[derive(Debug, Clone, PartialEq)]
@@ -289,13 +297,21 @@ impl Dmp {
         if self.basis < 2 {
             return Err(DmpError::TooFewBasis(self.basis));
         }
+        if self.basis > MAX_BASIS {
+            return Err(DmpError::TooLarge { what: "basis", got: self.basis, max: MAX_BASIS });
+        }
         let f = self.y0.len();
         if f == 0 {
             return Err(DmpError::Shape { what: "y0", got: 0, expected: 1 });
         }
-        for (what, v, expected) in
-            [("z0", &self.z0, f), ("goal", &self.goal, f), ("weights", &self.weights, f * self.basis)]
-        {
+        if f > MAX_DOFS {
+            return Err(DmpError::TooLarge { what: "DoF", got: f, max: MAX_DOFS });
+        }
+        // Both factors are capped, so the product cannot wrap (it did, unchecked: a
+        // `basis` of 7⁻¹ mod 2⁶⁴ times 7 DoF is 1, and one weight passed).
+        let weights =
+            f.checked_mul(self.basis).ok_or(DmpError::TooLarge { what: "basis", got: self.basis, max: MAX_BASIS })?;
+        for (what, v, expected) in [("z0", &self.z0, f), ("goal", &self.goal, f), ("weights", &self.weights, weights)] {
             if v.len() != expected {
                 return Err(DmpError::Shape { what, got: v.len(), expected });
             }

@@ -15,13 +15,24 @@ pub const MODEL_FORMAT: &str = "reblend-model";
 /// The model-file version this build reads and writes.
 pub const MODEL_VERSION: u32 = 1;
 
+/// The largest model file [`Model::load`] reads: 64 MiB (a 12-entry, 7-DoF, 74-basis model
+/// is about 0.2 MB; reblendd's `models.max_file_mib` may set a smaller cap).
+pub const MAX_FILE_BYTES: u64 = 64 << 20;
+
 /// Why a model could not be loaded, saved or used.
 #[derive(Debug, thiserror::Error)]
 #[allow(missing_docs)] // variant fields are named by their messages
 pub enum ModelError {
-    /// Reading or writing failed.
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    /// Reading or writing failed. (Not a `#[source]`: the message already says it, and
+    /// an error chain would print the OS error twice.)
+    #[error("{}: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
+    /// The path is not a regular file (a FIFO, a device, a directory): never read.
+    #[error("{}: is {kind}, not a regular file: a model must be a file", path.display())]
+    NotAFile { path: PathBuf, kind: &'static str },
+    /// Larger than the cap.
+    #[error("{}: {size} bytes is more than the {max} bytes a model file may have", path.display())]
+    TooLarge { path: PathBuf, size: u64, max: u64 },
     /// Not JSON, or a field is missing, unknown or of the wrong type.
     #[error("{}: not a valid model file: {reason}", path.display())]
     Parse { path: PathBuf, reason: String },
@@ -149,9 +160,54 @@ impl Model {
         Ok(())
     }
 
-    /// Reads and validates a model file.
+    /// Reads and validates a model file of at most [`MAX_FILE_BYTES`] (see [`Model::load_bounded`]).
     pub fn load(path: &Path) -> Result<Self, ModelError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io { path: path.into(), source })?;
+        Self::load_bounded(path, MAX_FILE_BYTES)
+    }
+
+    /// Reads and validates the model file at `path`, which must be a regular file of at
+    /// most `max_bytes`. It is opened without blocking (`O_NONBLOCK`: a FIFO never stalls
+    /// the caller) and checked on the open descriptor (no race with a rename); a FIFO, a
+    /// device or a directory is refused unread, and no more than `max_bytes + 1` bytes are
+    /// ever read (`/dev/zero` cannot fill the memory).
+    pub fn load_bounded(path: &Path, max_bytes: u64) -> Result<Self, ModelError> {
+        use std::io::Read as _;
+        use std::os::unix::fs::{FileTypeExt as _, OpenOptionsExt as _};
+        let io = |error| ModelError::Io { path: path.into(), error };
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
+            .open(path)
+            .map_err(io)?;
+        let meta = file.metadata().map_err(io)?;
+        let t = meta.file_type();
+        let kind = if t.is_file() {
+            None
+        } else if t.is_dir() {
+            Some("a directory")
+        } else if t.is_fifo() {
+            Some("a FIFO")
+        } else if t.is_char_device() || t.is_block_device() {
+            Some("a device")
+        } else if t.is_socket() {
+            Some("a socket")
+        } else {
+            Some("not a file")
+        };
+        if let Some(kind) = kind {
+            return Err(ModelError::NotAFile { path: path.into(), kind });
+        }
+        if meta.len() > max_bytes {
+            return Err(ModelError::TooLarge { path: path.into(), size: meta.len(), max: max_bytes });
+        }
+        let mut bytes = Vec::with_capacity(meta.len() as usize);
+        file.take(max_bytes.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
+        if bytes.len() as u64 > max_bytes {
+            // It grew while being read.
+            return Err(ModelError::TooLarge { path: path.into(), size: bytes.len() as u64, max: max_bytes });
+        }
+        let text = String::from_utf8(bytes)
+            .map_err(|_| ModelError::Parse { path: path.into(), reason: "not UTF-8 text".into() })?;
         Self::from_json(&text, path)
     }
 
@@ -177,7 +233,7 @@ impl Model {
     /// so an interrupted write never leaves a truncated model behind.
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         self.validate()?;
-        let io = |source| ModelError::Io { path: path.into(), source };
+        let io = |error| ModelError::Io { path: path.into(), error };
         let json = serde_json::to_string_pretty(self).map_err(|e| ModelError::Invalid(e.to_string()))?;
         let mut tmp = path.as_os_str().to_owned();
         tmp.push(".tmp");
@@ -194,5 +250,58 @@ impl Model {
     /// A blended policy over this model's database with `metric` (default: the model's).
     pub fn policy(&self, metric: Option<&Metric>, filter: WeightFilter) -> Result<BlendedPolicy, BlendError> {
         BlendedPolicy::new(&self.db, metric.unwrap_or(&self.metric), self.blend_params(filter))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("reblend-model-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    /// Found by hand: `basis` = 7⁻¹ mod 2⁶⁴ with one weight made DoF × basis wrap to 1 in
+    /// release, passed validation, and the blend panicked. Now a clear error.
+    #[test]
+    fn a_basis_count_whose_product_wraps_is_refused_not_a_panic() {
+        let dmp = |g: f64| crate::dmp::Dmp::from_parts(3.0, vec![0.0; 7], vec![0.0; 7], vec![g; 7], 2, vec![0.0; 14]);
+        let entries =
+            (0..2).map(|k| crate::db::Entry { q: vec![k as f64, 0.0], dmp: dmp(0.1 * k as f64).unwrap() }).collect();
+        let m = Model::new(crate::db::TrajectoryDb::new(entries).unwrap(), None);
+        let mut v: serde_json::Value = serde_json::from_str(&serde_json::to_string(&m).unwrap()).unwrap();
+        let entries = v["db"].as_array_mut().expect("db: the entries");
+        for e in entries {
+            e["dmp"]["basis"] = serde_json::json!(7905747460161236407u64);
+            e["dmp"]["weights"] = serde_json::json!([0.0]);
+        }
+        let e = Model::from_json(&v.to_string(), Path::new("wrap.json")).unwrap_err().to_string();
+        assert!(e.contains("basis") && e.contains("more than"), "{e}");
+    }
+
+    #[test]
+    fn only_a_regular_file_within_the_cap_is_read() {
+        let d = temp("paths");
+        let fifo = d.join("fifo");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: mkfifo with a valid NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        // A FIFO with no writer: opening it for reading used to block for ever.
+        let e = Model::load(&fifo).unwrap_err().to_string();
+        assert!(e.contains("a FIFO, not a regular file"), "{e}");
+        let e = Model::load(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert!(e.contains("a device, not a regular file"), "{e}");
+        assert!(Model::load(&d).unwrap_err().to_string().contains("a directory"));
+        let big = d.join("big.json");
+        std::fs::write(&big, vec![b' '; 2000]).unwrap();
+        let e = Model::load_bounded(&big, 1000).unwrap_err().to_string();
+        assert!(e.contains("2000 bytes is more than the 1000"), "{e}");
+        // A missing file: the OS error once (it is not also the error's source).
+        let e = ModelError::Io { path: "x".into(), error: std::io::Error::from_raw_os_error(2) };
+        assert!(std::error::Error::source(&e).is_none());
+        let _ = std::fs::remove_dir_all(d);
     }
 }

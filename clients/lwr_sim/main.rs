@@ -98,7 +98,7 @@ fn run(args: Args) -> Result<()> {
         LinkKind::FriUdp => {
             let sock = UdpSocket::bind(cfg.bind).with_context(|| format!("binding {}", cfg.bind))?;
             sock.set_nonblocking(true).context("making the socket non-blocking")?;
-            SimLink::Udp { sock, remote: cfg.remote }
+            SimLink::Udp { sock, remote: cfg.remote, foreign: 0 }
         }
         LinkKind::Iceoryx2 => SimLink::Iox(Box::new(open_iox(&args.instance).map_err(|e| anyhow!(e))?)),
     };
@@ -239,6 +239,11 @@ fn run(args: Args) -> Result<()> {
     }
     let (cycles, answers) = (cycles - win_cycles, answers - win_answers);
     let rate = answers as f64 / cycles.max(1) as f64;
+    if let SimLink::Udp { foreign, .. } = &link
+        && *foreign > 0
+    {
+        eprintln!("lwr-sim: fri-udp: {foreign} datagrams from senders other than the remote dropped");
+    }
     if let SimLink::Iox(x) = &link {
         eprintln!(
             "lwr-sim: iceoryx2: {} measurement sends failed, {} notifications failed, {} foreign frames",
@@ -304,7 +309,13 @@ fn install_handler(sig: libc::c_int, handler: extern "C" fn(libc::c_int)) {
 
 /// The simulator's end of the link: the same FRI bytes over UDP or iceoryx2.
 enum SimLink {
-    Udp { sock: UdpSocket, remote: SocketAddr },
+    /// FRI-UDP: answers are taken from `remote` only; `foreign` counts datagrams from
+    /// anyone else (dropped).
+    Udp {
+        sock: UdpSocket,
+        remote: SocketAddr,
+        foreign: u64,
+    },
     Iox(Box<FrameEnd>),
 }
 
@@ -321,7 +332,7 @@ fn open_iox(instance: &str) -> Result<FrameEnd, String> {
 impl SimLink {
     fn describe(&self) -> String {
         match self {
-            SimLink::Udp { sock, remote } => format!(
+            SimLink::Udp { sock, remote, .. } => format!(
                 "fri-udp: measurements to {remote}, from {}",
                 sock.local_addr().map_or("?".into(), |a| a.to_string())
             ),
@@ -332,7 +343,7 @@ impl SimLink {
     /// Sends one measurement (a lost datagram is the remote's problem, as on the wire).
     fn send(&mut self, frame: &[u8]) {
         match self {
-            SimLink::Udp { sock, remote } => {
+            SimLink::Udp { sock, remote, .. } => {
                 let _ = sock.send_to(frame, *remote);
             }
             SimLink::Iox(x) => x.send(frame),
@@ -342,7 +353,13 @@ impl SimLink {
     /// One pending answer, without waiting.
     fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
         match self {
-            SimLink::Udp { sock, .. } => sock.recv_from(buf).ok().map(|(n, _)| n),
+            SimLink::Udp { sock, remote, foreign } => loop {
+                match sock.recv_from(buf) {
+                    Ok((n, from)) if from == *remote => return Some(n),
+                    Ok(_) => *foreign += 1, // not the remote: dropped
+                    Err(_) => return None,
+                }
+            },
             SimLink::Iox(x) => x.try_recv(buf),
         }
     }

@@ -21,7 +21,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use hdrhistogram::Histogram;
 use reblend::client::Daemon;
 use reblend::ipc::{State, Telemetry};
-use reblend::stats::hgrm;
+use reblend::stats::{self, hgrm};
 
 use crate::child::Proc;
 use crate::configs;
@@ -427,8 +427,7 @@ fn floor(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
 /// comments with the overflow count and maximum) into histograms in ns: raw, and corrected
 /// for coordinated omission at `interval_ns`. Overflowing samples count at the maximum.
 pub fn cyclictest_histograms(text: &str, interval_ns: u64) -> Result<(Histogram<u64>, Histogram<u64>)> {
-    let new = || Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).map_err(|e| anyhow!("histogram: {e:?}"));
-    let (mut raw, mut corrected) = (new()?, new()?);
+    let (mut raw, mut corrected) = (stats::histogram(), stats::histogram());
     let sum_after_colon = |l: &str| -> Result<Vec<u64>> {
         let rest = l.split_once(':').map_or("", |x| x.1);
         rest.split_whitespace().map(|x| x.parse::<u64>().map_err(|_| anyhow!("cyclictest: bad number {x:?}"))).collect()
@@ -504,10 +503,10 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         ModelKind::Reach => &ctx.reach_model,
         ModelKind::Db1000 => &ctx.db1000_model,
     };
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
+    let ports = configs::free_ports()?;
     let prio = if s.fifo { ctx.priority } else { 0 };
     let daemon_cfg = match link {
-        Some(l) => configs::daemon_on_robot(l, port, prio.into(), s.spin_us.into(), s.awake),
+        Some(l) => configs::daemon_on_robot(l, ports, prio.into(), s.spin_us.into(), s.awake),
         None => configs::daemon_on_timer(prio.into(), s.awake),
     };
     configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
@@ -531,7 +530,7 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         // The tolerant policy of the demo: the run measures timing, it does not end at the
         // first poor-quality window (misses and resets are counted instead).
         let fifo = if s.fifo { i64::from(prio) - 1 } else { 0 };
-        let sim_cfg = configs::tolerant_sim(l, port, fifo, s.spin_us.into(), &dir.join("sim"));
+        let sim_cfg = configs::tolerant_sim(l, ports, fifo, s.spin_us.into(), &dir.join("sim"));
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         sim = Some(spawn(
             Command::new(ctx.bin_dir.join("lwr-sim"))

@@ -6,13 +6,30 @@ use std::path::Path;
 
 use reblend::config::{daemon, sim};
 
-/// reblendd paced by a robot on `link` ("iceoryx2" or "fri-udp"; FRI-UDP on `port`),
-/// SCHED_FIFO at `fifo` (0: SCHED_OTHER, no memory lock), the bridge spinning `spin_us`.
-pub fn daemon_on_robot(link: &str, port: u16, fifo: i64, spin_us: u64, keep_awake: bool) -> daemon::RawConfig {
+/// Two free UDP ports on 127.0.0.1: the remote's (reblendd) and the robot's (lwr-sim).
+pub fn free_ports() -> std::io::Result<FriPorts> {
+    let a = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    let b = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    Ok(FriPorts { remote: a.local_addr()?.port(), robot: b.local_addr()?.port() })
+}
+
+/// The FRI-UDP ports of one remote–robot pair.
+#[derive(Debug, Clone, Copy)]
+pub struct FriPorts {
+    /// reblendd's `robot.fri_address` port (lwr-sim's `fri.remote`).
+    pub remote: u16,
+    /// lwr-sim's `fri.bind` port (reblendd's `robot.krc_address`).
+    pub robot: u16,
+}
+
+/// reblendd paced by a robot on `link` ("iceoryx2" or "fri-udp" on `ports`), SCHED_FIFO at
+/// `fifo` (0: SCHED_OTHER, no memory lock), the bridge spinning `spin_us`.
+pub fn daemon_on_robot(link: &str, ports: FriPorts, fifo: i64, spin_us: u64, keep_awake: bool) -> daemon::RawConfig {
     let mut c = daemon::RawConfig::default();
     c.loop_.pacing = Some("robot".into());
     c.robot.link = Some(link.into());
-    c.robot.fri_address = Some(format!("127.0.0.1:{port}"));
+    c.robot.fri_address = Some(format!("127.0.0.1:{}", ports.remote));
+    c.robot.krc_address = Some(format!("127.0.0.1:{}", ports.robot));
     c.robot.spin = Some(format!("{spin_us}us"));
     c.realtime = realtime(fifo, keep_awake);
     c
@@ -32,13 +49,14 @@ fn realtime(fifo: i64, keep_awake: bool) -> daemon::RawRealtime {
     }
 }
 
-/// lwr-sim on `link` sending to reblendd's `port`, with a tolerant communication policy (a
-/// shared machine's hiccup is counted, not the end of the run; the strict defaults are in
+/// lwr-sim on `link` (FRI-UDP on `ports`), with a tolerant communication policy (a shared
+/// machine's hiccup is counted, not the end of the run; the strict defaults are in
 /// config/lwr-sim.toml), SCHED_FIFO at `fifo`, spinning `spin_us` for the answer.
-pub fn tolerant_sim(link: &str, port: u16, fifo: i64, spin_us: u64, stats_dir: &Path) -> sim::Raw {
+pub fn tolerant_sim(link: &str, ports: FriPorts, fifo: i64, spin_us: u64, stats_dir: &Path) -> sim::Raw {
     let mut c = sim::Raw::default();
     c.fri.link = Some(link.into());
-    c.fri.remote = Some(format!("127.0.0.1:{port}"));
+    c.fri.remote = Some(format!("127.0.0.1:{}", ports.remote));
+    c.fri.bind = Some(format!("127.0.0.1:{}", ports.robot));
     c.fri.min_quality = Some("unacceptable".into());
     c.fri.start_quality = Some("ok".into());
     c.fri.misses_to_mon = Some(50);

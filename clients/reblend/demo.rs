@@ -119,15 +119,15 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let mut sim_guard = None;
     let mut daemon_args: Vec<String> = vec!["--instance".into(), instance.clone()];
     if a.robot == Robot::LwrSim {
-        let port = std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
+        let ports = configs::free_ports()?;
         let (link, wire) = match a.link {
             FriLink::Iceoryx2 => ("iceoryx2", format!("iceoryx2 shared memory on instance '{instance}'")),
-            FriLink::FriUdp => ("fri-udp", format!("UDP 127.0.0.1:{port}")),
+            FriLink::FriUdp => ("fri-udp", format!("UDP 127.0.0.1:{}", ports.remote)),
         };
         let fifo = if unsafe { libc::geteuid() } == 0 { 80 } else { 0 };
-        let daemon_cfg = configs::daemon_on_robot(link, port, fifo, 0, false);
+        let daemon_cfg = configs::daemon_on_robot(link, ports, fifo, 0, false);
         configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
-        let sim_cfg = configs::tolerant_sim(link, port, (fifo - 1).max(0), 0, &dir.join("sim-stats"));
+        let sim_cfg = configs::tolerant_sim(link, ports, (fifo - 1).max(0), 0, &dir.join("sim-stats"));
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         daemon_args.extend(["--config".into(), dir.join("reblendd.toml").display().to_string()]);
         println!("2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over {wire}, 1 ms) and reblendd (robot-paced)");

@@ -59,6 +59,12 @@ pub enum ClientError {
         /// How long the call waited.
         timeout: Duration,
     },
+    /// The daemon is busy with an earlier request of the same kind (a model load).
+    #[error("reblendd is busy: {message} (try again when it has finished)")]
+    Busy {
+        /// The daemon's message.
+        message: String,
+    },
     /// The daemon answered, but not Ok.
     #[error("reblendd refused ({code:?}): {message}")]
     Refused {
@@ -242,6 +248,7 @@ pub fn check(r: Reply) -> Result<Reply, ClientError> {
     let msg = message(&r);
     match ReplyCode::from_code(r.code) {
         Some(ReplyCode::Ok) => Ok(r),
+        Some(ReplyCode::Busy) => Err(ClientError::Busy { message: msg }),
         Some(code) => Err(ClientError::Refused { code, message: msg, status: Box::new(r.status) }),
         None => Err(ClientError::UnknownReply { code: r.code, message: msg }),
     }

@@ -7,7 +7,7 @@ use std::time::Duration;
 use crate::blend::WeightFilter;
 use crate::config::parse_duration;
 use crate::ipc::MAX_DOF;
-use crate::lwr::limits::JointLimits;
+use crate::lwr::limits::{ACCELERATION_CAP_DEG_S2, JointLimits, LWR4_POSITION_DEG, LWR4_VELOCITY_DEG_S};
 use anyhow::{Context, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 
@@ -34,6 +34,8 @@ pub struct RawConfig {
     pub telemetry: RawTelemetry,
     /// `stats`.
     pub stats: RawStats,
+    /// `models`.
+    pub models: RawModels,
 }
 
 /// The `[loop]` table of `config/reblendd.toml`, as written (every key optional).
@@ -76,6 +78,8 @@ pub struct RawRobot {
     pub home_deg: Option<Vec<f64>>,
     /// `robot.fri_address`.
     pub fri_address: Option<String>,
+    /// `robot.krc_address`.
+    pub krc_address: Option<String>,
     /// `robot.timeout`.
     pub timeout: Option<String>,
     /// `robot.spin`.
@@ -118,6 +122,37 @@ pub struct RawTelemetry {
 pub struct RawStats {
     /// `stats.dir`.
     pub dir: Option<String>,
+}
+
+/// The `[models]` table of `config/reblendd.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawModels {
+    /// `models.max_file_mib`.
+    pub max_file_mib: Option<f64>,
+    /// `models.max_entries`.
+    pub max_entries: Option<u64>,
+    /// `models.max_basis`.
+    pub max_basis: Option<u64>,
+    /// `models.tick_budget`.
+    pub tick_budget: Option<f64>,
+    /// `models.load_timeout`.
+    pub load_timeout: Option<String>,
+}
+
+/// What a model must fit to be loaded (`[models]`).
+#[derive(Debug, Clone, Copy)]
+pub struct ModelLimits {
+    /// Largest model file \[bytes\].
+    pub max_file_bytes: u64,
+    /// Most database entries.
+    pub max_entries: usize,
+    /// Most basis functions per DMP.
+    pub max_basis: usize,
+    /// Share of the period the blend's step may take, by a timed trial at load.
+    pub tick_budget: f64,
+    /// Longest a load may take before it is abandoned.
+    pub load_timeout: Duration,
 }
 
 /// The robot link.
@@ -169,6 +204,8 @@ pub struct Config {
     pub pacing: Pacing,
     /// FRI-UDP: the address reblendd binds (the KRC sends its measurements here).
     pub fri_address: std::net::SocketAddr,
+    /// FRI-UDP: the robot's address; every other sender is dropped.
+    pub krc_address: std::net::SocketAddr,
     /// Robot pacing: no measurement within this is a fault.
     pub robot_timeout: Duration,
     /// iceoryx2 link: how long the bridge busy-waits for the RT thread's answer.
@@ -185,6 +222,8 @@ pub struct Config {
     pub telemetry_every: u64,
     /// Directory of the `.hgrm` files (`None`: statistics disabled).
     pub stats_dir: Option<PathBuf>,
+    /// What a model must fit.
+    pub models: ModelLimits,
 }
 
 fn seven(key: &str, v: Option<Vec<f64>>, default: [f64; 7], positive: bool) -> Result<[f64; 7], String> {
@@ -276,6 +315,15 @@ impl Config {
         let fri_address: std::net::SocketAddr = fri_text
             .parse()
             .map_err(|_| format!("robot.fri_address = {fri_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49938\""))?;
+        let krc_text = raw.robot.krc_address.as_deref().unwrap_or("127.0.0.1:49939");
+        let krc_address: std::net::SocketAddr = krc_text
+            .parse()
+            .map_err(|_| format!("robot.krc_address = {krc_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49939\""))?;
+        if krc_address.port() == 0 || krc_address.ip().is_unspecified() {
+            return Err(format!(
+                "robot.krc_address = {krc_text:?}: give the robot's own IP and port (the remote answers that address only)"
+            ));
+        }
         let robot_timeout = parse_duration(raw.robot.timeout.as_deref().unwrap_or("10ms"))
             .map_err(|e| format!("robot.timeout: {e}"))?;
         if robot_timeout < Duration::from_millis(1) || robot_timeout > Duration::from_secs(1) {
@@ -293,6 +341,21 @@ impl Config {
         let pos = seven("limits.position_deg", raw.limits.position_deg, r2d(lwr.pos_max), true)?;
         let vel = seven("limits.velocity_deg_s", raw.limits.velocity_deg_s, r2d(lwr.vel_max), true)?;
         let acc = seven("limits.acceleration_deg_s2", raw.limits.acceleration_deg_s2, [300.0; 7], true)?;
+        // Never beyond the hardware: a setting may only tighten the LWR 4+'s limits.
+        for j in 0..7 {
+            let checks = [
+                ("limits.position_deg", pos[j], LWR4_POSITION_DEG[j], "°", "its joint range"),
+                ("limits.velocity_deg_s", vel[j], LWR4_VELOCITY_DEG_S[j], " °/s", "the KUKA manual's velocity"),
+                ("limits.acceleration_deg_s2", acc[j], ACCELERATION_CAP_DEG_S2, " °/s²", "reblend's assumed cap"),
+            ];
+            for (key, v, hw, unit, what) in checks {
+                if v > hw {
+                    return Err(format!(
+                        "{key}[{j}] = {v}{unit} exceeds the LWR 4+'s {hw}{unit} ({what}; fri-lwr-facts §3.3): a setting may only tighten it"
+                    ));
+                }
+            }
+        }
         let mut limits = JointLimits::lwr4(0.0);
         for j in 0..7 {
             limits.pos_min[j] = -pos[j] * d2r;
@@ -316,6 +379,35 @@ impl Config {
                 "telemetry.rate_hz = {telemetry_hz}: must be positive and at most loop.rate_hz ({rate_hz})"
             ));
         }
+        let m = &raw.models;
+        let max_file_mib = m.max_file_mib.unwrap_or(16.0);
+        if !(max_file_mib.is_finite() && max_file_mib > 0.0 && max_file_mib <= 1024.0) {
+            return Err(format!("models.max_file_mib = {max_file_mib}: must be in (0, 1024] MiB"));
+        }
+        let max_entries = m.max_entries.unwrap_or(1000);
+        if !(1..=100_000).contains(&max_entries) {
+            return Err(format!("models.max_entries = {max_entries}: must be 1..100000"));
+        }
+        let max_basis = m.max_basis.unwrap_or(500);
+        if !(2..=crate::dmp::MAX_BASIS as u64).contains(&max_basis) {
+            return Err(format!("models.max_basis = {max_basis}: must be 2..{}", crate::dmp::MAX_BASIS));
+        }
+        let tick_budget = m.tick_budget.unwrap_or(0.5);
+        if !(tick_budget.is_finite() && tick_budget > 0.0 && tick_budget <= 1.0) {
+            return Err(format!("models.tick_budget = {tick_budget}: must be a share of the period in (0, 1]"));
+        }
+        let load_timeout = parse_duration(m.load_timeout.as_deref().unwrap_or("10s"))
+            .map_err(|e| format!("models.load_timeout: {e}"))?;
+        if load_timeout < Duration::from_millis(100) || load_timeout > Duration::from_secs(600) {
+            return Err(format!("models.load_timeout = {load_timeout:?}: must be between 100 ms and 600 s"));
+        }
+        let models = ModelLimits {
+            max_file_bytes: (max_file_mib * 1048576.0) as u64,
+            max_entries: max_entries as usize,
+            max_basis: max_basis as usize,
+            tick_budget,
+            load_timeout,
+        };
         let stats_dir = match raw.stats.dir.as_deref().unwrap_or("stats") {
             "" => None,
             d => Some(PathBuf::from(d)),
@@ -334,6 +426,7 @@ impl Config {
             link,
             pacing,
             fri_address,
+            krc_address,
             robot_timeout,
             robot_spin,
             home: home.iter().map(|h| h * d2r).collect(),
@@ -342,6 +435,7 @@ impl Config {
             start_blend,
             telemetry_every: (rate_hz / telemetry_hz).round().max(1.0) as u64,
             stats_dir,
+            models,
         })
     }
 
@@ -369,4 +463,40 @@ pub fn check_writable(dir: &Path) -> Result<()> {
         bail!("{} is not a directory", dir.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config> {
+        Config::from_toml(text, Path::new("/etc/reblendd.toml"))
+    }
+
+    #[test]
+    fn limits_beyond_the_hardware_are_refused_naming_the_key_and_the_limit() {
+        let e = parse("[limits]\nposition_deg = [1700, 120, 170, 120, 170, 120, 170]\n").unwrap_err().to_string();
+        assert!(e.contains("limits.position_deg[0] = 1700°") && e.contains("170°"), "{e}");
+        let e = parse("[limits]\nvelocity_deg_s = [112.5, 112.5, 112.5, 112.5, 1e9, 112.5, 112.5]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("limits.velocity_deg_s[4]") && e.contains("180 °/s"), "{e}");
+        let e =
+            parse("[limits]\nacceleration_deg_s2 = [300, 300, 300, 300, 300, 300, 5000]\n").unwrap_err().to_string();
+        assert!(e.contains("limits.acceleration_deg_s2[6]"), "{e}");
+        // Tighter than the hardware is what the keys are for.
+        let c = parse("[limits]\nvelocity_deg_s = [50, 50, 50, 50, 50, 50, 50]\n").unwrap();
+        assert!((c.limits.vel_max[0] - 50f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_robot_is_named_by_its_own_address_and_model_limits_are_checked() {
+        let c = parse("").unwrap();
+        assert_eq!(c.krc_address, "127.0.0.1:49939".parse().unwrap());
+        assert!(parse("[robot]\nkrc_address = \"0.0.0.0:49939\"\n").unwrap_err().to_string().contains("krc_address"));
+        assert!(parse("[robot]\nkrc_address = \"127.0.0.1:0\"\n").is_err());
+        assert_eq!((c.models.max_entries, c.models.max_basis, c.models.max_file_bytes), (1000, 500, 16 << 20));
+        assert!(parse("[models]\ntick_budget = 1.5\n").unwrap_err().to_string().contains("models.tick_budget"));
+        assert!(parse("[models]\nmax_entries = 0\n").is_err());
+    }
 }

@@ -176,7 +176,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     };
     let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2"))?;
     let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
-    let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:0")?;
+    let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:49939")?;
     let start_quality = match raw.fri.start_quality.as_deref().unwrap_or("perfect") {
         "bad" => Quality::Bad,
         "ok" => Quality::Ok,

@@ -586,6 +586,8 @@ pub enum ReplyCode {
     Refused = 2,
     /// The request failed (e.g. the model file could not be loaded).
     Failed = 3,
+    /// The daemon is busy with an earlier request of this kind (a model load): try again.
+    Busy = 4,
 }
 
 impl ReplyCode {
@@ -596,6 +598,7 @@ impl ReplyCode {
             1 => Self::BadRequest,
             2 => Self::Refused,
             3 => Self::Failed,
+            4 => Self::Busy,
             _ => return None,
         })
     }
@@ -666,7 +669,7 @@ mod tests {
     #[test]
     fn codes_reject_unknown_values() {
         assert!(CommandCode::from_code(0).is_none() && CommandCode::from_code(10).is_none());
-        assert!(State::from_code(6).is_none() && ReplyCode::from_code(4).is_none());
+        assert!(State::from_code(6).is_none() && ReplyCode::from_code(5).is_none());
         assert!(RejectReason::from_code(u32::MAX).is_none());
         assert_eq!(State::from_code(State::Fault as u32), Some(State::Fault));
     }

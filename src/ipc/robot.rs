@@ -93,11 +93,8 @@ pub struct BridgeEnds {
 
 /// The bridge: iceoryx2 ports and the rings' other sides. Lives on its own thread.
 pub struct Bridge {
-    _node: Node<Iox>,
-    msr_sub: Subscriber<Iox, FriFrame, ()>,
-    msr_listener: Listener<Iox>,
-    cmd_pub: Publisher<Iox, FriFrame, ()>,
-    cmd_notifier: Notifier<Iox>,
+    /// The remote's ports: commands out, measurements in.
+    port: FrameEnd,
     ends: BridgeEnds,
     counters: Arc<BridgeCounters>,
     spin_ns: u64,
@@ -150,42 +147,17 @@ impl Bridge {
     /// sleeps (zero: always sleep): the answer is due within microseconds, and a sleeping
     /// thread's wake-up costs this hop tens to hundreds of microseconds on a VM.
     pub fn open(instance: &str, ends: BridgeEnds, spin: Duration) -> Result<Self, String> {
-        let names = ServiceNames::new(instance);
-        let node = super::node(&format!("reblendd-{instance}-robot"))?;
-        let services = robot_services(&node, &names)?;
-        let msr_sub = services
-            .msr
-            .subscriber_builder()
-            .buffer_size(qos::ROBOT_BUFFER)
-            .create()
-            .map_err(|e| format!("robot measurement subscriber: {e:?}"))?;
-        let msr_listener =
-            services.msr_event.listener_builder().create().map_err(|e| format!("robot measurement listener: {e:?}"))?;
-        let cmd_pub =
-            services.cmd.publisher_builder().create().map_err(|e| format!("robot command publisher: {e:?}"))?;
-        let cmd_notifier =
-            services.cmd_event.notifier_builder().create().map_err(|e| format!("robot command notifier: {e:?}"))?;
-        Ok(Self {
-            _node: node,
-            msr_sub,
-            msr_listener,
-            cmd_pub,
-            cmd_notifier,
-            ends,
-            counters: Arc::new(BridgeCounters::default()),
-            spin_ns: spin.as_nanos() as u64,
-        })
+        let port = FrameEnd::open(&format!("reblendd-{instance}-robot"), instance, false)?;
+        Ok(Self { port, ends, counters: Arc::new(BridgeCounters::default()), spin_ns: spin.as_nanos() as u64 })
     }
 
     /// Moves frames both ways until `stop` is set (checked at least every 20 ms).
     pub fn run(mut self, stop: &AtomicBool) {
-        // SAFETY: the listener owns the descriptor for its whole lifetime, which spans this
-        // loop; we only poll it, never close it.
-        let listener_fd = unsafe { self.msr_listener.file_descriptor().native_handle() };
+        let listener_fd = self.port.listener_fd();
         self.ends.robot_event.store(listener_fd, Ordering::Relaxed);
         while !stop.load(Ordering::Relaxed) {
             let [robot, rt] = poll_readable([listener_fd, self.ends.cmd_ready.raw()], 20_000_000);
-            if robot != 0 && self.msr_listener.try_wait(|_| {}).is_err() {
+            if robot != 0 && !self.port.clear_events() {
                 self.counters.errors.fetch_add(1, Ordering::Relaxed);
             }
             let forwarded = self.forward_measurements();
@@ -207,7 +179,7 @@ impl Bridge {
     fn forward_measurements(&mut self) -> bool {
         let mut any = false;
         loop {
-            match self.msr_sub.receive() {
+            match self.port.subscriber.receive() {
                 Ok(Some(sample)) => {
                     if self.ends.msr_tx.push(*sample.payload()).is_ok() {
                         self.counters.measurements.fetch_add(1, Ordering::Relaxed);
@@ -232,14 +204,14 @@ impl Bridge {
     fn publish_commands(&mut self) {
         let mut any = false;
         while let Ok(frame) = self.ends.cmd_rx.pop() {
-            if self.cmd_pub.send_copy(frame).is_ok() {
+            if self.port.publisher.send_copy(frame).is_ok() {
                 self.counters.commands.fetch_add(1, Ordering::Relaxed);
                 any = true;
             } else {
                 self.counters.errors.fetch_add(1, Ordering::Relaxed);
             }
         }
-        if any && self.cmd_notifier.notify().is_err() {
+        if any && self.port.notifier.notify().is_err() {
             self.counters.errors.fetch_add(1, Ordering::Relaxed);
         }
     }
@@ -321,12 +293,22 @@ impl FrameEnd {
 
     /// Waits until the peer notified or `timeout_ns` passes; true if notified.
     pub fn wait(&mut self, timeout_ns: u64) -> bool {
-        // SAFETY: the listener owns the descriptor for as long as `self` lives; only polled.
-        let fd = unsafe { self.listener.file_descriptor().native_handle() };
-        let woke = wait_readable(fd, timeout_ns);
+        let woke = wait_readable(self.listener_fd(), timeout_ns);
         if woke {
-            let _ = self.listener.try_wait(|_| {});
+            self.clear_events();
         }
         woke
+    }
+
+    /// The listener's descriptor, to `ppoll` with others. Valid while `self` lives.
+    pub fn listener_fd(&self) -> std::os::fd::RawFd {
+        // SAFETY: the listener owns the descriptor for as long as `self` lives; callers
+        // only poll it, never close it.
+        unsafe { self.listener.file_descriptor().native_handle() }
+    }
+
+    /// Takes the pending notifications; false if iceoryx2 failed to.
+    pub fn clear_events(&self) -> bool {
+        self.listener.try_wait(|_| {}).is_ok()
     }
 }

@@ -4,6 +4,16 @@
 
 use crate::lwr::MAX_DOF;
 
+/// The LWR 4+'s position limits \[deg\], A1 A2 E1 A3 A4 A5 A6 (facts §3.3, agreed by every
+/// source).
+pub const LWR4_POSITION_DEG: [f64; 7] = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0];
+/// The LWR 4+'s velocity limits \[deg/s\] (facts §3.3, S9 "from the KUKA manual": the most
+/// conservative of the three sets).
+pub const LWR4_VELOCITY_DEG_S: [f64; 7] = [112.5, 112.5, 112.5, 112.5, 180.0, 112.5, 112.5];
+/// The highest joint acceleration a configuration may ask for \[deg/s²\]. No source gives
+/// the LWR's: an assumption, a bound on what a setting may claim rather than a datum.
+pub const ACCELERATION_CAP_DEG_S2: f64 = 1000.0;
+
 /// Joint limits: position, velocity and acceleration, per joint.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointLimits {
@@ -26,8 +36,7 @@ impl JointLimits {
         let d = std::f64::consts::PI / 180.0;
         let mut l =
             Self { pos_min: [0.0; MAX_DOF], pos_max: [0.0; MAX_DOF], vel_max: [0.0; MAX_DOF], acc_max: [0.0; MAX_DOF] };
-        let pos = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0];
-        let vel = [112.5, 112.5, 112.5, 112.5, 180.0, 112.5, 112.5];
+        let (pos, vel) = (LWR4_POSITION_DEG, LWR4_VELOCITY_DEG_S);
         for j in 0..7 {
             l.pos_min[j] = -pos[j] * d;
             l.pos_max[j] = pos[j] * d;

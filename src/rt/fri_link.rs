@@ -32,46 +32,53 @@ pub enum RecvError {
 }
 
 /// Moves FRI frames between the remote and the robot. Implementations used on the RT
-/// thread allocate nothing and never block longer than their timeout.
+/// thread allocate nothing and never wait past the deadline they are given.
 pub trait FrameTransport {
-    /// Receives one frame into `buf`, returning its length. With `block`, waits up to the
-    /// link timeout; without, returns [`RecvError::Empty`] if nothing is pending.
-    fn recv(&mut self, buf: &mut [u8], block: bool) -> Result<usize, RecvError>;
-    /// Sends one frame to the robot that sent the last measurement.
+    /// Receives one frame into `buf`, returning its length, waiting at most until
+    /// `deadline_ns` (CLOCK_MONOTONIC; a deadline already past: only what is pending).
+    /// [`RecvError::Empty`] when nothing came by then. Whatever arrives meanwhile — frames
+    /// from a stranger, garbage — never moves the deadline.
+    fn recv(&mut self, buf: &mut [u8], deadline_ns: u64) -> Result<usize, RecvError>;
+    /// Sends one frame to the robot.
     fn send(&mut self, frame: &[u8]) -> Result<(), LinkError>;
+    /// How long the remote waits for a measurement per cycle (`robot.timeout`) \[ns\].
+    fn timeout_ns(&self) -> u64;
 }
 
-/// FRI over UDP datagrams (the real KRC's wire): a non-blocking socket and `ppoll`.
+/// FRI over UDP datagrams (the real KRC's wire): a non-blocking socket and `ppoll`. It
+/// talks to one configured robot (`robot.krc_address`) only: datagrams from any other
+/// sender are counted ([`UdpTransport::foreign`]) and dropped, and answers always go to
+/// the robot, never to whoever sent last.
 pub struct UdpTransport {
     sock: UdpSocket,
-    peer: Option<SocketAddr>,
+    krc: SocketAddr,
     timeout_ns: u64,
+    /// Datagrams from a sender other than the robot (dropped).
+    pub foreign: u64,
 }
 
 impl UdpTransport {
-    /// Binds `addr` (e.g. 127.0.0.1:49938); a blocking receive waits at most `timeout`.
-    pub fn bind(addr: SocketAddr, timeout: Duration) -> std::io::Result<Self> {
+    /// Binds `addr` (e.g. 127.0.0.1:49938) to talk to the robot at `krc`; a cycle waits at
+    /// most `timeout` for its measurement.
+    pub fn bind(addr: SocketAddr, krc: SocketAddr, timeout: Duration) -> std::io::Result<Self> {
         let sock = UdpSocket::bind(addr)?;
         sock.set_nonblocking(true)?;
-        Ok(Self { sock, peer: None, timeout_ns: timeout.max(Duration::from_micros(100)).as_nanos() as u64 })
+        Ok(Self { sock, krc, timeout_ns: timeout.max(Duration::from_micros(100)).as_nanos() as u64, foreign: 0 })
     }
 }
 
 impl FrameTransport for UdpTransport {
-    fn recv(&mut self, buf: &mut [u8], block: bool) -> Result<usize, RecvError> {
-        let deadline = monotonic_ns() + self.timeout_ns;
+    fn recv(&mut self, buf: &mut [u8], deadline_ns: u64) -> Result<usize, RecvError> {
         loop {
             match self.sock.recv_from(buf) {
-                Ok((n, from)) => {
-                    self.peer = Some(from);
-                    return Ok(n);
-                }
+                Ok((n, from)) if from == self.krc => return Ok(n),
+                Ok(_) => self.foreign += 1, // a stranger: dropped, the deadline stands
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                     let now = monotonic_ns();
-                    if !block || now >= deadline {
+                    if now >= deadline_ns {
                         return Err(RecvError::Empty);
                     }
-                    wait_readable(self.sock.as_raw_fd(), deadline - now);
+                    wait_readable(self.sock.as_raw_fd(), deadline_ns - now);
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                 Err(_) => return Err(RecvError::Io),
@@ -80,8 +87,11 @@ impl FrameTransport for UdpTransport {
     }
 
     fn send(&mut self, frame: &[u8]) -> Result<(), LinkError> {
-        let Some(peer) = self.peer else { return Err(LinkError::Lost) };
-        self.sock.send_to(frame, peer).map(|_| ()).map_err(|_| LinkError::Io)
+        self.sock.send_to(frame, self.krc).map(|_| ()).map_err(|_| LinkError::Io)
+    }
+
+    fn timeout_ns(&self) -> u64 {
+        self.timeout_ns
     }
 }
 
@@ -107,9 +117,15 @@ pub struct FriLink<T: FrameTransport> {
 pub type FriUdpLink = FriLink<UdpTransport>;
 
 impl FriLink<UdpTransport> {
-    /// Binds `addr` (e.g. 127.0.0.1:49938) and waits at most `timeout` per measurement.
-    pub fn bind(addr: SocketAddr, timeout: Duration) -> std::io::Result<Self> {
-        Ok(Self::new(UdpTransport::bind(addr, timeout)?))
+    /// Binds `addr` (e.g. 127.0.0.1:49938) to serve the robot at `krc`, waiting at most
+    /// `timeout` per measurement.
+    pub fn bind(addr: SocketAddr, krc: SocketAddr, timeout: Duration) -> std::io::Result<Self> {
+        Ok(Self::new(UdpTransport::bind(addr, krc, timeout)?))
+    }
+
+    /// Datagrams dropped because they came from another sender than the robot.
+    pub fn foreign(&self) -> u64 {
+        self.transport.foreign
     }
 
     /// The local address (useful with port 0).
@@ -140,10 +156,11 @@ impl<T: FrameTransport> FriLink<T> {
         self.last.as_ref()
     }
 
-    /// Receives and decodes one measurement; bad frames are counted and skipped.
-    fn take(&mut self, block: bool) -> Result<(), RecvError> {
+    /// Receives and decodes one measurement by `deadline_ns`; bad frames are counted and
+    /// skipped, and do not move the deadline.
+    fn take(&mut self, deadline_ns: u64) -> Result<(), RecvError> {
         loop {
-            let n = self.transport.recv(&mut self.buf, block)?;
+            let n = self.transport.recv(&mut self.buf, deadline_ns)?;
             match Msr::decode(&self.buf[..n]) {
                 Ok(m) => {
                     if self.fresh {
@@ -184,10 +201,13 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
 
     fn wait_for_measurement(&mut self) -> Result<(), LinkError> {
         self.fresh = false;
-        match self.take(true) {
+        // One deadline per cycle, whatever arrives meanwhile: a robot that stops sending
+        // valid frames is lost within `robot.timeout`, even under a flood of garbage.
+        let deadline = monotonic_ns() + self.transport.timeout_ns();
+        match self.take(deadline) {
             Ok(()) => {
                 // Answer the newest: drain what queued up while we were late.
-                while self.take(false).is_ok() {}
+                while self.take(0).is_ok() {}
                 Ok(())
             }
             Err(RecvError::Empty) => Err(LinkError::Lost),

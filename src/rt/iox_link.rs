@@ -54,8 +54,7 @@ pub struct RingTransport {
 }
 
 impl FrameTransport for RingTransport {
-    fn recv(&mut self, buf: &mut [u8], block: bool) -> Result<usize, RecvError> {
-        let deadline = monotonic_ns() + self.timeout_ns;
+    fn recv(&mut self, buf: &mut [u8], deadline: u64) -> Result<usize, RecvError> {
         let mut robot_event_used = false;
         loop {
             if let Ok(f) = self.msr_rx.pop() {
@@ -72,7 +71,7 @@ impl FrameTransport for RingTransport {
                 }
             }
             let now = monotonic_ns();
-            if !block || now >= deadline {
+            if now >= deadline {
                 return Err(RecvError::Empty);
             }
             // The bridge pushes, then signals: a frame pushed after our pop leaves the
@@ -107,6 +106,10 @@ impl FrameTransport for RingTransport {
                 Ok(())
             }
         }
+    }
+
+    fn timeout_ns(&self) -> u64 {
+        self.timeout_ns
     }
 }
 

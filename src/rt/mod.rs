@@ -30,5 +30,5 @@ pub use controller::{
 };
 pub use fri_link::{FriLink, FriUdpLink};
 pub use iox_link::FriIoxLink;
-pub use run::{LoopPorts, LoopSettings, RtReply, TickSample, run_loop};
+pub use run::{LoopEnd, LoopPorts, LoopSettings, RtReply, TickSample, run_loop};
 pub use timer::DeadlineTimer;

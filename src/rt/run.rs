@@ -79,16 +79,27 @@ impl EnvSource for RingEnv<'_> {
     }
 }
 
+/// How a [`run_loop`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LoopEnd {
+    /// Ticks run.
+    pub ticks: u64,
+    /// True if the allocation counter was armed (`warmup_ticks` were reached): only then
+    /// does a count of 0 prove anything.
+    pub armed: bool,
+}
+
 /// Runs ticks until `shutdown` is set and the movement has come to a hold (or
 /// `stop_within_s` has passed). Allocation-free once `warmup_ticks` have run; the
-/// allocation counter is armed for the rest of the loop and disarmed on return.
+/// allocation counter is armed for the rest of the loop (from the first tick when
+/// `warmup_ticks` is 0) and disarmed on return.
 pub fn run_loop(
     ctl: &mut Controller,
     robot: &mut dyn RobotLink,
     ports: &mut LoopPorts,
     settings: &LoopSettings,
     shutdown: &AtomicBool,
-) {
+) -> LoopEnd {
     let period_ns = settings.period_ns.max(1);
     let dt = period_ns as f64 * 1e-9;
     let mut timer = DeadlineTimer::new(period_ns);
@@ -178,4 +189,5 @@ pub fn run_loop(
     }
     ctl.telemetry_mut().rt_allocations = alloc::watched_allocations();
     alloc::unwatch_this_thread();
+    LoopEnd { ticks, armed: ticks >= settings.warmup_ticks }
 }

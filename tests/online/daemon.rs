@@ -289,7 +289,8 @@ fn loading_a_model_while_running_does_not_stall_the_rt_thread() {
     let parse = t_parse.elapsed();
 
     // SCHED_FIFO where permitted (not enforced), as in production.
-    let cfg = format!("{CONFIG}[realtime]\nfifo_priority = 60\n");
+    // (A model this large needs the caps raised: this test is about the swap, not the caps.)
+    let cfg = format!("{CONFIG}[realtime]\nfifo_priority = 60\n[models]\nmax_entries = 2000\ntick_budget = 1.0\n");
     let d = Daemon::start("load", &cfg, &["--model", model.to_str().unwrap()]);
     d.ok(&["state", "0.8,0.6"]);
     d.ok(&["start"]);

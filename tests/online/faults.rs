@@ -368,8 +368,9 @@ fn a_resent_request_is_answered_once_and_executed_once() {
     let model = model_file(&models);
     let d = Daemon::start("resend", CONFIG, &["--model", model.to_str().unwrap()]);
     d.ok(&["state", "0.7,0.6"]);
-    let raw = Raw::new(&d.instance);
-    let ask = |req: Request| raw.request_as(req);
+    // One client port, as a client that resends uses.
+    let client = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let ask = |req: Request| client.request_raw(req).unwrap();
     let start = Request { id: 4242, ..Request::new(CommandCode::Start) };
     let first = ask(start);
     assert_eq!(ReplyCode::from_code(first.code), Some(ReplyCode::Ok), "{:?}", first.message.get());

@@ -22,32 +22,35 @@ fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn free_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
 /// Which link a test runs over.
 #[derive(Clone, Copy)]
 enum Link {
-    Udp(u16),
+    /// reblendd's port, lwr-sim's port.
+    Udp(u16, u16),
     Iox,
 }
 
 impl Link {
     fn udp() -> Self {
-        Link::Udp(free_port())
+        // Both bound at once, so the two are different.
+        let (a, b) = (UdpSocket::bind("127.0.0.1:0").unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
+        Link::Udp(a.local_addr().unwrap().port(), b.local_addr().unwrap().port())
     }
     /// The daemon's `[robot]` lines.
     fn daemon(self) -> String {
         match self {
-            Link::Udp(port) => format!("link = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\n"),
+            Link::Udp(port, krc) => {
+                format!("link = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\nkrc_address = \"127.0.0.1:{krc}\"\n")
+            }
             Link::Iox => "link = \"iceoryx2\"\n".into(),
         }
     }
     /// The simulator's `[fri]` lines.
     fn sim(self) -> String {
         match self {
-            Link::Udp(port) => format!("link = \"fri-udp\"\nremote = \"127.0.0.1:{port}\"\n"),
+            Link::Udp(port, krc) => {
+                format!("link = \"fri-udp\"\nremote = \"127.0.0.1:{port}\"\nbind = \"127.0.0.1:{krc}\"\n")
+            }
             Link::Iox => "link = \"iceoryx2\"\n".into(),
         }
     }

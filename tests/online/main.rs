@@ -9,4 +9,5 @@ mod cli;
 mod daemon;
 mod faults;
 mod fri_e2e;
+mod hostile;
 mod reproduce;

@@ -8,4 +8,5 @@ static GLOBAL: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingA
 
 mod alloc;
 mod controller;
+mod fri_link;
 mod run_loop;

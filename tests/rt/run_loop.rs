@@ -132,3 +132,58 @@ fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating(
     assert_eq!(snapshots as u64, end.tick / 10);
     assert!(e.garbage.pop().is_err(), "nothing was replaced");
 }
+
+/// A robot link that allocates once, on the first send.
+struct AllocatesOnce {
+    inner: LoopbackLink,
+    done: bool,
+}
+
+impl reblend::rt::RobotLink for AllocatesOnce {
+    fn dofs(&self) -> usize {
+        self.inner.dofs()
+    }
+    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
+        self.inner.try_measure(q)
+    }
+    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
+        if !self.done {
+            self.done = true;
+            std::hint::black_box(vec![0u8; 64]);
+        }
+        self.inner.try_send(s, now)
+    }
+}
+
+/// `loop.warmup_ticks = 0` must mean "counted from the first tick", not "never counted"
+/// (the counter was armed when the tick count *equalled* the warm-up, and it starts at 1,
+/// so with 0 it never was, while the log said "0 RT allocations after warm-up").
+#[test]
+fn with_no_warm_up_the_allocation_counter_sees_the_first_tick() {
+    for (warmup, armed_from_start) in [(0, true), (5, false)] {
+        let (mut loop_ports, _e) = ports();
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let settings = LoopSettings {
+            pacing: Pacing::Timer,
+            period_ns: 1_000_000,
+            warmup_ticks: warmup,
+            telemetry_every: 10,
+            stop_within_s: 0.1,
+        };
+        let s = shutdown.clone();
+        let rt = std::thread::spawn(move || {
+            let params =
+                ControllerParams { limits: JointLimits::lwr4(5.0), start_blend: 1.0, filter: WeightFilter::First };
+            let mut ctl = Controller::new(7, params);
+            let mut robot = AllocatesOnce { inner: LoopbackLink::new(&[0.0; 7]), done: false };
+            let end = run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &s);
+            (end, reblend::rt::alloc::this_thread_allocations())
+        });
+        std::thread::sleep(Duration::from_millis(30));
+        shutdown.store(true, Ordering::SeqCst);
+        let (end, allocations) = rt.join().unwrap();
+        assert!(end.armed && end.ticks > 5, "{end:?}");
+        // The first tick allocates (the first send); the warm-up decides whether it is seen.
+        assert_eq!(allocations >= 1, armed_from_start, "warmup {warmup}: {allocations} allocations counted");
+    }
+}

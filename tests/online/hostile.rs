@@ -1,0 +1,229 @@
+//! Hostile input on the command path (RELIABILITY.md: "hostile model paths", "reused
+//! request ids", "oversized and overflowing models"), against the real daemon and CLI. Each
+//! case was found by hand on an earlier build, and each test failed there.
+
+use std::time::{Duration, Instant};
+
+use crate::util::{Daemon, Raw, TempDir, model_file, reblend, status, stderr, wait_for};
+use reblend::ipc::{self, Command, CommandCode, Open, Reply, ReplyCode, Request, ServiceNames, State};
+use reblend::model::Model;
+use reblend::tasks::{generated, reach_standin};
+
+const CONFIG: &str = "[telemetry]\nrate_hz = 100\n";
+
+fn load(raw: &Raw, path: &std::path::Path) -> Reply {
+    raw.request(Command::LoadModel(path.to_path_buf()).encode(0).unwrap())
+}
+
+fn message(r: &Reply) -> String {
+    r.message.get().unwrap_or("?").to_string()
+}
+
+fn code(r: &Reply) -> Option<ReplyCode> {
+    ReplyCode::from_code(r.code)
+}
+
+fn mkfifo(path: &std::path::Path) {
+    let c = std::ffi::CString::new(path.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo with a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0, "mkfifo");
+}
+
+/// A FIFO blocked the command thread in `open()` for ever, `/dev/zero` grew the memory by
+/// 320 MB/s: now each is refused at once with the reason, and the daemon goes on.
+#[test]
+fn hostile_model_paths_are_refused_at_once_and_the_daemon_answers_and_exits_promptly() {
+    let dir = TempDir::new("hostile-paths");
+    let mut d = Daemon::start("hostile-paths", &format!("{CONFIG}[models]\nmax_file_mib = 1\n"), &[]);
+    let raw = Raw::new(&d.instance);
+    let fifo = dir.join("model.fifo");
+    mkfifo(&fifo);
+    let big = dir.join("big.json");
+    std::fs::write(&big, vec![b' '; 2 << 20]).unwrap();
+    let cases: [(&std::path::Path, &str); 4] = [
+        (&fifo, "a FIFO, not a regular file"),
+        (std::path::Path::new("/dev/zero"), "a device, not a regular file"),
+        (dir.path(), "a directory, not a regular file"),
+        (&big, "more than the 1048576 bytes"),
+    ];
+    for (path, why) in cases {
+        let t0 = Instant::now();
+        let r = load(&raw, path);
+        assert_eq!(code(&r), Some(ReplyCode::Failed), "{}: {}", path.display(), message(&r));
+        assert!(message(&r).contains(why), "{}: {}", path.display(), message(&r));
+        println!("load {}: refused in {:?}: {}", path.display(), t0.elapsed(), message(&r));
+    }
+    // Still serving, still ticking, no model.
+    let s = status(&d);
+    assert_eq!(s.state, State::Idle as u32);
+    let t = s.tick;
+    wait_for(&d, "ticks", Duration::from_secs(5), |s| s.tick > t + 50);
+    // SIGTERM exits promptly and cleanly.
+    assert!(d.signal_and_wait("-TERM", Duration::from_secs(10)).success(), "{}", d.log());
+}
+
+/// While a model loads (on the daemon's model worker), the command loop keeps answering:
+/// a status request sent after the load comes back first; a second load is told "busy".
+#[test]
+fn status_and_stop_are_answered_while_a_model_loads() {
+    let dir = TempDir::new("slow-load");
+    // About 60 MB of JSON: reading, parsing, building and timing it takes a while.
+    let m = Model::new(generated::database(800, 7, 500, 2, 3).unwrap(), Some("generated".into()));
+    let path = dir.join("large.json");
+    m.save(&path).unwrap();
+    let config = format!("{CONFIG}[models]\nmax_file_mib = 512\nmax_entries = 1000\n");
+    let d = Daemon::start("slow-load", &config, &[]);
+    let instance = d.instance.clone();
+    let loading = {
+        let path = path.clone();
+        std::thread::spawn(move || {
+            let t0 = Instant::now();
+            let r = load(&Raw::new(&instance), &path);
+            (t0.elapsed(), r)
+        })
+    };
+    std::thread::sleep(Duration::from_millis(50)); // the load request is in
+    let t0 = Instant::now();
+    let r = Raw::new(&d.instance).request(Request::new(CommandCode::Status));
+    let status_took = t0.elapsed();
+    let busy = load(&Raw::new(&d.instance), &path);
+    let stop = Raw::new(&d.instance).request(Request::new(CommandCode::Stop));
+    let (load_took, loaded) = loading.join().unwrap();
+    println!("load took {load_took:?} ({}); a status meanwhile {status_took:?}", message(&loaded));
+    assert_eq!(code(&r), Some(ReplyCode::Ok));
+    assert!(status_took < load_took, "status {status_took:?} waited for the load ({load_took:?})");
+    assert_eq!(code(&busy), Some(ReplyCode::Busy), "{}", message(&busy));
+    assert!(message(&busy).contains("is in progress"), "{}", message(&busy));
+    assert_eq!(code(&stop), Some(ReplyCode::Refused), "stop is answered (nothing runs): {}", message(&stop));
+    assert!(matches!(code(&loaded), Some(ReplyCode::Ok | ReplyCode::Failed)), "{}", message(&loaded));
+}
+
+/// A Stop sent with the id of an earlier Start was answered "running" from the reply cache
+/// and never executed. Now the cache is keyed by client and checked against the content.
+#[test]
+fn a_reused_request_id_with_another_request_is_refused_never_answered_from_the_cache() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("reuse", CONFIG, &["--model", model.to_str().unwrap()]);
+    d.ok(&["state", "0.7,0.6"]);
+    let client = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let start = Request { id: 77, ..Request::new(CommandCode::Start) };
+    assert_eq!(code(&client.request_raw(start).unwrap()), Some(ReplyCode::Ok));
+    let stop = Request { id: 77, ..Request::new(CommandCode::Stop) };
+    let r = client.request_raw(stop).unwrap();
+    assert_eq!(code(&r), Some(ReplyCode::BadRequest), "{}", message(&r));
+    assert!(message(&r).contains("request id 77 was already used"), "{}", message(&r));
+    assert_eq!(status(&d).state, State::Running as u32, "refused, so not executed: still running");
+    // The same id from another client is another request: it runs.
+    let other = reblend::client::Daemon::connect(&d.instance).unwrap();
+    assert_eq!(code(&other.request_raw(stop).unwrap()), Some(ReplyCode::Ok));
+    wait_for(&d, "the stop", Duration::from_secs(10), |s| s.state == State::Ready as u32);
+}
+
+/// Models that overflow, are too large for the loop, or go beyond the joints: refused at
+/// load with the number that decided it; the CLI and the daemon exit with an error, never
+/// a panic (a panic at start restart-loops under systemd).
+#[test]
+fn oversized_and_overflowing_models_are_refused_with_the_reason() {
+    let dir = TempDir::new("bad-models");
+    // basis = 7⁻¹ mod 2⁶⁴ and one weight: 7 × basis wraps to 1.
+    let m = reach_standin::model().unwrap();
+    let mut v: serde_json::Value = serde_json::to_value(&m).unwrap();
+    for e in v["db"].as_array_mut().unwrap() {
+        e["dmp"]["basis"] = serde_json::json!(7905747460161236407u64);
+        e["dmp"]["weights"] = serde_json::json!([0.0]);
+    }
+    let wrap = dir.write("wrap.json", &v.to_string());
+    let o =
+        reblend(dir.path(), &["blend", "--model", wrap.to_str().unwrap(), "--q", "0.8,0.6"], Duration::from_secs(30));
+    assert_eq!(o.status.code(), Some(1), "exit code (101 is a panic): {}", stderr(&o));
+    assert!(stderr(&o).contains("basis"), "{}", stderr(&o));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
+        .args(["--instance", &crate::util::unique_instance("wrap"), "--model", wrap.to_str().unwrap()])
+        .arg("--stats-dir")
+        .arg(dir.join("stats"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1), "reblendd exit (101 is a panic): {}", stderr(&o));
+    assert!(stderr(&o).contains("basis"), "{}", stderr(&o));
+
+    let d = Daemon::start("bad-models", &format!("{CONFIG}[models]\nmax_entries = 20\n"), &[]);
+    let raw = Raw::new(&d.instance);
+    // Too many entries.
+    let many = dir.join("many.json");
+    Model::new(generated::database(21, 7, 10, 2, 1).unwrap(), None).save(&many).unwrap();
+    let r = load(&raw, &many);
+    assert!(message(&r).contains("21 entries; models.max_entries allows 20"), "{}", message(&r));
+    // A goal far outside the joints (finite, so the model file itself is valid).
+    let mut far = reach_standin::model().unwrap();
+    let mut v = serde_json::to_value(&far).unwrap();
+    v["db"][3]["dmp"]["goal"][2] = serde_json::json!(1e300);
+    far = Model::from_json(&v.to_string(), std::path::Path::new("far.json")).unwrap();
+    let far_path = dir.join("far.json");
+    far.save(&far_path).unwrap();
+    let r = load(&raw, &far_path);
+    assert_eq!(code(&r), Some(ReplyCode::Failed));
+    assert!(message(&r).contains("entry 3's goal puts joint 2 at 1e300 rad, outside the limits"), "{}", message(&r));
+    // Every refusal left the daemon without a model, running.
+    assert_eq!(status(&d).model_generation, 0);
+}
+
+/// The tick budget: a model whose timed trial step exceeds its share of the period is
+/// refused with the estimate.
+#[test]
+fn a_model_whose_step_would_not_fit_the_period_is_refused_with_the_estimate() {
+    let dir = TempDir::new("budget");
+    let path = dir.join("db.json");
+    Model::new(generated::database(400, 7, 30, 2, 5).unwrap(), None).save(&path).unwrap();
+    // 1 % of 1 ms = 10 µs; 400 entries take tens of µs per step.
+    let d = Daemon::start("budget", &format!("{CONFIG}[models]\ntick_budget = 0.01\n"), &[]);
+    let r = load(&Raw::new(&d.instance), &path);
+    assert_eq!(code(&r), Some(ReplyCode::Failed), "{}", message(&r));
+    assert!(
+        message(&r).contains("takes about") && message(&r).contains("models.tick_budget = 0.01"),
+        "{}",
+        message(&r)
+    );
+    println!("{}", message(&r));
+}
+
+/// A daemon that stopped taking requests (here: a server that never receives) made
+/// `reblend` hang inside iceoryx2's blocking send. Now every call has its deadline and says
+/// "not answering", distinct from "not running".
+#[test]
+fn a_daemon_that_takes_no_requests_is_reported_not_answering_within_the_deadline() {
+    let instance = crate::util::unique_instance("hung");
+    let names = ServiceNames::new(&instance);
+    let node = ipc::node(&format!("test-hung-{}", std::process::id())).unwrap();
+    let service = ipc::command_service(&node, &names, Open::OrCreate).unwrap();
+    let _server = service.server_builder().create().unwrap(); // never receives
+    let dir = TempDir::new("hung");
+    for k in 0..2 {
+        let t0 = Instant::now();
+        let o = reblend(dir.path(), &["status", "--instance", &instance], Duration::from_secs(30));
+        assert!(!o.status.success());
+        assert!(stderr(&o).contains("is not answering"), "call {k}: {}", stderr(&o));
+        println!("call {k}: 'not answering' after {:?}", t0.elapsed());
+    }
+    let o =
+        reblend(dir.path(), &["status", "--instance", &crate::util::unique_instance("none")], Duration::from_secs(30));
+    assert!(stderr(&o).contains("is running"), "{}", stderr(&o));
+}
+
+/// A missing model file printed its OS error twice.
+#[test]
+fn a_missing_model_file_is_reported_once() {
+    let dir = TempDir::new("missing");
+    let o = reblend(dir.path(), &["load", "nope.json", "--instance", "whatever"], Duration::from_secs(30));
+    assert!(!o.status.success());
+    assert_eq!(stderr(&o).matches("No such file").count(), 1, "{}", stderr(&o));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
+        .args(["--instance", &crate::util::unique_instance("missing"), "--model", "nope.json"])
+        .arg("--stats-dir")
+        .arg(dir.join("stats"))
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(stderr(&o).matches("No such file").count(), 1, "{}", stderr(&o));
+}
