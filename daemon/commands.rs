@@ -137,6 +137,36 @@ impl Loader {
     }
 }
 
+/// systemd's watchdog (`WatchdogSec=`): pinged only while the RT thread answers with a tick
+/// count that moved since the last ping, so a hung loop (not only a hung process) makes
+/// systemd restart the service.
+struct Watchdog {
+    every: Duration,
+    next: Instant,
+    last_tick: u64,
+}
+
+impl Watchdog {
+    fn from_env() -> Option<Self> {
+        let interval = reblend::sys::watchdog_interval()?;
+        let every = interval / 3;
+        Some(Self { every, next: Instant::now(), last_tick: 0 })
+    }
+
+    fn feed(&mut self, rtc: &mut RtClient) {
+        if Instant::now() < self.next {
+            return;
+        }
+        self.next = Instant::now() + self.every;
+        if let Some(r) = rtc.call(RtCommand::Status)
+            && r.status.tick > self.last_tick
+        {
+            self.last_tick = r.status.tick;
+            reblend::sys::sd_notify("WATCHDOG=1");
+        }
+    }
+}
+
 /// A load in progress: its request waits for the answer.
 struct PendingLoad {
     job: u64,
@@ -163,7 +193,11 @@ pub fn command_loop(
     let mut loader = Loader::spawn(cfg).ok();
     let mut pending: Option<PendingLoad> = None;
     let mut jobs = 0u64;
+    let mut watchdog = Watchdog::from_env();
     while !shared.shutdown.load(Ordering::SeqCst) {
+        if let Some(w) = &mut watchdog {
+            w.feed(rtc);
+        }
         while let Ok(g) = garbage_rx.pop() {
             drop(g); // freed here, never on the RT thread
         }

@@ -5,6 +5,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
+use iceoryx2::identifiers::UniquePublisherId;
 use reblend::ipc::{self, EnvUpdate, Open, ServiceNames};
 use reblend::sys::RtSetup;
 
@@ -34,11 +35,16 @@ pub fn ingest_thread(
         .map_err(|e| format!("env subscriber: {e:?}"))?;
     let wake = ipc::WakeListener::open(&node, &names.env_ready)?;
     shared.ingest_ready.store(true, Ordering::SeqCst);
+    let mut gaps = SeqGaps::default();
     while !shared.shutdown.load(Ordering::Relaxed) {
         loop {
             match sub.receive() {
                 Ok(Some(sample)) => {
                     let mut u = *sample.payload();
+                    let lost = gaps.note(sample.origin(), u.seq);
+                    if lost > 0 {
+                        shared.env_dropped.fetch_add(lost, Ordering::Relaxed);
+                    }
                     while let Err(rtrb::PushError::Full(back)) = tx.push(u) {
                         if shared.shutdown.load(Ordering::Relaxed) {
                             return Ok(());
@@ -58,4 +64,56 @@ pub fn ingest_thread(
         wake.wait(poll);
     }
     Ok(())
+}
+
+/// Finds updates lost before this thread read them. A publisher's subscriber buffer
+/// overwrites its oldest update when full (iceoryx2's safe overflow: the newest state
+/// matters more than an old one, and a publisher must never block on the daemon), so a
+/// starved ingest thread loses updates silently; every client numbers its updates 0, 1, 2,
+/// …, and a gap in a publisher's numbers is counted as dropped. A number that goes
+/// backwards starts a new count (a client that restarted its numbering); a gap of a million
+/// or more is not believed (a client sending arbitrary numbers).
+struct SeqGaps<K = UniquePublisherId> {
+    next: std::collections::HashMap<K, u64>,
+}
+
+impl<K> Default for SeqGaps<K> {
+    fn default() -> Self {
+        Self { next: std::collections::HashMap::new() }
+    }
+}
+
+impl<K: std::hash::Hash + Eq> SeqGaps<K> {
+    /// Publishers remembered at most (departed ones are forgotten beyond it).
+    const MAX: usize = 256;
+
+    fn note(&mut self, publisher: K, seq: u64) -> u64 {
+        if self.next.len() >= Self::MAX && !self.next.contains_key(&publisher) {
+            self.next.clear();
+        }
+        let expected = self.next.insert(publisher, seq.wrapping_add(1));
+        match expected {
+            Some(e) if seq > e && seq - e < 1_000_000 => seq - e,
+            _ => 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SeqGaps;
+
+    #[test]
+    fn gaps_in_each_publishers_numbers_are_counted_once() {
+        let mut g = SeqGaps::<u32>::default();
+        let counts: Vec<u64> = [(1, 0), (1, 1), (2, 0), (1, 5), (2, 1), (1, 6), (2, 4)]
+            .into_iter()
+            .map(|(p, seq)| g.note(p, seq))
+            .collect();
+        assert_eq!(counts, [0, 0, 0, 3, 0, 0, 2]);
+        // Backwards: a restarted numbering, nothing lost. An absurd jump is not believed.
+        assert_eq!(g.note(1, 0), 0);
+        assert_eq!(g.note(1, 5_000_000), 0);
+        assert_eq!(g.note(1, 5_000_001), 0);
+    }
 }

@@ -4,7 +4,7 @@
 //! lock-free SPSC rings (rtrb); only the RT thread touches the controller.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
@@ -25,6 +25,8 @@ pub struct Shared {
     pub rt_ready: AtomicBool,
     pub rt_failed: AtomicBool,
     pub ingest_ready: AtomicBool,
+    /// Env updates the ingest thread found missing (gaps in a publisher's sequence).
+    pub env_dropped: Arc<AtomicU64>,
 }
 
 pub fn run(cfg: Config) -> Result<()> {
@@ -38,6 +40,7 @@ pub fn run(cfg: Config) -> Result<()> {
         rt_ready: AtomicBool::new(false),
         rt_failed: AtomicBool::new(false),
         ingest_ready: AtomicBool::new(false),
+        env_dropped: Arc::new(AtomicU64::new(0)),
     });
     {
         let s = shared.clone();
@@ -92,6 +95,7 @@ pub fn run(cfg: Config) -> Result<()> {
                 samples: stats_tx,
                 telemetry: tel_tx,
                 env: env_rx,
+                env_dropped: shared.env_dropped.clone(),
             };
             crate::rt::rt_thread(cfg, shared, ports)
         })?
@@ -154,8 +158,11 @@ pub fn run(cfg: Config) -> Result<()> {
         "reblendd: instance '{}' running at {} Hz; services under reblend/{}/",
         cfg.instance, cfg.rate_hz, cfg.instance
     );
+    // systemd (Type=notify): ready once the RT thread runs and the services are up.
+    reblend::sys::sd_notify(&format!("READY=1\nSTATUS=instance '{}' running at {} Hz", cfg.instance, cfg.rate_hz));
 
     crate::commands::command_loop(&server, &cmd_wake, &cfg, &mut rtc, &shared, &write_tx, &mut garbage_rx);
+    reblend::sys::sd_notify("STOPPING=1");
     eprintln!("reblendd: shutting down: stopping, holding, writing statistics");
     let rt_result = rt.join().map_err(|_| anyhow!("the RT thread panicked"))?;
     if let Ok(Err(e)) = telemetry.join() {

@@ -215,22 +215,32 @@ pub fn state(a: StateArgs) -> Result<()> {
             sent += 1;
         }
     }
-    // Wait until the daemon has seen every update (it drains once per tick).
+    // Wait until the daemon has seen every update (it drains once per tick), or counted
+    // it dropped (lost unread while its ingest thread was starved).
     let deadline = Instant::now() + ANSWER_TIMEOUT;
     let mut after = d.status()?;
-    while after.env_received < before.env_received + sent && Instant::now() < deadline {
+    let seen = |t: &Telemetry| (t.env_received - before.env_received) + (t.env_dropped - before.env_dropped);
+    while seen(&after) < sent && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(5));
         after = d.status()?;
     }
     let received = after.env_received - before.env_received;
+    let dropped = after.env_dropped - before.env_dropped;
     let rejected = after.env_rejected - before.env_rejected;
     println!(
-        "sent {sent} update(s); the daemon received {received}: {} applied, {} superseded, {rejected} rejected",
+        "sent {sent} update(s); the daemon received {received}: {} applied, {} superseded, {rejected} rejected; {dropped} dropped unread",
         after.env_applied - before.env_applied,
         after.env_superseded - before.env_superseded
     );
-    if received < sent {
-        bail!("the daemon received only {received} of {sent} updates within {} s", ANSWER_TIMEOUT.as_secs());
+    if received + dropped < sent {
+        bail!(
+            "the daemon accounted for only {} of {sent} updates within {} s",
+            received + dropped,
+            ANSWER_TIMEOUT.as_secs()
+        );
+    }
+    if dropped > 0 {
+        bail!("{dropped} update(s) were dropped before the daemon read them (it was starved of CPU)");
     }
     if rejected > 0 {
         bail!(

@@ -333,7 +333,7 @@ pub fn describe(t: &Telemetry) -> String {
     format!(
         "state {}  tick {}  phase {:.3}  model generation {}\n\
          wake latency {:.1} µs (max {:.1})  compute {:.1} µs (max {:.1})  missed periods {}\n\
-         env updates: {} received = {} applied + {} rejected + {} superseded (last rejection: {})\n\
+         env updates: {} received = {} applied + {} rejected + {} superseded (last rejection: {}); {} dropped unread\n\
          q = [{}]  weights {}\n\
          setpoint [rad] = [{}]\n\
          RT allocations after warm-up: {}  faults: {}  limited ticks: {}  real-time settings: {}{fault}",
@@ -351,6 +351,7 @@ pub fn describe(t: &Telemetry) -> String {
         t.env_rejected,
         t.env_superseded,
         RejectReason::from_code(t.last_reject).map_or("unknown", RejectReason::describe),
+        t.env_dropped,
         q.join(", "),
         top.join(" "),
         sp.join(", "),

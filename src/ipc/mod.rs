@@ -42,11 +42,39 @@ pub use wake::{WakeListener, Waker};
 
 use iceoryx2::prelude::*;
 
+/// The environment variable that puts iceoryx2's files (its node and service records)
+/// under another directory than `/tmp/iceoryx2/`: the systemd unit sets it to its runtime
+/// directory, which the service user owns, and every client of that daemon sets the same.
+/// (Under `/tmp/iceoryx2/`, whoever ran iceoryx2 first owns the directory: a harness run
+/// as root first locked the service user out.)
+pub const ROOT_ENV: &str = "REBLEND_IPC_ROOT";
+
 /// The iceoryx2 configuration every reblend process uses: the built-in defaults, built in
-/// code. (iceoryx2 otherwise looks for `./config/iceoryx2.toml` relative to the working
-/// directory, so processes started from different folders could silently miss each other.)
-pub fn iceoryx_config() -> Config {
-    Config::default()
+/// code (iceoryx2 otherwise looks for `./config/iceoryx2.toml` relative to the working
+/// directory, so processes started from different folders could silently miss each other),
+/// with the root directory of [`ROOT_ENV`] when it is set: an absolute path, created
+/// (mode 0700) if missing.
+pub fn iceoryx_config() -> Result<Config, String> {
+    let mut config = Config::default();
+    if let Some(root) = std::env::var_os(ROOT_ENV) {
+        let text = root.to_str().ok_or_else(|| format!("{ROOT_ENV}: not valid UTF-8"))?;
+        if !text.starts_with('/') {
+            return Err(format!("{ROOT_ENV} = {text:?}: must be an absolute directory path"));
+        }
+        let dir = if text.ends_with('/') { text.to_string() } else { format!("{text}/") };
+        {
+            use std::os::unix::fs::DirBuilderExt as _;
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .mode(0o700)
+                .create(&dir)
+                .map_err(|e| format!("{ROOT_ENV} = {text:?}: creating the directory: {e}"))?;
+        }
+        let path = iceoryx2_bb_system_types::path::Path::new(dir.as_bytes())
+            .map_err(|e| format!("{ROOT_ENV} = {text:?}: not a path iceoryx2 accepts ({e:?})"))?;
+        config.global.set_root_path(&path);
+    }
+    Ok(config)
 }
 
 /// Creates a node named `name` with reblend's config and iceoryx2's own signal handling
@@ -55,7 +83,7 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, String> {
     let node_name: NodeName = name.try_into().map_err(|e| format!("node name {name:?}: {e:?}"))?;
     NodeBuilder::new()
         .name(&node_name)
-        .config(&iceoryx_config())
+        .config(&iceoryx_config()?)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| format!("creating iceoryx2 node {name:?}: {e:?}"))
@@ -65,7 +93,8 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, String> {
 /// many dead nodes were cleaned.
 pub fn remove_stale_resources() -> usize {
     let mut cleaned = 0;
-    let _ = Node::<ipc::Service>::list(&iceoryx_config(), |state| {
+    let Ok(config) = iceoryx_config() else { return 0 };
+    let _ = Node::<ipc::Service>::list(&config, |state| {
         if let NodeState::<ipc::Service>::Dead(view) = state
             && view.try_remove_stale_resources().is_ok()
         {

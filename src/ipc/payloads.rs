@@ -85,7 +85,8 @@ pub struct EnvUpdate {
     pub schema: u32,
     /// Components used in `q`.
     pub dim: u32,
-    /// Sender's sequence number.
+    /// Sender's sequence number: 0, 1, 2, … per publisher (the daemon counts a gap as
+    /// updates dropped on the way).
     pub seq: u64,
     /// Sender's CLOCK_MONOTONIC stamp \[ns\] when `q` was measured.
     pub stamp_ns: u64,
@@ -310,6 +311,10 @@ pub struct Telemetry {
     pub env_applied: u64,
     /// Valid env updates superseded by a newer one in the same tick.
     pub env_superseded: u64,
+    /// Env updates lost before the daemon read them (a subscriber buffer overflowed while
+    /// its ingest thread was starved), counted from the gaps in each publisher's `seq`. Every
+    /// update a client sent is received or dropped.
+    pub env_dropped: u64,
     /// Code of the last [`RejectReason`].
     pub last_reject: u32,
     /// Components used in `q`.
@@ -356,6 +361,7 @@ impl Telemetry {
             env_rejected: 0,
             env_applied: 0,
             env_superseded: 0,
+            env_dropped: 0,
             last_reject: 0,
             q_dim: 0,
             q: [0.0; MAX_Q],

@@ -5,7 +5,7 @@
 //! robot. Everything it touches is passed in, sized before the first tick.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crate::config::daemon::Pacing;
 use crate::ipc::{EnvUpdate, State, Telemetry};
@@ -52,6 +52,8 @@ pub struct LoopPorts {
     pub telemetry: rtrb::Producer<Telemetry>,
     /// Environment updates forwarded by the ingest thread.
     pub env: rtrb::Consumer<EnvUpdate>,
+    /// Updates the ingest thread found missing (gaps in a publisher's `seq`), for telemetry.
+    pub env_dropped: Arc<AtomicU64>,
 }
 
 /// How the loop runs.
@@ -161,6 +163,7 @@ pub fn run_loop(
             t.compute_max_ns = t.compute_max_ns.max(t1 - t0);
             t.missed_periods += wake.missed;
             t.rt_allocations = alloc::watched_allocations();
+            t.env_dropped = ports.env_dropped.load(Ordering::Relaxed);
         }
         if ticks.is_multiple_of(telemetry_every) {
             // Published by the telemetry thread; a full ring drops the snapshot (monitors

@@ -1,6 +1,6 @@
 //! The floor: OS primitives every process and thread may use — the monotonic clock,
-//! `ppoll` waits, an eventfd, CPU pinning and real-time thread setup (SCHED_FIFO,
-//! `mlockall`, timer slack). It imports nothing of ours.
+//! `ppoll` waits, an eventfd, CPU pinning, real-time thread setup (SCHED_FIFO, `mlockall`,
+//! timer slack) and systemd's notification protocol. It imports nothing of ours.
 //!
 //! Each call here is a plain syscall wrapper that allocates nothing, except
 //! [`RtSetup::apply`], which is setup code and reports in strings.
@@ -139,6 +139,35 @@ pub fn set_sched_idle() -> bool {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: sched_setscheduler on the calling thread with a valid parameter.
     unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) == 0 }
+}
+
+/// Tells systemd something (sd_notify(3): `READY=1`, `WATCHDOG=1`, `STOPPING=1`, `STATUS=…`),
+/// without libsystemd: one datagram to `$NOTIFY_SOCKET` (a path, or `@name` for the
+/// abstract namespace). False when not run by systemd (no socket) or the send failed.
+pub fn sd_notify(state: &str) -> bool {
+    use std::os::linux::net::SocketAddrExt as _;
+    use std::os::unix::net::{SocketAddr, UnixDatagram};
+    let Some(socket) = std::env::var_os("NOTIFY_SOCKET") else { return false };
+    let bytes = std::os::unix::ffi::OsStrExt::as_bytes(socket.as_os_str());
+    let addr = match bytes.split_first() {
+        Some((b'@', name)) => SocketAddr::from_abstract_name(name),
+        Some(_) => SocketAddr::from_pathname(std::path::Path::new(&socket)),
+        None => return false,
+    };
+    let Ok(addr) = addr else { return false };
+    UnixDatagram::unbound().and_then(|s| s.send_to_addr(state.as_bytes(), &addr)).is_ok()
+}
+
+/// The watchdog interval systemd asks this process for (`$WATCHDOG_USEC`, when
+/// `$WATCHDOG_PID` is unset or this process): ping at least this often.
+pub fn watchdog_interval() -> Option<std::time::Duration> {
+    if let Some(pid) = std::env::var_os("WATCHDOG_PID")
+        && pid.to_str().and_then(|p| p.parse::<u32>().ok()) != Some(std::process::id())
+    {
+        return None;
+    }
+    let usec: u64 = std::env::var("WATCHDOG_USEC").ok()?.parse().ok()?;
+    (usec > 0).then(|| std::time::Duration::from_micros(usec))
 }
 
 fn errno_suffix(ok: bool) -> String {

@@ -413,3 +413,92 @@ fn killing_lwr_sim_faults_reblendd_and_a_restarted_sim_resumes_after_reset_and_s
     assert!(step < 3.2e-3, "largest command step {step} rad");
     assert_eq!(field(&summary, "reason"), "Requested");
 }
+
+/// RELIABILITY.md, "untrusted network on FRI-UDP": while reblendd drives lwr-sim over UDP,
+/// a stranger on the same host sends valid measurements (every joint at 1.0 rad) to
+/// reblendd's port. None is heard or answered, and the movement goes on. Then the robot
+/// dies and both the stranger and the robot's own port flood garbage: reblendd still faults
+/// within its robot timeout and keeps answering.
+#[test]
+fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot() {
+    let _one = one_robot_at_a_time();
+    let models = TempDir::new("fri-models");
+    let link = Link::udp();
+    let Link::Udp(remote_port, robot_port) = link else { unreachable!() };
+    let remote: std::net::SocketAddr = format!("127.0.0.1:{remote_port}").parse().unwrap();
+    let mut d = Daemon::start("fri-spoof", &fri_config(link), &["--model", &model(&models)]);
+    let mut sim = Sim::start(&d, link, 60.0, 50);
+    d.ok(&["state", "0.9,0.65"]);
+    reset_and_start(&d);
+    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+    stranger.set_nonblocking(true).unwrap();
+    let mut spoof = reblend::lwr::fri::Msr {
+        state: reblend::lwr::fri::FriState::Cmd,
+        msr_jnt_pos: [1.0; 7],
+        cmd_jnt_pos: [1.0; 7],
+        ..Default::default()
+    };
+    let mut bytes = [0u8; reblend::lwr::fri::MSR_SIZE];
+    let (mut sent, mut answered) = (0u32, 0u32);
+    let mut buf = [0u8; 2048];
+    let mut copied = 0u32;
+    for k in 0..1000u32 {
+        spoof.header.send_seq = k as u16;
+        spoof.encode(&mut bytes);
+        stranger.send_to(&bytes, remote).unwrap();
+        sent += 1;
+        while stranger.recv_from(&mut buf).is_ok() {
+            answered += 1;
+        }
+        if k % 100 == 0 {
+            let s = status(&d);
+            copied += u32::from(s.setpoint[..7].iter().all(|v| (v - 1.0).abs() < 1e-3));
+            assert_ne!(s.state, State::Fault as u32, "the spoof faulted the movement: {}", d.log());
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    while stranger.recv_from(&mut buf).is_ok() {
+        answered += 1;
+    }
+    assert_eq!(answered, 0, "the stranger got {answered} answers");
+    assert_eq!(copied, 0, "the setpoint copied the spoofed pose");
+    let moving = status(&d);
+    assert!(moving.state == State::Running as u32 || moving.state == State::Done as u32, "{}", moving.state);
+    println!("spoofed measurements: {sent} sent, {answered} answered, the setpoint never the spoofed pose");
+
+    // The robot dies; garbage floods in from a stranger and from the robot's own port.
+    let mut child = sim.0.take().unwrap();
+    child.kill().unwrap();
+    let _ = child.wait();
+    let robot_port_again = UdpSocket::bind(format!("127.0.0.1:{robot_port}")).unwrap();
+    let flooding = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let flood = {
+        let flooding = flooding.clone();
+        std::thread::spawn(move || {
+            let mut n = 0u64;
+            while flooding.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = stranger.send_to(&[0xAB; 16], remote);
+                let _ = robot_port_again.send_to(&[0xCD; 16], remote);
+                n += 2;
+                std::thread::sleep(Duration::from_micros(300));
+            }
+            n
+        })
+    };
+    let t0 = Instant::now();
+    wait_state(&d, State::Fault, Duration::from_secs(10));
+    let to_fault = t0.elapsed();
+    let a = status(&d);
+    std::thread::sleep(Duration::from_millis(200));
+    let b = status(&d);
+    flooding.store(false, std::sync::atomic::Ordering::Relaxed);
+    let n = flood.join().unwrap();
+    assert!(b.tick > a.tick, "the loop stopped ticking under the flood");
+    assert!(d.ok(&["status"]).contains("last fault: robot link lost"));
+    println!(
+        "robot killed under a garbage flood ({n} datagrams): Fault after {to_fault:?} (robot.timeout 50 ms; includes status polling)"
+    );
+    d.ok(&["shutdown"]);
+    assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
+}

@@ -11,3 +11,4 @@ mod faults;
 mod fri_e2e;
 mod hostile;
 mod reproduce;
+mod service;

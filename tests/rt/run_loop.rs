@@ -45,6 +45,7 @@ fn ports() -> (LoopPorts, Ends) {
         samples: s_tx,
         telemetry: t_tx,
         env: e_rx,
+        env_dropped: Arc::new(std::sync::atomic::AtomicU64::new(0)),
     };
     let ends = Ends {
         commands: cmd_tx,

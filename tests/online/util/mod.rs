@@ -52,14 +52,16 @@ impl Drop for TempDir {
 /// Runs `reblend` with `args` in `dir`, waiting at most `deadline`; a child still
 /// running then is killed and reaped, and the test fails.
 pub fn reblend(dir: &Path, args: &[&str], deadline: Duration) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_reblend"))
-        .args(args)
-        .current_dir(dir)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn reblend");
+    let mut c = Command::new(env!("CARGO_BIN_EXE_reblend"));
+    c.args(args).current_dir(dir).stdin(Stdio::null());
+    output_within(c, deadline)
+}
+
+/// Runs `command` to its end, waiting at most `deadline`; a child still running then is
+/// killed and reaped, and the test fails.
+pub fn output_within(mut command: Command, deadline: Duration) -> Output {
+    let what = format!("{command:?}");
+    let mut child = command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn");
     let start = Instant::now();
     loop {
         match child.try_wait().expect("try_wait") {
@@ -67,9 +69,21 @@ pub fn reblend(dir: &Path, args: &[&str], deadline: Duration) -> Output {
             None if start.elapsed() > deadline => {
                 let _ = child.kill();
                 let _ = child.wait();
-                panic!("reblend {args:?} still running after {deadline:?}");
+                panic!("{what} still running after {deadline:?}");
             }
             None => std::thread::sleep(Duration::from_millis(10)),
+        }
+    }
+}
+
+/// A child process killed and reaped on drop unless it has exited already.
+pub struct ChildGuard(pub std::process::Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if !matches!(self.0.try_wait(), Ok(Some(_))) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
         }
     }
 }
