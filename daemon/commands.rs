@@ -21,32 +21,41 @@ use crate::stats::StatsRequest;
 
 /// The command thread's longest sleep without a client's command-ready event.
 const COMMAND_FALLBACK_POLL: Duration = Duration::from_millis(5);
-/// Replies the command loop remembers (per daemon, all clients).
-const REPLY_CACHE: usize = 256;
 
 /// The command thread's side of the RT thread's command and reply rings.
 pub struct RtClient {
-    pub tx: rtrb::Producer<RtCommand>,
+    pub tx: rtrb::Producer<(u64, RtCommand)>,
     pub rx: rtrb::Consumer<RtReply>,
     /// Signalled by the RT thread after it pushed replies.
     pub ready: Arc<EventFd>,
+    /// The last command's sequence number.
+    pub seq: u64,
 }
 
 impl RtClient {
-    /// Hands a command to the RT thread and sleeps until its reply (1 s at most).
+    /// A client of the RT thread's rings.
+    pub fn new(tx: rtrb::Producer<(u64, RtCommand)>, rx: rtrb::Consumer<RtReply>, ready: Arc<EventFd>) -> Self {
+        Self { tx, rx, ready, seq: 0 }
+    }
+
+    /// Hands a command to the RT thread and sleeps until its reply (1 s at most). A reply
+    /// to an earlier command whose caller gave up is recognised by its sequence number and
+    /// dropped, never taken for this one's.
     pub fn call(&mut self, cmd: RtCommand) -> Option<RtReply> {
-        while self.rx.pop().is_ok() {} // drop stale replies of timed-out calls
-        self.ready.clear();
-        if self.tx.push(cmd).is_err() {
+        self.seq += 1;
+        let seq = self.seq;
+        if self.tx.push((seq, cmd)).is_err() {
             return None;
         }
         let deadline = Instant::now() + Duration::from_secs(1);
         loop {
-            if let Ok(r) = self.rx.pop() {
-                return Some(r);
+            while let Ok(r) = self.rx.pop() {
+                if r.seq == seq {
+                    return Some(r);
+                }
             }
             let left = deadline.checked_duration_since(Instant::now())?;
-            // The RT thread pushes, then signals: a reply pushed after the pop above
+            // The RT thread pushes, then signals: a reply pushed after the pops above
             // leaves the eventfd readable, so this wait cannot miss it.
             self.ready.wait(left.as_nanos() as u64);
         }
@@ -55,17 +64,28 @@ impl RtClient {
 
 /// A reply the daemon already sent, with the request it answered.
 struct Sent {
-    client: UniqueClientId,
     request: Request,
     reply: Reply,
 }
 
-/// Replies to the last [`REPLY_CACHE`] requests, by (client port, request id): a client
-/// that resends a request it got no answer to gets the first answer again, and nothing runs
-/// twice. A reused id with another request is not a resend: it is refused, never answered
-/// from the cache.
-#[derive(Default)]
-struct ReplyCache(std::collections::VecDeque<Sent>);
+/// The last replies of each client, by (client port, request id): a client that resends a
+/// request it got no answer to gets the first answer again, and nothing runs twice. A
+/// reused id with another request is not a resend: it is refused, never answered from the
+/// cache. Kept per client ([`PER_CLIENT`] each, for the [`CLIENTS`] seen last), so one busy
+/// client cannot push another's replies out before that one's resend comes (500 ms later).
+/// Status requests are not kept: answering one again is harmless.
+struct ReplyCache<K = UniqueClientId>(std::collections::VecDeque<(K, std::collections::VecDeque<Sent>)>);
+
+impl<K> Default for ReplyCache<K> {
+    fn default() -> Self {
+        Self(std::collections::VecDeque::new())
+    }
+}
+
+/// Replies kept per client (a client has at most 4 requests outstanding).
+const PER_CLIENT: usize = 8;
+/// Clients whose replies are kept (the ones seen last).
+const CLIENTS: usize = 64;
 
 enum Cached<'a> {
     /// The same request again: its first answer.
@@ -79,23 +99,32 @@ fn same_request(a: &Request, b: &Request) -> bool {
     a.code == b.code && a.decode() == b.decode()
 }
 
-impl ReplyCache {
-    fn lookup(&self, client: UniqueClientId, req: &Request) -> Option<Cached<'_>> {
+impl<K: PartialEq + Copy> ReplyCache<K> {
+    fn lookup(&self, client: K, req: &Request) -> Option<Cached<'_>> {
         if req.id == 0 {
             return None;
         }
-        let sent = self.0.iter().rev().find(|s| s.client == client && s.request.id == req.id)?;
+        let (_, sent) = self.0.iter().find(|(c, _)| *c == client)?;
+        let sent = sent.iter().rev().find(|s| s.request.id == req.id)?;
         Some(if same_request(&sent.request, req) { Cached::Resend(&sent.reply) } else { Cached::Conflict })
     }
 
-    fn insert(&mut self, client: UniqueClientId, request: Request, reply: Reply) {
-        if request.id == 0 {
+    fn insert(&mut self, client: K, request: Request, reply: Reply) {
+        if request.id == 0 || request.code == ipc::CommandCode::Status as u32 {
             return;
         }
-        if self.0.len() == REPLY_CACHE {
+        let mut entry = match self.0.iter().position(|(c, _)| *c == client) {
+            Some(i) => self.0.remove(i).expect("a found index"),
+            None => (client, std::collections::VecDeque::with_capacity(PER_CLIENT)),
+        };
+        if entry.1.len() == PER_CLIENT {
+            entry.1.pop_front();
+        }
+        entry.1.push_back(Sent { request, reply });
+        self.0.push_back(entry); // the client seen last at the back
+        if self.0.len() > CLIENTS {
             self.0.pop_front();
         }
-        self.0.push_back(Sent { client, request, reply });
     }
 }
 
@@ -137,35 +166,8 @@ impl Loader {
     }
 }
 
-/// systemd's watchdog (`WatchdogSec=`): pinged only while the RT thread answers with a tick
-/// count that moved since the last ping, so a hung loop (not only a hung process) makes
-/// systemd restart the service.
-struct Watchdog {
-    every: Duration,
-    next: Instant,
-    last_tick: u64,
-}
-
-impl Watchdog {
-    fn from_env() -> Option<Self> {
-        let interval = reblend::sys::watchdog_interval()?;
-        let every = interval / 3;
-        Some(Self { every, next: Instant::now(), last_tick: 0 })
-    }
-
-    fn feed(&mut self, rtc: &mut RtClient) {
-        if Instant::now() < self.next {
-            return;
-        }
-        self.next = Instant::now() + self.every;
-        if let Some(r) = rtc.call(RtCommand::Status)
-            && r.status.tick > self.last_tick
-        {
-            self.last_tick = r.status.tick;
-            reblend::sys::sd_notify("WATCHDOG=1");
-        }
-    }
-}
+/// Stuck model workers tolerated (each abandoned load may leave one behind).
+const MAX_ABANDONED: usize = 4;
 
 /// A load in progress: its request waits for the answer.
 struct PendingLoad {
@@ -191,17 +193,14 @@ pub fn command_loop(
     let mut batch = Vec::with_capacity(ipc::qos::COMMAND_MAX_CLIENTS * ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT);
     let mut turn = 0usize;
     let mut loader = Loader::spawn(cfg).ok();
+    let mut abandoned = 0usize;
     let mut pending: Option<PendingLoad> = None;
     let mut jobs = 0u64;
-    let mut watchdog = Watchdog::from_env();
     while !shared.shutdown.load(Ordering::SeqCst) {
-        if let Some(w) = &mut watchdog {
-            w.feed(rtc);
-        }
         while let Ok(g) = garbage_rx.pop() {
             drop(g); // freed here, never on the RT thread
         }
-        finish_load(&mut pending, &mut loader, cfg, rtc, &mut cache);
+        finish_load(&mut pending, &mut loader, &mut abandoned, cfg, rtc, &mut cache);
         // Take every pending request first, then serve them in turn. iceoryx2 0.10's
         // `Server::receive` returns the first connection with data in a fixed order, so
         // serving as we receive let the first clients' next requests (sent the instant
@@ -243,12 +242,25 @@ pub fn command_loop(
                 }
                 None => {}
             }
+            // The load in progress is in no cache yet: a resend of it, or its id reused.
+            if let Some(p) = &mut pending
+                && req.id != 0
+                && p.client == client
+                && p.request.id == req.id
+            {
+                if same_request(&p.request, &req) {
+                    p.active = active; // a resend: the newest copy gets the answer
+                } else {
+                    let msg = format!(
+                        "request id {} is the id of the model load in progress: send this request with a new id",
+                        req.id
+                    );
+                    send_reply(active, Reply::new(ReplyCode::BadRequest, &msg, status(rtc)));
+                }
+                continue;
+            }
             if let Ok(ipc::Command::LoadModel(path)) = req.decode() {
                 match &mut pending {
-                    // A resend of the load in progress: the newest copy gets the answer.
-                    Some(p) if p.client == client && p.request.id == req.id && same_request(&p.request, &req) => {
-                        p.active = active;
-                    }
                     Some(p) => {
                         let msg = format!("a model load ({}) is in progress", p.path.display());
                         send_reply(active, Reply::new(ReplyCode::Busy, &msg, status(rtc)));
@@ -260,7 +272,12 @@ pub fn command_loop(
                             let deadline = Instant::now() + cfg.models.load_timeout;
                             pending = Some(PendingLoad { job: jobs, active, client, request: req, path, deadline });
                         } else {
-                            let reply = Reply::new(ReplyCode::Failed, "the model worker is not running", status(rtc));
+                            let msg = if abandoned >= MAX_ABANDONED {
+                                "no model worker: earlier loads never finished (restart the daemon)"
+                            } else {
+                                "the model worker is not running"
+                            };
+                            let reply = Reply::new(ReplyCode::Failed, msg, status(rtc));
                             send_reply(active, reply);
                         }
                     }
@@ -277,6 +294,10 @@ pub fn command_loop(
             cmd_wake.wait(COMMAND_FALLBACK_POLL);
         }
     }
+    if let Some(p) = pending {
+        let msg = format!("{}: the daemon is shutting down; the load was abandoned", p.path.display());
+        send_reply(p.active, Reply::new(ReplyCode::Failed, &msg, status(rtc)));
+    }
 }
 
 /// The RT thread's telemetry now (empty if it does not answer).
@@ -289,6 +310,7 @@ fn status(rtc: &mut RtClient) -> Telemetry {
 fn finish_load(
     pending: &mut Option<PendingLoad>,
     loader: &mut Option<Loader>,
+    abandoned: &mut usize,
     cfg: &Config,
     rtc: &mut RtClient,
     cache: &mut ReplyCache,
@@ -298,13 +320,17 @@ fn finish_load(
         Ok((job, result)) if pending.as_ref().is_some_and(|p| p.job == job) => Some(result),
         Ok(_) => None, // the late result of an abandoned load: dropped here
         Err(mpsc::TryRecvError::Empty) => None,
-        Err(mpsc::TryRecvError::Disconnected) => Some(Err("the model worker stopped".into())),
+        Err(mpsc::TryRecvError::Disconnected) => {
+            // The worker ended (it cannot panic: loads run guarded); start another.
+            *loader = Loader::spawn(cfg).ok();
+            Some(Err("the model worker stopped; a new one takes the next load".into()))
+        }
     };
     let Some(p) = pending.take_if(|p| result.is_some() || Instant::now() >= p.deadline) else { return };
     let reply = match result {
         Some(Ok(prepared)) => match rtc.call(RtCommand::Swap(Box::new(prepared))) {
-            Some(RtReply { result: Ok(m), status }) => Reply::new(ReplyCode::Ok, m, status),
-            Some(RtReply { result: Err(m), status }) => Reply::new(ReplyCode::Refused, m, status),
+            Some(RtReply { result: Ok(m), status, .. }) => Reply::new(ReplyCode::Ok, m, status),
+            Some(RtReply { result: Err(m), status, .. }) => Reply::new(ReplyCode::Refused, m, status),
             None => Reply::new(ReplyCode::Failed, "the RT thread did not answer within 1 s", Telemetry::empty()),
         },
         Some(Err(e)) => Reply::new(ReplyCode::Failed, &e, status(rtc)),
@@ -315,7 +341,10 @@ fn finish_load(
                 cfg.models.load_timeout
             );
             eprintln!("reblendd: {msg}");
-            *loader = Loader::spawn(cfg).ok(); // the old worker may never return
+            // The old worker may never return (a read stuck on a network file system): a
+            // new one takes the next load, up to MAX_ABANDONED stuck workers.
+            *abandoned += 1;
+            *loader = if *abandoned < MAX_ABANDONED { Loader::spawn(cfg).ok() } else { None };
             Reply::new(ReplyCode::Failed, &msg, status(rtc))
         }
     };
@@ -480,8 +509,8 @@ fn handle(
         }
     };
     match rtc.call(rt_cmd) {
-        Some(RtReply { result: Ok(m), status }) => Reply::new(ReplyCode::Ok, m, status),
-        Some(RtReply { result: Err(m), status }) => Reply::new(ReplyCode::Refused, m, status),
+        Some(RtReply { result: Ok(m), status, .. }) => Reply::new(ReplyCode::Ok, m, status),
+        Some(RtReply { result: Err(m), status, .. }) => Reply::new(ReplyCode::Refused, m, status),
         None => Reply::new(ReplyCode::Failed, "the RT thread did not answer within 1 s", Telemetry::empty()),
     }
 }
@@ -489,6 +518,28 @@ fn handle(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_clients_replies_are_kept_apart_and_a_reused_id_is_a_conflict() {
+        let mut cache = ReplyCache::<u32>::default();
+        let req = |code: ipc::CommandCode, id: u64| Request { id, ..Request::new(code) };
+        let ok = |m: &str| Reply::new(ReplyCode::Ok, m, Telemetry::empty());
+        cache.insert(1, req(ipc::CommandCode::Start, 7), ok("running"));
+        // Another client's many requests do not push client 1's reply out.
+        for id in 100..1000 {
+            cache.insert(2, req(ipc::CommandCode::Reset, id), ok("ready"));
+        }
+        assert!(
+            matches!(cache.lookup(1, &req(ipc::CommandCode::Start, 7)), Some(Cached::Resend(r)) if r.message.get() == Ok("running"))
+        );
+        assert!(matches!(cache.lookup(1, &req(ipc::CommandCode::Stop, 7)), Some(Cached::Conflict)));
+        // The same id from another client is another request; id 0 and Status are not kept.
+        assert!(cache.lookup(3, &req(ipc::CommandCode::Start, 7)).is_none());
+        cache.insert(1, req(ipc::CommandCode::Status, 8), ok("status"));
+        cache.insert(1, req(ipc::CommandCode::Start, 0), ok("running"));
+        assert!(cache.lookup(1, &req(ipc::CommandCode::Status, 8)).is_none());
+        assert!(cache.lookup(1, &req(ipc::CommandCode::Start, 0)).is_none());
+    }
 
     /// A bug that panics while a request is served must not take the daemon down: the
     /// client gets "internal error" and the command loop goes on (RELIABILITY.md).

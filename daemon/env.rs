@@ -72,7 +72,9 @@ pub fn ingest_thread(
 /// starved ingest thread loses updates silently; every client numbers its updates 0, 1, 2,
 /// …, and a gap in a publisher's numbers is counted as dropped. A number that goes
 /// backwards starts a new count (a client that restarted its numbering); a gap of a million
-/// or more is not believed (a client sending arbitrary numbers).
+/// or more is not believed (a client sending arbitrary numbers). Limits: updates lost before
+/// a publisher's first received one, or after its last, are not seen; a client that skips
+/// numbers on purpose is counted as having lost them.
 struct SeqGaps<K = UniquePublisherId> {
     next: std::collections::HashMap<K, u64>,
 }
@@ -83,13 +85,17 @@ impl<K> Default for SeqGaps<K> {
     }
 }
 
-impl<K: std::hash::Hash + Eq> SeqGaps<K> {
+impl<K: std::hash::Hash + Eq + Copy> SeqGaps<K> {
     /// Publishers remembered at most (departed ones are forgotten beyond it).
     const MAX: usize = 256;
 
     fn note(&mut self, publisher: K, seq: u64) -> u64 {
         if self.next.len() >= Self::MAX && !self.next.contains_key(&publisher) {
-            self.next.clear();
+            // Forget one departed (or idle) publisher, not all of them.
+            let evict = self.next.keys().next().copied();
+            if let Some(k) = evict {
+                self.next.remove(&k);
+            }
         }
         let expected = self.next.insert(publisher, seq.wrapping_add(1));
         match expected {

@@ -8,6 +8,7 @@ mod rt;
 mod service;
 mod stats;
 mod telemetry;
+mod watchdog;
 
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -85,6 +85,13 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
             n(&c.errors)
         );
     }
+    let c = robot.counters();
+    if c != rt::LinkCounters::default() {
+        eprintln!(
+            "reblendd: robot link: {} measurements received, {} skipped for a newer one, {} rejected by the decoder, {} from others than the robot (dropped)",
+            c.received, c.skipped, c.rejected, c.foreign
+        );
+    }
     let final_tel = *ctl.telemetry();
     let allocations = if end.armed {
         format!("{} RT allocations after warm-up", final_tel.rt_allocations)

@@ -27,6 +27,8 @@ pub struct Shared {
     pub ingest_ready: AtomicBool,
     /// Env updates the ingest thread found missing (gaps in a publisher's sequence).
     pub env_dropped: Arc<AtomicU64>,
+    /// The RT thread's tick count (the watchdog's evidence that the loop runs).
+    pub heartbeat: Arc<AtomicU64>,
 }
 
 pub fn run(cfg: Config) -> Result<()> {
@@ -41,6 +43,7 @@ pub fn run(cfg: Config) -> Result<()> {
         rt_failed: AtomicBool::new(false),
         ingest_ready: AtomicBool::new(false),
         env_dropped: Arc::new(AtomicU64::new(0)),
+        heartbeat: Arc::new(AtomicU64::new(0)),
     });
     {
         let s = shared.clone();
@@ -64,7 +67,7 @@ pub fn run(cfg: Config) -> Result<()> {
 
     let cmd_wake = ipc::WakeListener::open(&cmd_node, &names.command_ready).map_err(|e| anyhow!(e))?;
 
-    let (cmd_tx, cmd_rx) = rtrb::RingBuffer::<RtCommand>::new(RING);
+    let (cmd_tx, cmd_rx) = rtrb::RingBuffer::<(u64, RtCommand)>::new(RING);
     let (reply_tx, reply_rx) = rtrb::RingBuffer::<RtReply>::new(RING);
     let reply_ready = Arc::new(EventFd::new().context("creating the reply eventfd")?);
     let (garbage_tx, mut garbage_rx) = rtrb::RingBuffer::<Garbage>::new(RING);
@@ -96,6 +99,7 @@ pub fn run(cfg: Config) -> Result<()> {
                 telemetry: tel_tx,
                 env: env_rx,
                 env_dropped: shared.env_dropped.clone(),
+                heartbeat: shared.heartbeat.clone(),
             };
             crate::rt::rt_thread(cfg, shared, ports)
         })?
@@ -138,7 +142,7 @@ pub fn run(cfg: Config) -> Result<()> {
         };
     }
 
-    let mut rtc = RtClient { tx: cmd_tx, rx: reply_rx, ready: reply_ready };
+    let mut rtc = RtClient::new(cmd_tx, reply_rx, reply_ready);
     if let Some(path) = &cfg.model {
         match prepare(path, &cfg) {
             Ok(p) => match rtc.call(RtCommand::Swap(Box::new(p))) {
@@ -160,6 +164,7 @@ pub fn run(cfg: Config) -> Result<()> {
     );
     // systemd (Type=notify): ready once the RT thread runs and the services are up.
     reblend::sys::sd_notify(&format!("READY=1\nSTATUS=instance '{}' running at {} Hz", cfg.instance, cfg.rate_hz));
+    let watchdog = crate::watchdog::spawn(shared.clone());
 
     crate::commands::command_loop(&server, &cmd_wake, &cfg, &mut rtc, &shared, &write_tx, &mut garbage_rx);
     reblend::sys::sd_notify("STOPPING=1");
@@ -179,7 +184,7 @@ pub fn run(cfg: Config) -> Result<()> {
     if let Err(e) = stats_result {
         eprintln!("reblendd: {e}");
     }
-    for t in awake {
+    for t in awake.into_iter().chain(watchdog) {
         let _ = t.join();
     }
     eprintln!("reblendd: stopped");

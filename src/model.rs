@@ -166,20 +166,19 @@ impl Model {
     }
 
     /// Reads and validates the model file at `path`, which must be a regular file of at
-    /// most `max_bytes`. It is opened without blocking (`O_NONBLOCK`: a FIFO never stalls
-    /// the caller) and checked on the open descriptor (no race with a rename); a FIFO, a
-    /// device or a directory is refused unread, and no more than `max_bytes + 1` bytes are
-    /// ever read (`/dev/zero` cannot fill the memory).
+    /// most `max_bytes`. Its kind is checked on an `O_PATH` handle (no open() of a device
+    /// or FIFO ever runs, no race with a rename); a FIFO, a device or a directory is refused
+    /// unread, the file is then opened through the handle without blocking, and no more
+    /// than `max_bytes + 1` bytes are ever read (`/dev/zero` cannot fill the memory).
     pub fn load_bounded(path: &Path, max_bytes: u64) -> Result<Self, ModelError> {
         use std::io::Read as _;
         use std::os::unix::fs::{FileTypeExt as _, OpenOptionsExt as _};
         let io = |error| ModelError::Io { path: path.into(), error };
-        let file = std::fs::OpenOptions::new()
-            .read(true)
-            .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
-            .open(path)
-            .map_err(io)?;
-        let meta = file.metadata().map_err(io)?;
+        // O_PATH: a handle on the file without opening it, so a device's open() (which may
+        // do something) never runs; the kind is checked on that handle (fstat, no race with a
+        // rename), and only a regular file is then opened for reading, through the handle.
+        let handle = std::fs::OpenOptions::new().read(true).custom_flags(libc::O_PATH).open(path).map_err(io)?;
+        let meta = handle.metadata().map_err(io)?;
         let t = meta.file_type();
         let kind = if t.is_file() {
             None
@@ -200,6 +199,11 @@ impl Model {
         if meta.len() > max_bytes {
             return Err(ModelError::TooLarge { path: path.into(), size: meta.len(), max: max_bytes });
         }
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
+            .open(format!("/proc/self/fd/{}", std::os::fd::AsRawFd::as_raw_fd(&handle)))
+            .map_err(io)?;
         let mut bytes = Vec::with_capacity(meta.len() as usize);
         file.take(max_bytes.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
         if bytes.len() as u64 > max_bytes {

@@ -36,6 +36,9 @@ use crate::sys::monotonic_ns;
 
 /// How long a call waits for the daemon's reply before it says the daemon is not answering.
 pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long a model load waits for its reply: longer than the daemon's longest
+/// `models.load_timeout` (20 s), so the client hears how the load ended.
+pub const LOAD_TIMEOUT: Duration = Duration::from_secs(25);
 /// How long a request waits for its reply before it is sent again (same id).
 pub const RESEND_AFTER: Duration = Duration::from_millis(500);
 
@@ -129,8 +132,13 @@ impl Daemon {
         let node = ipc::node(&node_name("client")).map_err(ClientError::Ipc)?;
         let service = ipc::command_service(&node, &names, Open::Existing)
             .map_err(|_| ClientError::NotRunning { instance: instance.into() })?;
-        let client =
-            service.client_builder().create().map_err(|e| ClientError::Ipc(format!("command client: {e:?}")))?;
+        // A daemon that stopped taking requests must not block a send: with its request
+        // buffer full the request is dropped, the resend and the deadline still apply.
+        let client = service
+            .client_builder()
+            .backpressure_strategy(iceoryx2::prelude::BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| ClientError::Ipc(format!("command client: {e:?}")))?;
         let wake = Waker::open(&node, &names.command_ready);
         Ok(Self { instance: instance.into(), names, node, client, wake })
     }
@@ -145,7 +153,12 @@ impl Daemon {
     /// [`RESEND_AFTER`], for at most [`ANSWER_TIMEOUT`]. Any reply code is returned; this
     /// is the raw form (tests use it for requests the typed calls would not build).
     pub fn request_raw(&self, req: Request) -> Result<Reply, ClientError> {
-        let deadline = Instant::now() + ANSWER_TIMEOUT;
+        self.request_within(req, ANSWER_TIMEOUT)
+    }
+
+    /// [`Daemon::request_raw`] with another deadline than [`ANSWER_TIMEOUT`].
+    pub fn request_within(&self, req: Request, timeout: Duration) -> Result<Reply, ClientError> {
+        let deadline = Instant::now() + timeout;
         while Instant::now() < deadline {
             let pending =
                 self.client.send_copy(req).map_err(|e| ClientError::Ipc(format!("sending the request: {e:?}")))?;
@@ -159,7 +172,7 @@ impl Daemon {
                 }
             }
         }
-        Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout: ANSWER_TIMEOUT })
+        Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout })
     }
 
     /// Sends `cmd` with a fresh id; any reply code is returned.
@@ -197,9 +210,13 @@ impl Daemon {
         self.call(&Command::Shutdown).map(|r| message(&r))
     }
 
-    /// Makes the daemon load the model at `path` (a path the daemon can read).
+    /// Makes the daemon load the model at `path` (a path the daemon can read); waits up to
+    /// [`LOAD_TIMEOUT`] for the load to end.
     pub fn load(&self, path: impl AsRef<Path>) -> Result<String, ClientError> {
-        self.call(&Command::LoadModel(path.as_ref().to_path_buf())).map(|r| message(&r))
+        let req = Command::LoadModel(path.as_ref().to_path_buf())
+            .encode(next_request_id())
+            .map_err(ClientError::BadArgument)?;
+        check(self.request_within(req, LOAD_TIMEOUT)?).map(|r| message(&r))
     }
 
     /// Sets α_s \[1/s\].
@@ -312,6 +329,53 @@ impl TelemetryStream {
         }
         Ok(latest)
     }
+}
+
+/// The telemetry as JSON, with the field names the Python client's `Status` has
+/// (`reblend status --json`, `reblend monitor --json`).
+pub fn status_json(t: &Telemetry) -> serde_json::Value {
+    use crate::ipc::FaultCode;
+    let q = &t.q[..(t.q_dim as usize).min(ipc::MAX_Q)];
+    let setpoint = &t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)];
+    let weights: Vec<serde_json::Value> = t
+        .top_index
+        .iter()
+        .zip(&t.top_weight)
+        .filter(|(_, w)| **w > 0.0)
+        .map(|(i, w)| serde_json::json!({ "index": i, "weight": w }))
+        .collect();
+    let f = &t.last_fault;
+    let fault_code = FaultCode::from_code(f.code);
+    serde_json::json!({
+        "state": state_name(t),
+        "tick": t.tick,
+        "phase": t.phase,
+        "model_generation": t.model_generation,
+        "wake_latency_ns": t.wake_latency_ns,
+        "wake_latency_max_ns": t.wake_latency_max_ns,
+        "compute_ns": t.compute_ns,
+        "compute_max_ns": t.compute_max_ns,
+        "missed_periods": t.missed_periods,
+        "env_received": t.env_received,
+        "env_applied": t.env_applied,
+        "env_rejected": t.env_rejected,
+        "env_superseded": t.env_superseded,
+        "env_dropped": t.env_dropped,
+        "last_reject": RejectReason::from_code(t.last_reject).map_or("unknown", RejectReason::describe),
+        "q": q,
+        "weights": weights,
+        "setpoint": setpoint,
+        "rt_allocations": t.rt_allocations,
+        "faults": t.faults,
+        "limited_ticks": t.limited_ticks,
+        "realtime_ok": t.realtime_ok != 0,
+        "last_fault": {
+            "code": fault_code.map_or("unknown", |c| c.describe()),
+            "index": (f.index != FaultCause::NO_INDEX).then_some(f.index),
+            "tick": f.tick,
+            "description": f.describe(),
+        },
+    })
 }
 
 /// The state's lower-case name.

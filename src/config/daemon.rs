@@ -381,8 +381,8 @@ impl Config {
         }
         let m = &raw.models;
         let max_file_mib = m.max_file_mib.unwrap_or(16.0);
-        if !(max_file_mib.is_finite() && max_file_mib > 0.0 && max_file_mib <= 1024.0) {
-            return Err(format!("models.max_file_mib = {max_file_mib}: must be in (0, 1024] MiB"));
+        if !(max_file_mib.is_finite() && max_file_mib > 0.0 && max_file_mib <= 256.0) {
+            return Err(format!("models.max_file_mib = {max_file_mib}: must be in (0, 256] MiB"));
         }
         let max_entries = m.max_entries.unwrap_or(1000);
         if !(1..=100_000).contains(&max_entries) {
@@ -398,8 +398,10 @@ impl Config {
         }
         let load_timeout = parse_duration(m.load_timeout.as_deref().unwrap_or("10s"))
             .map_err(|e| format!("models.load_timeout: {e}"))?;
-        if load_timeout < Duration::from_millis(100) || load_timeout > Duration::from_secs(600) {
-            return Err(format!("models.load_timeout = {load_timeout:?}: must be between 100 ms and 600 s"));
+        // Below the clients' wait for a load's reply (reblend::client::LOAD_TIMEOUT, 25 s), so
+        // a client hears how a load ended rather than "not answering".
+        if load_timeout < Duration::from_millis(100) || load_timeout > Duration::from_secs(20) {
+            return Err(format!("models.load_timeout = {load_timeout:?}: must be between 100 ms and 20 s"));
         }
         let models = ModelLimits {
             max_file_bytes: (max_file_mib * 1048576.0) as u64,

@@ -70,6 +70,23 @@ pub trait RobotLink {
     fn measurement_age_ns(&self, _now_ns: u64) -> Option<u64> {
         None
     }
+    /// What the link received, for the daemon's log (links without frames: all zero).
+    fn counters(&self) -> LinkCounters {
+        LinkCounters::default()
+    }
+}
+
+/// A robot link's frame counts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkCounters {
+    /// Measurements received and decoded.
+    pub received: u64,
+    /// Measurements skipped for a newer one (a late wake-up).
+    pub skipped: u64,
+    /// Frames the decoder rejected.
+    pub rejected: u64,
+    /// Frames from anyone but the robot (FRI-UDP), or of a foreign schema (iceoryx2).
+    pub foreign: u64,
 }
 
 /// Where environment updates come from (the iceoryx2 subscriber in the daemon).

@@ -19,6 +19,7 @@ use std::time::Duration;
 
 use crate::lwr::fri::request;
 use crate::lwr::fri::{self, Cmd, FriState, Msr};
+use crate::rt::controller::LinkCounters;
 use crate::rt::{LinkError, RobotLink};
 use crate::sys::{monotonic_ns, wait_readable};
 
@@ -43,6 +44,16 @@ pub trait FrameTransport {
     fn send(&mut self, frame: &[u8]) -> Result<(), LinkError>;
     /// How long the remote waits for a measurement per cycle (`robot.timeout`) \[ns\].
     fn timeout_ns(&self) -> u64;
+    /// Frames dropped because they were not the robot's (see [`LinkCounters::foreign`]).
+    fn foreign(&self) -> u64 {
+        0
+    }
+}
+
+/// The same robot: the same port and IP, an IPv4 address and its IPv4-mapped IPv6 form
+/// alike (a socket bound to `[::]` reports the mapped form).
+fn same_peer(a: SocketAddr, b: SocketAddr) -> bool {
+    a.port() == b.port() && a.ip().to_canonical() == b.ip().to_canonical()
 }
 
 /// FRI over UDP datagrams (the real KRC's wire): a non-blocking socket and `ppoll`. It
@@ -71,8 +82,14 @@ impl FrameTransport for UdpTransport {
     fn recv(&mut self, buf: &mut [u8], deadline_ns: u64) -> Result<usize, RecvError> {
         loop {
             match self.sock.recv_from(buf) {
-                Ok((n, from)) if from == self.krc => return Ok(n),
-                Ok(_) => self.foreign += 1, // a stranger: dropped, the deadline stands
+                Ok((n, from)) if same_peer(from, self.krc) => return Ok(n),
+                Ok(_) => {
+                    // A stranger: dropped. The deadline stands, also while they keep coming.
+                    self.foreign += 1;
+                    if monotonic_ns() >= deadline_ns {
+                        return Err(RecvError::Empty);
+                    }
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                     let now = monotonic_ns();
                     if now >= deadline_ns {
@@ -93,7 +110,14 @@ impl FrameTransport for UdpTransport {
     fn timeout_ns(&self) -> u64 {
         self.timeout_ns
     }
+
+    fn foreign(&self) -> u64 {
+        self.foreign
+    }
 }
+
+/// Measurements drained after a late wake-up, at most (the robot sends one per cycle).
+const MAX_DRAIN: usize = 8;
 
 /// The FRI remote over any transport.
 pub struct FriLink<T: FrameTransport> {
@@ -171,7 +195,13 @@ impl<T: FrameTransport> FriLink<T> {
                     self.received += 1;
                     return Ok(());
                 }
-                Err(e) => self.rejected.count(e), // keep waiting for a good one
+                Err(e) => {
+                    // Keep waiting for a good one, until the cycle's deadline.
+                    self.rejected.count(e);
+                    if monotonic_ns() >= deadline_ns {
+                        return Err(RecvError::Empty);
+                    }
+                }
             }
         }
     }
@@ -206,8 +236,13 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
         let deadline = monotonic_ns() + self.transport.timeout_ns();
         match self.take(deadline) {
             Ok(()) => {
-                // Answer the newest: drain what queued up while we were late.
-                while self.take(0).is_ok() {}
+                // Answer the newest: drain what queued up while we were late (a few at most:
+                // a flood must not hold the thread here either).
+                for _ in 0..MAX_DRAIN {
+                    if self.take(0).is_err() {
+                        break;
+                    }
+                }
                 Ok(())
             }
             Err(RecvError::Empty) => Err(LinkError::Lost),
@@ -241,6 +276,15 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
 
     fn measurement_age_ns(&self, now_ns: u64) -> Option<u64> {
         self.last.as_ref()?.krl.stamp_age_ns(now_ns)
+    }
+
+    fn counters(&self) -> LinkCounters {
+        LinkCounters {
+            received: self.received,
+            skipped: self.skipped,
+            rejected: self.rejected.total(),
+            foreign: self.transport.foreign(),
+        }
     }
 
     fn release(&mut self) {

@@ -66,6 +66,9 @@ impl FrameTransport for RingTransport {
                     }
                     Err(_) => {
                         self.foreign += 1;
+                        if monotonic_ns() >= deadline {
+                            return Err(RecvError::Empty);
+                        }
                         continue;
                     }
                 }
@@ -83,7 +86,7 @@ impl FrameTransport for RingTransport {
                 Woke::Ready => self.msr_ready.clear(),
                 Woke::RobotEvent => {
                     robot_event_used = true;
-                    let until = monotonic_ns() + HANDOFF_SPIN_NS;
+                    let until = (monotonic_ns() + HANDOFF_SPIN_NS).min(deadline);
                     while self.msr_rx.is_empty() && monotonic_ns() < until {
                         std::hint::spin_loop();
                     }
@@ -110,6 +113,10 @@ impl FrameTransport for RingTransport {
 
     fn timeout_ns(&self) -> u64 {
         self.timeout_ns
+    }
+
+    fn foreign(&self) -> u64 {
+        self.foreign
     }
 }
 

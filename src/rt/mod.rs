@@ -25,8 +25,8 @@ pub mod timer;
 
 pub use crate::ipc::{FaultCause, FaultCode};
 pub use controller::{
-    CommandResult, Controller, ControllerParams, EnvSource, Garbage, LinkError, LoopbackLink, PreparedPolicy,
-    RobotLink, RtCommand, TickReport,
+    CommandResult, Controller, ControllerParams, EnvSource, Garbage, LinkCounters, LinkError, LoopbackLink,
+    PreparedPolicy, RobotLink, RtCommand, TickReport,
 };
 pub use fri_link::{FriLink, FriUdpLink};
 pub use iox_link::FriIoxLink;

@@ -30,6 +30,8 @@ pub struct TickSample {
 /// The RT thread's answer to one [`RtCommand`].
 #[derive(Debug, Clone, Copy)]
 pub struct RtReply {
+    /// The sequence number of the command this answers (see [`LoopPorts::commands`]).
+    pub seq: u64,
     /// Accepted, or refused with a reason.
     pub result: CommandResult,
     /// The telemetry right after the command was applied.
@@ -38,8 +40,9 @@ pub struct RtReply {
 
 /// The RT thread's ends of its rings to the daemon's other threads, made before the loop.
 pub struct LoopPorts {
-    /// Commands from the command thread.
-    pub commands: rtrb::Consumer<RtCommand>,
+    /// Commands from the command thread, each with a sequence number its reply carries
+    /// back (a caller that gave up waiting must not take a later reply for its own).
+    pub commands: rtrb::Consumer<(u64, RtCommand)>,
     /// Replies to it, one per command.
     pub replies: rtrb::Producer<RtReply>,
     /// Signalled after each reply, so the command thread sleeps instead of polling.
@@ -54,6 +57,9 @@ pub struct LoopPorts {
     pub env: rtrb::Consumer<EnvUpdate>,
     /// Updates the ingest thread found missing (gaps in a publisher's `seq`), for telemetry.
     pub env_dropped: Arc<AtomicU64>,
+    /// The tick count, stored every tick: the daemon's watchdog thread pings systemd only
+    /// while it moves.
+    pub heartbeat: Arc<AtomicU64>,
 }
 
 /// How the loop runs.
@@ -132,12 +138,13 @@ pub fn run_loop(
         };
         let t0 = monotonic_ns();
         ticks += 1;
+        ports.heartbeat.store(ticks, Ordering::Relaxed);
         if ticks == settings.warmup_ticks {
             alloc::watch_this_thread();
         }
         // Commands at the tick boundary.
         let mut replied = false;
-        while let Ok(cmd) = ports.commands.pop() {
+        while let Ok((seq, cmd)) = ports.commands.pop() {
             let (result, garbage) = ctl.command(cmd);
             if let Some(g) = garbage
                 && let Err(rtrb::PushError::Full(g)) = ports.garbage.push(g)
@@ -145,7 +152,7 @@ pub fn run_loop(
                 // The ring is full: keep the object alive rather than free it here.
                 std::mem::forget(g);
             }
-            let _ = ports.replies.push(RtReply { result, status: *ctl.telemetry() });
+            let _ = ports.replies.push(RtReply { seq, result, status: *ctl.telemetry() });
             replied = true;
         }
         if replied {

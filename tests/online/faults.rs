@@ -171,7 +171,7 @@ fn updates_missing_from_a_publishers_sequence_are_counted_as_dropped() {
 }
 
 #[test]
-fn overload_four_clients_at_10_khz_loses_nothing_and_grows_nothing() {
+fn overload_four_clients_at_10_khz_accounts_for_every_update_and_grows_nothing() {
     overload(3.0);
 }
 

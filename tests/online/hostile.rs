@@ -71,7 +71,7 @@ fn status_and_stop_are_answered_while_a_model_loads() {
     let m = Model::new(generated::database(800, 7, 500, 2, 3).unwrap(), Some("generated".into()));
     let path = dir.join("large.json");
     m.save(&path).unwrap();
-    let config = format!("{CONFIG}[models]\nmax_file_mib = 512\nmax_entries = 1000\n");
+    let config = format!("{CONFIG}[models]\nmax_file_mib = 256\nmax_entries = 1000\n");
     let d = Daemon::start("slow-load", &config, &[]);
     let instance = d.instance.clone();
     let loading = {

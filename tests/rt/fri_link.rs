@@ -62,43 +62,88 @@ fn a_spoofed_measurement_from_another_sender_is_dropped_and_never_answered() {
 }
 
 /// The robot is gone and a flood arrives — garbage from the robot's own address and valid
-/// frames from a stranger: each cycle still ends at its deadline as "lost" while the flood
-/// goes on, instead of waiting for as long as anything arrives.
+/// frames from strangers, from three threads as fast as they can send, so the socket never
+/// runs dry: each cycle still ends at its deadline as "lost", while the flood goes on.
 #[test]
 fn a_flood_never_holds_a_cycle_past_its_deadline() {
     let (robot, robot_addr) = socket();
-    let (stranger, _) = socket();
-    let (mut link, addr) = remote(robot_addr, Duration::from_millis(20));
-    let flooding = Arc::new(AtomicBool::new(true));
+    let timeout = Duration::from_millis(20);
+    let (mut link, addr) = remote(robot_addr, timeout);
     let stop = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicU64::new(0));
-    let flood = {
-        let (flooding, stop, sent) = (flooding.clone(), stop.clone(), sent.clone());
-        std::thread::spawn(move || {
-            let t0 = std::time::Instant::now();
-            while t0.elapsed() < Duration::from_secs(3) && !stop.load(Ordering::SeqCst) {
-                let _ = robot.send_to(&[0xAB; 16], addr);
-                let _ = stranger.send_to(&measurement(1, 1.0), addr);
-                sent.fetch_add(2, Ordering::Relaxed);
-                std::thread::sleep(Duration::from_micros(50));
-            }
-            flooding.store(false, Ordering::SeqCst);
+    let robot = Arc::new(robot);
+    let floods: Vec<_> = (0..3)
+        .map(|k| {
+            let (stop, sent, robot) = (stop.clone(), sent.clone(), robot.clone());
+            std::thread::spawn(move || {
+                let (stranger, _) = socket();
+                let spoof = measurement(1, 1.0);
+                let t0 = std::time::Instant::now();
+                while t0.elapsed() < Duration::from_secs(10) && !stop.load(Ordering::Relaxed) {
+                    let _ = if k == 0 { robot.send_to(&[0xAB; 16], addr) } else { stranger.send_to(&spoof, addr) };
+                    sent.fetch_add(1, Ordering::Relaxed);
+                }
+            })
         })
-    };
-    while sent.load(Ordering::Relaxed) < 100 {
+        .collect();
+    while sent.load(Ordering::Relaxed) < 10_000 {
         std::thread::yield_now();
     }
+    let mut longest = Duration::ZERO;
     for cycle in 0..5 {
+        let t0 = std::time::Instant::now();
         assert_eq!(link.wait_for_measurement(), Err(LinkError::Lost), "cycle {cycle}");
-        assert!(flooding.load(Ordering::SeqCst), "cycle {cycle} ended only when the flood did");
+        longest = longest.max(t0.elapsed());
     }
-    assert!(link.foreign() > 0 && link.rejected.total() > 0, "both kinds of the flood arrived");
+    let during = sent.load(Ordering::Relaxed);
     stop.store(true, Ordering::SeqCst);
-    flood.join().unwrap();
+    for f in floods {
+        f.join().unwrap();
+    }
+    let total = sent.load(Ordering::Relaxed);
+    assert!(total > during, "the flood was still going when the cycles ended");
+    assert!(link.foreign() > 0 && link.rejected.total() > 0, "both kinds of the flood arrived");
+    // Held for as long as datagrams came, a cycle would have lasted the flood's 10 s.
+    assert!(longest < Duration::from_secs(2), "a cycle took {longest:?} (timeout {timeout:?})");
     println!(
-        "flood: 5 cycles of 20 ms each ended lost; {} datagrams sent, {} from the stranger dropped, {} garbage rejected",
-        sent.load(Ordering::Relaxed),
+        "flood: 5 cycles ended lost, the longest after {longest:?} (timeout 20 ms); {total} datagrams sent, {} from strangers dropped, {} garbage rejected",
         link.foreign(),
         link.rejected.total()
     );
+}
+
+/// A transport that always has a datagram ready, and it is garbage: the worst flood, one
+/// the socket never runs dry of. The cycle must still end at its deadline (it used to loop
+/// for as long as datagrams kept coming: for ever here).
+struct EndlessGarbage {
+    received: u64,
+}
+
+impl reblend::rt::fri_link::FrameTransport for EndlessGarbage {
+    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend::rt::fri_link::RecvError> {
+        self.received += 1;
+        buf[..16].fill(0xAB);
+        Ok(16)
+    }
+    fn send(&mut self, _frame: &[u8]) -> Result<(), LinkError> {
+        Ok(())
+    }
+    fn timeout_ns(&self) -> u64 {
+        5_000_000
+    }
+}
+
+#[test]
+fn endless_garbage_ends_each_cycle_at_its_deadline() {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut link = reblend::rt::FriLink::new(EndlessGarbage { received: 0 });
+        let results: Vec<_> = (0..3).map(|_| link.wait_for_measurement()).collect();
+        let _ = tx.send((results, link.rejected.total()));
+    });
+    let (results, rejected) =
+        rx.recv_timeout(Duration::from_secs(30)).expect("a cycle never ended: the deadline did not hold");
+    assert_eq!(results, vec![Err(LinkError::Lost); 3]);
+    assert!(rejected > 3, "{rejected} garbage datagrams rejected");
+    println!("endless garbage: 3 cycles of 5 ms ended lost, {rejected} datagrams rejected meanwhile");
 }

@@ -20,7 +20,8 @@ use reblend::sys::EventFd;
 use reblend::tasks::reach_standin;
 
 struct Ends {
-    commands: rtrb::Producer<RtCommand>,
+    commands: rtrb::Producer<(u64, RtCommand)>,
+    seq: u64,
     replies: rtrb::Consumer<RtReply>,
     reply_ready: Arc<EventFd>,
     garbage: rtrb::Consumer<Garbage>,
@@ -46,6 +47,7 @@ fn ports() -> (LoopPorts, Ends) {
         telemetry: t_tx,
         env: e_rx,
         env_dropped: Arc::new(std::sync::atomic::AtomicU64::new(0)),
+        heartbeat: Arc::new(std::sync::atomic::AtomicU64::new(0)),
     };
     let ends = Ends {
         commands: cmd_tx,
@@ -55,16 +57,19 @@ fn ports() -> (LoopPorts, Ends) {
         samples: s_rx,
         telemetry: t_rx,
         env: e_tx,
+        seq: 0,
     };
     (loop_ports, ends)
 }
 
 /// Sends a command and waits on the reply event (as the daemon's command thread does).
 fn call(e: &mut Ends, cmd: RtCommand) -> RtReply {
-    assert!(e.commands.push(cmd).is_ok());
+    e.seq += 1;
+    assert!(e.commands.push((e.seq, cmd)).is_ok());
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
         if let Ok(r) = e.replies.pop() {
+            assert_eq!(r.seq, e.seq, "the reply answers this command");
             return r;
         }
         assert!(Instant::now() < deadline, "no reply from the loop");
