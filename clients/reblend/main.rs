@@ -57,8 +57,8 @@ enum Command {
     Stop(online::Target),
     /// Leave Fault or Done: back to Ready, holding the measured pose.
     Reset(online::Target),
-    /// Print reblendd's state, counters and latencies.
-    Status(online::Target),
+    /// Print reblendd's state, counters, latencies, weights and the last fault's cause.
+    Status(online::StatusArgs),
     /// Live view of reblendd's telemetry.
     Monitor(online::MonitorArgs),
     /// Set α_s of eq. 12 on the running policy.
@@ -69,6 +69,43 @@ enum Command {
     WriteStats(online::WriteStatsArgs),
     /// Stop the motion, hold, write statistics and end reblendd.
     Shutdown(online::Target),
+    /// Write the IPC contract for another language (the Python client's ctypes module).
+    Schema(SchemaArgs),
+}
+
+/// Arguments of `reblend schema`.
+#[derive(clap::Args)]
+struct SchemaArgs {
+    /// The Python module (ctypes structures, type names, codes, QoS).
+    #[arg(long, required = true)]
+    python: bool,
+    /// Write it to this file (default: standard output).
+    #[arg(long, conflicts_with = "check")]
+    out: Option<std::path::PathBuf>,
+    /// Fail unless this file is exactly what would be written (CI's drift check).
+    #[arg(long)]
+    check: Option<std::path::PathBuf>,
+}
+
+fn schema(a: SchemaArgs) -> anyhow::Result<()> {
+    let text = reblend::ipc::schema::python();
+    if let Some(path) = a.check {
+        let have = std::fs::read_to_string(&path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+        if have != text {
+            anyhow::bail!(
+                "{} differs from what `reblend schema --python` generates: regenerate it with `reblend schema --python --out {}`",
+                path.display(),
+                path.display()
+            );
+        }
+        println!("{} is up to date", path.display());
+    } else if let Some(path) = a.out {
+        std::fs::write(&path, &text).map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+        println!("wrote {}", path.display());
+    } else {
+        print!("{text}");
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -86,12 +123,13 @@ fn main() -> ExitCode {
         Command::Start(t) => online::simple(online::Simple::Start, t),
         Command::Stop(t) => online::simple(online::Simple::Stop, t),
         Command::Reset(t) => online::simple(online::Simple::Reset, t),
-        Command::Status(t) => online::simple(online::Simple::Status, t),
+        Command::Status(a) => online::status(a),
         Command::Monitor(a) => online::monitor(a),
         Command::SetAlphaS(a) => online::set_alpha_s(a),
         Command::SetMetric(a) => online::set_metric(a),
         Command::WriteStats(a) => online::write_stats(a),
         Command::Shutdown(t) => online::simple(online::Simple::Shutdown, t),
+        Command::Schema(a) => schema(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

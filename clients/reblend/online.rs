@@ -19,6 +19,26 @@ pub struct Target {
     pub instance: String,
 }
 
+/// Arguments of `reblend status`.
+#[derive(clap::Args)]
+pub struct StatusArgs {
+    /// Print one JSON object (the fields of the Python client's `Status`) instead of text.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    target: Target,
+}
+
+pub fn status(a: StatusArgs) -> Result<()> {
+    let t = Daemon::connect(&a.target.instance)?.status()?;
+    if a.json {
+        println!("{}", reblend::client::status_json(&t));
+    } else {
+        println!("{}", describe(&t));
+    }
+    Ok(())
+}
+
 /// Waits until the daemon just started as `child` answers on `target`, at most `within`;
 /// fails naming its log when it exits first or stays silent.
 pub fn await_daemon(
@@ -260,6 +280,9 @@ pub struct MonitorArgs {
     /// Screen refreshes per second.
     #[arg(long, default_value_t = 4.0, allow_negative_numbers = true)]
     refresh: f64,
+    /// One JSON object per line per refresh (the fields of `reblend status --json`).
+    #[arg(long)]
+    json: bool,
     #[command(flatten)]
     target: Target,
 }
@@ -291,7 +314,9 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
             && let Some(t) = &latest
         {
             let text = describe(t);
-            if tty {
+            if a.json {
+                println!("{}", reblend::client::status_json(t));
+            } else if tty {
                 print!("\x1b[2J\x1b[H{text}\n(instance '{}'; Ctrl-C to quit)\n", d.instance());
             } else {
                 println!("{text}\n");

@@ -1,0 +1,244 @@
+"""The Python client against a real reblendd on loopback.
+
+Each test starts its own daemon with its own --instance and temporary directory, and kills
+and waits on it at the end (with a deadline). The binaries come from $REBLEND_BIN_DIR
+(default: the repository's target/release, which `cargo build --release` makes).
+"""
+
+import ctypes
+import dataclasses
+import itertools
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import iceoryx2 as iox2
+import pytest
+
+import reblend
+from reblend import _schema as S
+
+REPO = Path(__file__).resolve().parents[3]
+BIN = Path(os.environ.get("REBLEND_BIN_DIR", REPO / "target" / "release"))
+_COUNTER = itertools.count()
+
+
+def unique_instance(tag: str) -> str:
+    return f"py{os.getpid()}-{tag}-{next(_COUNTER)}"
+
+
+def wait_until(what, predicate, within=30.0, every=0.05):
+    deadline = time.monotonic() + within
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {within} s waiting for {what}")
+        time.sleep(every)
+
+
+class Reblendd:
+    """A reblendd of its own instance, in `directory`; killed and reaped at the end."""
+
+    def __init__(self, directory: Path, tag: str):
+        self.instance = unique_instance(tag)
+        self.log = directory / "reblendd.log"
+        self.proc = subprocess.Popen(
+            [str(BIN / "reblendd"), "--instance", self.instance, "--stats-dir", str(directory / "stats")],
+            cwd=directory,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=open(self.log, "w"),
+        )
+
+        def up():
+            try:
+                return reblend.Daemon(self.instance).status() is not None
+            except reblend.ReblendError:
+                assert self.proc.poll() is None, f"reblendd exited: {self.log.read_text()}"
+                return False
+
+        wait_until("reblendd to answer", up, within=20.0, every=0.1)
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=10)
+
+
+@pytest.fixture
+def model(tmp_path) -> Path:
+    path = tmp_path / "standin.json"
+    subprocess.run(
+        [str(BIN / "reblend"), "fit", "--task", "reach-standin", "--out", str(path)],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
+    return path
+
+
+@pytest.fixture
+def daemon(tmp_path, request):
+    d = Reblendd(tmp_path, request.node.name[:20].replace("_", "-"))
+    yield d
+    d.close()
+
+
+def test_load_state_start_run_to_done_and_shut_down(daemon, model):
+    d = reblend.Daemon(daemon.instance)
+    assert d.status().state == "idle"
+    assert d.load(str(model)) == "model swapped in"
+    d.state([0.8, 0.6])
+    assert d.start() == "running"
+    done = wait_until("Done", lambda: (s := d.status()).state == "done" and s)
+    assert done.model_generation == 1 and done.faults == 0 and done.rt_allocations == 0
+    assert done.q.tolist() == [0.8, 0.6] and done.setpoint.shape == (7,)
+    assert done.last_fault.code == "none"
+    assert d.shutdown() == "shutting down"
+    assert daemon.proc.wait(timeout=15) == 0
+
+
+def test_a_refused_state_and_refused_commands_raise_with_the_daemons_reason(daemon, model):
+    d = reblend.Daemon(daemon.instance)
+    with pytest.raises(reblend.Refused) as e:
+        d.start()
+    assert e.value.code == reblend.ReplyCode.REFUSED and e.value.reason == "no model loaded"
+    d.load(str(model))
+    with pytest.raises(reblend.Rejected) as e:
+        d.state([50.0, 0.6])
+    assert e.value.reason == "outside the model's state bounds"
+    with pytest.raises(reblend.Rejected) as e:
+        d.state([0.8, 0.6, 0.1])
+    assert e.value.reason == "wrong dimension"
+    with pytest.raises(reblend.Refused) as e:
+        d.set_alpha_s(-1.0)
+    assert e.value.code == reblend.ReplyCode.BAD_REQUEST and "alpha_s" in e.value.reason
+    with pytest.raises(reblend.Refused) as e:
+        d.start()
+    assert e.value.reason == "no environment state received yet"
+    s = d.status()
+    assert s.env_rejected == 2 and s.env_received == s.env_applied + s.env_rejected + s.env_superseded
+
+
+def test_a_stream_of_100_states_at_100_hz_is_counted_exactly(daemon, model):
+    d = reblend.Daemon(daemon.instance)
+    d.load(str(model))
+    states = [[0.7 + 0.002 * k, 0.6] for k in range(100)]
+    r = d.stream(states, rate_hz=100.0)
+    assert r.sent == 100 and r.received == 100 and r.dropped == 0
+    assert r.received == r.applied + r.rejected + r.superseded
+    assert r.rejected == 0
+    s = d.status()
+    assert s.env_received == s.env_applied + s.env_rejected + s.env_superseded
+
+
+def test_telemetry_is_read_as_status_samples(daemon, model):
+    d = reblend.Daemon(daemon.instance)
+    d.load(str(model))
+    d.state([0.9, 0.55])
+    d.start()
+    samples = list(itertools.islice(d.telemetry(), 10))
+    ticks = [s.tick for s in samples]
+    assert ticks == sorted(ticks) and ticks[-1] > ticks[0]
+    assert all(s.setpoint.shape == (7,) for s in samples)
+    assert any(s.state == "running" for s in samples)
+    assert all(abs(sum(w.weight for w in s.weights)) <= 1.0 + 1e-9 for s in samples)
+
+
+def test_status_json_has_the_dataclass_fields_and_values(daemon, model):
+    d = reblend.Daemon(daemon.instance)
+    d.load(str(model))
+    out = subprocess.run(
+        [str(BIN / "reblend"), "status", "--json", "--instance", daemon.instance],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    ).stdout
+    j = json.loads(out)
+    fields = {f.name for f in dataclasses.fields(reblend.Status)}
+    assert set(j) == fields
+    s = d.status()
+    assert (j["state"], j["model_generation"], j["last_fault"]["code"]) == (s.state, s.model_generation, "none")
+    assert set(j["last_fault"]) == {f.name for f in dataclasses.fields(reblend.LastFault)}
+
+
+def test_no_daemon_and_a_daemon_that_does_not_answer_are_different_errors():
+    with pytest.raises(reblend.NotRunning) as e:
+        reblend.Daemon(unique_instance("nobody"))
+    assert "is running" in str(e.value)
+    # A command service whose server never receives: a hung daemon.
+    instance = unique_instance("hung")
+    node = iox2.NodeBuilder.new().signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc)
+    service = (
+        node.service_builder(iox2.ServiceName.new(f"reblend/{instance}/command"))
+        .request_response(S.Request, S.Reply)
+        .max_servers(1)
+        .max_clients(S.QOS_COMMAND_MAX_CLIENTS)
+        .max_nodes(S.QOS_COMMAND_MAX_NODES)
+        .max_active_requests_per_client(S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT)
+        .max_response_buffer_size(S.QOS_COMMAND_RESPONSE_BUFFER)
+        .max_loaned_requests(S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT)
+        .enable_safe_overflow_for_requests(False)
+        .enable_safe_overflow_for_responses(False)
+        .enable_fire_and_forget_requests(False)
+        .create()
+    )
+    server = service.server_builder().create()
+    d = reblend.Daemon(instance)
+    t0 = time.monotonic()
+    with pytest.raises(reblend.NotAnswering) as e:
+        d.status()
+    took = time.monotonic() - t0
+    assert "is not answering" in str(e.value)
+    assert took >= reblend.ANSWER_TIMEOUT  # it waited its deadline, not less
+    del server
+
+
+class WrongRequest(ctypes.Structure):
+    """A `reblend::Request` of another layout, as an older or newer daemon might have."""
+
+    _fields_ = [("schema", ctypes.c_uint32), ("code", ctypes.c_uint32), ("id", ctypes.c_uint64)]
+
+    @staticmethod
+    def type_name() -> str:
+        return "reblend::Request"
+
+
+def test_a_daemon_of_other_payload_types_is_refused_naming_both():
+    instance = unique_instance("mismatch")
+    node = iox2.NodeBuilder.new().signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc)
+    service = (
+        node.service_builder(iox2.ServiceName.new(f"reblend/{instance}/command"))
+        .request_response(WrongRequest, S.Reply)
+        .create()
+    )
+    server = service.server_builder().create()
+    with pytest.raises(reblend.TypeMismatch) as e:
+        reblend.Daemon(instance)
+    message = str(e.value)
+    assert "reblend::Request (16 B, align 8)" in message, message  # the daemon's
+    assert f"reblend::Request ({S.Request.SIZE} B, align 8)" in message, message  # ours
+    del server
+
+
+def test_the_generated_module_is_what_the_rust_definitions_generate():
+    generated = REPO / "clients" / "python" / "reblend" / "_schema.py"
+    r = subprocess.run(
+        [str(BIN / "reblend"), "schema", "--python", "--check", str(generated)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 0, r.stderr
+    S.check_layouts()
+
+
+def test_sigterm_ends_the_daemon_cleanly(daemon):
+    daemon.proc.send_signal(signal.SIGTERM)
+    assert daemon.proc.wait(timeout=15) == 0
