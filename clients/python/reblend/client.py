@@ -263,6 +263,23 @@ def _type_mismatch(config: "iox2.config.Config", service: str, ours: Sequence[ty
     )
 
 
+def command_service(builder):
+    """The command service's builder with every QoS value the daemon sets (`open()` or
+    `create()` it)."""
+    return (
+        builder.request_response(S.Request, S.Reply)
+        .max_servers(1)
+        .max_clients(S.QOS_COMMAND_MAX_CLIENTS)
+        .max_nodes(S.QOS_COMMAND_MAX_NODES)
+        .max_active_requests_per_client(S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT)
+        .max_response_buffer_size(S.QOS_COMMAND_RESPONSE_BUFFER)
+        .max_loaned_requests(S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT)
+        .enable_safe_overflow_for_requests(False)
+        .enable_safe_overflow_for_responses(False)
+        .enable_fire_and_forget_requests(False)
+    )
+
+
 def _check(reply: S.Reply) -> str:
     """The reply's message if it is Ok; else `Busy`, `Refused` with the daemon's reason."""
     message = bytes(reply.message.bytes[: min(reply.message.len, S.TEXT)]).decode("utf-8", "replace")
@@ -300,20 +317,7 @@ class Daemon:
             "env_ready": f"{prefix}/env-ready",
             "command_ready": f"{prefix}/command-ready",
         }
-        service = self._open(
-            "command",
-            lambda b: b.request_response(S.Request, S.Reply)
-            .max_servers(1)
-            .max_clients(S.QOS_COMMAND_MAX_CLIENTS)
-            .max_nodes(S.QOS_COMMAND_MAX_NODES)
-            .max_active_requests_per_client(S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT)
-            .max_response_buffer_size(S.QOS_COMMAND_RESPONSE_BUFFER)
-            .max_loaned_requests(S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT)
-            .enable_safe_overflow_for_requests(False)
-            .enable_safe_overflow_for_responses(False)
-            .enable_fire_and_forget_requests(False),
-            (S.Request, S.Reply),
-        )
+        service = self._open("command", command_service, (S.Request, S.Reply))
         self._client = service.client_builder().backpressure_strategy(iox2.BackpressureStrategy.DiscardData).create()
         self._command_wake = self._notifier("command_ready")
         self._env_wake = None

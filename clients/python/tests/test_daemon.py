@@ -20,6 +20,7 @@ import pytest
 
 import reblend
 from reblend import _schema as S
+from reblend.client import command_service
 
 REPO = Path(__file__).resolve().parents[3]
 BIN = Path(os.environ.get("REBLEND_BIN_DIR", REPO / "target" / "release"))
@@ -175,20 +176,7 @@ def test_no_daemon_and_a_daemon_that_does_not_answer_are_different_errors():
     # A command service whose server never receives: a hung daemon.
     instance = unique_instance("hung")
     node = iox2.NodeBuilder.new().signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc)
-    service = (
-        node.service_builder(iox2.ServiceName.new(f"reblend/{instance}/command"))
-        .request_response(S.Request, S.Reply)
-        .max_servers(1)
-        .max_clients(S.QOS_COMMAND_MAX_CLIENTS)
-        .max_nodes(S.QOS_COMMAND_MAX_NODES)
-        .max_active_requests_per_client(S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT)
-        .max_response_buffer_size(S.QOS_COMMAND_RESPONSE_BUFFER)
-        .max_loaned_requests(S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT)
-        .enable_safe_overflow_for_requests(False)
-        .enable_safe_overflow_for_responses(False)
-        .enable_fire_and_forget_requests(False)
-        .create()
-    )
+    service = command_service(node.service_builder(iox2.ServiceName.new(f"reblend/{instance}/command"))).create()
     server = service.server_builder().create()
     d = reblend.Daemon(instance)
     t0 = time.monotonic()
