@@ -207,6 +207,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
             );
             last_print = Instant::now();
         }
+        if State::from_code(s.state) == Some(State::Fault) {
+            println!("  the movement faulted: {}", s.last_fault.describe());
+            break;
+        }
         if State::from_code(s.state) == Some(State::Done) || t > a.seconds {
             break;
         }
@@ -235,18 +239,18 @@ pub fn run(a: DemoArgs) -> Result<()> {
     ] {
         println!("  {label:<26} {}", summary(&stats, name)?);
     }
-    if a.robot == Robot::LwrSim && State::from_code(s.state) == Some(State::Done) {
-        let final_q = [s.q[0], s.q[1]];
-        let joints: [f64; 7] = std::array::from_fn(|j| s.setpoint[j]);
-        println!(
-            "  final flange position vs the table target at q = ({:.3}, {:.3}): {:.1} mm",
-            final_q[0],
-            final_q[1],
-            1000.0 * reblend::tasks::reach::error(&final_q, &joints)
-        );
-    }
     if a.robot == Robot::LwrSim {
-        drop(sim_guard.take()); // killed and reaped
+        // The simulator's own summary names the joints it measured at the end.
+        let measured = sim_guard.as_mut().and_then(|g| g.stop(libc::SIGINT, Duration::from_secs(5))).and_then(|_| {
+            let out = std::fs::read_to_string(dir.join("lwr-sim.out")).ok()?;
+            let joints = out.split_whitespace().skip_while(|w| *w != "joints").nth(1)?.to_string();
+            let v: Vec<f64> = joints.split(',').filter_map(|x| x.parse().ok()).collect();
+            <[f64; 7]>::try_from(v).ok()
+        });
+        if State::from_code(s.state) == Some(State::Done) {
+            report_reach_errors(&[s.q[0], s.q[1]], measured, &model);
+        }
+        drop(sim_guard.take()); // reaped
         for l in std::fs::read_to_string(dir.join("lwr-sim.log"))
             .unwrap_or_default()
             .lines()
@@ -257,6 +261,28 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     println!("  files: {} (model, logs, stats/*.hgrm)", dir.display());
     Ok(())
+}
+
+/// The demo's last word, measured: the flange's error to the table target at the final q
+/// from the joints the simulator measured, beside the static blend's there (the blended
+/// goal: the model's weights at q on its demonstrations' final poses) and nearest
+/// neighbour's (the one nearest demonstration's final pose), both by forward kinematics.
+fn report_reach_errors(final_q: &[f64; 2], measured: Option<[f64; 7]>, model: &reblend::model::Model) {
+    use reblend::learn::power::Task as _;
+    let Ok(mut task) = reblend::tasks::reach::ReachTask::new(&model.db) else { return };
+    let mm = |reward: f64| -1000.0 * reward.ln();
+    let blend = mm(task.reward(final_q, &model.metric, model.alpha_m));
+    let nearest = mm(task.reward_nearest(final_q));
+    println!("  at the final q = ({:.3}, {:.3}), the flange's error to the table target:", final_q[0], final_q[1]);
+    match measured {
+        Some(j) => println!(
+            "    measured (lwr-sim's joints at the end)  {:6.1} mm",
+            1000.0 * reblend::tasks::reach::error(final_q, &j)
+        ),
+        None => println!("    measured: lwr-sim reported no joints"),
+    }
+    println!("    the static blend at that q              {blend:6.1} mm");
+    println!("    nearest neighbour                       {nearest:6.1} mm");
 }
 
 /// The reaching model: the IK demonstrations of `lwr-sim --write-reaching-demos`, fitted,

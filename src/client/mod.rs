@@ -340,9 +340,9 @@ pub fn status_json(t: &Telemetry) -> serde_json::Value {
     let weights: Vec<serde_json::Value> = t
         .top_index
         .iter()
-        .zip(&t.top_weight)
-        .filter(|(_, w)| **w > 0.0)
-        .map(|(i, w)| serde_json::json!({ "index": i, "weight": w }))
+        .zip(t.top_weight.iter().zip(&t.top_target))
+        .filter(|(_, (w, target))| **w > 0.0 || **target > 0.0)
+        .map(|(i, (w, target))| serde_json::json!({ "index": i, "weight": w, "target": target }))
         .collect();
     let f = &t.last_fault;
     let fault_code = FaultCode::from_code(f.code);
@@ -387,8 +387,17 @@ pub fn state_name(t: &Telemetry) -> &'static str {
 pub fn describe(t: &Telemetry) -> String {
     let q: Vec<String> = t.q[..(t.q_dim as usize).min(ipc::MAX_Q)].iter().map(|v| format!("{v:.3}")).collect();
     let sp: Vec<String> = t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)].iter().map(|v| format!("{v:.3}")).collect();
-    let top: Vec<String> =
-        t.top_index.iter().zip(&t.top_weight).filter(|(_, w)| **w > 0.0).map(|(i, w)| format!("#{i}:{w:.3}")).collect();
+    let top: Vec<String> = t
+        .top_index
+        .iter()
+        .zip(t.top_weight.iter().zip(&t.top_target))
+        .filter(|(_, (w, target))| **w > 0.0 || **target > 0.0)
+        .map(
+            |(i, (w, target))| {
+                if (w - target).abs() < 5e-4 { format!("#{i}:{w:.3}") } else { format!("#{i}:{w:.3}→{target:.3}") }
+            },
+        )
+        .collect();
     let fault = if t.last_fault == FaultCause::NONE {
         String::new()
     } else {
@@ -398,7 +407,7 @@ pub fn describe(t: &Telemetry) -> String {
         "state {}  tick {}  phase {:.3}  model generation {}\n\
          wake latency {:.1} µs (max {:.1})  compute {:.1} µs (max {:.1})  missed periods {}\n\
          env updates: {} received = {} applied + {} rejected + {} superseded (last rejection: {}); {} dropped unread\n\
-         q = [{}]  weights {}\n\
+         q = [{}]  weights (now→target) {}\n\
          setpoint [rad] = [{}]\n\
          RT allocations after warm-up: {}  faults: {}  limited ticks: {}  real-time settings: {}{fault}",
         state_name(t),

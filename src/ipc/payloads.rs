@@ -323,8 +323,10 @@ pub struct Telemetry {
     pub q: [f64; MAX_Q],
     /// Indices of the largest weights.
     pub top_index: [u32; TOP_WEIGHTS],
-    /// The largest weights.
+    /// Their weights now.
     pub top_weight: [f64; TOP_WEIGHTS],
+    /// The weights they glide to (the target weights at the current `q`).
+    pub top_target: [f64; TOP_WEIGHTS],
     /// DoF used in `setpoint`.
     pub dofs: u32,
     /// Blend phase (0 at start, 1 at the nominal end).
@@ -367,6 +369,7 @@ impl Telemetry {
             q: [0.0; MAX_Q],
             top_index: [0; TOP_WEIGHTS],
             top_weight: [0.0; TOP_WEIGHTS],
+            top_target: [0.0; TOP_WEIGHTS],
             dofs: 0,
             phase: 0.0,
             setpoint: [0.0; MAX_DOF],

@@ -129,7 +129,7 @@ pub fn payloads() -> Vec<Payload> {
             compute_ns: S(U64, 1), compute_max_ns: S(U64, 1), missed_periods: S(U64, 1),
             env_received: S(U64, 1), env_rejected: S(U64, 1), env_applied: S(U64, 1),
             env_superseded: S(U64, 1), env_dropped: S(U64, 1), last_reject: S(U32, 1), q_dim: S(U32, 1),
-            q: S(F64, MAX_Q), top_index: S(U32, TOP_WEIGHTS), top_weight: S(F64, TOP_WEIGHTS),
+            q: S(F64, MAX_Q), top_index: S(U32, TOP_WEIGHTS), top_weight: S(F64, TOP_WEIGHTS), top_target: S(F64, TOP_WEIGHTS),
             dofs: S(U32, 1), phase: S(F64, 1), setpoint: S(F64, MAX_DOF),
             rt_allocations: S(U64, 1), model_generation: S(U64, 1), faults: S(U64, 1),
             limited_ticks: S(U64, 1), realtime_ok: S(U32, 1), last_fault: Nested("FaultCause"),

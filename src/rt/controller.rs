@@ -567,20 +567,29 @@ impl Controller {
         t.dofs = self.dofs as u32;
         t.top_index = [0; TOP_WEIGHTS];
         t.top_weight = [0.0; TOP_WEIGHTS];
+        t.top_target = [0.0; TOP_WEIGHTS];
         if let Some(p) = &self.policy {
             t.phase = p.policy.phase();
-            for (i, &w) in p.policy.weights().iter().enumerate() {
+            // The strongest entries by the larger of their weight and its target, so a
+            // glide shows both the entries it leaves and those it goes to.
+            let mut rank = [f64::NEG_INFINITY; TOP_WEIGHTS];
+            for (i, (&w, &target)) in p.policy.weights().iter().zip(p.policy.target_weights()).enumerate() {
+                let r = w.max(target);
                 // insertion into the small sorted top list
                 let mut k = TOP_WEIGHTS;
-                while k > 0 && w > t.top_weight[k - 1] {
+                while k > 0 && r > rank[k - 1] {
                     k -= 1;
                 }
                 if k < TOP_WEIGHTS {
                     for m in (k + 1..TOP_WEIGHTS).rev() {
+                        rank[m] = rank[m - 1];
                         t.top_weight[m] = t.top_weight[m - 1];
+                        t.top_target[m] = t.top_target[m - 1];
                         t.top_index[m] = t.top_index[m - 1];
                     }
+                    rank[k] = r;
                     t.top_weight[k] = w;
+                    t.top_target[k] = target;
                     t.top_index[k] = i as u32;
                 }
             }

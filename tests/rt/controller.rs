@@ -294,3 +294,47 @@ fn adversarial_states_every_tick_keep_every_setpoint_within_the_limits() {
         max_step(&robot.sent)
     );
 }
+
+/// Telemetry shows the glide: the strongest entries by weight or target, each with the
+/// weight it has now and the one it goes to (`reblend status`, `monitor`, the Python client).
+#[test]
+fn telemetry_shows_the_weights_now_and_their_targets_during_a_glide() {
+    let (mut c, mut robot, mut env) = setup(std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians()));
+    let (q1, q2) = ([0.65, 0.52], [0.95, 0.68]);
+    env.queue.push(EnvUpdate::new(0, 1, &q1));
+    c.tick(1e-3, 1, &mut env, &mut robot);
+    c.command(RtCommand::Start).0.unwrap();
+    for k in 0..1000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+    }
+    // The entry q2 weights most, from an offline policy of the same model.
+    let mut m = reach_standin::model().unwrap();
+    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
+    m.alpha_m = 400.0;
+    let mut offline = m.policy(None, WeightFilter::First).unwrap();
+    offline.restart(&q2).unwrap();
+    let targets = offline.target_weights().to_vec();
+    let best = (0..targets.len()).max_by(|&a, &b| targets[a].total_cmp(&targets[b])).unwrap();
+    env.queue.push(EnvUpdate::new(1, 2, &q2));
+    c.tick(1e-3, 1001, &mut env, &mut robot);
+    c.tick(1e-3, 1002, &mut env, &mut robot);
+    let t = *c.telemetry();
+    let slot = t.top_index.iter().position(|&i| i as usize == best).expect("the entry the glide goes to is shown");
+    assert!((t.top_target[slot] - targets[best]).abs() < 1e-12, "its target weight");
+    assert!(
+        t.top_weight[slot] < 0.5 * t.top_target[slot],
+        "still gliding: {} → {}",
+        t.top_weight[slot],
+        t.top_target[slot]
+    );
+    assert!(t.top_weight.iter().zip(&t.top_target).any(|(w, g)| w > g), "an entry the glide leaves is shown too");
+    let gap = (t.top_target[slot] - t.top_weight[slot]).abs();
+    for k in 0..1500 {
+        c.tick(1e-3, 1003 + k, &mut env, &mut robot);
+    }
+    let later = *c.telemetry();
+    assert_eq!(later.state, State::Running as u32);
+    let slot = later.top_index.iter().position(|&i| i as usize == best).expect("still shown");
+    let closer = (later.top_target[slot] - later.top_weight[slot]).abs();
+    assert!(closer < 0.5 * gap, "the gap shrinks as the weights glide: {gap} → {closer}");
+}

@@ -168,7 +168,7 @@ class EnvUpdate(ctypes.Structure):
 
 
 class Telemetry(ctypes.Structure):
-    """`reblend::ipc::Telemetry`: 352 bytes, aligned to 8."""
+    """`reblend::ipc::Telemetry`: 384 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -189,6 +189,7 @@ class Telemetry(ctypes.Structure):
         ("q", ctypes.c_double * 8),
         ("top_index", ctypes.c_uint32 * 4),
         ("top_weight", ctypes.c_double * 4),
+        ("top_target", ctypes.c_double * 4),
         ("dofs", ctypes.c_uint32),
         ("phase", ctypes.c_double),
         ("setpoint", ctypes.c_double * 8),
@@ -200,9 +201,9 @@ class Telemetry(ctypes.Structure):
         ("last_fault", FaultCause),
     ]
 
-    SIZE = 352
+    SIZE = 384
     ALIGN = 8
-    OFFSETS = {"schema": 0, "state": 4, "tick": 8, "wake_latency_ns": 16, "wake_latency_max_ns": 24, "compute_ns": 32, "compute_max_ns": 40, "missed_periods": 48, "env_received": 56, "env_rejected": 64, "env_applied": 72, "env_superseded": 80, "env_dropped": 88, "last_reject": 96, "q_dim": 100, "q": 104, "top_index": 168, "top_weight": 184, "dofs": 216, "phase": 224, "setpoint": 232, "rt_allocations": 296, "model_generation": 304, "faults": 312, "limited_ticks": 320, "realtime_ok": 328, "last_fault": 336}
+    OFFSETS = {"schema": 0, "state": 4, "tick": 8, "wake_latency_ns": 16, "wake_latency_max_ns": 24, "compute_ns": 32, "compute_max_ns": 40, "missed_periods": 48, "env_received": 56, "env_rejected": 64, "env_applied": 72, "env_superseded": 80, "env_dropped": 88, "last_reject": 96, "q_dim": 100, "q": 104, "top_index": 168, "top_weight": 184, "top_target": 216, "dofs": 248, "phase": 256, "setpoint": 264, "rt_allocations": 328, "model_generation": 336, "faults": 344, "limited_ticks": 352, "realtime_ok": 360, "last_fault": 368}
 
     @staticmethod
     def type_name() -> str:
@@ -234,7 +235,7 @@ class Request(ctypes.Structure):
 
 
 class Reply(ctypes.Structure):
-    """`reblend::ipc::Reply`: 624 bytes, aligned to 8."""
+    """`reblend::ipc::Reply`: 656 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -243,7 +244,7 @@ class Reply(ctypes.Structure):
         ("status", Telemetry),
     ]
 
-    SIZE = 624
+    SIZE = 656
     ALIGN = 8
     OFFSETS = {"schema": 0, "code": 4, "message": 8, "status": 272}
 

@@ -78,10 +78,12 @@ class TypeMismatch(ReblendError):
 
 @dataclasses.dataclass(frozen=True)
 class Weight:
-    """One of the strongest blend weights: database entry `index` and its `weight`."""
+    """One of the strongest blend weights: database entry `index`, its `weight` now and the
+    `target` it glides to."""
 
     index: int
     weight: float
+    target: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,7 +133,11 @@ class Status:
             state = "unknown"
         q_dim = min(t.q_dim, S.MAX_Q)
         dofs = min(t.dofs, S.MAX_DOF)
-        weights = [Weight(int(i), float(w)) for i, w in zip(t.top_index, t.top_weight) if w > 0.0]
+        weights = [
+            Weight(int(i), float(w), float(g))
+            for i, w, g in zip(t.top_index, t.top_weight, t.top_target)
+            if w > 0.0 or g > 0.0
+        ]
         f = t.last_fault
         description = S.FAULT_CODES.get(f.code, f"unknown fault code {f.code}")
         code_text = "none" if f.code == S.FaultCode.NONE else description
