@@ -81,7 +81,7 @@ pub struct BridgeCounters {
     pub errors: AtomicU64,
 }
 
-/// The bridge's ring ends, made with the RT side by [`crate::rt::iox_link::link`]; `Send`, so they can move to
+/// The bridge's ring ends, made with the RT side by `rt::iox_link::link` (ipc does not import rt); `Send`, so they can move to
 /// the bridge thread (iceoryx2's IPC ports are not `Send`: they are opened there).
 pub struct BridgeEnds {
     pub(crate) msr_tx: rtrb::Producer<FriFrame>,
