@@ -2,10 +2,10 @@
 //! database sizes of the paper's tasks and a large one:
 //! synthetic (M=18, F=1, 16 basis), pouring-sized (M=12, F=7, 74 basis),
 //! and M=1000, F=7, 30 basis; plus M ∈ {100, 250, 500} at F=7, 30 basis to show the
-//! cost is linear in M. Run: `cargo bench --bench tick`.
+//! cost is linear in M; and one gliding step per weight filter. Run: `cargo bench --bench tick`.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use reblend::blend::{BlendParams, BlendedPolicy};
+use reblend::blend::{BlendParams, BlendedPolicy, WeightFilter};
 use reblend::db::TrajectoryDb;
 use reblend::metric::Metric;
 use reblend::tasks::{generated, obstacle};
@@ -42,6 +42,37 @@ fn step(c: &mut Criterion) {
     }
 }
 
+/// One step while the weights glide (the target alternates every 100 steps), for each
+/// weight filter: what the second-order filter costs against eq. 12's first-order one.
+fn filters(c: &mut Criterion) {
+    let pouring = generated::database(12, 7, 74, 2, 1).unwrap();
+    let mut g = c.benchmark_group("step_gliding_M12_F7_B74");
+    for (name, filter) in
+        [("first_eq12", WeightFilter::First), ("second", WeightFilter::Second), ("none", WeightFilter::None)]
+    {
+        let params = BlendParams { filter, ..BlendParams::default() };
+        let mut p = BlendedPolicy::new(&pouring, &Metric::identity(2), params).unwrap();
+        p.restart(&[0.3, 0.6]).unwrap();
+        let mut out = p.output();
+        let mut k = 0u32;
+        g.bench_function(BenchmarkId::from_parameter(name), |b| {
+            b.iter(|| {
+                k = k.wrapping_add(1);
+                if k % 100 == 0 {
+                    let q = if (k / 100) % 2 == 0 { [0.3, 0.6] } else { [0.7, 0.4] };
+                    p.set_target(&q).unwrap();
+                }
+                if p.phase() > 1.0 {
+                    p.restart(&[0.3, 0.6]).unwrap();
+                }
+                p.step(black_box(1e-3), &mut out).unwrap();
+                black_box(&out);
+            })
+        });
+    }
+    g.finish();
+}
+
 fn retarget(c: &mut Criterion) {
     let pouring = generated::database(12, 7, 74, 2, 1).unwrap();
     let mut p = BlendedPolicy::new(&pouring, &Metric::identity(2), BlendParams::default()).unwrap();
@@ -54,5 +85,5 @@ fn retarget(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, step, retarget);
+criterion_group!(benches, step, filters, retarget);
 criterion_main!(benches);
