@@ -58,8 +58,8 @@ fn filters(c: &mut Criterion) {
         g.bench_function(BenchmarkId::from_parameter(name), |b| {
             b.iter(|| {
                 k = k.wrapping_add(1);
-                if k % 100 == 0 {
-                    let q = if (k / 100) % 2 == 0 { [0.3, 0.6] } else { [0.7, 0.4] };
+                if k.is_multiple_of(100) {
+                    let q = if (k / 100).is_multiple_of(2) { [0.3, 0.6] } else { [0.7, 0.4] };
                     p.set_target(&q).unwrap();
                 }
                 if p.phase() > 1.0 {
