@@ -70,6 +70,12 @@ pub trait RobotLink {
     fn measurement_age_ns(&self, _now_ns: u64) -> Option<u64> {
         None
     }
+    /// For robot pacing: measurements the robot sent, and this remote never saw, between the
+    /// last cycle's and this one's (from their sequence numbers): periods that passed
+    /// unserved. Links without a clock of their own: 0.
+    fn periods_missed(&self) -> u64 {
+        0
+    }
     /// What the link received, for the daemon's log (links without frames: all zero).
     fn counters(&self) -> LinkCounters {
         LinkCounters::default()

@@ -135,6 +135,10 @@ pub struct FriLink<T: FrameTransport> {
     /// Measurements skipped because a newer one was already waiting (the answer goes to
     /// the newest: an answer to an old one would arrive after its cycle anyway).
     pub skipped: u64,
+    /// The sequence number of the last cycle's measurement.
+    prev_seq: Option<u16>,
+    /// Measurements between the last cycle's and this one's (see `periods_missed`).
+    gap: u64,
 }
 
 /// The FRI remote over UDP.
@@ -172,7 +176,14 @@ impl<T: FrameTransport> FriLink<T> {
             rejected: fri::RejectCounts::default(),
             received: 0,
             skipped: 0,
+            prev_seq: None,
+            gap: 0,
         }
+    }
+
+    /// The transport (its counters; a test's scripted one).
+    pub fn transport_mut(&mut self) -> &mut T {
+        &mut self.transport
     }
 
     /// The last measurement.
@@ -243,6 +254,14 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
                         break;
                     }
                 }
+                // The robot numbers its measurements: a jump says how many cycles went by
+                // unseen (a large one is a robot that restarted its count, not a gap).
+                if let Some(m) = &self.last {
+                    let seq = m.header.send_seq;
+                    let gap = self.prev_seq.map_or(0, |p| u64::from(seq.wrapping_sub(p).wrapping_sub(1)));
+                    self.gap = if gap < 1000 { gap } else { 0 };
+                    self.prev_seq = Some(seq);
+                }
                 Ok(())
             }
             Err(RecvError::Empty) => Err(LinkError::Lost),
@@ -276,6 +295,10 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
 
     fn measurement_age_ns(&self, now_ns: u64) -> Option<u64> {
         self.last.as_ref()?.krl.stamp_age_ns(now_ns)
+    }
+
+    fn periods_missed(&self) -> u64 {
+        self.gap
     }
 
     fn counters(&self) -> LinkCounters {

@@ -126,14 +126,17 @@ pub fn run_loop(
                 // sent it (its stamp, on this host's clock, when it has one: lwr-sim),
                 // else one period after the previous wake-up. A timeout is a fault (the
                 // controller sees no fresh measurement).
-                let _ = robot.wait_for_measurement();
+                // Measurements the robot sent that this loop never saw count as missed
+                // periods, and the tick steps the time they took.
+                let fresh = robot.wait_for_measurement().is_ok();
                 let woke = monotonic_ns();
                 let due = match robot.measurement_age_ns(woke) {
-                    Some(age) => woke - age,
-                    None => (last_woke + period_ns).min(woke),
+                    Some(age) if fresh => woke - age,
+                    _ => (last_woke + period_ns).min(woke), // no fresh stamp: not the last one's
                 };
                 last_woke = woke;
-                Wake { deadline_ns: due, woke_ns: woke, missed: 0 }
+                let missed = if fresh { robot.periods_missed() } else { 0 };
+                Wake { deadline_ns: due, woke_ns: woke, missed }
             }
         };
         let t0 = monotonic_ns();

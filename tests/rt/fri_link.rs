@@ -147,3 +147,52 @@ fn endless_garbage_ends_each_cycle_at_its_deadline() {
     assert!(rejected > 3, "{rejected} garbage datagrams rejected");
     println!("endless garbage: 3 cycles of 5 ms ended lost, {rejected} datagrams rejected meanwhile");
 }
+
+/// A robot whose measurements arrive one per cycle, numbered as a script says.
+struct Numbered {
+    seqs: std::collections::VecDeque<u16>,
+    pending: Option<u16>,
+}
+
+impl reblend::rt::fri_link::FrameTransport for Numbered {
+    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend::rt::fri_link::RecvError> {
+        match self.pending.take() {
+            Some(seq) => {
+                let m = measurement(u32::from(seq), 0.1);
+                buf[..MSR_SIZE].copy_from_slice(&m);
+                Ok(MSR_SIZE)
+            }
+            None => Err(reblend::rt::fri_link::RecvError::Empty),
+        }
+    }
+    fn send(&mut self, _frame: &[u8]) -> Result<(), LinkError> {
+        Ok(())
+    }
+    fn timeout_ns(&self) -> u64 {
+        1_000_000
+    }
+}
+
+/// Under robot pacing a measurement the loop never saw is a period that passed unserved:
+/// the robot's sequence numbers say how many (the loop then counts them as missed periods
+/// and steps their time; it used to count none).
+#[test]
+fn gaps_in_the_robots_sequence_numbers_are_periods_missed() {
+    let seqs = [1, 2, 5, 6, 65535, 0, 40000].into();
+    let mut link = reblend::rt::FriLink::new(Numbered { seqs, pending: None });
+    let mut missed = Vec::new();
+    while link_transport_next(&mut link).is_some() {
+        link.wait_for_measurement().unwrap();
+        missed.push(link.periods_missed());
+    }
+    // 5 after 2: 3 and 4 unseen; 65535 after 6 and 40000 after 0: a robot that restarted
+    // its count, not a gap; 0 after 65535: the counter wrapped, none unseen.
+    assert_eq!(missed, [0, 0, 2, 0, 0, 0, 0]);
+}
+
+fn link_transport_next(link: &mut reblend::rt::FriLink<Numbered>) -> Option<u16> {
+    let t = link.transport_mut();
+    let seq = t.seqs.pop_front()?;
+    t.pending = Some(seq);
+    Some(seq)
+}

@@ -256,8 +256,9 @@ fn counters(md: &mut String, all: &[Outcome]) {
     let _ = writeln!(md, "\n## Counters over each window\n");
     let _ = writeln!(
         md,
-        "Missed periods: the timer's skipped periods (timer pacing); for robot pacing, cycles the robot sent that \
-         got no answer in time are `unanswered`. Env: sent by the client = received; received = applied + rejected \
+        "Missed periods: the timer's skipped periods (timer pacing); for robot pacing, the robot's measurements \
+         the loop never served (gaps in their sequence numbers), while the cycles that got no answer in time are \
+         `unanswered`. Env: sent by the client = received; received = applied + rejected \
          + superseded (several updates within one tick: the newest is applied). Starts: the movement restarted on \
          Done; resets: a Fault (robot in monitor mode) cleared. Steal: the time the hypervisor kept this VM's \
          runnable vCPUs off a CPU during the window, summed over the vCPUs (/proc/stat): a busy host, not this \
