@@ -259,7 +259,12 @@ pub fn command_loop(
                 }
                 continue;
             }
-            if let Ok(ipc::Command::LoadModel(path)) = req.decode() {
+            // Decoded once: loads go to the model worker, everything else is served here.
+            let command = match req.decode() {
+                Ok(ipc::Command::LoadModel(path)) => Err(path),
+                other => Ok(other),
+            };
+            if let Err(path) = command {
                 match &mut pending {
                     Some(p) => {
                         let msg = format!("a model load ({}) is in progress", p.path.display());
@@ -284,7 +289,8 @@ pub fn command_loop(
                 }
                 continue;
             }
-            let reply = guarded(|| handle(&req, cfg, rtc, shared, write_tx));
+            let Ok(decoded) = command else { continue };
+            let reply = guarded(|| handle(decoded, rtc, shared, write_tx));
             cache.insert(client, req, reply);
             send_reply(active, reply);
         }
@@ -465,17 +471,17 @@ fn guarded(f: impl FnOnce() -> Reply) -> Reply {
     })
 }
 
+/// Serves one decoded request (`Err`: why it did not decode) other than a model load,
+/// which the command loop hands to the model worker.
 fn handle(
-    req: &Request,
-    cfg: &Config,
+    decoded: Result<ipc::Command, String>,
     rtc: &mut RtClient,
     shared: &Shared,
     write_tx: &std::sync::mpsc::Sender<StatsRequest>,
 ) -> Reply {
-    let bad = |rtc: &mut RtClient, msg: &str| Reply::new(ReplyCode::BadRequest, msg, status(rtc));
-    let cmd = match req.decode() {
+    let cmd = match decoded {
         Ok(c) => c,
-        Err(e) => return bad(rtc, &e),
+        Err(e) => return Reply::new(ReplyCode::BadRequest, &e, status(rtc)),
     };
     let rt_cmd = match cmd {
         ipc::Command::Status => RtCommand::Status,
@@ -484,12 +490,13 @@ fn handle(
         ipc::Command::Reset => RtCommand::Reset,
         ipc::Command::SetAlphaS(a) => RtCommand::SetAlphaS(a),
         ipc::Command::SetMetric(m) => RtCommand::SetMetric(Box::new(m)),
-        ipc::Command::LoadModel(path) => match prepare(&path, cfg) {
-            // The command loop hands loads to the model worker; this path is for a caller
-            // that serves a load synchronously.
-            Ok(p) => RtCommand::Swap(Box::new(p)),
-            Err(e) => return Reply::new(ReplyCode::Failed, &e, status(rtc)),
-        },
+        ipc::Command::LoadModel(_) => {
+            return Reply::new(
+                ReplyCode::Failed,
+                "internal error: a model load reached the synchronous handler",
+                status(rtc),
+            );
+        }
         ipc::Command::WriteStats { reset } => {
             let (tx, rx) = std::sync::mpsc::channel();
             let msg = if write_tx.send(StatsRequest { reset, reply: tx }).is_ok() {

@@ -558,13 +558,7 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
     let mut sim_summary = BTreeMap::new();
     if let Some(mut p) = sim {
         p.stop(libc::SIGINT, Duration::from_secs(5));
-        let text = std::fs::read_to_string(dir.join("lwr-sim.out")).unwrap_or_default();
-        let f: Vec<&str> = text.split_whitespace().collect();
-        for kv in f.chunks(2) {
-            if let [k, v] = kv {
-                sim_summary.insert(k.to_string(), v.to_string());
-            }
-        }
+        sim_summary = configs::sim_summary(&std::fs::read_to_string(dir.join("lwr-sim.out")).unwrap_or_default());
     }
     let _ = d.shutdown();
     if daemon.stop(0, Duration::from_secs(10)).is_none() {

@@ -1,6 +1,6 @@
 //! The configurations the demo and the latency harness start reblendd and lwr-sim with,
 //! built as the typed raw configs (the same types the daemon and the simulator parse), so
-//! no TOML is written by hand.
+//! no TOML is written by hand; and lwr-sim's summary, read back.
 
 use std::path::Path;
 
@@ -64,6 +64,12 @@ pub fn tolerant_sim(link: &str, ports: FriPorts, fifo: i64, spin_us: u64, stats_
     c.realtime.spin = Some(format!("{spin_us}us"));
     c.stats.dir = Some(stats_dir.display().to_string());
     c
+}
+
+/// lwr-sim's summary line (its standard output at exit: `key value` pairs), by key.
+pub fn sim_summary(text: &str) -> std::collections::BTreeMap<String, String> {
+    let words: Vec<&str> = text.split_whitespace().collect();
+    words.chunks_exact(2).map(|kv| (kv[0].to_string(), kv[1].to_string())).collect()
 }
 
 /// Writes `text` to `path`, naming the file on failure.

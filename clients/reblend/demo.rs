@@ -242,9 +242,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
     if a.robot == Robot::LwrSim {
         // The simulator's own summary names the joints it measured at the end.
         let measured = sim_guard.as_mut().and_then(|g| g.stop(libc::SIGINT, Duration::from_secs(5))).and_then(|_| {
-            let out = std::fs::read_to_string(dir.join("lwr-sim.out")).ok()?;
-            let joints = out.split_whitespace().skip_while(|w| *w != "joints").nth(1)?.to_string();
-            let v: Vec<f64> = joints.split(',').filter_map(|x| x.parse().ok()).collect();
+            let summary = configs::sim_summary(&std::fs::read_to_string(dir.join("lwr-sim.out")).ok()?);
+            let v: Vec<f64> = summary.get("joints")?.split(',').filter_map(|x| x.parse().ok()).collect();
             <[f64; 7]>::try_from(v).ok()
         });
         if State::from_code(s.state) == Some(State::Done) {

@@ -331,19 +331,32 @@ impl TelemetryStream {
     }
 }
 
+/// The environment state's components in use (the length clamped).
+fn state_q(t: &Telemetry) -> &[f64] {
+    &t.q[..(t.q_dim as usize).min(ipc::MAX_Q)]
+}
+
+/// The setpoint's joints in use (the length clamped).
+fn setpoint(t: &Telemetry) -> &[f64] {
+    &t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)]
+}
+
+/// The strongest entries shown: (index, weight now, target weight).
+fn top_weights(t: &Telemetry) -> impl Iterator<Item = (u32, f64, f64)> + '_ {
+    t.top_index
+        .iter()
+        .zip(t.top_weight.iter().zip(&t.top_target))
+        .filter(|(_, (w, target))| **w > 0.0 || **target > 0.0)
+        .map(|(&i, (&w, &target))| (i, w, target))
+}
+
 /// The telemetry as JSON, with the field names the Python client's `Status` has
 /// (`reblend status --json`, `reblend monitor --json`).
 pub fn status_json(t: &Telemetry) -> serde_json::Value {
     use crate::ipc::FaultCode;
-    let q = &t.q[..(t.q_dim as usize).min(ipc::MAX_Q)];
-    let setpoint = &t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)];
-    let weights: Vec<serde_json::Value> = t
-        .top_index
-        .iter()
-        .zip(t.top_weight.iter().zip(&t.top_target))
-        .filter(|(_, (w, target))| **w > 0.0 || **target > 0.0)
-        .map(|(i, (w, target))| serde_json::json!({ "index": i, "weight": w, "target": target }))
-        .collect();
+    let (q, setpoint) = (state_q(t), setpoint(t));
+    let weights: Vec<serde_json::Value> =
+        top_weights(t).map(|(i, w, target)| serde_json::json!({ "index": i, "weight": w, "target": target })).collect();
     let f = &t.last_fault;
     let fault_code = FaultCode::from_code(f.code);
     serde_json::json!({
@@ -385,15 +398,11 @@ pub fn state_name(t: &Telemetry) -> &'static str {
 
 /// One human-readable status block (what `reblend status` and `monitor` print).
 pub fn describe(t: &Telemetry) -> String {
-    let q: Vec<String> = t.q[..(t.q_dim as usize).min(ipc::MAX_Q)].iter().map(|v| format!("{v:.3}")).collect();
-    let sp: Vec<String> = t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)].iter().map(|v| format!("{v:.3}")).collect();
-    let top: Vec<String> = t
-        .top_index
-        .iter()
-        .zip(t.top_weight.iter().zip(&t.top_target))
-        .filter(|(_, (w, target))| **w > 0.0 || **target > 0.0)
+    let q: Vec<String> = state_q(t).iter().map(|v| format!("{v:.3}")).collect();
+    let sp: Vec<String> = setpoint(t).iter().map(|v| format!("{v:.3}")).collect();
+    let top: Vec<String> = top_weights(t)
         .map(
-            |(i, (w, target))| {
+            |(i, w, target)| {
                 if (w - target).abs() < 5e-4 { format!("#{i}:{w:.3}") } else { format!("#{i}:{w:.3}→{target:.3}") }
             },
         )
