@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::identifiers::UniqueClientId;
+use reblend::blend::BlendParams;
 use reblend::config::daemon::Config;
 use reblend::ipc::{self, Iox, Reply, ReplyCode, Request, Telemetry};
 use reblend::model::Model;
@@ -374,7 +375,10 @@ fn check_and_build(path: &Path, cfg: &Config) -> Result<PreparedPolicy, (bool, S
     let model = Model::load_bounded(path, limits.max_file_bytes).map_err(|e| (true, e.to_string()))?;
     let unnamed = |e: String| (false, e);
     check_model(&model, cfg).map_err(unnamed)?;
-    let prepared = PreparedPolicy::from_model(&model, cfg.filter).map_err(unnamed)?;
+    let (alpha_s, how) = cfg.alpha_s_for(&model);
+    let params = BlendParams { alpha_s, ..model.blend_params(cfg.filter) };
+    let prepared = PreparedPolicy::with_params(&model, params).map_err(unnamed)?;
+    eprintln!("reblendd: {}: {how}", path.display());
     let step_ns = trial_step_ns(&model, cfg).map_err(unnamed)?;
     let budget_ns = limits.tick_budget * cfg.period_ns() as f64;
     if step_ns > budget_ns {

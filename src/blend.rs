@@ -50,6 +50,90 @@ impl std::str::FromStr for WeightFilter {
     }
 }
 
+/// What a database's trajectories allow the weight glide, per DoF, in phase units
+/// (`φ = t/τ`, all DMPs at one phase, as in the blend): the largest spread of the
+/// entries' positions `D` and phase velocities `D_z`, the largest phase velocity `Z₁` and
+/// phase acceleration `Z₂` of any entry, and the range of the entries' durations.
+///
+/// # The bound
+/// With the [`WeightFilter::Second`] filter (`ω = 2 α_s`) the weights are the target
+/// weights convolved with the non-negative kernel `h(t) = ω² t e^{−ωt}` (∫h = 1), whatever
+/// the targets do; so they stay convex and `Σ ẇ_i c_i = ∫ h'(s) Σ u_i(t−s) c_i ds`, where
+/// `Σ u_i c_i` lies within the spread of the `c_i` and `∫|h'| = 2ω/e`: `|Σ ẇ_i c_i| ≤ ω·spread/e`
+/// for any per-entry values `c_i`. With `y = Σ w_i y_i`, `ẏ_i = z_i/τ`, `τ = Σ w_i τ_i`:
+///
+/// - `|ẏ| ≤ Z₁/τ_min + ω D/e`
+/// - `|ÿ| ≤ Z₂/τ_min² + Z₁ ω (τ_max − τ_min)/(e τ_min²) + 2 ω D_z/(e τ_min) + ω² D (1 + 2/e)`
+///
+/// (the last term from `ẅ = ω²(u − w) − 2ω ẇ`). This holds for any sequence of targets:
+/// jumps, walks, at any rate. It ignores the start fade and is conservative (worst cases
+/// of each term at once); [`fastest_alpha_s`](Self::fastest_alpha_s) inverts it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GlideBounds {
+    /// Largest position spread across entries at one phase, `D` \[unit\].
+    pub spread: Vec<f64>,
+    /// Largest phase-velocity spread, `D_z` \[unit\].
+    pub rate_spread: Vec<f64>,
+    /// Largest |phase velocity| of any entry, `Z₁` \[unit\].
+    pub rate: Vec<f64>,
+    /// Largest |phase acceleration| of any entry, `Z₂` \[unit\].
+    pub curvature: Vec<f64>,
+    /// Shortest duration `τ_min` \[s\].
+    pub tau_min: f64,
+    /// Longest duration `τ_max` \[s\].
+    pub tau_max: f64,
+}
+
+impl GlideBounds {
+    /// Bounds on `|ẏ_n|` \[unit/s\] and `|ÿ_n|` \[unit/s²\] of DoF `n` with the
+    /// second-order filter at `α_s`.
+    pub fn motion_bound(&self, n: usize, alpha_s: f64) -> (f64, f64) {
+        let (w, e, t) = (2.0 * alpha_s, std::f64::consts::E, self.tau_min);
+        let v = self.rate[n] / t + w * self.spread[n] / e;
+        let a = self.curvature[n] / (t * t)
+            + self.rate[n] * w * (self.tau_max - self.tau_min) / (e * t * t)
+            + 2.0 * w * self.rate_spread[n] / (e * t)
+            + w * w * self.spread[n] * (1.0 + 2.0 / e);
+        (v, a)
+    }
+
+    /// The largest `α_s` \[1/s\] (at most `cap`) whose bound keeps every DoF within
+    /// `margin` of `vel_max` and `acc_max`; an error naming the DoF whose trajectories
+    /// alone (no glide) already exceed that.
+    pub fn fastest_alpha_s(&self, vel_max: &[f64], acc_max: &[f64], margin: f64, cap: f64) -> Result<f64, String> {
+        let (e, t) = (std::f64::consts::E, self.tau_min);
+        let mut omega = 2.0 * cap;
+        for n in 0..self.spread.len() {
+            let (vm, am) = (margin * vel_max[n], margin * acc_max[n]);
+            let (v0, a0) = self.motion_bound(n, 0.0);
+            if v0 >= vm || a0 >= am {
+                return Err(format!(
+                    "DoF {n}: the trajectories alone reach {:.3} of its velocity and {:.3} of its acceleration limit \
+                     (bounds {v0:.3} unit/s, {a0:.3} unit/s²), more than the margin {margin}",
+                    v0 / vel_max[n],
+                    a0 / acc_max[n]
+                ));
+            }
+            if self.spread[n] > 0.0 {
+                omega = omega.min(e * (vm - v0) / self.spread[n]);
+            }
+            // c2 ω² + c1 ω + (a0 − am) ≤ 0
+            let c2 = self.spread[n] * (1.0 + 2.0 / e);
+            let c1 = self.rate[n] * (self.tau_max - self.tau_min) / (e * t * t) + 2.0 * self.rate_spread[n] / (e * t);
+            let c0 = a0 - am;
+            let root = if c2 > 0.0 {
+                (-c1 + (c1 * c1 - 4.0 * c2 * c0).sqrt()) / (2.0 * c2)
+            } else if c1 > 0.0 {
+                -c0 / c1
+            } else {
+                f64::INFINITY
+            };
+            omega = omega.min(root);
+        }
+        Ok(0.5 * omega)
+    }
+}
+
 /// A failure on the tick path: `Copy`, cheap, no allocation.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 #[allow(missing_docs)] // variant fields are named by their messages
@@ -258,6 +342,22 @@ impl BlendedPolicy {
         self.phase >= 1.0 - 1e-9
     }
 
+    /// How far a movement is from rest at the static blend of its target, from `out` (the
+    /// last step's output): the largest `|y_n − Σ_i w*_i g_in|` (position to the goal the
+    /// target weights `w*` blend), the largest `|ẏ_n|`, and the largest `|w_i − w*_i|`.
+    /// Allocation-free.
+    pub fn settle_error(&self, out: &BlendOutput) -> (f64, f64, f64) {
+        let f = self.dofs;
+        let (mut pos, mut vel) = (0.0f64, 0.0f64);
+        for n in 0..f.min(out.y.len()).min(out.dy.len()) {
+            let goal: f64 = (0..self.entries).map(|i| self.w_next[i] * self.goal[i * f + n]).sum();
+            pos = pos.max((out.y[n] - goal).abs());
+            vel = vel.max(out.dy[n].abs());
+        }
+        let weights = self.w.iter().zip(&self.w_next).map(|(w, t)| (w - t).abs()).fold(0.0, f64::max);
+        (pos, vel, weights)
+    }
+
     /// Blend parameters in force.
     pub fn params(&self) -> BlendParams {
         self.params
@@ -370,7 +470,12 @@ impl BlendedPolicy {
         self.check_out(out)?;
         self.filter_weights(dt);
         self.update_tau();
-        let h = dt / self.tau_blend;
+        self.advance_phase(dt / self.tau_blend);
+        self.evaluate(out)
+    }
+
+    /// Steps every DMP one phase step `h` (RK4), sharing the basis activations.
+    fn advance_phase(&mut self, h: f64) {
         let use_cache = self.f_cache_phase == self.phase;
         if !use_cache {
             let r0 = self.basis.activations(canonical(self.phase), &mut self.psi0);
@@ -387,7 +492,6 @@ impl BlendedPolicy {
         std::mem::swap(&mut self.f_cache, &mut self.f1);
         self.phase += h;
         self.f_cache_phase = self.phase;
-        self.evaluate(out)
     }
 
     fn check_out(&self, out: &BlendOutput) -> Result<(), BlendError> {
@@ -415,6 +519,53 @@ impl BlendedPolicy {
             }
         }
         if out.y.iter().chain(&out.dy).all(|v| v.is_finite()) { Ok(()) } else { Err(BlendError::NonFiniteOutput) }
+    }
+
+    /// What the database's trajectories allow the weight glide (allocates: off the RT
+    /// thread). Every DMP is run through phase `[0, 2]` (1/1000 steps) from its start; see
+    /// [`GlideBounds`].
+    pub fn glide_bounds(&self) -> GlideBounds {
+        const H: f64 = 1e-3;
+        const END: f64 = 2.0;
+        let (m, f) = (self.entries, self.dofs);
+        let mut p = self.clone();
+        p.phase = 0.0;
+        p.y.copy_from_slice(&p.y0);
+        p.z.copy_from_slice(&p.z0);
+        p.f_cache_phase = f64::NAN;
+        let mut b = GlideBounds {
+            spread: vec![0.0; f],
+            rate_spread: vec![0.0; f],
+            rate: vec![0.0; f],
+            curvature: vec![0.0; f],
+            tau_min: self.tau.iter().copied().fold(f64::INFINITY, f64::min),
+            tau_max: self.tau.iter().copied().fold(0.0, f64::max),
+        };
+        let mut z_prev = p.z.clone();
+        let mut k = 0;
+        loop {
+            for n in 0..f {
+                let (mut lo, mut hi, mut zlo, mut zhi) =
+                    (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+                for i in 0..m {
+                    let (y, z) = (p.y[i * f + n], p.z[i * f + n]);
+                    (lo, hi, zlo, zhi) = (lo.min(y), hi.max(y), zlo.min(z), zhi.max(z));
+                    b.rate[n] = b.rate[n].max(z.abs());
+                    if k > 0 {
+                        b.curvature[n] = b.curvature[n].max(((z - z_prev[i * f + n]) / H).abs());
+                    }
+                }
+                b.spread[n] = b.spread[n].max(hi - lo);
+                b.rate_spread[n] = b.rate_spread[n].max(zhi - zlo);
+            }
+            if p.phase >= END {
+                break;
+            }
+            z_prev.copy_from_slice(&p.z);
+            p.advance_phase(H);
+            k += 1;
+        }
+        b
     }
 
     /// Convenience for offline use (allocates): restarts at `q`, and returns the blended

@@ -50,9 +50,13 @@ pub struct DemoArgs {
     /// Directory for the model, the daemon's log and statistics [default: a new temp dir].
     #[arg(long)]
     dir: Option<PathBuf>,
-    /// Longest the demo runs [s].
-    #[arg(long, default_value_t = 15.0, allow_negative_numbers = true)]
+    /// Longest the demo runs [s]: the movement normally ends (Done) well before.
+    #[arg(long, default_value_t = 40.0, allow_negative_numbers = true)]
     seconds: f64,
+    /// How long the target moves [s]; then it holds still, the weights settle on the
+    /// static blend at the last q, and the movement ends.
+    #[arg(long, default_value_t = 8.0, allow_negative_numbers = true)]
+    move_seconds: f64,
 }
 
 fn reblendd_path() -> Result<PathBuf> {
@@ -81,6 +85,9 @@ fn summary(dir: &Path, name: &str) -> Result<String> {
 pub fn run(a: DemoArgs) -> Result<()> {
     if !(a.seconds.is_finite() && a.seconds >= 2.0 && a.seconds <= 3600.0) {
         bail!("--seconds must be between 2 and 3600");
+    }
+    if !(a.move_seconds.is_finite() && a.move_seconds >= 0.0 && a.move_seconds <= a.seconds) {
+        bail!("--move-seconds must be between 0 and --seconds ({})", a.seconds);
     }
     let instance = a.instance.unwrap_or_else(|| format!("demo-{}", std::process::id()));
     ipc::check_instance(&instance).map_err(|e| anyhow!("--instance: {e}"))?;
@@ -169,7 +176,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let target = Target { instance: instance.clone() };
     let daemon = crate::online::await_daemon(&target, &mut guard, Duration::from_secs(10), &dir.join("reblendd.log"))?;
 
-    println!("3/4 streaming a moving target at 10 Hz and executing (live status every 0.5 s)");
+    println!(
+        "3/4 streaming a target that moves for {} s at 10 Hz, then holds, and executing until the movement has settled (live status every 0.5 s)",
+        a.move_seconds
+    );
     let mut publisher = daemon.env_publisher()?;
     let path = |t: f64| [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()];
     publisher.send(&path(0.0))?;
@@ -191,16 +201,19 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let mut last_print = Instant::now();
     loop {
         let t = t0.elapsed().as_secs_f64();
-        publisher.send(&path(t))?;
+        publisher.send(&path(t.min(a.move_seconds)))?;
         std::thread::sleep(Duration::from_millis(100));
         let s = daemon.status()?;
         if last_print.elapsed() >= Duration::from_millis(500) {
             println!(
-                "  t = {t:4.1} s  {:<8} phase {:.2}  q = ({:.3}, {:.3})  joints [rad] {}  wake {:5.1} µs  compute {:4.1} µs",
+                "  t = {t:4.1} s  {:<8} phase {:.2}  q = ({:.3}, {:.3})  weight {:.3}→{:.3} (entry {})  joints [rad] {}  wake {:5.1} µs  compute {:4.1} µs",
                 State::from_code(s.state).map_or("?", State::name),
                 s.phase,
                 s.q[0],
                 s.q[1],
+                s.top_weight[0],
+                s.top_target[0],
+                s.top_index[0],
                 s.setpoint[..7].iter().map(|v| format!("{v:+.2}")).collect::<Vec<_>>().join(" "),
                 s.wake_latency_ns as f64 / 1e3,
                 s.compute_ns as f64 / 1e3
@@ -248,6 +261,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
         });
         if State::from_code(s.state) == Some(State::Done) {
             report_reach_errors(&[s.q[0], s.q[1]], measured, &model);
+        } else {
+            println!(
+                "  the movement had not settled (Done) within --seconds = {}: no final error to report",
+                a.seconds
+            );
         }
         drop(sim_guard.take()); // reaped
         for l in std::fs::read_to_string(dir.join("lwr-sim.log"))

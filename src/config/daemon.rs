@@ -8,6 +8,7 @@ use crate::blend::WeightFilter;
 use crate::config::parse_duration;
 use crate::ipc::MAX_DOF;
 use crate::lwr::limits::{ACCELERATION_CAP_DEG_S2, JointLimits, LWR4_POSITION_DEG, LWR4_VELOCITY_DEG_S};
+use crate::model::Model;
 use anyhow::{Context, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 
@@ -98,12 +99,34 @@ pub struct RawLimits {
     pub acceleration_deg_s2: Option<Vec<f64>>,
 }
 
+/// How the daemon chooses a model's `α_s` at load (`blend.alpha_s`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AlphaS {
+    /// The fastest glide whose bound ([`crate::blend::GlideBounds`]) keeps the motion within
+    /// `blend.limit_margin` of the joint limits for any sequence of updates (second-order
+    /// filter only; otherwise the model's).
+    Auto,
+    /// The model file's `alpha_s`.
+    Model,
+    /// This value \[1/s\].
+    Fixed(f64),
+}
+
+/// Default `blend.limit_margin`.
+pub const DEFAULT_LIMIT_MARGIN: f64 = 0.7;
+/// The fastest `α_s` `auto` chooses \[1/s\] (a mean delay of 50 ms).
+pub const AUTO_ALPHA_S_MAX: f64 = 20.0;
+
 /// The `[blend]` table of `config/reblendd.toml`, as written (every key optional).
 #[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RawBlend {
     /// `blend.filter`.
     pub filter: Option<String>,
+    /// `blend.alpha_s`: `"auto"`, `"model"` or a number \[1/s\].
+    pub alpha_s: Option<toml::Value>,
+    /// `blend.limit_margin`.
+    pub limit_margin: Option<f64>,
     /// `blend.start_blend`.
     pub start_blend: Option<String>,
 }
@@ -216,6 +239,10 @@ pub struct Config {
     pub limits: JointLimits,
     /// Weight filter of the blend.
     pub filter: WeightFilter,
+    /// How a model's `α_s` is chosen at load.
+    pub alpha_s: AlphaS,
+    /// `auto` keeps the glide's bound within this fraction of the joint limits.
+    pub limit_margin: f64,
     /// Time over which a start's offset to the blend fades out.
     pub start_blend: Duration,
     /// A telemetry snapshot every this many ticks.
@@ -367,7 +394,24 @@ impl Config {
             }
         }
         let filter: WeightFilter =
-            raw.blend.filter.as_deref().unwrap_or("first").parse().map_err(|e| format!("blend.filter: {e}"))?;
+            raw.blend.filter.as_deref().unwrap_or("second").parse().map_err(|e| format!("blend.filter: {e}"))?;
+        let alpha_s = match &raw.blend.alpha_s {
+            None => AlphaS::Auto,
+            Some(toml::Value::String(s)) if s == "auto" => AlphaS::Auto,
+            Some(toml::Value::String(s)) if s == "model" => AlphaS::Model,
+            Some(v) => match v.as_float().or_else(|| v.as_integer().map(|i| i as f64)) {
+                Some(a) if a.is_finite() && a > 0.0 && a <= 1000.0 => AlphaS::Fixed(a),
+                _ => {
+                    return Err(format!(
+                        "blend.alpha_s = {v}: expected \"auto\", \"model\" or a number in (0, 1000] 1/s"
+                    ));
+                }
+            },
+        };
+        let limit_margin = raw.blend.limit_margin.unwrap_or(DEFAULT_LIMIT_MARGIN);
+        if !(limit_margin.is_finite() && limit_margin > 0.0 && limit_margin <= 1.0) {
+            return Err(format!("blend.limit_margin = {limit_margin}: must be in (0, 1]"));
+        }
         let start_blend = parse_duration(raw.blend.start_blend.as_deref().unwrap_or("1s"))
             .map_err(|e| format!("blend.start_blend: {e}"))?;
         if start_blend > Duration::from_secs(60) {
@@ -434,11 +478,49 @@ impl Config {
             home: home.iter().map(|h| h * d2r).collect(),
             limits,
             filter,
+            alpha_s,
+            limit_margin,
             start_blend,
             telemetry_every: (rate_hz / telemetry_hz).round().max(1.0) as u64,
             stats_dir,
             models,
         })
+    }
+
+    /// The `α_s` \[1/s\] a model runs with under this configuration, and a sentence on
+    /// how it was chosen (for the log and the load reply). Allocates: off the RT thread.
+    pub fn alpha_s_for(&self, model: &Model) -> (f64, String) {
+        match self.alpha_s {
+            AlphaS::Fixed(a) => (a, format!("α_s = {a} 1/s (blend.alpha_s)")),
+            AlphaS::Model => (model.alpha_s, format!("α_s = {} 1/s (the model's)", model.alpha_s)),
+            AlphaS::Auto if self.filter != WeightFilter::Second => (
+                model.alpha_s,
+                format!(
+                    "α_s = {} 1/s (the model's: blend.alpha_s = \"auto\" needs the second-order filter)",
+                    model.alpha_s
+                ),
+            ),
+            AlphaS::Auto => {
+                let bounds = match model.policy(None, WeightFilter::Second) {
+                    Ok(p) => p.glide_bounds(),
+                    Err(e) => return (model.alpha_s, format!("α_s = {} 1/s (the model's: {e})", model.alpha_s)),
+                };
+                let (v, a) = (&self.limits.vel_max[..self.home.len()], &self.limits.acc_max[..self.home.len()]);
+                match bounds.fastest_alpha_s(v, a, self.limit_margin, AUTO_ALPHA_S_MAX) {
+                    Ok(alpha) => (
+                        alpha,
+                        format!(
+                            "α_s = {alpha:.4} 1/s (auto: the fastest glide whose bound stays within {} of the joint limits)",
+                            self.limit_margin
+                        ),
+                    ),
+                    Err(e) => (
+                        model.alpha_s,
+                        format!("α_s = {} 1/s (the model's; auto found no safe glide: {e})", model.alpha_s),
+                    ),
+                }
+            }
+        }
     }
 
     /// The period \[ns\].
@@ -500,5 +582,22 @@ mod tests {
         assert_eq!((c.models.max_entries, c.models.max_basis, c.models.max_file_bytes), (1000, 500, 16 << 20));
         assert!(parse("[models]\ntick_budget = 1.5\n").unwrap_err().to_string().contains("models.tick_budget"));
         assert!(parse("[models]\nmax_entries = 0\n").is_err());
+    }
+
+    #[test]
+    fn alpha_s_is_auto_by_default_a_number_or_the_models_and_nothing_else() {
+        let c = parse("").unwrap();
+        assert_eq!((c.filter, c.alpha_s, c.limit_margin), (WeightFilter::Second, AlphaS::Auto, DEFAULT_LIMIT_MARGIN));
+        assert_eq!(parse("[blend]\nalpha_s = 2\n").unwrap().alpha_s, AlphaS::Fixed(2.0));
+        assert_eq!(parse("[blend]\nalpha_s = 0.5\n").unwrap().alpha_s, AlphaS::Fixed(0.5));
+        assert_eq!(parse("[blend]\nalpha_s = \"model\"\n").unwrap().alpha_s, AlphaS::Model);
+        for bad in ["-1", "0", "1e9", "\"fast\"", "nan", "[1]"] {
+            let e = parse(&format!("[blend]\nalpha_s = {bad}\n")).unwrap_err().to_string();
+            assert!(e.contains("blend.alpha_s"), "{bad}: {e}");
+        }
+        for bad in ["0", "1.5", "-0.2"] {
+            let e = parse(&format!("[blend]\nlimit_margin = {bad}\n")).unwrap_err().to_string();
+            assert!(e.contains("blend.limit_margin"), "{bad}: {e}");
+        }
     }
 }

@@ -7,7 +7,7 @@
 //! through [`EnvSource`], so tests drive it with in-process links.
 
 use crate::blend::BlendError;
-use crate::blend::{BlendOutput, BlendedPolicy, WeightFilter};
+use crate::blend::{BlendOutput, BlendParams, BlendedPolicy, WeightFilter};
 use crate::ipc::{self, EnvUpdate, FaultCause, FaultCode, MAX_DOF, MAX_Q, RejectReason, State, TOP_WEIGHTS, Telemetry};
 use crate::lwr::limits::JointLimits;
 use crate::metric::Metric;
@@ -134,6 +134,14 @@ impl RobotLink for LoopbackLink {
     }
 }
 
+/// A movement is Done once past its nominal end, with the blend within this of the goal
+/// its target weights blend \[rad\] (0.1 mm at 1 m)…
+pub const DONE_POSITION_TOL: f64 = 1e-4;
+/// …slower than this \[rad/s\]…
+pub const DONE_VELOCITY_TOL: f64 = 1e-3;
+/// …and every weight within this of its target.
+pub const DONE_WEIGHT_TOL: f64 = 1e-3;
+
 /// A policy ready to run: built off the real-time thread, handed over at a tick boundary.
 pub struct PreparedPolicy {
     /// The blend.
@@ -145,8 +153,15 @@ pub struct PreparedPolicy {
 }
 
 impl PreparedPolicy {
-    /// Builds from a loaded model (allocates: call off the RT thread).
+    /// Builds from a loaded model with its own `α_m` and `α_s` (allocates: call off the RT
+    /// thread).
     pub fn from_model(model: &Model, filter: WeightFilter) -> Result<Self, String> {
+        Self::with_params(model, model.blend_params(filter))
+    }
+
+    /// Builds from a loaded model with these blend parameters (allocates: call off the RT
+    /// thread).
+    pub fn with_params(model: &Model, params: BlendParams) -> Result<Self, String> {
         if model.db.state_dim() > MAX_Q {
             return Err(format!(
                 "the model's state has {} components; at most {MAX_Q} are supported",
@@ -156,7 +171,7 @@ impl PreparedPolicy {
         if model.db.dofs() > MAX_DOF {
             return Err(format!("the model has {} DoF; at most {MAX_DOF} are supported", model.db.dofs()));
         }
-        let policy = model.policy(None, filter).map_err(|e| e.to_string())?;
+        let policy = BlendedPolicy::new(&model.db, &model.metric, params).map_err(|e| e.to_string())?;
         let out = policy.output();
         Ok(Self { policy, out, bounds: model.q_bounds.clone() })
     }
@@ -516,7 +531,15 @@ impl Controller {
                     for j in 0..self.dofs {
                         self.target[j] = p.out.y[j] + self.offset[j] * fade;
                     }
-                    stepped = Ok(p.policy.is_finished());
+                    // Done when converged, not at phase 1: the weights may still glide (the
+                    // DMPs hold at their goals meanwhile), and the final pose is the static
+                    // blend's at the last q.
+                    let (pos, vel, w) = p.policy.settle_error(&p.out);
+                    stepped = Ok(p.policy.is_finished()
+                        && u >= 1.0
+                        && pos <= DONE_POSITION_TOL
+                        && vel <= DONE_VELOCITY_TOL
+                        && w <= DONE_WEIGHT_TOL);
                 }
             }
             match stepped {

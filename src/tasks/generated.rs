@@ -30,3 +30,50 @@ pub fn database(
         .collect::<Result<Vec<_>, DbError>>()?;
     TrajectoryDb::new(entries)
 }
+
+/// A pouring-sized model of smooth robot motions, for reaction tests: 12 demonstrations
+/// (7 DoF, 74 basis functions, 20–35 s) at non-uniformly spread states
+/// `q = (m, x) ∈ [0.044, 0.38] kg × [0.9, 1.3] m`, the paper's pouring ranges. Each goes
+/// from the home pose to a pose above `x` (minimum jerk), tilts the wrist in proportion to
+/// `m`, holds, untilts and returns. Shaped like the pouring database; it pours nothing.
+pub fn pouring_sized() -> Result<crate::model::Model, DbError> {
+    use crate::trajectory::{Trajectory, min_jerk};
+    let mut rng = Rng::new(15);
+    let home: Vec<f64> = crate::lwr::HOME_DEG.iter().map(|d| d.to_radians()).collect();
+    let demos: Vec<(Vec<f64>, Trajectory)> = (0..12)
+        .map(|k| {
+            // Non-uniform: a stratified grid in m, jittered x.
+            let m = 0.044 + (0.38 - 0.044) * ((k % 6) as f64 + rng.uniform()) / 6.0;
+            let x = 0.9 + 0.4 * ((k / 6) as f64 * 0.5 + 0.5 * rng.uniform());
+            let t_end = 20.0 + 15.0 * (m - 0.044) / (0.38 - 0.044);
+            let pose = [
+                0.3 * (x - 1.1),
+                0.4 + 0.8 * (x - 0.9),
+                0.1 * (x - 1.1),
+                -1.6 + 0.9 * (x - 0.9),
+                0.05,
+                0.7 - 0.3 * (x - 0.9),
+                0.0,
+            ];
+            let tilt = 0.6 + 1.2 * (m - 0.044) / (0.38 - 0.044);
+            let samples = (t_end * 100.0).round() as usize + 1;
+            let traj = Trajectory::from_fn(0.0, t_end, samples, 7, |t, out| {
+                let s = t / t_end;
+                let go = min_jerk((s / 0.25).min(1.0)) - min_jerk(((s - 0.8) / 0.2).clamp(0.0, 1.0));
+                let tilting =
+                    min_jerk(((s - 0.25) / 0.2).clamp(0.0, 1.0)) - min_jerk(((s - 0.6) / 0.2).clamp(0.0, 1.0));
+                for j in 0..7 {
+                    out[j] = home[j] + (pose[j] - home[j]) * go;
+                }
+                out[6] += tilt * tilting;
+            })
+            .expect("finite, monotonic samples");
+            (vec![m, x], traj)
+        })
+        .collect();
+    let db = TrajectoryDb::fit(&demos, 74)?;
+    let mut model = crate::model::Model::new(db, None);
+    model.metric = crate::metric::Metric::from_z(2, &[10.0, 0.0, 0.0, 10.0]).expect("a 2 × 2 Z");
+    model.alpha_m = 1.0;
+    Ok(model)
+}

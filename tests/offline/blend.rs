@@ -240,3 +240,23 @@ fn bad_input_is_an_error_not_a_panic() {
     assert!(TrajectoryDb::new(vec![Entry { q: vec![0.0], dmp: d1.clone() }, Entry { q: vec![1.0], dmp: d2 }]).is_err());
     assert!(TrajectoryDb::new(vec![Entry { q: vec![0.0], dmp: d1.clone() }, Entry { q: vec![0.0], dmp: d1 }]).is_err());
 }
+
+#[test]
+fn the_fastest_alpha_s_puts_the_glide_bound_on_the_margin_of_its_binding_joint() {
+    let m = reblend::tasks::generated::pouring_sized().unwrap();
+    let b = m.policy(None, WeightFilter::Second).unwrap().glide_bounds();
+    let (vel, acc) = ([2.0; 7], [5.0; 7]);
+    let alpha = b.fastest_alpha_s(&vel, &acc, 0.7, 1e3).unwrap();
+    let worst = (0..7)
+        .map(|n| {
+            let (v, a) = b.motion_bound(n, alpha);
+            (v / vel[n]).max(a / acc[n])
+        })
+        .fold(0.0, f64::max);
+    assert!((worst - 0.7).abs() < 1e-9, "the bound at the derived α_s is {worst}, not the margin");
+    // Faster would break it; the cap holds; limits the trajectories alone exceed are named.
+    assert!((0..7).any(|n| b.motion_bound(n, alpha * 1.01).1 > 0.7 * acc[n] + 1e-12));
+    assert_eq!(b.fastest_alpha_s(&vel, &acc, 0.7, 0.01).unwrap(), 0.01);
+    let e = b.fastest_alpha_s(&[1e-3; 7], &acc, 0.7, 1e3).unwrap_err();
+    assert!(e.contains("DoF") && e.contains("trajectories alone"), "{e}");
+}

@@ -31,28 +31,66 @@ fn offline(model: &Path, q: &[f64], steps: usize) -> Vec<(f64, Vec<f64>)> {
         .collect()
 }
 
-#[test]
-fn setpoints_follow_the_offline_blend_and_react_smoothly_within_limits() {
-    let models = TempDir::new("models");
-    let model = model_file(&models);
-    let d = Daemon::start("follow", CONFIG, &["--model", model.to_str().unwrap()]);
-    let (q1, q2) = ([0.75, 0.55], [0.95, 0.68]);
+/// A run that switches q from (0.75, 0.55) to (0.95, 0.68) 1.5 s into the movement and
+/// waits for Done: the running samples, the largest |v|/v_max and |a|/a_max of the
+/// setpoints (finite differences over consecutive ticks), and the final status.
+struct Switch {
+    run: Vec<Telemetry>,
+    v_ratio: f64,
+    a_ratio: f64,
+    status: Telemetry,
+}
+
+const Q1: [f64; 2] = [0.75, 0.55];
+const Q2: [f64; 2] = [0.95, 0.68];
+
+fn switch_run(name: &str, model: &Path, config: &str) -> Switch {
+    let d = Daemon::start(name, config, &["--model", model.to_str().unwrap()]);
     d.ok(&["state", "0.75,0.55"]);
     let col = Collector::start(&d.instance);
     d.ok(&["start"]);
     std::thread::sleep(Duration::from_millis(1500));
     d.ok(&["state", "0.95,0.68"]);
-    wait_for(&d, "done", Duration::from_secs(20), |s| s.state == State::Done as u32);
+    wait_for(&d, "done", Duration::from_secs(60), |s| s.state == State::Done as u32);
     std::thread::sleep(Duration::from_millis(100));
     let tel = col.finish();
-    let run: Vec<&Telemetry> =
-        tel.iter().filter(|t| t.state == State::Running as u32 || t.state == State::Done as u32).collect();
+    let run: Vec<Telemetry> =
+        tel.into_iter().filter(|t| t.state == State::Running as u32 || t.state == State::Done as u32).collect();
     assert!(run.len() > 500, "saw {} running samples", run.len());
+    let lim = JointLimits::lwr4(300f64.to_radians());
+    let (mut v_ratio, mut a_ratio) = (0.0f64, 0.0f64);
+    for w in run.windows(3) {
+        if w[1].tick != w[0].tick + 1 || w[2].tick != w[1].tick + 1 {
+            continue;
+        }
+        // A tick after missed periods spans (1 + missed) periods: that is the dt it used.
+        let dt1 = 1e-3 * (1 + w[1].missed_periods - w[0].missed_periods) as f64;
+        let dt2 = 1e-3 * (1 + w[2].missed_periods - w[1].missed_periods) as f64;
+        for j in 0..7 {
+            assert!(w[2].setpoint[j].is_finite());
+            let v1 = (w[1].setpoint[j] - w[0].setpoint[j]) / dt1;
+            let v2 = (w[2].setpoint[j] - w[1].setpoint[j]) / dt2;
+            v_ratio = v_ratio.max(v2.abs() / lim.vel_max[j]);
+            a_ratio = a_ratio.max(((v2 - v1) / dt2).abs() / lim.acc_max[j]);
+        }
+    }
+    let status = status(&d);
+    counters_add_up(&status);
+    assert_eq!(status.rt_allocations, 0);
+    println!("{name}: largest |v|/v_max {v_ratio:.3}, |a|/a_max {a_ratio:.3}, limited ticks {}", status.limited_ticks);
+    Switch { run, v_ratio, a_ratio, status }
+}
+
+#[test]
+fn setpoints_follow_the_offline_blend_and_react_smoothly_within_limits() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let sw = switch_run("follow", &model, CONFIG);
 
     // 1. Before the switch: equal to the offline blend at the same phase.
-    let reference = offline(&model, &q1, 6000);
+    let reference = offline(&model, &Q1, 6000);
     let h = reference[0].0;
-    let before: Vec<&&Telemetry> = run.iter().filter(|t| t.q[..2] == q1).collect();
+    let before: Vec<&Telemetry> = sw.run.iter().filter(|t| t.q[..2] == Q1).collect();
     assert!(before.len() > 200, "{} samples before the switch", before.len());
     let mut worst = 0.0f64;
     for t in &before {
@@ -64,36 +102,34 @@ fn setpoints_follow_the_offline_blend_and_react_smoothly_within_limits() {
     println!("largest |daemon − offline blend| before the switch: {worst:.2e} rad over {} ticks", before.len());
     assert!(worst < 1e-6, "setpoints differ from the offline blend by {worst} rad");
 
-    // 2. Across the switch: every consecutive pair of ticks within the velocity limit, every
-    //    triple within the acceleration limit; the motion reacted (ends away from the q1 blend).
-    let lim = JointLimits::lwr4(300f64.to_radians());
-    let (mut vmax_seen, mut amax_seen) = (0.0f64, 0.0f64);
-    for w in run.windows(3) {
-        if w[1].tick != w[0].tick + 1 || w[2].tick != w[1].tick + 1 {
-            continue;
-        }
-        // A tick after missed periods spans (1 + missed) periods: that is the dt it used.
-        let dt1 = 1e-3 * (1 + w[1].missed_periods - w[0].missed_periods) as f64;
-        let dt2 = 1e-3 * (1 + w[2].missed_periods - w[1].missed_periods) as f64;
-        for j in 0..7 {
-            let v1 = (w[1].setpoint[j] - w[0].setpoint[j]) / dt1;
-            let v2 = (w[2].setpoint[j] - w[1].setpoint[j]) / dt2;
-            assert!(w[2].setpoint[j].is_finite());
-            assert!(v2.abs() <= lim.vel_max[j] + 1e-9, "joint {j} at {} rad/s", v2);
-            assert!((v2 - v1).abs() <= lim.acc_max[j] * dt2 + 1e-6, "joint {j} accelerates {} rad/s²", (v2 - v1) / dt2);
-            vmax_seen = vmax_seen.max(v2.abs());
-            amax_seen = amax_seen.max(((v2 - v1) / dt2).abs());
-        }
-    }
-    println!("largest joint speed {vmax_seen:.3} rad/s, acceleration {amax_seen:.2} rad/s²");
-    let last = run.last().unwrap();
-    assert_eq!(last.q[..2], q2);
+    // 2. Across the switch, with the defaults: well inside the limits the limiter enforces
+    //    (within blend.limit_margin of them), so the limiter never acts.
+    let margin = reblend::config::daemon::DEFAULT_LIMIT_MARGIN;
+    assert!(sw.v_ratio <= margin && sw.a_ratio <= margin, "the default reaction left the margin {margin}");
+    assert_eq!(sw.status.limited_ticks, 0);
+
+    // 3. It reacted, and it ends where the static blend at the new q ends: Done waits for
+    //    the weights to settle.
+    let last = sw.run.last().unwrap();
+    assert_eq!(last.q[..2], Q2);
     let end_q1 = &reference.iter().rev().find(|r| r.0 <= last.phase).unwrap().1;
     let moved = (0..7).map(|j| (last.setpoint[j] - end_q1[j]).abs()).fold(0.0, f64::max);
     assert!(moved > 0.05, "the motion did not react to the new q (differs by {moved} rad)");
-    let s = status(&d);
-    counters_add_up(&s);
-    assert_eq!(s.rt_allocations, 0);
+    let settled = offline(&model, &Q2, 30_000).pop().unwrap().1;
+    let off = (0..7).map(|j| (last.setpoint[j] - settled[j]).abs()).fold(0.0, f64::max);
+    println!("final pose vs the static blend at the new q: {off:.2e} rad");
+    assert!(off < 2e-4, "Done {off} rad away from the static blend at the final q");
+}
+
+#[test]
+fn a_hard_switch_fails_the_smoothness_bound_the_default_meets() {
+    // The bound of the test above is not vacuous: the same switch without a filter leaves it.
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let sw = switch_run("hard", &model, &format!("{CONFIG}[blend]\nfilter = \"none\"\n"));
+    let margin = reblend::config::daemon::DEFAULT_LIMIT_MARGIN;
+    assert!(sw.v_ratio > margin || sw.a_ratio > margin, "a hard switch stayed within {margin} of the limits");
+    assert!(sw.status.limited_ticks > 0, "a hard switch needs the limiter");
 }
 
 #[test]
@@ -451,17 +487,21 @@ fn a_client_that_notifies_does_not_wait_for_the_fallback_poll() {
     let models = TempDir::new("models");
     let model = model_file(&models);
     let d = Daemon::start("wake", "[loop]\nenv_poll = \"100ms\"\n", &["--model", model.to_str().unwrap()]);
-    let raw = Raw::new(&d.instance);
     let names = ipc::ServiceNames::new(&d.instance);
     let node = ipc::node(&format!("test-wake-{}", std::process::id())).unwrap();
     let svc = ipc::env_service(&node, &names, ipc::Open::Existing).unwrap();
     let p = svc.publisher_builder().create().unwrap();
     let waker = ipc::Waker::open(&node, &names.env_ready);
     assert!(waker.is_live(), "the daemon creates the env-ready event");
-    let received = || raw.request(Request::new(CommandCode::Status)).status.env_received;
+    // One connection for every status read: connecting per call costs tens of ms here.
+    let conn = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let received = || conn.status().unwrap().env_received;
+    // The median of 9 updates' delivery times: robust to a few hiccups of a shared machine.
     let timed = |notify: bool| {
         let t0 = Instant::now();
-        for k in 0..8u64 {
+        let mut each = Vec::new();
+        for k in 0..9u64 {
+            let t1 = Instant::now();
             let before = received();
             p.send_copy(EnvUpdate::new(k, monotonic_ns(), &[0.8, 0.6])).unwrap();
             if notify {
@@ -471,12 +511,15 @@ fn a_client_that_notifies_does_not_wait_for_the_fallback_poll() {
                 assert!(t0.elapsed() < Duration::from_secs(20), "update {k} never arrived");
                 std::thread::sleep(Duration::from_millis(1));
             }
+            each.push(t1.elapsed());
         }
-        t0.elapsed()
+        each.sort();
+        each[each.len() / 2]
     };
     let polled = timed(false);
     let woken = timed(true);
-    assert!(woken * 3 < polled, "8 updates: {woken:?} notified vs {polled:?} polled at 100 ms");
+    println!("median delivery: {woken:?} notified, {polled:?} polled at 100 ms");
+    assert!(woken * 3 < polled, "median delivery: {woken:?} notified vs {polled:?} polled at 100 ms");
 }
 
 /// `realtime.keep_awake` starts one SCHED_IDLE spinner per CPU and they end with the daemon.

@@ -9,4 +9,5 @@ static GLOBAL: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingA
 mod alloc;
 mod controller;
 mod fri_link;
+mod reaction;
 mod run_loop;
