@@ -14,6 +14,7 @@ use reblend::blend::BlendParams;
 use reblend::config::daemon::Config;
 use reblend::ipc::{self, Iox, Reply, ReplyCode, Request, Telemetry};
 use reblend::model::Model;
+use reblend::record::LoadedModel;
 use reblend::rt::{Garbage, PreparedPolicy, RtCommand, RtReply};
 use reblend::sys::EventFd;
 
@@ -142,12 +143,23 @@ fn send_reply(active: Active, reply: Reply) {
     }
 }
 
+/// A model built for this daemon, and its JSON (for recordings).
+pub type Prepared = (PreparedPolicy, LoadedModel);
+
+/// The threads the command loop hands work to besides the RT thread.
+pub struct Workers {
+    /// The statistics thread (write-stats).
+    pub stats: mpsc::Sender<StatsRequest>,
+    /// The recorder thread.
+    pub record: crate::record::Handle,
+}
+
 /// The model worker: reads, validates, builds and times models on a thread of its own, so
 /// the command loop keeps answering (stop, status, shutdown) while a load runs, and a load
 /// that never ends is abandoned at `models.load_timeout`.
 struct Loader {
     jobs: mpsc::Sender<(u64, PathBuf)>,
-    done: mpsc::Receiver<(u64, Result<PreparedPolicy, String>)>,
+    done: mpsc::Receiver<(u64, Result<Prepared, String>)>,
 }
 
 impl Loader {
@@ -187,7 +199,7 @@ pub fn command_loop(
     cfg: &Config,
     rtc: &mut RtClient,
     shared: &Shared,
-    write_tx: &std::sync::mpsc::Sender<StatsRequest>,
+    workers: &Workers,
     garbage_rx: &mut rtrb::Consumer<Garbage>,
 ) {
     let mut cache = ReplyCache::default();
@@ -201,7 +213,7 @@ pub fn command_loop(
         while let Ok(g) = garbage_rx.pop() {
             drop(g); // freed here, never on the RT thread
         }
-        finish_load(&mut pending, &mut loader, &mut abandoned, cfg, rtc, &mut cache);
+        finish_load(&mut pending, &mut loader, &mut abandoned, cfg, rtc, &mut cache, &workers.record);
         // Take every pending request first, then serve them in turn. iceoryx2 0.10's
         // `Server::receive` returns the first connection with data in a fixed order, so
         // serving as we receive let the first clients' next requests (sent the instant
@@ -291,7 +303,7 @@ pub fn command_loop(
                 continue;
             }
             let Ok(decoded) = command else { continue };
-            let reply = guarded(|| handle(decoded, rtc, shared, write_tx));
+            let reply = guarded(|| handle(decoded, rtc, shared, workers));
             cache.insert(client, req, reply);
             send_reply(active, reply);
         }
@@ -321,6 +333,7 @@ fn finish_load(
     cfg: &Config,
     rtc: &mut RtClient,
     cache: &mut ReplyCache,
+    record: &crate::record::Handle,
 ) {
     let Some(l) = loader.as_ref() else { return };
     let result = match l.done.try_recv() {
@@ -335,11 +348,21 @@ fn finish_load(
     };
     let Some(p) = pending.take_if(|p| result.is_some() || Instant::now() >= p.deadline) else { return };
     let reply = match result {
-        Some(Ok(prepared)) => match rtc.call(RtCommand::Swap(Box::new(prepared))) {
-            Some(RtReply { result: Ok(m), status, .. }) => Reply::new(ReplyCode::Ok, m, status),
-            Some(RtReply { result: Err(m), status, .. }) => Reply::new(ReplyCode::Refused, m, status),
-            None => Reply::new(ReplyCode::Failed, "the RT thread did not answer within 1 s", Telemetry::empty()),
-        },
+        Some(Ok((prepared, loaded))) => {
+            if let Ok(mut m) = record.models.lock() {
+                m.next = Some(loaded.clone());
+            }
+            match rtc.call(RtCommand::Swap(Box::new(prepared))) {
+                Some(RtReply { result: Ok(m), status, .. }) => {
+                    if let Ok(mut models) = record.models.lock() {
+                        models.current = Some(loaded);
+                    }
+                    Reply::new(ReplyCode::Ok, m, status)
+                }
+                Some(RtReply { result: Err(m), status, .. }) => Reply::new(ReplyCode::Refused, m, status),
+                None => Reply::new(ReplyCode::Failed, "the RT thread did not answer within 1 s", Telemetry::empty()),
+            }
+        }
         Some(Err(e)) => Reply::new(ReplyCode::Failed, &e, status(rtc)),
         None => {
             let msg = format!(
@@ -364,13 +387,13 @@ fn finish_load(
 /// not a regular file or is too large, a model with more entries or basis functions than
 /// `[models]` allows, the wrong DoF, a start or goal outside the joint limits, a step that
 /// would not fit `models.tick_budget` of the period.
-pub fn prepare(path: &Path, cfg: &Config) -> Result<PreparedPolicy, String> {
+pub fn prepare(path: &Path, cfg: &Config) -> Result<Prepared, String> {
     // Errors of the file itself name the path already; the others get it here.
     let checked = check_and_build(path, cfg);
     checked.map_err(|(named, e)| if named { e } else { format!("{}: {e}", path.display()) })
 }
 
-fn check_and_build(path: &Path, cfg: &Config) -> Result<PreparedPolicy, (bool, String)> {
+fn check_and_build(path: &Path, cfg: &Config) -> Result<Prepared, (bool, String)> {
     let limits = &cfg.models;
     let model = Model::load_bounded(path, limits.max_file_bytes).map_err(|e| (true, e.to_string()))?;
     let unnamed = |e: String| (false, e);
@@ -390,7 +413,8 @@ fn check_and_build(path: &Path, cfg: &Config) -> Result<PreparedPolicy, (bool, S
             budget_ns / 1e3
         )));
     }
-    Ok(prepared)
+    let json = serde_json::to_value(&model).map_err(|e| unnamed(format!("the model does not serialise: {e}")))?;
+    Ok((prepared, LoadedModel { path: path.display().to_string(), json }))
 }
 
 /// The model's shape against `[models]` and the robot, its poses against the joint limits.
@@ -448,7 +472,7 @@ fn trial_step_ns(model: &Model, cfg: &Config) -> Result<f64, String> {
 
 /// [`guarded`] for the model worker: a panic while loading is a Failed load, not a dead
 /// worker.
-fn guarded_load(f: impl FnOnce() -> Result<PreparedPolicy, String>) -> Result<PreparedPolicy, String> {
+fn guarded_load<T>(f: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|panic| {
         let what = panic_message(&panic);
         eprintln!("reblendd: BUG: loading a model panicked ({what}); the daemon keeps running");
@@ -477,12 +501,7 @@ fn guarded(f: impl FnOnce() -> Reply) -> Reply {
 
 /// Serves one decoded request (`Err`: why it did not decode) other than a model load,
 /// which the command loop hands to the model worker.
-fn handle(
-    decoded: Result<ipc::Command, String>,
-    rtc: &mut RtClient,
-    shared: &Shared,
-    write_tx: &std::sync::mpsc::Sender<StatsRequest>,
-) -> Reply {
+fn handle(decoded: Result<ipc::Command, String>, rtc: &mut RtClient, shared: &Shared, workers: &Workers) -> Reply {
     let cmd = match decoded {
         Ok(c) => c,
         Err(e) => return Reply::new(ReplyCode::BadRequest, &e, status(rtc)),
@@ -503,7 +522,7 @@ fn handle(
         }
         ipc::Command::WriteStats { reset } => {
             let (tx, rx) = std::sync::mpsc::channel();
-            let msg = if write_tx.send(StatsRequest { reset, reply: tx }).is_ok() {
+            let msg = if workers.stats.send(StatsRequest { reset, reply: tx }).is_ok() {
                 rx.recv_timeout(Duration::from_secs(5))
                     .unwrap_or_else(|_| Err("the statistics thread did not answer".into()))
             } else {
@@ -511,6 +530,19 @@ fn handle(
             };
             return match msg {
                 Ok(m) => Reply::new(ReplyCode::Ok, &m, status(rtc)),
+                Err(e) => Reply::new(ReplyCode::Failed, &e, status(rtc)),
+            };
+        }
+        ipc::Command::RecordStart(path) => {
+            return match workers.record.start(&path) {
+                Ok(m) => Reply::new(ReplyCode::Ok, &m, status(rtc)),
+                Err(e) => Reply::new(ReplyCode::Failed, &e, status(rtc)),
+            };
+        }
+        ipc::Command::RecordStop => {
+            return match workers.record.stop() {
+                Ok(m) => Reply::new(ReplyCode::Ok, &m, status(rtc)),
+                Err(e) if e == "not recording" => Reply::new(ReplyCode::Refused, &e, status(rtc)),
                 Err(e) => Reply::new(ReplyCode::Failed, &e, status(rtc)),
             };
         }

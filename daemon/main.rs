@@ -4,6 +4,7 @@
 mod awake;
 mod commands;
 mod env;
+mod record;
 mod rt;
 mod service;
 mod stats;

@@ -1,16 +1,17 @@
 //! reblendd's start and stop: it makes the rings, starts the threads — the RT loop
 //! (`rt.rs`), the env ingest (`env.rs`), telemetry (`telemetry.rs`), statistics
-//! (`stats.rs`) — and then serves commands on this thread (`commands.rs`). They talk over
+//! (`stats.rs`), recording (`record.rs`) — and then serves commands on this thread (`commands.rs`). They talk over
 //! lock-free SPSC rings (rtrb); only the RT thread touches the controller.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use reblend::config::daemon::Config;
 use reblend::ipc::{self, EnvUpdate, Open, ServiceNames, Telemetry};
-use reblend::rt::{Garbage, LoopPorts, RtCommand, RtReply, TickSample};
+use reblend::record::SessionInfo;
+use reblend::rt::{Garbage, LoopPorts, RecordEvent, RecordPorts, RtCommand, RtReply, TickSample};
 use reblend::sys::EventFd;
 
 use crate::commands::{RtClient, prepare};
@@ -80,6 +81,26 @@ pub fn run(cfg: Config) -> Result<()> {
     prefault(&mut stats_tx, &mut stats_rx, TickSample::default());
     prefault(&mut env_tx, &mut env_rx, EnvUpdate::new(0, 0, &[]));
     let (write_tx, write_rx) = std::sync::mpsc::channel::<crate::stats::StatsRequest>();
+    let (mut rec_tx, mut rec_rx) = rtrb::RingBuffer::<RecordEvent>::new(crate::record::RING);
+    prefault(&mut rec_tx, &mut rec_rx, RecordEvent::End { tick: 0 });
+    let record_on = Arc::new(AtomicBool::new(false));
+    let record_lost = Arc::new(AtomicU64::new(0));
+    let models = Arc::new(Mutex::new(crate::record::Models::default()));
+    let (recorder_tx, recorder_rx) = std::sync::mpsc::channel();
+    let recorder = {
+        let info = SessionInfo {
+            instance: cfg.instance.clone(),
+            rate_hz: cfg.rate_hz,
+            dofs: cfg.home.len(),
+            limits: cfg.limits,
+            start_blend_s: cfg.start_blend.as_secs_f64(),
+        };
+        let (shared, on, lost, models) = (shared.clone(), record_on.clone(), record_lost.clone(), models.clone());
+        std::thread::Builder::new()
+            .name("reblendd-record".into())
+            .spawn(move || crate::record::recorder_thread(info, shared, on, lost, models, recorder_rx, rec_rx))?
+    };
+    let record = crate::record::Handle { tx: recorder_tx, models };
 
     let stats = {
         let (cfg, shared) = (cfg.clone(), shared.clone());
@@ -100,6 +121,7 @@ pub fn run(cfg: Config) -> Result<()> {
                 env: env_rx,
                 env_dropped: shared.env_dropped.clone(),
                 heartbeat: shared.heartbeat.clone(),
+                record: Some(RecordPorts { on: record_on, events: rec_tx, lost: record_lost }),
             };
             crate::rt::rt_thread(cfg, shared, ports)
         })?
@@ -145,8 +167,13 @@ pub fn run(cfg: Config) -> Result<()> {
     let mut rtc = RtClient::new(cmd_tx, reply_rx, reply_ready);
     if let Some(path) = &cfg.model {
         match prepare(path, &cfg) {
-            Ok(p) => match rtc.call(RtCommand::Swap(Box::new(p))) {
-                Some(RtReply { result: Ok(_), .. }) => eprintln!("reblendd: loaded model {}", path.display()),
+            Ok((p, loaded)) => match rtc.call(RtCommand::Swap(Box::new(p))) {
+                Some(RtReply { result: Ok(_), .. }) => {
+                    if let Ok(mut m) = record.models.lock() {
+                        m.current = Some(loaded);
+                    }
+                    eprintln!("reblendd: loaded model {}", path.display())
+                }
                 Some(RtReply { result: Err(e), .. }) => eprintln!("reblendd: model {} refused: {e}", path.display()),
                 None => eprintln!("reblendd: the RT thread did not answer the model swap"),
             },
@@ -166,10 +193,15 @@ pub fn run(cfg: Config) -> Result<()> {
     reblend::sys::sd_notify(&format!("READY=1\nSTATUS=instance '{}' running at {} Hz", cfg.instance, cfg.rate_hz));
     let watchdog = crate::watchdog::spawn(shared.clone());
 
-    crate::commands::command_loop(&server, &cmd_wake, &cfg, &mut rtc, &shared, &write_tx, &mut garbage_rx);
+    let workers = crate::commands::Workers { stats: write_tx, record };
+    crate::commands::command_loop(&server, &cmd_wake, &cfg, &mut rtc, &shared, &workers, &mut garbage_rx);
     reblend::sys::sd_notify("STOPPING=1");
     eprintln!("reblendd: shutting down: stopping, holding, writing statistics");
     let rt_result = rt.join().map_err(|_| anyhow!("the RT thread panicked"))?;
+    drop(workers); // the recorder finishes a recording in progress and ends
+    if recorder.join().is_err() {
+        eprintln!("reblendd: the recorder thread panicked");
+    }
     if let Ok(Err(e)) = telemetry.join() {
         eprintln!("reblendd: telemetry: {e}");
     }

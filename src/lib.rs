@@ -56,6 +56,7 @@ pub mod learn;
 pub mod lwr;
 pub mod metric;
 pub mod model;
+pub mod record;
 pub mod rng;
 pub mod rt;
 pub mod stats;

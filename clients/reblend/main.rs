@@ -11,6 +11,7 @@ mod fit_cmd;
 mod learn_cmd;
 mod online;
 mod plot;
+mod record_cmd;
 mod reproduce;
 
 use std::process::ExitCode;
@@ -65,6 +66,11 @@ enum Command {
     SetAlphaS(online::AlphaArgs),
     /// Send a model file's metric to the running policy (same state dimension).
     SetMetric(online::MetricArgs),
+    /// Record the running daemon's run to an MCAP file (`record start FILE`, `record stop`).
+    #[command(subcommand)]
+    Record(record_cmd::RecordCommand),
+    /// Re-execute a recording offline through the controller; write its setpoints, compare them with the recorded ones.
+    Replay(record_cmd::ReplayArgs),
     /// Make reblendd write its .hgrm latency statistics now (--reset: then start a new window).
     WriteStats(online::WriteStatsArgs),
     /// Stop the motion, hold, write statistics and end reblendd.
@@ -130,6 +136,8 @@ fn main() -> ExitCode {
         Command::WriteStats(a) => online::write_stats(a),
         Command::Shutdown(t) => online::simple(online::Simple::Shutdown, t),
         Command::Schema(a) => schema(a),
+        Command::Record(c) => record_cmd::record(c),
+        Command::Replay(a) => record_cmd::replay(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -235,6 +235,16 @@ impl Daemon {
         self.call(&Command::WriteStats { reset }).map(|r| message(&r))
     }
 
+    /// Starts recording the run to `path` (absolute, a new file the daemon can create).
+    pub fn record_start(&self, path: impl AsRef<Path>) -> Result<String, ClientError> {
+        self.call(&Command::RecordStart(path.as_ref().to_path_buf())).map(|r| message(&r))
+    }
+
+    /// Ends the recording; the daemon's reply counts the messages of every channel.
+    pub fn record_stop(&self) -> Result<String, ClientError> {
+        self.call(&Command::RecordStop).map(|r| message(&r))
+    }
+
     /// A publisher of environment updates on this instance.
     pub fn env_publisher(&self) -> Result<EnvPublisher, ClientError> {
         let service = ipc::env_service(&self.node, &self.names, Open::Existing)
@@ -350,6 +360,16 @@ fn top_weights(t: &Telemetry) -> impl Iterator<Item = (u32, f64, f64)> + '_ {
         .map(|(&i, (&w, &target))| (i, w, target))
 }
 
+/// The weight filter in force: `none`, `first` (eq. 12) or `second`.
+pub fn filter_name(t: &Telemetry) -> &'static str {
+    match t.filter {
+        0 => "none",
+        1 => "first",
+        2 => "second",
+        _ => "unknown",
+    }
+}
+
 /// The telemetry as JSON, with the field names the Python client's `Status` has
 /// (`reblend status --json`, `reblend monitor --json`).
 pub fn status_json(t: &Telemetry) -> serde_json::Value {
@@ -382,6 +402,9 @@ pub fn status_json(t: &Telemetry) -> serde_json::Value {
         "faults": t.faults,
         "limited_ticks": t.limited_ticks,
         "realtime_ok": t.realtime_ok != 0,
+        "alpha_s": t.alpha_s,
+        "filter": filter_name(t),
+        "recording": t.recording != 0,
         "last_fault": {
             "code": fault_code.map_or("unknown", |c| c.describe()),
             "index": (f.index != FaultCause::NO_INDEX).then_some(f.index),
@@ -416,7 +439,7 @@ pub fn describe(t: &Telemetry) -> String {
         "state {}  tick {}  phase {:.3}  model generation {}\n\
          wake latency {:.1} µs (max {:.1})  compute {:.1} µs (max {:.1})  missed periods {}\n\
          env updates: {} received = {} applied + {} rejected + {} superseded (last rejection: {}); {} dropped unread\n\
-         q = [{}]  weights (now→target) {}\n\
+         q = [{}]  weights (now→target) {}  α_s {:.4} 1/s ({} filter){}\n\
          setpoint [rad] = [{}]\n\
          RT allocations after warm-up: {}  faults: {}  limited ticks: {}  real-time settings: {}{fault}",
         state_name(t),
@@ -436,6 +459,9 @@ pub fn describe(t: &Telemetry) -> String {
         t.env_dropped,
         q.join(", "),
         top.join(" "),
+        t.alpha_s,
+        filter_name(t),
+        if t.recording != 0 { "  recording" } else { "" },
         sp.join(", "),
         t.rt_allocations,
         t.faults,

@@ -341,6 +341,12 @@ pub struct Telemetry {
     pub faults: u64,
     /// Ticks whose setpoint the joint limiter changed.
     pub limited_ticks: u64,
+    /// `α_s` in force \[1/s\] (0: no model).
+    pub alpha_s: f64,
+    /// Weight filter in force: 0 none, 1 first (eq. 12), 2 second.
+    pub filter: u32,
+    /// 1 while the run is being recorded.
+    pub recording: u32,
     /// 1 if every requested real-time setting (SCHED_FIFO, mlockall, affinity) was granted.
     pub realtime_ok: u32,
     /// Why the last fault happened ([`FaultCause::NONE`] if none yet).
@@ -377,6 +383,9 @@ impl Telemetry {
             model_generation: 0,
             faults: 0,
             limited_ticks: 0,
+            alpha_s: 0.0,
+            filter: 0,
+            recording: 0,
             realtime_ok: 1,
             last_fault: FaultCause::NONE,
         }
@@ -406,6 +415,10 @@ pub enum CommandCode {
     /// Write the `.hgrm` statistics files now; `value` 1 then empties the histograms (a
     /// new measurement window), 0 keeps them.
     WriteStats = 9,
+    /// Record the run to the new MCAP file at `text` (an absolute path).
+    RecordStart = 10,
+    /// End the recording.
+    RecordStop = 11,
 }
 
 impl CommandCode {
@@ -421,6 +434,8 @@ impl CommandCode {
             7 => Self::Status,
             8 => Self::Shutdown,
             9 => Self::WriteStats,
+            10 => Self::RecordStart,
+            11 => Self::RecordStop,
             _ => return None,
         })
     }
@@ -474,6 +489,10 @@ pub enum Command {
     },
     /// Shut the daemon down.
     Shutdown,
+    /// Record to this new file (an absolute path).
+    RecordStart(std::path::PathBuf),
+    /// End the recording.
+    RecordStop,
 }
 
 impl Command {
@@ -485,7 +504,12 @@ impl Command {
         let mut r = Request::new(self.code());
         r.id = id;
         match self {
-            Command::Status | Command::Start | Command::Stop | Command::Reset | Command::Shutdown => {}
+            Command::Status
+            | Command::Start
+            | Command::Stop
+            | Command::Reset
+            | Command::Shutdown
+            | Command::RecordStop => {}
             Command::SetAlphaS(a) => r.value = *a,
             Command::SetMetric(m) => {
                 let n = m.dim();
@@ -495,14 +519,10 @@ impl Command {
                 r.metric_dim = n as u32;
                 r.metric[..n * n].copy_from_slice(m.z());
             }
-            Command::LoadModel(path) => {
+            Command::LoadModel(path) | Command::RecordStart(path) => {
                 let text = path.to_str().ok_or_else(|| format!("{} is not valid UTF-8", path.display()))?;
                 if text.is_empty() || text.len() > TEXT {
-                    return Err(format!(
-                        "a model path must have 1 to {TEXT} bytes, {} has {}",
-                        path.display(),
-                        text.len()
-                    ));
+                    return Err(format!("a path must have 1 to {TEXT} bytes, {} has {}", path.display(), text.len()));
                 }
                 r.text = Text::new(text);
             }
@@ -523,6 +543,8 @@ impl Command {
             Command::LoadModel(_) => CommandCode::LoadModel,
             Command::WriteStats { .. } => CommandCode::WriteStats,
             Command::Shutdown => CommandCode::Shutdown,
+            Command::RecordStart(_) => CommandCode::RecordStart,
+            Command::RecordStop => CommandCode::RecordStop,
         }
     }
 }
@@ -566,6 +588,12 @@ impl Request {
                 }
             },
             CommandCode::Shutdown => Command::Shutdown,
+            CommandCode::RecordStart => match self.text.get()? {
+                p if std::path::Path::new(p).is_absolute() => Command::RecordStart(p.into()),
+                "" => return Err("record-start needs a file path".into()),
+                p => return Err(format!("record-start needs an absolute path, got '{p}'")),
+            },
+            CommandCode::RecordStop => Command::RecordStop,
         })
     }
 
@@ -665,6 +693,8 @@ mod tests {
             Command::WriteStats { reset: false },
             Command::WriteStats { reset: true },
             Command::Shutdown,
+            Command::RecordStart("/var/lib/reblend/run.mcap".into()),
+            Command::RecordStop,
         ];
         for c in commands {
             let r = c.encode(42).unwrap();
@@ -673,11 +703,14 @@ mod tests {
         }
         assert!(Command::LoadModel("x".repeat(TEXT + 1).into()).encode(1).is_err());
         assert!(Command::LoadModel("".into()).encode(1).is_err());
+        // A recording's path is the daemon's to create: absolute only.
+        let relative = Command::RecordStart("run.mcap".into()).encode(1).unwrap();
+        assert!(relative.decode().unwrap_err().contains("absolute path"));
     }
 
     #[test]
     fn codes_reject_unknown_values() {
-        assert!(CommandCode::from_code(0).is_none() && CommandCode::from_code(10).is_none());
+        assert!(CommandCode::from_code(0).is_none() && CommandCode::from_code(12).is_none());
         assert!(State::from_code(6).is_none() && ReplyCode::from_code(5).is_none());
         assert!(RejectReason::from_code(u32::MAX).is_none());
         assert_eq!(State::from_code(State::Fault as u32), Some(State::Fault));

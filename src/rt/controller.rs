@@ -248,6 +248,8 @@ pub struct TickReport {
     pub faulted: bool,
     /// Why, when it did.
     pub cause: Option<FaultCause>,
+    /// The environment update this tick applied (the newest valid one that arrived).
+    pub env_applied: Option<EnvUpdate>,
 }
 
 impl Controller {
@@ -294,6 +296,11 @@ impl Controller {
     /// The last setpoint sent.
     pub fn setpoint(&self) -> &[f64] {
         &self.setpoint[..self.dofs]
+    }
+
+    /// `α_s` of the policy in force \[1/s\] (0: no model).
+    pub fn alpha_s(&self) -> f64 {
+        self.policy.as_ref().map_or(0.0, |p| p.policy.params().alpha_s)
     }
 
     fn hold_at_measured(&mut self) {
@@ -418,7 +425,7 @@ impl Controller {
         Ok("running")
     }
 
-    fn take_env(&mut self, env: &mut dyn EnvSource) -> Option<u64> {
+    fn take_env(&mut self, env: &mut dyn EnvSource) -> Option<EnvUpdate> {
         let mut newest: Option<EnvUpdate> = None;
         let t = &mut self.telemetry;
         while let Some(u) = env.try_next() {
@@ -461,7 +468,7 @@ impl Controller {
         if let Some(p) = self.policy.as_mut() {
             let _ = p.policy.set_target(&self.q[..dim]);
         }
-        Some(u.stamp_ns)
+        Some(u)
     }
 
     /// Brakes every joint toward zero velocity at the acceleration limit.
@@ -507,8 +514,9 @@ impl Controller {
         if mirror && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
             self.hold_at_measured();
         }
-        if let Some(stamp) = self.take_env(env) {
-            self.pending_stamp_ns = stamp;
+        if let Some(u) = self.take_env(env) {
+            self.pending_stamp_ns = u.stamp_ns;
+            report.env_applied = Some(u);
         }
         if self.state == State::Idle && self.policy.is_some() {
             self.state = State::Ready;
@@ -599,6 +607,13 @@ impl Controller {
         t.top_target = [0.0; TOP_WEIGHTS];
         if let Some(p) = &self.policy {
             t.phase = p.policy.phase();
+            let params = p.policy.params();
+            t.alpha_s = params.alpha_s;
+            t.filter = match params.filter {
+                WeightFilter::None => 0,
+                WeightFilter::First => 1,
+                WeightFilter::Second => 2,
+            };
             // The strongest entries by the larger of their weight and its target, so a
             // glide shows both the entries it leaves and those it goes to.
             let mut rank = [f64::NEG_INFINITY; TOP_WEIGHTS];

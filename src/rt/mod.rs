@@ -20,6 +20,7 @@ pub mod alloc;
 pub mod controller;
 pub mod fri_link;
 pub mod iox_link;
+pub mod record;
 pub mod run;
 pub mod timer;
 
@@ -30,5 +31,6 @@ pub use controller::{
 };
 pub use fri_link::{FriLink, FriUdpLink};
 pub use iox_link::FriIoxLink;
-pub use run::{LoopEnd, LoopPorts, LoopSettings, RtReply, TickSample, run_loop};
+pub use record::RecordEvent;
+pub use run::{LoopEnd, LoopPorts, LoopSettings, RecordPorts, RtReply, TickSample, run_loop};
 pub use timer::DeadlineTimer;

@@ -8,9 +8,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crate::config::daemon::Pacing;
+use crate::ipc::MAX_DOF;
 use crate::ipc::{EnvUpdate, State, Telemetry};
 use crate::rt::alloc;
 use crate::rt::controller::{CommandResult, Controller, EnvSource, Garbage, RobotLink, RtCommand};
+use crate::rt::record::{RecordEvent, Tap};
 use crate::rt::timer::{DeadlineTimer, Wake};
 use crate::sys::{EventFd, monotonic_ns};
 
@@ -60,6 +62,27 @@ pub struct LoopPorts {
     /// The tick count, stored every tick: the daemon's watchdog thread pings systemd only
     /// while it moves.
     pub heartbeat: Arc<AtomicU64>,
+    /// Recording (`None`: this loop never records).
+    pub record: Option<RecordPorts>,
+}
+
+/// The RT thread's end of a recording: while `on` is set, every tick, applied env update
+/// and command goes into the ring, framed by a Begin and an End event.
+pub struct RecordPorts {
+    /// Set by the command thread to record, cleared to stop.
+    pub on: Arc<AtomicBool>,
+    /// Events for the recorder thread.
+    pub events: rtrb::Producer<RecordEvent>,
+    /// Events lost to a full ring since start (a recording that lost any is incomplete).
+    pub lost: Arc<AtomicU64>,
+}
+
+impl RecordPorts {
+    fn push(&mut self, e: RecordEvent) {
+        if self.events.push(e).is_err() {
+            self.lost.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
 
 /// How the loop runs.
@@ -115,6 +138,7 @@ pub fn run_loop(
     let mut stopping_since: Option<u64> = None;
     let mut ticks = 0u64;
     let mut last_woke = monotonic_ns();
+    let mut recording = false;
     if settings.warmup_ticks == 0 {
         alloc::watch_this_thread();
     }
@@ -145,10 +169,31 @@ pub fn run_loop(
         if ticks == settings.warmup_ticks {
             alloc::watch_this_thread();
         }
+        // Recording starts and ends at a tick boundary.
+        let tick_before = ctl.telemetry().tick;
+        if let Some(rec) = ports.record.as_mut() {
+            let on = rec.on.load(Ordering::Acquire);
+            if on && !recording {
+                rec.push(RecordEvent::Begin { tick: tick_before, status: *ctl.telemetry() });
+            } else if !on && recording {
+                rec.push(RecordEvent::End { tick: tick_before });
+            }
+            recording = on;
+        }
         // Commands at the tick boundary.
         let mut replied = false;
         while let Ok((seq, cmd)) = ports.commands.pop() {
+            let event = if recording { RecordEvent::command(&cmd, tick_before + 1) } else { None };
             let (result, garbage) = ctl.command(cmd);
+            if let (Some(rec), Some(mut e)) = (ports.record.as_mut(), event) {
+                if let RecordEvent::Command { ok, value, what, .. } = &mut e {
+                    *ok = result.is_ok();
+                    if *what == crate::rt::record::RecordedCommand::Swap {
+                        *value = ctl.alpha_s();
+                    }
+                }
+                rec.push(e);
+            }
             if let Some(g) = garbage
                 && let Err(rtrb::PushError::Full(g)) = ports.garbage.push(g)
             {
@@ -163,8 +208,29 @@ pub fn run_loop(
         }
         // Step the time that actually passed: after missed periods the movement stays on
         // wall-clock time (eq. 12 and the DMP step are exact for any dt).
-        let report = ctl.tick(dt * (wake.missed + 1) as f64, t0, &mut RingEnv(&mut ports.env), robot);
+        let tick_dt = dt * (wake.missed + 1) as f64;
+        let mut tap = Tap { inner: &mut *robot, measured: [0.0; MAX_DOF], link: 0 };
+        let report = ctl.tick(tick_dt, t0, &mut RingEnv(&mut ports.env), &mut tap);
         let t1 = monotonic_ns();
+        if recording && let Some(rec) = ports.record.as_mut() {
+            let t = ctl.telemetry();
+            if let Some(u) = report.env_applied {
+                rec.push(RecordEvent::Env { tick: t.tick, seq: u.seq, stamp_ns: u.stamp_ns, dim: u.dim, q: u.q });
+            }
+            rec.push(RecordEvent::Tick {
+                tick: t.tick,
+                dt: tick_dt,
+                link: tap.link,
+                commanding: tap.inner.is_commanding(),
+                measured: tap.measured,
+                setpoint: t.setpoint,
+                state: t.state,
+                phase: t.phase,
+                top_index: t.top_index,
+                top_weight: t.top_weight,
+                top_target: t.top_target,
+            });
+        }
         {
             let t = ctl.telemetry_mut();
             t.wake_latency_ns = wake.latency_ns();
@@ -174,6 +240,7 @@ pub fn run_loop(
             t.missed_periods += wake.missed;
             t.rt_allocations = alloc::watched_allocations();
             t.env_dropped = ports.env_dropped.load(Ordering::Relaxed);
+            t.recording = u32::from(recording);
         }
         if ticks.is_multiple_of(telemetry_every) {
             // Published by the telemetry thread; a full ring drops the snapshot (monitors
@@ -199,6 +266,9 @@ pub fn run_loop(
                 break;
             }
         }
+    }
+    if recording && let Some(rec) = ports.record.as_mut() {
+        rec.push(RecordEvent::End { tick: ctl.telemetry().tick });
     }
     ctl.telemetry_mut().rt_allocations = alloc::watched_allocations();
     alloc::unwatch_this_thread();

@@ -10,5 +10,6 @@ mod daemon;
 mod faults;
 mod fri_e2e;
 mod hostile;
+mod record;
 mod reproduce;
 mod service;

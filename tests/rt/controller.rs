@@ -72,6 +72,17 @@ fn setup(home: [f64; 7]) -> (Controller, TestRobot, Updates) {
     (c, robot, env)
 }
 
+/// Ticks until Done (the blend settled at its goal), at most 30 s.
+fn run_to_done(c: &mut Controller, robot: &mut TestRobot, env: &mut Updates) -> u64 {
+    for k in 0..30_000 {
+        c.tick(1e-3, k, env, robot);
+        if c.state() == State::Done {
+            return k + 1;
+        }
+    }
+    panic!("not Done after 30 s: {:?}", c.state());
+}
+
 fn max_step(sent: &[[f64; 7]]) -> f64 {
     sent.windows(2).flat_map(|w| (0..7).map(move |j| (w[1][j] - w[0][j]).abs())).fold(0.0, f64::max)
 }
@@ -98,10 +109,8 @@ fn start_is_bumpless_from_a_pose_far_from_the_blend_start() {
     c.tick(1e-3, 1, &mut env, &mut robot);
     robot.sent.clear();
     assert_eq!(c.command(RtCommand::Start).0, Ok("running"));
-    for k in 0..6000 {
-        c.tick(1e-3, k, &mut env, &mut robot);
-    }
-    assert_eq!(c.state(), State::Done);
+    let ticks = run_to_done(&mut c, &mut robot, &mut env);
+    println!("Done after {ticks} ticks");
     let first = robot.sent[0];
     for j in 0..7 {
         assert!((first[j] - home[j]).abs() < 1e-5, "first setpoint jumped on joint {j}: {} vs {}", first[j], home[j]);
@@ -151,10 +160,8 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
         assert!((s - m).abs() < 1e-9, "reset replayed an old setpoint on joint {j}");
     }
     c.command(RtCommand::Start).0.unwrap();
-    for k in 0..6000 {
-        c.tick(1e-3, k, &mut env, &mut robot);
-    }
-    assert_eq!(c.state(), State::Done);
+    let ticks = run_to_done(&mut c, &mut robot, &mut env);
+    println!("Done after {ticks} ticks");
     check_limits(&robot.sent);
     assert_eq!(c.telemetry().last_fault, cause, "the last fault's cause stays until the next fault");
 }

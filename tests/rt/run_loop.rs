@@ -1,10 +1,11 @@
 //! `rt::run_loop`, the loop the daemon's RT thread runs, driven in-process with a loopback
 //! robot: commands in at tick boundaries with their replies (and the reply event), env
 //! updates applied, telemetry and statistics samples out, a clean stop on shutdown — and
-//! the allocation counter armed from the first tick (`warmup_ticks = 0`) counting 0.
+//! the allocation counter armed from the first tick (`warmup_ticks = 0`) counting 0, with
+//! a recording on for part of the run.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use reblend::blend::WeightFilter;
@@ -13,8 +14,8 @@ use reblend::ipc::{EnvUpdate, State, Telemetry};
 use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::lwr::limits::JointLimits;
 use reblend::rt::{
-    Controller, ControllerParams, Garbage, LoopPorts, LoopSettings, LoopbackLink, PreparedPolicy, RtCommand, RtReply,
-    TickSample, run_loop,
+    Controller, ControllerParams, Garbage, LoopPorts, LoopSettings, LoopbackLink, PreparedPolicy, RecordEvent,
+    RecordPorts, RtCommand, RtReply, TickSample, run_loop,
 };
 use reblend::sys::EventFd;
 use reblend::tasks::reach_standin;
@@ -28,6 +29,9 @@ struct Ends {
     samples: rtrb::Consumer<TickSample>,
     telemetry: rtrb::Consumer<Telemetry>,
     env: rtrb::Producer<EnvUpdate>,
+    record_on: Arc<AtomicBool>,
+    record: rtrb::Consumer<RecordEvent>,
+    record_lost: Arc<AtomicU64>,
 }
 
 fn ports() -> (LoopPorts, Ends) {
@@ -37,6 +41,8 @@ fn ports() -> (LoopPorts, Ends) {
     let (s_tx, s_rx) = rtrb::RingBuffer::new(1 << 14);
     let (t_tx, t_rx) = rtrb::RingBuffer::new(1024);
     let (e_tx, e_rx) = rtrb::RingBuffer::new(64);
+    let (r_tx, r_rx) = rtrb::RingBuffer::new(4096);
+    let (on, lost) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)));
     let ready = Arc::new(EventFd::new().unwrap());
     let loop_ports = LoopPorts {
         commands: cmd_rx,
@@ -48,6 +54,7 @@ fn ports() -> (LoopPorts, Ends) {
         env: e_rx,
         env_dropped: Arc::new(std::sync::atomic::AtomicU64::new(0)),
         heartbeat: Arc::new(std::sync::atomic::AtomicU64::new(0)),
+        record: Some(RecordPorts { on: on.clone(), events: r_tx, lost: lost.clone() }),
     };
     let ends = Ends {
         commands: cmd_tx,
@@ -58,6 +65,9 @@ fn ports() -> (LoopPorts, Ends) {
         telemetry: t_rx,
         env: e_tx,
         seq: 0,
+        record_on: on,
+        record: r_rx,
+        record_lost: lost,
     };
     (loop_ports, ends)
 }
@@ -119,9 +129,11 @@ fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating(
         assert!(Instant::now() < deadline, "the update was never applied");
         std::thread::sleep(Duration::from_millis(5));
     }
+    e.record_on.store(true, Ordering::Release);
     let r = call(&mut e, RtCommand::Start);
     assert_eq!(r.result, Ok("running"));
     std::thread::sleep(Duration::from_millis(300));
+    e.record_on.store(false, Ordering::Release);
     let moving = call(&mut e, RtCommand::Status).status;
     assert_eq!(moving.state, State::Running as u32);
     assert!(moving.phase > 0.0 && moving.tick > 300 / 2, "phase {} after {} ticks", moving.phase, moving.tick);
@@ -137,6 +149,17 @@ fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating(
     assert_eq!(samples as u64, end.tick);
     assert_eq!(snapshots as u64, end.tick / 10);
     assert!(e.garbage.pop().is_err(), "nothing was replaced");
+    // The recording: Begin, the start command, ticks, End, in that order, none lost.
+    let mut events = Vec::new();
+    while let Ok(ev) = e.record.pop() {
+        events.push(ev);
+    }
+    assert_eq!(e.record_lost.load(Ordering::Relaxed), 0);
+    assert!(matches!(events.first(), Some(RecordEvent::Begin { .. })), "{:?}", events.first());
+    assert!(matches!(events.last(), Some(RecordEvent::End { .. })));
+    let started = events.iter().position(|ev| matches!(ev, RecordEvent::Command { ok: true, .. })).unwrap();
+    let ticks = events.iter().filter(|ev| matches!(ev, RecordEvent::Tick { .. })).count();
+    assert!(started < 3 && ticks > 100, "start at {started}, {ticks} ticks");
 }
 
 /// A robot link that allocates once, on the first send.

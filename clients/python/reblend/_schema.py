@@ -5,7 +5,7 @@
 import ctypes
 import enum
 
-SCHEMA = 3
+SCHEMA = 4
 MAX_Q = 8
 MAX_DOF = 8
 MAX_METRIC = 64
@@ -53,6 +53,8 @@ class CommandCode(enum.IntEnum):
     STATUS = 7
     SHUTDOWN = 8
     WRITE_STATS = 9
+    RECORD_START = 10
+    RECORD_STOP = 11
 
 
 class ReplyCode(enum.IntEnum):
@@ -168,7 +170,7 @@ class EnvUpdate(ctypes.Structure):
 
 
 class Telemetry(ctypes.Structure):
-    """`reblend::ipc::Telemetry`: 384 bytes, aligned to 8."""
+    """`reblend::ipc::Telemetry`: 400 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -197,13 +199,16 @@ class Telemetry(ctypes.Structure):
         ("model_generation", ctypes.c_uint64),
         ("faults", ctypes.c_uint64),
         ("limited_ticks", ctypes.c_uint64),
+        ("alpha_s", ctypes.c_double),
+        ("filter", ctypes.c_uint32),
+        ("recording", ctypes.c_uint32),
         ("realtime_ok", ctypes.c_uint32),
         ("last_fault", FaultCause),
     ]
 
-    SIZE = 384
+    SIZE = 400
     ALIGN = 8
-    OFFSETS = {"schema": 0, "state": 4, "tick": 8, "wake_latency_ns": 16, "wake_latency_max_ns": 24, "compute_ns": 32, "compute_max_ns": 40, "missed_periods": 48, "env_received": 56, "env_rejected": 64, "env_applied": 72, "env_superseded": 80, "env_dropped": 88, "last_reject": 96, "q_dim": 100, "q": 104, "top_index": 168, "top_weight": 184, "top_target": 216, "dofs": 248, "phase": 256, "setpoint": 264, "rt_allocations": 328, "model_generation": 336, "faults": 344, "limited_ticks": 352, "realtime_ok": 360, "last_fault": 368}
+    OFFSETS = {"schema": 0, "state": 4, "tick": 8, "wake_latency_ns": 16, "wake_latency_max_ns": 24, "compute_ns": 32, "compute_max_ns": 40, "missed_periods": 48, "env_received": 56, "env_rejected": 64, "env_applied": 72, "env_superseded": 80, "env_dropped": 88, "last_reject": 96, "q_dim": 100, "q": 104, "top_index": 168, "top_weight": 184, "top_target": 216, "dofs": 248, "phase": 256, "setpoint": 264, "rt_allocations": 328, "model_generation": 336, "faults": 344, "limited_ticks": 352, "alpha_s": 360, "filter": 368, "recording": 372, "realtime_ok": 376, "last_fault": 384}
 
     @staticmethod
     def type_name() -> str:
@@ -235,7 +240,7 @@ class Request(ctypes.Structure):
 
 
 class Reply(ctypes.Structure):
-    """`reblend::ipc::Reply`: 656 bytes, aligned to 8."""
+    """`reblend::ipc::Reply`: 672 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -244,7 +249,7 @@ class Reply(ctypes.Structure):
         ("status", Telemetry),
     ]
 
-    SIZE = 656
+    SIZE = 672
     ALIGN = 8
     OFFSETS = {"schema": 0, "code": 4, "message": 8, "status": 272}
 

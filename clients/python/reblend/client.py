@@ -123,6 +123,9 @@ class Status:
     limited_ticks: int
     realtime_ok: bool
     last_fault: LastFault
+    alpha_s: float
+    filter: str
+    recording: bool
 
     @staticmethod
     def from_telemetry(t: S.Telemetry) -> "Status":
@@ -173,6 +176,9 @@ class Status:
             limited_ticks=t.limited_ticks,
             realtime_ok=t.realtime_ok != 0,
             last_fault=LastFault(code=code_text, index=index, tick=f.tick, description=detail),
+            alpha_s=t.alpha_s,
+            filter={0: "none", 1: "first", 2: "second"}.get(t.filter, "unknown"),
+            recording=t.recording != 0,
         )
 
 
@@ -442,6 +448,14 @@ class Daemon:
     def write_stats(self, reset: bool = False) -> str:
         """Makes the daemon write its .hgrm files (`reset`: then start a new window)."""
         return self._call(S.CommandCode.WRITE_STATS, value=1.0 if reset else 0.0)
+
+    def record_start(self, path: str) -> str:
+        """Starts recording the run to `path`, a new MCAP file the daemon creates."""
+        return self._call(S.CommandCode.RECORD_START, text=os.path.abspath(path))
+
+    def record_stop(self) -> str:
+        """Ends the recording; the reply counts the messages of every channel."""
+        return self._call(S.CommandCode.RECORD_STOP)
 
     def shutdown(self) -> str:
         """Stops the motion, holds, writes statistics and ends the daemon."""

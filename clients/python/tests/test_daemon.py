@@ -230,3 +230,40 @@ def test_the_generated_module_is_what_the_rust_definitions_generate():
 def test_sigterm_ends_the_daemon_cleanly(daemon):
     daemon.proc.send_signal(signal.SIGTERM)
     assert daemon.proc.wait(timeout=15) == 0
+
+
+def test_a_recording_opens_in_the_independent_mcap_reader_with_the_counts_the_daemon_reports(daemon, model, tmp_path):
+    from mcap.reader import make_reader
+
+    d = reblend.Daemon(daemon.instance)
+    d.load(str(model))
+    d.state([0.7, 0.55])
+    applied_before = d.status().env_applied
+    path = tmp_path / "run.mcap"
+    assert d.record_start(str(path)).startswith("recording to")
+    assert d.status().recording
+    d.start()
+    d.stream([[0.7 + 0.003 * k, 0.55 + 0.001 * k] for k in range(60)], rate_hz=50.0)
+    wait_until("Done", lambda: d.status().state == "done", within=60.0)
+    reply = d.record_stop()
+    assert "0 events lost" in reply
+    # "recorded to FILE: /reblend/session 1, /reblend/model 1, ...; 0 events lost"
+    reported = {}
+    for part in reply.split(": ", 1)[1].split(";")[0].split(", "):
+        topic, count = part.rsplit(" ", 1)
+        reported[topic] = int(count)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {c.topic: summary.statistics.channel_message_counts.get(i, 0) for i, c in summary.channels.items()}
+    assert counts == reported
+    assert set(counts) == {"/reblend/session", "/reblend/model", "/reblend/command", "/reblend/env", "/reblend/tick"}
+    # Every update applied while recording (60 sent; one superseded by the next in the same
+    # tick is not applied, hence not recorded).
+    assert counts["/reblend/env"] == d.status().env_applied - applied_before > 0
+    assert counts["/reblend/command"] == 1 and counts["/reblend/tick"] > 1000
+    assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
+    # Every message is JSON a plotting tool can read without reblend.
+    with open(path, "rb") as f:
+        ticks = [json.loads(m.data) for _, ch, m in make_reader(f).iter_messages(topics=["/reblend/tick"])]
+    assert len(ticks) == counts["/reblend/tick"] and len(ticks[-1]["setpoint"]) == 7
+    assert ticks[-1]["state"] == "done" and {"index", "now", "target"} <= set(ticks[-1]["weights"])

@@ -1,0 +1,83 @@
+//! Record and replay (#17): a daemon on loopback records a run with a random q walk
+//! streamed to it; the recording read back replays bit for bit through the controller,
+//! and a replay that applies one update a tick late differs.
+
+use std::time::Duration;
+
+use crate::util::{Daemon, TempDir, model_file, status, wait_for};
+use reblend::client;
+use reblend::ipc::State;
+use reblend::rng::Rng;
+
+#[test]
+fn a_recorded_run_replays_bit_for_bit_and_an_update_moved_by_one_tick_does_not() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("record", "", &["--model", model.to_str().unwrap()]);
+    let file = d.dir.join("run.mcap");
+    let c = client::Daemon::connect(&d.instance).unwrap();
+    let mut env = c.env_publisher().unwrap();
+    env.send(&[0.7, 0.55]).unwrap();
+    wait_for(&d, "q", Duration::from_secs(5), |s| s.env_applied >= 1);
+    let started = c.record_start(&file).unwrap();
+    assert!(started.contains("recording to"), "{started}");
+    let again = c.record_start(d.dir.join("second.mcap")).unwrap_err().to_string();
+    assert!(again.contains("already recording"), "{again}");
+    assert!(!d.dir.join("second.mcap").exists(), "a refused recording leaves no file");
+    c.start().unwrap();
+    // A random walk at about 100 Hz for 2 s, inside the model's bounds.
+    let mut rng = Rng::new(17);
+    let mut q = [0.7, 0.55];
+    for _ in 0..200 {
+        q[0] = (q[0] + 0.01 * rng.normal()).clamp(0.62, 0.98);
+        q[1] = (q[1] + 0.005 * rng.normal()).clamp(0.52, 0.68);
+        env.send(&q).unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    c.set_alpha_s(1.5).unwrap();
+    wait_for(&d, "done", Duration::from_secs(60), |s| s.state == State::Done as u32);
+    assert_eq!(status(&d).recording, 1);
+    let stopped = c.record_stop().unwrap();
+    println!("{stopped}");
+    assert!(stopped.contains("0 events lost"), "{stopped}");
+    assert_eq!(status(&d).recording, 0);
+    assert!(c.record_stop().unwrap_err().to_string().contains("not recording"));
+
+    let bytes = std::fs::read(&file).unwrap();
+    let rec = reblend::record::read(&bytes).unwrap();
+    // The daemon's counts are the file's.
+    assert!(stopped.contains(&rec.counts.to_string()), "the reply {stopped:?} vs the file's {}", rec.counts);
+    let s = status(&d);
+    assert_eq!(rec.counts.0[3], s.env_applied - 1, "every update applied while recording, recorded");
+    assert_eq!(rec.counts.0[2], 2, "start and set-alpha-s");
+    let out = reblend::record::replay(&rec).unwrap();
+    assert!(!out.began_moving);
+    assert_eq!(out.ticks.len() as u64, rec.counts.ticks());
+    let (worst, first) = out.compare();
+    println!("replay of {} ticks: largest difference {worst:e} rad, first at {first:?}", out.ticks.len());
+    assert_eq!(first, None, "the replay differs from the recording (largest {worst:e} rad)");
+
+    // Sensitivity: an update applied one tick later than recorded changes the setpoints.
+    let mut late = rec.clone();
+    let (&tick, _) = late.env.iter().min_by_key(|(t, _)| **t).unwrap();
+    let u = late.env.remove(&tick).unwrap();
+    late.env.insert(tick + 1, u);
+    let (worst, first) = reblend::record::replay(&late).unwrap().compare();
+    println!("with the first update one tick late: largest difference {worst:e} rad from tick {first:?}");
+    assert!(
+        first.is_some_and(|f| f >= tick),
+        "moving the update at tick {tick} by a tick must show, from that tick on"
+    );
+
+    // `reblend replay --compare` says the same, and writes the setpoints.
+    let csv = d.dir.join("replay.csv");
+    let o = crate::util::reblend(
+        d.dir.path(),
+        &["replay", file.to_str().unwrap(), "--csv", csv.to_str().unwrap(), "--compare"],
+        Duration::from_secs(60),
+    );
+    let text = crate::util::stdout(&o);
+    assert!(o.status.success() && text.contains("bit for bit"), "{text}{}", crate::util::stderr(&o));
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count();
+    assert_eq!(rows as u64, rec.counts.ticks() + 1);
+}
