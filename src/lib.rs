@@ -16,11 +16,12 @@
 //! - [`ipc`]: the IPC contract (payloads, services, wake events, robot-frame ports);
 //! - [`client`]: the typed client of reblendd that every Rust client uses;
 //! - [`rt`]: only what runs on the 1 kHz thread (the controller, the links' RT halves, the loop);
+//! - [`record`]: recordings of a run (MCAP) and their replay through the controller;
 //! - [`rng`]: a seeded, bit-reproducible random-number generator.
 //!
 //! Imports run one way (ARCHITECTURE.md draws it): `sys` ← everything; the maths ← `learn`,
 //! `tasks`, `rt`; `lwr` ← `tasks`, `rt`; `ipc`, `stats`, `config` ← `client`, `rt` and the
-//! binaries. `lwr` imports no maths and `ipc` imports no `rt`.
+//! binaries; `record` sits above `rt`. `lwr` imports no maths and `ipc` imports no `rt`.
 //!
 //! The blended policy allocates nothing after construction: it is built to be stepped
 //! from a real-time loop.

@@ -132,7 +132,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
             FriLink::FriUdp => ("fri-udp", format!("UDP 127.0.0.1:{}", ports.remote)),
         };
         let fifo = if unsafe { libc::geteuid() } == 0 { 80 } else { 0 };
-        let daemon_cfg = configs::daemon_on_robot(link, ports, fifo, 0, false);
+        let mut daemon_cfg = configs::daemon_on_robot(link, ports, fifo, 0, false);
+        // A shared machine stalls for tens of ms now and then: the demo waits that long
+        // for a measurement before it calls the link lost (default: 10 ms).
+        daemon_cfg.robot.timeout = Some("100ms".into());
         configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
         let sim_cfg = configs::tolerant_sim(link, ports, (fifo - 1).max(0), 0, &dir.join("sim-stats"));
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
@@ -141,7 +144,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
         println!(
             "    demo policy: command mode after 100 cycles at OK quality (default: PERFECT); never left for poor"
         );
-        println!("    timing, only after 50 missed answers in a row (defaults: below OK, or 3 in a row)");
+        println!("    timing, only after 50 missed answers in a row (defaults: below OK, or 3 in a row); reblendd");
+        println!("    calls the link lost after 100 ms without a measurement (default 10 ms)");
     } else {
         println!("2/4 starting reblendd (instance '{instance}', loopback robot, 1 kHz)");
     }

@@ -9,8 +9,8 @@
 //! robot link, and the robot link's send/receive (a UDP datagram or an SPSC ring plus an
 //! eventfd write). It makes **no iceoryx2 call**: iceoryx2 0.10 allocates on publish and
 //! when a subscriber first meets a publisher (ARCHITECTURE.md has the measurements), so
-//! env updates, telemetry and the iceoryx2 robot frames cross to IO threads through
-//! lock-free rings. Faults are `Copy` values ([`FaultCause`]); bad input is counted and
+//! env updates, telemetry, the iceoryx2 robot frames and recordings ([`record`]) cross to
+//! IO threads through lock-free rings. Faults are `Copy` values ([`FaultCause`]); bad input is counted and
 //! dropped. Everything is allocated before the first tick; a model is parsed and built on
 //! another thread and arrives as a prepared object at a tick boundary; what the RT thread
 //! replaces goes back to be freed elsewhere. [`alloc`] lets the daemon *prove* the first
