@@ -178,7 +178,10 @@ fn the_demo_ends_at_the_static_blend_of_its_final_q_and_prints_the_three_errors(
     let out = stdout(&o);
     assert!(o.status.success(), "the demo failed:\n{out}\n{}", stderr(&o));
     let mm = |label: &str| -> f64 {
-        let line = out.lines().find(|l| l.trim_start().starts_with(label)).unwrap_or_else(|| panic!("no {label:?} in:\n{out}"));
+        let line = out
+            .lines()
+            .find(|l| l.trim_start().starts_with(label))
+            .unwrap_or_else(|| panic!("no {label:?} in:\n{out}"));
         line.split_whitespace().rev().nth(1).and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{line}"))
     };
     let (measured, blend, nearest) = (mm("measured"), mm("the static blend"), mm("nearest neighbour"));
