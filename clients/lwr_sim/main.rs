@@ -18,6 +18,7 @@ use reblend::lwr::fri::{self, Cmd, FriState, Quality};
 use reblend::lwr::sim::FriRobot;
 use reblend::rng::Rng;
 use reblend::rt::DeadlineTimer;
+use reblend::rt::timer::Wake;
 use reblend::stats::HistogramSet;
 use reblend::sys;
 
@@ -43,7 +44,12 @@ struct Args {
     /// Where the remote (reblendd) listens, for fri-udp; overrides fri.remote.
     #[arg(long)]
     remote: Option<SocketAddr>,
-    /// Stop after this many seconds (default: until SIGINT/SIGTERM). SIGUSR2 starts a new
+    /// Lockstep pacing (overrides fri.pacing): the next measurement leaves as soon as the
+    /// answer to the last arrived, simulated time one sample time per cycle, so a
+    /// robot-paced reblendd runs faster than real time; quality counts only missing answers.
+    #[arg(long)]
+    lockstep: bool,
+    /// Stop after this many seconds (simulated seconds in lockstep; default: until SIGINT/SIGTERM). SIGUSR2 starts a new
     /// measurement window: the histograms and the answer-rate counts restart.
     #[arg(long)]
     seconds: Option<f64>,
@@ -77,6 +83,9 @@ fn run(args: Args) -> Result<()> {
         cfg.link = link_kind("--link", l).map_err(|e| anyhow!(e))?;
     }
     reblend::ipc::check_instance(&args.instance).map_err(|e| anyhow!("--instance: {e}"))?;
+    if args.lockstep && cfg.lockstep.is_none() {
+        cfg.lockstep = Some(std::time::Duration::from_secs(1));
+    }
     if let Some(d) = args.stats_dir {
         cfg.stats_dir = Some(d);
     }
@@ -125,16 +134,33 @@ fn run(args: Args) -> Result<()> {
     // Largest joint motion after the last CMD → MON drop (the hold check).
     let (mut mon_pose, mut moved_after_mon): (Option<[f64; 7]>, f64) = (None, 0.0);
     let end_cycles = args.seconds.map(|s| (s / cfg.params.sample_time).round() as u64);
-    eprintln!("lwr-sim '{}': sample time {} ms, {}", args.instance, cfg.params.sample_time * 1e3, link.describe());
+    eprintln!(
+        "lwr-sim '{}': sample time {} ms, {}{}",
+        args.instance,
+        cfg.params.sample_time * 1e3,
+        link.describe(),
+        match cfg.lockstep {
+            Some(t) => format!(", lockstep (an answer missing after {t:?} counts as missed)"),
+            None => String::new(),
+        }
+    );
+    let started = std::time::Instant::now();
     while !stop.load(Ordering::SeqCst) && end_cycles.is_none_or(|n| cycles < n) {
-        let wake = timer.wait();
+        // Lockstep: no clock to wait for; the cycle starts when the last answer is in.
+        let wake = if cfg.lockstep.is_some() {
+            let now = sys::monotonic_ns();
+            Wake { deadline_ns: now, woke_ns: now, missed: 0 }
+        } else {
+            timer.wait()
+        };
         if SIGUSR2.swap(false, Ordering::SeqCst) {
             hist.reset();
             (win_cycles, win_answers, prev_latency) = (cycles, answers, None);
             eprintln!("lwr-sim: cycle {cycles}: statistics reset (a new measurement window)");
         }
-        let late = wake.latency_ns().max(1) as u64;
-        hist.record(WAKE, late);
+        if cfg.lockstep.is_none() {
+            hist.record(WAKE, wake.latency_ns().max(1) as u64);
+        }
         if cfg.fault_window == FaultWindow::Sigusr1 && SIGUSR1.swap(false, Ordering::SeqCst) {
             faults_on = !faults_on;
             eprintln!("lwr-sim: cycle {cycles}: injected faults {}", if faults_on { "on" } else { "off" });
@@ -191,7 +217,11 @@ fn run(args: Args) -> Result<()> {
         // this process wakes late that is the simulator's delay, and it must not shorten
         // the remote's window. The next measurement then leaves at once (the timer's
         // absolute deadlines catch up; a whole period late counts as missed).
-        let deadline = sent.max(wake.deadline_ns) + period_ns;
+        // Lockstep: the answer may take up to fri.lockstep_timeout of wall time.
+        let deadline = match cfg.lockstep {
+            Some(t) => sent + t.as_nanos() as u64,
+            None => sent.max(wake.deadline_ns) + period_ns,
+        };
         let spin_until = sent + cfg.spin_ns;
         while answer.is_none() {
             let Some(n) = link.try_recv(&mut buf) else {
@@ -223,10 +253,12 @@ fn run(args: Args) -> Result<()> {
                             hist.record(RECEIPT, age);
                         }
                         prev_latency = Some(lat_ns);
+                        // In lockstep simulated time waits for the answer: it came at once.
+                        let lat = if cfg.lockstep.is_some() { 0.0 } else { lat_ns as f64 * 1e-9 };
                         if !faults_on {
-                            answer = Some((c, lat_ns as f64 * 1e-9));
+                            answer = Some((c, lat));
                         } else if rng.uniform() >= cfg.drop_rate {
-                            answer = Some((c, lat_ns as f64 * 1e-9 + cfg.extra_latency));
+                            answer = Some((c, lat + cfg.extra_latency));
                         } else {
                             dropped += 1;
                         }
@@ -236,6 +268,14 @@ fn run(args: Args) -> Result<()> {
                 }
             }
         }
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    let sim_s = cycles as f64 * cfg.params.sample_time;
+    if cfg.lockstep.is_some() {
+        eprintln!(
+            "lwr-sim: lockstep: {sim_s:.3} s simulated in {wall_s:.3} s: {:.1}× real time",
+            sim_s / wall_s.max(1e-9)
+        );
     }
     let (cycles, answers) = (cycles - win_cycles, answers - win_answers);
     let rate = answers as f64 / cycles.max(1) as f64;
@@ -256,7 +296,7 @@ fn run(args: Args) -> Result<()> {
         robot.state()
     );
     println!(
-        "answer_rate {rate:.6} cycles {cycles} answers {answers} dropped {dropped} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6} max_cmd_step_rad {max_cmd_step:.6} joints {}",
+        "answer_rate {rate:.6} cycles {cycles} answers {answers} dropped {dropped} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6} max_cmd_step_rad {max_cmd_step:.6} sim_s {sim_s:.6} wall_s {wall_s:.6} joints {}",
         robot.rejected.total(),
         robot.state(),
         robot.mon_reason,

@@ -53,6 +53,11 @@ pub struct DemoArgs {
     /// Longest the demo runs [s]: the movement normally ends (Done) well before.
     #[arg(long, default_value_t = 40.0, allow_negative_numbers = true)]
     seconds: f64,
+    /// lwr-sim in lockstep: its next measurement leaves as soon as reblendd answered the
+    /// last, so the movement runs faster than real time, unchanged (the target still moves
+    /// in wall-clock time).
+    #[arg(long)]
+    lockstep: bool,
     /// How long the target moves [s]; then it holds still, the weights settle on the
     /// static blend at the last q, and the movement ends.
     #[arg(long, default_value_t = 8.0, allow_negative_numbers = true)]
@@ -85,6 +90,9 @@ fn summary(dir: &Path, name: &str) -> Result<String> {
 pub fn run(a: DemoArgs) -> Result<()> {
     if !(a.seconds.is_finite() && a.seconds >= 2.0 && a.seconds <= 3600.0) {
         bail!("--seconds must be between 2 and 3600");
+    }
+    if a.lockstep && a.robot != Robot::LwrSim {
+        bail!("--lockstep paces lwr-sim: it needs --robot lwr-sim");
     }
     if !(a.move_seconds.is_finite() && a.move_seconds >= 0.0 && a.move_seconds <= a.seconds) {
         bail!("--move-seconds must be between 0 and --seconds ({})", a.seconds);
@@ -140,7 +148,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
         let sim_cfg = configs::tolerant_sim(link, ports, (fifo - 1).max(0), 0, &dir.join("sim-stats"));
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         daemon_args.extend(["--config".into(), dir.join("reblendd.toml").display().to_string()]);
-        println!("2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over {wire}, 1 ms) and reblendd (robot-paced)");
+        let pacing = if a.lockstep { "lockstep: faster than real time" } else { "1 ms" };
+        println!("2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over {wire}, {pacing}) and reblendd (robot-paced)");
         println!(
             "    demo policy: command mode after 100 cycles at OK quality (default: PERFECT); never left for poor"
         );
@@ -168,8 +177,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
             .arg("--config")
             .arg(dir.join("lwr-sim.toml"))
             .args(["--instance", &instance])
+            .args(if a.lockstep { vec!["--lockstep"] } else { vec![] })
+            // Lockstep counts simulated seconds, which pass faster: the demo stops it.
             .arg("--seconds")
-            .arg((a.seconds + 5.0).to_string())
+            .arg(if a.lockstep { "86400".to_string() } else { (a.seconds + 5.0).to_string() })
             .stdin(Stdio::null())
             .stdout(std::fs::File::create(dir.join("lwr-sim.out"))?)
             .stderr(std::fs::File::create(dir.join("lwr-sim.log"))?)
@@ -203,11 +214,25 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     let t0 = Instant::now();
     let mut last_print = Instant::now();
+    let mut unanswered = 0;
     loop {
         let t = t0.elapsed().as_secs_f64();
         publisher.send(&path(t.min(a.move_seconds)))?;
         std::thread::sleep(Duration::from_millis(100));
-        let s = daemon.status()?;
+        // A loaded machine can starve the daemon's command thread for a while (its RT thread
+        // runs on): say so and keep going, for a few calls.
+        let s = match daemon.status() {
+            Ok(s) => {
+                unanswered = 0;
+                s
+            }
+            Err(e @ reblend::client::ClientError::NotAnswering { .. }) if unanswered < 4 => {
+                unanswered += 1;
+                println!("    (status: {e}; retrying)");
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
         if last_print.elapsed() >= Duration::from_millis(500) {
             println!(
                 "  t = {t:4.1} s  {:<8} phase {:.2}  q = ({:.3}, {:.3})  weight {:.3}→{:.3} (entry {})  joints [rad] {}  wake {:5.1} µs  compute {:4.1} µs",
@@ -275,7 +300,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         for l in std::fs::read_to_string(dir.join("lwr-sim.log"))
             .unwrap_or_default()
             .lines()
-            .filter(|l| l.contains("(quality"))
+            .filter(|l| l.contains("(quality") || l.contains("lockstep:"))
         {
             println!("  {l}");
         }

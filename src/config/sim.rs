@@ -65,6 +65,10 @@ pub struct RawFri {
     pub misses_to_mon: Option<u32>,
     /// `fri.min_quality`.
     pub min_quality: Option<String>,
+    /// `fri.pacing`: `"realtime"` or `"lockstep"`.
+    pub pacing: Option<String>,
+    /// `fri.lockstep_timeout`.
+    pub lockstep_timeout: Option<String>,
 }
 
 /// The `[joints]` table of `config/lwr-sim.toml`, as written (every key optional).
@@ -161,6 +165,10 @@ pub struct Config {
     pub spin_ns: u64,
     /// CPU to pin to (`None`: any).
     pub cpu: Option<usize>,
+    /// Lockstep pacing: the next measurement leaves as soon as the answer to the last is in,
+    /// simulated time one sample time per cycle; a cycle without an answer within this is a
+    /// missed answer (`None`: real-time pacing, one measurement per sample time).
+    pub lockstep: Option<std::time::Duration>,
 }
 
 /// Validates `raw`.
@@ -228,7 +236,20 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             return Err(format!("joints.home_deg[{j}] lies outside the joint limits"));
         }
     }
+    let lockstep = match raw.fri.pacing.as_deref().unwrap_or("realtime") {
+        "realtime" => None,
+        "lockstep" => {
+            let d = parse_duration(raw.fri.lockstep_timeout.as_deref().unwrap_or("1s"))
+                .map_err(|e| format!("fri.lockstep_timeout: {e}"))?;
+            if d.is_zero() || d > std::time::Duration::from_secs(60) {
+                return Err(format!("fri.lockstep_timeout = {d:?}: must be in (0, 60 s]"));
+            }
+            Some(d)
+        }
+        other => return Err(format!("fri.pacing = {other:?}: expected \"realtime\" or \"lockstep\"")),
+    };
     Ok(Config {
+        lockstep,
         link,
         params: SimParams {
             sample_time: t.as_secs_f64(),
@@ -267,4 +288,22 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             d => Some(PathBuf::from(d)),
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pacing_is_realtime_by_default_lockstep_on_request_and_nothing_else() {
+        assert_eq!(from_toml("").unwrap().lockstep, None);
+        let c = from_toml("[fri]\npacing = \"lockstep\"\n").unwrap();
+        assert_eq!(c.lockstep, Some(std::time::Duration::from_secs(1)));
+        let c = from_toml("[fri]\npacing = \"lockstep\"\nlockstep_timeout = \"250ms\"\n").unwrap();
+        assert_eq!(c.lockstep, Some(std::time::Duration::from_millis(250)));
+        for bad in ["[fri]\npacing = \"fast\"\n", "[fri]\npacing = \"lockstep\"\nlockstep_timeout = \"0s\"\n"] {
+            let Err(e) = from_toml(bad) else { panic!("{bad} was accepted") };
+            assert!(e.contains("fri.pacing") || e.contains("fri.lockstep_timeout"), "{bad}: {e}");
+        }
+    }
 }

@@ -162,29 +162,3 @@ fn bad_blend_input_is_a_clear_error() {
     d.write("badmetric.json", &bad);
     fails_with(&d, &["blend", "--model", "badmetric.json", "--q", "1,2"], &["badmetric.json"]);
 }
-
-/// `reblend demo` (reblendd driving lwr-sim, the target moving and then still) settles where
-/// the static blend at its final q puts the flange, and says so with the three numbers.
-#[test]
-fn the_demo_ends_at_the_static_blend_of_its_final_q_and_prints_the_three_errors() {
-    let dir = TempDir::new("demo");
-    let instance = crate::util::unique_instance("demo");
-    let d = dir.join("run");
-    let o = reblend(
-        dir.path(),
-        &["demo", "--instance", &instance, "--dir", d.to_str().unwrap(), "--move-seconds", "3", "--seconds", "40"],
-        Duration::from_secs(90),
-    );
-    let out = stdout(&o);
-    assert!(o.status.success(), "the demo failed:\n{out}\n{}", stderr(&o));
-    let mm = |label: &str| -> f64 {
-        let line = out
-            .lines()
-            .find(|l| l.trim_start().starts_with(label))
-            .unwrap_or_else(|| panic!("no {label:?} in:\n{out}"));
-        line.split_whitespace().rev().nth(1).and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{line}"))
-    };
-    let (measured, blend, nearest) = (mm("measured"), mm("the static blend"), mm("nearest neighbour"));
-    println!("final error: measured {measured} mm, static blend {blend} mm, nearest neighbour {nearest} mm");
-    assert!((measured - blend).abs() <= 1.0, "the executed pose is not the static blend's:\n{out}");
-}

@@ -499,3 +499,83 @@ fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot()
     d.ok(&["shutdown"]);
     assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
 }
+
+/// Lockstep (#14): lwr-sim sends the next measurement as soon as the answer to the last is
+/// in, so a robot-paced reblendd executes the movement faster than real time, unchanged —
+/// one tick per measurement, no missed period (every tick steps exactly one sample time,
+/// as in an ideal real-time run), Done at the same static blend.
+#[test]
+fn lockstep_runs_the_movement_faster_than_real_time_one_tick_per_sample() {
+    let _one = one_robot_at_a_time();
+    let models = TempDir::new("lockstep-models");
+    let d = Daemon::start("lockstep", &fri_config(Link::Iox), &["--model", &model(&models)]);
+    // Strict quality (PERFECT to start, OK to stay): in lockstep only missing answers count.
+    let mut sim = Sim::start_with(&d, Link::Iox, 3600.0, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
+    d.ok(&["state", "0.85,0.62"]);
+    let t0 = Instant::now();
+    while !d.cli(&["start"]).status.success() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "the robot never granted command mode");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let before = status(&d);
+    let started = Instant::now();
+    let done = wait_for(&d, "Done", Duration::from_secs(60), |s| {
+        assert_ne!(s.state, State::Fault as u32, "fault in lockstep: {}", d.log());
+        s.state == State::Done as u32
+    });
+    let wall = started.elapsed().as_secs_f64();
+    let simulated = (done.tick - before.tick) as f64 * 1e-3;
+    println!("lockstep: {simulated:.2} s of movement in {wall:.2} s of wall time: {:.1}× real time", simulated / wall);
+    assert_eq!(done.missed_periods, 0, "a tick that stepped more than one sample time");
+    assert_eq!(done.faults, 0);
+    assert_eq!(done.limited_ticks, 0);
+    d.ok(&["shutdown"]);
+    let summary = sim.stop(&d.dir);
+    println!("lwr-sim: {summary}");
+    let (sim_s, answers): (f64, u64) =
+        (field(&summary, "sim_s").parse().unwrap(), field(&summary, "answers").parse().unwrap());
+    // Every cycle was answered but the few after reblendd's shutdown (each waits 1 s).
+    let cycles: u64 = field(&summary, "cycles").parse().unwrap();
+    assert!(cycles - answers <= 3, "{cycles} cycles, {answers} answers");
+    assert!(sim_s >= simulated, "simulated {sim_s} s, the movement took {simulated} s");
+}
+
+/// `reblend demo` (reblendd driving lwr-sim, the target moving and then still) settles where
+/// the static blend at its final q puts the flange, and says so with the three numbers. In
+/// lockstep: a loaded CI machine cannot hold FRI's timing long enough for command mode (the
+/// real-time demo's figures are in the README), and lockstep executes the same movement.
+#[test]
+fn the_demo_ends_at_the_static_blend_of_its_final_q_and_prints_the_three_errors() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("demo");
+    let instance = crate::util::unique_instance("demo");
+    let d = dir.join("run");
+    let o = crate::util::reblend(
+        dir.path(),
+        &[
+            "demo",
+            "--instance",
+            &instance,
+            "--dir",
+            d.to_str().unwrap(),
+            "--move-seconds",
+            "3",
+            "--seconds",
+            "40",
+            "--lockstep",
+        ],
+        Duration::from_secs(90),
+    );
+    let out = crate::util::stdout(&o);
+    assert!(o.status.success(), "the demo failed:\n{out}\n{}", crate::util::stderr(&o));
+    let mm = |label: &str| -> f64 {
+        let line = out
+            .lines()
+            .find(|l| l.trim_start().starts_with(label))
+            .unwrap_or_else(|| panic!("no {label:?} in:\n{out}"));
+        line.split_whitespace().rev().nth(1).and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{line}"))
+    };
+    let (measured, blend, nearest) = (mm("measured"), mm("the static blend"), mm("nearest neighbour"));
+    println!("final error: measured {measured} mm, static blend {blend} mm, nearest neighbour {nearest} mm");
+    assert!((measured - blend).abs() <= 1.0, "the executed pose is not the static blend's:\n{out}");
+}
