@@ -349,14 +349,10 @@ fn finish_load(
     let Some(p) = pending.take_if(|p| result.is_some() || Instant::now() >= p.deadline) else { return };
     let reply = match result {
         Some(Ok((prepared, loaded))) => {
-            if let Ok(mut m) = record.models.lock() {
-                m.next = Some(loaded.clone());
-            }
+            record.swapping(&loaded);
             match rtc.call(RtCommand::Swap(Box::new(prepared))) {
                 Some(RtReply { result: Ok(m), status, .. }) => {
-                    if let Ok(mut models) = record.models.lock() {
-                        models.current = Some(loaded);
-                    }
+                    record.swapped(loaded);
                     Reply::new(ReplyCode::Ok, m, status)
                 }
                 Some(RtReply { result: Err(m), status, .. }) => Reply::new(ReplyCode::Refused, m, status),

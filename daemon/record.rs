@@ -32,7 +32,7 @@ pub struct Models {
 /// A request to the recorder thread.
 pub enum Msg {
     /// Record into this new file.
-    Start { file: File, path: PathBuf, reply: mpsc::Sender<Result<String, String>> },
+    Start { path: PathBuf, reply: mpsc::Sender<Result<String, String>> },
     /// Finish the recording.
     Stop { reply: mpsc::Sender<Result<String, String>> },
 }
@@ -48,18 +48,21 @@ pub struct Handle {
 impl Handle {
     /// Starts recording to `path` (absolute; it must not exist).
     pub fn start(&self, path: &Path) -> Result<String, String> {
-        match path.parent() {
-            Some(dir) if dir.is_dir() => {}
-            _ => return Err(format!("{}: its directory does not exist", path.display())),
+        self.ask(|reply| Msg::Start { path: path.to_path_buf(), reply })
+    }
+
+    /// Notes the model a swap about to be handed to the RT thread brings in.
+    pub fn swapping(&self, model: &LoadedModel) {
+        if let Ok(mut m) = self.models.lock() {
+            m.next = Some(model.clone());
         }
-        let file = std::fs::OpenOptions::new().write(true).create_new(true).open(path).map_err(|e| {
-            if e.kind() == std::io::ErrorKind::AlreadyExists {
-                format!("{} exists: a recording never overwrites a file", path.display())
-            } else {
-                format!("{}: {e}", path.display())
-            }
-        })?;
-        self.ask(|reply| Msg::Start { file, path: path.to_path_buf(), reply })
+    }
+
+    /// Notes the model now in force.
+    pub fn swapped(&self, model: LoadedModel) {
+        if let Ok(mut m) = self.models.lock() {
+            m.current = Some(model);
+        }
     }
 
     /// Ends the recording; the reply counts what the file holds.
@@ -97,13 +100,15 @@ pub fn recorder_thread(
         let msg = rx.recv_timeout(Duration::from_millis(2));
         drain(&mut events, &mut active, &models);
         match msg {
-            Ok(Msg::Start { file, path, reply }) => {
+            Ok(Msg::Start { path, reply }) => {
                 let answer = if let Some(a) = &active {
-                    let _ = std::fs::remove_file(&path); // created empty by the command thread
                     Err(format!("already recording to {}: stop it first", a.path.display()))
                 } else {
                     let model = models.lock().map(|m| m.current.clone()).unwrap_or(None);
-                    match Recorder::new(BufWriter::new(file), info.clone(), model) {
+                    match create(&path).and_then(|file| {
+                        Recorder::new(BufWriter::new(file), info.clone(), model)
+                            .map_err(|e| format!("{}: {e}", path.display()))
+                    }) {
                         Ok(recorder) => {
                             let msg = format!("recording to {}", path.display());
                             let lost_at_start = lost.load(Ordering::Relaxed);
@@ -111,7 +116,7 @@ pub fn recorder_thread(
                             on.store(true, Ordering::Release);
                             Ok(msg)
                         }
-                        Err(e) => Err(format!("{}: {e}", path.display())),
+                        Err(e) => Err(e),
                     }
                 };
                 let _ = reply.send(answer);
@@ -143,6 +148,21 @@ pub fn recorder_thread(
             return;
         }
     }
+}
+
+/// Creates the recording's file: a new one, in a directory that exists.
+fn create(path: &Path) -> Result<File, String> {
+    match path.parent() {
+        Some(dir) if dir.is_dir() => {}
+        _ => return Err(format!("{}: its directory does not exist", path.display())),
+    }
+    std::fs::OpenOptions::new().write(true).create_new(true).open(path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            format!("{} exists: a recording never overwrites a file", path.display())
+        } else {
+            format!("{}: {e}", path.display())
+        }
+    })
 }
 
 fn drain(events: &mut rtrb::Consumer<RecordEvent>, active: &mut Option<Active>, models: &Mutex<Models>) {

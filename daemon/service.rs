@@ -169,9 +169,7 @@ pub fn run(cfg: Config) -> Result<()> {
         match prepare(path, &cfg) {
             Ok((p, loaded)) => match rtc.call(RtCommand::Swap(Box::new(p))) {
                 Some(RtReply { result: Ok(_), .. }) => {
-                    if let Ok(mut m) = record.models.lock() {
-                        m.current = Some(loaded);
-                    }
+                    record.swapped(loaded);
                     eprintln!("reblendd: loaded model {}", path.display())
                 }
                 Some(RtReply { result: Err(e), .. }) => eprintln!("reblendd: model {} refused: {e}", path.display()),

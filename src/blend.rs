@@ -28,25 +28,47 @@ use crate::metric::Metric;
 
 /// How the weights follow their target when `q` changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u32)]
 pub enum WeightFilter {
     /// Hard switch.
-    None,
+    None = 0,
     /// Eq. 12 (first order).
     #[default]
-    First,
+    First = 1,
     /// Critically damped second order (continuous velocity).
-    Second,
+    Second = 2,
+}
+
+impl WeightFilter {
+    const ALL: [Self; 3] = [Self::None, Self::First, Self::Second];
+
+    /// Its name in configs, telemetry and recordings: `none`, `first` or `second`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::First => "first",
+            Self::Second => "second",
+        }
+    }
+
+    /// Its code in telemetry: 0 none, 1 first, 2 second.
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// The filter of a telemetry code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|f| f.code() == code)
+    }
 }
 
 impl std::str::FromStr for WeightFilter {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "none" => Ok(Self::None),
-            "first" => Ok(Self::First),
-            "second" => Ok(Self::Second),
-            _ => Err(format!("unknown weight filter '{s}' (expected none, first or second)")),
-        }
+        Self::ALL
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| format!("unknown weight filter '{s}' (expected none, first or second)"))
     }
 }
 
@@ -399,13 +421,10 @@ impl BlendedPolicy {
     /// weights set directly to their values at `q` (Algorithm 1's initialisation).
     pub fn restart(&mut self, q: &[f64]) -> Result<(), BlendError> {
         self.check_q(q)?;
-        self.phase = 0.0;
-        self.y.copy_from_slice(&self.y0);
-        self.z.copy_from_slice(&self.z0);
+        self.rewind_dmps();
         self.metric.weights(q, &self.qs, self.params.alpha_m, &mut self.w_next);
         self.w.copy_from_slice(&self.w_next);
         self.dw.fill(0.0);
-        self.f_cache_phase = f64::NAN;
         self.update_tau();
         Ok(())
     }
@@ -416,6 +435,14 @@ impl BlendedPolicy {
         self.check_q(q)?;
         self.metric.weights(q, &self.qs, self.params.alpha_m, &mut self.w_next);
         Ok(())
+    }
+
+    /// Every DMP back at its start, phase 0.
+    fn rewind_dmps(&mut self) {
+        self.phase = 0.0;
+        self.y.copy_from_slice(&self.y0);
+        self.z.copy_from_slice(&self.z0);
+        self.f_cache_phase = f64::NAN;
     }
 
     fn update_tau(&mut self) {
@@ -529,10 +556,7 @@ impl BlendedPolicy {
         const END: f64 = 2.0;
         let (m, f) = (self.entries, self.dofs);
         let mut p = self.clone();
-        p.phase = 0.0;
-        p.y.copy_from_slice(&p.y0);
-        p.z.copy_from_slice(&p.z0);
-        p.f_cache_phase = f64::NAN;
+        p.rewind_dmps();
         let mut b = GlideBounds {
             spread: vec![0.0; f],
             rate_spread: vec![0.0; f],

@@ -116,16 +116,8 @@ fn command_from_name(s: &str) -> Option<RecordedCommand> {
     })
 }
 
-fn filter_name(code: u32) -> &'static str {
-    match code {
-        0 => "none",
-        1 => "first",
-        _ => "second",
-    }
-}
-
 fn state_name(code: u32) -> &'static str {
-    State::from_code(code).map_or("?", State::name)
+    State::from_code(code).map_or("unknown", State::name)
 }
 
 /// What the recording needs to know of the daemon (its configuration).
@@ -251,7 +243,7 @@ impl<W: Write + Seek> Recorder<W> {
                     "rate_hz": self.info.rate_hz, "dofs": d,
                     "limits": {"pos_min": &l.pos_min[..d], "pos_max": &l.pos_max[..d], "vel_max": &l.vel_max[..d], "acc_max": &l.acc_max[..d]},
                     "start_blend_s": self.info.start_blend_s,
-                    "filter": filter_name(status.filter), "alpha_s": status.alpha_s,
+                    "filter": crate::client::filter_name(status), "alpha_s": status.alpha_s,
                     "begin": {
                         "tick": tick, "state": state_name(status.state),
                         "q": &status.q[..(status.q_dim as usize).min(ipc::MAX_Q)], "setpoint": &status.setpoint[..d]

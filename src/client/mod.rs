@@ -362,12 +362,7 @@ fn top_weights(t: &Telemetry) -> impl Iterator<Item = (u32, f64, f64)> + '_ {
 
 /// The weight filter in force: `none`, `first` (eq. 12) or `second`.
 pub fn filter_name(t: &Telemetry) -> &'static str {
-    match t.filter {
-        0 => "none",
-        1 => "first",
-        2 => "second",
-        _ => "unknown",
-    }
+    crate::blend::WeightFilter::from_code(t.filter).map_or("unknown", crate::blend::WeightFilter::name)
 }
 
 /// The telemetry as JSON, with the field names the Python client's `Status` has

@@ -609,11 +609,7 @@ impl Controller {
             t.phase = p.policy.phase();
             let params = p.policy.params();
             t.alpha_s = params.alpha_s;
-            t.filter = match params.filter {
-                WeightFilter::None => 0,
-                WeightFilter::First => 1,
-                WeightFilter::Second => 2,
-            };
+            t.filter = params.filter.code();
             // The strongest entries by the larger of their weight and its target, so a
             // glide shows both the entries it leaves and those it goes to.
             let mut rank = [f64::NEG_INFINITY; TOP_WEIGHTS];
