@@ -1,7 +1,11 @@
 //! The IPC baseline: an FRI-sized exchange (916-byte measurement out, 376-byte command
-//! back) ping-ponged between two threads over iceoryx2, UDP loopback and a Unix datagram
-//! socket, each waiting by blocking and by polling. Round trips go into HDR histograms
-//! (`target/bench-ipc/<transport>.hgrm`) and a markdown table with ratios to UDP.
+//! back) ping-ponged between two threads over iceoryx2 publish-subscribe, iceoryx2's
+//! blackboard (one entry per direction, an event with `event_id_max_value(1)` for the
+//! wake-up), UDP loopback and a Unix datagram socket, each waiting by blocking and by
+//! polling. Round trips go into HDR histograms (`target/bench-ipc/<transport>.hgrm`) and a
+//! markdown table with ratios to UDP. The daemon's counting allocator is installed: every
+//! transport's allocations per round trip after warm-up are counted on both threads (#19:
+//! a transport the RT thread may call directly must show 0).
 //!
 //! ```sh
 //! cargo bench --bench ipc                # 20,000 round trips per transport
@@ -15,10 +19,15 @@ use std::os::unix::net::UnixDatagram;
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use reblend::ipc::FriFrame;
 use reblend::ipc::robot::FrameEnd;
 use reblend::lwr::fri::{CMD_SIZE, MSR_SIZE};
 use reblend::sys::wait_readable;
 use reblend::sys::{RtSetup, monotonic_ns};
+
+#[global_allocator]
+static GLOBAL: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingAlloc;
 
 /// One side of a ping-pong.
 trait End {
@@ -104,7 +113,118 @@ impl End for Iceoryx {
     }
 }
 
+/// A blackboard entry: the frame and a sequence number that tells a new one from the last.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("reblend::bench::Slot")]
+struct Slot {
+    seq: u64,
+    frame: FriFrame,
+}
+
+type Svc = reblend::ipc::Iox;
+
+/// iceoryx2's blackboard: each side writes its own board's one entry (`update_with_copy`,
+/// a store into shared memory) and reads the peer's (`get`, a copy checked by the
+/// sequence number); blocking waits on the peer's event listener, polling spins on the
+/// entry.
+struct Board {
+    _node: Node<Svc>,
+    _own: iceoryx2::service::port_factory::blackboard::PortFactory<Svc, u64>,
+    _peer: iceoryx2::service::port_factory::blackboard::PortFactory<Svc, u64>,
+    _writer: iceoryx2::port::writer::Writer<Svc, u64>,
+    _reader: iceoryx2::port::reader::Reader<Svc, u64>,
+    out: iceoryx2::port::writer::EntryHandleMut<Svc, u64, Slot>,
+    inp: iceoryx2::port::reader::EntryHandle<Svc, u64, Slot>,
+    notifier: iceoryx2::port::notifier::Notifier<Svc>,
+    listener: iceoryx2::port::listener::Listener<Svc>,
+    seq: u64,
+    seen: u64,
+    poll: bool,
+}
+
+impl Board {
+    fn open(instance: &str, robot: bool, poll: bool) -> Self {
+        let node = NodeBuilder::new()
+            .name(&format!("bench-bb-{}-{robot}", std::process::id()).as_str().try_into().unwrap())
+            .create::<Svc>()
+            .unwrap();
+        let name = |dir: &str| -> ServiceName { format!("bench-bb/{instance}/{dir}").as_str().try_into().unwrap() };
+        let (mine, theirs) = if robot { ("msr", "cmd") } else { ("cmd", "msr") };
+        let empty = Slot { seq: 0, frame: FriFrame::new(&[]) };
+        let own = node.service_builder(&name(mine)).blackboard_creator::<u64>().add::<Slot>(0, empty).create().unwrap();
+        let peer = loop {
+            match node.service_builder(&name(theirs)).blackboard_opener::<u64>().open() {
+                Ok(p) => break p,
+                Err(_) => std::thread::sleep(Duration::from_millis(1)),
+            }
+        };
+        let writer = own.writer_builder().create().unwrap();
+        let reader = peer.reader_builder().create().unwrap();
+        let out = writer.entry::<Slot>(&0).unwrap();
+        let inp = reader.entry::<Slot>(&0).unwrap();
+        let event = |dir: &str| {
+            node.service_builder(&format!("bench-bb/{instance}/{dir}-ready").as_str().try_into().unwrap())
+                .event()
+                .event_id_max_value(1)
+                .open_or_create()
+                .unwrap()
+        };
+        let notifier = event(mine).notifier_builder().create().unwrap();
+        let listener = event(theirs).listener_builder().create().unwrap();
+        Self {
+            _node: node,
+            _own: own,
+            _peer: peer,
+            _writer: writer,
+            _reader: reader,
+            out,
+            inp,
+            notifier,
+            listener,
+            seq: 0,
+            seen: 0,
+            poll,
+        }
+    }
+}
+
+impl End for Board {
+    fn send(&mut self, b: &[u8]) {
+        self.seq += 1;
+        self.out.update_with_copy(Slot { seq: self.seq, frame: FriFrame::new(b) });
+        if !self.poll {
+            self.notifier.notify().unwrap();
+        }
+    }
+    fn recv(&mut self, buf: &mut [u8]) -> usize {
+        loop {
+            let v = *self.inp.get();
+            if v.seq != self.seen {
+                self.seen = v.seq;
+                let f = v.frame.frame().unwrap();
+                buf[..f.len()].copy_from_slice(f);
+                return f.len();
+            }
+            if !self.poll {
+                // SAFETY: the listener owns the descriptor while `self` lives; only polled.
+                let fd = unsafe { self.listener.file_descriptor().native_handle() };
+                if wait_readable(fd, 1_000_000_000) {
+                    let _ = self.listener.try_wait(|_| {});
+                }
+            }
+        }
+    }
+}
+
 const STOP: [u8; 1] = [0];
+
+/// A run's histogram and each side's allocations after warm-up.
+struct Measured {
+    hist: Histogram<u64>,
+    ping_allocations: u64,
+    pong_allocations: u64,
+}
 
 /// Runs `n` round trips between an echo thread (made by `pong`) and this thread (`ping`).
 fn run(
@@ -112,19 +232,29 @@ fn run(
     prio: Option<i32>,
     ping: impl FnOnce() -> Box<dyn End>,
     pong: impl FnOnce() -> Box<dyn End> + Send + 'static,
-) -> Histogram<u64> {
+) -> Measured {
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let warm = n / 10;
     let echo = std::thread::spawn(move || {
         let _ = RtSetup::apply(prio, false, None);
         let mut end = pong();
         ready_tx.send(()).unwrap();
         let (mut buf, cmd) = ([0u8; 2048], [7u8; CMD_SIZE]);
+        let mut k = 0;
         loop {
+            if k == warm {
+                reblend::rt::alloc::watch_this_thread();
+            }
             if end.recv(&mut buf) == STOP.len() {
                 break;
             }
             end.send(&cmd);
+            k += 1;
         }
+        reblend::rt::alloc::unwatch_this_thread();
+        let a = reblend::rt::alloc::this_thread_allocations();
+        drop(end);
+        a
     });
     let _ = RtSetup::apply(prio, false, None);
     let mut end = ping();
@@ -132,17 +262,23 @@ fn run(
     std::thread::sleep(Duration::from_millis(50)); // let iceoryx2 connect both ways
     let (mut buf, msr) = ([0u8; 2048], [3u8; MSR_SIZE]);
     let mut h = reblend::stats::histogram();
-    for k in 0..n + n / 10 {
+    let before = reblend::rt::alloc::this_thread_allocations();
+    for k in 0..n + warm {
+        if k == warm {
+            reblend::rt::alloc::watch_this_thread(); // the first 10 % warm up
+        }
         let t0 = monotonic_ns();
         end.send(&msr);
         assert_eq!(end.recv(&mut buf), CMD_SIZE);
-        if k >= n / 10 {
-            h.saturating_record((monotonic_ns() - t0).max(1)); // the first 10 % warm up
+        if k >= warm {
+            h.saturating_record((monotonic_ns() - t0).max(1)); // preallocated: no allocation
         }
     }
+    reblend::rt::alloc::unwatch_this_thread();
+    let ping_allocations = reblend::rt::alloc::this_thread_allocations() - before;
     end.send(&STOP);
-    echo.join().unwrap();
-    h
+    let pong_allocations = echo.join().unwrap();
+    Measured { hist: h, ping_allocations, pong_allocations }
 }
 
 fn udp_pair(poll: bool) -> (Sock<UdpSocket>, Sock<UdpSocket>) {
@@ -168,7 +304,7 @@ fn main() {
     let prio = (unsafe { libc::geteuid() } == 0).then_some(80);
     let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench-ipc");
     std::fs::create_dir_all(&out).unwrap();
-    let mut rows: Vec<(String, Histogram<u64>)> = Vec::new();
+    let mut rows: Vec<(String, Measured)> = Vec::new();
     for poll in [false, true] {
         let mode = if poll { "polling" } else { "blocking" };
         let (a, b) = udp_pair(poll);
@@ -178,7 +314,7 @@ fn main() {
         let inst = format!("bench-ipc-{}-{mode}", std::process::id());
         let i2 = inst.clone();
         rows.push((
-            format!("iceoryx2, {mode}"),
+            format!("iceoryx2 publish-subscribe, {mode}"),
             run(
                 n,
                 prio,
@@ -186,23 +322,40 @@ fn main() {
                 move || Box::new(Iceoryx::open(&i2, false, poll)),
             ),
         ));
+        let inst = format!("bb-{}-{mode}", std::process::id());
+        let i2 = inst.clone();
+        rows.push((
+            format!("iceoryx2 blackboard, {mode}"),
+            run(
+                n,
+                prio,
+                move || Box::new(Board::open(&inst, true, poll)),
+                move || Box::new(Board::open(&i2, false, poll)),
+            ),
+        ));
     }
     println!(
         "IPC round trip, {MSR_SIZE} B out / {CMD_SIZE} B back, {n} round trips each{}\n",
         if prio.is_some() { ", both threads SCHED_FIFO 80" } else { ", SCHED_OTHER" }
     );
-    println!("| transport | p50 | p99 | p99.9 | max | p50 vs UDP (same mode) |");
-    println!("|---|---|---|---|---|---|");
-    for (i, (name, h)) in rows.iter().enumerate() {
-        let udp = &rows[if i < 3 { 0 } else { 3 }].1;
+    println!(
+        "| transport | p50 | p99 | p99.9 | max | p50 vs UDP (same mode) | allocations after warm-up (ping / echo) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let per_mode = rows.len() / 2;
+    for (i, (name, m)) in rows.iter().enumerate() {
+        let h = &m.hist;
+        let udp = &rows[if i < per_mode { 0 } else { per_mode }].1.hist;
         let us = |v: u64| v as f64 / 1e3;
         println!(
-            "| {name} | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs | {:.2}× |",
+            "| {name} | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs | {:.2}× | {} / {} |",
             us(h.value_at_quantile(0.5)),
             us(h.value_at_quantile(0.99)),
             us(h.value_at_quantile(0.999)),
             us(h.max()),
-            h.value_at_quantile(0.5) as f64 / udp.value_at_quantile(0.5) as f64
+            h.value_at_quantile(0.5) as f64 / udp.value_at_quantile(0.5) as f64,
+            m.ping_allocations,
+            m.pong_allocations
         );
         let file = out.join(format!("{}.hgrm", name.replace([',', ' '], "_").replace("__", "_")));
         std::fs::write(&file, reblend::stats::hgrm::percentile_distribution(h, 1000.0, 5)).unwrap();
