@@ -507,6 +507,7 @@ fn handle(decoded: Result<ipc::Command, String>, rtc: &mut RtClient, shared: &Sh
         ipc::Command::Start => RtCommand::Start,
         ipc::Command::Stop => RtCommand::Stop,
         ipc::Command::Reset => RtCommand::Reset,
+        ipc::Command::Home => RtCommand::Home,
         ipc::Command::SetAlphaS(a) => RtCommand::SetAlphaS(a),
         ipc::Command::SetMetric(m) => RtCommand::SetMetric(Box::new(m)),
         ipc::Command::LoadModel(_) => {

@@ -99,6 +99,7 @@ fn command_name(c: RecordedCommand) -> &'static str {
         RecordedCommand::Start => "start",
         RecordedCommand::Stop => "stop",
         RecordedCommand::Reset => "reset",
+        RecordedCommand::Home => "home",
         RecordedCommand::SetAlphaS => "set-alpha-s",
         RecordedCommand::SetMetric => "set-metric",
     }
@@ -110,6 +111,7 @@ fn command_from_name(s: &str) -> Option<RecordedCommand> {
         "start" => RecordedCommand::Start,
         "stop" => RecordedCommand::Stop,
         "reset" => RecordedCommand::Reset,
+        "home" => RecordedCommand::Home,
         "set-alpha-s" => RecordedCommand::SetAlphaS,
         "set-metric" => RecordedCommand::SetMetric,
         _ => return None,
@@ -539,6 +541,7 @@ pub fn replay(rec: &Recording) -> Result<Replayed, String> {
                     RecordedCommand::Start => RtCommand::Start,
                     RecordedCommand::Stop => RtCommand::Stop,
                     RecordedCommand::Reset => RtCommand::Reset,
+                    RecordedCommand::Home => RtCommand::Home,
                     RecordedCommand::SetAlphaS => RtCommand::SetAlphaS(*value),
                     RecordedCommand::SetMetric => {
                         RtCommand::SetMetric(Box::new(metric.clone().ok_or("set-metric without its metric")?))

@@ -111,6 +111,7 @@ fn run(args: Args) -> Result<()> {
         }
         LinkKind::Iceoryx2 => SimLink::Iox(Box::new(open_iox(&args.instance).map_err(|e| anyhow!(e))?)),
     };
+    let outcomes = open_outcomes(&args.instance);
     let setup = sys::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), cfg.cpu);
     for line in &setup.report {
         eprintln!("lwr-sim: realtime {line}");
@@ -211,6 +212,9 @@ fn run(args: Args) -> Result<()> {
         link.send(&out);
         cycles += 1;
         answer = None;
+        if let Some(server) = &outcomes {
+            serve_outcomes(server, robot.joints(), cycles, cfg.params.sample_time);
+        }
         // Collect the answer for one sample time after the measurement actually left
         // (ppoll: nanosecond timeouts; SO_RCVTIMEO would round up to the kernel tick).
         // From the send, not from the nominal deadline: a KRC's clock is exact, so when
@@ -367,6 +371,43 @@ fn open_iox(instance: &str) -> Result<FrameEnd, String> {
         eprintln!("lwr-sim: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
     }
     FrameEnd::open(&format!("lwr-sim-{instance}"), instance, true)
+}
+
+type OutcomeServer =
+    iceoryx2::port::server::Server<reblend::ipc::Iox, reblend::ipc::OutcomeRequest, (), reblend::ipc::Outcome, ()>;
+
+/// The outcome service of this instance (`reblend/<instance>/robot/outcome`): clients ask
+/// for the measured pose and its error to a target. Without it (another lwr-sim serves the
+/// instance) the robot still runs, and says so.
+fn open_outcomes(instance: &str) -> Option<(reblend::ipc::IoxNode, OutcomeServer)> {
+    use reblend::ipc::{self, Open, ServiceNames};
+    let cleaned = ipc::remove_stale_resources();
+    if cleaned > 0 {
+        eprintln!("lwr-sim: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
+    }
+    let open = || -> Result<_, String> {
+        let node = ipc::node(&format!("lwr-sim-outcome-{instance}-{}", std::process::id()))?;
+        let service = ipc::outcome_service(&node, &ServiceNames::new(instance), Open::OrCreate)?;
+        let server = service.server_builder().create().map_err(|e| format!("outcome server: {e:?}"))?;
+        Ok((node, server))
+    };
+    match open() {
+        Ok(s) => Some(s),
+        Err(e) => {
+            eprintln!("lwr-sim: no outcome service on instance '{instance}' ({e}); the robot runs without it");
+            None
+        }
+    }
+}
+
+/// Answers every pending outcome request with the pose measured now.
+fn serve_outcomes(server: &(reblend::ipc::IoxNode, OutcomeServer), joints: &[f64; 7], cycles: u64, sample_time: f64) {
+    while let Ok(Some(active)) = server.1.receive() {
+        let answer = reblend::ipc::Outcome::answer(active.payload(), joints, cycles, sample_time);
+        if let Ok(r) = active.loan_uninit() {
+            let _ = r.write_payload(answer).send();
+        }
+    }
 }
 
 impl SimLink {

@@ -64,7 +64,7 @@ pub struct DemoArgs {
     move_seconds: f64,
 }
 
-fn reblendd_path() -> Result<PathBuf> {
+pub(crate) fn reblendd_path() -> Result<PathBuf> {
     let me = std::env::current_exe().context("locating this executable")?;
     let p = me.with_file_name("reblendd");
     if !p.exists() {
@@ -106,7 +106,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let model = match a.robot {
         Robot::LwrSim => {
             println!(
-                "1/4 fitting the reaching model (15 IK demonstrations on the LWR 4+, 7 DoF, 30 basis) and learning its metric"
+                "1/4 the reaching model: 15 IK demonstrations on the LWR 4+ (10-14 s, 7 DoF, 30 basis), its metric learned on lwr-sim"
             );
             reaching_model()?
         }
@@ -331,30 +331,23 @@ fn report_reach_errors(final_q: &[f64; 2], measured: Option<[f64; 7]>, model: &r
     println!("    nearest neighbour                       {nearest:6.1} mm");
 }
 
-/// The reaching model: the IK demonstrations of `lwr-sim --write-reaching-demos`, fitted,
-/// with the metric learned by PoWER on the paper's reward.
+/// The reaching model `reblend reproduce reaching` learned by executing on lwr-sim
+/// (docs/results/reaching/model.json, built into the binary): the 15 IK demonstrations,
+/// fitted with 30 basis functions, and the metric learned with the settings it chose on its
+/// validation states.
 pub(crate) fn reaching_model() -> Result<reblend::model::Model> {
-    use reblend::learn::power::{PowerConfig, Task as _, power};
-    use reblend::tasks::reach::{self as reaching, ReachTask};
-    let demos = reaching::demo_states()
-        .iter()
-        .map(|q| reaching::demonstration(q).map(|d| (q.to_vec(), d)))
-        .collect::<Result<Vec<_>, String>>()
-        .map_err(|e| anyhow!(e))?;
-    let mut model = reblend::model::Model::new(reblend::db::TrajectoryDb::fit(&demos, 30)?, Some("reach".into()));
-    let init = initial_metric(&model.db, InitMethod::Lsq, 1001)?;
-    let mut task = ReachTask::new(&model.db).map_err(|e| anyhow!(e))?;
-    let cfg = PowerConfig { updates: 30, rollouts: 5, sigma: 1.0, learn_alpha: true, seed: 1, ..Default::default() };
-    let r = power(&mut task, &[0.85, 0.55], &init, 1.0, &cfg, |_| {})?;
-    let nn = task.reward_nearest(&[0.85, 0.55]);
+    const PATH: &str = "docs/results/reaching/model.json";
+    let model = reblend::model::Model::from_json(
+        include_str!("../../docs/results/reaching/model.json"),
+        std::path::Path::new(PATH),
+    )?;
+    let m = model.metric.m_rows();
     println!(
-        "    PoWER at q = (0.85, 0.55): final error {:.1} mm → {:.1} mm in 30 updates (nearest neighbour: {:.1} mm)",
-        -1000.0 * r.initial_reward.ln(),
-        -1000.0 * r.history.last().map_or(r.initial_reward, |h| h.mean_reward).ln(),
-        -1000.0 * nn.ln()
+        "    {PATH}: α_m M = [[{:.0}, {:.0}], [{:.0}, {:.0}]] m⁻², learned by executed roll-outs (docs/results/reaching/tables.md)",
+        model.alpha_m * m[0][0],
+        model.alpha_m * m[0][1],
+        model.alpha_m * m[1][0],
+        model.alpha_m * m[1][1]
     );
-    model.initial_metric = Some(init);
-    model.metric = r.metric;
-    model.alpha_m = r.alpha_m;
     Ok(model)
 }

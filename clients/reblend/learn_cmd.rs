@@ -1,16 +1,21 @@
 //! `reblend learn` and `reblend eval`: refine a model's metric by PoWER, and score
 //! blending methods at given states.
 
-use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::io::{IsTerminal, Write as _};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
-use anyhow::{Result, bail};
-use reblend::learn::power::{PowerConfig, power};
+use anyhow::{Context, Result, bail};
+use reblend::client::robot::Executor;
+use reblend::learn::power::{Observer, PowerConfig, RolloutRecord, UpdateRecord, power_observed};
 use reblend::metric::Metric;
 use reblend::model::Model;
 use reblend::tasks::obstacle::ObstacleTask;
 
 use crate::args::{Task, Vector, check_dim};
+use crate::robot_task::RobotReach;
 
 /// Arguments of `reblend learn`.
 #[derive(clap::Args)]
@@ -42,7 +47,20 @@ pub struct LearnArgs {
     /// Seed of the exploration noise (same seed, bit-identical result).
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Where to write the refined model.
+    /// Execute every roll-out on the robot: reblendd and lwr-sim of --instance run it (load
+    /// the model, home, set q and the metric, start, wait for Done, read lwr-sim's outcome).
+    /// Reaching only. Without it the task's shortcut scores roll-outs in-process.
+    #[arg(long)]
+    online: bool,
+    /// The reblendd/lwr-sim instance for --online.
+    #[arg(long, default_value = "default")]
+    instance: String,
+    /// CSV of every roll-out: update, roll-out (0 = the mean parameters), θ…, reward
+    /// [default: the --out path with .rollouts.csv].
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Where to write the refined model; after every update that beats the best so far it
+    /// is rewritten, so an interrupted run (Ctrl-C) leaves the best metric found.
     #[arg(long)]
     out: PathBuf,
 }
@@ -53,6 +71,58 @@ fn task_for(task: Task, model: &Model) -> Result<Box<dyn reblend::learn::power::
         Task::Reach => Ok(Box::new(reblend::tasks::reach::ReachTask::new(&model.db).map_err(|e| anyhow::anyhow!(e))?)),
         Task::ReachStandin => {
             bail!("the reaching stand-in defines no reward: learning and evaluation need --task obstacle or reach")
+        }
+    }
+}
+
+/// A reaching task executed through reblendd + lwr-sim of `instance`, with `model` loaded
+/// into the daemon.
+pub fn robot_task(instance: &str, model_path: &Path, model: &Model, stop: Arc<AtomicBool>) -> Result<RobotReach> {
+    if model.db.dofs() != 7 || model.db.state_dim() != 2 {
+        bail!("online reaching needs a 7-DoF model with 2-D states");
+    }
+    let abs = std::fs::canonicalize(model_path).with_context(|| format!("resolving {}", model_path.display()))?;
+    let exec = Executor::connect(instance, model.alpha_m)?;
+    exec.daemon().load(&abs).with_context(|| format!("loading {} into reblendd '{instance}'", abs.display()))?;
+    Ok(RobotReach::new(exec, model.db.qs_flat(), stop))
+}
+
+/// Writes the roll-out CSV, drives the progress display and saves the best model so far.
+struct LearnObserver<'a> {
+    csv: std::io::BufWriter<std::fs::File>,
+    bar: Option<indicatif::ProgressBar>,
+    model: &'a mut Model,
+    out: &'a Path,
+    best: f64,
+    best_update: usize,
+    save_error: Option<anyhow::Error>,
+}
+
+impl Observer for LearnObserver<'_> {
+    fn rollout(&mut self, r: &RolloutRecord) {
+        let theta: Vec<String> = r.theta.iter().map(|t| format!("{t}")).collect();
+        let _ = writeln!(self.csv, "{},{},{},{}", r.update, r.rollout, theta.join(","), r.reward);
+        let _ = self.csv.flush();
+        if let Some(b) = &self.bar {
+            b.inc(1);
+        }
+    }
+    fn update(&mut self, r: &UpdateRecord, metric: &Metric, alpha_m: f64) {
+        match &self.bar {
+            Some(b) => b.set_message(format!("update {}: mean reward {:.5}", r.update, r.mean_reward)),
+            None => println!(
+                "update {:>3}: mean reward {:.5}, best roll-out {:.5}",
+                r.update, r.mean_reward, r.best_rollout
+            ),
+        }
+        if r.mean_reward > self.best {
+            self.best = r.mean_reward;
+            self.best_update = r.update;
+            self.model.metric = metric.clone();
+            self.model.alpha_m = alpha_m;
+            if let Err(e) = self.model.save(self.out) {
+                self.save_error.get_or_insert(e.into());
+            }
         }
     }
 }
@@ -69,7 +139,17 @@ pub fn learn(a: LearnArgs) -> Result<()> {
     if !(a.sigma.is_finite() && a.sigma > 0.0) {
         bail!("--sigma must be positive, got {}", a.sigma);
     }
-    let mut task = task_for(a.task, &model)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut task: Box<dyn reblend::learn::power::Task> = if a.online {
+        if a.task != Task::Reach {
+            bail!("--online executes the reaching task only (--task reach)");
+        }
+        let s = stop.clone();
+        ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
+        Box::new(robot_task(&a.instance, &a.model, &model, stop.clone())?)
+    } else {
+        task_for(a.task, &model)?
+    };
     let cfg = PowerConfig {
         updates: a.updates,
         rollouts: a.rollouts,
@@ -78,40 +158,85 @@ pub fn learn(a: LearnArgs) -> Result<()> {
         learn_alpha: a.learn_alpha,
         seed: a.seed,
     };
+    let csv_path = a.csv.clone().unwrap_or_else(|| a.out.with_extension("rollouts.csv"));
+    let mut csv = std::io::BufWriter::new(
+        std::fs::File::create(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?,
+    );
+    let n = model.db.state_dim();
+    let mut header: Vec<String> = (0..n).flat_map(|i| (i..n).map(move |j| format!("z{}{}", i + 1, j + 1))).collect();
+    if a.learn_alpha {
+        header.push("log_alpha_m".into());
+    }
+    writeln!(csv, "update,rollout,{},reward", header.join(","))?;
+    let total = 1 + a.updates * (a.rollouts + 1);
     let bar = std::io::stderr().is_terminal().then(|| {
-        let b = indicatif::ProgressBar::new(a.updates as u64);
+        let b = indicatif::ProgressBar::new(total as u64);
         b.set_style(
-            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} updates  {msg}")
+            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} roll-outs  {elapsed_precise}  {msg}")
                 .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
         b
     });
     let start = model.metric.clone();
-    let result = power(task.as_mut(), &a.q_rl.0, &start, model.alpha_m, &cfg, |r| match &bar {
-        Some(b) => {
-            b.set_message(format!("mean reward {:.4}", r.mean_reward));
-            b.inc(1);
-        }
-        None => {
-            println!("update {:>3}: mean reward {:.4}, best roll-out {:.4}", r.update, r.mean_reward, r.best_rollout)
-        }
-    })?;
-    if let Some(b) = bar {
+    let alpha_start = model.alpha_m;
+    if model.initial_metric.is_none() {
+        model.initial_metric = Some(start.clone());
+    }
+    let t0 = Instant::now();
+    let mut obs = LearnObserver {
+        csv,
+        bar,
+        model: &mut model,
+        out: &a.out,
+        best: f64::NEG_INFINITY,
+        best_update: 0,
+        save_error: None,
+    };
+    let result = power_observed(task.as_mut(), &a.q_rl.0, &start, alpha_start, &cfg, &mut obs);
+    if let Some(b) = obs.bar.take() {
         b.finish_and_clear();
     }
+    let _ = obs.csv.flush();
+    let (best, best_update, save_error) = (obs.best, obs.best_update, obs.save_error.take());
+    if let Some(e) = save_error {
+        return Err(e.context(format!("saving the best model to {}", a.out.display())));
+    }
+    let result = match result {
+        Ok(r) => r,
+        Err(e) => {
+            if best_update > 0 {
+                eprintln!(
+                    "learning stopped ({e}): the best metric so far (update {best_update}, mean reward {best:.5}) is saved in {}; every roll-out is in {}",
+                    a.out.display(),
+                    csv_path.display()
+                );
+            } else {
+                eprintln!(
+                    "learning stopped ({e}) before the first update: nothing saved; roll-outs so far in {}",
+                    csv_path.display()
+                );
+            }
+            return Err(e.into());
+        }
+    };
     let last = result.history.last().map_or(result.initial_reward, |r| r.mean_reward);
     println!(
-        "reward at q_rl = {:?}: {:.4} initially, {:.4} after {} updates",
-        a.q_rl.0, result.initial_reward, last, a.updates
+        "reward at q_rl = {:?}: {:.5} initially, {:.5} after {} updates (best {best:.5} after update {best_update}), {:.1} s",
+        a.q_rl.0,
+        result.initial_reward,
+        last,
+        a.updates,
+        t0.elapsed().as_secs_f64()
     );
     println!("learned M = {:?}, α_m = {}", result.metric.m_rows(), result.alpha_m);
-    if model.initial_metric.is_none() {
-        model.initial_metric = Some(start);
+    if best < result.initial_reward {
+        // No update beat the start: keep the start, say so.
+        model.metric = start;
+        model.alpha_m = alpha_start;
+        model.save(&a.out)?;
+        println!("no update beat the initial metric: {} keeps it", a.out.display());
     }
-    model.metric = result.metric;
-    model.alpha_m = result.alpha_m;
-    model.save(&a.out)?;
-    println!("wrote {}", a.out.display());
+    println!("wrote {} (the best mean parameters) and {}", a.out.display(), csv_path.display());
     Ok(())
 }
 

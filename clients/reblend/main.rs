@@ -13,6 +13,9 @@ mod online;
 mod plot;
 mod record_cmd;
 mod reproduce;
+mod reproduce_reach;
+mod robot_task;
+mod session;
 
 use std::process::ExitCode;
 
@@ -58,6 +61,8 @@ enum Command {
     Stop(online::Target),
     /// Leave Fault or Done: back to Ready, holding the measured pose.
     Reset(online::Target),
+    /// Move the arm to the start pose of the blend at the current state (within the limits), then Ready.
+    Home(online::Target),
     /// Print reblendd's state, counters, latencies, weights and the last fault's cause.
     Status(online::StatusArgs),
     /// Live view of reblendd's telemetry.
@@ -129,6 +134,7 @@ fn main() -> ExitCode {
         Command::Start(t) => online::simple(online::Simple::Start, t),
         Command::Stop(t) => online::simple(online::Simple::Stop, t),
         Command::Reset(t) => online::simple(online::Simple::Reset, t),
+        Command::Home(t) => online::simple(online::Simple::Home, t),
         Command::Status(a) => online::status(a),
         Command::Monitor(a) => online::monitor(a),
         Command::SetAlphaS(a) => online::set_alpha_s(a),

@@ -70,6 +70,7 @@ pub enum Simple {
     Start,
     Stop,
     Reset,
+    Home,
     Status,
     Shutdown,
 }
@@ -80,6 +81,7 @@ pub fn simple(cmd: Simple, t: Target) -> Result<()> {
         Simple::Start => Command::Start,
         Simple::Stop => Command::Stop,
         Simple::Reset => Command::Reset,
+        Simple::Home => Command::Home,
         Simple::Status => Command::Status,
         Simple::Shutdown => Command::Shutdown,
     };

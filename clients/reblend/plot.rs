@@ -112,9 +112,17 @@ impl Figures {
         })
     }
 
-    /// Fig. 2: reward of the mean parameters per update at (1.9, 3.1), every seed (thin)
-    /// and their mean (thick), with the paper's final reward dashed.
-    pub fn fig2(&self, seeds: &[Vec<f64>], paper_final: f64) -> Result<()> {
+    /// Fig. 2 at (1.9, 3.1): left, as the paper draws it, the trajectory before RL and
+    /// after the first updates against the ground truth; right, the reward of the mean
+    /// parameters per update, every seed (thin) and their mean (thick), the paper's final
+    /// reward dashed.
+    pub fn fig2(
+        &self,
+        seeds: &[Vec<f64>],
+        paper_final: f64,
+        ground_truth: &[f64],
+        trajectories: &[(&'static str, Vec<f64>)],
+    ) -> Result<()> {
         let n = seeds.first().map_or(0, Vec::len);
         let mean: Vec<(f64, f64)> =
             (0..n).map(|u| (u as f64, seeds.iter().map(|s| s[u]).sum::<f64>() / seeds.len() as f64)).collect();
@@ -125,10 +133,28 @@ impl Figures {
         lines.push((mean, LEARNED, 3, "mean of seeds"));
         let lowest = seeds.iter().flatten().copied().fold(paper_final, f64::min);
         let y_lo = (lowest - 0.1 * (1.0 - lowest)).clamp(0.0, 0.99);
-        self.both("fig2", (900, 560), |emit| {
-            emit(Panel::Title("Fig. 2 — convergence of PoWER at q = (1.9, 3.1)".into()))?;
+        let shades = [INIT, RGBColor(255, 160, 60), RGBColor(140, 86, 75), RGBColor(148, 103, 189), LEARNED];
+        let mut traj: Vec<Line> = vec![(series(ground_truth), GT, 3, "ground truth")];
+        for (k, (label, y)) in trajectories.iter().enumerate() {
+            traj.push((series(y), shades[k % shades.len()], 2, label));
+        }
+        let all: Vec<&[f64]> =
+            std::iter::once(ground_truth).chain(trajectories.iter().map(|t| t.1.as_slice())).collect();
+        self.both("fig2", (1300, 560), |emit| {
+            emit(Panel::Title(
+                "Fig. 2 — PoWER at q = (1.9, 3.1): the trajectory over the updates, and the reward".into(),
+            ))?;
             emit(Panel::Lines {
-                grid: (1, 1, 0),
+                grid: (1, 2, 0),
+                caption: "trajectory: ground truth, before RL, after 1, 3, 10, 30 updates (seed 1)".into(),
+                x: (0.0..obstacle::DURATION, "t [s]"),
+                y: (y_range(all.iter().copied()), "y"),
+                lines: traj.clone(),
+                vline: None,
+                hline: None,
+            })?;
+            emit(Panel::Lines {
+                grid: (1, 2, 1),
                 caption: format!(
                     "reward of the mean parameters per update ({} seeds); dashed: paper's final {paper_final}",
                     seeds.len()
@@ -250,4 +276,105 @@ impl Panel {
         }
         Ok(())
     }
+}
+
+/// A colour for `v` in `[0, max]`: blue (small) through yellow to red (large).
+fn heat(v: f64, max: f64) -> RGBColor {
+    let u = (v / max.max(1e-12)).clamp(0.0, 1.0);
+    let lerp = |a: u8, b: u8, t: f64| (a as f64 + (b as f64 - a as f64) * t).round() as u8;
+    let (c0, c1, t) = if u < 0.5 {
+        ((49, 54, 149), (255, 230, 110), u / 0.5)
+    } else {
+        ((255, 230, 110), (200, 30, 30), (u - 0.5) / 0.5)
+    };
+    RGBColor(lerp(c0.0, c1.0, t), lerp(c0.1, c1.1, t), lerp(c0.2, c1.2, t))
+}
+
+/// One panel of the reaching figure: its title and (table position, error \[mm\]) points.
+pub type ErrorPanel<'a> = (&'a str, Vec<([f64; 2], f64)>);
+
+/// The reaching figure: one panel per method, each state a dot coloured by its error
+/// \[mm\] on one shared scale, the demonstrations as crosses.
+pub fn reach_errors(dir: &std::path::Path, panels: &[ErrorPanel], demos: &[[f64; 2]]) -> Result<()> {
+    register_font()?;
+    let max = panels.iter().flat_map(|p| p.1.iter().map(|x| x.1)).fold(0.0f64, f64::max);
+    fn draw<DB: DrawingBackend>(
+        root: &DrawingArea<DB, Shift>,
+        panels: &[ErrorPanel],
+        demos: &[[f64; 2]],
+        max: f64,
+    ) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        root.fill(&WHITE).map_err(err)?;
+        let (title, body) = root.split_vertically(40);
+        title
+            .draw(&Text::new(
+                format!("Reaching, executed on lwr-sim: final error over the table (colour: 0 … {max:.0} mm)"),
+                (20, 10),
+                (FONT, 18).into_font(),
+            ))
+            .map_err(err)?;
+        let cells = body.split_evenly((1, panels.len()));
+        for ((name, pts), cell) in panels.iter().zip(&cells) {
+            let mean = pts.iter().map(|p| p.1).sum::<f64>() / pts.len().max(1) as f64;
+            let mut chart = ChartBuilder::on(cell)
+                .caption(format!("{name}: mean {mean:.1} mm"), (FONT, 15))
+                .margin(10)
+                .x_label_area_size(36)
+                .y_label_area_size(48)
+                .build_cartesian_2d(0.58..1.02, 0.49..0.71)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("x [m]")
+                .y_desc("y [m]")
+                .label_style((FONT, 12))
+                .light_line_style(RGBColor(235, 235, 235))
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(pts.iter().map(|(q, e)| Circle::new((q[0], q[1]), 5, heat(*e, max).filled())))
+                .map_err(err)?;
+            chart.draw_series(demos.iter().map(|q| Cross::new((q[0], q[1]), 6, BLACK.stroke_width(2)))).map_err(err)?;
+        }
+        Ok(())
+    }
+    {
+        let path = dir.join("reach_errors.svg");
+        let root = SVGBackend::new(&path, (1200, 520)).into_drawing_area();
+        draw(&root, panels, demos, max)?;
+        root.present().map_err(err)?;
+    }
+    {
+        let path = dir.join("reach_errors.png");
+        let root = BitMapBackend::new(&path, (1200, 520)).into_drawing_area();
+        draw(&root, panels, demos, max)?;
+        root.present().map_err(err)?;
+    }
+    Ok(())
+}
+
+/// The reaching learning curves: final error \[mm\] at q_rl of the mean parameters per
+/// update, offline (shortcut) and online (executed).
+pub fn reach_learning(dir: &std::path::Path, curve: &[(f64, f64, f64)]) -> Result<()> {
+    let figs = Figures { dir: dir.to_path_buf() };
+    let hi = curve.iter().map(|c| c.1.max(c.2)).fold(0.0f64, f64::max);
+    let n = curve.last().map_or(1.0, |c| c.0).max(1.0);
+    figs.both("reach_learning", (900, 520), |emit| {
+        emit(Panel::Title("Reaching: PoWER at q_rl, offline shortcut vs executed on lwr-sim (same seed)".into()))?;
+        emit(Panel::Lines {
+            grid: (1, 1, 0),
+            caption: "final error of the mean parameters per update".into(),
+            x: (0.0..n, "update"),
+            y: (0.0..hi * 1.05, "error [mm]"),
+            lines: vec![
+                (curve.iter().map(|c| (c.0, c.1)).collect(), INIT, 4, "offline (kinematic shortcut)"),
+                (curve.iter().map(|c| (c.0, c.2)).collect(), LEARNED, 2, "online (executed)"),
+            ],
+            vline: None,
+            hline: None,
+        })
+    })
 }

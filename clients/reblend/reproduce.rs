@@ -1,6 +1,7 @@
 //! `reblend reproduce synthetic`: the paper's synthetic experiment (Sec. VI-A) —
 //! Tables I and II, baselines, a generalisation summary over 200 random states, and
-//! Figs. 1–3 — written to a directory.
+//! Figs. 1–3 — written to a directory. `reblend reproduce reaching`: Sec. VI-B executed on
+//! lwr-sim through reblendd (`reproduce_reach.rs`).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -22,6 +23,8 @@ use crate::plot;
 pub enum Experiment {
     /// Sec. VI-A: synthetic obstacle avoidance.
     Synthetic,
+    /// Sec. VI-B: reaching, learned and evaluated by executing on lwr-sim through reblendd.
+    Reaching,
 }
 
 /// Arguments of `reblend reproduce`.
@@ -32,9 +35,22 @@ pub struct ReproduceArgs {
     /// Directory for tables.md, results.json and the figures (created if missing).
     #[arg(long)]
     out_dir: PathBuf,
-    /// Seeds per RL state (Table I).
+    /// Seeds per RL state (synthetic: Table I).
     #[arg(long, default_value_t = 10)]
     seeds: u64,
+    /// Held-out table positions the reaching result is reported on (reaching).
+    #[arg(long, default_value_t = 100)]
+    held_out: usize,
+    /// PoWER updates (reaching).
+    #[arg(long, default_value_t = 30)]
+    updates: usize,
+    /// Robot link between reblendd and lwr-sim, "iceoryx2" or "fri-udp" (reaching).
+    #[arg(long, default_value = "iceoryx2")]
+    link: String,
+    /// Most learning states a candidate may learn at together, 1–8; 1 keeps to the paper's
+    /// single state (reaching). Each roll-out executes once per learning state.
+    #[arg(long, default_value_t = 8)]
+    max_learning_states: usize,
 }
 
 /// Table I states with the paper's initial reward, final reward and updates.
@@ -57,6 +73,9 @@ const RANDOM_STATES: usize = 200;
 struct InitComparison {
     method: InitMethod,
     m: Vec<Vec<f64>>,
+    /// On the validation states (where the default is chosen).
+    mean_reward_validation: f64,
+    /// On the 200 reported states.
     mean_reward_random: f64,
 }
 
@@ -73,6 +92,18 @@ struct Table1Row {
     final_min_seed: f64,
     /// First update at which the seed-averaged reward reaches the paper's final reward.
     updates_to_paper_final: Option<usize>,
+    /// Updates until convergence: the first update from which on the seed-averaged reward
+    /// stays within [`CONVERGED`] of its final value.
+    updates_to_convergence: usize,
+}
+
+/// How close to its final value a reward curve must stay to count as converged.
+const CONVERGED: f64 = 0.01;
+
+/// The first update from which on `curve` stays within [`CONVERGED`] of its last value.
+fn converged_at(curve: &[f64]) -> usize {
+    let last = curve.last().copied().unwrap_or(0.0);
+    curve.iter().rposition(|c| (c - last).abs() > CONVERGED).map_or(0, |u| u + 1)
 }
 
 #[derive(Serialize)]
@@ -120,8 +151,26 @@ pub fn random_states() -> Vec<[f64; 2]> {
     (0..RANDOM_STATES).map(|_| [rng.range(0.6, 2.4), rng.range(3.2, 6.8)]).collect()
 }
 
+/// 100 seeded validation states in the same box (another seed): the default
+/// initialisation is chosen on them, never on the reported states.
+pub fn validation_states() -> Vec<[f64; 2]> {
+    let mut rng = Rng::new(4051);
+    (0..100).map(|_| [rng.range(0.6, 2.4), rng.range(3.2, 6.8)]).collect()
+}
+
 pub fn run(a: ReproduceArgs) -> Result<()> {
-    let Experiment::Synthetic = a.experiment;
+    if a.experiment == Experiment::Reaching {
+        if a.link != "iceoryx2" && a.link != "fri-udp" {
+            anyhow::bail!("--link must be iceoryx2 or fri-udp, got '{}'", a.link);
+        }
+        return crate::reproduce_reach::run(crate::reproduce_reach::ReachSettings {
+            out_dir: a.out_dir,
+            held_out: a.held_out,
+            updates: a.updates,
+            link: a.link,
+            max_learning_states: a.max_learning_states,
+        });
+    }
     if a.seeds == 0 {
         anyhow::bail!("--seeds must be at least 1");
     }
@@ -130,6 +179,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     let model = obstacle::model()?;
     let mut task = ObstacleTask::new(&model.db)?;
     let states = random_states();
+    let validation = validation_states();
     let mean_over = |task: &mut ObstacleTask, f: &mut dyn FnMut(&mut ObstacleTask, &[f64]) -> f64| -> Vec<f64> {
         states.iter().map(|q| f(task, q)).collect()
     };
@@ -147,17 +197,25 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     ] {
         let r = mean_over(&mut task, &mut |t, q| t.reward(q, &metric, 1.0));
         let mean = r.iter().sum::<f64>() / r.len() as f64;
-        println!("  {method:?}: M = {:?}, mean reward on {RANDOM_STATES} random states {mean:.4}", metric.m_rows());
-        inits.push((InitComparison { method, m: metric.m_rows(), mean_reward_random: mean }, metric));
+        let v = validation.iter().map(|q| task.reward(q, &metric, 1.0)).sum::<f64>() / validation.len() as f64;
+        println!(
+            "  {method:?}: M = {:?}, mean reward on {} validation states {v:.4}, on the {RANDOM_STATES} reported states {mean:.4}",
+            metric.m_rows(),
+            validation.len()
+        );
+        inits.push((
+            InitComparison { method, m: metric.m_rows(), mean_reward_validation: v, mean_reward_random: mean },
+            metric,
+        ));
     }
     let best = inits
         .iter()
         .filter(|(c, _)| c.method != InitMethod::Identity)
-        .max_by(|a, b| a.0.mean_reward_random.total_cmp(&b.0.mean_reward_random))
+        .max_by(|a, b| a.0.mean_reward_validation.total_cmp(&b.0.mean_reward_validation))
         .map(|(c, m)| (c.method, m.clone()))
         .context("no initialisation")?;
     let (default_init, init_metric) = best;
-    println!("  → the default initialisation is {default_init:?} (best on the random states)");
+    println!("  → the default initialisation is {default_init:?} (best on the validation states)");
 
     // Table I.
     let cfg = PowerConfig { updates: UPDATES, ..PowerConfig::default() };
@@ -186,8 +244,9 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         }
         let final_mean = curve[UPDATES];
         let updates_to_paper_final = curve.iter().position(|&c| c >= p_final);
+        let updates_to_convergence = converged_at(&curve);
         println!(
-            "Table I {q:?}: initial {:.3} (paper {p_init}), final {final_mean:.4} (paper {p_final}), reaches the paper's final after {} updates (paper {p_updates})",
+            "Table I {q:?}: initial {:.3} (paper {p_init}), final {final_mean:.4} (paper {p_final}), converged after {updates_to_convergence} updates (paper {p_updates}), reaches the paper's final after {}",
             curve[0],
             updates_to_paper_final.map_or("never".into(), |u| u.to_string())
         );
@@ -200,6 +259,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             final_mean,
             final_min_seed: finals.iter().copied().fold(f64::INFINITY, f64::min),
             updates_to_paper_final,
+            updates_to_convergence,
             curve,
         });
     }
@@ -256,7 +316,40 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         fig1.push(plot::Fig1Row { q: *q, ground_truth: gt, initial, learned: after });
     }
     figs.fig1(&fig1)?;
-    figs.fig2(&convergence_seeds, TABLE1[4].2)?;
+    // Fig. 2 as the paper draws it: the trajectory at (1.9, 3.1) before RL and after the
+    // first updates (seed 1), against the ground truth; the reward curve beside it.
+    let q_fig2 = TABLE1[4].0;
+    let mut after_updates = Vec::new();
+    {
+        struct Keep<'a>(&'a mut Vec<Metric>);
+        impl reblend::learn::power::Observer for Keep<'_> {
+            fn update(&mut self, _: &reblend::learn::power::UpdateRecord, m: &Metric, _: f64) {
+                self.0.push(m.clone());
+            }
+        }
+        let mut metrics = Vec::new();
+        reblend::learn::power::power_observed(
+            &mut task,
+            &q_fig2,
+            &init_metric,
+            1.0,
+            &PowerConfig { seed: 1, ..cfg },
+            &mut Keep(&mut metrics),
+        )?;
+        let mut w = vec![0.0; model.db.len()];
+        let after = |u: usize| &metrics[u.min(metrics.len()) - 1];
+        for (label, m) in [
+            ("before RL", &init_metric),
+            ("after 1 update", after(1)),
+            ("after 3", after(3)),
+            ("after 10", after(10)),
+            ("after 30", after(30)),
+        ] {
+            m.weights(&q_fig2, &model.db.qs_flat(), 1.0, &mut w);
+            after_updates.push((label, task.blend(&w).to_vec()));
+        }
+    }
+    figs.fig2(&convergence_seeds, TABLE1[4].2, obstacle::ground_truth(&q_fig2).positions(), &after_updates)?;
     let mut switching = Vec::new();
     for (label, filter, alpha_s) in [
         ("α_s = 0.8", WeightFilter::First, 0.8),
@@ -309,24 +402,34 @@ fn tables_md(r: &Results) -> String {
          rewards `exp(−d)` with d of eq. 5 on 4001 samples; the reward after an update is that of the *mean* parameters.\n",
         r.seconds, r.power.updates, r.power.rollouts, r.power.n_best, r.power.sigma, r.seeds
     );
-    let _ = writeln!(s, "## Initial metric\n\n| method | M | mean reward, 200 random states |\n|---|---|---|");
+    let _ = writeln!(
+        s,
+        "## Initial metric\n\n| method | M | mean reward, 100 validation states | mean reward, 200 reported states |\n|---|---|---|---|"
+    );
     for c in &r.inits {
-        let _ = writeln!(s, "| {:?} | {} | {:.4} |", c.method, fmt_m(&c.m), c.mean_reward_random);
+        let _ = writeln!(
+            s,
+            "| {:?} | {} | {:.4} | {:.4} |",
+            c.method,
+            fmt_m(&c.m),
+            c.mean_reward_validation,
+            c.mean_reward_random
+        );
     }
     let _ = writeln!(
         s,
-        "\nDefault initialisation (best of MDS, corner, least squares on the random states): **{:?}**.\n",
+        "\nDefault initialisation (best of MDS, corner, least squares on the validation states, seed 4051 — not the reported ones): **{:?}**.\n",
         r.default_init
     );
     let _ = writeln!(
         s,
-        "## Table I — RL at each state\n\n| state | initial (paper) | final, mean of {} seeds (paper) | worst seed | updates to reach the paper's final (paper's updates) |\n|---|---|---|---|---|",
+        "## Table I — RL at each state\n\n\"Updates until convergence\", as the paper counts them: the first update from which on the seed-averaged reward stays within {CONVERGED} of its final value.\n\n| state | initial (paper) | final, mean of {} seeds (paper) | worst seed | updates until convergence (paper) | updates to reach the paper's final |\n|---|---|---|---|---|---|",
         r.seeds
     );
     for t in &r.table1 {
         let _ = writeln!(
             s,
-            "| ({}, {}) | {:.3} ({}) | **{:.4}** ({}) | {:.4} | {} ({}) |",
+            "| ({}, {}) | {:.3} ({}) | **{:.4}** ({}) | {:.4} | {} ({}) | {} |",
             t.q[0],
             t.q[1],
             t.initial,
@@ -334,8 +437,9 @@ fn tables_md(r: &Results) -> String {
             t.final_mean,
             t.paper_final,
             t.final_min_seed,
+            t.updates_to_convergence,
+            t.paper_updates,
             t.updates_to_paper_final.map_or("never".into(), |u| u.to_string()),
-            t.paper_updates
         );
     }
     let _ = writeln!(
@@ -369,7 +473,7 @@ fn tables_md(r: &Results) -> String {
     );
     let _ = writeln!(
         s,
-        "## Figures\n\n- `fig1.svg`/`.png` — ground truth, initial metric and after RL at the six Table I states (seed 1).\n- `fig2.svg`/`.png` — convergence at (1.9, 3.1): reward of the mean parameters per update, each seed and their mean.\n- `fig3.svg`/`.png` — switching from (1.4, 6.0) to (1.4, 7.0) at 1.5 s with α_s = 0.8, 1.3 and a hard switch."
+        "## Figures\n\n- `fig1.svg`/`.png` — ground truth, initial metric and after RL at the six Table I states (seed 1).\n- `fig2.svg`/`.png` — Fig. 2 as the paper draws it: the trajectory at (1.9, 3.1) before RL and after 1, 3, 10 and 30 updates (seed 1) against the ground truth; beside it the reward of the mean parameters per update, each seed and their mean.\n- `fig3.svg`/`.png` — switching from (1.4, 6.0) to (1.4, 7.0) at 1.5 s with α_s = 0.8, 1.3 and a hard switch."
     );
     s
 }

@@ -27,6 +27,8 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+pub mod robot;
+
 use crate::ipc::{
     self, Command, EnvUpdate, FaultCause, Iox, Open, RejectReason, Reply, ReplyCode, Request, ServiceNames, State,
     Telemetry, Waker,
@@ -92,6 +94,14 @@ pub enum ClientError {
     /// iceoryx2 failed (creating a port, sending).
     #[error("{0}")]
     Ipc(String),
+    /// The daemon entered Fault while a client waited for something to finish.
+    #[error("reblendd faulted while {during}: {cause}")]
+    Faulted {
+        /// What the client was waiting for.
+        during: String,
+        /// The fault's cause, as the daemon reports it.
+        cause: String,
+    },
 }
 
 /// A request id unique across clients: this process's id and start time, and a counter.
@@ -203,6 +213,12 @@ impl Daemon {
     /// Leaves Fault or Done; returns the daemon's message.
     pub fn reset(&self) -> Result<String, ClientError> {
         self.call(&Command::Reset).map(|r| message(&r))
+    }
+
+    /// Moves the arm to the blend's start pose at the current q (a minimum-jerk move within
+    /// the limits); the daemon is Ready when it arrives.
+    pub fn home(&self) -> Result<String, ClientError> {
+        self.call(&Command::Home).map(|r| message(&r))
     }
 
     /// Shuts the daemon down; returns its message.

@@ -237,6 +237,133 @@ impl FaultCause {
     }
 }
 
+/// What an outcome request asks the robot to score its current pose against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum OutcomeTask {
+    /// Only the pose: no target, `error_m` is NaN.
+    Pose = 0,
+    /// Reaching (Sec. VI-B): `q` is a table position, the target its base-frame point
+    /// ([`crate::tasks::reach::target`]); `error_m` is the flange's distance to it.
+    Reach = 1,
+}
+
+/// A request for the outcome of an execution (`robot/outcome` service, client → lwr-sim).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("reblend::OutcomeRequest")]
+pub struct OutcomeRequest {
+    /// Must be [`SCHEMA`].
+    pub schema: u32,
+    /// [`OutcomeTask`] code.
+    pub task: u32,
+    /// Components of `q` used.
+    pub q_dim: u32,
+    /// The task's state (for reaching, the table position \[m\]).
+    pub q: [f64; MAX_Q],
+}
+
+/// The robot's answer: its measured pose now, and its error to the target it was given.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("reblend::Outcome")]
+pub struct Outcome {
+    /// [`SCHEMA`].
+    pub schema: u32,
+    /// [`ReplyCode`]: `Ok`, or `BadRequest` with the reason in `message`.
+    pub code: u32,
+    /// Robot cycles so far.
+    pub cycles: u64,
+    /// Simulated time \[s\] (cycles × sample time).
+    pub sim_time_s: f64,
+    /// Measured joint positions \[rad\].
+    pub joints: [f64; 7],
+    /// Flange position in the base frame \[m\] (forward kinematics of `joints`).
+    pub flange_position: [f64; 3],
+    /// Flange orientation, row-major rotation matrix.
+    pub flange_rotation: [f64; 9],
+    /// The target \[m\] (NaN for [`OutcomeTask::Pose`]).
+    pub target: [f64; 3],
+    /// Distance from the flange to the target \[m\] (NaN for [`OutcomeTask::Pose`]).
+    pub error_m: f64,
+    /// Why a request was refused.
+    pub message: Text,
+}
+
+impl OutcomeRequest {
+    /// A request for `task` at `q` (at most [`MAX_Q`] components are sent).
+    pub fn new(task: OutcomeTask, q: &[f64]) -> Self {
+        let n = q.len().min(MAX_Q);
+        let mut r = Self { schema: SCHEMA, task: task as u32, q_dim: n as u32, q: [0.0; MAX_Q] };
+        r.q[..n].copy_from_slice(&q[..n]);
+        r
+    }
+
+    /// Validates a request read from shared memory: the task and its state.
+    pub fn decode(&self) -> Result<(OutcomeTask, &[f64]), String> {
+        if self.schema != SCHEMA {
+            return Err(format!("schema version {} (this lwr-sim speaks {SCHEMA})", self.schema));
+        }
+        let task = match self.task {
+            0 => OutcomeTask::Pose,
+            1 => OutcomeTask::Reach,
+            t => return Err(format!("unknown outcome task {t} (0 pose, 1 reach)")),
+        };
+        let n = self.q_dim as usize;
+        if n > MAX_Q {
+            return Err(format!("q has {n} components, at most {MAX_Q}"));
+        }
+        let q = &self.q[..n];
+        if q.iter().any(|v| !v.is_finite()) {
+            return Err("q has a non-finite component".into());
+        }
+        if task == OutcomeTask::Reach && n != 2 {
+            return Err(format!("a reaching outcome needs a 2-D table position, got {n} components"));
+        }
+        Ok((task, q))
+    }
+}
+
+impl Outcome {
+    /// The outcome of measured `joints` after `cycles` of `sample_time` \[s\] for `req`;
+    /// a request that fails validation gets a refusal naming why.
+    pub fn answer(req: &OutcomeRequest, joints: &[f64; 7], cycles: u64, sample_time: f64) -> Self {
+        let mut o = Self {
+            schema: SCHEMA,
+            code: ReplyCode::Ok as u32,
+            cycles,
+            sim_time_s: cycles as f64 * sample_time,
+            joints: *joints,
+            flange_position: [f64::NAN; 3],
+            flange_rotation: [f64::NAN; 9],
+            target: [f64::NAN; 3],
+            error_m: f64::NAN,
+            message: Text::new(""),
+        };
+        let pose = crate::lwr::kinematics::forward(joints);
+        o.flange_position = pose.translation.to_array();
+        let m = pose.matrix3;
+        for (r, row) in o.flange_rotation.chunks_exact_mut(3).enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = m.col(c)[r];
+            }
+        }
+        match req.decode() {
+            Err(e) => {
+                o.code = ReplyCode::BadRequest as u32;
+                o.message = Text::new(&e);
+            }
+            Ok((OutcomeTask::Pose, _)) => {}
+            Ok((OutcomeTask::Reach, q)) => {
+                let t = crate::tasks::reach::target(q);
+                o.target = t.to_array();
+                o.error_m = (pose.translation - t).length();
+            }
+        }
+        o
+    }
+}
+
 /// Controller states (DESIGN.md "States"), as telemetry codes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
@@ -253,6 +380,8 @@ pub enum State {
     Fault = 4,
     /// Stopping: decelerating to a hold.
     Stopping = 5,
+    /// Moving to the blend's start pose (the `home` command), then Ready.
+    Homing = 6,
 }
 
 impl State {
@@ -265,6 +394,7 @@ impl State {
             3 => Self::Done,
             4 => Self::Fault,
             5 => Self::Stopping,
+            6 => Self::Homing,
             _ => return None,
         })
     }
@@ -278,6 +408,7 @@ impl State {
             Self::Done => "done",
             Self::Fault => "fault",
             Self::Stopping => "stopping",
+            Self::Homing => "homing",
         }
     }
 }
@@ -419,6 +550,8 @@ pub enum CommandCode {
     RecordStart = 10,
     /// End the recording.
     RecordStop = 11,
+    /// Move to the blend's start pose at the current q (within the limits), then Ready.
+    Home = 12,
 }
 
 impl CommandCode {
@@ -436,6 +569,7 @@ impl CommandCode {
             9 => Self::WriteStats,
             10 => Self::RecordStart,
             11 => Self::RecordStop,
+            12 => Self::Home,
             _ => return None,
         })
     }
@@ -493,6 +627,8 @@ pub enum Command {
     RecordStart(std::path::PathBuf),
     /// End the recording.
     RecordStop,
+    /// Move to the start pose.
+    Home,
 }
 
 impl Command {
@@ -509,7 +645,8 @@ impl Command {
             | Command::Stop
             | Command::Reset
             | Command::Shutdown
-            | Command::RecordStop => {}
+            | Command::RecordStop
+            | Command::Home => {}
             Command::SetAlphaS(a) => r.value = *a,
             Command::SetMetric(m) => {
                 let n = m.dim();
@@ -545,6 +682,7 @@ impl Command {
             Command::Shutdown => CommandCode::Shutdown,
             Command::RecordStart(_) => CommandCode::RecordStart,
             Command::RecordStop => CommandCode::RecordStop,
+            Command::Home => CommandCode::Home,
         }
     }
 }
@@ -594,6 +732,7 @@ impl Request {
                 p => return Err(format!("record-start needs an absolute path, got '{p}'")),
             },
             CommandCode::RecordStop => Command::RecordStop,
+            CommandCode::Home => Command::Home,
         })
     }
 
@@ -695,6 +834,7 @@ mod tests {
             Command::Shutdown,
             Command::RecordStart("/var/lib/reblend/run.mcap".into()),
             Command::RecordStop,
+            Command::Home,
         ];
         for c in commands {
             let r = c.encode(42).unwrap();
@@ -709,9 +849,36 @@ mod tests {
     }
 
     #[test]
+    fn an_outcome_names_what_was_wrong_with_its_request_and_scores_the_pose_it_was_given() {
+        let home = crate::lwr::HOME_DEG.map(f64::to_radians);
+        let pose = crate::lwr::kinematics::forward(&home);
+        let ok = Outcome::answer(&OutcomeRequest::new(OutcomeTask::Reach, &[0.8, 0.6]), &home, 2000, 1e-3);
+        assert_eq!(ok.code, ReplyCode::Ok as u32);
+        assert_eq!(ok.sim_time_s, 2.0);
+        let t = crate::tasks::reach::target(&[0.8, 0.6]);
+        assert_eq!(ok.target, t.to_array());
+        assert!((ok.error_m - (pose.translation - t).length()).abs() < 1e-15);
+        assert_eq!(ok.flange_position, pose.translation.to_array());
+        let only_pose = Outcome::answer(&OutcomeRequest::new(OutcomeTask::Pose, &[]), &home, 1, 1e-3);
+        assert_eq!(only_pose.code, ReplyCode::Ok as u32);
+        assert!(only_pose.error_m.is_nan() && only_pose.flange_position[0].is_finite());
+        let refused = |r: OutcomeRequest, says: &str| {
+            let o = Outcome::answer(&r, &home, 1, 1e-3);
+            assert_eq!(o.code, ReplyCode::BadRequest as u32);
+            let msg = o.message.get().unwrap();
+            assert!(msg.contains(says), "{msg}");
+        };
+        refused(OutcomeRequest::new(OutcomeTask::Reach, &[0.8, 0.6, 0.1]), "2-D table position");
+        refused(OutcomeRequest::new(OutcomeTask::Reach, &[f64::NAN, 0.6]), "non-finite");
+        refused(OutcomeRequest { task: 9, ..OutcomeRequest::new(OutcomeTask::Pose, &[]) }, "unknown outcome task 9");
+        refused(OutcomeRequest { q_dim: 1000, ..OutcomeRequest::new(OutcomeTask::Pose, &[]) }, "at most");
+        refused(OutcomeRequest { schema: 1, ..OutcomeRequest::new(OutcomeTask::Pose, &[]) }, "schema version 1");
+    }
+
+    #[test]
     fn codes_reject_unknown_values() {
-        assert!(CommandCode::from_code(0).is_none() && CommandCode::from_code(12).is_none());
-        assert!(State::from_code(6).is_none() && ReplyCode::from_code(5).is_none());
+        assert!(CommandCode::from_code(0).is_none() && CommandCode::from_code(13).is_none());
+        assert!(State::from_code(7).is_none() && ReplyCode::from_code(5).is_none());
         assert!(RejectReason::from_code(u32::MAX).is_none());
         assert_eq!(State::from_code(State::Fault as u32), Some(State::Fault));
     }

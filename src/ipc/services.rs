@@ -46,6 +46,8 @@ pub struct ServiceNames {
     pub env_ready: String,
     /// Event: a client sent a request (wakes the daemon's command thread).
     pub command_ready: String,
+    /// Outcomes of executions, request-response: clients ask the robot (lwr-sim).
+    pub robot_outcome: String,
 }
 
 impl ServiceNames {
@@ -62,6 +64,7 @@ impl ServiceNames {
             robot_cmd_event: format!("{p}/robot/cmd-ready"),
             env_ready: format!("{p}/env-ready"),
             command_ready: format!("{p}/command-ready"),
+            robot_outcome: format!("{p}/robot/outcome"),
         }
     }
 }
@@ -114,6 +117,10 @@ pub mod qos {
     pub const WAKE_MAX_LISTENERS: usize = 2;
     /// wake events: nodes.
     pub const WAKE_MAX_NODES: usize = 40;
+    /// robot outcome: clients at most (learners, evaluators, a diagnostic tool).
+    pub const OUTCOME_MAX_CLIENTS: usize = 8;
+    /// robot outcome: nodes.
+    pub const OUTCOME_MAX_NODES: usize = 12;
 }
 
 /// The iceoryx2 service type every reblend process uses (inter-process, not thread-safe).
@@ -126,6 +133,32 @@ pub type EnvService = iceoryx2::service::port_factory::publish_subscribe::PortFa
 pub type TelemetryService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, Telemetry, ()>;
 /// The command service.
 pub type CommandService = iceoryx2::service::port_factory::request_response::PortFactory<Iox, Request, (), Reply, ()>;
+
+/// The robot's outcome service.
+pub type OutcomeService = iceoryx2::service::port_factory::request_response::PortFactory<
+    Iox,
+    super::payloads::OutcomeRequest,
+    (),
+    super::payloads::Outcome,
+    (),
+>;
+
+/// Opens the robot's outcome service (one server: lwr-sim).
+pub fn outcome_service(node: &Node<Iox>, names: &ServiceNames, how: Open) -> Result<OutcomeService, String> {
+    let b = node
+        .service_builder(&service_name(&names.robot_outcome)?)
+        .request_response::<super::payloads::OutcomeRequest, super::payloads::Outcome>()
+        .max_servers(1)
+        .max_clients(qos::OUTCOME_MAX_CLIENTS)
+        .max_nodes(qos::OUTCOME_MAX_NODES)
+        .max_active_requests_per_client(2)
+        .max_response_buffer_size(2)
+        .max_loaned_requests(2)
+        .enable_safe_overflow_for_requests(false)
+        .enable_safe_overflow_for_responses(false)
+        .enable_fire_and_forget_requests(false);
+    open_as!(b, how, names.robot_outcome)
+}
 
 /// A wake-up event service (env-ready, command-ready).
 pub type WakeService = iceoryx2::service::port_factory::event::PortFactory<Iox>;

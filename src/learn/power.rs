@@ -32,6 +32,12 @@ pub trait Task {
         self.reward_with_weights(q, &w)
     }
 
+    /// Why the task could not score the last roll-out (an execution that failed, an
+    /// interruption); PoWER stops with [`PowerError::Task`]. Tasks that cannot fail: `None`.
+    fn failure(&mut self) -> Option<String> {
+        None
+    }
+
     /// Reward of the nearest-neighbour baseline: the one entry nearest to `q` in the
     /// Euclidean metric, executed alone.
     fn reward_nearest(&mut self, q: &[f64]) -> f64 {
@@ -46,6 +52,42 @@ pub trait Task {
         let mut w = vec![0.0; qs.len() / n];
         w[nearest] = 1.0;
         self.reward_with_weights(q, &w)
+    }
+}
+
+/// A task whose reward at any `q` is the mean of `inner`'s rewards at several learning
+/// states (learning from several states at once goes beyond the paper, which learned at
+/// one). Pass any of them as PoWER's `q_rl`: it is ignored.
+pub struct MeanOver<'a> {
+    /// The task that scores each state.
+    pub inner: &'a mut dyn Task,
+    /// The learning states, each of the inner task's dimension.
+    pub states: Vec<Vec<f64>>,
+}
+
+impl Task for MeanOver<'_> {
+    fn state_dim(&self) -> usize {
+        self.inner.state_dim()
+    }
+    fn database_states(&self) -> &[f64] {
+        self.inner.database_states()
+    }
+    fn reward_with_weights(&mut self, _q: &[f64], _weights: &[f64]) -> f64 {
+        0.0 // never called: `reward` is overridden
+    }
+    fn reward(&mut self, _q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        let n = self.states.len().max(1) as f64;
+        let mut sum = 0.0;
+        for q in &self.states {
+            sum += self.inner.reward(q, metric, alpha_m);
+            if self.inner.failure().is_some() {
+                return 0.0;
+            }
+        }
+        sum / n
+    }
+    fn failure(&mut self) -> Option<String> {
+        self.inner.failure()
     }
 }
 
@@ -78,6 +120,9 @@ pub enum PowerError {
     /// A setting is out of range.
     #[error("{0}")]
     BadConfig(String),
+    /// The task could not score a roll-out (see [`Task::failure`]).
+    #[error("{0}")]
+    Task(String),
     /// `q_rl` does not fit the task.
     #[error("q_rl has {got} components; the task's state has {expected}")]
     StateDim {
@@ -97,6 +142,41 @@ pub struct UpdateRecord {
     pub mean_reward: f64,
     /// Best roll-out reward of this update.
     pub best_rollout: f64,
+}
+
+/// One roll-out's record (for a CSV of every roll-out).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RolloutRecord {
+    /// Update it belongs to, 1-based (0: the initial parameters).
+    pub update: usize,
+    /// Roll-out within the update, 1-based; 0 is the evaluation of the mean parameters
+    /// after the update (before the first: of the initial parameters).
+    pub rollout: usize,
+    /// Its parameters θ: the upper triangle of `Z`, then `log α_m` when learned.
+    pub theta: Vec<f64>,
+    /// Its reward.
+    pub reward: f64,
+}
+
+/// Watches a PoWER run.
+pub trait Observer {
+    /// After every roll-out and every evaluation of the mean parameters.
+    fn rollout(&mut self, _r: &RolloutRecord) {}
+    /// After every update, with the metric and `α_m` of the new mean parameters.
+    fn update(&mut self, _r: &UpdateRecord, _metric: &Metric, _alpha_m: f64) {}
+}
+
+struct Progress<F>(F);
+
+impl<F: FnMut(&UpdateRecord)> Observer for Progress<F> {
+    fn update(&mut self, r: &UpdateRecord, _: &Metric, _: f64) {
+        (self.0)(r)
+    }
+}
+
+/// The metric and `α_m` of parameters `theta` (see the module doc).
+pub fn decode_theta(n: usize, theta: &[f64], learn_alpha: bool, alpha_m: f64) -> (Metric, f64) {
+    decode(n, theta, learn_alpha, alpha_m)
 }
 
 /// The result of a PoWER run.
@@ -147,7 +227,19 @@ pub fn power(
     initial: &Metric,
     alpha_m: f64,
     cfg: &PowerConfig,
-    mut progress: impl FnMut(&UpdateRecord),
+    progress: impl FnMut(&UpdateRecord),
+) -> Result<PowerResult, PowerError> {
+    power_observed(task, q_rl, initial, alpha_m, cfg, &mut Progress(progress))
+}
+
+/// [`power`], reporting every roll-out and update to `observer`.
+pub fn power_observed(
+    task: &mut dyn Task,
+    q_rl: &[f64],
+    initial: &Metric,
+    alpha_m: f64,
+    cfg: &PowerConfig,
+    observer: &mut dyn Observer,
 ) -> Result<PowerResult, PowerError> {
     let n = task.state_dim();
     if q_rl.len() != n {
@@ -173,19 +265,24 @@ pub fn power(
     if cfg.learn_alpha {
         theta.push(alpha_m.ln());
     }
-    let eval = |task: &mut dyn Task, theta: &[f64]| {
+    let eval = |task: &mut dyn Task, theta: &[f64], update: usize, rollout: usize, observer: &mut dyn Observer| {
         let (m, a) = decode(n, theta, cfg.learn_alpha, alpha_m);
         let r = task.reward(q_rl, &m, a);
-        if r.is_finite() { r.max(0.0) } else { 0.0 }
+        if let Some(why) = task.failure() {
+            return Err(PowerError::Task(why));
+        }
+        let r = if r.is_finite() { r.max(0.0) } else { 0.0 };
+        observer.rollout(&RolloutRecord { update, rollout, theta: theta.to_vec(), reward: r });
+        Ok(r)
     };
-    let initial_reward = eval(task, &theta);
+    let initial_reward = eval(task, &theta, 0, 0, observer)?;
     let mut history: Vec<(f64, Vec<f64>)> = Vec::with_capacity(cfg.updates * cfg.rollouts);
     let mut records = Vec::with_capacity(cfg.updates);
     for update in 1..=cfg.updates {
         let mut best_rollout = 0.0f64;
-        for _ in 0..cfg.rollouts {
+        for k in 1..=cfg.rollouts {
             let sample: Vec<f64> = theta.iter().map(|t| t + cfg.sigma * rng.normal()).collect();
-            let r = eval(task, &sample);
+            let r = eval(task, &sample, update, k, observer)?;
             best_rollout = best_rollout.max(r);
             history.push((r, sample));
         }
@@ -207,8 +304,9 @@ pub fn power(
                 *t += st / total;
             }
         }
-        let rec = UpdateRecord { update, mean_reward: eval(task, &theta), best_rollout };
-        progress(&rec);
+        let rec = UpdateRecord { update, mean_reward: eval(task, &theta, update, 0, observer)?, best_rollout };
+        let (m, a) = decode(n, &theta, cfg.learn_alpha, alpha_m);
+        observer.update(&rec, &m, a);
         records.push(rec);
     }
     let (metric, alpha_m) = decode(n, &theta, cfg.learn_alpha, alpha_m);

@@ -185,6 +185,8 @@ pub enum RtCommand {
     Stop,
     /// Back to Ready at the measured pose.
     Reset,
+    /// Move to the blend's start pose at the current q, then Ready.
+    Home,
     /// New α_s \[1/s\].
     SetAlphaS(f64),
     /// New metric (same dimension).
@@ -217,6 +219,26 @@ pub struct ControllerParams {
     pub filter: WeightFilter,
 }
 
+/// The fraction of the velocity and acceleration limits a homing movement plans for: its
+/// minimum-jerk profile peaks at this much of the tighter of the two on the joint that
+/// moves farthest relative to its limits.
+pub const HOME_MARGIN: f64 = 0.5;
+
+/// Duration \[s\] of a minimum-jerk move by `delta` \[rad\] per joint that peaks at
+/// `HOME_MARGIN` of the limits (peak velocity `15/8 Δ/T`, peak acceleration
+/// `10/√3 Δ/T²`), at least 0.1 s.
+pub fn home_duration(limits: &JointLimits, delta: &[f64]) -> f64 {
+    let mut t = 0.1f64;
+    for (j, d) in delta.iter().enumerate() {
+        let d = d.abs();
+        let (v, a) = (limits.vel_max[j] * HOME_MARGIN, limits.acc_max[j] * HOME_MARGIN);
+        if v > 0.0 && a > 0.0 && d.is_finite() {
+            t = t.max(1.875 * d / v).max((10.0 / 3f64.sqrt() * d / a).sqrt());
+        }
+    }
+    t
+}
+
 /// The allocation-free controller.
 pub struct Controller {
     dofs: usize,
@@ -228,6 +250,12 @@ pub struct Controller {
     velocity: [f64; MAX_DOF],
     target: [f64; MAX_DOF],
     offset: [f64; MAX_DOF],
+    /// Homing: from this pose…
+    home_from: [f64; MAX_DOF],
+    /// …to this one…
+    home_to: [f64; MAX_DOF],
+    /// …in this time \[s\] (elapsed: `t_run`).
+    home_duration: f64,
     initialised: bool,
     t_run: f64,
     q: [f64; MAX_Q],
@@ -267,6 +295,9 @@ impl Controller {
             velocity: [0.0; MAX_DOF],
             target: [0.0; MAX_DOF],
             offset: [0.0; MAX_DOF],
+            home_from: [0.0; MAX_DOF],
+            home_to: [0.0; MAX_DOF],
+            home_duration: 0.0,
             initialised: false,
             t_run: 0.0,
             q: [0.0; MAX_Q],
@@ -326,8 +357,9 @@ impl Controller {
         match cmd {
             RtCommand::Status => (Ok("status"), None),
             RtCommand::Start => (self.start(), None),
+            RtCommand::Home => (self.home(), None),
             RtCommand::Stop => match self.state {
-                State::Running => {
+                State::Running | State::Homing => {
                     self.state = State::Stopping;
                     (Ok("stopping: decelerating to a hold"), None)
                 }
@@ -336,7 +368,7 @@ impl Controller {
             },
             RtCommand::Reset => match self.state {
                 State::Idle => (Err("no model loaded"), None),
-                State::Running | State::Stopping => (Err("running: stop first"), None),
+                State::Running | State::Stopping | State::Homing => (Err("running: stop first"), None),
                 _ => {
                     self.state = State::Ready;
                     self.hold_at_measured();
@@ -384,7 +416,7 @@ impl Controller {
                     }
                 }
                 self.state = match self.state {
-                    State::Running | State::Stopping => State::Stopping,
+                    State::Running | State::Stopping | State::Homing => State::Stopping,
                     State::Fault => State::Fault,
                     _ => State::Ready,
                 };
@@ -398,6 +430,7 @@ impl Controller {
             State::Idle => return Err("no model loaded"),
             State::Fault => return Err("in fault: reset first"),
             State::Running | State::Stopping => return Err("already running"),
+            State::Homing => return Err("homing: wait for ready"),
             State::Ready | State::Done => {}
         }
         if !self.has_q {
@@ -423,6 +456,40 @@ impl Controller {
         self.t_run = 0.0;
         self.state = State::Running;
         Ok("running")
+    }
+
+    /// Plans a minimum-jerk move from the setpoint to the blend's start pose at the current
+    /// q, within [`HOME_MARGIN`] of the limits, so the next start begins where the
+    /// demonstrations did (roll-outs independent of each other).
+    fn home(&mut self) -> CommandResult {
+        match self.state {
+            State::Idle => return Err("no model loaded"),
+            State::Fault => return Err("in fault: reset first"),
+            State::Running | State::Stopping => return Err("running: stop first"),
+            State::Homing => return Ok("already homing"),
+            State::Ready | State::Done => {}
+        }
+        if !self.has_q {
+            return Err("no environment state received yet");
+        }
+        if !self.robot_commanding {
+            return Err("the robot is not in command mode (yet)");
+        }
+        let Some(p) = self.policy.as_mut() else { return Err("no model loaded") };
+        if p.policy.restart(&self.q[..self.q_dim]).is_err() || p.policy.evaluate(&mut p.out).is_err() {
+            return Err("the policy has no start pose at this state");
+        }
+        let mut delta = [0.0; MAX_DOF];
+        for (j, d) in delta.iter_mut().enumerate().take(self.dofs) {
+            let to = p.out.y[j].clamp(self.params.limits.pos_min[j], self.params.limits.pos_max[j]);
+            self.home_from[j] = self.setpoint[j];
+            self.home_to[j] = to;
+            *d = to - self.setpoint[j];
+        }
+        self.home_duration = home_duration(&self.params.limits, &delta[..self.dofs]);
+        self.t_run = 0.0;
+        self.state = State::Homing;
+        Ok("homing")
     }
 
     fn take_env(&mut self, env: &mut dyn EnvSource) -> Option<EnvUpdate> {
@@ -504,7 +571,7 @@ impl Controller {
             Err(_) => {}
         }
         self.robot_commanding = robot.is_commanding();
-        if matches!(self.state, State::Running | State::Stopping) && !self.robot_commanding {
+        if matches!(self.state, State::Running | State::Stopping | State::Homing) && !self.robot_commanding {
             self.fault(&mut report, FaultCode::NotCommanding, None); // FRI dropped to monitor mode under us
         }
         // In Fault, and whenever the robot does not execute our commands (FRI monitor mode),
@@ -558,6 +625,18 @@ impl Controller {
                     }
                 }
                 Err(code) => self.fault(&mut report, code, None),
+            }
+        }
+        if self.state == State::Homing {
+            self.t_run += dt;
+            let u = (self.t_run / self.home_duration).min(1.0);
+            let s = crate::trajectory::min_jerk(u);
+            for j in 0..self.dofs {
+                self.target[j] = self.home_from[j] + (self.home_to[j] - self.home_from[j]) * s;
+            }
+            moving = true;
+            if u >= 1.0 && self.velocity[..self.dofs].iter().all(|v| v.abs() < 1e-9) {
+                self.state = State::Ready;
             }
         }
         if !moving {

@@ -22,6 +22,8 @@ pub enum RecordedCommand {
     SetAlphaS = 5,
     /// Set the metric.
     SetMetric = 6,
+    /// Home.
+    Home = 7,
 }
 
 /// One thing the recorder writes.
@@ -124,6 +126,7 @@ impl RecordEvent {
             RtCommand::Start => (RecordedCommand::Start, 0.0, 0),
             RtCommand::Stop => (RecordedCommand::Stop, 0.0, 0),
             RtCommand::Reset => (RecordedCommand::Reset, 0.0, 0),
+            RtCommand::Home => (RecordedCommand::Home, 0.0, 0),
             RtCommand::SetAlphaS(a) => (RecordedCommand::SetAlphaS, *a, 0),
             RtCommand::SetMetric(m) => {
                 let z = m.z();

@@ -13,8 +13,14 @@ use crate::db::{DbError, TrajectoryDb};
 use crate::model::Model;
 use crate::trajectory::{Trajectory, min_jerk};
 
-/// The same grid, home pose and durations as the IK reaching task.
-pub use crate::tasks::reach::{HOME_DEG, demo_states as database_states, duration};
+/// The same grid and home pose as the IK reaching task.
+pub use crate::tasks::reach::{HOME_DEG, demo_states as database_states};
+
+/// Duration \[s\] of the demonstration to `q`: 3–5 s, longer for farther targets (shorter
+/// than the IK task's kinesthetic-like 10–14 s, so the tests that run it stay quick).
+pub fn duration(q: &[f64]) -> f64 {
+    3.0 + 2.0 * ((q[0] - 0.6) / 0.4).clamp(0.0, 1.0)
+}
 
 /// Name on the command line and in model files.
 pub const NAME: &str = "reach-standin";

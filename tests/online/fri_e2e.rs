@@ -178,7 +178,8 @@ fn reblendd_drives_lwr_sim_over_iceoryx2_to_the_end_of_the_movement() {
 fn drives_to_the_end(link: Link) {
     let models = TempDir::new("fri-models");
     let d = Daemon::start("fri", &fri_config(link), &["--model", &model(&models)]);
-    let mut sim = Sim::start(&d, link, 12.0, 1000);
+    // The demonstrations last 10–14 s, like the paper's; this one about 12 s, plus settling.
+    let mut sim = Sim::start(&d, link, 50.0, 1000);
     d.ok(&["state", "0.85,0.62"]);
     // Command mode is granted after 50 PERFECT (here: BAD-or-better) cycles.
     let t0 = Instant::now();
@@ -201,7 +202,7 @@ fn drives_to_the_end(link: Link) {
         if s.state == State::Done as u32 {
             break;
         }
-        assert!(t0.elapsed() < Duration::from_secs(10), "never finished");
+        assert!(t0.elapsed() < Duration::from_secs(40), "never finished");
         std::thread::sleep(Duration::from_millis(100));
     }
     // Measured joints track the setpoint: read both from the daemon's status.
@@ -209,7 +210,9 @@ fn drives_to_the_end(link: Link) {
     let last = status(&d);
     assert_eq!(last.rt_allocations, 0);
     d.ok(&["shutdown"]);
-    let summary = sim.finish(&d.dir, Duration::from_secs(20));
+    // reblendd's exit asks for monitor mode; then the simulator is stopped (it would run on).
+    std::thread::sleep(Duration::from_secs(1));
+    let summary = sim.stop(&d.dir);
     println!("lwr-sim: {summary}\nreblendd setpoint [rad]: {:?}", &last.setpoint[..7]);
     assert_eq!(field(&summary, "rejected"), "0", "the simulator rejected reblendd's datagrams");
     // No jump: every command steps within the velocity limit (≤ 3.2 rad/s · 1 ms).
@@ -578,4 +581,210 @@ fn the_demo_ends_at_the_static_blend_of_its_final_q_and_prints_the_three_errors(
     let (measured, blend, nearest) = (mm("measured"), mm("the static blend"), mm("nearest neighbour"));
     println!("final error: measured {measured} mm, static blend {blend} mm, nearest neighbour {nearest} mm");
     assert!((measured - blend).abs() <= 1.0, "the executed pose is not the static blend's:\n{out}");
+}
+
+/// The reaching model with its initial MDS metric at α_m = 1 (where learning starts).
+fn initial_model(dir: &TempDir) -> String {
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/reach/manifest.toml");
+    let mut m = Model::new(TrajectoryDb::from_manifest(&manifest, 30).unwrap(), Some("reach".into()));
+    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
+    let p = dir.join("initial.json");
+    m.save(&p).unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+/// Rows of a roll-out CSV: (update, roll-out, θ, reward).
+fn rollouts(path: &std::path::Path) -> Vec<(usize, usize, Vec<f64>, f64)> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            let nums: Vec<f64> = v[2..].iter().map(|x| x.parse().unwrap()).collect();
+            let (theta, reward) = nums.split_at(nums.len() - 1);
+            (v[0].parse().unwrap(), v[1].parse().unwrap(), theta.to_vec(), reward[0])
+        })
+        .collect()
+}
+
+/// Online PoWER (#14): `reblend learn --online` executes every roll-out on lwr-sim (lockstep)
+/// through reblendd — home, state, metric, start, Done, the robot's outcome — and gives the
+/// offline shortcut's reward curve on the same seed, within what execution adds (the Done
+/// tolerance: far below 1e-4 in reward). The daemon's tick count proves the roll-outs ran.
+#[test]
+fn online_learning_through_reblendd_and_lwr_sim_matches_the_offline_curve_on_the_same_seed() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("learn-online");
+    let model = initial_model(&dir);
+    let d = Daemon::start("learn-online", &fri_config(Link::Iox), &["--model", &model]);
+    let mut sim = Sim::start_with(&d, Link::Iox, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n", "");
+    let args = |out: &str| {
+        vec![
+            "learn".to_string(),
+            "--model".into(),
+            model.clone(),
+            "--task".into(),
+            "reach".into(),
+            "--q-rl".into(),
+            "0.654,0.583".into(),
+            "--updates".into(),
+            "2".into(),
+            "--rollouts".into(),
+            "3".into(),
+            "--sigma".into(),
+            "1.0".into(),
+            "--learn-alpha".into(),
+            "--seed".into(),
+            "5".into(),
+            "--out".into(),
+            dir.join(out).to_str().unwrap().to_string(),
+        ]
+    };
+    let before = status(&d);
+    let mut online = args("online.json");
+    online.extend(["--online".into(), "--instance".into(), d.instance.clone()]);
+    let o = crate::util::reblend(
+        dir.path(),
+        &online.iter().map(String::as_str).collect::<Vec<_>>(),
+        Duration::from_secs(240),
+    );
+    assert!(
+        o.status.success(),
+        "online learning failed:\n{}\n{}\n{}",
+        crate::util::stdout(&o),
+        crate::util::stderr(&o),
+        d.log()
+    );
+    let after = status(&d);
+    let o = crate::util::reblend(
+        dir.path(),
+        &args("offline.json").iter().map(String::as_str).collect::<Vec<_>>(),
+        Duration::from_secs(60),
+    );
+    assert!(o.status.success(), "{}", crate::util::stderr(&o));
+    d.ok(&["shutdown"]);
+    let summary = sim.stop(&d.dir);
+    let (on, off) = (rollouts(&dir.join("online.rollouts.csv")), rollouts(&dir.join("offline.rollouts.csv")));
+    assert_eq!(on.len(), 1 + 2 * 4, "the initial evaluation, then 3 roll-outs and the mean per update");
+    assert_eq!(on.len(), off.len());
+    let mut worst = 0.0f64;
+    for (a, b) in on.iter().zip(&off) {
+        assert_eq!((a.0, a.1), (b.0, b.1));
+        worst = worst.max((a.3 - b.3).abs());
+        for (x, y) in a.2.iter().zip(&b.2) {
+            assert!((x - y).abs() < 1e-3, "θ diverged: {a:?} vs {b:?}");
+        }
+    }
+    println!(
+        "online vs offline: largest reward difference {worst:.2e} over {} roll-outs; lwr-sim: {summary}",
+        on.len()
+    );
+    assert!(worst < 1e-4, "executed rewards differ from the shortcut's by {worst}");
+    // Every roll-out executed: at least the 10 s of its demonstrations each, in robot ticks.
+    let ticks = after.tick - before.tick;
+    assert!(ticks >= 9 * 10_000, "only {ticks} ticks for 9 executed roll-outs");
+    assert_eq!(after.faults, 0);
+    assert_eq!(after.limited_ticks, before.limited_ticks, "a roll-out or a homing needed the limiter");
+    assert_eq!(after.rt_allocations, 0);
+    let learned = Model::load(&dir.join("online.json")).unwrap();
+    assert!(learned.initial_metric.is_some());
+}
+
+/// Ctrl-C during online learning leaves the best metric so far saved, says where, and the
+/// CSV holds every roll-out executed.
+#[test]
+fn interrupting_online_learning_leaves_the_best_metric_so_far() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("learn-interrupt");
+    let model = initial_model(&dir);
+    let d = Daemon::start("learn-int", &fri_config(Link::Iox), &["--model", &model]);
+    let mut sim = Sim::start_with(&d, Link::Iox, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n", "");
+    let out = dir.join("best.json");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_reblend"))
+        .args(["learn", "--model", &model, "--task", "reach", "--q-rl", "0.654,0.583", "--updates", "50"])
+        .args(["--rollouts", "2", "--sigma", "1.0", "--learn-alpha", "--online", "--instance", &d.instance])
+        .arg("--out")
+        .arg(&out)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !out.exists() {
+        if t0.elapsed() > Duration::from_secs(120) || matches!(child.try_wait(), Ok(Some(_))) {
+            let _ = child.kill();
+            let o = child.wait_with_output().unwrap();
+            panic!("no model saved after the first update:\n{}", String::from_utf8_lossy(&o.stderr));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+    let t0 = Instant::now();
+    while matches!(child.try_wait(), Ok(None)) {
+        if t0.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("learning did not stop on SIGINT");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "an interrupted run must not report success");
+    assert!(err.contains("interrupted") && err.contains("best metric so far"), "{err}");
+    let saved = Model::load(&out).unwrap();
+    assert_eq!(saved.db.len(), 15);
+    let rows = rollouts(&dir.join("best.rollouts.csv"));
+    assert!(rows.len() >= 4 && rows.len() < 1 + 50 * 3, "{} roll-outs in the CSV", rows.len());
+    d.ok(&["shutdown"]);
+    sim.stop(&d.dir);
+}
+
+/// `reblend reproduce reaching`, short (2 updates, 10 held-out states): the whole pipeline —
+/// choices on the validation set, learning offline and executed, the executed evaluation —
+/// runs on a clean checkout, and what it writes agrees with itself: the executed and the
+/// kinematic error of every method within 1 mm at every state, the two learning curves
+/// within execution noise. (The full run's figures are in docs/results/reaching.)
+#[test]
+fn reproduce_reaching_short_runs_end_to_end_and_execution_matches_the_shortcut() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("reproduce-reaching");
+    let out = dir.join("out");
+    let o = crate::util::reblend(
+        dir.path(),
+        &[
+            "reproduce",
+            "reaching",
+            "--out-dir",
+            out.to_str().unwrap(),
+            "--held-out",
+            "10",
+            "--updates",
+            "2",
+            "--max-learning-states",
+            "1",
+        ],
+        Duration::from_secs(400),
+    );
+    assert!(o.status.success(), "{}\n{}", crate::util::stdout(&o), crate::util::stderr(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let rows = r["held_out"].as_array().unwrap();
+    assert_eq!(rows.len(), 10);
+    for row in rows {
+        let (ex, ki) = (row["executed_m"].as_array().unwrap(), row["kinematic_m"].as_array().unwrap());
+        assert_eq!(ex.len(), 4);
+        for (e, k) in ex.iter().zip(ki) {
+            let (e, k) = (e.as_f64().unwrap(), k.as_f64().unwrap());
+            assert!((e - k).abs() < 1e-3, "executed {e} m vs kinematic {k} m at {}", row["q"]);
+        }
+    }
+    assert!(r["curve_max_abs_difference"].as_f64().unwrap() < 1e-4);
+    assert_eq!(r["limited_ticks"].as_u64(), Some(0));
+    assert_eq!(r["executions"].as_u64(), Some(1 + 2 * 6 + 40));
+    for f in ["tables.md", "states.csv", "model.json", "rollouts_online.csv", "reach_errors.svg", "reach_errors.png"] {
+        assert!(std::fs::metadata(out.join(f)).map(|m| m.len() > 100).unwrap_or(false), "{f} missing or empty");
+    }
+    Model::load(&out.join("model.json")).unwrap();
 }

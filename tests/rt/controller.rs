@@ -221,6 +221,7 @@ fn ticks_and_commands_do_not_allocate() {
                 10 => Some(RtCommand::Start),
                 500 => Some(RtCommand::SetAlphaS(0.8)),
                 700 => Some(RtCommand::Stop),
+                850 => Some(RtCommand::Home),
                 900 => Some(RtCommand::Status),
                 950 => metric.take().map(RtCommand::SetMetric),
                 _ => None,
@@ -344,4 +345,80 @@ fn telemetry_shows_the_weights_now_and_their_targets_during_a_glide() {
     let slot = later.top_index.iter().position(|&i| i as usize == best).expect("still shown");
     let closer = (later.top_target[slot] - later.top_weight[slot]).abs();
     assert!(closer < 0.5 * gap, "the gap shrinks as the weights glide: {gap} → {closer}");
+}
+
+/// `home` (#14): from the end of a movement back to the blend's start pose, a minimum-jerk
+/// move that never needs the limiter; Ready on arrival, so the next start begins where the
+/// demonstrations did (no start fade to speak of); refused where it makes no sense.
+#[test]
+#[allow(clippy::needless_range_loop)] // j indexes the measured, the sent and the home poses in parallel
+fn home_returns_to_the_start_pose_within_the_limits_and_the_next_start_is_from_there() {
+    let home = reach_standin::HOME_DEG.map(f64::to_radians);
+    let (mut c, mut robot, mut env) = setup(home);
+    assert_eq!(c.command(RtCommand::Home).0, Err("no environment state received yet"));
+    env.queue.push(EnvUpdate::new(0, 1, &[1.0, 0.7]));
+    c.tick(1e-3, 1, &mut env, &mut robot);
+    assert_eq!(c.command(RtCommand::Start).0, Ok("running"));
+    assert_eq!(c.command(RtCommand::Home).0, Err("running: stop first"));
+    run_to_done(&mut c, &mut robot, &mut env);
+    let end = robot.q;
+    let away = end.iter().zip(&home).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(away > 0.1, "the movement should end far from home: {away} rad");
+    robot.sent.clear();
+    let limited = c.telemetry().limited_ticks;
+    assert_eq!(c.command(RtCommand::Home).0, Ok("homing"));
+    assert_eq!(c.state(), State::Homing);
+    assert_eq!(c.command(RtCommand::Start).0, Err("homing: wait for ready"));
+    let mut ticks = 0;
+    while c.state() == State::Homing {
+        c.tick(1e-3, 100_000 + ticks, &mut env, &mut robot);
+        ticks += 1;
+        assert!(ticks < 30_000, "homing did not end");
+    }
+    assert_eq!(c.state(), State::Ready);
+    println!("homing {away:.3} rad took {ticks} ticks");
+    for j in 0..7 {
+        assert!((robot.q[j] - home[j]).abs() < 1e-9, "joint {j} at {} instead of {}", robot.q[j], home[j]);
+    }
+    assert_eq!(c.telemetry().limited_ticks, limited, "homing needed the limiter");
+    check_limits(&robot.sent);
+    let first = robot.sent[0];
+    for j in 0..7 {
+        assert!((first[j] - end[j]).abs() < 1e-4, "homing jumped on joint {j}");
+    }
+    // The next start: from home, where the blend starts, so its setpoints begin there.
+    robot.sent.clear();
+    assert_eq!(c.command(RtCommand::Start).0, Ok("running"));
+    c.tick(1e-3, 200_000, &mut env, &mut robot);
+    for j in 0..7 {
+        assert!((robot.sent[0][j] - home[j]).abs() < 1e-5);
+    }
+    // Stop while homing decelerates to a hold.
+    run_to_done(&mut c, &mut robot, &mut env);
+    assert_eq!(c.command(RtCommand::Home).0, Ok("homing"));
+    for k in 0..200 {
+        c.tick(1e-3, 300_000 + k, &mut env, &mut robot);
+    }
+    assert_eq!(c.command(RtCommand::Stop).0, Ok("stopping: decelerating to a hold"));
+    while c.state() == State::Stopping {
+        c.tick(1e-3, 400_000, &mut env, &mut robot);
+    }
+    assert_eq!(c.state(), State::Ready);
+}
+
+#[test]
+fn home_duration_peaks_at_the_home_margin_of_the_limits() {
+    use reblend::rt::controller::{HOME_MARGIN, home_duration};
+    let l = limits();
+    let mut delta = [0.0; 7];
+    delta[1] = 1.0;
+    let t = home_duration(&l, &delta);
+    // Peak velocity 15/8 Δ/T and acceleration 10/√3 Δ/T²: neither above the margin, one at it.
+    let (v, a) = (1.875 / t, 10.0 / 3f64.sqrt() / (t * t));
+    assert!(v <= HOME_MARGIN * l.vel_max[1] + 1e-12 && a <= HOME_MARGIN * l.acc_max[1] + 1e-12);
+    assert!(
+        (v - HOME_MARGIN * l.vel_max[1]).abs() < 1e-9 || (a - HOME_MARGIN * l.acc_max[1]).abs() < 1e-9,
+        "v {v}, a {a}"
+    );
+    assert_eq!(home_duration(&l, &[0.0; 7]), 0.1);
 }

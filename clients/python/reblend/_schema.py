@@ -5,7 +5,7 @@
 import ctypes
 import enum
 
-SCHEMA = 4
+SCHEMA = 5
 MAX_Q = 8
 MAX_DOF = 8
 MAX_METRIC = 64
@@ -39,6 +39,7 @@ class State(enum.IntEnum):
     DONE = 3
     FAULT = 4
     STOPPING = 5
+    HOMING = 6
 
 
 class CommandCode(enum.IntEnum):
@@ -55,6 +56,7 @@ class CommandCode(enum.IntEnum):
     WRITE_STATS = 9
     RECORD_START = 10
     RECORD_STOP = 11
+    HOME = 12
 
 
 class ReplyCode(enum.IntEnum):

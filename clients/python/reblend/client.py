@@ -445,6 +445,11 @@ class Daemon:
         """Leaves Fault or Done: back to Ready, holding the measured pose."""
         return self._call(S.CommandCode.RESET)
 
+    def home(self) -> str:
+        """Moves the arm to the blend's start pose at the current state, within the limits;
+        the daemon is Ready when it arrives."""
+        return self._call(S.CommandCode.HOME)
+
     def write_stats(self, reset: bool = False) -> str:
         """Makes the daemon write its .hgrm files (`reset`: then start a new window)."""
         return self._call(S.CommandCode.WRITE_STATS, value=1.0 if reset else 0.0)

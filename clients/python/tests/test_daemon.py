@@ -100,6 +100,10 @@ def test_load_state_start_run_to_done_and_shut_down(daemon, model):
     assert done.model_generation == 1 and done.faults == 0 and done.rt_allocations == 0
     assert done.q.tolist() == [0.8, 0.6] and done.setpoint.shape == (7,)
     assert done.last_fault.code == "none"
+    # Home: back to the blend's start pose, within the limits, then ready.
+    assert d.home() == "homing"
+    home = wait_until("Ready", lambda: (s := d.status()).state == "ready" and s)
+    assert home.limited_ticks == done.limited_ticks and home.faults == 0
     assert d.shutdown() == "shutting down"
     assert daemon.proc.wait(timeout=15) == 0
 
@@ -121,6 +125,9 @@ def test_a_refused_state_and_refused_commands_raise_with_the_daemons_reason(daem
     assert e.value.code == reblend.ReplyCode.BAD_REQUEST and "alpha_s" in e.value.reason
     with pytest.raises(reblend.Refused) as e:
         d.start()
+    assert e.value.reason == "no environment state received yet"
+    with pytest.raises(reblend.Refused) as e:
+        d.home()
     assert e.value.reason == "no environment state received yet"
     s = d.status()
     assert s.env_rejected == 2 and s.env_received == s.env_applied + s.env_rejected + s.env_superseded

@@ -1,0 +1,111 @@
+//! The reaching task scored by execution: each roll-out runs on lwr-sim through reblendd
+//! ([`reblend::client::robot::Executor`]), and its reward is the paper's `1/exp‖e‖` of the
+//! final flange error the robot reports.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use reblend::client::ClientError;
+use reblend::client::robot::{Execution, Executor};
+use reblend::ipc::OutcomeTask;
+use reblend::learn::power::Task;
+use reblend::metric::Metric;
+
+/// Reaching executed on the robot.
+pub struct RobotReach {
+    exec: Executor,
+    qs: Vec<f64>,
+    failure: Option<String>,
+    stop: Arc<AtomicBool>,
+    /// Every execution so far.
+    pub executions: Vec<Execution>,
+    /// Roll-outs executed again after the daemon faulted during them, with the causes.
+    pub retried: Vec<String>,
+}
+
+/// How often a roll-out is executed again after a fault before the task fails.
+const RETRIES: usize = 3;
+
+impl RobotReach {
+    /// A task on `exec` for a database with states `qs` (row-major, 2-D); `stop` set (by
+    /// Ctrl-C) makes the next roll-out fail as interrupted.
+    pub fn new(exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
+        Self { exec, qs, failure: None, stop, executions: Vec::new(), retried: Vec::new() }
+    }
+
+    /// The final flange error \[m\] of executing `metric`, `alpha_m` at `q` (NaN on failure,
+    /// with [`Task::failure`] saying why).
+    pub fn error(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        self.run(q, |e| e.execute(OutcomeTask::Reach, q, metric, alpha_m))
+    }
+
+    /// The final error of the nearest neighbour executed.
+    pub fn error_nearest(&mut self, q: &[f64]) -> f64 {
+        self.run(q, |e| e.execute_nearest(OutcomeTask::Reach, q))
+    }
+
+    fn run(&mut self, _q: &[f64], mut f: impl FnMut(&mut Executor) -> Result<Execution, ClientError>) -> f64 {
+        if self.failure.is_some() {
+            return f64::NAN;
+        }
+        if self.stop.load(Ordering::SeqCst) {
+            self.failure = Some("interrupted".into());
+            return f64::NAN;
+        }
+        // A roll-out is a pure function of (q, metric): one cut short by a fault (a link
+        // that stalled on a loaded machine) is reset and executed again, and counted.
+        let mut tries = 0;
+        loop {
+            match f(&mut self.exec) {
+                Ok(x) => {
+                    self.executions.push(x);
+                    return x.outcome.error_m;
+                }
+                Err(e @ ClientError::Faulted { .. }) if tries < RETRIES && !self.stop.load(Ordering::SeqCst) => {
+                    tries += 1;
+                    eprintln!("reblend: {e}; resetting and executing the roll-out again ({tries}/{RETRIES})");
+                    self.retried.push(e.to_string());
+                    if let Err(e) = self.exec.daemon().reset() {
+                        self.failure = Some(format!("resetting after a fault: {e}"));
+                        return f64::NAN;
+                    }
+                }
+                Err(e) => {
+                    self.failure = Some(format!("executing a roll-out: {e}"));
+                    return f64::NAN;
+                }
+            }
+        }
+    }
+
+    /// The failure, if any, without clearing it.
+    pub fn failed(&self) -> Option<&str> {
+        self.failure.as_deref()
+    }
+}
+
+impl Task for RobotReach {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn database_states(&self) -> &[f64] {
+        &self.qs
+    }
+    /// Arbitrary weights cannot be sent to reblendd (it blends by its metric): learning and
+    /// evaluation go through [`Task::reward`] and [`Task::reward_nearest`], which execute.
+    fn reward_with_weights(&mut self, _q: &[f64], _weights: &[f64]) -> f64 {
+        if self.failure.is_none() {
+            self.failure = Some("the executed reaching task scores metrics, not arbitrary weights".into());
+        }
+        0.0
+    }
+    fn reward(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        (-self.error(q, metric, alpha_m)).exp()
+    }
+    fn reward_nearest(&mut self, q: &[f64]) -> f64 {
+        (-self.error_nearest(q)).exp()
+    }
+    fn failure(&mut self) -> Option<String> {
+        self.failure.clone()
+    }
+}

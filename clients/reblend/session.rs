@@ -1,0 +1,75 @@
+//! A robot session for experiments: reblendd (robot-paced) driving lwr-sim in lockstep on a
+//! fresh instance, in a directory of its own, both killed and reaped on every exit path.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+
+use crate::child::Proc;
+use crate::configs;
+
+/// reblendd and lwr-sim, running.
+pub struct RobotSession {
+    /// Their configs, logs and statistics.
+    pub dir: PathBuf,
+    daemon: Proc,
+    sim: Proc,
+}
+
+impl RobotSession {
+    /// Starts reblendd with `model` and lwr-sim in lockstep over `link` ("iceoryx2" or
+    /// "fri-udp") on instance `instance`, files in `dir`; returns when reblendd answers.
+    pub fn start(dir: &Path, instance: &str, model: &Path, link: &str) -> Result<Self> {
+        reblend::ipc::check_instance(instance).map_err(|e| anyhow::anyhow!("instance: {e}"))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let daemon_bin = crate::demo::reblendd_path()?;
+        let sim_bin = daemon_bin.with_file_name("lwr-sim");
+        if !sim_bin.exists() {
+            bail!("{} not found: build it first (cargo build --release)", sim_bin.display());
+        }
+        let ports = configs::free_ports()?;
+        let mut daemon_cfg = configs::daemon_on_robot(link, ports, 0, 0, false);
+        // Lockstep has no real-time meaning: a shared machine's stall must not lose the link.
+        daemon_cfg.robot.timeout = Some("1s".into());
+        configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
+        let mut sim_cfg = configs::tolerant_sim(link, ports, 0, 0, &dir.join("sim-stats"));
+        sim_cfg.fri.lockstep_timeout = Some("2s".into());
+        configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
+        let log = std::fs::File::create(dir.join("reblendd.log"))?;
+        let child = Command::new(&daemon_bin)
+            .args(["--instance", instance, "--config"])
+            .arg(dir.join("reblendd.toml"))
+            .arg("--model")
+            .arg(model)
+            .arg("--stats-dir")
+            .arg(dir.join("stats"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("starting {}", daemon_bin.display()))?;
+        let mut daemon = Proc::new(child);
+        let sim = Command::new(&sim_bin)
+            .arg("--config")
+            .arg(dir.join("lwr-sim.toml"))
+            .args(["--instance", instance, "--lockstep", "--seconds", "1e9"])
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(dir.join("lwr-sim.out"))?)
+            .stderr(std::fs::File::create(dir.join("lwr-sim.log"))?)
+            .spawn()
+            .with_context(|| format!("starting {}", sim_bin.display()))?;
+        let sim = Proc::new(sim);
+        let target = crate::online::Target { instance: instance.into() };
+        crate::online::await_daemon(&target, &mut daemon, Duration::from_secs(20), &dir.join("reblendd.log"))?;
+        Ok(Self { dir: dir.to_path_buf(), daemon, sim })
+    }
+
+    /// Stops both (lwr-sim first, reporting its summary line; then reblendd).
+    pub fn finish(mut self) -> String {
+        self.sim.stop(libc::SIGINT, Duration::from_secs(10));
+        self.daemon.stop(libc::SIGTERM, Duration::from_secs(10));
+        std::fs::read_to_string(self.dir.join("lwr-sim.out")).unwrap_or_default()
+    }
+}

@@ -1,0 +1,222 @@
+//! Executing roll-outs on the robot through reblendd: the outcome service of the robot
+//! (lwr-sim's `robot/outcome`), and [`Executor`], which runs one movement from the start
+//! pose to Done and reads its outcome — what online learning and the executed evaluation
+//! are made of.
+
+use std::time::{Duration, Instant};
+
+use super::{ClientError, Daemon, EnvPublisher, node_name};
+use crate::ipc::{self, Iox, Open, Outcome, OutcomeRequest, OutcomeTask, ReplyCode, ServiceNames, State};
+use crate::metric::Metric;
+
+/// How long an outcome request waits for lwr-sim's answer.
+pub const OUTCOME_TIMEOUT: Duration = Duration::from_secs(3);
+
+/// A connection to the robot's outcome service.
+pub struct RobotOutcomes {
+    instance: String,
+    _node: iceoryx2::node::Node<Iox>,
+    client: iceoryx2::port::client::Client<Iox, OutcomeRequest, (), Outcome, ()>,
+}
+
+impl RobotOutcomes {
+    /// Opens `instance`'s outcome service (lwr-sim serves it).
+    pub fn connect(instance: &str) -> Result<Self, ClientError> {
+        ipc::check_instance(instance).map_err(|e| ClientError::BadArgument(format!("--instance: {e}")))?;
+        let node = ipc::node(&node_name("outcome")).map_err(ClientError::Ipc)?;
+        let service = ipc::outcome_service(&node, &ServiceNames::new(instance), Open::Existing).map_err(|_| {
+            ClientError::Ipc(format!(
+                "no robot serves outcomes on instance '{instance}' (start `lwr-sim --instance {instance}`)"
+            ))
+        })?;
+        let client = service
+            .client_builder()
+            .backpressure_strategy(iceoryx2::prelude::BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| ClientError::Ipc(format!("outcome client: {e:?}")))?;
+        Ok(Self { instance: instance.into(), _node: node, client })
+    }
+
+    /// The robot's measured pose now and its error to `task`'s target at `q`. Resends
+    /// like the command client (the first request may be dropped while the response
+    /// connection is not up yet); requests are idempotent.
+    pub fn outcome(&self, task: OutcomeTask, q: &[f64]) -> Result<Outcome, ClientError> {
+        let req = OutcomeRequest::new(task, q);
+        let deadline = Instant::now() + OUTCOME_TIMEOUT;
+        while Instant::now() < deadline {
+            let pending = self
+                .client
+                .send_copy(req)
+                .map_err(|e| ClientError::Ipc(format!("sending the outcome request: {e:?}")))?;
+            let resend = Instant::now() + super::RESEND_AFTER;
+            while Instant::now() < resend.min(deadline) {
+                match pending.receive() {
+                    Ok(Some(r)) => {
+                        let o = *r.payload();
+                        if o.code != ReplyCode::Ok as u32 {
+                            return Err(ClientError::BadArgument(format!(
+                                "lwr-sim refused the outcome request: {}",
+                                o.message.get().unwrap_or("(unreadable)")
+                            )));
+                        }
+                        return Ok(o);
+                    }
+                    Ok(None) => std::thread::sleep(Duration::from_micros(200)),
+                    Err(e) => return Err(ClientError::Ipc(format!("receiving the outcome: {e:?}"))),
+                }
+            }
+        }
+        Err(ClientError::Ipc(format!(
+            "lwr-sim on instance '{}' did not answer the outcome request within {} s",
+            self.instance,
+            OUTCOME_TIMEOUT.as_secs_f64()
+        )))
+    }
+}
+
+/// One executed movement.
+#[derive(Debug, Clone, Copy)]
+pub struct Execution {
+    /// What the robot measured when the daemon reported Done.
+    pub outcome: Outcome,
+    /// Daemon ticks from start to Done.
+    pub ticks: u64,
+    /// Ticks the limiter changed a moving setpoint (homing and movement).
+    pub limited_ticks: u64,
+    /// Wall time of the whole roll-out, homing included \[s\].
+    pub wall_s: f64,
+}
+
+/// Runs roll-outs on the robot through reblendd: home, set the state and the metric, start,
+/// wait for Done, read the outcome.
+pub struct Executor {
+    daemon: Daemon,
+    env: EnvPublisher,
+    outcomes: RobotOutcomes,
+    /// The loaded model's `α_m`: metrics with another `α_m` are sent as `√(α/α_model) Z`.
+    alpha_model: f64,
+    /// Longest wall time one phase (homing, the movement) may take.
+    pub phase_timeout: Duration,
+}
+
+/// How often the executor polls the daemon's state.
+const POLL: Duration = Duration::from_millis(1);
+
+impl Executor {
+    /// Connects to the daemon and the robot of `instance`. `alpha_model` is the `α_m` of the
+    /// model the daemon has loaded (the model file's).
+    pub fn connect(instance: &str, alpha_model: f64) -> Result<Self, ClientError> {
+        if !(alpha_model.is_finite() && alpha_model > 0.0) {
+            return Err(ClientError::BadArgument(format!("α_m of the model must be positive, got {alpha_model}")));
+        }
+        let daemon = Daemon::connect(instance)?;
+        let env = daemon.env_publisher()?;
+        // A robot started a moment ago may not serve outcomes yet: give it a few seconds.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let outcomes = loop {
+            match RobotOutcomes::connect(instance) {
+                Ok(o) => break o,
+                Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
+                Err(e) => return Err(e),
+            }
+        };
+        Ok(Self { daemon, env, outcomes, alpha_model, phase_timeout: Duration::from_secs(300) })
+    }
+
+    /// The daemon connection.
+    pub fn daemon(&self) -> &Daemon {
+        &self.daemon
+    }
+
+    /// The robot's outcome service.
+    pub fn outcomes(&self) -> &RobotOutcomes {
+        &self.outcomes
+    }
+
+    /// Waits until `done` holds for the daemon's telemetry; a fault, or the timeout, fails.
+    fn wait_for(&self, what: &str, done: impl Fn(&ipc::Telemetry) -> bool) -> Result<ipc::Telemetry, ClientError> {
+        let deadline = Instant::now() + self.phase_timeout;
+        loop {
+            let t = self.daemon.status()?;
+            if done(&t) {
+                return Ok(t);
+            }
+            if State::from_code(t.state) == Some(State::Fault) {
+                return Err(ClientError::Faulted { during: what.into(), cause: t.last_fault.describe() });
+            }
+            if Instant::now() > deadline {
+                return Err(ClientError::BadArgument(format!(
+                    "{what}: not finished after {} s (daemon state {})",
+                    self.phase_timeout.as_secs_f64(),
+                    super::state_name(&t)
+                )));
+            }
+            std::thread::sleep(POLL);
+        }
+    }
+
+    /// Brings the arm to the blend's start pose at `q` and waits for Ready. A robot not in
+    /// command mode yet (FRI grants it after a run of good cycles) is waited for.
+    pub fn home(&mut self, q: &[f64]) -> Result<(), ClientError> {
+        self.set_state(q)?;
+        let deadline = Instant::now() + self.phase_timeout;
+        loop {
+            match self.daemon.home() {
+                Ok(_) => break,
+                Err(ClientError::Refused { message, .. })
+                    if message.contains("command mode") && Instant::now() < deadline =>
+                {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        self.wait_for("homing", |t| State::from_code(t.state) == Some(State::Ready))?;
+        Ok(())
+    }
+
+    /// Sends `q` and waits until the daemon applied it.
+    fn set_state(&mut self, q: &[f64]) -> Result<(), ClientError> {
+        self.env.send(q)?;
+        let want: Vec<f64> = q.to_vec();
+        self.wait_for("applying the state", |t| super::state_q(t) == want.as_slice()).map(|_| ())
+    }
+
+    /// One roll-out: home, state `q`, `metric` with `alpha_m`, start, Done, the outcome of
+    /// `task` at `q`.
+    pub fn execute(
+        &mut self,
+        task: OutcomeTask,
+        q: &[f64],
+        metric: &Metric,
+        alpha_m: f64,
+    ) -> Result<Execution, ClientError> {
+        if !(alpha_m.is_finite() && alpha_m > 0.0) {
+            return Err(ClientError::BadArgument(format!("α_m must be positive, got {alpha_m}")));
+        }
+        let t0 = Instant::now();
+        let before = self.daemon.status()?;
+        self.home(q)?;
+        let scale = (alpha_m / self.alpha_model).sqrt();
+        let z: Vec<f64> = metric.z().iter().map(|v| v * scale).collect();
+        let scaled = Metric::from_z(metric.dim(), &z).map_err(|e| ClientError::BadArgument(format!("metric: {e}")))?;
+        self.daemon.set_metric(&scaled)?;
+        let started = self.daemon.status()?.tick;
+        self.daemon.start()?;
+        let done = self.wait_for("executing", |t| State::from_code(t.state) == Some(State::Done))?;
+        let outcome = self.outcomes.outcome(task, q)?;
+        Ok(Execution {
+            outcome,
+            ticks: done.tick.saturating_sub(started),
+            limited_ticks: done.limited_ticks.saturating_sub(before.limited_ticks),
+            wall_s: t0.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// The nearest-neighbour baseline executed: the identity metric so sharp (`α_m M` =
+    /// 1e10 I) that every weight but the nearest entry's is below `e^-100` unless two
+    /// entries are within 1e-8 m² of a tie.
+    pub fn execute_nearest(&mut self, task: OutcomeTask, q: &[f64]) -> Result<Execution, ClientError> {
+        self.execute(task, q, &Metric::identity(q.len()), 1e10)
+    }
+}
