@@ -425,14 +425,9 @@ impl Controller {
         }
     }
 
-    fn start(&mut self) -> CommandResult {
-        match self.state {
-            State::Idle => return Err("no model loaded"),
-            State::Fault => return Err("in fault: reset first"),
-            State::Running | State::Stopping => return Err("already running"),
-            State::Homing => return Err("homing: wait for ready"),
-            State::Ready | State::Done => {}
-        }
+    /// What a start and a homing share: a q and a commanding robot, then the blend
+    /// restarted at q with its output at phase 0 (its start pose) in `out`.
+    fn rewind_at_q(&mut self) -> Result<(), &'static str> {
         if !self.has_q {
             return Err("no environment state received yet");
         }
@@ -443,6 +438,19 @@ impl Controller {
         if p.policy.restart(&self.q[..self.q_dim]).is_err() || p.policy.evaluate(&mut p.out).is_err() {
             return Err("the policy cannot start at this state");
         }
+        Ok(())
+    }
+
+    fn start(&mut self) -> CommandResult {
+        match self.state {
+            State::Idle => return Err("no model loaded"),
+            State::Fault => return Err("in fault: reset first"),
+            State::Running | State::Stopping => return Err("already running"),
+            State::Homing => return Err("homing: wait for ready"),
+            State::Ready | State::Done => {}
+        }
+        self.rewind_at_q()?;
+        let Some(p) = self.policy.as_ref() else { return Err("no model loaded") };
         // Bumpless: start from the command the robot is tracking now — position *and*
         // velocity (a start right after Done may come while still braking); the offset to
         // the blend's start fades out. (Starting from the measured pose instead would jump
@@ -469,16 +477,8 @@ impl Controller {
             State::Homing => return Ok("already homing"),
             State::Ready | State::Done => {}
         }
-        if !self.has_q {
-            return Err("no environment state received yet");
-        }
-        if !self.robot_commanding {
-            return Err("the robot is not in command mode (yet)");
-        }
-        let Some(p) = self.policy.as_mut() else { return Err("no model loaded") };
-        if p.policy.restart(&self.q[..self.q_dim]).is_err() || p.policy.evaluate(&mut p.out).is_err() {
-            return Err("the policy has no start pose at this state");
-        }
+        self.rewind_at_q()?;
+        let Some(p) = self.policy.as_ref() else { return Err("no model loaded") };
         let mut delta = [0.0; MAX_DOF];
         for (j, d) in delta.iter_mut().enumerate().take(self.dofs) {
             let to = p.out.y[j].clamp(self.params.limits.pos_min[j], self.params.limits.pos_max[j]);
