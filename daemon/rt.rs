@@ -57,6 +57,16 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
             bridge_thread = Some((t, counters));
             Box::new(link)
         }
+        Link::Iceoryx2Board => {
+            let cleaned = reblend::ipc::remove_stale_resources();
+            if cleaned > 0 {
+                eprintln!("reblendd: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
+            }
+            Box::new(
+                rt::board_link::link(&cfg.instance, cfg.robot_timeout, cfg.robot_spin)
+                    .map_err(|e| fail(anyhow!("opening the iceoryx2 blackboard robot link: {e}")))?,
+            )
+        }
     };
     let params =
         ControllerParams { limits: cfg.limits, start_blend: cfg.start_blend.as_secs_f64(), filter: cfg.filter };

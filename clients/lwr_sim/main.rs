@@ -35,10 +35,11 @@ struct Args {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Instance name: selects the iceoryx2 robot-link services (`reblend/<instance>/robot/…`),
-    /// the same name as reblendd's `--instance`. Unused by fri-udp, where the addresses do.
+    /// the same name as reblendd's `--instance`, and names the outcome service
+    /// (`…/robot/outcome`) on every link; fri-udp's frames go to the configured addresses.
     #[arg(long, default_value = "default")]
     instance: String,
-    /// The link to the remote, "iceoryx2" or "fri-udp"; overrides fri.link.
+    /// The link to the remote, "iceoryx2", "iceoryx2-board" or "fri-udp"; overrides fri.link.
     #[arg(long)]
     link: Option<String>,
     /// Where the remote (reblendd) listens, for fri-udp; overrides fri.remote.
@@ -110,6 +111,7 @@ fn run(args: Args) -> Result<()> {
             SimLink::Udp { sock, remote: cfg.remote, foreign: 0 }
         }
         LinkKind::Iceoryx2 => SimLink::Iox(Box::new(open_iox(&args.instance).map_err(|e| anyhow!(e))?)),
+        LinkKind::Iceoryx2Board => SimLink::Board(Box::new(open_board(&args.instance).map_err(|e| anyhow!(e))?)),
     };
     let outcomes = open_outcomes(&args.instance);
     let setup = sys::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), cfg.cpu);
@@ -288,6 +290,9 @@ fn run(args: Args) -> Result<()> {
     {
         eprintln!("lwr-sim: fri-udp: {foreign} datagrams from senders other than the remote dropped");
     }
+    if let SimLink::Board(x) = &link {
+        eprintln!("lwr-sim: iceoryx2-board: {} notifications failed, {} foreign frames", x.notify_errors, x.foreign);
+    }
     if let SimLink::Iox(x) = &link {
         eprintln!(
             "lwr-sim: iceoryx2: {} measurement sends failed, {} notifications failed, {} foreign frames",
@@ -361,6 +366,16 @@ enum SimLink {
         foreign: u64,
     },
     Iox(Box<FrameEnd>),
+    Board(Box<reblend::ipc::board::BoardEnd>),
+}
+
+/// Opens the robot's blackboard ends, after cleaning what a crashed predecessor left.
+fn open_board(instance: &str) -> Result<reblend::ipc::board::BoardEnd, String> {
+    let cleaned = reblend::ipc::remove_stale_resources();
+    if cleaned > 0 {
+        eprintln!("lwr-sim: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
+    }
+    reblend::ipc::board::BoardEnd::open(&format!("lwr-sim-{instance}-board"), instance, true)
 }
 
 /// Opens the robot's iceoryx2 ports, after cleaning what a crashed predecessor (of either
@@ -418,6 +433,7 @@ impl SimLink {
                 sock.local_addr().map_or("?".into(), |a| a.to_string())
             ),
             SimLink::Iox(_) => "iceoryx2: FRI frames in shared memory".into(),
+            SimLink::Board(_) => "iceoryx2-board: FRI frames on blackboard entries".into(),
         }
     }
 
@@ -428,6 +444,7 @@ impl SimLink {
                 let _ = sock.send_to(frame, *remote);
             }
             SimLink::Iox(x) => x.send(frame),
+            SimLink::Board(x) => x.send(frame),
         }
     }
 
@@ -442,6 +459,7 @@ impl SimLink {
                 }
             },
             SimLink::Iox(x) => x.try_recv(buf),
+            SimLink::Board(x) => x.try_recv(buf),
         }
     }
 
@@ -451,6 +469,7 @@ impl SimLink {
         match self {
             SimLink::Udp { sock, .. } => sys::wait_readable(sock.as_raw_fd(), timeout_ns),
             SimLink::Iox(x) => x.wait(timeout_ns),
+            SimLink::Board(x) => x.wait(timeout_ns),
         }
     }
 }

@@ -162,6 +162,9 @@ pub fn scenarios() -> Vec<Scenario> {
         // The documented mitigation for slow wake-ups: busy-wait for the answer.
         v.push(s(Kind::Robot(link), 1000.0, false, true, 400));
     }
+    // The bridge-free blackboard link (#19), blocking and spinning, at the robot's rate.
+    v.push(s(Kind::Robot("iceoryx2-board"), 1000.0, false, true, 0));
+    v.push(s(Kind::Robot("iceoryx2-board"), 1000.0, false, true, 400));
     // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
     v.push(awake(s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0)));
     v.push(awake(s(Kind::Robot("iceoryx2"), 1000.0, false, true, 0)));

@@ -29,8 +29,10 @@ pub enum Robot {
 /// How reblendd and lwr-sim exchange FRI frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum FriLink {
-    /// iceoryx2 shared memory on the demo's instance.
+    /// iceoryx2 shared memory on the demo's instance (publish-subscribe and a bridge thread).
     Iceoryx2,
+    /// iceoryx2 blackboard entries the RT thread reads and writes itself (no bridge).
+    Iceoryx2Board,
     /// UDP datagrams on 127.0.0.1 (the real KRC's wire).
     FriUdp,
 }
@@ -137,6 +139,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
         let ports = configs::free_ports()?;
         let (link, wire) = match a.link {
             FriLink::Iceoryx2 => ("iceoryx2", format!("iceoryx2 shared memory on instance '{instance}'")),
+            FriLink::Iceoryx2Board => {
+                ("iceoryx2-board", format!("iceoryx2 blackboard entries on instance '{instance}'"))
+            }
             FriLink::FriUdp => ("fri-udp", format!("UDP 127.0.0.1:{}", ports.remote)),
         };
         let fifo = if unsafe { libc::geteuid() } == 0 { 80 } else { 0 };

@@ -187,6 +187,9 @@ pub enum Link {
     FriUdp,
     /// FRI 1.x frames over iceoryx2 shared memory (lwr-sim on the same instance).
     Iceoryx2,
+    /// FRI 1.x frames on iceoryx2 blackboard entries, read and written by the RT thread
+    /// itself (no bridge thread; lwr-sim with `fri.link = "iceoryx2-board"`).
+    Iceoryx2Board,
 }
 
 /// What paces the loop.
@@ -319,12 +322,15 @@ impl Config {
             "loopback" => Link::Loopback,
             "fri-udp" => Link::FriUdp,
             "iceoryx2" => Link::Iceoryx2,
+            "iceoryx2-board" => Link::Iceoryx2Board,
             other => {
-                return Err(format!("robot.link = {other:?}: expected \"loopback\", \"iceoryx2\" or \"fri-udp\""));
+                return Err(format!(
+                    "robot.link = {other:?}: expected \"loopback\", \"iceoryx2\", \"iceoryx2-board\" or \"fri-udp\""
+                ));
             }
         };
         match (link, pacing) {
-            (Link::FriUdp | Link::Iceoryx2, Pacing::Timer) => {
+            (Link::FriUdp | Link::Iceoryx2 | Link::Iceoryx2Board, Pacing::Timer) => {
                 return Err(format!(
                     "robot.link = {:?} needs loop.pacing = \"robot\": the robot is the clock master",
                     raw.robot.link.as_deref().unwrap_or_default()

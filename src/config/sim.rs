@@ -128,6 +128,9 @@ pub enum FaultWindow {
 pub enum LinkKind {
     /// iceoryx2 shared memory (the services of `--instance`).
     Iceoryx2,
+    /// iceoryx2 blackboard entries (the services of `--instance`; reblendd's RT thread
+    /// reads and writes them itself).
+    Iceoryx2Board,
     /// UDP datagrams, as a real KRC sends them.
     FriUdp,
 }
@@ -136,8 +139,9 @@ pub enum LinkKind {
 pub fn link_kind(key: &str, v: &str) -> Result<LinkKind, String> {
     match v {
         "iceoryx2" => Ok(LinkKind::Iceoryx2),
+        "iceoryx2-board" => Ok(LinkKind::Iceoryx2Board),
         "fri-udp" => Ok(LinkKind::FriUdp),
-        other => Err(format!("{key} = {other:?}: expected \"iceoryx2\" or \"fri-udp\"")),
+        other => Err(format!("{key} = {other:?}: expected \"iceoryx2\", \"iceoryx2-board\" or \"fri-udp\"")),
     }
 }
 

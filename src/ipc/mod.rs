@@ -32,6 +32,7 @@ pub const TEXT: usize = 256;
 /// Largest weights reported in telemetry.
 pub const TOP_WEIGHTS: usize = 4;
 
+pub mod board;
 pub mod payloads;
 pub mod robot;
 pub mod schema;

@@ -48,6 +48,14 @@ pub struct ServiceNames {
     pub command_ready: String,
     /// Outcomes of executions, request-response: clients ask the robot (lwr-sim).
     pub robot_outcome: String,
+    /// The blackboard link (`robot.link = "iceoryx2-board"`): the newest measurement…
+    pub robot_msr_board: String,
+    /// …the newest command…
+    pub robot_cmd_board: String,
+    /// …and their wake-up events.
+    pub robot_msr_board_ready: String,
+    /// See `robot_msr_board_ready`.
+    pub robot_cmd_board_ready: String,
 }
 
 impl ServiceNames {
@@ -65,6 +73,10 @@ impl ServiceNames {
             env_ready: format!("{p}/env-ready"),
             command_ready: format!("{p}/command-ready"),
             robot_outcome: format!("{p}/robot/outcome"),
+            robot_msr_board: format!("{p}/robot/msr-board"),
+            robot_cmd_board: format!("{p}/robot/cmd-board"),
+            robot_msr_board_ready: format!("{p}/robot/msr-board-ready"),
+            robot_cmd_board_ready: format!("{p}/robot/cmd-board-ready"),
         }
     }
 }

@@ -17,6 +17,7 @@
 //! rule at run time.
 
 pub mod alloc;
+pub mod board_link;
 pub mod controller;
 pub mod fri_link;
 pub mod iox_link;

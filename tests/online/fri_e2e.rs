@@ -28,6 +28,8 @@ enum Link {
     /// reblendd's port, lwr-sim's port.
     Udp(u16, u16),
     Iox,
+    /// iceoryx2 blackboard entries, no bridge thread (#19).
+    Board,
 }
 
 impl Link {
@@ -43,6 +45,7 @@ impl Link {
                 format!("link = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\nkrc_address = \"127.0.0.1:{krc}\"\n")
             }
             Link::Iox => "link = \"iceoryx2\"\n".into(),
+            Link::Board => "link = \"iceoryx2-board\"\n".into(),
         }
     }
     /// The simulator's `[fri]` lines.
@@ -52,6 +55,7 @@ impl Link {
                 format!("link = \"fri-udp\"\nremote = \"127.0.0.1:{port}\"\nbind = \"127.0.0.1:{krc}\"\n")
             }
             Link::Iox => "link = \"iceoryx2\"\n".into(),
+            Link::Board => "link = \"iceoryx2-board\"\n".into(),
         }
     }
 }
@@ -173,6 +177,12 @@ fn reblendd_drives_lwr_sim_over_fri_udp_to_the_end_of_the_movement() {
 fn reblendd_drives_lwr_sim_over_iceoryx2_to_the_end_of_the_movement() {
     let _one = one_robot_at_a_time();
     drives_to_the_end(Link::Iox);
+}
+
+#[test]
+fn reblendd_drives_lwr_sim_over_the_iceoryx2_blackboard_to_the_end_of_the_movement() {
+    let _one = one_robot_at_a_time();
+    drives_to_the_end(Link::Board);
 }
 
 fn drives_to_the_end(link: Link) {
@@ -345,8 +355,11 @@ fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_j
 #[test]
 fn killing_reblendd_over_iceoryx2_drops_to_mon_and_a_restart_on_the_same_instance_reconnects() {
     let _one = one_robot_at_a_time();
+    kill_reblendd_and_restart(Link::Iox);
+}
+
+fn kill_reblendd_and_restart(link: Link) {
     let models = TempDir::new("fri-models");
-    let link = Link::Iox;
     let model = model(&models);
     let mut d = Daemon::start("fri-iox-kill", &fri_config(link), &["--model", &model]);
     // 50 misses: 50 ms without answers is a dead remote, not a CI machine's stall.
@@ -377,8 +390,48 @@ fn killing_reblendd_over_iceoryx2_drops_to_mon_and_a_restart_on_the_same_instanc
 #[test]
 fn killing_lwr_sim_faults_reblendd_and_a_restarted_sim_resumes_after_reset_and_start() {
     let _one = one_robot_at_a_time();
+    kill_sim_and_restart(Link::Iox);
+}
+
+/// The blackboard link (#19) with the robot killed: reblendd sees it gone (no new frame
+/// within robot.timeout), faults and stays up, holding. A robot restarted on the same
+/// instance cannot write the board yet — iceoryx2 0.10 never releases a killed writer's
+/// entry handle — and says so naming the cause instead of running half-connected.
+#[test]
+fn killing_lwr_sim_on_the_blackboard_faults_reblendd_and_a_restart_names_the_limitation() {
+    let _one = one_robot_at_a_time();
     let models = TempDir::new("fri-models");
-    let link = Link::Iox;
+    let link = Link::Board;
+    let d = Daemon::start("fri-board-kill", &fri_config(link), &["--model", &model(&models)]);
+    let mut sim = Sim::start(&d, link, 60.0, 50);
+    d.ok(&["state", "0.9,0.65"]);
+    reset_and_start(&d);
+    std::thread::sleep(Duration::from_millis(800)); // mid-movement
+    let mut child = sim.0.take().unwrap();
+    child.kill().unwrap(); // SIGKILL
+    let _ = child.wait();
+    wait_state(&d, State::Fault, Duration::from_secs(10));
+    let held = status(&d);
+    assert!(d.ok(&["status"]).contains("robot link lost"), "{}", d.ok(&["status"]));
+    assert_eq!(held.rt_allocations, 0);
+    let mut again = Sim::start(&d, link, 60.0, 50);
+    let t0 = Instant::now();
+    let code = loop {
+        if let Some(st) = again.0.as_mut().unwrap().try_wait().unwrap() {
+            break st;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "the restarted lwr-sim neither ran nor failed");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    again.0 = None;
+    let log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap_or_default();
+    assert!(!code.success() && log.contains("writer of a process that died"), "{log}");
+    assert_eq!(status(&d).state, State::Fault as u32, "reblendd stays up, in Fault, without a robot");
+    d.ok(&["shutdown"]);
+}
+
+fn kill_sim_and_restart(link: Link) {
+    let models = TempDir::new("fri-models");
     let mut d = Daemon::start("fri-sim-kill", &fri_config(link), &["--model", &model(&models)]);
     let mut sim = Sim::start(&d, link, 60.0, 50);
     d.ok(&["state", "0.9,0.65"]);

@@ -196,3 +196,67 @@ fn link_transport_next(link: &mut reblend::rt::FriLink<Numbered>) -> Option<u16>
     t.pending = Some(seq);
     Some(seq)
 }
+
+/// The blackboard link (#19) in-process: a robot thread writes measurements on its board
+/// and waits for each answer; the remote's FriBoardLink — what reblendd's RT thread runs,
+/// with no bridge thread — reads, decodes, answers. After warm-up the remote allocates
+/// nothing over 5,000 cycles (the daemon's counter), every measurement is answered with its
+/// own sequence number, and a robot that falls silent is a lost link at the timeout.
+#[test]
+fn the_blackboard_link_answers_every_measurement_without_allocating() {
+    use reblend::ipc::board::BoardEnd;
+    let instance = format!("t{}-board", std::process::id());
+    let stop = Arc::new(AtomicBool::new(false));
+    let answered = Arc::new(AtomicU64::new(0));
+    let mut link = reblend::rt::board_link::link(&instance, Duration::from_millis(500), Duration::ZERO).unwrap();
+    let (s, a, inst) = (stop.clone(), answered.clone(), instance.clone());
+    let robot = std::thread::spawn(move || {
+        let mut end = BoardEnd::open(&format!("{inst}-robot"), &inst, true).unwrap();
+        let mut buf = [0u8; 2048];
+        let mut seq = 1u32;
+        while !s.load(Ordering::SeqCst) && seq <= 6000 {
+            end.send(&measurement(seq, 0.001 * seq as f32));
+            // Wait for the answer to this measurement (at most 1 s).
+            let deadline = std::time::Instant::now() + Duration::from_secs(1);
+            loop {
+                if let Some(n) = end.try_recv(&mut buf) {
+                    let c = Cmd::decode(&buf[..n]).unwrap();
+                    assert_eq!(c.header.refl_seq, seq as u16, "an answer to another measurement");
+                    a.fetch_add(1, Ordering::SeqCst);
+                    break;
+                }
+                assert!(std::time::Instant::now() < deadline, "no answer to measurement {seq}");
+                end.wait(10_000_000);
+            }
+            seq += 1;
+        }
+        // Then silence: the remote must call the link lost.
+        while !s.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    });
+    let mut q = [0.0; 7];
+    let mut cycle = |link: &mut reblend::rt::board_link::FriBoardLink| {
+        link.wait_for_measurement().unwrap();
+        link.try_measure(&mut q).unwrap();
+        link.try_send(&q, 0).unwrap();
+    };
+    for _ in 0..1000 {
+        cycle(&mut link);
+    }
+    let n = reblend::rt::alloc::count_in(|| {
+        for _ in 0..5000 {
+            cycle(&mut link);
+        }
+    });
+    assert_eq!(n, 0, "{n} allocations in 5,000 cycles of the blackboard link");
+    let t0 = std::time::Instant::now();
+    while answered.load(Ordering::SeqCst) < 6000 {
+        assert!(t0.elapsed() < Duration::from_secs(5), "the last answer did not arrive");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert_eq!(link.wait_for_measurement(), Err(LinkError::Lost), "a silent robot is a lost link");
+    stop.store(true, Ordering::SeqCst);
+    robot.join().unwrap();
+    assert_eq!(link.counters().rejected, 0);
+}

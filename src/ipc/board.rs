@@ -1,0 +1,206 @@
+//! The robot link on iceoryx2's blackboard (`robot.link = "iceoryx2-board"`): each
+//! direction is one blackboard entry holding the newest FRI frame and its writer's sequence
+//! number, plus an event (`event_id_max_value(1)`) the writer notifies. Writing is
+//! `EntryHandleMut::update_with_copy` (a store into shared memory), reading
+//! `EntryHandle::get` (a copy) — neither allocates once the handles exist (`benches/ipc.rs`
+//! counts it), so unlike publish-subscribe the RT thread calls them itself: no bridge
+//! thread. `Notifier::notify` allocates only when its set of listeners changed (a peer
+//! that connects or restarts), never in steady state.
+//!
+//! Both sides open *or create* both boards with the same definition, so either may come up
+//! first, and a board outlives a killed peer for as long as the survivor holds it: a
+//! restarted peer opens it again (after [`super::remove_stale_resources`] removed the dead
+//! writer) and the survivor's handles stay valid. A frame is new when its sequence number
+//! differs from the last one read; a writer starts its numbers from its process id, so a
+//! restarted one never repeats its predecessor's last number.
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::writer::{EntryHandleMut, Writer};
+use iceoryx2::prelude::*;
+
+use super::payloads::FriFrame;
+use super::services::{Iox, ServiceNames, service_name};
+
+/// The one key of each board.
+const KEY: u64 = 0;
+/// Readers per board: one per side, plus spares for a restarted side and a diagnostic tool.
+const MAX_READERS: usize = 4;
+/// Nodes per board.
+const MAX_NODES: usize = 8;
+
+/// One direction's value: the frame and its writer's sequence number.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("reblend::BoardSlot")]
+pub struct BoardSlot {
+    /// Writer's sequence number: a new frame has a new one.
+    pub seq: u64,
+    /// The FRI datagram's bytes.
+    pub frame: FriFrame,
+}
+
+type Board = iceoryx2::service::port_factory::blackboard::PortFactory<Iox, u64>;
+type Event = iceoryx2::service::port_factory::event::PortFactory<Iox>;
+
+/// Opens the board `name`, or creates it; a peer creating it at the same moment makes the
+/// creation fail, and the next open succeeds.
+fn board(node: &Node<Iox>, name: &str) -> Result<Board, String> {
+    let sn = service_name(name)?;
+    let mut last = String::new();
+    for _ in 0..200 {
+        let opened =
+            node.service_builder(&sn).blackboard_opener::<u64>().max_readers(MAX_READERS).max_nodes(MAX_NODES).open();
+        let open_error = match opened {
+            Ok(b) => return Ok(b),
+            Err(e) => format!("{e:?}"),
+        };
+        let empty = BoardSlot { seq: 0, frame: FriFrame::new(&[]) };
+        match node
+            .service_builder(&sn)
+            .blackboard_creator::<u64>()
+            .max_readers(MAX_READERS)
+            .max_nodes(MAX_NODES)
+            .add::<BoardSlot>(KEY, empty)
+            .create()
+        {
+            Ok(b) => return Ok(b),
+            Err(e) => last = format!("open: {open_error}; create: {e:?}"),
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    Err(format!("{name}: the blackboard could be neither opened nor created ({last})"))
+}
+
+fn event(node: &Node<Iox>, name: &str) -> Result<Event, String> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .event_id_max_value(1)
+        .max_notifiers(MAX_READERS)
+        .max_listeners(MAX_READERS)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .map_err(|e| format!("{name}: {e:?}"))
+}
+
+/// One side of the blackboard robot link: writes its direction, reads the other.
+pub struct BoardEnd {
+    // Field order is drop order: handles before their ports, ports before the services.
+    out: EntryHandleMut<Iox, u64, BoardSlot>,
+    inp: EntryHandle<Iox, u64, BoardSlot>,
+    notifier: Notifier<Iox>,
+    listener: Listener<Iox>,
+    _writer: Writer<Iox, u64>,
+    _reader: Reader<Iox, u64>,
+    _services: (Board, Board, Event, Event),
+    _node: Node<Iox>,
+    seq: u64,
+    seen: u64,
+    /// Notify the peer after each write (false: the peer polls).
+    pub notify: bool,
+    /// Frames of a foreign schema version (dropped).
+    pub foreign: u64,
+    /// Notifications that failed.
+    pub notify_errors: u64,
+}
+
+impl BoardEnd {
+    /// Opens (or creates) `instance`'s boards and events as node `node_name`. The robot
+    /// side (`robot = true`) writes measurements and reads commands; the other side the
+    /// reverse. Allocates: call before the loop.
+    pub fn open(node_name: &str, instance: &str, robot: bool) -> Result<Self, String> {
+        let node = super::node(node_name)?;
+        let names = ServiceNames::new(instance);
+        let (msr, cmd) = (board(&node, &names.robot_msr_board)?, board(&node, &names.robot_cmd_board)?);
+        let (msr_ev, cmd_ev) =
+            (event(&node, &names.robot_msr_board_ready)?, event(&node, &names.robot_cmd_board_ready)?);
+        let (own, peer, own_ev, peer_ev) =
+            if robot { (&msr, &cmd, &msr_ev, &cmd_ev) } else { (&cmd, &msr, &cmd_ev, &msr_ev) };
+        let what = if robot { ["measurement", "command"] } else { ["command", "measurement"] };
+        let writer = own.writer_builder().create().map_err(|e| format!("{} board writer: {e:?}", what[0]))?;
+        let reader = peer.reader_builder().create().map_err(|e| format!("{} board reader: {e:?}", what[1]))?;
+        let out = writer.entry::<BoardSlot>(&KEY).map_err(|e| match e {
+            iceoryx2::port::writer::EntryHandleMutError::HandleAlreadyExists => format!(
+                "the {} board still has the writer of a process that died (iceoryx2 0.10 never releases a killed \
+                 writer's entry): stop the peer too, then start both (the iceoryx2 link, robot.link = \"iceoryx2\", \
+                 survives a restart of either side)",
+                what[0]
+            ),
+            e => format!("{} board entry: {e:?}", what[0]),
+        })?;
+        let inp = reader.entry::<BoardSlot>(&KEY).map_err(|e| format!("{} board entry: {e:?}", what[1]))?;
+        let notifier = own_ev.notifier_builder().create().map_err(|e| format!("{} notifier: {e:?}", what[0]))?;
+        let listener = peer_ev.listener_builder().create().map_err(|e| format!("{} listener: {e:?}", what[1]))?;
+        // What the peer (or a dead predecessor) left on the board is not new.
+        let seen = inp.get().seq;
+        let seq = u64::from(std::process::id()) << 32;
+        Ok(Self {
+            out,
+            inp,
+            notifier,
+            listener,
+            _writer: writer,
+            _reader: reader,
+            _services: (msr, cmd, msr_ev, cmd_ev),
+            _node: node,
+            seq,
+            seen,
+            notify: true,
+            foreign: 0,
+            notify_errors: 0,
+        })
+    }
+
+    /// Writes one frame (and notifies the peer, if `notify`). Allocation-free in steady
+    /// state (see the module doc).
+    pub fn send(&mut self, bytes: &[u8]) {
+        self.seq = self.seq.wrapping_add(1);
+        self.out.update_with_copy(BoardSlot { seq: self.seq, frame: FriFrame::new(bytes) });
+        if self.notify && self.notifier.notify().is_err() {
+            self.notify_errors += 1;
+        }
+    }
+
+    /// The peer's frame into `buf` if it is new since the last call, without waiting.
+    /// Allocation-free.
+    pub fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
+        let v = *self.inp.get();
+        if v.seq == self.seen {
+            return None;
+        }
+        self.seen = v.seq;
+        match v.frame.frame() {
+            Ok(bytes) => {
+                let n = bytes.len().min(buf.len());
+                buf[..n].copy_from_slice(&bytes[..n]);
+                Some(n)
+            }
+            Err(_) => {
+                self.foreign += 1;
+                None
+            }
+        }
+    }
+
+    /// Waits until the peer notified or `timeout_ns` passes; true if notified.
+    pub fn wait(&mut self, timeout_ns: u64) -> bool {
+        let woke = crate::sys::wait_readable(self.listener_fd(), timeout_ns);
+        if woke {
+            self.clear_events();
+        }
+        woke
+    }
+
+    /// The listener's descriptor, to `ppoll`. Valid while `self` lives.
+    pub fn listener_fd(&self) -> std::os::fd::RawFd {
+        // SAFETY: the listener owns the descriptor for as long as `self` lives; callers
+        // only poll it, never close it.
+        unsafe { self.listener.file_descriptor().native_handle() }
+    }
+
+    /// Takes the pending notifications; false if iceoryx2 failed to.
+    pub fn clear_events(&self) -> bool {
+        self.listener.try_wait(|_| {}).is_ok()
+    }
+}
