@@ -714,7 +714,7 @@ mod tests {
         let pick = |w: &str| names.iter().filter(|n| selects(w, n, &names)).count();
         assert_eq!(pick("iceoryx2-1khz"), 1);
         assert_eq!(pick("iceoryx2-1khz-spin400"), 1);
-        assert_eq!(pick("spin400"), 2);
+        assert_eq!(pick("spin400"), 3, "iceoryx2, fri-udp and the blackboard link spin at 1 kHz");
         assert_eq!(pick("floor"), 1);
         assert_eq!(pick("floor-"), 2);
         assert_eq!(pick("nonesuch"), 0);
