@@ -317,7 +317,27 @@ pub fn command_loop(
         let msg = format!("{}: the daemon is shutting down; the load was abandoned", p.path.display());
         send_reply(p.active, Reply::new(ReplyCode::Failed, &msg, status(rtc)));
     }
+    // A reply iceoryx2 dropped (a client whose response connection was not up yet — the
+    // shutdown request's own, typically) is asked for again after the client's resend
+    // interval: answer resends from the cache a little longer, and anything new with the
+    // reason, so no client is left without an answer by a daemon that just left.
+    let grace = Instant::now() + SHUTDOWN_GRACE;
+    while Instant::now() < grace {
+        while let Ok(Some(active)) = server.receive() {
+            let req = *active.payload();
+            let reply = match cache.lookup(active.origin(), &req) {
+                Some(Cached::Resend(first)) => *first,
+                _ => Reply::new(ReplyCode::Refused, "reblendd is shutting down", Telemetry::empty()),
+            };
+            send_reply(active, reply);
+        }
+        cmd_wake.wait(Duration::from_millis(20));
+    }
 }
+
+/// How long the command thread still answers after shutdown: two of the clients' resend
+/// intervals ([`reblend::client::RESEND_AFTER`]) and a margin.
+const SHUTDOWN_GRACE: Duration = Duration::from_millis(1200);
 
 /// The RT thread's telemetry now (empty if it does not answer).
 fn status(rtc: &mut RtClient) -> Telemetry {
