@@ -179,17 +179,33 @@ fn reblendd_drives_lwr_sim_over_iceoryx2_to_the_end_of_the_movement() {
     drives_to_the_end(Link::Iox);
 }
 
+/// In lockstep: the link's protocol to the end of a movement, whatever the machine's load
+/// (its real-time figures are `reblend bench`'s, BENCHMARKS.md).
 #[test]
 fn reblendd_drives_lwr_sim_over_the_iceoryx2_blackboard_to_the_end_of_the_movement() {
     let _one = one_robot_at_a_time();
-    drives_to_the_end(Link::Board);
+    drives_to_the_end_paced(Link::Board, true);
 }
 
 fn drives_to_the_end(link: Link) {
+    drives_to_the_end_paced(link, false);
+}
+
+fn drives_to_the_end_paced(link: Link, lockstep: bool) {
     let models = TempDir::new("fri-models");
     let d = Daemon::start("fri", &fri_config(link), &["--model", &model(&models)]);
     // The demonstrations last 10–14 s, like the paper's; this one about 12 s, plus settling.
-    let mut sim = Sim::start(&d, link, 50.0, 1000);
+    let mut sim = if lockstep {
+        Sim::start_with(
+            &d,
+            link,
+            1e9,
+            "min_quality = \"unacceptable\"\npacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n",
+            "",
+        )
+    } else {
+        Sim::start(&d, link, 50.0, 1000)
+    };
     d.ok(&["state", "0.85,0.62"]);
     // Command mode is granted after 50 PERFECT (here: BAD-or-better) cycles.
     let t0 = Instant::now();
