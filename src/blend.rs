@@ -183,6 +183,14 @@ pub enum BlendError {
     NonFiniteOutput,
 }
 
+/// A movement is Done once past its nominal end, with the blend within this of the goal
+/// its target weights blend \[rad\] (0.1 mm at 1 m)…
+pub const DONE_POSITION_TOL: f64 = 1e-4;
+/// …slower than this \[rad/s\]…
+pub const DONE_VELOCITY_TOL: f64 = 1e-3;
+/// …and every weight within this of its target.
+pub const DONE_WEIGHT_TOL: f64 = 1e-3;
+
 /// Blend parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BlendParams {
@@ -378,6 +386,14 @@ impl BlendedPolicy {
         }
         let weights = self.w.iter().zip(&self.w_next).map(|(w, t)| (w - t).abs()).fold(0.0, f64::max);
         (pos, vel, weights)
+    }
+
+    /// Whether the movement is over: past its nominal end and, by [`settle_error`](Self::settle_error)
+    /// of `out`, within [`DONE_POSITION_TOL`], [`DONE_VELOCITY_TOL`] and [`DONE_WEIGHT_TOL`]
+    /// (reblendd's Done, and the in-process pours'). Allocation-free.
+    pub fn is_settled(&self, out: &BlendOutput) -> bool {
+        let (pos, vel, w) = self.settle_error(out);
+        self.is_finished() && pos <= DONE_POSITION_TOL && vel <= DONE_VELOCITY_TOL && w <= DONE_WEIGHT_TOL
     }
 
     /// Blend parameters in force.

@@ -62,9 +62,33 @@ struct Args {
     /// manifest.toml) into this directory and exit.
     #[arg(long)]
     write_reaching_demos: Option<PathBuf>,
+    /// Write the pouring demonstrations (the scripted expert of reblend::tasks::pour, CSV +
+    /// manifest.toml) into this directory and exit.
+    #[arg(long)]
+    write_pouring_demos: Option<PathBuf>,
+    /// The world around the robot, "none" or "pour" (overrides world.kind): cup A on the
+    /// flange, cup B on a line on the table with a balance under it (reblend::tasks::pour),
+    /// driven through the outcome service; while a pour runs, lwr-sim sends cup B's position
+    /// to reblendd as the environment state q = (m, x) every 100 ms.
+    #[arg(long, value_parser = ["none", "pour"])]
+    world: Option<String>,
+    /// With --world pour: write each pour's trace (every 10 ms: time, cup B's x, the
+    /// spout's x, tilt, caught, spilled, balance) into this directory as `pour-N.csv`, when
+    /// the pour is read.
+    #[arg(long)]
+    pour_trace: Option<PathBuf>,
+    /// The pouring world's balance-noise seed (overrides world.pour_seed): the k-th pour
+    /// reads noise seeded seed + k, as reblend's in-process pouring task does.
+    #[arg(long)]
+    pour_seed: Option<u64>,
 }
 
 fn run(args: Args) -> Result<()> {
+    if let Some(dir) = &args.write_pouring_demos {
+        let files = reblend::tasks::pour::write_demos(dir).map_err(|e| anyhow!(e))?;
+        println!("wrote {} files to {}", files.len(), dir.display());
+        return Ok(());
+    }
     if let Some(dir) = &args.write_reaching_demos {
         let files = reblend::tasks::reach::write_demos(dir).map_err(|e| anyhow!(e))?;
         println!("wrote {} files to {}", files.len(), dir.display());
@@ -114,6 +138,20 @@ fn run(args: Args) -> Result<()> {
         LinkKind::Iceoryx2Board => SimLink::Board(Box::new(open_board(&args.instance).map_err(|e| anyhow!(e))?)),
     };
     let outcomes = open_outcomes(&args.instance);
+    if let Some(w) = &args.world {
+        cfg.world = config::world_kind("--world", w).map_err(|e| anyhow!(e))?;
+    }
+    if let Some(s) = args.pour_seed {
+        cfg.pour_seed = s;
+    }
+    if args.pour_trace.is_some() && cfg.world != config::WorldKind::Pour {
+        bail!("--pour-trace needs the pouring world (--world pour or world.kind = \"pour\")");
+    }
+    let mut pour = (cfg.world == config::WorldKind::Pour)
+        .then(|| PourHost::new(&args.instance, cfg.pour_seed, args.pour_trace.clone()));
+    if let Some(dir) = &args.pour_trace {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     let setup = sys::RtSetup::apply(cfg.fifo_priority, cfg.fifo_priority.is_some(), cfg.cpu);
     for line in &setup.report {
         eprintln!("lwr-sim: realtime {line}");
@@ -169,6 +207,9 @@ fn run(args: Args) -> Result<()> {
             eprintln!("lwr-sim: cycle {cycles}: injected faults {}", if faults_on { "on" } else { "off" });
         }
         let mut msr = robot.cycle(answer.as_ref().map(|(c, l)| (c, *l)));
+        if let Some(p) = &mut pour {
+            p.step(cfg.params.sample_time, robot.joints());
+        }
         // In CMD: the remote's command against the previous one or, entering CMD, against
         // the measured pose the robot held in MON.
         if msr.state == FriState::Cmd {
@@ -215,7 +256,7 @@ fn run(args: Args) -> Result<()> {
         cycles += 1;
         answer = None;
         if let Some(server) = &outcomes {
-            serve_outcomes(server, robot.joints(), cycles, cfg.params.sample_time);
+            serve_outcomes(server, robot.joints(), cycles, cfg.params.sample_time, pour.as_mut());
         }
         // Collect the answer for one sample time after the measurement actually left
         // (ppoll: nanosecond timeouts; SO_RCVTIMEO would round up to the kernel tick).
@@ -415,12 +456,138 @@ fn open_outcomes(instance: &str) -> Option<(reblend::ipc::IoxNode, OutcomeServer
     }
 }
 
-/// Answers every pending outcome request with the pose measured now.
-fn serve_outcomes(server: &(reblend::ipc::IoxNode, OutcomeServer), joints: &[f64; 7], cycles: u64, sample_time: f64) {
+/// Answers every pending outcome request with the pose measured now (and the pouring
+/// world's state, acting on it, if there is one).
+fn serve_outcomes(
+    server: &(reblend::ipc::IoxNode, OutcomeServer),
+    joints: &[f64; 7],
+    cycles: u64,
+    sample_time: f64,
+    mut pour: Option<&mut PourHost>,
+) {
     while let Ok(Some(active)) = server.1.receive() {
-        let answer = reblend::ipc::Outcome::answer(active.payload(), joints, cycles, sample_time);
+        let req = *active.payload();
+        let answer =
+            reblend::ipc::Outcome::answer(&req, joints, cycles, sample_time, pour.as_deref_mut().map(|p| &mut p.world));
+        if let Some(p) = pour.as_deref_mut()
+            && answer.code == reblend::ipc::ReplyCode::Ok as u32
+        {
+            p.answered(req.task);
+        }
         if let Ok(r) = active.loan_uninit() {
             let _ = r.write_payload(answer).send();
+        }
+    }
+}
+
+/// The pouring world of `--world pour`, its stream of cup B's position to reblendd and its
+/// traces.
+struct PourHost {
+    world: reblend::tasks::pour::World,
+    instance: String,
+    env: Option<reblend::client::EnvPublisher>,
+    /// Keeps the publisher's node alive.
+    daemon: Option<reblend::client::Daemon>,
+    env_errors: u64,
+    trace_dir: Option<PathBuf>,
+    trace: String,
+    pours: u32,
+    cycle: u64,
+}
+
+impl PourHost {
+    fn new(instance: &str, seed: u64, trace_dir: Option<PathBuf>) -> Self {
+        use reblend::tasks::pour::{Scene, World};
+        eprintln!(
+            "lwr-sim: pouring world: cup A {} kg of corn on the flange, cup B on its line, a balance under it",
+            reblend::tasks::pour::INITIAL_MASS
+        );
+        let mut world = World::new(Scene::still(0.2, 1.1), seed);
+        world.set_scene(Scene::still(0.2, 1.1));
+        Self {
+            world,
+            instance: instance.into(),
+            env: None,
+            daemon: None,
+            env_errors: 0,
+            trace_dir,
+            trace: String::new(),
+            pours: 0,
+            cycle: 0,
+        }
+    }
+
+    /// One robot cycle: the world moves on; every 100 ms of a running pour, cup B's
+    /// position goes to reblendd.
+    fn step(&mut self, dt: f64, joints: &[f64; 7]) {
+        if !self.world.running() {
+            return;
+        }
+        self.world.step(dt, joints);
+        let every = (reblend::tasks::pour::ENV_PERIOD / dt).round().max(1.0) as u64;
+        if self.world.scene().stream && self.cycle.is_multiple_of(every) {
+            self.send_env();
+        }
+        if self.trace_dir.is_some() && self.cycle.is_multiple_of((0.01 / dt).round().max(1.0) as u64) {
+            let cup = reblend::tasks::pour::cup_a_at(joints);
+            let m = self.world.masses();
+            self.trace += &format!(
+                "{:.3}, {:.5}, {:.5}, {:.4}, {:.6}, {:.6}, {:.6}\n",
+                self.world.time(),
+                self.world.cup_b_x(),
+                reblend::tasks::pour::table_x(cup.spout),
+                cup.tilt.to_degrees(),
+                m.caught,
+                m.spilled,
+                self.world.balance_true()
+            );
+        }
+        self.cycle += 1;
+    }
+
+    fn send_env(&mut self) {
+        if self.env.is_none() {
+            match reblend::client::Daemon::connect(&self.instance).and_then(|d| {
+                let e = d.env_publisher()?;
+                Ok((d, e))
+            }) {
+                Ok((d, e)) => (self.daemon, self.env) = (Some(d), Some(e)),
+                Err(e) => {
+                    if self.env_errors == 0 {
+                        eprintln!("lwr-sim: pouring world: cannot send cup B's position to reblendd: {e}");
+                    }
+                    self.env_errors += 1;
+                    return;
+                }
+            }
+        }
+        let q = self.world.q();
+        if let Some(env) = &mut self.env
+            && let Err(e) = env.send(&q)
+        {
+            if self.env_errors == 0 {
+                eprintln!("lwr-sim: pouring world: sending cup B's position: {e}");
+            }
+            self.env_errors += 1;
+        }
+    }
+
+    /// After an accepted outcome request: a new scene pauses, go starts a pour (and its
+    /// trace), a reading writes the trace.
+    fn answered(&mut self, task: u32) {
+        use reblend::ipc::OutcomeTask;
+        if task == OutcomeTask::PourGo as u32 {
+            self.cycle = 0;
+            self.pours += 1;
+            self.trace = String::from("t, cup_b_x, spout_x, tilt_deg, caught, spilled, balance\n");
+        } else if task == OutcomeTask::Pour as u32
+            && let Some(dir) = &self.trace_dir
+            && !self.trace.is_empty()
+        {
+            let path = dir.join(format!("pour-{}.csv", self.pours));
+            if let Err(e) = std::fs::write(&path, &self.trace) {
+                eprintln!("lwr-sim: writing {}: {e}", path.display());
+            }
         }
     }
 }

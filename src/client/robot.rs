@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use super::{ClientError, Daemon, EnvPublisher, node_name};
 use crate::ipc::{self, Iox, Open, Outcome, OutcomeRequest, OutcomeTask, ReplyCode, ServiceNames, State};
 use crate::metric::Metric;
+use crate::tasks::pour::Scene;
 
 /// How long an outcome request waits for lwr-sim's answer.
 pub const OUTCOME_TIMEOUT: Duration = Duration::from_secs(3);
@@ -87,6 +88,30 @@ pub struct Execution {
     pub wall_s: f64,
 }
 
+/// The daemon's state at one poll during a pour.
+#[derive(Debug, Clone, Copy)]
+pub struct WeightSample {
+    /// Ticks since the start.
+    pub tick: u64,
+    /// The environment state applied.
+    pub q: [f64; 2],
+    /// The entries with the largest weights.
+    pub top_index: [u32; ipc::TOP_WEIGHTS],
+    /// Their weights.
+    pub top_weight: [f64; ipc::TOP_WEIGHTS],
+}
+
+/// One executed pour.
+#[derive(Debug, Clone)]
+pub struct PourExecution {
+    /// The movement.
+    pub execution: Execution,
+    /// The balance and where the corn is, read at Done.
+    pub reading: ipc::PourReading,
+    /// The daemon's weights over the pour (with `watch`).
+    pub weights: Vec<WeightSample>,
+}
+
 /// Runs roll-outs on the robot through reblendd: home, set the state and the metric, start,
 /// wait for Done, read the outcome.
 pub struct Executor {
@@ -135,9 +160,20 @@ impl Executor {
 
     /// Waits until `done` holds for the daemon's telemetry; a fault, or the timeout, fails.
     fn wait_for(&self, what: &str, done: impl Fn(&ipc::Telemetry) -> bool) -> Result<ipc::Telemetry, ClientError> {
+        self.wait_watching(what, done, |_| {})
+    }
+
+    /// As [`wait_for`](Self::wait_for), showing `watch` every status read.
+    fn wait_watching(
+        &self,
+        what: &str,
+        done: impl Fn(&ipc::Telemetry) -> bool,
+        mut watch: impl FnMut(&ipc::Telemetry),
+    ) -> Result<ipc::Telemetry, ClientError> {
         let deadline = Instant::now() + self.phase_timeout;
         loop {
             let t = self.daemon.status()?;
+            watch(&t);
             if done(&t) {
                 return Ok(t);
             }
@@ -197,10 +233,7 @@ impl Executor {
         let t0 = Instant::now();
         let before = self.daemon.status()?;
         self.home(q)?;
-        let scale = (alpha_m / self.alpha_model).sqrt();
-        let z: Vec<f64> = metric.z().iter().map(|v| v * scale).collect();
-        let scaled = Metric::from_z(metric.dim(), &z).map_err(|e| ClientError::BadArgument(format!("metric: {e}")))?;
-        self.daemon.set_metric(&scaled)?;
+        self.send_metric(metric, alpha_m)?;
         let started = self.daemon.status()?.tick;
         self.daemon.start()?;
         let done = self.wait_for("executing", |t| State::from_code(t.state) == Some(State::Done))?;
@@ -211,6 +244,105 @@ impl Executor {
             limited_ticks: done.limited_ticks.saturating_sub(before.limited_ticks),
             wall_s: t0.elapsed().as_secs_f64(),
         })
+    }
+
+    /// One pour on a robot with a pouring world (`lwr-sim --world pour`): set up `scene`
+    /// (the world pauses), home at its first state, send `metric` with `alpha_m`, start the
+    /// pour (lwr-sim streams cup B's position from then on), start the movement, wait for
+    /// Done, read the balance. With `watch`, the daemon's state (tick, q, top weights) is
+    /// kept at every poll.
+    pub fn execute_pour(
+        &mut self,
+        scene: &Scene,
+        metric: &Metric,
+        alpha_m: f64,
+        watch: bool,
+    ) -> Result<PourExecution, ClientError> {
+        self.pour_inner(scene, None, metric, alpha_m, watch, &mut |_| {})
+    }
+
+    /// As [`execute_pour`](Self::execute_pour), showing `show` the daemon's telemetry at
+    /// every poll of the movement (a live display).
+    pub fn execute_pour_showing(
+        &mut self,
+        scene: &Scene,
+        metric: &Metric,
+        alpha_m: f64,
+        show: &mut dyn FnMut(&ipc::Telemetry),
+    ) -> Result<PourExecution, ClientError> {
+        self.pour_inner(scene, None, metric, alpha_m, true, show)
+    }
+
+    /// As [`execute_pour`](Self::execute_pour) with the daemon's state held at `q` (the
+    /// scene should not stream): one entry's trajectory, say, poured where the scene puts
+    /// cup B.
+    pub fn execute_pour_at(
+        &mut self,
+        scene: &Scene,
+        q: &[f64],
+        metric: &Metric,
+        alpha_m: f64,
+    ) -> Result<PourExecution, ClientError> {
+        self.pour_inner(scene, Some(q), metric, alpha_m, false, &mut |_| {})
+    }
+
+    fn pour_inner(
+        &mut self,
+        scene: &Scene,
+        held_q: Option<&[f64]>,
+        metric: &Metric,
+        alpha_m: f64,
+        watch: bool,
+        show: &mut dyn FnMut(&ipc::Telemetry),
+    ) -> Result<PourExecution, ClientError> {
+        if !(alpha_m.is_finite() && alpha_m > 0.0) {
+            return Err(ClientError::BadArgument(format!("α_m must be positive, got {alpha_m}")));
+        }
+        let t0 = Instant::now();
+        self.outcomes.outcome(OutcomeTask::PourScene, &scene.encode())?;
+        let before = self.daemon.status()?;
+        let q0 = scene.q_at(0.0);
+        self.home(held_q.unwrap_or(&q0))?;
+        self.send_metric(metric, alpha_m)?;
+        self.outcomes.outcome(OutcomeTask::PourGo, &[])?;
+        let started = self.daemon.status()?.tick;
+        self.daemon.start()?;
+        let mut trace = Vec::new();
+        let done = self.wait_watching(
+            "pouring",
+            |t| State::from_code(t.state) == Some(State::Done),
+            |t| {
+                show(t);
+                if watch && trace.last().is_none_or(|r: &WeightSample| r.tick != t.tick) {
+                    trace.push(WeightSample {
+                        tick: t.tick.saturating_sub(started),
+                        q: [t.q[0], t.q[1]],
+                        top_index: t.top_index,
+                        top_weight: t.top_weight,
+                    });
+                }
+            },
+        )?;
+        let outcome = self.outcomes.outcome(OutcomeTask::Pour, &[])?;
+        Ok(PourExecution {
+            execution: Execution {
+                outcome,
+                ticks: done.tick.saturating_sub(started),
+                limited_ticks: done.limited_ticks.saturating_sub(before.limited_ticks),
+                wall_s: t0.elapsed().as_secs_f64(),
+            },
+            reading: outcome.pour,
+            weights: trace,
+        })
+    }
+
+    /// Sends `metric` scaled for `alpha_m` as `√(α_m/α_model) Z`.
+    fn send_metric(&mut self, metric: &Metric, alpha_m: f64) -> Result<(), ClientError> {
+        let scale = (alpha_m / self.alpha_model).sqrt();
+        let z: Vec<f64> = metric.z().iter().map(|v| v * scale).collect();
+        let scaled = Metric::from_z(metric.dim(), &z).map_err(|e| ClientError::BadArgument(format!("metric: {e}")))?;
+        self.daemon.set_metric(&scaled)?;
+        Ok(())
     }
 
     /// The nearest-neighbour baseline executed: the identity metric so sharp (`α_m M` =

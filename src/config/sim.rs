@@ -31,6 +31,36 @@ pub struct Raw {
     pub stats: RawStats,
     /// `realtime`.
     pub realtime: RawRealtime,
+    /// `world`.
+    pub world: RawWorld,
+}
+
+/// The `[world]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawWorld {
+    /// `world.kind`: `"none"` or `"pour"`.
+    pub kind: Option<String>,
+    /// `world.pour_seed`.
+    pub pour_seed: Option<u64>,
+}
+
+/// The world around the simulated robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WorldKind {
+    /// Nothing: the arm alone.
+    None,
+    /// The pouring world of `crate::tasks::pour`.
+    Pour,
+}
+
+/// Parses a world name (`key` names the setting in errors).
+pub fn world_kind(key: &str, v: &str) -> Result<WorldKind, String> {
+    match v {
+        "none" => Ok(WorldKind::None),
+        "pour" => Ok(WorldKind::Pour),
+        other => Err(format!("{key} = {other:?}: expected \"none\" or \"pour\"")),
+    }
 }
 
 /// The `[realtime]` table of `config/lwr-sim.toml`, as written (every key optional).
@@ -173,6 +203,10 @@ pub struct Config {
     /// simulated time one sample time per cycle; a cycle without an answer within this is a
     /// missed answer (`None`: real-time pacing, one measurement per sample time).
     pub lockstep: Option<std::time::Duration>,
+    /// The world around the robot.
+    pub world: WorldKind,
+    /// The pouring world's balance-noise seed (the `k`-th pour reads `seed + k`).
+    pub pour_seed: u64,
 }
 
 /// Validates `raw`.
@@ -252,7 +286,11 @@ pub fn config(raw: Raw) -> Result<Config, String> {
         }
         other => return Err(format!("fri.pacing = {other:?}: expected \"realtime\" or \"lockstep\"")),
     };
+    let world = world_kind("world.kind", raw.world.kind.as_deref().unwrap_or("none"))?;
+    let pour_seed = raw.world.pour_seed.unwrap_or(1);
     Ok(Config {
+        world,
+        pour_seed,
         lockstep,
         link,
         params: SimParams {

@@ -246,6 +246,43 @@ pub enum OutcomeTask {
     /// Reaching (Sec. VI-B): `q` is a table position, the target its base-frame point
     /// ([`crate::tasks::reach::target`]); `error_m` is the flange's distance to it.
     Reach = 1,
+    /// Pouring (Sec. VI-C): set up a scene and pause the world — `q` is
+    /// [`crate::tasks::pour::Scene::encode`]'s 8 values. The answer carries the reading.
+    PourScene = 2,
+    /// Pouring: refill cup A, zero the balance, start the scene's clock (and the 10 Hz
+    /// stream of cup B's position to reblendd). `q` is empty.
+    PourGo = 3,
+    /// Pouring: only read the balance and where the corn is. `q` is empty.
+    Pour = 4,
+}
+
+/// The pouring world's state in an [`Outcome`] (NaN without a pouring world).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct PourReading {
+    /// The balance under cup B, one reading now \[kg\].
+    pub balance: f64,
+    /// Corn in cup B \[kg\].
+    pub caught: f64,
+    /// Corn on the table \[kg\].
+    pub spilled: f64,
+    /// Corn still in cup A \[kg\].
+    pub left: f64,
+    /// Time since the pour began \[s\].
+    pub time_s: f64,
+    /// Cup B's table position now \[m\].
+    pub cup_b_x: f64,
+}
+
+impl PourReading {
+    const NONE: Self = Self {
+        balance: f64::NAN,
+        caught: f64::NAN,
+        spilled: f64::NAN,
+        left: f64::NAN,
+        time_s: f64::NAN,
+        cup_b_x: f64::NAN,
+    };
 }
 
 /// A request for the outcome of an execution (`robot/outcome` service, client → lwr-sim).
@@ -286,6 +323,8 @@ pub struct Outcome {
     pub target: [f64; 3],
     /// Distance from the flange to the target \[m\] (NaN for [`OutcomeTask::Pose`]).
     pub error_m: f64,
+    /// The pouring world's state (NaN without one).
+    pub pour: PourReading,
     /// Why a request was refused.
     pub message: Text,
 }
@@ -307,7 +346,10 @@ impl OutcomeRequest {
         let task = match self.task {
             0 => OutcomeTask::Pose,
             1 => OutcomeTask::Reach,
-            t => return Err(format!("unknown outcome task {t} (0 pose, 1 reach)")),
+            2 => OutcomeTask::PourScene,
+            3 => OutcomeTask::PourGo,
+            4 => OutcomeTask::Pour,
+            t => return Err(format!("unknown outcome task {t} (0 pose, 1 reach, 2 pour-scene, 3 pour-go, 4 pour)")),
         };
         let n = self.q_dim as usize;
         if n > MAX_Q {
@@ -320,14 +362,24 @@ impl OutcomeRequest {
         if task == OutcomeTask::Reach && n != 2 {
             return Err(format!("a reaching outcome needs a 2-D table position, got {n} components"));
         }
+        if task == OutcomeTask::PourScene {
+            crate::tasks::pour::Scene::decode(q)?;
+        }
         Ok((task, q))
     }
 }
 
 impl Outcome {
-    /// The outcome of measured `joints` after `cycles` of `sample_time` \[s\] for `req`;
-    /// a request that fails validation gets a refusal naming why.
-    pub fn answer(req: &OutcomeRequest, joints: &[f64; 7], cycles: u64, sample_time: f64) -> Self {
+    /// The outcome of measured `joints` after `cycles` of `sample_time` \[s\] for `req`,
+    /// acting on the pouring `world` if the robot has one; a request that fails validation
+    /// gets a refusal naming why.
+    pub fn answer(
+        req: &OutcomeRequest,
+        joints: &[f64; 7],
+        cycles: u64,
+        sample_time: f64,
+        world: Option<&mut crate::tasks::pour::World>,
+    ) -> Self {
         let mut o = Self {
             schema: SCHEMA,
             code: ReplyCode::Ok as u32,
@@ -338,6 +390,7 @@ impl Outcome {
             flange_rotation: [f64::NAN; 9],
             target: [f64::NAN; 3],
             error_m: f64::NAN,
+            pour: PourReading::NONE,
             message: Text::new(""),
         };
         let pose = crate::lwr::kinematics::forward(joints);
@@ -359,6 +412,33 @@ impl Outcome {
                 o.target = t.to_array();
                 o.error_m = (pose.translation - t).length();
             }
+            Ok((task, q)) => match world {
+                None => {
+                    o.code = ReplyCode::BadRequest as u32;
+                    o.message = Text::new("this robot has no pouring world (start lwr-sim with --world pour)");
+                }
+                Some(w) => {
+                    match task {
+                        OutcomeTask::PourScene => {
+                            if let Ok(scene) = crate::tasks::pour::Scene::decode(q) {
+                                w.set_scene(scene);
+                            }
+                        }
+                        OutcomeTask::PourGo => w.go(),
+                        _ => {}
+                    }
+                    let m = w.masses();
+                    o.pour = PourReading {
+                        // Only a reading draws the balance's noise (see World::go).
+                        balance: if task == OutcomeTask::Pour { w.read_balance() } else { w.balance_rounded() },
+                        caught: m.caught,
+                        spilled: m.spilled,
+                        left: m.left,
+                        time_s: w.time(),
+                        cup_b_x: w.cup_b_x(),
+                    };
+                }
+            },
         }
         o
     }
@@ -852,18 +932,18 @@ mod tests {
     fn an_outcome_names_what_was_wrong_with_its_request_and_scores_the_pose_it_was_given() {
         let home = crate::lwr::HOME_DEG.map(f64::to_radians);
         let pose = crate::lwr::kinematics::forward(&home);
-        let ok = Outcome::answer(&OutcomeRequest::new(OutcomeTask::Reach, &[0.8, 0.6]), &home, 2000, 1e-3);
+        let ok = Outcome::answer(&OutcomeRequest::new(OutcomeTask::Reach, &[0.8, 0.6]), &home, 2000, 1e-3, None);
         assert_eq!(ok.code, ReplyCode::Ok as u32);
         assert_eq!(ok.sim_time_s, 2.0);
         let t = crate::tasks::reach::target(&[0.8, 0.6]);
         assert_eq!(ok.target, t.to_array());
         assert!((ok.error_m - (pose.translation - t).length()).abs() < 1e-15);
         assert_eq!(ok.flange_position, pose.translation.to_array());
-        let only_pose = Outcome::answer(&OutcomeRequest::new(OutcomeTask::Pose, &[]), &home, 1, 1e-3);
+        let only_pose = Outcome::answer(&OutcomeRequest::new(OutcomeTask::Pose, &[]), &home, 1, 1e-3, None);
         assert_eq!(only_pose.code, ReplyCode::Ok as u32);
         assert!(only_pose.error_m.is_nan() && only_pose.flange_position[0].is_finite());
         let refused = |r: OutcomeRequest, says: &str| {
-            let o = Outcome::answer(&r, &home, 1, 1e-3);
+            let o = Outcome::answer(&r, &home, 1, 1e-3, None);
             assert_eq!(o.code, ReplyCode::BadRequest as u32);
             let msg = o.message.get().unwrap();
             assert!(msg.contains(says), "{msg}");
@@ -873,6 +953,45 @@ mod tests {
         refused(OutcomeRequest { task: 9, ..OutcomeRequest::new(OutcomeTask::Pose, &[]) }, "unknown outcome task 9");
         refused(OutcomeRequest { q_dim: 1000, ..OutcomeRequest::new(OutcomeTask::Pose, &[]) }, "at most");
         refused(OutcomeRequest { schema: 1, ..OutcomeRequest::new(OutcomeTask::Pose, &[]) }, "schema version 1");
+    }
+
+    #[test]
+    fn pouring_outcomes_set_the_scene_start_the_pour_and_read_the_balance() {
+        use crate::tasks::pour::{INITIAL_MASS, Scene, World};
+        let home = crate::tasks::pour::start_pose().unwrap();
+        let scene = Scene::moving(0.2, 0.9, 1.3, 2.0, 0.05);
+        let req = |t, q: &[f64]| OutcomeRequest::new(t, q);
+        // No world: refused, naming how to get one.
+        let o = Outcome::answer(&req(OutcomeTask::PourGo, &[]), &home, 1, 1e-3, None);
+        assert!(o.message.get().unwrap().contains("--world pour"));
+        let mut w = World::new(Scene::still(0.1, 1.1), 7);
+        for (bad, says) in [
+            (vec![0.2, 0.9], "8 values"),
+            (vec![0.9, 0.9, 1.3, 2.0, 0.05, -1.0, 0.2, 1.0], "m = 0.9"),
+            (vec![0.2, 0.9, 3.0, 2.0, 0.05, -1.0, 0.2, 1.0], "x1 = 3"),
+            (vec![0.2, 0.9, 1.3, 2.0, 9.0, -1.0, 0.2, 1.0], "speed = 9"),
+            (vec![0.2, 0.9, 1.3, 2.0, 0.05, -1.0, 0.2, 0.5], "stream = 0.5"),
+        ] {
+            let o = Outcome::answer(&req(OutcomeTask::PourScene, &bad), &home, 1, 1e-3, Some(&mut w));
+            assert_eq!(o.code, ReplyCode::BadRequest as u32);
+            assert!(o.message.get().unwrap().contains(says), "{:?}", o.message.get());
+        }
+        assert_eq!(w.scene(), &Scene::still(0.1, 1.1), "a refused scene changes nothing");
+        let o = Outcome::answer(&req(OutcomeTask::PourScene, &scene.encode()), &home, 1, 1e-3, Some(&mut w));
+        assert_eq!(o.code, ReplyCode::Ok as u32);
+        assert_eq!((o.pour.left, o.pour.caught, o.pour.time_s, o.pour.cup_b_x), (INITIAL_MASS, 0.0, 0.0, 0.9));
+        assert_eq!(w.scene(), &scene);
+        assert!(!w.running());
+        w.step(1.0, &home);
+        assert_eq!(w.time(), 0.0, "paused until go");
+        Outcome::answer(&req(OutcomeTask::PourGo, &[]), &home, 1, 1e-3, Some(&mut w));
+        assert!(w.running());
+        for _ in 0..3000 {
+            w.step(1e-3, &home);
+        }
+        let o = Outcome::answer(&req(OutcomeTask::Pour, &[]), &home, 1, 1e-3, Some(&mut w));
+        assert!((o.pour.time_s - 3.0).abs() < 1e-9 && (o.pour.cup_b_x - 0.95).abs() < 1e-9, "{:?}", o.pour);
+        assert_eq!(o.pour.left, INITIAL_MASS, "the start pose holds cup A upright");
     }
 
     #[test]

@@ -134,13 +134,7 @@ impl RobotLink for LoopbackLink {
     }
 }
 
-/// A movement is Done once past its nominal end, with the blend within this of the goal
-/// its target weights blend \[rad\] (0.1 mm at 1 m)…
-pub const DONE_POSITION_TOL: f64 = 1e-4;
-/// …slower than this \[rad/s\]…
-pub const DONE_VELOCITY_TOL: f64 = 1e-3;
-/// …and every weight within this of its target.
-pub const DONE_WEIGHT_TOL: f64 = 1e-3;
+pub use crate::blend::{DONE_POSITION_TOL, DONE_VELOCITY_TOL, DONE_WEIGHT_TOL};
 
 /// A policy ready to run: built off the real-time thread, handed over at a tick boundary.
 pub struct PreparedPolicy {
@@ -609,12 +603,7 @@ impl Controller {
                     // Done when converged, not at phase 1: the weights may still glide (the
                     // DMPs hold at their goals meanwhile), and the final pose is the static
                     // blend's at the last q.
-                    let (pos, vel, w) = p.policy.settle_error(&p.out);
-                    stepped = Ok(p.policy.is_finished()
-                        && u >= 1.0
-                        && pos <= DONE_POSITION_TOL
-                        && vel <= DONE_VELOCITY_TOL
-                        && w <= DONE_WEIGHT_TOL);
+                    stepped = Ok(u >= 1.0 && p.policy.is_settled(&p.out));
                 }
             }
             match stepped {
