@@ -35,6 +35,8 @@ pub enum Task {
     ReachStandin,
     /// Reaching with the LWR 4+ (Sec. VI-B): reward on the final Cartesian position; fit it from config/reach/manifest.toml.
     Reach,
+    /// Pouring corn into cup B (Sec. VI-C): reward 1/|m_des − m_balance| of the pour, in-process or executed on `lwr-sim --world pour`; fit it from config/pour/manifest.toml.
+    Pour,
 }
 
 impl Task {
@@ -44,6 +46,7 @@ impl Task {
             Task::Obstacle => obstacle::NAME,
             Task::ReachStandin => reblend::tasks::reach_standin::NAME,
             Task::Reach => "reach",
+            Task::Pour => "pour",
         }
     }
 
@@ -57,6 +60,11 @@ impl Task {
             Task::Reach => {
                 anyhow::bail!(
                     "the reaching task is fitted from its demonstrations: reblend fit --demos config/reach/manifest.toml"
+                )
+            }
+            Task::Pour => {
+                anyhow::bail!(
+                    "the pouring task is fitted from its demonstrations: reblend fit --demos config/pour/manifest.toml --basis 74 --task pour"
                 )
             }
         }

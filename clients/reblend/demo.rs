@@ -64,6 +64,20 @@ pub struct DemoArgs {
     /// static blend at the last q, and the movement ends.
     #[arg(long, default_value_t = 8.0, allow_negative_numbers = true)]
     move_seconds: f64,
+    /// The task: "reach" (a moving table target), or "pour" — 0.3 kg of corn poured into
+    /// cup B while it moves from 0.9 to 1.3 m in --move-seconds, its position streamed by
+    /// lwr-sim's pouring world at 10 Hz (lwr-sim only).
+    #[arg(long, value_enum, default_value = "reach")]
+    task: DemoTask,
+}
+
+/// What the demo does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoTask {
+    /// Reaching a moving table target.
+    Reach,
+    /// Pouring into a moving cup.
+    Pour,
 }
 
 pub(crate) fn reblendd_path() -> Result<PathBuf> {
@@ -104,8 +118,17 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let dir = a.dir.unwrap_or_else(|| std::env::temp_dir().join(format!("reblend-demo-{}", std::process::id())));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let daemon_bin = reblendd_path()?;
+    if a.task == DemoTask::Pour && a.robot != Robot::LwrSim {
+        bail!("--task pour needs lwr-sim's pouring world (--robot lwr-sim)");
+    }
 
     let model = match a.robot {
+        Robot::LwrSim if a.task == DemoTask::Pour => {
+            println!(
+                "1/4 the pouring model: 12 demonstrations of the scripted expert (17-26 s, 74 basis), its metric learned"
+            );
+            pouring_model()?
+        }
         Robot::LwrSim => {
             println!(
                 "1/4 the reaching model: 15 IK demonstrations on the LWR 4+ (10-14 s, 7 DoF, 30 basis), its metric learned on lwr-sim"
@@ -183,6 +206,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
             .arg(dir.join("lwr-sim.toml"))
             .args(["--instance", &instance])
             .args(if a.lockstep { vec!["--lockstep"] } else { vec![] })
+            .args(if a.task == DemoTask::Pour { vec!["--world", "pour"] } else { vec![] })
             // Lockstep counts simulated seconds, which pass faster: the demo stops it.
             .arg("--seconds")
             .arg(if a.lockstep { "86400".to_string() } else { (a.seconds + 5.0).to_string() })
@@ -195,6 +219,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     let target = Target { instance: instance.clone() };
     let daemon = crate::online::await_daemon(&target, &mut guard, Duration::from_secs(10), &dir.join("reblendd.log"))?;
+    if a.task == DemoTask::Pour {
+        let s = pour_live(&instance, &model, a.move_seconds)?;
+        return finish(daemon, guard, sim_guard, &dir, s, None);
+    }
 
     println!(
         "3/4 streaming a target that moves for {} s at 10 Hz, then holds, and executing until the movement has settled (live status every 0.5 s)",
@@ -263,6 +291,19 @@ pub fn run(a: DemoArgs) -> Result<()> {
         }
     }
     let s = daemon.status()?;
+    finish(daemon, guard, sim_guard, &dir, s, Some(&model))
+}
+
+/// Shuts the daemon down and prints the summary: the daemon's counters and latencies, and
+/// for reaching (`reach` given) the final error.
+fn finish(
+    daemon: reblend::client::Daemon,
+    mut guard: Proc,
+    mut sim_guard: Option<Proc>,
+    dir: &Path,
+    s: ipc::Telemetry,
+    reach: Option<&reblend::model::Model>,
+) -> Result<()> {
     daemon.shutdown()?;
     // Signal 0 sends nothing: this only waits for the exit the shutdown asked for.
     let Some(status) = guard.stop(0, Duration::from_secs(10)) else {
@@ -286,20 +327,19 @@ pub fn run(a: DemoArgs) -> Result<()> {
     ] {
         println!("  {label:<26} {}", summary(&stats, name)?);
     }
-    if a.robot == Robot::LwrSim {
+    if let Some(g) = sim_guard.as_mut() {
         // The simulator's own summary names the joints it measured at the end.
-        let measured = sim_guard.as_mut().and_then(|g| g.stop(libc::SIGINT, Duration::from_secs(5))).and_then(|_| {
+        let measured = g.stop(libc::SIGINT, Duration::from_secs(5)).and_then(|_| {
             let summary = configs::sim_summary(&std::fs::read_to_string(dir.join("lwr-sim.out")).ok()?);
             let v: Vec<f64> = summary.get("joints")?.split(',').filter_map(|x| x.parse().ok()).collect();
             <[f64; 7]>::try_from(v).ok()
         });
-        if State::from_code(s.state) == Some(State::Done) {
-            report_reach_errors(&[s.q[0], s.q[1]], measured, &model);
-        } else {
-            println!(
-                "  the movement had not settled (Done) within --seconds = {}: no final error to report",
-                a.seconds
-            );
+        if let Some(model) = reach {
+            if State::from_code(s.state) == Some(State::Done) {
+                report_reach_errors(&[s.q[0], s.q[1]], measured, model);
+            } else {
+                println!("  the movement had not settled (Done) within --seconds: no final error to report");
+            }
         }
         drop(sim_guard.take()); // reaped
         for l in std::fs::read_to_string(dir.join("lwr-sim.log"))
@@ -312,6 +352,46 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     println!("  files: {} (model, logs, stats/*.hgrm)", dir.display());
     Ok(())
+}
+
+/// The pouring demo's movement: 0.3 kg into cup B moving from 0.9 to 1.3 m over
+/// `move_seconds` as the tilt begins, executed with the live state every 0.5 s.
+fn pour_live(instance: &str, model: &reblend::model::Model, move_seconds: f64) -> Result<ipc::Telemetry> {
+    use reblend::tasks::pour::Scene;
+    let mut exec = reblend::client::robot::Executor::connect(instance, model.alpha_m)?;
+    exec.daemon().set_alpha_s(model.alpha_s)?;
+    let speed = if move_seconds > 0.0 { 0.4 / move_seconds } else { 0.0 };
+    let scene = Scene::moving(0.3, 0.9, 1.3, 4.5, speed);
+    println!(
+        "3/4 pouring 0.3 kg while cup B moves 0.9 → 1.3 m in {move_seconds} s (lwr-sim streams its position at 10 Hz; α_s = {} 1/s); live status every 0.5 s",
+        model.alpha_s
+    );
+    let t0 = Instant::now();
+    let mut last = 0u64;
+    let x = exec.execute_pour_showing(&scene, &model.metric, model.alpha_m, &mut |s| {
+        if State::from_code(s.state) == Some(State::Running) && s.tick >= last + 500 {
+            last = s.tick;
+            println!(
+                "  {:5.1} s  phase {:.2}  q = ({:.3} kg, {:.3} m)  top weight {:.2} (entry {})  limited ticks {}",
+                t0.elapsed().as_secs_f64(),
+                s.phase,
+                s.q[0],
+                s.q[1],
+                s.top_weight[0],
+                s.top_index[0],
+                s.limited_ticks
+            );
+        }
+    })?;
+    println!(
+        "  poured {:.3} kg into cup B (target 0.300 kg, error {:.3} kg), spilled {:.3} kg, {:.3} kg left in cup A; {} limited ticks",
+        x.reading.balance,
+        (x.reading.balance - 0.3).abs(),
+        x.reading.spilled,
+        x.reading.left,
+        x.execution.limited_ticks
+    );
+    Ok(exec.daemon().status()?)
 }
 
 /// The demo's last word, measured: the flange's error to the table target at the final q
@@ -353,6 +433,27 @@ pub(crate) fn reaching_model() -> Result<reblend::model::Model> {
         model.alpha_m * m[0][1],
         model.alpha_m * m[1][0],
         model.alpha_m * m[1][1]
+    );
+    Ok(model)
+}
+
+/// The pouring model `reblend reproduce pouring` learned (docs/results/pouring/model.json,
+/// built into the binary), with the α_s it chose for a moving cup.
+pub(crate) fn pouring_model() -> Result<reblend::model::Model> {
+    const PATH: &str = "docs/results/pouring/model.json";
+    let model = reblend::model::Model::from_json(
+        include_str!("../../docs/results/pouring/model.json"),
+        std::path::Path::new(PATH),
+    )?;
+    println!(
+        "    {PATH}: q = (m [kg], x [m]), α_m M = {:.1?}, α_s = {} 1/s (docs/results/pouring/tables.md)",
+        model
+            .metric
+            .m_rows()
+            .iter()
+            .map(|r| r.iter().map(|v| v * model.alpha_m).collect::<Vec<_>>())
+            .collect::<Vec<_>>(),
+        model.alpha_s
     );
     Ok(model)
 }

@@ -51,7 +51,7 @@ pub fn run(a: FitArgs) -> Result<()> {
                     Task::ReachStandin => {
                         bail!("--basis is fixed at {} for the reaching stand-in", reblend::tasks::reach_standin::BASIS)
                     }
-                    Task::Reach => unreachable_task()?,
+                    Task::Reach | Task::Pour => unreachable_task()?,
                 };
             }
             model

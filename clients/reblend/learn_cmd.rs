@@ -15,7 +15,7 @@ use reblend::model::Model;
 use reblend::tasks::obstacle::ObstacleTask;
 
 use crate::args::{Task, Vector, check_dim};
-use crate::robot_task::RobotReach;
+use crate::robot_task::{RobotPour, RobotReach};
 
 /// Arguments of `reblend learn`.
 #[derive(clap::Args)]
@@ -49,7 +49,8 @@ pub struct LearnArgs {
     seed: u64,
     /// Execute every roll-out on the robot: reblendd and lwr-sim of --instance run it (load
     /// the model, home, set q and the metric, start, wait for Done, read lwr-sim's outcome).
-    /// Reaching only. Without it the task's shortcut scores roll-outs in-process.
+    /// Reaching and pouring (lwr-sim --world pour). Without it the task's shortcut (reaching)
+    /// or in-process pour (pouring) scores roll-outs.
     #[arg(long)]
     online: bool,
     /// The reblendd/lwr-sim instance for --online.
@@ -69,6 +70,7 @@ fn task_for(task: Task, model: &Model) -> Result<Box<dyn reblend::learn::power::
     match task {
         Task::Obstacle => Ok(Box::new(ObstacleTask::new(&model.db)?)),
         Task::Reach => Ok(Box::new(reblend::tasks::reach::ReachTask::new(&model.db).map_err(|e| anyhow::anyhow!(e))?)),
+        Task::Pour => Ok(Box::new(reblend::tasks::pour::PourTask::new(model, 1).map_err(|e| anyhow::anyhow!(e))?)),
         Task::ReachStandin => {
             bail!("the reaching stand-in defines no reward: learning and evaluation need --task obstacle or reach")
         }
@@ -85,6 +87,18 @@ pub fn robot_task(instance: &str, model_path: &Path, model: &Model, stop: Arc<At
     let exec = Executor::connect(instance, model.alpha_m)?;
     exec.daemon().load(&abs).with_context(|| format!("loading {} into reblendd '{instance}'", abs.display()))?;
     Ok(RobotReach::new(exec, model.db.qs_flat(), stop))
+}
+
+/// The pouring task executed through reblendd + lwr-sim (`--world pour`) of `instance`,
+/// with `model` loaded into the daemon.
+pub fn robot_pour(instance: &str, model_path: &Path, model: &Model, stop: Arc<AtomicBool>) -> Result<RobotPour> {
+    if model.db.dofs() != 7 || model.db.state_dim() != 2 {
+        bail!("online pouring needs a 7-DoF model with q = (m, x)");
+    }
+    let abs = std::fs::canonicalize(model_path).with_context(|| format!("resolving {}", model_path.display()))?;
+    let exec = Executor::connect(instance, model.alpha_m)?;
+    exec.daemon().load(&abs).with_context(|| format!("loading {} into reblendd '{instance}'", abs.display()))?;
+    Ok(RobotPour::new(exec, model.db.qs_flat(), stop))
 }
 
 /// Writes the roll-out CSV, drives the progress display and saves the best model so far.
@@ -141,12 +155,13 @@ pub fn learn(a: LearnArgs) -> Result<()> {
     }
     let stop = Arc::new(AtomicBool::new(false));
     let mut task: Box<dyn reblend::learn::power::Task> = if a.online {
-        if a.task != Task::Reach {
-            bail!("--online executes the reaching task only (--task reach)");
-        }
         let s = stop.clone();
         ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
-        Box::new(robot_task(&a.instance, &a.model, &model, stop.clone())?)
+        match a.task {
+            Task::Reach => Box::new(robot_task(&a.instance, &a.model, &model, stop.clone())?),
+            Task::Pour => Box::new(robot_pour(&a.instance, &a.model, &model, stop.clone())?),
+            _ => bail!("--online executes the reaching or the pouring task (--task reach, --task pour)"),
+        }
     } else {
         task_for(a.task, &model)?
     };

@@ -13,6 +13,7 @@ mod online;
 mod plot;
 mod record_cmd;
 mod reproduce;
+mod reproduce_pour;
 mod reproduce_reach;
 mod robot_task;
 mod session;

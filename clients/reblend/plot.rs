@@ -194,6 +194,9 @@ impl Figures {
     }
 }
 
+/// Points of a scatter: the points, their colour, the legend label.
+pub type DotSet = (Vec<(f64, f64)>, RGBColor, &'static str);
+
 /// One drawing instruction, replayed on each backend.
 pub enum Panel {
     Title(String),
@@ -206,6 +209,12 @@ pub enum Panel {
         vline: Option<f64>,
         hline: Option<f64>,
     },
+    /// A square scatter over `range` on both axes with the diagonal.
+    Dots {
+        caption: String,
+        range: std::ops::Range<f64>,
+        sets: Vec<DotSet>,
+    },
 }
 
 impl Panel {
@@ -216,6 +225,42 @@ impl Panel {
         match self {
             Panel::Title(t) => {
                 root.draw(&Text::new(t, (20, 8), (FONT, 20).into_font())).map_err(err)?;
+            }
+            Panel::Dots { caption, range, sets } => {
+                let body = root.margin(36, 6, 6, 6);
+                let mut chart = ChartBuilder::on(&body)
+                    .caption(caption, (FONT, 16))
+                    .margin(8)
+                    .x_label_area_size(40)
+                    .y_label_area_size(52)
+                    .build_cartesian_2d(range.clone(), range.clone())
+                    .map_err(err)?;
+                chart
+                    .configure_mesh()
+                    .x_desc("desired m [kg]")
+                    .y_desc("poured [kg]")
+                    .label_style((FONT, 13))
+                    .light_line_style(RGBColor(235, 235, 235))
+                    .draw()
+                    .map_err(err)?;
+                chart
+                    .draw_series(LineSeries::new([(range.start, range.start), (range.end, range.end)], BLACK.mix(0.4)))
+                    .map_err(err)?;
+                for (pts, color, label) in sets {
+                    chart
+                        .draw_series(pts.into_iter().map(|p| Circle::new(p, 4, color.filled())))
+                        .map_err(err)?
+                        .label(label)
+                        .legend(move |(lx, ly)| Circle::new((lx + 8, ly), 4, color.filled()));
+                }
+                chart
+                    .configure_series_labels()
+                    .label_font((FONT, 13))
+                    .background_style(WHITE.mix(0.8))
+                    .border_style(BLACK.mix(0.3))
+                    .position(SeriesLabelPosition::UpperLeft)
+                    .draw()
+                    .map_err(err)?;
             }
             Panel::Lines { grid: (rows, cols, i), caption, x, y, lines, vline, hline } => {
                 let body = root.margin(36, 6, 6, 6);
@@ -376,5 +421,81 @@ pub fn reach_learning(dir: &std::path::Path, curve: &[(f64, f64, f64)]) -> Resul
             vline: None,
             hline: None,
         })
+    })
+}
+
+/// What the pouring figures draw.
+pub struct PourPlot {
+    /// Held-out `(m_des, m_poured)` of the learned metric.
+    pub learned: Vec<(f64, f64)>,
+    /// The same for the nearest neighbour (best of its candidates).
+    pub nearest: Vec<(f64, f64)>,
+    /// The executed trials: name and trace rows (t, cup B x, spout x, tilt°, caught,
+    /// spilled, balance, w0 … w11).
+    pub trials: Vec<(String, Vec<Vec<f64>>)>,
+    /// The amount the moving-cup trials pour.
+    pub moving_m: f64,
+}
+
+const NN: RGBColor = RGBColor(255, 127, 14);
+
+/// `pour_accuracy` (poured vs desired) and `pour_moving` (one column per trial: cup B's and
+/// the spout's x, the weights, the poured mass over time).
+pub fn pour_figures(dir: &std::path::Path, p: &PourPlot) -> Result<()> {
+    let figs = Figures { dir: dir.to_path_buf() };
+    figs.both("pour_accuracy", (760, 640), |emit| {
+        emit(Panel::Title("Pouring, held-out states, executed on lwr-sim: poured vs desired".into()))?;
+        emit(Panel::Dots {
+            caption: "balance reading at Done [kg] (diagonal: exact)".into(),
+            range: 0.0..0.42,
+            sets: vec![
+                (p.nearest.clone(), NN, "nearest neighbour (best of 3)"),
+                (p.learned.clone(), LEARNED, "learned metric"),
+            ],
+        })
+    })?;
+    let n = p.trials.len().max(1);
+    figs.both("pour_moving", (420 * n as u32, 900), |emit| {
+        emit(Panel::Title(
+            "Pouring while cup B moves (and the amount changes), executed on lwr-sim through reblendd".into(),
+        ))?;
+        for (i, (name, rows)) in p.trials.iter().enumerate() {
+            let t_end = rows.last().map_or(1.0, |r| r[0]).max(1.0);
+            let col = |k: usize| rows.iter().map(|r| (r[0], r[k])).collect::<Vec<_>>();
+            emit(Panel::Lines {
+                grid: (3, n, i),
+                caption: name.clone(),
+                x: (0.0..t_end, "t [s]"),
+                y: (0.85..1.35, "x on the line [m]"),
+                lines: vec![(col(1), GT, 2, "cup B"), (col(2), LEARNED, 2, "spout")],
+                vline: None,
+                hline: None,
+            })?;
+            let entries = rows.first().map_or(0, |r| r.len().saturating_sub(7));
+            let palette = [LEARNED, GT, INIT, NN, RGBColor(148, 103, 189), RGBColor(140, 86, 75)];
+            let lines: Vec<Line> = (0..entries)
+                .filter(|e| rows.iter().any(|r| r[7 + e] > 0.02))
+                .map(|e| (col(7 + e), palette[e % palette.len()], 2, ""))
+                .collect();
+            emit(Panel::Lines {
+                grid: (3, n, n + i),
+                caption: "weights (the daemon's top 4, others shown as 0)".into(),
+                x: (0.0..t_end, "t [s]"),
+                y: (0.0..1.02, "weight"),
+                lines,
+                vline: None,
+                hline: None,
+            })?;
+            emit(Panel::Lines {
+                grid: (3, n, 2 * n + i),
+                caption: "corn [kg]".into(),
+                x: (0.0..t_end, "t [s]"),
+                y: (0.0..0.45, "kg"),
+                lines: vec![(col(6), LEARNED, 2, "balance"), (col(5), GT, 2, "spilled")],
+                vline: None,
+                hline: Some(p.moving_m),
+            })?;
+        }
+        Ok(())
     })
 }

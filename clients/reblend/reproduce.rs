@@ -25,6 +25,8 @@ pub enum Experiment {
     Synthetic,
     /// Sec. VI-B: reaching, learned and evaluated by executing on lwr-sim through reblendd.
     Reaching,
+    /// Sec. VI-C: pouring into a moving cup, executed on lwr-sim's pouring world through reblendd.
+    Pouring,
 }
 
 /// Arguments of `reblend reproduce`.
@@ -38,13 +40,16 @@ pub struct ReproduceArgs {
     /// Seeds per RL state (synthetic: Table I).
     #[arg(long, default_value_t = 10)]
     seeds: u64,
-    /// Held-out table positions the reaching result is reported on (reaching).
-    #[arg(long, default_value_t = 100)]
-    held_out: usize,
-    /// PoWER updates (reaching).
-    #[arg(long, default_value_t = 30)]
-    updates: usize,
-    /// Robot link between reblendd and lwr-sim, "iceoryx2" or "fri-udp" (reaching).
+    /// Held-out states the result is reported on (reaching: default 100; pouring: default 20).
+    #[arg(long)]
+    held_out: Option<usize>,
+    /// PoWER updates (reaching: default 30; pouring: default 20).
+    #[arg(long)]
+    updates: Option<usize>,
+    /// Validation states every choice is made on (pouring).
+    #[arg(long, default_value_t = 60)]
+    validation: usize,
+    /// Robot link between reblendd and lwr-sim, "iceoryx2" or "fri-udp" (reaching, pouring).
     #[arg(long, default_value = "iceoryx2")]
     link: String,
     /// Most learning states a candidate may learn at together, 1–8; 1 keeps to the paper's
@@ -159,14 +164,23 @@ pub fn validation_states() -> Vec<[f64; 2]> {
 }
 
 pub fn run(a: ReproduceArgs) -> Result<()> {
+    if a.experiment != Experiment::Synthetic && a.link != "iceoryx2" && a.link != "fri-udp" {
+        anyhow::bail!("--link must be iceoryx2 or fri-udp, got '{}'", a.link);
+    }
+    if a.experiment == Experiment::Pouring {
+        return crate::reproduce_pour::run(crate::reproduce_pour::PourSettings {
+            out_dir: a.out_dir,
+            held_out: a.held_out.unwrap_or(20),
+            updates: a.updates.unwrap_or(20),
+            validation: a.validation,
+            link: a.link,
+        });
+    }
     if a.experiment == Experiment::Reaching {
-        if a.link != "iceoryx2" && a.link != "fri-udp" {
-            anyhow::bail!("--link must be iceoryx2 or fri-udp, got '{}'", a.link);
-        }
         return crate::reproduce_reach::run(crate::reproduce_reach::ReachSettings {
             out_dir: a.out_dir,
-            held_out: a.held_out,
-            updates: a.updates,
+            held_out: a.held_out.unwrap_or(100),
+            updates: a.updates.unwrap_or(30),
             link: a.link,
             max_learning_states: a.max_learning_states,
         });

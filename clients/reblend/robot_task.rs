@@ -109,3 +109,79 @@ impl Task for RobotReach {
         self.failure.clone()
     }
 }
+
+/// Pouring executed on the robot: each roll-out pours into a still cup B at `q = (m, x)`
+/// on `lwr-sim --world pour`; its reward is the paper's `1/|m_des − m_balance|` (capped,
+/// [`reblend::tasks::pour::reward`]).
+pub struct RobotPour {
+    exec: Executor,
+    qs: Vec<f64>,
+    failure: Option<String>,
+    stop: Arc<AtomicBool>,
+    /// Every pour so far.
+    pub pours: Vec<reblend::client::robot::PourExecution>,
+}
+
+impl RobotPour {
+    /// A task on `exec` for a database with states `qs`; `stop` interrupts it.
+    pub fn new(exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
+        Self { exec, qs, failure: None, stop, pours: Vec::new() }
+    }
+
+    fn pour(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        if self.failure.is_some() {
+            return 0.0;
+        }
+        if self.stop.load(Ordering::SeqCst) {
+            self.failure = Some("interrupted".into());
+            return 0.0;
+        }
+        let scene = reblend::tasks::pour::Scene::still(q[0], q[1]);
+        let mut tries = 0;
+        loop {
+            match self.exec.execute_pour(&scene, metric, alpha_m, false) {
+                Ok(x) => {
+                    let r = reblend::tasks::pour::reward(q[0], x.reading.balance);
+                    self.pours.push(x);
+                    return r;
+                }
+                Err(e @ ClientError::Faulted { .. }) if tries < RETRIES && !self.stop.load(Ordering::SeqCst) => {
+                    tries += 1;
+                    eprintln!("reblend: {e}; resetting and pouring again ({tries}/{RETRIES})");
+                    if let Err(e) = self.exec.daemon().reset() {
+                        self.failure = Some(format!("resetting after a fault: {e}"));
+                        return 0.0;
+                    }
+                }
+                Err(e) => {
+                    self.failure = Some(format!("executing a pour: {e}"));
+                    return 0.0;
+                }
+            }
+        }
+    }
+}
+
+impl Task for RobotPour {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn database_states(&self) -> &[f64] {
+        &self.qs
+    }
+    fn reward_with_weights(&mut self, _q: &[f64], _weights: &[f64]) -> f64 {
+        if self.failure.is_none() {
+            self.failure = Some("the executed pouring task scores metrics, not arbitrary weights".into());
+        }
+        0.0
+    }
+    fn reward(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        self.pour(q, metric, alpha_m)
+    }
+    fn reward_nearest(&mut self, q: &[f64]) -> f64 {
+        self.pour(q, &Metric::identity(2), 1e10)
+    }
+    fn failure(&mut self) -> Option<String> {
+        self.failure.clone()
+    }
+}

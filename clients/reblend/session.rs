@@ -22,6 +22,11 @@ impl RobotSession {
     /// Starts reblendd with `model` and lwr-sim in lockstep over `link` ("iceoryx2" or
     /// "fri-udp") on instance `instance`, files in `dir`; returns when reblendd answers.
     pub fn start(dir: &Path, instance: &str, model: &Path, link: &str) -> Result<Self> {
+        Self::start_with(dir, instance, model, link, &[])
+    }
+
+    /// As [`start`](Self::start), with more arguments for lwr-sim (its world, say).
+    pub fn start_with(dir: &Path, instance: &str, model: &Path, link: &str, sim_args: &[String]) -> Result<Self> {
         reblend::ipc::check_instance(instance).map_err(|e| anyhow::anyhow!("instance: {e}"))?;
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let daemon_bin = crate::demo::reblendd_path()?;
@@ -55,6 +60,7 @@ impl RobotSession {
             .arg("--config")
             .arg(dir.join("lwr-sim.toml"))
             .args(["--instance", instance, "--lockstep", "--seconds", "1e9"])
+            .args(sim_args)
             .stdin(Stdio::null())
             .stdout(std::fs::File::create(dir.join("lwr-sim.out"))?)
             .stderr(std::fs::File::create(dir.join("lwr-sim.log"))?)

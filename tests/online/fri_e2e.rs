@@ -81,6 +81,11 @@ impl Sim {
 
     /// `fri` and `rest`: extra lines of the `[fri]` section and further sections.
     fn start_with(d: &Daemon, link: Link, seconds: f64, fri: &str, rest: &str) -> Self {
+        Self::start_args(d, link, seconds, fri, rest, &[])
+    }
+
+    /// As [`start_with`](Self::start_with), with more command-line arguments.
+    fn start_args(d: &Daemon, link: Link, seconds: f64, fri: &str, rest: &str, args: &[&str]) -> Self {
         let dir = &d.dir;
         let cfg = dir.write(
             "lwr-sim.toml",
@@ -91,6 +96,7 @@ impl Sim {
         let child = Command::new(env!("CARGO_BIN_EXE_lwr-sim"))
             .args(["--config", cfg.to_str().unwrap(), "--seconds", &seconds.to_string()])
             .args(["--instance", &d.instance])
+            .args(args)
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
@@ -853,6 +859,138 @@ fn reproduce_reaching_short_runs_end_to_end_and_execution_matches_the_shortcut()
     assert_eq!(r["limited_ticks"].as_u64(), Some(0));
     assert_eq!(r["executions"].as_u64(), Some(1 + 2 * 6 + 40));
     for f in ["tables.md", "states.csv", "model.json", "rollouts_online.csv", "reach_errors.svg", "reach_errors.png"] {
+        assert!(std::fs::metadata(out.join(f)).map(|m| m.len() > 100).unwrap_or(false), "{f} missing or empty");
+    }
+    Model::load(&out.join("model.json")).unwrap();
+}
+
+/// A pouring model fitted from config/pour/ with a fixed, reasonable metric.
+fn pour_model(dir: &TempDir) -> String {
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/pour/manifest.toml");
+    let mut m = Model::new(TrajectoryDb::from_manifest(&manifest, 74).unwrap(), Some("pour".into()));
+    m.metric = reblend::metric::Metric::from_z(2, &[28.0, 0.0, 0.0, 7.0]).unwrap();
+    let p = dir.join("pour.json");
+    m.save(&p).unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+/// `reblend learn --task pour --online` pours every roll-out on lwr-sim's pouring world
+/// through reblendd; the in-process pour (`--task pour` without `--online`) with the same
+/// seeds reads the same balance: the fast path the experiments learn with is execution.
+#[test]
+fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predicts() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("learn-pour");
+    let model = pour_model(&dir);
+    let d = Daemon::start("learn-pour", &fri_config(Link::Iox), &["--model", &model]);
+    let mut sim = Sim::start_args(
+        &d,
+        Link::Iox,
+        1e9,
+        "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n",
+        "",
+        &["--world", "pour", "--pour-seed", "1"],
+    );
+    let args = |out: &str| {
+        let mut v: Vec<String> = ["learn", "--model", &model, "--task", "pour", "--q-rl", "0.2,1.1", "--updates", "1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        v.extend(["--rollouts", "2", "--sigma", "1.0", "--seed", "5", "--out"].map(String::from));
+        v.push(dir.join(out).to_str().unwrap().to_string());
+        v
+    };
+    let before = status(&d);
+    let mut online = args("online.json");
+    online.extend(["--online".into(), "--instance".into(), d.instance.clone()]);
+    let o = crate::util::reblend(
+        dir.path(),
+        &online.iter().map(String::as_str).collect::<Vec<_>>(),
+        Duration::from_secs(300),
+    );
+    assert!(
+        o.status.success(),
+        "online pouring failed:\n{}\n{}\n{}",
+        crate::util::stdout(&o),
+        crate::util::stderr(&o),
+        d.log()
+    );
+    let after = status(&d);
+    let o = crate::util::reblend(
+        dir.path(),
+        &args("offline.json").iter().map(String::as_str).collect::<Vec<_>>(),
+        Duration::from_secs(120),
+    );
+    assert!(o.status.success(), "{}", crate::util::stderr(&o));
+    d.ok(&["shutdown"]);
+    let summary = sim.stop(&d.dir);
+    let (on, off) = (rollouts(&dir.join("online.rollouts.csv")), rollouts(&dir.join("offline.rollouts.csv")));
+    assert_eq!(on.len(), 1 + 3, "the initial evaluation, then 2 roll-outs and the mean");
+    assert_eq!(on.len(), off.len());
+    // The balance rounds to 1 g: a caught mass within 1e-7 kg of the rounding boundary may
+    // read 1 g apart (about one pour in 5000); every other reading is the same.
+    let differ = on.iter().zip(&off).filter(|(a, b)| a.3 != b.3).count();
+    println!("online vs in-process: {differ} of {} rewards differ; lwr-sim: {summary}", on.len());
+    assert!(differ <= 1, "{on:?}\n{off:?}");
+    for (a, b) in on.iter().zip(&off) {
+        assert!(a.3 > 5.0, "a pour that pours within 0.2 kg: reward {}", a.3);
+        for (x, y) in a.2.iter().zip(&b.2) {
+            assert!((x - y).abs() < 1e-9, "θ diverged: {a:?} vs {b:?}");
+        }
+    }
+    let ticks = after.tick - before.tick;
+    assert!(ticks >= 4 * 17_000, "only {ticks} ticks for 4 executed pours of at least 17 s");
+    assert_eq!(after.faults, 0);
+    assert_eq!(after.rt_allocations, 0);
+}
+
+#[test]
+fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("reproduce-pouring");
+    let out = dir.join("out");
+    let o = crate::util::reblend(
+        dir.path(),
+        &[
+            "reproduce",
+            "pouring",
+            "--out-dir",
+            out.to_str().unwrap(),
+            "--held-out",
+            "3",
+            "--updates",
+            "1",
+            "--validation",
+            "3",
+        ],
+        Duration::from_secs(600),
+    );
+    assert!(o.status.success(), "{}\n{}", crate::util::stdout(&o), crate::util::stderr(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let rows = r["held_out"].as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for row in rows {
+        let (ex, inp) = (row["learned_caught"].as_f64().unwrap(), row["inprocess_caught"].as_f64().unwrap());
+        assert!((ex - inp).abs() < 1e-4, "executed {ex} kg vs in-process {inp} kg at {}", row["q"]);
+        let spilled = row["learned_spilled"].as_f64().unwrap();
+        assert!(ex + spilled <= reblend::tasks::pour::INITIAL_MASS + 1e-12);
+        assert_eq!(row["nn"].as_array().unwrap().len(), 3);
+    }
+    let trials = r["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 4);
+    for t in trials {
+        assert_eq!(t["rt_allocations"].as_u64(), Some(0));
+        // The in-process twin has no limiter: it predicts a trial the limiter left alone, to
+        // within the few milliseconds by which lwr-sim's 10 Hz stream and the movement's
+        // start are offset when executed (the twin sends q at its start).
+        if t["limited_ticks"].as_u64() == Some(0) {
+            let (ex, inp) = (t["caught"].as_f64().unwrap(), t["inprocess_caught"].as_f64().unwrap());
+            assert!((ex - inp).abs() < 2e-3, "{}: executed {ex} kg vs in-process {inp} kg", t["name"]);
+        }
+    }
+    assert_eq!(r["executions"].as_u64(), Some(3 * 4 + 4));
+    for f in ["tables.md", "model.json", "rollouts.csv", "pour_accuracy.svg", "pour_moving.png", "trial_1.csv"] {
         assert!(std::fs::metadata(out.join(f)).map(|m| m.len() > 100).unwrap_or(false), "{f} missing or empty");
     }
     Model::load(&out.join("model.json")).unwrap();
