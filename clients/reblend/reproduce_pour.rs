@@ -174,6 +174,8 @@ struct Results {
     initial_alpha: Vec<(InitMethod, f64, f64)>,
     trials: Vec<Trial>,
     executions: usize,
+    /// Pours executed again after a fault cut them short, with the causes.
+    retried: Vec<String>,
     limited_ticks: u64,
     rt_allocations: u64,
     execution_wall_s: f64,
@@ -202,27 +204,35 @@ struct Robot {
     executions: usize,
     limited: u64,
     wall: f64,
+    /// Pours executed again after a fault cut them short, with the causes.
+    retried: Vec<String>,
 }
 
 impl Robot {
     fn pour(&mut self, scene: &Scene, metric: &Metric, alpha_m: f64, watch: bool) -> Result<PourExecution> {
-        let mut tries = 0;
-        loop {
-            match self.exec.execute_pour(scene, metric, alpha_m, watch) {
-                Ok(x) => {
-                    self.executions += 1;
-                    self.limited += x.execution.limited_ticks;
-                    self.wall += x.execution.wall_s;
-                    return Ok(x);
-                }
-                Err(e @ reblend::client::ClientError::Faulted { .. }) if tries < 3 => {
-                    tries += 1;
-                    eprintln!("reblend: {e}; resetting and pouring again ({tries}/3)");
-                    self.exec.daemon().reset()?;
-                }
-                Err(e) => return Err(e.into()),
-            }
-        }
+        self.count(&mut |e| e.execute_pour(scene, metric, alpha_m, watch))
+    }
+
+    /// Entry `qi` executed alone (the nearest neighbour's candidates) while the world pours
+    /// `scene` with cup B where it is: the state held at `qi` (no stream), the metric so
+    /// sharp only that entry counts.
+    fn pour_entry(&mut self, scene: &Scene, qi: &[f64; 2]) -> Result<PourExecution> {
+        let held = scene.without_stream();
+        self.count(&mut |e| e.execute_pour_at(&held, qi, &Metric::identity(2), 1e10))
+    }
+
+    /// Runs one pour (again after a fault, like every executed roll-out) and counts it.
+    fn count(
+        &mut self,
+        f: &mut dyn FnMut(&mut Executor) -> Result<PourExecution, reblend::client::ClientError>,
+    ) -> Result<PourExecution> {
+        let never = std::sync::atomic::AtomicBool::new(false);
+        let x = crate::robot_task::retrying(&mut self.exec, &never, &mut self.retried, "executing a pour", f)
+            .map_err(anyhow::Error::msg)?;
+        self.executions += 1;
+        self.limited += x.execution.limited_ticks;
+        self.wall += x.execution.wall_s;
+        Ok(x)
     }
 }
 
@@ -463,7 +473,7 @@ pub fn run(a: PourSettings) -> Result<()> {
     let abs = std::fs::canonicalize(&model_path)?;
     exec.daemon().load(&abs).with_context(|| format!("loading {}", abs.display()))?;
     exec.daemon().set_alpha_s(alpha_s)?;
-    let mut robot = Robot { exec, executions: 0, limited: 0, wall: 0.0 };
+    let mut robot = Robot { exec, executions: 0, limited: 0, wall: 0.0, retried: Vec::new() };
     // The in-process twin: same model, same glide, the k-th pour with the k-th noise seed.
     let mut twin = PourTask::new(&model, NOISE_SEED).map_err(|e| anyhow::anyhow!(e))?;
     twin.glide.1 = alpha_s;
@@ -566,7 +576,7 @@ pub fn run(a: PourSettings) -> Result<()> {
         });
     }
     let rt_allocations = robot.exec.daemon().status()?.rt_allocations;
-    let (executions, limited, wall) = (robot.executions, robot.limited, robot.wall);
+    let (executions, limited, wall, retried) = (robot.executions, robot.limited, robot.wall, robot.retried.clone());
     drop(robot);
     let sim_summary = session.finish().trim().to_string();
     let _ = std::fs::remove_dir_all(&work);
@@ -603,6 +613,7 @@ pub fn run(a: PourSettings) -> Result<()> {
         initial_alpha: init_alphas,
         trials,
         executions,
+        retried,
         limited_ticks: limited,
         rt_allocations,
         execution_wall_s: wall,
@@ -614,32 +625,6 @@ pub fn run(a: PourSettings) -> Result<()> {
     crate::plot::pour_figures(&a.out_dir, &plot_input(&results, &a.out_dir)?)?;
     println!("wrote {} in {:.0} s", a.out_dir.display(), results.seconds);
     Ok(())
-}
-
-impl Robot {
-    /// Entry `qi` executed alone (the nearest neighbour's candidates) while the world pours
-    /// `scene` with cup B where it is: the state held at `qi` (no stream), the metric so
-    /// sharp only that entry counts.
-    fn pour_entry(&mut self, scene: &Scene, qi: &[f64; 2]) -> Result<PourExecution> {
-        let held = scene.without_stream();
-        let mut tries = 0;
-        loop {
-            match self.exec.execute_pour_at(&held, qi, &Metric::identity(2), 1e10) {
-                Ok(x) => {
-                    self.executions += 1;
-                    self.limited += x.execution.limited_ticks;
-                    self.wall += x.execution.wall_s;
-                    return Ok(x);
-                }
-                Err(e @ reblend::client::ClientError::Faulted { .. }) if tries < 3 => {
-                    tries += 1;
-                    eprintln!("reblend: {e}; resetting and pouring again ({tries}/3)");
-                    self.exec.daemon().reset()?;
-                }
-                Err(e) => return Err(e.into()),
-            }
-        }
-    }
 }
 
 /// lwr-sim's trace of a pour with the daemon's weights (every entry, from the top ones it
@@ -847,8 +832,13 @@ fn tables(r: &Results, a: &PourSettings) -> String {
     );
     let _ = writeln!(
         s,
-        "Executions: {}, limited ticks over all of them: {}, RT allocations at the end: {}. lwr-sim: {}",
-        r.executions, r.limited_ticks, r.rt_allocations, r.sim_summary
+        "Executions: {} ({} executed again after a daemon fault{}), limited ticks over all of them: {}, RT allocations at the end: {}. lwr-sim: {}",
+        r.executions,
+        r.retried.len(),
+        if r.retried.is_empty() { String::new() } else { format!(": {}", r.retried.join("; ")) },
+        r.limited_ticks,
+        r.rt_allocations,
+        r.sim_summary
     );
     s
 }

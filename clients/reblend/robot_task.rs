@@ -26,6 +26,32 @@ pub struct RobotReach {
 /// How often a roll-out is executed again after a fault before the task fails.
 const RETRIES: usize = 3;
 
+/// Runs `f` on `exec`. A roll-out is a pure function of (q, metric): one cut short by a
+/// daemon fault (a link that stalled on a loaded machine) is reset and executed again, at
+/// most [`RETRIES`] times unless `stop` is set, each cause kept in `retried`. Other errors
+/// come back as `what: error`.
+pub fn retrying<T>(
+    exec: &mut Executor,
+    stop: &AtomicBool,
+    retried: &mut Vec<String>,
+    what: &str,
+    f: &mut dyn FnMut(&mut Executor) -> Result<T, ClientError>,
+) -> Result<T, String> {
+    let mut tries = 0;
+    loop {
+        match f(exec) {
+            Ok(x) => return Ok(x),
+            Err(e @ ClientError::Faulted { .. }) if tries < RETRIES && !stop.load(Ordering::SeqCst) => {
+                tries += 1;
+                eprintln!("reblend: {e}; resetting and executing it again ({tries}/{RETRIES})");
+                retried.push(e.to_string());
+                exec.daemon().reset().map_err(|e| format!("resetting after a fault: {e}"))?;
+            }
+            Err(e) => return Err(format!("{what}: {e}")),
+        }
+    }
+}
+
 impl RobotReach {
     /// A task on `exec` for a database with states `qs` (row-major, 2-D); `stop` set (by
     /// Ctrl-C) makes the next roll-out fail as interrupted.
@@ -52,28 +78,14 @@ impl RobotReach {
             self.failure = Some("interrupted".into());
             return f64::NAN;
         }
-        // A roll-out is a pure function of (q, metric): one cut short by a fault (a link
-        // that stalled on a loaded machine) is reset and executed again, and counted.
-        let mut tries = 0;
-        loop {
-            match f(&mut self.exec) {
-                Ok(x) => {
-                    self.executions.push(x);
-                    return x.outcome.error_m;
-                }
-                Err(e @ ClientError::Faulted { .. }) if tries < RETRIES && !self.stop.load(Ordering::SeqCst) => {
-                    tries += 1;
-                    eprintln!("reblend: {e}; resetting and executing the roll-out again ({tries}/{RETRIES})");
-                    self.retried.push(e.to_string());
-                    if let Err(e) = self.exec.daemon().reset() {
-                        self.failure = Some(format!("resetting after a fault: {e}"));
-                        return f64::NAN;
-                    }
-                }
-                Err(e) => {
-                    self.failure = Some(format!("executing a roll-out: {e}"));
-                    return f64::NAN;
-                }
+        match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a roll-out", &mut f) {
+            Ok(x) => {
+                self.executions.push(x);
+                x.outcome.error_m
+            }
+            Err(e) => {
+                self.failure = Some(e);
+                f64::NAN
             }
         }
     }
@@ -120,12 +132,14 @@ pub struct RobotPour {
     stop: Arc<AtomicBool>,
     /// Every pour so far.
     pub pours: Vec<reblend::client::robot::PourExecution>,
+    /// Pours executed again after the daemon faulted during them, with the causes.
+    pub retried: Vec<String>,
 }
 
 impl RobotPour {
     /// A task on `exec` for a database with states `qs`; `stop` interrupts it.
     pub fn new(exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
-        Self { exec, qs, failure: None, stop, pours: Vec::new() }
+        Self { exec, qs, failure: None, stop, pours: Vec::new(), retried: Vec::new() }
     }
 
     fn pour(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
@@ -137,26 +151,16 @@ impl RobotPour {
             return 0.0;
         }
         let scene = reblend::tasks::pour::Scene::still(q[0], q[1]);
-        let mut tries = 0;
-        loop {
-            match self.exec.execute_pour(&scene, metric, alpha_m, false) {
-                Ok(x) => {
-                    let r = reblend::tasks::pour::reward(q[0], x.reading.balance);
-                    self.pours.push(x);
-                    return r;
-                }
-                Err(e @ ClientError::Faulted { .. }) if tries < RETRIES && !self.stop.load(Ordering::SeqCst) => {
-                    tries += 1;
-                    eprintln!("reblend: {e}; resetting and pouring again ({tries}/{RETRIES})");
-                    if let Err(e) = self.exec.daemon().reset() {
-                        self.failure = Some(format!("resetting after a fault: {e}"));
-                        return 0.0;
-                    }
-                }
-                Err(e) => {
-                    self.failure = Some(format!("executing a pour: {e}"));
-                    return 0.0;
-                }
+        let pour = &mut |e: &mut Executor| e.execute_pour(&scene, metric, alpha_m, false);
+        match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a pour", pour) {
+            Ok(x) => {
+                let r = reblend::tasks::pour::reward(q[0], x.reading.balance);
+                self.pours.push(x);
+                r
+            }
+            Err(e) => {
+                self.failure = Some(e);
+                0.0
             }
         }
     }

@@ -724,16 +724,8 @@ pub fn write_demos(dir: &Path) -> Result<Vec<std::path::PathBuf>, String> {
     for (k, q) in demo_states().iter().enumerate() {
         let (demo, theta) = demonstration(q)?;
         let name = format!("pour_{k:02}.csv");
-        let mut csv = String::from("t, a1, a2, e1, a3, a4, a5, a6\n");
-        for (i, t) in demo.times().iter().enumerate() {
-            csv += &format!("{t:.4}");
-            for v in demo.sample(i) {
-                csv += &format!(", {v:.9}");
-            }
-            csv += "\n";
-        }
         let path = dir.join(&name);
-        std::fs::write(&path, csv).map_err(|e| format!("writing {}: {e}", path.display()))?;
+        super::write_joint_csv(&path, &demo)?;
         manifest += &format!(
             "\n[[demo]]\n# peak tilt {:.2}°, {:.1} s\ncsv = \"{name}\"\nq = [{}, {}]\n",
             theta.to_degrees(),

@@ -659,6 +659,56 @@ fn the_demo_ends_at_the_static_blend_of_its_final_q_and_prints_the_three_errors(
 }
 
 /// The reaching model with its initial MDS metric at α_m = 1 (where learning starts).
+/// Both runs of `reblend learn` with `base` (its arguments but `--out`): online on `d`'s
+/// robot, then in-process; the daemon is shut down and lwr-sim stopped after.
+struct Learned {
+    /// Rows of the online run's roll-out CSV.
+    on: Vec<(usize, usize, Vec<f64>, f64)>,
+    /// Rows of the in-process run's.
+    off: Vec<(usize, usize, Vec<f64>, f64)>,
+    /// The daemon's status before and after the online run.
+    before: reblend::ipc::Telemetry,
+    after: reblend::ipc::Telemetry,
+    /// lwr-sim's summary line.
+    summary: String,
+}
+
+fn learn_online_then_offline(
+    dir: &TempDir,
+    d: &Daemon,
+    sim: &mut Sim,
+    base: &[String],
+    online_timeout: Duration,
+    offline_timeout: Duration,
+) -> Learned {
+    let args = |out: &str, online: bool| {
+        let mut v = base.to_vec();
+        v.extend(["--out".into(), dir.join(out).to_str().unwrap().to_string()]);
+        if online {
+            v.extend(["--online".into(), "--instance".into(), d.instance.clone()]);
+        }
+        v
+    };
+    let before = status(d);
+    let online = args("online.json", true);
+    let o = crate::util::reblend(dir.path(), &online.iter().map(String::as_str).collect::<Vec<_>>(), online_timeout);
+    assert!(
+        o.status.success(),
+        "online learning failed:\n{}\n{}\n{}",
+        crate::util::stdout(&o),
+        crate::util::stderr(&o),
+        d.log()
+    );
+    let after = status(d);
+    let offline = args("offline.json", false);
+    let o = crate::util::reblend(dir.path(), &offline.iter().map(String::as_str).collect::<Vec<_>>(), offline_timeout);
+    assert!(o.status.success(), "{}", crate::util::stderr(&o));
+    d.ok(&["shutdown"]);
+    let summary = sim.stop(&d.dir);
+    let (on, off) = (rollouts(&dir.join("online.rollouts.csv")), rollouts(&dir.join("offline.rollouts.csv")));
+    Learned { on, off, before, after, summary }
+}
+
 fn initial_model(dir: &TempDir) -> String {
     let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/reach/manifest.toml");
     let mut m = Model::new(TrajectoryDb::from_manifest(&manifest, 30).unwrap(), Some("reach".into()));
@@ -693,53 +743,28 @@ fn online_learning_through_reblendd_and_lwr_sim_matches_the_offline_curve_on_the
     let model = initial_model(&dir);
     let d = Daemon::start("learn-online", &fri_config(Link::Iox), &["--model", &model]);
     let mut sim = Sim::start_with(&d, Link::Iox, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n", "");
-    let args = |out: &str| {
-        vec![
-            "learn".to_string(),
-            "--model".into(),
-            model.clone(),
-            "--task".into(),
-            "reach".into(),
-            "--q-rl".into(),
-            "0.654,0.583".into(),
-            "--updates".into(),
-            "2".into(),
-            "--rollouts".into(),
-            "3".into(),
-            "--sigma".into(),
-            "1.0".into(),
-            "--learn-alpha".into(),
-            "--seed".into(),
-            "5".into(),
-            "--out".into(),
-            dir.join(out).to_str().unwrap().to_string(),
-        ]
-    };
-    let before = status(&d);
-    let mut online = args("online.json");
-    online.extend(["--online".into(), "--instance".into(), d.instance.clone()]);
-    let o = crate::util::reblend(
-        dir.path(),
-        &online.iter().map(String::as_str).collect::<Vec<_>>(),
-        Duration::from_secs(240),
-    );
-    assert!(
-        o.status.success(),
-        "online learning failed:\n{}\n{}\n{}",
-        crate::util::stdout(&o),
-        crate::util::stderr(&o),
-        d.log()
-    );
-    let after = status(&d);
-    let o = crate::util::reblend(
-        dir.path(),
-        &args("offline.json").iter().map(String::as_str).collect::<Vec<_>>(),
-        Duration::from_secs(60),
-    );
-    assert!(o.status.success(), "{}", crate::util::stderr(&o));
-    d.ok(&["shutdown"]);
-    let summary = sim.stop(&d.dir);
-    let (on, off) = (rollouts(&dir.join("online.rollouts.csv")), rollouts(&dir.join("offline.rollouts.csv")));
+    let base: Vec<String> = [
+        "learn",
+        "--model",
+        &model,
+        "--task",
+        "reach",
+        "--q-rl",
+        "0.654,0.583",
+        "--updates",
+        "2",
+        "--rollouts",
+        "3",
+        "--sigma",
+        "1.0",
+        "--learn-alpha",
+        "--seed",
+        "5",
+    ]
+    .map(String::from)
+    .to_vec();
+    let Learned { on, off, before, after, summary } =
+        learn_online_then_offline(&dir, &d, &mut sim, &base, Duration::from_secs(240), Duration::from_secs(60));
     assert_eq!(on.len(), 1 + 2 * 4, "the initial evaluation, then 3 roll-outs and the mean per update");
     assert_eq!(on.len(), off.len());
     let mut worst = 0.0f64;
@@ -891,40 +916,27 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
         "",
         &["--world", "pour", "--pour-seed", "1"],
     );
-    let args = |out: &str| {
-        let mut v: Vec<String> = ["learn", "--model", &model, "--task", "pour", "--q-rl", "0.2,1.1", "--updates", "1"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        v.extend(["--rollouts", "2", "--sigma", "1.0", "--seed", "5", "--out"].map(String::from));
-        v.push(dir.join(out).to_str().unwrap().to_string());
-        v
-    };
-    let before = status(&d);
-    let mut online = args("online.json");
-    online.extend(["--online".into(), "--instance".into(), d.instance.clone()]);
-    let o = crate::util::reblend(
-        dir.path(),
-        &online.iter().map(String::as_str).collect::<Vec<_>>(),
-        Duration::from_secs(300),
-    );
-    assert!(
-        o.status.success(),
-        "online pouring failed:\n{}\n{}\n{}",
-        crate::util::stdout(&o),
-        crate::util::stderr(&o),
-        d.log()
-    );
-    let after = status(&d);
-    let o = crate::util::reblend(
-        dir.path(),
-        &args("offline.json").iter().map(String::as_str).collect::<Vec<_>>(),
-        Duration::from_secs(120),
-    );
-    assert!(o.status.success(), "{}", crate::util::stderr(&o));
-    d.ok(&["shutdown"]);
-    let summary = sim.stop(&d.dir);
-    let (on, off) = (rollouts(&dir.join("online.rollouts.csv")), rollouts(&dir.join("offline.rollouts.csv")));
+    let base: Vec<String> = [
+        "learn",
+        "--model",
+        &model,
+        "--task",
+        "pour",
+        "--q-rl",
+        "0.2,1.1",
+        "--updates",
+        "1",
+        "--rollouts",
+        "2",
+        "--sigma",
+        "1.0",
+        "--seed",
+        "5",
+    ]
+    .map(String::from)
+    .to_vec();
+    let Learned { on, off, before, after, summary } =
+        learn_online_then_offline(&dir, &d, &mut sim, &base, Duration::from_secs(300), Duration::from_secs(120));
     assert_eq!(on.len(), 1 + 3, "the initial evaluation, then 2 roll-outs and the mean");
     assert_eq!(on.len(), off.len());
     // The balance rounds to 1 g: a caught mass within 1e-7 kg of the rounding boundary may
