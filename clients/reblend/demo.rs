@@ -52,7 +52,8 @@ pub struct DemoArgs {
     /// Directory for the model, the daemon's log and statistics [default: a new temp dir].
     #[arg(long)]
     dir: Option<PathBuf>,
-    /// Longest the demo runs [s]: the movement normally ends (Done) well before.
+    /// Longest the reaching demo runs [s]: the movement normally ends (Done) well before (a
+    /// pour runs to Done).
     #[arg(long, default_value_t = 40.0, allow_negative_numbers = true)]
     seconds: f64,
     /// lwr-sim in lockstep: its next measurement leaves as soon as reblendd answered the

@@ -658,7 +658,45 @@ fn the_demo_ends_at_the_static_blend_of_its_final_q_and_prints_the_three_errors(
     assert!((measured - blend).abs() <= 1.0, "the executed pose is not the static blend's:\n{out}");
 }
 
-/// The reaching model with its initial MDS metric at α_m = 1 (where learning starts).
+/// `reblend demo --task pour` (in lockstep, like the reaching demo's test): the moving-cup
+/// pour poured what it was asked, spilled nothing worth counting, needed no limiter.
+#[test]
+fn the_pouring_demo_pours_0_3_kg_into_the_moving_cup() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("demo-pour");
+    let instance = crate::util::unique_instance("demo-pour");
+    let d = dir.join("run");
+    let o = crate::util::reblend(
+        dir.path(),
+        &[
+            "demo",
+            "--task",
+            "pour",
+            "--instance",
+            &instance,
+            "--dir",
+            d.to_str().unwrap(),
+            "--move-seconds",
+            "4",
+            "--lockstep",
+        ],
+        Duration::from_secs(120),
+    );
+    let out = crate::util::stdout(&o);
+    assert!(o.status.success(), "the pouring demo failed:\n{out}\n{}", crate::util::stderr(&o));
+    let line =
+        out.lines().find(|l| l.trim_start().starts_with("poured")).unwrap_or_else(|| panic!("no result in:\n{out}"));
+    let num = |after: &str| -> f64 {
+        let rest = &line[line.find(after).unwrap_or_else(|| panic!("{after:?} in {line}")) + after.len()..];
+        rest.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{line}"))
+    };
+    let (poured, spilled) = (num("poured"), num("spilled"));
+    assert!((poured - 0.3).abs() <= 0.010, "{line}");
+    assert!(spilled <= 0.003, "{line}");
+    assert!(line.ends_with("; 0 limited ticks"), "{line}");
+    assert!(out.contains("0 RT allocations after warm-up"), "{out}");
+}
+
 /// Both runs of `reblend learn` with `base` (its arguments but `--out`): online on `d`'s
 /// robot, then in-process; the daemon is shut down and lwr-sim stopped after.
 struct Learned {
@@ -709,6 +747,7 @@ fn learn_online_then_offline(
     Learned { on, off, before, after, summary }
 }
 
+/// The reaching model with its initial MDS metric at α_m = 1 (where learning starts).
 fn initial_model(dir: &TempDir) -> String {
     let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/reach/manifest.toml");
     let mut m = Model::new(TrajectoryDb::from_manifest(&manifest, 30).unwrap(), Some("reach".into()));
