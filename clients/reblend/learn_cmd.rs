@@ -77,15 +77,21 @@ fn task_for(task: Task, model: &Model) -> Result<Box<dyn reblend::learn::power::
     }
 }
 
+/// An executor on `instance` whose reblendd has loaded `model` (read from `model_path`).
+pub fn loaded_executor(instance: &str, model_path: &Path, model: &Model) -> Result<Executor> {
+    let abs = std::fs::canonicalize(model_path).with_context(|| format!("resolving {}", model_path.display()))?;
+    let exec = Executor::connect(instance, model.alpha_m)?;
+    exec.daemon().load(&abs).with_context(|| format!("loading {} into reblendd '{instance}'", abs.display()))?;
+    Ok(exec)
+}
+
 /// A reaching task executed through reblendd + lwr-sim of `instance`, with `model` loaded
 /// into the daemon.
 pub fn robot_task(instance: &str, model_path: &Path, model: &Model, stop: Arc<AtomicBool>) -> Result<RobotReach> {
     if model.db.dofs() != 7 || model.db.state_dim() != 2 {
         bail!("online reaching needs a 7-DoF model with 2-D states");
     }
-    let abs = std::fs::canonicalize(model_path).with_context(|| format!("resolving {}", model_path.display()))?;
-    let exec = Executor::connect(instance, model.alpha_m)?;
-    exec.daemon().load(&abs).with_context(|| format!("loading {} into reblendd '{instance}'", abs.display()))?;
+    let exec = loaded_executor(instance, model_path, model)?;
     Ok(RobotReach::new(exec, model.db.qs_flat(), stop))
 }
 
@@ -95,9 +101,7 @@ pub fn robot_pour(instance: &str, model_path: &Path, model: &Model, stop: Arc<At
     if model.db.dofs() != 7 || model.db.state_dim() != 2 {
         bail!("online pouring needs a 7-DoF model with q = (m, x)");
     }
-    let abs = std::fs::canonicalize(model_path).with_context(|| format!("resolving {}", model_path.display()))?;
-    let exec = Executor::connect(instance, model.alpha_m)?;
-    exec.daemon().load(&abs).with_context(|| format!("loading {} into reblendd '{instance}'", abs.display()))?;
+    let exec = loaded_executor(instance, model_path, model)?;
     Ok(RobotPour::new(exec, model.db.qs_flat(), stop))
 }
 

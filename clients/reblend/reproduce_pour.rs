@@ -469,9 +469,7 @@ pub fn run(a: PourSettings) -> Result<()> {
             trace_dir.display().to_string(),
         ],
     )?;
-    let exec = Executor::connect(&instance, model.alpha_m)?;
-    let abs = std::fs::canonicalize(&model_path)?;
-    exec.daemon().load(&abs).with_context(|| format!("loading {}", abs.display()))?;
+    let exec = crate::learn_cmd::loaded_executor(&instance, &model_path, &model)?;
     exec.daemon().set_alpha_s(alpha_s)?;
     let mut robot = Robot { exec, executions: 0, limited: 0, wall: 0.0, retried: Vec::new() };
     // The in-process twin: same model, same glide, the k-th pour with the k-th noise seed.
