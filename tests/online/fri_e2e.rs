@@ -166,9 +166,14 @@ fn model(dir: &TempDir) -> String {
     p.to_str().unwrap().to_string()
 }
 
+/// reblendd on the robot for the real-time protocol tests. `keep_awake`: on this project's
+/// VMs an idle vCPU halts and waking it costs hundreds of µs, which the iceoryx2 link's four
+/// wake-ups per cycle do not fit into 1 ms (measured: an answer rate of 0.6 on an idle
+/// machine, 1.0 with the spinners; BENCHMARKS.md). `robot.timeout` 500 ms: the host stalls a
+/// guest for up to ~100 ms at times, which is not what these tests are about.
 fn fri_config(link: Link) -> String {
     format!(
-        "[loop]\npacing = \"robot\"\n[robot]\n{}timeout = \"50ms\"\n[telemetry]\nrate_hz = 100\n[realtime]\nfifo_priority = 71\n",
+        "[loop]\npacing = \"robot\"\n[robot]\n{}timeout = \"500ms\"\n[telemetry]\nrate_hz = 100\n[realtime]\nfifo_priority = 71\nkeep_awake = true\n",
         link.daemon()
     )
 }
@@ -328,13 +333,13 @@ fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_j
     let link = Link::Iox;
     let mut d = Daemon::start("fri-faults", &fri_config(link), &["--model", &model(&models)]);
     // Strict enough to react to the injected faults (CMD continues down to BAD), lenient
-    // enough for a loaded CI machine; a run of 50 misses never happens at 60 % drops, so
+    // enough for a loaded CI machine; a run of 250 misses never happens at 60 % drops, so
     // the drop to MON is the quality's doing.
     let mut sim = Sim::start_with(
         &d,
         link,
         60.0,
-        "min_quality = \"bad\"\nstart_quality = \"ok\"\nmisses_to_mon = 50\n",
+        "min_quality = \"bad\"\nstart_quality = \"ok\"\nmisses_to_mon = 250\n",
         "[faults]\nwhen = \"sigusr1\"\ndrop_rate = 0.6\nextra_latency = \"600us\"\n",
     );
     d.ok(&["state", "0.85,0.62"]);
@@ -384,8 +389,8 @@ fn kill_reblendd_and_restart(link: Link) {
     let models = TempDir::new("fri-models");
     let model = model(&models);
     let mut d = Daemon::start("fri-iox-kill", &fri_config(link), &["--model", &model]);
-    // 50 misses: 50 ms without answers is a dead remote, not a CI machine's stall.
-    let mut sim = Sim::start(&d, link, 60.0, 50);
+    // 250 misses: 250 ms without answers is a dead remote, not a VM host's stall (100 ms seen).
+    let mut sim = Sim::start(&d, link, 60.0, 250);
     d.ok(&["state", "1.0,0.7"]);
     reset_and_start(&d);
     std::thread::sleep(Duration::from_millis(1000)); // mid-movement
@@ -425,7 +430,7 @@ fn killing_lwr_sim_on_the_blackboard_faults_reblendd_and_a_restart_names_the_lim
     let models = TempDir::new("fri-models");
     let link = Link::Board;
     let d = Daemon::start("fri-board-kill", &fri_config(link), &["--model", &model(&models)]);
-    let mut sim = Sim::start(&d, link, 60.0, 50);
+    let mut sim = Sim::start(&d, link, 60.0, 250);
     d.ok(&["state", "0.9,0.65"]);
     reset_and_start(&d);
     std::thread::sleep(Duration::from_millis(800)); // mid-movement
@@ -436,7 +441,7 @@ fn killing_lwr_sim_on_the_blackboard_faults_reblendd_and_a_restart_names_the_lim
     let held = status(&d);
     assert!(d.ok(&["status"]).contains("robot link lost"), "{}", d.ok(&["status"]));
     assert_eq!(held.rt_allocations, 0);
-    let mut again = Sim::start(&d, link, 60.0, 50);
+    let mut again = Sim::start(&d, link, 60.0, 250);
     let t0 = Instant::now();
     let code = loop {
         if let Some(st) = again.0.as_mut().unwrap().try_wait().unwrap() {
@@ -455,14 +460,14 @@ fn killing_lwr_sim_on_the_blackboard_faults_reblendd_and_a_restart_names_the_lim
 fn kill_sim_and_restart(link: Link) {
     let models = TempDir::new("fri-models");
     let mut d = Daemon::start("fri-sim-kill", &fri_config(link), &["--model", &model(&models)]);
-    let mut sim = Sim::start(&d, link, 60.0, 50);
+    let mut sim = Sim::start(&d, link, 60.0, 250);
     d.ok(&["state", "0.9,0.65"]);
     reset_and_start(&d);
     std::thread::sleep(Duration::from_millis(800)); // mid-movement
     let mut child = sim.0.take().unwrap();
     child.kill().unwrap(); // SIGKILL
     let _ = child.wait();
-    // No measurements: the link times out (robot.timeout 50 ms) and the daemon faults and
+    // No measurements: the link times out (robot.timeout 500 ms) and the daemon faults and
     // stays up, holding (nothing is sent without a measurement to answer).
     wait_state(&d, State::Fault, Duration::from_secs(10));
     let held = status(&d);
@@ -477,7 +482,7 @@ fn kill_sim_and_restart(link: Link) {
     assert_eq!(held.rt_allocations, 0);
     // A new simulator on the same instance (its dead predecessor's ports are cleaned):
     // reset + start resume from the measured pose, without restarting the daemon.
-    let mut sim = Sim::start(&d, link, 60.0, 50);
+    let mut sim = Sim::start(&d, link, 60.0, 250);
     reset_and_start(&d);
     let p0 = status(&d).phase;
     std::thread::sleep(Duration::from_millis(800));
@@ -505,7 +510,7 @@ fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot()
     let Link::Udp(remote_port, robot_port) = link else { unreachable!() };
     let remote: std::net::SocketAddr = format!("127.0.0.1:{remote_port}").parse().unwrap();
     let mut d = Daemon::start("fri-spoof", &fri_config(link), &["--model", &model(&models)]);
-    let mut sim = Sim::start(&d, link, 60.0, 50);
+    let mut sim = Sim::start(&d, link, 60.0, 250);
     d.ok(&["state", "0.9,0.65"]);
     reset_and_start(&d);
     let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -572,7 +577,7 @@ fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot()
     assert!(b.tick > a.tick, "the loop stopped ticking under the flood");
     assert!(d.ok(&["status"]).contains("last fault: robot link lost"));
     println!(
-        "robot killed under a garbage flood ({n} datagrams): Fault after {to_fault:?} (robot.timeout 50 ms; includes status polling)"
+        "robot killed under a garbage flood ({n} datagrams): Fault after {to_fault:?} (robot.timeout 500 ms; includes status polling)"
     );
     d.ok(&["shutdown"]);
     assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
