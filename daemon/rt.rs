@@ -102,6 +102,13 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
             c.received, c.skipped, c.rejected, c.foreign
         );
     }
+    if c.peers > 0 {
+        eprintln!(
+            "reblendd: blackboard robot link: {} robot(s) connected; {} allocation(s) in the notifications that \
+             connected to them, counted apart from the RT count",
+            c.peers, c.connect_allocations
+        );
+    }
     let final_tel = *ctl.telemetry();
     let allocations = if end.armed {
         format!("{} RT allocations after warm-up", final_tel.rt_allocations)

@@ -332,7 +332,10 @@ fn run(args: Args) -> Result<()> {
         eprintln!("lwr-sim: fri-udp: {foreign} datagrams from senders other than the remote dropped");
     }
     if let SimLink::Board(x) = &link {
-        eprintln!("lwr-sim: iceoryx2-board: {} notifications failed, {} foreign frames", x.notify_errors, x.foreign);
+        eprintln!(
+            "lwr-sim: iceoryx2-board: writing slot {}, {} remote(s) heard from, {} notifications failed, {} foreign frames",
+            x.slot, x.peers, x.notify_errors, x.foreign
+        );
     }
     if let SimLink::Iox(x) = &link {
         eprintln!(

@@ -1,18 +1,25 @@
 //! The robot link on iceoryx2's blackboard (`robot.link = "iceoryx2-board"`): each
-//! direction is one blackboard entry holding the newest FRI frame and its writer's sequence
+//! direction is one blackboard holding the newest FRI frame and its writer's sequence
 //! number, plus an event (`event_id_max_value(1)`) the writer notifies. Writing is
 //! `EntryHandleMut::update_with_copy` (a store into shared memory), reading
 //! `EntryHandle::get` (a copy) — neither allocates once the handles exist (`benches/ipc.rs`
 //! counts it), so unlike publish-subscribe the RT thread calls them itself: no bridge
 //! thread. `Notifier::notify` allocates only when its set of listeners changed (a peer
-//! that connects or restarts), never in steady state.
+//! that connects or restarts), never in steady state: [`BoardEnd::take_new_peer`] tells the
+//! caller when the next notification is such a one.
 //!
 //! Both sides open *or create* both boards with the same definition, so either may come up
-//! first, and a board outlives a killed peer for as long as the survivor holds it: a
-//! restarted peer opens it again (after [`super::remove_stale_resources`] removed the dead
-//! writer) and the survivor's handles stay valid. A frame is new when its sequence number
-//! differs from the last one read; a writer starts its numbers from its process id, so a
-//! restarted one never repeats its predecessor's last number.
+//! first, and a board outlives a killed peer for as long as the survivor holds it.
+//!
+//! **Restarts.** iceoryx2 0.10 never releases a killed writer's entry handle (its producer
+//! flag lives in the shared entry and only the writer's drop clears it), so a board has
+//! [`SLOTS`] entries and a writer takes the first free one; the reader watches them all
+//! and follows the one that changes. A restarted peer (after
+//! [`super::remove_stale_resources`] removed the dead node's ports) thus writes the next
+//! slot while the survivor keeps its handles: `SLOTS − 1` restarts of one side under a
+//! running other side, then the error says to restart both. A frame is new when its
+//! sequence number differs from the last one read in its slot; a writer starts its
+//! numbers from its process id, so a restarted one never repeats its predecessor's.
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -23,8 +30,8 @@ use iceoryx2::prelude::*;
 use super::payloads::FriFrame;
 use super::services::{Iox, ServiceNames, service_name};
 
-/// The one key of each board.
-const KEY: u64 = 0;
+/// Entries per board: one writer each, so a board survives `SLOTS − 1` writer deaths.
+pub const SLOTS: usize = 8;
 /// Readers per board: one per side, plus spares for a restarted side and a diagnostic tool.
 const MAX_READERS: usize = 4;
 /// Nodes per board.
@@ -57,14 +64,12 @@ fn board(node: &Node<Iox>, name: &str) -> Result<Board, String> {
             Err(e) => format!("{e:?}"),
         };
         let empty = BoardSlot { seq: 0, frame: FriFrame::new(&[]) };
-        match node
-            .service_builder(&sn)
-            .blackboard_creator::<u64>()
-            .max_readers(MAX_READERS)
-            .max_nodes(MAX_NODES)
-            .add::<BoardSlot>(KEY, empty)
-            .create()
-        {
+        let mut creator =
+            node.service_builder(&sn).blackboard_creator::<u64>().max_readers(MAX_READERS).max_nodes(MAX_NODES);
+        for key in 0..SLOTS as u64 {
+            creator = creator.add::<BoardSlot>(key, empty);
+        }
+        match creator.create() {
             Ok(b) => return Ok(b),
             Err(e) => last = format!("open: {open_error}; create: {e:?}"),
         }
@@ -88,7 +93,8 @@ fn event(node: &Node<Iox>, name: &str) -> Result<Event, String> {
 pub struct BoardEnd {
     // Field order is drop order: handles before their ports, ports before the services.
     out: EntryHandleMut<Iox, u64, BoardSlot>,
-    inp: EntryHandle<Iox, u64, BoardSlot>,
+    /// The peer's board, every slot.
+    inp: Vec<EntryHandle<Iox, u64, BoardSlot>>,
     notifier: Notifier<Iox>,
     listener: Listener<Iox>,
     _writer: Writer<Iox, u64>,
@@ -96,7 +102,17 @@ pub struct BoardEnd {
     _services: (Board, Board, Event, Event),
     _node: Node<Iox>,
     seq: u64,
-    seen: u64,
+    /// The last sequence number read in each of the peer's slots.
+    seen: [u64; SLOTS],
+    /// The slot the peer writes (the last one that changed).
+    active: usize,
+    /// A frame came from a writer not heard before (a peer that connected or restarted)
+    /// and the next notification has not been sent yet.
+    new_peer: bool,
+    /// The slot this side writes.
+    pub slot: usize,
+    /// Writers heard from since open (1: the peer never restarted).
+    pub peers: u64,
     /// Notify the peer after each write (false: the peer polls).
     pub notify: bool,
     /// Frames of a foreign schema version (dropped).
@@ -120,20 +136,35 @@ impl BoardEnd {
         let what = if robot { ["measurement", "command"] } else { ["command", "measurement"] };
         let writer = own.writer_builder().create().map_err(|e| format!("{} board writer: {e:?}", what[0]))?;
         let reader = peer.reader_builder().create().map_err(|e| format!("{} board reader: {e:?}", what[1]))?;
-        let out = writer.entry::<BoardSlot>(&KEY).map_err(|e| match e {
-            iceoryx2::port::writer::EntryHandleMutError::HandleAlreadyExists => format!(
-                "the {} board still has the writer of a process that died (iceoryx2 0.10 never releases a killed \
-                 writer's entry): stop the peer too, then start both (the iceoryx2 link, robot.link = \"iceoryx2\", \
-                 survives a restart of either side)",
+        let mut taken = None;
+        for key in 0..SLOTS {
+            match writer.entry::<BoardSlot>(&(key as u64)) {
+                Ok(handle) => {
+                    taken = Some((key, handle));
+                    break;
+                }
+                Err(iceoryx2::port::writer::EntryHandleMutError::HandleAlreadyExists) => continue,
+                Err(e) => return Err(format!("{} board entry {key}: {e:?}", what[0])),
+            }
+        }
+        let Some((slot, out)) = taken else {
+            return Err(format!(
+                "every one of the {} board's {SLOTS} slots holds the writer of a process that died (iceoryx2 0.10 \
+                 never releases a killed writer's entry): stop the peer too, then start both",
                 what[0]
-            ),
-            e => format!("{} board entry: {e:?}", what[0]),
-        })?;
-        let inp = reader.entry::<BoardSlot>(&KEY).map_err(|e| format!("{} board entry: {e:?}", what[1]))?;
+            ));
+        };
+        let inp = (0..SLOTS as u64)
+            .map(|key| reader.entry::<BoardSlot>(&key))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| format!("{} board entry: {e:?}", what[1]))?;
         let notifier = own_ev.notifier_builder().create().map_err(|e| format!("{} notifier: {e:?}", what[0]))?;
         let listener = peer_ev.listener_builder().create().map_err(|e| format!("{} listener: {e:?}", what[1]))?;
         // What the peer (or a dead predecessor) left on the board is not new.
-        let seen = inp.get().seq;
+        let mut seen = [0; SLOTS];
+        for (seen, entry) in seen.iter_mut().zip(&inp) {
+            *seen = entry.get().seq;
+        }
         let seq = u64::from(std::process::id()) << 32;
         Ok(Self {
             out,
@@ -146,30 +177,64 @@ impl BoardEnd {
             _node: node,
             seq,
             seen,
+            active: 0,
+            new_peer: false,
+            slot,
+            peers: 0,
             notify: true,
             foreign: 0,
             notify_errors: 0,
         })
     }
 
-    /// Writes one frame (and notifies the peer, if `notify`). Allocation-free in steady
+    /// Writes one frame and notifies the peer (if `notify`). Allocation-free in steady
     /// state (see the module doc).
     pub fn send(&mut self, bytes: &[u8]) {
+        self.write(bytes);
+        self.notify_peer();
+    }
+
+    /// Writes one frame into this side's slot, without notifying. Allocation-free.
+    pub fn write(&mut self, bytes: &[u8]) {
         self.seq = self.seq.wrapping_add(1);
         self.out.update_with_copy(BoardSlot { seq: self.seq, frame: FriFrame::new(bytes) });
+    }
+
+    /// Notifies the peer (if `notify`). Allocates once after the set of listeners changed
+    /// (see [`take_new_peer`](Self::take_new_peer)), never else.
+    pub fn notify_peer(&mut self) {
         if self.notify && self.notifier.notify().is_err() {
             self.notify_errors += 1;
         }
     }
 
+    /// True once after a frame from a writer not heard before (the first peer, or one that
+    /// restarted): the next [`notify_peer`](Self::notify_peer) is the one that connects to
+    /// its listener, where iceoryx2 allocates.
+    pub fn take_new_peer(&mut self) -> bool {
+        std::mem::take(&mut self.new_peer)
+    }
+
     /// The peer's frame into `buf` if it is new since the last call, without waiting.
-    /// Allocation-free.
+    /// Allocation-free. The slot the peer wrote last is read first; the others only when
+    /// it has nothing new (a restarted peer writes another slot).
     pub fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
-        let v = *self.inp.get();
-        if v.seq == self.seen {
-            return None;
+        let mut v = *self.inp[self.active].get();
+        if v.seq == self.seen[self.active] {
+            let changed = (0..SLOTS).filter(|&k| k != self.active).find_map(|k| {
+                let v = *self.inp[k].get();
+                (v.seq != self.seen[k]).then_some((k, v))
+            });
+            let (k, newer) = changed?;
+            self.active = k;
+            v = newer;
+            self.new_peer = true;
+            self.peers += 1;
+        } else if self.peers == 0 {
+            self.new_peer = true;
+            self.peers = 1;
         }
-        self.seen = v.seq;
+        self.seen[self.active] = v.seq;
         match v.frame.frame() {
             Ok(bytes) => {
                 let n = bytes.len().min(buf.len());

@@ -16,6 +16,7 @@ static WATCHED: AtomicU64 = AtomicU64::new(0);
 thread_local! {
     static ON: Cell<bool> = const { Cell::new(false) };
     static MINE: Cell<u64> = const { Cell::new(0) };
+    static ASIDE: Cell<Option<u64>> = const { Cell::new(None) };
 }
 
 /// The system allocator, counting on watched threads.
@@ -24,7 +25,9 @@ pub struct CountingAlloc;
 #[inline]
 fn note() {
     // try_with: no panic during thread teardown; const thread-local: no allocation.
-    if ON.try_with(Cell::get).unwrap_or(false) {
+    if let Ok(Some(n)) = ASIDE.try_with(Cell::get) {
+        let _ = ASIDE.try_with(|c| c.set(Some(n + 1)));
+    } else if ON.try_with(Cell::get).unwrap_or(false) {
         WATCHED.fetch_add(1, Ordering::Relaxed);
         let _ = MINE.try_with(|c| c.set(c.get() + 1));
     }
@@ -70,6 +73,15 @@ pub fn watched_allocations() -> u64 {
 /// threads: this count is not disturbed by the others).
 pub fn this_thread_allocations() -> u64 {
     MINE.try_with(Cell::get).unwrap_or(0)
+}
+
+/// Runs `f` with this thread's allocations counted apart, not in
+/// [`watched_allocations`], and returns that count. For the one call a link makes when
+/// its peer (re)connects (`rt::board_link`): the count is reported, never hidden.
+pub fn set_aside(f: impl FnOnce()) -> u64 {
+    ASIDE.with(|c| c.set(Some(0)));
+    f();
+    ASIDE.with(|c| c.replace(None)).unwrap_or(0)
 }
 
 /// Allocations (and frees) this thread makes while `f` runs.

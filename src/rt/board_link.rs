@@ -6,6 +6,12 @@
 //! is due (the last arrival plus the last interval between arrivals) and busy-waits until
 //! `spin` after it, so a punctual measurement is read within microseconds instead of after
 //! a wake-up; a later one is waited for asleep.
+//!
+//! A robot that connects or restarts writes a new slot of the board
+//! ([`crate::ipc::board`]); the notification after its first frame is where iceoryx2 opens
+//! the channel to its listener and allocates. That one call's allocations are counted
+//! apart ([`crate::rt::alloc::set_aside`]) and reported as
+//! [`crate::rt::LinkCounters::connect_allocations`]; every other call is in the RT count.
 
 use std::time::Duration;
 
@@ -23,6 +29,8 @@ pub struct BoardTransport {
     last_arrival_ns: u64,
     /// The interval between the last two (0: unknown).
     interval_ns: u64,
+    /// Allocations set aside in the notifications that connected to a new robot.
+    connect_allocations: u64,
 }
 
 impl FrameTransport for BoardTransport {
@@ -60,7 +68,13 @@ impl FrameTransport for BoardTransport {
     }
 
     fn send(&mut self, frame: &[u8]) -> Result<(), LinkError> {
-        self.end.send(frame);
+        self.end.write(frame);
+        if self.end.take_new_peer() {
+            let end = &mut self.end;
+            self.connect_allocations += crate::rt::alloc::set_aside(|| end.notify_peer());
+        } else {
+            self.end.notify_peer();
+        }
         Ok(())
     }
 
@@ -70,6 +84,10 @@ impl FrameTransport for BoardTransport {
 
     fn foreign(&self) -> u64 {
         self.end.foreign
+    }
+
+    fn peers(&self) -> (u64, u64) {
+        (self.end.peers, self.connect_allocations)
     }
 }
 
@@ -87,5 +105,6 @@ pub fn link(instance: &str, timeout: Duration, spin: Duration) -> Result<FriBoar
         spin_ns: spin.as_nanos() as u64,
         last_arrival_ns: 0,
         interval_ns: 0,
+        connect_allocations: 0,
     }))
 }

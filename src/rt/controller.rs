@@ -93,6 +93,11 @@ pub struct LinkCounters {
     pub rejected: u64,
     /// Frames from anyone but the robot (FRI-UDP), or of a foreign schema (iceoryx2).
     pub foreign: u64,
+    /// Robots heard from on the blackboard link (more than 1: it restarted; 0 elsewhere).
+    pub peers: u64,
+    /// Allocations iceoryx2 made in the one notification after each of them connected,
+    /// counted apart from the RT count (`rt::board_link`; 0 elsewhere).
+    pub connect_allocations: u64,
 }
 
 /// Where environment updates come from (the iceoryx2 subscriber in the daemon).

@@ -48,6 +48,11 @@ pub trait FrameTransport {
     fn foreign(&self) -> u64 {
         0
     }
+    /// Peers heard from and allocations set aside for connecting to them (see
+    /// [`LinkCounters::peers`]); none but the blackboard link's.
+    fn peers(&self) -> (u64, u64) {
+        (0, 0)
+    }
 }
 
 /// The same robot: the same port and IP, an IPv4 address and its IPv4-mapped IPv6 form
@@ -307,6 +312,8 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
             skipped: self.skipped,
             rejected: self.rejected.total(),
             foreign: self.transport.foreign(),
+            peers: self.transport.peers().0,
+            connect_allocations: self.transport.peers().1,
         }
     }
 

@@ -329,8 +329,17 @@ fn reset_and_start(d: &Daemon) {
 #[test]
 fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_jump() {
     let _one = one_robot_at_a_time();
+    injected_faults(Link::Iox);
+}
+
+#[test]
+fn injected_drops_and_latency_on_the_blackboard_drop_cmd_to_mon_and_reset_start_resume() {
+    let _one = one_robot_at_a_time();
+    injected_faults(Link::Board);
+}
+
+fn injected_faults(link: Link) {
     let models = TempDir::new("fri-models");
-    let link = Link::Iox;
     let mut d = Daemon::start("fri-faults", &fri_config(link), &["--model", &model(&models)]);
     // Strict enough to react to the injected faults (CMD continues down to BAD), lenient
     // enough for a loaded CI machine; a run of 250 misses never happens at 60 % drops, so
@@ -412,6 +421,10 @@ fn kill_reblendd_and_restart(link: Link) {
     let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
     assert!(step < 3.2e-3, "largest command step {step} rad");
     assert_eq!(field(&summary, "reason"), "Requested", "the second daemon's shutdown asks for MON");
+    if let Link::Board = link {
+        let log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap_or_default();
+        assert!(log.contains("2 remote(s) heard from"), "the robot never followed the second daemon:\n{log}");
+    }
 }
 
 #[test]
@@ -421,40 +434,22 @@ fn killing_lwr_sim_faults_reblendd_and_a_restarted_sim_resumes_after_reset_and_s
 }
 
 /// The blackboard link (#19) with the robot killed: reblendd sees it gone (no new frame
-/// within robot.timeout), faults and stays up, holding. A robot restarted on the same
-/// instance cannot write the board yet — iceoryx2 0.10 never releases a killed writer's
-/// entry handle — and says so naming the cause instead of running half-connected.
+/// within robot.timeout), faults and stays up, holding; a robot restarted on the same
+/// instance writes the board's next slot (the killed one's entry handle is never released
+/// by iceoryx2 0.10), and reset + start resume — with 0 RT allocations throughout.
 #[test]
-fn killing_lwr_sim_on_the_blackboard_faults_reblendd_and_a_restart_names_the_limitation() {
+fn killing_lwr_sim_on_the_blackboard_faults_reblendd_and_a_restarted_sim_resumes() {
     let _one = one_robot_at_a_time();
-    let models = TempDir::new("fri-models");
-    let link = Link::Board;
-    let d = Daemon::start("fri-board-kill", &fri_config(link), &["--model", &model(&models)]);
-    let mut sim = Sim::start(&d, link, 60.0, 250);
-    d.ok(&["state", "0.9,0.65"]);
-    reset_and_start(&d);
-    std::thread::sleep(Duration::from_millis(800)); // mid-movement
-    let mut child = sim.0.take().unwrap();
-    child.kill().unwrap(); // SIGKILL
-    let _ = child.wait();
-    wait_state(&d, State::Fault, Duration::from_secs(10));
-    let held = status(&d);
-    assert!(d.ok(&["status"]).contains("robot link lost"), "{}", d.ok(&["status"]));
-    assert_eq!(held.rt_allocations, 0);
-    let mut again = Sim::start(&d, link, 60.0, 250);
-    let t0 = Instant::now();
-    let code = loop {
-        if let Some(st) = again.0.as_mut().unwrap().try_wait().unwrap() {
-            break st;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(20), "the restarted lwr-sim neither ran nor failed");
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    again.0 = None;
-    let log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap_or_default();
-    assert!(!code.success() && log.contains("writer of a process that died"), "{log}");
-    assert_eq!(status(&d).state, State::Fault as u32, "reblendd stays up, in Fault, without a robot");
-    d.ok(&["shutdown"]);
+    kill_sim_and_restart(Link::Board);
+}
+
+/// The blackboard link with reblendd killed mid-movement: the robot drops to MON for the
+/// missing answers, and a daemon restarted on the same instance writes the command
+/// board's next slot, which the robot follows.
+#[test]
+fn killing_reblendd_on_the_blackboard_drops_to_mon_and_a_restart_on_the_same_instance_reconnects() {
+    let _one = one_robot_at_a_time();
+    kill_reblendd_and_restart(Link::Board);
 }
 
 fn kill_sim_and_restart(link: Link) {
@@ -486,10 +481,20 @@ fn kill_sim_and_restart(link: Link) {
     reset_and_start(&d);
     let p0 = status(&d).phase;
     std::thread::sleep(Duration::from_millis(800));
-    assert!(status(&d).phase > p0, "the movement did not resume");
+    let resumed = status(&d);
+    assert!(resumed.phase > p0, "the movement did not resume");
+    assert_eq!(resumed.rt_allocations, 0, "RT allocations after the robot came back");
     d.ok(&["shutdown"]);
     // The daemon brakes, asks for MON (friStop) and exits; then the simulator stops.
     assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
+    if let Link::Board = link {
+        // Two robots, the second on the board's next slot; what iceoryx2 allocated to
+        // connect to each is reported apart from the RT count, never hidden in it.
+        let log = d.log();
+        let line = log.lines().find(|l| l.contains("blackboard robot link:")).unwrap_or_default();
+        assert!(line.contains(": 2 robot(s) connected"), "{log}");
+        println!("{line}");
+    }
     let summary = sim.stop(&d.dir);
     println!("lwr-sim (restarted): {summary}");
     let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
