@@ -173,6 +173,11 @@ pub fn scenarios() -> Vec<Scenario> {
         v.push(s(Kind::Loop(ModelKind::Reach), 10.0, true, fifo, 0));
         v.push(s(Kind::Robot("iceoryx2"), 1000.0, true, fifo, 0));
     }
+    // #19's comparison under load: the blackboard link against FRI-UDP, blocking and spinning.
+    for link in ["iceoryx2-board", "fri-udp"] {
+        v.push(s(Kind::Robot(link), 1000.0, true, true, 0));
+        v.push(s(Kind::Robot(link), 1000.0, true, true, 400));
+    }
     v
 }
 
@@ -714,7 +719,12 @@ mod tests {
         let pick = |w: &str| names.iter().filter(|n| selects(w, n, &names)).count();
         assert_eq!(pick("iceoryx2-1khz"), 1);
         assert_eq!(pick("iceoryx2-1khz-spin400"), 1);
-        assert_eq!(pick("spin400"), 3, "iceoryx2, fri-udp and the blackboard link spin at 1 kHz");
+        assert_eq!(
+            pick("spin400"),
+            5,
+            "iceoryx2, fri-udp and the blackboard link spin at 1 kHz; the last two under load too"
+        );
+        assert_eq!(pick("iceoryx2-board-1khz-load"), 1);
         assert_eq!(pick("floor"), 1);
         assert_eq!(pick("floor-"), 2);
         assert_eq!(pick("nonesuch"), 0);

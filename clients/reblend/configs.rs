@@ -49,6 +49,19 @@ fn realtime(fifo: i64, keep_awake: bool) -> daemon::RawRealtime {
     }
 }
 
+/// lwr-sim on `link` (FRI-UDP on `ports`) with its own strict communication policy
+/// (config/lwr-sim.toml: command mode after 100 PERFECT cycles, monitor mode below OK or
+/// after 3 missing answers in a row), SCHED_FIFO at `fifo`.
+pub fn strict_sim(link: &str, ports: FriPorts, fifo: i64, stats_dir: &Path) -> sim::Raw {
+    let mut c = sim::Raw::default();
+    c.fri.link = Some(link.into());
+    c.fri.remote = Some(format!("127.0.0.1:{}", ports.remote));
+    c.fri.bind = Some(format!("127.0.0.1:{}", ports.robot));
+    c.realtime.fifo_priority = Some(fifo);
+    c.stats.dir = Some(stats_dir.display().to_string());
+    c
+}
+
 /// lwr-sim on `link` (FRI-UDP on `ports`), with a tolerant communication policy (a shared
 /// machine's hiccup is counted, not the end of the run; the strict defaults are in
 /// config/lwr-sim.toml), SCHED_FIFO at `fifo`, spinning `spin_us` for the answer.

@@ -43,9 +43,16 @@ pub struct DemoArgs {
     /// Robot to drive.
     #[arg(long, value_enum, default_value = "lwr-sim")]
     robot: Robot,
-    /// FRI link to lwr-sim: FRI frames over iceoryx2 shared memory, or FRI-UDP datagrams on loopback.
-    #[arg(long, value_enum, default_value = "iceoryx2")]
+    /// FRI link to lwr-sim: FRI frames on iceoryx2 blackboard entries (no bridge thread),
+    /// over iceoryx2 publish-subscribe, or FRI-UDP datagrams on loopback.
+    #[arg(long, value_enum, default_value = "iceoryx2-board")]
     link: FriLink,
+    /// lwr-sim with a tolerant FRI policy (command mode after 100 cycles at OK quality,
+    /// never left for poor timing, only after 50 missed answers in a row), for a loaded
+    /// machine. Default: lwr-sim's own strict policy (100 PERFECT cycles; below OK or 3
+    /// missed answers in a row drop it to monitor mode).
+    #[arg(long)]
+    tolerant: bool,
     /// Instance name for the demo's daemon [default: demo-PID].
     #[arg(long)]
     instance: Option<String>,
@@ -169,21 +176,40 @@ pub fn run(a: DemoArgs) -> Result<()> {
             FriLink::FriUdp => ("fri-udp", format!("UDP 127.0.0.1:{}", ports.remote)),
         };
         let fifo = if unsafe { libc::geteuid() } == 0 { 80 } else { 0 };
-        let mut daemon_cfg = configs::daemon_on_robot(link, ports, fifo, 0, false);
+        // keep_awake: on a VM an idle vCPU halts, and waking it costs more than FRI's
+        // timing allows (BENCHMARKS.md); the spinners only take idle time.
+        let mut daemon_cfg = configs::daemon_on_robot(link, ports, fifo, 0, !a.lockstep);
         // A shared machine stalls for tens of ms now and then: the demo waits that long
         // for a measurement before it calls the link lost (default: 10 ms).
         daemon_cfg.robot.timeout = Some("100ms".into());
         configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
-        let sim_cfg = configs::tolerant_sim(link, ports, (fifo - 1).max(0), 0, &dir.join("sim-stats"));
+        let (sim_fifo, stats) = ((fifo - 1).max(0), dir.join("sim-stats"));
+        let tolerant = a.tolerant || a.lockstep;
+        let sim_cfg = if tolerant {
+            configs::tolerant_sim(link, ports, sim_fifo, 0, &stats)
+        } else {
+            configs::strict_sim(link, ports, sim_fifo, &stats)
+        };
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         daemon_args.extend(["--config".into(), dir.join("reblendd.toml").display().to_string()]);
         let pacing = if a.lockstep { "lockstep: faster than real time" } else { "1 ms" };
         println!("2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over {wire}, {pacing}) and reblendd (robot-paced)");
+        if tolerant {
+            println!(
+                "    tolerant policy{}: command mode after 100 cycles at OK quality (default: PERFECT); never left",
+                if a.lockstep { " (lockstep has no timing to judge)" } else { "" }
+            );
+            println!("    for poor timing, only after 50 missed answers in a row (defaults: below OK, or 3 in a row)");
+        } else {
+            println!("    lwr-sim's strict FRI policy: command mode after 100 PERFECT cycles; below OK quality or 3");
+            println!(
+                "    missed answers in a row drop it to monitor mode (--tolerant relaxes this for a loaded machine)"
+            );
+        }
         println!(
-            "    demo policy: command mode after 100 cycles at OK quality (default: PERFECT); never left for poor"
+            "    reblendd calls the link lost after 100 ms without a measurement (default 10 ms){}",
+            if a.lockstep { "" } else { "; realtime.keep_awake on" }
         );
-        println!("    timing, only after 50 missed answers in a row (defaults: below OK, or 3 in a row); reblendd");
-        println!("    calls the link lost after 100 ms without a measurement (default 10 ms)");
     } else {
         println!("2/4 starting reblendd (instance '{instance}', loopback robot, 1 kHz)");
     }
@@ -233,22 +259,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let path = |t: f64| [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()];
     publisher.send(&path(0.0))?;
     std::thread::sleep(Duration::from_millis(50));
-    // The robot grants command mode after 100 cycles of perfect communication.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while let Err(e) = daemon.start() {
-        if e.to_string().contains("reset first") {
-            // The link timed out while the robot was still in monitor mode: reset, like an operator.
-            println!("    reblendd reports a robot-link fault before the start: reset");
-            let _ = daemon.reset();
-        }
-        if Instant::now() > deadline {
-            return Err(anyhow::Error::new(e).context("the robot did not grant command mode within 20 s"));
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    start_when_granted(&daemon)?;
     let t0 = Instant::now();
     let mut last_print = Instant::now();
     let mut unanswered = 0;
+    let mut restarts = 0;
     loop {
         let t = t0.elapsed().as_secs_f64();
         publisher.send(&path(t.min(a.move_seconds)))?;
@@ -285,7 +300,18 @@ pub fn run(a: DemoArgs) -> Result<()> {
         }
         if State::from_code(s.state) == Some(State::Fault) {
             println!("  the movement faulted: {}", s.last_fault.describe());
-            break;
+            if restarts == MAX_RESTARTS {
+                break;
+            }
+            // What an operator does when the robot dropped to monitor mode: reset and start
+            // again; the movement resumes from the measured pose, without a jump.
+            restarts += 1;
+            println!(
+                "    reset and start again ({restarts} of at most {MAX_RESTARTS}; --tolerant for a loaded machine)"
+            );
+            let _ = daemon.reset();
+            start_when_granted(&daemon)?;
+            continue;
         }
         if State::from_code(s.state) == Some(State::Done) || t > a.seconds {
             break;
@@ -293,6 +319,27 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     let s = daemon.status()?;
     finish(daemon, guard, sim_guard, &dir, s, Some(&model))
+}
+
+/// Restarts after a fault (the robot dropping to monitor mode) before the demo gives up.
+const MAX_RESTARTS: u32 = 3;
+
+/// `start` until the robot grants command mode (after 100 cycles of perfect communication
+/// on the strict policy), resetting a link fault like an operator; at most 20 s.
+fn start_when_granted(daemon: &reblend::client::Daemon) -> Result<()> {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while let Err(e) = daemon.start() {
+        if e.to_string().contains("reset first") {
+            // The link timed out while the robot was still in monitor mode: reset, like an operator.
+            println!("    reblendd reports a robot-link fault before the start: reset");
+            let _ = daemon.reset();
+        }
+        if Instant::now() > deadline {
+            return Err(anyhow::Error::new(e).context("the robot did not grant command mode within 20 s"));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Ok(())
 }
 
 /// Shuts the daemon down and prints the summary: the daemon's counters and latencies, and
@@ -352,6 +399,17 @@ fn finish(
         }
     }
     println!("  files: {} (model, logs, stats/*.hgrm)", dir.display());
+    if reach.is_some() && State::from_code(s.state) != Some(State::Done) {
+        bail!(
+            "the movement did not reach its end: it is {} ({})",
+            State::from_code(s.state).map_or("?", State::name),
+            if State::from_code(s.state) == Some(State::Fault) {
+                s.last_fault.describe()
+            } else {
+                "--seconds passed".into()
+            }
+        );
+    }
     Ok(())
 }
 
