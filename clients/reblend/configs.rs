@@ -66,16 +66,11 @@ pub fn strict_sim(link: &str, ports: FriPorts, fifo: i64, stats_dir: &Path) -> s
 /// machine's hiccup is counted, not the end of the run; the strict defaults are in
 /// config/lwr-sim.toml), SCHED_FIFO at `fifo`, spinning `spin_us` for the answer.
 pub fn tolerant_sim(link: &str, ports: FriPorts, fifo: i64, spin_us: u64, stats_dir: &Path) -> sim::Raw {
-    let mut c = sim::Raw::default();
-    c.fri.link = Some(link.into());
-    c.fri.remote = Some(format!("127.0.0.1:{}", ports.remote));
-    c.fri.bind = Some(format!("127.0.0.1:{}", ports.robot));
+    let mut c = strict_sim(link, ports, fifo, stats_dir);
     c.fri.min_quality = Some("unacceptable".into());
     c.fri.start_quality = Some("ok".into());
     c.fri.misses_to_mon = Some(50);
-    c.realtime.fifo_priority = Some(fifo);
     c.realtime.spin = Some(format!("{spin_us}us"));
-    c.stats.dir = Some(stats_dir.display().to_string());
     c
 }
 

@@ -166,14 +166,23 @@ fn model(dir: &TempDir) -> String {
     p.to_str().unwrap().to_string()
 }
 
+/// reblendd on the robot in lockstep: `robot.timeout` 50 ms.
+fn fri_config(link: Link) -> String {
+    daemon_on_robot(link, "50ms", false)
+}
+
 /// reblendd on the robot for the real-time protocol tests. `keep_awake`: on this project's
 /// VMs an idle vCPU halts and waking it costs hundreds of µs, which the iceoryx2 link's four
 /// wake-ups per cycle do not fit into 1 ms (measured: an answer rate of 0.6 on an idle
 /// machine, 1.0 with the spinners; BENCHMARKS.md). `robot.timeout` 500 ms: the host stalls a
 /// guest for up to ~100 ms at times, which is not what these tests are about.
-fn fri_config(link: Link) -> String {
+fn fri_config_rt(link: Link) -> String {
+    daemon_on_robot(link, "500ms", true)
+}
+
+fn daemon_on_robot(link: Link, timeout: &str, keep_awake: bool) -> String {
     format!(
-        "[loop]\npacing = \"robot\"\n[robot]\n{}timeout = \"500ms\"\n[telemetry]\nrate_hz = 100\n[realtime]\nfifo_priority = 71\nkeep_awake = true\n",
+        "[loop]\npacing = \"robot\"\n[robot]\n{}timeout = \"{timeout}\"\n[telemetry]\nrate_hz = 100\n[realtime]\nfifo_priority = 71\nkeep_awake = {keep_awake}\n",
         link.daemon()
     )
 }
@@ -204,7 +213,8 @@ fn drives_to_the_end(link: Link) {
 
 fn drives_to_the_end_paced(link: Link, lockstep: bool) {
     let models = TempDir::new("fri-models");
-    let d = Daemon::start("fri", &fri_config(link), &["--model", &model(&models)]);
+    let config = if lockstep { fri_config(link) } else { fri_config_rt(link) };
+    let d = Daemon::start("fri", &config, &["--model", &model(&models)]);
     // The demonstrations last 10–14 s, like the paper's; this one about 12 s, plus settling.
     let mut sim = if lockstep {
         Sim::start_with(
@@ -269,7 +279,7 @@ fn killing_reblendd_drops_the_robot_to_monitor_mode_and_it_holds() {
     let _one = one_robot_at_a_time();
     let models = TempDir::new("fri-models");
     let link = Link::udp();
-    let mut d = Daemon::start("fri-kill", &fri_config(link), &["--model", &model(&models)]);
+    let mut d = Daemon::start("fri-kill", &fri_config_rt(link), &["--model", &model(&models)]);
     let mut sim = Sim::start(&d, link, 6.0, 3);
     d.ok(&["state", "1.0,0.7"]);
     let t0 = Instant::now();
@@ -340,7 +350,7 @@ fn injected_drops_and_latency_on_the_blackboard_drop_cmd_to_mon_and_reset_start_
 
 fn injected_faults(link: Link) {
     let models = TempDir::new("fri-models");
-    let mut d = Daemon::start("fri-faults", &fri_config(link), &["--model", &model(&models)]);
+    let mut d = Daemon::start("fri-faults", &fri_config_rt(link), &["--model", &model(&models)]);
     // Strict enough to react to the injected faults (CMD continues down to BAD), lenient
     // enough for a loaded CI machine; a run of 250 misses never happens at 60 % drops, so
     // the drop to MON is the quality's doing.
@@ -397,7 +407,7 @@ fn killing_reblendd_over_iceoryx2_drops_to_mon_and_a_restart_on_the_same_instanc
 fn kill_reblendd_and_restart(link: Link) {
     let models = TempDir::new("fri-models");
     let model = model(&models);
-    let mut d = Daemon::start("fri-iox-kill", &fri_config(link), &["--model", &model]);
+    let mut d = Daemon::start("fri-iox-kill", &fri_config_rt(link), &["--model", &model]);
     // 250 misses: 250 ms without answers is a dead remote, not a VM host's stall (100 ms seen).
     let mut sim = Sim::start(&d, link, 60.0, 250);
     d.ok(&["state", "1.0,0.7"]);
@@ -454,7 +464,7 @@ fn killing_reblendd_on_the_blackboard_drops_to_mon_and_a_restart_on_the_same_ins
 
 fn kill_sim_and_restart(link: Link) {
     let models = TempDir::new("fri-models");
-    let mut d = Daemon::start("fri-sim-kill", &fri_config(link), &["--model", &model(&models)]);
+    let mut d = Daemon::start("fri-sim-kill", &fri_config_rt(link), &["--model", &model(&models)]);
     let mut sim = Sim::start(&d, link, 60.0, 250);
     d.ok(&["state", "0.9,0.65"]);
     reset_and_start(&d);
@@ -514,7 +524,7 @@ fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot()
     let link = Link::udp();
     let Link::Udp(remote_port, robot_port) = link else { unreachable!() };
     let remote: std::net::SocketAddr = format!("127.0.0.1:{remote_port}").parse().unwrap();
-    let mut d = Daemon::start("fri-spoof", &fri_config(link), &["--model", &model(&models)]);
+    let mut d = Daemon::start("fri-spoof", &fri_config_rt(link), &["--model", &model(&models)]);
     let mut sim = Sim::start(&d, link, 60.0, 250);
     d.ok(&["state", "0.9,0.65"]);
     reset_and_start(&d);

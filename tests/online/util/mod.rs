@@ -45,7 +45,10 @@ impl TempDir {
 
 impl Drop for TempDir {
     fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
+        // REBLEND_TEST_KEEP=1 keeps a failed test's files (logs, configs) to read.
+        if std::env::var_os("REBLEND_TEST_KEEP").is_none() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
     }
 }
 
