@@ -132,7 +132,8 @@ impl<K: PartialEq + Copy> ReplyCache<K> {
 
 type Active = ActiveRequest<Iox, Request, (), Reply, ()>;
 
-fn send_reply(active: Active, reply: Reply) {
+fn send_reply(active: Active, mut reply: Reply) {
+    reply.id = active.payload().id;
     match active.loan_uninit() {
         Ok(r) => {
             if let Err(e) = r.write_payload(reply).send() {

@@ -169,17 +169,31 @@ impl Daemon {
     /// [`Daemon::request_raw`] with another deadline than [`ANSWER_TIMEOUT`].
     pub fn request_within(&self, req: Request, timeout: Duration) -> Result<Reply, ClientError> {
         let deadline = Instant::now() + timeout;
+        // Every copy sent stays listened to (the daemon may answer the first while the
+        // resend waits in its queue), up to the port's limit of outstanding requests.
+        let mut copies = std::collections::VecDeque::new();
         while Instant::now() < deadline {
-            let pending =
-                self.client.send_copy(req).map_err(|e| ClientError::Ipc(format!("sending the request: {e:?}")))?;
+            if copies.len() == crate::ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT - 1 {
+                copies.pop_front();
+            }
+            copies.push_back(
+                self.client.send_copy(req).map_err(|e| ClientError::Ipc(format!("sending the request: {e:?}")))?,
+            );
             self.wake.wake();
             let resend = Instant::now() + RESEND_AFTER;
             while Instant::now() < resend.min(deadline) {
-                match pending.receive() {
-                    Ok(Some(r)) => return Ok(*r.payload()),
-                    Ok(None) => std::thread::sleep(Duration::from_millis(1)),
-                    Err(e) => return Err(ClientError::Ipc(format!("receiving the reply: {e:?}"))),
+                for pending in &copies {
+                    match pending.receive() {
+                        // A reply to another request (a late one to an earlier request,
+                        // given up on) is not this request's answer: iceoryx2 can hand it
+                        // to a later request on the same channel.
+                        Ok(Some(r)) if r.payload().id != req.id => {}
+                        Ok(Some(r)) => return Ok(*r.payload()),
+                        Ok(None) => {}
+                        Err(e) => return Err(ClientError::Ipc(format!("receiving the reply: {e:?}"))),
+                    }
                 }
+                std::thread::sleep(Duration::from_millis(1));
             }
         }
         Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout })

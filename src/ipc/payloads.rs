@@ -869,6 +869,9 @@ pub struct Reply {
     pub schema: u32,
     /// [`ReplyCode`].
     pub code: u32,
+    /// The id of the request this answers: a client takes a reply only for its own
+    /// request (a late reply to an earlier one, resent and given up on, is not it).
+    pub id: u64,
     /// Explanation.
     pub message: Text,
     /// Telemetry snapshot.
@@ -878,7 +881,7 @@ pub struct Reply {
 impl Reply {
     /// A reply.
     pub fn new(code: ReplyCode, message: &str, status: Telemetry) -> Self {
-        Self { schema: SCHEMA, code: code as u32, message: Text::new(message), status }
+        Self { schema: SCHEMA, code: code as u32, id: 0, message: Text::new(message), status }
     }
 }
 

@@ -140,7 +140,7 @@ pub fn payloads() -> Vec<Payload> {
             metric_dim: S(U32, 1), metric: S(F64, MAX_METRIC),
         ]),
         payload!(Reply, "reblend::Reply", [
-            schema: S(U32, 1), code: S(U32, 1), message: Nested("Text"), status: Nested("Telemetry"),
+            schema: S(U32, 1), code: S(U32, 1), id: S(U64, 1), message: Nested("Text"), status: Nested("Telemetry"),
         ]),
     ]
 }

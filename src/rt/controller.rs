@@ -351,8 +351,16 @@ impl Controller {
         }
     }
 
-    /// Applies a command at a tick boundary. Returns what to free off the RT thread.
+    /// Applies a command at a tick boundary. Returns what to free off the RT thread. The
+    /// telemetry's state is the new one at once: the reply (and a status read before the
+    /// next tick) must not show the state the command just left.
     pub fn command(&mut self, cmd: RtCommand) -> (CommandResult, Option<Garbage>) {
+        let r = self.apply(cmd);
+        self.telemetry.state = self.state as u32;
+        r
+    }
+
+    fn apply(&mut self, cmd: RtCommand) -> (CommandResult, Option<Garbage>) {
         match cmd {
             RtCommand::Status => (Ok("status"), None),
             RtCommand::Start => (self.start(), None),

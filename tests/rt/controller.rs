@@ -368,6 +368,11 @@ fn home_returns_to_the_start_pose_within_the_limits_and_the_next_start_is_from_t
     let limited = c.telemetry().limited_ticks;
     assert_eq!(c.command(RtCommand::Home).0, Ok("homing"));
     assert_eq!(c.state(), State::Homing);
+    // The reply's telemetry (and a status read before the next tick) shows the new state,
+    // never the Done the command just left: a client waiting for Ready must not see it.
+    assert_eq!(c.telemetry().state, State::Homing as u32);
+    assert!(c.command(RtCommand::Status).1.is_none());
+    assert_eq!(c.telemetry().state, State::Homing as u32);
     assert_eq!(c.command(RtCommand::Start).0, Err("homing: wait for ready"));
     let mut ticks = 0;
     while c.state() == State::Homing {

@@ -5,7 +5,7 @@
 import ctypes
 import enum
 
-SCHEMA = 5
+SCHEMA = 6
 MAX_Q = 8
 MAX_DOF = 8
 MAX_METRIC = 64
@@ -242,18 +242,19 @@ class Request(ctypes.Structure):
 
 
 class Reply(ctypes.Structure):
-    """`reblend::ipc::Reply`: 672 bytes, aligned to 8."""
+    """`reblend::ipc::Reply`: 680 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
         ("code", ctypes.c_uint32),
+        ("id", ctypes.c_uint64),
         ("message", Text),
         ("status", Telemetry),
     ]
 
-    SIZE = 672
+    SIZE = 680
     ALIGN = 8
-    OFFSETS = {"schema": 0, "code": 4, "message": 8, "status": 272}
+    OFFSETS = {"schema": 0, "code": 4, "id": 8, "message": 16, "status": 280}
 
     @staticmethod
     def type_name() -> str:

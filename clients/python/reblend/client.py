@@ -371,18 +371,27 @@ class Daemon:
         """Sends `req` as it is (its id included) and waits for the reply, resending the same
         request after `RESEND_AFTER`, for at most `timeout` seconds. Any reply code."""
         deadline = time.monotonic() + timeout
+        # Every copy sent stays listened to (the daemon may answer the first while the
+        # resend waits in its queue), up to the port's limit of outstanding requests.
+        copies = []
         while time.monotonic() < deadline:
-            pending = self._client.send_copy(req)
+            if len(copies) == S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT - 1:
+                copies.pop(0)
+            copies.append(self._client.send_copy(req))
             if self._command_wake is not None:
                 self._command_wake.notify()
             resend = min(time.monotonic() + RESEND_AFTER, deadline)
             while time.monotonic() < resend:
-                response = pending.receive()
-                if response is not None:
+                for pending in copies:
+                    response = pending.receive()
+                    if response is None:
+                        continue
                     reply = S.Reply.from_buffer_copy(response.payload().contents)
                     if reply.schema != S.SCHEMA:
                         raise TypeMismatch(f"the daemon speaks schema {reply.schema}; this client {S.SCHEMA}")
-                    return reply
+                    if reply.id == req.id:
+                        return reply
+                    # else: a late reply to an earlier request, not this one's answer
                 time.sleep(0.001)
         raise NotAnswering(
             f"reblendd instance '{self.instance}' is not answering: no reply within {timeout:g} s "
