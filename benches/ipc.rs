@@ -107,7 +107,7 @@ impl End for Iceoryx {
                 return n;
             }
             if !self.poll {
-                self.end.wait(1_000_000_000);
+                self.end.listener().wait(1_000_000_000);
             }
         }
     }

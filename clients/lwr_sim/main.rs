@@ -638,8 +638,8 @@ impl SimLink {
         use std::os::fd::AsRawFd;
         match self {
             SimLink::Udp { sock, .. } => sys::wait_readable(sock.as_raw_fd(), timeout_ns),
-            SimLink::Iox(x) => x.wait(timeout_ns),
-            SimLink::Board(x) => x.wait(timeout_ns),
+            SimLink::Iox(x) => x.listener().wait(timeout_ns),
+            SimLink::Board(x) => x.listener().wait(timeout_ns),
         }
     }
 }

@@ -1,8 +1,28 @@
 //! Child processes of the client tools (the demo, the latency harness): killed and reaped
 //! on every exit path, signalled only while they are still our unreaped children.
 
-use std::process::{Child, ExitStatus};
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+
+/// Starts `cmd` with stdin closed, stdout into the file `out` (discarded if `None`) and
+/// stderr into the file `log`, and takes charge of the child.
+pub fn spawn_logged(cmd: &mut Command, out: Option<&Path>, log: &Path) -> Result<Proc> {
+    let create = |p: &Path| std::fs::File::create(p).with_context(|| format!("creating {}", p.display()));
+    let stdout = match out {
+        Some(p) => Stdio::from(create(p)?),
+        None => Stdio::null(),
+    };
+    let child = cmd
+        .stdin(Stdio::null())
+        .stdout(stdout)
+        .stderr(create(log)?)
+        .spawn()
+        .with_context(|| format!("starting {}", cmd.get_program().to_string_lossy()))?;
+    Ok(Proc::new(child))
+}
 
 /// Kills and reaps a child on every exit path.
 pub struct Proc {

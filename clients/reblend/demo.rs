@@ -4,7 +4,7 @@
 //! and end with a latency summary from the daemon's own statistics.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -13,7 +13,7 @@ use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::stats::hgrm;
 use reblend::tasks::reach_standin;
 
-use crate::child::Proc;
+use crate::child::{Proc, spawn_logged};
 use crate::configs;
 use crate::online::Target;
 
@@ -213,36 +213,27 @@ pub fn run(a: DemoArgs) -> Result<()> {
     } else {
         println!("2/4 starting reblendd (instance '{instance}', loopback robot, 1 kHz)");
     }
-    let log = std::fs::File::create(dir.join("reblendd.log"))?;
-    let child = Command::new(&daemon_bin)
-        .args(&daemon_args)
-        .arg("--model")
-        .arg(&model_path)
-        .arg("--stats-dir")
-        .arg(dir.join("stats"))
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .with_context(|| format!("starting {}", daemon_bin.display()))?;
-    let mut guard = Proc::new(child);
+    let mut guard = spawn_logged(
+        Command::new(&daemon_bin)
+            .args(&daemon_args)
+            .arg("--model")
+            .arg(&model_path)
+            .arg("--stats-dir")
+            .arg(dir.join("stats")),
+        None,
+        &dir.join("reblendd.log"),
+    )?;
     if a.robot == Robot::LwrSim {
-        let sim_bin = daemon_bin.with_file_name("lwr-sim");
-        let sim = Command::new(&sim_bin)
-            .arg("--config")
+        let mut sim = Command::new(daemon_bin.with_file_name("lwr-sim"));
+        sim.arg("--config")
             .arg(dir.join("lwr-sim.toml"))
             .args(["--instance", &instance])
             .args(if a.lockstep { vec!["--lockstep"] } else { vec![] })
             .args(if a.task == DemoTask::Pour { vec!["--world", "pour"] } else { vec![] })
             // Lockstep counts simulated seconds, which pass faster: the demo stops it.
             .arg("--seconds")
-            .arg(if a.lockstep { "86400".to_string() } else { (a.seconds + 5.0).to_string() })
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(dir.join("lwr-sim.out"))?)
-            .stderr(std::fs::File::create(dir.join("lwr-sim.log"))?)
-            .spawn()
-            .with_context(|| format!("starting {}", sim_bin.display()))?;
-        sim_guard = Some(Proc::new(sim));
+            .arg(if a.lockstep { "86400".to_string() } else { (a.seconds + 5.0).to_string() });
+        sim_guard = Some(spawn_logged(&mut sim, Some(&dir.join("lwr-sim.out")), &dir.join("lwr-sim.log"))?);
     }
     let target = Target { instance: instance.clone() };
     let daemon = crate::online::await_daemon(&target, &mut guard, Duration::from_secs(10), &dir.join("reblendd.log"))?;

@@ -84,10 +84,8 @@ struct Stats {
 }
 
 fn stats(errors: &[f64]) -> Stats {
-    let n = errors.len().max(1) as f64;
-    let mean = errors.iter().sum::<f64>() / n;
-    let sd = (errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n).sqrt();
-    Stats { mean_kg: mean, sd_kg: sd, max_kg: errors.iter().copied().fold(0.0, f64::max) }
+    let (mean_kg, sd_kg, max_kg) = crate::robot_task::mean_sd_max(errors);
+    Stats { mean_kg, sd_kg, max_kg }
 }
 
 #[derive(Serialize)]
@@ -400,14 +398,10 @@ pub fn run(a: PourSettings) -> Result<()> {
     model.metric = learned.clone();
     model.alpha_m = learned_alpha;
     model.save(&a.out_dir.join("model.json"))?;
-    let m = learned.m_rows();
-    let normalised: Vec<Vec<f64>> = m.iter().map(|r| r.iter().map(|v| v / m[0][0]).collect()).collect();
+    let normalised = crate::robot_task::normalised_m(&learned);
     println!(
-        "    learned α_m M = {:.1?}, normalised (÷ M₁₁) [[1, {:.4}], [{:.4}, {:.4}]]; reward {:.1} → {:.1}",
-        m.iter().map(|r| r.iter().map(|v| v * learned_alpha).collect::<Vec<_>>()).collect::<Vec<_>>(),
-        normalised[0][1],
-        normalised[1][0],
-        normalised[1][1],
+        "    {}; reward {:.1} → {:.1}",
+        crate::robot_task::learned_metric_line(&learned, learned_alpha),
         curve[0],
         curve[curve.len() - 1]
     );

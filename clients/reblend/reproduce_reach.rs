@@ -85,10 +85,8 @@ struct Stats {
 }
 
 fn stats(errors_m: &[f64]) -> Stats {
-    let n = errors_m.len().max(1) as f64;
-    let mean = errors_m.iter().sum::<f64>() / n;
-    let sd = (errors_m.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n).sqrt();
-    Stats { mean_mm: 1e3 * mean, sd_mm: 1e3 * sd, max_mm: 1e3 * errors_m.iter().copied().fold(0.0, f64::max) }
+    let (mean, sd, max) = crate::robot_task::mean_sd_max(errors_m);
+    Stats { mean_mm: 1e3 * mean, sd_mm: 1e3 * sd, max_mm: 1e3 * max }
 }
 
 #[derive(Serialize)]
@@ -340,15 +338,8 @@ pub fn run(a: ReachSettings) -> Result<()> {
     learned_model.metric = learned.clone();
     learned_model.alpha_m = learned_alpha;
     learned_model.save(&a.out_dir.join("model.json"))?;
-    let m = learned.m_rows();
-    let normalised: Vec<Vec<f64>> = m.iter().map(|r| r.iter().map(|v| v / m[0][0]).collect()).collect();
-    println!(
-        "    learned α_m M = {:.2?}, normalised (eq. 15, ÷ M₁₁) [[1, {:.3}], [{:.3}, {:.3}]]",
-        m.iter().map(|r| r.iter().map(|v| v * learned_alpha).collect::<Vec<_>>()).collect::<Vec<_>>(),
-        normalised[0][1],
-        normalised[1][0],
-        normalised[1][1]
-    );
+    let normalised = crate::robot_task::normalised_m(&learned);
+    println!("    {}", crate::robot_task::learned_metric_line(&learned, learned_alpha));
 
     println!(
         "4/5 the held-out evaluation, executed: {} states × 4 methods on lwr-sim through reblendd",
@@ -427,7 +418,7 @@ pub fn run(a: ReachSettings) -> Result<()> {
         tuned_identity_validation: tuned_val,
         curve,
         curve_max_abs_difference: curve_max,
-        learned_m: m.clone(),
+        learned_m: learned.m_rows(),
         learned_alpha_m: learned_alpha,
         learned_m_normalised: normalised,
         nearest_over_learned: methods[1].executed.mean_mm / methods[0].executed.mean_mm,

@@ -189,3 +189,28 @@ impl Task for RobotPour {
         self.failure.clone()
     }
 }
+
+/// One line describing a learned 2-D metric: α_m·M, and M normalised like the paper's
+/// eq. 15 (÷ M₁₁).
+pub fn learned_metric_line(metric: &Metric, alpha_m: f64) -> String {
+    let scaled: Vec<Vec<f64>> = metric.m_rows().iter().map(|r| r.iter().map(|v| v * alpha_m).collect()).collect();
+    let n = normalised_m(metric);
+    format!(
+        "learned α_m M = {scaled:.2?}, normalised (eq. 15, ÷ M₁₁) [[1, {:.3}], [{:.3}, {:.3}]]",
+        n[0][1], n[1][0], n[1][1]
+    )
+}
+
+/// M's rows divided by M₁₁, as the paper's eq. 15 prints a learned metric.
+pub fn normalised_m(metric: &Metric) -> Vec<Vec<f64>> {
+    let m = metric.m_rows();
+    m.iter().map(|r| r.iter().map(|v| v / m[0][0]).collect()).collect()
+}
+
+/// Mean, standard deviation (over n) and maximum of `xs` (zeros when it is empty).
+pub fn mean_sd_max(xs: &[f64]) -> (f64, f64, f64) {
+    let n = xs.len().max(1) as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let sd = (xs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n).sqrt();
+    (mean, sd, xs.iter().copied().fold(0.0, f64::max))
+}

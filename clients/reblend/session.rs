@@ -2,12 +2,12 @@
 //! fresh instance, in a directory of its own, both killed and reaped on every exit path.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 
-use crate::child::Proc;
+use crate::child::{Proc, spawn_logged};
 use crate::configs;
 
 /// reblendd and lwr-sim, running.
@@ -42,31 +42,26 @@ impl RobotSession {
         let mut sim_cfg = configs::tolerant_sim(link, ports, 0, 0, &dir.join("sim-stats"));
         sim_cfg.fri.lockstep_timeout = Some("2s".into());
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
-        let log = std::fs::File::create(dir.join("reblendd.log"))?;
-        let child = Command::new(&daemon_bin)
-            .args(["--instance", instance, "--config"])
-            .arg(dir.join("reblendd.toml"))
-            .arg("--model")
-            .arg(model)
-            .arg("--stats-dir")
-            .arg(dir.join("stats"))
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .with_context(|| format!("starting {}", daemon_bin.display()))?;
-        let mut daemon = Proc::new(child);
-        let sim = Command::new(&sim_bin)
-            .arg("--config")
-            .arg(dir.join("lwr-sim.toml"))
-            .args(["--instance", instance, "--lockstep", "--seconds", "1e9"])
-            .args(sim_args)
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(dir.join("lwr-sim.out"))?)
-            .stderr(std::fs::File::create(dir.join("lwr-sim.log"))?)
-            .spawn()
-            .with_context(|| format!("starting {}", sim_bin.display()))?;
-        let sim = Proc::new(sim);
+        let mut daemon = spawn_logged(
+            Command::new(&daemon_bin)
+                .args(["--instance", instance, "--config"])
+                .arg(dir.join("reblendd.toml"))
+                .arg("--model")
+                .arg(model)
+                .arg("--stats-dir")
+                .arg(dir.join("stats")),
+            None,
+            &dir.join("reblendd.log"),
+        )?;
+        let sim = spawn_logged(
+            Command::new(&sim_bin)
+                .arg("--config")
+                .arg(dir.join("lwr-sim.toml"))
+                .args(["--instance", instance, "--lockstep", "--seconds", "1e9"])
+                .args(sim_args),
+            Some(&dir.join("lwr-sim.out")),
+            &dir.join("lwr-sim.log"),
+        )?;
         let target = crate::online::Target { instance: instance.into() };
         crate::online::await_daemon(&target, &mut daemon, Duration::from_secs(20), &dir.join("reblendd.log"))?;
         Ok(Self { dir: dir.to_path_buf(), daemon, sim })

@@ -21,7 +21,6 @@
 //! sequence number differs from the last one read in its slot; a writer starts its
 //! numbers from its process id, so a restarted one never repeats its predecessor's.
 
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::reader::{EntryHandle, Reader};
 use iceoryx2::port::writer::{EntryHandleMut, Writer};
@@ -29,6 +28,7 @@ use iceoryx2::prelude::*;
 
 use super::payloads::FriFrame;
 use super::services::{Iox, ServiceNames, service_name};
+use super::wake::EventListener;
 
 /// Entries per board: one writer each, so a board survives `SLOTS − 1` writer deaths.
 pub const SLOTS: usize = 8;
@@ -96,7 +96,7 @@ pub struct BoardEnd {
     /// The peer's board, every slot.
     inp: Vec<EntryHandle<Iox, u64, BoardSlot>>,
     notifier: Notifier<Iox>,
-    listener: Listener<Iox>,
+    listener: EventListener,
     _writer: Writer<Iox, u64>,
     _reader: Reader<Iox, u64>,
     _services: (Board, Board, Event, Event),
@@ -160,6 +160,7 @@ impl BoardEnd {
             .map_err(|e| format!("{} board entry: {e:?}", what[1]))?;
         let notifier = own_ev.notifier_builder().create().map_err(|e| format!("{} notifier: {e:?}", what[0]))?;
         let listener = peer_ev.listener_builder().create().map_err(|e| format!("{} listener: {e:?}", what[1]))?;
+        let listener = EventListener::new(listener);
         // What the peer (or a dead predecessor) left on the board is not new.
         let mut seen = [0; SLOTS];
         for (seen, entry) in seen.iter_mut().zip(&inp) {
@@ -248,24 +249,8 @@ impl BoardEnd {
         }
     }
 
-    /// Waits until the peer notified or `timeout_ns` passes; true if notified.
-    pub fn wait(&mut self, timeout_ns: u64) -> bool {
-        let woke = crate::sys::wait_readable(self.listener_fd(), timeout_ns);
-        if woke {
-            self.clear_events();
-        }
-        woke
-    }
-
-    /// The listener's descriptor, to `ppoll`. Valid while `self` lives.
-    pub fn listener_fd(&self) -> std::os::fd::RawFd {
-        // SAFETY: the listener owns the descriptor for as long as `self` lives; callers
-        // only poll it, never close it.
-        unsafe { self.listener.file_descriptor().native_handle() }
-    }
-
-    /// Takes the pending notifications; false if iceoryx2 failed to.
-    pub fn clear_events(&self) -> bool {
-        self.listener.try_wait(|_| {}).is_ok()
+    /// The listener the peer notifies: wait on it, or `ppoll` its descriptor with others.
+    pub fn listener(&self) -> &EventListener {
+        &self.listener
     }
 }

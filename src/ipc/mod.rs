@@ -41,7 +41,7 @@ pub mod wake;
 
 pub use payloads::*;
 pub use services::*;
-pub use wake::{WakeListener, Waker};
+pub use wake::{EventListener, WakeListener, Waker};
 
 use iceoryx2::prelude::*;
 

@@ -8,7 +8,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::time::Duration;
 
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -16,7 +15,8 @@ use iceoryx2::prelude::*;
 
 use super::payloads::FriFrame;
 use super::services::{Iox, ServiceNames, qos, service_name};
-use crate::sys::{EventFd, monotonic_ns, poll_readable, wait_readable};
+use super::wake::EventListener;
+use crate::sys::{EventFd, monotonic_ns, poll_readable};
 
 /// A robot frame service (measurements or commands).
 pub type FrameService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, FriFrame, ()>;
@@ -153,11 +153,11 @@ impl Bridge {
 
     /// Moves frames both ways until `stop` is set (checked at least every 20 ms).
     pub fn run(mut self, stop: &AtomicBool) {
-        let listener_fd = self.port.listener_fd();
+        let listener_fd = self.port.listener().fd();
         self.ends.robot_event.store(listener_fd, Ordering::Relaxed);
         while !stop.load(Ordering::Relaxed) {
             let [robot, rt] = poll_readable([listener_fd, self.ends.cmd_ready.raw()], 20_000_000);
-            if robot != 0 && !self.port.clear_events() {
+            if robot != 0 && !self.port.listener().clear() {
                 self.counters.errors.fetch_add(1, Ordering::Relaxed);
             }
             let forwarded = self.forward_measurements();
@@ -225,7 +225,7 @@ pub struct FrameEnd {
     publisher: Publisher<Iox, FriFrame, ()>,
     notifier: Notifier<Iox>,
     subscriber: Subscriber<Iox, FriFrame, ()>,
-    listener: Listener<Iox>,
+    listener: EventListener,
     /// Notify the peer after each publish (false: the peer polls).
     pub notify: bool,
     /// Received frames of a foreign schema version (dropped).
@@ -254,6 +254,7 @@ impl FrameEnd {
             .create()
             .map_err(|e| format!("{} subscriber: {e:?}", what[1]))?;
         let listener = inp_event.listener_builder().create().map_err(|e| format!("{} listener: {e:?}", what[1]))?;
+        let listener = EventListener::new(listener);
         Ok(Self {
             _node: node,
             publisher,
@@ -291,24 +292,8 @@ impl FrameEnd {
         }
     }
 
-    /// Waits until the peer notified or `timeout_ns` passes; true if notified.
-    pub fn wait(&mut self, timeout_ns: u64) -> bool {
-        let woke = wait_readable(self.listener_fd(), timeout_ns);
-        if woke {
-            self.clear_events();
-        }
-        woke
-    }
-
-    /// The listener's descriptor, to `ppoll` with others. Valid while `self` lives.
-    pub fn listener_fd(&self) -> std::os::fd::RawFd {
-        // SAFETY: the listener owns the descriptor for as long as `self` lives; callers
-        // only poll it, never close it.
-        unsafe { self.listener.file_descriptor().native_handle() }
-    }
-
-    /// Takes the pending notifications; false if iceoryx2 failed to.
-    pub fn clear_events(&self) -> bool {
-        self.listener.try_wait(|_| {}).is_ok()
+    /// The listener the peer notifies: wait on it, or `ppoll` its descriptor with others.
+    pub fn listener(&self) -> &EventListener {
+        &self.listener
     }
 }

@@ -30,10 +30,41 @@ impl Waker {
     }
 }
 
-/// The daemon's side of a wake-up event.
-pub struct WakeListener {
-    listener: iceoryx2::port::listener::Listener<Iox>,
+/// An iceoryx2 event listener to sleep on: its descriptor can be `ppoll`ed beside others,
+/// and one wait takes every notification pending. Allocation-free after creation.
+pub struct EventListener(iceoryx2::port::listener::Listener<Iox>);
+
+impl EventListener {
+    /// Wraps `listener`.
+    pub fn new(listener: iceoryx2::port::listener::Listener<Iox>) -> Self {
+        Self(listener)
+    }
+
+    /// Sleeps until notified or `timeout_ns` passes, then takes what is pending; true if
+    /// notified.
+    pub fn wait(&self, timeout_ns: u64) -> bool {
+        let woke = crate::sys::wait_readable(self.fd(), timeout_ns);
+        if woke {
+            self.clear();
+        }
+        woke
+    }
+
+    /// The descriptor, to `ppoll` with others. Valid while `self` lives.
+    pub fn fd(&self) -> std::os::fd::RawFd {
+        // SAFETY: the listener owns the descriptor for as long as `self` lives; callers
+        // only poll it, never close it.
+        unsafe { self.0.file_descriptor().native_handle() }
+    }
+
+    /// Takes the pending notifications; false if iceoryx2 failed to.
+    pub fn clear(&self) -> bool {
+        self.0.try_wait(|_| {}).is_ok()
+    }
 }
+
+/// The daemon's side of a wake-up event.
+pub struct WakeListener(EventListener);
 
 impl WakeListener {
     /// Opens or creates event `name` and listens on it.
@@ -42,15 +73,11 @@ impl WakeListener {
             .listener_builder()
             .create()
             .map_err(|e| format!("{name}: listener: {e:?}"))?;
-        Ok(Self { listener })
+        Ok(Self(EventListener::new(listener)))
     }
 
     /// Sleeps until a client's wake-up or `timeout`, then clears what is pending.
     pub fn wait(&self, timeout: std::time::Duration) {
-        // SAFETY: the listener owns the descriptor for its lifetime, which spans this call.
-        let fd = unsafe { self.listener.file_descriptor().native_handle() };
-        if crate::sys::wait_readable(fd, timeout.as_nanos() as u64) {
-            let _ = self.listener.try_wait(|_| {});
-        }
+        self.0.wait(timeout.as_nanos() as u64);
     }
 }

@@ -18,7 +18,7 @@ use std::time::Duration;
 use crate::ipc::board::BoardEnd;
 use crate::rt::LinkError;
 use crate::rt::fri_link::{FrameTransport, FriLink, RecvError};
-use crate::sys::{monotonic_ns, wait_readable};
+use crate::sys::monotonic_ns;
 
 /// The RT thread's end of the blackboard link.
 pub struct BoardTransport {
@@ -61,9 +61,7 @@ impl FrameTransport for BoardTransport {
                 continue;
             }
             let wake = if now < spin_from { deadline.min(spin_from) } else { deadline };
-            if wait_readable(self.end.listener_fd(), wake - now) {
-                self.end.clear_events();
-            }
+            self.end.listener().wait(wake - now);
         }
     }
 

@@ -307,13 +307,14 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
     }
 
     fn counters(&self) -> LinkCounters {
+        let (peers, connect_allocations) = self.transport.peers();
         LinkCounters {
             received: self.received,
             skipped: self.skipped,
             rejected: self.rejected.total(),
             foreign: self.transport.foreign(),
-            peers: self.transport.peers().0,
-            connect_allocations: self.transport.peers().1,
+            peers,
+            connect_allocations,
         }
     }
 

@@ -226,7 +226,7 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
                     break;
                 }
                 assert!(std::time::Instant::now() < deadline, "no answer to measurement {seq}");
-                end.wait(10_000_000);
+                end.listener().wait(10_000_000);
             }
             seq += 1;
         }
