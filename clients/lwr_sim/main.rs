@@ -39,7 +39,8 @@ struct Args {
     /// (`…/robot/outcome`) on every link; fri-udp's frames go to the configured addresses.
     #[arg(long, default_value = "default")]
     instance: String,
-    /// The link to the remote, "iceoryx2", "iceoryx2-board" or "fri-udp"; overrides fri.link.
+    /// The link to the remote, "iceoryx2-board" (fri.link's default), "iceoryx2" or "fri-udp";
+    /// overrides fri.link.
     #[arg(long)]
     link: Option<String>,
     /// Where the remote (reblendd) listens, for fri-udp; overrides fri.remote.

@@ -22,7 +22,7 @@ pub struct FriPorts {
     pub robot: u16,
 }
 
-/// reblendd paced by a robot on `link` ("iceoryx2" or "fri-udp" on `ports`), SCHED_FIFO at
+/// reblendd paced by a robot on `link` ("iceoryx2-board", "iceoryx2", or "fri-udp" on `ports`), SCHED_FIFO at
 /// `fifo` (0: SCHED_OTHER, no memory lock), the bridge spinning `spin_us`.
 pub fn daemon_on_robot(link: &str, ports: FriPorts, fifo: i64, spin_us: u64, keep_awake: bool) -> daemon::RawConfig {
     let mut c = daemon::RawConfig::default();

@@ -49,8 +49,10 @@ pub struct ReproduceArgs {
     /// Validation states every choice is made on (pouring).
     #[arg(long, default_value_t = 60)]
     validation: usize,
-    /// Robot link between reblendd and lwr-sim, "iceoryx2" or "fri-udp" (reaching, pouring).
-    #[arg(long, default_value = "iceoryx2")]
+    /// Robot link between reblendd and lwr-sim (reaching, pouring): "iceoryx2-board" (shared
+    /// memory without a bridge thread), "iceoryx2" (publish-subscribe) or "fri-udp". In
+    /// lockstep all three give the same results.
+    #[arg(long, default_value = "iceoryx2-board")]
     link: String,
     /// Most learning states a candidate may learn at together, 1–8; 1 keeps to the paper's
     /// single state (reaching). Each roll-out executes once per learning state.
@@ -164,8 +166,8 @@ pub fn validation_states() -> Vec<[f64; 2]> {
 }
 
 pub fn run(a: ReproduceArgs) -> Result<()> {
-    if a.experiment != Experiment::Synthetic && a.link != "iceoryx2" && a.link != "fri-udp" {
-        anyhow::bail!("--link must be iceoryx2 or fri-udp, got '{}'", a.link);
+    if a.experiment != Experiment::Synthetic && !["iceoryx2-board", "iceoryx2", "fri-udp"].contains(&a.link.as_str()) {
+        anyhow::bail!("--link must be iceoryx2-board, iceoryx2 or fri-udp, got '{}'", a.link);
     }
     if a.experiment == Experiment::Pouring {
         return crate::reproduce_pour::run(crate::reproduce_pour::PourSettings {

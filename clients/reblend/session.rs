@@ -19,8 +19,9 @@ pub struct RobotSession {
 }
 
 impl RobotSession {
-    /// Starts reblendd with `model` and lwr-sim in lockstep over `link` ("iceoryx2" or
-    /// "fri-udp") on instance `instance`, files in `dir`; returns when reblendd answers.
+    /// Starts reblendd with `model` and lwr-sim in lockstep over `link` ("iceoryx2-board",
+    /// "iceoryx2" or "fri-udp") on instance `instance`, files in `dir`; returns when reblendd
+    /// answers.
     pub fn start(dir: &Path, instance: &str, model: &Path, link: &str) -> Result<Self> {
         Self::start_with(dir, instance, model, link, &[])
     }

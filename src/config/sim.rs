@@ -220,7 +220,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
         let text = v.unwrap_or(d);
         text.parse().map_err(|_| format!("{key} = {text:?}: expected IP:PORT"))
     };
-    let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2"))?;
+    let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2-board"))?;
     let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
     let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:49939")?;
     let start_quality = match raw.fri.start_quality.as_deref().unwrap_or("perfect") {
