@@ -17,12 +17,15 @@ use crate::service::Shared;
 /// or `poll` (the fallback for clients that do not notify); never drops an update: when the
 /// ring is full it waits for the RT thread to drain it. Sleeping instead of polling every
 /// 100 µs matters to the RT thread's tail: a thread waking 10,000 times a second beside
-/// it more than doubled cyclictest's p99 on this VM (BENCHMARKS.md).
+/// it more than doubled cyclictest's p99 on this VM (BENCHMARKS.md). Each update's hop
+/// here (client stamp → receipt \[ns\]) goes to `hops`, for the statistics thread's
+/// `env_to_ingest.hgrm` (a sample, not an update, is dropped when that ring is full).
 pub fn ingest_thread(
     instance: &str,
     names: &ServiceNames,
     shared: Arc<Shared>,
     mut tx: rtrb::Producer<EnvUpdate>,
+    mut hops: rtrb::Producer<u64>,
     poll: Duration,
 ) -> Result<(), String> {
     let _ = RtSetup::apply(None, false, None); // timer slack 1 ns: short, regular polls
@@ -41,6 +44,12 @@ pub fn ingest_thread(
             match sub.receive() {
                 Ok(Some(sample)) => {
                     let mut u = *sample.payload();
+                    // The hop a client's update takes to this thread (its stamp → here), for
+                    // `env_to_ingest.hgrm`; a stamp not of this host's clock is left out.
+                    let now = reblend::sys::monotonic_ns();
+                    if u.stamp_ns > 0 && u.stamp_ns <= now {
+                        let _ = hops.push(now - u.stamp_ns);
+                    }
                     let lost = gaps.note(sample.origin(), u.seq);
                     if lost > 0 {
                         shared.env_dropped.fetch_add(lost, Ordering::Relaxed);

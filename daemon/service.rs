@@ -75,6 +75,7 @@ pub fn run(cfg: Config) -> Result<()> {
     let (mut stats_tx, mut stats_rx) = rtrb::RingBuffer::<TickSample>::new(STATS_RING);
     let (tel_tx, tel_rx) = rtrb::RingBuffer::<Telemetry>::new(RING);
     let (mut env_tx, mut env_rx) = rtrb::RingBuffer::<EnvUpdate>::new(ENV_RING);
+    let (hops_tx, hops_rx) = rtrb::RingBuffer::<u64>::new(ENV_RING);
     // Touch every page of the large rings now: otherwise the RT thread takes a page fault
     // each time its writes reach a fresh page (the stats ring is 2 MiB: one fault every
     // 128 ticks for its first 65 s, seen as RSS growing by 31 KiB/s).
@@ -106,7 +107,7 @@ pub fn run(cfg: Config) -> Result<()> {
         let (cfg, shared) = (cfg.clone(), shared.clone());
         std::thread::Builder::new()
             .name("reblendd-stats".into())
-            .spawn(move || crate::stats::stats_thread(cfg, shared, stats_rx, write_rx))?
+            .spawn(move || crate::stats::stats_thread(cfg, shared, stats_rx, hops_rx, write_rx))?
     };
     let rt = {
         let (cfg, shared, ready) = (cfg.clone(), shared.clone(), reply_ready.clone());
@@ -130,7 +131,7 @@ pub fn run(cfg: Config) -> Result<()> {
         let (shared, names, instance, poll) = (shared.clone(), names.clone(), cfg.instance.clone(), cfg.env_poll);
         std::thread::Builder::new()
             .name("reblendd-env".into())
-            .spawn(move || crate::env::ingest_thread(&instance, &names, shared, env_tx, poll))?
+            .spawn(move || crate::env::ingest_thread(&instance, &names, shared, env_tx, hops_tx, poll))?
     };
     let telemetry = {
         let (shared, names, instance) = (shared.clone(), names.clone(), cfg.instance.clone());

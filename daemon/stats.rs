@@ -23,9 +23,13 @@ pub struct StatsRequest {
 const WAKE: usize = 0;
 const COMPUTE: usize = 1;
 const ENV_AGE: usize = 2;
+const ENV_INGEST: usize = 3;
 
 fn histograms(period_ns: u64) -> HistogramSet {
-    HistogramSet::new(period_ns, &[("wake_latency", true), ("compute", true), ("env_to_setpoint", true)])
+    HistogramSet::new(
+        period_ns,
+        &[("wake_latency", true), ("compute", true), ("env_to_setpoint", true), ("env_to_ingest", true)],
+    )
 }
 
 /// The statistics thread batches: it wakes every 5 ms and drains what the RT thread pushed
@@ -34,11 +38,15 @@ pub fn stats_thread(
     cfg: Config,
     shared: Arc<Shared>,
     mut rx: rtrb::Consumer<TickSample>,
+    mut ingest_rx: rtrb::Consumer<u64>,
     write_rx: std::sync::mpsc::Receiver<StatsRequest>,
 ) -> Result<(), String> {
     let mut h = histograms(cfg.period_ns());
     let mut missed = 0u64;
-    let drain = |h: &mut HistogramSet, missed: &mut u64, rx: &mut rtrb::Consumer<TickSample>| {
+    let mut drain = |h: &mut HistogramSet, missed: &mut u64, rx: &mut rtrb::Consumer<TickSample>| {
+        while let Ok(ns) = ingest_rx.pop() {
+            h.record(ENV_INGEST, ns);
+        }
         while let Ok(s) = rx.pop() {
             h.record(WAKE, s.wake_latency_ns.max(0) as u64);
             h.record(COMPUTE, s.compute_ns);

@@ -242,12 +242,17 @@ fn sigterm_stops_and_exits_zero_with_parseable_statistics() {
         "compute_corrected",
         "env_to_setpoint",
         "env_to_setpoint_corrected",
+        "env_to_ingest",
     ] {
         let text = std::fs::read_to_string(d.dir.join(&format!("stats/{name}.hgrm"))).unwrap();
         let rows = reblend::stats::hgrm::parse(&text).unwrap();
-        if !name.starts_with("env_to_setpoint") {
+        if !name.starts_with("env_to_") {
             assert!(rows.len() > 10 && rows.last().unwrap().2 > 400, "{name}: {} rows", rows.len());
             assert_eq!(rows.last().unwrap().1, 1.0);
+        }
+        if name == "env_to_ingest" {
+            // The update sent was stamped: its hop to the ingest thread is recorded.
+            assert!(rows.last().map_or(0, |r| r.2) >= 1, "{name}: no samples");
         }
     }
     assert!(d.log().contains("0 RT allocations after warm-up"), "{}", d.log());

@@ -9,21 +9,23 @@ use plotters::prelude::*;
 
 use super::{Kind, ModelKind, Outcome};
 
-/// The five measured quantities, plus the robot's own timer.
+/// The measured quantities, plus the robot's own timer.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 pub enum Metric {
     Wake,
     Compute,
     EnvToSetpoint,
+    EnvToIngest,
     SetpointReceipt,
     RoundTrip,
     RobotWake,
 }
 
-pub const METRICS: [Metric; 6] = [
+pub const METRICS: [Metric; 7] = [
     Metric::Wake,
     Metric::Compute,
     Metric::EnvToSetpoint,
+    Metric::EnvToIngest,
     Metric::SetpointReceipt,
     Metric::RoundTrip,
     Metric::RobotWake,
@@ -38,6 +40,7 @@ impl Metric {
             (_, Kind::Floor) => None,
             (Metric::Compute, _) => Some(("daemon", "compute")),
             (Metric::EnvToSetpoint, _) => Some(("daemon", "env_to_setpoint")),
+            (Metric::EnvToIngest, _) => Some(("daemon", "env_to_ingest")),
             (Metric::SetpointReceipt, Kind::Robot(_)) => Some(("sim", "setpoint_receipt")),
             (Metric::RoundTrip, Kind::Robot(_)) => Some(("sim", "answer_latency")),
             (Metric::RobotWake, Kind::Robot(_)) => Some(("sim", "wake_latency")),
@@ -50,6 +53,9 @@ impl Metric {
             Metric::Wake => "1. Loop wake-up latency (actual − scheduled)",
             Metric::Compute => "2. Tick compute time",
             Metric::EnvToSetpoint => "3. Env update → first setpoint that uses it (client stamp → send)",
+            Metric::EnvToIngest => {
+                "3b. Env update → reblendd's ingest thread (client stamp → receipt: the hop before the RT thread's ring)"
+            }
             Metric::SetpointReceipt => "4. Setpoint → robot receipt (reblendd's send stamp → lwr-sim)",
             Metric::RoundTrip => "5. Robot round trip (measurement sent → answer received, lwr-sim's clock)",
             Metric::RobotWake => "lwr-sim's own cycle wake-up (the clock master's timer, actual − scheduled)",
@@ -61,6 +67,7 @@ impl Metric {
             Metric::Wake => "wake",
             Metric::Compute => "compute",
             Metric::EnvToSetpoint => "env_to_setpoint",
+            Metric::EnvToIngest => "env_to_ingest",
             Metric::SetpointReceipt => "setpoint_receipt",
             Metric::RoundTrip => "round_trip",
             Metric::RobotWake => "robot_wake",
