@@ -23,7 +23,7 @@ use reblend::client::Daemon;
 use reblend::ipc::{State, Telemetry};
 use reblend::stats::{self, hgrm};
 
-use crate::child::Proc;
+use crate::child::{Proc, spawn_logged};
 use crate::configs;
 use crate::online::Target;
 
@@ -209,16 +209,6 @@ impl Outcome {
     }
 }
 
-fn spawn(cmd: &mut Command, log: &Path, what: &str) -> Result<Proc> {
-    let err = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
-    let child = cmd
-        .stdin(Stdio::null())
-        .stderr(err)
-        .spawn()
-        .with_context(|| format!("starting {what} ({:?})", cmd.get_program()))?;
-    Ok(Proc::new(child))
-}
-
 fn which(cmd: &str) -> Option<PathBuf> {
     std::env::var_os("PATH")?.to_str()?.split(':').map(|d| Path::new(d).join(cmd)).find(|p| p.is_file())
 }
@@ -377,7 +367,7 @@ fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         let bin = ctx.tools.stress.as_ref().map_err(|e| anyhow!("{e}"))?;
         let mut cmd = Command::new(bin);
         cmd.args(["--cpu", "2", "--timeout"]).arg(format!("{}s", (ctx.seconds + 60.0).ceil())).arg("--quiet");
-        stress = Some(spawn(cmd.stdout(Stdio::null()), &dir.join("stress-ng.log"), "stress-ng")?);
+        stress = Some(spawn_logged(&mut cmd, None, &dir.join("stress-ng.log"))?);
         std::thread::sleep(Duration::from_millis(500)); // let the load settle
     }
     let result = match s.kind {
@@ -401,9 +391,8 @@ fn floor(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         .arg(format!("-p{prio}"))
         .arg(format!("-D{}", ctx.seconds.ceil() as u64))
         .arg(format!("--histfile={}", hist.display()));
-    cmd.stdout(std::fs::File::create(dir.join("cyclictest.txt"))?);
     let steal0 = steal_s();
-    let mut p = spawn(&mut cmd, &dir.join("cyclictest.log"), "cyclictest")?;
+    let mut p = spawn_logged(&mut cmd, Some(&dir.join("cyclictest.txt")), &dir.join("cyclictest.log"))?;
     let deadline = Instant::now() + Duration::from_secs_f64(ctx.seconds + 30.0);
     let status = loop {
         if let Some(st) = p.exited() {
@@ -519,17 +508,16 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
     };
     configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
     let live = dir.join("daemon-live");
-    let mut daemon = spawn(
+    let mut daemon = spawn_logged(
         Command::new(ctx.bin_dir.join("reblendd"))
             .arg("--config")
             .arg(dir.join("reblendd.toml"))
             .args(["--instance", &instance, "--model"])
             .arg(model)
             .arg("--stats-dir")
-            .arg(&live)
-            .stdout(Stdio::null()),
+            .arg(&live),
+        None,
         &dir.join("reblendd.log"),
-        "reblendd",
     )?;
     let target = Target { instance: instance.clone() };
     let d = crate::online::await_daemon(&target, &mut daemon, Duration::from_secs(15), &dir.join("reblendd.log"))?;
@@ -540,14 +528,13 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         let fifo = if s.fifo { i64::from(prio) - 1 } else { 0 };
         let sim_cfg = configs::tolerant_sim(l, ports, fifo, s.spin_us.into(), &dir.join("sim"));
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
-        sim = Some(spawn(
+        sim = Some(spawn_logged(
             Command::new(ctx.bin_dir.join("lwr-sim"))
                 .arg("--config")
                 .arg(dir.join("lwr-sim.toml"))
-                .args(["--instance", &instance])
-                .stdout(std::fs::File::create(dir.join("lwr-sim.out"))?),
+                .args(["--instance", &instance]),
+            Some(&dir.join("lwr-sim.out")),
             &dir.join("lwr-sim.log"),
-            "lwr-sim",
         )?);
     }
 
