@@ -84,6 +84,12 @@ pub struct BenchArgs {
     /// SCHED_FIFO priority of cyclictest and reblendd's RT thread (lwr-sim runs one below).
     #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(2..=98))]
     priority: u8,
+    /// Run the selection this many times, its order reversed every other round (A B, B A,
+    /// A B, …), so that scenarios compared with each other share the host's minutes. Each
+    /// round writes `roundK/` with its own summary.md; the top summary.md pairs every
+    /// robot link with FRI-UDP and every timer-paced loop with cyclictest, round by round.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+    rounds: u32,
 }
 
 /// The model a daemon scenario runs.
@@ -301,9 +307,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let tools = tools(root, chosen.iter().any(|s| s.load));
     let per_run = seconds + 4.0;
     println!(
-        "reblend bench: {} scenarios × {seconds} s measured (about {:.0} min in all), output in {}",
+        "reblend bench: {} scenarios{} × {seconds} s measured (about {:.0} min in all), output in {}",
         chosen.len(),
-        chosen.len() as f64 * per_run / 60.0,
+        if a.rounds > 1 { format!(" × {} rounds", a.rounds) } else { String::new() },
+        (chosen.len() * a.rounds as usize) as f64 * per_run / 60.0,
         a.out.display()
     );
     if !root {
@@ -319,20 +326,60 @@ pub fn run(a: BenchArgs) -> Result<()> {
 
     ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     let ctx = Ctx { bin_dir, out: a.out.clone(), seconds, priority: a.priority, tools, reach_model, db1000_model };
-    let mut outcomes = Vec::new();
-    for (i, s) in chosen.iter().enumerate() {
+    let rounds = a.rounds as usize;
+    let mut all_rounds: Vec<Vec<Outcome>> = Vec::new();
+    for round in 1..=rounds {
         if interrupted() {
-            println!("interrupted: {} of {} scenarios ran", outcomes.len(), chosen.len());
             break;
         }
-        let mut s = s.clone();
+        let out = if rounds == 1 { ctx.out.clone() } else { ctx.out.join(format!("round{round}")) };
+        let mut order: Vec<&Scenario> = chosen.iter().collect();
+        if round.is_multiple_of(2) {
+            order.reverse();
+        }
+        if rounds > 1 {
+            println!("round {round} of {rounds}{}", if round.is_multiple_of(2) { " (reversed order)" } else { "" });
+        }
+        let outcomes = run_round(&ctx, &order, &out, round, root);
+        if rounds > 1 {
+            report::write(&out, &outcomes, seconds, root, a.quick)?;
+        }
+        all_rounds.push(outcomes);
+    }
+    let ran: usize = all_rounds.iter().map(Vec::len).sum();
+    let md = if rounds == 1 {
+        report::write(&ctx.out, all_rounds.first().map_or(&[][..], Vec::as_slice), seconds, root, a.quick)?
+    } else {
+        report::write_rounds(&ctx.out, &all_rounds, seconds, root)?
+    };
+    println!("\n{md}");
+    println!("wrote {} (summary.md, plot_*.svg/png, one directory per scenario)", ctx.out.display());
+    if interrupted() {
+        bail!("interrupted: the summary covers the {ran} scenario runs that ran");
+    }
+    if all_rounds.iter().flatten().all(|o| o.error.is_some()) {
+        bail!("every scenario failed");
+    }
+    Ok(())
+}
+
+/// One pass over `order`, each scenario in its own directory under `out`.
+fn run_round(ctx: &Ctx, order: &[&Scenario], out: &Path, round: usize, root: bool) -> Vec<Outcome> {
+    let mut outcomes = Vec::new();
+    for (i, s) in order.iter().enumerate() {
+        if interrupted() {
+            println!("interrupted: {} of {} scenarios ran", outcomes.len(), order.len());
+            break;
+        }
+        let mut s = (*s).clone();
         s.fifo &= root;
-        let dir = ctx.out.join(&s.name);
+        let dir = out.join(&s.name);
         let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        println!("[{}/{}] {} …", i + 1, chosen.len(), s.name);
+        println!("[{}/{}] {} …", i + 1, order.len(), s.name);
         let t0 = Instant::now();
-        let o = run_one(&ctx, &s, &dir);
+        let o = std::fs::create_dir_all(&dir)
+            .with_context(|| format!("creating {}", dir.display()))
+            .and_then(|()| run_one(ctx, &s, &dir, round));
         let o = match o {
             Ok(o) => o,
             Err(e) => Outcome {
@@ -349,19 +396,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
         }
         outcomes.push(o);
     }
-    let md = report::write(&ctx.out, &outcomes, seconds, root, a.quick)?;
-    println!("\n{md}");
-    println!("wrote {} (summary.md, plot_*.svg/png, one directory per scenario)", ctx.out.display());
-    if interrupted() {
-        bail!("interrupted: the summary covers the {} scenarios that ran", outcomes.len());
-    }
-    if outcomes.iter().all(|o| o.error.is_some()) {
-        bail!("every scenario failed");
-    }
-    Ok(())
+    outcomes
 }
 
-fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
+fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outcome> {
     let mut stress = None;
     if s.load {
         let bin = ctx.tools.stress.as_ref().map_err(|e| anyhow!("{e}"))?;
@@ -372,7 +410,7 @@ fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
     }
     let result = match s.kind {
         Kind::Floor => floor(ctx, s, dir),
-        _ => daemon_run(ctx, s, dir),
+        _ => daemon_run(ctx, s, dir, round),
     };
     if let Some(mut p) = stress {
         p.stop(libc::SIGTERM, Duration::from_secs(5));
@@ -489,8 +527,8 @@ fn stream(target: Target, model: ModelKind, rate: f64, stop: Arc<AtomicBool>, se
     Ok(())
 }
 
-fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
-    let instance = format!("bench-{}-{}", std::process::id(), s.name);
+fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outcome> {
+    let instance = format!("bench-{}-r{round}-{}", std::process::id(), s.name);
     let (model_kind, link) = match s.kind {
         Kind::Loop(m) => (m, None),
         Kind::Robot(l) => (ModelKind::Reach, Some(l)),

@@ -259,6 +259,144 @@ pub fn write(out: &Path, all: &[Outcome], seconds: f64, root: bool, quick: bool)
     Ok(md)
 }
 
+/// The comparisons a multi-round run makes round by round: (scenario, reference, metric).
+/// A robot link is compared with FRI-UDP in the same mode and load (its round trip); a
+/// timer-paced loop with cyclictest under the same load and policy (its wake-up).
+pub fn pairs(chosen: &[&str], kind_of: impl Fn(&str) -> Option<Kind>) -> Vec<(String, String, Metric)> {
+    let mut v = Vec::new();
+    for &name in chosen {
+        let reference = match kind_of(name) {
+            Some(Kind::Robot(link)) if link != "fri-udp" => format!("fri-udp{}", &name[link.len()..]),
+            Some(Kind::Loop(_)) => {
+                let load = name.contains("-load");
+                format!(
+                    "floor{}{}",
+                    if load { "-load" } else { "" },
+                    if name.ends_with("-nofifo") { "-nofifo" } else { "" }
+                )
+            }
+            _ => continue,
+        };
+        if chosen.contains(&reference.as_str()) {
+            let metric = if matches!(kind_of(name), Some(Kind::Robot(_))) { Metric::RoundTrip } else { Metric::Wake };
+            v.push((name.to_string(), reference, metric));
+        }
+    }
+    v
+}
+
+/// The median of `x` (NaN if empty); `x` need not be sorted.
+pub fn median(x: &[f64]) -> f64 {
+    let mut v: Vec<f64> = x.iter().copied().filter(|v| v.is_finite()).collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+}
+
+/// Writes the top `summary.md` of a multi-round run (each round's own is in `roundK/`):
+/// every pair of [`pairs`] round by round, and each robot scenario's answer rate.
+pub fn write_rounds(out: &Path, rounds: &[Vec<Outcome>], seconds: f64, root: bool) -> Result<String> {
+    let mut md = String::new();
+    let _ = writeln!(md, "# reblend bench: {} rounds, paired\n", rounds.len());
+    let _ = writeln!(md, "- Machine: {}", machine());
+    let _ = writeln!(
+        md,
+        "- {seconds} s measured per scenario and round; the order reversed every other round (A B, B A, …); \
+         SCHED_FIFO {}. Each round's full report: `roundK/summary.md`. Values in µs; a ratio is the scenario's \
+         percentile over its reference's in the same round.",
+        if root { "available (root)" } else { "unavailable (not root)" }
+    );
+    let first: Vec<&str> = rounds.first().map_or(Vec::new(), |r| r.iter().map(|o| o.scenario.name.as_str()).collect());
+    let kinds = |n: &str| rounds.iter().flatten().find(|o| o.scenario.name == n).map(|o| o.scenario.kind);
+    let failed: Vec<String> = rounds
+        .iter()
+        .enumerate()
+        .flat_map(|(k, r)| {
+            r.iter()
+                .filter(|o| o.error.is_some())
+                .map(move |o| format!("- round {}, {}: {}", k + 1, o.scenario.name, o.error.as_deref().unwrap_or("")))
+        })
+        .collect();
+    if !failed.is_empty() {
+        let _ = writeln!(md, "\nScenario runs that produced no figures:\n{}", failed.join("\n"));
+    }
+    let steal = |o: Option<&Outcome>| {
+        o.and_then(|o| o.counters.get("steal_s")).map_or("–".to_string(), |v| format!("{v:.2}"))
+    };
+    let rate = |o: Option<&Outcome>| o.and_then(|o| o.sim.get("answer_rate")).map_or("–".to_string(), Clone::clone);
+    for (name, reference, m) in pairs(&first, kinds) {
+        let _ = writeln!(md, "\n## {name} against {reference}: {}\n", m.slug());
+        let robot = m == Metric::RoundTrip;
+        let _ = writeln!(
+            md,
+            "| round | p50 | ref. p50 | p50 ratio | p99 | ref. p99 | p99 ratio |{} steal [s] | ref. steal [s] |",
+            if robot { " answer rate | ref. answer rate |" } else { "" }
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|{}---|---|", if robot { "---|---|" } else { "" });
+        let (mut r50, mut r99) = (Vec::new(), Vec::new());
+        for (k, r) in rounds.iter().enumerate() {
+            let (a, b) = (find(r, &name), find(r, &reference));
+            let (Some(x), Some(y)) = (a.and_then(|o| o.rows(m, false)), b.and_then(|o| o.rows(m, false))) else {
+                let _ = writeln!(md, "| {} | not measured in this round |", k + 1);
+                continue;
+            };
+            let (q50, q99) = (pct(&x, 0.5) / pct(&y, 0.5), pct(&x, 0.99) / pct(&y, 0.99));
+            r50.push(q50);
+            r99.push(q99);
+            let _ = write!(
+                md,
+                "| {} | {:.1} | {:.1} | {q50:.2} | {:.1} | {:.1} | {q99:.2} |",
+                k + 1,
+                pct(&x, 0.5),
+                pct(&y, 0.5),
+                pct(&x, 0.99),
+                pct(&y, 0.99)
+            );
+            if robot {
+                let _ = write!(md, " {} | {} |", rate(a), rate(b));
+            }
+            let _ = writeln!(md, " {} | {} |", steal(a), steal(b));
+        }
+        let at_most = |v: &[f64], bound: f64| v.iter().filter(|&&q| q <= bound).count();
+        let bound = if robot { 1.0 } else { 1.2 };
+        let _ = writeln!(
+            md,
+            "\nOver {} paired rounds: p50 ratio median {:.2}, ≤ {bound} in {}; p99 ratio median {:.2}, ≤ {bound} in {}.",
+            r50.len(),
+            median(&r50),
+            at_most(&r50, bound),
+            median(&r99),
+            at_most(&r99, bound)
+        );
+    }
+    let robots: Vec<&str> = first.iter().copied().filter(|n| matches!(kinds(n), Some(Kind::Robot(_)))).collect();
+    if !robots.is_empty() {
+        let _ = writeln!(md, "\n## Answer rate and RT allocations, every window\n");
+        let _ =
+            writeln!(md, "| scenario | windows | answer rate min | median | windows ≥ 0.999 | RT allocations max |");
+        let _ = writeln!(md, "|---|---|---|---|---|---|");
+        for n in robots {
+            let runs: Vec<&Outcome> = rounds.iter().filter_map(|r| find(r, n)).collect();
+            let rates: Vec<f64> =
+                runs.iter().filter_map(|o| o.sim.get("answer_rate").and_then(|r| r.parse::<f64>().ok())).collect();
+            let allocs = runs.iter().filter_map(|o| o.counters.get("rt_allocations")).fold(f64::NAN, |a, &b| a.max(b));
+            let _ = writeln!(
+                md,
+                "| {n} | {} | {:.4} | {:.4} | {} | {allocs:.0} |",
+                runs.len(),
+                rates.iter().copied().fold(f64::NAN, f64::min),
+                median(&rates),
+                rates.iter().filter(|&&r| r >= 0.999).count()
+            );
+        }
+    }
+    std::fs::write(out.join("summary.md"), &md).map_err(|e| anyhow!("writing summary.md: {e}"))?;
+    Ok(md)
+}
+
 fn counters(md: &mut String, all: &[Outcome]) {
     let _ = writeln!(md, "\n## Counters over each window\n");
     let _ = writeln!(
@@ -506,6 +644,79 @@ mod tests {
         assert_eq!(c[1], (2.0, 2.0));
         assert!((c[2].0 - 100.0).abs() < 1e-9);
         assert_eq!(c[3], (100.0, 9.0));
+    }
+
+    #[test]
+    fn links_pair_with_udp_and_loops_with_the_floor_when_both_ran() {
+        let names = ["floor", "loop-reach-10hz", "iceoryx2-board-1khz", "fri-udp-1khz", "iceoryx2-board-1khz-spin400"];
+        let kind = |n: &str| match n {
+            "floor" => Some(Kind::Floor),
+            n if n.starts_with("loop") => Some(Kind::Loop(ModelKind::Reach)),
+            n if n.starts_with("iceoryx2-board") => Some(Kind::Robot("iceoryx2-board")),
+            n if n.starts_with("fri-udp") => Some(Kind::Robot("fri-udp")),
+            _ => None,
+        };
+        let p = pairs(&names, kind);
+        assert_eq!(
+            p,
+            vec![
+                ("loop-reach-10hz".into(), "floor".into(), Metric::Wake),
+                ("iceoryx2-board-1khz".into(), "fri-udp-1khz".into(), Metric::RoundTrip),
+            ],
+            "the spinning board has no spinning UDP partner in this selection"
+        );
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
+    }
+
+    /// Two rounds of a board/UDP pair, from histograms on disk: the report's ratios and
+    /// counts are the measured ones.
+    #[test]
+    fn rounds_report_pairs_each_round_and_counts_the_rounds_at_par() {
+        use super::super::Scenario;
+        let root = std::env::temp_dir().join(format!("reblend-rounds-{}", std::process::id()));
+        let outcome = |round: usize, link: &'static str, p50_us: u64, rate: &str| {
+            let name = format!("{link}-1khz");
+            let dir = root.join(format!("round{round}")).join(&name);
+            std::fs::create_dir_all(dir.join("sim")).unwrap();
+            let mut h = reblend::stats::histogram();
+            h.record_n(p50_us * 1000, 99).unwrap();
+            h.record(4 * p50_us * 1000).unwrap();
+            std::fs::write(
+                dir.join("sim/answer_latency.hgrm"),
+                reblend::stats::hgrm::percentile_distribution(&h, 1000.0, 5),
+            )
+            .unwrap();
+            let scenario = Scenario {
+                name,
+                kind: Kind::Robot(link),
+                rate: 1000.0,
+                load: false,
+                fifo: true,
+                spin_us: 0,
+                awake: false,
+            };
+            Outcome {
+                scenario,
+                dir,
+                error: None,
+                counters: [("rt_allocations", 0.0), ("steal_s", 0.5)].into_iter().collect(),
+                sim: [("answer_rate".to_string(), rate.to_string())].into_iter().collect(),
+            }
+        };
+        let rounds = vec![
+            vec![outcome(1, "iceoryx2-board", 90, "0.9996"), outcome(1, "fri-udp", 100, "0.9990")],
+            vec![outcome(2, "fri-udp", 100, "1.0000"), outcome(2, "iceoryx2-board", 120, "0.9980")],
+        ];
+        let md = write_rounds(&root, &rounds, 20.0, true).unwrap();
+        std::fs::remove_dir_all(&root).unwrap();
+        assert!(md.contains("## iceoryx2-board-1khz against fri-udp-1khz: round_trip"), "{md}");
+        assert!(md.contains("| 1 | 90.0 | 100.0 | 0.90 |"), "{md}");
+        assert!(md.contains("| 2 | 120.1 | 100.0 | 1.20 |"), "{md}");
+        assert!(md.contains("Over 2 paired rounds: p50 ratio median 1.05, ≤ 1 in 1;"), "{md}");
+        assert!(md.contains("| iceoryx2-board-1khz | 2 | 0.9980 | 0.9988 | 1 | 0 |"), "{md}");
+        assert!(md.contains("| fri-udp-1khz | 2 | 0.9990 | 0.9995 | 2 | 0 |"), "{md}");
     }
 
     #[test]
