@@ -128,6 +128,9 @@ pub struct Scenario {
     pub spin_us: u32,
     /// reblendd's `realtime.keep_awake`: SCHED_IDLE busy threads keep every vCPU from halting.
     pub awake: bool,
+    /// reblendd's RT thread and lwr-sim's cycle thread pinned to one CPU (the last), so the
+    /// exchange never wakes another CPU.
+    pub one_cpu: bool,
 }
 
 fn rate_name(rate: f64) -> String {
@@ -149,7 +152,7 @@ pub fn scenarios() -> Vec<Scenario> {
             if load { "-load" } else { "" },
             if fifo { "" } else { "-nofifo" }
         );
-        Scenario { name, kind, rate, load, fifo, spin_us, awake: false }
+        Scenario { name, kind, rate, load, fifo, spin_us, awake: false, one_cpu: false }
     };
     let awake = |mut s: Scenario| {
         s.name = s.name.replacen(&rate_name(s.rate), &format!("{}-awake", rate_name(s.rate)), 1);
@@ -171,6 +174,13 @@ pub fn scenarios() -> Vec<Scenario> {
     // The bridge-free blackboard link (#19), blocking and spinning, at the robot's rate.
     v.push(s(Kind::Robot("iceoryx2-board"), 1000.0, false, true, 0));
     v.push(s(Kind::Robot("iceoryx2-board"), 1000.0, false, true, 400));
+    // Both ends of the exchange on one CPU: each wake-up is a switch on a running CPU.
+    for link in ["iceoryx2-board", "fri-udp"] {
+        let mut p = s(Kind::Robot(link), 1000.0, false, true, 0);
+        p.name.push_str("-onecpu");
+        p.one_cpu = true;
+        v.push(p);
+    }
     // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
     v.push(awake(s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0)));
     v.push(awake(s(Kind::Robot("iceoryx2"), 1000.0, false, true, 0)));
@@ -544,6 +554,11 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outco
         Some(l) => configs::daemon_on_robot(l, ports, prio.into(), s.spin_us.into(), s.awake),
         None => configs::daemon_on_timer(prio.into(), s.awake),
     };
+    let last_cpu = std::thread::available_parallelism().map_or(0, |n| n.get() - 1) as i64;
+    let mut daemon_cfg = daemon_cfg;
+    if s.one_cpu {
+        daemon_cfg.realtime.cpu = Some(last_cpu);
+    }
     configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
     let live = dir.join("daemon-live");
     let mut daemon = spawn_logged(
@@ -564,7 +579,10 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outco
         // The tolerant policy of the demo: the run measures timing, it does not end at the
         // first poor-quality window (misses and resets are counted instead).
         let fifo = if s.fifo { i64::from(prio) - 1 } else { 0 };
-        let sim_cfg = configs::tolerant_sim(l, ports, fifo, s.spin_us.into(), &dir.join("sim"));
+        let mut sim_cfg = configs::tolerant_sim(l, ports, fifo, s.spin_us.into(), &dir.join("sim"));
+        if s.one_cpu {
+            sim_cfg.realtime.cpu = Some(last_cpu);
+        }
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         sim = Some(spawn_logged(
             Command::new(ctx.bin_dir.join("lwr-sim"))
@@ -766,5 +784,7 @@ mod tests {
         assert!(names.contains(&"loop-reach-10hz-load-nofifo") && names.contains(&"floor-load"));
         assert!(names.contains(&"iceoryx2-1khz-spin400") && names.contains(&"fri-udp-1khz-spin400"));
         assert!(names.contains(&"loop-reach-10hz-awake") && names.contains(&"iceoryx2-1khz-awake"));
+        assert!(names.contains(&"iceoryx2-board-1khz-onecpu") && names.contains(&"fri-udp-1khz-onecpu"));
+        assert!(all.iter().all(|s| s.one_cpu == s.name.ends_with("-onecpu")));
     }
 }

@@ -696,6 +696,7 @@ mod tests {
                 fifo: true,
                 spin_us: 0,
                 awake: false,
+                one_cpu: false,
             };
             Outcome {
                 scenario,
