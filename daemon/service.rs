@@ -184,12 +184,13 @@ pub fn run(cfg: Config) -> Result<()> {
             }
         }
     }
-    eprintln!(
-        "reblendd: instance '{}' running at {} Hz; services under reblend/{}/",
-        cfg.instance, cfg.rate_hz, cfg.instance
-    );
+    let pace = match cfg.pacing {
+        reblend::config::daemon::Pacing::Timer => format!("running at {} Hz", cfg.rate_hz),
+        reblend::config::daemon::Pacing::Robot => "paced by the robot (each tick steps its FRI sample time)".into(),
+    };
+    eprintln!("reblendd: instance '{}' {pace}; services under reblend/{}/", cfg.instance, cfg.instance);
     // systemd (Type=notify): ready once the RT thread runs and the services are up.
-    reblend::sys::sd_notify(&format!("READY=1\nSTATUS=instance '{}' running at {} Hz", cfg.instance, cfg.rate_hz));
+    reblend::sys::sd_notify(&format!("READY=1\nSTATUS=instance '{}' {pace}", cfg.instance));
     let watchdog = crate::watchdog::spawn(shared.clone());
 
     let workers = crate::commands::Workers { stats: write_tx, record };

@@ -64,6 +64,13 @@ pub trait RobotLink {
     }
     /// Called once when the daemon stops (FRI: request monitor mode).
     fn release(&mut self) {}
+    /// For robot pacing: the robot's own cycle \[s\] (FRI: the newest measurement's
+    /// `desiredMsrSampleTime`, when it lies in FRI's 1–100 ms). The robot is the clock
+    /// master, so each tick steps this, whatever `loop.rate_hz` says. `None`: the link
+    /// declares none (the tick steps the configured period).
+    fn sample_time_s(&self) -> Option<f64> {
+        None
+    }
     /// How long ago (at `now_ns`, `CLOCK_MONOTONIC`) the robot sent the newest measurement,
     /// when the robot stamps its measurements on this host's clock (lwr-sim does:
     /// [`crate::lwr::fri::STAMP_INT`]). `None` when unknown.

@@ -302,6 +302,12 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
         self.last.as_ref()?.krl.stamp_age_ns(now_ns)
     }
 
+    fn sample_time_s(&self) -> Option<f64> {
+        // f32 on the wire (0.001 arrives as 0.0010000000475): to the µs, FRI's resolution.
+        let t = (f64::from(self.last.as_ref()?.desired_msr_sample_time) * 1e6).round() / 1e6;
+        (0.001..=0.1).contains(&t).then_some(t)
+    }
+
     fn periods_missed(&self) -> u64 {
         self.gap
     }

@@ -173,6 +173,9 @@ impl RobotLink for Tap<'_> {
     fn release(&mut self) {
         self.inner.release()
     }
+    fn sample_time_s(&self) -> Option<f64> {
+        self.inner.sample_time_s()
+    }
     fn measurement_age_ns(&self, now_ns: u64) -> Option<u64> {
         self.inner.measurement_age_ns(now_ns)
     }

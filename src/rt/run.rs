@@ -207,8 +207,15 @@ pub fn run_loop(
             ports.reply_ready.signal();
         }
         // Step the time that actually passed: after missed periods the movement stays on
-        // wall-clock time (eq. 12 and the DMP step are exact for any dt).
-        let tick_dt = dt * (wake.missed + 1) as f64;
+        // wall-clock time (eq. 12 and the DMP step are exact for any dt). Paced by the
+        // robot, a period is the robot's cycle: with the configured one instead, a robot
+        // at 2 ms and loop.rate_hz = 1000 would move at half speed, and the joint limiter
+        // would pass twice the velocity limit the other way round.
+        let period_s = match settings.pacing {
+            Pacing::Robot => robot.sample_time_s().unwrap_or(dt),
+            Pacing::Timer => dt,
+        };
+        let tick_dt = period_s * (wake.missed + 1) as f64;
         let mut tap = Tap { inner: &mut *robot, measured: [0.0; MAX_DOF], link: 0 };
         let report = ctl.tick(tick_dt, t0, &mut RingEnv(&mut ports.env), &mut tap);
         let t1 = monotonic_ns();
@@ -259,7 +266,19 @@ pub fn run_loop(
         if shutdown.load(Ordering::Relaxed) {
             let since = *stopping_since.get_or_insert(ticks);
             if ctl.state() == State::Running {
-                let _ = ctl.command(RtCommand::Stop);
+                // Applied before the next tick, like a client's stop, and recorded as one:
+                // a replay of a run that ended in a shutdown must stop where it did.
+                let tick = ctl.telemetry().tick + 1;
+                let (result, _) = ctl.command(RtCommand::Stop);
+                if recording
+                    && let (Some(rec), Some(mut e)) =
+                        (ports.record.as_mut(), RecordEvent::command(&RtCommand::Stop, tick))
+                {
+                    if let RecordEvent::Command { ok, .. } = &mut e {
+                        *ok = result.is_ok();
+                    }
+                    rec.push(e);
+                }
             }
             let still = ctl.state() != State::Stopping;
             if still || (ticks - since) as f64 * dt > settings.stop_within_s {

@@ -190,6 +190,41 @@ fn gaps_in_the_robots_sequence_numbers_are_periods_missed() {
     assert_eq!(missed, [0, 0, 2, 0, 0, 0, 0]);
 }
 
+/// A robot that sends one frame.
+struct OneFrame(Option<[u8; MSR_SIZE]>);
+
+impl reblend::rt::fri_link::FrameTransport for OneFrame {
+    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend::rt::fri_link::RecvError> {
+        let m = self.0.take().ok_or(reblend::rt::fri_link::RecvError::Empty)?;
+        buf[..MSR_SIZE].copy_from_slice(&m);
+        Ok(MSR_SIZE)
+    }
+    fn send(&mut self, _frame: &[u8]) -> Result<(), LinkError> {
+        Ok(())
+    }
+    fn timeout_ns(&self) -> u64 {
+        1_000_000
+    }
+}
+
+/// The robot's declared cycle, which robot pacing steps: f32 on the wire, read to the µs,
+/// and only within FRI's 1–100 ms (anything else declares nothing).
+#[test]
+fn the_robots_sample_time_is_read_from_its_measurement_within_fris_range() {
+    // (A non-finite value never gets this far: the decoder rejects the frame.)
+    for (sent, read) in
+        [(0.001f32, Some(0.001)), (0.002, Some(0.002)), (0.1, Some(0.1)), (0.0, None), (0.5, None), (-0.002, None)]
+    {
+        let m = Msr { desired_msr_sample_time: sent, ..Default::default() };
+        let mut frame = [0u8; MSR_SIZE];
+        m.encode(&mut frame);
+        let mut link = reblend::rt::FriLink::new(OneFrame(Some(frame)));
+        assert_eq!(link.sample_time_s(), None, "no measurement yet");
+        link.wait_for_measurement().unwrap();
+        assert_eq!(link.sample_time_s(), read, "sent {sent}");
+    }
+}
+
 fn link_transport_next(link: &mut reblend::rt::FriLink<Numbered>) -> Option<u16> {
     let t = link.transport_mut();
     let seq = t.seqs.pop_front()?;

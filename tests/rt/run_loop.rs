@@ -216,3 +216,130 @@ fn with_no_warm_up_the_allocation_counter_sees_the_first_tick() {
         assert_eq!(allocations >= 1, armed_from_start, "warmup {warmup}: {allocations} allocations counted");
     }
 }
+
+/// A robot that is its own clock: one measurement every `period`, declaring `declared` as
+/// its sample time (FRI's `desiredMsrSampleTime`).
+struct ClockedRobot {
+    inner: LoopbackLink,
+    period: Duration,
+    declared: Option<f64>,
+}
+
+impl reblend::rt::RobotLink for ClockedRobot {
+    fn dofs(&self) -> usize {
+        self.inner.dofs()
+    }
+    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
+        self.inner.try_measure(q)
+    }
+    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
+        self.inner.try_send(s, now)
+    }
+    fn wait_for_measurement(&mut self) -> Result<(), reblend::rt::LinkError> {
+        std::thread::sleep(self.period);
+        Ok(())
+    }
+    fn sample_time_s(&self) -> Option<f64> {
+        self.declared
+    }
+}
+
+/// Paced by the robot, a tick steps the robot's cycle, not `loop.rate_hz`'s period: a
+/// robot at 2 ms under the default 1000 Hz moved at half speed, and the joint limiter
+/// (working at the assumed 1 ms) let the other mismatch through at twice the velocity limit.
+#[test]
+fn robot_pacing_steps_the_robots_sample_time_not_the_configured_period() {
+    for (declared, expected) in [(Some(0.002), 0.002), (None, 0.001)] {
+        let (mut loop_ports, mut e) = ports();
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let settings = LoopSettings {
+            pacing: Pacing::Robot,
+            period_ns: 1_000_000,
+            warmup_ticks: 0,
+            telemetry_every: 10,
+            stop_within_s: 0.1,
+        };
+        let s = shutdown.clone();
+        let rt = std::thread::spawn(move || {
+            let params =
+                ControllerParams { limits: JointLimits::lwr4(5.0), start_blend: 1.0, filter: WeightFilter::First };
+            let mut ctl = Controller::new(7, params);
+            let mut robot =
+                ClockedRobot { inner: LoopbackLink::new(&[0.0; 7]), period: Duration::from_micros(200), declared };
+            run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &s)
+        });
+        e.record_on.store(true, Ordering::Release);
+        std::thread::sleep(Duration::from_millis(50));
+        e.record_on.store(false, Ordering::Release);
+        std::thread::sleep(Duration::from_millis(5));
+        shutdown.store(true, Ordering::SeqCst);
+        rt.join().unwrap();
+        let mut dts = Vec::new();
+        while let Ok(ev) = e.record.pop() {
+            if let RecordEvent::Tick { dt, .. } = ev {
+                dts.push(dt);
+            }
+        }
+        assert!(dts.len() > 10, "{} ticks recorded", dts.len());
+        assert!(dts.iter().all(|&dt| dt == expected), "declared {declared:?}: steps {:?}", &dts[..10]);
+    }
+}
+
+/// A shutdown while running stops the movement before the loop leaves, and a recording
+/// that is on holds that stop as a command, so its replay stops where the run did (it
+/// used to miss it and diverge by 1e-3 rad).
+#[test]
+fn a_shutdown_while_recording_records_the_stop_it_performs() {
+    let mut m = reach_standin::model().unwrap();
+    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
+    m.alpha_m = 400.0;
+    let prepared = PreparedPolicy::from_model(&m, WeightFilter::Second).unwrap();
+    let home: Vec<f64> = reach_standin::HOME_DEG.iter().map(|d| d.to_radians()).collect();
+    let (mut loop_ports, mut e) = ports();
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let settings = LoopSettings {
+        pacing: Pacing::Timer,
+        period_ns: 1_000_000,
+        warmup_ticks: 0,
+        telemetry_every: 10,
+        stop_within_s: 2.0,
+    };
+    let rt = {
+        let shutdown = shutdown.clone();
+        std::thread::spawn(move || {
+            let params = ControllerParams {
+                limits: JointLimits::lwr4(300f64.to_radians()),
+                start_blend: 1.0,
+                filter: WeightFilter::Second,
+            };
+            let mut ctl = Controller::new(7, params);
+            let mut robot = LoopbackLink::new(&home);
+            run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &shutdown);
+            *ctl.telemetry()
+        })
+    };
+    assert_eq!(call(&mut e, RtCommand::Swap(Box::new(prepared))).result, Ok("model swapped in"));
+    assert!(e.env.push(EnvUpdate::new(0, 1, &[0.8, 0.6])).is_ok());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while call(&mut e, RtCommand::Status).status.env_applied == 0 {
+        assert!(Instant::now() < deadline, "the update was never applied");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    e.record_on.store(true, Ordering::Release);
+    assert_eq!(call(&mut e, RtCommand::Start).result, Ok("running"));
+    std::thread::sleep(Duration::from_millis(100));
+    shutdown.store(true, Ordering::SeqCst);
+    let end = rt.join().unwrap();
+    assert_eq!(end.state, State::Ready as u32);
+    let mut events = Vec::new();
+    while let Ok(ev) = e.record.pop() {
+        events.push(ev);
+    }
+    let stop = events.iter().position(|ev| {
+        matches!(ev, RecordEvent::Command { what: reblend::rt::record::RecordedCommand::Stop, ok: true, .. })
+    });
+    let stop = stop.expect("the shutdown's stop is in the recording");
+    let ticks_after = events[stop..].iter().filter(|ev| matches!(ev, RecordEvent::Tick { .. })).count();
+    assert!(ticks_after > 0, "the stop comes before the ticks that brake");
+    assert!(matches!(events.last(), Some(RecordEvent::End { .. })));
+}
