@@ -34,15 +34,19 @@ pub enum DbError {
     /// Two entries share the same environment state.
     #[error("entries {a} and {b} have the same q {q:?}")]
     DuplicateQ { a: usize, b: usize, q: Vec<f64> },
-    /// A DMP is malformed.
-    #[error("entry {entry}: {source}")]
-    Dmp { entry: usize, source: DmpError },
+    /// A DMP is malformed. (The causes are not `source`s: the message holds them
+    /// already, and a chained source would print them twice.)
+    #[error("entry {entry}: {error}")]
+    Dmp { entry: usize, error: DmpError },
     /// A demonstration is malformed.
-    #[error("demonstration {entry}: {source}")]
-    Demo { entry: usize, source: TrajectoryError },
+    #[error("demonstration {entry}: {error}")]
+    Demo { entry: usize, error: TrajectoryError },
     /// A file could not be read.
-    #[error("cannot read {}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("cannot read {}: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
+    /// An entry's environment state has no component.
+    #[error("entry {entry}: q is empty (an environment state has at least one component)")]
+    EmptyQ { entry: usize },
     /// A manifest is not valid TOML or has unknown/missing keys.
     #[error("{}: {reason}", path.display())]
     Manifest { path: PathBuf, reason: String },
@@ -88,10 +92,10 @@ impl TrajectoryDb {
         let first = entries.first().ok_or(DbError::Empty)?;
         let (n, f, b) = (first.q.len(), first.dmp.dofs(), first.dmp.basis());
         if n == 0 {
-            return Err(DbError::Inconsistent { entry: 0, what: "state dimension", got: 0, expected: 1 });
+            return Err(DbError::EmptyQ { entry: 0 });
         }
         for (k, e) in entries.iter().enumerate() {
-            e.dmp.validate().map_err(|source| DbError::Dmp { entry: k, source })?;
+            e.dmp.validate().map_err(|error| DbError::Dmp { entry: k, error })?;
             for (what, got, expected) in
                 [("state dimension", e.q.len(), n), ("DoF count", e.dmp.dofs(), f), ("basis count", e.dmp.basis(), b)]
             {
@@ -119,7 +123,7 @@ impl TrajectoryDb {
             .iter()
             .enumerate()
             .map(|(k, (q, demo))| {
-                let dmp = Dmp::fit(demo, basis).map_err(|source| DbError::Dmp { entry: k, source })?;
+                let dmp = Dmp::fit(demo, basis).map_err(|error| DbError::Dmp { entry: k, error })?;
                 Ok(Entry { q: q.clone(), dmp })
             })
             .collect::<Result<Vec<_>, DbError>>()?;
@@ -172,7 +176,7 @@ impl TrajectoryDb {
         self.entries
             .iter()
             .enumerate()
-            .map(|(k, e)| e.dmp.rollout(e.dmp.tau(), samples).map_err(|source| DbError::Demo { entry: k, source }))
+            .map(|(k, e)| e.dmp.rollout(e.dmp.tau(), samples).map_err(|error| DbError::Demo { entry: k, error }))
             .collect()
     }
 }
@@ -193,7 +197,7 @@ struct RawDemo {
 /// Reads a manifest: the `(q, trajectory)` of every `[[demo]]`, CSV paths relative to
 /// the manifest's folder.
 pub fn read_manifest(path: &Path) -> Result<Vec<(Vec<f64>, Trajectory)>, DbError> {
-    let text = std::fs::read_to_string(path).map_err(|source| DbError::Io { path: path.into(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|error| DbError::Io { path: path.into(), error })?;
     let dir = path.parent().unwrap_or(Path::new("."));
     parse_manifest(&text, path)?.into_iter().map(|(q, csv)| Ok((q, read_csv(&dir.join(csv))?))).collect()
 }
@@ -225,7 +229,7 @@ pub fn parse_manifest(text: &str, path: &Path) -> Result<Vec<(Vec<f64>, PathBuf)
 /// `t, dof0, dof1, …` of finite numbers with strictly increasing `t`. Blank lines and
 /// lines starting with `#` are skipped. Errors name the file and line.
 pub fn read_csv(path: &Path) -> Result<Trajectory, DbError> {
-    let text = std::fs::read_to_string(path).map_err(|source| DbError::Io { path: path.into(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|error| DbError::Io { path: path.into(), error })?;
     parse_csv(&text, path)
 }
 

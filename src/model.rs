@@ -157,6 +157,13 @@ impl Model {
         if b.lo.iter().zip(&b.hi).any(|(lo, hi)| !(lo.is_finite() && hi.is_finite() && lo <= hi)) {
             return Err(ModelError::Invalid("q_bounds: every lo must be finite and ≤ its hi".into()));
         }
+        // The bounds are where the daemon accepts states: its own demonstrations lie there.
+        if let Some((k, e)) = self.db.entries().iter().enumerate().find(|(_, e)| !b.contains(&e.q)) {
+            return Err(ModelError::Invalid(format!(
+                "q_bounds (lo {:?}, hi {:?}) exclude entry {k}'s q {:?}: the bounds must hold the model's own states",
+                b.lo, b.hi, e.q
+            )));
+        }
         Ok(())
     }
 
@@ -284,6 +291,22 @@ mod tests {
         }
         let e = Model::from_json(&v.to_string(), Path::new("wrap.json")).unwrap_err().to_string();
         assert!(e.contains("basis") && e.contains("more than"), "{e}");
+    }
+
+    /// State bounds that leave out one of the model's own demonstrations are refused: the
+    /// daemon would reject the very states the database solves.
+    #[test]
+    fn bounds_must_hold_the_models_own_states() {
+        let dmp = |g: f64| crate::dmp::Dmp::from_parts(3.0, vec![0.0; 7], vec![0.0; 7], vec![g; 7], 2, vec![0.0; 14]);
+        let entries =
+            (0..2).map(|k| crate::db::Entry { q: vec![k as f64, 0.0], dmp: dmp(0.1 * k as f64).unwrap() }).collect();
+        let mut m = Model::new(crate::db::TrajectoryDb::new(entries).unwrap(), None);
+        assert!(m.validate().is_ok());
+        m.q_bounds = StateBounds { lo: vec![5.0, 5.0], hi: vec![5.0, 5.0] };
+        let e = m.validate().unwrap_err().to_string();
+        assert!(e.contains("exclude entry 0's q [0.0, 0.0]"), "{e}");
+        m.q_bounds = StateBounds { lo: vec![0.0, 0.0], hi: vec![1.0, 0.0] };
+        assert!(m.validate().is_ok(), "bounds are inclusive");
     }
 
     #[test]

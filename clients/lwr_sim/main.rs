@@ -61,7 +61,7 @@ struct Args {
     stats_dir: Option<PathBuf>,
     /// Write the reaching demonstrations (IK + minimum-jerk joint trajectories, CSV +
     /// manifest.toml) into this directory and exit.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "write_pouring_demos")]
     write_reaching_demos: Option<PathBuf>,
     /// Write the pouring demonstrations (the scripted expert of reblend::tasks::pour, CSV +
     /// manifest.toml) into this directory and exit.
@@ -110,7 +110,7 @@ fn run(args: Args) -> Result<()> {
     }
     reblend::ipc::check_instance(&args.instance).map_err(|e| anyhow!("--instance: {e}"))?;
     if args.lockstep && cfg.lockstep.is_none() {
-        cfg.lockstep = Some(std::time::Duration::from_secs(1));
+        cfg.lockstep = Some(cfg.lockstep_timeout);
     }
     if let Some(d) = args.stats_dir {
         cfg.stats_dir = Some(d);

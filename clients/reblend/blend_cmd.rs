@@ -88,7 +88,7 @@ pub fn run(a: BlendArgs) -> Result<()> {
     if let Some(s) = a.switch_at
         && !(s.is_finite() && s >= 0.0 && s < duration)
     {
-        bail!("--switch-at must lie in [0, {duration}) s, got {s}");
+        bail!("--switch-at must lie in [0, {}) s, got {s}", (duration * 1e6).round() / 1e6);
     }
     let dt = 1.0 / a.rate;
     let samples = (duration / dt).round() as usize + 1;

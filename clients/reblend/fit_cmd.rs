@@ -13,8 +13,9 @@ use crate::args::Task;
 /// Arguments of `reblend fit`.
 #[derive(clap::Args)]
 pub struct FitArgs {
-    /// Built-in task whose database to generate (eq. 14 ground truth for `obstacle`).
-    #[arg(long, conflicts_with = "demos", required_unless_present = "demos")]
+    /// Built-in task whose database to generate (eq. 14 ground truth for `obstacle`); with
+    /// --demos, the task the demonstrations are of (reach or pour), stored in the model.
+    #[arg(long, required_unless_present = "demos")]
     task: Option<Task>,
     /// Manifest TOML listing demonstration CSVs (`t, dof0, …`) and the q of each.
     #[arg(long)]
@@ -43,7 +44,10 @@ pub fn run(a: FitArgs) -> Result<()> {
         bail!("--alpha-s must be a positive number of 1/s, got {}", a.alpha_s);
     }
     let mut model = match (&a.task, &a.demos) {
-        (Some(task), _) => {
+        (Some(task @ (Task::Obstacle | Task::ReachStandin)), Some(_)) => {
+            bail!("--task {} generates its own database: give it without --demos", task.name())
+        }
+        (Some(task), None) => {
             let mut model = task.model()?;
             if let Some(b) = a.basis {
                 model.db = match task {
@@ -56,7 +60,7 @@ pub fn run(a: FitArgs) -> Result<()> {
             }
             model
         }
-        (None, Some(manifest)) => {
+        (task, Some(manifest)) => {
             let demos = read_manifest(manifest)?;
             let basis = a.basis.unwrap_or(30);
             let db = TrajectoryDb::fit(&demos, basis).with_context(|| format!("fitting {}", manifest.display()))?;
@@ -74,7 +78,7 @@ pub fn run(a: FitArgs) -> Result<()> {
                 worst.1,
                 worst.0
             );
-            Model::new(db, None)
+            Model::new(db, task.map(|t| t.name().to_string()))
         }
         (None, None) => bail!("give --task or --demos"),
     };

@@ -121,6 +121,12 @@ fn schema(a: SchemaArgs) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    // A closed stdout (`reblend status --json | head -1`) ends the process quietly, as it
+    // does any Unix filter, instead of panicking in println!.
+    // SAFETY: signal() with SIG_DFL installs no handler code; nothing else is running yet.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bench(a) => bench::run(a),

@@ -163,9 +163,9 @@ pub struct StateArgs {
     /// Rows per second when streaming.
     #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     rate: f64,
-    /// Repeat the file this many times.
-    #[arg(long, default_value_t = 1)]
-    repeat: usize,
+    /// Send the file this many times over (at least 1).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    repeat: u64,
     #[command(flatten)]
     target: Target,
 }
@@ -219,7 +219,7 @@ pub fn state(a: StateArgs) -> Result<()> {
         (None, None) => bail!("give a state or --from FILE"),
     };
     if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) {
-        bail!("--rate must be between 0 and 100000 Hz, got {}", a.rate);
+        bail!("--rate must be above 0 and at most 100000 Hz, got {}", a.rate);
     }
     let d = Daemon::connect(&a.target.instance)?;
     let before = d.status()?;
@@ -227,7 +227,7 @@ pub fn state(a: StateArgs) -> Result<()> {
     let period = Duration::from_secs_f64(1.0 / a.rate);
     let start = Instant::now();
     let mut sent = 0u64;
-    for _ in 0..a.repeat.max(1) {
+    for _ in 0..a.repeat {
         for q in &rows {
             let next = start + period.mul_f64(sent as f64);
             if let Some(wait) = next.checked_duration_since(Instant::now()) {
@@ -349,6 +349,12 @@ pub struct MetricArgs {
     /// Send the model's metric before RL (`initial_metric`) instead.
     #[arg(long)]
     initial: bool,
+    /// The α_m of the model the daemon runs. The daemon blends with its own model's α_m and
+    /// only takes M; with this, the metric goes as √(α_file/α_running)·Z, so the daemon
+    /// weighs by α_file·M_file exactly as `reblend load FILE` would. Without it the file's
+    /// α_m is not sent (the command says so when it is not 1).
+    #[arg(long)]
+    alpha_model: Option<f64>,
     #[command(flatten)]
     target: Target,
 }
@@ -360,7 +366,28 @@ pub fn set_metric(a: MetricArgs) -> Result<()> {
     } else {
         &m.metric
     };
+    let metric = match a.alpha_model {
+        Some(running) => {
+            if !(running.is_finite() && running > 0.0) {
+                bail!("--alpha-model must be positive and finite, got {running}");
+            }
+            let scale = (m.alpha_m / running).sqrt();
+            let z: Vec<f64> = metric.z().iter().map(|v| v * scale).collect();
+            reblend::metric::Metric::from_z(metric.dim(), &z)
+                .map_err(|e| anyhow!("the metric scaled by √({} / {running}): {e}", m.alpha_m))?
+        }
+        None => metric.clone(),
+    };
     let d = Daemon::connect(&a.target.instance)?;
-    println!("{}", d.set_metric(metric)?);
+    println!("{}", d.set_metric(&metric)?);
+    if a.alpha_model.is_none() && m.alpha_m != 1.0 {
+        println!(
+            "note: {}'s α_m = {} was not sent: the daemon weighs by its running model's α_m times this M; give \
+             --alpha-model (the running model's α_m) to weigh by {}·M, or load the file",
+            a.model.display(),
+            m.alpha_m,
+            m.alpha_m
+        );
+    }
     Ok(())
 }

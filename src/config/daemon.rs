@@ -338,7 +338,7 @@ impl Config {
             }
             (Link::Loopback, Pacing::Robot) => {
                 return Err(
-                    "loop.pacing = \"robot\" needs a robot with a clock: robot.link = \"iceoryx2\" or \"fri-udp\""
+                    "loop.pacing = \"robot\" needs a robot with a clock: robot.link = \"iceoryx2-board\", \"iceoryx2\" or \"fri-udp\""
                         .into(),
                 );
             }
@@ -396,7 +396,9 @@ impl Config {
             limits.vel_max[j] = vel[j] * d2r;
             limits.acc_max[j] = acc[j] * d2r;
             if home[j].abs() > pos[j] {
-                return Err(format!("robot.home_deg[{j}] = {} lies outside limits.position_deg ±{}", home[j], pos[j]));
+                // The default limits come from radians: 119.99999999999999° reads as 120.
+                let limit = (pos[j] * 1e6).round() / 1e6;
+                return Err(format!("robot.home_deg[{j}] = {} lies outside limits.position_deg ±{limit}", home[j]));
             }
         }
         let filter: WeightFilter =
@@ -423,7 +425,8 @@ impl Config {
         if start_blend > Duration::from_secs(60) {
             return Err("blend.start_blend: at most 60 s".into());
         }
-        let telemetry_hz = raw.telemetry.rate_hz.unwrap_or(50.0);
+        // Unset: 50 Hz, or the loop's rate when that is slower.
+        let telemetry_hz = raw.telemetry.rate_hz.unwrap_or(50f64.min(rate_hz));
         if !(telemetry_hz.is_finite() && telemetry_hz > 0.0 && telemetry_hz <= rate_hz) {
             return Err(format!(
                 "telemetry.rate_hz = {telemetry_hz}: must be positive and at most loop.rate_hz ({rate_hz})"
@@ -561,6 +564,16 @@ mod tests {
 
     fn parse(text: &str) -> Result<Config> {
         Config::from_toml(text, Path::new("/etc/reblendd.toml"))
+    }
+
+    /// A slow loop alone is a valid config: the telemetry's default follows it down.
+    #[test]
+    fn a_loop_slower_than_the_telemetry_default_needs_no_telemetry_key() {
+        let c = parse("[loop]\nrate_hz = 10\n").unwrap();
+        assert_eq!(c.telemetry_every, 1);
+        assert_eq!(parse("").unwrap().telemetry_every, 20);
+        let e = parse("[loop]\nrate_hz = 10\n[telemetry]\nrate_hz = 50\n").unwrap_err().to_string();
+        assert!(e.contains("telemetry.rate_hz = 50"), "{e}");
     }
 
     #[test]

@@ -203,6 +203,8 @@ pub struct Config {
     /// simulated time one sample time per cycle; a cycle without an answer within this is a
     /// missed answer (`None`: real-time pacing, one measurement per sample time).
     pub lockstep: Option<std::time::Duration>,
+    /// `fri.lockstep_timeout`, also what `lwr-sim --lockstep` waits.
+    pub lockstep_timeout: std::time::Duration,
     /// The world around the robot.
     pub world: WorldKind,
     /// The pouring world's balance-noise seed (the `k`-th pour reads `seed + k`).
@@ -274,21 +276,27 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             return Err(format!("joints.home_deg[{j}] lies outside the joint limits"));
         }
     }
+    // Validated whatever the pacing: `lwr-sim --lockstep` uses it too.
+    let lockstep_timeout = parse_duration(raw.fri.lockstep_timeout.as_deref().unwrap_or("1s"))
+        .map_err(|e| format!("fri.lockstep_timeout: {e}"))?;
+    if lockstep_timeout.is_zero() || lockstep_timeout > std::time::Duration::from_secs(60) {
+        return Err(format!("fri.lockstep_timeout = {lockstep_timeout:?}: must be in (0, 60 s]"));
+    }
     let lockstep = match raw.fri.pacing.as_deref().unwrap_or("realtime") {
         "realtime" => None,
-        "lockstep" => {
-            let d = parse_duration(raw.fri.lockstep_timeout.as_deref().unwrap_or("1s"))
-                .map_err(|e| format!("fri.lockstep_timeout: {e}"))?;
-            if d.is_zero() || d > std::time::Duration::from_secs(60) {
-                return Err(format!("fri.lockstep_timeout = {d:?}: must be in (0, 60 s]"));
-            }
-            Some(d)
-        }
+        "lockstep" => Some(lockstep_timeout),
         other => return Err(format!("fri.pacing = {other:?}: expected \"realtime\" or \"lockstep\"")),
     };
+    let misses_to_mon = raw.fri.misses_to_mon.unwrap_or(3);
+    if misses_to_mon < 2 {
+        return Err(format!(
+            "fri.misses_to_mon = {misses_to_mon}: must be at least 2 (one late answer is FRI's normal jitter)"
+        ));
+    }
     let world = world_kind("world.kind", raw.world.kind.as_deref().unwrap_or("none"))?;
     let pour_seed = raw.world.pour_seed.unwrap_or(1);
     Ok(Config {
+        lockstep_timeout,
         world,
         pour_seed,
         lockstep,
@@ -301,7 +309,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             seed: raw.joints.seed.unwrap_or(1),
             cycles_to_cmd: raw.fri.cycles_to_cmd.unwrap_or(100),
             start_quality,
-            misses_to_mon: raw.fri.misses_to_mon.unwrap_or(3).max(2),
+            misses_to_mon,
             min_quality,
             home,
             step_tolerance: 1.5,
@@ -346,6 +354,26 @@ mod tests {
         for bad in ["[fri]\npacing = \"fast\"\n", "[fri]\npacing = \"lockstep\"\nlockstep_timeout = \"0s\"\n"] {
             let Err(e) = from_toml(bad) else { panic!("{bad} was accepted") };
             assert!(e.contains("fri.pacing") || e.contains("fri.lockstep_timeout"), "{bad}: {e}");
+        }
+    }
+
+    /// `lwr-sim --lockstep` waits the configured timeout, so the key is read and checked
+    /// whatever `fri.pacing` says (it was ignored, and "0s" accepted, under realtime).
+    #[test]
+    fn the_lockstep_timeout_is_read_and_checked_under_either_pacing() {
+        let c = from_toml("[fri]\nlockstep_timeout = \"100ms\"\n").unwrap();
+        assert_eq!((c.lockstep, c.lockstep_timeout), (None, std::time::Duration::from_millis(100)));
+        let Err(e) = from_toml("[fri]\nlockstep_timeout = \"0s\"\n") else { panic!("0s was accepted") };
+        assert!(e.contains("fri.lockstep_timeout"), "{e}");
+    }
+
+    /// Below its documented minimum, `fri.misses_to_mon` is an error, not quietly 2.
+    #[test]
+    fn misses_to_mon_below_two_is_refused() {
+        assert_eq!(from_toml("[fri]\nmisses_to_mon = 2\n").unwrap().params.misses_to_mon, 2);
+        for n in [0, 1] {
+            let Err(e) = from_toml(&format!("[fri]\nmisses_to_mon = {n}\n")) else { panic!("{n} was accepted") };
+            assert!(e.contains("fri.misses_to_mon") && e.contains("at least 2"), "{e}");
         }
     }
 }

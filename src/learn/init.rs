@@ -72,7 +72,7 @@ pub fn distance_matrix(db: &TrajectoryDb, samples: usize) -> Result<DMatrix<f64>
     for i in 0..m {
         for j in i + 1..m {
             let v = distance(&rollouts[i], &rollouts[j], None, samples)
-                .map_err(|source| DbError::Demo { entry: j, source })?;
+                .map_err(|error| DbError::Demo { entry: j, error })?;
             d[(i, j)] = v;
             d[(j, i)] = v;
         }

@@ -24,7 +24,7 @@ pub fn database(
             let weights: Vec<f64> = (0..dofs * basis).map(|_| 50.0 * rng.normal()).collect();
             let tau = rng.range(2.0, 14.0);
             let dmp = Dmp::from_parts(tau, y0, vec![0.0; dofs], goal, basis, weights)
-                .map_err(|source| DbError::Dmp { entry: k, source })?;
+                .map_err(|error| DbError::Dmp { entry: k, error })?;
             Ok(Entry { q, dmp })
         })
         .collect::<Result<Vec<_>, DbError>>()?;

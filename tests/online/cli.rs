@@ -101,6 +101,21 @@ fn fit_from_demonstrations() {
     assert!(std::fs::read_to_string(d.join("o.csv")).unwrap().starts_with("t,pos0,pos1,vel0,vel1\n"));
 }
 
+/// `--task` with `--demos` names what the demonstrations are of (the pouring manifest's
+/// documented command); a task that generates its own database refuses demonstrations.
+#[test]
+fn fit_from_demonstrations_stores_the_task_they_are_of() {
+    let d = TempDir::new("demos-task");
+    d.write("a.csv", &smooth_demo(1.0));
+    d.write("b.csv", &smooth_demo(2.0));
+    d.write("m.toml", "[[demo]]\ncsv = \"a.csv\"\nq = [0.0]\n\n[[demo]]\ncsv = \"b.csv\"\nq = [1.0]\n");
+    let o = reblend(d.path(), &["fit", "--demos", "m.toml", "--basis", "20", "--task", "pour", "--out", "m.json"], T);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(Model::load(&d.join("m.json")).unwrap().task.as_deref(), Some("pour"));
+    fails_with(&d, &["fit", "--demos", "m.toml", "--task", "obstacle", "--out", "x.json"], &["without --demos"]);
+    assert!(!d.join("x.json").exists());
+}
+
 #[test]
 fn bad_demonstrations_are_named_with_file_and_line() {
     let d = TempDir::new("bad-demos");
@@ -130,6 +145,11 @@ fn bad_demonstrations_are_named_with_file_and_line() {
     d.write("m.toml", "[[demo]]\ncsv = \"good.csv\"\nq = [0.0]\nspeed = 3\n");
     fails_with(&d, &["fit", "--demos", "m.toml", "--out", "m.json"], &["m.toml", "speed"]);
     fails_with(&d, &["fit", "--demos", "nope.toml", "--out", "m.json"], &["nope.toml"]);
+    // The cause once, not once in the message and again as its chained source.
+    let o = reblend(d.path(), &["fit", "--demos", "nope.toml", "--out", "m.json"], T);
+    assert_eq!(stderr(&o).matches("No such file").count(), 1, "{}", stderr(&o));
+    d.write("m.toml", "[[demo]]\ncsv = \"good.csv\"\nq = []\n");
+    fails_with(&d, &["fit", "--demos", "m.toml", "--out", "m.json"], &["entry 0", "q is empty"]);
     fails_with(&d, &["fit", "--task", "obstacle", "--basis", "1", "--out", "m.json"], &["basis"]);
     assert!(!d.join("m.json").exists(), "no model may be written on failure");
 }
@@ -161,4 +181,42 @@ fn bad_blend_input_is_a_clear_error() {
     let bad = text.replacen("\"z\": [", "\"z\": [[1.0],", 1);
     d.write("badmetric.json", &bad);
     fails_with(&d, &["blend", "--model", "badmetric.json", "--q", "1,2"], &["badmetric.json"]);
+}
+
+/// Options out of range are refused before anything is sent, naming the option.
+#[test]
+fn state_refuses_a_repeat_of_zero() {
+    let d = TempDir::new("repeat0");
+    d.write("q.csv", "0.8,0.6\n");
+    fails_with(&d, &["state", "--from", "q.csv", "--repeat", "0", "--instance", "nobody-here"], &["--repeat"]);
+}
+
+/// Piped into a reader that stops early (`| head -1`), a command ends as Unix filters
+/// do, not with a panic and a backtrace.
+#[test]
+fn a_closed_stdout_ends_the_command_quietly() {
+    use std::os::unix::process::ExitStatusExt as _;
+    use std::process::{Command, Stdio};
+    let d = TempDir::new("sigpipe");
+    let mut c = Command::new(env!("CARGO_BIN_EXE_reblend"));
+    c.args(["fit", "--task", "obstacle", "--out", "m.json"]).current_dir(d.path()).stdin(Stdio::null());
+    let mut child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    drop(child.stdout.take()); // the reader is gone before the first line
+    let o = crate::util::output_within_child(child, T);
+    let err = stderr(&o);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(o.status.signal(), Some(libc::SIGPIPE), "{:?}: {err}", o.status);
+}
+
+/// lwr-sim writes one set of demonstrations per call: asked for both, it says so instead of
+/// writing one and exiting 0.
+#[test]
+fn lwr_sim_refuses_two_demonstration_sets_at_once() {
+    let d = TempDir::new("sim-demos");
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_lwr-sim"));
+    c.args(["--write-reaching-demos", "a", "--write-pouring-demos", "b"]).current_dir(d.path());
+    let o = crate::util::output_within(c, T);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("cannot be used with"), "{}", stderr(&o));
+    assert!(!d.join("a").exists() && !d.join("b").exists());
 }

@@ -451,6 +451,31 @@ fn a_killed_daemon_restarts_on_the_same_instance_and_clients_reconnect() {
     counters_add_up(&s);
     // set-metric through the CLI: the model's own metric is accepted.
     d.ok(&["set-metric", "--model", model.to_str().unwrap()]);
+    // A file's α_m goes with its metric when the running model's α_m is given: M/4 at
+    // 4 α_m weighs exactly as the running model does. Without it only M/4 goes, and the
+    // command says that the file's α_m was not sent.
+    let mut quarter = Model::load(&model).unwrap();
+    let alpha = quarter.alpha_m;
+    let z: Vec<f64> = quarter.metric.z().iter().map(|v| 0.5 * v).collect();
+    quarter.metric = reblend::metric::Metric::from_z(quarter.metric.dim(), &z).unwrap();
+    quarter.alpha_m = 4.0 * alpha;
+    let file = models.join("quarter.json");
+    quarter.save(&file).unwrap();
+    let targets = |d: &Daemon| {
+        std::thread::sleep(Duration::from_millis(50)); // a few ticks: the telemetry holds the new targets
+        status(d).top_target
+    };
+    let before = targets(&d);
+    let out = d.ok(&["set-metric", "--model", file.to_str().unwrap(), "--alpha-model", &alpha.to_string()]);
+    assert!(!out.contains("not sent"), "{out}");
+    let same = targets(&d);
+    for (a, b) in before.iter().zip(&same) {
+        assert!((a - b).abs() < 1e-9, "{before:?} → {same:?}");
+    }
+    let out = d.ok(&["set-metric", "--model", file.to_str().unwrap()]);
+    assert!(out.contains("not sent"), "{out}");
+    let flatter = targets(&d);
+    assert!(flatter[0] < before[0] - 1e-3, "M/4 at the running α_m spreads the weights: {before:?} → {flatter:?}");
 }
 
 /// `write-stats --reset` writes the files, then starts a new measurement window (what the

@@ -64,7 +64,17 @@ pub fn reblend(dir: &Path, args: &[&str], deadline: Duration) -> Output {
 /// killed and reaped, and the test fails.
 pub fn output_within(mut command: Command, deadline: Duration) -> Output {
     let what = format!("{command:?}");
-    let mut child = command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn");
+    let child = command.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn");
+    wait_output(child, &what, deadline)
+}
+
+/// [`output_within`] for a child already spawned (e.g. one whose stdout the test closed).
+pub fn output_within_child(child: std::process::Child, deadline: Duration) -> Output {
+    let what = format!("child {}", child.id());
+    wait_output(child, &what, deadline)
+}
+
+fn wait_output(mut child: std::process::Child, what: &str, deadline: Duration) -> Output {
     let start = Instant::now();
     loop {
         match child.try_wait().expect("try_wait") {
