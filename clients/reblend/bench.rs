@@ -363,7 +363,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
         report::write_rounds(&ctx.out, &all_rounds, seconds, root)?
     };
     println!("\n{md}");
-    println!("wrote {} (summary.md, plot_*.svg/png, one directory per scenario)", ctx.out.display());
+    println!(
+        "wrote {} (summary.md{})",
+        ctx.out.display(),
+        if rounds == 1 { ", plot_*.svg/png, one directory per scenario" } else { "; roundK/: each round's report" }
+    );
     if interrupted() {
         bail!("interrupted: the summary covers the {ran} scenario runs that ran");
     }
@@ -550,12 +554,11 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outco
     };
     let ports = configs::free_ports()?;
     let prio = if s.fifo { ctx.priority } else { 0 };
-    let daemon_cfg = match link {
+    let mut daemon_cfg = match link {
         Some(l) => configs::daemon_on_robot(l, ports, prio.into(), s.spin_us.into(), s.awake),
         None => configs::daemon_on_timer(prio.into(), s.awake),
     };
     let last_cpu = std::thread::available_parallelism().map_or(0, |n| n.get() - 1) as i64;
-    let mut daemon_cfg = daemon_cfg;
     if s.one_cpu {
         daemon_cfg.realtime.cpu = Some(last_cpu);
     }

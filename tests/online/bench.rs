@@ -107,6 +107,53 @@ fn bad_arguments_are_refused_with_a_reason() {
     assert!(o.status.success() && crate::util::stdout(&o).lines().any(|l| l == "iceoryx2-1khz-load-nofifo"));
 }
 
+/// `--rounds`: each round in its own directory with its own report, the order reversed
+/// in the second, and the top summary pairing the link with FRI-UDP round by round; the
+/// `-onecpu` pair pins both ends to one CPU in both processes' configs.
+#[test]
+fn rounds_alternate_the_order_and_pair_each_link_with_udp() {
+    let dir = TempDir::new("bench-rounds");
+    let out = dir.join("out");
+    let o = crate::util::reblend(
+        dir.path(),
+        &[
+            "bench",
+            "--seconds",
+            "1",
+            "--no-load",
+            "--rounds",
+            "2",
+            "--only",
+            "iceoryx2-board-1khz-onecpu,fri-udp-1khz-onecpu",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Duration::from_secs(240),
+    );
+    let text = crate::util::stdout(&o);
+    assert!(o.status.success(), "{text}\n{}", crate::util::stderr(&o));
+    let order: Vec<&str> = text.lines().filter(|l| l.starts_with('[')).map(|l| l.split(' ').nth(1).unwrap()).collect();
+    assert_eq!(
+        order,
+        ["iceoryx2-board-1khz-onecpu", "fri-udp-1khz-onecpu", "fri-udp-1khz-onecpu", "iceoryx2-board-1khz-onecpu"]
+    );
+    for round in ["round1", "round2"] {
+        let summary = std::fs::read_to_string(out.join(round).join("summary.md")).unwrap();
+        assert!(summary.contains("## 5. Robot round trip"), "{round}:\n{summary}");
+        for s in ["iceoryx2-board-1khz-onecpu", "fri-udp-1khz-onecpu"] {
+            assert!(samples(&out.join(round).join(s).join("sim/answer_latency.hgrm")) > 0, "{round}/{s}");
+            for cfg in ["reblendd.toml", "lwr-sim.toml"] {
+                let text = std::fs::read_to_string(out.join(round).join(s).join(cfg)).unwrap();
+                assert!(text.lines().any(|l| l.starts_with("cpu = ")), "{round}/{s}/{cfg} pins no CPU:\n{text}");
+            }
+        }
+    }
+    let top = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(top.contains("## iceoryx2-board-1khz-onecpu against fri-udp-1khz-onecpu: round_trip"), "{top}");
+    assert!(top.contains("Over 2 paired rounds"), "{top}");
+    assert!(top.contains("| iceoryx2-board-1khz-onecpu | 2 |"), "{top}");
+}
+
 /// Every process whose command line mentions `needle` (from /proc).
 fn processes_with(needle: &str) -> Vec<String> {
     let mut found = Vec::new();
