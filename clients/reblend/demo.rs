@@ -59,8 +59,8 @@ pub struct DemoArgs {
     /// Directory for the model, the daemon's log and statistics [default: a new temp dir].
     #[arg(long)]
     dir: Option<PathBuf>,
-    /// Longest the reaching demo runs [s]: the movement normally ends (Done) well before (a
-    /// pour runs to Done).
+    /// Longest the reaching demo runs [s], 2 to 3600 and at least --move-seconds: the
+    /// movement normally ends (Done) well before (a pour runs to Done).
     #[arg(long, default_value_t = 40.0, allow_negative_numbers = true)]
     seconds: f64,
     /// lwr-sim in lockstep: its next measurement leaves as soon as reblendd answered the
@@ -113,13 +113,17 @@ fn summary(dir: &Path, name: &str) -> Result<String> {
 
 pub fn run(a: DemoArgs) -> Result<()> {
     if !(a.seconds.is_finite() && a.seconds >= 2.0 && a.seconds <= 3600.0) {
-        bail!("--seconds must be between 2 and 3600");
+        bail!("--seconds must be between 2 and 3600, got {}", a.seconds);
     }
     if a.lockstep && a.robot != Robot::LwrSim {
         bail!("--lockstep paces lwr-sim: it needs --robot lwr-sim");
     }
     if !(a.move_seconds.is_finite() && a.move_seconds >= 0.0 && a.move_seconds <= a.seconds) {
-        bail!("--move-seconds must be between 0 and --seconds ({})", a.seconds);
+        bail!(
+            "--move-seconds = {} must be between 0 and --seconds ({}): give a longer --seconds or a shorter --move-seconds",
+            a.move_seconds,
+            a.seconds
+        );
     }
     let instance = a.instance.unwrap_or_else(|| format!("demo-{}", std::process::id()));
     ipc::check_instance(&instance).map_err(|e| anyhow!("--instance: {e}"))?;

@@ -148,6 +148,13 @@ impl Observer for LearnObserver<'_> {
 pub fn learn(a: LearnArgs) -> Result<()> {
     let mut model = Model::load(&a.model)?;
     check_dim("--q-rl", &a.q_rl, &model)?;
+    if let Some(k) = model.db.entries().iter().position(|e| e.q == a.q_rl.0) {
+        eprintln!(
+            "note: --q-rl {:?} is database entry {k}'s state; the paper's q_RL is a state without a \
+             demonstration, where the metric decides what is blended",
+            a.q_rl.0
+        );
+    }
     if a.updates == 0 {
         bail!("--updates must be at least 1");
     }

@@ -425,6 +425,13 @@ impl Config {
         if start_blend > Duration::from_secs(60) {
             return Err("blend.start_blend: at most 60 s".into());
         }
+        let warmup_ticks = raw.loop_.warmup_ticks.unwrap_or(100);
+        if warmup_ticks > 1_000_000 {
+            return Err(format!(
+                "loop.warmup_ticks = {warmup_ticks}: at most 1000000, so the RT thread's allocation counter arms \
+                 (at 1 kHz that is 1000 s after start)"
+            ));
+        }
         // Unset: 50 Hz, or the loop's rate when that is slower.
         let telemetry_hz = raw.telemetry.rate_hz.unwrap_or(50f64.min(rate_hz));
         if !(telemetry_hz.is_finite() && telemetry_hz > 0.0 && telemetry_hz <= rate_hz) {
@@ -471,7 +478,7 @@ impl Config {
             instance,
             model: raw.model.map(|m| if m.is_relative() { base.join(m) } else { m }),
             rate_hz,
-            warmup_ticks: raw.loop_.warmup_ticks.unwrap_or(100),
+            warmup_ticks,
             env_poll,
             fifo_priority,
             lock_memory: raw.realtime.lock_memory.unwrap_or(false),
@@ -564,6 +571,14 @@ mod tests {
 
     fn parse(text: &str) -> Result<Config> {
         Config::from_toml(text, Path::new("/etc/reblendd.toml"))
+    }
+
+    /// A warm-up so long that the allocation counter would never arm is refused.
+    #[test]
+    fn a_warm_up_that_never_ends_is_refused() {
+        assert_eq!(parse("[loop]\nwarmup_ticks = 1000000\n").unwrap().warmup_ticks, 1_000_000);
+        let e = parse("[loop]\nwarmup_ticks = 100000000000\n").unwrap_err().to_string();
+        assert!(e.contains("loop.warmup_ticks = 100000000000") && e.contains("arms"), "{e}");
     }
 
     /// A slow loop alone is a valid config: the telemetry's default follows it down.

@@ -220,3 +220,11 @@ fn lwr_sim_refuses_two_demonstration_sets_at_once() {
     assert!(stderr(&o).contains("cannot be used with"), "{}", stderr(&o));
     assert!(!d.join("a").exists() && !d.join("b").exists());
 }
+
+/// A short demo names both options it is about, the default one the user never set too.
+#[test]
+fn a_demo_shorter_than_its_movement_says_which_options_clash() {
+    let d = TempDir::new("demo-short");
+    fails_with(&d, &["demo", "--seconds", "4"], &["--move-seconds = 8", "--seconds (4)", "longer --seconds"]);
+    fails_with(&d, &["demo", "--seconds", "1"], &["--seconds must be between 2 and 3600, got 1"]);
+}
