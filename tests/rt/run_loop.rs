@@ -87,8 +87,11 @@ fn call(e: &mut Ends, cmd: RtCommand) -> RtReply {
     }
 }
 
-#[test]
-fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating() {
+/// The reaching stand-in swapped into a timer-paced loop on its own thread (1 ms, the
+/// allocation counter armed from the first tick, loopback robot at home): the loop's ends,
+/// its shutdown flag, and the thread, which returns the final telemetry and its own
+/// allocation count.
+fn reach_loop() -> (Ends, Arc<AtomicBool>, std::thread::JoinHandle<(Telemetry, u64)>) {
     let mut m = reach_standin::model().unwrap();
     m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
     m.alpha_m = 400.0;
@@ -122,13 +125,24 @@ fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating(
     // The model goes in as a prepared object; the (absent) old one would come back as garbage.
     let r = call(&mut e, RtCommand::Swap(Box::new(prepared)));
     assert_eq!(r.result, Ok("model swapped in"));
-    assert_eq!(call(&mut e, RtCommand::Start).result, Err("no environment state received yet"));
-    assert!(e.env.push(EnvUpdate::new(0, 1, &[0.8, 0.6])).is_ok());
+    (e, shutdown, rt)
+}
+
+/// Sends env state `q` and waits until the loop has applied it.
+fn apply_env(e: &mut Ends, q: &[f64]) {
+    assert!(e.env.push(EnvUpdate::new(0, 1, q)).is_ok());
     let deadline = Instant::now() + Duration::from_secs(10);
-    while call(&mut e, RtCommand::Status).status.env_applied == 0 {
+    while call(e, RtCommand::Status).status.env_applied == 0 {
         assert!(Instant::now() < deadline, "the update was never applied");
         std::thread::sleep(Duration::from_millis(5));
     }
+}
+
+#[test]
+fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating() {
+    let (mut e, shutdown, rt) = reach_loop();
+    assert_eq!(call(&mut e, RtCommand::Start).result, Err("no environment state received yet"));
+    apply_env(&mut e, &[0.8, 0.6]);
     e.record_on.store(true, Ordering::Release);
     let r = call(&mut e, RtCommand::Start);
     assert_eq!(r.result, Ok("running"));
@@ -290,46 +304,13 @@ fn robot_pacing_steps_the_robots_sample_time_not_the_configured_period() {
 /// used to miss it and diverge by 1e-3 rad).
 #[test]
 fn a_shutdown_while_recording_records_the_stop_it_performs() {
-    let mut m = reach_standin::model().unwrap();
-    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
-    m.alpha_m = 400.0;
-    let prepared = PreparedPolicy::from_model(&m, WeightFilter::Second).unwrap();
-    let home: Vec<f64> = reach_standin::HOME_DEG.iter().map(|d| d.to_radians()).collect();
-    let (mut loop_ports, mut e) = ports();
-    let shutdown = Arc::new(AtomicBool::new(false));
-    let settings = LoopSettings {
-        pacing: Pacing::Timer,
-        period_ns: 1_000_000,
-        warmup_ticks: 0,
-        telemetry_every: 10,
-        stop_within_s: 2.0,
-    };
-    let rt = {
-        let shutdown = shutdown.clone();
-        std::thread::spawn(move || {
-            let params = ControllerParams {
-                limits: JointLimits::lwr4(300f64.to_radians()),
-                start_blend: 1.0,
-                filter: WeightFilter::Second,
-            };
-            let mut ctl = Controller::new(7, params);
-            let mut robot = LoopbackLink::new(&home);
-            run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &shutdown);
-            *ctl.telemetry()
-        })
-    };
-    assert_eq!(call(&mut e, RtCommand::Swap(Box::new(prepared))).result, Ok("model swapped in"));
-    assert!(e.env.push(EnvUpdate::new(0, 1, &[0.8, 0.6])).is_ok());
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while call(&mut e, RtCommand::Status).status.env_applied == 0 {
-        assert!(Instant::now() < deadline, "the update was never applied");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let (mut e, shutdown, rt) = reach_loop();
+    apply_env(&mut e, &[0.8, 0.6]);
     e.record_on.store(true, Ordering::Release);
     assert_eq!(call(&mut e, RtCommand::Start).result, Ok("running"));
     std::thread::sleep(Duration::from_millis(100));
     shutdown.store(true, Ordering::SeqCst);
-    let end = rt.join().unwrap();
+    let (end, _) = rt.join().unwrap();
     assert_eq!(end.state, State::Ready as u32);
     let mut events = Vec::new();
     while let Ok(ev) = e.record.pop() {
