@@ -37,27 +37,48 @@ pub struct ReproduceArgs {
     /// Directory for tables.md, results.json and the figures (created if missing).
     #[arg(long)]
     out_dir: PathBuf,
-    /// Seeds per RL state (synthetic: Table I).
-    #[arg(long, default_value_t = 10)]
-    seeds: u64,
+    /// Seeds per RL state (synthetic only: Table I) [default: 10].
+    #[arg(long)]
+    seeds: Option<u64>,
     /// Held-out states the result is reported on (reaching: default 100; pouring: default 20).
     #[arg(long)]
     held_out: Option<usize>,
     /// PoWER updates (reaching: default 30; pouring: default 20).
     #[arg(long)]
     updates: Option<usize>,
-    /// Validation states every choice is made on (pouring).
-    #[arg(long, default_value_t = 60)]
-    validation: usize,
+    /// Validation states every choice is made on (pouring only) [default: 60].
+    #[arg(long)]
+    validation: Option<usize>,
     /// Robot link between reblendd and lwr-sim (reaching, pouring): "iceoryx2-board" (shared
     /// memory without a bridge thread), "iceoryx2" (publish-subscribe) or "fri-udp". In
-    /// lockstep all three give the same results.
-    #[arg(long, default_value = "iceoryx2-board")]
-    link: String,
+    /// lockstep all three give the same results [default: iceoryx2-board].
+    #[arg(long)]
+    link: Option<String>,
     /// Most learning states a candidate may learn at together, 1–8; 1 keeps to the paper's
-    /// single state (reaching). Each roll-out executes once per learning state.
-    #[arg(long, default_value_t = 8)]
-    max_learning_states: usize,
+    /// single state (reaching only). Each roll-out executes once per learning state
+    /// [default: 8].
+    #[arg(long)]
+    max_learning_states: Option<usize>,
+}
+
+impl ReproduceArgs {
+    /// The options given that `experiment` does not use (each is ignored there otherwise).
+    fn not_applying(&self) -> Vec<&'static str> {
+        let given = [
+            ("--seeds", self.seeds.is_some(), [true, false, false]),
+            ("--held-out", self.held_out.is_some(), [false, true, true]),
+            ("--updates", self.updates.is_some(), [false, true, true]),
+            ("--validation", self.validation.is_some(), [false, false, true]),
+            ("--link", self.link.is_some(), [false, true, true]),
+            ("--max-learning-states", self.max_learning_states.is_some(), [false, true, false]),
+        ];
+        let k = match self.experiment {
+            Experiment::Synthetic => 0,
+            Experiment::Reaching => 1,
+            Experiment::Pouring => 2,
+        };
+        given.iter().filter(|(_, set, applies)| *set && !applies[k]).map(|(name, ..)| *name).collect()
+    }
 }
 
 /// Table I states with the paper's initial reward, final reward and updates.
@@ -166,16 +187,25 @@ pub fn validation_states() -> Vec<[f64; 2]> {
 }
 
 pub fn run(a: ReproduceArgs) -> Result<()> {
-    if a.experiment != Experiment::Synthetic && !["iceoryx2-board", "iceoryx2", "fri-udp"].contains(&a.link.as_str()) {
-        anyhow::bail!("--link must be iceoryx2-board, iceoryx2 or fri-udp, got '{}'", a.link);
+    let unused = a.not_applying();
+    if !unused.is_empty() {
+        anyhow::bail!(
+            "{} not used by reproduce {} (see reblend reproduce --help)",
+            unused.join(", "),
+            format!("{:?}", a.experiment).to_lowercase()
+        );
+    }
+    let link = a.link.clone().unwrap_or_else(|| "iceoryx2-board".into());
+    if a.experiment != Experiment::Synthetic && !["iceoryx2-board", "iceoryx2", "fri-udp"].contains(&link.as_str()) {
+        anyhow::bail!("--link must be iceoryx2-board, iceoryx2 or fri-udp, got '{link}'");
     }
     if a.experiment == Experiment::Pouring {
         return crate::reproduce_pour::run(crate::reproduce_pour::PourSettings {
             out_dir: a.out_dir,
             held_out: a.held_out.unwrap_or(20),
             updates: a.updates.unwrap_or(20),
-            validation: a.validation,
-            link: a.link,
+            validation: a.validation.unwrap_or(60),
+            link,
         });
     }
     if a.experiment == Experiment::Reaching {
@@ -183,11 +213,12 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             out_dir: a.out_dir,
             held_out: a.held_out.unwrap_or(100),
             updates: a.updates.unwrap_or(30),
-            link: a.link,
-            max_learning_states: a.max_learning_states,
+            link,
+            max_learning_states: a.max_learning_states.unwrap_or(8),
         });
     }
-    if a.seeds == 0 {
+    let seeds = a.seeds.unwrap_or(10);
+    if seeds == 0 {
         anyhow::bail!("--seeds must be at least 1");
     }
     let t0 = Instant::now();
@@ -240,7 +271,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     for (q, p_init, p_final, p_updates) in TABLE1 {
         let mut curve = vec![0.0; UPDATES + 1];
         let mut finals = Vec::new();
-        for seed in 1..=a.seeds {
+        for seed in 1..=seeds {
             let r = power(&mut task, &q, &init_metric, 1.0, &PowerConfig { seed, ..cfg }, |_| {})?;
             curve[0] += r.initial_reward;
             for h in &r.history {
@@ -256,7 +287,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             }
         }
         for c in &mut curve {
-            *c /= a.seeds as f64;
+            *c /= seeds as f64;
         }
         let final_mean = curve[UPDATES];
         let updates_to_paper_final = curve.iter().position(|&c| c >= p_final);
@@ -281,7 +312,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     }
 
     // Metrics learned at (1.4, 5.1), one per seed: Table II and the generalisation summary.
-    let learned: Vec<Metric> = (1..=a.seeds)
+    let learned: Vec<Metric> = (1..=seeds)
         .map(|seed| {
             power(&mut task, &Q_LEARN, &init_metric, 1.0, &PowerConfig { seed, ..cfg }, |_| {}).map(|r| r.metric)
         })
@@ -386,7 +417,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     let results = Results {
         default_init,
         power: cfg,
-        seeds: a.seeds,
+        seeds,
         inits: inits.into_iter().map(|(c, _)| c).collect(),
         table1,
         table2,

@@ -148,3 +148,28 @@ fn learn_and_eval_refuse_bad_input() {
     }
     assert!(!d.join("l.json").exists());
 }
+
+/// An option the experiment does not use is refused before anything runs, not ignored.
+#[test]
+fn reproduce_refuses_options_its_experiment_does_not_use() {
+    let d = TempDir::new("reproduce-unused");
+    for (args, needle) in [
+        (
+            vec!["reproduce", "synthetic", "--out-dir", "o", "--held-out", "5", "--link", "fri-udp"],
+            "--held-out, --link not used by reproduce synthetic",
+        ),
+        (
+            vec!["reproduce", "reaching", "--out-dir", "o", "--seeds", "3", "--validation", "5"],
+            "--seeds, --validation not used by reproduce reaching",
+        ),
+        (
+            vec!["reproduce", "pouring", "--out-dir", "o", "--max-learning-states", "2"],
+            "--max-learning-states not used by reproduce pouring",
+        ),
+    ] {
+        let o = reblend(d.path(), &args, T);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(stderr(&o).contains(needle), "{args:?}: {}", stderr(&o));
+    }
+    assert!(!d.join("o").exists(), "nothing ran");
+}
