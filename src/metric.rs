@@ -151,6 +151,14 @@ impl Metric {
         Self::from_z(n, &z_rows)
     }
 
+    /// The metric `k M`: `Z` times `√k`, so that `α M` and `(α/k)·(k M)` weigh alike
+    /// (what a daemon running `α_model` needs to be sent to weigh by `α M`: `k = α/α_model`).
+    pub fn scaled(&self, k: f64) -> Result<Self, MetricError> {
+        let s = k.sqrt();
+        let z: Vec<f64> = self.z.iter().map(|v| v * s).collect();
+        Self::from_z(self.n, &z)
+    }
+
     /// State dimension `N`.
     pub fn dim(&self) -> usize {
         self.n

@@ -371,10 +371,9 @@ pub fn set_metric(a: MetricArgs) -> Result<()> {
             if !(running.is_finite() && running > 0.0) {
                 bail!("--alpha-model must be positive and finite, got {running}");
             }
-            let scale = (m.alpha_m / running).sqrt();
-            let z: Vec<f64> = metric.z().iter().map(|v| v * scale).collect();
-            reblend::metric::Metric::from_z(metric.dim(), &z)
-                .map_err(|e| anyhow!("the metric scaled by √({} / {running}): {e}", m.alpha_m))?
+            metric
+                .scaled(m.alpha_m / running)
+                .map_err(|e| anyhow!("the metric scaled by {} / {running}: {e}", m.alpha_m))?
         }
         None => metric.clone(),
     };

@@ -338,9 +338,8 @@ impl Executor {
 
     /// Sends `metric` scaled for `alpha_m` as `√(α_m/α_model) Z`.
     fn send_metric(&mut self, metric: &Metric, alpha_m: f64) -> Result<(), ClientError> {
-        let scale = (alpha_m / self.alpha_model).sqrt();
-        let z: Vec<f64> = metric.z().iter().map(|v| v * scale).collect();
-        let scaled = Metric::from_z(metric.dim(), &z).map_err(|e| ClientError::BadArgument(format!("metric: {e}")))?;
+        let scaled =
+            metric.scaled(alpha_m / self.alpha_model).map_err(|e| ClientError::BadArgument(format!("metric: {e}")))?;
         self.daemon.set_metric(&scaled)?;
         Ok(())
     }

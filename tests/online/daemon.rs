@@ -456,8 +456,7 @@ fn a_killed_daemon_restarts_on_the_same_instance_and_clients_reconnect() {
     // command says that the file's α_m was not sent.
     let mut quarter = Model::load(&model).unwrap();
     let alpha = quarter.alpha_m;
-    let z: Vec<f64> = quarter.metric.z().iter().map(|v| 0.5 * v).collect();
-    quarter.metric = reblend::metric::Metric::from_z(quarter.metric.dim(), &z).unwrap();
+    quarter.metric = quarter.metric.scaled(0.25).unwrap();
     quarter.alpha_m = 4.0 * alpha;
     let file = models.join("quarter.json");
     quarter.save(&file).unwrap();
