@@ -144,8 +144,15 @@ fn send_reply(active: Active, mut reply: Reply) {
     }
 }
 
-/// A model built for this daemon, and its JSON (for recordings).
-pub type Prepared = (PreparedPolicy, LoadedModel);
+/// A model built for this daemon.
+pub struct Prepared {
+    /// What the RT thread swaps in.
+    pub policy: PreparedPolicy,
+    /// Its JSON (for recordings).
+    pub loaded: LoadedModel,
+    /// A warning for the client and the log: see [`Config::limits_warning`].
+    pub warning: Option<String>,
+}
 
 /// The threads the command loop hands work to besides the RT thread.
 pub struct Workers {
@@ -369,12 +376,15 @@ fn finish_load(
     };
     let Some(p) = pending.take_if(|p| result.is_some() || Instant::now() >= p.deadline) else { return };
     let reply = match result {
-        Some(Ok((prepared, loaded))) => {
+        Some(Ok(Prepared { policy, loaded, warning })) => {
             record.swapping(&loaded);
-            match rtc.call(RtCommand::Swap(Box::new(prepared))) {
+            match rtc.call(RtCommand::Swap(Box::new(policy))) {
                 Some(RtReply { result: Ok(m), status, .. }) => {
                     record.swapped(loaded);
-                    Reply::new(ReplyCode::Ok, m, status)
+                    match warning {
+                        Some(w) => Reply::new(ReplyCode::Ok, &format!("{m}; {w}"), status),
+                        None => Reply::new(ReplyCode::Ok, m, status),
+                    }
                 }
                 Some(RtReply { result: Err(m), status, .. }) => Reply::new(ReplyCode::Refused, m, status),
                 None => Reply::new(ReplyCode::Failed, "the RT thread did not answer within 1 s", Telemetry::empty()),
@@ -415,10 +425,15 @@ fn check_and_build(path: &Path, cfg: &Config) -> Result<Prepared, (bool, String)
     let model = Model::load_bounded(path, limits.max_file_bytes).map_err(|e| (true, e.to_string()))?;
     let unnamed = |e: String| (false, e);
     check_model(&model, cfg).map_err(unnamed)?;
-    let (alpha_s, how) = cfg.alpha_s_for(&model);
+    let bounds = model.policy(None, cfg.filter).map_err(|e| unnamed(e.to_string()))?.glide_bounds();
+    let (alpha_s, how) = cfg.alpha_s_for(&model, &bounds);
     let params = BlendParams { alpha_s, ..model.blend_params(cfg.filter) };
-    let prepared = PreparedPolicy::with_params(&model, params).map_err(unnamed)?;
+    let policy = PreparedPolicy::with_params(&model, params).map_err(unnamed)?;
     eprintln!("reblendd: {}: {how}", path.display());
+    let warning = cfg.limits_warning(&bounds);
+    if let Some(w) = &warning {
+        eprintln!("reblendd: {}: {w}", path.display());
+    }
     let step_ns = trial_step_ns(&model, cfg).map_err(unnamed)?;
     let budget_ns = limits.tick_budget * cfg.period_ns() as f64;
     if step_ns > budget_ns {
@@ -431,7 +446,7 @@ fn check_and_build(path: &Path, cfg: &Config) -> Result<Prepared, (bool, String)
         )));
     }
     let json = serde_json::to_value(&model).map_err(|e| unnamed(format!("the model does not serialise: {e}")))?;
-    Ok((prepared, LoadedModel { path: path.display().to_string(), json }))
+    Ok(Prepared { policy, loaded: LoadedModel { path: path.display().to_string(), json }, warning })
 }
 
 /// The model's shape against `[models]` and the robot, its poses against the joint limits.

@@ -14,7 +14,7 @@ use reblend::record::SessionInfo;
 use reblend::rt::{Garbage, LoopPorts, RecordEvent, RecordPorts, RtCommand, RtReply, TickSample};
 use reblend::sys::EventFd;
 
-use crate::commands::{RtClient, prepare};
+use crate::commands::{Prepared, RtClient, prepare};
 
 const RING: usize = 64;
 const STATS_RING: usize = 1 << 16;
@@ -168,7 +168,7 @@ pub fn run(cfg: Config) -> Result<()> {
     let mut rtc = RtClient::new(cmd_tx, reply_rx, reply_ready);
     if let Some(path) = &cfg.model {
         match prepare(path, &cfg) {
-            Ok((p, loaded)) => match rtc.call(RtCommand::Swap(Box::new(p))) {
+            Ok(Prepared { policy, loaded, .. }) => match rtc.call(RtCommand::Swap(Box::new(policy))) {
                 Some(RtReply { result: Ok(_), .. }) => {
                     record.swapped(loaded);
                     eprintln!("reblendd: loaded model {}", path.display())

@@ -119,6 +119,19 @@ impl GlideBounds {
         (v, a)
     }
 
+    /// The DoF whose trajectories alone (no glide) go furthest past `vel_max` or
+    /// `acc_max`, with the bounds' ratios to its velocity and acceleration limits; `None`
+    /// if every DoF stays within both. With equal durations the bounds are the largest
+    /// velocity and acceleration of any entry (sampled at the phase step of
+    /// [`BlendedPolicy::glide_bounds`]); with unequal ones they are conservative.
+    pub fn beyond_limits(&self, vel_max: &[f64], acc_max: &[f64]) -> Option<(usize, f64, f64)> {
+        let ratios = (0..self.spread.len()).map(|n| {
+            let (v, a) = self.motion_bound(n, 0.0);
+            (n, v / vel_max[n], a / acc_max[n])
+        });
+        ratios.filter(|&(_, v, a)| v > 1.0 || a > 1.0).max_by(|x, y| x.1.max(x.2).total_cmp(&y.1.max(y.2)))
+    }
+
     /// The largest `α_s` \[1/s\] (at most `cap`) whose bound keeps every DoF within
     /// `margin` of `vel_max` and `acc_max`; an error naming the DoF whose trajectories
     /// alone (no glide) already exceed that.

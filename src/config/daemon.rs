@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::blend::WeightFilter;
+use crate::blend::{GlideBounds, WeightFilter};
 use crate::config::parse_duration;
 use crate::ipc::MAX_DOF;
 use crate::lwr::limits::{ACCELERATION_CAP_DEG_S2, JointLimits, LWR4_POSITION_DEG, LWR4_VELOCITY_DEG_S};
@@ -504,8 +504,10 @@ impl Config {
     }
 
     /// The `α_s` \[1/s\] a model runs with under this configuration, and a sentence on
-    /// how it was chosen (for the log and the load reply). Allocates: off the RT thread.
-    pub fn alpha_s_for(&self, model: &Model) -> (f64, String) {
+    /// how it was chosen (for the log). `bounds` are the model's
+    /// [`glide_bounds`](crate::blend::BlendedPolicy::glide_bounds). Allocates: off the RT
+    /// thread.
+    pub fn alpha_s_for(&self, model: &Model, bounds: &GlideBounds) -> (f64, String) {
         match self.alpha_s {
             AlphaS::Fixed(a) => (a, format!("α_s = {a} 1/s (blend.alpha_s)")),
             AlphaS::Model => (model.alpha_s, format!("α_s = {} 1/s (the model's)", model.alpha_s)),
@@ -517,10 +519,6 @@ impl Config {
                 ),
             ),
             AlphaS::Auto => {
-                let bounds = match model.policy(None, WeightFilter::Second) {
-                    Ok(p) => p.glide_bounds(),
-                    Err(e) => return (model.alpha_s, format!("α_s = {} 1/s (the model's: {e})", model.alpha_s)),
-                };
                 let (v, a) = (&self.limits.vel_max[..self.home.len()], &self.limits.acc_max[..self.home.len()]);
                 match bounds.fastest_alpha_s(v, a, self.limit_margin, AUTO_ALPHA_S_MAX) {
                     Ok(alpha) => (
@@ -537,6 +535,19 @@ impl Config {
                 }
             }
         }
+    }
+
+    /// A warning, if the model's demonstrations alone (no glide) move a joint faster or
+    /// accelerate it harder than this configuration's limits allow: the limiter then holds
+    /// the robot within the limits, so it does not follow the demonstrations. `None` if
+    /// they stay within. Sent with the load's reply and logged.
+    pub fn limits_warning(&self, bounds: &GlideBounds) -> Option<String> {
+        let (v, a) = (&self.limits.vel_max[..self.home.len()], &self.limits.acc_max[..self.home.len()]);
+        let (n, rv, ra) = bounds.beyond_limits(v, a)?;
+        Some(format!(
+            "warning: the demonstrations alone take joint {n} to {rv:.2}× its velocity and {ra:.2}× its acceleration limit; \
+             the limiter holds the robot within the limits, so it will not follow them"
+        ))
     }
 
     /// The period \[ns\].

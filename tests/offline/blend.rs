@@ -260,3 +260,24 @@ fn the_fastest_alpha_s_puts_the_glide_bound_on_the_margin_of_its_binding_joint()
     let e = b.fastest_alpha_s(&[1e-3; 7], &acc, 0.7, 1e3).unwrap_err();
     assert!(e.contains("DoF") && e.contains("trajectories alone"), "{e}");
 }
+
+/// The trajectories-alone check names the joint furthest past its limits, with the bound
+/// against each limit, and is silent within them.
+#[test]
+fn beyond_limits_names_the_joint_furthest_past_them() {
+    let m = reblend::tasks::generated::pouring_sized().unwrap();
+    let b = m.policy(None, WeightFilter::Second).unwrap().glide_bounds();
+    let bound: Vec<(f64, f64)> = (0..7).map(|n| b.motion_bound(n, 0.0)).collect();
+    let vel: Vec<f64> = bound.iter().map(|&(v, _)| v * 1.5).collect();
+    let acc: Vec<f64> = bound.iter().map(|&(_, a)| a * 1.5).collect();
+    assert_eq!(b.beyond_limits(&vel, &acc), None);
+    // Joint 4's velocity limit at a quarter of its bound, joint 2's acceleration at half.
+    let (mut vel2, mut acc2) = (vel.clone(), acc.clone());
+    vel2[4] = bound[4].0 / 4.0;
+    acc2[2] = bound[2].1 / 2.0;
+    let (n, rv, ra) = b.beyond_limits(&vel2, &acc2).unwrap();
+    assert_eq!(n, 4);
+    assert!((rv - 4.0).abs() < 1e-12 && (ra - 1.0 / 1.5).abs() < 1e-12, "{rv} {ra}");
+    vel2[4] = vel[4];
+    assert_eq!(b.beyond_limits(&vel2, &acc2).map(|r| r.0), Some(2));
+}

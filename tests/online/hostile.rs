@@ -168,6 +168,38 @@ fn oversized_and_overflowing_models_are_refused_with_the_reason() {
     assert_eq!(status(&d).model_generation, 0);
 }
 
+/// A model whose demonstrations alone go past the joint limits loads (the limiter holds
+/// the robot within them), but the client is told, with the joint and by how much: the
+/// reply was "model swapped in" and only the daemon's log said more. A model within the
+/// limits gets the plain reply.
+#[test]
+fn a_model_whose_demonstrations_break_the_joint_limits_loads_with_a_warning() {
+    let dir = TempDir::new("fast-demos");
+    let within = model_file(&dir);
+    let mut v = serde_json::to_value(reach_standin::model().unwrap()).unwrap();
+    for e in v["db"].as_array_mut().unwrap() {
+        let tau = e["dmp"]["tau"].as_f64().unwrap();
+        e["dmp"]["tau"] = serde_json::json!(tau / 20.0); // 20× the velocity, 400× the acceleration
+    }
+    let fast = dir.write("fast.json", &v.to_string());
+    let d = Daemon::start("fast-demos", CONFIG, &[]);
+    let raw = Raw::new(&d.instance);
+    let r = load(&raw, &within);
+    assert_eq!((code(&r), message(&r).as_str()), (Some(ReplyCode::Ok), "model swapped in"));
+    let r = load(&raw, &fast);
+    assert_eq!(code(&r), Some(ReplyCode::Ok), "{}", message(&r));
+    let m = message(&r);
+    println!("{m}");
+    assert!(m.starts_with("model swapped in; warning: the demonstrations alone take joint "), "{m}");
+    assert!(m.contains("× its velocity and") && m.contains("the limiter holds the robot within the limits"), "{m}");
+    assert!(m.len() < reblend::ipc::TEXT, "the whole warning fits the reply: {m}");
+    assert_eq!(status(&d).model_generation, 2);
+    assert!(d.log().contains("warning: the demonstrations alone take joint"), "{}", d.log());
+    // The CLI prints it.
+    let out = d.ok(&["load", fast.to_str().unwrap()]);
+    assert!(out.contains("warning: the demonstrations alone"), "{out}");
+}
+
 /// The tick budget: a model whose timed trial step exceeds its share of the period is
 /// refused with the estimate.
 #[test]
