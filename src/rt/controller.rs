@@ -426,7 +426,9 @@ impl Controller {
                     if self.has_q && self.q_dim == p.policy.state_dim() && p.bounds.contains(&self.q[..self.q_dim]) {
                         let _ = p.policy.set_target(&self.q[..self.q_dim]);
                     } else {
+                        // Forgotten, so status shows no q rather than one that is not in use.
                         self.has_q = false;
+                        self.q_dim = 0;
                     }
                 }
                 self.state = match self.state {

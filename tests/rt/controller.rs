@@ -427,3 +427,24 @@ fn home_duration_peaks_at_the_home_margin_of_the_limits() {
     );
     assert_eq!(home_duration(&l, &[0.0; 7]), 0.1);
 }
+
+/// A model of another state dimension makes the q in use meaningless: it is forgotten, so
+/// status shows none (it showed the old q) and a start asks for a new one; a model of the
+/// same dimension keeps it.
+#[test]
+fn a_model_of_another_state_dimension_forgets_the_q_and_status_shows_none() {
+    let (mut c, mut robot, mut env) = setup(std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians()));
+    env.queue.push(EnvUpdate::new(0, 1, &[0.8, 0.6]));
+    c.tick(1e-3, 1, &mut env, &mut robot);
+    assert_eq!((c.telemetry().q_dim, &c.telemetry().q[..2]), (2, &[0.8, 0.6][..]));
+    let same = PreparedPolicy::from_model(&reach_standin::model().unwrap(), WeightFilter::First).unwrap();
+    assert!(c.command(RtCommand::Swap(Box::new(same))).0.is_ok());
+    c.tick(1e-3, 2, &mut env, &mut robot);
+    assert_eq!(c.telemetry().q_dim, 2, "same dimension: the q stays");
+    let m3 = reblend::model::Model::new(reblend::tasks::generated::database(5, 7, 10, 3, 1).unwrap(), None);
+    let other = PreparedPolicy::from_model(&m3, WeightFilter::First).unwrap();
+    assert!(c.command(RtCommand::Swap(Box::new(other))).0.is_ok());
+    c.tick(1e-3, 3, &mut env, &mut robot);
+    assert_eq!(c.telemetry().q_dim, 0);
+    assert_eq!(c.command(RtCommand::Start).0, Err("no environment state received yet"));
+}

@@ -147,7 +147,8 @@ fn reaching_model() -> Model {
 /// The daemon's default blend parameters for `model` (what `reblendd` loads it with).
 fn defaults(model: &Model) -> BlendParams {
     let cfg = Config::defaults().unwrap();
-    let (alpha_s, how) = cfg.alpha_s_for(model);
+    let bounds = model.policy(None, cfg.filter).unwrap().glide_bounds();
+    let (alpha_s, how) = cfg.alpha_s_for(model, &bounds);
     println!("  {how}");
     assert!(how.contains("auto"), "the default is the derived α_s: {how}");
     BlendParams { alpha_s, ..model.blend_params(cfg.filter) }
