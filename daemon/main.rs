@@ -40,9 +40,10 @@ struct Args {
     /// Model file to load at start; overrides the config's `model`.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Directory for the .hgrm statistics files; overrides the config's `stats.dir`.
+    /// Directory for the .hgrm statistics files; overrides the config's `stats.dir`. ""
+    /// writes none.
     #[arg(long)]
-    stats_dir: Option<PathBuf>,
+    stats_dir: Option<std::ffi::OsString>,
 }
 
 fn main() -> ExitCode {
@@ -60,7 +61,7 @@ fn main() -> ExitCode {
             cfg.model = Some(m);
         }
         if let Some(d) = args.stats_dir {
-            cfg.stats_dir = Some(d);
+            cfg.stats_dir = if d.is_empty() { None } else { Some(PathBuf::from(d)) };
         }
         service::run(cfg)
     })();

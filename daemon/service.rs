@@ -196,7 +196,8 @@ pub fn run(cfg: Config) -> Result<()> {
     let workers = crate::commands::Workers { stats: write_tx, record };
     crate::commands::command_loop(&server, &cmd_wake, &cfg, &mut rtc, &shared, &workers, &mut garbage_rx);
     reblend::sys::sd_notify("STOPPING=1");
-    eprintln!("reblendd: shutting down: stopping, holding, writing statistics");
+    let writing = if cfg.stats_dir.is_some() { ", writing statistics" } else { "" };
+    eprintln!("reblendd: shutting down: stopping, holding{writing}");
     let rt_result = rt.join().map_err(|_| anyhow!("the RT thread panicked"))?;
     drop(workers); // the recorder finishes a recording in progress and ends
     if recorder.join().is_err() {

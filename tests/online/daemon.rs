@@ -225,6 +225,17 @@ fn killing_a_client_mid_stream_leaves_the_daemon_running() {
     d.ok(&["state", "0.8,0.6"]);
 }
 
+/// `--stats-dir ""` writes no statistics, as the config's `stats.dir = ""` does (the flag
+/// was refused by the argument parser as a missing value).
+#[test]
+fn an_empty_stats_dir_flag_writes_no_statistics() {
+    let mut d = Daemon::start("nostats", CONFIG, &["--stats-dir", ""]);
+    let st = d.signal_and_wait("-TERM", Duration::from_secs(10));
+    assert!(st.success(), "exit status {st}: {}", d.log());
+    assert!(!d.dir.join("stats").exists(), "{}", d.log());
+    assert!(d.log().contains("shutting down: stopping, holding\n"), "{}", d.log());
+}
+
 #[test]
 fn sigterm_stops_and_exits_zero_with_parseable_statistics() {
     let models = TempDir::new("models");

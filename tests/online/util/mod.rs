@@ -158,12 +158,12 @@ impl Daemon {
         let cfg = dir.join("reblendd.toml");
         let log =
             std::fs::OpenOptions::new().create(true).append(true).open(dir.join("reblendd.log")).expect("log file");
-        let child = Command::new(env!("CARGO_BIN_EXE_reblendd"))
-            .arg("--config")
-            .arg(&cfg)
-            .args(["--instance", instance.as_str()])
-            .arg("--stats-dir")
-            .arg(dir.join("stats"))
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_reblendd"));
+        cmd.arg("--config").arg(&cfg).args(["--instance", instance.as_str()]);
+        if !extra.contains(&"--stats-dir") {
+            cmd.arg("--stats-dir").arg(dir.join("stats"));
+        }
+        let child = cmd
             .args(extra)
             .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .current_dir(dir.path())
