@@ -422,7 +422,7 @@ fn pour_live(instance: &str, model: &reblend::model::Model, move_seconds: f64) -
     );
     let t0 = Instant::now();
     let mut last = 0u64;
-    let x = exec.execute_pour_showing(&scene, &model.metric, model.alpha_m, &mut |s| {
+    let mut show = |s: &ipc::Telemetry| {
         if State::from_code(s.state) == Some(State::Running) && s.tick >= last + 500 {
             last = s.tick;
             println!(
@@ -436,7 +436,20 @@ fn pour_live(instance: &str, model: &reblend::model::Model, move_seconds: f64) -
                 s.limited_ticks
             );
         }
-    })?;
+    };
+    // A pour cut short by a fault (the robot dropped to monitor mode) cannot resume where
+    // it stopped: the corn already poured or spilled stays. Like every executed pour of
+    // `reblend reproduce pouring`, it is reset and poured again from a fresh scene.
+    let never = std::sync::atomic::AtomicBool::new(false);
+    let mut faults = Vec::new();
+    let mut pour = |e: &mut reblend::client::robot::Executor| {
+        e.execute_pour_showing(&scene, &model.metric, model.alpha_m, &mut show)
+    };
+    let x = crate::robot_task::retrying(&mut exec, &never, &mut faults, "pouring", &mut pour)
+        .map_err(anyhow::Error::msg)?;
+    if !faults.is_empty() {
+        println!("  poured again after {} fault(s): {}", faults.len(), faults.join("; "));
+    }
     println!(
         "  poured {:.3} kg into cup B (target 0.300 kg, error {:.3} kg), spilled {:.3} kg, {:.3} kg left in cup A; {} limited ticks",
         x.reading.balance,
