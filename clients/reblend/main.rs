@@ -60,7 +60,7 @@ enum Command {
     Start(online::Target),
     /// Stop: decelerate to a hold.
     Stop(online::Target),
-    /// Leave Fault or Done: back to Ready, holding the measured pose.
+    /// Leave Fault or Done: back to Ready, holding the pose (the commanded one while the robot executes commands, else the measured one)
     Reset(online::Target),
     /// Move the arm to the start pose of the blend at the current state (within the limits), then Ready.
     Home(online::Target),

@@ -450,7 +450,8 @@ impl Outcome {
 pub enum State {
     /// No model.
     Idle = 0,
-    /// Model loaded, holding the measured pose.
+    /// Model loaded, holding (the commanded pose while the robot executes commands, else
+    /// the measured one).
     Ready = 1,
     /// Executing.
     Running = 2,

@@ -383,6 +383,12 @@ impl Controller {
             RtCommand::Reset => match self.state {
                 State::Idle => (Err("no model loaded"), None),
                 State::Running | State::Stopping | State::Homing => (Err("running: stop first"), None),
+                _ if self.robot_commanding => {
+                    // The command goes on braking to a hold where it is (the measured pose
+                    // lags it: holding that would step back).
+                    self.state = State::Ready;
+                    (Ok("ready, holding the commanded pose"), None)
+                }
                 _ => {
                     self.state = State::Ready;
                     self.hold_at_measured();
@@ -570,7 +576,8 @@ impl Controller {
         let dt = if dt.is_finite() && dt > 0.0 { dt.min(0.1) } else { 1e-3 };
         self.telemetry.tick += 1;
 
-        match robot.try_measure(&mut self.measured[..self.dofs]) {
+        let measurement = robot.try_measure(&mut self.measured[..self.dofs]);
+        match measurement {
             Ok(()) => {
                 if !self.initialised || self.measured[..self.dofs].iter().any(|v| !v.is_finite()) {
                     match self.measured[..self.dofs].iter().position(|v| !v.is_finite()) {
@@ -590,13 +597,17 @@ impl Controller {
         if matches!(self.state, State::Running | State::Stopping | State::Homing) && !self.robot_commanding {
             self.fault(&mut report, FaultCode::NotCommanding, None); // FRI dropped to monitor mode under us
         }
-        // In Fault, and whenever the robot does not execute our commands (FRI monitor mode),
-        // mirror the measured pose (FRI's rule in monitor mode): never command the robot
-        // back to a setpoint computed before the fault, or before it was moved in MON.
-        let mirror = self.state == State::Fault || !self.robot_commanding;
-        if mirror && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
+        // Whenever the robot does not execute our commands (FRI monitor mode), mirror the
+        // measured pose (FRI's rule in monitor mode): never command the robot back to a
+        // setpoint computed before it was moved in MON. In Fault while it does execute them,
+        // brake the command it tracks instead (below): the measured pose lags the command
+        // (by tens of mrad at speed), so holding it would step the command back by the lag.
+        if !self.robot_commanding && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
             self.hold_at_measured();
         }
+        // The brake advances one step per measurement: a robot that stalled (none arrives)
+        // resumes from the command it last received, not from one braked on meanwhile.
+        let frozen = self.state == State::Fault && self.robot_commanding && measurement.is_err();
         if let Some(u) = self.take_env(env) {
             self.pending_stamp_ns = u.stamp_ns;
             report.env_applied = Some(u);
@@ -650,7 +661,7 @@ impl Controller {
                 self.state = State::Ready;
             }
         }
-        if !moving {
+        if !moving && !frozen {
             self.brake_targets(dt);
         }
         if self.state == State::Stopping && self.velocity[..self.dofs].iter().all(|v| v.abs() < 1e-9) {
@@ -659,7 +670,7 @@ impl Controller {
 
         // Limit.
         let mut limited = false;
-        for j in 0..self.dofs {
+        for j in (0..self.dofs).filter(|_| !frozen) {
             let (p, v) = self.params.limits.step(j, self.setpoint[j], self.velocity[j], self.target[j], dt);
             limited |= (p - self.target[j]).abs() > 1e-9;
             self.setpoint[j] = p;

@@ -9,10 +9,12 @@ use reblend::metric::Metric;
 use reblend::rt::{Controller, ControllerParams, EnvSource, LinkError, PreparedPolicy, RobotLink, RtCommand};
 use reblend::tasks::reach_standin;
 
-/// A robot that tracks its setpoint exactly and can be made to fail.
+/// A robot that tracks its setpoint exactly and can be made to fail, or to leave command
+/// mode (FRI monitor mode: it holds its own pose, which the controller mirrors).
 struct TestRobot {
     q: [f64; 7],
     lost: bool,
+    monitor: bool,
     sent: Vec<[f64; 7]>,
     record: bool,
 }
@@ -32,11 +34,16 @@ impl RobotLink for TestRobot {
         if self.lost {
             return Err(LinkError::Lost);
         }
-        self.q.copy_from_slice(s);
+        if !self.monitor {
+            self.q.copy_from_slice(s);
+        }
         if self.record {
-            self.sent.push(self.q);
+            self.sent.push(s.try_into().unwrap());
         }
         Ok(())
+    }
+    fn is_commanding(&self) -> bool {
+        !self.monitor
     }
 }
 
@@ -65,7 +72,7 @@ fn setup(home: [f64; 7]) -> (Controller, TestRobot, Updates) {
     let prepared = PreparedPolicy::from_model(&m, WeightFilter::First).unwrap();
     let mut c =
         Controller::new(7, ControllerParams { limits: limits(), start_blend: 1.0, filter: WeightFilter::First });
-    let mut robot = TestRobot { q: home, lost: false, sent: Vec::with_capacity(100_000), record: true };
+    let mut robot = TestRobot { q: home, lost: false, monitor: false, sent: Vec::with_capacity(100_000), record: true };
     let mut env = Updates { queue: Vec::with_capacity(64) };
     assert!(c.command(RtCommand::Swap(Box::new(prepared))).0.is_ok());
     c.tick(1e-3, 0, &mut env, &mut robot);
@@ -138,7 +145,8 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
     assert_eq!((report.faulted, report.cause), (true, Some(cause)));
     assert_eq!(c.telemetry().last_fault, cause);
     assert_eq!(cause.describe(), "robot link lost: no measurement within robot.timeout (tick 1503)");
-    // While lost, the controller decelerates its own setpoint: no jump from the last good one.
+    // While lost, the command stays the last one sent (the brake advances one step per
+    // measurement): no jump from the last good one.
     for k in 0..500 {
         c.tick(1e-3, k, &mut env, &mut robot);
         assert_eq!(c.state(), State::Fault);
@@ -147,11 +155,15 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
         assert!((s - b).abs() < 0.05, "held setpoint drifted on joint {j}");
     }
     assert_eq!(c.command(RtCommand::Start).0, Err("in fault: reset first"));
-    // The robot comes back somewhere else (it was moved by hand): reset holds *that* pose.
+    // The robot comes back somewhere else (moved by hand in monitor mode), then grants command
+    // mode again: reset holds *that* pose.
     robot.lost = false;
+    robot.monitor = true;
     robot.q[0] += 0.2;
     let measured = robot.q;
-    c.tick(1e-3, 0, &mut env, &mut robot); // measures
+    c.tick(1e-3, 0, &mut env, &mut robot); // measures, mirrors
+    robot.monitor = false;
+    c.tick(1e-3, 0, &mut env, &mut robot);
     robot.sent.clear();
     assert!(c.command(RtCommand::Reset).0.is_ok());
     c.tick(1e-3, 0, &mut env, &mut robot);
@@ -447,4 +459,131 @@ fn a_model_of_another_state_dimension_forgets_the_q_and_status_shows_none() {
     c.tick(1e-3, 3, &mut env, &mut robot);
     assert_eq!(c.telemetry().q_dim, 0);
     assert_eq!(c.command(RtCommand::Start).0, Err("no environment state received yet"));
+}
+
+/// A robot whose joints track the command through a critically damped 20 Hz loop (as
+/// lwr-sim's do): in motion the measured pose lags the command by about 16 ms of travel.
+struct LaggingRobot {
+    q: [f64; 7],
+    dq: [f64; 7],
+    cmd: [f64; 7],
+    nan_at: Option<u64>,
+    stalled: bool,
+    measurements: u64,
+    sent: Vec<[f64; 7]>,
+}
+
+impl LaggingRobot {
+    fn step(&mut self, dt: f64) {
+        let w = std::f64::consts::TAU * 20.0;
+        for j in 0..7 {
+            let a = w * w * (self.cmd[j] - self.q[j]) - 2.0 * w * self.dq[j];
+            self.dq[j] += a * dt;
+            self.q[j] += self.dq[j] * dt;
+        }
+    }
+}
+
+impl RobotLink for LaggingRobot {
+    fn dofs(&self) -> usize {
+        7
+    }
+    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), LinkError> {
+        if self.stalled {
+            return Err(LinkError::Lost);
+        }
+        self.measurements += 1;
+        q.copy_from_slice(&self.q);
+        if self.nan_at == Some(self.measurements) {
+            q[2] = f64::NAN;
+        }
+        Ok(())
+    }
+    fn try_send(&mut self, s: &[f64], _now: u64) -> Result<(), LinkError> {
+        if self.stalled {
+            return Err(LinkError::Lost);
+        }
+        self.cmd.copy_from_slice(s);
+        self.sent.push(self.cmd);
+        Ok(())
+    }
+}
+
+/// The reaching stand-in 2.8 s into its movement on a [`LaggingRobot`], where the robot lags
+/// its command most (4.5 mrad).
+fn lagging_in_motion() -> (Controller, LaggingRobot, Updates) {
+    let home = std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians());
+    let (mut c, _, mut env) = setup(home);
+    let mut robot = LaggingRobot {
+        q: home,
+        dq: [0.0; 7],
+        cmd: home,
+        nan_at: None,
+        stalled: false,
+        measurements: 0,
+        sent: Vec::with_capacity(20_000),
+    };
+    env.queue.push(EnvUpdate::new(0, 1, &[0.8, 0.6]));
+    for k in 0..20 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        robot.step(1e-3);
+    }
+    c.command(RtCommand::Start).0.unwrap();
+    for k in 0..2800 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        robot.step(1e-3);
+    }
+    assert_eq!(c.state(), State::Running);
+    let lag = (0..7).map(|j| (robot.cmd[j] - robot.q[j]).abs()).fold(0.0, f64::max);
+    assert!(lag > 3e-3, "the robot lags its command by {lag} rad: the test needs a visible lag");
+    (c, robot, env)
+}
+
+/// A fault in mid-motion while the robot still executes commands (here a non-finite
+/// measurement; a failed send or a non-finite blend alike) brakes the command it was
+/// tracking at the acceleration limit, and a reset then holds where the brake ends. It
+/// used to command the measured pose at once: a step back by the robot's tracking lag,
+/// which lwr-sim answers by dropping to monitor mode for breaking its limits.
+#[test]
+fn a_fault_in_motion_brakes_the_tracked_command_instead_of_jumping_to_the_lagging_measurement() {
+    let (mut c, mut robot, mut env) = lagging_in_motion();
+    let from = robot.sent.len() - 2;
+    robot.nan_at = Some(robot.measurements + 1);
+    for k in 0..3000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        robot.step(1e-3);
+        if k == 0 {
+            assert_eq!(c.state(), State::Fault);
+        }
+        if k == 100 {
+            // An operator (or `reblend reproduce`'s retry) resets at once, mid-brake.
+            assert_eq!(c.command(RtCommand::Reset).0, Ok("ready, holding the commanded pose"));
+        }
+    }
+    assert_eq!(c.telemetry().last_fault.code, FaultCode::NonFiniteMeasurement as u32);
+    // Within the limits through the fault, the brake and the reset; then at rest.
+    check_limits(&robot.sent[from..]);
+    let last = &robot.sent[robot.sent.len() - 2..];
+    assert!((0..7).all(|j| (last[1][j] - last[0][j]).abs() < 1e-12), "still moving at the end");
+}
+
+/// A robot that stalls in command mode (lwr-sim stopped by a signal: its clock stops too)
+/// faults the link; when it resumes, the brake starts from the command it last received,
+/// not from one the controller braked on while nothing reached the robot.
+#[test]
+fn a_robot_that_stalls_in_motion_resumes_from_the_command_it_last_received() {
+    let (mut c, mut robot, mut env) = lagging_in_motion();
+    let from = robot.sent.len() - 2;
+    robot.stalled = true;
+    for k in 0..200 {
+        c.tick(1e-3, k, &mut env, &mut robot); // no robot time passes
+    }
+    assert_eq!(c.state(), State::Fault);
+    assert_eq!(c.telemetry().last_fault.code, FaultCode::RobotLost as u32);
+    robot.stalled = false;
+    for k in 0..2000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        robot.step(1e-3);
+    }
+    check_limits(&robot.sent[from..]);
 }

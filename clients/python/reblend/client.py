@@ -451,7 +451,7 @@ class Daemon:
         return self._call(S.CommandCode.STOP)
 
     def reset(self) -> str:
-        """Leaves Fault or Done: back to Ready, holding the measured pose."""
+        """Leaves Fault or Done: back to Ready, holding the pose (the commanded one while the robot executes commands, else the measured one)."""
         return self._call(S.CommandCode.RESET)
 
     def home(self) -> str:
