@@ -262,6 +262,10 @@ pub struct Controller {
     home_to: [f64; MAX_DOF],
     /// …in this time \[s\] (elapsed: `t_run`).
     home_duration: f64,
+    /// Homing waits for the brake in progress to end before its path starts.
+    home_braking: bool,
+    /// The last tick's step \[s\].
+    last_dt: f64,
     initialised: bool,
     t_run: f64,
     q: [f64; MAX_Q],
@@ -304,6 +308,8 @@ impl Controller {
             home_from: [0.0; MAX_DOF],
             home_to: [0.0; MAX_DOF],
             home_duration: 0.0,
+            home_braking: false,
+            last_dt: 1e-3,
             initialised: false,
             t_run: 0.0,
             q: [0.0; MAX_Q],
@@ -501,17 +507,32 @@ impl Controller {
         }
         self.rewind_at_q()?;
         let Some(p) = self.policy.as_ref() else { return Err("no model loaded") };
+        for j in 0..self.dofs {
+            self.home_to[j] = p.out.y[j].clamp(self.params.limits.pos_min[j], self.params.limits.pos_max[j]);
+        }
+        self.state = State::Homing;
+        let (v, a) = (&self.velocity[..self.dofs], &self.params.limits.acc_max[..self.dofs]);
+        if v.iter().zip(a).any(|(v, a)| v.abs() > a * self.last_dt) {
+            // Still braking (a reset mid-brake; a brake that ends within a tick does not
+            // count): the path starts where the brake ends. A rest-to-rest path from a
+            // moving command would keep the limiter chasing it.
+            self.home_braking = true;
+            return Ok("homing: braking to a hold first");
+        }
+        self.begin_home_path();
+        Ok("homing")
+    }
+
+    /// The homing path from the (resting) command to `home_to`.
+    fn begin_home_path(&mut self) {
         let mut delta = [0.0; MAX_DOF];
         for (j, d) in delta.iter_mut().enumerate().take(self.dofs) {
-            let to = p.out.y[j].clamp(self.params.limits.pos_min[j], self.params.limits.pos_max[j]);
             self.home_from[j] = self.setpoint[j];
-            self.home_to[j] = to;
-            *d = to - self.setpoint[j];
+            *d = self.home_to[j] - self.setpoint[j];
         }
         self.home_duration = home_duration(&self.params.limits, &delta[..self.dofs]);
+        self.home_braking = false;
         self.t_run = 0.0;
-        self.state = State::Homing;
-        Ok("homing")
     }
 
     fn take_env(&mut self, env: &mut dyn EnvSource) -> Option<EnvUpdate> {
@@ -574,6 +595,7 @@ impl Controller {
     pub fn tick(&mut self, dt: f64, now_ns: u64, env: &mut dyn EnvSource, robot: &mut dyn RobotLink) -> TickReport {
         let mut report = TickReport::default();
         let dt = if dt.is_finite() && dt > 0.0 { dt.min(0.1) } else { 1e-3 };
+        self.last_dt = dt;
         self.telemetry.tick += 1;
 
         let measurement = robot.try_measure(&mut self.measured[..self.dofs]);
@@ -649,7 +671,13 @@ impl Controller {
                 Err(code) => self.fault(&mut report, code, None),
             }
         }
-        if self.state == State::Homing {
+        if self.state == State::Homing && self.home_braking {
+            self.brake_targets(dt);
+            moving = true;
+            if self.velocity[..self.dofs].iter().all(|v| v.abs() < 1e-9) {
+                self.begin_home_path();
+            }
+        } else if self.state == State::Homing {
             self.t_run += dt;
             let u = (self.t_run / self.home_duration).min(1.0);
             let s = crate::trajectory::min_jerk(u);

@@ -541,7 +541,8 @@ fn lagging_in_motion() -> (Controller, LaggingRobot, Updates) {
 
 /// A fault in mid-motion while the robot still executes commands (here a non-finite
 /// measurement; a failed send or a non-finite blend alike) brakes the command it was
-/// tracking at the acceleration limit, and a reset then holds where the brake ends. It
+/// tracking at the acceleration limit; a reset holds where the brake ends, and a homing
+/// starts from there. It
 /// used to command the measured pose at once: a step back by the robot's tracking lag,
 /// which lwr-sim answers by dropping to monitor mode for breaking its limits.
 #[test]
@@ -549,22 +550,31 @@ fn a_fault_in_motion_brakes_the_tracked_command_instead_of_jumping_to_the_laggin
     let (mut c, mut robot, mut env) = lagging_in_motion();
     let from = robot.sent.len() - 2;
     robot.nan_at = Some(robot.measurements + 1);
-    for k in 0..3000 {
+    let limited = c.telemetry().limited_ticks;
+    for k in 0..12 {
         c.tick(1e-3, k, &mut env, &mut robot);
         robot.step(1e-3);
-        if k == 0 {
-            assert_eq!(c.state(), State::Fault);
-        }
-        if k == 100 {
-            // An operator (or `reblend reproduce`'s retry) resets at once, mid-brake.
-            assert_eq!(c.command(RtCommand::Reset).0, Ok("ready, holding the commanded pose"));
+        assert_eq!(c.state(), State::Fault);
+    }
+    // An operator (or a retrying client) resets and homes at once, mid-brake: the homing
+    // path starts where the brake ends (from a moving command the limiter chased a
+    // rest-to-rest path for seconds: 2614 limited ticks in the pouring demo's retry).
+    assert_eq!(c.command(RtCommand::Reset).0, Ok("ready, holding the commanded pose"));
+    c.tick(1e-3, 12, &mut env, &mut robot);
+    robot.step(1e-3);
+    assert_eq!(c.command(RtCommand::Home).0, Ok("homing: braking to a hold first"));
+    for k in 0..20_000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        robot.step(1e-3);
+        if c.state() == State::Ready {
+            break;
         }
     }
+    assert_eq!(c.state(), State::Ready, "homed");
     assert_eq!(c.telemetry().last_fault.code, FaultCode::NonFiniteMeasurement as u32);
-    // Within the limits through the fault, the brake and the reset; then at rest.
+    assert_eq!(c.telemetry().limited_ticks, limited, "the limiter never acted");
+    // Within the limits through the fault, the brake, the reset and the homing.
     check_limits(&robot.sent[from..]);
-    let last = &robot.sent[robot.sent.len() - 2..];
-    assert!((0..7).all(|j| (last[1][j] - last[0][j]).abs() < 1e-12), "still moving at the end");
 }
 
 /// A robot that stalls in command mode (lwr-sim stopped by a signal: its clock stops too)
