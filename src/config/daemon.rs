@@ -544,9 +544,13 @@ impl Config {
     pub fn limits_warning(&self, bounds: &GlideBounds) -> Option<String> {
         let (v, a) = (&self.limits.vel_max[..self.home.len()], &self.limits.acc_max[..self.home.len()]);
         let (n, rv, ra) = bounds.beyond_limits(v, a)?;
+        // Bounded length whatever the ratios (the reply holds 256 bytes).
+        let ratio = |r: f64| if r < 1e4 { format!("{r:.2}") } else { format!("{r:.1e}") };
         Some(format!(
-            "warning: the demonstrations alone take joint {n} to {rv:.2}× its velocity and {ra:.2}× its acceleration limit; \
-             the limiter holds the robot within the limits, so it will not follow them"
+            "warning: the demonstrations alone take joint {n} to up to {}× its velocity and {}× its acceleration limit; \
+             the limiter holds the robot within the limits, so it will not follow them",
+            ratio(rv),
+            ratio(ra)
         ))
     }
 
@@ -582,6 +586,26 @@ mod tests {
 
     fn parse(text: &str) -> Result<Config> {
         Config::from_toml(text, Path::new("/etc/reblendd.toml"))
+    }
+
+    /// The load's warning fits the reply with its prefix whatever the ratios.
+    #[test]
+    fn the_limits_warning_fits_the_reply_at_any_ratio() {
+        let c = parse("").unwrap();
+        let mut b = GlideBounds {
+            spread: vec![0.0; 7],
+            rate_spread: vec![0.0; 7],
+            rate: vec![0.0; 7],
+            curvature: vec![0.0; 7],
+            tau_min: 1.0,
+            tau_max: 1.0,
+        };
+        assert_eq!(c.limits_warning(&b), None);
+        b.rate[3] = 1e300;
+        b.curvature[3] = 1e300;
+        let w = c.limits_warning(&b).unwrap();
+        assert!(w.contains("joint 3 to up to") && w.contains("e29"), "{w}");
+        assert!(format!("model swapped in; {w}").len() <= crate::ipc::TEXT, "{} bytes: {w}", w.len());
     }
 
     /// A warm-up so long that the allocation counter would never arm is refused.

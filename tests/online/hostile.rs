@@ -191,6 +191,7 @@ fn a_model_whose_demonstrations_break_the_joint_limits_loads_with_a_warning() {
     let m = message(&r);
     println!("{m}");
     assert!(m.starts_with("model swapped in; warning: the demonstrations alone take joint "), "{m}");
+    assert!(m.contains(" to up to 5.71× its velocity and 89.55× its acceleration limit"), "{m}");
     assert!(m.contains("× its velocity and") && m.contains("the limiter holds the robot within the limits"), "{m}");
     assert!(m.len() < reblend::ipc::TEXT, "the whole warning fits the reply: {m}");
     assert_eq!(status(&d).model_generation, 2);
