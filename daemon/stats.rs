@@ -68,7 +68,7 @@ pub fn stats_thread(
         while let Ok(StatsRequest { reset, reply }) = write_rx.try_recv() {
             let r = match &dir {
                 Some(d) => write(&h, missed, d),
-                None => Err("statistics are disabled (stats.dir = \"\")".into()),
+                None => Err("statistics are disabled (stats.dir = \"\" or --stats-dir \"\")".into()),
             };
             let r = match r {
                 Ok(m) if reset => {

@@ -427,8 +427,10 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
 pub struct Replayed {
     /// Per recorded tick: its tick number, the replayed setpoint and the recorded one.
     pub ticks: Vec<(u64, Vec<f64>, Vec<f64>)>,
-    /// True if the recording began while a movement ran: its state before the recording
-    /// (DMP states, weights) is unknown, so the replay of that movement differs.
+    /// True if the recording began while the command may have moved (running, stopping,
+    /// homing, or in Fault, whose brake moves it): its state before the recording (DMP
+    /// states, weights, the command's velocity) is unknown, so the replay of that motion
+    /// may differ. A recording that begins at a hold replays bit for bit.
     pub began_moving: bool,
 }
 
@@ -517,7 +519,9 @@ pub fn replay(rec: &Recording) -> Result<Replayed, String> {
     // The state at the start: the model in force, then one tick holding at the recorded
     // setpoint with the recorded q.
     let begin = &s["begin"];
-    let began_moving = matches!(begin["state"].as_str(), Some("running") | Some("stopping"));
+    // A fault's brake (decision 42) moves the command too: its velocity is not recorded.
+    let began_moving =
+        matches!(begin["state"].as_str(), Some("running") | Some("stopping") | Some("homing") | Some("fault"));
     if rec.models.first().is_some_and(|(tick, ..)| Some(*tick) == begin["tick"].as_u64()) {
         swap(&mut ctl, None)?;
     }

@@ -65,7 +65,9 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     let out = reblend::record::replay(&rec).map_err(|e| anyhow!("{}: {e}", a.file.display()))?;
     println!("{}: {}; replayed {} ticks", a.file.display(), rec.counts, out.ticks.len());
     if out.began_moving {
-        println!("  the recording began while a movement ran: that movement cannot be replayed exactly");
+        println!(
+            "  the recording began while the arm may have moved (running, stopping, homing or braking in a fault): that motion may not replay exactly"
+        );
     }
     if let Some(path) = &a.csv {
         let mut w = std::io::BufWriter::new(

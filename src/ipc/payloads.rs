@@ -614,7 +614,8 @@ pub enum CommandCode {
     Start = 2,
     /// Decelerate to a hold.
     Stop = 3,
-    /// Leave Fault/Done: back to Ready at the measured pose.
+    /// Leave Fault/Done: back to Ready, holding the commanded pose while the robot executes
+    /// commands, else the measured one.
     Reset = 4,
     /// Set α_s to `value` \[1/s\].
     SetAlphaS = 5,

@@ -189,7 +189,8 @@ pub enum RtCommand {
     Start,
     /// Decelerate to a hold.
     Stop,
-    /// Back to Ready at the measured pose.
+    /// Back to Ready: holding the commanded pose while the robot executes commands (a
+    /// brake in progress ends first), else the measured one.
     Reset,
     /// Move to the blend's start pose at the current q, then Ready.
     Home,
@@ -484,8 +485,9 @@ impl Controller {
         // the blend's start fades out. (Starting from the measured pose instead would jump
         // by the tracking error, and resetting the velocity would step it: both were
         // caught by the adversarial-state test.) Whenever the robot was not commanded —
-        // before the first measurement, in Fault, in FRI monitor mode — the setpoint
-        // mirrors the measured pose, so it is never stale here.
+        // before the first measurement, in FRI monitor mode — the setpoint mirrors the
+        // measured pose, and otherwise is the robot's own command (decision 42), so it is
+        // never stale here.
         for j in 0..self.dofs {
             self.offset[j] = self.setpoint[j] - p.out.y[j];
         }
@@ -512,7 +514,9 @@ impl Controller {
         }
         self.state = State::Homing;
         let (v, a) = (&self.velocity[..self.dofs], &self.params.limits.acc_max[..self.dofs]);
-        if v.iter().zip(a).any(|(v, a)| v.abs() > a * self.last_dt) {
+        // At most one 1 ms step: a tick after missed periods is longer, and would let a
+        // larger residual pass as "ending within a tick".
+        if v.iter().zip(a).any(|(v, a)| v.abs() > a * self.last_dt.min(1e-3)) {
             // Still braking (a reset mid-brake; a brake that ends within a tick does not
             // count): the path starts where the brake ends. A rest-to-rest path from a
             // moving command would keep the limiter chasing it.
@@ -623,7 +627,8 @@ impl Controller {
         // measured pose (FRI's rule in monitor mode): never command the robot back to a
         // setpoint computed before it was moved in MON. In Fault while it does execute them,
         // brake the command it tracks instead (below): the measured pose lags the command
-        // (by tens of mrad at speed), so holding it would step the command back by the lag.
+        // (2v/ω, 16 ms of travel in lwr-sim's 20 Hz joints), so holding it would step the
+        // command back by the lag.
         if !self.robot_commanding && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
             self.hold_at_measured();
         }

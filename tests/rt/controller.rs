@@ -596,4 +596,8 @@ fn a_robot_that_stalls_in_motion_resumes_from_the_command_it_last_received() {
         robot.step(1e-3);
     }
     check_limits(&robot.sent[from..]);
+    // The brake resumed and ended: holding, still in Fault.
+    assert_eq!(c.state(), State::Fault);
+    let last = &robot.sent[robot.sent.len() - 2..];
+    assert!((0..7).all(|j| last[1][j] == last[0][j]), "still moving after the brake");
 }
