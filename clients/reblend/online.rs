@@ -265,10 +265,21 @@ pub fn state(a: StateArgs) -> Result<()> {
         bail!("{dropped} update(s) were dropped before the daemon read them (it was starved of CPU)");
     }
     if rejected > 0 {
-        bail!(
-            "{rejected} update(s) rejected: {}",
-            RejectReason::from_code(after.last_reject).map_or("unknown reason", RejectReason::describe)
-        );
+        let reason = RejectReason::from_code(after.last_reject);
+        let detail = match reason {
+            // A q applied since the model loaded has the model's dimension.
+            Some(RejectReason::Dim) if after.q_dim > 0 => {
+                format!(
+                    " (the model's state has {} values; the last update sent had {})",
+                    after.q_dim,
+                    rows[rows.len() - 1].len()
+                )
+            }
+            Some(RejectReason::Dim) => format!(" (the last update sent had {} values)", rows[rows.len() - 1].len()),
+            Some(RejectReason::OutOfBounds) => " (the model file's q_bounds)".to_string(),
+            _ => String::new(),
+        };
+        bail!("{rejected} update(s) rejected: {}{detail}", reason.map_or("unknown reason", RejectReason::describe));
     }
     Ok(())
 }

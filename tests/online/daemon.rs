@@ -190,6 +190,10 @@ fn bad_updates_and_commands_are_refused_counted_and_the_run_goes_on() {
     // The CLI prints the daemon's message and exits non-zero.
     let o = d.cli(&["state", "50,0.6"]);
     assert!(!o.status.success() && stderr(&o).contains("outside the model's state bounds"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("q_bounds"), "where the bounds are: {}", stderr(&o));
+    let o = d.cli(&["state", "0.8,0.6,0.1"]);
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("the model's state has 2 values; the last update sent had 3"), "{e}");
     let o = d.cli(&["stop"]);
     assert!(!o.status.success() && stderr(&o).contains("not running"), "{}", stderr(&o));
 
