@@ -266,16 +266,13 @@ pub fn state(a: StateArgs) -> Result<()> {
     }
     if rejected > 0 {
         let reason = RejectReason::from_code(after.last_reject);
+        let sent_dim = rows.last().map_or(0, Vec::len);
         let detail = match reason {
             // A q applied since the model loaded has the model's dimension.
             Some(RejectReason::Dim) if after.q_dim > 0 => {
-                format!(
-                    " (the model's state has {} values; the last update sent had {})",
-                    after.q_dim,
-                    rows[rows.len() - 1].len()
-                )
+                format!(" (the model's state has {} values; the last update sent had {sent_dim})", after.q_dim)
             }
-            Some(RejectReason::Dim) => format!(" (the last update sent had {} values)", rows[rows.len() - 1].len()),
+            Some(RejectReason::Dim) => format!(" (the last update sent had {sent_dim} values)"),
             Some(RejectReason::OutOfBounds) => " (the model file's q_bounds)".to_string(),
             _ => String::new(),
         };

@@ -703,11 +703,13 @@ impl Controller {
 
         // Limit.
         let mut limited = false;
-        for j in (0..self.dofs).filter(|_| !frozen) {
-            let (p, v) = self.params.limits.step(j, self.setpoint[j], self.velocity[j], self.target[j], dt);
-            limited |= (p - self.target[j]).abs() > 1e-9;
-            self.setpoint[j] = p;
-            self.velocity[j] = v;
+        if !frozen {
+            for j in 0..self.dofs {
+                let (p, v) = self.params.limits.step(j, self.setpoint[j], self.velocity[j], self.target[j], dt);
+                limited |= (p - self.target[j]).abs() > 1e-9;
+                self.setpoint[j] = p;
+                self.velocity[j] = v;
+            }
         }
         if limited && moving {
             self.telemetry.limited_ticks += 1;
