@@ -209,7 +209,8 @@ fn run(args: Args) -> Result<()> {
         }
         let mut msr = robot.cycle(answer.as_ref().map(|(c, l)| (c, *l)));
         if let Some(p) = &mut pour {
-            p.step(cfg.params.sample_time, robot.joints());
+            let moving = answer.as_ref().is_some_and(|(c, _)| c.krl.int[reblend::lwr::fri::MOVING_INT] == 1);
+            p.step(cfg.params.sample_time, robot.joints(), moving);
         }
         // In CMD: the remote's command against the previous one or, entering CMD, against
         // the measured pose the robot held in MON.
@@ -497,6 +498,8 @@ struct PourHost {
     trace: String,
     pours: u32,
     cycle: u64,
+    /// A pour's go came, and its clock waits for the movement's first command.
+    awaiting_motion: bool,
 }
 
 impl PourHost {
@@ -518,15 +521,20 @@ impl PourHost {
             trace: String::new(),
             pours: 0,
             cycle: 0,
+            awaiting_motion: false,
         }
     }
 
     /// One robot cycle: the world moves on; every 100 ms of a running pour, cup B's
-    /// position goes to reblendd.
-    fn step(&mut self, dt: f64, joints: &[f64; 7]) {
-        if !self.world.running() {
+    /// position goes to reblendd. A pour's clock starts at the first command of the
+    /// movement (`moving`: the command's [`reblend::lwr::fri::MOVING_INT`]), so the scene's
+    /// times are the movement's, as in the in-process pour, whatever the client's requests
+    /// between the go and the start took.
+    fn step(&mut self, dt: f64, joints: &[f64; 7], moving: bool) {
+        if !self.world.running() || (self.awaiting_motion && !moving) {
             return;
         }
+        self.awaiting_motion = false;
         self.world.step(dt, joints);
         let every = (reblend::tasks::pour::ENV_PERIOD / dt).round().max(1.0) as u64;
         if self.world.scene().stream && self.cycle.is_multiple_of(every) {
@@ -582,6 +590,7 @@ impl PourHost {
         use reblend::ipc::OutcomeTask;
         if task == OutcomeTask::PourGo as u32 {
             self.cycle = 0;
+            self.awaiting_motion = true;
             self.pours += 1;
             self.trace = String::from("t, cup_b_x, spout_x, tilt_deg, caught, spilled, balance\n");
         } else if task == OutcomeTask::Pour as u32

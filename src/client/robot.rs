@@ -248,9 +248,9 @@ impl Executor {
 
     /// One pour on a robot with a pouring world (`lwr-sim --world pour`): set up `scene`
     /// (the world pauses), home at its first state, send `metric` with `alpha_m`, start the
-    /// pour (lwr-sim streams cup B's position from then on), start the movement, wait for
-    /// Done, read the balance. With `watch`, the daemon's state (tick, q, top weights) is
-    /// kept at every poll.
+    /// pour (its clock and lwr-sim's stream of cup B's position wait for the movement), start
+    /// the movement, wait for Done, read the balance. With `watch`, the daemon's state
+    /// (tick, q, top weights) is kept at every poll.
     pub fn execute_pour(
         &mut self,
         scene: &Scene,

@@ -250,7 +250,9 @@ pub enum OutcomeTask {
     /// [`crate::tasks::pour::Scene::encode`]'s 8 values. The answer carries the reading.
     PourScene = 2,
     /// Pouring: refill cup A, zero the balance, start the scene's clock (and the 10 Hz
-    /// stream of cup B's position to reblendd). `q` is empty.
+    /// stream of cup B's position to reblendd). lwr-sim holds the clock at 0 until the
+    /// first command of the movement ([`crate::lwr::fri::MOVING_INT`]), so the scene's times
+    /// count from the movement's start. `q` is empty.
     PourGo = 3,
     /// Pouring: only read the balance and where the corn is. `q` is empty.
     Pour = 4,

@@ -211,6 +211,12 @@ pub struct Krl {
 /// writes), which [`Krl::stamp_age_ns`] treats as "no stamp" unless it is plausible.
 pub const STAMP_INT: usize = 12;
 
+/// reblend's motion flag in a command's KRL integers: `int[MOVING_INT]` (`$FRI_FRM_INT[2]`)
+/// is 1 while the remote executes a movement (reblendd: Running), else 0. A KRL program may
+/// read it; lwr-sim's pouring world starts its clock at the first command that sets it, so
+/// the world's time is the movement's.
+pub const MOVING_INT: usize = 1;
+
 impl Krl {
     /// Writes the send stamp `ns`.
     pub fn set_stamp(&mut self, ns: u64) {

@@ -64,6 +64,9 @@ pub trait RobotLink {
     }
     /// Called once when the daemon stops (FRI: request monitor mode).
     fn release(&mut self) {}
+    /// Before each send: whether the controller executes a movement now (Running). FRI
+    /// links carry it in the command ([`crate::lwr::fri::MOVING_INT`]); others ignore it.
+    fn set_moving(&mut self, _moving: bool) {}
     /// For robot pacing: the robot's own cycle \[s\] (FRI: the newest measurement's
     /// `desiredMsrSampleTime`, when it lies in FRI's 1–100 ms). The robot is the clock
     /// master, so each tick steps this, whatever `loop.rate_hz` says. `None`: the link
@@ -716,6 +719,7 @@ impl Controller {
         }
 
         // Send (in Fault too: holding is a command as well).
+        robot.set_moving(self.state == State::Running);
         if self.initialised
             && let Err(e) = robot.try_send(&self.setpoint[..self.dofs], now_ns)
         {

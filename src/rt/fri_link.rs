@@ -144,6 +144,8 @@ pub struct FriLink<T: FrameTransport> {
     prev_seq: Option<u16>,
     /// Measurements between the last cycle's and this one's (see `periods_missed`).
     gap: u64,
+    /// The controller executes a movement (sent as [`fri::MOVING_INT`]).
+    moving: bool,
 }
 
 /// The FRI remote over UDP.
@@ -183,6 +185,7 @@ impl<T: FrameTransport> FriLink<T> {
             skipped: 0,
             prev_seq: None,
             gap: 0,
+            moving: false,
         }
     }
 
@@ -228,6 +231,7 @@ impl<T: FrameTransport> FriLink<T> {
         let mut c =
             Cmd { header: fri::Header { send_seq: self.seq, refl_seq: m.header.send_seq }, ..Default::default() };
         c.krl.int[0] = self.request;
+        c.krl.int[fri::MOVING_INT] = i32::from(self.moving);
         for j in 0..fri::JOINTS {
             c.jnt_pos[j] = match (m.state, setpoint) {
                 (FriState::Cmd, Some(s)) if j < s.len() => s[j] as f32,
@@ -296,6 +300,10 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
 
     fn is_commanding(&self) -> bool {
         self.last.as_ref().is_some_and(|m| m.state == FriState::Cmd)
+    }
+
+    fn set_moving(&mut self, moving: bool) {
+        self.moving = moving;
     }
 
     fn measurement_age_ns(&self, now_ns: u64) -> Option<u64> {

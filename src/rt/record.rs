@@ -173,6 +173,9 @@ impl RobotLink for Tap<'_> {
     fn release(&mut self) {
         self.inner.release()
     }
+    fn set_moving(&mut self, moving: bool) {
+        self.inner.set_moving(moving)
+    }
     fn sample_time_s(&self) -> Option<f64> {
         self.inner.sample_time_s()
     }

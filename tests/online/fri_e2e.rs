@@ -1052,15 +1052,14 @@ fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
     assert_eq!(trials.len(), 4);
     for t in trials {
         assert_eq!(t["rt_allocations"].as_u64(), Some(0));
-        // The in-process twin has no limiter: it predicts a trial the limiter left alone, up
-        // to the offset between the world's clock (from the pour's go) and the movement's
-        // start (the client's next two requests), which the twin takes as zero. In lockstep
-        // a slow client minute stretches that offset in simulated time: 2.2 g apart was seen
-        // once on a noisy host with this test's one-update model (within 2.5e-6 kg in the
-        // committed full run).
+        // The in-process twin has no limiter: it predicts a trial the limiter left alone. The
+        // world's clock starts with the movement in both (lwr-sim waits for the first moving
+        // command), so what is left is cup B's stream reaching the daemon a few cycles late:
+        // 1.3e-6 kg apart at most here. (When the clock started at the pour's go, two client
+        // requests before the start, a slow minute in lockstep put one trial 2.2 g off.)
         if t["limited_ticks"].as_u64() == Some(0) {
             let (ex, inp) = (t["caught"].as_f64().unwrap(), t["inprocess_caught"].as_f64().unwrap());
-            assert!((ex - inp).abs() < 5e-3, "{}: executed {ex} kg vs in-process {inp} kg", t["name"]);
+            assert!((ex - inp).abs() < 5e-4, "{}: executed {ex} kg vs in-process {inp} kg", t["name"]);
         }
     }
     assert_eq!(r["executions"].as_u64(), Some(3 * 4 + 4));

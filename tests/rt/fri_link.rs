@@ -295,3 +295,22 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
     robot.join().unwrap();
     assert_eq!(link.counters().rejected, 0);
 }
+
+/// The command carries the controller's motion flag in `$FRI_FRM_INT[2]` (decision 43):
+/// lwr-sim's pouring world starts its clock at the first command that sets it.
+#[test]
+fn the_command_carries_the_motion_flag_in_the_krl_integers() {
+    let (robot, robot_addr) = socket();
+    let (mut link, addr) = remote(robot_addr, Duration::from_millis(200));
+    let mut buf = [0u8; 2048];
+    for (seq, moving) in [(1, false), (2, true), (3, false)] {
+        robot.send_to(&measurement(seq, 0.25), addr).unwrap();
+        link.wait_for_measurement().unwrap();
+        link.set_moving(moving);
+        link.try_send(&[0.25; 7], 0).unwrap();
+        let (n, _) = robot.recv_from(&mut buf).unwrap();
+        let c = Cmd::decode(&buf[..n]).unwrap();
+        assert_eq!(c.krl.int[reblend::lwr::fri::MOVING_INT], i32::from(moving), "cycle {seq}");
+        assert_eq!(c.krl.int[0], reblend::lwr::fri::request::CMD, "the request stays beside it");
+    }
+}
