@@ -425,10 +425,13 @@ fn check_and_build(path: &Path, cfg: &Config) -> Result<Prepared, (bool, String)
     let model = Model::load_bounded(path, limits.max_file_bytes).map_err(|e| (true, e.to_string()))?;
     let unnamed = |e: String| (false, e);
     check_model(&model, cfg).map_err(unnamed)?;
-    let bounds = model.policy(None, cfg.filter).map_err(|e| unnamed(e.to_string()))?.glide_bounds();
+    // Built once: the glide bounds come from the policy the RT thread will run, and the
+    // α_s they decide is set on it (the model's own α_s is valid: checked at load).
+    let mut policy = PreparedPolicy::from_model(&model, cfg.filter).map_err(unnamed)?;
+    let bounds = policy.policy.glide_bounds();
     let (alpha_s, how) = cfg.alpha_s_for(&model, &bounds);
     let params = BlendParams { alpha_s, ..model.blend_params(cfg.filter) };
-    let policy = PreparedPolicy::with_params(&model, params).map_err(unnamed)?;
+    policy.policy.set_params(params).map_err(|e| unnamed(e.to_string()))?;
     eprintln!("reblendd: {}: {how}", path.display());
     let warning = cfg.limits_warning(&bounds);
     if let Some(w) = &warning {

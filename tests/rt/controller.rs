@@ -542,9 +542,9 @@ fn lagging_in_motion() -> (Controller, LaggingRobot, Updates) {
 /// A fault in mid-motion while the robot still executes commands (here a non-finite
 /// measurement; a failed send or a non-finite blend alike) brakes the command it was
 /// tracking at the acceleration limit; a reset holds where the brake ends, and a homing
-/// starts from there. It
-/// used to command the measured pose at once: a step back by the robot's tracking lag,
-/// which lwr-sim answers by dropping to monitor mode for breaking its limits.
+/// starts from there. It used to command the measured pose at once: a step back by the
+/// robot's tracking lag, which lwr-sim answers by dropping to monitor mode for breaking its
+/// limits.
 #[test]
 fn a_fault_in_motion_brakes_the_tracked_command_instead_of_jumping_to_the_lagging_measurement() {
     let (mut c, mut robot, mut env) = lagging_in_motion();
