@@ -27,7 +27,8 @@ pub struct RobotReach {
 const RETRIES: usize = 3;
 
 /// Runs `f` on `exec`. A roll-out is a pure function of (q, metric): one cut short by a
-/// daemon fault (a link that stalled on a loaded machine) is reset and executed again, at
+/// daemon fault (a link that stalled on a loaded machine) is executed again once the link
+/// holds ([`Executor::recover`]: a robot still stalled is waited for, and uses no try), at
 /// most [`RETRIES`] times unless `stop` is set, each cause kept in `retried`. Other errors
 /// come back as `what: error`.
 pub fn retrying<T>(
@@ -45,7 +46,14 @@ pub fn retrying<T>(
                 tries += 1;
                 eprintln!("reblend: {e}; resetting and executing it again ({tries}/{RETRIES})");
                 retried.push(e.to_string());
-                exec.daemon().reset().map_err(|e| format!("resetting after a fault: {e}"))?;
+                let t0 = std::time::Instant::now();
+                let resets = exec.recover(stop).map_err(|e| format!("{what}: {e}"))?;
+                if resets > 1 {
+                    eprintln!(
+                        "reblend: the robot link held after {resets} resets in {:.1} s",
+                        t0.elapsed().as_secs_f64()
+                    );
+                }
             }
             Err(e) => return Err(format!("{what}: {e}")),
         }

@@ -3,6 +3,7 @@
 //! pose to Done and reads its outcome — what online learning and the executed evaluation
 //! are made of.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use super::{ClientError, Daemon, EnvPublisher, node_name};
@@ -127,6 +128,15 @@ pub struct Executor {
 /// How often the executor polls the daemon's state.
 const POLL: Duration = Duration::from_millis(1);
 
+/// How long the daemon must stay out of Fault after a reset before [`Executor::recover`]
+/// trusts the robot link again: 30× reblendd's default `robot.timeout` (10 ms), within
+/// which a link that is still down faults again.
+pub const RECOVER_HOLD: Duration = Duration::from_millis(300);
+
+/// The longest pause between two resets of [`Executor::recover`] (it starts at 20 ms and
+/// doubles), so a long stall costs a few resets, not hundreds.
+const RECOVER_PAUSE_MAX: Duration = Duration::from_millis(500);
+
 impl Executor {
     /// Connects to the daemon and the robot of `instance`. `alpha_model` is the `α_m` of the
     /// model the daemon has loaded (the model file's).
@@ -188,6 +198,55 @@ impl Executor {
                 )));
             }
             std::thread::sleep(POLL);
+        }
+    }
+
+    /// Brings the daemon out of Fault and waits until the robot link holds: resets, and
+    /// if the daemon faults again within [`RECOVER_HOLD`] (a robot that is still stalled),
+    /// pauses and resets again, until it holds or [`phase_timeout`](Self::phase_timeout)
+    /// passes. A daemon not in Fault is only watched for the hold. `stop` set ends the wait.
+    /// Returns the resets it took; fails with the last fault's cause.
+    pub fn recover(&mut self, stop: &AtomicBool) -> Result<u32, ClientError> {
+        let t0 = Instant::now();
+        let deadline = t0 + self.phase_timeout;
+        let mut pause = Duration::from_millis(20);
+        let mut resets = 0;
+        loop {
+            if State::from_code(self.daemon.status()?.state) == Some(State::Fault) {
+                self.daemon.reset()?;
+                resets += 1;
+            }
+            let held = Instant::now() + RECOVER_HOLD;
+            let mut cause = None;
+            while Instant::now() < held {
+                let t = self.daemon.status()?;
+                if State::from_code(t.state) == Some(State::Fault) {
+                    cause = Some(t.last_fault.describe());
+                    break;
+                }
+                std::thread::sleep(POLL);
+            }
+            let Some(cause) = cause else { return Ok(resets) };
+            let why = if stop.load(Ordering::SeqCst) {
+                "interrupted".to_string()
+            } else if Instant::now() + pause > deadline {
+                format!(
+                    "it did not hold for {} s within {} s",
+                    RECOVER_HOLD.as_secs_f64(),
+                    self.phase_timeout.as_secs_f64()
+                )
+            } else {
+                std::thread::sleep(pause);
+                pause = (pause * 2).min(RECOVER_PAUSE_MAX);
+                continue;
+            };
+            return Err(ClientError::Faulted {
+                during: format!(
+                    "waiting for the robot link after {resets} resets in {:.1} s ({why})",
+                    t0.elapsed().as_secs_f64()
+                ),
+                cause,
+            });
         }
     }
 

@@ -1068,3 +1068,65 @@ fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
     }
     Model::load(&out.join("model.json")).unwrap();
 }
+
+/// A robot that stalls mid-movement (lwr-sim stopped for 0.6 s: a host that stopped its
+/// vCPU) faults the execution; `Executor::recover` waits until the link holds again (a
+/// reset while the robot is still stopped faults again at once, which it does not count as
+/// recovered), and the roll-out then executes to Done. Before, the retry reset at once and
+/// spent its tries on the still-stalled robot.
+#[test]
+fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
+    use reblend::client::robot::Executor;
+    use reblend::ipc::OutcomeTask;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let _one = one_robot_at_a_time();
+    let models = TempDir::new("recover-models");
+    let d = Daemon::start("recover", &fri_config(Link::Board), &["--model", &model(&models)]);
+    let mut sim = Sim::start_with(&d, Link::Board, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
+    let mut exec = Executor::connect(&d.instance, 400.0).unwrap();
+    exec.phase_timeout = Duration::from_secs(60);
+    let q = [0.85, 0.62];
+    let metric = reblend::metric::Metric::identity(2);
+
+    // Stops the robot for 0.6 s once the movement runs; `resumed` is set just before it
+    // goes on.
+    let resumed = Arc::new(AtomicBool::new(false));
+    let staller = {
+        let (instance, pid, resumed) = (d.instance.clone(), sim.pid(), resumed.clone());
+        std::thread::spawn(move || {
+            let daemon = reblend::client::Daemon::connect(&instance).unwrap();
+            let t0 = Instant::now();
+            while daemon.status().unwrap().state != State::Running as u32 {
+                assert!(t0.elapsed() < Duration::from_secs(60), "the movement never started");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            std::thread::sleep(Duration::from_millis(300));
+            assert!(Command::new("kill").args(["-STOP", &pid]).status().unwrap().success());
+            std::thread::sleep(Duration::from_millis(600));
+            resumed.store(true, Ordering::SeqCst);
+            assert!(Command::new("kill").args(["-CONT", &pid]).status().unwrap().success());
+        })
+    };
+    let first = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0);
+    assert!(!resumed.load(Ordering::SeqCst), "the execution saw the fault only after the stall");
+    assert!(
+        matches!(first, Err(reblend::client::ClientError::Faulted { .. })),
+        "the stall did not fault the execution: {first:?}"
+    );
+    let never = AtomicBool::new(false);
+    let resets = exec.recover(&never).unwrap();
+    assert!(resumed.load(Ordering::SeqCst), "recover returned while the robot was still stopped");
+    staller.join().unwrap();
+    // The first reset came while the robot was stopped, and faulted again.
+    assert!(resets >= 2, "recover reset {resets} times");
+    let t = status(&d);
+    assert_ne!(t.state, State::Fault as u32, "{}", d.log());
+    println!("recovered after {resets} resets ({} faults in all)", t.faults);
+    let again = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0).unwrap();
+    assert!(again.ticks > 1000, "the movement after recovery ran {} ticks", again.ticks);
+    assert_eq!(status(&d).rt_allocations, 0);
+    d.ok(&["shutdown"]);
+    sim.stop(&d.dir);
+}
