@@ -704,7 +704,9 @@ impl Controller {
             self.state = State::Ready;
         }
 
-        // Limit.
+        // Limit. The command state before this tick's step is kept: a send that fails did
+        // not reach the robot, which goes on from the command it last received.
+        let (sent_setpoint, sent_velocity) = (self.setpoint, self.velocity);
         let mut limited = false;
         if !frozen {
             for j in 0..self.dofs {
@@ -723,6 +725,8 @@ impl Controller {
         if self.initialised
             && let Err(e) = robot.try_send(&self.setpoint[..self.dofs], now_ns)
         {
+            self.setpoint = sent_setpoint;
+            self.velocity = sent_velocity;
             self.fault(&mut report, e.fault_code(), None);
         }
         // Env → setpoint latency is measured only for updates a moving setpoint uses; one

@@ -469,6 +469,8 @@ struct LaggingRobot {
     cmd: [f64; 7],
     nan_at: Option<u64>,
     stalled: bool,
+    /// Sends to fail with an I/O error (the measurement still arrives).
+    failing_sends: u32,
     measurements: u64,
     sent: Vec<[f64; 7]>,
 }
@@ -503,6 +505,10 @@ impl RobotLink for LaggingRobot {
         if self.stalled {
             return Err(LinkError::Lost);
         }
+        if self.failing_sends > 0 {
+            self.failing_sends -= 1;
+            return Err(LinkError::Io);
+        }
         self.cmd.copy_from_slice(s);
         self.sent.push(self.cmd);
         Ok(())
@@ -520,6 +526,7 @@ fn lagging_in_motion() -> (Controller, LaggingRobot, Updates) {
         cmd: home,
         nan_at: None,
         stalled: false,
+        failing_sends: 0,
         measurements: 0,
         sent: Vec::with_capacity(20_000),
     };
@@ -600,4 +607,28 @@ fn a_robot_that_stalls_in_motion_resumes_from_the_command_it_last_received() {
     assert_eq!(c.state(), State::Fault);
     let last = &robot.sent[robot.sent.len() - 2..];
     assert!((0..7).all(|j| last[1][j] == last[0][j]), "still moving after the brake");
+}
+
+/// A send that fails in mid-motion (an I/O error; the measurement arrived) faults, and the
+/// brake starts from the command the robot last received: the step the failed send carried
+/// never reached it. Braking on from that step sent the robot, at its next command, two
+/// steps at once (far past the acceleration limit).
+#[test]
+fn a_failed_send_in_motion_brakes_from_the_command_the_robot_received() {
+    let (mut c, mut robot, mut env) = lagging_in_motion();
+    let from = robot.sent.len() - 2;
+    robot.failing_sends = 1;
+    for k in 0..2000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        robot.step(1e-3);
+    }
+    assert_eq!(c.state(), State::Fault);
+    assert_eq!(c.telemetry().last_fault.code, FaultCode::LinkIo as u32);
+    assert_eq!(robot.failing_sends, 0, "the send failed");
+    check_limits(&robot.sent[from..]);
+    let last = &robot.sent[robot.sent.len() - 2..];
+    assert!((0..7).all(|j| last[1][j] == last[0][j]), "still moving after the brake");
+    // What the daemon reports as sent is what the robot received.
+    let t = c.telemetry();
+    assert!((0..7).all(|j| t.setpoint[j] == robot.cmd[j]));
 }
