@@ -383,18 +383,28 @@ pub fn write_rounds(out: &Path, rounds: &[Vec<Outcome>], seconds: f64, root: boo
             let rates: Vec<f64> =
                 runs.iter().filter_map(|o| o.sim.get("answer_rate").and_then(|r| r.parse::<f64>().ok())).collect();
             let allocs = runs.iter().filter_map(|o| o.counters.get("rt_allocations")).fold(f64::NAN, |a, &b| a.max(b));
+            if rates.is_empty() {
+                let _ = writeln!(md, "| {n} | {} | — | — | — | {} |", runs.len(), dash_if_nan(allocs));
+                continue;
+            }
             let _ = writeln!(
                 md,
-                "| {n} | {} | {:.4} | {:.4} | {} | {allocs:.0} |",
+                "| {n} | {} | {:.4} | {:.4} | {} | {} |",
                 runs.len(),
                 rates.iter().copied().fold(f64::NAN, f64::min),
                 median(&rates),
-                rates.iter().filter(|&&r| r >= 0.999).count()
+                rates.iter().filter(|&&r| r >= 0.999).count(),
+                dash_if_nan(allocs)
             );
         }
     }
     std::fs::write(out.join("summary.md"), &md).map_err(|e| anyhow!("writing summary.md: {e}"))?;
     Ok(md)
+}
+
+/// `x` to the unit, or "—" for NaN (no window measured it).
+fn dash_if_nan(x: f64) -> String {
+    if x.is_nan() { "—".into() } else { format!("{x:.0}") }
 }
 
 fn counters(md: &mut String, all: &[Outcome]) {
@@ -706,8 +716,14 @@ mod tests {
                 sim: [("answer_rate".to_string(), rate.to_string())].into_iter().collect(),
             }
         };
+        // A scenario interrupted before it measured anything.
+        let mut interrupted = outcome(1, "iceoryx2-board", 90, "0.9996");
+        interrupted.scenario.name = "iceoryx2-board-1khz-spin400".into();
+        interrupted.error = Some("interrupted".into());
+        interrupted.counters.clear();
+        interrupted.sim.clear();
         let rounds = vec![
-            vec![outcome(1, "iceoryx2-board", 90, "0.9996"), outcome(1, "fri-udp", 100, "0.9990")],
+            vec![outcome(1, "iceoryx2-board", 90, "0.9996"), outcome(1, "fri-udp", 100, "0.9990"), interrupted],
             vec![outcome(2, "fri-udp", 100, "1.0000"), outcome(2, "iceoryx2-board", 120, "0.9980")],
         ];
         let md = write_rounds(&root, &rounds, 20.0, true).unwrap();
@@ -718,6 +734,7 @@ mod tests {
         assert!(md.contains("Over 2 paired rounds: p50 ratio median 1.05, ≤ 1 in 1;"), "{md}");
         assert!(md.contains("| iceoryx2-board-1khz | 2 | 0.9980 | 0.9988 | 1 | 0 |"), "{md}");
         assert!(md.contains("| fri-udp-1khz | 2 | 0.9990 | 0.9995 | 2 | 0 |"), "{md}");
+        assert!(md.contains("| iceoryx2-board-1khz-spin400 | 0 | — | — | — | — |"), "{md}");
     }
 
     #[test]
