@@ -8,6 +8,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
+use reblend::config::sim::LinkKind;
 use reblend::ipc::{self, State};
 use reblend::learn::init::{InitMethod, initial_metric};
 use reblend::stats::hgrm;
@@ -29,12 +30,23 @@ pub enum Robot {
 /// How reblendd and lwr-sim exchange FRI frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum FriLink {
-    /// iceoryx2 shared memory on the demo's instance (publish-subscribe and a bridge thread).
+    /// iceoryx2 shared memory on the run's instance (publish-subscribe and a bridge thread).
     Iceoryx2,
     /// iceoryx2 blackboard entries the RT thread reads and writes itself (no bridge).
     Iceoryx2Board,
     /// UDP datagrams on 127.0.0.1 (the real KRC's wire).
     FriUdp,
+}
+
+impl FriLink {
+    /// The link it names (`--link` spells it as the configs do).
+    pub fn kind(self) -> LinkKind {
+        match self {
+            FriLink::Iceoryx2 => LinkKind::Iceoryx2,
+            FriLink::Iceoryx2Board => LinkKind::Iceoryx2Board,
+            FriLink::FriUdp => LinkKind::FriUdp,
+        }
+    }
 }
 
 /// Arguments of `reblend demo`.
@@ -172,12 +184,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let mut daemon_args: Vec<String> = vec!["--instance".into(), instance.clone()];
     if a.robot == Robot::LwrSim {
         let ports = configs::free_ports()?;
-        let (link, wire) = match a.link {
-            FriLink::Iceoryx2 => ("iceoryx2", format!("iceoryx2 shared memory on instance '{instance}'")),
-            FriLink::Iceoryx2Board => {
-                ("iceoryx2-board", format!("iceoryx2 blackboard entries on instance '{instance}'"))
-            }
-            FriLink::FriUdp => ("fri-udp", format!("UDP 127.0.0.1:{}", ports.remote)),
+        let link = a.link.kind().name();
+        let wire = match a.link {
+            FriLink::Iceoryx2 => format!("iceoryx2 shared memory on instance '{instance}'"),
+            FriLink::Iceoryx2Board => format!("iceoryx2 blackboard entries on instance '{instance}'"),
+            FriLink::FriUdp => format!("UDP 127.0.0.1:{}", ports.remote),
         };
         let fifo = if unsafe { libc::geteuid() } == 0 { 80 } else { 0 };
         // keep_awake: on a VM an idle vCPU halts, and waking it costs more than FRI's

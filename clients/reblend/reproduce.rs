@@ -52,8 +52,8 @@ pub struct ReproduceArgs {
     /// Robot link between reblendd and lwr-sim (reaching, pouring): "iceoryx2-board" (shared
     /// memory without a bridge thread), "iceoryx2" (publish-subscribe) or "fri-udp". In
     /// lockstep all three give the same results [default: iceoryx2-board].
-    #[arg(long)]
-    link: Option<String>,
+    #[arg(long, value_enum)]
+    link: Option<crate::demo::FriLink>,
     /// Most learning states a candidate may learn at together, 1–8; 1 keeps to the paper's
     /// single state (reaching only). Each roll-out executes once per learning state
     /// [default: 8].
@@ -195,10 +195,8 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             format!("{:?}", a.experiment).to_lowercase()
         );
     }
-    let link = a.link.clone().unwrap_or_else(|| "iceoryx2-board".into());
-    if a.experiment != Experiment::Synthetic && !["iceoryx2-board", "iceoryx2", "fri-udp"].contains(&link.as_str()) {
-        anyhow::bail!("--link must be iceoryx2-board, iceoryx2 or fri-udp, got '{link}'");
-    }
+    let link =
+        a.link.map_or(reblend::config::sim::LinkKind::Iceoryx2Board, crate::demo::FriLink::kind).name().to_string();
     if a.experiment == Experiment::Pouring {
         return crate::reproduce_pour::run(crate::reproduce_pour::PourSettings {
             out_dir: a.out_dir,

@@ -320,14 +320,17 @@ impl Config {
         let cpu = crate::config::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?;
         let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
             "loopback" => Link::Loopback,
-            "fri-udp" => Link::FriUdp,
-            "iceoryx2" => Link::Iceoryx2,
-            "iceoryx2-board" => Link::Iceoryx2Board,
-            other => {
-                return Err(format!(
-                    "robot.link = {other:?}: expected \"loopback\", \"iceoryx2\", \"iceoryx2-board\" or \"fri-udp\""
-                ));
-            }
+            other => match crate::config::sim::LinkKind::parse(other) {
+                Some(crate::config::sim::LinkKind::FriUdp) => Link::FriUdp,
+                Some(crate::config::sim::LinkKind::Iceoryx2) => Link::Iceoryx2,
+                Some(crate::config::sim::LinkKind::Iceoryx2Board) => Link::Iceoryx2Board,
+                None => {
+                    return Err(format!(
+                        "robot.link = {other:?}: expected {}",
+                        crate::config::sim::LinkKind::expected(&["loopback"])
+                    ));
+                }
+            },
         };
         match (link, pacing) {
             (Link::FriUdp | Link::Iceoryx2 | Link::Iceoryx2Board, Pacing::Timer) => {

@@ -165,14 +165,39 @@ pub enum LinkKind {
     FriUdp,
 }
 
+impl LinkKind {
+    /// Every robot link, in the order error messages list them: the one list of names that
+    /// lwr-sim's `fri.link`, reblendd's `robot.link` and the CLI's `--link` accept.
+    pub const ALL: [LinkKind; 3] = [LinkKind::Iceoryx2, LinkKind::Iceoryx2Board, LinkKind::FriUdp];
+
+    /// The name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            LinkKind::Iceoryx2 => "iceoryx2",
+            LinkKind::Iceoryx2Board => "iceoryx2-board",
+            LinkKind::FriUdp => "fri-udp",
+        }
+    }
+
+    /// The link named `v`, if any.
+    pub fn parse(v: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == v)
+    }
+
+    /// The names quoted and joined for a message: `"a", "b" or "c"`, after `first` ones.
+    pub fn expected(first: &[&str]) -> String {
+        let names: Vec<String> =
+            first.iter().copied().chain(Self::ALL.map(Self::name)).map(|n| format!("{n:?}")).collect();
+        match names.split_last() {
+            Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
+            _ => names.concat(),
+        }
+    }
+}
+
 /// Parses a link name for `key`.
 pub fn link_kind(key: &str, v: &str) -> Result<LinkKind, String> {
-    match v {
-        "iceoryx2" => Ok(LinkKind::Iceoryx2),
-        "iceoryx2-board" => Ok(LinkKind::Iceoryx2Board),
-        "fri-udp" => Ok(LinkKind::FriUdp),
-        other => Err(format!("{key} = {other:?}: expected \"iceoryx2\", \"iceoryx2-board\" or \"fri-udp\"")),
-    }
+    LinkKind::parse(v).ok_or_else(|| format!("{key} = {v:?}: expected {}", LinkKind::expected(&[])))
 }
 
 /// lwr-sim's validated configuration.
@@ -343,6 +368,20 @@ pub fn config(raw: Raw) -> Result<Config, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_link_parses_back_from_its_name_and_the_message_lists_them_all() {
+        for k in LinkKind::ALL {
+            assert_eq!(LinkKind::parse(k.name()), Some(k));
+        }
+        assert_eq!(LinkKind::parse("udp"), None);
+        assert_eq!(LinkKind::expected(&[]), r#""iceoryx2", "iceoryx2-board" or "fri-udp""#);
+        assert_eq!(LinkKind::expected(&["loopback"]), r#""loopback", "iceoryx2", "iceoryx2-board" or "fri-udp""#);
+        assert_eq!(
+            link_kind("fri.link", "udp").unwrap_err(),
+            format!("fri.link = \"udp\": expected {}", LinkKind::expected(&[]))
+        );
+    }
 
     #[test]
     fn pacing_is_realtime_by_default_lockstep_on_request_and_nothing_else() {
