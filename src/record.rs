@@ -84,7 +84,7 @@ fn schema(topic: usize) -> Value {
         _ => json!({
             "type": "object",
             "properties": {
-                "tick": {"type": "integer"}, "dt": {"type": "number"}, "link": {"type": "integer"},
+                "tick": {"type": "integer"}, "dt": {"type": "number"}, "link": {"type": "integer"}, "send": {"type": "integer"},
                 "commanding": {"type": "boolean"}, "state": {"type": "string"}, "phase": {"type": "number"},
                 "measured": nums, "setpoint": nums,
                 "weights": {"type": "object", "properties": {"index": ints, "now": nums, "target": nums}}
@@ -275,6 +275,7 @@ impl<W: Write + Seek> Recorder<W> {
                 tick,
                 dt,
                 link,
+                send,
                 commanding,
                 ref measured,
                 ref setpoint,
@@ -287,7 +288,7 @@ impl<W: Write + Seek> Recorder<W> {
                 self.time_ns += (dt * 1e9).round() as u64;
                 let d = self.info.dofs.min(MAX_DOF);
                 let v = json!({
-                    "tick": tick, "dt": dt, "link": link, "commanding": commanding,
+                    "tick": tick, "dt": dt, "link": link, "send": send, "commanding": commanding,
                     "state": state_name(state), "phase": phase,
                     "measured": &measured[..d], "setpoint": &setpoint[..d],
                     "weights": {"index": top_index, "now": top_weight, "target": top_target}
@@ -328,6 +329,8 @@ pub enum Recorded {
         dt: f64,
         /// Link result code.
         link: u32,
+        /// The send's result code (0: sent; absent in older recordings, read as 0).
+        send: u32,
         /// Command mode.
         commanding: bool,
         /// Measured joints \[rad\].
@@ -412,6 +415,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
                 tick: uint(&v["tick"], &at("tick"))?,
                 dt: v["dt"].as_f64().ok_or_else(|| at("dt"))?,
                 link: uint(&v["link"], &at("link"))? as u32,
+                send: if v["send"].is_null() { 0 } else { uint(&v["send"], &at("send"))? as u32 },
                 commanding: v["commanding"].as_bool().ok_or_else(|| at("commanding"))?,
                 measured: nums(&v["measured"], &at("measured"))?,
                 setpoint: nums(&v["setpoint"], &at("setpoint"))?,
@@ -456,6 +460,7 @@ struct ReplayRobot {
     dofs: usize,
     measured: [f64; MAX_DOF],
     link: u32,
+    send: u32,
     commanding: bool,
 }
 
@@ -469,7 +474,7 @@ impl RobotLink for ReplayRobot {
         link_result(self.link)
     }
     fn try_send(&mut self, _setpoint: &[f64], _now_ns: u64) -> Result<(), LinkError> {
-        Ok(())
+        link_result(self.send)
     }
     fn is_commanding(&self) -> bool {
         self.commanding
@@ -526,7 +531,7 @@ pub fn replay(rec: &Recording) -> Result<Replayed, String> {
         swap(&mut ctl, None)?;
     }
     let setpoint = nums(&begin["setpoint"], "session: begin.setpoint")?;
-    let mut robot = ReplayRobot { dofs, measured: [0.0; MAX_DOF], link: 0, commanding: true };
+    let mut robot = ReplayRobot { dofs, measured: [0.0; MAX_DOF], link: 0, send: 0, commanding: true };
     robot.measured[..dofs.min(setpoint.len())].copy_from_slice(&setpoint[..dofs.min(setpoint.len())]);
     let q0 = nums(&begin["q"], "session: begin.q")?;
     let mut env = ReplayEnv((!q0.is_empty()).then(|| EnvUpdate::new(0, 0, &q0)));
@@ -553,7 +558,7 @@ pub fn replay(rec: &Recording) -> Result<Replayed, String> {
                 };
                 let _ = ctl.command(cmd);
             }
-            Recorded::Tick { tick, dt, link, commanding, measured, setpoint } => {
+            Recorded::Tick { tick, dt, link, send, commanding, measured, setpoint } => {
                 if measured.len() != dofs || setpoint.len() != dofs {
                     return Err(format!(
                         "tick {tick}: {} measured and {} setpoint values for {dofs} DoF",
@@ -563,6 +568,7 @@ pub fn replay(rec: &Recording) -> Result<Replayed, String> {
                 }
                 robot.measured[..dofs].copy_from_slice(measured);
                 robot.link = *link;
+                robot.send = *send;
                 robot.commanding = *commanding;
                 env.0 = rec.env.get(tick).map(|(seq, q)| EnvUpdate::new(*seq, 0, q));
                 ctl.tick(*dt, 0, &mut env, &mut robot);

@@ -48,6 +48,9 @@ pub fn retrying<T>(
                 retried.push(e.to_string());
                 let t0 = std::time::Instant::now();
                 let resets = exec.recover(stop).map_err(|e| format!("{what}: {e}"))?;
+                if stop.load(Ordering::SeqCst) {
+                    return Err(format!("{what}: interrupted"));
+                }
                 if resets > 1 {
                     eprintln!(
                         "reblend: the robot link held after {resets} resets in {:.1} s",

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use super::{ClientError, Daemon, EnvPublisher, node_name};
-use crate::ipc::{self, Iox, Open, Outcome, OutcomeRequest, OutcomeTask, ReplyCode, ServiceNames, State};
+use crate::ipc::{self, FaultCode, Iox, Open, Outcome, OutcomeRequest, OutcomeTask, ReplyCode, ServiceNames, State};
 use crate::metric::Metric;
 use crate::tasks::pour::Scene;
 
@@ -129,13 +129,18 @@ pub struct Executor {
 const POLL: Duration = Duration::from_millis(1);
 
 /// How long the daemon must stay out of Fault after a reset before [`Executor::recover`]
-/// trusts the robot link again: 30× reblendd's default `robot.timeout` (10 ms), within
-/// which a link that is still down faults again.
+/// trusts the robot link again. A reset sent while the robot is still stalled faults again
+/// at the next tick (the daemon applies commands between measurements), so any hold of a
+/// few robot cycles would do; 0.3 s also rides out a host that stops this VM for a moment.
 pub const RECOVER_HOLD: Duration = Duration::from_millis(300);
 
 /// The longest pause between two resets of [`Executor::recover`] (it starts at 20 ms and
 /// doubles), so a long stall costs a few resets, not hundreds.
 const RECOVER_PAUSE_MAX: Duration = Duration::from_millis(500);
+
+/// How long [`Executor::recover`] waits for a lost link to come back (a robot that is gone
+/// for good fails after it, not after the whole phase timeout).
+pub const RECOVER_TIMEOUT: Duration = Duration::from_secs(30);
 
 impl Executor {
     /// Connects to the daemon and the robot of `instance`. `alpha_model` is the `α_m` of the
@@ -202,13 +207,15 @@ impl Executor {
     }
 
     /// Brings the daemon out of Fault and waits until the robot link holds: resets, and
-    /// if the daemon faults again within [`RECOVER_HOLD`] (a robot that is still stalled),
-    /// pauses and resets again, until it holds or [`phase_timeout`](Self::phase_timeout)
-    /// passes. A daemon not in Fault is only watched for the hold. `stop` set ends the wait.
-    /// Returns the resets it took; fails with the last fault's cause.
+    /// if the daemon faults again within [`RECOVER_HOLD`] because the link is still down
+    /// (a robot that is stalled: no measurement, or an I/O error), pauses and resets again,
+    /// for up to [`RECOVER_TIMEOUT`] (or [`phase_timeout`](Self::phase_timeout), if
+    /// shorter). A daemon not in Fault is only watched for the hold. Any other fault after
+    /// a reset (a non-finite measurement, say) fails at once, as does `stop` set. Returns
+    /// the resets it took; fails with the last fault's cause.
     pub fn recover(&mut self, stop: &AtomicBool) -> Result<u32, ClientError> {
         let t0 = Instant::now();
-        let deadline = t0 + self.phase_timeout;
+        let budget = RECOVER_TIMEOUT.min(self.phase_timeout);
         let mut pause = Duration::from_millis(20);
         let mut resets = 0;
         loop {
@@ -217,29 +224,32 @@ impl Executor {
                 resets += 1;
             }
             let held = Instant::now() + RECOVER_HOLD;
-            let mut cause = None;
-            while Instant::now() < held {
+            let mut fault = None;
+            while Instant::now() < held && !stop.load(Ordering::SeqCst) {
                 let t = self.daemon.status()?;
                 if State::from_code(t.state) == Some(State::Fault) {
-                    cause = Some(t.last_fault.describe());
+                    fault = Some(t.last_fault);
                     break;
                 }
                 std::thread::sleep(POLL);
             }
-            let Some(cause) = cause else { return Ok(resets) };
             let why = if stop.load(Ordering::SeqCst) {
                 "interrupted".to_string()
-            } else if Instant::now() + pause > deadline {
-                format!(
-                    "it did not hold for {} s within {} s",
-                    RECOVER_HOLD.as_secs_f64(),
-                    self.phase_timeout.as_secs_f64()
-                )
+            } else if let Some(f) = fault {
+                let link_down = matches!(FaultCode::from_code(f.code), Some(FaultCode::RobotLost | FaultCode::LinkIo));
+                if !link_down {
+                    "the fault is not the link's".to_string()
+                } else if t0.elapsed() + pause > budget {
+                    format!("it did not hold for {} s within {} s", RECOVER_HOLD.as_secs_f64(), budget.as_secs_f64())
+                } else {
+                    std::thread::sleep(pause);
+                    pause = (pause * 2).min(RECOVER_PAUSE_MAX);
+                    continue;
+                }
             } else {
-                std::thread::sleep(pause);
-                pause = (pause * 2).min(RECOVER_PAUSE_MAX);
-                continue;
+                return Ok(resets);
             };
+            let cause = fault.map_or_else(|| "none".to_string(), |f| f.describe());
             return Err(ClientError::Faulted {
                 during: format!(
                     "waiting for the robot link after {resets} resets in {:.1} s ({why})",

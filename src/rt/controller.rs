@@ -716,22 +716,26 @@ impl Controller {
                 self.velocity[j] = v;
             }
         }
-        if limited && moving {
-            self.telemetry.limited_ticks += 1;
-        }
 
         // Send (in Fault too: holding is a command as well).
         robot.set_moving(self.state == State::Running);
-        if self.initialised
-            && let Err(e) = robot.try_send(&self.setpoint[..self.dofs], now_ns)
-        {
-            self.setpoint = sent_setpoint;
-            self.velocity = sent_velocity;
-            self.fault(&mut report, e.fault_code(), None);
+        let sent = self.initialised
+            && match robot.try_send(&self.setpoint[..self.dofs], now_ns) {
+                Ok(()) => true,
+                Err(e) => {
+                    self.setpoint = sent_setpoint;
+                    self.velocity = sent_velocity;
+                    self.fault(&mut report, e.fault_code(), None);
+                    false
+                }
+            };
+        // A limited step, and the env → setpoint latency, count for setpoints the robot
+        // received; the latency only for updates a moving setpoint uses (one applied while
+        // holding is not "used" by the hold).
+        if sent && limited && moving {
+            self.telemetry.limited_ticks += 1;
         }
-        // Env → setpoint latency is measured only for updates a moving setpoint uses; one
-        // applied while holding is not "used" by the hold.
-        if moving {
+        if sent && moving {
             report.env_stamp_ns = self.pending_stamp_ns;
         }
         self.pending_stamp_ns = 0;

@@ -72,6 +72,8 @@ pub enum RecordEvent {
         dt: f64,
         /// 0: measured; else the link error's code ([`link_code`]).
         link: u32,
+        /// 0: the setpoint was sent (or none was due); else the send's error code.
+        send: u32,
         /// The robot executed commands (FRI command mode).
         commanding: bool,
         /// What the robot measured \[rad\].
@@ -148,6 +150,8 @@ pub struct Tap<'a> {
     pub measured: [f64; MAX_DOF],
     /// Its result code ([`link_code`]).
     pub link: u32,
+    /// The result code of the tick's send (0 if none was made).
+    pub send: u32,
 }
 
 impl RobotLink for Tap<'_> {
@@ -162,7 +166,9 @@ impl RobotLink for Tap<'_> {
         r
     }
     fn try_send(&mut self, setpoint: &[f64], now_ns: u64) -> Result<(), LinkError> {
-        self.inner.try_send(setpoint, now_ns)
+        let r = self.inner.try_send(setpoint, now_ns);
+        self.send = link_code(r);
+        r
     }
     fn wait_for_measurement(&mut self) -> Result<(), LinkError> {
         self.inner.wait_for_measurement()

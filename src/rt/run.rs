@@ -216,7 +216,7 @@ pub fn run_loop(
             Pacing::Timer => dt,
         };
         let tick_dt = period_s * (wake.missed + 1) as f64;
-        let mut tap = Tap { inner: &mut *robot, measured: [0.0; MAX_DOF], link: 0 };
+        let mut tap = Tap { inner: &mut *robot, measured: [0.0; MAX_DOF], link: 0, send: 0 };
         let report = ctl.tick(tick_dt, t0, &mut RingEnv(&mut ports.env), &mut tap);
         let t1 = monotonic_ns();
         if recording && let Some(rec) = ports.record.as_mut() {
@@ -228,6 +228,7 @@ pub fn run_loop(
                 tick: t.tick,
                 dt: tick_dt,
                 link: tap.link,
+                send: tap.send,
                 commanding: tap.inner.is_commanding(),
                 measured: tap.measured,
                 setpoint: t.setpoint,

@@ -618,17 +618,30 @@ fn a_failed_send_in_motion_brakes_from_the_command_the_robot_received() {
     let (mut c, mut robot, mut env) = lagging_in_motion();
     let from = robot.sent.len() - 2;
     robot.failing_sends = 1;
-    for k in 0..2000 {
-        c.tick(1e-3, k, &mut env, &mut robot);
-        robot.step(1e-3);
-    }
+    let limited = c.telemetry().limited_ticks;
+    c.tick(1e-3, 0, &mut env, &mut robot);
+    robot.step(1e-3);
     assert_eq!(c.state(), State::Fault);
     assert_eq!(c.telemetry().last_fault.code, FaultCode::LinkIo as u32);
     assert_eq!(robot.failing_sends, 0, "the send failed");
+    // The command and what the daemon reports as sent are what the robot received.
+    assert_eq!(c.setpoint(), &robot.cmd[..]);
+    assert_eq!(c.telemetry().setpoint[..7], robot.cmd[..]);
+    // A second send fails mid-brake: undone as well.
+    for k in 1..10 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        robot.step(1e-3);
+    }
+    robot.failing_sends = 1;
+    c.tick(1e-3, 10, &mut env, &mut robot);
+    robot.step(1e-3);
+    assert_eq!(c.setpoint(), &robot.cmd[..]);
+    for k in 11..2000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        robot.step(1e-3);
+    }
     check_limits(&robot.sent[from..]);
+    assert_eq!(c.telemetry().limited_ticks, limited, "the limiter never acted");
     let last = &robot.sent[robot.sent.len() - 2..];
     assert!((0..7).all(|j| last[1][j] == last[0][j]), "still moving after the brake");
-    // What the daemon reports as sent is what the robot received.
-    let t = c.telemetry();
-    assert!((0..7).all(|j| t.setpoint[j] == robot.cmd[j]));
 }

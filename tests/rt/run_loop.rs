@@ -92,9 +92,22 @@ fn call(e: &mut Ends, cmd: RtCommand) -> RtReply {
 /// its shutdown flag, and the thread, which returns the final telemetry and its own
 /// allocation count.
 fn reach_loop() -> (Ends, Arc<AtomicBool>, std::thread::JoinHandle<(Telemetry, u64)>) {
+    reach_loop_on(LoopbackLink::new)
+}
+
+/// The reaching stand-in with its metric, as [`reach_loop`] runs it.
+fn reach_model() -> reblend::model::Model {
     let mut m = reach_standin::model().unwrap();
     m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
     m.alpha_m = 400.0;
+    m
+}
+
+/// As [`reach_loop`], on the robot `robot` makes from the home pose.
+fn reach_loop_on<R: reblend::rt::RobotLink + 'static>(
+    robot: impl FnOnce(&[f64]) -> R + Send + 'static,
+) -> (Ends, Arc<AtomicBool>, std::thread::JoinHandle<(Telemetry, u64)>) {
+    let m = reach_model();
     let prepared = PreparedPolicy::from_model(&m, WeightFilter::Second).unwrap();
     let home: Vec<f64> = reach_standin::HOME_DEG.iter().map(|d| d.to_radians()).collect();
     let (mut loop_ports, mut e) = ports();
@@ -115,7 +128,7 @@ fn reach_loop() -> (Ends, Arc<AtomicBool>, std::thread::JoinHandle<(Telemetry, u
                 filter: WeightFilter::Second,
             };
             let mut ctl = Controller::new(7, params);
-            let mut robot = LoopbackLink::new(&home);
+            let mut robot = robot(&home);
             run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &shutdown);
             // This thread's own count (the telemetry's is process-wide, and other tests of
             // this binary allocate on purpose while watched).
@@ -323,4 +336,78 @@ fn a_shutdown_while_recording_records_the_stop_it_performs() {
     let ticks_after = events[stop..].iter().filter(|ev| matches!(ev, RecordEvent::Tick { .. })).count();
     assert!(ticks_after > 0, "the stop comes before the ticks that brake");
     assert!(matches!(events.last(), Some(RecordEvent::End { .. })));
+}
+
+/// A loopback robot whose next send fails with an I/O error once `fail` is set.
+struct FailsASend {
+    inner: LoopbackLink,
+    fail: Arc<AtomicBool>,
+}
+
+impl reblend::rt::RobotLink for FailsASend {
+    fn dofs(&self) -> usize {
+        self.inner.dofs()
+    }
+    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
+        self.inner.try_measure(q)
+    }
+    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
+        if self.fail.swap(false, Ordering::SeqCst) {
+            return Err(reblend::rt::LinkError::Io);
+        }
+        self.inner.try_send(s, now)
+    }
+}
+
+/// A recording with a send that failed mid-movement replays bit for bit: each tick keeps
+/// its send's result, and the replay fails the same send (it used to succeed there, so the
+/// replay stepped on and kept Running where the recording had undone the step and faulted).
+#[test]
+fn a_recording_with_a_failed_send_replays_bit_for_bit() {
+    let fail = Arc::new(AtomicBool::new(false));
+    let (mut e, shutdown, rt) = {
+        let fail = fail.clone();
+        reach_loop_on(move |home| FailsASend { inner: LoopbackLink::new(home), fail })
+    };
+    apply_env(&mut e, &[0.8, 0.6]);
+    e.record_on.store(true, Ordering::Release);
+    assert_eq!(call(&mut e, RtCommand::Start).result, Ok("running"));
+    std::thread::sleep(Duration::from_millis(150));
+    fail.store(true, Ordering::SeqCst);
+    std::thread::sleep(Duration::from_millis(150));
+    assert_eq!(call(&mut e, RtCommand::Status).status.state, State::Fault as u32);
+    e.record_on.store(false, Ordering::Release);
+    std::thread::sleep(Duration::from_millis(20));
+    shutdown.store(true, Ordering::SeqCst);
+    rt.join().unwrap();
+
+    let info = reblend::record::SessionInfo {
+        instance: "test".into(),
+        rate_hz: 1000.0,
+        dofs: 7,
+        limits: JointLimits::lwr4(300f64.to_radians()),
+        start_blend_s: 1.0,
+    };
+    let model =
+        reblend::record::LoadedModel { path: "reach".into(), json: serde_json::to_value(reach_model()).unwrap() };
+    let path = std::env::temp_dir().join(format!("reblend-failed-send-{}.mcap", std::process::id()));
+    let file = std::fs::File::create(&path).unwrap();
+    let mut rec = reblend::record::Recorder::new(file, info, Some(model)).unwrap();
+    let mut failed_sends = 0;
+    while let Ok(ev) = e.record.pop() {
+        if let RecordEvent::Tick { send, .. } = ev {
+            failed_sends += usize::from(send != 0);
+        }
+        rec.write(&ev).unwrap();
+    }
+    assert_eq!(e.record_lost.load(Ordering::Relaxed), 0);
+    assert_eq!(failed_sends, 1, "the one failed send is recorded");
+    rec.finish().unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    let recording = reblend::record::read(&bytes).unwrap();
+    let out = reblend::record::replay(&recording).unwrap();
+    let (worst, first) = out.compare();
+    assert!(out.ticks.len() > 200, "{} ticks replayed", out.ticks.len());
+    assert_eq!(first, None, "the replay differs from the recording (largest {worst:e} rad)");
 }

@@ -384,7 +384,7 @@ pub fn write_rounds(out: &Path, rounds: &[Vec<Outcome>], seconds: f64, root: boo
                 runs.iter().filter_map(|o| o.sim.get("answer_rate").and_then(|r| r.parse::<f64>().ok())).collect();
             let allocs = runs.iter().filter_map(|o| o.counters.get("rt_allocations")).fold(f64::NAN, |a, &b| a.max(b));
             if rates.is_empty() {
-                let _ = writeln!(md, "| {n} | {} | — | — | — | {} |", runs.len(), dash_if_nan(allocs));
+                let _ = writeln!(md, "| {n} | {} | – | – | – | {} |", runs.len(), dash_if_nan(allocs));
                 continue;
             }
             let _ = writeln!(
@@ -402,9 +402,9 @@ pub fn write_rounds(out: &Path, rounds: &[Vec<Outcome>], seconds: f64, root: boo
     Ok(md)
 }
 
-/// `x` to the unit, or "—" for NaN (no window measured it).
+/// `x` to the unit, or "–" for NaN (no window measured it).
 fn dash_if_nan(x: f64) -> String {
-    if x.is_nan() { "—".into() } else { format!("{x:.0}") }
+    if x.is_nan() { "–".into() } else { format!("{x:.0}") }
 }
 
 fn counters(md: &mut String, all: &[Outcome]) {
@@ -734,7 +734,7 @@ mod tests {
         assert!(md.contains("Over 2 paired rounds: p50 ratio median 1.05, ≤ 1 in 1;"), "{md}");
         assert!(md.contains("| iceoryx2-board-1khz | 2 | 0.9980 | 0.9988 | 1 | 0 |"), "{md}");
         assert!(md.contains("| fri-udp-1khz | 2 | 0.9990 | 0.9995 | 2 | 0 |"), "{md}");
-        assert!(md.contains("| iceoryx2-board-1khz-spin400 | 0 | — | — | — | — |"), "{md}");
+        assert!(md.contains("| iceoryx2-board-1khz-spin400 | 0 | – | – | – | – |"), "{md}");
     }
 
     #[test]
