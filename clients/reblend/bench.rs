@@ -131,6 +131,9 @@ pub struct Scenario {
     /// reblendd's RT thread and lwr-sim's cycle thread pinned to one CPU (the last), so the
     /// exchange never wakes another CPU.
     pub one_cpu: bool,
+    /// reblendd's `realtime.cpu_dma_latency_us = 0`: the PM QoS request cyclictest (the
+    /// floor) holds by default.
+    pub qos: bool,
 }
 
 fn rate_name(rate: f64) -> String {
@@ -152,7 +155,7 @@ pub fn scenarios() -> Vec<Scenario> {
             if load { "-load" } else { "" },
             if fifo { "" } else { "-nofifo" }
         );
-        Scenario { name, kind, rate, load, fifo, spin_us, awake: false, one_cpu: false }
+        Scenario { name, kind, rate, load, fifo, spin_us, awake: false, one_cpu: false, qos: false }
     };
     let awake = |mut s: Scenario| {
         s.name = s.name.replacen(&rate_name(s.rate), &format!("{}-awake", rate_name(s.rate)), 1);
@@ -179,6 +182,18 @@ pub fn scenarios() -> Vec<Scenario> {
         let mut p = s(Kind::Robot(link), 1000.0, false, true, 0);
         p.name.push_str("-onecpu");
         p.one_cpu = true;
+        v.push(p);
+    }
+    // The PM QoS request cyclictest holds (0 µs), held by reblendd too: where the kernel has
+    // a cpuidle driver, no CPU idles in a state slower to leave than polling.
+    for (kind, rate) in [
+        (Kind::Loop(ModelKind::Reach), 10.0),
+        (Kind::Robot("iceoryx2-board"), 1000.0),
+        (Kind::Robot("fri-udp"), 1000.0),
+    ] {
+        let mut p = s(kind, rate, false, true, 0);
+        p.name.push_str("-qos");
+        p.qos = true;
         v.push(p);
     }
     // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
@@ -562,6 +577,9 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outco
     if s.one_cpu {
         daemon_cfg.realtime.cpu = Some(last_cpu);
     }
+    if s.qos {
+        daemon_cfg.realtime.cpu_dma_latency_us = Some(0);
+    }
     configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
     let live = dir.join("daemon-live");
     let mut daemon = spawn_logged(
@@ -789,5 +807,7 @@ mod tests {
         assert!(names.contains(&"loop-reach-10hz-awake") && names.contains(&"iceoryx2-1khz-awake"));
         assert!(names.contains(&"iceoryx2-board-1khz-onecpu") && names.contains(&"fri-udp-1khz-onecpu"));
         assert!(all.iter().all(|s| s.one_cpu == s.name.ends_with("-onecpu")));
+        assert!(names.contains(&"loop-reach-10hz-qos") && names.contains(&"iceoryx2-board-1khz-qos"));
+        assert!(all.iter().all(|s| s.qos == s.name.ends_with("-qos")));
     }
 }

@@ -67,6 +67,8 @@ pub struct RawRealtime {
     pub enforce: Option<bool>,
     /// `realtime.keep_awake`.
     pub keep_awake: Option<bool>,
+    /// `realtime.cpu_dma_latency_us`.
+    pub cpu_dma_latency_us: Option<i64>,
 }
 
 /// The `[robot]` table of `config/reblendd.toml`, as written (every key optional).
@@ -224,6 +226,9 @@ pub struct Config {
     pub enforce: bool,
     /// One SCHED_IDLE busy thread per CPU, so no vCPU halts (see config/reblendd.toml).
     pub keep_awake: bool,
+    /// The CPU wake-up latency to hold on `/dev/cpu_dma_latency` while the loop runs
+    /// \[µs\] (`None`: no request).
+    pub cpu_dma_latency_us: Option<u32>,
     /// The robot link.
     pub link: Link,
     /// What paces the loop.
@@ -318,6 +323,13 @@ impl Config {
             p => return Err(format!("realtime.fifo_priority = {p}: must be 0 (SCHED_OTHER) or 1..99")),
         };
         let cpu = crate::config::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?;
+        let cpu_dma_latency_us = match raw.realtime.cpu_dma_latency_us.unwrap_or(-1) {
+            -1 => None,
+            us @ 0..=1_000_000 => Some(us as u32),
+            us => {
+                return Err(format!("realtime.cpu_dma_latency_us = {us}: must be -1 (no request) or 0..1000000 µs"));
+            }
+        };
         let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
             "loopback" => Link::Loopback,
             other => match crate::config::sim::LinkKind::parse(other) {
@@ -488,6 +500,7 @@ impl Config {
             cpu,
             enforce: raw.realtime.enforce.unwrap_or(false),
             keep_awake: raw.realtime.keep_awake.unwrap_or(false),
+            cpu_dma_latency_us,
             link,
             pacing,
             fri_address,
@@ -609,6 +622,21 @@ mod tests {
         let w = c.limits_warning(&b).unwrap();
         assert!(w.contains("joint 3 to up to") && w.contains("e29"), "{w}");
         assert!(format!("model swapped in; {w}").len() <= crate::ipc::TEXT, "{} bytes: {w}", w.len());
+    }
+
+    /// The wake-up latency request: none by default, 0 µs up to 1 s, and nothing else.
+    #[test]
+    fn the_cpu_latency_request_is_off_by_default_and_checked() {
+        assert_eq!(parse("").unwrap().cpu_dma_latency_us, None);
+        assert_eq!(parse("[realtime]\ncpu_dma_latency_us = -1\n").unwrap().cpu_dma_latency_us, None);
+        assert_eq!(parse("[realtime]\ncpu_dma_latency_us = 0\n").unwrap().cpu_dma_latency_us, Some(0));
+        for bad in ["-2", "1000001"] {
+            let e = parse(&format!("[realtime]\ncpu_dma_latency_us = {bad}\n")).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("realtime.cpu_dma_latency_us = {bad}")) && e.contains("-1 (no request)"),
+                "{e}"
+            );
+        }
     }
 
     /// A warm-up so long that the allocation counter would never arm is refused.

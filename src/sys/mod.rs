@@ -123,6 +123,31 @@ impl RtSetup {
     }
 }
 
+/// A CPU wake-up latency request held on `/dev/cpu_dma_latency` (the kernel's PM QoS
+/// interface, as cyclictest holds it): while the file stays open, the cpuidle governor
+/// picks no idle state whose exit latency exceeds the request, on every CPU. Dropping it
+/// withdraws the request.
+pub struct CpuLatencyHold {
+    _file: std::fs::File,
+    /// The latency held \[µs\].
+    pub us: u32,
+}
+
+impl CpuLatencyHold {
+    /// The device file.
+    pub const PATH: &'static str = "/dev/cpu_dma_latency";
+
+    /// Holds a wake-up latency of at most `us` µs (0: no idle state but polling).
+    pub fn hold(us: u32) -> Result<Self, String> {
+        use std::io::Write;
+        let mut file =
+            std::fs::OpenOptions::new().write(true).open(Self::PATH).map_err(|e| format!("{}: {e}", Self::PATH))?;
+        let value = i32::try_from(us).map_err(|_| format!("{us} µs is beyond what {} takes", Self::PATH))?;
+        file.write_all(&value.to_ne_bytes()).map_err(|e| format!("writing {}: {e}", Self::PATH))?;
+        Ok(Self { _file: file, us })
+    }
+}
+
 /// Pins the calling thread to CPU `cpu`; false (errno set) if the kernel refused.
 pub fn pin_to_cpu(cpu: usize) -> bool {
     // SAFETY: a zeroed cpu_set_t is the empty set; sched_setaffinity on the calling thread.

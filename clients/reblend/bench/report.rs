@@ -707,6 +707,7 @@ mod tests {
                 spin_us: 0,
                 awake: false,
                 one_cpu: false,
+                qos: false,
             };
             Outcome {
                 scenario,
