@@ -49,6 +49,9 @@ impl JointLimits {
     /// One limited step for joint `j` from `(p, v)` toward `target` over `dt`: velocity
     /// clamped to ±`vel_max`, its change to ±`acc_max·dt`, and to what can still stop
     /// before the position limit (`|v| ≤ √(2 a d)`); the position clamped to its limits.
+    /// From a position outside them (a robot measured there) the step never jumps inside:
+    /// it may hold there or move inward within the velocity and acceleration limits, never
+    /// further out.
     #[inline]
     pub fn step(&self, j: usize, p: f64, v: f64, target: f64, dt: f64) -> (f64, f64) {
         let (lo, hi, vmax, a) = (self.pos_min[j], self.pos_max[j], self.vel_max[j], self.acc_max[j]);
@@ -58,7 +61,7 @@ impl JointLimits {
         let v_down = -(2.0 * a * (p - lo).max(0.0)).sqrt();
         v_des = v_des.clamp(v_down.min(v + a * dt).max(-vmax), v_up.max(v - a * dt).min(vmax));
         let v_new = v_des.clamp(v - a * dt, v + a * dt).clamp(-vmax, vmax);
-        let p_new = (p + v_new * dt).clamp(lo, hi);
+        let p_new = (p + v_new * dt).clamp(lo.min(p), hi.max(p));
         (p_new, (p_new - p) / dt)
     }
 }

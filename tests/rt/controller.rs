@@ -645,3 +645,55 @@ fn a_failed_send_in_motion_brakes_from_the_command_the_robot_received() {
     let last = &robot.sent[robot.sent.len() - 2..];
     assert!((0..7).all(|j| last[1][j] == last[0][j]), "still moving after the brake");
 }
+
+/// A robot measured outside the configured position limits (a narrower `limits.position_deg`
+/// than where the arm stands) is held where it is, with no model and with one: the hold
+/// used to clamp the command into the limits, a step of the whole excess in one cycle
+/// (5° in the hostile test; lwr-sim dropped to monitor mode for it at every grant). A
+/// homing then brings it inside within the velocity and acceleration limits.
+#[test]
+fn a_robot_outside_the_position_limits_is_held_where_it_stands_and_homed_inside_smoothly() {
+    let l = limits();
+    let mut outside: [f64; 7] = std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians());
+    outside[1] = l.pos_max[1] + 5f64.to_radians();
+    // No model: the idle daemon's hold.
+    let mut c =
+        Controller::new(7, ControllerParams { limits: l.clone(), start_blend: 1.0, filter: WeightFilter::First });
+    let mut robot =
+        TestRobot { q: outside, lost: false, monitor: false, sent: Vec::with_capacity(100_000), record: true };
+    let mut env = Updates { queue: Vec::with_capacity(64) };
+    for k in 0..50 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+    }
+    assert_eq!(c.state(), State::Idle);
+    assert!(robot.sent.iter().all(|s| *s == outside), "the hold moved the robot: {:?}", robot.sent.last());
+    // With a model: held too, then homed inside without a step past the limits.
+    let (mut c, mut robot, mut env) = setup(outside);
+    for k in 0..50 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+    }
+    assert!(robot.sent.iter().all(|s| *s == outside), "the hold moved the robot: {:?}", robot.sent.last());
+    env.queue.push(EnvUpdate::new(0, 1, &[0.8, 0.6]));
+    c.tick(1e-3, 50, &mut env, &mut robot);
+    assert!(c.command(RtCommand::Home).0.is_ok());
+    for k in 0..20_000 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        if c.state() == State::Ready {
+            break;
+        }
+    }
+    assert_eq!(c.state(), State::Ready, "homed");
+    let last = robot.sent.last().unwrap();
+    assert!(last[1] <= l.pos_max[1], "joint 1 ends at {} rad, past {}", last[1], l.pos_max[1]);
+    // Within the velocity and acceleration limits all the way, never further out.
+    for w in robot.sent.windows(3) {
+        for j in 0..7 {
+            let (v1, v2) = ((w[1][j] - w[0][j]) / 1e-3, (w[2][j] - w[1][j]) / 1e-3);
+            assert!(v2.abs() <= l.vel_max[j] + 1e-9, "joint {j}: {v2} rad/s");
+            assert!((v2 - v1).abs() <= l.acc_max[j] * 1e-3 + 1e-9, "joint {j}: {} rad/s²", (v2 - v1) / 1e-3);
+        }
+        assert!(w[2][1] <= outside[1]);
+    }
+    let inside = robot.sent.iter().position(|s| s[1] <= l.pos_max[1]).unwrap();
+    check_limits(&robot.sent[inside..]);
+}
