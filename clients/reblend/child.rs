@@ -8,13 +8,27 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 
 /// Starts `cmd` with stdin closed, stdout into the file `out` (discarded if `None`) and
-/// stderr into the file `log`, and takes charge of the child.
+/// stderr into the file `log`, and takes charge of the child. The child gets SIGTERM when
+/// this thread ends, however it ends (`PR_SET_PDEATHSIG`): a tool killed by a signal it
+/// does not handle (SIGTERM, SIGPIPE) does not leave a reblendd or an lwr-sim running.
+/// Call it from the thread that outlives the child (the main thread).
 pub fn spawn_logged(cmd: &mut Command, out: Option<&Path>, log: &Path) -> Result<Proc> {
+    use std::os::unix::process::CommandExt;
     let create = |p: &Path| std::fs::File::create(p).with_context(|| format!("creating {}", p.display()));
     let stdout = match out {
         Some(p) => Stdio::from(create(p)?),
         None => Stdio::null(),
     };
+    // SAFETY: the closure runs in the forked child before exec and calls only prctl(2),
+    // which is async-signal-safe.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
     let child = cmd
         .stdin(Stdio::null())
         .stdout(stdout)

@@ -139,6 +139,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     let instance = a.instance.unwrap_or_else(|| format!("demo-{}", std::process::id()));
     ipc::check_instance(&instance).map_err(|e| anyhow!("--instance: {e}"))?;
+    crate::online::refuse_if_served(&instance)?;
     let dir = a.dir.unwrap_or_else(|| std::env::temp_dir().join(format!("reblend-demo-{}", std::process::id())));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let daemon_bin = reblendd_path()?;
@@ -252,6 +253,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     let target = Target { instance: instance.clone() };
     let daemon = crate::online::await_daemon(&target, &mut guard, Duration::from_secs(10), &dir.join("reblendd.log"))?;
+    if let Some(st) = sim_guard.as_mut().and_then(|s| s.exited()) {
+        bail!("lwr-sim exited at start ({st}); see {}", dir.join("lwr-sim.log").display());
+    }
     if a.task == DemoTask::Pour {
         let s = pour_live(&instance, &model, a.move_seconds)?;
         return finish(daemon, guard, sim_guard, &dir, s, None);

@@ -39,6 +39,19 @@ pub fn status(a: StatusArgs) -> Result<()> {
     Ok(())
 }
 
+/// Fails if a reblendd already serves `instance`: a tool that starts its own must not
+/// drive, and at its end shut down, someone else's.
+pub fn refuse_if_served(instance: &str) -> Result<()> {
+    if let Ok(d) = Daemon::connect(instance)
+        && d.status().is_ok()
+    {
+        bail!(
+            "a reblendd already serves instance '{instance}': this command starts its own; choose another --instance (or leave it out)"
+        );
+    }
+    Ok(())
+}
+
 /// Waits until the daemon just started as `child` answers on `target`, at most `within`;
 /// fails naming its log when it exits first or stays silent.
 pub fn await_daemon(

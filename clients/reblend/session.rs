@@ -29,6 +29,7 @@ impl RobotSession {
     /// As [`start`](Self::start), with more arguments for lwr-sim (its world, say).
     pub fn start_with(dir: &Path, instance: &str, model: &Path, link: &str, sim_args: &[String]) -> Result<Self> {
         reblend::ipc::check_instance(instance).map_err(|e| anyhow::anyhow!("instance: {e}"))?;
+        crate::online::refuse_if_served(instance)?;
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let daemon_bin = crate::demo::reblendd_path()?;
         let sim_bin = daemon_bin.with_file_name("lwr-sim");

@@ -260,3 +260,85 @@ fn a_missing_model_file_is_reported_once() {
     assert_eq!(o.status.code(), Some(1));
     assert_eq!(stderr(&o).matches("No such file").count(), 1, "{}", stderr(&o));
 }
+
+/// `reblend demo --instance X` where a reblendd already serves X refuses before it starts
+/// anything: it used to go on with the other daemon (its own failed to start), stream
+/// targets to it, start its movements and, at its end, shut it down.
+#[test]
+fn the_demo_refuses_an_instance_another_daemon_serves_and_leaves_it_running() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let mut d = Daemon::start("taken", CONFIG, &["--model", model.to_str().unwrap()]);
+    let run = d.dir.join("demo");
+    let o = reblend(
+        d.dir.path(),
+        &["demo", "--instance", &d.instance, "--lockstep", "--dir", run.to_str().unwrap()],
+        Duration::from_secs(60),
+    );
+    let err = stderr(&o);
+    assert!(!o.status.success(), "the demo ran on another daemon's instance");
+    assert!(err.contains("already serves instance") && err.contains("--instance"), "{err}");
+    assert!(!run.join("reblendd.log").exists(), "the demo started a daemon of its own");
+    let t = status(&d);
+    assert_eq!(t.state, State::Ready as u32, "the other daemon was touched: {}", d.log());
+    assert!(d.signal_and_wait("-INT", Duration::from_secs(10)).success());
+}
+
+/// The processes of the instance `instance` still running (by their `--instance` argument).
+fn processes_of(instance: &str) -> Vec<(i32, String)> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|n| n.parse::<i32>().ok()) else { continue };
+        if let Ok(cmd) = std::fs::read(e.path().join("cmdline")) {
+            let args: Vec<String> = cmd.split(|&b| b == 0).map(|a| String::from_utf8_lossy(a).into_owned()).collect();
+            if args.windows(2).any(|w| w[0] == "--instance" && w[1] == instance) && !args[0].ends_with("reblend") {
+                found.push((pid, args.join(" ")));
+            }
+        }
+    }
+    found
+}
+
+/// A demo killed by SIGTERM (a signal it does not handle) takes its reblendd and lwr-sim
+/// with it: they used to run on, lwr-sim in lockstep at 50 % of a CPU each.
+#[test]
+fn a_demo_killed_by_sigterm_leaves_no_daemon_or_simulator_running() {
+    let dir = TempDir::new("demo-term");
+    let instance = crate::util::unique_instance("demo-term");
+    let mut demo = crate::util::ChildGuard(
+        std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+            .args(["demo", "--instance", &instance, "--lockstep", "--dir", dir.join("run").to_str().unwrap()])
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let t0 = Instant::now();
+    while processes_of(&instance).len() < 2 {
+        assert!(t0.elapsed() < Duration::from_secs(30), "the demo never started its processes");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // SAFETY: kill(2) on our own child, not yet reaped.
+    unsafe { libc::kill(demo.0.id() as i32, libc::SIGTERM) };
+    let t0 = Instant::now();
+    while demo.0.try_wait().unwrap().is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "the demo ignored SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let t0 = Instant::now();
+    loop {
+        let left = processes_of(&instance);
+        if left.is_empty() {
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(15) {
+            for (pid, _) in &left {
+                // SAFETY: kill(2); the test's own orphans, found by their unique instance.
+                unsafe { libc::kill(*pid, libc::SIGKILL) };
+            }
+            panic!("left running after the demo ended: {left:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
