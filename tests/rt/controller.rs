@@ -652,13 +652,13 @@ fn a_failed_send_in_motion_brakes_from_the_command_the_robot_received() {
 /// (5° in the hostile test; lwr-sim dropped to monitor mode for it at every grant). A
 /// homing then brings it inside within the velocity and acceleration limits.
 #[test]
+#[allow(clippy::needless_range_loop)] // j indexes three setpoints and the limit arrays in parallel
 fn a_robot_outside_the_position_limits_is_held_where_it_stands_and_homed_inside_smoothly() {
     let l = limits();
     let mut outside: [f64; 7] = std::array::from_fn(|j| reach_standin::HOME_DEG[j].to_radians());
     outside[1] = l.pos_max[1] + 5f64.to_radians();
     // No model: the idle daemon's hold.
-    let mut c =
-        Controller::new(7, ControllerParams { limits: l.clone(), start_blend: 1.0, filter: WeightFilter::First });
+    let mut c = Controller::new(7, ControllerParams { limits: l, start_blend: 1.0, filter: WeightFilter::First });
     let mut robot =
         TestRobot { q: outside, lost: false, monitor: false, sent: Vec::with_capacity(100_000), record: true };
     let mut env = Updates { queue: Vec::with_capacity(64) };
