@@ -280,11 +280,24 @@ impl Executor {
         Ok(())
     }
 
-    /// Sends `q` and waits until the daemon applied it.
+    /// Sends `q` and waits until the daemon applied it; fails at once if it rejected it
+    /// (a wrong dimension, a state outside the model's `q_bounds`).
     fn set_state(&mut self, q: &[f64]) -> Result<(), ClientError> {
+        let rejected = self.daemon.status()?.env_rejected;
         self.env.send(q)?;
         let want: Vec<f64> = q.to_vec();
-        self.wait_for("applying the state", |t| super::state_q(t) == want.as_slice()).map(|_| ())
+        let t =
+            self.wait_for("applying the state", |t| super::state_q(t) == want.as_slice() || t.env_rejected > rejected)?;
+        if super::state_q(&t) != want.as_slice() {
+            let reason = ipc::RejectReason::from_code(t.last_reject).map_or("unknown", ipc::RejectReason::describe);
+            let hint = if t.last_reject == ipc::RejectReason::OutOfBounds as u32 {
+                " (the model file's q_bounds)"
+            } else {
+                ""
+            };
+            return Err(ClientError::BadArgument(format!("the daemon rejected the state {q:?}: {reason}{hint}")));
+        }
+        Ok(())
     }
 
     /// One roll-out: home, state `q`, `metric` with `alpha_m`, start, Done, the outcome of

@@ -1130,3 +1130,23 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
     d.ok(&["shutdown"]);
     sim.stop(&d.dir);
 }
+
+/// A roll-out at a state the daemon rejects fails at once, saying why: the executor used
+/// to wait for the state to be applied until the phase timed out (300 s).
+#[test]
+fn executing_at_a_state_the_daemon_rejects_fails_at_once() {
+    use reblend::client::robot::Executor;
+    let _one = one_robot_at_a_time();
+    let models = TempDir::new("rejected-models");
+    let d = Daemon::start("rejected", &fri_config(Link::Board), &["--model", &model(&models)]);
+    let mut sim = Sim::start_with(&d, Link::Board, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
+    let mut exec = Executor::connect(&d.instance, 400.0).unwrap();
+    exec.phase_timeout = Duration::from_secs(60);
+    let metric = reblend::metric::Metric::identity(2);
+    let t0 = Instant::now();
+    let e = exec.execute(reblend::ipc::OutcomeTask::Pose, &[0.8], &metric, 400.0).unwrap_err().to_string();
+    assert!(e.contains("rejected the state [0.8]") && e.contains("wrong dimension"), "{e}");
+    assert!(t0.elapsed() < exec.phase_timeout, "it waited for the phase timeout: {e}");
+    d.ok(&["shutdown"]);
+    sim.stop(&d.dir);
+}
