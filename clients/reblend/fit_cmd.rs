@@ -43,6 +43,14 @@ pub fn run(a: FitArgs) -> Result<()> {
     if !(a.alpha_s.is_finite() && a.alpha_s > 0.0) {
         bail!("--alpha-s must be a positive number of 1/s, got {}", a.alpha_s);
     }
+    if let Some(b) = a.basis
+        && !(2..=reblend::dmp::MAX_BASIS).contains(&b)
+    {
+        bail!(
+            "--basis must be from 2 to {}, got {b} (reblendd loads at most models.max_basis, 500 by default)",
+            reblend::dmp::MAX_BASIS
+        );
+    }
     let mut model = match (&a.task, &a.demos) {
         (Some(task @ (Task::Obstacle | Task::ReachStandin)), Some(_)) => {
             bail!("--task {} generates its own database: give it without --demos", task.name())

@@ -231,8 +231,8 @@ pub fn state(a: StateArgs) -> Result<()> {
         (None, Some(p)) => read_states(p)?,
         (None, None) => bail!("give a state or --from FILE"),
     };
-    if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) {
-        bail!("--rate must be above 0 and at most 100000 Hz, got {}", a.rate);
+    if !(a.rate.is_finite() && (0.01..=100_000.0).contains(&a.rate)) {
+        bail!("--rate must be from 0.01 to 100000 Hz, got {:?}", a.rate);
     }
     let d = Daemon::connect(&a.target.instance)?;
     let before = d.status()?;
@@ -311,8 +311,8 @@ pub struct MonitorArgs {
 }
 
 pub fn monitor(a: MonitorArgs) -> Result<()> {
-    if !(a.refresh.is_finite() && a.refresh > 0.0 && a.refresh <= 100.0) {
-        bail!("--refresh must be between 0 and 100 per second");
+    if !(a.refresh.is_finite() && (0.01..=100.0).contains(&a.refresh)) {
+        bail!("--refresh must be from 0.01 to 100 per second, got {:?}", a.refresh);
     }
     if let Some(s) = a.seconds
         && !(s.is_finite() && s > 0.0 && s <= 1e9)

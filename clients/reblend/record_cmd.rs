@@ -60,6 +60,12 @@ pub struct ReplayArgs {
 }
 
 pub fn replay(a: ReplayArgs) -> Result<()> {
+    if let Some(csv) = &a.csv
+        && let (Ok(x), Ok(y)) = (std::fs::canonicalize(csv), std::fs::canonicalize(&a.file))
+        && x == y
+    {
+        bail!("--csv {} is the recording itself: give another file", csv.display());
+    }
     let bytes = std::fs::read(&a.file).with_context(|| format!("reading {}", a.file.display()))?;
     let rec = reblend::record::read(&bytes).map_err(|e| anyhow!("{}: {e}", a.file.display()))?;
     let out = reblend::record::replay(&rec).map_err(|e| anyhow!("{}: {e}", a.file.display()))?;

@@ -228,3 +228,25 @@ fn a_demo_shorter_than_its_movement_says_which_options_clash() {
     fails_with(&d, &["demo", "--seconds", "4"], &["--move-seconds = 8", "--seconds (4)", "longer --seconds"]);
     fails_with(&d, &["demo", "--seconds", "1"], &["--seconds must be between 2 and 3600, got 1"]);
 }
+
+/// Inputs the hostile pass found accepted or panicking: rates and refreshes so small that
+/// their period did not fit a `Duration` (exit 101), an unbounded basis (1.5 GB and
+/// growing), and `replay --csv` naming the recording itself (overwritten, exit 0).
+#[test]
+fn tiny_rates_huge_bases_and_a_csv_over_the_recording_are_refused() {
+    let dir = TempDir::new("cli-bounds");
+    let nobody = crate::util::unique_instance("nobody");
+    fails_with(&dir, &["state", "1,1", "--rate", "1e-300", "--instance", &nobody], &["--rate", "0.01", "1e-300"]);
+    fails_with(&dir, &["monitor", "--refresh", "1e-300", "--instance", &nobody], &["--refresh", "0.01"]);
+    fails_with(&dir, &["monitor", "--refresh", "0", "--instance", &nobody], &["--refresh must be from 0.01"]);
+    let out = dir.join("x.json");
+    fails_with(
+        &dir,
+        &["fit", "--task", "obstacle", "--basis", "100000000", "--out", out.to_str().unwrap()],
+        &["--basis must be from 2 to 10000", "100000000"],
+    );
+    assert!(!out.exists());
+    let rec = dir.write("run.mcap", "not a recording");
+    fails_with(&dir, &["replay", rec.to_str().unwrap(), "--csv", rec.to_str().unwrap()], &["is the recording itself"]);
+    assert_eq!(std::fs::read_to_string(&rec).unwrap(), "not a recording");
+}
