@@ -17,9 +17,12 @@
 //! and follows the one that changes. A restarted peer (after
 //! [`super::remove_stale_resources`] removed the dead node's ports) thus writes the next
 //! slot while the survivor keeps its handles: `SLOTS − 1` restarts of one side under a
-//! running other side, then the error says to restart both. A frame is new when its
-//! sequence number differs from the last one read in its slot; a writer starts its
-//! numbers from its process id, so a restarted one never repeats its predecessor's.
+//! running other side, then the error says to restart both. A peer that ended cleanly
+//! released its entry, and its successor takes the same slot. A frame is new when its
+//! sequence number differs from the last one read in its slot; a writer starts its numbers
+//! at its writer id (its process id mixed with the time it opened) times 2³², so a
+//! successor never repeats its predecessor's, and a frame whose high 32 bits changed is
+//! from a new writer — in the same slot too.
 
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::reader::{EntryHandle, Reader};
@@ -166,7 +169,7 @@ impl BoardEnd {
         for (seen, entry) in seen.iter_mut().zip(&inp) {
             *seen = entry.get().seq;
         }
-        let seq = u64::from(std::process::id()) << 32;
+        let seq = u64::from(std::process::id() ^ (crate::sys::monotonic_ns() as u32)) << 32;
         Ok(Self {
             out,
             inp,
@@ -234,6 +237,10 @@ impl BoardEnd {
         } else if self.peers == 0 {
             self.new_peer = true;
             self.peers = 1;
+        } else if v.seq >> 32 != self.seen[self.active] >> 32 {
+            // Another writer in the same slot: the peer ended cleanly and a new one took it.
+            self.new_peer = true;
+            self.peers += 1;
         }
         self.seen[self.active] = v.seq;
         match v.frame.frame() {

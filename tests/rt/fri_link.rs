@@ -314,3 +314,52 @@ fn the_command_carries_the_motion_flag_in_the_krl_integers() {
         assert_eq!(c.krl.int[0], reblend::lwr::fri::request::CMD, "the request stays beside it");
     }
 }
+
+/// A robot that ends cleanly and is started again (lwr-sim stopped by SIGINT or SIGTERM)
+/// takes the slot its predecessor released; the remote still sees a new peer, so the one
+/// notification that connects to the new robot's listener is set aside, and the RT count
+/// stays 0. It used to count as the same peer: 167 allocations in the RT count per restart.
+#[test]
+fn a_robot_restarted_cleanly_on_the_blackboard_costs_the_rt_count_nothing() {
+    use reblend::ipc::board::BoardEnd;
+    let instance = format!("t{}-board-restart", std::process::id());
+    let mut link = reblend::rt::board_link::link(&instance, Duration::from_millis(500), Duration::ZERO).unwrap();
+    let robot = |inst: String, from: u32| {
+        std::thread::spawn(move || {
+            let mut end = BoardEnd::open(&format!("{inst}-robot-{from}"), &inst, true).unwrap();
+            let slot = end.slot;
+            let mut buf = [0u8; 2048];
+            for seq in from..from + 300 {
+                end.send(&measurement(seq, 0.001 * seq as f32));
+                let deadline = std::time::Instant::now() + Duration::from_secs(2);
+                while end.try_recv(&mut buf).is_none() {
+                    assert!(std::time::Instant::now() < deadline, "no answer to measurement {seq}");
+                    end.listener().wait(10_000_000);
+                }
+            }
+            slot // the end drops here: a clean exit
+        })
+    };
+    let mut q = [0.0; 7];
+    let mut cycle = |link: &mut reblend::rt::board_link::FriBoardLink| {
+        link.wait_for_measurement().unwrap();
+        link.try_measure(&mut q).unwrap();
+        link.try_send(&q, 0).unwrap();
+    };
+    let first = robot(instance.clone(), 1);
+    for _ in 0..300 {
+        cycle(&mut link);
+    }
+    let slot = first.join().unwrap();
+    let second = robot(instance.clone(), 301);
+    let n = reblend::rt::alloc::count_in(|| {
+        for _ in 0..300 {
+            cycle(&mut link);
+        }
+    });
+    assert_eq!(second.join().unwrap(), slot, "the restarted robot took its predecessor's slot");
+    assert_eq!(n, 0, "{n} allocations in the RT count across the clean restart");
+    let c = link.counters();
+    assert_eq!(c.peers, 2, "the restarted robot is a new peer");
+    assert!(c.connect_allocations > 0, "the connecting notifications allocate, set aside");
+}
