@@ -1069,6 +1069,17 @@ fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
     Model::load(&out.join("model.json")).unwrap();
 }
 
+/// reblendd with the reaching model and lwr-sim in lockstep on the blackboard link, and an
+/// executor on them (phase timeout 60 s); the model's directory is kept alive with them.
+fn executor_in_lockstep(tag: &str) -> (TempDir, Daemon, Sim, reblend::client::robot::Executor) {
+    let models = TempDir::new(&format!("{tag}-models"));
+    let d = Daemon::start(tag, &fri_config(Link::Board), &["--model", &model(&models)]);
+    let sim = Sim::start_with(&d, Link::Board, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
+    let mut exec = reblend::client::robot::Executor::connect(&d.instance, 400.0).unwrap();
+    exec.phase_timeout = Duration::from_secs(60);
+    (models, d, sim, exec)
+}
+
 /// A robot that stalls mid-movement (lwr-sim stopped for 0.6 s: a host that stopped its
 /// vCPU) faults the execution; `Executor::recover` waits until the link holds again (a
 /// reset while the robot is still stopped faults again at once, which it does not count as
@@ -1076,17 +1087,12 @@ fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
 /// spent its tries on the still-stalled robot.
 #[test]
 fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
-    use reblend::client::robot::Executor;
     use reblend::ipc::OutcomeTask;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
 
     let _one = one_robot_at_a_time();
-    let models = TempDir::new("recover-models");
-    let d = Daemon::start("recover", &fri_config(Link::Board), &["--model", &model(&models)]);
-    let mut sim = Sim::start_with(&d, Link::Board, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
-    let mut exec = Executor::connect(&d.instance, 400.0).unwrap();
-    exec.phase_timeout = Duration::from_secs(60);
+    let (_models, d, mut sim, mut exec) = executor_in_lockstep("recover");
     let q = [0.85, 0.62];
     let metric = reblend::metric::Metric::identity(2);
 
@@ -1135,13 +1141,8 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
 /// to wait for the state to be applied until the phase timed out (300 s).
 #[test]
 fn executing_at_a_state_the_daemon_rejects_fails_at_once() {
-    use reblend::client::robot::Executor;
     let _one = one_robot_at_a_time();
-    let models = TempDir::new("rejected-models");
-    let d = Daemon::start("rejected", &fri_config(Link::Board), &["--model", &model(&models)]);
-    let mut sim = Sim::start_with(&d, Link::Board, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
-    let mut exec = Executor::connect(&d.instance, 400.0).unwrap();
-    exec.phase_timeout = Duration::from_secs(60);
+    let (_models, d, mut sim, mut exec) = executor_in_lockstep("rejected");
     let metric = reblend::metric::Metric::identity(2);
     let t0 = Instant::now();
     let e = exec.execute(reblend::ipc::OutcomeTask::Pose, &[0.8], &metric, 400.0).unwrap_err().to_string();
