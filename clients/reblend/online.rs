@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use reblend::client::{ANSWER_TIMEOUT, Daemon, describe};
-use reblend::ipc::{self, Command, RejectReason, Telemetry};
+use reblend::ipc::{self, Command, Telemetry};
 use reblend::model::Model;
 
 use crate::args::Vector;
@@ -278,18 +278,8 @@ pub fn state(a: StateArgs) -> Result<()> {
         bail!("{dropped} update(s) were dropped before the daemon read them (it was starved of CPU)");
     }
     if rejected > 0 {
-        let reason = RejectReason::from_code(after.last_reject);
         let sent_dim = rows.last().map_or(0, Vec::len);
-        let detail = match reason {
-            // A q applied since the model loaded has the model's dimension.
-            Some(RejectReason::Dim) if after.q_dim > 0 => {
-                format!(" (the model's state has {} values; the last update sent had {sent_dim})", after.q_dim)
-            }
-            Some(RejectReason::Dim) => format!(" (the last update sent had {sent_dim} values)"),
-            Some(RejectReason::OutOfBounds) => " (the model file's q_bounds)".to_string(),
-            _ => String::new(),
-        };
-        bail!("{rejected} update(s) rejected: {}{detail}", reason.map_or("unknown reason", RejectReason::describe));
+        bail!("{rejected} update(s) rejected: {}", reblend::client::rejection(&after, sent_dim));
     }
     Ok(())
 }

@@ -439,6 +439,24 @@ pub fn status_json(t: &Telemetry) -> serde_json::Value {
     })
 }
 
+/// Why the daemon rejected the last env update, from its telemetry `t`, with what it was
+/// checked against: "wrong dimension (the model's state has 2 values; the last update sent
+/// had 3)", "outside the model's state bounds (the model file's q_bounds)". `sent_dim`: the
+/// values of the last update sent.
+pub fn rejection(t: &Telemetry, sent_dim: usize) -> String {
+    let reason = RejectReason::from_code(t.last_reject);
+    let detail = match reason {
+        // A q applied since the model loaded has the model's dimension.
+        Some(RejectReason::Dim) if t.q_dim > 0 => {
+            format!(" (the model's state has {} values; the last update sent had {sent_dim})", t.q_dim)
+        }
+        Some(RejectReason::Dim) => format!(" (the last update sent had {sent_dim} values)"),
+        Some(RejectReason::OutOfBounds) => " (the model file's q_bounds)".to_string(),
+        _ => String::new(),
+    };
+    format!("{}{detail}", reason.map_or("unknown reason", RejectReason::describe))
+}
+
 /// The state's lower-case name.
 pub fn state_name(t: &Telemetry) -> &'static str {
     State::from_code(t.state).map_or("unknown", State::name)

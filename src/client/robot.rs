@@ -289,13 +289,8 @@ impl Executor {
         let t =
             self.wait_for("applying the state", |t| super::state_q(t) == want.as_slice() || t.env_rejected > rejected)?;
         if super::state_q(&t) != want.as_slice() {
-            let reason = ipc::RejectReason::from_code(t.last_reject).map_or("unknown", ipc::RejectReason::describe);
-            let hint = if t.last_reject == ipc::RejectReason::OutOfBounds as u32 {
-                " (the model file's q_bounds)"
-            } else {
-                ""
-            };
-            return Err(ClientError::BadArgument(format!("the daemon rejected the state {q:?}: {reason}{hint}")));
+            let why = super::rejection(&t, q.len());
+            return Err(ClientError::BadArgument(format!("the daemon rejected the state {q:?}: {why}")));
         }
         Ok(())
     }
