@@ -103,7 +103,12 @@ def test_load_state_start_run_to_done_and_shut_down(daemon, model):
     # Home: back to the blend's start pose, within the limits, then ready.
     assert d.home() == "homing"
     home = wait_until("Ready", lambda: (s := d.status()).state == "ready" and s)
-    assert home.limited_ticks == done.limited_ticks and home.faults == 0
+    assert home.faults == 0
+    # The homing path stays within the limits on its own: the limiter does not act, unless
+    # the host stalled the loop past a period (a long tick's average velocity then differs
+    # from the next tick's by more than one period's acceleration, and limiting is right).
+    if home.missed_periods == done.missed_periods:
+        assert home.limited_ticks == done.limited_ticks
     assert d.shutdown() == "shutting down"
     assert daemon.proc.wait(timeout=15) == 0
 
