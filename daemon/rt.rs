@@ -8,7 +8,7 @@ use anyhow::{Result, anyhow};
 use reblend::config::daemon::{Config, Link};
 use reblend::ipc::MAX_DOF;
 use reblend::rt::{self, Controller, ControllerParams, LoopPorts, LoopSettings, LoopbackLink, RobotLink};
-use reblend::sys::{CpuLatencyHold, RtSetup};
+use reblend::sys::RtSetup;
 
 use crate::service::Shared;
 
@@ -20,17 +20,7 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
     // Setup (allocates freely).
     let mut setup = RtSetup::apply(cfg.fifo_priority, cfg.lock_memory, cfg.cpu);
     // Held until this thread returns: the loop's lifetime.
-    let _latency_hold = cfg.cpu_dma_latency_us.and_then(|us| match CpuLatencyHold::hold(us) {
-        Ok(h) => {
-            setup.report.push(format!("ok:     CPU wake-up latency held at {us} µs ({})", CpuLatencyHold::PATH));
-            Some(h)
-        }
-        Err(e) => {
-            setup.failed = true;
-            setup.report.push(format!("FAILED: CPU wake-up latency {us} µs: {e}"));
-            None
-        }
-    });
+    let _latency_hold = cfg.cpu_dma_latency_us.and_then(|us| setup.hold_cpu_latency(us));
     for line in &setup.report {
         eprintln!("reblendd: realtime {line}");
     }

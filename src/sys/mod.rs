@@ -121,6 +121,21 @@ impl RtSetup {
         }
         s
     }
+
+    /// Holds a CPU wake-up latency of at most `us` µs ([`CpuLatencyHold`]), noted as the
+    /// other requests are; the hold lasts as long as the returned value.
+    pub fn hold_cpu_latency(&mut self, us: u32) -> Option<CpuLatencyHold> {
+        match CpuLatencyHold::hold(us) {
+            Ok(h) => {
+                self.note(true, format!("CPU wake-up latency held at {us} µs ({})", CpuLatencyHold::PATH));
+                Some(h)
+            }
+            Err(e) => {
+                self.note(false, format!("CPU wake-up latency {us} µs: {e}"));
+                None
+            }
+        }
+    }
 }
 
 /// A CPU wake-up latency request held on `/dev/cpu_dma_latency` (the kernel's PM QoS
