@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use crate::blend::{GlideBounds, WeightFilter};
 use crate::config::parse_duration;
+use crate::config::sim::LinkKind;
 use crate::ipc::MAX_DOF;
 use crate::lwr::limits::{ACCELERATION_CAP_DEG_S2, JointLimits, LWR4_POSITION_DEG, LWR4_VELOCITY_DEG_S};
 use crate::model::Model;
@@ -332,15 +333,12 @@ impl Config {
         };
         let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
             "loopback" => Link::Loopback,
-            other => match crate::config::sim::LinkKind::parse(other) {
-                Some(crate::config::sim::LinkKind::FriUdp) => Link::FriUdp,
-                Some(crate::config::sim::LinkKind::Iceoryx2) => Link::Iceoryx2,
-                Some(crate::config::sim::LinkKind::Iceoryx2Board) => Link::Iceoryx2Board,
+            other => match LinkKind::parse(other) {
+                Some(LinkKind::FriUdp) => Link::FriUdp,
+                Some(LinkKind::Iceoryx2) => Link::Iceoryx2,
+                Some(LinkKind::Iceoryx2Board) => Link::Iceoryx2Board,
                 None => {
-                    return Err(format!(
-                        "robot.link = {other:?}: expected {}",
-                        crate::config::sim::LinkKind::expected(&["loopback"])
-                    ));
+                    return Err(format!("robot.link = {other:?}: expected {}", LinkKind::expected(&["loopback"])));
                 }
             },
         };
