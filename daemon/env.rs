@@ -20,6 +20,7 @@ use crate::service::Shared;
 /// it more than doubled cyclictest's p99 on this VM (BENCHMARKS.md). Each update's hop
 /// here (client stamp → receipt \[ns\]) goes to `hops`, for the statistics thread's
 /// `env_to_ingest.hgrm` (a sample, not an update, is dropped when that ring is full).
+/// After handing updates to the ring it notifies the env-taken event.
 pub fn ingest_thread(
     instance: &str,
     names: &ServiceNames,
@@ -37,9 +38,14 @@ pub fn ingest_thread(
         .create()
         .map_err(|e| format!("env subscriber: {e:?}"))?;
     let wake = ipc::WakeListener::open(&node, &names.env_ready)?;
+    let (taken, error) = ipc::TakenNotifier::open(&node, &names.env_taken);
+    if let Some(e) = error {
+        eprintln!("reblendd: clients waiting for their env updates to be taken will time out: {e}");
+    }
     shared.ingest_ready.store(true, Ordering::SeqCst);
     let mut gaps = SeqGaps::default();
     while !shared.shutdown.load(Ordering::Relaxed) {
+        let mut forwarded = false;
         loop {
             match sub.receive() {
                 Ok(Some(sample)) => {
@@ -61,6 +67,7 @@ pub fn ingest_thread(
                         u = back;
                         std::thread::sleep(poll.min(Duration::from_micros(100)));
                     }
+                    forwarded = true;
                 }
                 Ok(None) => break,
                 Err(e) => {
@@ -68,6 +75,12 @@ pub fn ingest_thread(
                     break;
                 }
             }
+        }
+        // In the loop's ring now: it applies them at its next tick (lwr-sim in lockstep
+        // waits for this before its next measurement, so the tick that measurement starts
+        // applies them, as one a millisecond later would in real time).
+        if forwarded {
+            taken.notify();
         }
         // Until a client's wake-up event (clients that publish notify), at most `poll`.
         wake.wait(poll);

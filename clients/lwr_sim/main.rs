@@ -150,6 +150,12 @@ fn run(args: Args) -> Result<()> {
     }
     let mut pour = (cfg.world == config::WorldKind::Pour)
         .then(|| PourHost::new(&args.instance, cfg.pour_seed, args.pour_trace.clone()));
+    if let Some(p) = &mut pour
+        && cfg.lockstep.is_some()
+        && !cfg.lockstep_env_wait.is_zero()
+    {
+        p.env_wait = Some(cfg.lockstep_env_wait);
+    }
     if let Some(dir) = &args.pour_trace {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -350,8 +356,22 @@ fn run(args: Args) -> Result<()> {
         robot.rejected.total(),
         robot.state()
     );
+    // The pouring world's stream: samples sent, and those reblendd took late (lockstep).
+    let stream = match &pour {
+        Some(p) => {
+            eprintln!(
+                "lwr-sim: pouring world: {} samples of cup B's position sent, {} not taken within {:?}, {} send errors",
+                p.env_sent,
+                p.env_late,
+                p.env_wait.unwrap_or_default(),
+                p.env_errors
+            );
+            format!(" env_sent {} env_late {}", p.env_sent, p.env_late)
+        }
+        None => String::new(),
+    };
     println!(
-        "answer_rate {rate:.6} cycles {cycles} answers {answers} dropped {dropped} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6} max_cmd_step_rad {max_cmd_step:.6} sim_s {sim_s:.6} wall_s {wall_s:.6} joints {}",
+        "answer_rate {rate:.6} cycles {cycles} answers {answers} dropped {dropped} rejected {} state {:?} reason {:?} moved_after_mon_rad {moved_after_mon:.6} max_cmd_step_rad {max_cmd_step:.6} sim_s {sim_s:.6} wall_s {wall_s:.6}{stream} joints {}",
         robot.rejected.total(),
         robot.state(),
         robot.mon_reason,
@@ -494,6 +514,13 @@ struct PourHost {
     /// Keeps the publisher's node alive.
     daemon: Option<reblend::client::Daemon>,
     env_errors: u64,
+    /// In lockstep: how long each sample waits for reblendd to take it (`world.lockstep_env_wait`).
+    env_wait: Option<std::time::Duration>,
+    /// reblendd's env-taken event, once connected (in lockstep).
+    taken: Option<reblend::ipc::TakenListener>,
+    /// Samples sent, and those reblendd did not take within `env_wait`.
+    env_sent: u64,
+    env_late: u64,
     trace_dir: Option<PathBuf>,
     trace: String,
     pours: u32,
@@ -517,6 +544,10 @@ impl PourHost {
             env: None,
             daemon: None,
             env_errors: 0,
+            env_wait: None,
+            taken: None,
+            env_sent: 0,
+            env_late: 0,
             trace_dir,
             trace: String::new(),
             pours: 0,
@@ -563,7 +594,18 @@ impl PourHost {
                 let e = d.env_publisher()?;
                 Ok((d, e))
             }) {
-                Ok((d, e)) => (self.daemon, self.env) = (Some(d), Some(e)),
+                Ok((d, e)) => {
+                    if self.env_wait.is_some() {
+                        match d.env_taken() {
+                            Ok(t) => self.taken = Some(t),
+                            Err(e) => eprintln!(
+                                "lwr-sim: pouring world: reblendd announces no env-taken event ({e}): \
+                                 in lockstep cup B's position may reach it late"
+                            ),
+                        }
+                    }
+                    (self.daemon, self.env) = (Some(d), Some(e));
+                }
                 Err(e) => {
                     if self.env_errors == 0 {
                         eprintln!("lwr-sim: pouring world: cannot send cup B's position to reblendd: {e}");
@@ -574,13 +616,33 @@ impl PourHost {
             }
         }
         let q = self.world.q();
-        if let Some(env) = &mut self.env
-            && let Err(e) = env.send(&q)
-        {
-            if self.env_errors == 0 {
-                eprintln!("lwr-sim: pouring world: sending cup B's position: {e}");
+        let Some(env) = &mut self.env else { return };
+        // In lockstep the next measurement waits until reblendd has the sample, so the tick
+        // it starts applies it; otherwise reblendd's env thread would take it a wake-up
+        // later, many lockstep ticks on a busy machine.
+        let sent = match (&self.taken, self.env_wait) {
+            (Some(t), Some(wait)) => env.send_taken(&q, t, wait).map(|taken| {
+                if !taken {
+                    if self.env_late < 10 {
+                        eprintln!(
+                            "lwr-sim: pouring world: pour {} at {:.1} s: reblendd took cup B's position no sooner than {wait:?}: it applies it late (counted)",
+                            self.pours,
+                            self.world.time()
+                        );
+                    }
+                    self.env_late += 1;
+                }
+            }),
+            _ => env.send(&q),
+        };
+        match sent {
+            Ok(()) => self.env_sent += 1,
+            Err(e) => {
+                if self.env_errors == 0 {
+                    eprintln!("lwr-sim: pouring world: sending cup B's position: {e}");
+                }
+                self.env_errors += 1;
             }
-            self.env_errors += 1;
         }
     }
 

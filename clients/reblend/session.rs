@@ -43,6 +43,9 @@ impl RobotSession {
         configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
         let mut sim_cfg = configs::tolerant_sim(link, ports, 0, 0, &dir.join("sim-stats"));
         sim_cfg.fri.lockstep_timeout = Some("2s".into());
+        // Each sample of cup B's position is in reblendd's hands before the next
+        // measurement, however slow the minute (half its robot.timeout).
+        sim_cfg.world.lockstep_env_wait = Some("500ms".into());
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         let mut daemon = spawn_logged(
             Command::new(&daemon_bin)

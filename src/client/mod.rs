@@ -287,6 +287,14 @@ impl Daemon {
         Ok(EnvPublisher { publisher, waker: Waker::open(&self.node, &self.names.env_ready), seq: 0 })
     }
 
+    /// The daemon's env-taken event, to wait until an update published is in the control
+    /// loop's hands (see [`EnvPublisher::send_taken`]); [`ClientError::NotRunning`] if this
+    /// daemon does not announce it.
+    pub fn env_taken(&self) -> Result<ipc::TakenListener, ClientError> {
+        ipc::TakenListener::open(&self.node, &self.names.env_taken)
+            .map_err(|_| ClientError::NotRunning { instance: self.instance.clone() })
+    }
+
     /// A subscriber to this instance's telemetry.
     pub fn telemetry(&self) -> Result<TelemetryStream, ClientError> {
         let service = ipc::telemetry_service(&self.node, &self.names, Open::Existing)
@@ -338,6 +346,21 @@ impl EnvPublisher {
         self.waker.wake();
         self.seq += 1;
         Ok(())
+    }
+
+    /// Publishes `q` as [`send`](Self::send) does and waits until the daemon's env thread
+    /// has taken it (`taken` from [`Daemon::env_taken`]), at most `timeout`: true if it
+    /// did, so the control loop applies it at its next tick. With other clients
+    /// publishing, another's update may end the wait.
+    pub fn send_taken(
+        &mut self,
+        q: &[f64],
+        taken: &ipc::TakenListener,
+        timeout: Duration,
+    ) -> Result<bool, ClientError> {
+        taken.clear();
+        self.send(q)?;
+        Ok(taken.wait(timeout))
     }
 
     /// Updates published so far.

@@ -43,6 +43,8 @@ pub struct RawWorld {
     pub kind: Option<String>,
     /// `world.pour_seed`.
     pub pour_seed: Option<u64>,
+    /// `world.lockstep_env_wait`.
+    pub lockstep_env_wait: Option<String>,
 }
 
 /// The world around the simulated robot.
@@ -234,6 +236,9 @@ pub struct Config {
     pub world: WorldKind,
     /// The pouring world's balance-noise seed (the `k`-th pour reads `seed + k`).
     pub pour_seed: u64,
+    /// In lockstep, how long the pouring world waits for reblendd to take each sample of
+    /// cup B's position before the next measurement leaves (zero: it does not wait).
+    pub lockstep_env_wait: std::time::Duration,
 }
 
 /// Validates `raw`.
@@ -320,10 +325,18 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     }
     let world = world_kind("world.kind", raw.world.kind.as_deref().unwrap_or("none"))?;
     let pour_seed = raw.world.pour_seed.unwrap_or(1);
+    let lockstep_env_wait = parse_duration(raw.world.lockstep_env_wait.as_deref().unwrap_or("5ms"))
+        .map_err(|e| format!("world.lockstep_env_wait: {e}"))?;
+    if lockstep_env_wait > std::time::Duration::from_secs(1) {
+        return Err(format!(
+            "world.lockstep_env_wait = {lockstep_env_wait:?}: must be at most 1 s (reblendd's longest robot.timeout)"
+        ));
+    }
     Ok(Config {
         lockstep_timeout,
         world,
         pour_seed,
+        lockstep_env_wait,
         lockstep,
         link,
         params: SimParams {
@@ -381,6 +394,19 @@ mod tests {
             link_kind("fri.link", "udp").unwrap_err(),
             format!("fri.link = \"udp\": expected {}", LinkKind::expected(&[]))
         );
+    }
+
+    #[test]
+    fn the_lockstep_env_wait_is_5_ms_by_default_zero_allowed_and_at_most_1_s() {
+        use std::time::Duration;
+        assert_eq!(from_toml("").unwrap().lockstep_env_wait, Duration::from_millis(5));
+        assert_eq!(from_toml("[world]\nlockstep_env_wait = \"0s\"\n").unwrap().lockstep_env_wait, Duration::ZERO);
+        for bad in ["1.5s", "5", "-1ms"] {
+            let Err(e) = from_toml(&format!("[world]\nlockstep_env_wait = \"{bad}\"\n")) else {
+                panic!("{bad} was accepted")
+            };
+            assert!(e.contains("world.lockstep_env_wait"), "{bad}: {e}");
+        }
     }
 
     #[test]

@@ -41,7 +41,7 @@ pub mod wake;
 
 pub use payloads::*;
 pub use services::*;
-pub use wake::{EventListener, WakeListener, Waker};
+pub use wake::{EventListener, TakenListener, TakenNotifier, WakeListener, Waker};
 
 use iceoryx2::prelude::*;
 

@@ -46,6 +46,10 @@ pub struct ServiceNames {
     pub env_ready: String,
     /// Event: a client sent a request (wakes the daemon's command thread).
     pub command_ready: String,
+    /// Event: the daemon's env thread took updates off the env service and handed them to
+    /// the control loop, which applies the newest at its next tick (lwr-sim in lockstep
+    /// waits for it before its next measurement).
+    pub env_taken: String,
     /// Outcomes of executions, request-response: clients ask the robot (lwr-sim).
     pub robot_outcome: String,
     /// The blackboard link (`robot.link = "iceoryx2-board"`): the newest measurement…
@@ -72,6 +76,7 @@ impl ServiceNames {
             robot_cmd_event: format!("{p}/robot/cmd-ready"),
             env_ready: format!("{p}/env-ready"),
             command_ready: format!("{p}/command-ready"),
+            env_taken: format!("{p}/env-taken"),
             robot_outcome: format!("{p}/robot/outcome"),
             robot_msr_board: format!("{p}/robot/msr-board"),
             robot_cmd_board: format!("{p}/robot/cmd-board"),
@@ -129,6 +134,12 @@ pub mod qos {
     pub const WAKE_MAX_LISTENERS: usize = 2;
     /// wake events: nodes.
     pub const WAKE_MAX_NODES: usize = 40;
+    /// env-taken event: the daemon notifies (+1 spare for a restarted daemon).
+    pub const TAKEN_MAX_NOTIFIERS: usize = 2;
+    /// env-taken event: clients that wait for it (lwr-sim in lockstep, tests).
+    pub const TAKEN_MAX_LISTENERS: usize = 8;
+    /// env-taken event: nodes.
+    pub const TAKEN_MAX_NODES: usize = 12;
     /// robot outcome: clients at most (learners, evaluators, a diagnostic tool).
     pub const OUTCOME_MAX_CLIENTS: usize = 8;
     /// robot outcome: nodes.
@@ -183,6 +194,17 @@ pub fn wake_service(node: &Node<Iox>, name: &str, how: Open) -> Result<WakeServi
         .max_notifiers(qos::WAKE_MAX_NOTIFIERS)
         .max_listeners(qos::WAKE_MAX_LISTENERS)
         .max_nodes(qos::WAKE_MAX_NODES);
+    open_as!(b, how, name)
+}
+
+/// The env-taken event service (see [`ServiceNames::env_taken`]).
+pub fn taken_service(node: &Node<Iox>, name: &str, how: Open) -> Result<WakeService, String> {
+    let b = node
+        .service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(qos::TAKEN_MAX_NOTIFIERS)
+        .max_listeners(qos::TAKEN_MAX_LISTENERS)
+        .max_nodes(qos::TAKEN_MAX_NODES);
     open_as!(b, how, name)
 }
 

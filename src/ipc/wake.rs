@@ -81,3 +81,54 @@ impl WakeListener {
         self.0.wait(timeout.as_nanos() as u64);
     }
 }
+
+/// The daemon's side of the env-taken event ([`super::ServiceNames::env_taken`]): notified
+/// after the env thread handed updates to the control loop. Best effort: without it (no
+/// free notifier) a waiting client times out and goes on.
+pub struct TakenNotifier(Option<iceoryx2::port::notifier::Notifier<Iox>>);
+
+impl TakenNotifier {
+    /// Opens or creates event `name` and a notifier on it, or a no-op one (the error said).
+    pub fn open(node: &Node<Iox>, name: &str) -> (Self, Option<String>) {
+        match super::services::taken_service(node, name, Open::OrCreate)
+            .and_then(|s| s.notifier_builder().create().map_err(|e| format!("{name}: notifier: {e:?}")))
+        {
+            Ok(n) => (Self(Some(n)), None),
+            Err(e) => (Self(None), Some(e)),
+        }
+    }
+
+    /// Tells the listeners (errors ignored: they time out).
+    pub fn notify(&self) {
+        if let Some(n) = &self.0 {
+            let _ = n.notify();
+        }
+    }
+}
+
+/// A client's side of the env-taken event: [`clear`](Self::clear) before publishing,
+/// [`wait`](Self::wait) after, and the update is in the control loop's hands when it
+/// returns true (applied at the loop's next tick, unless a newer one supersedes it).
+/// With more than one client publishing, a notification may be another client's.
+pub struct TakenListener(EventListener);
+
+impl TakenListener {
+    /// Listens on the daemon's event `name`; fails if the daemon has not created it.
+    pub fn open(node: &Node<Iox>, name: &str) -> Result<Self, String> {
+        let listener = super::services::taken_service(node, name, Open::Existing)?
+            .listener_builder()
+            .create()
+            .map_err(|e| format!("{name}: listener: {e:?}"))?;
+        Ok(Self(EventListener::new(listener)))
+    }
+
+    /// Forgets notifications pending (of updates taken before).
+    pub fn clear(&self) {
+        self.0.clear();
+    }
+
+    /// Sleeps until the daemon takes an update or `timeout` passes; true if it did.
+    pub fn wait(&self, timeout: std::time::Duration) -> bool {
+        self.0.wait(timeout.as_nanos().min(u128::from(u64::MAX)) as u64)
+    }
+}

@@ -566,6 +566,56 @@ fn a_client_that_notifies_does_not_wait_for_the_fallback_poll() {
     assert!(woken * 3 < polled, "median delivery: {woken:?} notified vs {polled:?} polled at 100 ms");
 }
 
+/// The env-taken event says when the env thread has handed an update to the loop: not
+/// before (an update that does not wake the thread waits for its 100 ms fallback poll), at
+/// once for one that wakes it, and never with nothing sent. lwr-sim in lockstep relies on it.
+/// Compared as a ratio within one run.
+#[test]
+fn the_env_taken_event_tells_when_the_env_thread_took_an_update() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("taken", "[loop]\nenv_poll = \"100ms\"\n", &["--model", model.to_str().unwrap()]);
+    let conn = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let taken = conn.env_taken().unwrap();
+    taken.clear();
+    assert!(!taken.wait(Duration::from_millis(150)), "notified with nothing sent");
+    let names = ipc::ServiceNames::new(&d.instance);
+    let node = ipc::node(&format!("test-taken-{}", std::process::id())).unwrap();
+    let svc = ipc::env_service(&node, &names, ipc::Open::Existing).unwrap();
+    let silent = svc.publisher_builder().create().unwrap(); // sends no env-ready event
+    let median = |mut v: Vec<Duration>| {
+        v.sort();
+        v[v.len() / 2]
+    };
+    let mut polled = Vec::new();
+    for k in 0..7u64 {
+        taken.clear();
+        silent.send_copy(EnvUpdate::new(k, monotonic_ns(), &[0.8, 0.6])).unwrap();
+        let t = Instant::now();
+        assert!(taken.wait(Duration::from_secs(5)), "update {k} was never taken");
+        polled.push(t.elapsed());
+    }
+    let mut publisher = conn.env_publisher().unwrap();
+    let mut woken = Vec::new();
+    for k in 0..7 {
+        let t = Instant::now();
+        assert!(
+            publisher.send_taken(&[0.8, 0.6], &taken, Duration::from_secs(5)).unwrap(),
+            "update {k} was never taken"
+        );
+        woken.push(t.elapsed());
+    }
+    let (polled, woken) = (median(polled), median(woken));
+    println!("median wait for env-taken: {woken:?} woken, {polled:?} at the 100 ms poll");
+    assert!(woken * 3 < polled, "median wait for env-taken: {woken:?} woken vs {polled:?} at the poll");
+    // Taken means in the loop's hands: the loop counts all 14 at its next ticks.
+    let t0 = Instant::now();
+    while conn.status().unwrap().env_received < 14 {
+        assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", conn.status().unwrap());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// `realtime.keep_awake` starts one SCHED_IDLE spinner per CPU and they end with the daemon.
 #[test]
 fn keep_awake_spinners_start_and_end_with_the_daemon() {
