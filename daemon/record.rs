@@ -96,9 +96,21 @@ pub fn recorder_thread(
     mut events: rtrb::Consumer<RecordEvent>,
 ) {
     let mut active: Option<Active> = None;
+    let mut flushed = Instant::now();
     loop {
         let msg = rx.recv_timeout(Duration::from_millis(2));
         drain(&mut events, &mut active, &models);
+        // A daemon killed while recording leaves a file readable up to its last chunk.
+        if flushed.elapsed() >= reblend::record::FLUSH_EVERY {
+            flushed = Instant::now();
+            if let Some(a) = active.as_mut()
+                && a.failed.is_none()
+                && let Err(err) = a.recorder.flush()
+            {
+                eprintln!("reblendd: recording to {}: {err}; the rest of the run is not recorded", a.path.display());
+                a.failed = Some(err);
+            }
+        }
         match msg {
             Ok(Msg::Start { path, reply }) => {
                 let answer = if let Some(a) = &active {

@@ -300,6 +300,12 @@ impl<W: Write + Seek> Recorder<W> {
         Ok(())
     }
 
+    /// Ends the current chunk and writes it out, so a daemon killed later loses only what
+    /// came after (see [`FLUSH_EVERY`]).
+    pub fn flush(&mut self) -> Result<(), String> {
+        self.w.flush().map_err(|e| format!("MCAP flush: {e}"))
+    }
+
     /// Finishes the file (summary, indexes) and returns what it holds.
     pub fn finish(mut self) -> Result<Counts, String> {
         self.w.finish().map_err(|e| format!("MCAP finish: {e}"))?;
@@ -353,7 +359,14 @@ pub struct Recording {
     pub env: HashMap<u64, (u64, Vec<f64>)>,
     /// Messages per channel.
     pub counts: Counts,
+    /// Why the file ends early, if it does: a daemon killed while recording leaves a file
+    /// without its end, and what it holds up to there is read (the daemon ends a chunk
+    /// every [`FLUSH_EVERY`], so at most about that much of the run is lost).
+    pub cut_short: Option<String>,
 }
+
+/// How often the daemon ends the recording's current chunk and writes it to the file.
+pub const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 
 fn nums(v: &Value, what: &str) -> Result<Vec<f64>, String> {
     v.as_array()
@@ -368,12 +381,22 @@ fn uint(v: &Value, what: &str) -> Result<u64, String> {
 }
 
 /// Reads a recording (the whole file in memory). Errors name the message that was wrong.
+/// A file that is cut short after its session message (the daemon was killed while
+/// recording) reads up to the last whole chunk, with [`Recording::cut_short`] saying where.
 pub fn read(bytes: &[u8]) -> Result<Recording, String> {
     let mut session = None;
     let (mut models, mut events, mut env) = (Vec::new(), Vec::new(), HashMap::new());
     let mut counts = Counts::default();
+    let mut cut_short = None;
     for (k, m) in mcap::MessageStream::new(bytes).map_err(|e| format!("not an MCAP file: {e}"))?.enumerate() {
-        let m = m.map_err(|e| format!("MCAP message {k}: {e}"))?;
+        let m = match m {
+            Ok(m) => m,
+            Err(e) if session.is_some() => {
+                cut_short = Some(format!("MCAP message {k}: {e}"));
+                break;
+            }
+            Err(e) => return Err(format!("MCAP message {k}: {e}")),
+        };
         let Some(topic) = TOPICS.iter().position(|t| *t == m.channel.topic) else { continue };
         counts.0[topic] += 1;
         let v: Value = serde_json::from_slice(&m.data).map_err(|e| format!("{} message {k}: {e}", m.channel.topic))?;
@@ -423,7 +446,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         }
     }
     let session = session.ok_or("the recording has no /reblend/session message")?;
-    Ok(Recording { session, models, events, env, counts })
+    Ok(Recording { session, models, events, env, counts, cut_short })
 }
 
 /// What a replay produced.

@@ -70,6 +70,11 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     let rec = reblend::record::read(&bytes).map_err(|e| anyhow!("{}: {e}", a.file.display()))?;
     let out = reblend::record::replay(&rec).map_err(|e| anyhow!("{}: {e}", a.file.display()))?;
     println!("{}: {}; replayed {} ticks", a.file.display(), rec.counts, out.ticks.len());
+    if let Some(why) = &rec.cut_short {
+        println!(
+            "  the recording is cut short (the daemon did not finish it: killed, or the disk full?): read up to its last whole chunk, the rest is lost ({why})"
+        );
+    }
     if out.began_moving {
         println!(
             "  the recording began while the arm may have moved (running, stopping, homing or braking in a fault): that motion may not replay exactly"

@@ -81,3 +81,43 @@ fn a_recorded_run_replays_bit_for_bit_and_an_update_moved_by_one_tick_does_not()
     let rows = std::fs::read_to_string(&csv).unwrap().lines().count();
     assert_eq!(rows as u64, rec.counts.ticks() + 1);
 }
+
+/// A daemon killed (kill -9) while recording leaves a file without its end; the daemon
+/// ends a chunk every second, so `reblend replay` reads the run up to the last one and
+/// replays it bit for bit, saying that the file is cut short. Before: "Chunk ended in the
+/// middle of a record", nothing replayable.
+#[test]
+fn a_recording_cut_short_by_kill_9_replays_what_it_holds() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let mut d = Daemon::start("record-kill", "", &["--model", model.to_str().unwrap()]);
+    let file = d.dir.join("run.mcap");
+    let c = client::Daemon::connect(&d.instance).unwrap();
+    let mut env = c.env_publisher().unwrap();
+    env.send(&[0.7, 0.55]).unwrap();
+    wait_for(&d, "q", Duration::from_secs(5), |s| s.env_applied >= 1);
+    let before = status(&d).tick;
+    c.record_start(&file).unwrap();
+    c.start().unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    let ran = status(&d).tick - before;
+    drop((env, c));
+    let st = d.signal_and_wait("-KILL", Duration::from_secs(10));
+    assert!(!st.success(), "{st}");
+    let o =
+        crate::util::reblend(d.dir.path(), &["replay", file.to_str().unwrap(), "--compare"], Duration::from_secs(60));
+    let text = crate::util::stdout(&o);
+    assert!(o.status.success(), "{text}{}", crate::util::stderr(&o));
+    assert!(text.contains("cut short") && text.contains("bit for bit"), "{text}");
+    let replayed: u64 = text
+        .split("replayed ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{text}"));
+    println!("{ran} ticks ran while recording, {replayed} replayed from the file cut short");
+    // Lost: what came after the last chunk's end, at most a second of 1 kHz ticks and those
+    // still in the recorder's ring (a slow machine ticks fewer, never more).
+    assert!(replayed > 0 && replayed + 1500 >= ran, "{replayed} of {ran} ticks kept");
+    assert!(replayed <= ran + 10, "{replayed} of {ran} ticks");
+}
