@@ -60,7 +60,7 @@ enum Command {
     Start(online::Target),
     /// Stop: decelerate to a hold.
     Stop(online::Target),
-    /// Leave Fault or Done: back to Ready, holding the pose (the commanded one while the robot executes commands, else the measured one)
+    /// Leave Fault or Done: back to Ready, holding the pose (the commanded one while the robot executes commands, else the measured one). Fails if the daemon faults again within 0.3 s (the cause is still there: a robot gone, say)
     Reset(online::Target),
     /// Move the arm to the start pose of the blend at the current state (within the limits), then Ready.
     Home(online::Target),
@@ -79,7 +79,7 @@ enum Command {
     Replay(record_cmd::ReplayArgs),
     /// Make reblendd write its .hgrm latency statistics now (--reset: then start a new window).
     WriteStats(online::WriteStatsArgs),
-    /// Stop the motion, hold, write statistics and end reblendd.
+    /// Stop the motion, hold, write statistics and end reblendd; returns when it has exited (15 s at most).
     Shutdown(online::Target),
     /// Write the IPC contract for another language (the Python client's ctypes module).
     Schema(SchemaArgs),

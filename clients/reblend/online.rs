@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use reblend::client::{ANSWER_TIMEOUT, Daemon, describe};
-use reblend::ipc::{self, Command, Telemetry};
+use reblend::ipc::{self, Command, State, Telemetry};
 use reblend::model::Model;
 
 use crate::args::Vector;
@@ -104,6 +104,49 @@ pub fn simple(cmd: Simple, t: Target) -> Result<()> {
     } else {
         println!("{}", r.message.get().unwrap_or(""));
     }
+    match cmd {
+        Simple::Reset => held_after_reset(&d),
+        Simple::Shutdown => {
+            drop(d);
+            exited(&t.instance, SHUTDOWN_WAIT)
+        }
+        _ => Ok(()),
+    }
+}
+
+/// How long `reblend shutdown` waits for the daemon to exit (it holds the arm, finishes a
+/// recording and writes its statistics first).
+const SHUTDOWN_WAIT: Duration = Duration::from_secs(15);
+
+/// A reset is only worth reporting if the fault's cause went: fails when the daemon
+/// faults again within [`reblend::client::robot::RECOVER_HOLD`] (a robot still gone).
+fn held_after_reset(d: &Daemon) -> Result<()> {
+    let hold = reblend::client::robot::RECOVER_HOLD;
+    let until = Instant::now() + hold;
+    while Instant::now() < until {
+        let t = d.status()?;
+        if State::from_code(t.state) == Some(State::Fault) {
+            bail!(
+                "the daemon faulted again within {:.1} s of the reset: {}",
+                hold.as_secs_f64(),
+                t.last_fault.describe()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(())
+}
+
+/// Waits until the daemon serving `instance` has exited, at most `within`.
+fn exited(instance: &str, within: Duration) -> Result<()> {
+    let until = Instant::now() + within;
+    while ipc::daemon_alive(instance) {
+        if Instant::now() > until {
+            bail!("reblendd on instance '{instance}' has not exited {} s after the shutdown request", within.as_secs());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    println!("reblendd on instance '{instance}' exited");
     Ok(())
 }
 

@@ -108,6 +108,25 @@ pub fn remove_stale_resources() -> usize {
     cleaned
 }
 
+/// True while a live process holds reblendd's command node for `instance` (the daemon
+/// creates it at start and it goes when the process exits).
+pub fn daemon_alive(instance: &str) -> bool {
+    use iceoryx2::node::NodeView;
+    let want = format!("reblendd-{instance}-cmd");
+    let Ok(config) = iceoryx_config() else { return false };
+    let mut alive = false;
+    let _ = Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::<ipc::Service>::Alive(view) = state
+            && view.details().as_ref().is_some_and(|d| d.name().as_str() == want)
+        {
+            alive = true;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
+
 /// Checks an instance name: 1–64 characters of `[A-Za-z0-9_-]`.
 pub fn check_instance(name: &str) -> Result<(), String> {
     let ok = !name.is_empty()

@@ -1167,3 +1167,34 @@ fn executing_at_a_state_the_daemon_rejects_fails_at_once() {
     d.ok(&["shutdown"]);
     sim.stop(&d.dir);
 }
+
+/// `reblend reset` with the robot gone fails naming the cause: the daemon faults again at
+/// once (before, it printed the reset's "ok"). With the robot back it succeeds, and
+/// `reblend shutdown` returns once the daemon has exited.
+#[test]
+fn reset_with_the_robot_gone_fails_and_shutdown_returns_once_the_daemon_exited() {
+    let _one = one_robot_at_a_time();
+    let models = TempDir::new("reset-gone-models");
+    let mut d = Daemon::start("reset-gone", &fri_config(Link::Board), &["--model", &model(&models)]);
+    let mut sim = Sim::start(&d, Link::Board, 1e9, 1000);
+    wait_sim_log(&d, 0, "Off → Mon");
+    sim.signal("-KILL");
+    let _ = sim.0.take().unwrap().wait();
+    wait_state(&d, State::Fault, Duration::from_secs(10));
+    let o = d.cli(&["reset"]);
+    let err = crate::util::stderr(&o);
+    assert!(!o.status.success(), "reset reported success with the robot gone: {}", crate::util::stdout(&o));
+    assert!(err.contains("faulted again") && err.contains("robot link lost"), "{err}");
+
+    let _sim = Sim::start(&d, Link::Board, 1e9, 1000);
+    let t0 = Instant::now();
+    while !d.cli(&["reset"]).status.success() {
+        assert!(t0.elapsed() < Duration::from_secs(15), "reset never held with the robot back:\n{}", d.log());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = d.ok(&["shutdown"]);
+    assert!(out.contains("exited"), "{out}");
+    // The CLI saw the daemon's node go: the process has ended (reaped at once here).
+    let st = d.signal_and_wait("-0", Duration::from_secs(2));
+    assert!(st.success(), "{st}: {}", d.log());
+}
