@@ -56,9 +56,10 @@ pub struct DemoArgs {
     #[arg(long, value_enum, default_value = "lwr-sim")]
     robot: Robot,
     /// FRI link to lwr-sim: FRI frames on iceoryx2 blackboard entries (no bridge thread),
-    /// over iceoryx2 publish-subscribe, or FRI-UDP datagrams on loopback.
-    #[arg(long, value_enum, default_value = "iceoryx2-board")]
-    link: FriLink,
+    /// over iceoryx2 publish-subscribe, or FRI-UDP datagrams on loopback
+    /// [default: iceoryx2-board].
+    #[arg(long, value_enum)]
+    link: Option<FriLink>,
     /// lwr-sim with a tolerant FRI policy (command mode after 100 cycles at OK quality,
     /// never left for poor timing, only after 50 missed answers in a row), for a loaded
     /// machine. Default: lwr-sim's own strict policy (100 PERFECT cycles; below OK or 3
@@ -127,9 +128,14 @@ pub fn run(a: DemoArgs) -> Result<()> {
     if !(a.seconds.is_finite() && a.seconds >= 2.0 && a.seconds <= 3600.0) {
         bail!("--seconds must be between 2 and 3600, got {}", a.seconds);
     }
-    if a.lockstep && a.robot != Robot::LwrSim {
-        bail!("--lockstep paces lwr-sim: it needs --robot lwr-sim");
+    if a.robot != Robot::LwrSim {
+        for (given, flag) in [(a.lockstep, "--lockstep"), (a.link.is_some(), "--link"), (a.tolerant, "--tolerant")] {
+            if given {
+                bail!("{flag} configures lwr-sim: it needs --robot lwr-sim");
+            }
+        }
     }
+    let fri_link = a.link.unwrap_or(FriLink::Iceoryx2Board);
     if !(a.move_seconds.is_finite() && a.move_seconds >= 0.0 && a.move_seconds <= a.seconds) {
         bail!(
             "--move-seconds = {} must be between 0 and --seconds ({}): give a longer --seconds or a shorter --move-seconds",
@@ -185,8 +191,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let mut daemon_args: Vec<String> = vec!["--instance".into(), instance.clone()];
     if a.robot == Robot::LwrSim {
         let ports = configs::free_ports()?;
-        let link = a.link.kind().name();
-        let wire = match a.link {
+        let link = fri_link.kind().name();
+        let wire = match fri_link {
             FriLink::Iceoryx2 => format!("iceoryx2 shared memory on instance '{instance}'"),
             FriLink::Iceoryx2Board => format!("iceoryx2 blackboard entries on instance '{instance}'"),
             FriLink::FriUdp => format!("UDP 127.0.0.1:{}", ports.remote),

@@ -216,12 +216,12 @@ pub struct StateArgs {
     /// Stream states from a CSV file (one state per row; a header line and `#` comments are skipped).
     #[arg(long)]
     from: Option<PathBuf>,
-    /// Rows per second when streaming.
-    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
-    rate: f64,
-    /// Send the file this many times over (at least 1).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    repeat: u64,
+    /// Rows per second when streaming (with --from) [default: 10].
+    #[arg(long, allow_negative_numbers = true)]
+    rate: Option<f64>,
+    /// Send the file this many times over (at least 1; with --from) [default: 1].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    repeat: Option<u64>,
     #[command(flatten)]
     target: Target,
 }
@@ -274,16 +274,20 @@ pub fn state(a: StateArgs) -> Result<()> {
         (None, Some(p)) => read_states(p)?,
         (None, None) => bail!("give a state or --from FILE"),
     };
-    if !(a.rate.is_finite() && (0.01..=100_000.0).contains(&a.rate)) {
-        bail!("--rate must be from 0.01 to 100000 Hz, got {:?}", a.rate);
+    if a.from.is_none() && (a.rate.is_some() || a.repeat.is_some()) {
+        bail!("--rate and --repeat pace a stream: they need --from FILE (one state is sent once)");
+    }
+    let (rate, repeat) = (a.rate.unwrap_or(10.0), a.repeat.unwrap_or(1));
+    if !(rate.is_finite() && (0.01..=100_000.0).contains(&rate)) {
+        bail!("--rate must be from 0.01 to 100000 Hz, got {rate:?}");
     }
     let d = Daemon::connect(&a.target.instance)?;
     let before = d.status()?;
     let mut publisher = d.env_publisher()?;
-    let period = Duration::from_secs_f64(1.0 / a.rate);
+    let period = Duration::from_secs_f64(1.0 / rate);
     let start = Instant::now();
     let mut sent = 0u64;
-    for _ in 0..a.repeat {
+    for _ in 0..repeat {
         for q in &rows {
             let next = start + period.mul_f64(sent as f64);
             if let Some(wait) = next.checked_duration_since(Instant::now()) {

@@ -370,6 +370,11 @@ impl Config {
                 "robot.krc_address = {krc_text:?}: give the robot's own IP and port (the remote answers that address only)"
             ));
         }
+        if krc_address == fri_address {
+            return Err(format!(
+                "robot.krc_address = robot.fri_address = {krc_text:?}: the robot and reblendd need an address each (reblendd would answer itself)"
+            ));
+        }
         let robot_timeout = parse_duration(raw.robot.timeout.as_deref().unwrap_or("10ms"))
             .map_err(|e| format!("robot.timeout: {e}"))?;
         if robot_timeout < Duration::from_millis(1) || robot_timeout > Duration::from_secs(1) {
@@ -677,6 +682,8 @@ mod tests {
         assert_eq!(c.krc_address, "127.0.0.1:49939".parse().unwrap());
         assert!(parse("[robot]\nkrc_address = \"0.0.0.0:49939\"\n").unwrap_err().to_string().contains("krc_address"));
         assert!(parse("[robot]\nkrc_address = \"127.0.0.1:0\"\n").is_err());
+        let same = parse("[robot]\nfri_address = \"127.0.0.1:49938\"\nkrc_address = \"127.0.0.1:49938\"\n");
+        assert!(same.unwrap_err().to_string().contains("need an address each"));
         assert_eq!((c.models.max_entries, c.models.max_basis, c.models.max_file_bytes), (1000, 500, 16 << 20));
         assert!(parse("[models]\ntick_budget = 1.5\n").unwrap_err().to_string().contains("models.tick_budget"));
         assert!(parse("[models]\nmax_entries = 0\n").is_err());

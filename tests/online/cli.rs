@@ -236,7 +236,13 @@ fn a_demo_shorter_than_its_movement_says_which_options_clash() {
 fn tiny_rates_huge_bases_and_a_csv_over_the_recording_are_refused() {
     let dir = TempDir::new("cli-bounds");
     let nobody = crate::util::unique_instance("nobody");
-    fails_with(&dir, &["state", "1,1", "--rate", "1e-300", "--instance", &nobody], &["--rate", "0.01", "1e-300"]);
+    let rows = dir.write("rows.csv", "1,1\n");
+    let from = rows.to_str().unwrap();
+    fails_with(
+        &dir,
+        &["state", "--from", from, "--rate", "1e-300", "--instance", &nobody],
+        &["--rate", "0.01", "1e-300"],
+    );
     fails_with(&dir, &["monitor", "--refresh", "1e-300", "--instance", &nobody], &["--refresh", "0.01"]);
     fails_with(&dir, &["monitor", "--refresh", "0", "--instance", &nobody], &["--refresh must be from 0.01"]);
     let out = dir.join("x.json");
@@ -249,4 +255,24 @@ fn tiny_rates_huge_bases_and_a_csv_over_the_recording_are_refused() {
     let rec = dir.write("run.mcap", "not a recording");
     fails_with(&dir, &["replay", rec.to_str().unwrap(), "--csv", rec.to_str().unwrap()], &["is the recording itself"]);
     assert_eq!(std::fs::read_to_string(&rec).unwrap(), "not a recording");
+}
+
+/// Flags that would change nothing are refused, naming what they need: a pace for a single
+/// state, lwr-sim's link and policy for the loopback robot. (One address for both FRI ends:
+/// `config::daemon::tests::the_robot_is_named_by_its_own_address_…`.)
+#[test]
+fn flags_that_would_change_nothing_are_refused() {
+    let dir = TempDir::new("cli-idle-flags");
+    let nobody = crate::util::unique_instance("nobody");
+    for flag in [["--rate", "5"], ["--repeat", "3"]] {
+        let mut args = vec!["state", "1,1"];
+        args.extend(flag);
+        args.extend(["--instance", &nobody]);
+        fails_with(&dir, &args, &["they need --from FILE"]);
+    }
+    for flag in [&["--tolerant"][..], &["--link", "fri-udp"], &["--lockstep"]] {
+        let mut args = vec!["demo", "--robot", "loopback"];
+        args.extend(flag);
+        fails_with(&dir, &args, &[flag[0], "needs --robot lwr-sim"]);
+    }
 }
