@@ -65,8 +65,10 @@ pub fn retrying<T>(
 
 impl RobotReach {
     /// A task on `exec` for a database with states `qs` (row-major, 2-D); `stop` set (by
-    /// Ctrl-C) makes the next roll-out fail as interrupted.
-    pub fn new(exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
+    /// Ctrl-C) stops the arm and fails the roll-out in progress as interrupted, and every
+    /// later one.
+    pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
+        exec.stop = Some(stop.clone());
         Self { exec, qs, failure: None, stop, executions: Vec::new(), retried: Vec::new() }
     }
 
@@ -149,7 +151,8 @@ pub struct RobotPour {
 
 impl RobotPour {
     /// A task on `exec` for a database with states `qs`; `stop` interrupts it.
-    pub fn new(exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
+    pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
+        exec.stop = Some(stop.clone());
         Self { exec, qs, failure: None, stop, pours: Vec::new(), retried: Vec::new() }
     }
 

@@ -102,6 +102,14 @@ pub enum ClientError {
         /// The fault's cause, as the daemon reports it.
         cause: String,
     },
+    /// The client was asked to stop (Ctrl-C) while it waited; it told the daemon to stop.
+    #[error("interrupted while {during}: {stopped}")]
+    Interrupted {
+        /// What the client was waiting for.
+        during: String,
+        /// The daemon's answer to the stop request.
+        stopped: String,
+    },
 }
 
 /// A request id unique across clients: this process's id and start time, and a counter.

@@ -123,6 +123,9 @@ pub struct Executor {
     alpha_model: f64,
     /// Longest wall time one phase (homing, the movement) may take.
     pub phase_timeout: Duration,
+    /// Set (by a Ctrl-C handler, say): the wait in progress stops the arm and fails with
+    /// [`ClientError::Interrupted`] at its next poll.
+    pub stop: Option<std::sync::Arc<AtomicBool>>,
 }
 
 /// How often the executor polls the daemon's state.
@@ -160,7 +163,7 @@ impl Executor {
                 Err(e) => return Err(e),
             }
         };
-        Ok(Self { daemon, env, outcomes, alpha_model, phase_timeout: Duration::from_secs(300) })
+        Ok(Self { daemon, env, outcomes, alpha_model, phase_timeout: Duration::from_secs(300), stop: None })
     }
 
     /// The daemon connection.
@@ -187,6 +190,7 @@ impl Executor {
     ) -> Result<ipc::Telemetry, ClientError> {
         let deadline = Instant::now() + self.phase_timeout;
         loop {
+            self.check_stop(what)?;
             let t = self.daemon.status()?;
             watch(&t);
             if done(&t) {
@@ -204,6 +208,19 @@ impl Executor {
             }
             std::thread::sleep(POLL);
         }
+    }
+
+    /// Fails with [`ClientError::Interrupted`] once [`stop`](Self::stop) is set, after
+    /// telling the daemon to stop (decelerate to a hold).
+    fn check_stop(&self, what: &str) -> Result<(), ClientError> {
+        if !self.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)) {
+            return Ok(());
+        }
+        let stopped = match self.daemon.stop() {
+            Ok(m) => format!("the daemon was told to stop ({m})"),
+            Err(e) => format!("telling the daemon to stop failed: {e}"),
+        };
+        Err(ClientError::Interrupted { during: what.into(), stopped })
     }
 
     /// Brings the daemon out of Fault and waits until the robot link holds: resets, and
@@ -266,6 +283,7 @@ impl Executor {
         self.set_state(q)?;
         let deadline = Instant::now() + self.phase_timeout;
         loop {
+            self.check_stop("waiting for command mode to home")?;
             match self.daemon.home() {
                 Ok(_) => break,
                 Err(ClientError::Refused { message, .. })

@@ -1198,3 +1198,41 @@ fn reset_with_the_robot_gone_fails_and_shutdown_returns_once_the_daemon_exited()
     let st = d.signal_and_wait("-0", Duration::from_secs(2));
     assert!(st.success(), "{st}: {}", d.log());
 }
+
+/// Ctrl-C (the executor's `stop` set) while a roll-out executes stops the arm and fails the
+/// roll-out as interrupted at once. Before, the executor waited for the movement's end (up
+/// to its phase timeout, 300 s by default) and only then noticed.
+#[test]
+fn an_interrupt_during_an_execution_stops_the_arm_and_fails_at_once() {
+    use reblend::ipc::OutcomeTask;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let _one = one_robot_at_a_time();
+    let (_models, d, mut sim, mut exec) = executor_in_lockstep("interrupt");
+    let stop = Arc::new(AtomicBool::new(false));
+    exec.stop = Some(stop.clone());
+    let interrupter = {
+        let (instance, stop) = (d.instance.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let daemon = reblend::client::Daemon::connect(&instance).unwrap();
+            let t0 = Instant::now();
+            while daemon.status().unwrap().state != State::Running as u32 {
+                assert!(t0.elapsed() < Duration::from_secs(60), "the movement never started");
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            stop.store(true, Ordering::SeqCst);
+        })
+    };
+    let metric = reblend::metric::Metric::identity(2);
+    let e = exec.execute(OutcomeTask::Reach, &[0.85, 0.62], &metric, 400.0).unwrap_err();
+    interrupter.join().unwrap();
+    let text = e.to_string();
+    assert!(matches!(e, reblend::client::ClientError::Interrupted { .. }) && text.contains("told to stop"), "{text}");
+    // The arm decelerates to a hold: Ready, well before the movement's end.
+    wait_state(&d, State::Ready, Duration::from_secs(20));
+    let s = status(&d);
+    assert!(s.phase < 0.9, "the movement ran on to phase {}", s.phase);
+    d.ok(&["shutdown"]);
+    sim.stop(&d.dir);
+}
