@@ -23,6 +23,11 @@ fn counters_row(summary: &str, scenario: &str) -> Vec<String> {
     line.trim_matches('|').split('|').map(|c| c.trim().to_string()).collect()
 }
 
+/// The robot scenarios: FRI-UDP with the client at 10 kHz (updates superseded within a
+/// tick), and the iceoryx2 bridge link with `keep_awake`. Without it that link (four
+/// wake-ups a cycle) never reached OK quality to start, at any client rate, in 5 of 6
+/// runs one evening when the host stole from halted vCPUs, as fri_e2e's real-time tests
+/// found before (`fri_config_rt`); the harness is what is tested here, not the host.
 #[test]
 fn the_harness_measures_every_metric_on_a_small_matrix() {
     let dir = TempDir::new("bench");
@@ -35,7 +40,7 @@ fn the_harness_measures_every_metric_on_a_small_matrix() {
             "1",
             "--no-load",
             "--only",
-            "floor,loop-reach-10hz,fri-udp-1khz,iceoryx2-10khz",
+            "floor,loop-reach-10hz,fri-udp-10khz,iceoryx2-1khz-awake",
             "--out",
             out.to_str().unwrap(),
         ],
@@ -62,7 +67,7 @@ fn the_harness_measures_every_metric_on_a_small_matrix() {
     // over at least a fifth of the window's 1000 (or 10,000) cycles. Not more: with the host
     // stealing heavily, a bar of 500 daemon wake-ups failed a CI preview, and 1 s of
     // fri-udp-1khz run by hand then had 661 cycles, 82 % answered: the minute, not the code.
-    for s in ["fri-udp-1khz", "iceoryx2-10khz"] {
+    for s in ["fri-udp-10khz", "iceoryx2-1khz-awake"] {
         let d = out.join(s);
         assert!(samples(&d.join("daemon/wake_latency.hgrm")) > 200, "{s}: daemon wake-up");
         for f in ["answer_latency", "setpoint_receipt", "setpoint_receipt_corrected", "wake_latency"] {
