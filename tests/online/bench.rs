@@ -25,9 +25,10 @@ fn counters_row(summary: &str, scenario: &str) -> Vec<String> {
 
 /// The robot scenarios: FRI-UDP with the client at 10 kHz (updates superseded within a
 /// tick), and the iceoryx2 bridge link with `keep_awake`. Without it that link (four
-/// wake-ups a cycle) never reached OK quality to start, at any client rate, in 5 of 6
-/// runs one evening when the host stole from halted vCPUs, as fri_e2e's real-time tests
-/// found before (`fri_config_rt`); the harness is what is tested here, not the host.
+/// wake-ups a cycle) did not reach OK quality to start in 10 of 12 runs of iceoryx2-10khz
+/// (and in iceoryx2-1khz's one run) one night when the host stole from halted vCPUs, as
+/// fri_e2e's real-time tests found before (`fri_config_rt`); the harness is what is tested
+/// here, not the host.
 #[test]
 fn the_harness_measures_every_metric_on_a_small_matrix() {
     let dir = TempDir::new("bench");
