@@ -137,7 +137,14 @@ impl BoardEnd {
         let (own, peer, own_ev, peer_ev) =
             if robot { (&msr, &cmd, &msr_ev, &cmd_ev) } else { (&cmd, &msr, &cmd_ev, &msr_ev) };
         let what = if robot { ["measurement", "command"] } else { ["command", "measurement"] };
-        let writer = own.writer_builder().create().map_err(|e| format!("{} board writer: {e:?}", what[0]))?;
+        let writer = own.writer_builder().create().map_err(|e| match e {
+            iceoryx2::port::writer::WriterCreateError::ExceedsMaxSupportedWriters => format!(
+                "another {} already writes the {} board of instance '{instance}': is a second one running on it?",
+                if robot { "robot (lwr-sim)" } else { "reblendd" },
+                what[0]
+            ),
+            e => format!("{} board writer: {e:?}", what[0]),
+        })?;
         let reader = peer.reader_builder().create().map_err(|e| format!("{} board reader: {e:?}", what[1]))?;
         let mut taken = None;
         for key in 0..SLOTS {

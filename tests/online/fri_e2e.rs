@@ -1236,3 +1236,32 @@ fn an_interrupt_during_an_execution_stops_the_arm_and_fails_at_once() {
     d.ok(&["shutdown"]);
     sim.stop(&d.dir);
 }
+
+/// A second lwr-sim started on an instance whose blackboard another robot writes exits at
+/// once, saying so (before: "measurement board writer: ExceedsMaxSupportedWriters"); the
+/// first robot and the daemon run on.
+#[test]
+fn a_second_robot_on_the_blackboard_is_refused_naming_the_other() {
+    let _one = one_robot_at_a_time();
+    let models = TempDir::new("second-robot-models");
+    let d = Daemon::start("second-robot", &fri_config(Link::Board), &["--model", &model(&models)]);
+    let mut sim = Sim::start(&d, Link::Board, 1e9, 1000);
+    wait_sim_log(&d, 0, "Off → Mon");
+    let o = crate::util::output_within(
+        {
+            let mut c = Command::new(env!("CARGO_BIN_EXE_lwr-sim"));
+            c.args(["--config", d.dir.join("lwr-sim.toml").to_str().unwrap(), "--seconds", "5"])
+                .args(["--instance", &d.instance])
+                .stdin(Stdio::null());
+            c
+        },
+        Duration::from_secs(30),
+    );
+    let err = crate::util::stderr(&o);
+    assert!(!o.status.success(), "the second robot ran: {err}");
+    assert!(err.contains("another robot (lwr-sim) already writes the measurement board"), "{err}");
+    let before = status(&d).tick;
+    wait_for(&d, "ticks", Duration::from_secs(10), |s| s.tick > before + 100 && s.faults == 0);
+    d.ok(&["shutdown"]);
+    sim.stop(&d.dir);
+}
