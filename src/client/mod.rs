@@ -407,6 +407,11 @@ fn state_q(t: &Telemetry) -> &[f64] {
     &t.q[..(t.q_dim as usize).min(ipc::MAX_Q)]
 }
 
+/// The joints (0-based) whose setpoint lies outside the position limits.
+pub fn outside_limits(t: &Telemetry) -> Vec<usize> {
+    (0..(t.dofs as usize).min(ipc::MAX_DOF)).filter(|j| t.outside_limits & (1 << j) != 0).collect()
+}
+
 /// The setpoint's joints in use (the length clamped).
 fn setpoint(t: &Telemetry) -> &[f64] {
     &t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)]
@@ -458,6 +463,7 @@ pub fn status_json(t: &Telemetry) -> serde_json::Value {
         "faults": t.faults,
         "limited_ticks": t.limited_ticks,
         "realtime_ok": t.realtime_ok != 0,
+        "outside_limits": outside_limits(t),
         "alpha_s": t.alpha_s,
         "filter": filter_name(t),
         "recording": t.recording != 0,
@@ -504,11 +510,19 @@ pub fn describe(t: &Telemetry) -> String {
             },
         )
         .collect();
-    let fault = if t.last_fault == FaultCause::NONE {
+    let mut fault = if t.last_fault == FaultCause::NONE {
         String::new()
     } else {
         format!("\nlast fault: {}", t.last_fault.describe())
     };
+    let outside = outside_limits(t);
+    if !outside.is_empty() {
+        let joints: Vec<String> = outside.iter().map(|j| j.to_string()).collect();
+        fault += &format!(
+            "\nOUTSIDE the position limits: joint(s) {} (held there or brought inside, never jumped; a homing brings them in)",
+            joints.join(", ")
+        );
+    }
     format!(
         "state {}  tick {}  phase {:.3}  model generation {}\n\
          wake latency {:.1} µs (max {:.1})  compute {:.1} µs (max {:.1})  missed periods {}\n\

@@ -20,7 +20,7 @@
 //!   relative to the working directory.
 
 /// Schema version carried by every payload; bumped on any layout change.
-pub const SCHEMA: u32 = 6;
+pub const SCHEMA: u32 = 7;
 /// Largest environment-state dimension a payload carries.
 pub const MAX_Q: usize = 8;
 /// Largest DoF count a payload carries (the LWR 4+ has 7).

@@ -563,6 +563,10 @@ pub struct Telemetry {
     pub recording: u32,
     /// 1 if every requested real-time setting (SCHED_FIFO, mlockall, affinity) was granted.
     pub realtime_ok: u32,
+    /// Joints whose setpoint lies outside `limits.position_deg`, one bit each (bit j: joint
+    /// j): a robot that stands outside them is held where it is or brought inside, never
+    /// jumped (ARCHITECTURE decision 45); 0 when every joint is inside.
+    pub outside_limits: u32,
     /// Why the last fault happened ([`FaultCause::NONE`] if none yet).
     pub last_fault: FaultCause,
 }
@@ -601,6 +605,7 @@ impl Telemetry {
             filter: 0,
             recording: 0,
             realtime_ok: 1,
+            outside_limits: 0,
             last_fault: FaultCause::NONE,
         }
     }

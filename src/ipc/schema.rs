@@ -133,7 +133,7 @@ pub fn payloads() -> Vec<Payload> {
             dofs: S(U32, 1), phase: S(F64, 1), setpoint: S(F64, MAX_DOF),
             rt_allocations: S(U64, 1), model_generation: S(U64, 1), faults: S(U64, 1),
             limited_ticks: S(U64, 1), alpha_s: S(F64, 1), filter: S(U32, 1), recording: S(U32, 1),
-            realtime_ok: S(U32, 1), last_fault: Nested("FaultCause"),
+            realtime_ok: S(U32, 1), outside_limits: S(U32, 1), last_fault: Nested("FaultCause"),
         ]),
         payload!(Request, "reblend::Request", [
             schema: S(U32, 1), code: S(U32, 1), id: S(U64, 1), value: S(F64, 1), text: Nested("Text"),

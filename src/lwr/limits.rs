@@ -46,6 +46,17 @@ impl JointLimits {
         l
     }
 
+    /// The joints of `p` outside the position limits, one bit each (bit j: joint j).
+    pub fn outside(&self, p: &[f64]) -> u32 {
+        let mut bits = 0;
+        for (j, (x, (lo, hi))) in p.iter().zip(self.pos_min.iter().zip(&self.pos_max)).enumerate() {
+            if x < lo || x > hi {
+                bits |= 1 << j;
+            }
+        }
+        bits
+    }
+
     /// One limited step for joint `j` from `(p, v)` toward `target` over `dt`: velocity
     /// clamped to ±`vel_max`, its change to ±`acc_max·dt`, and to what can still stop
     /// before the position limit (`|v| ≤ √(2 a d)`); the position clamped to its limits.

@@ -735,6 +735,7 @@ impl Controller {
         if sent && limited && moving {
             self.telemetry.limited_ticks += 1;
         }
+        self.telemetry.outside_limits = self.params.limits.outside(&self.setpoint[..self.dofs]);
         if sent && moving {
             report.env_stamp_ns = self.pending_stamp_ns;
         }

@@ -673,6 +673,8 @@ fn a_robot_outside_the_position_limits_is_held_where_it_stands_and_homed_inside_
         c.tick(1e-3, k, &mut env, &mut robot);
     }
     assert!(robot.sent.iter().all(|s| *s == outside), "the hold moved the robot: {:?}", robot.sent.last());
+    // The status says which joint stands outside (bit 1: joint 1).
+    assert_eq!(c.telemetry().outside_limits, 1 << 1);
     env.queue.push(EnvUpdate::new(0, 1, &[0.8, 0.6]));
     c.tick(1e-3, 50, &mut env, &mut robot);
     assert!(c.command(RtCommand::Home).0.is_ok());
@@ -683,6 +685,7 @@ fn a_robot_outside_the_position_limits_is_held_where_it_stands_and_homed_inside_
         }
     }
     assert_eq!(c.state(), State::Ready, "homed");
+    assert_eq!(c.telemetry().outside_limits, 0, "inside after the homing");
     let last = robot.sent.last().unwrap();
     assert!(last[1] <= l.pos_max[1], "joint 1 ends at {} rad, past {}", last[1], l.pos_max[1]);
     // Within the velocity and acceleration limits all the way, never further out.

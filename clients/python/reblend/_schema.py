@@ -5,7 +5,7 @@
 import ctypes
 import enum
 
-SCHEMA = 6
+SCHEMA = 7
 MAX_Q = 8
 MAX_DOF = 8
 MAX_METRIC = 64
@@ -205,12 +205,13 @@ class Telemetry(ctypes.Structure):
         ("filter", ctypes.c_uint32),
         ("recording", ctypes.c_uint32),
         ("realtime_ok", ctypes.c_uint32),
+        ("outside_limits", ctypes.c_uint32),
         ("last_fault", FaultCause),
     ]
 
     SIZE = 400
     ALIGN = 8
-    OFFSETS = {"schema": 0, "state": 4, "tick": 8, "wake_latency_ns": 16, "wake_latency_max_ns": 24, "compute_ns": 32, "compute_max_ns": 40, "missed_periods": 48, "env_received": 56, "env_rejected": 64, "env_applied": 72, "env_superseded": 80, "env_dropped": 88, "last_reject": 96, "q_dim": 100, "q": 104, "top_index": 168, "top_weight": 184, "top_target": 216, "dofs": 248, "phase": 256, "setpoint": 264, "rt_allocations": 328, "model_generation": 336, "faults": 344, "limited_ticks": 352, "alpha_s": 360, "filter": 368, "recording": 372, "realtime_ok": 376, "last_fault": 384}
+    OFFSETS = {"schema": 0, "state": 4, "tick": 8, "wake_latency_ns": 16, "wake_latency_max_ns": 24, "compute_ns": 32, "compute_max_ns": 40, "missed_periods": 48, "env_received": 56, "env_rejected": 64, "env_applied": 72, "env_superseded": 80, "env_dropped": 88, "last_reject": 96, "q_dim": 100, "q": 104, "top_index": 168, "top_weight": 184, "top_target": 216, "dofs": 248, "phase": 256, "setpoint": 264, "rt_allocations": 328, "model_generation": 336, "faults": 344, "limited_ticks": 352, "alpha_s": 360, "filter": 368, "recording": 372, "realtime_ok": 376, "outside_limits": 380, "last_fault": 384}
 
     @staticmethod
     def type_name() -> str:

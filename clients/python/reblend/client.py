@@ -122,6 +122,9 @@ class Status:
     faults: int
     limited_ticks: int
     realtime_ok: bool
+    #: Joints (0-based) whose setpoint lies outside the position limits (held there or
+    #: brought inside, never jumped); empty when every joint is inside.
+    outside_limits: List[int]
     last_fault: LastFault
     alpha_s: float
     filter: str
@@ -175,6 +178,7 @@ class Status:
             faults=t.faults,
             limited_ticks=t.limited_ticks,
             realtime_ok=t.realtime_ok != 0,
+            outside_limits=[j for j in range(dofs) if t.outside_limits & (1 << j)],
             last_fault=LastFault(code=code_text, index=index, tick=f.tick, description=detail),
             alpha_s=t.alpha_s,
             filter={0: "none", 1: "first", 2: "second"}.get(t.filter, "unknown"),
