@@ -188,23 +188,22 @@ pub type WakeService = iceoryx2::service::port_factory::event::PortFactory<Iox>;
 
 /// Opens a wake-up event service with reblend's QoS.
 pub fn wake_service(node: &Node<Iox>, name: &str, how: Open) -> Result<WakeService, String> {
-    let b = node
-        .service_builder(&service_name(name)?)
-        .event()
-        .max_notifiers(qos::WAKE_MAX_NOTIFIERS)
-        .max_listeners(qos::WAKE_MAX_LISTENERS)
-        .max_nodes(qos::WAKE_MAX_NODES);
-    open_as!(b, how, name)
+    event_service(node, name, how, [qos::WAKE_MAX_NOTIFIERS, qos::WAKE_MAX_LISTENERS, qos::WAKE_MAX_NODES])
 }
 
 /// The env-taken event service (see [`ServiceNames::env_taken`]).
 pub fn taken_service(node: &Node<Iox>, name: &str, how: Open) -> Result<WakeService, String> {
+    event_service(node, name, how, [qos::TAKEN_MAX_NOTIFIERS, qos::TAKEN_MAX_LISTENERS, qos::TAKEN_MAX_NODES])
+}
+
+/// An event service with at most `[notifiers, listeners, nodes]`.
+fn event_service(node: &Node<Iox>, name: &str, how: Open, max: [usize; 3]) -> Result<WakeService, String> {
     let b = node
         .service_builder(&service_name(name)?)
         .event()
-        .max_notifiers(qos::TAKEN_MAX_NOTIFIERS)
-        .max_listeners(qos::TAKEN_MAX_LISTENERS)
-        .max_nodes(qos::TAKEN_MAX_NODES);
+        .max_notifiers(max[0])
+        .max_listeners(max[1])
+        .max_nodes(max[2]);
     open_as!(b, how, name)
 }
 

@@ -1096,6 +1096,17 @@ fn executor_in_lockstep(tag: &str) -> (TempDir, Daemon, Sim, reblend::client::ro
     (models, d, sim, exec)
 }
 
+/// Returns once the daemon of `instance` runs the movement (polled every millisecond; 60 s
+/// deadline).
+fn until_running(instance: &str) {
+    let daemon = reblend::client::Daemon::connect(instance).unwrap();
+    let t0 = Instant::now();
+    while daemon.status().unwrap().state != State::Running as u32 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the movement never started");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
 /// A robot that stalls mid-movement (lwr-sim stopped for 0.6 s: a host that stopped its
 /// vCPU) faults the execution; `Executor::recover` waits until the link holds again (a
 /// reset while the robot is still stopped faults again at once, which it does not count as
@@ -1118,12 +1129,7 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
     let staller = {
         let (instance, pid, resumed) = (d.instance.clone(), sim.pid(), resumed.clone());
         std::thread::spawn(move || {
-            let daemon = reblend::client::Daemon::connect(&instance).unwrap();
-            let t0 = Instant::now();
-            while daemon.status().unwrap().state != State::Running as u32 {
-                assert!(t0.elapsed() < Duration::from_secs(60), "the movement never started");
-                std::thread::sleep(Duration::from_millis(5));
-            }
+            until_running(&instance);
             std::thread::sleep(Duration::from_millis(300));
             assert!(Command::new("kill").args(["-STOP", &pid]).status().unwrap().success());
             std::thread::sleep(Duration::from_millis(600));
@@ -1215,12 +1221,7 @@ fn an_interrupt_during_an_execution_stops_the_arm_and_fails_at_once() {
     let interrupter = {
         let (instance, stop) = (d.instance.clone(), stop.clone());
         std::thread::spawn(move || {
-            let daemon = reblend::client::Daemon::connect(&instance).unwrap();
-            let t0 = Instant::now();
-            while daemon.status().unwrap().state != State::Running as u32 {
-                assert!(t0.elapsed() < Duration::from_secs(60), "the movement never started");
-                std::thread::sleep(Duration::from_millis(1));
-            }
+            until_running(&instance);
             stop.store(true, Ordering::SeqCst);
         })
     };
