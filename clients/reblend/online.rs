@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use reblend::client::{ANSWER_TIMEOUT, Daemon, describe};
-use reblend::ipc::{self, Command, State, Telemetry};
+use reblend::ipc::{self, Command, Telemetry};
 use reblend::model::Model;
 
 use crate::args::Vector;
@@ -121,18 +121,10 @@ const SHUTDOWN_WAIT: Duration = Duration::from_secs(15);
 /// A reset is only worth reporting if the fault's cause went: fails when the daemon
 /// faults again within [`reblend::client::robot::RECOVER_HOLD`] (a robot still gone).
 fn held_after_reset(d: &Daemon) -> Result<()> {
-    let hold = reblend::client::robot::RECOVER_HOLD;
-    let until = Instant::now() + hold;
-    while Instant::now() < until {
-        let t = d.status()?;
-        if State::from_code(t.state) == Some(State::Fault) {
-            bail!(
-                "the daemon faulted again within {:.1} s of the reset: {}",
-                hold.as_secs_f64(),
-                t.last_fault.describe()
-            );
-        }
-        std::thread::sleep(Duration::from_millis(10));
+    use reblend::client::robot::{RECOVER_HOLD, fault_within};
+    let never = std::sync::atomic::AtomicBool::new(false);
+    if let Some(f) = fault_within(d, RECOVER_HOLD, &never)? {
+        bail!("the daemon faulted again within {:.1} s of the reset: {}", RECOVER_HOLD.as_secs_f64(), f.describe());
     }
     Ok(())
 }

@@ -145,6 +145,24 @@ const RECOVER_PAUSE_MAX: Duration = Duration::from_millis(500);
 /// for good fails after it, not after the whole phase timeout).
 pub const RECOVER_TIMEOUT: Duration = Duration::from_secs(30);
 
+/// Watches `daemon` for `hold` (or until `stop` is set): the fault's cause if it enters
+/// Fault within it, else `None`.
+pub fn fault_within(
+    daemon: &Daemon,
+    hold: Duration,
+    stop: &AtomicBool,
+) -> Result<Option<ipc::FaultCause>, ClientError> {
+    let until = Instant::now() + hold;
+    while Instant::now() < until && !stop.load(Ordering::SeqCst) {
+        let t = daemon.status()?;
+        if State::from_code(t.state) == Some(State::Fault) {
+            return Ok(Some(t.last_fault));
+        }
+        std::thread::sleep(POLL);
+    }
+    Ok(None)
+}
+
 impl Executor {
     /// Connects to the daemon and the robot of `instance`. `alpha_model` is the `α_m` of the
     /// model the daemon has loaded (the model file's).
@@ -240,16 +258,7 @@ impl Executor {
                 self.daemon.reset()?;
                 resets += 1;
             }
-            let held = Instant::now() + RECOVER_HOLD;
-            let mut fault = None;
-            while Instant::now() < held && !stop.load(Ordering::SeqCst) {
-                let t = self.daemon.status()?;
-                if State::from_code(t.state) == Some(State::Fault) {
-                    fault = Some(t.last_fault);
-                    break;
-                }
-                std::thread::sleep(POLL);
-            }
+            let fault = fault_within(&self.daemon, RECOVER_HOLD, stop)?;
             let why = if stop.load(Ordering::SeqCst) {
                 "interrupted".to_string()
             } else if let Some(f) = fault {
