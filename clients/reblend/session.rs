@@ -10,13 +10,20 @@ use anyhow::{Context, Result, bail};
 use crate::child::{Proc, spawn_logged};
 use crate::configs;
 
-/// reblendd and lwr-sim, running.
+/// reblendd and lwr-sim, running. Dropped without [`finish`](RobotSession::finish) (the
+/// experiment failed or was interrupted), it prints what became of both — still running,
+/// or how they exited — and the end of each one's log before it kills them, and keeps its
+/// directory: a failure on a CI machine then explains itself.
 pub struct RobotSession {
     /// Their configs, logs and statistics.
     pub dir: PathBuf,
     daemon: Proc,
     sim: Proc,
+    finished: bool,
 }
+
+/// How many lines of each log a post-mortem shows.
+const LOG_TAIL: usize = 12;
 
 impl RobotSession {
     /// Starts reblendd with `model` and lwr-sim in lockstep over `link` ("iceoryx2-board",
@@ -69,13 +76,44 @@ impl RobotSession {
         )?;
         let target = crate::online::Target { instance: instance.into() };
         crate::online::await_daemon(&target, &mut daemon, Duration::from_secs(20), &dir.join("reblendd.log"))?;
-        Ok(Self { dir: dir.to_path_buf(), daemon, sim })
+        Ok(Self { dir: dir.to_path_buf(), daemon, sim, finished: false })
     }
 
     /// Stops both (lwr-sim first, reporting its summary line; then reblendd).
     pub fn finish(mut self) -> String {
+        self.finished = true;
         self.sim.stop(libc::SIGINT, Duration::from_secs(10));
         self.daemon.stop(libc::SIGTERM, Duration::from_secs(10));
         std::fs::read_to_string(self.dir.join("lwr-sim.out")).unwrap_or_default()
+    }
+}
+
+impl RobotSession {
+    /// What became of both processes and the last lines of their logs.
+    pub fn post_mortem(&mut self) -> String {
+        let mut out = format!("the robot session (files kept in {}):", self.dir.display());
+        for (name, proc, log) in
+            [("reblendd", &mut self.daemon, "reblendd.log"), ("lwr-sim", &mut self.sim, "lwr-sim.log")]
+        {
+            let fate = match proc.exited() {
+                None => "still running".to_string(),
+                Some(st) => format!("exited: {st}"),
+            };
+            out.push_str(&format!("\n  {name}: {fate}; the end of {log}:"));
+            let text = std::fs::read_to_string(self.dir.join(log)).unwrap_or_else(|e| format!("(unreadable: {e})"));
+            let lines: Vec<&str> = text.lines().collect();
+            for line in &lines[lines.len().saturating_sub(LOG_TAIL)..] {
+                out.push_str(&format!("\n    {line}"));
+            }
+        }
+        out
+    }
+}
+
+impl Drop for RobotSession {
+    fn drop(&mut self) {
+        if !self.finished {
+            eprintln!("reblend: {}", self.post_mortem());
+        }
     }
 }

@@ -44,6 +44,41 @@ pub const LOAD_TIMEOUT: Duration = Duration::from_secs(25);
 /// How long a request waits for its reply before it is sent again (same id).
 pub const RESEND_AFTER: Duration = Duration::from_millis(500);
 
+/// The longest step an [`AwakeClock`] counts between two of its ticks: a longer gap is
+/// this process not running (a host that stopped the machine, a stopped process), not
+/// the daemon's silence.
+pub const AWAKE_STEP_MAX: Duration = Duration::from_millis(50);
+
+/// Time spent waiting while awake: the wall time between ticks, each gap counted at most
+/// [`AWAKE_STEP_MAX`]. A client polling every millisecond counts the wall time; one that
+/// was not running for seconds (the whole VM paused by its host) counts 50 ms of it, and
+/// looks for the reply before it gives up.
+#[derive(Debug, Clone, Copy)]
+pub struct AwakeClock {
+    last: Instant,
+    waited: Duration,
+}
+
+impl AwakeClock {
+    /// A clock at zero.
+    pub fn start() -> Self {
+        Self { last: Instant::now(), waited: Duration::ZERO }
+    }
+
+    /// Counts the time since the last tick (at most [`AWAKE_STEP_MAX`]); the total.
+    pub fn tick(&mut self) -> Duration {
+        let now = Instant::now();
+        self.waited += now.saturating_duration_since(self.last).min(AWAKE_STEP_MAX);
+        self.last = now;
+        self.waited
+    }
+
+    /// The total counted so far.
+    pub fn waited(&self) -> Duration {
+        self.waited
+    }
+}
+
 /// What went wrong talking to reblendd. Each message says what to do.
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
@@ -53,16 +88,25 @@ pub enum ClientError {
         /// The instance asked for.
         instance: String,
     },
-    /// The service exists but no reply came in time (the daemon hangs, or is overloaded).
+    /// The service exists but no reply came in time: the daemon hangs or is overloaded
+    /// (its process still holds the instance), or it is gone (exited, killed) and left
+    /// the service behind.
     #[error(
-        "reblendd instance '{instance}' is not answering: no reply within {} s (is it overloaded or hung? see its log)",
-        timeout.as_secs_f64()
+        "reblendd instance '{instance}' is not answering: no reply within {} s, {}",
+        timeout.as_secs_f64(),
+        if *gone {
+            "and no reblendd process holds the instance any more (it exited or was killed: see its log)"
+        } else {
+            "though its process still runs (is it overloaded or hung? see its log)"
+        }
     )]
     NotAnswering {
         /// The instance asked for.
         instance: String,
         /// How long the call waited.
         timeout: Duration,
+        /// No live process holds the daemon's command node ([`ipc::daemon_alive`]).
+        gone: bool,
     },
     /// The daemon is busy with an earlier request of the same kind (a model load).
     #[error("reblendd is busy: {message} (try again when it has finished)")]
@@ -174,13 +218,16 @@ impl Daemon {
         self.request_within(req, ANSWER_TIMEOUT)
     }
 
-    /// [`Daemon::request_raw`] with another deadline than [`ANSWER_TIMEOUT`].
+    /// [`Daemon::request_raw`] with another deadline than [`ANSWER_TIMEOUT`]. The time
+    /// counted is time this client was awake to hear a reply ([`AwakeClock`]): a host that
+    /// stops the whole machine for seconds does not make a daemon that answers the moment
+    /// it runs again "not answering".
     pub fn request_within(&self, req: Request, timeout: Duration) -> Result<Reply, ClientError> {
-        let deadline = Instant::now() + timeout;
+        let mut clock = AwakeClock::start();
         // Every copy sent stays listened to (the daemon may answer the first while the
         // resend waits in its queue), up to the port's limit of outstanding requests.
         let mut copies = std::collections::VecDeque::new();
-        while Instant::now() < deadline {
+        while clock.waited() < timeout {
             if copies.len() == crate::ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT - 1 {
                 copies.pop_front();
             }
@@ -188,8 +235,8 @@ impl Daemon {
                 self.client.send_copy(req).map_err(|e| ClientError::Ipc(format!("sending the request: {e:?}")))?,
             );
             self.wake.wake();
-            let resend = Instant::now() + RESEND_AFTER;
-            while Instant::now() < resend.min(deadline) {
+            let resend = clock.waited() + RESEND_AFTER;
+            loop {
                 for pending in &copies {
                     match pending.receive() {
                         // A reply to another request (a late one to an earlier request,
@@ -201,10 +248,16 @@ impl Daemon {
                         Err(e) => return Err(ClientError::Ipc(format!("receiving the reply: {e:?}"))),
                     }
                 }
+                // Checked after the receive: the first look after a stall is at the replies.
+                let waited = clock.tick();
+                if waited >= resend.min(timeout) {
+                    break;
+                }
                 std::thread::sleep(Duration::from_millis(1));
             }
         }
-        Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout })
+        let gone = !ipc::daemon_alive(&self.instance);
+        Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout, gone })
     }
 
     /// Sends `cmd` with a fresh id; any reply code is returned.
@@ -556,4 +609,22 @@ pub fn describe(t: &Telemetry) -> String {
         t.limited_ticks,
         if t.realtime_ok != 0 { "as requested" } else { "DEGRADED (see the daemon's start-up log)" }
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A gap longer than AWAKE_STEP_MAX (the process was not running) counts that much; a
+    /// short one counts its wall time.
+    #[test]
+    fn the_awake_clock_counts_a_long_gap_as_one_step() {
+        let mut c = AwakeClock::start();
+        std::thread::sleep(AWAKE_STEP_MAX * 3);
+        assert_eq!(c.tick(), AWAKE_STEP_MAX);
+        std::thread::sleep(Duration::from_millis(5));
+        let w = c.tick() - AWAKE_STEP_MAX;
+        assert!(w >= Duration::from_millis(5) && w <= AWAKE_STEP_MAX, "{w:?}");
+        assert_eq!(c.waited(), AWAKE_STEP_MAX + w);
+    }
 }

@@ -236,11 +236,65 @@ fn a_daemon_that_takes_no_requests_is_reported_not_answering_within_the_deadline
         let o = reblend(dir.path(), &["status", "--instance", &instance], Duration::from_secs(30));
         assert!(!o.status.success());
         assert!(stderr(&o).contains("is not answering"), "call {k}: {}", stderr(&o));
+        // The service's only server is this test's node, not a reblendd's.
+        assert!(stderr(&o).contains("no reblendd process holds the instance"), "call {k}: {}", stderr(&o));
         println!("call {k}: 'not answering' after {:?}", t0.elapsed());
     }
     let o =
         reblend(dir.path(), &["status", "--instance", &crate::util::unique_instance("none")], Duration::from_secs(30));
     assert!(stderr(&o).contains("is running"), "{}", stderr(&o));
+}
+
+/// A daemon that is stopped (SIGSTOP) is "not answering" though its process still runs.
+/// A client stopped while it waited, as a host that pauses the whole machine stops both,
+/// counts only the time it was awake: let go again with the daemon, it gets its answer.
+/// Before, it woke past its 3 s deadline and failed without looking for the reply (CI
+/// once failed `reproduce reaching` so).
+#[test]
+fn a_stopped_daemon_is_not_answering_but_a_machine_paused_for_seconds_is_answered() {
+    let d = Daemon::start("paused", CONFIG, &[]);
+    let signal = |pid: u32, sig: i32| {
+        // SAFETY: kill(2) on a child of this test that has not been reaped.
+        assert_eq!(unsafe { libc::kill(pid as i32, sig) }, 0);
+    };
+    signal(d.pid(), libc::SIGSTOP);
+    let o = d.cli(&["status"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("is not answering"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("though its process still runs"), "{}", stderr(&o));
+
+    let client = std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+        .args(["status", "--instance", &d.instance])
+        .current_dir(d.dir.path())
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn reblend status");
+    let mut client = crate::util::ChildGuard(client);
+    // 1 s into its 3 s wait, the client stops too; both stay stopped for 4 s.
+    std::thread::sleep(Duration::from_secs(1));
+    signal(client.0.id(), libc::SIGSTOP);
+    std::thread::sleep(Duration::from_secs(4));
+    signal(d.pid(), libc::SIGCONT);
+    signal(client.0.id(), libc::SIGCONT);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(st) = client.0.try_wait().unwrap() {
+            break st;
+        }
+        assert!(Instant::now() < deadline, "reblend status still running 30 s after it was let go");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let read = |r: Option<&mut dyn std::io::Read>| {
+        let mut s = String::new();
+        r.map(|r| r.read_to_string(&mut s));
+        s
+    };
+    let out = read(client.0.stdout.as_mut().map(|r| r as &mut dyn std::io::Read));
+    let err = read(client.0.stderr.as_mut().map(|r| r as &mut dyn std::io::Read));
+    assert!(status.success(), "{err}");
+    assert!(out.starts_with("state "), "{out}");
 }
 
 /// A missing model file printed its OS error twice.

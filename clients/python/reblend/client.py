@@ -46,6 +46,27 @@ class NotRunning(ReblendError):
     """No reblendd serves this instance."""
 
 
+AWAKE_STEP_MAX = 0.05
+"""The longest step an `AwakeClock` counts between two ticks [s], as the Rust client's."""
+
+
+class AwakeClock:
+    """Time spent waiting while awake: the wall time between ticks, each gap counted at
+    most `AWAKE_STEP_MAX`. A client that was not running for seconds (the whole machine
+    paused by its host) counts 50 ms of it, and looks for the reply before it gives up."""
+
+    def __init__(self) -> None:
+        self._last = time.monotonic()
+        self.waited = 0.0
+
+    def tick(self) -> float:
+        """Counts the time since the last tick (at most `AWAKE_STEP_MAX`); the total."""
+        now = time.monotonic()
+        self.waited += min(max(now - self._last, 0.0), AWAKE_STEP_MAX)
+        self._last = now
+        return self.waited
+
+
 class NotAnswering(ReblendError):
     """The daemon's services exist but no reply came in time."""
 
@@ -373,19 +394,20 @@ class Daemon:
 
     def request_raw(self, req: S.Request, timeout: float = ANSWER_TIMEOUT) -> S.Reply:
         """Sends `req` as it is (its id included) and waits for the reply, resending the same
-        request after `RESEND_AFTER`, for at most `timeout` seconds. Any reply code."""
-        deadline = time.monotonic() + timeout
+        request after `RESEND_AFTER`, for at most `timeout` seconds of time this client was
+        awake (`AwakeClock`: a host that pauses the machine does not count). Any reply code."""
+        clock = AwakeClock()
         # Every copy sent stays listened to (the daemon may answer the first while the
         # resend waits in its queue), up to the port's limit of outstanding requests.
         copies = []
-        while time.monotonic() < deadline:
+        while clock.waited < timeout:
             if len(copies) == S.QOS_COMMAND_MAX_ACTIVE_PER_CLIENT - 1:
                 copies.pop(0)
             copies.append(self._client.send_copy(req))
             if self._command_wake is not None:
                 self._command_wake.notify()
-            resend = min(time.monotonic() + RESEND_AFTER, deadline)
-            while time.monotonic() < resend:
+            resend = min(clock.waited + RESEND_AFTER, timeout)
+            while True:
                 for pending in copies:
                     response = pending.receive()
                     if response is None:
@@ -396,6 +418,8 @@ class Daemon:
                     if reply.id == req.id:
                         return reply
                     # else: a late reply to an earlier request, not this one's answer
+                if clock.tick() >= resend:
+                    break
                 time.sleep(0.001)
         raise NotAnswering(
             f"reblendd instance '{self.instance}' is not answering: no reply within {timeout:g} s "

@@ -200,6 +200,19 @@ def test_no_daemon_and_a_daemon_that_does_not_answer_are_different_errors():
     del server
 
 
+def test_the_awake_clock_counts_a_long_gap_as_one_step():
+    # A gap longer than AWAKE_STEP_MAX (the process was not running) counts that much, so a
+    # host that paused the machine for seconds does not use up a request's deadline.
+    from reblend.client import AWAKE_STEP_MAX, AwakeClock
+
+    c = AwakeClock()
+    time.sleep(3 * AWAKE_STEP_MAX)
+    assert c.tick() == pytest.approx(AWAKE_STEP_MAX, abs=1e-12)
+    time.sleep(0.005)
+    w = c.tick() - AWAKE_STEP_MAX
+    assert 0.005 <= w <= AWAKE_STEP_MAX
+
+
 class WrongRequest(ctypes.Structure):
     """A `reblend::Request` of another layout, as an older or newer daemon might have."""
 
