@@ -119,12 +119,17 @@ pub fn simple(cmd: Simple, t: Target) -> Result<()> {
 const SHUTDOWN_WAIT: Duration = Duration::from_secs(15);
 
 /// A reset is only worth reporting if the fault's cause went: fails when the daemon
-/// faults again within [`reblend::client::robot::RECOVER_HOLD`] (a robot still gone).
+/// faults again within [`reblend::client::robot::RECOVER_HOLD`] and its ticks (a robot
+/// still gone).
 fn held_after_reset(d: &Daemon) -> Result<()> {
-    use reblend::client::robot::{RECOVER_HOLD, fault_within};
+    use reblend::client::robot::{RECOVER_HOLD, RECOVER_HOLD_TICKS, fault_within};
     let never = std::sync::atomic::AtomicBool::new(false);
     if let Some(f) = fault_within(d, RECOVER_HOLD, &never)? {
-        bail!("the daemon faulted again within {:.1} s of the reset: {}", RECOVER_HOLD.as_secs_f64(), f.describe());
+        bail!(
+            "the daemon faulted again within {:.1} s and {RECOVER_HOLD_TICKS} ticks of the reset: {}",
+            RECOVER_HOLD.as_secs_f64(),
+            f.describe()
+        );
     }
     Ok(())
 }

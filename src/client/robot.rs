@@ -44,14 +44,15 @@ impl RobotOutcomes {
     /// connection is not up yet); requests are idempotent.
     pub fn outcome(&self, task: OutcomeTask, q: &[f64]) -> Result<Outcome, ClientError> {
         let req = OutcomeRequest::new(task, q);
-        let deadline = Instant::now() + OUTCOME_TIMEOUT;
-        while Instant::now() < deadline {
+        // Awake time, as the command client counts it: a stalled host is not lwr-sim's silence.
+        let mut clock = super::AwakeClock::start();
+        while clock.waited() < OUTCOME_TIMEOUT {
             let pending = self
                 .client
                 .send_copy(req)
                 .map_err(|e| ClientError::Ipc(format!("sending the outcome request: {e:?}")))?;
-            let resend = Instant::now() + super::RESEND_AFTER;
-            while Instant::now() < resend.min(deadline) {
+            let resend = clock.waited() + super::RESEND_AFTER;
+            while clock.tick() < resend.min(OUTCOME_TIMEOUT) {
                 match pending.receive() {
                     Ok(Some(r)) => {
                         let o = *r.payload();
@@ -132,10 +133,19 @@ pub struct Executor {
 const POLL: Duration = Duration::from_millis(1);
 
 /// How long the daemon must stay out of Fault after a reset before [`Executor::recover`]
-/// trusts the robot link again. A reset sent while the robot is still stalled faults again
-/// at the next tick (the daemon applies commands between measurements), so any hold of a
-/// few robot cycles would do; 0.3 s also rides out a host that stops this VM for a moment.
+/// (and `reblend reset`) trust the robot link again — and at least [`RECOVER_HOLD_TICKS`]
+/// ticks: paced by the robot, a daemon whose robot is still gone runs its next tick only
+/// at `robot.timeout` (1 s in the experiments' sessions), and faults there. 0.3 s also
+/// rides out a host that stops this VM for a moment.
 pub const RECOVER_HOLD: Duration = Duration::from_millis(300);
+
+/// The ticks the daemon must run out of Fault after a reset (see [`RECOVER_HOLD`]): each
+/// is a measurement the robot sent, or the timeout that faults.
+pub const RECOVER_HOLD_TICKS: u64 = 20;
+
+/// The longest [`fault_within`] waits for its ticks: a daemon that runs fewer in this time
+/// is not holding a link (its RT thread is stuck, or its robot.timeout is absurd).
+pub const RECOVER_HOLD_CAP: Duration = Duration::from_secs(30);
 
 /// The longest pause between two resets of [`Executor::recover`] (it starts at 20 ms and
 /// doubles), so a long stall costs a few resets, not hundreds.
@@ -145,18 +155,30 @@ const RECOVER_PAUSE_MAX: Duration = Duration::from_millis(500);
 /// for good fails after it, not after the whole phase timeout).
 pub const RECOVER_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// Watches `daemon` for `hold` (or until `stop` is set): the fault's cause if it enters
-/// Fault within it, else `None`.
+/// Watches `daemon` for `hold` and at least [`RECOVER_HOLD_TICKS`] of its ticks (or until
+/// `stop` is set): the fault's cause if it enters Fault meanwhile, else `None`. Fails if
+/// the ticks do not come within [`RECOVER_HOLD_CAP`].
 pub fn fault_within(
     daemon: &Daemon,
     hold: Duration,
     stop: &AtomicBool,
 ) -> Result<Option<ipc::FaultCause>, ClientError> {
-    let until = Instant::now() + hold;
-    while Instant::now() < until && !stop.load(Ordering::SeqCst) {
+    let t0 = Instant::now();
+    let first = daemon.status()?.tick;
+    while !stop.load(Ordering::SeqCst) {
         let t = daemon.status()?;
         if State::from_code(t.state) == Some(State::Fault) {
             return Ok(Some(t.last_fault));
+        }
+        let ticks = t.tick.saturating_sub(first);
+        if t0.elapsed() >= hold && ticks >= RECOVER_HOLD_TICKS {
+            break;
+        }
+        if t0.elapsed() > RECOVER_HOLD_CAP {
+            return Err(ClientError::BadArgument(format!(
+                "the daemon ran {ticks} ticks in {} s after the reset: its robot link is not holding",
+                RECOVER_HOLD_CAP.as_secs_f64()
+            )));
         }
         std::thread::sleep(POLL);
     }
@@ -266,7 +288,11 @@ impl Executor {
                 if !link_down {
                     "the fault is not the link's".to_string()
                 } else if t0.elapsed() + pause > budget {
-                    format!("it did not hold for {} s within {} s", RECOVER_HOLD.as_secs_f64(), budget.as_secs_f64())
+                    format!(
+                        "it did not hold for {} s and {RECOVER_HOLD_TICKS} ticks within {} s",
+                        RECOVER_HOLD.as_secs_f64(),
+                        budget.as_secs_f64()
+                    )
                 } else {
                     std::thread::sleep(pause);
                     pause = (pause * 2).min(RECOVER_PAUSE_MAX);

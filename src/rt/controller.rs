@@ -57,6 +57,14 @@ pub trait RobotLink {
     fn wait_for_measurement(&mut self) -> Result<(), LinkError> {
         Ok(())
     }
+    /// As [`wait_for_measurement`](Self::wait_for_measurement), returning at `until_ns`
+    /// (`CLOCK_MONOTONIC`) if that comes first: `Ok(true)` a measurement came, `Ok(false)`
+    /// `until_ns` came first and the robot's timeout runs on (the next call goes on
+    /// waiting for the same measurement), an error the timeout or a fault. The loop
+    /// answers commands in between. By default, blocks as `wait_for_measurement` does.
+    fn wait_for_measurement_until(&mut self, _until_ns: u64) -> Result<bool, LinkError> {
+        self.wait_for_measurement().map(|()| true)
+    }
     /// True if the robot executes commands now (FRI: state CMD). A start needs it; losing it
     /// while running is a fault.
     fn is_commanding(&self) -> bool {

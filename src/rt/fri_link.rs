@@ -146,6 +146,8 @@ pub struct FriLink<T: FrameTransport> {
     gap: u64,
     /// The controller executes a movement (sent as [`fri::MOVING_INT`]).
     moving: bool,
+    /// The deadline of the measurement waited for \[ns\] (0: no wait in progress).
+    cycle_deadline_ns: u64,
 }
 
 /// The FRI remote over UDP.
@@ -186,6 +188,7 @@ impl<T: FrameTransport> FriLink<T> {
             prev_seq: None,
             gap: 0,
             moving: false,
+            cycle_deadline_ns: 0,
         }
     }
 
@@ -250,12 +253,22 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
     }
 
     fn wait_for_measurement(&mut self) -> Result<(), LinkError> {
-        self.fresh = false;
-        // One deadline per cycle, whatever arrives meanwhile: a robot that stops sending
-        // valid frames is lost within `robot.timeout`, even under a flood of garbage.
-        let deadline = monotonic_ns() + self.transport.timeout_ns();
-        match self.take(deadline) {
+        while !self.wait_for_measurement_until(u64::MAX)? {}
+        Ok(())
+    }
+
+    fn wait_for_measurement_until(&mut self, until_ns: u64) -> Result<bool, LinkError> {
+        if self.cycle_deadline_ns == 0 {
+            self.fresh = false;
+            // One deadline per cycle, whatever arrives meanwhile and however often the
+            // wait returns early: a robot that stops sending valid frames is lost within
+            // `robot.timeout`, even under a flood of garbage.
+            self.cycle_deadline_ns = monotonic_ns() + self.transport.timeout_ns();
+        }
+        let deadline = self.cycle_deadline_ns;
+        match self.take(deadline.min(until_ns)) {
             Ok(()) => {
+                self.cycle_deadline_ns = 0;
                 // Answer the newest: drain what queued up while we were late (a few at most:
                 // a flood must not hold the thread here either).
                 for _ in 0..MAX_DRAIN {
@@ -271,10 +284,17 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
                     self.gap = if gap < 1000 { gap } else { 0 };
                     self.prev_seq = Some(seq);
                 }
-                Ok(())
+                Ok(true)
             }
-            Err(RecvError::Empty) => Err(LinkError::Lost),
-            Err(RecvError::Io) => Err(LinkError::Io),
+            Err(RecvError::Empty) if monotonic_ns() < deadline => Ok(false),
+            Err(RecvError::Empty) => {
+                self.cycle_deadline_ns = 0;
+                Err(LinkError::Lost)
+            }
+            Err(RecvError::Io) => {
+                self.cycle_deadline_ns = 0;
+                Err(LinkError::Io)
+            }
         }
     }
 
@@ -335,12 +355,15 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
     fn release(&mut self) {
         // friStop: ask for monitor mode in the answer to the next measurements.
         self.request = request::MON;
+        // A robot silent for a whole timeout is gone: nobody to ask (20 timeouts would
+        // hold a shutdown for 20 s at robot.timeout = 1 s).
         for _ in 0..20 {
-            if self.wait_for_measurement().is_ok() {
-                let _ = self.answer(None);
-                if !self.is_commanding() {
-                    break;
-                }
+            if self.wait_for_measurement().is_err() {
+                break;
+            }
+            let _ = self.answer(None);
+            if !self.is_commanding() {
+                break;
             }
         }
     }

@@ -173,6 +173,9 @@ impl RobotLink for Tap<'_> {
     fn wait_for_measurement(&mut self) -> Result<(), LinkError> {
         self.inner.wait_for_measurement()
     }
+    fn wait_for_measurement_until(&mut self, until_ns: u64) -> Result<bool, LinkError> {
+        self.inner.wait_for_measurement_until(until_ns)
+    }
     fn is_commanding(&self) -> bool {
         self.inner.is_commanding()
     }

@@ -110,6 +110,54 @@ impl EnvSource for RingEnv<'_> {
     }
 }
 
+/// Paced by the robot, the longest the loop waits for a measurement before it answers the
+/// commands that came meanwhile (the robot's timeout runs on) \[ns\].
+pub const COMMAND_SLICE_NS: u64 = 5_000_000;
+
+/// The tick boundary before the controller steps: a recording begins or ends, and the
+/// commands that came are applied and answered. Paced by the robot, it also runs while
+/// the robot is silent ([`COMMAND_SLICE_NS`]): no tick has run since, so what it does is
+/// what the next tick's boundary would have done, only answered sooner.
+fn at_boundary(ctl: &mut Controller, ports: &mut LoopPorts, recording: &mut bool) {
+    // Recording starts and ends at a tick boundary.
+    let tick_before = ctl.telemetry().tick;
+    if let Some(rec) = ports.record.as_mut() {
+        let on = rec.on.load(Ordering::Acquire);
+        if on && !*recording {
+            rec.push(RecordEvent::Begin { tick: tick_before, status: *ctl.telemetry() });
+        } else if !on && *recording {
+            rec.push(RecordEvent::End { tick: tick_before });
+        }
+        *recording = on;
+    }
+    // Commands at the tick boundary.
+    let mut replied = false;
+    while let Ok((seq, cmd)) = ports.commands.pop() {
+        let event = if *recording { RecordEvent::command(&cmd, tick_before + 1) } else { None };
+        let (result, garbage) = ctl.command(cmd);
+        if let (Some(rec), Some(mut e)) = (ports.record.as_mut(), event) {
+            if let RecordEvent::Command { ok, value, what, .. } = &mut e {
+                *ok = result.is_ok();
+                if *what == crate::rt::record::RecordedCommand::Swap {
+                    *value = ctl.alpha_s();
+                }
+            }
+            rec.push(e);
+        }
+        if let Some(g) = garbage
+            && let Err(rtrb::PushError::Full(g)) = ports.garbage.push(g)
+        {
+            // The ring is full: keep the object alive rather than free it here.
+            std::mem::forget(g);
+        }
+        let _ = ports.replies.push(RtReply { seq, result, status: *ctl.telemetry() });
+        replied = true;
+    }
+    if replied {
+        ports.reply_ready.signal();
+    }
+}
+
 /// How a [`run_loop`] ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LoopEnd {
@@ -152,7 +200,16 @@ pub fn run_loop(
                 // controller sees no fresh measurement).
                 // Measurements the robot sent that this loop never saw count as missed
                 // periods, and the tick steps the time they took.
-                let fresh = robot.wait_for_measurement().is_ok();
+                // While the robot is silent, the commands that come are answered every
+                // COMMAND_SLICE_NS (a stalled robot must not stall a client's reset for
+                // the whole robot.timeout); they apply before the next tick all the same.
+                let fresh = loop {
+                    match robot.wait_for_measurement_until(monotonic_ns() + COMMAND_SLICE_NS) {
+                        Ok(true) => break true,
+                        Ok(false) => at_boundary(ctl, ports, &mut recording),
+                        Err(_) => break false,
+                    }
+                };
                 let woke = monotonic_ns();
                 let due = match robot.measurement_age_ns(woke) {
                     Some(age) if fresh => woke - age,
@@ -169,43 +226,7 @@ pub fn run_loop(
         if ticks == settings.warmup_ticks {
             alloc::watch_this_thread();
         }
-        // Recording starts and ends at a tick boundary.
-        let tick_before = ctl.telemetry().tick;
-        if let Some(rec) = ports.record.as_mut() {
-            let on = rec.on.load(Ordering::Acquire);
-            if on && !recording {
-                rec.push(RecordEvent::Begin { tick: tick_before, status: *ctl.telemetry() });
-            } else if !on && recording {
-                rec.push(RecordEvent::End { tick: tick_before });
-            }
-            recording = on;
-        }
-        // Commands at the tick boundary.
-        let mut replied = false;
-        while let Ok((seq, cmd)) = ports.commands.pop() {
-            let event = if recording { RecordEvent::command(&cmd, tick_before + 1) } else { None };
-            let (result, garbage) = ctl.command(cmd);
-            if let (Some(rec), Some(mut e)) = (ports.record.as_mut(), event) {
-                if let RecordEvent::Command { ok, value, what, .. } = &mut e {
-                    *ok = result.is_ok();
-                    if *what == crate::rt::record::RecordedCommand::Swap {
-                        *value = ctl.alpha_s();
-                    }
-                }
-                rec.push(e);
-            }
-            if let Some(g) = garbage
-                && let Err(rtrb::PushError::Full(g)) = ports.garbage.push(g)
-            {
-                // The ring is full: keep the object alive rather than free it here.
-                std::mem::forget(g);
-            }
-            let _ = ports.replies.push(RtReply { seq, result, status: *ctl.telemetry() });
-            replied = true;
-        }
-        if replied {
-            ports.reply_ready.signal();
-        }
+        at_boundary(ctl, ports, &mut recording);
         // Step the time that actually passed: after missed periods the movement stays on
         // wall-clock time (eq. 12 and the DMP step are exact for any dt). Paced by the
         // robot, a period is the robot's cycle: with the configured one instead, a robot

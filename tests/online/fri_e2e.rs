@@ -584,8 +584,10 @@ fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot()
     let t0 = Instant::now();
     wait_state(&d, State::Fault, Duration::from_secs(10));
     let to_fault = t0.elapsed();
+    // Robot-paced with the robot gone, the loop ticks at each robot.timeout (500 ms), and
+    // answers status in between.
     let a = status(&d);
-    std::thread::sleep(Duration::from_millis(200));
+    std::thread::sleep(Duration::from_millis(1500));
     let b = status(&d);
     flooding.store(false, std::sync::atomic::Ordering::Relaxed);
     let n = flood.join().unwrap();

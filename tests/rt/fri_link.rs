@@ -363,3 +363,43 @@ fn a_robot_restarted_cleanly_on_the_blackboard_costs_the_rt_count_nothing() {
     assert_eq!(c.peers, 2, "the restarted robot is a new peer");
     assert!(c.connect_allocations > 0, "the connecting notifications allocate, set aside");
 }
+
+/// A wait that comes back early (so the loop can answer commands) keeps its cycle's
+/// deadline: with the robot silent, the early returns end in "lost" at the one timeout the
+/// cycle began with, never pushed back by the early returns; a measurement that comes
+/// after some of them is taken as this cycle's.
+#[test]
+fn an_early_return_keeps_the_cycles_deadline() {
+    use reblend::sys::monotonic_ns;
+    let (robot, robot_addr) = socket();
+    let timeout = Duration::from_millis(300);
+    let (mut link, addr) = remote(robot_addr, timeout);
+    let t0 = monotonic_ns();
+    let mut early = 0;
+    let end = loop {
+        match link.wait_for_measurement_until(monotonic_ns() + 5_000_000) {
+            Ok(false) => {
+                early += 1;
+                // 60 slices fit the timeout: a deadline that moved would never end.
+                assert!(early < 1000, "the cycle's deadline moves with each early return");
+            }
+            other => break other,
+        }
+    };
+    let took_ns = monotonic_ns() - t0;
+    assert_eq!(end, Err(LinkError::Lost));
+    assert!(early >= 2, "{early} early returns");
+    assert!(took_ns >= timeout.as_nanos() as u64, "lost after {took_ns} ns, before the timeout");
+    // A new cycle; the robot speaks after a few early returns.
+    for k in 0.. {
+        match link.wait_for_measurement_until(monotonic_ns() + 1_000_000) {
+            Ok(false) if k == 3 => robot.send_to(&measurement(5, 0.5), addr).map(|_| ()).unwrap(),
+            Ok(false) => {}
+            Ok(true) => break,
+            Err(e) => panic!("cycle lost: {e:?}"),
+        }
+    }
+    let mut q = [0.0; 7];
+    link.try_measure(&mut q).unwrap();
+    assert_eq!(q, [0.5; 7]);
+}

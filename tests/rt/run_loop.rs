@@ -411,3 +411,86 @@ fn a_recording_with_a_failed_send_replays_bit_for_bit() {
     assert!(out.ticks.len() > 200, "{} ticks replayed", out.ticks.len());
     assert_eq!(first, None, "the replay differs from the recording (largest {worst:e} rad)");
 }
+
+/// A robot that sends nothing until `speak` is set, then one measurement every 200 µs;
+/// it counts how often the loop's wait came back early.
+struct SilentRobot {
+    inner: LoopbackLink,
+    speak: Arc<AtomicBool>,
+    early: Arc<AtomicU64>,
+}
+
+impl reblend::rt::RobotLink for SilentRobot {
+    fn dofs(&self) -> usize {
+        self.inner.dofs()
+    }
+    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
+        self.inner.try_measure(q)
+    }
+    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
+        self.inner.try_send(s, now)
+    }
+    fn wait_for_measurement_until(&mut self, until_ns: u64) -> Result<bool, reblend::rt::LinkError> {
+        if self.speak.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_micros(200));
+            return Ok(true);
+        }
+        let left = until_ns.saturating_sub(reblend::sys::monotonic_ns());
+        std::thread::sleep(Duration::from_nanos(left));
+        self.early.fetch_add(1, Ordering::SeqCst);
+        Ok(false)
+    }
+}
+
+/// Paced by a robot that has gone silent, the loop still answers commands — between
+/// ticks, before the robot's next measurement (or its timeout) — and what they did holds
+/// at the next tick. Before, a command waited for that tick: with `robot.timeout = 1 s`
+/// every status took up to a second, a client's resends queued up behind each other, and
+/// a robot killed mid-run made reblendd "not answering" instead of reporting the fault.
+#[test]
+fn paced_by_a_silent_robot_the_loop_answers_commands_between_ticks() {
+    let (mut loop_ports, mut e) = ports();
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let (speak, early) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)));
+    let settings = LoopSettings {
+        pacing: Pacing::Robot,
+        period_ns: 1_000_000,
+        warmup_ticks: 0,
+        telemetry_every: 10,
+        stop_within_s: 0.1,
+    };
+    let (s, sp, ea) = (shutdown.clone(), speak.clone(), early.clone());
+    let rt = std::thread::spawn(move || {
+        let params = ControllerParams { limits: JointLimits::lwr4(5.0), start_blend: 1.0, filter: WeightFilter::First };
+        let mut ctl = Controller::new(7, params);
+        let mut robot = SilentRobot { inner: LoopbackLink::new(&[0.0; 7]), speak: sp, early: ea };
+        let end = run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &s);
+        (end, reblend::rt::alloc::this_thread_allocations())
+    });
+    // No tick has run (the robot never sent a measurement), yet each command is answered,
+    // in turn, with what it did.
+    let r = call(&mut e, RtCommand::Status);
+    assert_eq!(r.status.tick, 0);
+    let prepared = PreparedPolicy::from_model(&reach_model(), WeightFilter::First).unwrap();
+    let r = call(&mut e, RtCommand::Swap(Box::new(prepared)));
+    assert_eq!(r.result, Ok("model swapped in"));
+    assert_eq!((r.status.tick, r.status.model_generation), (0, 1));
+    let r = call(&mut e, RtCommand::SetAlphaS(2.5));
+    assert_eq!((r.result, r.status.tick), (Ok("alpha_s set"), 0));
+    assert!(early.load(Ordering::SeqCst) >= 1, "the wait came back early to answer");
+    speak.store(true, Ordering::SeqCst);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let t = loop {
+        let t = call(&mut e, RtCommand::Status).status;
+        if t.tick >= 3 {
+            break t;
+        }
+        assert!(Instant::now() < deadline, "no ticks once the robot speaks");
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    assert_eq!(t.model_generation, 1, "the swap answered between ticks holds");
+    shutdown.store(true, Ordering::SeqCst);
+    let (end, allocations) = rt.join().unwrap();
+    assert!(end.ticks >= 3);
+    assert_eq!(allocations, 0, "answering between ticks allocates nothing");
+}
