@@ -28,9 +28,10 @@ const RETRIES: usize = 3;
 
 /// Runs `f` on `exec`. A roll-out is a pure function of (q, metric): one cut short by a
 /// daemon fault (a link that stalled on a loaded machine) is executed again once the link
-/// holds ([`Executor::recover`]: a robot still stalled is waited for, and uses no try), at
-/// most [`RETRIES`] times unless `stop` is set, each cause kept in `retried`. Other errors
-/// come back as `what: error`.
+/// holds ([`Executor::recover`]: a robot still stalled is waited for, and uses no try),
+/// and one whose call the daemon did not answer (its process alive) once the daemon is at
+/// rest ([`Executor::settle`]); at most [`RETRIES`] times unless `stop` is set, each cause
+/// kept in `retried`. Other errors come back as `what: error`.
 pub fn retrying<T>(
     exec: &mut Executor,
     stop: &AtomicBool,
@@ -56,6 +57,19 @@ pub fn retrying<T>(
                         "reblend: the robot link held after {resets} resets in {:.1} s",
                         t0.elapsed().as_secs_f64()
                     );
+                }
+            }
+            // A call the daemon did not answer, its process still running (a daemon
+            // stopped for seconds, a starved host): brought to rest and executed again.
+            Err(e @ ClientError::NotAnswering { gone: false, .. })
+                if tries < RETRIES && !stop.load(Ordering::SeqCst) =>
+            {
+                tries += 1;
+                eprintln!("reblend: {e}; bringing it to rest and executing it again ({tries}/{RETRIES})");
+                retried.push(e.to_string());
+                exec.settle(stop).map_err(|e| format!("{what}: {e}"))?;
+                if stop.load(Ordering::SeqCst) {
+                    return Err(format!("{what}: interrupted"));
                 }
             }
             Err(e) => return Err(format!("{what}: {e}")),

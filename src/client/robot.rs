@@ -312,6 +312,38 @@ impl Executor {
         }
     }
 
+    /// After a call the daemon did not answer (a daemon stopped for seconds, a host that
+    /// starved it): brings it to rest and out of Fault, so a roll-out can be executed
+    /// again. A movement or homing still in progress is stopped (braked to a hold) and
+    /// waited for; then [`recover`](Self::recover). Fails if the daemon still does not
+    /// answer, or does not come to rest within the phase timeout.
+    pub fn settle(&mut self, stop: &AtomicBool) -> Result<u32, ClientError> {
+        let moving = |t: &ipc::Telemetry| {
+            matches!(State::from_code(t.state), Some(State::Running | State::Homing | State::Stopping))
+        };
+        let deadline = Instant::now() + self.phase_timeout;
+        let mut t = self.daemon.status()?;
+        if matches!(State::from_code(t.state), Some(State::Running | State::Homing)) {
+            match self.daemon.stop() {
+                // It may have reached its end between the status and the stop.
+                Ok(_) | Err(ClientError::Refused { .. }) => {}
+                Err(e) => return Err(e),
+            }
+        }
+        while moving(&t) && !stop.load(Ordering::SeqCst) {
+            if Instant::now() > deadline {
+                return Err(ClientError::BadArgument(format!(
+                    "the daemon did not come to rest within {} s (state {})",
+                    self.phase_timeout.as_secs_f64(),
+                    super::state_name(&t)
+                )));
+            }
+            std::thread::sleep(POLL);
+            t = self.daemon.status()?;
+        }
+        self.recover(stop)
+    }
+
     /// Brings the arm to the blend's start pose at `q` and waits for Ready. A robot not in
     /// command mode yet (FRI grants it after a run of good cycles) is waited for.
     pub fn home(&mut self, q: &[f64]) -> Result<(), ClientError> {

@@ -1161,6 +1161,50 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
     sim.stop(&d.dir);
 }
 
+/// A daemon stopped for 4 s mid-movement (SIGSTOP: a host that starved it) leaves the
+/// execution's call unanswered: it fails as "not answering", its process still running.
+/// `Executor::settle` brings the daemon to rest — the movement stopped, any fault reset
+/// once the link holds — and the roll-out then executes to Done: what the experiments'
+/// retry does. Before, such a call failed the whole experiment (CI once did so).
+#[test]
+fn a_daemon_that_did_not_answer_is_brought_to_rest_and_the_roll_out_runs_again() {
+    use reblend::ipc::OutcomeTask;
+    use std::sync::atomic::AtomicBool;
+
+    let _one = one_robot_at_a_time();
+    let (_models, d, mut sim, mut exec) = executor_in_lockstep("unanswered");
+    let q = [0.85, 0.62];
+    let metric = reblend::metric::Metric::identity(2);
+    let stopper = {
+        let (instance, pid) = (d.instance.clone(), d.pid().to_string());
+        std::thread::spawn(move || {
+            until_running(&instance);
+            std::thread::sleep(Duration::from_millis(300));
+            assert!(Command::new("kill").args(["-STOP", &pid]).status().unwrap().success());
+            std::thread::sleep(Duration::from_secs(4));
+            assert!(Command::new("kill").args(["-CONT", &pid]).status().unwrap().success());
+        })
+    };
+    let first = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0);
+    assert!(
+        matches!(first, Err(reblend::client::ClientError::NotAnswering { gone: false, .. })),
+        "the stopped daemon did not leave the call unanswered: {first:?}"
+    );
+    let never = AtomicBool::new(false);
+    exec.settle(&never).unwrap();
+    stopper.join().unwrap();
+    let t = status(&d);
+    assert!(
+        matches!(State::from_code(t.state), Some(State::Ready | State::Done)),
+        "not at rest after settle: state {}",
+        t.state
+    );
+    let again = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0).unwrap();
+    assert!(again.ticks > 1000, "the movement after settling ran {} ticks", again.ticks);
+    d.ok(&["shutdown"]);
+    sim.stop(&d.dir);
+}
+
 /// A roll-out at a state the daemon rejects fails at once, saying why: the executor used
 /// to wait for the state to be applied until the phase timed out (300 s).
 #[test]
