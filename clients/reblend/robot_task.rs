@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use reblend::client::ClientError;
 use reblend::client::robot::{Execution, Executor};
-use reblend::ipc::OutcomeTask;
+use reblend::ipc::{OutcomeTask, Presence};
 use reblend::learn::power::Task;
 use reblend::metric::Metric;
 
@@ -48,10 +48,11 @@ pub fn retrying<T>(
                 eprintln!("reblend: {e}; resetting and executing it again ({tries}/{RETRIES})");
                 retried.push(e.to_string());
                 let t0 = std::time::Instant::now();
-                let resets = exec.recover(stop).map_err(|e| format!("{what}: {e}"))?;
+                let recovered = exec.recover(stop);
                 if stop.load(Ordering::SeqCst) {
                     return Err(format!("{what}: interrupted"));
                 }
+                let resets = recovered.map_err(|e| format!("{what}: {e}"))?;
                 if resets > 1 {
                     eprintln!(
                         "reblend: the robot link held after {resets} resets in {:.1} s",
@@ -59,18 +60,19 @@ pub fn retrying<T>(
                     );
                 }
             }
-            // A call the daemon did not answer, its process still running (a daemon
+            // A call the daemon did not answer, its process not known gone (a daemon
             // stopped for seconds, a starved host): brought to rest and executed again.
-            Err(e @ ClientError::NotAnswering { gone: false, .. })
-                if tries < RETRIES && !stop.load(Ordering::SeqCst) =>
+            Err(e @ ClientError::NotAnswering { presence, .. })
+                if presence != Presence::Gone && tries < RETRIES && !stop.load(Ordering::SeqCst) =>
             {
                 tries += 1;
                 eprintln!("reblend: {e}; bringing it to rest and executing it again ({tries}/{RETRIES})");
                 retried.push(e.to_string());
-                exec.settle(stop).map_err(|e| format!("{what}: {e}"))?;
+                let settled = exec.settle(stop);
                 if stop.load(Ordering::SeqCst) {
                     return Err(format!("{what}: interrupted"));
                 }
+                settled.map_err(|e| format!("{what}: {e}"))?;
             }
             Err(e) => return Err(format!("{what}: {e}")),
         }

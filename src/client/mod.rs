@@ -94,10 +94,11 @@ pub enum ClientError {
     #[error(
         "reblendd instance '{instance}' is not answering: no reply within {} s, {}",
         timeout.as_secs_f64(),
-        if *gone {
-            "and no reblendd process holds the instance any more (it exited or was killed: see its log)"
-        } else {
-            "though its process still runs (is it overloaded or hung? see its log)"
+        match presence {
+            ipc::Presence::Alive => "though its process still runs (is it overloaded or hung? see its log)",
+            ipc::Presence::Gone =>
+                "and no reblendd process holds the instance any more (it exited or was killed: see its log)",
+            ipc::Presence::Unknown => "and whether its process runs cannot be told (is it overloaded or hung? see its log)",
         }
     )]
     NotAnswering {
@@ -105,8 +106,8 @@ pub enum ClientError {
         instance: String,
         /// How long the call waited.
         timeout: Duration,
-        /// No live process holds the daemon's command node ([`ipc::daemon_alive`]).
-        gone: bool,
+        /// Whether a live process holds the daemon's command node ([`ipc::daemon_presence`]).
+        presence: ipc::Presence,
     },
     /// The daemon is busy with an earlier request of the same kind (a model load).
     #[error("reblendd is busy: {message} (try again when it has finished)")]
@@ -256,8 +257,8 @@ impl Daemon {
                 std::thread::sleep(Duration::from_millis(1));
             }
         }
-        let gone = !ipc::daemon_alive(&self.instance);
-        Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout, gone })
+        let presence = ipc::daemon_presence(&self.instance);
+        Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout, presence })
     }
 
     /// Sends `cmd` with a fresh id; any reply code is returned.

@@ -52,7 +52,7 @@ impl RobotOutcomes {
                 .send_copy(req)
                 .map_err(|e| ClientError::Ipc(format!("sending the outcome request: {e:?}")))?;
             let resend = clock.waited() + super::RESEND_AFTER;
-            while clock.tick() < resend.min(OUTCOME_TIMEOUT) {
+            loop {
                 match pending.receive() {
                     Ok(Some(r)) => {
                         let o = *r.payload();
@@ -64,9 +64,14 @@ impl RobotOutcomes {
                         }
                         return Ok(o);
                     }
-                    Ok(None) => std::thread::sleep(Duration::from_micros(200)),
+                    Ok(None) => {}
                     Err(e) => return Err(ClientError::Ipc(format!("receiving the outcome: {e:?}"))),
                 }
+                // Counted after the receive: the first look after a stall is at the reply.
+                if clock.tick() >= resend.min(OUTCOME_TIMEOUT) {
+                    break;
+                }
+                std::thread::sleep(Duration::from_micros(200));
             }
         }
         Err(ClientError::Ipc(format!(
@@ -176,7 +181,7 @@ pub fn fault_within(
         }
         if t0.elapsed() > RECOVER_HOLD_CAP {
             return Err(ClientError::BadArgument(format!(
-                "the daemon ran {ticks} ticks in {} s after the reset: its robot link is not holding",
+                "the daemon ran only {ticks} ticks in {} s: its robot link is not holding",
                 RECOVER_HOLD_CAP.as_secs_f64()
             )));
         }
@@ -322,6 +327,14 @@ impl Executor {
             matches!(State::from_code(t.state), Some(State::Running | State::Homing | State::Stopping))
         };
         let deadline = Instant::now() + self.phase_timeout;
+        // The unanswered request (and its resends) may still wait in the daemon's queue,
+        // and the daemon serves one batch of what is queued in a rotating order: a start
+        // served after this status would set the arm moving behind our back. Requests
+        // are taken in batches and answered before the next batch is taken, and this
+        // client sent the old ones before the first status: so the first status is
+        // answered in their batch or a later one, and the second is in a later batch
+        // still, after they were served.
+        self.daemon.status()?;
         let mut t = self.daemon.status()?;
         if matches!(State::from_code(t.state), Some(State::Running | State::Homing)) {
             match self.daemon.stop() {

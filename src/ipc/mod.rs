@@ -108,23 +108,56 @@ pub fn remove_stale_resources() -> usize {
     cleaned
 }
 
-/// True while a live process holds reblendd's command node for `instance` (the daemon
+/// Whether a reblendd process holds an instance, as iceoryx2's node list tells.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Presence {
+    /// A live process holds the daemon's command node.
+    Alive,
+    /// The list was read, every node in it was readable, and none alive is the daemon's.
+    Gone,
+    /// Cannot tell: the list could not be read, or a live node in it could not (another
+    /// user's, say: a daemon running as the service user).
+    Unknown,
+}
+
+/// Whether a live process holds reblendd's command node for `instance` (the daemon
 /// creates it at start and it goes when the process exits).
-pub fn daemon_alive(instance: &str) -> bool {
+pub fn daemon_presence(instance: &str) -> Presence {
     use iceoryx2::node::NodeView;
     let want = format!("reblendd-{instance}-cmd");
-    let Ok(config) = iceoryx_config() else { return false };
-    let mut alive = false;
-    let _ = Node::<ipc::Service>::list(&config, |state| {
-        if let NodeState::<ipc::Service>::Alive(view) = state
-            && view.details().as_ref().is_some_and(|d| d.name().as_str() == want)
-        {
-            alive = true;
-            return CallbackProgression::Stop;
+    let Ok(config) = iceoryx_config() else { return Presence::Unknown };
+    let mut presence = Presence::Gone;
+    let listed = Node::<ipc::Service>::list(&config, |state| match state {
+        NodeState::<ipc::Service>::Alive(view) => match view.details() {
+            Some(d) if d.name().as_str() == want => {
+                presence = Presence::Alive;
+                CallbackProgression::Stop
+            }
+            Some(_) => CallbackProgression::Continue,
+            None => {
+                presence = Presence::Unknown;
+                CallbackProgression::Continue
+            }
+        },
+        NodeState::<ipc::Service>::Inaccessible(_) => {
+            presence = Presence::Unknown;
+            CallbackProgression::Continue
         }
-        CallbackProgression::Continue
+        // Undefined: a node another process is creating or removing right now; a daemon
+        // that holds its instance created its node at start, so this is not it.
+        NodeState::<ipc::Service>::Undefined(_) | NodeState::<ipc::Service>::Dead(_) => CallbackProgression::Continue,
     });
-    alive
+    match (listed, presence) {
+        (_, Presence::Alive) => Presence::Alive,
+        (Err(_), _) => Presence::Unknown,
+        (Ok(_), p) => p,
+    }
+}
+
+/// True while a live process holds reblendd's command node for `instance`
+/// ([`daemon_presence`] is [`Presence::Alive`]).
+pub fn daemon_alive(instance: &str) -> bool {
+    daemon_presence(instance) == Presence::Alive
 }
 
 /// Checks an instance name: 1–64 characters of `[A-Za-z0-9_-]`.

@@ -355,12 +355,19 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
     fn release(&mut self) {
         // friStop: ask for monitor mode in the answer to the next measurements.
         self.request = request::MON;
-        // A robot silent for a whole timeout is gone: nobody to ask (20 timeouts would
-        // hold a shutdown for 20 s at robot.timeout = 1 s).
+        // A robot silent for two whole timeouts in a row is gone: nobody to ask (20
+        // timeouts would hold a shutdown for 20 s at robot.timeout = 1 s). One late
+        // cycle is not enough to leave a real KRC in command mode without its remote.
+        let mut lost = 0;
         for _ in 0..20 {
             if self.wait_for_measurement().is_err() {
-                break;
+                lost += 1;
+                if lost == 2 {
+                    break;
+                }
+                continue;
             }
+            lost = 0;
             let _ = self.answer(None);
             if !self.is_commanding() {
                 break;

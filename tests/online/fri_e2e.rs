@@ -1187,7 +1187,10 @@ fn a_daemon_that_did_not_answer_is_brought_to_rest_and_the_roll_out_runs_again()
     };
     let first = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0);
     assert!(
-        matches!(first, Err(reblend::client::ClientError::NotAnswering { gone: false, .. })),
+        matches!(
+            first,
+            Err(reblend::client::ClientError::NotAnswering { presence: reblend::ipc::Presence::Alive, .. })
+        ),
         "the stopped daemon did not leave the call unanswered: {first:?}"
     );
     let never = AtomicBool::new(false);

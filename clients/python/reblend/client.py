@@ -261,6 +261,29 @@ def _check_instance(name: str) -> None:
         raise ReblendError(f"instance name {name!r} must be 1–64 characters of letters, digits, '_' or '-'")
 
 
+def _daemon_alive(config: "iox2.config.Config", instance: str) -> Optional[bool]:
+    """Whether a live process holds reblendd's command node for `instance`, as the Rust
+    client's `ipc::daemon_presence` tells: True, False, or None when it cannot be told (the
+    node list unreadable, or a node in it: another user's)."""
+    want = f"reblendd-{instance}-cmd"
+    try:
+        states = iox2.Node.list(iox2.ServiceType.Ipc, config)
+    except Exception:
+        return None
+    alive: Optional[bool] = False
+    for state in states:
+        if isinstance(state, iox2.NodeState.Alive):
+            details = state._0.details
+            if details is None:
+                alive = None
+            elif details.name.as_str() == want:
+                return True
+        elif isinstance(state, iox2.NodeState.Inaccessible):
+            alive = None
+        # Dead, or Undefined: a node another process is creating or removing right now.
+    return alive
+
+
 def _service_record(config: "iox2.config.Config", service: str) -> Optional[dict]:
     """iceoryx2's static record of `service` (its types), read from its root directory."""
     try:
@@ -421,9 +444,15 @@ class Daemon:
                 if clock.tick() >= resend:
                     break
                 time.sleep(0.001)
+        alive = _daemon_alive(self._config, self.instance)
+        if alive is True:
+            why = "though its process still runs (is it overloaded or hung? see its log)"
+        elif alive is False:
+            why = "and no reblendd process holds the instance any more (it exited or was killed: see its log)"
+        else:
+            why = "and whether its process runs cannot be told (is it overloaded or hung? see its log)"
         raise NotAnswering(
-            f"reblendd instance '{self.instance}' is not answering: no reply within {timeout:g} s "
-            "(is it overloaded or hung? see its log)"
+            f"reblendd instance '{self.instance}' is not answering: no reply within {timeout:g} s, {why}"
         )
 
     def _request(

@@ -196,6 +196,8 @@ def test_no_daemon_and_a_daemon_that_does_not_answer_are_different_errors():
         d.status()
     took = time.monotonic() - t0
     assert "is not answering" in str(e.value)
+    # The service's only server is this test's node, not a reblendd's.
+    assert "no reblendd process holds the instance" in str(e.value)
     assert took >= reblend.ANSWER_TIMEOUT  # it waited its deadline, not less
     del server
 
