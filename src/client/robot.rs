@@ -326,7 +326,6 @@ impl Executor {
         let moving = |t: &ipc::Telemetry| {
             matches!(State::from_code(t.state), Some(State::Running | State::Homing | State::Stopping))
         };
-        let deadline = Instant::now() + self.phase_timeout;
         // The unanswered request (and its resends) may still wait in the daemon's queue,
         // and the daemon serves one batch of what is queued in a rotating order: a start
         // served after this status would set the arm moving behind our back. Requests
@@ -335,7 +334,7 @@ impl Executor {
         // answered in their batch or a later one, and the second is in a later batch
         // still, after they were served.
         self.daemon.status()?;
-        let mut t = self.daemon.status()?;
+        let t = self.daemon.status()?;
         if matches!(State::from_code(t.state), Some(State::Running | State::Homing)) {
             match self.daemon.stop() {
                 // It may have reached its end between the status and the stop.
@@ -343,16 +342,10 @@ impl Executor {
                 Err(e) => return Err(e),
             }
         }
-        while moving(&t) && !stop.load(Ordering::SeqCst) {
-            if Instant::now() > deadline {
-                return Err(ClientError::BadArgument(format!(
-                    "the daemon did not come to rest within {} s (state {})",
-                    self.phase_timeout.as_secs_f64(),
-                    super::state_name(&t)
-                )));
-            }
-            std::thread::sleep(POLL);
-            t = self.daemon.status()?;
+        if moving(&t) {
+            // A fault on the way is for recover to clear: it ends this wait too.
+            let fault = |t: &ipc::Telemetry| State::from_code(t.state) == Some(State::Fault);
+            self.wait_for("coming to rest", |t| !moving(t) || fault(t))?;
         }
         self.recover(stop)
     }
