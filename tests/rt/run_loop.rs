@@ -20,6 +20,25 @@ use reblend::rt::{
 use reblend::sys::EventFd;
 use reblend::tasks::reach_standin;
 
+/// The `RobotLink` methods a test robot passes to its `inner` loopback unchanged (with
+/// `try_send`, that one too).
+macro_rules! pass_to_inner {
+    () => {
+        fn dofs(&self) -> usize {
+            self.inner.dofs()
+        }
+        fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
+            self.inner.try_measure(q)
+        }
+    };
+    (try_send) => {
+        pass_to_inner!();
+        fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
+            self.inner.try_send(s, now)
+        }
+    };
+}
+
 struct Ends {
     commands: rtrb::Producer<(u64, RtCommand)>,
     seq: u64,
@@ -196,12 +215,7 @@ struct AllocatesOnce {
 }
 
 impl reblend::rt::RobotLink for AllocatesOnce {
-    fn dofs(&self) -> usize {
-        self.inner.dofs()
-    }
-    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
-        self.inner.try_measure(q)
-    }
+    pass_to_inner!();
     fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
         if !self.done {
             self.done = true;
@@ -253,15 +267,7 @@ struct ClockedRobot {
 }
 
 impl reblend::rt::RobotLink for ClockedRobot {
-    fn dofs(&self) -> usize {
-        self.inner.dofs()
-    }
-    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
-        self.inner.try_measure(q)
-    }
-    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
-        self.inner.try_send(s, now)
-    }
+    pass_to_inner!(try_send);
     fn wait_for_measurement(&mut self) -> Result<(), reblend::rt::LinkError> {
         std::thread::sleep(self.period);
         Ok(())
@@ -345,12 +351,7 @@ struct FailsASend {
 }
 
 impl reblend::rt::RobotLink for FailsASend {
-    fn dofs(&self) -> usize {
-        self.inner.dofs()
-    }
-    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
-        self.inner.try_measure(q)
-    }
+    pass_to_inner!();
     fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
         if self.fail.swap(false, Ordering::SeqCst) {
             return Err(reblend::rt::LinkError::Io);
@@ -421,15 +422,7 @@ struct SilentRobot {
 }
 
 impl reblend::rt::RobotLink for SilentRobot {
-    fn dofs(&self) -> usize {
-        self.inner.dofs()
-    }
-    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
-        self.inner.try_measure(q)
-    }
-    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
-        self.inner.try_send(s, now)
-    }
+    pass_to_inner!(try_send);
     fn wait_for_measurement_until(&mut self, until_ns: u64) -> Result<bool, reblend::rt::LinkError> {
         if self.speak.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_micros(200));
