@@ -91,6 +91,23 @@ fn ports() -> (LoopPorts, Ends) {
     (loop_ports, ends)
 }
 
+/// Paced by the robot at a 1 ms period, the allocation counter armed from the first tick.
+fn robot_paced() -> LoopSettings {
+    LoopSettings {
+        pacing: Pacing::Robot,
+        period_ns: 1_000_000,
+        warmup_ticks: 0,
+        telemetry_every: 10,
+        stop_within_s: 0.1,
+    }
+}
+
+/// The controller of the tests that need no model: LWR 4+ limits with 5 rad/s² of
+/// acceleration, the first-order filter.
+fn plain_params() -> ControllerParams {
+    ControllerParams { limits: JointLimits::lwr4(5.0), start_blend: 1.0, filter: WeightFilter::First }
+}
+
 /// Sends a command and waits on the reply event (as the daemon's command thread does).
 fn call(e: &mut Ends, cmd: RtCommand) -> RtReply {
     e.seq += 1;
@@ -242,8 +259,7 @@ fn with_no_warm_up_the_allocation_counter_sees_the_first_tick() {
         };
         let s = shutdown.clone();
         let rt = std::thread::spawn(move || {
-            let params =
-                ControllerParams { limits: JointLimits::lwr4(5.0), start_blend: 1.0, filter: WeightFilter::First };
+            let params = plain_params();
             let mut ctl = Controller::new(7, params);
             let mut robot = AllocatesOnce { inner: LoopbackLink::new(&[0.0; 7]), done: false };
             let end = run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &s);
@@ -285,17 +301,10 @@ fn robot_pacing_steps_the_robots_sample_time_not_the_configured_period() {
     for (declared, expected) in [(Some(0.002), 0.002), (None, 0.001)] {
         let (mut loop_ports, mut e) = ports();
         let shutdown = Arc::new(AtomicBool::new(false));
-        let settings = LoopSettings {
-            pacing: Pacing::Robot,
-            period_ns: 1_000_000,
-            warmup_ticks: 0,
-            telemetry_every: 10,
-            stop_within_s: 0.1,
-        };
+        let settings = robot_paced();
         let s = shutdown.clone();
         let rt = std::thread::spawn(move || {
-            let params =
-                ControllerParams { limits: JointLimits::lwr4(5.0), start_blend: 1.0, filter: WeightFilter::First };
+            let params = plain_params();
             let mut ctl = Controller::new(7, params);
             let mut robot =
                 ClockedRobot { inner: LoopbackLink::new(&[0.0; 7]), period: Duration::from_micros(200), declared };
@@ -445,16 +454,10 @@ fn paced_by_a_silent_robot_the_loop_answers_commands_between_ticks() {
     let (mut loop_ports, mut e) = ports();
     let shutdown = Arc::new(AtomicBool::new(false));
     let (speak, early) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)));
-    let settings = LoopSettings {
-        pacing: Pacing::Robot,
-        period_ns: 1_000_000,
-        warmup_ticks: 0,
-        telemetry_every: 10,
-        stop_within_s: 0.1,
-    };
+    let settings = robot_paced();
     let (s, sp, ea) = (shutdown.clone(), speak.clone(), early.clone());
     let rt = std::thread::spawn(move || {
-        let params = ControllerParams { limits: JointLimits::lwr4(5.0), start_blend: 1.0, filter: WeightFilter::First };
+        let params = plain_params();
         let mut ctl = Controller::new(7, params);
         let mut robot = SilentRobot { inner: LoopbackLink::new(&[0.0; 7]), speak: sp, early: ea };
         let end = run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &s);
