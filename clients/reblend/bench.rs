@@ -131,8 +131,9 @@ pub struct Scenario {
     /// reblendd's RT thread and lwr-sim's cycle thread pinned to one CPU (the last), so the
     /// exchange never wakes another CPU.
     pub one_cpu: bool,
-    /// reblendd's `realtime.cpu_dma_latency_us = 0`: the PM QoS request cyclictest (the
-    /// floor) holds by default.
+    /// The PM QoS request of 0 µs on `/dev/cpu_dma_latency` is held through the window:
+    /// by reblendd (`realtime.cpu_dma_latency_us = 0`, the `-qos` scenarios) or by cyclictest,
+    /// which holds it unless told `--laptop` (every floor but `floor-noqos`).
     pub qos: bool,
 }
 
@@ -155,15 +156,23 @@ pub fn scenarios() -> Vec<Scenario> {
             if load { "-load" } else { "" },
             if fifo { "" } else { "-nofifo" }
         );
-        Scenario { name, kind, rate, load, fifo, spin_us, awake: false, one_cpu: false, qos: false }
+        // cyclictest holds the request by default; reblendd does not.
+        let qos = kind == Kind::Floor;
+        Scenario { name, kind, rate, load, fifo, spin_us, awake: false, one_cpu: false, qos }
     };
     let awake = |mut s: Scenario| {
         s.name = s.name.replacen(&rate_name(s.rate), &format!("{}-awake", rate_name(s.rate)), 1);
         s.awake = true;
         s
     };
+    // The floor without its request: cyclictest `--laptop`, to compare with the loop that
+    // holds none, as `floor` compares with the loop that holds the same (`-qos`).
+    let mut floor_noqos = s(Kind::Floor, 0.0, false, true, 0);
+    floor_noqos.name.push_str("-noqos");
+    floor_noqos.qos = false;
     let mut v = vec![
         s(Kind::Floor, 0.0, false, true, 0),
+        floor_noqos,
         s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0),
         s(Kind::Loop(ModelKind::Db1000), 10.0, false, true, 0),
     ];
@@ -458,6 +467,10 @@ fn floor(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
         .arg(format!("-p{prio}"))
         .arg(format!("-D{}", ctx.seconds.ceil() as u64))
         .arg(format!("--histfile={}", hist.display()));
+    if !s.qos {
+        // cyclictest's own switch for "do not write /dev/cpu_dma_latency".
+        cmd.arg("--laptop");
+    }
     let steal0 = steal_s();
     let mut p = spawn_logged(&mut cmd, Some(&dir.join("cyclictest.txt")), &dir.join("cyclictest.log"))?;
     let deadline = Instant::now() + Duration::from_secs_f64(ctx.seconds + 30.0);
@@ -790,7 +803,7 @@ mod tests {
         );
         assert_eq!(pick("iceoryx2-board-1khz-load"), 1);
         assert_eq!(pick("floor"), 1);
-        assert_eq!(pick("floor-"), 2);
+        assert_eq!(pick("floor-"), 3);
         assert_eq!(pick("nonesuch"), 0);
     }
 
@@ -808,6 +821,10 @@ mod tests {
         assert!(names.contains(&"iceoryx2-board-1khz-onecpu") && names.contains(&"fri-udp-1khz-onecpu"));
         assert!(all.iter().all(|s| s.one_cpu == s.name.ends_with("-onecpu")));
         assert!(names.contains(&"loop-reach-10hz-qos") && names.contains(&"iceoryx2-board-1khz-qos"));
-        assert!(all.iter().all(|s| s.qos == s.name.ends_with("-qos")));
+        let holds_request = |s: &Scenario| {
+            if s.kind == Kind::Floor { !s.name.ends_with("-noqos") } else { s.name.ends_with("-qos") }
+        };
+        assert!(names.contains(&"floor-noqos"));
+        assert!(all.iter().all(|s| s.qos == holds_request(s)), "cyclictest holds the request unless -noqos");
     }
 }

@@ -261,24 +261,27 @@ pub fn write(out: &Path, all: &[Outcome], seconds: f64, root: bool, quick: bool)
 
 /// The comparisons a multi-round run makes round by round: (scenario, reference, metric).
 /// A robot link is compared with FRI-UDP in the same mode and load (its round trip); a
-/// timer-paced loop with cyclictest under the same load and policy (its wake-up).
+/// timer-paced loop with cyclictest under the same load and policy (its wake-up). An idle
+/// loop that holds no PM QoS request is compared with cyclictest holding none
+/// (`floor-noqos`) as well as with cyclictest as it runs by default (`floor`, which holds it).
 pub fn pairs(chosen: &[&str], kind_of: impl Fn(&str) -> Option<Kind>) -> Vec<(String, String, Metric)> {
     let mut v = Vec::new();
     for &name in chosen {
-        let reference = match kind_of(name) {
-            Some(Kind::Robot(link)) if link != "fri-udp" => format!("fri-udp{}", &name[link.len()..]),
+        let references = match kind_of(name) {
+            Some(Kind::Robot(link)) if link != "fri-udp" => vec![format!("fri-udp{}", &name[link.len()..])],
             Some(Kind::Loop(_)) => {
                 let load = name.contains("-load");
-                format!(
+                let floor = format!(
                     "floor{}{}",
                     if load { "-load" } else { "" },
                     if name.ends_with("-nofifo") { "-nofifo" } else { "" }
-                )
+                );
+                if load || name.ends_with("-qos") { vec![floor] } else { vec!["floor-noqos".to_string(), floor] }
             }
             _ => continue,
         };
-        if chosen.contains(&reference.as_str()) {
-            let metric = if matches!(kind_of(name), Some(Kind::Robot(_))) { Metric::RoundTrip } else { Metric::Wake };
+        let metric = if matches!(kind_of(name), Some(Kind::Robot(_))) { Metric::RoundTrip } else { Metric::Wake };
+        for reference in references.into_iter().filter(|r| chosen.contains(&r.as_str())) {
             v.push((name.to_string(), reference, metric));
         }
     }
@@ -490,15 +493,25 @@ fn verdict(ok: bool) -> &'static str {
 /// The latency issue's goals, evaluated from this run's figures (reported, never asserted).
 fn goals(md: &mut String, all: &[Outcome]) {
     let _ = writeln!(md, "\n## Goals (from this run's figures; reported, never asserted)\n");
-    let floor = find(all, "floor").and_then(|o| o.rows(Metric::Wake, false));
-    for name in ["loop-reach-10hz", "loop-reach-10hz-awake"] {
+    // (loop, floor, whether a missing one is reported): each loop with the cyclictest that
+    // holds what it holds, and the plain loop with cyclictest's default too.
+    for (name, floor_name, always) in [
+        ("loop-reach-10hz", "floor", true),
+        ("loop-reach-10hz", "floor-noqos", false),
+        ("loop-reach-10hz-qos", "floor", false),
+        ("loop-reach-10hz-awake", "floor", true),
+    ] {
+        let floor = find(all, floor_name).and_then(|o| o.rows(Metric::Wake, false));
         let lp = find(all, name).and_then(|o| o.rows(Metric::Wake, false));
+        if !always && (floor.is_none() || lp.is_none()) {
+            continue;
+        }
         match (&floor, &lp) {
             (Some(f), Some(l)) => {
                 let (r99, rmax) = (pct(l, 0.99) / pct(f, 0.99), max(l) / max(f));
                 let _ = writeln!(
                     md,
-                    "- Wake-up p99 within 1.2× of cyclictest's, max within 1.5× ({name} vs floor): p99 {:.1} vs \
+                    "- Wake-up p99 within 1.2× of cyclictest's, max within 1.5× ({name} vs {floor_name}): p99 {:.1} vs \
                      {:.1} µs = {r99:.2}× {}; max {:.1} vs {:.1} µs = {rmax:.2}× {}.",
                     pct(l, 0.99),
                     pct(f, 0.99),
@@ -660,7 +673,7 @@ mod tests {
     fn links_pair_with_udp_and_loops_with_the_floor_when_both_ran() {
         let names = ["floor", "loop-reach-10hz", "iceoryx2-board-1khz", "fri-udp-1khz", "iceoryx2-board-1khz-spin400"];
         let kind = |n: &str| match n {
-            "floor" => Some(Kind::Floor),
+            n if n.starts_with("floor") => Some(Kind::Floor),
             n if n.starts_with("loop") => Some(Kind::Loop(ModelKind::Reach)),
             n if n.starts_with("iceoryx2-board") => Some(Kind::Robot("iceoryx2-board")),
             n if n.starts_with("fri-udp") => Some(Kind::Robot("fri-udp")),
@@ -674,6 +687,18 @@ mod tests {
                 ("iceoryx2-board-1khz".into(), "fri-udp-1khz".into(), Metric::RoundTrip),
             ],
             "the spinning board has no spinning UDP partner in this selection"
+        );
+        let wake =
+            ["floor", "floor-noqos", "loop-reach-10hz", "loop-reach-10hz-qos", "floor-load", "loop-reach-10hz-load"];
+        assert_eq!(
+            pairs(&wake, kind),
+            vec![
+                ("loop-reach-10hz".into(), "floor-noqos".into(), Metric::Wake),
+                ("loop-reach-10hz".into(), "floor".into(), Metric::Wake),
+                ("loop-reach-10hz-qos".into(), "floor".into(), Metric::Wake),
+                ("loop-reach-10hz-load".into(), "floor-load".into(), Metric::Wake),
+            ],
+            "a loop holding no PM QoS request meets cyclictest holding none, and cyclictest's default"
         );
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
