@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Result, anyhow};
-use reblend::config::daemon::{Config, Link};
+use reblend::config::daemon::{Config, CpuLatency, Link};
 use reblend::ipc::MAX_DOF;
 use reblend::rt::{self, Controller, ControllerParams, LoopPorts, LoopSettings, LoopbackLink, RobotLink};
 use reblend::sys::RtSetup;
@@ -20,7 +20,11 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
     // Setup (allocates freely).
     let mut setup = RtSetup::apply(cfg.fifo_priority, cfg.lock_memory, cfg.cpu);
     // Held until this thread returns: the loop's lifetime.
-    let _latency_hold = cfg.cpu_dma_latency_us.and_then(|us| setup.hold_cpu_latency(us));
+    let _latency_hold = match cfg.cpu_dma_latency_us {
+        CpuLatency::Off => None,
+        CpuLatency::Hold(us) => setup.hold_cpu_latency(us),
+        CpuLatency::WithFifo => setup.hold_cpu_latency_with_fifo(),
+    };
     for line in &setup.report {
         eprintln!("reblendd: realtime {line}");
     }

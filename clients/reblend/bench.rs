@@ -590,9 +590,8 @@ fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outco
     if s.one_cpu {
         daemon_cfg.realtime.cpu = Some(last_cpu);
     }
-    if s.qos {
-        daemon_cfg.realtime.cpu_dma_latency_us = Some(0);
-    }
+    // Named either way, so that a scenario measures what its name says whatever the default.
+    daemon_cfg.realtime.cpu_dma_latency_us = Some(reblend::config::daemon::RawLatency::Us(if s.qos { 0 } else { -1 }));
     configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
     let live = dir.join("daemon-live");
     let mut daemon = spawn_logged(

@@ -68,8 +68,30 @@ pub struct RawRealtime {
     pub enforce: Option<bool>,
     /// `realtime.keep_awake`.
     pub keep_awake: Option<bool>,
-    /// `realtime.cpu_dma_latency_us`.
-    pub cpu_dma_latency_us: Option<i64>,
+    /// `realtime.cpu_dma_latency_us`: µs, -1, or `"auto"`.
+    pub cpu_dma_latency_us: Option<RawLatency>,
+}
+
+/// `realtime.cpu_dma_latency_us` as written: a number of µs (-1: no request) or a word.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum RawLatency {
+    /// µs, or -1.
+    Us(i64),
+    /// `"auto"` (anything else is refused).
+    Word(String),
+}
+
+/// The CPU wake-up latency request the RT thread holds while the loop runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CpuLatency {
+    /// No request (`-1`).
+    Off,
+    /// Hold this many µs; a refusal is a failed real-time setting.
+    Hold(u32),
+    /// `"auto"`, the default: hold 0 µs when the RT thread runs SCHED_FIFO, as cyclictest
+    /// does; a refusal (not root) is reported and is no failed setting.
+    WithFifo,
 }
 
 /// The `[robot]` table of `config/reblendd.toml`, as written (every key optional).
@@ -227,9 +249,8 @@ pub struct Config {
     pub enforce: bool,
     /// One SCHED_IDLE busy thread per CPU, so no vCPU halts (see config/reblendd.toml).
     pub keep_awake: bool,
-    /// The CPU wake-up latency to hold on `/dev/cpu_dma_latency` while the loop runs
-    /// \[µs\] (`None`: no request).
-    pub cpu_dma_latency_us: Option<u32>,
+    /// The CPU wake-up latency to hold on `/dev/cpu_dma_latency` while the loop runs.
+    pub cpu_dma_latency_us: CpuLatency,
     /// The robot link.
     pub link: Link,
     /// What paces the loop.
@@ -324,11 +345,20 @@ impl Config {
             p => return Err(format!("realtime.fifo_priority = {p}: must be 0 (SCHED_OTHER) or 1..99")),
         };
         let cpu = crate::config::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?;
-        let cpu_dma_latency_us = match raw.realtime.cpu_dma_latency_us.unwrap_or(-1) {
-            -1 => None,
-            us @ 0..=1_000_000 => Some(us as u32),
-            us => {
-                return Err(format!("realtime.cpu_dma_latency_us = {us}: must be -1 (no request) or 0..1000000 µs"));
+        let cpu_dma_latency_us = match &raw.realtime.cpu_dma_latency_us {
+            None => CpuLatency::WithFifo,
+            Some(RawLatency::Word(w)) if w == "auto" => CpuLatency::WithFifo,
+            Some(RawLatency::Us(-1)) => CpuLatency::Off,
+            Some(RawLatency::Us(us @ 0..=1_000_000)) => CpuLatency::Hold(*us as u32),
+            Some(RawLatency::Us(us)) => {
+                return Err(format!(
+                    "realtime.cpu_dma_latency_us = {us}: must be \"auto\", -1 (no request) or 0..1000000 µs"
+                ));
+            }
+            Some(RawLatency::Word(w)) => {
+                return Err(format!(
+                    "realtime.cpu_dma_latency_us = {w:?}: must be \"auto\", -1 (no request) or 0..1000000 µs"
+                ));
             }
         };
         let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
@@ -627,19 +657,30 @@ mod tests {
         assert!(format!("model swapped in; {w}").len() <= crate::ipc::TEXT, "{} bytes: {w}", w.len());
     }
 
-    /// The wake-up latency request: none by default, 0 µs up to 1 s, and nothing else.
+    /// The wake-up latency request: "auto" (with SCHED_FIFO) by default, none, 0 µs up to
+    /// 1 s, and nothing else.
     #[test]
-    fn the_cpu_latency_request_is_off_by_default_and_checked() {
-        assert_eq!(parse("").unwrap().cpu_dma_latency_us, None);
-        assert_eq!(parse("[realtime]\ncpu_dma_latency_us = -1\n").unwrap().cpu_dma_latency_us, None);
-        assert_eq!(parse("[realtime]\ncpu_dma_latency_us = 0\n").unwrap().cpu_dma_latency_us, Some(0));
-        for bad in ["-2", "1000001"] {
-            let e = parse(&format!("[realtime]\ncpu_dma_latency_us = {bad}\n")).unwrap_err().to_string();
+    fn the_cpu_latency_request_is_auto_by_default_and_checked() {
+        let at = |v: &str| parse(&format!("[realtime]\ncpu_dma_latency_us = {v}\n"));
+        assert_eq!(parse("").unwrap().cpu_dma_latency_us, CpuLatency::WithFifo);
+        assert_eq!(at("\"auto\"").unwrap().cpu_dma_latency_us, CpuLatency::WithFifo);
+        assert_eq!(at("-1").unwrap().cpu_dma_latency_us, CpuLatency::Off);
+        assert_eq!(at("0").unwrap().cpu_dma_latency_us, CpuLatency::Hold(0));
+        assert_eq!(at("1000000").unwrap().cpu_dma_latency_us, CpuLatency::Hold(1_000_000));
+        for bad in ["-2", "1000001", "\"fast\"", "\"\""] {
+            let e = at(bad).unwrap_err().to_string();
             assert!(
-                e.contains(&format!("realtime.cpu_dma_latency_us = {bad}")) && e.contains("-1 (no request)"),
-                "{e}"
+                e.contains("realtime.cpu_dma_latency_us = ") && e.contains("\"auto\", -1 (no request)"),
+                "{bad}: {e}"
             );
         }
+        assert!(at("1.5").is_err(), "a fraction of a µs is no setting");
+        // What the bench and the tests write comes back as written.
+        let mut raw = RawConfig::default();
+        raw.realtime.cpu_dma_latency_us = Some(RawLatency::Us(-1));
+        assert_eq!(parse(&raw.to_toml()).unwrap().cpu_dma_latency_us, CpuLatency::Off);
+        raw.realtime.cpu_dma_latency_us = Some(RawLatency::Word("auto".into()));
+        assert_eq!(parse(&raw.to_toml()).unwrap().cpu_dma_latency_us, CpuLatency::WithFifo);
     }
 
     /// A warm-up so long that the allocation counter would never arm is refused.

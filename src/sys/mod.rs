@@ -92,6 +92,37 @@ pub struct RtSetup {
 }
 
 impl RtSetup {
+    /// Whether the calling thread runs SCHED_FIFO.
+    pub fn is_fifo() -> bool {
+        // SAFETY: sched_getscheduler on the calling thread.
+        unsafe { libc::sched_getscheduler(0) == libc::SCHED_FIFO }
+    }
+
+    /// Holds 0 µs if the calling thread runs SCHED_FIFO, as cyclictest holds it; unlike
+    /// [`hold_cpu_latency`](Self::hold_cpu_latency) a refusal is reported, not failed: it
+    /// was not asked for by name.
+    pub fn hold_cpu_latency_with_fifo(&mut self) -> Option<CpuLatencyHold> {
+        if !Self::is_fifo() {
+            self.report.push("skip:   CPU wake-up latency (\"auto\": the loop is not SCHED_FIFO)".into());
+            return None;
+        }
+        match CpuLatencyHold::hold(0) {
+            Ok(h) => {
+                self.note(
+                    true,
+                    format!("CPU wake-up latency held at 0 µs (\"auto\" with SCHED_FIFO; {})", CpuLatencyHold::PATH),
+                );
+                Some(h)
+            }
+            Err(e) => {
+                self.report.push(format!(
+                    "skip:   CPU wake-up latency (\"auto\"): {e}; realtime.cpu_dma_latency_us = -1 asks for none"
+                ));
+                None
+            }
+        }
+    }
+
     fn note(&mut self, ok: bool, what: String) {
         self.failed |= !ok;
         self.report.push(format!("{} {what}", if ok { "ok:    " } else { "FAILED:" }));
@@ -217,6 +248,22 @@ fn errno_suffix(ok: bool) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// "auto" asks for nothing on a thread that is not SCHED_FIFO (the test threads are not),
+    /// and says so without counting a failed setting.
+    #[test]
+    fn the_automatic_latency_request_skips_a_thread_that_is_not_fifo() {
+        assert!(!RtSetup::is_fifo());
+        let mut setup = RtSetup::default();
+        assert!(setup.hold_cpu_latency_with_fifo().is_none());
+        assert!(!setup.failed);
+        assert_eq!(setup.report.len(), 1);
+        assert!(
+            setup.report[0].starts_with("skip:") && setup.report[0].contains("not SCHED_FIFO"),
+            "{:?}",
+            setup.report
+        );
+    }
 
     #[test]
     fn an_eventfd_wakes_its_waiter_once() {

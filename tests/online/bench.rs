@@ -154,6 +154,10 @@ fn rounds_alternate_the_order_and_pair_each_link_with_udp() {
             for cfg in ["reblendd.toml", "lwr-sim.toml"] {
                 let text = std::fs::read_to_string(out.join(round).join(s).join(cfg)).unwrap();
                 assert!(text.lines().any(|l| l.starts_with("cpu = ")), "{round}/{s}/{cfg} pins no CPU:\n{text}");
+                if cfg == "reblendd.toml" {
+                    // Not a `-qos` scenario: it asks for no PM QoS request, whatever the default.
+                    assert!(text.lines().any(|l| l == "cpu_dma_latency_us = -1"), "{round}/{s}/{cfg}:\n{text}");
+                }
             }
         }
     }

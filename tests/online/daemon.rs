@@ -631,3 +631,33 @@ fn keep_awake_spinners_start_and_end_with_the_daemon() {
     let st = d.signal_and_wait("-TERM", Duration::from_secs(10));
     assert!(st.success(), "exit status {st}: {}", d.log());
 }
+
+/// Under SCHED_FIFO the daemon holds cyclictest's PM QoS request (0 µs on
+/// `/dev/cpu_dma_latency`) by default, and says so; on SCHED_OTHER, or with -1, it asks for
+/// nothing (ARCHITECTURE decision 48). The FIFO half needs root (CI runs as root); without
+/// root the refusal of "auto" is said and counts as no failed setting.
+#[test]
+fn under_sched_fifo_the_daemon_holds_cyclictests_latency_request_by_default() {
+    let held = "CPU wake-up latency held at 0 µs (\"auto\" with SCHED_FIFO";
+    let plain = Daemon::start("qos-plain", CONFIG, &[]);
+    let log = plain.log();
+    assert!(log.contains("skip:   CPU wake-up latency (\"auto\": the loop is not SCHED_FIFO)"), "{log}");
+    assert_eq!(status(&plain).realtime_ok, 1, "{log}");
+    drop(plain);
+
+    let fifo = Daemon::start("qos-fifo", &format!("{CONFIG}[realtime]\nfifo_priority = 60\n"), &[]);
+    let log = fifo.log();
+    if unsafe { libc::geteuid() } == 0 {
+        assert!(log.contains(held), "{log}");
+        assert_eq!(status(&fifo).realtime_ok, 1, "{log}");
+    } else {
+        println!("not root: the request's refusal is said, not failed");
+        assert!(log.contains("skip:   CPU wake-up latency (\"auto\")") || log.contains("FAILED: SCHED_FIFO"), "{log}");
+    }
+    drop(fifo);
+
+    let off =
+        Daemon::start("qos-off", &format!("{CONFIG}[realtime]\nfifo_priority = 60\ncpu_dma_latency_us = -1\n"), &[]);
+    let log = off.log();
+    assert!(!log.contains("CPU wake-up latency"), "-1 asks for nothing:\n{log}");
+}
