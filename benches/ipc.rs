@@ -141,10 +141,15 @@ struct Board {
     seq: u64,
     seen: u64,
     poll: bool,
+    /// Blocking: take the event's notifications when a read finds nothing (as
+    /// `reblend::ipc::board::BoardEnd` does), not right after each wake-up.
+    late_drain: bool,
+    /// With `late_drain`: notifications of frames already read may be pending.
+    undrained: bool,
 }
 
 impl Board {
-    fn open(instance: &str, robot: bool, poll: bool) -> Self {
+    fn open(instance: &str, robot: bool, poll: bool, late_drain: bool) -> Self {
         let node = NodeBuilder::new()
             .name(&format!("bench-bb-{}-{robot}", std::process::id()).as_str().try_into().unwrap())
             .create::<Svc>()
@@ -185,6 +190,8 @@ impl Board {
             seq: 0,
             seen: 0,
             poll,
+            late_drain,
+            undrained: true,
         }
     }
 }
@@ -202,14 +209,25 @@ impl End for Board {
             let v = *self.inp.get();
             if v.seq != self.seen {
                 self.seen = v.seq;
+                self.undrained = true;
                 let f = v.frame.frame().unwrap();
                 buf[..f.len()].copy_from_slice(f);
                 return f.len();
             }
-            if !self.poll {
-                // SAFETY: the listener owns the descriptor while `self` lives; only polled.
-                let fd = unsafe { self.listener.file_descriptor().native_handle() };
-                if wait_readable(fd, 1_000_000_000) {
+            if self.poll {
+                continue;
+            }
+            if self.late_drain && std::mem::take(&mut self.undrained) {
+                // Nothing new: drain what the frames already read left, then read again.
+                let _ = self.listener.try_wait(|_| {});
+                continue;
+            }
+            // SAFETY: the listener owns the descriptor while `self` lives; only polled.
+            let fd = unsafe { self.listener.file_descriptor().native_handle() };
+            if wait_readable(fd, 1_000_000_000) {
+                if self.late_drain {
+                    self.undrained = true;
+                } else {
                     let _ = self.listener.try_wait(|_| {});
                 }
             }
@@ -329,10 +347,25 @@ fn main() {
             run(
                 n,
                 prio,
-                move || Box::new(Board::open(&inst, true, poll)),
-                move || Box::new(Board::open(&i2, false, poll)),
+                move || Box::new(Board::open(&inst, true, poll, false)),
+                move || Box::new(Board::open(&i2, false, poll, false)),
             ),
         ));
+        if !poll {
+            // The event drained by the read that finds nothing, after the answer went
+            // (reblend's robot link since #19's drain change), not after each wake-up.
+            let inst = format!("bb-late-{}-{mode}", std::process::id());
+            let i2 = inst.clone();
+            rows.push((
+                format!("iceoryx2 blackboard, {mode}, drained after the read"),
+                run(
+                    n,
+                    prio,
+                    move || Box::new(Board::open(&inst, true, poll, true)),
+                    move || Box::new(Board::open(&i2, false, poll, true)),
+                ),
+            ));
+        }
     }
     println!(
         "IPC round trip, {MSR_SIZE} B out / {CMD_SIZE} B back, {n} round trips each{}\n",
@@ -342,10 +375,11 @@ fn main() {
         "| transport | p50 | p99 | p99.9 | max | p50 vs UDP (same mode) | allocations after warm-up (ping / echo) |"
     );
     println!("|---|---|---|---|---|---|---|");
-    let per_mode = rows.len() / 2;
-    for (i, (name, m)) in rows.iter().enumerate() {
+    for (name, m) in &rows {
         let h = &m.hist;
-        let udp = &rows[if i < per_mode { 0 } else { per_mode }].1.hist;
+        let mode = if name.contains("polling") { "polling" } else { "blocking" };
+        let udp =
+            &rows.iter().find(|(n, _)| *n == format!("UDP loopback, {mode}")).expect("UDP runs in each mode").1.hist;
         let us = |v: u64| v as f64 / 1e3;
         println!(
             "| {name} | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs | {:.2}× | {} / {} |",

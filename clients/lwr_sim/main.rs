@@ -711,7 +711,7 @@ impl SimLink {
         match self {
             SimLink::Udp { sock, .. } => sys::wait_readable(sock.as_raw_fd(), timeout_ns),
             SimLink::Iox(x) => x.listener().wait(timeout_ns),
-            SimLink::Board(x) => x.listener().wait(timeout_ns),
+            SimLink::Board(x) => x.wait(timeout_ns),
         }
     }
 }

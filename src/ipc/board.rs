@@ -23,6 +23,14 @@
 //! at its writer id (its process id mixed with the time it opened) times 2³², so a
 //! successor never repeats its predecessor's, and a frame whose high 32 bits changed is
 //! from a new writer — in the same slot too.
+//!
+//! **Waking.** [`BoardEnd::wait`] sleeps until the peer's event fires and takes nothing
+//! from it; [`BoardEnd::try_recv`] reads the board, and only when it finds nothing new takes
+//! the notifications pending (and reads once more, for a frame written before that). So the
+//! event's descriptor is drained after this side has answered, while the peer works, not
+//! between a wake-up and the read it is for: one `recvfrom` pair less on each hop of the
+//! exchange. A wait only follows a drain and a read that found nothing, so no notification
+//! is lost and none wakes a wait twice.
 
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::reader::{EntryHandle, Reader};
@@ -122,6 +130,9 @@ pub struct BoardEnd {
     pub foreign: u64,
     /// Notifications that failed.
     pub notify_errors: u64,
+    /// The event may hold notifications of frames already read (a wait woke, or a frame
+    /// came): the next read that finds nothing takes them first.
+    undrained: bool,
 }
 
 impl BoardEnd {
@@ -195,6 +206,7 @@ impl BoardEnd {
             notify: true,
             foreign: 0,
             notify_errors: 0,
+            undrained: true,
         })
     }
 
@@ -229,7 +241,32 @@ impl BoardEnd {
     /// The peer's frame into `buf` if it is new since the last call, without waiting.
     /// Allocation-free. The slot the peer wrote last is read first; the others only when
     /// it has nothing new (a restarted peer writes another slot).
+    /// Takes the event's pending notifications first when it finds nothing new (see the
+    /// module doc).
     pub fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
+        if let Some(n) = self.read(buf) {
+            self.undrained = true;
+            return Some(n);
+        }
+        if !std::mem::take(&mut self.undrained) {
+            return None;
+        }
+        self.listener.clear();
+        let n = self.read(buf);
+        self.undrained = n.is_some();
+        n
+    }
+
+    /// Sleeps until the peer notifies or `timeout_ns` passes; true if notified. Takes
+    /// nothing from the event: [`try_recv`](Self::try_recv) does, once it finds no frame.
+    /// Call it only after a `try_recv` that found nothing.
+    pub fn wait(&mut self, timeout_ns: u64) -> bool {
+        let woke = crate::sys::wait_readable(self.listener.fd(), timeout_ns);
+        self.undrained |= woke;
+        woke
+    }
+
+    fn read(&mut self, buf: &mut [u8]) -> Option<usize> {
         let mut v = *self.inp[self.active].get();
         if v.seq == self.seen[self.active] {
             let changed = (0..SLOTS).filter(|&k| k != self.active).find_map(|k| {
@@ -261,10 +298,5 @@ impl BoardEnd {
                 None
             }
         }
-    }
-
-    /// The listener the peer notifies: wait on it, or `ppoll` its descriptor with others.
-    pub fn listener(&self) -> &EventListener {
-        &self.listener
     }
 }

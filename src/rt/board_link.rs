@@ -1,7 +1,8 @@
 //! The blackboard robot link on the RT thread: [`crate::ipc::board::BoardEnd`] read and
 //! written by the RT thread itself — no bridge thread, no ring, no second wake-up. Waiting
 //! for a measurement sleeps in `ppoll` on the robot's event; a notification that arrives
-//! between the read and the wait leaves the descriptor readable, so it cannot be missed.
+//! between the read and the wait leaves the descriptor readable, so it cannot be missed,
+//! and the event is drained after the answer went, not before the read (`BoardEnd::wait`).
 //! With `robot.spin` > 0 the thread sleeps only until `spin` before the next measurement
 //! is due (the last arrival plus the last interval between arrivals) and busy-waits until
 //! `spin` after it, so a punctual measurement is read within microseconds instead of after
@@ -61,7 +62,7 @@ impl FrameTransport for BoardTransport {
                 continue;
             }
             let wake = if now < spin_from { deadline.min(spin_from) } else { deadline };
-            self.end.listener().wait(wake - now);
+            self.end.wait(wake - now);
         }
     }
 

@@ -1109,6 +1109,27 @@ fn until_running(instance: &str) {
     }
 }
 
+/// Stops process `pid` (SIGSTOP: a host that stopped its vCPU) 50 ms after the daemon of
+/// `instance` runs the movement, for `stall`; `resumed` is set just before it goes on. In
+/// lockstep with the PM QoS request held (decision 48) the 12 s movement takes 0.3 s of
+/// wall time, so the stop must come early to fall inside it.
+fn stop_once_running(
+    instance: &str,
+    pid: String,
+    stall: Duration,
+    resumed: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    let instance = instance.to_string();
+    std::thread::spawn(move || {
+        until_running(&instance);
+        std::thread::sleep(Duration::from_millis(50));
+        assert!(Command::new("kill").args(["-STOP", &pid]).status().unwrap().success());
+        std::thread::sleep(stall);
+        resumed.store(true, std::sync::atomic::Ordering::SeqCst);
+        assert!(Command::new("kill").args(["-CONT", &pid]).status().unwrap().success());
+    })
+}
+
 /// A robot that stalls mid-movement (lwr-sim stopped for 0.6 s: a host that stopped its
 /// vCPU) faults the execution; `Executor::recover` waits until the link holds again (a
 /// reset while the robot is still stopped faults again at once, which it does not count as
@@ -1128,17 +1149,7 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
     // Stops the robot for 0.6 s once the movement runs; `resumed` is set just before it
     // goes on.
     let resumed = Arc::new(AtomicBool::new(false));
-    let staller = {
-        let (instance, pid, resumed) = (d.instance.clone(), sim.pid(), resumed.clone());
-        std::thread::spawn(move || {
-            until_running(&instance);
-            std::thread::sleep(Duration::from_millis(300));
-            assert!(Command::new("kill").args(["-STOP", &pid]).status().unwrap().success());
-            std::thread::sleep(Duration::from_millis(600));
-            resumed.store(true, Ordering::SeqCst);
-            assert!(Command::new("kill").args(["-CONT", &pid]).status().unwrap().success());
-        })
-    };
+    let staller = stop_once_running(&d.instance, sim.pid(), Duration::from_millis(600), resumed.clone());
     let first = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0);
     assert!(!resumed.load(Ordering::SeqCst), "the execution saw the fault only after the stall");
     assert!(
@@ -1169,22 +1180,15 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
 #[test]
 fn a_daemon_that_did_not_answer_is_brought_to_rest_and_the_roll_out_runs_again() {
     use reblend::ipc::OutcomeTask;
+    use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
 
     let _one = one_robot_at_a_time();
     let (_models, d, mut sim, mut exec) = executor_in_lockstep("unanswered");
     let q = [0.85, 0.62];
     let metric = reblend::metric::Metric::identity(2);
-    let stopper = {
-        let (instance, pid) = (d.instance.clone(), d.pid().to_string());
-        std::thread::spawn(move || {
-            until_running(&instance);
-            std::thread::sleep(Duration::from_millis(300));
-            assert!(Command::new("kill").args(["-STOP", &pid]).status().unwrap().success());
-            std::thread::sleep(Duration::from_secs(4));
-            assert!(Command::new("kill").args(["-CONT", &pid]).status().unwrap().success());
-        })
-    };
+    let stopper =
+        stop_once_running(&d.instance, d.pid().to_string(), Duration::from_secs(4), Arc::new(AtomicBool::new(false)));
     let first = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0);
     assert!(
         matches!(

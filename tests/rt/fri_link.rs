@@ -261,7 +261,7 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
                     break;
                 }
                 assert!(std::time::Instant::now() < deadline, "no answer to measurement {seq}");
-                end.listener().wait(10_000_000);
+                end.wait(10_000_000);
             }
             seq += 1;
         }
@@ -294,6 +294,52 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
     stop.store(true, Ordering::SeqCst);
     robot.join().unwrap();
     assert_eq!(link.counters().rejected, 0);
+}
+
+/// The blackboard's event is drained by the read that finds nothing, not by the wait: a
+/// frame that came while its notification sat unread is still read, the drain takes the
+/// notifications of frames already read so the next wait sleeps, and a frame written after
+/// it wakes that wait.
+#[test]
+fn the_blackboards_event_is_drained_after_the_read_and_loses_no_frame() {
+    use reblend::ipc::board::BoardEnd;
+    let inst = format!("t{}-board-drain", std::process::id());
+    let mut robot = BoardEnd::open(&format!("{inst}-robot"), &inst, true).unwrap();
+    let mut remote = BoardEnd::open(&format!("{inst}-remote"), &inst, false).unwrap();
+    let mut buf = [0u8; 2048];
+    let seq_of = |buf: &[u8], n: usize| Msr::decode(&buf[..n]).unwrap().header.send_seq;
+    // The first notification connects the notifier to its listener.
+    assert_eq!(remote.try_recv(&mut buf), None);
+    robot.send(&measurement(1, 0.1));
+    assert!(remote.wait(1_000_000_000), "the first frame's notification did not wake the wait");
+    let n = remote.try_recv(&mut buf).expect("woken, and the frame is on the board");
+    assert_eq!(seq_of(&buf, n), 1);
+    // A second frame before the next read: read at once, its notification and the first's
+    // still pending.
+    robot.send(&measurement(2, 0.2));
+    let n = remote.try_recv(&mut buf).expect("the second frame");
+    assert_eq!(seq_of(&buf, n), 2);
+    // Nothing new: this read drains both notifications, so the wait sleeps to its timeout.
+    assert_eq!(remote.try_recv(&mut buf), None);
+    assert!(!remote.wait(20_000_000), "a notification of a frame already read woke the wait");
+    // A frame after the drain wakes the wait and is read.
+    robot.send(&measurement(3, 0.3));
+    assert!(remote.wait(1_000_000_000), "a frame after the drain did not wake the wait");
+    let n = remote.try_recv(&mut buf).expect("the third frame");
+    assert_eq!(seq_of(&buf, n), 3);
+    // A wait woken by a notification whose frame was already read (by a spin) is drained by
+    // the next empty read, and the wait after it sleeps.
+    robot.send(&measurement(4, 0.4));
+    let n = remote.try_recv(&mut buf).expect("the fourth frame, read without waiting");
+    assert_eq!(seq_of(&buf, n), 4);
+    assert_eq!(remote.try_recv(&mut buf), None);
+    assert!(!remote.wait(20_000_000), "the fourth frame's notification woke the wait after the drain");
+    // The other direction drains alike.
+    remote.send(&measurement(9, 0.9));
+    assert!(robot.wait(1_000_000_000));
+    assert!(robot.try_recv(&mut buf).is_some());
+    assert_eq!(robot.try_recv(&mut buf), None);
+    assert!(!robot.wait(20_000_000));
 }
 
 /// The command carries the controller's motion flag in `$FRI_FRM_INT[2]` (decision 43):
@@ -334,7 +380,7 @@ fn a_robot_restarted_cleanly_on_the_blackboard_costs_the_rt_count_nothing() {
                 let deadline = std::time::Instant::now() + Duration::from_secs(2);
                 while end.try_recv(&mut buf).is_none() {
                     assert!(std::time::Instant::now() < deadline, "no answer to measurement {seq}");
-                    end.listener().wait(10_000_000);
+                    end.wait(10_000_000);
                 }
             }
             slot // the end drops here: a clean exit
