@@ -340,29 +340,18 @@ fn main() {
                 move || Box::new(Iceoryx::open(&i2, false, poll)),
             ),
         ));
-        let inst = format!("bb-{}-{mode}", std::process::id());
-        let i2 = inst.clone();
-        rows.push((
-            format!("iceoryx2 blackboard, {mode}"),
-            run(
-                n,
-                prio,
-                move || Box::new(Board::open(&inst, true, poll, false)),
-                move || Box::new(Board::open(&i2, false, poll, false)),
-            ),
-        ));
-        if !poll {
-            // The event drained by the read that finds nothing, after the answer went
-            // (reblend's robot link since #19's drain change), not after each wake-up.
-            let inst = format!("bb-late-{}-{mode}", std::process::id());
+        // The event drained after each wake-up, and (blocking only) by the read that finds
+        // nothing, after the answer went: reblend's robot link since #19's drain change.
+        for late in [false, true].into_iter().filter(|&late| !(late && poll)) {
+            let inst = format!("bb-{}-{mode}-{late}", std::process::id());
             let i2 = inst.clone();
             rows.push((
-                format!("iceoryx2 blackboard, {mode}, drained after the read"),
+                format!("iceoryx2 blackboard, {mode}{}", if late { ", drained after the read" } else { "" }),
                 run(
                     n,
                     prio,
-                    move || Box::new(Board::open(&inst, true, poll, true)),
-                    move || Box::new(Board::open(&i2, false, poll, true)),
+                    move || Box::new(Board::open(&inst, true, poll, late)),
+                    move || Box::new(Board::open(&i2, false, poll, late)),
                 ),
             ));
         }

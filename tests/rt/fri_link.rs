@@ -307,39 +307,38 @@ fn the_blackboards_event_is_drained_after_the_read_and_loses_no_frame() {
     let mut robot = BoardEnd::open(&format!("{inst}-robot"), &inst, true).unwrap();
     let mut remote = BoardEnd::open(&format!("{inst}-remote"), &inst, false).unwrap();
     let mut buf = [0u8; 2048];
-    let seq_of = |buf: &[u8], n: usize| Msr::decode(&buf[..n]).unwrap().header.send_seq;
+    // One read: the sequence number of the new frame, if there is one.
+    let mut read = |end: &mut BoardEnd| end.try_recv(&mut buf).map(|n| Msr::decode(&buf[..n]).unwrap().header.send_seq);
+    const LONG: u64 = 1_000_000_000;
+    const SHORT: u64 = 20_000_000;
     // The first notification connects the notifier to its listener.
-    assert_eq!(remote.try_recv(&mut buf), None);
+    assert_eq!(read(&mut remote), None);
     robot.send(&measurement(1, 0.1));
-    assert!(remote.wait(1_000_000_000), "the first frame's notification did not wake the wait");
-    let n = remote.try_recv(&mut buf).expect("woken, and the frame is on the board");
-    assert_eq!(seq_of(&buf, n), 1);
+    assert!(remote.wait(LONG), "the first frame's notification did not wake the wait");
+    assert_eq!(read(&mut remote), Some(1), "woken, and the frame is on the board");
     // A second frame before the next read: read at once, its notification and the first's
     // still pending.
     robot.send(&measurement(2, 0.2));
-    let n = remote.try_recv(&mut buf).expect("the second frame");
-    assert_eq!(seq_of(&buf, n), 2);
+    assert_eq!(read(&mut remote), Some(2));
     // Nothing new: this read drains both notifications, so the wait sleeps to its timeout.
-    assert_eq!(remote.try_recv(&mut buf), None);
-    assert!(!remote.wait(20_000_000), "a notification of a frame already read woke the wait");
+    assert_eq!(read(&mut remote), None);
+    assert!(!remote.wait(SHORT), "a notification of a frame already read woke the wait");
     // A frame after the drain wakes the wait and is read.
     robot.send(&measurement(3, 0.3));
-    assert!(remote.wait(1_000_000_000), "a frame after the drain did not wake the wait");
-    let n = remote.try_recv(&mut buf).expect("the third frame");
-    assert_eq!(seq_of(&buf, n), 3);
-    // A wait woken by a notification whose frame was already read (by a spin) is drained by
-    // the next empty read, and the wait after it sleeps.
+    assert!(remote.wait(LONG), "a frame after the drain did not wake the wait");
+    assert_eq!(read(&mut remote), Some(3));
+    // A frame read without waiting (as a spin reads it): the next empty read drains its
+    // notification, and the wait after it sleeps.
     robot.send(&measurement(4, 0.4));
-    let n = remote.try_recv(&mut buf).expect("the fourth frame, read without waiting");
-    assert_eq!(seq_of(&buf, n), 4);
-    assert_eq!(remote.try_recv(&mut buf), None);
-    assert!(!remote.wait(20_000_000), "the fourth frame's notification woke the wait after the drain");
+    assert_eq!(read(&mut remote), Some(4));
+    assert_eq!(read(&mut remote), None);
+    assert!(!remote.wait(SHORT), "the fourth frame's notification woke the wait after the drain");
     // The other direction drains alike.
     remote.send(&measurement(9, 0.9));
-    assert!(robot.wait(1_000_000_000));
-    assert!(robot.try_recv(&mut buf).is_some());
-    assert_eq!(robot.try_recv(&mut buf), None);
-    assert!(!robot.wait(20_000_000));
+    assert!(robot.wait(LONG));
+    assert_eq!(read(&mut robot), Some(9));
+    assert_eq!(read(&mut robot), None);
+    assert!(!robot.wait(SHORT));
 }
 
 /// The command carries the controller's motion flag in `$FRI_FRM_INT[2]` (decision 43):
