@@ -240,9 +240,9 @@ impl BoardEnd {
 
     /// The peer's frame into `buf` if it is new since the last call, without waiting.
     /// Allocation-free. The slot the peer wrote last is read first; the others only when
-    /// it has nothing new (a restarted peer writes another slot).
-    /// Takes the event's pending notifications first when it finds nothing new (see the
-    /// module doc).
+    /// it has nothing new (a restarted peer writes another slot). Finding nothing new, it
+    /// takes the event's pending notifications and reads once more (the module doc's
+    /// "Waking").
     pub fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
         if let Some(n) = self.read(buf) {
             self.undrained = true;

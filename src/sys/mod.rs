@@ -103,7 +103,7 @@ impl RtSetup {
     /// was not asked for by name.
     pub fn hold_cpu_latency_with_fifo(&mut self) -> Option<CpuLatencyHold> {
         if !Self::is_fifo() {
-            self.report.push("skip:   CPU wake-up latency (\"auto\": the loop is not SCHED_FIFO)".into());
+            self.skip("CPU wake-up latency (\"auto\": the loop is not SCHED_FIFO)".into());
             return None;
         }
         match CpuLatencyHold::hold(0) {
@@ -115,12 +115,17 @@ impl RtSetup {
                 Some(h)
             }
             Err(e) => {
-                self.report.push(format!(
-                    "skip:   CPU wake-up latency (\"auto\"): {e}; realtime.cpu_dma_latency_us = -1 asks for none"
+                self.skip(format!(
+                    "CPU wake-up latency (\"auto\"): {e}; realtime.cpu_dma_latency_us = -1 asks for none"
                 ));
                 None
             }
         }
+    }
+
+    /// A setting not applied that was not asked for by name: said, not failed.
+    fn skip(&mut self, what: String) {
+        self.report.push(format!("skip:   {what}"));
     }
 
     fn note(&mut self, ok: bool, what: String) {
