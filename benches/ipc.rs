@@ -1,8 +1,9 @@
 //! The IPC baseline: an FRI-sized exchange (916-byte measurement out, 376-byte command
 //! back) ping-ponged between two threads over iceoryx2 publish-subscribe, iceoryx2's
 //! blackboard (one entry per direction, an event with `event_id_max_value(1)` for the
-//! wake-up), UDP loopback and a Unix datagram socket, each waiting by blocking and by
-//! polling. Round trips go into HDR histograms (`target/bench-ipc/<transport>.hgrm`) and a
+//! wake-up: `ipc::Service`'s socket event drained two ways, and reblend's futex event,
+//! `reblend::ipc::futex`), UDP loopback and a Unix datagram socket, each waiting by
+//! blocking and by polling. Round trips go into HDR histograms (`target/bench-ipc/<transport>.hgrm`) and a
 //! markdown table with ratios to UDP. The daemon's counting allocator is installed: every
 //! transport's allocations per round trip after warm-up are counted on both threads (#19:
 //! a transport the RT thread may call directly must show 0).
@@ -122,37 +123,72 @@ struct Slot {
     frame: FriFrame,
 }
 
+use iceoryx2::port::listener::Listener;
+use reblend::ipc::futex::BoardIpc;
 type Svc = reblend::ipc::Iox;
+
+/// How a blocking [`Board`] waits for its peer's frame.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Wake {
+    /// `ipc::Service`'s event (a Unix datagram): `ppoll`, and drain right after each wake-up.
+    Socket,
+    /// The same event drained by the read that finds nothing, after the answer went
+    /// (reblend's board link from 856adbf until the futex event).
+    SocketLateDrain,
+    /// [`BoardIpc`]'s futex event (`reblend::ipc::futex`), reblend's board link now.
+    Futex,
+}
+
+/// Sleeps on an `ipc::Service` listener's descriptor (no drain); true if it is readable.
+fn socket_wait(l: &Listener<Svc>) -> bool {
+    // SAFETY: the listener owns the descriptor while it lives; only polled.
+    wait_readable(unsafe { l.file_descriptor().native_handle() }, 1_000_000_000)
+}
+
+/// Sleeps on a futex listener and takes what is pending; true if anything was.
+fn futex_wait(l: &Listener<BoardIpc>) -> bool {
+    let mut woke = false;
+    let _ = l.timed_wait(|_| woke = true, Duration::from_secs(1));
+    woke
+}
 
 /// iceoryx2's blackboard: each side writes its own board's one entry (`update_with_copy`,
 /// a store into shared memory) and reads the peer's (`get`, a copy checked by the
-/// sequence number); blocking waits on the peer's event listener, polling spins on the
-/// entry.
-struct Board {
-    _node: Node<Svc>,
-    _own: iceoryx2::service::port_factory::blackboard::PortFactory<Svc, u64>,
-    _peer: iceoryx2::service::port_factory::blackboard::PortFactory<Svc, u64>,
-    _writer: iceoryx2::port::writer::Writer<Svc, u64>,
-    _reader: iceoryx2::port::reader::Reader<Svc, u64>,
-    out: iceoryx2::port::writer::EntryHandleMut<Svc, u64, Slot>,
-    inp: iceoryx2::port::reader::EntryHandle<Svc, u64, Slot>,
-    notifier: iceoryx2::port::notifier::Notifier<Svc>,
-    listener: iceoryx2::port::listener::Listener<Svc>,
+/// sequence number); blocking waits on the peer's event listener ([`Wake`]), polling
+/// spins on the entry.
+struct Board<S: iceoryx2::service::Service> {
+    _node: Node<S>,
+    _own: iceoryx2::service::port_factory::blackboard::PortFactory<S, u64>,
+    _peer: iceoryx2::service::port_factory::blackboard::PortFactory<S, u64>,
+    _writer: iceoryx2::port::writer::Writer<S, u64>,
+    _reader: iceoryx2::port::reader::Reader<S, u64>,
+    out: iceoryx2::port::writer::EntryHandleMut<S, u64, Slot>,
+    inp: iceoryx2::port::reader::EntryHandle<S, u64, Slot>,
+    notifier: iceoryx2::port::notifier::Notifier<S>,
+    listener: Listener<S>,
+    /// Sleeps on `listener`: [`socket_wait`] or [`futex_wait`].
+    sleep: fn(&Listener<S>) -> bool,
     seq: u64,
     seen: u64,
     poll: bool,
-    /// Blocking: take the event's notifications when a read finds nothing (as
-    /// `reblend::ipc::board::BoardEnd` does), not right after each wake-up.
-    late_drain: bool,
-    /// With `late_drain`: notifications of frames already read may be pending.
+    wake: Wake,
+    /// With [`Wake::SocketLateDrain`]: notifications of frames already read may be pending.
     undrained: bool,
 }
 
-impl Board {
-    fn open(instance: &str, robot: bool, poll: bool, late_drain: bool) -> Self {
+impl<S: iceoryx2::service::Service> Board<S> {
+    fn open(
+        config: &Config,
+        sleep: fn(&Listener<S>) -> bool,
+        instance: &str,
+        robot: bool,
+        poll: bool,
+        wake: Wake,
+    ) -> Self {
         let node = NodeBuilder::new()
             .name(&format!("bench-bb-{}-{robot}", std::process::id()).as_str().try_into().unwrap())
-            .create::<Svc>()
+            .config(config)
+            .create::<S>()
             .unwrap();
         let name = |dir: &str| -> ServiceName { format!("bench-bb/{instance}/{dir}").as_str().try_into().unwrap() };
         let (mine, theirs) = if robot { ("msr", "cmd") } else { ("cmd", "msr") };
@@ -187,16 +223,17 @@ impl Board {
             inp,
             notifier,
             listener,
+            sleep,
             seq: 0,
             seen: 0,
             poll,
-            late_drain,
+            wake,
             undrained: true,
         }
     }
 }
 
-impl End for Board {
+impl<S: iceoryx2::service::Service> End for Board<S> {
     fn send(&mut self, b: &[u8]) {
         self.seq += 1;
         self.out.update_with_copy(Slot { seq: self.seq, frame: FriFrame::new(b) });
@@ -217,21 +254,45 @@ impl End for Board {
             if self.poll {
                 continue;
             }
-            if self.late_drain && std::mem::take(&mut self.undrained) {
+            let late = self.wake == Wake::SocketLateDrain;
+            if late && std::mem::take(&mut self.undrained) {
                 // Nothing new: drain what the frames already read left, then read again.
                 let _ = self.listener.try_wait(|_| {});
                 continue;
             }
-            // SAFETY: the listener owns the descriptor while `self` lives; only polled.
-            let fd = unsafe { self.listener.file_descriptor().native_handle() };
-            if wait_readable(fd, 1_000_000_000) {
-                if self.late_drain {
+            if (self.sleep)(&self.listener) {
+                if late {
                     self.undrained = true;
-                } else {
+                } else if self.wake == Wake::Socket {
                     let _ = self.listener.try_wait(|_| {});
                 }
             }
         }
+    }
+}
+
+/// Makes the ping side's end (on the thread that uses it: iceoryx2 ports are not `Send`).
+type Opener = Box<dyn FnOnce() -> Box<dyn End>>;
+/// Makes the echo side's end, on the echo thread.
+type SendOpener = Box<dyn FnOnce() -> Box<dyn End> + Send>;
+
+/// The two ends of a [`Board`] exchange waiting by `wake` (polling: `poll`).
+fn board_pair(instance: String, poll: bool, wake: Wake) -> (Opener, SendOpener) {
+    let i2 = instance.clone();
+    if wake == Wake::Futex {
+        let config = reblend::ipc::futex::board_config().unwrap();
+        let c2 = config.clone();
+        (
+            Box::new(move || Box::new(Board::<BoardIpc>::open(&config, futex_wait, &instance, true, poll, wake))),
+            Box::new(move || Box::new(Board::<BoardIpc>::open(&c2, futex_wait, &i2, false, poll, wake))),
+        )
+    } else {
+        let config = Config::default();
+        let c2 = config.clone();
+        (
+            Box::new(move || Box::new(Board::<Svc>::open(&config, socket_wait, &instance, true, poll, wake))),
+            Box::new(move || Box::new(Board::<Svc>::open(&c2, socket_wait, &i2, false, poll, wake))),
+        )
     }
 }
 
@@ -340,20 +401,17 @@ fn main() {
                 move || Box::new(Iceoryx::open(&i2, false, poll)),
             ),
         ));
-        // The event drained after each wake-up, and (blocking only) by the read that finds
-        // nothing, after the answer went: reblend's robot link since #19's drain change.
-        for late in [false, true].into_iter().filter(|&late| !(late && poll)) {
-            let inst = format!("bb-{}-{mode}-{late}", std::process::id());
-            let i2 = inst.clone();
-            rows.push((
-                format!("iceoryx2 blackboard, {mode}{}", if late { ", drained after the read" } else { "" }),
-                run(
-                    n,
-                    prio,
-                    move || Box::new(Board::open(&inst, true, poll, late)),
-                    move || Box::new(Board::open(&i2, false, poll, late)),
-                ),
-            ));
+        // Blocking: the three ways of waking (`Wake`); polling: the blackboard alone.
+        let wakes: &[Wake] = if poll { &[Wake::Socket] } else { &[Wake::Socket, Wake::SocketLateDrain, Wake::Futex] };
+        for &wake in wakes {
+            let label = match (poll, wake) {
+                (true, _) => "",
+                (false, Wake::Socket) => ", socket event drained after each wake-up",
+                (false, Wake::SocketLateDrain) => ", socket event drained after the read",
+                (false, Wake::Futex) => ", futex event",
+            };
+            let (ping, pong) = board_pair(format!("bb-{}-{mode}-{wake:?}", std::process::id()), poll, wake);
+            rows.push((format!("iceoryx2 blackboard, {mode}{label}"), run(n, prio, ping, pong)));
         }
     }
     println!(

@@ -288,9 +288,9 @@ fn run(args: Args) -> Result<()> {
                     std::hint::spin_loop(); // busy-wait: no wake-up latency for a prompt answer
                     continue;
                 }
-                if !link.wait(deadline - now - 20_000) {
-                    break;
-                }
+                // Woken or not, the checks above decide: a wake-up with nothing new (a
+                // notification of a frame already read) waits on to the deadline.
+                link.wait(deadline - now - 20_000);
                 continue;
             };
             {
@@ -705,13 +705,14 @@ impl SimLink {
         }
     }
 
-    /// Waits until an answer may be pending or `timeout_ns` passes.
-    fn wait(&mut self, timeout_ns: u64) -> bool {
+    /// Waits until an answer may be pending or `timeout_ns` passes (which of the two, the
+    /// next `try_recv` tells).
+    fn wait(&mut self, timeout_ns: u64) {
         use std::os::fd::AsRawFd;
         match self {
-            SimLink::Udp { sock, .. } => sys::wait_readable(sock.as_raw_fd(), timeout_ns),
-            SimLink::Iox(x) => x.listener().wait(timeout_ns),
-            SimLink::Board(x) => x.wait(timeout_ns),
+            SimLink::Udp { sock, .. } => _ = sys::wait_readable(sock.as_raw_fd(), timeout_ns),
+            SimLink::Iox(x) => _ = x.listener().wait(timeout_ns),
+            SimLink::Board(x) => _ = x.wait(timeout_ns),
         }
     }
 }

@@ -24,22 +24,22 @@
 //! successor never repeats its predecessor's, and a frame whose high 32 bits changed is
 //! from a new writer — in the same slot too.
 //!
-//! **Waking.** [`BoardEnd::wait`] sleeps until the peer's event fires and takes nothing
-//! from it; [`BoardEnd::try_recv`] reads the board, and only when it finds nothing new takes
-//! the notifications pending (and reads once more, for a frame written before that). So the
-//! event's descriptor is drained after this side has answered, while the peer works, not
-//! between a wake-up and the read it is for: one `recvfrom` pair less on each hop of the
-//! exchange. A wait only follows a drain and a read that found nothing, so no notification
-//! is lost and none wakes a wait twice.
+//! **Waking.** The events are [`super::futex`]'s: a notification is an atomic increment in
+//! shared memory, plus a `FUTEX_WAKE` only when the peer sleeps on it; [`BoardEnd::wait`]
+//! sleeps in `FUTEX_WAIT` until then and takes what is pending (an atomic store). No
+//! socket, no descriptor to drain. A wait only follows a read that found nothing, and a
+//! notification of a frame already read wakes it at once, without a syscall: the next read
+//! finds nothing and the wait after it sleeps.
 
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::reader::{EntryHandle, Reader};
 use iceoryx2::port::writer::{EntryHandleMut, Writer};
 use iceoryx2::prelude::*;
 
+use super::futex::BoardIpc;
 use super::payloads::FriFrame;
-use super::services::{Iox, ServiceNames, service_name};
-use super::wake::EventListener;
+use super::services::{ServiceNames, service_name};
 
 /// Entries per board: one writer each, so a board survives `SLOTS − 1` writer deaths.
 pub const SLOTS: usize = 8;
@@ -59,12 +59,12 @@ pub struct BoardSlot {
     pub frame: FriFrame,
 }
 
-type Board = iceoryx2::service::port_factory::blackboard::PortFactory<Iox, u64>;
-type Event = iceoryx2::service::port_factory::event::PortFactory<Iox>;
+type Board = iceoryx2::service::port_factory::blackboard::PortFactory<BoardIpc, u64>;
+type Event = iceoryx2::service::port_factory::event::PortFactory<BoardIpc>;
 
 /// Opens the board `name`, or creates it; a peer creating it at the same moment makes the
 /// creation fail, and the next open succeeds.
-fn board(node: &Node<Iox>, name: &str) -> Result<Board, String> {
+fn board(node: &Node<BoardIpc>, name: &str) -> Result<Board, String> {
     let sn = service_name(name)?;
     let mut last = String::new();
     for _ in 0..200 {
@@ -89,7 +89,7 @@ fn board(node: &Node<Iox>, name: &str) -> Result<Board, String> {
     Err(format!("{name}: the blackboard could be neither opened nor created ({last})"))
 }
 
-fn event(node: &Node<Iox>, name: &str) -> Result<Event, String> {
+fn event(node: &Node<BoardIpc>, name: &str) -> Result<Event, String> {
     node.service_builder(&service_name(name)?)
         .event()
         .event_id_max_value(1)
@@ -103,15 +103,15 @@ fn event(node: &Node<Iox>, name: &str) -> Result<Event, String> {
 /// One side of the blackboard robot link: writes its direction, reads the other.
 pub struct BoardEnd {
     // Field order is drop order: handles before their ports, ports before the services.
-    out: EntryHandleMut<Iox, u64, BoardSlot>,
+    out: EntryHandleMut<BoardIpc, u64, BoardSlot>,
     /// The peer's board, every slot.
-    inp: Vec<EntryHandle<Iox, u64, BoardSlot>>,
-    notifier: Notifier<Iox>,
-    listener: EventListener,
-    _writer: Writer<Iox, u64>,
-    _reader: Reader<Iox, u64>,
+    inp: Vec<EntryHandle<BoardIpc, u64, BoardSlot>>,
+    notifier: Notifier<BoardIpc>,
+    listener: Listener<BoardIpc>,
+    _writer: Writer<BoardIpc, u64>,
+    _reader: Reader<BoardIpc, u64>,
     _services: (Board, Board, Event, Event),
-    _node: Node<Iox>,
+    _node: Node<BoardIpc>,
     seq: u64,
     /// The last sequence number read in each of the peer's slots.
     seen: [u64; SLOTS],
@@ -130,9 +130,6 @@ pub struct BoardEnd {
     pub foreign: u64,
     /// Notifications that failed.
     pub notify_errors: u64,
-    /// The event may hold notifications of frames already read (a wait woke, or a frame
-    /// came): the next read that finds nothing takes them first.
-    undrained: bool,
 }
 
 impl BoardEnd {
@@ -140,7 +137,7 @@ impl BoardEnd {
     /// side (`robot = true`) writes measurements and reads commands; the other side the
     /// reverse. Allocates: call before the loop.
     pub fn open(node_name: &str, instance: &str, robot: bool) -> Result<Self, String> {
-        let node = super::node(node_name)?;
+        let node = super::futex::board_node(node_name)?;
         let names = ServiceNames::new(instance);
         let (msr, cmd) = (board(&node, &names.robot_msr_board)?, board(&node, &names.robot_cmd_board)?);
         let (msr_ev, cmd_ev) =
@@ -181,7 +178,6 @@ impl BoardEnd {
             .map_err(|e| format!("{} board entry: {e:?}", what[1]))?;
         let notifier = own_ev.notifier_builder().create().map_err(|e| format!("{} notifier: {e:?}", what[0]))?;
         let listener = peer_ev.listener_builder().create().map_err(|e| format!("{} listener: {e:?}", what[1]))?;
-        let listener = EventListener::new(listener);
         // What the peer (or a dead predecessor) left on the board is not new.
         let mut seen = [0; SLOTS];
         for (seen, entry) in seen.iter_mut().zip(&inp) {
@@ -206,7 +202,6 @@ impl BoardEnd {
             notify: true,
             foreign: 0,
             notify_errors: 0,
-            undrained: true,
         })
     }
 
@@ -240,29 +235,17 @@ impl BoardEnd {
 
     /// The peer's frame into `buf` if it is new since the last call, without waiting.
     /// Allocation-free. The slot the peer wrote last is read first; the others only when
-    /// it has nothing new (a restarted peer writes another slot). Finding nothing new, it
-    /// takes the event's pending notifications and reads once more (the module doc's
-    /// "Waking").
+    /// it has nothing new (a restarted peer writes another slot).
     pub fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
-        if let Some(n) = self.read(buf) {
-            self.undrained = true;
-            return Some(n);
-        }
-        if !std::mem::take(&mut self.undrained) {
-            return None;
-        }
-        self.listener.clear();
-        let n = self.read(buf);
-        self.undrained = n.is_some();
-        n
+        self.read(buf)
     }
 
-    /// Sleeps until the peer notifies or `timeout_ns` passes; true if notified. Takes
-    /// nothing from the event: [`try_recv`](Self::try_recv) does, once it finds no frame.
-    /// Call it only after a `try_recv` that found nothing.
+    /// Sleeps until the peer notifies or `timeout_ns` passes, and takes the notifications
+    /// pending; true if there were any. Allocation-free. Call it after a `try_recv` that
+    /// found nothing: a notification that came after that read returns at once.
     pub fn wait(&mut self, timeout_ns: u64) -> bool {
-        let woke = crate::sys::wait_readable(self.listener.fd(), timeout_ns);
-        self.undrained |= woke;
+        let mut woke = false;
+        let _ = self.listener.timed_wait(|_| woke = true, std::time::Duration::from_nanos(timeout_ns));
         woke
     }
 

@@ -33,6 +33,7 @@ pub const TEXT: usize = 256;
 pub const TOP_WEIGHTS: usize = 4;
 
 pub mod board;
+pub mod futex;
 pub mod payloads;
 pub mod robot;
 pub mod schema;
@@ -92,20 +93,24 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, String> {
         .map_err(|e| format!("creating iceoryx2 node {name:?}: {e:?}"))
 }
 
-/// Removes the iceoryx2 resources of dead nodes (a crashed predecessor's). Returns how
-/// many dead nodes were cleaned.
+/// Removes the iceoryx2 resources of dead nodes (a crashed predecessor's), of both service
+/// types: `ipc::Service` and the blackboard link's [`futex::BoardIpc`]. Returns how many
+/// dead nodes were cleaned.
 pub fn remove_stale_resources() -> usize {
-    let mut cleaned = 0;
-    let Ok(config) = iceoryx_config() else { return 0 };
-    let _ = Node::<ipc::Service>::list(&config, |state| {
-        if let NodeState::<ipc::Service>::Dead(view) = state
-            && view.try_remove_stale_resources().is_ok()
-        {
-            cleaned += 1;
-        }
-        CallbackProgression::Continue
-    });
-    cleaned
+    fn clean<S: iceoryx2::service::Service>(config: &Config) -> usize {
+        let mut cleaned = 0;
+        let _ = Node::<S>::list(config, |state| {
+            if let NodeState::<S>::Dead(view) = state
+                && view.try_remove_stale_resources().is_ok()
+            {
+                cleaned += 1;
+            }
+            CallbackProgression::Continue
+        });
+        cleaned
+    }
+    let ipc = iceoryx_config().map_or(0, |c| clean::<ipc::Service>(&c));
+    ipc + futex::board_config().map_or(0, |c| clean::<futex::BoardIpc>(&c))
 }
 
 /// Whether a reblendd process holds an instance, as iceoryx2's node list tells.

@@ -1,8 +1,8 @@
 //! The blackboard robot link on the RT thread: [`crate::ipc::board::BoardEnd`] read and
 //! written by the RT thread itself — no bridge thread, no ring, no second wake-up. Waiting
-//! for a measurement sleeps in `ppoll` on the robot's event; a notification that arrives
-//! between the read and the wait leaves the descriptor readable, so it cannot be missed,
-//! and the event is drained after the answer went, not before the read (`BoardEnd::wait`).
+//! for a measurement sleeps on the robot's futex event ([`crate::ipc::futex`]); a
+//! notification that arrives between the read and the wait makes the wait return at once,
+//! so it cannot be missed (`BoardEnd::wait`).
 //! With `robot.spin` > 0 the thread sleeps only until `spin` before the next measurement
 //! is due (the last arrival plus the last interval between arrivals) and busy-waits until
 //! `spin` after it, so a punctual measurement is read within microseconds instead of after

@@ -296,49 +296,63 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
     assert_eq!(link.counters().rejected, 0);
 }
 
-/// The blackboard's event is drained by the read that finds nothing, not by the wait: a
-/// frame that came while its notification sat unread is still read, the drain takes the
-/// notifications of frames already read so the next wait sleeps, and a frame written after
-/// it wakes that wait.
+/// The blackboard's futex event (`ipc::futex`) loses no frame and wakes a wait once per
+/// batch of notifications: a frame written while the reader sleeps wakes it; a frame read
+/// without waiting (as a spin reads it) leaves its notification pending, which makes the
+/// next wait return at once — and the wait after that sleeps to its timeout.
 #[test]
-fn the_blackboards_event_is_drained_after_the_read_and_loses_no_frame() {
+fn the_blackboards_futex_event_wakes_a_sleeping_reader_and_loses_no_frame() {
     use reblend::ipc::board::BoardEnd;
-    let inst = format!("t{}-board-drain", std::process::id());
-    let mut robot = BoardEnd::open(&format!("{inst}-robot"), &inst, true).unwrap();
+    use std::sync::mpsc;
+    let inst = format!("t{}-board-futex", std::process::id());
     let mut remote = BoardEnd::open(&format!("{inst}-remote"), &inst, false).unwrap();
+    // The robot's end on its own thread, which writes frame k when told `k` (0: stop), after
+    // `delay`, so that the remote is asleep in its wait by then.
+    let (tell, told) = mpsc::channel::<(u32, Duration)>();
+    let (done, wrote) = mpsc::channel::<()>();
+    let robot = {
+        let inst = inst.clone();
+        std::thread::spawn(move || {
+            let mut end = BoardEnd::open(&format!("{inst}-robot"), &inst, true).unwrap();
+            done.send(()).unwrap();
+            while let Ok((k, delay)) = told.recv() {
+                if k == 0 {
+                    break;
+                }
+                std::thread::sleep(delay);
+                end.send(&measurement(k, 0.1 * k as f32));
+                done.send(()).unwrap();
+            }
+        })
+    };
+    wrote.recv().unwrap();
     let mut buf = [0u8; 2048];
-    // One read: the sequence number of the new frame, if there is one.
     let mut read = |end: &mut BoardEnd| end.try_recv(&mut buf).map(|n| Msr::decode(&buf[..n]).unwrap().header.send_seq);
-    const LONG: u64 = 1_000_000_000;
+    const LONG: u64 = 10_000_000_000;
     const SHORT: u64 = 20_000_000;
-    // The first notification connects the notifier to its listener.
     assert_eq!(read(&mut remote), None);
-    robot.send(&measurement(1, 0.1));
-    assert!(remote.wait(LONG), "the first frame's notification did not wake the wait");
-    assert_eq!(read(&mut remote), Some(1), "woken, and the frame is on the board");
-    // A second frame before the next read: read at once, its notification and the first's
-    // still pending.
-    robot.send(&measurement(2, 0.2));
-    assert_eq!(read(&mut remote), Some(2));
-    // Nothing new: this read drains both notifications, so the wait sleeps to its timeout.
-    assert_eq!(read(&mut remote), None);
-    assert!(!remote.wait(SHORT), "a notification of a frame already read woke the wait");
-    // A frame after the drain wakes the wait and is read.
-    robot.send(&measurement(3, 0.3));
-    assert!(remote.wait(LONG), "a frame after the drain did not wake the wait");
-    assert_eq!(read(&mut remote), Some(3));
-    // A frame read without waiting (as a spin reads it): the next empty read drains its
-    // notification, and the wait after it sleeps.
-    robot.send(&measurement(4, 0.4));
+    for k in 1..=3 {
+        // Written 50 ms into a 10 s wait: the notification wakes the sleeper.
+        tell.send((k, Duration::from_millis(50))).unwrap();
+        let t = std::time::Instant::now();
+        assert!(remote.wait(LONG), "frame {k}'s notification did not wake the wait");
+        // Not a timing bound: a wake-up the futex missed would end the wait at its timeout.
+        assert!(t.elapsed() < Duration::from_nanos(LONG), "the wait for frame {k} slept to its timeout");
+        assert_eq!(read(&mut remote), Some(k as u16), "woken, and frame {k} is on the board");
+        wrote.recv().unwrap();
+        assert_eq!(read(&mut remote), None);
+    }
+    // A frame read without waiting: its notification is pending, so the next wait returns
+    // at once (true) and takes it; the one after sleeps to its timeout (false).
+    tell.send((4, Duration::ZERO)).unwrap();
+    wrote.recv().unwrap();
     assert_eq!(read(&mut remote), Some(4));
     assert_eq!(read(&mut remote), None);
-    assert!(!remote.wait(SHORT), "the fourth frame's notification woke the wait after the drain");
-    // The other direction drains alike.
-    remote.send(&measurement(9, 0.9));
-    assert!(robot.wait(LONG));
-    assert_eq!(read(&mut robot), Some(9));
-    assert_eq!(read(&mut robot), None);
-    assert!(!robot.wait(SHORT));
+    assert!(remote.wait(SHORT), "the pending notification of frame 4 was lost");
+    assert_eq!(read(&mut remote), None);
+    assert!(!remote.wait(SHORT), "a notification taken once woke a second wait");
+    tell.send((0, Duration::ZERO)).unwrap();
+    robot.join().unwrap();
 }
 
 /// The command carries the controller's motion flag in `$FRI_FRM_INT[2]` (decision 43):

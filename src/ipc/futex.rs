@@ -1,0 +1,276 @@
+//! A futex-based iceoryx2 event, and the iceoryx2 service type that uses it for the
+//! blackboard robot link ([`BoardIpc`]).
+//!
+//! iceoryx2 0.10's `ipc::Service` wakes a listener with a Unix datagram: a notification is a
+//! `sendto` and the wake-up a `ppoll` return plus, later, a `recvfrom` to drain it. Its other
+//! shared-memory trigger, the POSIX semaphore, waits with a timeout by polling (an adaptive
+//! wait: spinning, then `nanosleep` in growing steps) on the monotonic clock. This trigger
+//! is a counter in the event's shared memory and the Linux futex on it:
+//! - notify: increment the counter, and `FUTEX_WAKE` only if a listener sleeps on it (a
+//!   peer that spins or is busy costs no syscall);
+//! - wait: return as soon as the counter is non-zero, else `FUTEX_WAIT` with the time left
+//!   (a relative timeout on the monotonic clock); the kernel checks the counter is still
+//!   zero as it puts the thread to sleep, so a notification in between is never lost;
+//! - drain: swap the counter to zero — an atomic store, no syscall.
+//!
+//! Everything else — the event's bit set, the notification state that skips a notify while
+//! one is pending, port management, dead-node cleanup — is iceoryx2's own `EventImpl`, as
+//! for its built-in triggers. [`BoardIpc`] is `ipc::Service` with this event; its resources
+//! live under their own prefix ([`board_config`]), apart from the `ipc::Service` ones, so
+//! that neither type's stale-resource cleanup reads the other's shared memory.
+//!
+//! The counter holds no lock: a process killed at any point leaves nothing for the other to
+//! recover but the counter's value (at worst one spurious wake-up) and, if it died asleep,
+//! a waiter count that makes every later notify issue a `FUTEX_WAKE` nobody needs.
+
+use core::fmt::Debug;
+use core::marker::PhantomData;
+use core::mem::MaybeUninit;
+use core::ptr::NonNull;
+use core::time::Duration;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use iceoryx2::prelude::*;
+use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use iceoryx2_bb_lock_free::mpmc::counting_bit_set::RelocatableCountingBitSet;
+use iceoryx2_bb_system_types::file_name::FileName;
+use iceoryx2_bb_system_types::path::Path;
+use iceoryx2_cal::dynamic_storage::DynamicStorage;
+use iceoryx2_cal::event::common::EventImpl;
+use iceoryx2_cal::event::trigger::{Configuration, HandlerInterface, State, WaiterInterface};
+use iceoryx2_cal::event::{ListenerCreateError, ListenerWaitError, NotifierNotifyError, NotifierOpenError};
+use iceoryx2_cal::named_concept::{NamedConceptPathHintRemoveError, NamedConceptRemoveError};
+use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
+use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
+use iceoryx2_cal::*;
+
+/// The counter a notifier increments: more than this many notifications not yet taken is
+/// reported as a full buffer (iceoryx2 treats that as delivered).
+const MAX_PENDING: u32 = 1 << 30;
+
+/// The futex trigger's part of the event's shared state.
+#[derive(Debug)]
+#[repr(C)]
+pub struct FutexMgmt {
+    /// Notifications not yet taken (the futex word).
+    pending: AtomicU32,
+    /// Listener threads inside `FUTEX_WAIT` (or about to enter it).
+    sleepers: AtomicU32,
+}
+
+// SAFETY: two `AtomicU32`s, `#[repr(C)]`: no pointers, valid in any process's mapping.
+unsafe impl ZeroCopySend for FutexMgmt {}
+
+fn futex(word: &AtomicU32, op: libc::c_int, val: u32, timeout: *const libc::timespec) -> libc::c_long {
+    // SAFETY: `word` is a live, aligned u32 (in shared memory both processes map); a shared
+    // (not FUTEX_PRIVATE) operation, since the peer is another process. FUTEX_WAIT reads
+    // `timeout` (relative, monotonic) or sleeps unbounded on null; FUTEX_WAKE ignores it.
+    unsafe { libc::syscall(libc::SYS_futex, word.as_ptr(), op, val, timeout, std::ptr::null::<u32>(), 0u32) }
+}
+
+impl FutexMgmt {
+    fn notify(&self) -> Result<(), NotifierNotifyError> {
+        if self.pending.fetch_add(1, Ordering::SeqCst) >= MAX_PENDING {
+            self.pending.fetch_sub(1, Ordering::SeqCst);
+            return Err(NotifierNotifyError::BufferIsFull);
+        }
+        // Dekker with `wait`: either the sleeper's increment is seen here, or its read of
+        // `pending` sees this notification and it does not sleep.
+        if self.sleepers.load(Ordering::SeqCst) > 0 {
+            futex(&self.pending, libc::FUTEX_WAKE, i32::MAX as u32, std::ptr::null());
+        }
+        Ok(())
+    }
+
+    /// Returns once a notification is pending or `timeout` (None: never) has passed.
+    fn wait(&self, timeout: Option<Duration>) {
+        let deadline = timeout.map(|t| crate::sys::monotonic_ns().saturating_add(t.as_nanos() as u64));
+        loop {
+            if self.pending.load(Ordering::SeqCst) > 0 {
+                return;
+            }
+            let ts = match deadline {
+                None => None,
+                Some(d) => {
+                    let left = d.saturating_sub(crate::sys::monotonic_ns());
+                    if left == 0 {
+                        return;
+                    }
+                    Some(libc::timespec {
+                        tv_sec: (left / 1_000_000_000) as libc::time_t,
+                        tv_nsec: (left % 1_000_000_000) as libc::c_long,
+                    })
+                }
+            };
+            self.sleepers.fetch_add(1, Ordering::SeqCst);
+            if self.pending.load(Ordering::SeqCst) == 0 {
+                // EAGAIN (a notification came), EINTR (a signal) and ETIMEDOUT all end up
+                // back at the checks above.
+                futex(&self.pending, libc::FUTEX_WAIT, 0, ts.as_ref().map_or(std::ptr::null(), |t| t as *const _));
+            }
+            self.sleepers.fetch_sub(1, Ordering::SeqCst);
+        }
+    }
+}
+
+/// A notifier's end of the futex trigger.
+#[derive(Debug)]
+pub struct FutexHandle<E, Storage> {
+    /// Into the event's shared state, which the `EventImpl` handle owning this keeps mapped.
+    mgmt: *const FutexMgmt,
+    _data: PhantomData<(E, Storage)>,
+}
+
+// SAFETY: the pointer is to atomics in shared memory, mapped for the handle's life.
+unsafe impl<E, Storage> Send for FutexHandle<E, Storage> {}
+// SAFETY: as above; every access is atomic.
+unsafe impl<E, Storage> Sync for FutexHandle<E, Storage> {}
+
+impl<E, Storage> Abandonable for FutexHandle<E, Storage> {
+    unsafe fn abandon_in_place(_this: NonNull<Self>) {}
+}
+
+impl<E: event::event_state::EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
+    HandlerInterface<E, FutexMgmt, Storage> for FutexHandle<E, Storage>
+{
+    fn open(_name: &FileName, _config: &Configuration, mgmt: &FutexMgmt) -> Result<Self, NotifierOpenError> {
+        Ok(Self { mgmt, _data: PhantomData })
+    }
+
+    fn notify(&self) -> Result<(), NotifierNotifyError> {
+        // SAFETY: see the field's doc.
+        unsafe { &*self.mgmt }.notify()
+    }
+}
+
+/// A listener's end of the futex trigger.
+#[derive(Debug)]
+pub struct FutexWaiter<E, Storage> {
+    /// Into the event's shared state, which the `EventImpl` waiter owning this keeps mapped.
+    mgmt: *const FutexMgmt,
+    _data: PhantomData<(E, Storage)>,
+}
+
+// SAFETY: as for `FutexHandle`.
+unsafe impl<E, Storage> Send for FutexWaiter<E, Storage> {}
+// SAFETY: as for `FutexHandle`.
+unsafe impl<E, Storage> Sync for FutexWaiter<E, Storage> {}
+
+impl<E, Storage> Abandonable for FutexWaiter<E, Storage> {
+    unsafe fn abandon_in_place(_this: NonNull<Self>) {}
+}
+
+impl<E, Storage> FutexWaiter<E, Storage> {
+    fn mgmt(&self) -> &FutexMgmt {
+        // SAFETY: see the field's doc.
+        unsafe { &*self.mgmt }
+    }
+}
+
+impl<E: event::event_state::EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
+    WaiterInterface<E, FutexMgmt, Storage> for FutexWaiter<E, Storage>
+{
+    const IS_FILE_DESCRIPTOR_BASED: bool = false;
+
+    unsafe fn remove(_name: &FileName, _config: &Configuration) -> Result<bool, NamedConceptRemoveError> {
+        // Nothing outside the event's shared state, which iceoryx2 removes.
+        Ok(true)
+    }
+
+    fn remove_path_hint(_value: &Path) -> Result<(), NamedConceptPathHintRemoveError> {
+        Ok(())
+    }
+
+    fn create(
+        _name: &FileName,
+        _config: &Configuration,
+        mgmt: &mut MaybeUninit<FutexMgmt>,
+    ) -> Result<Self, ListenerCreateError> {
+        let mgmt = mgmt.write(FutexMgmt { pending: AtomicU32::new(0), sleepers: AtomicU32::new(0) });
+        Ok(Self { mgmt, _data: PhantomData })
+    }
+
+    fn try_wait(&self) -> Result<(), ListenerWaitError> {
+        self.empty_buffer()
+    }
+
+    fn timed_wait(&self, timeout: Duration) -> Result<(), ListenerWaitError> {
+        self.mgmt().wait(Some(timeout));
+        self.empty_buffer()
+    }
+
+    fn blocking_wait(&self) -> Result<(), ListenerWaitError> {
+        self.mgmt().wait(None);
+        self.empty_buffer()
+    }
+
+    fn empty_buffer(&self) -> Result<(), ListenerWaitError> {
+        self.mgmt().pending.store(0, Ordering::SeqCst);
+        Ok(())
+    }
+}
+
+/// iceoryx2's event concept on the futex trigger, its state in POSIX shared memory.
+pub type FutexEvent = EventImpl<
+    RelocatableCountingBitSet,
+    FutexMgmt,
+    dynamic_storage::posix_shared_memory::Storage<State<RelocatableCountingBitSet, FutexMgmt>>,
+    FutexHandle<
+        RelocatableCountingBitSet,
+        dynamic_storage::posix_shared_memory::Storage<State<RelocatableCountingBitSet, FutexMgmt>>,
+    >,
+    FutexWaiter<
+        RelocatableCountingBitSet,
+        dynamic_storage::posix_shared_memory::Storage<State<RelocatableCountingBitSet, FutexMgmt>>,
+    >,
+>;
+
+/// `iceoryx2::service::ipc::Service` with the futex event: the blackboard robot link's
+/// service type. Every other concept is `ipc::Service`'s.
+#[derive(Debug, Clone)]
+pub struct BoardIpc {}
+
+impl iceoryx2::service::Service for BoardIpc {
+    type StaticStorage = static_storage::recommended::Ipc;
+    type ConfigSerializer = serialize::recommended::Recommended;
+    type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+        dynamic_storage::recommended::PersistentIpc<T>;
+    type Bag = bag::recommended::Recommended;
+    type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = dynamic_storage::recommended::Ipc<T>;
+    type ServiceNameHasher = hash::recommended::Recommended;
+    type SharedMemory = shared_memory::recommended::Ipc<PoolAllocator>;
+    type ResizableSharedMemory = resizable_shared_memory::recommended::Ipc<PoolAllocator>;
+    type Connection = zero_copy_connection::recommended::Ipc;
+    type Event = FutexEvent;
+    type Monitoring = monitoring::recommended::Ipc;
+    type Reactor = reactor::recommended::Ipc;
+    type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> = arc_sync_policy::single_threaded::SingleThreaded<T>;
+    type BlackboardMgmt<KeyType: Send + Sync + Debug + ZeroCopySend + 'static> =
+        dynamic_storage::recommended::Ipc<KeyType>;
+    type BlackboardPayload = shared_memory::recommended::Ipc<BumpAllocator>;
+    type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
+}
+
+impl iceoryx2::service::internal::ServiceInternal<BoardIpc> for BoardIpc {}
+
+/// The file prefix of [`BoardIpc`]'s resources (iceoryx2's own is `iox2_`).
+pub const BOARD_PREFIX: &str = "rbx2_";
+
+/// reblend's iceoryx2 configuration ([`super::iceoryx_config`]) with [`BOARD_PREFIX`].
+pub fn board_config() -> Result<Config, String> {
+    let mut config = super::iceoryx_config()?;
+    config.global.prefix = BOARD_PREFIX.try_into().map_err(|e| format!("iceoryx2 prefix {BOARD_PREFIX:?}: {e:?}"))?;
+    Ok(config)
+}
+
+/// A [`BoardIpc`] node named `name`, as [`super::node`] creates an `ipc::Service` one.
+pub fn board_node(name: &str) -> Result<Node<BoardIpc>, String> {
+    let node_name: NodeName = name.try_into().map_err(|e| format!("node name {name:?}: {e:?}"))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&board_config()?)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<BoardIpc>()
+        .map_err(|e| format!("creating iceoryx2 node {name:?}: {e:?}"))
+}
