@@ -25,11 +25,12 @@
 //! from a new writer — in the same slot too.
 //!
 //! **Waking.** The events are [`super::futex`]'s: a notification is an atomic increment in
-//! shared memory, plus a `FUTEX_WAKE` only when the peer sleeps on it; [`BoardEnd::wait`]
-//! sleeps in `FUTEX_WAIT` until then and takes what is pending (an atomic store). No
-//! socket, no descriptor to drain. A wait only follows a read that found nothing, and a
-//! notification of a frame already read wakes it at once, without a syscall: the next read
-//! finds nothing and the wait after it sleeps.
+//! shared memory, plus a `FUTEX_WAKE` only when the peer sleeps on it. [`BoardEnd::wait`]
+//! takes what is pending (a few atomics) and, only if there was nothing, sleeps in
+//! `FUTEX_WAIT` until a notification or its timeout. No socket, no descriptor to drain. A
+//! wait only follows a read that found nothing, and a notification of a frame already read
+//! makes it return at once, without a syscall: the next read finds nothing and the wait
+//! after it sleeps.
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -137,6 +138,7 @@ impl BoardEnd {
     /// side (`robot = true`) writes measurements and reads commands; the other side the
     /// reverse. Allocates: call before the loop.
     pub fn open(node_name: &str, instance: &str, robot: bool) -> Result<Self, String> {
+        super::futex::check_futex()?;
         let node = super::futex::board_node(node_name)?;
         let names = ServiceNames::new(instance);
         let (msr, cmd) = (board(&node, &names.robot_msr_board)?, board(&node, &names.robot_cmd_board)?);
@@ -245,7 +247,12 @@ impl BoardEnd {
     /// found nothing: a notification that came after that read returns at once.
     pub fn wait(&mut self, timeout_ns: u64) -> bool {
         let mut woke = false;
-        let _ = self.listener.timed_wait(|_| woke = true, std::time::Duration::from_nanos(timeout_ns));
+        // `try_wait` first: it resets iceoryx2's notification state before the sleep
+        // (`ipc::futex`'s "one order a waiter must keep").
+        let _ = self.listener.try_wait(|_| woke = true);
+        if !woke {
+            let _ = self.listener.timed_wait(|_| woke = true, std::time::Duration::from_nanos(timeout_ns));
+        }
         woke
     }
 

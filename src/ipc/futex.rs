@@ -21,7 +21,18 @@
 //!
 //! The counter holds no lock: a process killed at any point leaves nothing for the other to
 //! recover but the counter's value (at worst one spurious wake-up) and, if it died asleep,
-//! a waiter count that makes every later notify issue a `FUTEX_WAKE` nobody needs.
+//! a waiter count that makes every later notify issue a `FUTEX_WAKE` nobody needs. Unlike
+//! the socket, a notify to a listener that died does not fail: the link tells a dead peer
+//! by its frames stopping, as on UDP, and iceoryx2 drops the connection when the dead
+//! node's resources are cleaned.
+//!
+//! **The one order a waiter must keep.** iceoryx2's `Listener::timed_wait` resets its
+//! notification state only after the sleep; a notifier preempted between its two state
+//! steps can leave the state "pending" with the counter already drained, and a second
+//! `timed_wait` straight after would sleep through the next notification (which sees the
+//! state pending and skips the counter). So a caller takes what is pending with `try_wait`
+//! first — with this trigger a few atomics — and sleeps only if it took nothing, as
+//! [`super::board::BoardEnd::wait`] does.
 
 use core::fmt::Debug;
 use core::marker::PhantomData;
@@ -69,6 +80,23 @@ fn futex(word: &AtomicU32, op: libc::c_int, val: u32, timeout: *const libc::time
     unsafe { libc::syscall(libc::SYS_futex, word.as_ptr(), op, val, timeout, std::ptr::null::<u32>(), 0u32) }
 }
 
+fn errno() -> libc::c_int {
+    std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
+}
+
+/// Whether this kernel (or its seccomp filter) lets the process use shared futexes: one
+/// `FUTEX_WAKE` on a word nobody waits on, which returns 0.
+pub fn check_futex() -> Result<(), String> {
+    if futex(&AtomicU32::new(0), libc::FUTEX_WAKE, 1, std::ptr::null()) == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "the futex syscall is not available ({}): the blackboard link wakes on it; use another link",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
 impl FutexMgmt {
     fn notify(&self) -> Result<(), NotifierNotifyError> {
         if self.pending.fetch_add(1, Ordering::SeqCst) >= MAX_PENDING {
@@ -83,9 +111,12 @@ impl FutexMgmt {
         Ok(())
     }
 
-    /// Returns once a notification is pending or `timeout` (None: never) has passed.
+    /// Returns once a notification is pending or `timeout` (None: never) has passed, or at
+    /// once if the futex syscall fails other than by a signal, a changed counter or the
+    /// timeout (it cannot with a live mapping; [`check_futex`] checks it exists at all).
     fn wait(&self, timeout: Option<Duration>) {
-        let deadline = timeout.map(|t| crate::sys::monotonic_ns().saturating_add(t.as_nanos() as u64));
+        let deadline =
+            timeout.map(|t| crate::sys::monotonic_ns().saturating_add(u64::try_from(t.as_nanos()).unwrap_or(u64::MAX)));
         loop {
             if self.pending.load(Ordering::SeqCst) > 0 {
                 return;
@@ -104,12 +135,16 @@ impl FutexMgmt {
                 }
             };
             self.sleepers.fetch_add(1, Ordering::SeqCst);
-            if self.pending.load(Ordering::SeqCst) == 0 {
-                // EAGAIN (a notification came), EINTR (a signal) and ETIMEDOUT all end up
-                // back at the checks above.
-                futex(&self.pending, libc::FUTEX_WAIT, 0, ts.as_ref().map_or(std::ptr::null(), |t| t as *const _));
-            }
+            let failed = self.pending.load(Ordering::SeqCst) == 0
+                && futex(&self.pending, libc::FUTEX_WAIT, 0, ts.as_ref().map_or(std::ptr::null(), |t| t as *const _))
+                    != 0
+                // EAGAIN (a notification came), EINTR (a signal) and ETIMEDOUT end up back
+                // at the checks above; anything else would make this loop spin.
+                && !matches!(errno(), libc::EAGAIN | libc::EINTR | libc::ETIMEDOUT);
             self.sleepers.fetch_sub(1, Ordering::SeqCst);
+            if failed {
+                return;
+            }
         }
     }
 }
@@ -187,6 +222,9 @@ impl<E: event::event_state::EventState, Storage: DynamicStorage<State<E, FutexMg
         _config: &Configuration,
         mgmt: &mut MaybeUninit<FutexMgmt>,
     ) -> Result<Self, ListenerCreateError> {
+        if check_futex().is_err() {
+            return Err(ListenerCreateError::InternalFailure);
+        }
         let mgmt = mgmt.write(FutexMgmt { pending: AtomicU32::new(0), sleepers: AtomicU32::new(0) });
         Ok(Self { mgmt, _data: PhantomData })
     }
@@ -206,7 +244,9 @@ impl<E: event::event_state::EventState, Storage: DynamicStorage<State<E, FutexMg
     }
 
     fn empty_buffer(&self) -> Result<(), ListenerWaitError> {
-        self.mgmt().pending.store(0, Ordering::SeqCst);
+        // A read-modify-write, so that the bits iceoryx2 reads next are those of every
+        // notification counted here.
+        self.mgmt().pending.swap(0, Ordering::SeqCst);
         Ok(())
     }
 }

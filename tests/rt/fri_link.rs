@@ -299,7 +299,10 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
 /// The blackboard's futex event (`ipc::futex`) loses no frame and wakes a wait once per
 /// batch of notifications: a frame written while the reader sleeps wakes it; a frame read
 /// without waiting (as a spin reads it) leaves its notification pending, which makes the
-/// next wait return at once — and the wait after that sleeps to its timeout.
+/// next wait return at once — and the wait after that sleeps to its timeout. Both ends are
+/// threads of one process here; across processes, `fri_e2e::reblendd_drives_lwr_sim_over_the_
+/// iceoryx2_blackboard_…` runs lockstep, where every wake-up missed would cost a tick the
+/// daemon's 50 ms `robot.timeout`: 12 s of movement would take 10 minutes, not its 40 s.
 #[test]
 fn the_blackboards_futex_event_wakes_a_sleeping_reader_and_loses_no_frame() {
     use reblend::ipc::board::BoardEnd;
