@@ -2,8 +2,8 @@
 //! back) ping-ponged between two threads over iceoryx2 publish-subscribe, iceoryx2's
 //! blackboard (one entry per direction, an event with `event_id_max_value(1)` for the
 //! wake-up: `ipc::Service`'s socket event drained two ways, and reblend's futex event,
-//! `reblend::ipc::futex`), UDP loopback and a Unix datagram socket, each waiting by
-//! blocking and by polling. Round trips go into HDR histograms (`target/bench-ipc/<transport>.hgrm`) and a
+//! `reblend::ipc::futex`), reblend's board link itself (`reblend::ipc::board::BoardEnd`),
+//! UDP loopback and a Unix datagram socket, each waiting by blocking and by polling. Round trips go into HDR histograms (`target/bench-ipc/<transport>.hgrm`) and a
 //! markdown table with ratios to UDP. The daemon's counting allocator is installed: every
 //! transport's allocations per round trip after warm-up are counted on both threads (#19:
 //! a transport the RT thread may call directly must show 0).
@@ -274,6 +274,38 @@ impl<S: iceoryx2::service::Service> End for Board<S> {
     }
 }
 
+/// reblend's own end of the blackboard link (`ipc::board::BoardEnd`: its slots, sequence
+/// numbers and futex event), as reblendd's RT thread and lwr-sim call it.
+struct Link {
+    end: reblend::ipc::board::BoardEnd,
+    poll: bool,
+}
+
+impl Link {
+    fn open(instance: &str, robot: bool, poll: bool) -> Self {
+        let side = if robot { "robot" } else { "remote" };
+        let mut end = reblend::ipc::board::BoardEnd::open(&format!("{instance}-{side}"), instance, robot).unwrap();
+        end.notify = !poll;
+        Self { end, poll }
+    }
+}
+
+impl End for Link {
+    fn send(&mut self, b: &[u8]) {
+        self.end.send(b);
+    }
+    fn recv(&mut self, buf: &mut [u8]) -> usize {
+        loop {
+            if let Some(n) = self.end.try_recv(buf) {
+                return n;
+            }
+            if !self.poll {
+                self.end.wait(1_000_000_000);
+            }
+        }
+    }
+}
+
 /// Makes the ping side's end (on the thread that uses it: iceoryx2 ports are not `Send`).
 type Opener = Box<dyn FnOnce() -> Box<dyn End>>;
 /// Makes the echo side's end, on the echo thread.
@@ -416,6 +448,17 @@ fn main() {
             let (ping, pong) = board_pair(format!("bb-{}-{mode}-{wake:?}", std::process::id()), poll, wake);
             rows.push((format!("iceoryx2 blackboard, {mode}{label}"), run(n, prio, ping, pong)));
         }
+        let inst = format!("bench-link-{}-{mode}", std::process::id());
+        let i2 = inst.clone();
+        rows.push((
+            format!("reblend's board link (BoardEnd), {mode}"),
+            run(
+                n,
+                prio,
+                move || Box::new(Link::open(&inst, true, poll)),
+                move || Box::new(Link::open(&i2, false, poll)),
+            ),
+        ));
     }
     println!(
         "IPC round trip, {MSR_SIZE} B out / {CMD_SIZE} B back, {n} round trips each{}\n",

@@ -195,12 +195,16 @@ pub fn scenarios() -> Vec<Scenario> {
     }
     // The PM QoS request cyclictest holds (0 µs), held by reblendd too: where the kernel has
     // a cpuidle driver, no CPU idles in a state slower to leave than polling.
-    for (kind, rate) in [
-        (Kind::Loop(ModelKind::Reach), 10.0),
-        (Kind::Robot("iceoryx2-board"), 1000.0),
-        (Kind::Robot("fri-udp"), 1000.0),
+    // reblendd's default under SCHED_FIFO (decision 48), so these are the default
+    // configuration's figures, spinning as well as blocking.
+    for (kind, rate, spin_us) in [
+        (Kind::Loop(ModelKind::Reach), 10.0, 0),
+        (Kind::Robot("iceoryx2-board"), 1000.0, 0),
+        (Kind::Robot("fri-udp"), 1000.0, 0),
+        (Kind::Robot("iceoryx2-board"), 1000.0, 400),
+        (Kind::Robot("fri-udp"), 1000.0, 400),
     ] {
-        let mut p = s(kind, rate, false, true, 0);
+        let mut p = s(kind, rate, false, true, spin_us);
         p.name.push_str("-qos");
         p.qos = true;
         v.push(p);
@@ -820,6 +824,7 @@ mod tests {
         assert!(names.contains(&"iceoryx2-board-1khz-onecpu") && names.contains(&"fri-udp-1khz-onecpu"));
         assert!(all.iter().all(|s| s.one_cpu == s.name.ends_with("-onecpu")));
         assert!(names.contains(&"loop-reach-10hz-qos") && names.contains(&"iceoryx2-board-1khz-qos"));
+        assert!(names.contains(&"iceoryx2-board-1khz-spin400-qos") && names.contains(&"fri-udp-1khz-spin400-qos"));
         let holds_request = |s: &Scenario| {
             if s.kind == Kind::Floor { !s.name.ends_with("-noqos") } else { s.name.ends_with("-qos") }
         };

@@ -170,7 +170,10 @@ fn bad_updates_and_commands_are_refused_counted_and_the_run_goes_on() {
     }
     let mut r = Request::new(CommandCode::SetMetric);
     r.metric_dim = 3;
-    assert_eq!(raw.request(r).code, ReplyCode::Refused as u32, "a 3-D metric for a 2-D model");
+    let reply = raw.request(r);
+    assert_eq!(reply.code, ReplyCode::Refused as u32, "a 3-D metric for a 2-D model");
+    let said = reply.message.get().unwrap_or_default();
+    assert!(said.contains("metric dimension differs from the model's state"), "{said:?}");
     let mut r = Request::new(CommandCode::SetMetric);
     r.metric_dim = 2;
     r.metric[0] = f64::NAN;
