@@ -801,8 +801,8 @@ mod tests {
         assert_eq!(pick("iceoryx2-1khz-spin400"), 1);
         assert_eq!(
             pick("spin400"),
-            5,
-            "iceoryx2, fri-udp and the blackboard link spin at 1 kHz; the last two under load too"
+            7,
+            "iceoryx2, fri-udp and the blackboard link spin at 1 kHz; the last two under load and with the request too"
         );
         assert_eq!(pick("iceoryx2-board-1khz-load"), 1);
         assert_eq!(pick("floor"), 1);
