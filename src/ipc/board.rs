@@ -235,13 +235,6 @@ impl BoardEnd {
         std::mem::take(&mut self.new_peer)
     }
 
-    /// The peer's frame into `buf` if it is new since the last call, without waiting.
-    /// Allocation-free. The slot the peer wrote last is read first; the others only when
-    /// it has nothing new (a restarted peer writes another slot).
-    pub fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
-        self.read(buf)
-    }
-
     /// Sleeps until the peer notifies or `timeout_ns` passes, and takes the notifications
     /// pending; true if there were any. Allocation-free. Call it after a `try_recv` that
     /// found nothing: a notification that came after that read returns at once.
@@ -256,7 +249,10 @@ impl BoardEnd {
         woke
     }
 
-    fn read(&mut self, buf: &mut [u8]) -> Option<usize> {
+    /// The peer's frame into `buf` if it is new since the last call, without waiting.
+    /// Allocation-free. The slot the peer wrote last is read first; the others only when
+    /// it has nothing new (a restarted peer writes another slot).
+    pub fn try_recv(&mut self, buf: &mut [u8]) -> Option<usize> {
         let mut v = *self.inp[self.active].get();
         if v.seq == self.seen[self.active] {
             let changed = (0..SLOTS).filter(|&k| k != self.active).find_map(|k| {

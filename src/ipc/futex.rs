@@ -149,54 +149,26 @@ impl FutexMgmt {
     }
 }
 
-/// A notifier's end of the futex trigger.
+/// Either end of the futex trigger: a notifier's (`HandlerInterface`) or a listener's
+/// (`WaiterInterface`) — both are a pointer to the counter.
 #[derive(Debug)]
-pub struct FutexHandle<E, Storage> {
-    /// Into the event's shared state, which the `EventImpl` handle owning this keeps mapped.
+pub struct FutexEnd<E, Storage> {
+    /// Into the event's shared state, which the `EventImpl` handle or waiter owning this
+    /// keeps mapped for as long as it lives.
     mgmt: *const FutexMgmt,
     _data: PhantomData<(E, Storage)>,
 }
 
-// SAFETY: the pointer is to atomics in shared memory, mapped for the handle's life.
-unsafe impl<E, Storage> Send for FutexHandle<E, Storage> {}
+// SAFETY: the pointer is to atomics in shared memory, mapped for the end's life.
+unsafe impl<E, Storage> Send for FutexEnd<E, Storage> {}
 // SAFETY: as above; every access is atomic.
-unsafe impl<E, Storage> Sync for FutexHandle<E, Storage> {}
+unsafe impl<E, Storage> Sync for FutexEnd<E, Storage> {}
 
-impl<E, Storage> Abandonable for FutexHandle<E, Storage> {
+impl<E, Storage> Abandonable for FutexEnd<E, Storage> {
     unsafe fn abandon_in_place(_this: NonNull<Self>) {}
 }
 
-impl<E: event::event_state::EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
-    HandlerInterface<E, FutexMgmt, Storage> for FutexHandle<E, Storage>
-{
-    fn open(_name: &FileName, _config: &Configuration, mgmt: &FutexMgmt) -> Result<Self, NotifierOpenError> {
-        Ok(Self { mgmt, _data: PhantomData })
-    }
-
-    fn notify(&self) -> Result<(), NotifierNotifyError> {
-        // SAFETY: see the field's doc.
-        unsafe { &*self.mgmt }.notify()
-    }
-}
-
-/// A listener's end of the futex trigger.
-#[derive(Debug)]
-pub struct FutexWaiter<E, Storage> {
-    /// Into the event's shared state, which the `EventImpl` waiter owning this keeps mapped.
-    mgmt: *const FutexMgmt,
-    _data: PhantomData<(E, Storage)>,
-}
-
-// SAFETY: as for `FutexHandle`.
-unsafe impl<E, Storage> Send for FutexWaiter<E, Storage> {}
-// SAFETY: as for `FutexHandle`.
-unsafe impl<E, Storage> Sync for FutexWaiter<E, Storage> {}
-
-impl<E, Storage> Abandonable for FutexWaiter<E, Storage> {
-    unsafe fn abandon_in_place(_this: NonNull<Self>) {}
-}
-
-impl<E, Storage> FutexWaiter<E, Storage> {
+impl<E, Storage> FutexEnd<E, Storage> {
     fn mgmt(&self) -> &FutexMgmt {
         // SAFETY: see the field's doc.
         unsafe { &*self.mgmt }
@@ -204,7 +176,19 @@ impl<E, Storage> FutexWaiter<E, Storage> {
 }
 
 impl<E: event::event_state::EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
-    WaiterInterface<E, FutexMgmt, Storage> for FutexWaiter<E, Storage>
+    HandlerInterface<E, FutexMgmt, Storage> for FutexEnd<E, Storage>
+{
+    fn open(_name: &FileName, _config: &Configuration, mgmt: &FutexMgmt) -> Result<Self, NotifierOpenError> {
+        Ok(Self { mgmt, _data: PhantomData })
+    }
+
+    fn notify(&self) -> Result<(), NotifierNotifyError> {
+        self.mgmt().notify()
+    }
+}
+
+impl<E: event::event_state::EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
+    WaiterInterface<E, FutexMgmt, Storage> for FutexEnd<E, Storage>
 {
     const IS_FILE_DESCRIPTOR_BASED: bool = false;
 
@@ -255,16 +239,13 @@ impl<E: event::event_state::EventState, Storage: DynamicStorage<State<E, FutexMg
 pub type FutexEvent = EventImpl<
     RelocatableCountingBitSet,
     FutexMgmt,
-    dynamic_storage::posix_shared_memory::Storage<State<RelocatableCountingBitSet, FutexMgmt>>,
-    FutexHandle<
-        RelocatableCountingBitSet,
-        dynamic_storage::posix_shared_memory::Storage<State<RelocatableCountingBitSet, FutexMgmt>>,
-    >,
-    FutexWaiter<
-        RelocatableCountingBitSet,
-        dynamic_storage::posix_shared_memory::Storage<State<RelocatableCountingBitSet, FutexMgmt>>,
-    >,
+    FutexStorage,
+    FutexEnd<RelocatableCountingBitSet, FutexStorage>,
+    FutexEnd<RelocatableCountingBitSet, FutexStorage>,
 >;
+
+/// Where [`FutexEvent`]'s state lives: POSIX shared memory, as for iceoryx2's own events.
+type FutexStorage = dynamic_storage::posix_shared_memory::Storage<State<RelocatableCountingBitSet, FutexMgmt>>;
 
 /// `iceoryx2::service::ipc::Service` with the futex event: the blackboard robot link's
 /// service type. Every other concept is `ipc::Service`'s.
