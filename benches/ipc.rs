@@ -395,6 +395,19 @@ fn run(
     Measured { hist: h, ping_allocations, pong_allocations }
 }
 
+/// [`run`] between two ends that `open(instance, robot, poll)` makes: the ping side as the
+/// robot, the echo side as the remote.
+fn run_on<T: End + 'static>(
+    n: usize,
+    prio: Option<i32>,
+    open: fn(&str, bool, bool) -> T,
+    instance: String,
+    poll: bool,
+) -> Measured {
+    let i2 = instance.clone();
+    run(n, prio, move || Box::new(open(&instance, true, poll)), move || Box::new(open(&i2, false, poll)))
+}
+
 fn udp_pair(poll: bool) -> (Sock<UdpSocket>, Sock<UdpSocket>) {
     let a = UdpSocket::bind("127.0.0.1:0").unwrap();
     let b = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -426,16 +439,7 @@ fn main() {
         let (a, b) = unix_pair(poll);
         rows.push((format!("Unix datagram, {mode}"), run(n, prio, move || Box::new(a), move || Box::new(b))));
         let inst = format!("bench-ipc-{}-{mode}", std::process::id());
-        let i2 = inst.clone();
-        rows.push((
-            format!("iceoryx2 publish-subscribe, {mode}"),
-            run(
-                n,
-                prio,
-                move || Box::new(Iceoryx::open(&inst, true, poll)),
-                move || Box::new(Iceoryx::open(&i2, false, poll)),
-            ),
-        ));
+        rows.push((format!("iceoryx2 publish-subscribe, {mode}"), run_on(n, prio, Iceoryx::open, inst, poll)));
         // Blocking: the three ways of waking (`Wake`); polling: the blackboard alone.
         let wakes: &[Wake] = if poll { &[Wake::Socket] } else { &[Wake::Socket, Wake::SocketLateDrain, Wake::Futex] };
         for &wake in wakes {
@@ -449,16 +453,7 @@ fn main() {
             rows.push((format!("iceoryx2 blackboard, {mode}{label}"), run(n, prio, ping, pong)));
         }
         let inst = format!("bench-link-{}-{mode}", std::process::id());
-        let i2 = inst.clone();
-        rows.push((
-            format!("reblend's board link (BoardEnd), {mode}"),
-            run(
-                n,
-                prio,
-                move || Box::new(Link::open(&inst, true, poll)),
-                move || Box::new(Link::open(&i2, false, poll)),
-            ),
-        ));
+        rows.push((format!("reblend's board link (BoardEnd), {mode}"), run_on(n, prio, Link::open, inst, poll)));
     }
     println!(
         "IPC round trip, {MSR_SIZE} B out / {CMD_SIZE} B back, {n} round trips each{}\n",
