@@ -147,12 +147,7 @@ fn socket_wait(l: &Listener<Svc>) -> bool {
 
 /// Sleeps on a futex listener and takes what is pending; true if anything was.
 fn futex_wait(l: &Listener<BoardIpc>) -> bool {
-    let mut woke = false;
-    let _ = l.try_wait(|_| woke = true); // as BoardEnd::wait: reset the state before sleeping
-    if !woke {
-        let _ = l.timed_wait(|_| woke = true, Duration::from_secs(1));
-    }
-    woke
+    reblend::ipc::futex::wait(l, Duration::from_secs(1))
 }
 
 /// iceoryx2's blackboard: each side writes its own board's one entry (`update_with_copy`,

@@ -239,14 +239,7 @@ impl BoardEnd {
     /// pending; true if there were any. Allocation-free. Call it after a `try_recv` that
     /// found nothing: a notification that came after that read returns at once.
     pub fn wait(&mut self, timeout_ns: u64) -> bool {
-        let mut woke = false;
-        // `try_wait` first: it resets iceoryx2's notification state before the sleep
-        // (`ipc::futex`'s "one order a waiter must keep").
-        let _ = self.listener.try_wait(|_| woke = true);
-        if !woke {
-            let _ = self.listener.timed_wait(|_| woke = true, std::time::Duration::from_nanos(timeout_ns));
-        }
-        woke
+        super::futex::wait(&self.listener, std::time::Duration::from_nanos(timeout_ns))
     }
 
     /// The peer's frame into `buf` if it is new since the last call, without waiting.

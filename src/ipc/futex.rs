@@ -31,8 +31,7 @@
 //! steps can leave the state "pending" with the counter already drained, and a second
 //! `timed_wait` straight after would sleep through the next notification (which sees the
 //! state pending and skips the counter). So a caller takes what is pending with `try_wait`
-//! first — with this trigger a few atomics — and sleeps only if it took nothing, as
-//! [`super::board::BoardEnd::wait`] does.
+//! first — with this trigger a few atomics — and sleeps only if it took nothing: [`wait`].
 
 use core::fmt::Debug;
 use core::marker::PhantomData;
@@ -128,10 +127,7 @@ impl FutexMgmt {
                     if left == 0 {
                         return;
                     }
-                    Some(libc::timespec {
-                        tv_sec: (left / 1_000_000_000) as libc::time_t,
-                        tv_nsec: (left % 1_000_000_000) as libc::c_long,
-                    })
+                    Some(crate::sys::timespec(left))
                 }
             };
             self.sleepers.fetch_add(1, Ordering::SeqCst);
@@ -275,6 +271,19 @@ impl iceoryx2::service::Service for BoardIpc {
 
 impl iceoryx2::service::internal::ServiceInternal<BoardIpc> for BoardIpc {}
 
+/// Sleeps on a [`BoardIpc`] listener until a notification or `timeout`, and takes what is
+/// pending; true if there was any. `try_wait` first: it resets iceoryx2's notification
+/// state before the sleep (the module doc's "one order a waiter must keep").
+/// Allocation-free.
+pub fn wait(listener: &iceoryx2::port::listener::Listener<BoardIpc>, timeout: Duration) -> bool {
+    let mut woke = false;
+    let _ = listener.try_wait(|_| woke = true);
+    if !woke {
+        let _ = listener.timed_wait(|_| woke = true, timeout);
+    }
+    woke
+}
+
 /// The file prefix of [`BoardIpc`]'s resources (iceoryx2's own is `iox2_`).
 pub const BOARD_PREFIX: &str = "rbx2_";
 
@@ -287,11 +296,5 @@ pub fn board_config() -> Result<Config, String> {
 
 /// A [`BoardIpc`] node named `name`, as [`super::node`] creates an `ipc::Service` one.
 pub fn board_node(name: &str) -> Result<Node<BoardIpc>, String> {
-    let node_name: NodeName = name.try_into().map_err(|e| format!("node name {name:?}: {e:?}"))?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .config(&board_config()?)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<BoardIpc>()
-        .map_err(|e| format!("creating iceoryx2 node {name:?}: {e:?}"))
+    super::node_of::<BoardIpc>(name, &board_config()?)
 }

@@ -84,12 +84,18 @@ pub fn iceoryx_config() -> Result<Config, String> {
 /// Creates a node named `name` with reblend's config and iceoryx2's own signal handling
 /// disabled (ctrlc owns SIGINT/SIGTERM).
 pub fn node(name: &str) -> Result<Node<ipc::Service>, String> {
+    node_of::<ipc::Service>(name, &iceoryx_config()?)
+}
+
+/// A node of service type `S` named `name` with `config`, iceoryx2's signal handling
+/// disabled: [`node`], and [`futex::board_node`] with its own prefix.
+fn node_of<S: iceoryx2::service::Service>(name: &str, config: &Config) -> Result<Node<S>, String> {
     let node_name: NodeName = name.try_into().map_err(|e| format!("node name {name:?}: {e:?}"))?;
     NodeBuilder::new()
         .name(&node_name)
-        .config(&iceoryx_config()?)
+        .config(config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
+        .create::<S>()
         .map_err(|e| format!("creating iceoryx2 node {name:?}: {e:?}"))
 }
 

@@ -52,10 +52,7 @@ impl DeadlineTimer {
             self.next_ns += missed * self.period_ns;
         }
         let deadline = self.next_ns;
-        let ts = libc::timespec {
-            tv_sec: (deadline / 1_000_000_000) as libc::time_t,
-            tv_nsec: (deadline % 1_000_000_000) as libc::c_long,
-        };
+        let ts = crate::sys::timespec(deadline);
         loop {
             // SAFETY: plain syscall with a valid timespec; EINTR restarts it.
             let rc =

@@ -16,6 +16,12 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// `ns` nanoseconds as a `timespec` (a duration, or a CLOCK_MONOTONIC time).
+#[inline]
+pub fn timespec(ns: u64) -> libc::timespec {
+    libc::timespec { tv_sec: (ns / 1_000_000_000) as libc::time_t, tv_nsec: (ns % 1_000_000_000) as libc::c_long }
+}
+
 /// Waits until `fd` is readable or `timeout_ns` passes; true if readable.
 pub fn wait_readable(fd: RawFd, timeout_ns: u64) -> bool {
     poll_readable([fd], timeout_ns)[0] != 0
@@ -26,10 +32,7 @@ pub fn wait_readable(fd: RawFd, timeout_ns: u64) -> bool {
 /// Nanosecond timeouts: `SO_RCVTIMEO` would round up to the kernel tick.
 pub fn poll_readable<const N: usize>(fds: [RawFd; N], timeout_ns: u64) -> [libc::c_short; N] {
     let mut pfds = fds.map(|fd| libc::pollfd { fd, events: libc::POLLIN, revents: 0 });
-    let ts = libc::timespec {
-        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-    };
+    let ts = timespec(timeout_ns);
     // SAFETY: N valid pollfds (ppoll skips a negative fd), a valid timespec, no signal mask.
     let n = unsafe { libc::ppoll(pfds.as_mut_ptr(), N as libc::nfds_t, &ts, std::ptr::null()) };
     pfds.map(|p| if n > 0 { p.revents } else { 0 })
