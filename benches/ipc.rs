@@ -11,6 +11,7 @@
 //! ```sh
 //! cargo bench --bench ipc                # 20,000 round trips per transport
 //! cargo bench --bench ipc -- --quick     # 2,000
+//! cargo bench --bench ipc -- --cpus 0,1  # ping thread on CPU 0, echo thread on CPU 1
 //! ```
 //! As root both threads run at SCHED_FIFO 80.
 
@@ -328,6 +329,15 @@ fn board_pair(instance: String, poll: bool, wake: Wake) -> (Opener, SendOpener) 
 
 const STOP: [u8; 1] = [0];
 
+/// How both threads of a run are scheduled.
+#[derive(Clone, Copy)]
+struct Rt {
+    /// SCHED_FIFO priority (None: SCHED_OTHER).
+    prio: Option<i32>,
+    /// The ping and echo threads' CPUs (None: wherever the kernel puts them).
+    cpus: Option<[usize; 2]>,
+}
+
 /// A run's histogram and each side's allocations after warm-up.
 struct Measured {
     hist: Histogram<u64>,
@@ -338,14 +348,14 @@ struct Measured {
 /// Runs `n` round trips between an echo thread (made by `pong`) and this thread (`ping`).
 fn run(
     n: usize,
-    prio: Option<i32>,
+    rt: Rt,
     ping: impl FnOnce() -> Box<dyn End>,
     pong: impl FnOnce() -> Box<dyn End> + Send + 'static,
 ) -> Measured {
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let warm = n / 10;
     let echo = std::thread::spawn(move || {
-        let _ = RtSetup::apply(prio, false, None);
+        let _ = RtSetup::apply(rt.prio, false, rt.cpus.map(|c| c[1]));
         let mut end = pong();
         ready_tx.send(()).unwrap();
         let (mut buf, cmd) = ([0u8; 2048], [7u8; CMD_SIZE]);
@@ -365,7 +375,7 @@ fn run(
         drop(end);
         a
     });
-    let _ = RtSetup::apply(prio, false, None);
+    let _ = RtSetup::apply(rt.prio, false, rt.cpus.map(|c| c[0]));
     let mut end = ping();
     ready_rx.recv().unwrap();
     std::thread::sleep(Duration::from_millis(50)); // let iceoryx2 connect both ways
@@ -394,13 +404,13 @@ fn run(
 /// robot, the echo side as the remote.
 fn run_on<T: End + 'static>(
     n: usize,
-    prio: Option<i32>,
+    rt: Rt,
     open: fn(&str, bool, bool) -> T,
     instance: String,
     poll: bool,
 ) -> Measured {
     let i2 = instance.clone();
-    run(n, prio, move || Box::new(open(&instance, true, poll)), move || Box::new(open(&i2, false, poll)))
+    run(n, rt, move || Box::new(open(&instance, true, poll)), move || Box::new(open(&i2, false, poll)))
 }
 
 fn udp_pair(poll: bool) -> (Sock<UdpSocket>, Sock<UdpSocket>) {
@@ -424,17 +434,33 @@ fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let n = if quick { 2_000 } else { 20_000 };
     let prio = (unsafe { libc::geteuid() } == 0).then_some(80);
+    let args: Vec<String> = std::env::args().collect();
+    let cpus = args.iter().position(|a| a == "--cpus").map(|i| {
+        let v: Vec<usize> = args
+            .get(i + 1)
+            .and_then(|s| s.split(',').map(|c| c.trim().parse().ok()).collect::<Option<Vec<_>>>())
+            .filter(|v| v.len() == 2)
+            .unwrap_or_else(|| panic!("--cpus takes two CPU numbers, the ping thread's and the echo thread's: 0,1"));
+        [v[0], v[1]]
+    });
+    let rt = Rt { prio, cpus };
     let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench-ipc");
     std::fs::create_dir_all(&out).unwrap();
     let mut rows: Vec<(String, Measured)> = Vec::new();
+    // Two spinning threads on one CPU would take turns only at the RT throttle.
+    let one_cpu = cpus.is_some_and(|[a, b]| a == b);
     for poll in [false, true] {
+        if poll && one_cpu {
+            println!("--cpus names one CPU: the polling rows are skipped (a spinning thread never yields it)\n");
+            continue;
+        }
         let mode = if poll { "polling" } else { "blocking" };
         let (a, b) = udp_pair(poll);
-        rows.push((format!("UDP loopback, {mode}"), run(n, prio, move || Box::new(a), move || Box::new(b))));
+        rows.push((format!("UDP loopback, {mode}"), run(n, rt, move || Box::new(a), move || Box::new(b))));
         let (a, b) = unix_pair(poll);
-        rows.push((format!("Unix datagram, {mode}"), run(n, prio, move || Box::new(a), move || Box::new(b))));
+        rows.push((format!("Unix datagram, {mode}"), run(n, rt, move || Box::new(a), move || Box::new(b))));
         let inst = format!("bench-ipc-{}-{mode}", std::process::id());
-        rows.push((format!("iceoryx2 publish-subscribe, {mode}"), run_on(n, prio, Iceoryx::open, inst, poll)));
+        rows.push((format!("iceoryx2 publish-subscribe, {mode}"), run_on(n, rt, Iceoryx::open, inst, poll)));
         // Blocking: the three ways of waking (`Wake`); polling: the blackboard alone.
         let wakes: &[Wake] = if poll { &[Wake::Socket] } else { &[Wake::Socket, Wake::SocketLateDrain, Wake::Futex] };
         for &wake in wakes {
@@ -445,14 +471,15 @@ fn main() {
                 (false, Wake::Futex) => ", futex event",
             };
             let (ping, pong) = board_pair(format!("bb-{}-{mode}-{wake:?}", std::process::id()), poll, wake);
-            rows.push((format!("iceoryx2 blackboard, {mode}{label}"), run(n, prio, ping, pong)));
+            rows.push((format!("iceoryx2 blackboard, {mode}{label}"), run(n, rt, ping, pong)));
         }
         let inst = format!("bench-link-{}-{mode}", std::process::id());
-        rows.push((format!("reblend's board link (BoardEnd), {mode}"), run_on(n, prio, Link::open, inst, poll)));
+        rows.push((format!("reblend's board link (BoardEnd), {mode}"), run_on(n, rt, Link::open, inst, poll)));
     }
     println!(
-        "IPC round trip, {MSR_SIZE} B out / {CMD_SIZE} B back, {n} round trips each{}\n",
-        if prio.is_some() { ", both threads SCHED_FIFO 80" } else { ", SCHED_OTHER" }
+        "IPC round trip, {MSR_SIZE} B out / {CMD_SIZE} B back, {n} round trips each{}{}\n",
+        if prio.is_some() { ", both threads SCHED_FIFO 80" } else { ", SCHED_OTHER" },
+        cpus.map_or(String::new(), |[a, b]| format!(", ping on CPU {a}, echo on CPU {b}")),
     );
     println!(
         "| transport | p50 | p99 | p99.9 | max | p50 vs UDP (same mode) | allocations after warm-up (ping / echo) |"

@@ -209,6 +209,14 @@ pub fn scenarios() -> Vec<Scenario> {
         p.qos = true;
         v.push(p);
     }
+    // Both ends on one CPU with the request held: the blocking exchange with neither a
+    // vCPU to wake nor a scheduler's choice of where each side runs.
+    for link in ["iceoryx2-board", "fri-udp"] {
+        let mut p = s(Kind::Robot(link), 1000.0, false, true, 0);
+        p.name.push_str("-onecpu-qos");
+        (p.one_cpu, p.qos) = (true, true);
+        v.push(p);
+    }
     // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
     v.push(awake(s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0)));
     v.push(awake(s(Kind::Robot("iceoryx2"), 1000.0, false, true, 0)));
@@ -822,7 +830,8 @@ mod tests {
         assert!(names.contains(&"iceoryx2-1khz-spin400") && names.contains(&"fri-udp-1khz-spin400"));
         assert!(names.contains(&"loop-reach-10hz-awake") && names.contains(&"iceoryx2-1khz-awake"));
         assert!(names.contains(&"iceoryx2-board-1khz-onecpu") && names.contains(&"fri-udp-1khz-onecpu"));
-        assert!(all.iter().all(|s| s.one_cpu == s.name.ends_with("-onecpu")));
+        assert!(all.iter().all(|s| s.one_cpu == s.name.contains("-onecpu")));
+        assert!(names.contains(&"iceoryx2-board-1khz-onecpu-qos") && names.contains(&"fri-udp-1khz-onecpu-qos"));
         assert!(names.contains(&"loop-reach-10hz-qos") && names.contains(&"iceoryx2-board-1khz-qos"));
         assert!(names.contains(&"iceoryx2-board-1khz-spin400-qos") && names.contains(&"fri-udp-1khz-spin400-qos"));
         let holds_request = |s: &Scenario| {
