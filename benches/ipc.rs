@@ -338,6 +338,18 @@ struct Rt {
     cpus: Option<[usize; 2]>,
 }
 
+impl Rt {
+    /// Schedules the calling thread as side `side` (0: ping, 1: echo). A CPU that cannot be
+    /// had ends the bench: its header would say the threads ran where they did not.
+    fn apply(self, side: usize) {
+        let cpu = self.cpus.map(|c| c[side]);
+        let setup = RtSetup::apply(self.prio, false, cpu);
+        if cpu.is_some() && setup.failed {
+            panic!("--cpus: {}", setup.report.join("; "));
+        }
+    }
+}
+
 /// A run's histogram and each side's allocations after warm-up.
 struct Measured {
     hist: Histogram<u64>,
@@ -355,7 +367,7 @@ fn run(
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let warm = n / 10;
     let echo = std::thread::spawn(move || {
-        let _ = RtSetup::apply(rt.prio, false, rt.cpus.map(|c| c[1]));
+        rt.apply(1);
         let mut end = pong();
         ready_tx.send(()).unwrap();
         let (mut buf, cmd) = ([0u8; 2048], [7u8; CMD_SIZE]);
@@ -375,7 +387,7 @@ fn run(
         drop(end);
         a
     });
-    let _ = RtSetup::apply(rt.prio, false, rt.cpus.map(|c| c[0]));
+    rt.apply(0);
     let mut end = ping();
     ready_rx.recv().unwrap();
     std::thread::sleep(Duration::from_millis(50)); // let iceoryx2 connect both ways
