@@ -443,10 +443,9 @@ fn unix_pair(poll: bool) -> (Sock<UnixDatagram>, Sock<UnixDatagram>) {
 }
 
 fn main() {
-    let quick = std::env::args().any(|a| a == "--quick");
-    let n = if quick { 2_000 } else { 20_000 };
-    let prio = (unsafe { libc::geteuid() } == 0).then_some(80);
     let args: Vec<String> = std::env::args().collect();
+    let n = if args.iter().any(|a| a == "--quick") { 2_000 } else { 20_000 };
+    let prio = (unsafe { libc::geteuid() } == 0).then_some(80);
     let cpus = args.iter().position(|a| a == "--cpus").map(|i| {
         let v: Vec<usize> = args
             .get(i + 1)

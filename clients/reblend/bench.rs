@@ -186,12 +186,16 @@ pub fn scenarios() -> Vec<Scenario> {
     // The bridge-free blackboard link (#19), blocking and spinning, at the robot's rate.
     v.push(s(Kind::Robot("iceoryx2-board"), 1000.0, false, true, 0));
     v.push(s(Kind::Robot("iceoryx2-board"), 1000.0, false, true, 400));
-    // Both ends of the exchange on one CPU: each wake-up is a switch on a running CPU.
-    for link in ["iceoryx2-board", "fri-udp"] {
-        let mut p = s(Kind::Robot(link), 1000.0, false, true, 0);
-        p.name.push_str("-onecpu");
-        p.one_cpu = true;
-        v.push(p);
+    // Both ends of the exchange on one CPU: each wake-up is a switch on a running CPU. With
+    // the request held (`-qos`) too: neither a vCPU to wake nor a scheduler's choice of
+    // where each side runs.
+    for qos in [false, true] {
+        for link in ["iceoryx2-board", "fri-udp"] {
+            let mut p = s(Kind::Robot(link), 1000.0, false, true, 0);
+            p.name.push_str(if qos { "-onecpu-qos" } else { "-onecpu" });
+            (p.one_cpu, p.qos) = (true, qos);
+            v.push(p);
+        }
     }
     // The PM QoS request cyclictest holds (0 µs), held by reblendd too: where the kernel has
     // a cpuidle driver, no CPU idles in a state slower to leave than polling.
@@ -207,14 +211,6 @@ pub fn scenarios() -> Vec<Scenario> {
         let mut p = s(kind, rate, false, true, spin_us);
         p.name.push_str("-qos");
         p.qos = true;
-        v.push(p);
-    }
-    // Both ends on one CPU with the request held: the blocking exchange with neither a
-    // vCPU to wake nor a scheduler's choice of where each side runs.
-    for link in ["iceoryx2-board", "fri-udp"] {
-        let mut p = s(Kind::Robot(link), 1000.0, false, true, 0);
-        p.name.push_str("-onecpu-qos");
-        (p.one_cpu, p.qos) = (true, true);
         v.push(p);
     }
     // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
