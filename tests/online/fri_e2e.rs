@@ -731,6 +731,8 @@ struct Learned {
     after: reblend::ipc::Telemetry,
     /// lwr-sim's summary line.
     summary: String,
+    /// Roll-outs the online run executed again (a fault or an unanswered call, on stderr).
+    retries: usize,
 }
 
 fn learn_online_then_offline(
@@ -759,6 +761,7 @@ fn learn_online_then_offline(
         crate::util::stderr(&o),
         d.log()
     );
+    let retries = crate::util::stderr(&o).matches("executing it again").count();
     let after = status(d);
     let offline = args("offline.json", false);
     let o = crate::util::reblend(dir.path(), &offline.iter().map(String::as_str).collect::<Vec<_>>(), offline_timeout);
@@ -766,7 +769,7 @@ fn learn_online_then_offline(
     d.ok(&["shutdown"]);
     let summary = sim.stop(&d.dir);
     let (on, off) = (rollouts(&dir.join("online.rollouts.csv")), rollouts(&dir.join("offline.rollouts.csv")));
-    Learned { on, off, before, after, summary }
+    Learned { on, off, before, after, summary, retries }
 }
 
 /// The reaching model with its initial MDS metric at α_m = 1 (where learning starts).
@@ -824,7 +827,7 @@ fn online_learning_through_reblendd_and_lwr_sim_matches_the_offline_curve_on_the
     ]
     .map(String::from)
     .to_vec();
-    let Learned { on, off, before, after, summary } =
+    let Learned { on, off, before, after, summary, .. } =
         learn_online_then_offline(&dir, &d, &mut sim, &base, Duration::from_secs(240), Duration::from_secs(60));
     assert_eq!(on.len(), 1 + 2 * 4, "the initial evaluation, then 3 roll-outs and the mean per update");
     assert_eq!(on.len(), off.len());
@@ -974,7 +977,10 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
         Link::Iox,
         1e9,
         "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n",
-        "",
+        // The default 5 ms is no wait on a machine busy with the other tests, and a sample
+        // applied a tick late pours differently. Well under the daemon's robot.timeout
+        // (500 ms), which the wait delays the next measurement by at most.
+        "[world]\nlockstep_env_wait = \"200ms\"\n",
         &["--world", "pour", "--pour-seed", "1"],
     );
     let base: Vec<String> = [
@@ -996,25 +1002,39 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
     ]
     .map(String::from)
     .to_vec();
-    let Learned { on, off, before, after, summary } =
+    let Learned { on, off, before, after, summary, retries } =
         learn_online_then_offline(&dir, &d, &mut sim, &base, Duration::from_secs(300), Duration::from_secs(120));
     assert_eq!(on.len(), 1 + 3, "the initial evaluation, then 2 roll-outs and the mean");
     assert_eq!(on.len(), off.len());
+    for a in &on {
+        assert!(a.3 > 5.0, "a pour that pours within 0.2 kg: reward {}", a.3);
+    }
+    let ticks = after.tick - before.tick;
+    assert!(ticks >= 4 * 17_000, "only {ticks} ticks for 4 executed pours of at least 17 s");
+    assert_eq!(after.rt_allocations, 0);
+    if retries > 0 {
+        // A pour executed again is a new pour to lwr-sim, and the k-th pour draws the
+        // balance's noise from seed + k: every reading from the retried one on comes from
+        // another seed than its in-process twin's, so there is nothing to compare them by.
+        println!("{retries} roll-out(s) executed again (a fault or an unanswered call): readings not compared");
+        assert!(after.faults as usize <= retries, "{} faults, {retries} executed again", after.faults);
+        return;
+    }
     // The balance rounds to 1 g: a caught mass within 1e-7 kg of the rounding boundary may
     // read 1 g apart (about one pour in 5000); every other reading is the same.
     let differ = on.iter().zip(&off).filter(|(a, b)| a.3 != b.3).count();
-    println!("online vs in-process: {differ} of {} rewards differ; lwr-sim: {summary}", on.len());
+    println!("online vs in-process: {differ} of {} rewards differ, none executed again; lwr-sim: {summary}", on.len());
+    // The pours are the in-process ones only if every sample of cup B reached the tick it
+    // was meant for; one applied late moves the cup a tick later and changes the roll-out.
+    let late = field(&summary, "env_late");
+    assert_eq!(late, "0", "lwr-sim applied {late} samples of cup B's position late: {summary}");
     assert!(differ <= 1, "{on:?}\n{off:?}");
     for (a, b) in on.iter().zip(&off) {
-        assert!(a.3 > 5.0, "a pour that pours within 0.2 kg: reward {}", a.3);
         for (x, y) in a.2.iter().zip(&b.2) {
             assert!((x - y).abs() < 1e-9, "θ diverged: {a:?} vs {b:?}");
         }
     }
-    let ticks = after.tick - before.tick;
-    assert!(ticks >= 4 * 17_000, "only {ticks} ticks for 4 executed pours of at least 17 s");
-    assert_eq!(after.faults, 0);
-    assert_eq!(after.rt_allocations, 0);
+    assert_eq!(after.faults, 0, "the last: {:?}; lwr-sim: {summary}", after.last_fault);
 }
 
 #[test]
