@@ -57,22 +57,47 @@ impl JointLimits {
         bits
     }
 
-    /// One limited step for joint `j` from `(p, v)` toward `target` over `dt`: velocity
-    /// clamped to ±`vel_max`, its change to ±`acc_max·dt`, and to what can still stop
+    /// One limited step for joint `j` from `(p, v)` toward `target` over `dt`, where `v` is
+    /// the mean velocity of the previous step, which lasted `dt_prev`: velocity clamped to
+    /// ±`vel_max`, its change to ±`acc_max·(dt_prev + dt)/2` (the time between the two
+    /// steps' midpoints, where their mean velocities hold: `acc_max·dt` when the steps are
+    /// equal, more after a long tick and less before one), and to what can still stop
     /// before the position limit (`|v| ≤ √(2 a d)`); the position clamped to its limits.
     /// From a position outside them (a robot measured there) the step never jumps inside:
     /// it may hold there or move inward within the velocity and acceleration limits, never
     /// further out.
     #[inline]
-    pub fn step(&self, j: usize, p: f64, v: f64, target: f64, dt: f64) -> (f64, f64) {
+    pub fn step(&self, j: usize, p: f64, v: f64, target: f64, dt: f64, dt_prev: f64) -> (f64, f64) {
         let (lo, hi, vmax, a) = (self.pos_min[j], self.pos_max[j], self.vel_max[j], self.acc_max[j]);
+        let dv = a * 0.5 * (dt_prev + dt);
         let mut v_des = (target - p) / dt;
         // Braking distance: never approach a limit faster than we can stop.
         let v_up = (2.0 * a * (hi - p).max(0.0)).sqrt();
         let v_down = -(2.0 * a * (p - lo).max(0.0)).sqrt();
-        v_des = v_des.clamp(v_down.min(v + a * dt).max(-vmax), v_up.max(v - a * dt).min(vmax));
-        let v_new = v_des.clamp(v - a * dt, v + a * dt).clamp(-vmax, vmax);
+        v_des = v_des.clamp(v_down.min(v + dv).max(-vmax), v_up.max(v - dv).min(vmax));
+        let v_new = v_des.clamp(v - dv, v + dv).clamp(-vmax, vmax);
         let p_new = (p + v_new * dt).clamp(lo.min(p), hi.max(p));
         (p_new, (p_new - p) / dt)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_change_of_velocity_is_bounded_over_the_time_between_the_steps_midpoints() {
+        let l = JointLimits::lwr4(300f64.to_radians());
+        let (a, v) = (l.acc_max[0], 0.1);
+        // Toward a target far ahead, the step takes all the acceleration it may.
+        let dv = |dt: f64, dt_prev: f64| l.step(0, 0.0, v, 1.0, dt, dt_prev).1 - v;
+        assert!((dv(1e-3, 1e-3) - a * 1e-3).abs() < 1e-12, "equal steps: acc_max·dt");
+        // After a 5 ms tick the previous mean velocity holds 3 ms before this step's.
+        assert!((dv(1e-3, 5e-3) - a * 3e-3).abs() < 1e-12);
+        // Before a long tick, the same: the midpoints are 3 ms apart.
+        assert!((dv(5e-3, 1e-3) - a * 3e-3).abs() < 1e-12);
+        // And braking likewise.
+        let down = l.step(0, 0.0, v, -1.0, 1e-3, 5e-3).1 - v;
+        assert!((down + a * 3e-3).abs() < 1e-12);
     }
 }

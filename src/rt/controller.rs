@@ -278,6 +278,9 @@ pub struct Controller {
     home_braking: bool,
     /// The last tick's step \[s\].
     last_dt: f64,
+    /// The step over which `velocity` is the command's mean velocity \[s\]: the limiter
+    /// bounds the next change of velocity over the time between the two steps' midpoints.
+    velocity_dt: f64,
     initialised: bool,
     t_run: f64,
     q: [f64; MAX_Q],
@@ -322,6 +325,7 @@ impl Controller {
             home_duration: 0.0,
             home_braking: false,
             last_dt: 1e-3,
+            velocity_dt: 1e-3,
             initialised: false,
             t_run: 0.0,
             q: [0.0; MAX_Q],
@@ -361,6 +365,8 @@ impl Controller {
     fn hold_at_measured(&mut self) {
         self.setpoint = self.measured;
         self.velocity = [0.0; MAX_DOF];
+        // At rest: the next step may change velocity by acc_max·dt, as it always could.
+        self.velocity_dt = self.last_dt;
     }
 
     /// Enters Fault for `code` (on joint or entry `index`); the first cause of a fault is
@@ -714,15 +720,23 @@ impl Controller {
 
         // Limit. The command state before this tick's step is kept: a send that fails did
         // not reach the robot, which goes on from the command it last received.
-        let (sent_setpoint, sent_velocity) = (self.setpoint, self.velocity);
+        let (sent_setpoint, sent_velocity, sent_velocity_dt) = (self.setpoint, self.velocity, self.velocity_dt);
         let mut limited = false;
         if !frozen {
             for j in 0..self.dofs {
-                let (p, v) = self.params.limits.step(j, self.setpoint[j], self.velocity[j], self.target[j], dt);
+                let (p, v) = self.params.limits.step(
+                    j,
+                    self.setpoint[j],
+                    self.velocity[j],
+                    self.target[j],
+                    dt,
+                    self.velocity_dt,
+                );
                 limited |= (p - self.target[j]).abs() > 1e-9;
                 self.setpoint[j] = p;
                 self.velocity[j] = v;
             }
+            self.velocity_dt = dt;
         }
 
         // Send (in Fault too: holding is a command as well).
@@ -733,6 +747,7 @@ impl Controller {
                 Err(e) => {
                     self.setpoint = sent_setpoint;
                     self.velocity = sent_velocity;
+                    self.velocity_dt = sent_velocity_dt;
                     self.fault(&mut report, e.fault_code(), None);
                     false
                 }

@@ -71,7 +71,8 @@ fn switch_run(name: &str, model: &Path, config: &str) -> Switch {
             let v1 = (w[1].setpoint[j] - w[0].setpoint[j]) / dt1;
             let v2 = (w[2].setpoint[j] - w[1].setpoint[j]) / dt2;
             v_ratio = v_ratio.max(v2.abs() / lim.vel_max[j]);
-            a_ratio = a_ratio.max(((v2 - v1) / dt2).abs() / lim.acc_max[j]);
+            // The two mean velocities hold at their steps' midpoints, (dt1 + dt2)/2 apart.
+            a_ratio = a_ratio.max(((v2 - v1) / (0.5 * (dt1 + dt2))).abs() / lim.acc_max[j]);
         }
     }
     let status = status(&d);
