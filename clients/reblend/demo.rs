@@ -77,11 +77,11 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 40.0, allow_negative_numbers = true)]
     seconds: f64,
     /// lwr-sim in lockstep: its next measurement leaves as soon as reblendd answered the
-    /// last, so the movement runs faster than real time, unchanged (the target still moves
-    /// in wall-clock time).
+    /// last, so the movement runs faster than real time, unchanged (the target moves on the
+    /// robot's clock, as in real time).
     #[arg(long)]
     lockstep: bool,
-    /// How long the target moves [s]; then it holds still, the weights settle on the
+    /// How long the target moves [s of robot time]; then it holds still, the weights settle on the
     /// static blend at the last q, and the movement ends.
     #[arg(long, default_value_t = 8.0, allow_negative_numbers = true)]
     move_seconds: f64,
@@ -276,14 +276,22 @@ pub fn run(a: DemoArgs) -> Result<()> {
     publisher.send(&path(0.0))?;
     std::thread::sleep(Duration::from_millis(50));
     start_when_granted(&daemon)?;
+    // The target moves on the robot's clock (reblendd's ticks, one per lwr-sim sample), so
+    // lockstep executes the scenario of real time: the target holds from --move-seconds
+    // on, well before the movement's end, and the movement settles at the q it holds. On
+    // the wall clock a lockstep movement would end while the target still moved, and a q
+    // sent after Done would not be the one the pose settled at.
+    let tick0 = daemon.status()?.tick;
+    let robot_time = |s: &ipc::Telemetry| s.tick.saturating_sub(tick0) as f64 * SAMPLE_TIME_S;
+    // In lockstep the robot's clock runs tens of times faster than the wall's: poll often
+    // enough to send at 10 Hz of robot time (a status call takes about 1 ms).
+    let poll = Duration::from_millis(if a.lockstep { 1 } else { 100 });
     let t0 = Instant::now();
-    let mut last_print = Instant::now();
+    let (mut next_send, mut next_print) = (UPDATE_PERIOD_S, 0.5);
     let mut unanswered = 0;
     let mut restarts = 0;
     loop {
-        let t = t0.elapsed().as_secs_f64();
-        publisher.send(&path(t.min(a.move_seconds)))?;
-        std::thread::sleep(Duration::from_millis(100));
+        std::thread::sleep(poll);
         // A loaded machine can starve the daemon's command thread for a while (its RT thread
         // runs on): say so and keep going, for a few calls.
         let s = match daemon.status() {
@@ -298,7 +306,13 @@ pub fn run(a: DemoArgs) -> Result<()> {
             }
             Err(e) => return Err(e.into()),
         };
-        if last_print.elapsed() >= Duration::from_millis(500) {
+        let t = robot_time(&s);
+        if t >= next_send {
+            publisher.send(&path(t.min(a.move_seconds)))?;
+            next_send = (t / UPDATE_PERIOD_S).floor() * UPDATE_PERIOD_S + UPDATE_PERIOD_S;
+        }
+        if t >= next_print {
+            next_print = t + 0.5;
             println!(
                 "  t = {t:4.1} s  {:<8} phase {:.2}  q = ({:.3}, {:.3})  weight {:.3}→{:.3} (entry {})  joints [rad] {}  wake {:5.1} µs  compute {:4.1} µs",
                 State::from_code(s.state).map_or("?", State::name),
@@ -312,7 +326,6 @@ pub fn run(a: DemoArgs) -> Result<()> {
                 s.wake_latency_ns as f64 / 1e3,
                 s.compute_ns as f64 / 1e3
             );
-            last_print = Instant::now();
         }
         if State::from_code(s.state) == Some(State::Fault) {
             println!("  the movement faulted: {}", s.last_fault.describe());
@@ -329,13 +342,19 @@ pub fn run(a: DemoArgs) -> Result<()> {
             start_when_granted(&daemon)?;
             continue;
         }
-        if State::from_code(s.state) == Some(State::Done) || t > a.seconds {
+        if State::from_code(s.state) == Some(State::Done) || t0.elapsed().as_secs_f64() > a.seconds {
             break;
         }
     }
     let s = daemon.status()?;
     finish(daemon, guard, sim_guard, &dir, s, Some(&model))
 }
+
+/// lwr-sim's sample time, one reblendd tick in robot pacing \[s\] (FRI's 1 ms cycle).
+const SAMPLE_TIME_S: f64 = 1e-3;
+
+/// How often the moving target is sent, in robot time \[s\] (10 Hz, the paper's rate).
+const UPDATE_PERIOD_S: f64 = 0.1;
 
 /// Restarts after a fault (the robot dropping to monitor mode) before the demo gives up.
 const MAX_RESTARTS: u32 = 3;
