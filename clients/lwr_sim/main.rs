@@ -523,7 +523,8 @@ struct PourHost {
     env_late: u64,
     trace_dir: Option<PathBuf>,
     trace: String,
-    pours: u32,
+    /// The number of the pour under way (its go's, or one past the last): its trace's name.
+    pours: u64,
     cycle: u64,
     /// A pour's go came, and its clock waits for the movement's first command.
     awaiting_motion: bool,
@@ -653,7 +654,7 @@ impl PourHost {
         if task == OutcomeTask::PourGo as u32 {
             self.cycle = 0;
             self.awaiting_motion = true;
-            self.pours += 1;
+            self.pours = self.world.pours();
             self.trace = String::from("t, cup_b_x, spout_x, tilt_deg, caught, spilled, balance\n");
         } else if task == OutcomeTask::Pour as u32
             && let Some(dir) = &self.trace_dir

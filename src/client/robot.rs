@@ -132,6 +132,9 @@ pub struct Executor {
     /// Set (by a Ctrl-C handler, say): the wait in progress stops the arm and fails with
     /// [`ClientError::Interrupted`] at its next poll.
     pub stop: Option<std::sync::Arc<AtomicBool>>,
+    /// Pours completed: the next is numbered one past (the robot draws its balance's noise
+    /// from the number, so a pour executed again after a failure reads the same noise).
+    pours: u64,
 }
 
 /// How often the executor polls the daemon's state.
@@ -208,7 +211,7 @@ impl Executor {
                 Err(e) => return Err(e),
             }
         };
-        Ok(Self { daemon, env, outcomes, alpha_model, phase_timeout: Duration::from_secs(300), stop: None })
+        Ok(Self { daemon, env, outcomes, alpha_model, phase_timeout: Duration::from_secs(300), stop: None, pours: 0 })
     }
 
     /// The daemon connection.
@@ -419,6 +422,11 @@ impl Executor {
     /// pour (its clock and lwr-sim's stream of cup B's position wait for the movement), start
     /// the movement, wait for Done, read the balance. With `watch`, the daemon's state
     /// (tick, q, top weights) is kept at every poll.
+    ///
+    /// The pours this executor completes are numbered 1, 2, … and the robot draws the
+    /// balance's noise from the number ([`crate::tasks::pour::World::go_numbered`]): a pour
+    /// that failed and is executed again keeps its number, and so the noise of its first
+    /// attempt and of the in-process `k`-th pour.
     pub fn execute_pour(
         &mut self,
         scene: &Scene,
@@ -472,7 +480,7 @@ impl Executor {
         let q0 = scene.q_at(0.0);
         self.home(held_q.unwrap_or(&q0))?;
         self.send_metric(metric, alpha_m)?;
-        self.outcomes.outcome(OutcomeTask::PourGo, &[])?;
+        self.outcomes.outcome(OutcomeTask::PourGo, &[(self.pours + 1) as f64])?;
         let started = self.daemon.status()?.tick;
         self.daemon.start()?;
         let mut trace = Vec::new();
@@ -492,6 +500,7 @@ impl Executor {
             },
         )?;
         let outcome = self.outcomes.outcome(OutcomeTask::Pour, &[])?;
+        self.pours += 1;
         Ok(PourExecution {
             execution: Execution {
                 outcome,

@@ -252,7 +252,9 @@ pub enum OutcomeTask {
     /// Pouring: refill cup A, zero the balance, start the scene's clock (and the 10 Hz
     /// stream of cup B's position to reblendd). lwr-sim holds the clock at 0 until the
     /// first command of the movement ([`crate::lwr::fri::MOVING_INT`]), so the scene's times
-    /// count from the movement's start. `q` is empty.
+    /// count from the movement's start. `q` is empty (the pour is numbered one past the
+    /// last), or holds the pour's number `k` (a whole number, 1 to 2^53), from which the
+    /// balance's noise is drawn ([`crate::tasks::pour::World::go_numbered`]).
     PourGo = 3,
     /// Pouring: only read the balance and where the corn is. `q` is empty.
     Pour = 4,
@@ -331,6 +333,10 @@ pub struct Outcome {
     pub message: Text,
 }
 
+/// The largest pour number a [`OutcomeTask::PourGo`] may carry (2^53: every whole number up
+/// to it is exact in an `f64`).
+pub const MAX_POUR_NUMBER: f64 = 9_007_199_254_740_992.0;
+
 impl OutcomeRequest {
     /// A request for `task` at `q` (at most [`MAX_Q`] components are sent).
     pub fn new(task: OutcomeTask, q: &[f64]) -> Self {
@@ -366,6 +372,14 @@ impl OutcomeRequest {
         }
         if task == OutcomeTask::PourScene {
             crate::tasks::pour::Scene::decode(q)?;
+        }
+        if task == OutcomeTask::PourGo {
+            match q {
+                [] => {}
+                [k] if *k >= 1.0 && *k <= MAX_POUR_NUMBER && k.fract() == 0.0 => {}
+                [k] => return Err(format!("pour number {k}: must be a whole number from 1 to 2^53")),
+                _ => return Err(format!("a pour's go takes at most its number, got {n} components")),
+            }
         }
         Ok((task, q))
     }
@@ -426,7 +440,11 @@ impl Outcome {
                                 w.set_scene(scene);
                             }
                         }
-                        OutcomeTask::PourGo => w.go(),
+                        OutcomeTask::PourGo => match q {
+                            // Validated by `decode`: a whole number in [1, 2^53].
+                            [k] => w.go_numbered(*k as u64),
+                            _ => w.go(),
+                        },
                         _ => {}
                     }
                     let m = w.masses();
@@ -1004,6 +1022,59 @@ mod tests {
         let o = Outcome::answer(&req(OutcomeTask::Pour, &[]), &home, 1, 1e-3, Some(&mut w));
         assert!((o.pour.time_s - 3.0).abs() < 1e-9 && (o.pour.cup_b_x - 0.95).abs() < 1e-9, "{:?}", o.pour);
         assert_eq!(o.pour.left, INITIAL_MASS, "the start pose holds cup A upright");
+    }
+
+    /// A go may carry the pour's number: the balance's noise is drawn from it, so a pour
+    /// executed again under its number reads what its first attempt (and the `k`-th pour of
+    /// a fresh world) read, whatever was poured in between.
+    #[test]
+    fn a_numbered_go_draws_the_balance_noise_of_its_number() {
+        use crate::tasks::pour::{Scene, World};
+        let home = crate::tasks::pour::start_pose().unwrap();
+        let go = |w: &mut World, q: &[f64]| {
+            Outcome::answer(&OutcomeRequest::new(OutcomeTask::PourGo, q), &home, 1, 1e-3, Some(w))
+        };
+        let readings = |w: &mut World| -> Vec<f64> {
+            (0..200)
+                .map(|_| {
+                    Outcome::answer(&OutcomeRequest::new(OutcomeTask::Pour, &[]), &home, 1, 1e-3, Some(&mut *w))
+                        .pour
+                        .balance
+                })
+                .collect()
+        };
+        let scene = Scene::still(0.2, 1.1);
+        let mut w = World::new(scene, 7);
+        for (bad, says) in [
+            (vec![0.0], "pour number 0"),
+            (vec![2.5], "pour number 2.5"),
+            (vec![-3.0], "pour number -3"),
+            (vec![2f64.powi(54)], "from 1 to 2^53"),
+            (vec![1.0, 2.0], "at most its number, got 2"),
+        ] {
+            let o = go(&mut w, &bad);
+            assert_eq!(o.code, ReplyCode::BadRequest as u32, "{bad:?}");
+            assert!(o.message.get().unwrap().contains(says), "{bad:?}: {:?}", o.message.get());
+        }
+        assert_eq!(w.pours(), 0, "a refused go starts nothing");
+        // The third pour of a fresh world, unnumbered...
+        let mut fresh = World::new(scene, 7);
+        for _ in 0..3 {
+            go(&mut fresh, &[]);
+        }
+        assert_eq!(fresh.pours(), 3);
+        let third = readings(&mut fresh);
+        // ...reads the noise of pour number 3 after five others, and not that of number 2.
+        for _ in 0..5 {
+            go(&mut w, &[]);
+        }
+        assert_eq!(go(&mut w, &[3.0]).code, ReplyCode::Ok as u32);
+        assert_eq!(w.pours(), 3);
+        assert_eq!(readings(&mut w), third);
+        go(&mut w, &[2.0]);
+        assert_ne!(readings(&mut w), third);
+        go(&mut w, &[]);
+        assert_eq!(w.pours(), 3, "an unnumbered go follows the last number");
     }
 
     #[test]

@@ -374,16 +374,24 @@ impl World {
         self.running = false;
     }
 
-    /// Refills cup A, empties cup B and starts the scene's clock: the pour begins (the
-    /// `k`-th since the world was made: the balance's noise restarts from `seed + k`).
+    /// Refills cup A, empties cup B and starts the scene's clock: the pour begins, numbered
+    /// one past the last (the `k`-th since the world was made: the balance's noise restarts
+    /// from `seed + k`).
     pub fn go(&mut self) {
+        self.go_numbered(self.pours + 1);
+    }
+
+    /// [`go`](Self::go) as pour number `k`: the balance's noise restarts from `seed + k`,
+    /// whatever was poured before. A pour executed again (after a fault) under its own
+    /// number reads the noise of its first attempt, and of the in-process `k`-th pour.
+    pub fn go_numbered(&mut self, k: u64) {
         self.set_scene(self.scene);
-        self.pours += 1;
-        self.rng = Rng::new(self.seed.wrapping_add(self.pours));
+        self.pours = k;
+        self.rng = Rng::new(self.seed.wrapping_add(k));
         self.running = true;
     }
 
-    /// Pours begun with [`go`](Self::go).
+    /// The number of the last pour begun ([`go`](Self::go): how many were begun).
     pub fn pours(&self) -> u64 {
         self.pours
     }

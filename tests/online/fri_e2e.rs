@@ -1012,18 +1012,22 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
     let ticks = after.tick - before.tick;
     assert!(ticks >= 4 * 17_000, "only {ticks} ticks for 4 executed pours of at least 17 s");
     assert_eq!(after.rt_allocations, 0);
-    if retries > 0 {
-        // A pour executed again is a new pour to lwr-sim, and the k-th pour draws the
-        // balance's noise from seed + k: every reading from the retried one on comes from
-        // another seed than its in-process twin's, so there is nothing to compare them by.
-        println!("{retries} roll-out(s) executed again (a fault or an unanswered call): readings not compared");
-        assert!(after.faults as usize <= retries, "{} faults, {retries} executed again", after.faults);
-        return;
-    }
+    // A pour executed again (after a fault or an unanswered call) keeps its number, and the
+    // robot draws the balance's noise from it: the k-th pour reads the in-process k-th
+    // pour's noise however many attempts it took.
+    assert!(
+        after.faults as usize <= retries,
+        "{} faults, {retries} executed again; the last: {:?}",
+        after.faults,
+        after.last_fault
+    );
     // The balance rounds to 1 g: a caught mass within 1e-7 kg of the rounding boundary may
     // read 1 g apart (about one pour in 5000); every other reading is the same.
     let differ = on.iter().zip(&off).filter(|(a, b)| a.3 != b.3).count();
-    println!("online vs in-process: {differ} of {} rewards differ, none executed again; lwr-sim: {summary}", on.len());
+    println!(
+        "online vs in-process: {differ} of {} rewards differ, {retries} executed again; lwr-sim: {summary}",
+        on.len()
+    );
     // The pours are the in-process ones only if every sample of cup B reached the tick it
     // was meant for; one applied late moves the cup a tick later and changes the roll-out.
     let late = field(&summary, "env_late");
@@ -1034,7 +1038,6 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
             assert!((x - y).abs() < 1e-9, "θ diverged: {a:?} vs {b:?}");
         }
     }
-    assert_eq!(after.faults, 0, "the last: {:?}; lwr-sim: {summary}", after.last_fault);
 }
 
 #[test]
