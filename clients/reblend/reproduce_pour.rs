@@ -19,6 +19,8 @@
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -204,6 +206,8 @@ struct Robot {
     wall: f64,
     /// Pours executed again after a fault cut them short, with the causes.
     retried: Vec<String>,
+    /// Set by Ctrl-C: the pour in progress stops the arm and the experiment ends.
+    stop: Arc<AtomicBool>,
 }
 
 impl Robot {
@@ -224,8 +228,7 @@ impl Robot {
         &mut self,
         f: &mut dyn FnMut(&mut Executor) -> Result<PourExecution, reblend::client::ClientError>,
     ) -> Result<PourExecution> {
-        let never = std::sync::atomic::AtomicBool::new(false);
-        let x = crate::robot_task::retrying(&mut self.exec, &never, &mut self.retried, "executing a pour", f)
+        let x = crate::robot_task::retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a pour", f)
             .map_err(anyhow::Error::msg)?;
         self.executions += 1;
         self.limited += x.execution.limited_ticks;
@@ -463,9 +466,18 @@ pub fn run(a: PourSettings) -> Result<()> {
             trace_dir.display().to_string(),
         ],
     )?;
-    let exec = crate::learn_cmd::loaded_executor(&instance, &model_path, &model)?;
+    // Ctrl-C from here on stops the arm at the next poll and ends the experiment; the
+    // session (dropped) then stops reblendd and lwr-sim and keeps their logs. Without the
+    // handler a SIGINT ended this process at once and left both running.
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
+    }
+    let mut exec = crate::learn_cmd::loaded_executor(&instance, &model_path, &model)?;
+    exec.stop = Some(stop.clone());
     exec.daemon().set_alpha_s(alpha_s)?;
-    let mut robot = Robot { exec, executions: 0, limited: 0, wall: 0.0, retried: Vec::new() };
+    let mut robot = Robot { exec, executions: 0, limited: 0, wall: 0.0, retried: Vec::new(), stop };
     // The in-process twin: same model, same glide, the k-th pour with the k-th noise seed.
     let mut twin = PourTask::new(&model, NOISE_SEED).map_err(|e| anyhow::anyhow!(e))?;
     twin.glide.1 = alpha_s;

@@ -1040,6 +1040,68 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
     }
 }
 
+/// Ctrl-C while `reblend reproduce pouring` executes on the robot stops the arm, ends the
+/// run saying it was interrupted and where the session's files are, and stops its reblendd
+/// and lwr-sim. Before, no handler: SIGINT ended the process at once, mid-movement.
+#[test]
+fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("reproduce-pouring-int");
+    let out = dir.join("out");
+    let err = dir.join("stderr");
+    let mut run = crate::util::ChildGuard(
+        Command::new(env!("CARGO_BIN_EXE_reblend"))
+            .args(["reproduce", "pouring", "--out-dir", out.to_str().unwrap()])
+            .args(["--held-out", "3", "--updates", "1", "--validation", "3"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&err).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    let instance = format!("reproduce-pour-{}", run.0.id());
+    // The in-process candidates come first; then the session, then the executed pours.
+    let t0 = Instant::now();
+    let daemon = loop {
+        assert!(run.0.try_wait().unwrap().is_none(), "ended early: {}", std::fs::read_to_string(&err).unwrap());
+        assert!(t0.elapsed() < Duration::from_secs(300), "no robot session within 300 s");
+        if let Ok(d) = reblend::client::Daemon::connect(&instance)
+            && d.status().is_ok()
+        {
+            break d;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let t0 = Instant::now();
+    loop {
+        assert!(t0.elapsed() < Duration::from_secs(120), "the robot never moved");
+        if daemon.status().is_ok_and(|s| s.state == State::Running as u32) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // SAFETY: kill(2) on our own child, not yet reaped.
+    unsafe { libc::kill(run.0.id() as i32, libc::SIGINT) };
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = run.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "still running 30 s after Ctrl-C");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let said = std::fs::read_to_string(&err).unwrap();
+    assert!(!status.success(), "an interrupted run must not report success");
+    assert!(said.contains("interrupted while") && said.contains("stopping"), "the arm was not stopped: {said}");
+    assert!(said.contains("the robot session (files kept in"), "{said}");
+    assert!(!out.join("results.json").exists(), "no results from an interrupted run");
+    let t0 = Instant::now();
+    while !crate::hostile::processes_of(&instance).is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(15), "left running: {:?}", crate::hostile::processes_of(&instance));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 #[test]
 fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
     let _one = one_robot_at_a_time();

@@ -339,7 +339,7 @@ fn the_demo_refuses_an_instance_another_daemon_serves_and_leaves_it_running() {
 }
 
 /// The processes of the instance `instance` still running (by their `--instance` argument).
-fn processes_of(instance: &str) -> Vec<(i32, String)> {
+pub(crate) fn processes_of(instance: &str) -> Vec<(i32, String)> {
     let mut found = Vec::new();
     for e in std::fs::read_dir("/proc").unwrap().flatten() {
         let Some(pid) = e.file_name().to_str().and_then(|n| n.parse::<i32>().ok()) else { continue };
