@@ -136,7 +136,17 @@ fn run(args: Args) -> Result<()> {
             SimLink::Udp { sock, remote: cfg.remote, foreign: 0 }
         }
         LinkKind::Iceoryx2 => SimLink::Iox(Box::new(open_iox(&args.instance).map_err(|e| anyhow!(e))?)),
-        LinkKind::Iceoryx2Board => SimLink::Board(Box::new(open_board(&args.instance).map_err(|e| anyhow!(e))?)),
+        LinkKind::Iceoryx2Board => {
+            let end = open_board(&args.instance).map_err(|e| anyhow!(e))?;
+            let stop = stop.clone();
+            reblend::ipc::board::watch_for_older_builds(
+                "lwr-sim",
+                &args.instance,
+                std::time::Duration::from_secs(60),
+                move || stop.load(Ordering::Relaxed),
+            );
+            SimLink::Board(Box::new(end))
+        }
     };
     let outcomes = open_outcomes(&args.instance);
     if let Some(w) = &args.world {

@@ -101,6 +101,57 @@ fn event(node: &Node<BoardIpc>, name: &str) -> Result<Event, String> {
         .map_err(|e| format!("{name}: {e:?}"))
 }
 
+/// What to say when `instance`'s robot-link boards exist under iceoryx2's default file
+/// prefix (`iox2_`), or `None`. Only builds from before the futex event (ARCHITECTURE
+/// decision 49) made them there; this build's boards live under
+/// [`super::futex::BOARD_PREFIX`], so the two ends never meet and both would only time out.
+/// A dead process's boards are removed by [`super::remove_stale_resources`]: what is left
+/// is a live peer's.
+pub fn older_build_peer(instance: &str) -> Option<String> {
+    use iceoryx2::service::Service as _;
+    let config = super::iceoryx_config().ok()?;
+    let names = ServiceNames::new(instance);
+    let found = [&names.robot_msr_board, &names.robot_cmd_board].into_iter().any(|name| {
+        service_name(name).is_ok_and(|sn| {
+            iceoryx2::service::ipc::Service::does_exist(&sn, &config, MessagingPattern::Blackboard).unwrap_or(false)
+        })
+    });
+    found.then(|| {
+        format!(
+            "instance '{instance}' has blackboard robot-link boards under iceoryx2's default prefix (iox2_): \
+             a reblendd or lwr-sim built before the futex event made them, and it cannot meet this build's \
+             ({}): build both from one tree",
+            super::futex::BOARD_PREFIX
+        )
+    })
+}
+
+/// Watches for [`older_build_peer`] on a thread of its own, once a second for `for_`,
+/// until `stop` says so: the first finding goes to stderr, prefixed `who: `, and ends the
+/// watch. Either end may start first, so a check at open alone would miss a peer that
+/// came later.
+pub fn watch_for_older_builds(
+    who: &'static str,
+    instance: &str,
+    for_: std::time::Duration,
+    stop: impl Fn() -> bool + Send + 'static,
+) {
+    let instance = instance.to_string();
+    let spawned = std::thread::Builder::new().name(format!("{who}-builds")).spawn(move || {
+        let until = std::time::Instant::now() + for_;
+        while std::time::Instant::now() < until && !stop() {
+            if let Some(msg) = older_build_peer(&instance) {
+                eprintln!("{who}: {msg}");
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_secs(1));
+        }
+    });
+    if let Err(e) = spawned {
+        eprintln!("{who}: could not start the thread that looks for an older build's link: {e}");
+    }
+}
+
 /// One side of the blackboard robot link: writes its direction, reads the other.
 pub struct BoardEnd {
     // Field order is drop order: handles before their ports, ports before the services.

@@ -551,7 +551,10 @@ pub struct Telemetry {
     pub last_reject: u32,
     /// Components used in `q`.
     pub q_dim: u32,
-    /// Current environment state.
+    /// Current environment state: the newest valid one applied. While Running the blend
+    /// glides toward it; in Done it is what the next start blends at, and the pose held may
+    /// be the static blend of an earlier q (an update after the movement settled does not
+    /// move it: `top_weight` then differs from `top_target`).
     pub q: [f64; MAX_Q],
     /// Indices of the largest weights.
     pub top_index: [u32; TOP_WEIGHTS],

@@ -465,3 +465,26 @@ fn an_early_return_keeps_the_cycles_deadline() {
     link.try_measure(&mut q).unwrap();
     assert_eq!(q, [0.5; 7]);
 }
+
+/// A peer of a build from before the futex event keeps its boards under iceoryx2's default
+/// prefix, where this build's ends never look: both would just time out. The boards are
+/// found there and named, and this build's own boards are not taken for them.
+#[test]
+fn boards_under_iceoryx2s_default_prefix_are_named_as_an_older_build() {
+    use iceoryx2::prelude::*;
+    use reblend::ipc::board::{BoardEnd, older_build_peer};
+    let instance = format!("t{}-older-build", std::process::id());
+    assert_eq!(older_build_peer(&instance), None, "nothing on this instance yet");
+    let ours = BoardEnd::open(&format!("{instance}-new"), &instance, true).unwrap();
+    assert_eq!(older_build_peer(&instance), None, "this build's boards are under its own prefix");
+    drop(ours);
+    // What an older build made: the measurement board as an `ipc::Service` blackboard.
+    let node = reblend::ipc::node(&format!("{instance}-old")).unwrap();
+    let names = reblend::ipc::ServiceNames::new(&instance);
+    let name: ServiceName = names.robot_msr_board.as_str().try_into().unwrap();
+    let board = node.service_builder(&name).blackboard_creator::<u64>().add::<u64>(0, 0).create().unwrap();
+    let said = older_build_peer(&instance).expect("the older build's board is found");
+    assert!(said.contains(&instance) && said.contains("iox2_") && said.contains("rbx2_"), "{said}");
+    drop(board);
+    assert_eq!(older_build_peer(&instance), None, "gone with its service");
+}
