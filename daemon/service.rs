@@ -17,8 +17,6 @@ use reblend::sys::EventFd;
 use crate::commands::{Prepared, RtClient, prepare};
 
 const RING: usize = 64;
-/// How long after start reblendd looks for a peer of an older build on the blackboard link.
-const OLDER_BUILD_WATCH: Duration = Duration::from_secs(60);
 const STATS_RING: usize = 1 << 16;
 const ENV_RING: usize = 1 << 14;
 
@@ -132,7 +130,7 @@ pub fn run(cfg: Config) -> Result<()> {
     if cfg.link == reblend::config::daemon::Link::Iceoryx2Board {
         // From this thread, not the RT one: a thread inherits its creator's SCHED_FIFO.
         let shared = shared.clone();
-        reblend::ipc::board::watch_for_older_builds("reblendd", &cfg.instance, OLDER_BUILD_WATCH, move || {
+        reblend::ipc::board::watch_for_older_builds("reblendd", &cfg.instance, move || {
             shared.shutdown.load(Ordering::Relaxed)
         });
     }

@@ -139,12 +139,10 @@ fn run(args: Args) -> Result<()> {
         LinkKind::Iceoryx2Board => {
             let end = open_board(&args.instance).map_err(|e| anyhow!(e))?;
             let stop = stop.clone();
-            reblend::ipc::board::watch_for_older_builds(
-                "lwr-sim",
-                &args.instance,
-                std::time::Duration::from_secs(60),
-                move || stop.load(Ordering::Relaxed),
-            );
+            // Before the real-time setup below: the watch is no SCHED_FIFO thread.
+            reblend::ipc::board::watch_for_older_builds("lwr-sim", &args.instance, move || {
+                stop.load(Ordering::Relaxed)
+            });
             SimLink::Board(Box::new(end))
         }
     };

@@ -468,7 +468,8 @@ pub fn run(a: PourSettings) -> Result<()> {
     )?;
     // Ctrl-C from here on stops the arm at the next poll and ends the experiment; the
     // session (dropped) then stops reblendd and lwr-sim and keeps their logs. Without the
-    // handler a SIGINT ended this process at once and left both running.
+    // handler a SIGINT ended this process at once, mid-movement (PDEATHSIG then took both
+    // down, with nothing said).
     let stop = Arc::new(AtomicBool::new(false));
     {
         let s = stop.clone();

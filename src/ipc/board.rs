@@ -126,19 +126,18 @@ pub fn older_build_peer(instance: &str) -> Option<String> {
     })
 }
 
-/// Watches for [`older_build_peer`] on a thread of its own, once a second for `for_`,
-/// until `stop` says so: the first finding goes to stderr, prefixed `who: `, and ends the
-/// watch. Either end may start first, so a check at open alone would miss a peer that
-/// came later.
-pub fn watch_for_older_builds(
-    who: &'static str,
-    instance: &str,
-    for_: std::time::Duration,
-    stop: impl Fn() -> bool + Send + 'static,
-) {
+/// How long after its start an end looks for [`older_build_peer`].
+pub const OLDER_BUILD_WATCH: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// Watches for [`older_build_peer`] on a thread of its own, once a second for
+/// [`OLDER_BUILD_WATCH`], until `stop` says so: the first finding goes to stderr, prefixed
+/// `who: `, and ends the watch. Either end may start first, so a check at open alone would
+/// miss a peer that came later. Call it from a thread that is not SCHED_FIFO: a thread
+/// inherits its creator's policy.
+pub fn watch_for_older_builds(who: &'static str, instance: &str, stop: impl Fn() -> bool + Send + 'static) {
     let instance = instance.to_string();
     let spawned = std::thread::Builder::new().name(format!("{who}-builds")).spawn(move || {
-        let until = std::time::Instant::now() + for_;
+        let until = std::time::Instant::now() + OLDER_BUILD_WATCH;
         while std::time::Instant::now() < until && !stop() {
             if let Some(msg) = older_build_peer(&instance) {
                 eprintln!("{who}: {msg}");

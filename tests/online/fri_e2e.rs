@@ -600,6 +600,27 @@ fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot()
     assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
 }
 
+/// A robot of a build from before the futex event keeps the board link under iceoryx2's
+/// default prefix and never meets this build's reblendd: the daemon's log says so, instead
+/// of both ends only timing out. The older build's board is made here as it made it.
+#[test]
+fn reblendd_names_a_blackboard_peer_of_an_older_build() {
+    use iceoryx2::prelude::*;
+    let models = TempDir::new("older-build-models");
+    let d = Daemon::start("older-build", &fri_config(Link::Board), &["--model", &model(&models)]);
+    let node = reblend::ipc::node(&format!("{}-old-robot", d.instance)).unwrap();
+    let names = reblend::ipc::ServiceNames::new(&d.instance);
+    let name: ServiceName = names.robot_cmd_board.as_str().try_into().unwrap();
+    let _board = node.service_builder(&name).blackboard_creator::<u64>().add::<u64>(0, 0).create().unwrap();
+    let t0 = Instant::now();
+    while !d.log().contains("default prefix (iox2_)") {
+        assert!(t0.elapsed() < Duration::from_secs(10), "not named within 10 s:\n{}", d.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(d.log().contains(&format!("instance '{}'", d.instance)), "{}", d.log());
+    d.ok(&["shutdown"]);
+}
+
 /// Lockstep (#14): lwr-sim sends the next measurement as soon as the answer to the last is
 /// in, so a robot-paced reblendd executes the movement faster than real time, unchanged —
 /// one tick per measurement, no missed period (every tick steps exactly one sample time,
