@@ -1054,9 +1054,15 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
     let late = field(&summary, "env_late");
     assert_eq!(late, "0", "lwr-sim applied {late} samples of cup B's position late: {summary}");
     assert!(differ <= 1, "{on:?}\n{off:?}");
+    // θ is the same up to and including the row whose reading rounded the other way: the
+    // update after it weighs that reward, so from there on θ may differ by right.
     for (a, b) in on.iter().zip(&off) {
         for (x, y) in a.2.iter().zip(&b.2) {
             assert!((x - y).abs() < 1e-9, "θ diverged: {a:?} vs {b:?}");
+        }
+        if a.3 != b.3 {
+            println!("a reading 1 g apart at {a:?} vs {b:?}: θ not compared after it");
+            break;
         }
     }
 }
