@@ -999,8 +999,9 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
         1e9,
         "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n",
         // The default 5 ms is no wait on a machine busy with the other tests, and a sample
-        // applied a tick late pours differently. Well under the daemon's robot.timeout
-        // (500 ms), which the wait delays the next measurement by at most.
+        // applied a tick late pours differently. Longer than this daemon's robot.timeout
+        // (50 ms): a sample not taken that long faults the link, and the pour is executed
+        // again under its number.
         "[world]\nlockstep_env_wait = \"200ms\"\n",
         &["--world", "pour", "--pour-seed", "1"],
     );
@@ -1049,16 +1050,21 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
         "online vs in-process: {differ} of {} rewards differ, {retries} executed again; lwr-sim: {summary}",
         on.len()
     );
-    // The pours are the in-process ones only if every sample of cup B reached the tick it
-    // was meant for; one applied late moves the cup a tick later and changes the roll-out.
-    let late = field(&summary, "env_late");
-    assert_eq!(late, "0", "lwr-sim applied {late} samples of cup B's position late: {summary}");
-    assert!(differ <= 1, "{on:?}\n{off:?}");
+    // A sample of cup B that reblendd took late moves the cup a tick later and changes the
+    // roll-out, unless the whole host stalled meanwhile (nothing moved: CI saw env_late 1
+    // with every reading the same). With a late sample no reading may differ, so that a
+    // difference is not put down to rounding; without one, one may.
+    let late: u64 = field(&summary, "env_late").parse().unwrap();
+    let allowed = if late == 0 { 1 } else { 0 };
+    assert!(
+        differ <= allowed,
+        "{differ} readings differ, {late} samples of cup B's position applied late: {summary}\n{on:?}\n{off:?}"
+    );
     // θ is the same up to and including the row whose reading rounded the other way: the
     // update after it weighs that reward, so from there on θ may differ by right.
     for (a, b) in on.iter().zip(&off) {
         for (x, y) in a.2.iter().zip(&b.2) {
-            assert!((x - y).abs() < 1e-9, "θ diverged: {a:?} vs {b:?}");
+            assert!((x - y).abs() < 1e-9, "θ diverged ({late} samples applied late): {a:?} vs {b:?}");
         }
         if a.3 != b.3 {
             println!("a reading 1 g apart at {a:?} vs {b:?}: θ not compared after it");
