@@ -531,8 +531,6 @@ struct PourHost {
     env_late: u64,
     trace_dir: Option<PathBuf>,
     trace: String,
-    /// The number of the pour under way (its go's, or one past the last): its trace's name.
-    pours: u64,
     cycle: u64,
     /// A pour's go came, and its clock waits for the movement's first command.
     awaiting_motion: bool,
@@ -559,7 +557,6 @@ impl PourHost {
             env_late: 0,
             trace_dir,
             trace: String::new(),
-            pours: 0,
             cycle: 0,
             awaiting_motion: false,
         }
@@ -635,7 +632,7 @@ impl PourHost {
                     if self.env_late < 10 {
                         eprintln!(
                             "lwr-sim: pouring world: pour {} at {:.1} s: reblendd took cup B's position no sooner than {wait:?}: it applies it late (counted)",
-                            self.pours,
+                            self.world.pours(),
                             self.world.time()
                         );
                     }
@@ -662,13 +659,13 @@ impl PourHost {
         if task == OutcomeTask::PourGo as u32 {
             self.cycle = 0;
             self.awaiting_motion = true;
-            self.pours = self.world.pours();
             self.trace = String::from("t, cup_b_x, spout_x, tilt_deg, caught, spilled, balance\n");
         } else if task == OutcomeTask::Pour as u32
             && let Some(dir) = &self.trace_dir
             && !self.trace.is_empty()
         {
-            let path = dir.join(format!("pour-{}.csv", self.pours));
+            // The pour's number (its go's): the in-process pour with the same noise.
+            let path = dir.join(format!("pour-{}.csv", self.world.pours()));
             if let Err(e) = std::fs::write(&path, &self.trace) {
                 eprintln!("lwr-sim: writing {}: {e}", path.display());
             }

@@ -200,8 +200,8 @@ pub fn fit_model() -> Result<(Model, Demos)> {
 }
 
 struct Robot {
+    /// Its pour count ([`Executor::pours`]) is the executions', and the last one's number.
     exec: Executor,
-    executions: usize,
     limited: u64,
     wall: f64,
     /// Pours executed again after a fault cut them short, with the causes.
@@ -230,7 +230,6 @@ impl Robot {
     ) -> Result<PourExecution> {
         let x = crate::robot_task::retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a pour", f)
             .map_err(anyhow::Error::msg)?;
-        self.executions += 1;
         self.limited += x.execution.limited_ticks;
         self.wall += x.execution.wall_s;
         Ok(x)
@@ -478,7 +477,7 @@ pub fn run(a: PourSettings) -> Result<()> {
     let mut exec = crate::learn_cmd::loaded_executor(&instance, &model_path, &model)?;
     exec.stop = Some(stop.clone());
     exec.daemon().set_alpha_s(alpha_s)?;
-    let mut robot = Robot { exec, executions: 0, limited: 0, wall: 0.0, retried: Vec::new(), stop };
+    let mut robot = Robot { exec, limited: 0, wall: 0.0, retried: Vec::new(), stop };
     // The in-process twin: same model, same glide, the k-th pour with the k-th noise seed.
     let mut twin = PourTask::new(&model, NOISE_SEED).map_err(|e| anyhow::anyhow!(e))?;
     twin.glide.1 = alpha_s;
@@ -492,7 +491,7 @@ pub fn run(a: PourSettings) -> Result<()> {
     for (k, q) in held_out.iter().enumerate() {
         let scene = Scene::still(q[0], q[1]);
         let x = robot.pour(&scene, &learned, learned_alpha, false)?;
-        twin.pours = robot.executions as u64 - 1;
+        twin.pours = robot.exec.pours() - 1;
         let t = twin.run(&scene, &learned, learned_alpha).map_err(|e| anyhow::anyhow!(e))?;
         // The nearest neighbour as the paper ran it: the nearest entries (in the state
         // scaled by the paper's ranges) each executed alone, the best kept.
@@ -554,12 +553,12 @@ pub fn run(a: PourSettings) -> Result<()> {
     let mut trials = Vec::new();
     for (name, scene) in &scenes {
         let x = robot.pour(scene, &learned, learned_alpha, true)?;
-        twin.pours = robot.executions as u64 - 1;
+        twin.pours = robot.exec.pours() - 1;
         let t = twin.run(scene, &learned, learned_alpha).map_err(|e| anyhow::anyhow!(e))?;
         let status = robot.exec.daemon().status()?;
         let target = scene.m_at(f64::INFINITY);
         let csv = format!("trial_{}.csv", trials.len() + 1);
-        let src = trace_dir.join(format!("pour-{}.csv", robot.executions));
+        let src = trace_dir.join(format!("pour-{}.csv", robot.exec.pours()));
         let mut trace = std::fs::read_to_string(&src).with_context(|| format!("reading {}", src.display()))?;
         trace = merge_weights(&trace, &x, db.len());
         std::fs::write(a.out_dir.join(&csv), &trace)?;
@@ -581,7 +580,8 @@ pub fn run(a: PourSettings) -> Result<()> {
         });
     }
     let rt_allocations = robot.exec.daemon().status()?.rt_allocations;
-    let (executions, limited, wall, retried) = (robot.executions, robot.limited, robot.wall, robot.retried.clone());
+    let (executions, limited, wall, retried) =
+        (robot.exec.pours() as usize, robot.limited, robot.wall, robot.retried.clone());
     drop(robot);
     let sim_summary = session.finish().trim().to_string();
     let _ = std::fs::remove_dir_all(&work);

@@ -219,6 +219,12 @@ impl Executor {
         &self.daemon
     }
 
+    /// The pours this executor completed: the last one's number (see
+    /// [`execute_pour`](Self::execute_pour)), and so the robot's trace name for it.
+    pub fn pours(&self) -> u64 {
+        self.pours
+    }
+
     /// The robot's outcome service.
     pub fn outcomes(&self) -> &RobotOutcomes {
         &self.outcomes
