@@ -362,7 +362,7 @@ fn statistics_to_a_full_file_system_report_an_error_and_the_loop_goes_on() {
         println!("SKIPPED: mounting a tmpfs needs root");
         return;
     }
-    let d = Daemon::start("stats-full", CONFIG, &[]);
+    let mut d = Daemon::start("stats-full", CONFIG, &[]);
     let mnt = d.dir.join("stats");
     let ok = Command::new("mount").args(["-t", "tmpfs", "-o", "size=256k", "tmpfs"]).arg(&mnt).status().unwrap();
     assert!(ok.success(), "mount tmpfs");
@@ -384,7 +384,14 @@ fn statistics_to_a_full_file_system_report_an_error_and_the_loop_goes_on() {
     assert!(msg.contains("No space left"), "{msg}");
     assert_eq!(std::fs::read_to_string(mnt.join("compute.hgrm")).unwrap(), good, "the old file is intact");
     ticks_on(&d, &before);
-    drop(d); // before the unmount
+    // The daemon first, then the unmount, then its directory (dropping `d` removes it;
+    // a directory with a file system mounted on it is not removed, and stayed behind).
+    if let Some(mut c) = d.child.take() {
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    drop(_guard);
+    drop(d);
 }
 
 #[test]

@@ -1086,6 +1086,8 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
         Command::new(env!("CARGO_BIN_EXE_reblend"))
             .args(["reproduce", "pouring", "--out-dir", out.to_str().unwrap()])
             .args(["--held-out", "3", "--updates", "1", "--validation", "3"])
+            // The session's files it keeps go under the test's directory.
+            .env("TMPDIR", dir.path())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(&err).unwrap())
@@ -1126,7 +1128,8 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let said = std::fs::read_to_string(&err).unwrap();
     assert!(!status.success(), "an interrupted run must not report success");
     assert!(said.contains("interrupted while") && said.contains("stopping"), "the arm was not stopped: {said}");
-    assert!(said.contains("the robot session (files kept in"), "{said}");
+    let kept = format!("the robot session (files kept in {}", dir.path().display());
+    assert!(said.contains(&kept), "expected {kept:?}: {said}");
     assert!(!out.join("results.json").exists(), "no results from an interrupted run");
     let t0 = Instant::now();
     while !crate::hostile::processes_of(&instance).is_empty() {

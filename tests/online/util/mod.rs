@@ -53,10 +53,12 @@ impl Drop for TempDir {
 }
 
 /// Runs `reblend` with `args` in `dir`, waiting at most `deadline`; a child still
-/// running then is killed and reaped, and the test fails.
+/// running then is killed and reaped, and the test fails. Its temporary files (a
+/// reproduce's work directory, a demo's default `--dir`) go under `dir` too (`TMPDIR`),
+/// so what a failed or interrupted run keeps goes with the test's directory.
 pub fn reblend(dir: &Path, args: &[&str], deadline: Duration) -> Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_reblend"));
-    c.args(args).current_dir(dir).stdin(Stdio::null());
+    c.args(args).current_dir(dir).env("TMPDIR", dir).stdin(Stdio::null());
     output_within(c, deadline)
 }
 
