@@ -18,6 +18,14 @@ use crate::service::Shared;
 /// Events the ring holds: 4 s of ticks at 1 kHz (the recorder drains it every 2 ms).
 pub const RING: usize = 4096;
 
+/// How often a recorder that records drains the ring.
+const DRAIN_EVERY: Duration = Duration::from_millis(2);
+
+/// The recorder's longest sleep while nothing is recorded: the RT thread pushes no events
+/// then, and a start request wakes it at once. (It drained every 2 ms regardless, 500
+/// wake-ups a second beside the RT thread.)
+const IDLE: Duration = Duration::from_millis(100);
+
 /// The models the recorder may need to attach: the one in force, and the one a swap in
 /// flight brings (set before the swap is handed to the RT thread, so the recorder has it
 /// when the RT thread's swap event arrives).
@@ -98,7 +106,7 @@ pub fn recorder_thread(
     let mut active: Option<Active> = None;
     let mut flushed = Instant::now();
     loop {
-        let msg = rx.recv_timeout(Duration::from_millis(2));
+        let msg = rx.recv_timeout(if active.is_some() { DRAIN_EVERY } else { IDLE });
         drain(&mut events, &mut active, &models);
         // A daemon killed while recording leaves a file readable up to its last chunk.
         if flushed.elapsed() >= reblend::record::FLUSH_EVERY {

@@ -74,6 +74,7 @@ pub fn run(cfg: Config) -> Result<()> {
     let (garbage_tx, mut garbage_rx) = rtrb::RingBuffer::<Garbage>::new(RING);
     let (mut stats_tx, mut stats_rx) = rtrb::RingBuffer::<TickSample>::new(STATS_RING);
     let (tel_tx, tel_rx) = rtrb::RingBuffer::<Telemetry>::new(RING);
+    let tel_ready = Arc::new(EventFd::new().context("creating the telemetry eventfd")?);
     let (mut env_tx, mut env_rx) = rtrb::RingBuffer::<EnvUpdate>::new(ENV_RING);
     let (hops_tx, hops_rx) = rtrb::RingBuffer::<u64>::new(ENV_RING);
     // Touch every page of the large rings now: otherwise the RT thread takes a page fault
@@ -110,7 +111,7 @@ pub fn run(cfg: Config) -> Result<()> {
             .spawn(move || crate::stats::stats_thread(cfg, shared, stats_rx, hops_rx, write_rx))?
     };
     let rt = {
-        let (cfg, shared, ready) = (cfg.clone(), shared.clone(), reply_ready.clone());
+        let (cfg, shared, ready, tel_ready) = (cfg.clone(), shared.clone(), reply_ready.clone(), tel_ready.clone());
         std::thread::Builder::new().name("reblendd-rt".into()).spawn(move || {
             let ports = LoopPorts {
                 commands: cmd_rx,
@@ -119,6 +120,7 @@ pub fn run(cfg: Config) -> Result<()> {
                 garbage: garbage_tx,
                 samples: stats_tx,
                 telemetry: tel_tx,
+                telemetry_ready: tel_ready,
                 env: env_rx,
                 env_dropped: shared.env_dropped.clone(),
                 heartbeat: shared.heartbeat.clone(),
@@ -144,7 +146,7 @@ pub fn run(cfg: Config) -> Result<()> {
         let (shared, names, instance) = (shared.clone(), names.clone(), cfg.instance.clone());
         std::thread::Builder::new()
             .name("reblendd-telemetry".into())
-            .spawn(move || crate::telemetry::telemetry_thread(&instance, &names, shared, tel_rx))?
+            .spawn(move || crate::telemetry::telemetry_thread(&instance, &names, shared, tel_rx, tel_ready))?
     };
     let setup_deadline = Instant::now() + Duration::from_secs(10);
     let up = || shared.rt_ready.load(Ordering::SeqCst) && shared.ingest_ready.load(Ordering::SeqCst);

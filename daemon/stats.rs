@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::sync::mpsc::RecvTimeoutError;
 use std::time::Duration;
 
 use reblend::config::daemon::Config;
@@ -32,8 +33,14 @@ fn histograms(period_ns: u64) -> HistogramSet {
     )
 }
 
-/// The statistics thread batches: it wakes every 5 ms and drains what the RT thread pushed
-/// (a wake per tick would cost the RT thread's tail, ARCHITECTURE.md).
+/// How often the statistics thread drains the rings without a request: 500 samples at
+/// 10 kHz, in rings of 65536 ticks and 16384 env hops.
+const DRAIN_EVERY: Duration = Duration::from_millis(50);
+
+/// The statistics thread batches: it drains what the RT thread pushed every
+/// [`DRAIN_EVERY`], and at once when a `write-stats` request comes (a wake per tick would
+/// cost the RT thread's tail, ARCHITECTURE.md; so did its former 5 ms timer, 200 wake-ups
+/// a second).
 pub fn stats_thread(
     cfg: Config,
     shared: Arc<Shared>,
@@ -63,9 +70,10 @@ pub fn stats_thread(
         Ok(format!("wrote {} ({ticks} ticks, {missed} missed periods; values in µs)", names.join(", ")))
     };
     let dir = cfg.stats_dir.clone();
+    let mut woken_by = None;
     loop {
         drain(&mut h, &mut missed, &mut rx);
-        while let Ok(StatsRequest { reset, reply }) = write_rx.try_recv() {
+        while let Some(StatsRequest { reset, reply }) = woken_by.take().or_else(|| write_rx.try_recv().ok()) {
             let r = match &dir {
                 Some(d) => write(&h, missed, d),
                 None => Err("statistics are disabled (stats.dir = \"\" or --stats-dir \"\")".into()),
@@ -87,7 +95,18 @@ pub fn stats_thread(
             drain(&mut h, &mut missed, &mut rx);
             break;
         }
-        std::thread::sleep(Duration::from_millis(5));
+        // Until a request (drained first, so the files hold every tick before it) or the
+        // next batch.
+        woken_by = match write_rx.recv_timeout(DRAIN_EVERY) {
+            Ok(request) => Some(request),
+            Err(RecvTimeoutError::Timeout) => None,
+            // No one can ask any more (the daemon is stopping): batches until the RT
+            // thread is gone.
+            Err(RecvTimeoutError::Disconnected) => {
+                std::thread::sleep(Duration::from_millis(5));
+                None
+            }
+        };
     }
     match &dir {
         Some(d) => write(&h, missed, d).map(|m| {

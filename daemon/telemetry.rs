@@ -6,15 +6,24 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use reblend::ipc::{self, Open, ServiceNames, Telemetry};
+use reblend::sys::EventFd;
 
 use crate::service::Shared;
 
-/// Publishes the RT thread's telemetry snapshots to every monitor.
+/// The telemetry thread's longest sleep without a snapshot: how soon it sees the RT thread
+/// gone at shutdown.
+const IDLE: Duration = Duration::from_millis(50);
+
+/// Publishes the RT thread's telemetry snapshots to every monitor, as soon as the RT
+/// thread signals `ready` after pushing one: it wakes `telemetry.rate_hz` times a second,
+/// not on a timer of its own (a thread waking beside the RT thread costs its tail,
+/// BENCHMARKS.md).
 pub fn telemetry_thread(
     instance: &str,
     names: &ServiceNames,
     shared: Arc<Shared>,
     mut rx: rtrb::Consumer<Telemetry>,
+    ready: Arc<EventFd>,
 ) -> Result<(), String> {
     let node = ipc::node(&format!("reblendd-{instance}-tel"))?;
     let service = ipc::telemetry_service(&node, names, Open::OrCreate)?;
@@ -32,6 +41,7 @@ pub fn telemetry_thread(
         if shared.shutdown.load(Ordering::SeqCst) && rx.is_abandoned() {
             return Ok(());
         }
-        std::thread::sleep(Duration::from_millis(2));
+        // A snapshot pushed after the drain above left `ready` signalled: no wait then.
+        ready.wait(IDLE.as_nanos() as u64);
     }
 }

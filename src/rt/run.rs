@@ -55,6 +55,9 @@ pub struct LoopPorts {
     pub samples: rtrb::Producer<TickSample>,
     /// Telemetry snapshots for the telemetry thread (a full ring drops the snapshot).
     pub telemetry: rtrb::Producer<Telemetry>,
+    /// Signalled after each snapshot pushed, so the telemetry thread sleeps until there is
+    /// one instead of polling (`telemetry.rate_hz` wake-ups, not 500 a second).
+    pub telemetry_ready: Arc<EventFd>,
     /// Environment updates forwarded by the ingest thread.
     pub env: rtrb::Consumer<EnvUpdate>,
     /// Updates the ingest thread found missing (gaps in a publisher's `seq`), for telemetry.
@@ -274,7 +277,9 @@ pub fn run_loop(
         if ticks.is_multiple_of(telemetry_every) {
             // Published by the telemetry thread; a full ring drops the snapshot (monitors
             // see the next one).
-            let _ = ports.telemetry.push(*ctl.telemetry());
+            if ports.telemetry.push(*ctl.telemetry()).is_ok() {
+                ports.telemetry_ready.signal();
+            }
         }
         let env_age_ns = if report.env_stamp_ns != 0 { t1.saturating_sub(report.env_stamp_ns) } else { 0 };
         let _ = ports.samples.push(TickSample {

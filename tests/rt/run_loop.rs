@@ -47,6 +47,7 @@ struct Ends {
     garbage: rtrb::Consumer<Garbage>,
     samples: rtrb::Consumer<TickSample>,
     telemetry: rtrb::Consumer<Telemetry>,
+    telemetry_ready: Arc<EventFd>,
     env: rtrb::Producer<EnvUpdate>,
     record_on: Arc<AtomicBool>,
     record: rtrb::Consumer<RecordEvent>,
@@ -63,6 +64,7 @@ fn ports() -> (LoopPorts, Ends) {
     let (r_tx, r_rx) = rtrb::RingBuffer::new(4096);
     let (on, lost) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)));
     let ready = Arc::new(EventFd::new().unwrap());
+    let tel_ready = Arc::new(EventFd::new().unwrap());
     let loop_ports = LoopPorts {
         commands: cmd_rx,
         replies: rep_tx,
@@ -70,6 +72,7 @@ fn ports() -> (LoopPorts, Ends) {
         garbage: g_tx,
         samples: s_tx,
         telemetry: t_tx,
+        telemetry_ready: tel_ready.clone(),
         env: e_rx,
         env_dropped: Arc::new(std::sync::atomic::AtomicU64::new(0)),
         heartbeat: Arc::new(std::sync::atomic::AtomicU64::new(0)),
@@ -82,6 +85,7 @@ fn ports() -> (LoopPorts, Ends) {
         garbage: g_rx,
         samples: s_rx,
         telemetry: t_rx,
+        telemetry_ready: tel_ready,
         env: e_tx,
         seq: 0,
         record_on: on,
@@ -211,6 +215,11 @@ fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating(
     let snapshots = e.telemetry.slots();
     assert_eq!(samples as u64, end.tick);
     assert_eq!(snapshots as u64, end.tick / 10);
+    // Each snapshot signalled the telemetry thread's event once (it sleeps on it).
+    let mut signals = 0u64;
+    // SAFETY: reads the eventfd's 8-byte counter into a valid u64.
+    let n = unsafe { libc::read(e.telemetry_ready.raw(), (&mut signals as *mut u64).cast(), 8) };
+    assert_eq!((n, signals), (8, snapshots as u64), "one signal per snapshot");
     assert!(e.garbage.pop().is_err(), "nothing was replaced");
     // The recording: Begin, the start command, ticks, End, in that order, none lost.
     let mut events = Vec::new();
