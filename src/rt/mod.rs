@@ -6,10 +6,14 @@
 //! [`Controller::command`], [`DeadlineTimer::wait`], the RT halves of the robot links and
 //! [`run_loop`] around them — allocates nothing, locks nothing, logs and formats nothing,
 //! and never panics. Its only syscalls are the clock, the deadline sleep, `ppoll` on the
-//! robot link, and the robot link's send/receive (a UDP datagram or an SPSC ring plus an
-//! eventfd write). It makes **no iceoryx2 call**: iceoryx2 0.10 allocates on publish and
-//! when a subscriber first meets a publisher (ARCHITECTURE.md has the measurements), so
-//! env updates, telemetry, the iceoryx2 robot frames and recordings ([`record`]) cross to
+//! robot link, the robot link's send/receive (a UDP datagram; an SPSC ring plus an eventfd
+//! write; or a blackboard entry and a futex, [`board_link`]), and the eventfd writes that
+//! wake the command thread after a reply and the telemetry thread after a snapshot. Its
+//! only iceoryx2 calls are the blackboard link's, allocation-free after the entry handles
+//! exist (their one allocating call, a new peer's first notification, is counted apart):
+//! iceoryx2 0.10 allocates on publish and when a subscriber first meets a publisher
+//! (ARCHITECTURE.md has the measurements), so env updates, telemetry, the publish-subscribe
+//! robot frames and recordings ([`record`]) cross to
 //! IO threads through lock-free rings. Faults are `Copy` values ([`FaultCause`]); bad input is counted and
 //! dropped. Everything is allocated before the first tick; a model is parsed and built on
 //! another thread and arrives as a prepared object at a tick boundary; what the RT thread
