@@ -65,9 +65,15 @@ impl EventFd {
 
     /// Clears pending signals.
     pub fn clear(&self) {
+        self.take();
+    }
+
+    /// Clears pending signals and returns how many there were (0: none).
+    pub fn take(&self) -> u64 {
         let mut v: u64 = 0;
-        // SAFETY: reads 8 bytes into a valid u64; EAGAIN (nothing pending) is fine.
-        let _ = unsafe { libc::read(self.0.as_raw_fd(), (&mut v as *mut u64).cast(), 8) };
+        // SAFETY: reads 8 bytes into a valid u64; EAGAIN (nothing pending) leaves it 0.
+        let n = unsafe { libc::read(self.0.as_raw_fd(), (&mut v as *mut u64).cast(), 8) };
+        if n == 8 { v } else { 0 }
     }
 
     /// Sleeps until signalled or `timeout_ns` passes, then clears; true if signalled.

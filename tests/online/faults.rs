@@ -386,10 +386,7 @@ fn statistics_to_a_full_file_system_report_an_error_and_the_loop_goes_on() {
     ticks_on(&d, &before);
     // The daemon first, then the unmount, then its directory (dropping `d` removes it;
     // a directory with a file system mounted on it is not removed, and stayed behind).
-    if let Some(mut c) = d.child.take() {
-        let _ = c.kill();
-        let _ = c.wait();
-    }
+    d.signal_and_wait("-KILL", Duration::from_secs(10));
     drop(_guard);
     drop(d);
 }

@@ -216,10 +216,7 @@ fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating(
     assert_eq!(samples as u64, end.tick);
     assert_eq!(snapshots as u64, end.tick / 10);
     // Each snapshot signalled the telemetry thread's event once (it sleeps on it).
-    let mut signals = 0u64;
-    // SAFETY: reads the eventfd's 8-byte counter into a valid u64.
-    let n = unsafe { libc::read(e.telemetry_ready.raw(), (&mut signals as *mut u64).cast(), 8) };
-    assert_eq!((n, signals), (8, snapshots as u64), "one signal per snapshot");
+    assert_eq!(e.telemetry_ready.take(), snapshots as u64, "one signal per snapshot");
     assert!(e.garbage.pop().is_err(), "nothing was replaced");
     // The recording: Begin, the start command, ticks, End, in that order, none lost.
     let mut events = Vec::new();
