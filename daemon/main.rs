@@ -40,7 +40,8 @@ struct Args {
     /// Model file to load at start; overrides the config's `model`.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Directory for the .hgrm statistics files; overrides the config's `stats.dir`. ""
+    /// Directory for the .hgrm statistics files (each with its lossless .counts); overrides
+    /// the config's `stats.dir`. ""
     /// writes none.
     #[arg(long)]
     stats_dir: Option<std::ffi::OsString>,

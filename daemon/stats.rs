@@ -67,7 +67,10 @@ pub fn stats_thread(
         let files = h.write(dir)?;
         let ticks = h.get("wake_latency").map_or(0, |w| w.len());
         let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
-        Ok(format!("wrote {} ({ticks} ticks, {missed} missed periods; values in µs)", names.join(", ")))
+        Ok(format!(
+            "wrote {} ({ticks} ticks, {missed} missed periods; values in µs; each with its lossless .counts)",
+            names.join(", ")
+        ))
     };
     let dir = cfg.stats_dir.clone();
     let mut woken_by = None;

@@ -9,6 +9,12 @@
 //! priority, interval and duration, run in the same invocation; the load is
 //! `stress-ng --cpu 2` beside the run. Output: one directory per scenario, a percentile plot
 //! per metric (SVG + PNG, x = 1/(1−p) on a log axis) and `summary.md`.
+//!
+//! `--slices N` splits each window into N slices run interleaved (slice 1 of every
+//! scenario, slice 2 of every scenario in reverse order, …), each on fresh processes, and
+//! adds the slices' lossless histograms (`.counts`) and counters into the scenario's one
+//! window: scenarios compared with each other then share the host's minutes slice by slice,
+//! not window by window.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -90,6 +96,12 @@ pub struct BenchArgs {
     /// robot link with FRI-UDP and every timer-paced loop with cyclictest, round by round.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
     rounds: u32,
+    /// Measure each window as this many slices of `--seconds`/N, interleaved within the round
+    /// (slice 1 of every scenario, then slice 2 in reverse order, …), each slice on fresh
+    /// processes after its own warm-up; a scenario's figures add up its slices. Each slice
+    /// must be at least 1 s. One slice (the default) is one window per scenario.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=60))]
+    slices: u32,
 }
 
 /// The model a daemon scenario runs.
@@ -263,6 +275,7 @@ fn which(cmd: &str) -> Option<PathBuf> {
 
 /// cyclictest and stress-ng, installed from Debian (rt-tests, stress-ng) when missing and
 /// this process is root. Each is its path or why it is unavailable.
+#[derive(Clone)]
 struct Tools {
     cyclictest: Result<PathBuf, String>,
     stress: Result<PathBuf, String>,
@@ -305,9 +318,11 @@ fn tools(root: bool, need_stress: bool) -> Tools {
 }
 
 /// Everything the scenarios share.
+#[derive(Clone)]
 struct Ctx {
     bin_dir: PathBuf,
     out: PathBuf,
+    /// One measured window (a slice's, with `--slices`) [s].
     seconds: f64,
     priority: u8,
     tools: Tools,
@@ -319,6 +334,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let seconds = if a.quick { 10.0 } else { a.seconds };
     if !(seconds.is_finite() && (1.0..=3600.0).contains(&seconds)) {
         bail!("--seconds must be between 1 and 3600, got {seconds}");
+    }
+    let slices = a.slices;
+    if seconds / f64::from(slices) < 1.0 {
+        bail!("--slices {slices} would make each slice of the {seconds} s window shorter than 1 s");
     }
     let all = scenarios();
     if a.list {
@@ -347,11 +366,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let tools = tools(root, chosen.iter().any(|s| s.load));
-    let per_run = seconds + 4.0;
+    let per_run = seconds + 4.0 * f64::from(slices);
     println!(
-        "reblend bench: {} scenarios{} × {seconds} s measured (about {:.0} min in all), output in {}",
+        "reblend bench: {} scenarios{} × {seconds} s measured{} (about {:.0} min in all), output in {}",
         chosen.len(),
         if a.rounds > 1 { format!(" × {} rounds", a.rounds) } else { String::new() },
+        if slices > 1 { format!(" in {slices} interleaved slices") } else { String::new() },
         (chosen.len() * a.rounds as usize) as f64 * per_run / 60.0,
         a.out.display()
     );
@@ -367,7 +387,16 @@ pub fn run(a: BenchArgs) -> Result<()> {
     reblend::model::Model::new(db, Some("generated-1000".into())).save(&db1000_model)?;
 
     ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
-    let ctx = Ctx { bin_dir, out: a.out.clone(), seconds, priority: a.priority, tools, reach_model, db1000_model };
+    let ctx = Ctx {
+        bin_dir,
+        out: a.out.clone(),
+        seconds: seconds / f64::from(slices),
+        priority: a.priority,
+        tools,
+        reach_model,
+        db1000_model,
+    };
+    let window = report::Window { seconds, slices };
     let rounds = a.rounds as usize;
     let mut all_rounds: Vec<Vec<Outcome>> = Vec::new();
     for round in 1..=rounds {
@@ -382,17 +411,21 @@ pub fn run(a: BenchArgs) -> Result<()> {
         if rounds > 1 {
             println!("round {round} of {rounds}{}", if round.is_multiple_of(2) { " (reversed order)" } else { "" });
         }
-        let outcomes = run_round(&ctx, &order, &out, round, root);
+        let outcomes = if slices > 1 {
+            run_round_sliced(&ctx, &order, &out, round, root, slices)
+        } else {
+            run_round(&ctx, &order, &out, round, root)
+        };
         if rounds > 1 {
-            report::write(&out, &outcomes, seconds, root, a.quick)?;
+            report::write(&out, &outcomes, window, root, a.quick)?;
         }
         all_rounds.push(outcomes);
     }
     let ran: usize = all_rounds.iter().map(Vec::len).sum();
     let md = if rounds == 1 {
-        report::write(&ctx.out, all_rounds.first().map_or(&[][..], Vec::as_slice), seconds, root, a.quick)?
+        report::write(&ctx.out, all_rounds.first().map_or(&[][..], Vec::as_slice), window, root, a.quick)?
     } else {
-        report::write_rounds(&ctx.out, &all_rounds, seconds, root)?
+        report::write_rounds(&ctx.out, &all_rounds, window, root)?
     };
     println!("\n{md}");
     println!(
@@ -419,33 +452,166 @@ fn run_round(ctx: &Ctx, order: &[&Scenario], out: &Path, round: usize, root: boo
         }
         let mut s = (*s).clone();
         s.fifo &= root;
-        let dir = out.join(&s.name);
-        let _ = std::fs::remove_dir_all(&dir);
         println!("[{}/{}] {} …", i + 1, order.len(), s.name);
-        let t0 = Instant::now();
-        let o = std::fs::create_dir_all(&dir)
-            .with_context(|| format!("creating {}", dir.display()))
-            .and_then(|()| run_one(ctx, &s, &dir, round));
-        let o = match o {
-            Ok(o) => o,
-            Err(e) => Outcome {
-                scenario: s.clone(),
-                dir: dir.clone(),
-                error: Some(format!("{e:#}")),
-                counters: BTreeMap::new(),
-                sim: BTreeMap::new(),
-            },
-        };
-        match &o.error {
-            Some(e) => println!("    failed after {:.1} s: {e}", t0.elapsed().as_secs_f64()),
-            None => println!("    {} ({:.1} s)", report::headline(&o), t0.elapsed().as_secs_f64()),
-        }
-        outcomes.push(o);
+        outcomes.push(run_timed(ctx, &s, &out.join(&s.name), &format!("r{round}")));
     }
     outcomes
 }
 
-fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outcome> {
+/// `slices` passes over `order`, every other one reversed, each scenario's slice `k` in
+/// `out/NAME/sliceK`; then each scenario's slices added into `out/NAME`. A scenario is
+/// reported only if every one of its slices ran.
+fn run_round_sliced(ctx: &Ctx, order: &[&Scenario], out: &Path, round: usize, root: bool, slices: u32) -> Vec<Outcome> {
+    let mut parts: Vec<Vec<Outcome>> = order.iter().map(|_| Vec::new()).collect();
+    'slices: for k in 1..=slices {
+        let mut idx: Vec<usize> = (0..order.len()).collect();
+        if k.is_multiple_of(2) {
+            idx.reverse();
+        }
+        for (j, &i) in idx.iter().enumerate() {
+            if interrupted() {
+                println!("interrupted in slice {k} of {slices}");
+                break 'slices;
+            }
+            let mut s = order[i].clone();
+            s.fifo &= root;
+            let dir = out.join(&s.name);
+            if k == 1 {
+                let _ = std::fs::remove_dir_all(&dir);
+            }
+            println!("[{}/{}] {} (slice {k} of {slices}) …", j + 1, order.len(), s.name);
+            parts[i].push(run_timed(ctx, &s, &dir.join(format!("slice{k}")), &format!("r{round}s{k}")));
+        }
+    }
+    order
+        .iter()
+        .zip(parts)
+        .filter(|(_, p)| !p.is_empty())
+        .map(|(s, p)| {
+            let mut s = (*s).clone();
+            s.fifo &= root;
+            let dir = out.join(&s.name);
+            let merged = if p.len() < slices as usize {
+                Err(anyhow!("interrupted after {} of {slices} slices", p.len()))
+            } else {
+                merge_slices(&dir, &p)
+            };
+            match merged {
+                Ok((counters, sim)) => Outcome { scenario: s, dir, error: None, counters, sim },
+                Err(e) => Outcome {
+                    scenario: s,
+                    dir,
+                    error: Some(format!("{e:#}")),
+                    counters: BTreeMap::new(),
+                    sim: BTreeMap::new(),
+                },
+            }
+        })
+        .collect()
+}
+
+/// One scenario's window in `dir` (emptied first), its processes on instances tagged
+/// `tag`; prints its headline or why it failed.
+fn run_timed(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Outcome {
+    let _ = std::fs::remove_dir_all(dir);
+    let t0 = Instant::now();
+    let o = std::fs::create_dir_all(dir)
+        .with_context(|| format!("creating {}", dir.display()))
+        .and_then(|()| run_one(ctx, s, dir, tag));
+    let o = match o {
+        Ok(o) => o,
+        Err(e) => Outcome {
+            scenario: s.clone(),
+            dir: dir.to_path_buf(),
+            error: Some(format!("{e:#}")),
+            counters: BTreeMap::new(),
+            sim: BTreeMap::new(),
+        },
+    };
+    match &o.error {
+        Some(e) => println!("    failed after {:.1} s: {e}", t0.elapsed().as_secs_f64()),
+        None => println!("    {} ({:.1} s)", report::headline(&o), t0.elapsed().as_secs_f64()),
+    }
+    o
+}
+
+/// The subdirectories whose histograms a window leaves: cyclictest's, reblendd's, lwr-sim's.
+const HISTOGRAM_DIRS: [&str; 3] = ["floor", "daemon", "sim"];
+
+/// lwr-sim's summary values that add up over windows; of the others, `*_rad` take the
+/// largest, `answer_rate` is computed again from the sums, the rest are the last window's.
+const SIM_SUMS: [&str; 8] = ["cycles", "answers", "dropped", "rejected", "sim_s", "wall_s", "env_sent", "env_late"];
+
+type Window = (BTreeMap<&'static str, f64>, BTreeMap<String, String>);
+
+/// Adds the slices' histograms (their `.counts`) into `dir`'s subdirectories as one
+/// window's `.hgrm` and `.counts`, and returns their counters added up and lwr-sim's
+/// summary merged. The first failed slice fails the whole.
+fn merge_slices(dir: &Path, parts: &[Outcome]) -> Result<Window> {
+    if let Some((k, e)) = parts.iter().enumerate().find_map(|(k, o)| o.error.as_ref().map(|e| (k + 1, e))) {
+        bail!("slice {k} of {}: {e}", parts.len());
+    }
+    for sub in HISTOGRAM_DIRS {
+        let mut sums: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
+        for o in parts {
+            let Ok(entries) = std::fs::read_dir(o.dir.join(sub)) else { continue };
+            for e in entries {
+                let p = e?.path();
+                let Some(stem) = p.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_suffix(".counts")) else {
+                    continue;
+                };
+                let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+                let h = sums.entry(stem.to_string()).or_insert_with(stats::histogram);
+                stats::add_counts(h, &text).map_err(|e| anyhow!("{}: {e}", p.display()))?;
+            }
+        }
+        if !sums.is_empty() {
+            let out = dir.join(sub);
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            for (stem, h) in &sums {
+                stats::write_histogram(&out, stem, h).map_err(|e| anyhow!(e))?;
+            }
+        }
+    }
+    let mut counters: BTreeMap<&'static str, f64> = BTreeMap::new();
+    for o in parts {
+        for (k, v) in &o.counters {
+            *counters.entry(k).or_insert(0.0) += v;
+        }
+    }
+    Ok((counters, merge_sim(parts.iter().map(|o| &o.sim))))
+}
+
+/// lwr-sim's summaries of several windows as one window's (see [`SIM_SUMS`]).
+fn merge_sim<'a>(windows: impl Iterator<Item = &'a BTreeMap<String, String>>) -> BTreeMap<String, String> {
+    let mut out: BTreeMap<String, String> = BTreeMap::new();
+    for w in windows {
+        for (k, v) in w {
+            let (old, new) = (out.get(k).and_then(|x| x.parse::<f64>().ok()), v.parse::<f64>().ok());
+            let merged = match (old, new) {
+                (Some(a), Some(b)) if SIM_SUMS.contains(&k.as_str()) => {
+                    if v.contains('.') {
+                        format!("{:.6}", a + b)
+                    } else {
+                        format!("{}", a + b)
+                    }
+                }
+                (Some(a), Some(b)) if k.ends_with("_rad") => format!("{:.6}", a.max(b)),
+                _ => v.clone(),
+            };
+            out.insert(k.clone(), merged);
+        }
+    }
+    let n = |k: &str| out.get(k).and_then(|x| x.parse::<f64>().ok());
+    if let (Some(cycles), Some(answers)) = (n("cycles"), n("answers"))
+        && cycles > 0.0
+    {
+        out.insert("answer_rate".into(), format!("{:.6}", answers / cycles));
+    }
+    out
+}
+
+fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Result<Outcome> {
     let mut stress = None;
     if s.load {
         let bin = ctx.tools.stress.as_ref().map_err(|e| anyhow!("{e}"))?;
@@ -456,7 +622,7 @@ fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outcome>
     }
     let result = match s.kind {
         Kind::Floor => floor(ctx, s, dir),
-        _ => daemon_run(ctx, s, dir, round),
+        _ => daemon_run(ctx, s, dir, tag),
     };
     if let Some(mut p) = stress {
         p.stop(libc::SIGTERM, Duration::from_secs(5));
@@ -500,8 +666,8 @@ fn floor(ctx: &Ctx, s: &Scenario, dir: &Path) -> Result<Outcome> {
     let (raw, corrected) = cyclictest_histograms(&text, 1_000_000)?;
     let sub = dir.join("floor");
     std::fs::create_dir_all(&sub)?;
-    std::fs::write(sub.join("wake_latency.hgrm"), hgrm::percentile_distribution(&raw, 1000.0, 5))?;
-    std::fs::write(sub.join("wake_latency_corrected.hgrm"), hgrm::percentile_distribution(&corrected, 1000.0, 5))?;
+    stats::write_histogram(&sub, "wake_latency", &raw).map_err(|e| anyhow!(e))?;
+    stats::write_histogram(&sub, "wake_latency_corrected", &corrected).map_err(|e| anyhow!(e))?;
     let mut counters = BTreeMap::new();
     counters.insert("samples", raw.len() as f64);
     counters.extend(steal_between(steal0, steal_s()));
@@ -577,8 +743,8 @@ fn stream(target: Target, model: ModelKind, rate: f64, stop: Arc<AtomicBool>, se
     Ok(())
 }
 
-fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, round: usize) -> Result<Outcome> {
-    let instance = format!("bench-{}-r{round}-{}", std::process::id(), s.name);
+fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Result<Outcome> {
+    let instance = format!("bench-{}-{tag}-{}", std::process::id(), s.name);
     let (model_kind, link) = match s.kind {
         Kind::Loop(m) => (m, None),
         Kind::Robot(l) => (ModelKind::Reach, Some(l)),
@@ -715,7 +881,7 @@ fn measure(
     std::fs::create_dir_all(&out)?;
     for e in std::fs::read_dir(live).with_context(|| format!("reading {}", live.display()))? {
         let p = e?.path();
-        if p.extension().is_some_and(|x| x == "hgrm") {
+        if p.extension().is_some_and(|x| x == "hgrm" || x == "counts") {
             std::fs::copy(&p, out.join(p.file_name().unwrap_or_default()))?;
         }
     }
@@ -795,6 +961,58 @@ mod tests {
         assert_eq!(corrected.len(), 21 + 24);
         assert!(cyclictest_histograms("# nothing\n", 1_000_000).is_err());
         assert!(cyclictest_histograms("abc 1\n", 1_000_000).is_err());
+    }
+
+    /// Two slices of a robot scenario become one window: histograms bucket for bucket,
+    /// counters added, lwr-sim's counts added and its answer rate computed from the sums.
+    #[test]
+    fn slices_add_up_to_one_window() {
+        let root = std::env::temp_dir().join(format!("reblend-bench-slices-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let s = scenarios().into_iter().find(|s| s.name == "fri-udp-1khz").unwrap();
+        let mut both = stats::histogram();
+        let mut parts = Vec::new();
+        for (k, (values, cycles, answers)) in
+            [(vec![10_000u64, 20_000], 2000, 1999), (vec![15_000, 900_000], 1000, 1000)].into_iter().enumerate()
+        {
+            let dir = root.join(format!("slice{}", k + 1));
+            let mut h = stats::histogram();
+            for v in values {
+                h.saturating_record(v);
+                both.saturating_record(v);
+            }
+            for sub in ["daemon", "sim"] {
+                std::fs::create_dir_all(dir.join(sub)).unwrap();
+                stats::write_histogram(&dir.join(sub), "wake_latency", &h).unwrap();
+            }
+            let sim = configs::sim_summary(&format!(
+                "answer_rate 0.5 cycles {cycles} answers {answers} max_cmd_step_rad 0.00{k} state Cmd wall_s 1.5"
+            ));
+            let counters = BTreeMap::from([("seconds", 2.0), ("ticks", cycles as f64), ("rt_allocations", 0.0)]);
+            parts.push(Outcome { scenario: s.clone(), dir, error: None, counters, sim });
+        }
+        let (counters, sim) = merge_slices(&root, &parts).unwrap();
+        for sub in ["daemon", "sim"] {
+            let mut h = stats::histogram();
+            stats::add_counts(&mut h, &std::fs::read_to_string(root.join(sub).join("wake_latency.counts")).unwrap())
+                .unwrap();
+            assert_eq!(h, both, "{sub}");
+            let rows =
+                hgrm::parse(&std::fs::read_to_string(root.join(sub).join("wake_latency.hgrm")).unwrap()).unwrap();
+            assert_eq!(rows.last().unwrap().2, 4, "{sub}: the window's .hgrm counts both slices");
+        }
+        assert_eq!(counters, BTreeMap::from([("seconds", 4.0), ("ticks", 3000.0), ("rt_allocations", 0.0)]));
+        assert_eq!(sim["cycles"], "3000");
+        assert_eq!(sim["answers"], "2999");
+        assert_eq!(sim["answer_rate"], "0.999667", "from the sums, not from the slices' rates");
+        assert_eq!(sim["wall_s"], "3.000000");
+        assert_eq!(sim["max_cmd_step_rad"], "0.001000", "the largest");
+        assert_eq!(sim["state"], "Cmd");
+        // A failed slice fails the window, by number.
+        parts[1].error = Some("lwr-sim exited".into());
+        let e = merge_slices(&root, &parts).unwrap_err().to_string();
+        assert_eq!(e, "slice 2 of 2: lwr-sim exited");
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]

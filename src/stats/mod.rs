@@ -29,7 +29,7 @@ struct Entry {
 }
 
 /// Named latency histograms \[ns\], written as `NAME.hgrm` (and `NAME_corrected.hgrm`)
-/// with values in µs.
+/// with values in µs, each with its lossless `.counts` twin in ns.
 pub struct HistogramSet {
     entries: Vec<Entry>,
     interval_ns: u64,
@@ -83,21 +83,63 @@ impl HistogramSet {
         out
     }
 
-    /// Writes every histogram into `dir` (created if missing) as `.hgrm` in µs, each file
-    /// atomically (temporary file + rename). Returns the paths written.
+    /// Writes every histogram into `dir` (created if missing) as `.hgrm` in µs, and beside
+    /// each its lossless [`counts_text`] (`.counts`), each file atomically (temporary file
+    /// + rename). Returns the `.hgrm` paths written.
     pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>, String> {
         std::fs::create_dir_all(dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
-        let mut written = Vec::new();
-        for (name, h) in self.named() {
-            let path = dir.join(format!("{name}.hgrm"));
-            let tmp = dir.join(format!(".{name}.hgrm.tmp"));
-            std::fs::write(&tmp, hgrm::percentile_distribution(h, 1000.0, 5))
-                .and_then(|()| std::fs::rename(&tmp, &path))
-                .map_err(|e| format!("writing {}: {e}", path.display()))?;
-            written.push(path);
-        }
-        Ok(written)
+        self.named().into_iter().map(|(name, h)| write_histogram(dir, &name, h)).collect()
     }
+}
+
+/// Writes `h` into `dir` as `NAME.hgrm` (µs) and `NAME.counts` (ns, lossless), each
+/// atomically (temporary file + rename). Returns the `.hgrm` path.
+pub fn write_histogram(dir: &Path, name: &str, h: &Histogram<u64>) -> Result<PathBuf, String> {
+    let put = |ext: &str, text: String| -> Result<PathBuf, String> {
+        let path = dir.join(format!("{name}.{ext}"));
+        let tmp = dir.join(format!(".{name}.{ext}.tmp"));
+        std::fs::write(&tmp, text)
+            .and_then(|()| std::fs::rename(&tmp, &path))
+            .map_err(|e| format!("writing {}: {e}", path.display()))?;
+        Ok(path)
+    };
+    put("counts", counts_text(h))?;
+    put("hgrm", hgrm::percentile_distribution(h, 1000.0, 5))
+}
+
+const COUNTS_HEADER: &str = "# reblend histogram counts: value_ns count";
+
+/// Every recorded bucket of `h` as a `value_ns count` line (the bucket's highest value):
+/// unlike the `.hgrm` percentiles, lossless, so that windows measured apart can be added
+/// into one histogram ([`add_counts`]).
+pub fn counts_text(h: &Histogram<u64>) -> String {
+    let mut s = format!("{COUNTS_HEADER} (one line per recorded bucket, {} samples)\n", h.len());
+    for v in h.iter_recorded() {
+        s.push_str(&format!("{} {}\n", v.value_iterated_to(), v.count_at_value()));
+    }
+    s
+}
+
+/// Adds the buckets of a [`counts_text`] into `into` (a [`histogram`]). Refuses a text
+/// without the header, a line that is not two whole numbers, or a value outside the
+/// histogram's range (1 ns to the top of [`MAX_NS`]'s bucket), naming the line.
+pub fn add_counts(into: &mut Histogram<u64>, text: &str) -> Result<(), String> {
+    let mut lines = text.lines().enumerate();
+    if !lines.next().is_some_and(|(_, l)| l.starts_with(COUNTS_HEADER)) {
+        return Err(format!("not a histogram counts file (its first line is not {COUNTS_HEADER:?})"));
+    }
+    for (i, line) in lines {
+        let bad = || format!("line {}: expected `value_ns count`, got {line:?}", i + 1);
+        let mut f = line.split_whitespace();
+        let (Some(v), Some(n), None) = (f.next(), f.next(), f.next()) else { return Err(bad()) };
+        let (v, n) = (v.parse::<u64>().map_err(|_| bad())?, n.parse::<u64>().map_err(|_| bad())?);
+        let top = into.highest_equivalent(MAX_NS);
+        if !(1..=top).contains(&v) {
+            return Err(format!("line {}: value {v} ns is outside 1..={top}", i + 1));
+        }
+        into.saturating_record_n(v, n);
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -118,8 +160,46 @@ mod tests {
         let files = s.write(&dir).unwrap();
         assert_eq!(files.len(), 3);
         assert!(std::fs::read_to_string(&files[0]).unwrap().contains("#[Max"));
+        let mut back = histogram();
+        add_counts(&mut back, &std::fs::read_to_string(dir.join("wake_corrected.counts")).unwrap()).unwrap();
+        let named = s.named();
+        assert_eq!(&back, named.iter().find(|(n, _)| n == "wake_corrected").unwrap().1);
         s.reset();
         assert!(s.named().iter().all(|(_, h)| h.is_empty()));
         let _ = std::fs::remove_dir_all(dir);
+    }
+
+    /// Two windows' counts added give the histogram of both windows' samples, bucket for
+    /// bucket; bad files are refused by line.
+    #[test]
+    fn counts_of_two_windows_add_up_to_the_histogram_of_both() {
+        let (mut a, mut b, mut both) = (histogram(), histogram(), histogram());
+        for (i, v) in [1u64, 999, 1_000, 12_345, 123_456_789, MAX_NS].iter().enumerate() {
+            a.saturating_record_n(*v, i as u64 + 1);
+            both.saturating_record_n(*v, i as u64 + 1);
+        }
+        for v in [7u64, 12_340, 12_350, 5_000_000] {
+            b.saturating_record(v);
+            both.saturating_record(v);
+        }
+        let mut sum = histogram();
+        add_counts(&mut sum, &counts_text(&a)).unwrap();
+        add_counts(&mut sum, &counts_text(&b)).unwrap();
+        assert_eq!(sum, both);
+        assert_eq!(sum.value_at_quantile(0.99), both.value_at_quantile(0.99));
+        let empty = counts_text(&histogram());
+        add_counts(&mut sum, &empty).unwrap();
+        assert_eq!(sum.len(), both.len());
+        let head = empty.lines().next().unwrap();
+        for (text, says) in [
+            ("1 2\n".to_string(), "not a histogram counts file"),
+            (format!("{head}\n5 x\n"), "line 2: expected `value_ns count`"),
+            (format!("{head}\n5 1 2\n"), "line 2: expected"),
+            (format!("{head}\n0 1\n"), "line 2: value 0 ns is outside"),
+            (format!("{head}\n20000000000 1\n"), "line 2: value 20000000000 ns is outside"),
+        ] {
+            let e = add_counts(&mut histogram(), &text).unwrap_err();
+            assert!(e.contains(says), "{text:?}: {e}");
+        }
     }
 }

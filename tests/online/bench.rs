@@ -112,6 +112,13 @@ fn bad_arguments_are_refused_with_a_reason() {
     let o = crate::util::reblend(dir.path(), &["bench", "--seconds", "0"], Duration::from_secs(30));
     assert!(!o.status.success());
     assert!(crate::util::stderr(&o).contains("--seconds must be between 1 and 3600"), "{}", crate::util::stderr(&o));
+    let o = crate::util::reblend(dir.path(), &["bench", "--seconds", "3", "--slices", "4"], Duration::from_secs(30));
+    assert!(!o.status.success());
+    assert!(
+        crate::util::stderr(&o).contains("--slices 4 would make each slice of the 3 s window shorter than 1 s"),
+        "{}",
+        crate::util::stderr(&o)
+    );
     let o = crate::util::reblend(dir.path(), &["bench", "--list"], Duration::from_secs(30));
     assert!(o.status.success() && crate::util::stdout(&o).lines().any(|l| l == "iceoryx2-1khz-load-nofifo"));
 }
@@ -165,6 +172,60 @@ fn rounds_alternate_the_order_and_pair_each_link_with_udp() {
     assert!(top.contains("## iceoryx2-board-1khz-onecpu against fri-udp-1khz-onecpu: round_trip"), "{top}");
     assert!(top.contains("Over 2 paired rounds"), "{top}");
     assert!(top.contains("| iceoryx2-board-1khz-onecpu | 2 |"), "{top}");
+}
+
+/// `--slices`: slice 1 of each scenario, then slice 2 in reverse order, each in its own
+/// directory on its own instance; each scenario's window holds the samples of both slices.
+#[test]
+fn slices_interleave_the_scenarios_and_add_up_to_their_window() {
+    let dir = TempDir::new("bench-slices");
+    let out = dir.join("out");
+    let o = crate::util::reblend(
+        dir.path(),
+        &[
+            "bench",
+            "--seconds",
+            "2",
+            "--slices",
+            "2",
+            "--only",
+            "floor,loop-reach-10hz",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Duration::from_secs(240),
+    );
+    let text = crate::util::stdout(&o);
+    assert!(o.status.success(), "{text}\n{}", crate::util::stderr(&o));
+    let order: Vec<String> = text
+        .lines()
+        .filter(|l| l.starts_with('['))
+        .map(|l| l.split(' ').skip(1).take(4).collect::<Vec<_>>().join(" "))
+        .collect();
+    assert_eq!(
+        order,
+        ["floor (slice 1 of", "loop-reach-10hz (slice 1 of", "loop-reach-10hz (slice 2 of", "floor (slice 2 of"]
+    );
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(summary.contains("2 s in 2 interleaved slices of 1 s"), "{summary}");
+    let mut runs = vec![("loop-reach-10hz", "daemon")];
+    if out.join("floor/slice1/floor/wake_latency.hgrm").exists() {
+        runs.push(("floor", "floor"));
+    } else {
+        assert!(summary.contains("- floor: "), "a missing floor must say why:\n{summary}");
+    }
+    for (s, sub) in runs {
+        let window = samples(&out.join(s).join(sub).join("wake_latency.hgrm"));
+        let slices: Vec<u64> = (1..=2)
+            .map(|k| samples(&out.join(s).join(format!("slice{k}")).join(sub).join("wake_latency.hgrm")))
+            .collect();
+        assert!(slices.iter().all(|&n| n > 200), "{s}: {slices:?}");
+        assert_eq!(window, slices.iter().sum::<u64>(), "{s}: the window is its slices");
+    }
+    // Counters add up: two windows of about 1 s.
+    let row = counters_row(&summary, "loop-reach-10hz");
+    let secs: f64 = row[1].parse().unwrap_or_else(|_| panic!("{row:?}"));
+    assert!((1.9..4.0).contains(&secs), "{row:?}");
 }
 
 /// Every process whose command line mentions `needle` (from /proc).

@@ -149,15 +149,39 @@ fn machine() -> String {
     format!("{cpu}, {cores} cores, Linux {}, commit {commit}", kernel.trim())
 }
 
+/// Each scenario's measured window: its length, and the interleaved slices it was taken in.
+#[derive(Clone, Copy, Debug)]
+pub struct Window {
+    pub seconds: f64,
+    pub slices: u32,
+}
+
+impl std::fmt::Display for Window {
+    /// "60 s", or "60 s in 5 interleaved slices of 12 s".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} s", self.seconds)?;
+        if self.slices > 1 {
+            write!(
+                f,
+                " in {} interleaved slices of {} s (slice k of every scenario, then slice k+1 in reverse order; \
+                 each on fresh processes after its own warm-up)",
+                self.slices,
+                self.seconds / f64::from(self.slices)
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// Writes `summary.md` and the plots into `out`; returns the markdown.
-pub fn write(out: &Path, all: &[Outcome], seconds: f64, root: bool, quick: bool) -> Result<String> {
+pub fn write(out: &Path, all: &[Outcome], window: Window, root: bool, quick: bool) -> Result<String> {
     let mut md = String::new();
     let _ = writeln!(md, "# reblend bench: latency of the whole loop\n");
     let _ = writeln!(md, "- Machine: {}", machine());
     let _ = writeln!(
         md,
-        "- {} s measured per scenario{}; SCHED_FIFO {}",
-        seconds,
+        "- {} measured per scenario{}; SCHED_FIFO {}",
+        window,
         if quick { " (`--quick`: proves the harness works, too short for tails)" } else { "" },
         if root { "available (root)" } else { "unavailable (not root): every row ran SCHED_OTHER" }
     );
@@ -301,13 +325,13 @@ pub fn median(x: &[f64]) -> f64 {
 
 /// Writes the top `summary.md` of a multi-round run (each round's own is in `roundK/`):
 /// every pair of [`pairs`] round by round, and each robot scenario's answer rate.
-pub fn write_rounds(out: &Path, rounds: &[Vec<Outcome>], seconds: f64, root: bool) -> Result<String> {
+pub fn write_rounds(out: &Path, rounds: &[Vec<Outcome>], window: Window, root: bool) -> Result<String> {
     let mut md = String::new();
     let _ = writeln!(md, "# reblend bench: {} rounds, paired\n", rounds.len());
     let _ = writeln!(md, "- Machine: {}", machine());
     let _ = writeln!(
         md,
-        "- {seconds} s measured per scenario and round; the order reversed every other round (A B, B A, …); \
+        "- {window} measured per scenario and round; the order reversed every other round (A B, B A, …); \
          SCHED_FIFO {}. Each round's full report: `roundK/summary.md`. Values in µs; a ratio is the scenario's \
          percentile over its reference's in the same round.",
         if root { "available (root)" } else { "unavailable (not root)" }
@@ -752,7 +776,7 @@ mod tests {
             vec![outcome(1, "iceoryx2-board", 90, "0.9996"), outcome(1, "fri-udp", 100, "0.9990"), interrupted],
             vec![outcome(2, "fri-udp", 100, "1.0000"), outcome(2, "iceoryx2-board", 120, "0.9980")],
         ];
-        let md = write_rounds(&root, &rounds, 20.0, true).unwrap();
+        let md = write_rounds(&root, &rounds, Window { seconds: 20.0, slices: 1 }, true).unwrap();
         std::fs::remove_dir_all(&root).unwrap();
         assert!(md.contains("## iceoryx2-board-1khz against fri-udp-1khz: round_trip"), "{md}");
         assert!(md.contains("| 1 | 90.0 | 100.0 | 0.90 |"), "{md}");
