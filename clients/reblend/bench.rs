@@ -542,12 +542,12 @@ const HISTOGRAM_DIRS: [&str; 3] = ["floor", "daemon", "sim"];
 /// largest, `answer_rate` is computed again from the sums, the rest are the last window's.
 const SIM_SUMS: [&str; 8] = ["cycles", "answers", "dropped", "rejected", "sim_s", "wall_s", "env_sent", "env_late"];
 
-type Window = (BTreeMap<&'static str, f64>, BTreeMap<String, String>);
+type Merged = (BTreeMap<&'static str, f64>, BTreeMap<String, String>);
 
 /// Adds the slices' histograms (their `.counts`) into `dir`'s subdirectories as one
 /// window's `.hgrm` and `.counts`, and returns their counters added up and lwr-sim's
 /// summary merged. The first failed slice fails the whole.
-fn merge_slices(dir: &Path, parts: &[Outcome]) -> Result<Window> {
+fn merge_slices(dir: &Path, parts: &[Outcome]) -> Result<Merged> {
     if let Some((k, e)) = parts.iter().enumerate().find_map(|(k, o)| o.error.as_ref().map(|e| (k + 1, e))) {
         bail!("slice {k} of {}: {e}", parts.len());
     }
