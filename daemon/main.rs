@@ -41,8 +41,7 @@ struct Args {
     #[arg(long)]
     model: Option<PathBuf>,
     /// Directory for the .hgrm statistics files (each with its lossless .counts); overrides
-    /// the config's `stats.dir`. ""
-    /// writes none.
+    /// the config's `stats.dir`. "" writes none.
     #[arg(long)]
     stats_dir: Option<std::ffi::OsString>,
 }
