@@ -260,6 +260,11 @@ pub struct Outcome {
 }
 
 impl Outcome {
+    /// A scenario that produced no figures, and why.
+    fn failed(scenario: Scenario, dir: PathBuf, e: &anyhow::Error) -> Self {
+        Outcome { scenario, dir, error: Some(format!("{e:#}")), counters: BTreeMap::new(), sim: BTreeMap::new() }
+    }
+
     /// The `.hgrm` rows of a metric, if this scenario has it.
     pub fn rows(&self, m: report::Metric, corrected: bool) -> Option<Vec<(f64, f64, u64)>> {
         let (sub, file) = m.file(&self.scenario.kind)?;
@@ -462,7 +467,15 @@ fn run_round(ctx: &Ctx, order: &[&Scenario], out: &Path, round: usize, root: boo
 /// `out/NAME/sliceK`; then each scenario's slices added into `out/NAME`. A scenario is
 /// reported only if every one of its slices ran.
 fn run_round_sliced(ctx: &Ctx, order: &[&Scenario], out: &Path, round: usize, root: bool, slices: u32) -> Vec<Outcome> {
-    let mut parts: Vec<Vec<Outcome>> = order.iter().map(|_| Vec::new()).collect();
+    let chosen: Vec<Scenario> = order
+        .iter()
+        .map(|s| {
+            let mut s = (*s).clone();
+            s.fifo &= root;
+            s
+        })
+        .collect();
+    let mut parts: Vec<Vec<Outcome>> = chosen.iter().map(|_| Vec::new()).collect();
     'slices: for k in 1..=slices {
         let mut idx: Vec<usize> = (0..order.len()).collect();
         if k.is_multiple_of(2) {
@@ -473,23 +486,20 @@ fn run_round_sliced(ctx: &Ctx, order: &[&Scenario], out: &Path, round: usize, ro
                 println!("interrupted in slice {k} of {slices}");
                 break 'slices;
             }
-            let mut s = order[i].clone();
-            s.fifo &= root;
+            let s = &chosen[i];
             let dir = out.join(&s.name);
             if k == 1 {
                 let _ = std::fs::remove_dir_all(&dir);
             }
             println!("[{}/{}] {} (slice {k} of {slices}) …", j + 1, order.len(), s.name);
-            parts[i].push(run_timed(ctx, &s, &dir.join(format!("slice{k}")), &format!("r{round}s{k}")));
+            parts[i].push(run_timed(ctx, s, &dir.join(format!("slice{k}")), &format!("r{round}s{k}")));
         }
     }
-    order
-        .iter()
+    chosen
+        .into_iter()
         .zip(parts)
         .filter(|(_, p)| !p.is_empty())
         .map(|(s, p)| {
-            let mut s = (*s).clone();
-            s.fifo &= root;
             let dir = out.join(&s.name);
             let merged = if p.len() < slices as usize {
                 Err(anyhow!("interrupted after {} of {slices} slices", p.len()))
@@ -498,13 +508,7 @@ fn run_round_sliced(ctx: &Ctx, order: &[&Scenario], out: &Path, round: usize, ro
             };
             match merged {
                 Ok((counters, sim)) => Outcome { scenario: s, dir, error: None, counters, sim },
-                Err(e) => Outcome {
-                    scenario: s,
-                    dir,
-                    error: Some(format!("{e:#}")),
-                    counters: BTreeMap::new(),
-                    sim: BTreeMap::new(),
-                },
+                Err(e) => Outcome::failed(s, dir, &e),
             }
         })
         .collect()
@@ -518,16 +522,7 @@ fn run_timed(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Outcome {
     let o = std::fs::create_dir_all(dir)
         .with_context(|| format!("creating {}", dir.display()))
         .and_then(|()| run_one(ctx, s, dir, tag));
-    let o = match o {
-        Ok(o) => o,
-        Err(e) => Outcome {
-            scenario: s.clone(),
-            dir: dir.to_path_buf(),
-            error: Some(format!("{e:#}")),
-            counters: BTreeMap::new(),
-            sim: BTreeMap::new(),
-        },
-    };
+    let o = o.unwrap_or_else(|e| Outcome::failed(s.clone(), dir.to_path_buf(), &e));
     match &o.error {
         Some(e) => println!("    failed after {:.1} s: {e}", t0.elapsed().as_secs_f64()),
         None => println!("    {} ({:.1} s)", report::headline(&o), t0.elapsed().as_secs_f64()),
