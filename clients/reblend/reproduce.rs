@@ -34,7 +34,8 @@ pub enum Experiment {
 pub struct ReproduceArgs {
     /// The experiment to reproduce.
     experiment: Experiment,
-    /// Directory for tables.md, results.json and the figures (created if missing).
+    /// Directory for tables.md, results.json and the figures (created if missing). Reaching
+    /// and pouring write each execution as it ends, to executions.jsonl and pours.jsonl.
     #[arg(long)]
     out_dir: PathBuf,
     /// Seeds per RL state (synthetic only: Table I) [default: 10].

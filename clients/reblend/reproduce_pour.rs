@@ -16,6 +16,9 @@
 //!    same noise seed, and the difference is reported.
 //! 5. The moving cup, executed: cup B from 0.9 to 1.3 m while pouring 0.3 kg at three speeds,
 //!    its position streamed by lwr-sim at 10 Hz; and the amount changed during a pour.
+//!
+//! Every executed pour is written to `pours.jsonl` in the output directory as it ends, so a
+//! run stopped by Ctrl-C or a fault keeps what it measured.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -34,6 +37,7 @@ use reblend::rng::Rng;
 use reblend::tasks::pour::{self, PourTask, Scene};
 use serde::Serialize;
 
+use crate::robot_task::JsonLines;
 use crate::session::RobotSession;
 
 /// Roll-outs per update (the paper's 5).
@@ -199,9 +203,33 @@ pub fn fit_model() -> Result<(Model, Demos)> {
     Ok((Model::new(db, Some("pour".into())), demos))
 }
 
+/// Every pour executed, one JSON line each as it ends, in the output directory: what a run
+/// stopped by Ctrl-C or a fault had measured is kept (`results.json` is written at the end).
+const POURS_LOG: &str = "pours.jsonl";
+
+/// One line of [`POURS_LOG`].
+#[derive(Serialize)]
+struct PourLine<'a> {
+    /// Its number ([`Executor::pours`]), the balance's noise seed's offset.
+    pour: u64,
+    /// Which step executed it, for what.
+    what: &'a str,
+    /// The scene ([`Scene::encode`]).
+    scene: [f64; 8],
+    /// The balance and where the corn is, read at Done \[kg\].
+    balance: f64,
+    caught: f64,
+    spilled: f64,
+    left: f64,
+    limited_ticks: u64,
+    wall_s: f64,
+}
+
 struct Robot {
     /// Its pour count ([`Executor::pours`]) is the executions', and the last one's number.
     exec: Executor,
+    /// Every pour it executed ([`POURS_LOG`]).
+    log: JsonLines,
     limited: u64,
     wall: f64,
     /// Pours executed again after a fault cut them short, with the causes.
@@ -211,27 +239,50 @@ struct Robot {
 }
 
 impl Robot {
-    fn pour(&mut self, scene: &Scene, metric: &Metric, alpha_m: f64, watch: bool) -> Result<PourExecution> {
-        self.count(&mut |e| e.execute_pour(scene, metric, alpha_m, watch))
+    /// `scene` poured with the blend of `metric`, logged as `what`.
+    fn pour(&mut self, what: &str, scene: &Scene, metric: &Metric, alpha_m: f64, watch: bool) -> Result<PourExecution> {
+        self.count(what, scene, &mut |e| e.execute_pour(scene, metric, alpha_m, watch))
     }
 
     /// Entry `qi` executed alone (the nearest neighbour's candidates) while the world pours
     /// `scene` with cup B where it is: the state held at `qi` (no stream), the metric so
     /// sharp only that entry counts.
-    fn pour_entry(&mut self, scene: &Scene, qi: &[f64; 2]) -> Result<PourExecution> {
+    fn pour_entry(&mut self, what: &str, scene: &Scene, qi: &[f64; 2]) -> Result<PourExecution> {
         let held = scene.without_stream();
-        self.count(&mut |e| e.execute_pour_at(&held, qi, &Metric::identity(2), 1e10))
+        self.count(what, &held, &mut |e| e.execute_pour_at(&held, qi, &Metric::identity(2), 1e10))
     }
 
-    /// Runs one pour (again after a fault, like every executed roll-out) and counts it.
+    /// The last pour executed, run in `twin`: the same scene, metric and balance noise (the
+    /// noise seed follows the pour's number).
+    fn twin(&self, twin: &mut PourTask, scene: &Scene, metric: &Metric, alpha_m: f64) -> Result<pour::PourRun> {
+        twin.pours = self.exec.pours() - 1;
+        twin.run(scene, metric, alpha_m).map_err(|e| anyhow::anyhow!(e))
+    }
+
+    /// Runs one pour (again after a fault, like every executed roll-out), counts it and
+    /// logs it. A pour that fails says where the ones before it are.
     fn count(
         &mut self,
+        what: &str,
+        scene: &Scene,
         f: &mut dyn FnMut(&mut Executor) -> Result<PourExecution, reblend::client::ClientError>,
     ) -> Result<PourExecution> {
         let x = crate::robot_task::retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a pour", f)
-            .map_err(anyhow::Error::msg)?;
+            .map_err(|e| anyhow::anyhow!("{e} ({})", self.log.kept()))?;
         self.limited += x.execution.limited_ticks;
         self.wall += x.execution.wall_s;
+        let r = &x.reading;
+        self.log.push(&PourLine {
+            pour: self.exec.pours(),
+            what,
+            scene: scene.encode(),
+            balance: r.balance,
+            caught: r.caught,
+            spilled: r.spilled,
+            left: r.left,
+            limited_ticks: x.execution.limited_ticks,
+            wall_s: x.execution.wall_s,
+        })?;
         Ok(x)
     }
 }
@@ -477,7 +528,8 @@ pub fn run(a: PourSettings) -> Result<()> {
     let mut exec = crate::learn_cmd::loaded_executor(&instance, &model_path, &model)?;
     exec.stop = Some(stop.clone());
     exec.daemon().set_alpha_s(alpha_s)?;
-    let mut robot = Robot { exec, limited: 0, wall: 0.0, retried: Vec::new(), stop };
+    let log = JsonLines::create(a.out_dir.join(POURS_LOG), ("pour", "pours"))?;
+    let mut robot = Robot { exec, log, limited: 0, wall: 0.0, retried: Vec::new(), stop };
     // The in-process twin: same model, same glide, the k-th pour with the k-th noise seed.
     let mut twin = PourTask::new(&model, NOISE_SEED).map_err(|e| anyhow::anyhow!(e))?;
     twin.glide.1 = alpha_s;
@@ -490,9 +542,14 @@ pub fn run(a: PourSettings) -> Result<()> {
     let exec_t0 = Instant::now();
     for (k, q) in held_out.iter().enumerate() {
         let scene = Scene::still(q[0], q[1]);
-        let x = robot.pour(&scene, &learned, learned_alpha, false)?;
-        twin.pours = robot.exec.pours() - 1;
-        let t = twin.run(&scene, &learned, learned_alpha).map_err(|e| anyhow::anyhow!(e))?;
+        let x = robot.pour(
+            &format!("held-out state {}: the learned metric", k + 1),
+            &scene,
+            &learned,
+            learned_alpha,
+            false,
+        )?;
+        let t = robot.twin(&mut twin, &scene, &learned, learned_alpha)?;
         // The nearest neighbour as the paper ran it: the nearest entries (in the state
         // scaled by the paper's ranges) each executed alone, the best kept.
         let mut order: Vec<usize> = (0..db.len()).collect();
@@ -500,7 +557,7 @@ pub fn run(a: PourSettings) -> Result<()> {
         let mut nn = Vec::new();
         for &i in order.iter().take(NN_CANDIDATES) {
             let qi: [f64; 2] = [db.entries()[i].q[0], db.entries()[i].q[1]];
-            let y = robot.pour_entry(&scene, &qi)?;
+            let y = robot.pour_entry(&format!("held-out state {}: entry {i} alone", k + 1), &scene, &qi)?;
             nn.push((i, qi, y.reading.balance, y.reading.spilled));
         }
         let nn_best =
@@ -552,9 +609,8 @@ pub fn run(a: PourSettings) -> Result<()> {
     ];
     let mut trials = Vec::new();
     for (name, scene) in &scenes {
-        let x = robot.pour(scene, &learned, learned_alpha, true)?;
-        twin.pours = robot.exec.pours() - 1;
-        let t = twin.run(scene, &learned, learned_alpha).map_err(|e| anyhow::anyhow!(e))?;
+        let x = robot.pour(&format!("trial {}: {name}", trials.len() + 1), scene, &learned, learned_alpha, true)?;
+        let t = robot.twin(&mut twin, scene, &learned, learned_alpha)?;
         let status = robot.exec.daemon().status()?;
         let target = scene.m_at(f64::INFINITY);
         let csv = format!("trial_{}.csv", trials.len() + 1);

@@ -13,6 +13,9 @@
 //! 4. The held-out evaluation, executed: the online-learned metric against the nearest
 //!    neighbour, the identity and the initial metric, each executed at every state; the
 //!    kinematic error of the same metric beside each executed one.
+//!
+//! Every execution of steps 3 and 4 is written to `executions.jsonl` in the output
+//! directory as it ends, so a run stopped by Ctrl-C or a fault keeps what it measured.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -30,7 +33,7 @@ use reblend::rng::Rng;
 use reblend::tasks::reach::{self, ReachTask};
 use serde::Serialize;
 
-use crate::robot_task::RobotReach;
+use crate::robot_task::{JsonLines, RobotReach};
 use crate::session::RobotSession;
 
 /// The table: `[0.6, 1.0] × [0.5, 0.7]` m.
@@ -45,6 +48,8 @@ const Q_RL_CANDIDATES: usize = 8;
 const VALIDATION: usize = 200;
 /// Seed of the learning runs.
 const SEED: u64 = 1;
+/// Every execution, one JSON line each as it ends, in the output directory.
+const EXECUTIONS_LOG: &str = "executions.jsonl";
 
 /// Settings of `reblend reproduce reaching`.
 pub struct ReachSettings {
@@ -320,6 +325,8 @@ pub fn run(a: ReachSettings) -> Result<()> {
         ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     }
     let mut robot: RobotReach = crate::learn_cmd::robot_task(&instance, &model_path, &model, stop.clone())?;
+    let log = JsonLines::create(a.out_dir.join(EXECUTIONS_LOG), ("execution", "executions"))?;
+    robot.log = Some((log, "learning"));
     let mut online_obs = OnlineProgress { rollouts: Vec::new(), total: a.updates };
     let online = learn_at(&mut robot, &q_rl, &init_metric, &learn_cfg, &mut online_obs)?;
     write_rollouts(&a.out_dir.join("rollouts_online.csv"), &online_obs.rollouts)?;
@@ -345,6 +352,9 @@ pub fn run(a: ReachSettings) -> Result<()> {
         "4/5 the held-out evaluation, executed: {} states × 4 methods on lwr-sim through reblendd",
         held_out.len()
     );
+    if let Some(log) = &mut robot.log {
+        log.1 = "held-out";
+    }
     let identity = Metric::identity(2);
     let names = ["learned (online)", "nearest neighbour", "identity, α_m = 1", "initial metric, α_m = 1"];
     let exec_t0 = Instant::now();

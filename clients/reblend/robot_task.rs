@@ -2,8 +2,13 @@
 //! ([`reblend::client::robot::Executor`]), and its reward is the paper's `1/exp‖e‖` of the
 //! final flange error the robot reports.
 
+use std::io::Write as _;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Context as _;
+use serde::Serialize;
 
 use reblend::client::ClientError;
 use reblend::client::robot::{Execution, Executor};
@@ -21,6 +26,62 @@ pub struct RobotReach {
     pub executions: Vec<Execution>,
     /// Roll-outs executed again after the daemon faulted during them, with the causes.
     pub retried: Vec<String>,
+    /// Where every execution is logged as it ends, if anywhere, and the phase its lines name.
+    pub log: Option<(JsonLines, &'static str)>,
+}
+
+/// One line of [`RobotReach::log`].
+#[derive(Serialize)]
+struct ReachLine<'a> {
+    /// Its number, from 1.
+    execution: usize,
+    /// What the run was doing ("learning", "held-out").
+    phase: &'a str,
+    q: &'a [f64],
+    /// The metric's `Z` (row-major) and `α_m`; none for the nearest neighbour.
+    z: Option<&'a [f64]>,
+    alpha_m: Option<f64>,
+    /// The final flange error the robot reported \[m\].
+    error_m: f64,
+    limited_ticks: u64,
+    wall_s: f64,
+}
+
+/// A log of executions, one JSON line each, appended as each ends: what a run stopped by
+/// Ctrl-C or a fault had executed is kept, whatever it would have written at its end.
+pub struct JsonLines {
+    path: PathBuf,
+    file: std::fs::File,
+    lines: usize,
+    /// What a line is, singular and plural.
+    noun: (&'static str, &'static str),
+}
+
+impl JsonLines {
+    /// Creates (truncates) the log at `path`, its lines called `noun` (singular, plural).
+    pub fn create(path: PathBuf, noun: (&'static str, &'static str)) -> anyhow::Result<Self> {
+        let file = std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(Self { path, file, lines: 0, noun })
+    }
+
+    /// Appends one line, written whole in one call and in the file at once (no buffer).
+    pub fn push(&mut self, line: &impl Serialize) -> anyhow::Result<()> {
+        let mut text = serde_json::to_string(line)?;
+        text.push('\n');
+        self.file.write_all(text.as_bytes()).with_context(|| format!("writing {}", self.path.display()))?;
+        self.lines += 1;
+        Ok(())
+    }
+
+    /// What it holds, for a run that ends early: "the 3 pours executed before it are in …".
+    pub fn kept(&self) -> String {
+        let ((one, many), path) = (self.noun, self.path.display());
+        match self.lines {
+            0 => format!("no {one} had ended before it"),
+            1 => format!("the {one} executed before it is in {path}"),
+            n => format!("the {n} {many} executed before it are in {path}"),
+        }
+    }
 }
 
 /// How often a roll-out is executed again after a fault before the task fails.
@@ -85,21 +146,26 @@ impl RobotReach {
     /// later one.
     pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
         exec.stop = Some(stop.clone());
-        Self { exec, qs, failure: None, stop, executions: Vec::new(), retried: Vec::new() }
+        Self { exec, qs, failure: None, stop, executions: Vec::new(), retried: Vec::new(), log: None }
     }
 
     /// The final flange error \[m\] of executing `metric`, `alpha_m` at `q` (NaN on failure,
     /// with [`Task::failure`] saying why).
     pub fn error(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
-        self.run(q, |e| e.execute(OutcomeTask::Reach, q, metric, alpha_m))
+        self.run(q, Some((metric, alpha_m)), |e| e.execute(OutcomeTask::Reach, q, metric, alpha_m))
     }
 
     /// The final error of the nearest neighbour executed.
     pub fn error_nearest(&mut self, q: &[f64]) -> f64 {
-        self.run(q, |e| e.execute_nearest(OutcomeTask::Reach, q))
+        self.run(q, None, |e| e.execute_nearest(OutcomeTask::Reach, q))
     }
 
-    fn run(&mut self, _q: &[f64], mut f: impl FnMut(&mut Executor) -> Result<Execution, ClientError>) -> f64 {
+    fn run(
+        &mut self,
+        q: &[f64],
+        metric: Option<(&Metric, f64)>,
+        mut f: impl FnMut(&mut Executor) -> Result<Execution, ClientError>,
+    ) -> f64 {
         if self.failure.is_some() {
             return f64::NAN;
         }
@@ -110,10 +176,29 @@ impl RobotReach {
         match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a roll-out", &mut f) {
             Ok(x) => {
                 self.executions.push(x);
+                if let Some((log, phase)) = &mut self.log {
+                    let line = ReachLine {
+                        execution: self.executions.len(),
+                        phase,
+                        q,
+                        z: metric.map(|m| m.0.z()),
+                        alpha_m: metric.map(|m| m.1),
+                        error_m: x.outcome.error_m,
+                        limited_ticks: x.limited_ticks,
+                        wall_s: x.wall_s,
+                    };
+                    if let Err(e) = log.push(&line) {
+                        self.failure = Some(format!("{e:#}"));
+                        return f64::NAN;
+                    }
+                }
                 x.outcome.error_m
             }
             Err(e) => {
-                self.failure = Some(e);
+                self.failure = Some(match &self.log {
+                    Some((log, _)) => format!("{e} ({})", log.kept()),
+                    None => e,
+                });
                 f64::NAN
             }
         }

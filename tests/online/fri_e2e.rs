@@ -968,6 +968,19 @@ fn reproduce_reaching_short_runs_end_to_end_and_execution_matches_the_shortcut()
     assert!(r["curve_max_abs_difference"].as_f64().unwrap() < 1e-4);
     assert_eq!(r["limited_ticks"].as_u64(), Some(0));
     assert_eq!(r["executions"].as_u64(), Some(1 + 2 * 6 + 40));
+    // Every execution logged as it ended: the learning's, then the evaluation's in the
+    // order of the table's methods.
+    let log = std::fs::read_to_string(out.join("executions.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 1 + 2 * 6 + 40, "{log}");
+    for (k, line) in lines.iter().enumerate() {
+        assert_eq!(line["execution"].as_u64(), Some(k as u64 + 1), "{log}");
+        assert_eq!(line["phase"].as_str(), Some(if k < 13 { "learning" } else { "held-out" }), "{log}");
+    }
+    let last = &rows[9]["executed_m"].as_array().unwrap();
+    assert_eq!(lines[13 + 36 + 1]["error_m"].as_f64(), last[1].as_f64(), "nearest neighbour, state 10: {log}");
+    assert!(lines[13 + 36 + 1]["z"].is_null() && lines[13 + 36]["z"].as_array().is_some_and(|z| z.len() == 4));
+    assert_eq!(lines[13 + 36 + 3]["error_m"].as_f64(), last[3].as_f64(), "initial metric, state 10: {log}");
     for f in ["tables.md", "states.csv", "model.json", "rollouts_online.csv", "reach_errors.svg", "reach_errors.png"] {
         assert!(std::fs::metadata(out.join(f)).map(|m| m.len() > 100).unwrap_or(false), "{f} missing or empty");
     }
@@ -1075,7 +1088,9 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
 
 /// Ctrl-C while `reblend reproduce pouring` executes on the robot stops the arm, ends the
 /// run saying it was interrupted and where the session's files are, and stops its reblendd
-/// and lwr-sim. Before, no handler: SIGINT ended the process at once, mid-movement.
+/// and lwr-sim. Before, no handler: SIGINT ended the process at once, mid-movement. The
+/// pours it had finished are kept, one line each (before, nothing was written before the
+/// end of the run): it is interrupted during its second pour.
 #[test]
 fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let _one = one_robot_at_a_time();
@@ -1107,10 +1122,12 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
         }
         std::thread::sleep(Duration::from_millis(100));
     };
+    let log = out.join("pours.jsonl");
+    let logged = || std::fs::read_to_string(&log).map(|t| t.lines().count()).unwrap_or(0);
     let t0 = Instant::now();
     loop {
-        assert!(t0.elapsed() < Duration::from_secs(120), "the robot never moved");
-        if daemon.status().is_ok_and(|s| s.state == State::Running as u32) {
+        assert!(t0.elapsed() < Duration::from_secs(180), "the robot never finished a pour and began the next");
+        if logged() == 1 && daemon.status().is_ok_and(|s| s.state == State::Running as u32) {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -1131,6 +1148,18 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let kept = format!("the robot session (files kept in {}", dir.path().display());
     assert!(said.contains(&kept), "expected {kept:?}: {said}");
     assert!(!out.join("results.json").exists(), "no results from an interrupted run");
+    let text = std::fs::read_to_string(&log).unwrap();
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 1, "the first pour, and not the one interrupted: {text}");
+    assert_eq!(lines[0]["pour"].as_u64(), Some(1), "{text}");
+    assert_eq!(lines[0]["what"].as_str(), Some("held-out state 1: the learned metric"), "{text}");
+    // The reading at its Done: corn left cup A, none made (some may still be in the air).
+    let mass = |k: &str| lines[0][k].as_f64().unwrap();
+    let (caught, spilled, left) = (mass("caught"), mass("spilled"), mass("left"));
+    assert!(caught >= 0.0 && spilled >= 0.0 && left < reblend::tasks::pour::INITIAL_MASS, "{text}");
+    assert!(caught + spilled + left <= reblend::tasks::pour::INITIAL_MASS + 1e-12, "{text}");
+    let named = format!("the pour executed before it is in {}", log.display());
+    assert!(said.contains(&named), "expected {named:?}: {said}");
     let t0 = Instant::now();
     while !crate::hostile::processes_of(&instance).is_empty() {
         assert!(t0.elapsed() < Duration::from_secs(15), "left running: {:?}", crate::hostile::processes_of(&instance));
@@ -1202,6 +1231,15 @@ fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
         }
     }
     assert_eq!(r["executions"].as_u64(), Some(3 * 4 + 4));
+    // Every pour logged as it ended, numbered in order, the trials last.
+    let log = std::fs::read_to_string(out.join("pours.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 3 * 4 + 4, "{log}");
+    for (k, line) in lines.iter().enumerate() {
+        assert_eq!(line["pour"].as_u64(), Some(k as u64 + 1), "{log}");
+    }
+    assert_eq!(lines[12]["what"].as_str(), Some("trial 1: 0.9 → 1.3 m in 12 s"), "{log}");
+    assert_eq!(lines[12]["caught"].as_f64(), trials[0]["caught"].as_f64(), "{log}");
     for f in ["tables.md", "model.json", "rollouts.csv", "pour_accuracy.svg", "pour_moving.png", "trial_1.csv"] {
         assert!(std::fs::metadata(out.join(f)).map(|m| m.len() > 100).unwrap_or(false), "{f} missing or empty");
     }
