@@ -326,7 +326,7 @@ pub fn run(a: ReachSettings) -> Result<()> {
     }
     let mut robot: RobotReach = crate::learn_cmd::robot_task(&instance, &model_path, &model, stop.clone())?;
     let log = JsonLines::create(a.out_dir.join(EXECUTIONS_LOG), ("execution", "executions"))?;
-    robot.log = Some((log, "learning"));
+    (robot.log, robot.phase) = (Some(log), "learning");
     let mut online_obs = OnlineProgress { rollouts: Vec::new(), total: a.updates };
     let online = learn_at(&mut robot, &q_rl, &init_metric, &learn_cfg, &mut online_obs)?;
     write_rollouts(&a.out_dir.join("rollouts_online.csv"), &online_obs.rollouts)?;
@@ -352,9 +352,7 @@ pub fn run(a: ReachSettings) -> Result<()> {
         "4/5 the held-out evaluation, executed: {} states × 4 methods on lwr-sim through reblendd",
         held_out.len()
     );
-    if let Some(log) = &mut robot.log {
-        log.1 = "held-out";
-    }
+    robot.phase = "held-out";
     let identity = Metric::identity(2);
     let names = ["learned (online)", "nearest neighbour", "identity, α_m = 1", "initial metric, α_m = 1"];
     let exec_t0 = Instant::now();

@@ -26,8 +26,10 @@ pub struct RobotReach {
     pub executions: Vec<Execution>,
     /// Roll-outs executed again after the daemon faulted during them, with the causes.
     pub retried: Vec<String>,
-    /// Where every execution is logged as it ends, if anywhere, and the phase its lines name.
-    pub log: Option<(JsonLines, &'static str)>,
+    /// Where every execution is logged as it ends, if anywhere.
+    pub log: Option<JsonLines>,
+    /// What the run is doing, as the log's lines name it ("learning", "held-out").
+    pub phase: &'static str,
 }
 
 /// One line of [`RobotReach::log`].
@@ -146,7 +148,7 @@ impl RobotReach {
     /// later one.
     pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
         exec.stop = Some(stop.clone());
-        Self { exec, qs, failure: None, stop, executions: Vec::new(), retried: Vec::new(), log: None }
+        Self { exec, qs, failure: None, stop, executions: Vec::new(), retried: Vec::new(), log: None, phase: "" }
     }
 
     /// The final flange error \[m\] of executing `metric`, `alpha_m` at `q` (NaN on failure,
@@ -176,10 +178,10 @@ impl RobotReach {
         match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a roll-out", &mut f) {
             Ok(x) => {
                 self.executions.push(x);
-                if let Some((log, phase)) = &mut self.log {
+                if let Some(log) = &mut self.log {
                     let line = ReachLine {
                         execution: self.executions.len(),
-                        phase,
+                        phase: self.phase,
                         q,
                         z: metric.map(|m| m.0.z()),
                         alpha_m: metric.map(|m| m.1),
@@ -196,7 +198,7 @@ impl RobotReach {
             }
             Err(e) => {
                 self.failure = Some(match &self.log {
-                    Some((log, _)) => format!("{e} ({})", log.kept()),
+                    Some(log) => format!("{e} ({})", log.kept()),
                     None => e,
                 });
                 f64::NAN

@@ -970,8 +970,7 @@ fn reproduce_reaching_short_runs_end_to_end_and_execution_matches_the_shortcut()
     assert_eq!(r["executions"].as_u64(), Some(1 + 2 * 6 + 40));
     // Every execution logged as it ended: the learning's, then the evaluation's in the
     // order of the table's methods.
-    let log = std::fs::read_to_string(out.join("executions.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let (log, lines) = json_lines(&out.join("executions.jsonl"));
     assert_eq!(lines.len(), 1 + 2 * 6 + 40, "{log}");
     for (k, line) in lines.iter().enumerate() {
         assert_eq!(line["execution"].as_u64(), Some(k as u64 + 1), "{log}");
@@ -985,6 +984,13 @@ fn reproduce_reaching_short_runs_end_to_end_and_execution_matches_the_shortcut()
         assert!(std::fs::metadata(out.join(f)).map(|m| m.len() > 100).unwrap_or(false), "{f} missing or empty");
     }
     Model::load(&out.join("model.json")).unwrap();
+}
+
+/// A JSON-lines file (`reblend reproduce`'s execution logs): its text and each line parsed.
+fn json_lines(path: &std::path::Path) -> (String, Vec<serde_json::Value>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let lines = text.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}"))).collect();
+    (text, lines)
 }
 
 /// A pouring model fitted from config/pour/ with a fixed, reasonable metric.
@@ -1148,8 +1154,7 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let kept = format!("the robot session (files kept in {}", dir.path().display());
     assert!(said.contains(&kept), "expected {kept:?}: {said}");
     assert!(!out.join("results.json").exists(), "no results from an interrupted run");
-    let text = std::fs::read_to_string(&log).unwrap();
-    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let (text, lines) = json_lines(&log);
     assert_eq!(lines.len(), 1, "the first pour, and not the one interrupted: {text}");
     assert_eq!(lines[0]["pour"].as_u64(), Some(1), "{text}");
     assert_eq!(lines[0]["what"].as_str(), Some("held-out state 1: the learned metric"), "{text}");
@@ -1232,8 +1237,7 @@ fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
     }
     assert_eq!(r["executions"].as_u64(), Some(3 * 4 + 4));
     // Every pour logged as it ended, numbered in order, the trials last.
-    let log = std::fs::read_to_string(out.join("pours.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let (log, lines) = json_lines(&out.join("pours.jsonl"));
     assert_eq!(lines.len(), 3 * 4 + 4, "{log}");
     for (k, line) in lines.iter().enumerate() {
         assert_eq!(line["pour"].as_u64(), Some(k as u64 + 1), "{log}");
