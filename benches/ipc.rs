@@ -2,11 +2,11 @@
 //! back) ping-ponged between two threads over iceoryx2 publish-subscribe, iceoryx2's
 //! blackboard (one entry per direction, an event with `event_id_max_value(1)` for the
 //! wake-up: `ipc::Service`'s socket event drained two ways, and reblend's futex event,
-//! `reblend::ipc::futex`), reblend's board link itself (`reblend::ipc::board::BoardEnd`),
+//! `reblend_ipc::futex`), reblend's board link itself (`reblend_ipc::board::BoardEnd`),
 //! UDP loopback and a Unix datagram socket, each waiting by blocking and by polling. Round trips go into HDR histograms (`target/bench-ipc/<transport>.hgrm`) and a
 //! markdown table with ratios to UDP. The daemon's counting allocator is installed: every
-//! transport's allocations per round trip after warm-up are counted on both threads (#19:
-//! a transport the RT thread may call directly must show 0).
+//! transport's allocations per round trip after warm-up are counted on both threads (a
+//! transport the RT thread may call directly must show 0).
 //!
 //! ```sh
 //! cargo bench --bench ipc                # 20,000 round trips per transport
@@ -22,14 +22,13 @@ use std::time::Duration;
 
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
-use reblend::ipc::FriFrame;
-use reblend::ipc::robot::FrameEnd;
-use reblend::lwr::fri::{CMD_SIZE, MSR_SIZE};
-use reblend::sys::wait_readable;
-use reblend::sys::{RtSetup, monotonic_ns};
+use reblend_ipc::FriFrame;
+use reblend_lwr::fri::{CMD_SIZE, MSR_SIZE};
+use reblend_sys::wait_readable;
+use reblend_sys::{RtSetup, monotonic_ns};
 
 #[global_allocator]
-static GLOBAL: reblend::rt::alloc::CountingAlloc = reblend::rt::alloc::CountingAlloc;
+static GLOBAL: reblend_rt::alloc::CountingAlloc = reblend_rt::alloc::CountingAlloc;
 
 /// One side of a ping-pong.
 trait End {
@@ -84,32 +83,67 @@ impl<S: Datagram> End for Sock<S> {
     }
 }
 
-/// iceoryx2: the robot link's own ports and QoS (`FrameEnd`), one instance per run;
-/// polling skips the notification and the wait.
+/// iceoryx2 publish-subscribe: one frame service and one event per direction, each side a
+/// publisher, a notifier, a subscriber and a listener; polling skips the notification and
+/// the wait. (The robot link that used these ports was removed; the transport stays here
+/// as the baseline it was measured against.)
 struct Iceoryx {
-    end: FrameEnd,
+    _node: Node<reblend_ipc::Iox>,
+    publisher: iceoryx2::port::publisher::Publisher<reblend_ipc::Iox, FriFrame, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<reblend_ipc::Iox>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<reblend_ipc::Iox, FriFrame, ()>,
+    listener: reblend_ipc::EventListener,
     poll: bool,
 }
 impl Iceoryx {
     /// The "robot" side publishes measurements; the other side commands.
     fn open(instance: &str, robot: bool, poll: bool) -> Self {
-        let mut end = FrameEnd::open(&format!("bench-ipc-{}-{robot}", std::process::id()), instance, robot).unwrap();
-        end.notify = !poll;
-        Self { end, poll }
+        let node = reblend_ipc::node(&format!("bench-ipc-{}-{robot}", std::process::id())).unwrap();
+        let frames = |dir: &str| {
+            node.service_builder(&ServiceName::new(&format!("reblend/{instance}/bench/{dir}")).unwrap())
+                .publish_subscribe::<FriFrame>()
+                .subscriber_max_buffer_size(4)
+                .subscriber_max_borrowed_samples(1)
+                .history_size(0)
+                .enable_safe_overflow(true)
+                .open_or_create()
+                .unwrap()
+        };
+        let event = |dir: &str| {
+            node.service_builder(&ServiceName::new(&format!("reblend/{instance}/bench/{dir}-ready")).unwrap())
+                .event()
+                .open_or_create()
+                .unwrap()
+        };
+        let (out, inp) = if robot { ("msr", "cmd") } else { ("cmd", "msr") };
+        let (out_frames, in_frames) = (frames(out), frames(inp));
+        let (out_event, in_event) = (event(out), event(inp));
+        Self {
+            publisher: out_frames.publisher_builder().create().unwrap(),
+            notifier: out_event.notifier_builder().create().unwrap(),
+            subscriber: in_frames.subscriber_builder().buffer_size(4).create().unwrap(),
+            listener: reblend_ipc::EventListener::new(in_event.listener_builder().create().unwrap()),
+            _node: node,
+            poll,
+        }
     }
 }
 impl End for Iceoryx {
     fn send(&mut self, b: &[u8]) {
-        self.end.send(b);
-        assert_eq!(self.end.send_errors + self.end.notify_errors, 0);
+        self.publisher.send_copy(FriFrame::new(b)).unwrap();
+        if !self.poll {
+            self.notifier.notify().unwrap();
+        }
     }
     fn recv(&mut self, buf: &mut [u8]) -> usize {
         loop {
-            if let Some(n) = self.end.try_recv(buf) {
-                return n;
+            if let Some(sample) = self.subscriber.receive().unwrap() {
+                let bytes = sample.payload().frame().unwrap();
+                buf[..bytes.len()].copy_from_slice(bytes);
+                return bytes.len();
             }
             if !self.poll {
-                self.end.listener().wait(1_000_000_000);
+                self.listener.wait(1_000_000_000);
             }
         }
     }
@@ -125,8 +159,8 @@ struct Slot {
 }
 
 use iceoryx2::port::listener::Listener;
-use reblend::ipc::futex::BoardIpc;
-type Svc = reblend::ipc::Iox;
+use reblend_ipc::futex::BoardIpc;
+type Svc = reblend_ipc::Iox;
 
 /// How a blocking [`Board`] waits for its peer's frame.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -136,7 +170,7 @@ enum Wake {
     /// The same event drained by the read that finds nothing, after the answer went
     /// (reblend's board link from 856adbf until the futex event).
     SocketLateDrain,
-    /// [`BoardIpc`]'s futex event (`reblend::ipc::futex`), reblend's board link now.
+    /// [`BoardIpc`]'s futex event (`reblend_ipc::futex`), reblend's board link now.
     Futex,
 }
 
@@ -148,7 +182,7 @@ fn socket_wait(l: &Listener<Svc>) -> bool {
 
 /// Sleeps on a futex listener and takes what is pending; true if anything was.
 fn futex_wait(l: &Listener<BoardIpc>) -> bool {
-    reblend::ipc::futex::wait(l, Duration::from_secs(1))
+    reblend_ipc::futex::wait(l, Duration::from_secs(1))
 }
 
 /// iceoryx2's blackboard: each side writes its own board's one entry (`update_with_copy`,
@@ -273,14 +307,14 @@ impl<S: iceoryx2::service::Service> End for Board<S> {
 /// reblend's own end of the blackboard link (`ipc::board::BoardEnd`: its slots, sequence
 /// numbers and futex event), as reblendd's RT thread and lwr-sim call it.
 struct Link {
-    end: reblend::ipc::board::BoardEnd,
+    end: reblend_ipc::board::BoardEnd,
     poll: bool,
 }
 
 impl Link {
     fn open(instance: &str, robot: bool, poll: bool) -> Self {
         let side = if robot { "robot" } else { "remote" };
-        let mut end = reblend::ipc::board::BoardEnd::open(&format!("{instance}-{side}"), instance, robot).unwrap();
+        let mut end = reblend_ipc::board::BoardEnd::open(&format!("{instance}-{side}"), instance, robot).unwrap();
         end.notify = !poll;
         Self { end, poll }
     }
@@ -311,7 +345,7 @@ type SendOpener = Box<dyn FnOnce() -> Box<dyn End> + Send>;
 fn board_pair(instance: String, poll: bool, wake: Wake) -> (Opener, SendOpener) {
     let i2 = instance.clone();
     if wake == Wake::Futex {
-        let config = reblend::ipc::futex::board_config().unwrap();
+        let config = reblend_ipc::futex::board_config().unwrap();
         let c2 = config.clone();
         (
             Box::new(move || Box::new(Board::<BoardIpc>::open(&config, futex_wait, &instance, true, poll, wake))),
@@ -374,7 +408,7 @@ fn run(
         let mut k = 0;
         loop {
             if k == warm {
-                reblend::rt::alloc::watch_this_thread();
+                reblend_rt::alloc::watch_this_thread();
             }
             if end.recv(&mut buf) == STOP.len() {
                 break;
@@ -382,8 +416,8 @@ fn run(
             end.send(&cmd);
             k += 1;
         }
-        reblend::rt::alloc::unwatch_this_thread();
-        let a = reblend::rt::alloc::this_thread_allocations();
+        reblend_rt::alloc::unwatch_this_thread();
+        let a = reblend_rt::alloc::this_thread_allocations();
         drop(end);
         a
     });
@@ -392,11 +426,11 @@ fn run(
     ready_rx.recv().unwrap();
     std::thread::sleep(Duration::from_millis(50)); // let iceoryx2 connect both ways
     let (mut buf, msr) = ([0u8; 2048], [3u8; MSR_SIZE]);
-    let mut h = reblend::stats::histogram();
-    let before = reblend::rt::alloc::this_thread_allocations();
+    let mut h = reblend_stats::histogram();
+    let before = reblend_rt::alloc::this_thread_allocations();
     for k in 0..n + warm {
         if k == warm {
-            reblend::rt::alloc::watch_this_thread(); // the first 10 % warm up
+            reblend_rt::alloc::watch_this_thread(); // the first 10 % warm up
         }
         let t0 = monotonic_ns();
         end.send(&msr);
@@ -405,8 +439,8 @@ fn run(
             h.saturating_record((monotonic_ns() - t0).max(1)); // preallocated: no allocation
         }
     }
-    reblend::rt::alloc::unwatch_this_thread();
-    let ping_allocations = reblend::rt::alloc::this_thread_allocations() - before;
+    reblend_rt::alloc::unwatch_this_thread();
+    let ping_allocations = reblend_rt::alloc::this_thread_allocations() - before;
     end.send(&STOP);
     let pong_allocations = echo.join().unwrap();
     Measured { hist: h, ping_allocations, pong_allocations }
@@ -513,7 +547,7 @@ fn main() {
             m.pong_allocations
         );
         let file = out.join(format!("{}.hgrm", name.replace([',', ' '], "_").replace("__", "_")));
-        std::fs::write(&file, reblend::stats::hgrm::percentile_distribution(h, 1000.0, 5)).unwrap();
+        std::fs::write(&file, reblend_stats::hgrm::percentile_distribution(h, 1000.0, 5)).unwrap();
     }
     println!("\n.hgrm files (µs): {}", out.display());
 }

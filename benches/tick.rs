@@ -5,10 +5,10 @@
 //! cost is linear in M; and one gliding step per weight filter. Run: `cargo bench --bench tick`.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use reblend::blend::{BlendParams, BlendedPolicy, WeightFilter};
-use reblend::db::TrajectoryDb;
-use reblend::metric::Metric;
-use reblend::tasks::{generated, obstacle};
+use reblend_maths::blend::{BlendParams, BlendedPolicy, WeightFilter};
+use reblend_maths::db::TrajectoryDb;
+use reblend_maths::metric::Metric;
+use reblend_sim::tasks::{generated, obstacle};
 use std::hint::black_box;
 
 fn bench_db(c: &mut Criterion, group: &str, label: &str, db: &TrajectoryDb, q: &[f64]) {

@@ -2,7 +2,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use reblend::ipc::{Command, Request};
+use reblend_ipc::{Command, Request};
 
 fuzz_target!(|data: &[u8]| {
     // Zero-padded or cut to the payload's size.

@@ -3,12 +3,12 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use reblend::blend::WeightFilter;
-use reblend::ipc::EnvUpdate;
-use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::lwr::limits::JointLimits;
-use reblend::rt::{Controller, ControllerParams, EnvSource, LoopbackLink, PreparedPolicy, RtCommand};
-use reblend::tasks::reach_standin;
+use reblend_maths::blend::WeightFilter;
+use reblend_ipc::EnvUpdate;
+use reblend_maths::learn::init::{InitMethod, initial_metric};
+use reblend_lwr::limits::JointLimits;
+use reblend_rt::{Controller, ControllerParams, EnvSource, LoopbackLink, PreparedPolicy, RtCommand};
+use reblend_sim::tasks::reach_standin;
 
 struct Queue(Vec<EnvUpdate>);
 impl EnvSource for Queue {
@@ -25,7 +25,7 @@ fuzz_target!(|data: &[u8]| {
         .map(|c| unsafe { std::ptr::read_unaligned(c.as_ptr().cast::<EnvUpdate>()) })
         .collect();
     // The model once (MDS takes a while); the controller anew for every input.
-    static MODEL: std::sync::OnceLock<reblend::model::Model> = std::sync::OnceLock::new();
+    static MODEL: std::sync::OnceLock<reblend_maths::model::Model> = std::sync::OnceLock::new();
     let m = MODEL.get_or_init(|| {
         let mut m = reach_standin::model().unwrap();
         m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();

@@ -2,8 +2,8 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use reblend::blend::WeightFilter;
-use reblend::model::Model;
+use reblend_maths::blend::WeightFilter;
+use reblend_maths::model::Model;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(text) = std::str::from_utf8(data)

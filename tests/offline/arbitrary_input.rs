@@ -7,20 +7,20 @@
 use std::path::Path;
 
 use proptest::prelude::*;
-use reblend::blend::WeightFilter;
-use reblend::ipc::{self, Command, EnvUpdate, FriFrame, Request};
-use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::lwr::fri::{Cmd, Msr};
-use reblend::lwr::limits::JointLimits;
-use reblend::model::Model;
-use reblend::rt::{Controller, ControllerParams, EnvSource, LoopbackLink, PreparedPolicy, RtCommand};
-use reblend::tasks::reach_standin;
+use reblend_ipc::{self as ipc, Command, EnvUpdate, FriFrame, Request};
+use reblend_lwr::fri::{Cmd, Msr};
+use reblend_lwr::limits::JointLimits;
+use reblend_maths::blend::WeightFilter;
+use reblend_maths::learn::init::{InitMethod, initial_metric};
+use reblend_maths::model::Model;
+use reblend_rt::{Controller, ControllerParams, EnvSource, LoopbackLink, PreparedPolicy, RtCommand};
+use reblend_sim::tasks::reach_standin;
 
 /// A plain-old-data payload from arbitrary bytes, as a client could leave it in shared memory.
 fn from_bytes<T: Copy>(bytes: &[u8]) -> T {
     assert_eq!(bytes.len(), std::mem::size_of::<T>());
     // SAFETY: T is one of the #[repr(C)] payloads, every field of which is valid for any
-    // bit pattern (integers, floats, byte arrays): the IPC contract of `reblend::ipc`.
+    // bit pattern (integers, floats, byte arrays): the IPC contract of `reblend_ipc`.
     unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) }
 }
 
@@ -111,7 +111,7 @@ proptest! {
             for (j, s) in ctl.setpoint().iter().enumerate() {
                 assert!(s.is_finite() && *s >= l.pos_min[j] && *s <= l.pos_max[j], "joint {j}: {s}");
             }
-            if ctl.state() == reblend::ipc::State::Done {
+            if ctl.state() == reblend_ipc::ControllerState::Done {
                 assert!(ctl.command(RtCommand::Start).0.is_ok());
             }
         });
@@ -167,7 +167,7 @@ proptest! {
     #[test]
     fn durations_any_text(num in prop_oneof!["[0-9]{1,30}(\\.[0-9]{0,10})?", "[-+.eE0-9]{1,12}", any::<f64>().prop_map(|v| v.to_string())], unit in prop_oneof![Just("s".to_string()), Just("ms".to_string()), Just("us".to_string()), Just("µs".to_string()), Just(String::new()), "[a-z]{1,3}"]) {
         let text = format!("{num}{unit}");
-        if let Ok(d) = reblend::config::parse_duration(&text) {
+        if let Ok(d) = reblend_config::parse_duration(&text) {
             prop_assert!(d.as_secs_f64().is_finite());
         }
     }
@@ -178,7 +178,7 @@ proptest! {
         let base = config_text("config/reblendd.toml");
         let path = Path::new("/nonexistent/reblendd.toml");
         for text in [mutate(&base, at, len, &junk), noise] {
-            if let Err(e) = reblend::config::daemon::Config::from_toml(&text, path) {
+            if let Err(e) = reblend_config::daemon::Config::from_toml(&text, path) {
                 let msg = format!("{e:#}");
                 prop_assert!(msg.starts_with("config /nonexistent/reblendd.toml: "), "{msg}");
             }
@@ -190,7 +190,7 @@ proptest! {
     fn sim_config_text(at in any::<usize>(), len in 0usize..40, junk in junk(), noise in "[ -~\n]{0,200}") {
         let base = config_text("config/lwr-sim.toml");
         for text in [mutate(&base, at, len, &junk), noise] {
-            if let Err(e) = reblend::config::sim::from_toml(&text) {
+            if let Err(e) = reblend_sim::config::from_toml(&text) {
                 prop_assert!(!e.is_empty());
             }
         }
@@ -203,12 +203,12 @@ proptest! {
         let manifest = config_text("config/reach/manifest.toml");
         let p = Path::new("x.csv");
         for text in [mutate(&csv, at, len, &junk), noise.clone()] {
-            if let Ok(t) = reblend::db::parse_csv(&text, p) {
+            if let Ok(t) = reblend_maths::db::parse_csv(&text, p) {
                 prop_assert!(t.len() >= 3);
             }
         }
         for text in [mutate(&manifest, at, len, &junk), noise] {
-            if let Ok(demos) = reblend::db::parse_manifest(&text, Path::new("manifest.toml")) {
+            if let Ok(demos) = reblend_maths::db::parse_manifest(&text, Path::new("manifest.toml")) {
                 prop_assert!(demos.iter().all(|(q, _)| q.iter().all(|v| v.is_finite())));
             }
         }

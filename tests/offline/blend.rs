@@ -1,11 +1,11 @@
 //! Blend behaviour: property tests of the weights and the blend, and smooth switching.
 
 use proptest::prelude::*;
-use reblend::blend::{BlendParams, BlendedPolicy, WeightFilter};
-use reblend::db::{Entry, TrajectoryDb};
-use reblend::dmp::Dmp;
-use reblend::metric::Metric;
-use reblend::tasks::obstacle;
+use reblend_maths::blend::{BlendParams, BlendedPolicy, WeightFilter};
+use reblend_maths::db::{Entry, TrajectoryDb};
+use reblend_maths::dmp::Dmp;
+use reblend_maths::metric::Metric;
+use reblend_sim::tasks::obstacle;
 use std::sync::OnceLock;
 
 fn synthetic_db() -> &'static TrajectoryDb {
@@ -230,7 +230,7 @@ fn bad_input_is_an_error_not_a_panic() {
     let mut out = p.output();
     assert!(p.step(0.0, &mut out).is_err());
     assert!(p.step(f64::NAN, &mut out).is_err());
-    let mut wrong = reblend::blend::BlendOutput { y: vec![0.0; 3], dy: vec![0.0; 3] };
+    let mut wrong = reblend_maths::blend::BlendOutput { y: vec![0.0; 3], dy: vec![0.0; 3] };
     assert!(p.step(1e-3, &mut wrong).is_err());
     assert!(p.set_metric(&Metric::identity(3)).is_err());
     assert!(p.set_params(BlendParams { alpha_m: 1.0, alpha_s: 0.0, filter: WeightFilter::First }).is_err());
@@ -243,7 +243,7 @@ fn bad_input_is_an_error_not_a_panic() {
 
 #[test]
 fn the_fastest_alpha_s_puts_the_glide_bound_on_the_margin_of_its_binding_joint() {
-    let m = reblend::tasks::generated::pouring_sized().unwrap();
+    let m = reblend_sim::tasks::generated::pouring_sized().unwrap();
     let b = m.policy(None, WeightFilter::Second).unwrap().glide_bounds();
     let (vel, acc) = ([2.0; 7], [5.0; 7]);
     let alpha = b.fastest_alpha_s(&vel, &acc, 0.7, 1e3).unwrap();
@@ -265,7 +265,7 @@ fn the_fastest_alpha_s_puts_the_glide_bound_on_the_margin_of_its_binding_joint()
 /// against each limit, and is silent within them.
 #[test]
 fn beyond_limits_names_the_joint_furthest_past_them() {
-    let m = reblend::tasks::generated::pouring_sized().unwrap();
+    let m = reblend_sim::tasks::generated::pouring_sized().unwrap();
     let b = m.policy(None, WeightFilter::Second).unwrap().glide_bounds();
     let bound: Vec<(f64, f64)> = (0..7).map(|n| b.motion_bound(n, 0.0)).collect();
     let vel: Vec<f64> = bound.iter().map(|&(v, _)| v * 1.5).collect();

@@ -1,9 +1,9 @@
 //! DMP behaviour: self-reproduction of the synthetic database and the closed-form
 //! critically damped solution with zero weights.
 
-use reblend::dmp::{ALPHA_Z, Dmp};
-use reblend::tasks::obstacle;
-use reblend::trajectory::{Trajectory, distance};
+use reblend_maths::dmp::{ALPHA_Z, Dmp};
+use reblend_maths::trajectory::{Trajectory, distance};
+use reblend_sim::tasks::obstacle;
 
 #[test]
 fn every_synthetic_dmp_reproduces_its_demonstration() {

@@ -2,7 +2,7 @@
 //! and every malformed datagram rejected with a counted, clear error — never a panic.
 
 use proptest::prelude::*;
-use reblend::lwr::fri::*;
+use reblend_lwr::fri::*;
 
 fn f32_at(b: &[u8], off: usize) -> f32 {
     f32::from_le_bytes(b[off..off + 4].try_into().unwrap())
@@ -190,7 +190,7 @@ fn malformed_datagrams_are_rejected_with_a_counted_reason() {
 /// plausible on this host's clock.
 #[test]
 fn send_stamps_round_trip_and_implausible_ones_are_no_stamp() {
-    let now = reblend::sys::monotonic_ns();
+    let now = reblend_sys::monotonic_ns();
     let mut c = Cmd::default();
     c.krl.set_stamp(now - 250_000);
     let mut buf = [0u8; CMD_SIZE];

@@ -1,9 +1,9 @@
 //! Metric learning on the synthetic task.
 
-use reblend::blend::WeightFilter;
-use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::learn::power::{PowerConfig, Task, power};
-use reblend::tasks::obstacle::{self, ObstacleTask};
+use reblend_maths::blend::WeightFilter;
+use reblend_maths::learn::init::{InitMethod, initial_metric};
+use reblend_maths::learn::power::{PowerConfig, Task, power};
+use reblend_sim::tasks::obstacle::{self, ObstacleTask};
 
 #[test]
 fn the_fast_task_reward_equals_running_the_blended_policy() {

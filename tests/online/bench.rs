@@ -10,7 +10,7 @@ use crate::util::TempDir;
 
 fn samples(path: &Path) -> u64 {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    reblend::stats::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
+    reblend_stats::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
 }
 
 /// The cells of the counters table's row for `scenario`.
@@ -24,11 +24,9 @@ fn counters_row(summary: &str, scenario: &str) -> Vec<String> {
 }
 
 /// The robot scenarios: FRI-UDP with the client at 10 kHz (updates superseded within a
-/// tick), and the iceoryx2 bridge link with `keep_awake`. Without it that link (four
-/// wake-ups a cycle) did not reach OK quality to start in 10 of 12 runs of iceoryx2-10khz
-/// (and in iceoryx2-1khz's one run) one night when the host stole from halted vCPUs, as
-/// fri_e2e's real-time tests found before (`fri_config_rt`); the harness is what is tested
-/// here, not the host.
+/// tick), and the blackboard link with `keep_awake`, so that a host stealing from halted
+/// vCPUs does not keep the link from reaching OK quality (as fri_e2e's real-time tests
+/// found, `fri_config_rt`); the harness is what is tested here, not the host.
 #[test]
 fn the_harness_measures_every_metric_on_a_small_matrix() {
     let dir = TempDir::new("bench");
@@ -41,7 +39,7 @@ fn the_harness_measures_every_metric_on_a_small_matrix() {
             "1",
             "--no-load",
             "--only",
-            "floor,loop-reach-10hz,fri-udp-10khz,iceoryx2-1khz-awake",
+            "floor,loop-reach-10hz,fri-udp-10khz,iceoryx2-board-1khz-awake",
             "--out",
             out.to_str().unwrap(),
         ],
@@ -68,7 +66,7 @@ fn the_harness_measures_every_metric_on_a_small_matrix() {
     // over at least a fifth of the window's 1000 (or 10,000) cycles. Not more: with the host
     // stealing heavily, a bar of 500 daemon wake-ups failed a CI preview, and 1 s of
     // fri-udp-1khz run by hand then had 661 cycles, 82 % answered: the minute, not the code.
-    for s in ["fri-udp-10khz", "iceoryx2-1khz-awake"] {
+    for s in ["fri-udp-10khz", "iceoryx2-board-1khz-awake"] {
         let d = out.join(s);
         assert!(samples(&d.join("daemon/wake_latency.hgrm")) > 200, "{s}: daemon wake-up");
         for f in ["answer_latency", "setpoint_receipt", "setpoint_receipt_corrected", "wake_latency"] {
@@ -120,7 +118,7 @@ fn bad_arguments_are_refused_with_a_reason() {
         crate::util::stderr(&o)
     );
     let o = crate::util::reblend(dir.path(), &["bench", "--list"], Duration::from_secs(30));
-    assert!(o.status.success() && crate::util::stdout(&o).lines().any(|l| l == "iceoryx2-1khz-load-nofifo"));
+    assert!(o.status.success() && crate::util::stdout(&o).lines().any(|l| l == "iceoryx2-board-1khz-load-nofifo"));
 }
 
 /// `--rounds`: each round in its own directory with its own report, the order reversed
@@ -246,7 +244,7 @@ fn processes_with(needle: &str) -> Vec<String> {
 fn sigterm_ends_the_run_with_its_processes_and_keeps_the_summary() {
     let dir = TempDir::new("bench-term");
     let out = dir.join("out");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+    let mut child = std::process::Command::new(reblend_tests::bin("reblend"))
         .args(["bench", "--seconds", "60", "--no-load", "--only", "fri-udp-10hz", "--out", out.to_str().unwrap()])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())

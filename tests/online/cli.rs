@@ -1,10 +1,11 @@
 //! The `reblend` CLI end to end: fitting, blending, and clear errors with a non-zero
 //! exit for every kind of bad input.
 
+use std::process::Command;
 use std::time::Duration;
 
 use crate::util::{TempDir, reblend, stderr, stdout};
-use reblend::model::Model;
+use reblend_maths::model::Model;
 
 const T: Duration = Duration::from_secs(60);
 
@@ -198,7 +199,7 @@ fn a_closed_stdout_ends_the_command_quietly() {
     use std::os::unix::process::ExitStatusExt as _;
     use std::process::{Command, Stdio};
     let d = TempDir::new("sigpipe");
-    let mut c = Command::new(env!("CARGO_BIN_EXE_reblend"));
+    let mut c = Command::new(reblend_tests::bin("reblend"));
     c.args(["fit", "--task", "obstacle", "--out", "m.json"]).current_dir(d.path()).stdin(Stdio::null());
     let mut child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
     drop(child.stdout.take()); // the reader is gone before the first line
@@ -213,7 +214,7 @@ fn a_closed_stdout_ends_the_command_quietly() {
 #[test]
 fn lwr_sim_refuses_two_demonstration_sets_at_once() {
     let d = TempDir::new("sim-demos");
-    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_lwr-sim"));
+    let mut c = std::process::Command::new(reblend_tests::bin("lwr-sim"));
     c.args(["--write-reaching-demos", "a", "--write-pouring-demos", "b"]).current_dir(d.path());
     let o = crate::util::output_within(c, T);
     assert!(!o.status.success());
@@ -275,4 +276,20 @@ fn flags_that_would_change_nothing_are_refused() {
         args.extend(flag);
         fails_with(&dir, &args, &[flag[0], "needs --robot lwr-sim"]);
     }
+}
+
+/// A research verb runs reblend-lab; where it is missing, `reblend` says so and how to get
+/// it, instead of an unknown-command error.
+#[test]
+fn a_research_verb_without_reblend_lab_beside_reblend_says_what_is_missing() {
+    let dir = TempDir::new("no-lab");
+    let lone = dir.path().join("reblend");
+    std::fs::copy(reblend_tests::bin("reblend"), &lone).unwrap();
+    let o = Command::new(&lone).args(["fit", "--help"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("run by reblend-lab") && err.contains("reblend-lab is missing"), "{err}");
+    // Beside it, the same command is the lab's.
+    let o = Command::new(reblend_tests::bin("reblend")).args(["fit", "--help"]).output().unwrap();
+    assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("Usage: reblend fit"));
 }

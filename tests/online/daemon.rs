@@ -7,12 +7,12 @@ use std::time::{Duration, Instant};
 use crate::util::{
     Collector, Daemon, Raw, TempDir, counters_add_up, model_file, status, stderr, streaming_client, wait_for,
 };
-use reblend::blend::WeightFilter;
-use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, State, Telemetry};
-use reblend::lwr::limits::JointLimits;
-use reblend::model::Model;
-use reblend::sys::monotonic_ns;
-use reblend::tasks::generated;
+use reblend_ipc::{self as ipc, CommandCode, ControllerState, EnvUpdate, ReplyCode, Request, Telemetry};
+use reblend_lwr::limits::JointLimits;
+use reblend_maths::blend::WeightFilter;
+use reblend_maths::model::Model;
+use reblend_sim::tasks::generated;
+use reblend_sys::monotonic_ns;
 
 /// Telemetry at the full loop rate, so tests see every tick.
 const CONFIG: &str = "[telemetry]\nrate_hz = 1000\n";
@@ -51,11 +51,13 @@ fn switch_run(name: &str, model: &Path, config: &str) -> Switch {
     d.ok(&["start"]);
     std::thread::sleep(Duration::from_millis(1500));
     d.ok(&["state", "0.95,0.68"]);
-    wait_for(&d, "done", Duration::from_secs(60), |s| s.state == State::Done as u32);
+    wait_for(&d, "done", Duration::from_secs(60), |s| s.state == ControllerState::Done as u32);
     std::thread::sleep(Duration::from_millis(100));
     let tel = col.finish();
-    let run: Vec<Telemetry> =
-        tel.into_iter().filter(|t| t.state == State::Running as u32 || t.state == State::Done as u32).collect();
+    let run: Vec<Telemetry> = tel
+        .into_iter()
+        .filter(|t| t.state == ControllerState::Running as u32 || t.state == ControllerState::Done as u32)
+        .collect();
     assert!(run.len() > 500, "saw {} running samples", run.len());
     let lim = JointLimits::lwr4(300f64.to_radians());
     let (mut v_ratio, mut a_ratio) = (0.0f64, 0.0f64);
@@ -105,7 +107,7 @@ fn setpoints_follow_the_offline_blend_and_react_smoothly_within_limits() {
 
     // 2. Across the switch, with the defaults: well inside the limits the limiter enforces
     //    (within blend.limit_margin of them), so the limiter never acts.
-    let margin = reblend::config::daemon::DEFAULT_LIMIT_MARGIN;
+    let margin = reblend_config::daemon::DEFAULT_LIMIT_MARGIN;
     assert!(sw.v_ratio <= margin && sw.a_ratio <= margin, "the default reaction left the margin {margin}");
     assert_eq!(sw.status.limited_ticks, 0);
 
@@ -128,7 +130,7 @@ fn a_hard_switch_fails_the_smoothness_bound_the_default_meets() {
     let models = TempDir::new("models");
     let model = model_file(&models);
     let sw = switch_run("hard", &model, &format!("{CONFIG}[blend]\nfilter = \"none\"\n"));
-    let margin = reblend::config::daemon::DEFAULT_LIMIT_MARGIN;
+    let margin = reblend_config::daemon::DEFAULT_LIMIT_MARGIN;
     assert!(sw.v_ratio > margin || sw.a_ratio > margin, "a hard switch stayed within {margin} of the limits");
     assert!(sw.status.limited_ticks > 0, "a hard switch needs the limiter");
 }
@@ -203,7 +205,7 @@ fn bad_updates_and_commands_are_refused_counted_and_the_run_goes_on() {
 
     // And the run goes on.
     d.ok(&["start"]);
-    let s = wait_for(&d, "running", Duration::from_secs(5), |s| s.state == State::Running as u32);
+    let s = wait_for(&d, "running", Duration::from_secs(5), |s| s.state == ControllerState::Running as u32);
     let o = d.cli(&["start"]);
     assert!(!o.status.success() && stderr(&o).contains("already running"));
     d.ok(&["set-alpha-s", "0.8"]);
@@ -226,7 +228,7 @@ fn killing_a_client_mid_stream_leaves_the_daemon_running() {
     client.kill().unwrap(); // SIGKILL
     let _ = client.wait();
     let after = wait_for(&d, "ticks after the kill", Duration::from_secs(5), |s| s.tick > before.tick + 500);
-    assert_ne!(after.state, State::Fault as u32);
+    assert_ne!(after.state, ControllerState::Fault as u32);
     counters_add_up(&after);
     assert_eq!(after.rt_allocations, 0);
     // A new client can still talk to it.
@@ -264,7 +266,7 @@ fn sigterm_stops_and_exits_zero_with_parseable_statistics() {
         "env_to_ingest",
     ] {
         let text = std::fs::read_to_string(d.dir.join(&format!("stats/{name}.hgrm"))).unwrap();
-        let rows = reblend::stats::hgrm::parse(&text).unwrap();
+        let rows = reblend_stats::hgrm::parse(&text).unwrap();
         if !name.starts_with("env_to_") {
             assert!(rows.len() > 10 && rows.last().unwrap().2 > 400, "{name}: {} rows", rows.len());
             assert_eq!(rows.last().unwrap().1, 1.0);
@@ -291,7 +293,7 @@ fn no_allocations_on_the_rt_thread_over_ten_seconds_of_updates_and_commands() {
     let q = d.dir.write("q.csv", &rows);
     d.ok(&["state", "0.8,0.6"]);
     let t0 = Instant::now();
-    let streamer = std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+    let streamer = std::process::Command::new(reblend_tests::bin("reblend"))
         .args(["state", "--from", q.to_str().unwrap(), "--rate", "100", "--repeat", "2", "--instance", &d.instance])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
@@ -302,7 +304,7 @@ fn no_allocations_on_the_rt_thread_over_ten_seconds_of_updates_and_commands() {
     while t0.elapsed() < Duration::from_secs(11) {
         let s = status(&d);
         match s.state {
-            x if x == State::Ready as u32 || x == State::Done as u32 => {
+            x if x == ControllerState::Ready as u32 || x == ControllerState::Done as u32 => {
                 let _ = d.cli(&["start"]);
             }
             _ if k % 7 == 3 => {
@@ -341,11 +343,11 @@ fn loading_a_model_while_running_does_not_stall_the_rt_thread() {
     let model = model_file(&models);
     // A big model: parsing and building it takes far longer than a period.
     let mut big = Model::new(generated::database(2000, 7, 30, 2, 5).unwrap(), None);
-    big.q_bounds = reblend::model::StateBounds { lo: vec![-10.0; 2], hi: vec![10.0; 2] };
+    big.q_bounds = reblend_maths::model::StateBounds { lo: vec![-10.0; 2], hi: vec![10.0; 2] };
     let big_path = models.join("big.json");
     big.save(&big_path).unwrap();
     let t_parse = Instant::now();
-    let _ = reblend::rt::PreparedPolicy::from_model(&Model::load(&big_path).unwrap(), WeightFilter::First).unwrap();
+    let _ = reblend_rt::PreparedPolicy::from_model(&Model::load(&big_path).unwrap(), WeightFilter::First).unwrap();
     let parse = t_parse.elapsed();
 
     // SCHED_FIFO where permitted (not enforced), as in production.
@@ -386,7 +388,7 @@ fn loading_a_model_while_running_does_not_stall_the_rt_thread() {
         max_compute / 1000
     );
     // The swap while running stops the motion smoothly and the new model is ready.
-    let s = wait_for(&d, "ready", Duration::from_secs(10), |s| s.state == State::Ready as u32);
+    let s = wait_for(&d, "ready", Duration::from_secs(10), |s| s.state == ControllerState::Ready as u32);
     assert_eq!(s.rt_allocations, 0);
 }
 
@@ -404,7 +406,7 @@ fn bad_configs_name_the_file_key_and_reason_and_no_daemon_is_a_clear_error() {
         ("not toml at all [", &["bad.toml"]),
     ] {
         dir.write("bad.toml", text);
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
+        let o = std::process::Command::new(reblend_tests::bin("reblendd"))
             .args([
                 "--config",
                 dir.join("bad.toml").to_str().unwrap(),
@@ -423,7 +425,7 @@ fn bad_configs_name_the_file_key_and_reason_and_no_daemon_is_a_clear_error() {
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/reblendd.toml");
     let text = std::fs::read_to_string(&shipped).unwrap();
     let mut d = Daemon::start("shipped", &text, &[]);
-    assert_eq!(status(&d).state, State::Idle as u32);
+    assert_eq!(status(&d).state, ControllerState::Idle as u32);
     assert!(d.signal_and_wait("-INT", Duration::from_secs(10)).success());
 
     let o = crate::util::reblend(
@@ -446,7 +448,7 @@ fn a_killed_daemon_restarts_on_the_same_instance_and_clients_reconnect() {
     // Same instance, same directory: stale iceoryx2 resources of the dead node are cleaned.
     let instance = d.instance.clone();
     let log = std::fs::File::create(d.dir.join("reblendd2.log")).unwrap();
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
+    let child = std::process::Command::new(reblend_tests::bin("reblendd"))
         .args(["--instance", &instance, "--model", model.to_str().unwrap(), "--stats-dir"])
         .arg(d.dir.join("stats"))
         .current_dir(d.dir.path())
@@ -466,7 +468,7 @@ fn a_killed_daemon_restarts_on_the_same_instance_and_clients_reconnect() {
     }
     d.ok(&["state", "0.85,0.62"]);
     d.ok(&["start"]);
-    let s = wait_for(&d, "running", Duration::from_secs(5), |s| s.state == State::Running as u32);
+    let s = wait_for(&d, "running", Duration::from_secs(5), |s| s.state == ControllerState::Running as u32);
     counters_add_up(&s);
     // set-metric through the CLI: the model's own metric is accepted.
     d.ok(&["set-metric", "--model", model.to_str().unwrap()]);
@@ -505,7 +507,7 @@ fn write_stats_reset_starts_a_new_measurement_window() {
     let d = Daemon::start("window", CONFIG, &["--model", model.to_str().unwrap()]);
     let samples = |d: &Daemon| {
         let text = std::fs::read_to_string(d.dir.join("stats/wake_latency.hgrm")).unwrap();
-        reblend::stats::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
+        reblend_stats::hgrm::parse(&text).unwrap().last().map_or(0, |r| r.2)
     };
     let t0 = status(&d);
     wait_for(&d, "2000 ticks", Duration::from_secs(30), |s| s.tick > t0.tick + 2000);
@@ -542,7 +544,7 @@ fn a_client_that_notifies_does_not_wait_for_the_fallback_poll() {
     let waker = ipc::Waker::open(&node, &names.env_ready);
     assert!(waker.is_live(), "the daemon creates the env-ready event");
     // One connection for every status read: connecting per call costs tens of ms here.
-    let conn = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let conn = reblend_client::Daemon::connect(&d.instance).unwrap();
     let received = || conn.status().unwrap().env_received;
     // The median of 9 updates' delivery times: robust to a few hiccups of a shared machine.
     let timed = |notify: bool| {
@@ -579,7 +581,7 @@ fn the_env_taken_event_tells_when_the_env_thread_took_an_update() {
     let models = TempDir::new("models");
     let model = model_file(&models);
     let d = Daemon::start("taken", "[loop]\nenv_poll = \"100ms\"\n", &["--model", model.to_str().unwrap()]);
-    let conn = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let conn = reblend_client::Daemon::connect(&d.instance).unwrap();
     let taken = conn.env_taken().unwrap();
     taken.clear();
     assert!(!taken.wait(Duration::from_millis(150)), "notified with nothing sent");

@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 use crate::util::{
     Daemon, Raw, TempDir, counters_add_up, descriptors, model_file, resources, status, streaming_client, wait_for,
 };
-use reblend::ipc::{self, CommandCode, EnvUpdate, ReplyCode, Request, ServiceNames, State, Telemetry};
-use reblend::sys::monotonic_ns;
+use reblend_ipc::{self as ipc, CommandCode, ControllerState, EnvUpdate, ReplyCode, Request, ServiceNames, Telemetry};
+use reblend_sys::monotonic_ns;
 
 /// Telemetry at 100 Hz is plenty here; statistics on.
 const CONFIG: &str = "[telemetry]\nrate_hz = 100\n";
@@ -44,7 +44,7 @@ fn killing_every_client_at_once_leaves_the_daemon_running_and_serving() {
     d.ok(&["start"]);
     let mut clients = Children((0..4).map(|_| streaming_client(&d, &csv, "500", "100")).collect());
     clients.0.push(
-        Command::new(env!("CARGO_BIN_EXE_reblend"))
+        Command::new(reblend_tests::bin("reblend"))
             .args(["monitor", "--instance", &d.instance])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -59,7 +59,7 @@ fn killing_every_client_at_once_leaves_the_daemon_running_and_serving() {
         let _ = c.wait();
     }
     let after = wait_for(&d, "ticks after the kill", Duration::from_secs(10), |s| s.tick > before.tick + 1000);
-    assert_ne!(after.state, State::Fault as u32);
+    assert_ne!(after.state, ControllerState::Fault as u32);
     counters_add_up(&after);
     assert_eq!(after.rt_allocations, 0);
     // New clients connect where the dead ones were.
@@ -262,7 +262,7 @@ fn command_storm(secs: f64) {
     let fewest = *per_client.iter().min().unwrap();
     assert!(fewest * 20 >= sent, "a client was starved: requests per client {per_client:?}");
     assert!(sent > 100, "only {sent} requests in {secs} s");
-    assert_ne!(after.state, State::Fault as u32);
+    assert_ne!(after.state, ControllerState::Fault as u32);
     assert_eq!(after.rt_allocations, 0);
     println!(
         "command storm {secs} s: {sent} requests ({:.0}/s; per client {per_client:?}), {ok} ok + {bad} refused as bad, {resent} resent after 500 ms without a reply, {} lost; {} ticks, {} missed periods",
@@ -330,7 +330,7 @@ fn write_stats(d: &Daemon) -> (ReplyCode, String) {
 
 fn ticks_on(d: &Daemon, from: &Telemetry) {
     let t = wait_for(d, "the loop ticking on", Duration::from_secs(5), |s| s.tick > from.tick + 200);
-    assert_ne!(t.state, State::Fault as u32);
+    assert_ne!(t.state, ControllerState::Fault as u32);
     assert_eq!(t.rt_allocations, 0);
 }
 
@@ -398,7 +398,7 @@ fn a_resent_request_is_answered_once_and_executed_once() {
     let d = Daemon::start("resend", CONFIG, &["--model", model.to_str().unwrap()]);
     d.ok(&["state", "0.7,0.6"]);
     // One client port, as a client that resends uses.
-    let client = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let client = reblend_client::Daemon::connect(&d.instance).unwrap();
     let ask = |req: Request| client.request_raw(req).unwrap();
     let start = Request { id: 4242, ..Request::new(CommandCode::Start) };
     let first = ask(start);

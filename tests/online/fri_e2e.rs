@@ -10,10 +10,10 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use crate::util::{Daemon, TempDir, status, wait_for};
-use reblend::db::TrajectoryDb;
-use reblend::ipc::State;
-use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::model::Model;
+use reblend_ipc::ControllerState;
+use reblend_maths::db::TrajectoryDb;
+use reblend_maths::learn::init::{InitMethod, initial_metric};
+use reblend_maths::model::Model;
 
 /// One robot at a time: six simulators and daemons at SCHED_FIFO on two cores would test
 /// the machine's scheduler, not the protocol. Each test holds this for its whole run.
@@ -27,8 +27,7 @@ fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 enum Link {
     /// reblendd's port, lwr-sim's port.
     Udp(u16, u16),
-    Iox,
-    /// iceoryx2 blackboard entries, no bridge thread (#19).
+    /// iceoryx2 blackboard entries.
     Board,
 }
 
@@ -44,7 +43,6 @@ impl Link {
             Link::Udp(port, krc) => {
                 format!("link = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\nkrc_address = \"127.0.0.1:{krc}\"\n")
             }
-            Link::Iox => "link = \"iceoryx2\"\n".into(),
             Link::Board => "link = \"iceoryx2-board\"\n".into(),
         }
     }
@@ -54,7 +52,6 @@ impl Link {
             Link::Udp(port, krc) => {
                 format!("link = \"fri-udp\"\nremote = \"127.0.0.1:{port}\"\nbind = \"127.0.0.1:{krc}\"\n")
             }
-            Link::Iox => "link = \"iceoryx2\"\n".into(),
             Link::Board => "link = \"iceoryx2-board\"\n".into(),
         }
     }
@@ -93,7 +90,7 @@ impl Sim {
         );
         let out = std::fs::File::create(dir.join("sim.out")).unwrap();
         let err = std::fs::File::create(dir.join("sim.log")).unwrap();
-        let child = Command::new(env!("CARGO_BIN_EXE_lwr-sim"))
+        let child = Command::new(reblend_tests::bin("lwr-sim"))
             .args(["--config", cfg.to_str().unwrap(), "--seconds", &seconds.to_string()])
             .args(["--instance", &d.instance])
             .args(args)
@@ -193,12 +190,6 @@ fn reblendd_drives_lwr_sim_over_fri_udp_to_the_end_of_the_movement() {
     drives_to_the_end(Link::udp());
 }
 
-#[test]
-fn reblendd_drives_lwr_sim_over_iceoryx2_to_the_end_of_the_movement() {
-    let _one = one_robot_at_a_time();
-    drives_to_the_end(Link::Iox);
-}
-
 /// In lockstep: the link's protocol to the end of a movement, whatever the machine's load
 /// (its real-time figures are `reblend bench`'s, BENCHMARKS.md).
 #[test]
@@ -242,11 +233,11 @@ fn drives_to_the_end_paced(link: Link, lockstep: bool) {
     let t0 = Instant::now();
     loop {
         let s = status(&d);
-        if s.state == State::Fault as u32 {
+        if s.state == ControllerState::Fault as u32 {
             let sim_log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap_or_default();
             panic!("fault during the movement:\n{}\n--- sim:\n{sim_log}\n--- daemon:\n{}", d.ok(&["status"]), d.log());
         }
-        if s.state == State::Done as u32 {
+        if s.state == ControllerState::Done as u32 {
             break;
         }
         assert!(t0.elapsed() < Duration::from_secs(40), "never finished");
@@ -314,7 +305,7 @@ fn wait_sim_log(d: &Daemon, from: usize, what: &str) -> usize {
     }
 }
 
-fn wait_state(d: &Daemon, want: State, within: Duration) {
+fn wait_state(d: &Daemon, want: ControllerState, within: Duration) {
     wait_for(d, &format!("{want:?}"), within, |s| s.state == want as u32);
 }
 
@@ -334,12 +325,6 @@ fn reset_and_start(d: &Daemon) {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
-}
-
-#[test]
-fn injected_drops_and_latency_drop_cmd_to_mon_and_reset_start_resume_without_a_jump() {
-    let _one = one_robot_at_a_time();
-    injected_faults(Link::Iox);
 }
 
 #[test]
@@ -373,7 +358,7 @@ fn injected_faults(link: Link) {
     let bad = wait_sim_log(&d, on, "→ Unacceptable");
     wait_sim_log(&d, bad, "Cmd → Mon");
     wait_sim_log(&d, bad, "reason Quality");
-    wait_state(&d, State::Fault, Duration::from_secs(10));
+    wait_state(&d, ControllerState::Fault, Duration::from_secs(10));
     // The robot dropped to monitor mode under a running movement: that is the cause given.
     let text = d.ok(&["status"]);
     assert!(text.contains("last fault: the robot left command mode while moving"), "{text}");
@@ -398,12 +383,6 @@ fn injected_faults(link: Link) {
     assert!(step < 3.2e-3, "largest command step {step} rad");
 }
 
-#[test]
-fn killing_reblendd_over_iceoryx2_drops_to_mon_and_a_restart_on_the_same_instance_reconnects() {
-    let _one = one_robot_at_a_time();
-    kill_reblendd_and_restart(Link::Iox);
-}
-
 fn kill_reblendd_and_restart(link: Link) {
     let models = TempDir::new("fri-models");
     let model = model(&models);
@@ -422,7 +401,7 @@ fn kill_reblendd_and_restart(link: Link) {
     d.ok(&["state", "0.8,0.6"]);
     reset_and_start(&d);
     wait_sim_log(&d, at, "Mon → Cmd");
-    wait_state(&d, State::Done, Duration::from_secs(20));
+    wait_state(&d, ControllerState::Done, Duration::from_secs(20));
     d.ok(&["shutdown"]);
     // The daemon brakes, asks for MON (friStop) and exits; then the simulator stops.
     assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
@@ -435,12 +414,6 @@ fn kill_reblendd_and_restart(link: Link) {
         let log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap_or_default();
         assert!(log.contains("2 remote(s) heard from"), "the robot never followed the second daemon:\n{log}");
     }
-}
-
-#[test]
-fn killing_lwr_sim_faults_reblendd_and_a_restarted_sim_resumes_after_reset_and_start() {
-    let _one = one_robot_at_a_time();
-    kill_sim_and_restart(Link::Iox);
 }
 
 /// The blackboard link (#19) with the robot killed: reblendd sees it gone (no new frame
@@ -474,7 +447,7 @@ fn kill_sim_and_restart(link: Link) {
     let _ = child.wait();
     // No measurements: the link times out (robot.timeout 500 ms) and the daemon faults and
     // stays up, holding (nothing is sent without a measurement to answer).
-    wait_state(&d, State::Fault, Duration::from_secs(10));
+    wait_state(&d, ControllerState::Fault, Duration::from_secs(10));
     let held = status(&d);
     // `reblend status` says why: the check that failed and the tick.
     let text = d.ok(&["status"]);
@@ -483,7 +456,7 @@ fn kill_sim_and_restart(link: Link) {
     assert!(text.contains(&line), "{text}");
     assert!(held.last_fault.tick <= held.tick);
     std::thread::sleep(Duration::from_millis(300));
-    assert_eq!(status(&d).state, State::Fault as u32, "still in Fault without a robot");
+    assert_eq!(status(&d).state, ControllerState::Fault as u32, "still in Fault without a robot");
     assert_eq!(held.rt_allocations, 0);
     // A new simulator on the same instance (its dead predecessor's ports are cleaned):
     // reset + start resume from the measured pose, without restarting the daemon.
@@ -530,13 +503,13 @@ fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot()
     reset_and_start(&d);
     let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
     stranger.set_nonblocking(true).unwrap();
-    let mut spoof = reblend::lwr::fri::Msr {
-        state: reblend::lwr::fri::FriState::Cmd,
+    let mut spoof = reblend_lwr::fri::Msr {
+        state: reblend_lwr::fri::FriState::Cmd,
         msr_jnt_pos: [1.0; 7],
         cmd_jnt_pos: [1.0; 7],
         ..Default::default()
     };
-    let mut bytes = [0u8; reblend::lwr::fri::MSR_SIZE];
+    let mut bytes = [0u8; reblend_lwr::fri::MSR_SIZE];
     let (mut sent, mut answered) = (0u32, 0u32);
     let mut buf = [0u8; 2048];
     let mut copied = 0u32;
@@ -582,7 +555,7 @@ fn a_stranger_on_fri_udp_is_never_heard_and_a_flood_does_not_hide_a_lost_robot()
         })
     };
     let t0 = Instant::now();
-    wait_state(&d, State::Fault, Duration::from_secs(10));
+    wait_state(&d, ControllerState::Fault, Duration::from_secs(10));
     let to_fault = t0.elapsed();
     // Robot-paced with the robot gone, the loop ticks at each robot.timeout (500 ms), and
     // answers status in between.
@@ -608,8 +581,8 @@ fn reblendd_names_a_blackboard_peer_of_an_older_build() {
     use iceoryx2::prelude::*;
     let models = TempDir::new("older-build-models");
     let d = Daemon::start("older-build", &fri_config(Link::Board), &["--model", &model(&models)]);
-    let node = reblend::ipc::node(&format!("{}-old-robot", d.instance)).unwrap();
-    let names = reblend::ipc::ServiceNames::new(&d.instance);
+    let node = reblend_ipc::node(&format!("{}-old-robot", d.instance)).unwrap();
+    let names = reblend_ipc::ServiceNames::new(&d.instance);
     let name: ServiceName = names.robot_cmd_board.as_str().try_into().unwrap();
     let _board = node.service_builder(&name).blackboard_creator::<u64>().add::<u64>(0, 0).create().unwrap();
     let t0 = Instant::now();
@@ -629,9 +602,9 @@ fn reblendd_names_a_blackboard_peer_of_an_older_build() {
 fn lockstep_runs_the_movement_faster_than_real_time_one_tick_per_sample() {
     let _one = one_robot_at_a_time();
     let models = TempDir::new("lockstep-models");
-    let d = Daemon::start("lockstep", &fri_config(Link::Iox), &["--model", &model(&models)]);
+    let d = Daemon::start("lockstep", &fri_config(Link::Board), &["--model", &model(&models)]);
     // Strict quality (PERFECT to start, OK to stay): in lockstep only missing answers count.
-    let mut sim = Sim::start_with(&d, Link::Iox, 3600.0, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
+    let mut sim = Sim::start_with(&d, Link::Board, 3600.0, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
     d.ok(&["state", "0.85,0.62"]);
     let t0 = Instant::now();
     while !d.cli(&["start"]).status.success() {
@@ -641,8 +614,8 @@ fn lockstep_runs_the_movement_faster_than_real_time_one_tick_per_sample() {
     let before = status(&d);
     let started = Instant::now();
     let done = wait_for(&d, "Done", Duration::from_secs(60), |s| {
-        assert_ne!(s.state, State::Fault as u32, "fault in lockstep: {}", d.log());
-        s.state == State::Done as u32
+        assert_ne!(s.state, ControllerState::Fault as u32, "fault in lockstep: {}", d.log());
+        s.state == ControllerState::Done as u32
     });
     let wall = started.elapsed().as_secs_f64();
     let simulated = (done.tick - before.tick) as f64 * 1e-3;
@@ -748,8 +721,8 @@ struct Learned {
     /// Rows of the in-process run's.
     off: Vec<(usize, usize, Vec<f64>, f64)>,
     /// The daemon's status before and after the online run.
-    before: reblend::ipc::Telemetry,
-    after: reblend::ipc::Telemetry,
+    before: reblend_ipc::Telemetry,
+    after: reblend_ipc::Telemetry,
     /// lwr-sim's summary line.
     summary: String,
     /// Roll-outs the online run executed again (a fault or an unanswered call, on stderr).
@@ -826,8 +799,8 @@ fn online_learning_through_reblendd_and_lwr_sim_matches_the_offline_curve_on_the
     let _one = one_robot_at_a_time();
     let dir = TempDir::new("learn-online");
     let model = initial_model(&dir);
-    let d = Daemon::start("learn-online", &fri_config(Link::Iox), &["--model", &model]);
-    let mut sim = Sim::start_with(&d, Link::Iox, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n", "");
+    let d = Daemon::start("learn-online", &fri_config(Link::Board), &["--model", &model]);
+    let mut sim = Sim::start_with(&d, Link::Board, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n", "");
     let base: Vec<String> = [
         "learn",
         "--model",
@@ -882,10 +855,10 @@ fn interrupting_online_learning_leaves_the_best_metric_so_far() {
     let _one = one_robot_at_a_time();
     let dir = TempDir::new("learn-interrupt");
     let model = initial_model(&dir);
-    let d = Daemon::start("learn-int", &fri_config(Link::Iox), &["--model", &model]);
-    let mut sim = Sim::start_with(&d, Link::Iox, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n", "");
+    let d = Daemon::start("learn-int", &fri_config(Link::Board), &["--model", &model]);
+    let mut sim = Sim::start_with(&d, Link::Board, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n", "");
     let out = dir.join("best.json");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_reblend"))
+    let mut child = Command::new(reblend_tests::bin("reblend"))
         .args(["learn", "--model", &model, "--task", "reach", "--q-rl", "0.654,0.583", "--updates", "50"])
         .args(["--rollouts", "2", "--sigma", "1.0", "--learn-alpha", "--online", "--instance", &d.instance])
         .arg("--out")
@@ -997,7 +970,7 @@ fn json_lines(path: &std::path::Path) -> (String, Vec<serde_json::Value>) {
 fn pour_model(dir: &TempDir) -> String {
     let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/pour/manifest.toml");
     let mut m = Model::new(TrajectoryDb::from_manifest(&manifest, 74).unwrap(), Some("pour".into()));
-    m.metric = reblend::metric::Metric::from_z(2, &[28.0, 0.0, 0.0, 7.0]).unwrap();
+    m.metric = reblend_maths::metric::Metric::from_z(2, &[28.0, 0.0, 0.0, 7.0]).unwrap();
     let p = dir.join("pour.json");
     m.save(&p).unwrap();
     p.to_str().unwrap().to_string()
@@ -1011,10 +984,10 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
     let _one = one_robot_at_a_time();
     let dir = TempDir::new("learn-pour");
     let model = pour_model(&dir);
-    let d = Daemon::start("learn-pour", &fri_config(Link::Iox), &["--model", &model]);
+    let d = Daemon::start("learn-pour", &fri_config(Link::Board), &["--model", &model]);
     let mut sim = Sim::start_args(
         &d,
-        Link::Iox,
+        Link::Board,
         1e9,
         "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n",
         // The default 5 ms is no wait on a machine busy with the other tests, and a sample
@@ -1104,7 +1077,7 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let out = dir.join("out");
     let err = dir.join("stderr");
     let mut run = crate::util::ChildGuard(
-        Command::new(env!("CARGO_BIN_EXE_reblend"))
+        Command::new(reblend_tests::bin("reblend"))
             .args(["reproduce", "pouring", "--out-dir", out.to_str().unwrap()])
             .args(["--held-out", "3", "--updates", "1", "--validation", "3"])
             // The session's files it keeps go under the test's directory.
@@ -1121,7 +1094,7 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let daemon = loop {
         assert!(run.0.try_wait().unwrap().is_none(), "ended early: {}", std::fs::read_to_string(&err).unwrap());
         assert!(t0.elapsed() < Duration::from_secs(300), "no robot session within 300 s");
-        if let Ok(d) = reblend::client::Daemon::connect(&instance)
+        if let Ok(d) = reblend_client::Daemon::connect(&instance)
             && d.status().is_ok()
         {
             break d;
@@ -1133,7 +1106,7 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let t0 = Instant::now();
     loop {
         assert!(t0.elapsed() < Duration::from_secs(180), "the robot never finished a pour and began the next");
-        if logged() == 1 && daemon.status().is_ok_and(|s| s.state == State::Running as u32) {
+        if logged() == 1 && daemon.status().is_ok_and(|s| s.state == ControllerState::Running as u32) {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -1161,8 +1134,8 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     // The reading at its Done: corn left cup A, none made (some may still be in the air).
     let mass = |k: &str| lines[0][k].as_f64().unwrap();
     let (caught, spilled, left) = (mass("caught"), mass("spilled"), mass("left"));
-    assert!(caught >= 0.0 && spilled >= 0.0 && left < reblend::tasks::pour::INITIAL_MASS, "{text}");
-    assert!(caught + spilled + left <= reblend::tasks::pour::INITIAL_MASS + 1e-12, "{text}");
+    assert!(caught >= 0.0 && spilled >= 0.0 && left < reblend_sim::tasks::pour::INITIAL_MASS, "{text}");
+    assert!(caught + spilled + left <= reblend_sim::tasks::pour::INITIAL_MASS + 1e-12, "{text}");
     let named = format!("the pour executed before it is in {}", log.display());
     assert!(said.contains(&named), "expected {named:?}: {said}");
     let t0 = Instant::now();
@@ -1202,7 +1175,7 @@ fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
         let (ex, inp) = (row["learned_caught"].as_f64().unwrap(), row["inprocess_caught"].as_f64().unwrap());
         assert!((ex - inp).abs() < 1e-4, "executed {ex} kg vs in-process {inp} kg at {}", row["q"]);
         let spilled = row["learned_spilled"].as_f64().unwrap();
-        assert!(ex + spilled <= reblend::tasks::pour::INITIAL_MASS + 1e-12);
+        assert!(ex + spilled <= reblend_sim::tasks::pour::INITIAL_MASS + 1e-12);
         assert_eq!(row["nn"].as_array().unwrap().len(), 3);
     }
     let trials = r["trials"].as_array().unwrap();
@@ -1252,11 +1225,11 @@ fn reproduce_pouring_short_runs_end_to_end_and_execution_matches_in_process() {
 
 /// reblendd with the reaching model and lwr-sim in lockstep on the blackboard link, and an
 /// executor on them (phase timeout 60 s); the model's directory is kept alive with them.
-fn executor_in_lockstep(tag: &str) -> (TempDir, Daemon, Sim, reblend::client::robot::Executor) {
+fn executor_in_lockstep(tag: &str) -> (TempDir, Daemon, Sim, reblend_lab::robot::Executor) {
     let models = TempDir::new(&format!("{tag}-models"));
     let d = Daemon::start(tag, &fri_config(Link::Board), &["--model", &model(&models)]);
     let sim = Sim::start_with(&d, Link::Board, 1e9, "pacing = \"lockstep\"\nlockstep_timeout = \"1s\"\n", "");
-    let mut exec = reblend::client::robot::Executor::connect(&d.instance, 400.0).unwrap();
+    let mut exec = reblend_lab::robot::Executor::connect(&d.instance, 400.0).unwrap();
     exec.phase_timeout = Duration::from_secs(60);
     (models, d, sim, exec)
 }
@@ -1264,9 +1237,9 @@ fn executor_in_lockstep(tag: &str) -> (TempDir, Daemon, Sim, reblend::client::ro
 /// Returns once the daemon of `instance` runs the movement (polled every millisecond; 60 s
 /// deadline).
 fn until_running(instance: &str) {
-    let daemon = reblend::client::Daemon::connect(instance).unwrap();
+    let daemon = reblend_client::Daemon::connect(instance).unwrap();
     let t0 = Instant::now();
-    while daemon.status().unwrap().state != State::Running as u32 {
+    while daemon.status().unwrap().state != ControllerState::Running as u32 {
         assert!(t0.elapsed() < Duration::from_secs(60), "the movement never started");
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -1300,14 +1273,14 @@ fn stop_once_running(
 /// spent its tries on the still-stalled robot.
 #[test]
 fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
-    use reblend::ipc::OutcomeTask;
+    use reblend_ipc::OutcomeTask;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
 
     let _one = one_robot_at_a_time();
     let (_models, d, mut sim, mut exec) = executor_in_lockstep("recover");
     let q = [0.85, 0.62];
-    let metric = reblend::metric::Metric::identity(2);
+    let metric = reblend_maths::metric::Metric::identity(2);
 
     // Stops the robot for 0.6 s once the movement runs; `resumed` is set just before it
     // goes on.
@@ -1316,7 +1289,7 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
     let first = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0);
     assert!(!resumed.load(Ordering::SeqCst), "the execution saw the fault only after the stall");
     assert!(
-        matches!(first, Err(reblend::client::ClientError::Faulted { .. })),
+        matches!(first, Err(reblend_client::ClientError::Faulted { .. })),
         "the stall did not fault the execution: {first:?}"
     );
     let never = AtomicBool::new(false);
@@ -1326,7 +1299,7 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
     // The first reset came while the robot was stopped, and faulted again.
     assert!(resets >= 2, "recover reset {resets} times");
     let t = status(&d);
-    assert_ne!(t.state, State::Fault as u32, "{}", d.log());
+    assert_ne!(t.state, ControllerState::Fault as u32, "{}", d.log());
     println!("recovered after {resets} resets ({} faults in all)", t.faults);
     let again = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0).unwrap();
     assert!(again.ticks > 1000, "the movement after recovery ran {} ticks", again.ticks);
@@ -1342,22 +1315,19 @@ fn recovering_from_a_stalled_robot_waits_until_the_link_holds() {
 /// retry does. Before, such a call failed the whole experiment (CI once did so).
 #[test]
 fn a_daemon_that_did_not_answer_is_brought_to_rest_and_the_roll_out_runs_again() {
-    use reblend::ipc::OutcomeTask;
+    use reblend_ipc::OutcomeTask;
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
 
     let _one = one_robot_at_a_time();
     let (_models, d, mut sim, mut exec) = executor_in_lockstep("unanswered");
     let q = [0.85, 0.62];
-    let metric = reblend::metric::Metric::identity(2);
+    let metric = reblend_maths::metric::Metric::identity(2);
     let stopper =
         stop_once_running(&d.instance, d.pid().to_string(), Duration::from_secs(4), Arc::new(AtomicBool::new(false)));
     let first = exec.execute(OutcomeTask::Pose, &q, &metric, 400.0);
     assert!(
-        matches!(
-            first,
-            Err(reblend::client::ClientError::NotAnswering { presence: reblend::ipc::Presence::Alive, .. })
-        ),
+        matches!(first, Err(reblend_client::ClientError::NotAnswering { presence: reblend_ipc::Presence::Alive, .. })),
         "the stopped daemon did not leave the call unanswered: {first:?}"
     );
     let never = AtomicBool::new(false);
@@ -1365,7 +1335,7 @@ fn a_daemon_that_did_not_answer_is_brought_to_rest_and_the_roll_out_runs_again()
     stopper.join().unwrap();
     let t = status(&d);
     assert!(
-        matches!(State::from_code(t.state), Some(State::Ready | State::Done)),
+        matches!(ControllerState::from_code(t.state), Some(ControllerState::Ready | ControllerState::Done)),
         "not at rest after settle: state {}",
         t.state
     );
@@ -1381,9 +1351,9 @@ fn a_daemon_that_did_not_answer_is_brought_to_rest_and_the_roll_out_runs_again()
 fn executing_at_a_state_the_daemon_rejects_fails_at_once() {
     let _one = one_robot_at_a_time();
     let (_models, d, mut sim, mut exec) = executor_in_lockstep("rejected");
-    let metric = reblend::metric::Metric::identity(2);
+    let metric = reblend_maths::metric::Metric::identity(2);
     let t0 = Instant::now();
-    let e = exec.execute(reblend::ipc::OutcomeTask::Pose, &[0.8], &metric, 400.0).unwrap_err().to_string();
+    let e = exec.execute(reblend_ipc::OutcomeTask::Pose, &[0.8], &metric, 400.0).unwrap_err().to_string();
     assert!(e.contains("rejected the state [0.8]") && e.contains("wrong dimension"), "{e}");
     assert!(t0.elapsed() < exec.phase_timeout, "it waited for the phase timeout: {e}");
     d.ok(&["shutdown"]);
@@ -1402,7 +1372,7 @@ fn reset_with_the_robot_gone_fails_and_shutdown_returns_once_the_daemon_exited()
     wait_sim_log(&d, 0, "Off → Mon");
     sim.signal("-KILL");
     let _ = sim.0.take().unwrap().wait();
-    wait_state(&d, State::Fault, Duration::from_secs(10));
+    wait_state(&d, ControllerState::Fault, Duration::from_secs(10));
     let o = d.cli(&["reset"]);
     let err = crate::util::stderr(&o);
     assert!(!o.status.success(), "reset reported success with the robot gone: {}", crate::util::stdout(&o));
@@ -1426,7 +1396,7 @@ fn reset_with_the_robot_gone_fails_and_shutdown_returns_once_the_daemon_exited()
 /// to its phase timeout, 300 s by default) and only then noticed.
 #[test]
 fn an_interrupt_during_an_execution_stops_the_arm_and_fails_at_once() {
-    use reblend::ipc::OutcomeTask;
+    use reblend_ipc::OutcomeTask;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -1441,13 +1411,13 @@ fn an_interrupt_during_an_execution_stops_the_arm_and_fails_at_once() {
             stop.store(true, Ordering::SeqCst);
         })
     };
-    let metric = reblend::metric::Metric::identity(2);
+    let metric = reblend_maths::metric::Metric::identity(2);
     let e = exec.execute(OutcomeTask::Reach, &[0.85, 0.62], &metric, 400.0).unwrap_err();
     interrupter.join().unwrap();
     let text = e.to_string();
-    assert!(matches!(e, reblend::client::ClientError::Interrupted { .. }) && text.contains("told to stop"), "{text}");
+    assert!(matches!(e, reblend_client::ClientError::Interrupted { .. }) && text.contains("told to stop"), "{text}");
     // The arm decelerates to a hold: Ready, well before the movement's end.
-    wait_state(&d, State::Ready, Duration::from_secs(20));
+    wait_state(&d, ControllerState::Ready, Duration::from_secs(20));
     let s = status(&d);
     assert!(s.phase < 0.9, "the movement ran on to phase {}", s.phase);
     d.ok(&["shutdown"]);
@@ -1466,7 +1436,7 @@ fn a_second_robot_on_the_blackboard_is_refused_naming_the_other() {
     wait_sim_log(&d, 0, "Off → Mon");
     let o = crate::util::output_within(
         {
-            let mut c = Command::new(env!("CARGO_BIN_EXE_lwr-sim"));
+            let mut c = Command::new(reblend_tests::bin("lwr-sim"));
             c.args(["--config", d.dir.join("lwr-sim.toml").to_str().unwrap(), "--seconds", "5"])
                 .args(["--instance", &d.instance])
                 .stdin(Stdio::null());

@@ -5,9 +5,9 @@
 use std::time::{Duration, Instant};
 
 use crate::util::{Daemon, Raw, TempDir, model_file, reblend, status, stderr, wait_for};
-use reblend::ipc::{self, Command, CommandCode, Open, Reply, ReplyCode, Request, ServiceNames, State};
-use reblend::model::Model;
-use reblend::tasks::{generated, reach_standin};
+use reblend_ipc::{self as ipc, Command, CommandCode, ControllerState, Open, Reply, ReplyCode, Request, ServiceNames};
+use reblend_maths::model::Model;
+use reblend_sim::tasks::{generated, reach_standin};
 
 const CONFIG: &str = "[telemetry]\nrate_hz = 100\n";
 
@@ -55,7 +55,7 @@ fn hostile_model_paths_are_refused_at_once_and_the_daemon_answers_and_exits_prom
     }
     // Still serving, still ticking, no model.
     let s = status(&d);
-    assert_eq!(s.state, State::Idle as u32);
+    assert_eq!(s.state, ControllerState::Idle as u32);
     let t = s.tick;
     wait_for(&d, "ticks", Duration::from_secs(5), |s| s.tick > t + 50);
     // SIGTERM exits promptly and cleanly.
@@ -106,18 +106,18 @@ fn a_reused_request_id_with_another_request_is_refused_never_answered_from_the_c
     let model = model_file(&models);
     let d = Daemon::start("reuse", CONFIG, &["--model", model.to_str().unwrap()]);
     d.ok(&["state", "0.7,0.6"]);
-    let client = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let client = reblend_client::Daemon::connect(&d.instance).unwrap();
     let start = Request { id: 77, ..Request::new(CommandCode::Start) };
     assert_eq!(code(&client.request_raw(start).unwrap()), Some(ReplyCode::Ok));
     let stop = Request { id: 77, ..Request::new(CommandCode::Stop) };
     let r = client.request_raw(stop).unwrap();
     assert_eq!(code(&r), Some(ReplyCode::BadRequest), "{}", message(&r));
     assert!(message(&r).contains("request id 77 was already used"), "{}", message(&r));
-    assert_eq!(status(&d).state, State::Running as u32, "refused, so not executed: still running");
+    assert_eq!(status(&d).state, ControllerState::Running as u32, "refused, so not executed: still running");
     // The same id from another client is another request: it runs.
-    let other = reblend::client::Daemon::connect(&d.instance).unwrap();
+    let other = reblend_client::Daemon::connect(&d.instance).unwrap();
     assert_eq!(code(&other.request_raw(stop).unwrap()), Some(ReplyCode::Ok));
-    wait_for(&d, "the stop", Duration::from_secs(10), |s| s.state == State::Ready as u32);
+    wait_for(&d, "the stop", Duration::from_secs(10), |s| s.state == ControllerState::Ready as u32);
 }
 
 /// Models that overflow, are too large for the loop, or go beyond the joints: refused at
@@ -138,7 +138,7 @@ fn oversized_and_overflowing_models_are_refused_with_the_reason() {
         reblend(dir.path(), &["blend", "--model", wrap.to_str().unwrap(), "--q", "0.8,0.6"], Duration::from_secs(30));
     assert_eq!(o.status.code(), Some(1), "exit code (101 is a panic): {}", stderr(&o));
     assert!(stderr(&o).contains("basis"), "{}", stderr(&o));
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
+    let o = std::process::Command::new(reblend_tests::bin("reblendd"))
         .args(["--instance", &crate::util::unique_instance("wrap"), "--model", wrap.to_str().unwrap()])
         .arg("--stats-dir")
         .arg(dir.join("stats"))
@@ -193,7 +193,7 @@ fn a_model_whose_demonstrations_break_the_joint_limits_loads_with_a_warning() {
     assert!(m.starts_with("model swapped in; warning: the demonstrations alone take joint "), "{m}");
     assert!(m.contains(" to up to 5.71× its velocity and 89.55× its acceleration limit"), "{m}");
     assert!(m.contains("× its velocity and") && m.contains("the limiter holds the robot within the limits"), "{m}");
-    assert!(m.len() < reblend::ipc::TEXT, "the whole warning fits the reply: {m}");
+    assert!(m.len() < reblend_ipc::TEXT, "the whole warning fits the reply: {m}");
     assert_eq!(status(&d).model_generation, 2);
     assert!(d.log().contains("warning: the demonstrations alone take joint"), "{}", d.log());
     // The CLI prints it.
@@ -263,7 +263,7 @@ fn a_stopped_daemon_is_not_answering_but_a_machine_paused_for_seconds_is_answere
     assert!(stderr(&o).contains("is not answering"), "{}", stderr(&o));
     assert!(stderr(&o).contains("though its process still runs"), "{}", stderr(&o));
 
-    let client = std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+    let client = std::process::Command::new(reblend_tests::bin("reblend"))
         .args(["status", "--instance", &d.instance])
         .current_dir(d.dir.path())
         .stdin(std::process::Stdio::null())
@@ -304,7 +304,7 @@ fn a_missing_model_file_is_reported_once() {
     let o = reblend(dir.path(), &["load", "nope.json", "--instance", "whatever"], Duration::from_secs(30));
     assert!(!o.status.success());
     assert_eq!(stderr(&o).matches("No such file").count(), 1, "{}", stderr(&o));
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_reblendd"))
+    let o = std::process::Command::new(reblend_tests::bin("reblendd"))
         .args(["--instance", &crate::util::unique_instance("missing"), "--model", "nope.json"])
         .arg("--stats-dir")
         .arg(dir.join("stats"))
@@ -334,7 +334,7 @@ fn the_demo_refuses_an_instance_another_daemon_serves_and_leaves_it_running() {
     assert!(err.contains("already serves instance") && err.contains("--instance"), "{err}");
     assert!(!run.join("reblendd.log").exists(), "the demo started a daemon of its own");
     let t = status(&d);
-    assert_eq!(t.state, State::Ready as u32, "the other daemon was touched: {}", d.log());
+    assert_eq!(t.state, ControllerState::Ready as u32, "the other daemon was touched: {}", d.log());
     assert!(d.signal_and_wait("-INT", Duration::from_secs(10)).success());
 }
 
@@ -360,7 +360,7 @@ fn a_demo_killed_by_sigterm_leaves_no_daemon_or_simulator_running() {
     let dir = TempDir::new("demo-term");
     let instance = crate::util::unique_instance("demo-term");
     let mut demo = crate::util::ChildGuard(
-        std::process::Command::new(env!("CARGO_BIN_EXE_reblend"))
+        std::process::Command::new(reblend_tests::bin("reblend"))
             .args(["demo", "--instance", &instance, "--lockstep", "--dir", dir.join("run").to_str().unwrap()])
             .stdin(std::process::Stdio::null())
             .stdout(std::process::Stdio::null())

@@ -5,9 +5,9 @@
 use std::time::Duration;
 
 use crate::util::{Daemon, TempDir, model_file, status, wait_for};
-use reblend::client;
-use reblend::ipc::State;
-use reblend::rng::Rng;
+use reblend_client as client;
+use reblend_ipc::ControllerState;
+use reblend_maths::rng::Rng;
 
 #[test]
 fn a_recorded_run_replays_bit_for_bit_and_an_update_moved_by_one_tick_does_not() {
@@ -35,7 +35,7 @@ fn a_recorded_run_replays_bit_for_bit_and_an_update_moved_by_one_tick_does_not()
         std::thread::sleep(Duration::from_millis(10));
     }
     c.set_alpha_s(1.5).unwrap();
-    wait_for(&d, "done", Duration::from_secs(60), |s| s.state == State::Done as u32);
+    wait_for(&d, "done", Duration::from_secs(60), |s| s.state == ControllerState::Done as u32);
     assert_eq!(status(&d).recording, 1);
     let stopped = c.record_stop().unwrap();
     println!("{stopped}");
@@ -44,13 +44,13 @@ fn a_recorded_run_replays_bit_for_bit_and_an_update_moved_by_one_tick_does_not()
     assert!(c.record_stop().unwrap_err().to_string().contains("not recording"));
 
     let bytes = std::fs::read(&file).unwrap();
-    let rec = reblend::record::read(&bytes).unwrap();
+    let rec = reblend_record::read(&bytes).unwrap();
     // The daemon's counts are the file's.
     assert!(stopped.contains(&rec.counts.to_string()), "the reply {stopped:?} vs the file's {}", rec.counts);
     let s = status(&d);
     assert_eq!(rec.counts.0[3], s.env_applied - 1, "every update applied while recording, recorded");
     assert_eq!(rec.counts.0[2], 2, "start and set-alpha-s");
-    let out = reblend::record::replay(&rec).unwrap();
+    let out = reblend_record::replay(&rec).unwrap();
     assert!(!out.began_moving);
     assert_eq!(out.ticks.len() as u64, rec.counts.ticks());
     let (worst, first) = out.compare();
@@ -62,7 +62,7 @@ fn a_recorded_run_replays_bit_for_bit_and_an_update_moved_by_one_tick_does_not()
     let (&tick, _) = late.env.iter().min_by_key(|(t, _)| **t).unwrap();
     let u = late.env.remove(&tick).unwrap();
     late.env.insert(tick + 1, u);
-    let (worst, first) = reblend::record::replay(&late).unwrap().compare();
+    let (worst, first) = reblend_record::replay(&late).unwrap().compare();
     println!("with the first update one tick late: largest difference {worst:e} rad from tick {first:?}");
     assert!(
         first.is_some_and(|f| f >= tick),

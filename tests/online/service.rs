@@ -28,7 +28,7 @@ fn the_unit_verifies_and_the_sysusers_file_creates_the_service_user() {
     // The unit as installed, with ExecStart at this build's binary (verify checks it exists).
     let unit = std::fs::read_to_string(repo("config/reblendd.service")).unwrap();
     assert!(unit.contains("Type=notify") && unit.contains("WatchdogSec=") && unit.contains("StateDirectory=reblend"));
-    let unit = unit.replace("/usr/local/bin/reblendd", env!("CARGO_BIN_EXE_reblendd"));
+    let unit = unit.replace("/usr/local/bin/reblendd", reblend_tests::bin("reblendd").to_str().expect("a UTF-8 path"));
     let path = dir.write("reblendd.service", &unit);
     let o = Command::new(tool("systemd-analyze")).arg("verify").arg(&path).output().unwrap();
     // systemd-analyze exits 0 on unknown keys and bad values too; it says so on stderr.
@@ -72,7 +72,7 @@ fn readiness_watchdog_and_stopping_are_notified_and_ipc_lives_under_its_root() {
     let sock = UnixDatagram::bind(&socket).unwrap();
     let root = dir.join("iox");
     let instance = unique_instance("notify");
-    let child = Command::new(env!("CARGO_BIN_EXE_reblendd"))
+    let child = Command::new(reblend_tests::bin("reblendd"))
         .args(["--instance", &instance])
         .arg("--stats-dir")
         .arg(dir.join("stats"))
@@ -96,7 +96,7 @@ fn readiness_watchdog_and_stopping_are_notified_and_ipc_lives_under_its_root() {
     // one without does not.
     assert!(std::fs::read_dir(&root).unwrap().next().is_some(), "nothing under {}", root.display());
     let cli = |with_root: bool| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_reblend"));
+        let mut c = Command::new(reblend_tests::bin("reblend"));
         c.args(["status", "--instance", &instance]).current_dir(dir.path()).stdin(Stdio::null());
         if with_root {
             c.env("REBLEND_IPC_ROOT", &root);

@@ -1,13 +1,13 @@
 //! The blended policy allocates nothing after construction: a counting global
 //! allocator watches the stepping thread while it runs 10,000 steps with 50 target
-//! changes. The allocator is the daemon's own (`reblend::rt::alloc`); counting is per
+//! changes. The allocator is the daemon's own (`reblend_rt::alloc`); counting is per
 //! thread, so other tests running in parallel cannot disturb it.
 
-use reblend::blend::{BlendParams, BlendedPolicy, WeightFilter};
-use reblend::db::TrajectoryDb;
-use reblend::metric::Metric;
-use reblend::rt::alloc::count_in as count_allocations;
-use reblend::tasks::{generated, obstacle};
+use reblend_maths::blend::{BlendParams, BlendedPolicy, WeightFilter};
+use reblend_maths::db::TrajectoryDb;
+use reblend_maths::metric::Metric;
+use reblend_rt::alloc::count_in as count_allocations;
+use reblend_sim::tasks::{generated, obstacle};
 
 fn run_10k_steps(db: &TrajectoryDb, filter: WeightFilter) -> u64 {
     let n = db.state_dim();

@@ -1,13 +1,13 @@
 //! rt::Controller in-process: faults, reset, bumpless start, limits, allocation-free
 //! ticks and commands — driven by a test robot link.
 
-use reblend::blend::WeightFilter;
-use reblend::ipc::{EnvUpdate, FaultCause, FaultCode, State};
-use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::lwr::limits::JointLimits;
-use reblend::metric::Metric;
-use reblend::rt::{Controller, ControllerParams, EnvSource, LinkError, PreparedPolicy, RobotLink, RtCommand};
-use reblend::tasks::reach_standin;
+use reblend_ipc::{ControllerState, EnvUpdate, FaultCause, FaultCode};
+use reblend_lwr::limits::JointLimits;
+use reblend_maths::blend::WeightFilter;
+use reblend_maths::learn::init::{InitMethod, initial_metric};
+use reblend_maths::metric::Metric;
+use reblend_rt::{Controller, ControllerParams, EnvSource, LinkError, PreparedPolicy, RobotLink, RtCommand};
+use reblend_sim::tasks::reach_standin;
 
 /// A robot that tracks its setpoint exactly and can be made to fail, or to leave command
 /// mode (FRI monitor mode: it holds its own pose, which the controller mirrors).
@@ -83,7 +83,7 @@ fn setup(home: [f64; 7]) -> (Controller, TestRobot, Updates) {
 fn run_to_done(c: &mut Controller, robot: &mut TestRobot, env: &mut Updates) -> u64 {
     for k in 0..30_000 {
         c.tick(1e-3, k, env, robot);
-        if c.state() == State::Done {
+        if c.state() == ControllerState::Done {
             return k + 1;
         }
     }
@@ -138,7 +138,7 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
     let before = robot.q;
     robot.lost = true;
     let report = c.tick(1e-3, 0, &mut env, &mut robot);
-    assert_eq!(c.state(), State::Fault);
+    assert_eq!(c.state(), ControllerState::Fault);
     assert_eq!(c.telemetry().faults, 1);
     // The cause: which check, and the tick (the 1503rd: one in setup, one before the start).
     let cause = FaultCause::new(FaultCode::RobotLost, None, 1503);
@@ -149,7 +149,7 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
     // measurement): no jump from the last good one.
     for k in 0..500 {
         c.tick(1e-3, k, &mut env, &mut robot);
-        assert_eq!(c.state(), State::Fault);
+        assert_eq!(c.state(), ControllerState::Fault);
     }
     for (j, (s, b)) in c.setpoint().iter().zip(&before).enumerate() {
         assert!((s - b).abs() < 0.05, "held setpoint drifted on joint {j}");
@@ -167,7 +167,7 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
     robot.sent.clear();
     assert!(c.command(RtCommand::Reset).0.is_ok());
     c.tick(1e-3, 0, &mut env, &mut robot);
-    assert_eq!(c.state(), State::Ready);
+    assert_eq!(c.state(), ControllerState::Ready);
     for (j, (s, m)) in robot.sent[0].iter().zip(&measured).enumerate() {
         assert!((s - m).abs() < 1e-9, "reset replayed an old setpoint on joint {j}");
     }
@@ -187,7 +187,7 @@ fn a_non_finite_measurement_faults_naming_the_joint() {
     c.tick(1e-3, 2, &mut env, &mut robot);
     robot.q[4] = f64::NAN;
     let report = c.tick(1e-3, 3, &mut env, &mut robot);
-    assert_eq!(c.state(), State::Fault);
+    assert_eq!(c.state(), ControllerState::Fault);
     let cause = report.cause.expect("a cause");
     assert_eq!((cause.code, cause.index, cause.tick), (FaultCode::NonFiniteMeasurement as u32, 4, 4));
     assert!(cause.describe().contains("joint 4"), "{}", cause.describe());
@@ -204,12 +204,12 @@ fn stop_decelerates_to_a_hold_within_the_limits() {
     }
     assert!(c.command(RtCommand::Stop).0.is_ok());
     let mut k = 0;
-    while c.state() == State::Stopping {
+    while c.state() == ControllerState::Stopping {
         c.tick(1e-3, k, &mut env, &mut robot);
         k += 1;
         assert!(k < 5000, "never came to rest");
     }
-    assert_eq!(c.state(), State::Ready);
+    assert_eq!(c.state(), ControllerState::Ready);
     let n = robot.sent.len();
     assert!(max_step(&robot.sent[n - 2..]) < 1e-12, "not at rest");
     check_limits(&robot.sent);
@@ -222,7 +222,7 @@ fn ticks_and_commands_do_not_allocate() {
     let metric = Box::new(Metric::from_m_rows(&[vec![0.3, 0.0], vec![0.0, 0.2]]).unwrap());
     let mut metric = Some(metric);
     let mut garbage = Vec::with_capacity(4);
-    let n = reblend::rt::alloc::count_in(|| {
+    let n = reblend_rt::alloc::count_in(|| {
         for k in 0..10_000u64 {
             if k % 100 == 0 {
                 let x = 0.6 + 0.4 * ((k / 100) % 5) as f64 / 4.0;
@@ -273,7 +273,7 @@ fn adversarial_states_every_tick_keep_every_setpoint_within_the_limits() {
     c.tick(1e-3, 1, &mut env, &mut robot);
     assert_eq!(c.command(RtCommand::Start).0, Ok("running"));
     robot.sent.clear();
-    let mut rng = reblend::rng::Rng::new(7);
+    let mut rng = reblend_maths::rng::Rng::new(7);
     let specials = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, f64::MAX, -f64::MAX, 0.0, -0.0, 1e-308];
     let (mut sent, mut runs) = (1u64, 0); // the first update, before the start
     for k in 0..20_000u64 {
@@ -293,12 +293,12 @@ fn adversarial_states_every_tick_keep_every_setpoint_within_the_limits() {
             sent += 1;
         }
         c.tick(1e-3, k + 2, &mut env, &mut robot);
-        if c.state() == State::Done {
+        if c.state() == ControllerState::Done {
             // Run again: restarts happen under the same storm.
             runs += 1;
             assert!(c.command(RtCommand::Start).0.is_ok(), "restart after done");
         }
-        assert!(c.state() != State::Fault, "bad env input must be rejected, never fault the robot");
+        assert!(c.state() != ControllerState::Fault, "bad env input must be rejected, never fault the robot");
     }
     check_limits(&robot.sent);
     let t = c.telemetry();
@@ -353,7 +353,7 @@ fn telemetry_shows_the_weights_now_and_their_targets_during_a_glide() {
         c.tick(1e-3, 1003 + k, &mut env, &mut robot);
     }
     let later = *c.telemetry();
-    assert_eq!(later.state, State::Running as u32);
+    assert_eq!(later.state, ControllerState::Running as u32);
     let slot = later.top_index.iter().position(|&i| i as usize == best).expect("still shown");
     let closer = (later.top_target[slot] - later.top_weight[slot]).abs();
     assert!(closer < 0.5 * gap, "the gap shrinks as the weights glide: {gap} → {closer}");
@@ -379,20 +379,20 @@ fn home_returns_to_the_start_pose_within_the_limits_and_the_next_start_is_from_t
     robot.sent.clear();
     let limited = c.telemetry().limited_ticks;
     assert_eq!(c.command(RtCommand::Home).0, Ok("homing"));
-    assert_eq!(c.state(), State::Homing);
+    assert_eq!(c.state(), ControllerState::Homing);
     // The reply's telemetry (and a status read before the next tick) shows the new state,
     // never the Done the command just left: a client waiting for Ready must not see it.
-    assert_eq!(c.telemetry().state, State::Homing as u32);
+    assert_eq!(c.telemetry().state, ControllerState::Homing as u32);
     assert!(c.command(RtCommand::Status).1.is_none());
-    assert_eq!(c.telemetry().state, State::Homing as u32);
+    assert_eq!(c.telemetry().state, ControllerState::Homing as u32);
     assert_eq!(c.command(RtCommand::Start).0, Err("homing: wait for ready"));
     let mut ticks = 0;
-    while c.state() == State::Homing {
+    while c.state() == ControllerState::Homing {
         c.tick(1e-3, 100_000 + ticks, &mut env, &mut robot);
         ticks += 1;
         assert!(ticks < 30_000, "homing did not end");
     }
-    assert_eq!(c.state(), State::Ready);
+    assert_eq!(c.state(), ControllerState::Ready);
     println!("homing {away:.3} rad took {ticks} ticks");
     for j in 0..7 {
         assert!((robot.q[j] - home[j]).abs() < 1e-9, "joint {j} at {} instead of {}", robot.q[j], home[j]);
@@ -417,15 +417,15 @@ fn home_returns_to_the_start_pose_within_the_limits_and_the_next_start_is_from_t
         c.tick(1e-3, 300_000 + k, &mut env, &mut robot);
     }
     assert_eq!(c.command(RtCommand::Stop).0, Ok("stopping: decelerating to a hold"));
-    while c.state() == State::Stopping {
+    while c.state() == ControllerState::Stopping {
         c.tick(1e-3, 400_000, &mut env, &mut robot);
     }
-    assert_eq!(c.state(), State::Ready);
+    assert_eq!(c.state(), ControllerState::Ready);
 }
 
 #[test]
 fn home_duration_peaks_at_the_home_margin_of_the_limits() {
-    use reblend::rt::controller::{HOME_MARGIN, home_duration};
+    use reblend_rt::controller::{HOME_MARGIN, home_duration};
     let l = limits();
     let mut delta = [0.0; 7];
     delta[1] = 1.0;
@@ -453,7 +453,7 @@ fn a_model_of_another_state_dimension_forgets_the_q_and_status_shows_none() {
     assert!(c.command(RtCommand::Swap(Box::new(same))).0.is_ok());
     c.tick(1e-3, 2, &mut env, &mut robot);
     assert_eq!(c.telemetry().q_dim, 2, "same dimension: the q stays");
-    let m3 = reblend::model::Model::new(reblend::tasks::generated::database(5, 7, 10, 3, 1).unwrap(), None);
+    let m3 = reblend_maths::model::Model::new(reblend_sim::tasks::generated::database(5, 7, 10, 3, 1).unwrap(), None);
     let other = PreparedPolicy::from_model(&m3, WeightFilter::First).unwrap();
     assert!(c.command(RtCommand::Swap(Box::new(other))).0.is_ok());
     c.tick(1e-3, 3, &mut env, &mut robot);
@@ -540,7 +540,7 @@ fn lagging_in_motion() -> (Controller, LaggingRobot, Updates) {
         c.tick(1e-3, k, &mut env, &mut robot);
         robot.step(1e-3);
     }
-    assert_eq!(c.state(), State::Running);
+    assert_eq!(c.state(), ControllerState::Running);
     let lag = (0..7).map(|j| (robot.cmd[j] - robot.q[j]).abs()).fold(0.0, f64::max);
     assert!(lag > 3e-3, "the robot lags its command by {lag} rad: the test needs a visible lag");
     (c, robot, env)
@@ -561,7 +561,7 @@ fn a_fault_in_motion_brakes_the_tracked_command_instead_of_jumping_to_the_laggin
     for k in 0..12 {
         c.tick(1e-3, k, &mut env, &mut robot);
         robot.step(1e-3);
-        assert_eq!(c.state(), State::Fault);
+        assert_eq!(c.state(), ControllerState::Fault);
     }
     // An operator (or a retrying client) resets and homes at once, mid-brake: the homing
     // path starts where the brake ends (from a moving command the limiter chased a
@@ -573,11 +573,11 @@ fn a_fault_in_motion_brakes_the_tracked_command_instead_of_jumping_to_the_laggin
     for k in 0..20_000 {
         c.tick(1e-3, k, &mut env, &mut robot);
         robot.step(1e-3);
-        if c.state() == State::Ready {
+        if c.state() == ControllerState::Ready {
             break;
         }
     }
-    assert_eq!(c.state(), State::Ready, "homed");
+    assert_eq!(c.state(), ControllerState::Ready, "homed");
     assert_eq!(c.telemetry().last_fault.code, FaultCode::NonFiniteMeasurement as u32);
     assert_eq!(c.telemetry().limited_ticks, limited, "the limiter never acted");
     // Within the limits through the fault, the brake, the reset and the homing.
@@ -595,7 +595,7 @@ fn a_robot_that_stalls_in_motion_resumes_from_the_command_it_last_received() {
     for k in 0..200 {
         c.tick(1e-3, k, &mut env, &mut robot); // no robot time passes
     }
-    assert_eq!(c.state(), State::Fault);
+    assert_eq!(c.state(), ControllerState::Fault);
     assert_eq!(c.telemetry().last_fault.code, FaultCode::RobotLost as u32);
     robot.stalled = false;
     for k in 0..2000 {
@@ -604,7 +604,7 @@ fn a_robot_that_stalls_in_motion_resumes_from_the_command_it_last_received() {
     }
     check_limits(&robot.sent[from..]);
     // The brake resumed and ended: holding, still in Fault.
-    assert_eq!(c.state(), State::Fault);
+    assert_eq!(c.state(), ControllerState::Fault);
     let last = &robot.sent[robot.sent.len() - 2..];
     assert!((0..7).all(|j| last[1][j] == last[0][j]), "still moving after the brake");
 }
@@ -621,7 +621,7 @@ fn a_failed_send_in_motion_brakes_from_the_command_the_robot_received() {
     let limited = c.telemetry().limited_ticks;
     c.tick(1e-3, 0, &mut env, &mut robot);
     robot.step(1e-3);
-    assert_eq!(c.state(), State::Fault);
+    assert_eq!(c.state(), ControllerState::Fault);
     assert_eq!(c.telemetry().last_fault.code, FaultCode::LinkIo as u32);
     assert_eq!(robot.failing_sends, 0, "the send failed");
     // The command and what the daemon reports as sent are what the robot received.
@@ -665,7 +665,7 @@ fn a_robot_outside_the_position_limits_is_held_where_it_stands_and_homed_inside_
     for k in 0..50 {
         c.tick(1e-3, k, &mut env, &mut robot);
     }
-    assert_eq!(c.state(), State::Idle);
+    assert_eq!(c.state(), ControllerState::Idle);
     assert!(robot.sent.iter().all(|s| *s == outside), "the hold moved the robot: {:?}", robot.sent.last());
     // With a model: held too, then homed inside without a step past the limits.
     let (mut c, mut robot, mut env) = setup(outside);
@@ -680,11 +680,11 @@ fn a_robot_outside_the_position_limits_is_held_where_it_stands_and_homed_inside_
     assert!(c.command(RtCommand::Home).0.is_ok());
     for k in 0..20_000 {
         c.tick(1e-3, k, &mut env, &mut robot);
-        if c.state() == State::Ready {
+        if c.state() == ControllerState::Ready {
             break;
         }
     }
-    assert_eq!(c.state(), State::Ready, "homed");
+    assert_eq!(c.state(), ControllerState::Ready, "homed");
     assert_eq!(c.telemetry().outside_limits, 0, "inside after the homing");
     let last = robot.sent.last().unwrap();
     assert!(last[1] <= l.pos_max[1], "joint 1 ends at {} rad, past {}", last[1], l.pos_max[1]);

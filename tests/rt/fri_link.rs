@@ -7,8 +7,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use reblend::lwr::fri::{CMD_SIZE, Cmd, FriState, MSR_SIZE, Msr};
-use reblend::rt::{FriUdpLink, LinkError, RobotLink};
+use reblend_lwr::fri::{CMD_SIZE, Cmd, FriState, MSR_SIZE, Msr};
+use reblend_rt::{FriUdpLink, LinkError, RobotLink};
 
 fn socket() -> (UdpSocket, SocketAddr) {
     let s = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -119,8 +119,8 @@ struct EndlessGarbage {
     received: u64,
 }
 
-impl reblend::rt::fri_link::FrameTransport for EndlessGarbage {
-    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend::rt::fri_link::RecvError> {
+impl reblend_rt::fri_link::FrameTransport for EndlessGarbage {
+    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend_rt::fri_link::RecvError> {
         self.received += 1;
         buf[..16].fill(0xAB);
         Ok(16)
@@ -137,7 +137,7 @@ impl reblend::rt::fri_link::FrameTransport for EndlessGarbage {
 fn endless_garbage_ends_each_cycle_at_its_deadline() {
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
-        let mut link = reblend::rt::FriLink::new(EndlessGarbage { received: 0 });
+        let mut link = reblend_rt::FriLink::new(EndlessGarbage { received: 0 });
         let results: Vec<_> = (0..3).map(|_| link.wait_for_measurement()).collect();
         let _ = tx.send((results, link.rejected.total()));
     });
@@ -154,15 +154,15 @@ struct Numbered {
     pending: Option<u16>,
 }
 
-impl reblend::rt::fri_link::FrameTransport for Numbered {
-    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend::rt::fri_link::RecvError> {
+impl reblend_rt::fri_link::FrameTransport for Numbered {
+    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend_rt::fri_link::RecvError> {
         match self.pending.take() {
             Some(seq) => {
                 let m = measurement(u32::from(seq), 0.1);
                 buf[..MSR_SIZE].copy_from_slice(&m);
                 Ok(MSR_SIZE)
             }
-            None => Err(reblend::rt::fri_link::RecvError::Empty),
+            None => Err(reblend_rt::fri_link::RecvError::Empty),
         }
     }
     fn send(&mut self, _frame: &[u8]) -> Result<(), LinkError> {
@@ -179,7 +179,7 @@ impl reblend::rt::fri_link::FrameTransport for Numbered {
 #[test]
 fn gaps_in_the_robots_sequence_numbers_are_periods_missed() {
     let seqs = [1, 2, 5, 6, 65535, 0, 40000].into();
-    let mut link = reblend::rt::FriLink::new(Numbered { seqs, pending: None });
+    let mut link = reblend_rt::FriLink::new(Numbered { seqs, pending: None });
     let mut missed = Vec::new();
     while link_transport_next(&mut link).is_some() {
         link.wait_for_measurement().unwrap();
@@ -193,9 +193,9 @@ fn gaps_in_the_robots_sequence_numbers_are_periods_missed() {
 /// A robot that sends one frame.
 struct OneFrame(Option<[u8; MSR_SIZE]>);
 
-impl reblend::rt::fri_link::FrameTransport for OneFrame {
-    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend::rt::fri_link::RecvError> {
-        let m = self.0.take().ok_or(reblend::rt::fri_link::RecvError::Empty)?;
+impl reblend_rt::fri_link::FrameTransport for OneFrame {
+    fn recv(&mut self, buf: &mut [u8], _deadline_ns: u64) -> Result<usize, reblend_rt::fri_link::RecvError> {
+        let m = self.0.take().ok_or(reblend_rt::fri_link::RecvError::Empty)?;
         buf[..MSR_SIZE].copy_from_slice(&m);
         Ok(MSR_SIZE)
     }
@@ -218,14 +218,14 @@ fn the_robots_sample_time_is_read_from_its_measurement_within_fris_range() {
         let m = Msr { desired_msr_sample_time: sent, ..Default::default() };
         let mut frame = [0u8; MSR_SIZE];
         m.encode(&mut frame);
-        let mut link = reblend::rt::FriLink::new(OneFrame(Some(frame)));
+        let mut link = reblend_rt::FriLink::new(OneFrame(Some(frame)));
         assert_eq!(link.sample_time_s(), None, "no measurement yet");
         link.wait_for_measurement().unwrap();
         assert_eq!(link.sample_time_s(), read, "sent {sent}");
     }
 }
 
-fn link_transport_next(link: &mut reblend::rt::FriLink<Numbered>) -> Option<u16> {
+fn link_transport_next(link: &mut reblend_rt::FriLink<Numbered>) -> Option<u16> {
     let t = link.transport_mut();
     let seq = t.seqs.pop_front()?;
     t.pending = Some(seq);
@@ -239,11 +239,11 @@ fn link_transport_next(link: &mut reblend::rt::FriLink<Numbered>) -> Option<u16>
 /// own sequence number, and a robot that falls silent is a lost link at the timeout.
 #[test]
 fn the_blackboard_link_answers_every_measurement_without_allocating() {
-    use reblend::ipc::board::BoardEnd;
+    use reblend_ipc::board::BoardEnd;
     let instance = format!("t{}-board", std::process::id());
     let stop = Arc::new(AtomicBool::new(false));
     let answered = Arc::new(AtomicU64::new(0));
-    let mut link = reblend::rt::board_link::link(&instance, Duration::from_millis(500), Duration::ZERO).unwrap();
+    let mut link = reblend_rt::board_link::link(&instance, Duration::from_millis(500), Duration::ZERO).unwrap();
     let (s, a, inst) = (stop.clone(), answered.clone(), instance.clone());
     let robot = std::thread::spawn(move || {
         let mut end = BoardEnd::open(&format!("{inst}-robot"), &inst, true).unwrap();
@@ -271,7 +271,7 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
         }
     });
     let mut q = [0.0; 7];
-    let mut cycle = |link: &mut reblend::rt::board_link::FriBoardLink| {
+    let mut cycle = |link: &mut reblend_rt::board_link::FriBoardLink| {
         link.wait_for_measurement().unwrap();
         link.try_measure(&mut q).unwrap();
         link.try_send(&q, 0).unwrap();
@@ -279,7 +279,7 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
     for _ in 0..1000 {
         cycle(&mut link);
     }
-    let n = reblend::rt::alloc::count_in(|| {
+    let n = reblend_rt::alloc::count_in(|| {
         for _ in 0..5000 {
             cycle(&mut link);
         }
@@ -305,7 +305,7 @@ fn the_blackboard_link_answers_every_measurement_without_allocating() {
 /// daemon's 50 ms `robot.timeout`: 12 s of movement would take 10 minutes, not its 40 s.
 #[test]
 fn the_blackboards_futex_event_wakes_a_sleeping_reader_and_loses_no_frame() {
-    use reblend::ipc::board::BoardEnd;
+    use reblend_ipc::board::BoardEnd;
     use std::sync::mpsc;
     let inst = format!("t{}-board-futex", std::process::id());
     let mut remote = BoardEnd::open(&format!("{inst}-remote"), &inst, false).unwrap();
@@ -372,8 +372,8 @@ fn the_command_carries_the_motion_flag_in_the_krl_integers() {
         link.try_send(&[0.25; 7], 0).unwrap();
         let (n, _) = robot.recv_from(&mut buf).unwrap();
         let c = Cmd::decode(&buf[..n]).unwrap();
-        assert_eq!(c.krl.int[reblend::lwr::fri::MOVING_INT], i32::from(moving), "cycle {seq}");
-        assert_eq!(c.krl.int[0], reblend::lwr::fri::request::CMD, "the request stays beside it");
+        assert_eq!(c.krl.int[reblend_lwr::fri::MOVING_INT], i32::from(moving), "cycle {seq}");
+        assert_eq!(c.krl.int[0], reblend_lwr::fri::request::CMD, "the request stays beside it");
     }
 }
 
@@ -383,9 +383,9 @@ fn the_command_carries_the_motion_flag_in_the_krl_integers() {
 /// stays 0. It used to count as the same peer: 167 allocations in the RT count per restart.
 #[test]
 fn a_robot_restarted_cleanly_on_the_blackboard_costs_the_rt_count_nothing() {
-    use reblend::ipc::board::BoardEnd;
+    use reblend_ipc::board::BoardEnd;
     let instance = format!("t{}-board-restart", std::process::id());
-    let mut link = reblend::rt::board_link::link(&instance, Duration::from_millis(500), Duration::ZERO).unwrap();
+    let mut link = reblend_rt::board_link::link(&instance, Duration::from_millis(500), Duration::ZERO).unwrap();
     let robot = |inst: String, from: u32| {
         std::thread::spawn(move || {
             let mut end = BoardEnd::open(&format!("{inst}-robot-{from}"), &inst, true).unwrap();
@@ -403,7 +403,7 @@ fn a_robot_restarted_cleanly_on_the_blackboard_costs_the_rt_count_nothing() {
         })
     };
     let mut q = [0.0; 7];
-    let mut cycle = |link: &mut reblend::rt::board_link::FriBoardLink| {
+    let mut cycle = |link: &mut reblend_rt::board_link::FriBoardLink| {
         link.wait_for_measurement().unwrap();
         link.try_measure(&mut q).unwrap();
         link.try_send(&q, 0).unwrap();
@@ -414,7 +414,7 @@ fn a_robot_restarted_cleanly_on_the_blackboard_costs_the_rt_count_nothing() {
     }
     let slot = first.join().unwrap();
     let second = robot(instance.clone(), 301);
-    let n = reblend::rt::alloc::count_in(|| {
+    let n = reblend_rt::alloc::count_in(|| {
         for _ in 0..300 {
             cycle(&mut link);
         }
@@ -432,7 +432,7 @@ fn a_robot_restarted_cleanly_on_the_blackboard_costs_the_rt_count_nothing() {
 /// after some of them is taken as this cycle's.
 #[test]
 fn an_early_return_keeps_the_cycles_deadline() {
-    use reblend::sys::monotonic_ns;
+    use reblend_sys::monotonic_ns;
     let (robot, robot_addr) = socket();
     let timeout = Duration::from_millis(300);
     let (mut link, addr) = remote(robot_addr, timeout);
@@ -472,15 +472,15 @@ fn an_early_return_keeps_the_cycles_deadline() {
 #[test]
 fn boards_under_iceoryx2s_default_prefix_are_named_as_an_older_build() {
     use iceoryx2::prelude::*;
-    use reblend::ipc::board::{BoardEnd, older_build_peer};
+    use reblend_ipc::board::{BoardEnd, older_build_peer};
     let instance = format!("t{}-older-build", std::process::id());
     assert_eq!(older_build_peer(&instance), None, "nothing on this instance yet");
     let ours = BoardEnd::open(&format!("{instance}-new"), &instance, true).unwrap();
     assert_eq!(older_build_peer(&instance), None, "this build's boards are under its own prefix");
     drop(ours);
     // What an older build made: the measurement board as an `ipc::Service` blackboard.
-    let node = reblend::ipc::node(&format!("{instance}-old")).unwrap();
-    let names = reblend::ipc::ServiceNames::new(&instance);
+    let node = reblend_ipc::node(&format!("{instance}-old")).unwrap();
+    let names = reblend_ipc::ServiceNames::new(&instance);
     let name: ServiceName = names.robot_msr_board.as_str().try_into().unwrap();
     let board = node.service_builder(&name).blackboard_creator::<u64>().add::<u64>(0, 0).create().unwrap();
     let said = older_build_peer(&instance).expect("the older build's board is found");

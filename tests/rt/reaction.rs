@@ -5,14 +5,14 @@
 //! in; and the hard switch does. Driven through `rt::Controller` with a robot that tracks
 //! its setpoint exactly, on the reaching model and a pouring-sized 12 × 7 × 74 model.
 
-use reblend::blend::{BlendParams, WeightFilter};
-use reblend::config::daemon::Config;
-use reblend::ipc::{EnvUpdate, State};
-use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::model::Model;
-use reblend::rng::Rng;
-use reblend::rt::{Controller, ControllerParams, EnvSource, LinkError, PreparedPolicy, RobotLink, RtCommand};
-use reblend::tasks::{generated, reach};
+use reblend_config::daemon::Config;
+use reblend_ipc::{ControllerState, EnvUpdate};
+use reblend_maths::blend::{BlendParams, WeightFilter};
+use reblend_maths::learn::init::{InitMethod, initial_metric};
+use reblend_maths::model::Model;
+use reblend_maths::rng::Rng;
+use reblend_rt::{Controller, ControllerParams, EnvSource, LinkError, PreparedPolicy, RobotLink, RtCommand};
+use reblend_sim::tasks::{generated, reach};
 
 /// Tracks its setpoint exactly and measures what a limit check needs, tick by tick.
 struct Tracker {
@@ -70,7 +70,7 @@ struct Outcome {
     v_ratio: f64,
     a_ratio: f64,
     updates: u64,
-    state: State,
+    state: ControllerState,
 }
 
 /// Runs `model` at 1 kHz for `seconds` from the start at a random state, with `q` updated
@@ -137,7 +137,7 @@ fn run(model: &Model, params: BlendParams, rate_hz: u64, walk: Walk, seed: u64, 
 fn reaching_model() -> Model {
     let demos: Vec<(Vec<f64>, _)> =
         reach::demo_states().iter().map(|q| (q.to_vec(), reach::demonstration(q).unwrap())).collect();
-    let mut m = Model::new(reblend::db::TrajectoryDb::fit(&demos, 30).unwrap(), Some("reach".into()));
+    let mut m = Model::new(reblend_maths::db::TrajectoryDb::fit(&demos, 30).unwrap(), Some("reach".into()));
     m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
     // Sharper than the demo's (1 / m(0.1 m)²): the weights swing harder per update.
     m.alpha_m = 4.0 / m.metric.dist_sq(&[0.1, 0.0], &[0.0, 0.0]);
@@ -167,13 +167,13 @@ fn sweep(name: &str, model: &Model, seconds: f64) {
                     o.updates, o.limited, o.v_ratio, o.a_ratio
                 );
                 assert_eq!(o.limited, 0, "{name} at {rate} Hz, {walk:?}, seed {seed}: the limiter stepped in");
-                assert_eq!(o.state, State::Running, "a walk that never stops never converges");
+                assert_eq!(o.state, ControllerState::Running, "a walk that never stops never converges");
                 v_worst = v_worst.max(o.v_ratio);
                 a_worst = a_worst.max(o.a_ratio);
             }
         }
     }
-    let margin = reblend::config::daemon::DEFAULT_LIMIT_MARGIN;
+    let margin = reblend_config::daemon::DEFAULT_LIMIT_MARGIN;
     println!("{name}: largest |v|/v_max {v_worst:.3}, |a|/a_max {a_worst:.3} (bound: {margin})");
     assert!(v_worst <= margin && a_worst <= margin, "the motion left the derived bound");
 }

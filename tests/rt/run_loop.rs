@@ -8,17 +8,17 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use reblend::blend::WeightFilter;
-use reblend::config::daemon::Pacing;
-use reblend::ipc::{EnvUpdate, State, Telemetry};
-use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::lwr::limits::JointLimits;
-use reblend::rt::{
+use reblend_config::daemon::Pacing;
+use reblend_ipc::{ControllerState, EnvUpdate, Telemetry};
+use reblend_lwr::limits::JointLimits;
+use reblend_maths::blend::WeightFilter;
+use reblend_maths::learn::init::{InitMethod, initial_metric};
+use reblend_rt::{
     Controller, ControllerParams, Garbage, LoopPorts, LoopSettings, LoopbackLink, PreparedPolicy, RecordEvent,
     RecordPorts, RtCommand, RtReply, TickSample, run_loop,
 };
-use reblend::sys::EventFd;
-use reblend::tasks::reach_standin;
+use reblend_sim::tasks::reach_standin;
+use reblend_sys::EventFd;
 
 /// The `RobotLink` methods a test robot passes to its `inner` loopback unchanged (with
 /// `try_send`, that one too).
@@ -27,13 +27,13 @@ macro_rules! pass_to_inner {
         fn dofs(&self) -> usize {
             self.inner.dofs()
         }
-        fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend::rt::LinkError> {
+        fn try_measure(&mut self, q: &mut [f64]) -> Result<(), reblend_rt::LinkError> {
             self.inner.try_measure(q)
         }
     };
     (try_send) => {
         pass_to_inner!();
-        fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
+        fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend_rt::LinkError> {
             self.inner.try_send(s, now)
         }
     };
@@ -136,7 +136,7 @@ fn reach_loop() -> (Ends, Arc<AtomicBool>, std::thread::JoinHandle<(Telemetry, u
 }
 
 /// The reaching stand-in with its metric, as [`reach_loop`] runs it.
-fn reach_model() -> reblend::model::Model {
+fn reach_model() -> reblend_maths::model::Model {
     let mut m = reach_standin::model().unwrap();
     m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
     m.alpha_m = 400.0;
@@ -144,7 +144,7 @@ fn reach_model() -> reblend::model::Model {
 }
 
 /// As [`reach_loop`], on the robot `robot` makes from the home pose.
-fn reach_loop_on<R: reblend::rt::RobotLink + 'static>(
+fn reach_loop_on<R: reblend_rt::RobotLink + 'static>(
     robot: impl FnOnce(&[f64]) -> R + Send + 'static,
 ) -> (Ends, Arc<AtomicBool>, std::thread::JoinHandle<(Telemetry, u64)>) {
     let m = reach_model();
@@ -172,7 +172,7 @@ fn reach_loop_on<R: reblend::rt::RobotLink + 'static>(
             run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &shutdown);
             // This thread's own count (the telemetry's is process-wide, and other tests of
             // this binary allocate on purpose while watched).
-            (*ctl.telemetry(), reblend::rt::alloc::this_thread_allocations())
+            (*ctl.telemetry(), reblend_rt::alloc::this_thread_allocations())
         })
     };
     // The model goes in as a prepared object; the (absent) old one would come back as garbage.
@@ -202,12 +202,12 @@ fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating(
     std::thread::sleep(Duration::from_millis(300));
     e.record_on.store(false, Ordering::Release);
     let moving = call(&mut e, RtCommand::Status).status;
-    assert_eq!(moving.state, State::Running as u32);
+    assert_eq!(moving.state, ControllerState::Running as u32);
     assert!(moving.phase > 0.0 && moving.tick > 300 / 2, "phase {} after {} ticks", moving.phase, moving.tick);
     shutdown.store(true, Ordering::SeqCst);
     let (end, allocations) = rt.join().unwrap();
     // Shutdown stopped the movement and braked to a hold before leaving.
-    assert_eq!(end.state, State::Ready as u32, "state {}", end.state);
+    assert_eq!(end.state, ControllerState::Ready as u32, "state {}", end.state);
     assert_eq!(end.env_received, 1);
     assert_eq!(allocations, 0, "the loop allocated with the counter armed from its first tick");
     // One statistics sample per tick; a telemetry snapshot every 10 ticks.
@@ -237,9 +237,9 @@ struct AllocatesOnce {
     done: bool,
 }
 
-impl reblend::rt::RobotLink for AllocatesOnce {
+impl reblend_rt::RobotLink for AllocatesOnce {
     pass_to_inner!();
-    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
+    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend_rt::LinkError> {
         if !self.done {
             self.done = true;
             std::hint::black_box(vec![0u8; 64]);
@@ -269,7 +269,7 @@ fn with_no_warm_up_the_allocation_counter_sees_the_first_tick() {
             let mut ctl = Controller::new(7, params);
             let mut robot = AllocatesOnce { inner: LoopbackLink::new(&[0.0; 7]), done: false };
             let end = run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &s);
-            (end, reblend::rt::alloc::this_thread_allocations())
+            (end, reblend_rt::alloc::this_thread_allocations())
         });
         std::thread::sleep(Duration::from_millis(30));
         shutdown.store(true, Ordering::SeqCst);
@@ -288,9 +288,9 @@ struct ClockedRobot {
     declared: Option<f64>,
 }
 
-impl reblend::rt::RobotLink for ClockedRobot {
+impl reblend_rt::RobotLink for ClockedRobot {
     pass_to_inner!(try_send);
-    fn wait_for_measurement(&mut self) -> Result<(), reblend::rt::LinkError> {
+    fn wait_for_measurement(&mut self) -> Result<(), reblend_rt::LinkError> {
         std::thread::sleep(self.period);
         Ok(())
     }
@@ -345,13 +345,13 @@ fn a_shutdown_while_recording_records_the_stop_it_performs() {
     std::thread::sleep(Duration::from_millis(100));
     shutdown.store(true, Ordering::SeqCst);
     let (end, _) = rt.join().unwrap();
-    assert_eq!(end.state, State::Ready as u32);
+    assert_eq!(end.state, ControllerState::Ready as u32);
     let mut events = Vec::new();
     while let Ok(ev) = e.record.pop() {
         events.push(ev);
     }
     let stop = events.iter().position(|ev| {
-        matches!(ev, RecordEvent::Command { what: reblend::rt::record::RecordedCommand::Stop, ok: true, .. })
+        matches!(ev, RecordEvent::Command { what: reblend_rt::record::RecordedCommand::Stop, ok: true, .. })
     });
     let stop = stop.expect("the shutdown's stop is in the recording");
     let ticks_after = events[stop..].iter().filter(|ev| matches!(ev, RecordEvent::Tick { .. })).count();
@@ -365,11 +365,11 @@ struct FailsASend {
     fail: Arc<AtomicBool>,
 }
 
-impl reblend::rt::RobotLink for FailsASend {
+impl reblend_rt::RobotLink for FailsASend {
     pass_to_inner!();
-    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend::rt::LinkError> {
+    fn try_send(&mut self, s: &[f64], now: u64) -> Result<(), reblend_rt::LinkError> {
         if self.fail.swap(false, Ordering::SeqCst) {
-            return Err(reblend::rt::LinkError::Io);
+            return Err(reblend_rt::LinkError::Io);
         }
         self.inner.try_send(s, now)
     }
@@ -391,13 +391,13 @@ fn a_recording_with_a_failed_send_replays_bit_for_bit() {
     std::thread::sleep(Duration::from_millis(150));
     fail.store(true, Ordering::SeqCst);
     std::thread::sleep(Duration::from_millis(150));
-    assert_eq!(call(&mut e, RtCommand::Status).status.state, State::Fault as u32);
+    assert_eq!(call(&mut e, RtCommand::Status).status.state, ControllerState::Fault as u32);
     e.record_on.store(false, Ordering::Release);
     std::thread::sleep(Duration::from_millis(20));
     shutdown.store(true, Ordering::SeqCst);
     rt.join().unwrap();
 
-    let info = reblend::record::SessionInfo {
+    let info = reblend_record::SessionInfo {
         instance: "test".into(),
         rate_hz: 1000.0,
         dofs: 7,
@@ -405,10 +405,10 @@ fn a_recording_with_a_failed_send_replays_bit_for_bit() {
         start_blend_s: 1.0,
     };
     let model =
-        reblend::record::LoadedModel { path: "reach".into(), json: serde_json::to_value(reach_model()).unwrap() };
+        reblend_record::LoadedModel { path: "reach".into(), json: serde_json::to_value(reach_model()).unwrap() };
     let path = std::env::temp_dir().join(format!("reblend-failed-send-{}.mcap", std::process::id()));
     let file = std::fs::File::create(&path).unwrap();
-    let mut rec = reblend::record::Recorder::new(file, info, Some(model)).unwrap();
+    let mut rec = reblend_record::Recorder::new(file, info, Some(model)).unwrap();
     let mut failed_sends = 0;
     while let Ok(ev) = e.record.pop() {
         if let RecordEvent::Tick { send, .. } = ev {
@@ -421,8 +421,8 @@ fn a_recording_with_a_failed_send_replays_bit_for_bit() {
     rec.finish().unwrap();
     let bytes = std::fs::read(&path).unwrap();
     std::fs::remove_file(&path).unwrap();
-    let recording = reblend::record::read(&bytes).unwrap();
-    let out = reblend::record::replay(&recording).unwrap();
+    let recording = reblend_record::read(&bytes).unwrap();
+    let out = reblend_record::replay(&recording).unwrap();
     let (worst, first) = out.compare();
     assert!(out.ticks.len() > 200, "{} ticks replayed", out.ticks.len());
     assert_eq!(first, None, "the replay differs from the recording (largest {worst:e} rad)");
@@ -436,14 +436,14 @@ struct SilentRobot {
     early: Arc<AtomicU64>,
 }
 
-impl reblend::rt::RobotLink for SilentRobot {
+impl reblend_rt::RobotLink for SilentRobot {
     pass_to_inner!(try_send);
-    fn wait_for_measurement_until(&mut self, until_ns: u64) -> Result<bool, reblend::rt::LinkError> {
+    fn wait_for_measurement_until(&mut self, until_ns: u64) -> Result<bool, reblend_rt::LinkError> {
         if self.speak.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_micros(200));
             return Ok(true);
         }
-        let left = until_ns.saturating_sub(reblend::sys::monotonic_ns());
+        let left = until_ns.saturating_sub(reblend_sys::monotonic_ns());
         std::thread::sleep(Duration::from_nanos(left));
         self.early.fetch_add(1, Ordering::SeqCst);
         Ok(false)
@@ -467,7 +467,7 @@ fn paced_by_a_silent_robot_the_loop_answers_commands_between_ticks() {
         let mut ctl = Controller::new(7, params);
         let mut robot = SilentRobot { inner: LoopbackLink::new(&[0.0; 7]), speak: sp, early: ea };
         let end = run_loop(&mut ctl, &mut robot, &mut loop_ports, &settings, &s);
-        (end, reblend::rt::alloc::this_thread_allocations())
+        (end, reblend_rt::alloc::this_thread_allocations())
     });
     // No tick has run (the robot never sent a measurement), yet each command is answered,
     // in turn, with what it did.

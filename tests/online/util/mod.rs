@@ -10,10 +10,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use reblend::client;
-use reblend::ipc::{CommandCode, EnvUpdate, Reply, Request, Telemetry};
-use reblend::learn::init::{InitMethod, initial_metric};
-use reblend::tasks::reach_standin;
+use reblend_client as client;
+use reblend_ipc::{CommandCode, EnvUpdate, Reply, Request, Telemetry};
+use reblend_maths::learn::init::{InitMethod, initial_metric};
+use reblend_sim::tasks::reach_standin;
 
 /// A directory under the system temp dir, unique to this process and call, removed on drop.
 pub struct TempDir(PathBuf);
@@ -57,7 +57,7 @@ impl Drop for TempDir {
 /// reproduce's work directory, a demo's default `--dir`) go under `dir` too (`TMPDIR`),
 /// so what a failed or interrupted run keeps goes with the test's directory.
 pub fn reblend(dir: &Path, args: &[&str], deadline: Duration) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_reblend"));
+    let mut c = Command::new(reblend_tests::bin("reblend"));
     c.args(args).current_dir(dir).env("TMPDIR", dir).stdin(Stdio::null());
     output_within(c, deadline)
 }
@@ -160,7 +160,7 @@ impl Daemon {
         let cfg = dir.join("reblendd.toml");
         let log =
             std::fs::OpenOptions::new().create(true).append(true).open(dir.join("reblendd.log")).expect("log file");
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_reblendd"));
+        let mut cmd = Command::new(reblend_tests::bin("reblendd"));
         cmd.arg("--config").arg(&cfg).args(["--instance", instance.as_str()]);
         if !extra.contains(&"--stats-dir") {
             cmd.arg("--stats-dir").arg(dir.join("stats"));
@@ -289,7 +289,7 @@ impl Collector {
 }
 
 /// Requests and updates as they are, for payloads the CLI refuses to send: each call
-/// connects a fresh client (`reblend::client`), as a new CLI process would.
+/// connects a fresh client (`reblend_client`), as a new CLI process would.
 pub struct Raw {
     instance: String,
 }
@@ -313,7 +313,7 @@ impl Raw {
     }
 
     /// Sends `req` with a fresh id and waits for the reply (resending the same request
-    /// after 500 ms without one, as every client does: `reblend::client`).
+    /// after 500 ms without one, as every client does: `reblend_client`).
     pub fn request(&self, mut req: Request) -> Reply {
         req.id = client::next_request_id();
         self.request_as(req)
@@ -351,7 +351,7 @@ pub fn counters_add_up(t: &Telemetry) {
 
 /// `reblend state --from CSV --rate RATE --repeat REPEAT` against the daemon's instance.
 pub fn streaming_client(d: &Daemon, csv: &Path, rate: &str, repeat: &str) -> std::process::Child {
-    Command::new(env!("CARGO_BIN_EXE_reblend"))
+    Command::new(reblend_tests::bin("reblend"))
         .args(["state", "--from", csv.to_str().unwrap(), "--rate", rate, "--repeat", repeat])
         .args(["--instance", &d.instance])
         .stdout(Stdio::null())

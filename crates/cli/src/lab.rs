@@ -1,0 +1,69 @@
+//! `reblend <research verb>` runs `reblend-lab <research verb>`: the research bench is a
+//! binary of its own (crates/lab), so the operator's CLI and the daemon build without it,
+//! and its commands keep their one familiar entry point.
+
+use std::ffi::OsString;
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// The verbs `reblend-lab` answers.
+pub const VERBS: [&str; 7] = ["reproduce", "bench", "demo", "fit", "blend", "learn", "eval"];
+
+/// The help text's last paragraph: the research verbs.
+pub const AFTER_HELP: &str =
+    "Research commands (run by the reblend-lab binary beside this one; `reblend <verb> --help`):
+  reproduce  reproduce an experiment of the paper (synthetic, reaching, pouring)
+  bench      the latency harness: reblendd, lwr-sim and a client against cyclictest's floor
+  demo       run the whole system once: reblendd driving lwr-sim, a moving target
+  fit        fit a model (DMPs + metric) from a built-in task or demonstrations
+  blend      blend the database at a state q and write the trajectory
+  learn      refine a model's metric by PoWER at one state
+  eval       score blending methods at states";
+
+/// Where `reblend-lab` is: beside the running `reblend`.
+pub fn lab_binary() -> std::io::Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    Ok(exe.with_file_name("reblend-lab"))
+}
+
+/// Replaces this process with `reblend-lab args…` when `args[0]` is a research verb (the
+/// exit status and signals are then the lab's own); otherwise, or when the lab binary is
+/// missing, prints why and returns the usage-error status.
+pub fn forward(args: &[OsString]) -> ExitCode {
+    let verb = args.first().map(|v| v.to_string_lossy().into_owned()).unwrap_or_default();
+    if !VERBS.contains(&verb.as_str()) {
+        eprintln!("error: unrecognized subcommand '{verb}'\n\nFor more information, try 'reblend --help'.");
+        return ExitCode::from(2);
+    }
+    let path = match lab_binary() {
+        Ok(p) if p.is_file() => p,
+        Ok(p) => {
+            eprintln!(
+                "error: `reblend {verb}` is run by reblend-lab, which is not installed beside this binary ({} is missing; `cargo build --release` at the workspace root builds it)",
+                p.display()
+            );
+            return ExitCode::FAILURE;
+        }
+        Err(e) => {
+            eprintln!("error: finding reblend-lab beside this binary: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let err = std::process::Command::new(&path).args(args).exec();
+    eprintln!("error: running {}: {err}", path.display());
+    ExitCode::FAILURE
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_help_lists_every_verb_the_lab_answers() {
+        for verb in VERBS {
+            assert!(AFTER_HELP.lines().any(|l| l.trim_start().starts_with(&format!("{verb} "))), "{verb}");
+        }
+        assert_eq!(AFTER_HELP.lines().count(), VERBS.len() + 1);
+    }
+}

@@ -1,0 +1,199 @@
+//! The IPC contract shared by every process (iceoryx2 zero-copy channels):
+//! - [`payloads`]: every message, with its encoder and its validating decoder;
+//! - [`services`]: service names, every QoS value, and the builders (`open` for clients,
+//!   `open_or_create` for the daemon and the robot peers, as iceoryx2 names them);
+//! - [`wake`]: the wake-up events beside the env and command services;
+//! - [`robot`]: the iceoryx2 robot-frame ports (the bridge thread's and lwr-sim's);
+//! - [`schema`]: the contract as data, from which the Python client's module is generated.
+//!
+//! Nothing here runs on the RT thread: the daemon's real-time loop makes no iceoryx2 call.
+//!
+//! Rules (DESIGN.md, "IPC contracts"):
+//! - every payload is `#[repr(C)]`, fixed-size, [`ZeroCopySend`] with an explicit type name
+//!   and a [`SCHEMA`] version as its first field;
+//! - every field is valid for *any* bit pattern: codes are `u32` decoded with validation,
+//!   floats are checked finite, byte strings carry a length that is clamped and checked;
+//!   a client can write anything into shared memory and the daemon must survive it;
+//! - service names come from [`ServiceNames`], under `reblend/<instance>/…`;
+//! - every QoS value is set explicitly ([`qos`]), identically in every process;
+//! - the iceoryx2 configuration is built in code ([`iceoryx_config`]), never looked up
+//!   relative to the working directory.
+#![deny(missing_docs)]
+
+/// Schema version carried by every payload; bumped on any layout change.
+pub const SCHEMA: u32 = 7;
+/// Largest environment-state dimension a payload carries.
+pub const MAX_Q: usize = 8;
+/// Largest DoF count a payload carries (the LWR 4+ has 7).
+pub const MAX_DOF: usize = reblend_lwr::MAX_DOF;
+/// Largest metric dimension (`MAX_Q × MAX_Q` Z entries).
+pub const MAX_METRIC: usize = MAX_Q * MAX_Q;
+/// Bytes of a path or message.
+pub const TEXT: usize = 256;
+/// Largest weights reported in telemetry.
+pub const TOP_WEIGHTS: usize = 4;
+
+pub mod board;
+pub mod futex;
+pub mod outcome;
+pub mod payloads;
+pub mod schema;
+pub mod services;
+pub mod wake;
+
+pub use outcome::*;
+pub use payloads::*;
+pub use services::*;
+pub use wake::{EventListener, TakenListener, TakenNotifier, WakeListener, Waker};
+
+use iceoryx2::prelude::*;
+
+/// The environment variable that puts iceoryx2's files (its node and service records)
+/// under another directory than `/tmp/iceoryx2/`: the systemd unit sets it to its runtime
+/// directory, which the service user owns, and every client of that daemon sets the same.
+/// (Under `/tmp/iceoryx2/`, whoever ran iceoryx2 first owns the directory: a harness run
+/// as root first locked the service user out.)
+pub const ROOT_ENV: &str = "REBLEND_IPC_ROOT";
+
+/// The iceoryx2 configuration every reblend process uses: the built-in defaults, built in
+/// code (iceoryx2 otherwise looks for `./config/iceoryx2.toml` relative to the working
+/// directory, so processes started from different folders could silently miss each other),
+/// with the root directory of [`ROOT_ENV`] when it is set: an absolute path, created
+/// (mode 0700) if missing.
+pub fn iceoryx_config() -> Result<Config, String> {
+    let mut config = Config::default();
+    if let Some(root) = std::env::var_os(ROOT_ENV) {
+        let text = root.to_str().ok_or_else(|| format!("{ROOT_ENV}: not valid UTF-8"))?;
+        if !text.starts_with('/') {
+            return Err(format!("{ROOT_ENV} = {text:?}: must be an absolute directory path"));
+        }
+        let dir = if text.ends_with('/') { text.to_string() } else { format!("{text}/") };
+        {
+            use std::os::unix::fs::DirBuilderExt as _;
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .mode(0o700)
+                .create(&dir)
+                .map_err(|e| format!("{ROOT_ENV} = {text:?}: creating the directory: {e}"))?;
+        }
+        let path = iceoryx2_bb_system_types::path::Path::new(dir.as_bytes())
+            .map_err(|e| format!("{ROOT_ENV} = {text:?}: not a path iceoryx2 accepts ({e:?})"))?;
+        config.global.set_root_path(&path);
+    }
+    Ok(config)
+}
+
+/// Creates a node named `name` with reblend's config and iceoryx2's own signal handling
+/// disabled (ctrlc owns SIGINT/SIGTERM).
+pub fn node(name: &str) -> Result<Node<ipc::Service>, String> {
+    node_of::<ipc::Service>(name, &iceoryx_config()?)
+}
+
+/// A node of service type `S` named `name` with `config`, iceoryx2's signal handling
+/// disabled: [`node`], and [`futex::board_node`] with its own prefix.
+fn node_of<S: iceoryx2::service::Service>(name: &str, config: &Config) -> Result<Node<S>, String> {
+    let node_name: NodeName = name.try_into().map_err(|e| format!("node name {name:?}: {e:?}"))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<S>()
+        .map_err(|e| format!("creating iceoryx2 node {name:?}: {e:?}"))
+}
+
+/// Removes the iceoryx2 resources of dead nodes (a crashed predecessor's), of both service
+/// types: `ipc::Service` and the blackboard link's [`futex::BoardIpc`]. Returns how many
+/// dead nodes were cleaned.
+pub fn remove_stale_resources() -> usize {
+    fn clean<S: iceoryx2::service::Service>(config: &Config) -> usize {
+        let mut cleaned = 0;
+        let _ = Node::<S>::list(config, |state| {
+            if let NodeState::<S>::Dead(view) = state
+                && view.try_remove_stale_resources().is_ok()
+            {
+                cleaned += 1;
+            }
+            CallbackProgression::Continue
+        });
+        cleaned
+    }
+    let ipc = iceoryx_config().map_or(0, |c| clean::<ipc::Service>(&c));
+    ipc + futex::board_config().map_or(0, |c| clean::<futex::BoardIpc>(&c))
+}
+
+/// Whether a reblendd process holds an instance, as iceoryx2's node list tells.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Presence {
+    /// A live process holds the daemon's command node.
+    Alive,
+    /// The list was read, every node in it was readable, and none alive is the daemon's.
+    Gone,
+    /// Cannot tell: the list could not be read, or a live node in it could not (another
+    /// user's, say: a daemon running as the service user).
+    Unknown,
+}
+
+/// Whether a live process holds reblendd's command node for `instance` (the daemon
+/// creates it at start and it goes when the process exits).
+pub fn daemon_presence(instance: &str) -> Presence {
+    use iceoryx2::node::NodeView;
+    let want = format!("reblendd-{instance}-cmd");
+    let Ok(config) = iceoryx_config() else { return Presence::Unknown };
+    let mut presence = Presence::Gone;
+    let listed = Node::<ipc::Service>::list(&config, |state| match state {
+        NodeState::<ipc::Service>::Alive(view) => match view.details() {
+            Some(d) if d.name().as_str() == want => {
+                presence = Presence::Alive;
+                CallbackProgression::Stop
+            }
+            Some(_) => CallbackProgression::Continue,
+            None => {
+                presence = Presence::Unknown;
+                CallbackProgression::Continue
+            }
+        },
+        NodeState::<ipc::Service>::Inaccessible(_) => {
+            presence = Presence::Unknown;
+            CallbackProgression::Continue
+        }
+        // Undefined: a node another process is creating or removing right now; a daemon
+        // that holds its instance created its node at start, so this is not it.
+        NodeState::<ipc::Service>::Undefined(_) | NodeState::<ipc::Service>::Dead(_) => CallbackProgression::Continue,
+    });
+    match (listed, presence) {
+        (_, Presence::Alive) => Presence::Alive,
+        (Err(_), _) => Presence::Unknown,
+        (Ok(_), p) => p,
+    }
+}
+
+/// True while a live process holds reblendd's command node for `instance`
+/// ([`daemon_presence`] is [`Presence::Alive`]).
+pub fn daemon_alive(instance: &str) -> bool {
+    daemon_presence(instance) == Presence::Alive
+}
+
+/// Checks an instance name: 1–64 characters of `[A-Za-z0-9_-]`.
+pub fn check_instance(name: &str) -> Result<(), String> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("instance name {name:?} must be 1–64 characters of letters, digits, '_' or '-'"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn instance_names_are_checked() {
+        assert!(check_instance("test-1_a").is_ok());
+        assert!(
+            check_instance("").is_err() && check_instance("a/b").is_err() && check_instance(&"x".repeat(65)).is_err()
+        );
+    }
+}

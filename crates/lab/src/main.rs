@@ -1,0 +1,63 @@
+//! `reblend-lab`: the research commands. `reblend <verb>` runs this binary, so users type
+//! `reblend reproduce …` as they always did.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use reblend_lab::{bench, blend_cmd, demo, fit_cmd, learn_cmd, reproduce};
+
+/// The research bench of reblend: experiments, the latency harness, the demo, offline tools.
+#[derive(Parser)]
+#[command(name = "reblend", bin_name = "reblend", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The latency harness: reblendd, lwr-sim and a streaming client against cyclictest's floor, idle and under load.
+    ///
+    /// Run as root for SCHED_FIFO and mlockall (otherwise every run is SCHED_OTHER and the
+    /// summary says so); cyclictest (rt-tests) and stress-ng are installed with apt-get
+    /// when missing. Writes one directory per scenario (.hgrm files, logs), plot_*.svg/png
+    /// and summary.md into --out. See BENCHMARKS.md for a measured run.
+    Bench(bench::BenchArgs),
+    /// Run the whole system once: reblendd driving lwr-sim (a simulated LWR 4+ over FRI; `--robot loopback` runs the daemon alone) with the reaching model, a moving target, live status, a latency summary.
+    Demo(demo::DemoArgs),
+    /// Fit a model (database of DMPs + metric) from a built-in task or recorded demonstrations.
+    Fit(fit_cmd::FitArgs),
+    /// Blend the database at a state q (optionally switching to q2 mid-run) and write the trajectory.
+    Blend(blend_cmd::BlendArgs),
+    /// Refine a model's metric by PoWER reinforcement learning at one state.
+    Learn(learn_cmd::LearnArgs),
+    /// Score blending methods (learned, initial, identity metric, nearest neighbour) at states.
+    Eval(learn_cmd::EvalArgs),
+    /// Reproduce an experiment of the paper: tables, JSON of every number, figures.
+    Reproduce(reproduce::ReproduceArgs),
+}
+
+fn main() -> ExitCode {
+    // A closed stdout (`reblend reproduce … | head -1`) ends the process quietly, as it does
+    // any Unix filter, instead of panicking in println!.
+    // SAFETY: signal() with SIG_DFL installs no handler code; nothing else is running yet.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    let result = match Cli::parse().command {
+        Command::Bench(a) => bench::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Fit(a) => fit_cmd::run(a),
+        Command::Blend(a) => blend_cmd::run(a),
+        Command::Learn(a) => learn_cmd::learn(a),
+        Command::Eval(a) => learn_cmd::eval(a),
+        Command::Reproduce(a) => reproduce::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

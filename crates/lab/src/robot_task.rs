@@ -1,0 +1,333 @@
+//! The reaching task scored by execution: each roll-out runs on lwr-sim through reblendd
+//! ([`crate::robot::Executor`]), and its reward is the paper's `1/exp‖e‖` of the
+//! final flange error the robot reports.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Context as _;
+use serde::Serialize;
+
+use crate::robot::{Execution, Executor};
+use reblend_client::ClientError;
+use reblend_ipc::{OutcomeTask, Presence};
+use reblend_maths::learn::power::Task;
+use reblend_maths::metric::Metric;
+
+/// Reaching executed on the robot.
+pub struct RobotReach {
+    exec: Executor,
+    qs: Vec<f64>,
+    failure: Option<String>,
+    stop: Arc<AtomicBool>,
+    /// Every execution so far.
+    pub executions: Vec<Execution>,
+    /// Roll-outs executed again after the daemon faulted during them, with the causes.
+    pub retried: Vec<String>,
+    /// Where every execution is logged as it ends, if anywhere.
+    pub log: Option<JsonLines>,
+    /// What the run is doing, as the log's lines name it ("learning", "held-out").
+    pub phase: &'static str,
+}
+
+/// One line of [`RobotReach::log`].
+#[derive(Serialize)]
+struct ReachLine<'a> {
+    /// Its number, from 1.
+    execution: usize,
+    /// What the run was doing ("learning", "held-out").
+    phase: &'a str,
+    q: &'a [f64],
+    /// The metric's `Z` (row-major) and `α_m`; none for the nearest neighbour.
+    z: Option<&'a [f64]>,
+    alpha_m: Option<f64>,
+    /// The final flange error the robot reported \[m\].
+    error_m: f64,
+    limited_ticks: u64,
+    wall_s: f64,
+}
+
+/// A log of executions, one JSON line each, appended as each ends: what a run stopped by
+/// Ctrl-C or a fault had executed is kept, whatever it would have written at its end.
+pub struct JsonLines {
+    path: PathBuf,
+    file: std::fs::File,
+    lines: usize,
+    /// What a line is, singular and plural.
+    noun: (&'static str, &'static str),
+}
+
+impl JsonLines {
+    /// Creates (truncates) the log at `path`, its lines called `noun` (singular, plural).
+    pub fn create(path: PathBuf, noun: (&'static str, &'static str)) -> anyhow::Result<Self> {
+        let file = std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(Self { path, file, lines: 0, noun })
+    }
+
+    /// Appends one line, written whole in one call and in the file at once (no buffer).
+    pub fn push(&mut self, line: &impl Serialize) -> anyhow::Result<()> {
+        let mut text = serde_json::to_string(line)?;
+        text.push('\n');
+        self.file.write_all(text.as_bytes()).with_context(|| format!("writing {}", self.path.display()))?;
+        self.lines += 1;
+        Ok(())
+    }
+
+    /// What it holds, for a run that ends early: "the 3 pours executed before it are in …".
+    pub fn kept(&self) -> String {
+        let ((one, many), path) = (self.noun, self.path.display());
+        match self.lines {
+            0 => format!("no {one} had ended before it"),
+            1 => format!("the {one} executed before it is in {path}"),
+            n => format!("the {n} {many} executed before it are in {path}"),
+        }
+    }
+}
+
+/// How often a roll-out is executed again after a fault before the task fails.
+const RETRIES: usize = 3;
+
+/// Runs `f` on `exec`. A roll-out is a pure function of (q, metric): one cut short by a
+/// daemon fault (a link that stalled on a loaded machine) is executed again once the link
+/// holds ([`Executor::recover`]: a robot still stalled is waited for, and uses no try),
+/// and one whose call the daemon did not answer (its process alive) once the daemon is at
+/// rest ([`Executor::settle`]); at most [`RETRIES`] times unless `stop` is set, each cause
+/// kept in `retried`. Other errors come back as `what: error`.
+pub fn retrying<T>(
+    exec: &mut Executor,
+    stop: &AtomicBool,
+    retried: &mut Vec<String>,
+    what: &str,
+    f: &mut dyn FnMut(&mut Executor) -> Result<T, ClientError>,
+) -> Result<T, String> {
+    let mut tries = 0;
+    loop {
+        match f(exec) {
+            Ok(x) => return Ok(x),
+            Err(e @ ClientError::Faulted { .. }) if tries < RETRIES && !stop.load(Ordering::SeqCst) => {
+                tries += 1;
+                eprintln!("reblend: {e}; resetting and executing it again ({tries}/{RETRIES})");
+                retried.push(e.to_string());
+                let t0 = std::time::Instant::now();
+                let recovered = exec.recover(stop);
+                if stop.load(Ordering::SeqCst) {
+                    return Err(format!("{what}: interrupted"));
+                }
+                let resets = recovered.map_err(|e| format!("{what}: {e}"))?;
+                if resets > 1 {
+                    eprintln!(
+                        "reblend: the robot link held after {resets} resets in {:.1} s",
+                        t0.elapsed().as_secs_f64()
+                    );
+                }
+            }
+            // A call the daemon did not answer, its process not known gone (a daemon
+            // stopped for seconds, a starved host): brought to rest and executed again.
+            Err(e @ ClientError::NotAnswering { presence, .. })
+                if presence != Presence::Gone && tries < RETRIES && !stop.load(Ordering::SeqCst) =>
+            {
+                tries += 1;
+                eprintln!("reblend: {e}; bringing it to rest and executing it again ({tries}/{RETRIES})");
+                retried.push(e.to_string());
+                let settled = exec.settle(stop);
+                if stop.load(Ordering::SeqCst) {
+                    return Err(format!("{what}: interrupted"));
+                }
+                settled.map_err(|e| format!("{what}: {e}"))?;
+            }
+            Err(e) => return Err(format!("{what}: {e}")),
+        }
+    }
+}
+
+impl RobotReach {
+    /// A task on `exec` for a database with states `qs` (row-major, 2-D); `stop` set (by
+    /// Ctrl-C) stops the arm and fails the roll-out in progress as interrupted, and every
+    /// later one.
+    pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
+        exec.stop = Some(stop.clone());
+        Self { exec, qs, failure: None, stop, executions: Vec::new(), retried: Vec::new(), log: None, phase: "" }
+    }
+
+    /// The final flange error \[m\] of executing `metric`, `alpha_m` at `q` (NaN on failure,
+    /// with [`Task::failure`] saying why).
+    pub fn error(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        self.run(q, Some((metric, alpha_m)), |e| e.execute(OutcomeTask::Reach, q, metric, alpha_m))
+    }
+
+    /// The final error of the nearest neighbour executed.
+    pub fn error_nearest(&mut self, q: &[f64]) -> f64 {
+        self.run(q, None, |e| e.execute_nearest(OutcomeTask::Reach, q))
+    }
+
+    fn run(
+        &mut self,
+        q: &[f64],
+        metric: Option<(&Metric, f64)>,
+        mut f: impl FnMut(&mut Executor) -> Result<Execution, ClientError>,
+    ) -> f64 {
+        if self.failure.is_some() {
+            return f64::NAN;
+        }
+        if self.stop.load(Ordering::SeqCst) {
+            self.failure = Some("interrupted".into());
+            return f64::NAN;
+        }
+        match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a roll-out", &mut f) {
+            Ok(x) => {
+                self.executions.push(x);
+                if let Some(log) = &mut self.log {
+                    let line = ReachLine {
+                        execution: self.executions.len(),
+                        phase: self.phase,
+                        q,
+                        z: metric.map(|m| m.0.z()),
+                        alpha_m: metric.map(|m| m.1),
+                        error_m: x.outcome.error_m,
+                        limited_ticks: x.limited_ticks,
+                        wall_s: x.wall_s,
+                    };
+                    if let Err(e) = log.push(&line) {
+                        self.failure = Some(format!("{e:#}"));
+                        return f64::NAN;
+                    }
+                }
+                x.outcome.error_m
+            }
+            Err(e) => {
+                self.failure = Some(match &self.log {
+                    Some(log) => format!("{e} ({})", log.kept()),
+                    None => e,
+                });
+                f64::NAN
+            }
+        }
+    }
+
+    /// The failure, if any, without clearing it.
+    pub fn failed(&self) -> Option<&str> {
+        self.failure.as_deref()
+    }
+}
+
+impl Task for RobotReach {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn database_states(&self) -> &[f64] {
+        &self.qs
+    }
+    /// Arbitrary weights cannot be sent to reblendd (it blends by its metric): learning and
+    /// evaluation go through [`Task::reward`] and [`Task::reward_nearest`], which execute.
+    fn reward_with_weights(&mut self, _q: &[f64], _weights: &[f64]) -> f64 {
+        if self.failure.is_none() {
+            self.failure = Some("the executed reaching task scores metrics, not arbitrary weights".into());
+        }
+        0.0
+    }
+    fn reward(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        (-self.error(q, metric, alpha_m)).exp()
+    }
+    fn reward_nearest(&mut self, q: &[f64]) -> f64 {
+        (-self.error_nearest(q)).exp()
+    }
+    fn failure(&mut self) -> Option<String> {
+        self.failure.clone()
+    }
+}
+
+/// Pouring executed on the robot: each roll-out pours into a still cup B at `q = (m, x)`
+/// on `lwr-sim --world pour`; its reward is the paper's `1/|m_des − m_balance|` (capped,
+/// [`reblend_sim::tasks::pour::reward`]).
+pub struct RobotPour {
+    exec: Executor,
+    qs: Vec<f64>,
+    failure: Option<String>,
+    stop: Arc<AtomicBool>,
+    /// Every pour so far.
+    pub pours: Vec<crate::robot::PourExecution>,
+    /// Pours executed again after the daemon faulted during them, with the causes.
+    pub retried: Vec<String>,
+}
+
+impl RobotPour {
+    /// A task on `exec` for a database with states `qs`; `stop` interrupts it.
+    pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
+        exec.stop = Some(stop.clone());
+        Self { exec, qs, failure: None, stop, pours: Vec::new(), retried: Vec::new() }
+    }
+
+    fn pour(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        if self.failure.is_some() {
+            return 0.0;
+        }
+        if self.stop.load(Ordering::SeqCst) {
+            self.failure = Some("interrupted".into());
+            return 0.0;
+        }
+        let scene = reblend_sim::tasks::pour::Scene::still(q[0], q[1]);
+        let pour = &mut |e: &mut Executor| e.execute_pour(&scene, metric, alpha_m, false);
+        match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a pour", pour) {
+            Ok(x) => {
+                let r = reblend_sim::tasks::pour::reward(q[0], x.reading.balance);
+                self.pours.push(x);
+                r
+            }
+            Err(e) => {
+                self.failure = Some(e);
+                0.0
+            }
+        }
+    }
+}
+
+impl Task for RobotPour {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn database_states(&self) -> &[f64] {
+        &self.qs
+    }
+    fn reward_with_weights(&mut self, _q: &[f64], _weights: &[f64]) -> f64 {
+        if self.failure.is_none() {
+            self.failure = Some("the executed pouring task scores metrics, not arbitrary weights".into());
+        }
+        0.0
+    }
+    fn reward(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        self.pour(q, metric, alpha_m)
+    }
+    fn reward_nearest(&mut self, q: &[f64]) -> f64 {
+        self.pour(q, &Metric::identity(2), 1e10)
+    }
+    fn failure(&mut self) -> Option<String> {
+        self.failure.clone()
+    }
+}
+
+/// One line describing a learned 2-D metric: α_m·M, and M normalised like the paper's
+/// eq. 15 (÷ M₁₁).
+pub fn learned_metric_line(metric: &Metric, alpha_m: f64) -> String {
+    let scaled: Vec<Vec<f64>> = metric.m_rows().iter().map(|r| r.iter().map(|v| v * alpha_m).collect()).collect();
+    let n = normalised_m(metric);
+    format!(
+        "learned α_m M = {scaled:.2?}, normalised (eq. 15, ÷ M₁₁) [[1, {:.3}], [{:.3}, {:.3}]]",
+        n[0][1], n[1][0], n[1][1]
+    )
+}
+
+/// M's rows divided by M₁₁, as the paper's eq. 15 prints a learned metric.
+pub fn normalised_m(metric: &Metric) -> Vec<Vec<f64>> {
+    let m = metric.m_rows();
+    m.iter().map(|r| r.iter().map(|v| v / m[0][0]).collect()).collect()
+}
+
+/// Mean, standard deviation (over n) and maximum of `xs` (zeros when it is empty).
+pub fn mean_sd_max(xs: &[f64]) -> (f64, f64, f64) {
+    let n = xs.len().max(1) as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let sd = (xs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n).sqrt();
+    (mean, sd, xs.iter().copied().fold(0.0, f64::max))
+}

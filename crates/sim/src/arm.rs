@@ -1,0 +1,485 @@
+//! The simulated LWR 4+ behind FRI 1.x semantics (facts §2), one [`FriRobot::cycle`] per
+//! sample time. The robot is the clock master: every cycle it takes the remote's answer to
+//! the previous measurement (if one came), updates its statistics over the last 100
+//! packets, its quality and its FRI state, steps the joints, and produces the next
+//! measurement.
+//!
+//! **KRL side, emulated** (as the facts doc's S7 program does it): the program calls
+//! `friOpen` at start (OFF → MON); the remote asks for command mode by writing
+//! `$FRI_FRM_INT[1] = 1` (`cmd.krl.int[0]`) and for monitor mode with `2`; the program calls
+//! `friStart` once it has seen the request and `cycles_to_cmd` consecutive cycles at
+//! PERFECT, and `friStop` on request 2. It acknowledges the last request in
+//! `$FRI_TO_INT[1]` (`msr.krl.int[0]`).
+//!
+//! **Quality** — the facts doc's proposal (§2.4), an assumption, not KUKA's numbers: PERFECT
+//! if answer rate ≥ 0.99, mean latency < 0.5 T and jitter < 0.25 T; OK if answer rate ≥ 0.95;
+//! BAD if ≥ 0.8; else UNACCEPTABLE. CMD drops to MON below `min_quality` (default OK).
+//!
+//! **Joints**: each tracks its command as a critically damped second-order system of
+//! bandwidth `bandwidth_hz`, with velocity and acceleration limits, integrated in sub-steps;
+//! optional Gaussian sensor noise from a seeded generator: deterministic for a seed.
+
+use reblend_lwr::fri::{self, Cmd, FriState, Msr, Quality};
+use reblend_lwr::kinematics;
+use reblend_lwr::limits::JointLimits;
+use reblend_maths::rng::Rng;
+
+pub use reblend_lwr::fri::request;
+
+/// Why the robot left command mode (last reason, for logs and tests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MonReason {
+    /// Still in CMD or never entered it.
+    None,
+    /// The remote asked (`friStop`).
+    Requested,
+    /// Quality fell below the configured level.
+    Quality,
+    /// A run of missing answers.
+    Misses,
+    /// A command beyond the limits.
+    Limits,
+}
+
+/// Simulator parameters.
+#[derive(Debug, Clone)]
+pub struct SimParams {
+    /// Sample time T \[s\] (1–100 ms).
+    pub sample_time: f64,
+    /// Joint tracking bandwidth \[Hz\].
+    pub bandwidth_hz: f64,
+    /// Joint limits (position, velocity, acceleration).
+    pub limits: JointLimits,
+    /// Sensor noise standard deviation \[rad\] (0 = none).
+    pub noise_std: f64,
+    /// Seed of the noise.
+    pub seed: u64,
+    /// Consecutive cycles at `start_quality` or better before `friStart` is granted.
+    pub cycles_to_cmd: u32,
+    /// Quality `friStart` requires (PERFECT by default, as S6 waits for).
+    pub start_quality: Quality,
+    /// Consecutive missing answers that drop CMD to MON (1 is always bridged).
+    pub misses_to_mon: u32,
+    /// Lowest quality at which CMD continues.
+    pub min_quality: Quality,
+    /// Joint pose at start \[rad\].
+    pub home: [f64; 7],
+    /// A command may move a joint at most this factor × `vel_max × T` per cycle since the
+    /// last accepted command.
+    pub step_tolerance: f64,
+}
+
+const WINDOW: usize = 100;
+
+/// The simulated robot.
+#[derive(Debug, Clone)]
+pub struct FriRobot {
+    p: SimParams,
+    state: FriState,
+    quality: Quality,
+    seq: u16,
+    refl: u16,
+    answered: [bool; WINDOW],
+    latency: [f64; WINDOW],
+    filled: usize,
+    at: usize,
+    miss_counter: u32,
+    miss_run: u32,
+    good_run: u32,
+    request: i32,
+    q: [f64; 7],
+    dq: [f64; 7],
+    q_cmd: [f64; 7],
+    q_krl: [f64; 7],
+    last_delta: [f64; 7],
+    time: f64,
+    rng: Rng,
+    /// Why the robot last left CMD.
+    pub mon_reason: MonReason,
+    /// The last limit violation: (joint, commanded step \[rad\], allowed step \[rad\]).
+    pub limit_detail: Option<(usize, f64, f64)>,
+    /// Datagrams the robot rejected (counted by the binary's receiver).
+    pub rejected: fri::RejectCounts,
+}
+
+impl FriRobot {
+    /// A robot at `home`, interface OFF (the first cycle opens it).
+    pub fn new(p: SimParams) -> Self {
+        let home = p.home;
+        let rng = Rng::new(p.seed);
+        Self {
+            p,
+            state: FriState::Off,
+            quality: Quality::Unacceptable,
+            seq: 0,
+            refl: 0,
+            answered: [false; WINDOW],
+            latency: [0.0; WINDOW],
+            filled: 0,
+            at: 0,
+            miss_counter: 0,
+            miss_run: 0,
+            good_run: 0,
+            request: request::NONE,
+            q: home,
+            dq: [0.0; 7],
+            q_cmd: home,
+            q_krl: home,
+            last_delta: [0.0; 7],
+            time: 0.0,
+            rng,
+            mon_reason: MonReason::None,
+            limit_detail: None,
+            rejected: fri::RejectCounts::default(),
+        }
+    }
+
+    /// FRI state.
+    pub fn state(&self) -> FriState {
+        self.state
+    }
+
+    /// Quality.
+    pub fn quality(&self) -> Quality {
+        self.quality
+    }
+
+    /// True joint positions (without sensor noise) \[rad\].
+    pub fn joints(&self) -> &[f64; 7] {
+        &self.q
+    }
+
+    /// The joint command in force \[rad\].
+    pub fn command(&self) -> &[f64; 7] {
+        &self.q_cmd
+    }
+
+    /// Sequence number of the last measurement sent.
+    pub fn last_seq(&self) -> u16 {
+        self.seq
+    }
+
+    fn stats(&self) -> fri::Statistics {
+        let n = self.filled.max(1);
+        let answered = self.answered[..self.filled].iter().filter(|a| **a).count();
+        let lats: Vec<f64> = (0..self.filled).filter(|&i| self.answered[i]).map(|i| self.latency[i]).collect();
+        let mean = if lats.is_empty() { 0.0 } else { lats.iter().sum::<f64>() / lats.len() as f64 };
+        let jitter =
+            if lats.is_empty() { 0.0 } else { lats.iter().map(|l| (l - mean).abs()).sum::<f64>() / lats.len() as f64 };
+        let rate = answered as f64 / n as f64;
+        fri::Statistics {
+            answer_rate: rate as f32,
+            latency: mean as f32,
+            jitter: jitter as f32,
+            miss_rate: (1.0 - rate) as f32,
+            miss_counter: self.miss_counter,
+        }
+    }
+
+    fn grade(&self, s: &fri::Statistics) -> Quality {
+        let t = self.p.sample_time as f32;
+        if self.filled < WINDOW.min(10) {
+            return Quality::Unacceptable; // too little history to judge
+        }
+        if s.answer_rate >= 0.99 && s.latency < 0.5 * t && s.jitter < 0.25 * t {
+            Quality::Perfect
+        } else if s.answer_rate >= 0.95 {
+            Quality::Ok
+        } else if s.answer_rate >= 0.8 {
+            Quality::Bad
+        } else {
+            Quality::Unacceptable
+        }
+    }
+
+    fn enter_mon(&mut self, why: MonReason) {
+        self.state = FriState::Mon;
+        self.mon_reason = why;
+        self.good_run = 0; // friStart again only after a fresh run of good cycles
+        self.q_krl = self.q;
+        self.q_cmd = self.q; // hold where the arm is
+        self.last_delta = [0.0; 7];
+    }
+
+    /// One sample time. `answer`: the remote's CMD answering the previous measurement, with
+    /// its latency \[s\] (receipt − send of that measurement); `None` if none came in time.
+    pub fn cycle(&mut self, answer: Option<(&Cmd, f64)>) -> Msr {
+        let t = self.p.sample_time;
+        if self.state == FriState::Off {
+            self.state = FriState::Mon; // friOpen
+        } else {
+            // The answer (or its absence) to the previous measurement.
+            self.answered[self.at] = answer.is_some();
+            self.latency[self.at] = answer.map_or(0.0, |a| a.1);
+            self.at = (self.at + 1) % WINDOW;
+            self.filled = (self.filled + 1).min(WINDOW);
+            match answer {
+                Some((cmd, _)) => {
+                    // Cycles since the last accepted command: the remote kept ticking through
+                    // missed answers, so its command may legitimately be that many steps on.
+                    let gap = f64::from(self.miss_run + 1);
+                    self.miss_run = 0;
+                    self.refl = cmd.header.send_seq;
+                    self.request = cmd.krl.int[0];
+                    if self.state == FriState::Cmd {
+                        let mut ok = true;
+                        for j in 0..7 {
+                            let v = f64::from(cmd.jnt_pos[j]);
+                            let max_step = self.p.step_tolerance * self.p.limits.vel_max[j] * t * gap;
+                            let fine = v >= self.p.limits.pos_min[j]
+                                && v <= self.p.limits.pos_max[j]
+                                && (v - self.q_cmd[j]).abs() <= max_step;
+                            if !fine && ok {
+                                self.limit_detail = Some((j, v - self.q_cmd[j], max_step));
+                            }
+                            ok &= fine;
+                        }
+                        if ok {
+                            for j in 0..7 {
+                                let v = f64::from(cmd.jnt_pos[j]);
+                                self.last_delta[j] = v - self.q_cmd[j];
+                                self.q_cmd[j] = v;
+                            }
+                        } else {
+                            self.enter_mon(MonReason::Limits);
+                        }
+                    }
+                }
+                None => {
+                    self.miss_run += 1;
+                    self.miss_counter += 1;
+                    if self.state == FriState::Cmd {
+                        if self.miss_run >= self.p.misses_to_mon.max(2) {
+                            self.enter_mon(MonReason::Misses);
+                        } else if self.miss_run == 1 {
+                            for j in 0..7 {
+                                self.q_cmd[j] += self.last_delta[j]; // bridge one dropout
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let stats = self.stats();
+        self.quality = self.grade(&stats);
+        // Consecutive cycles at `start_quality` or better (this ignored start_quality and
+        // required PERFECT until the e2e tests ran on a loaded machine).
+        self.good_run =
+            if self.quality >= self.p.start_quality && self.state != FriState::Off { self.good_run + 1 } else { 0 };
+        match self.state {
+            FriState::Mon if self.request == request::CMD && self.good_run >= self.p.cycles_to_cmd => {
+                self.state = FriState::Cmd; // friStart
+                self.mon_reason = MonReason::None;
+                self.q_krl = self.q_cmd;
+            }
+            FriState::Cmd if self.request == request::MON => self.enter_mon(MonReason::Requested),
+            FriState::Cmd if self.quality < self.p.min_quality => self.enter_mon(MonReason::Quality),
+            _ => {}
+        }
+        self.step_joints(t);
+        self.time += t;
+        self.measurement(stats)
+    }
+
+    fn step_joints(&mut self, t: f64) {
+        let w = std::f64::consts::TAU * self.p.bandwidth_hz;
+        let sub = 10;
+        let h = t / sub as f64;
+        for _ in 0..sub {
+            for j in 0..7 {
+                let a = (w * w * (self.q_cmd[j] - self.q[j]) - 2.0 * w * self.dq[j])
+                    .clamp(-self.p.limits.acc_max[j], self.p.limits.acc_max[j]);
+                self.dq[j] = (self.dq[j] + a * h).clamp(-self.p.limits.vel_max[j], self.p.limits.vel_max[j]);
+                self.q[j] = (self.q[j] + self.dq[j] * h).clamp(self.p.limits.pos_min[j], self.p.limits.pos_max[j]);
+            }
+        }
+    }
+
+    fn measurement(&mut self, stat: fri::Statistics) -> Msr {
+        self.seq = self.seq.wrapping_add(1);
+        let mut m = Msr { stat, state: self.state, quality: self.quality, ..Default::default() };
+        m.header = fri::Header { send_seq: self.seq, refl_seq: self.refl };
+        m.timestamp = self.time as f32;
+        m.desired_msr_sample_time = self.p.sample_time as f32;
+        m.desired_cmd_sample_time = self.p.sample_time as f32;
+        m.power = 0x7F;
+        m.control = fri::Control::Position as u16;
+        m.krl.int[0] = self.request;
+        let noise = self.p.noise_std;
+        for j in 0..7 {
+            let n = if noise > 0.0 { noise * self.rng.normal() } else { 0.0 };
+            m.msr_jnt_pos[j] = (self.q[j] + n) as f32;
+            m.cmd_jnt_pos[j] = self.q_krl[j] as f32;
+            m.cmd_jnt_pos_fri_offset[j] =
+                if self.state == FriState::Cmd { (self.q_cmd[j] - self.q_krl[j]) as f32 } else { 0.0 };
+            m.temperature[j] = 30.0;
+        }
+        let pose = kinematics::forward(&self.q);
+        m.msr_cart_pos = kinematics::to_fri_frame(&pose);
+        m.cmd_cart_pos = kinematics::to_fri_frame(&kinematics::forward(&self.q_cmd));
+        m.jacobian = kinematics::to_fri_jacobian(&kinematics::jacobian(&self.q));
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> SimParams {
+        SimParams {
+            sample_time: 0.001,
+            bandwidth_hz: 20.0,
+            limits: JointLimits::lwr4(300f64.to_radians()),
+            noise_std: 0.0,
+            seed: 1,
+            cycles_to_cmd: 100,
+            start_quality: Quality::Perfect,
+            misses_to_mon: 3,
+            min_quality: Quality::Ok,
+            home: [0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0],
+            step_tolerance: 1.5,
+        }
+    }
+
+    /// A perfect remote: mirrors in MON, requests CMD, commands `target(k)` once commanding.
+    fn answer(m: &Msr, seq: u16, target: Option<[f32; 7]>) -> Cmd {
+        let mut c = Cmd { header: fri::Header { send_seq: seq, refl_seq: m.header.send_seq }, ..Default::default() };
+        c.krl.int[0] = request::CMD;
+        for j in 0..7 {
+            c.jnt_pos[j] = match (m.state, target) {
+                (FriState::Cmd, Some(t)) => t[j],
+                _ => m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j],
+            };
+        }
+        c
+    }
+
+    #[test]
+    fn opens_reaches_cmd_after_perfect_cycles_and_tracks() {
+        let mut r = FriRobot::new(params());
+        let mut m = r.cycle(None);
+        assert_eq!(m.state, FriState::Mon);
+        let mut entered = None;
+        let target = [0.1f32, 0.6, 0.0, -1.1, 0.0, 0.5, 0.1];
+        for k in 0..2000u16 {
+            let c = answer(&m, k, if k > 300 { Some(step_toward(&m, &target)) } else { None });
+            m = r.cycle(Some((&c, 0.0002)));
+            if m.state == FriState::Cmd && entered.is_none() {
+                entered = Some(k);
+            }
+        }
+        let k = entered.expect("reached CMD");
+        assert!((100..=120).contains(&k), "CMD granted after {k} cycles");
+        assert_eq!(m.quality, Quality::Perfect);
+        for (j, (q, t)) in r.joints().iter().zip(&target).enumerate() {
+            assert!((q - f64::from(*t)).abs() < 1e-3, "joint {j} did not track");
+        }
+    }
+
+    /// A robot answered perfectly for 300 cycles: in CMD.
+    fn in_cmd() -> (FriRobot, Msr) {
+        let mut r = FriRobot::new(params());
+        let mut m = r.cycle(None);
+        for k in 0..300u16 {
+            let c = answer(&m, k, None);
+            m = r.cycle(Some((&c, 0.0002)));
+        }
+        assert_eq!(m.state, FriState::Cmd);
+        (r, m)
+    }
+
+    fn step_toward(m: &Msr, target: &[f32; 7]) -> [f32; 7] {
+        let mut out = [0.0f32; 7];
+        for j in 0..7 {
+            let cur = m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j];
+            out[j] = cur + (target[j] - cur).clamp(-0.0015, 0.0015);
+        }
+        out
+    }
+
+    #[test]
+    fn one_miss_is_bridged_a_run_drops_to_mon_and_the_arm_holds() {
+        let (mut r, _) = in_cmd();
+        let mut m = r.cycle(None);
+        assert_eq!(m.state, FriState::Cmd, "a single miss is bridged");
+        let c = answer(&m, 400, None);
+        m = r.cycle(Some((&c, 0.0002)));
+        for _ in 0..3 {
+            m = r.cycle(None);
+        }
+        assert_eq!((m.state, r.mon_reason), (FriState::Mon, MonReason::Misses));
+        let held = *r.joints();
+        for _ in 0..500 {
+            m = r.cycle(None);
+        }
+        for (q, h) in r.joints().iter().zip(&held) {
+            assert!((q - h).abs() < 1e-3, "moved in MON");
+        }
+        assert!(m.stat.answer_rate < 0.5 && m.quality == Quality::Unacceptable);
+    }
+
+    #[test]
+    fn a_command_beyond_the_limits_drops_to_mon() {
+        let (mut r, mut m) = in_cmd();
+        let mut jump = answer(&m, 999, None);
+        jump.jnt_pos[3] += 0.5; // far beyond one cycle at the velocity limit
+        m = r.cycle(Some((&jump, 0.0002)));
+        assert_eq!((m.state, r.mon_reason), (FriState::Mon, MonReason::Limits));
+        // The remote keeps asking: CMD again only after a fresh run of PERFECT cycles.
+        for k in 0..50u16 {
+            let c = answer(&m, k, None);
+            m = r.cycle(Some((&c, 0.0002)));
+            assert_eq!(m.state, FriState::Mon);
+        }
+    }
+
+    /// Answers that come at 0.7 T are OK, never PERFECT (latency ≥ 0.5 T): friStart is
+    /// granted with `start_quality = Ok` and withheld with the default PERFECT.
+    #[test]
+    fn fri_start_honours_the_configured_start_quality() {
+        for (start_quality, granted) in [(Quality::Ok, true), (Quality::Perfect, false)] {
+            let mut r = FriRobot::new(SimParams { start_quality, ..params() });
+            let mut m = r.cycle(None);
+            for k in 0..1000u16 {
+                let c = answer(&m, k, None);
+                m = r.cycle(Some((&c, 0.0007)));
+            }
+            assert_eq!(m.quality, Quality::Ok);
+            assert_eq!(m.state == FriState::Cmd, granted, "start_quality {start_quality:?}");
+        }
+    }
+
+    #[test]
+    fn late_answers_degrade_quality_and_drop_cmd() {
+        let (mut r, mut m) = in_cmd();
+        // Every 4th answer missing: answer rate 0.75 over the window → UNACCEPTABLE.
+        for k in 0..200u16 {
+            if k % 4 == 0 {
+                m = r.cycle(None);
+            } else {
+                let c = answer(&m, k, None);
+                m = r.cycle(Some((&c, 0.0002)));
+            }
+        }
+        assert_eq!(m.state, FriState::Mon);
+        assert_eq!(r.mon_reason, MonReason::Quality);
+        assert!(m.quality < Quality::Ok);
+    }
+
+    #[test]
+    fn deterministic_for_a_seed() {
+        let run = || {
+            let mut p = params();
+            p.noise_std = 1e-4;
+            let mut r = FriRobot::new(p);
+            let mut m = r.cycle(None);
+            for k in 0..200u16 {
+                let c = answer(&m, k, None);
+                m = r.cycle(Some((&c, 0.0002)));
+            }
+            m.msr_jnt_pos
+        };
+        assert_eq!(run(), run());
+    }
+}

@@ -1,0 +1,400 @@
+//! lwr-sim's configuration: the TOML file (config/lwr-sim.toml documents every key), read
+//! into raw optional values and validated into [`Config`] with errors that name the key.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use crate::arm::SimParams;
+use reblend_config::parse_duration;
+use reblend_lwr::fri::Quality;
+use reblend_lwr::limits::JointLimits;
+use serde::{Deserialize, Serialize};
+
+/// Parses and validates a configuration's text.
+pub fn from_toml(text: &str) -> Result<Config, String> {
+    let raw: Raw = toml::from_str(text).map_err(|e| e.to_string())?;
+    config(raw)
+}
+
+/// `config/lwr-sim.toml` as written: every key optional, unknown keys refused.
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Raw {
+    /// `fri`.
+    pub fri: RawFri,
+    /// `joints`.
+    pub joints: RawJoints,
+    /// `faults`.
+    pub faults: RawFaults,
+    /// `stats`.
+    pub stats: RawStats,
+    /// `realtime`.
+    pub realtime: RawRealtime,
+    /// `world`.
+    pub world: RawWorld,
+}
+
+/// The `[world]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawWorld {
+    /// `world.kind`: `"none"` or `"pour"`.
+    pub kind: Option<String>,
+    /// `world.pour_seed`.
+    pub pour_seed: Option<u64>,
+    /// `world.lockstep_env_wait`.
+    pub lockstep_env_wait: Option<String>,
+}
+
+/// The world around the simulated robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WorldKind {
+    /// Nothing: the arm alone.
+    None,
+    /// The pouring world of `crate::tasks::pour`.
+    Pour,
+}
+
+/// Parses a world name (`key` names the setting in errors).
+pub fn world_kind(key: &str, v: &str) -> Result<WorldKind, String> {
+    match v {
+        "none" => Ok(WorldKind::None),
+        "pour" => Ok(WorldKind::Pour),
+        other => Err(format!("{key} = {other:?}: expected \"none\" or \"pour\"")),
+    }
+}
+
+/// The `[realtime]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawRealtime {
+    /// `realtime.fifo_priority`.
+    pub fifo_priority: Option<i64>,
+    /// `realtime.spin`.
+    pub spin: Option<String>,
+    /// `realtime.cpu`.
+    pub cpu: Option<i64>,
+}
+
+/// The `[fri]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawFri {
+    /// `fri.link`.
+    pub link: Option<String>,
+    /// `fri.sample_time`.
+    pub sample_time: Option<String>,
+    /// `fri.remote`.
+    pub remote: Option<String>,
+    /// `fri.bind`.
+    pub bind: Option<String>,
+    /// `fri.cycles_to_cmd`.
+    pub cycles_to_cmd: Option<u32>,
+    /// `fri.start_quality`.
+    pub start_quality: Option<String>,
+    /// `fri.misses_to_mon`.
+    pub misses_to_mon: Option<u32>,
+    /// `fri.min_quality`.
+    pub min_quality: Option<String>,
+    /// `fri.pacing`: `"realtime"` or `"lockstep"`.
+    pub pacing: Option<String>,
+    /// `fri.lockstep_timeout`.
+    pub lockstep_timeout: Option<String>,
+}
+
+/// The `[joints]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawJoints {
+    /// `joints.bandwidth_hz`.
+    pub bandwidth_hz: Option<f64>,
+    /// `joints.home_deg`.
+    pub home_deg: Option<Vec<f64>>,
+    /// `joints.noise_std_deg`.
+    pub noise_std_deg: Option<f64>,
+    /// `joints.seed`.
+    pub seed: Option<u64>,
+    /// `joints.acceleration_deg_s2`.
+    pub acceleration_deg_s2: Option<f64>,
+}
+
+/// The `[faults]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawFaults {
+    /// `faults.drop_rate`.
+    pub drop_rate: Option<f64>,
+    /// `faults.extra_latency`.
+    pub extra_latency: Option<String>,
+    /// `faults.when`.
+    pub when: Option<String>,
+}
+
+/// The `[stats]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawStats {
+    /// `stats.dir`.
+    pub dir: Option<String>,
+}
+
+impl Raw {
+    /// The TOML text of this configuration (unset keys left out).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a Raw always serialises: plain options, strings and numbers")
+    }
+}
+
+/// When the injected faults apply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultWindow {
+    /// From start to end.
+    Always,
+    /// Off at start; every SIGUSR1 toggles them.
+    Sigusr1,
+}
+
+pub use reblend_config::{LinkKind, link_kind};
+
+/// lwr-sim's validated configuration.
+pub struct Config {
+    /// The transport.
+    pub link: LinkKind,
+    /// The simulated arm and its FRI front.
+    pub params: SimParams,
+    /// FRI-UDP: where measurements go (reblendd's `robot.fri_address`).
+    pub remote: SocketAddr,
+    /// FRI-UDP: the address lwr-sim binds.
+    pub bind: SocketAddr,
+    /// Injected: share of answers treated as missing.
+    pub drop_rate: f64,
+    /// Injected: latency added to every answer \[s\].
+    pub extra_latency: f64,
+    /// When the injected faults apply.
+    pub fault_window: FaultWindow,
+    /// Directory of the `.hgrm` files (`None`: none written).
+    pub stats_dir: Option<PathBuf>,
+    /// SCHED_FIFO priority (`None`: SCHED_OTHER).
+    pub fifo_priority: Option<i32>,
+    /// Busy-wait for the answer this long before sleeping \[ns\].
+    pub spin_ns: u64,
+    /// CPU to pin to (`None`: any).
+    pub cpu: Option<usize>,
+    /// Lockstep pacing: the next measurement leaves as soon as the answer to the last is in,
+    /// simulated time one sample time per cycle; a cycle without an answer within this is a
+    /// missed answer (`None`: real-time pacing, one measurement per sample time).
+    pub lockstep: Option<std::time::Duration>,
+    /// `fri.lockstep_timeout`, also what `lwr-sim --lockstep` waits.
+    pub lockstep_timeout: std::time::Duration,
+    /// The world around the robot.
+    pub world: WorldKind,
+    /// The pouring world's balance-noise seed (the `k`-th pour reads `seed + k`).
+    pub pour_seed: u64,
+    /// In lockstep, how long the pouring world waits for reblendd to take each sample of
+    /// cup B's position before the next measurement leaves (zero: it does not wait).
+    pub lockstep_env_wait: std::time::Duration,
+}
+
+/// Validates `raw`.
+pub fn config(raw: Raw) -> Result<Config, String> {
+    let t =
+        parse_duration(raw.fri.sample_time.as_deref().unwrap_or("1ms")).map_err(|e| format!("fri.sample_time: {e}"))?;
+    if t < Duration::from_millis(1) || t > Duration::from_millis(100) {
+        return Err(format!("fri.sample_time = {t:?}: FRI allows 1 to 100 ms"));
+    }
+    let addr = |key: &str, v: Option<&str>, d: &str| -> Result<SocketAddr, String> {
+        let text = v.unwrap_or(d);
+        text.parse().map_err(|_| format!("{key} = {text:?}: expected IP:PORT"))
+    };
+    let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2-board"))?;
+    let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
+    let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:49939")?;
+    let start_quality = match raw.fri.start_quality.as_deref().unwrap_or("perfect") {
+        "bad" => Quality::Bad,
+        "ok" => Quality::Ok,
+        "perfect" => Quality::Perfect,
+        other => return Err(format!("fri.start_quality = {other:?}: expected \"bad\", \"ok\" or \"perfect\"")),
+    };
+    let min_quality = match raw.fri.min_quality.as_deref().unwrap_or("ok") {
+        "unacceptable" => Quality::Unacceptable,
+        "bad" => Quality::Bad,
+        "ok" => Quality::Ok,
+        "perfect" => Quality::Perfect,
+        other => {
+            return Err(format!(
+                "fri.min_quality = {other:?}: expected \"unacceptable\", \"bad\", \"ok\" or \"perfect\""
+            ));
+        }
+    };
+    let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(20.0);
+    if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
+        return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
+    }
+    let home_deg = raw.joints.home_deg.unwrap_or_else(|| reblend_lwr::HOME_DEG.to_vec());
+    if home_deg.len() != 7 || home_deg.iter().any(|v| !v.is_finite()) {
+        return Err("joints.home_deg: 7 finite angles [deg]".into());
+    }
+    let acc = raw.joints.acceleration_deg_s2.unwrap_or(600.0);
+    if !(acc.is_finite() && acc > 0.0) {
+        return Err(format!("joints.acceleration_deg_s2 = {acc}: must be positive"));
+    }
+    let noise = raw.joints.noise_std_deg.unwrap_or(0.0);
+    if !(noise.is_finite() && (0.0..=1.0).contains(&noise)) {
+        return Err(format!("joints.noise_std_deg = {noise}: must be in [0, 1]"));
+    }
+    let drop_rate = raw.faults.drop_rate.unwrap_or(0.0);
+    if !(0.0..=1.0).contains(&drop_rate) {
+        return Err(format!("faults.drop_rate = {drop_rate}: must be in [0, 1]"));
+    }
+    let extra_latency = parse_duration(raw.faults.extra_latency.as_deref().unwrap_or("0us"))
+        .map_err(|e| format!("faults.extra_latency: {e}"))?;
+    let fault_window = match raw.faults.when.as_deref().unwrap_or("always") {
+        "always" => FaultWindow::Always,
+        "sigusr1" => FaultWindow::Sigusr1,
+        other => return Err(format!("faults.when = {other:?}: expected \"always\" or \"sigusr1\"")),
+    };
+    let home: [f64; 7] = std::array::from_fn(|j| home_deg[j].to_radians());
+    let limits = JointLimits::lwr4(acc.to_radians());
+    for (j, h) in home.iter().enumerate() {
+        if *h < limits.pos_min[j] || *h > limits.pos_max[j] {
+            return Err(format!("joints.home_deg[{j}] lies outside the joint limits"));
+        }
+    }
+    // Validated whatever the pacing: `lwr-sim --lockstep` uses it too.
+    let lockstep_timeout = parse_duration(raw.fri.lockstep_timeout.as_deref().unwrap_or("1s"))
+        .map_err(|e| format!("fri.lockstep_timeout: {e}"))?;
+    if lockstep_timeout.is_zero() || lockstep_timeout > std::time::Duration::from_secs(60) {
+        return Err(format!("fri.lockstep_timeout = {lockstep_timeout:?}: must be in (0, 60 s]"));
+    }
+    let lockstep = match raw.fri.pacing.as_deref().unwrap_or("realtime") {
+        "realtime" => None,
+        "lockstep" => Some(lockstep_timeout),
+        other => return Err(format!("fri.pacing = {other:?}: expected \"realtime\" or \"lockstep\"")),
+    };
+    let misses_to_mon = raw.fri.misses_to_mon.unwrap_or(3);
+    if misses_to_mon < 2 {
+        return Err(format!(
+            "fri.misses_to_mon = {misses_to_mon}: must be at least 2 (one late answer is FRI's normal jitter)"
+        ));
+    }
+    let world = world_kind("world.kind", raw.world.kind.as_deref().unwrap_or("none"))?;
+    let pour_seed = raw.world.pour_seed.unwrap_or(1);
+    let lockstep_env_wait = parse_duration(raw.world.lockstep_env_wait.as_deref().unwrap_or("5ms"))
+        .map_err(|e| format!("world.lockstep_env_wait: {e}"))?;
+    if lockstep_env_wait > std::time::Duration::from_secs(1) {
+        return Err(format!(
+            "world.lockstep_env_wait = {lockstep_env_wait:?}: must be at most 1 s (reblendd's longest robot.timeout)"
+        ));
+    }
+    Ok(Config {
+        lockstep_timeout,
+        world,
+        pour_seed,
+        lockstep_env_wait,
+        lockstep,
+        link,
+        params: SimParams {
+            sample_time: t.as_secs_f64(),
+            bandwidth_hz,
+            limits,
+            noise_std: noise.to_radians(),
+            seed: raw.joints.seed.unwrap_or(1),
+            cycles_to_cmd: raw.fri.cycles_to_cmd.unwrap_or(100),
+            start_quality,
+            misses_to_mon,
+            min_quality,
+            home,
+            step_tolerance: 1.5,
+        },
+        remote,
+        bind,
+        drop_rate,
+        extra_latency: extra_latency.as_secs_f64(),
+        fault_window,
+        spin_ns: {
+            let d = parse_duration(raw.realtime.spin.as_deref().unwrap_or("0us"))
+                .map_err(|e| format!("realtime.spin: {e}"))?;
+            if d >= t {
+                return Err(format!("realtime.spin = {d:?}: must be shorter than the sample time"));
+            }
+            d.as_nanos() as u64
+        },
+        fifo_priority: match raw.realtime.fifo_priority.unwrap_or(0) {
+            0 => None,
+            p @ 1..=99 => Some(p as i32),
+            p => return Err(format!("realtime.fifo_priority = {p}: must be 0 or 1..99")),
+        },
+        cpu: reblend_config::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?,
+        stats_dir: match raw.stats.dir.as_deref().unwrap_or("") {
+            "" => None,
+            d => Some(PathBuf::from(d)),
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_link_parses_back_from_its_name_and_the_message_lists_them_all() {
+        for k in LinkKind::ALL {
+            assert_eq!(LinkKind::parse(k.name()), Some(k));
+        }
+        assert_eq!(LinkKind::parse("udp"), None);
+        assert_eq!(LinkKind::expected(&[]), r#""iceoryx2-board" or "fri-udp""#);
+        assert_eq!(LinkKind::expected(&["loopback"]), r#""loopback", "iceoryx2-board" or "fri-udp""#);
+        assert!(link_kind("fri.link", "iceoryx2").unwrap_err().contains("was removed"));
+        assert_eq!(
+            link_kind("fri.link", "udp").unwrap_err(),
+            format!("fri.link = \"udp\": expected {}", LinkKind::expected(&[]))
+        );
+    }
+
+    #[test]
+    fn the_lockstep_env_wait_is_5_ms_by_default_zero_allowed_and_at_most_1_s() {
+        use std::time::Duration;
+        assert_eq!(from_toml("").unwrap().lockstep_env_wait, Duration::from_millis(5));
+        assert_eq!(from_toml("[world]\nlockstep_env_wait = \"0s\"\n").unwrap().lockstep_env_wait, Duration::ZERO);
+        for bad in ["1.5s", "5", "-1ms"] {
+            let Err(e) = from_toml(&format!("[world]\nlockstep_env_wait = \"{bad}\"\n")) else {
+                panic!("{bad} was accepted")
+            };
+            assert!(e.contains("world.lockstep_env_wait"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn pacing_is_realtime_by_default_lockstep_on_request_and_nothing_else() {
+        assert_eq!(from_toml("").unwrap().lockstep, None);
+        let c = from_toml("[fri]\npacing = \"lockstep\"\n").unwrap();
+        assert_eq!(c.lockstep, Some(std::time::Duration::from_secs(1)));
+        let c = from_toml("[fri]\npacing = \"lockstep\"\nlockstep_timeout = \"250ms\"\n").unwrap();
+        assert_eq!(c.lockstep, Some(std::time::Duration::from_millis(250)));
+        for bad in ["[fri]\npacing = \"fast\"\n", "[fri]\npacing = \"lockstep\"\nlockstep_timeout = \"0s\"\n"] {
+            let Err(e) = from_toml(bad) else { panic!("{bad} was accepted") };
+            assert!(e.contains("fri.pacing") || e.contains("fri.lockstep_timeout"), "{bad}: {e}");
+        }
+    }
+
+    /// `lwr-sim --lockstep` waits the configured timeout, so the key is read and checked
+    /// whatever `fri.pacing` says (it was ignored, and "0s" accepted, under realtime).
+    #[test]
+    fn the_lockstep_timeout_is_read_and_checked_under_either_pacing() {
+        let c = from_toml("[fri]\nlockstep_timeout = \"100ms\"\n").unwrap();
+        assert_eq!((c.lockstep, c.lockstep_timeout), (None, std::time::Duration::from_millis(100)));
+        let Err(e) = from_toml("[fri]\nlockstep_timeout = \"0s\"\n") else { panic!("0s was accepted") };
+        assert!(e.contains("fri.lockstep_timeout"), "{e}");
+    }
+
+    /// Below its documented minimum, `fri.misses_to_mon` is an error, not quietly 2.
+    #[test]
+    fn misses_to_mon_below_two_is_refused() {
+        assert_eq!(from_toml("[fri]\nmisses_to_mon = 2\n").unwrap().params.misses_to_mon, 2);
+        for n in [0, 1] {
+            let Err(e) = from_toml(&format!("[fri]\nmisses_to_mon = {n}\n")) else { panic!("{n} was accepted") };
+            assert!(e.contains("fri.misses_to_mon") && e.contains("at least 2"), "{e}");
+        }
+    }
+}

@@ -1,0 +1,18 @@
+//! The simulator and the task worlds: what a real robot and a real table would be. Not part
+//! of the product — reblendd, its client and the CLI never depend on this crate (a test
+//! checks it) — but what the tests, the latency harness and the experiments run against.
+//!
+//! - [`arm`]: the simulated LWR 4+ behind FRI 1.x, with the KRL side of a real KRC;
+//! - [`config`]: lwr-sim's typed configuration (`config/lwr-sim.toml`);
+//! - [`tasks`]: the task worlds (the synthetic obstacle task, reaching, pouring) and
+//!   generated databases;
+//! - [`outcome`]: the answers to outcome requests (`robot/outcome`): pose, reaching error,
+//!   the pouring world's readings.
+//!
+//! The binary `lwr-sim` (src/main.rs) serves all of them on FRI-UDP or shared memory.
+#![deny(missing_docs)]
+
+pub mod arm;
+pub mod config;
+pub mod outcome;
+pub mod tasks;
