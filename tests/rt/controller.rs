@@ -154,7 +154,7 @@ fn link_loss_faults_and_holds_without_a_jump_and_reset_resumes_from_the_measured
     for (j, (s, b)) in c.setpoint().iter().zip(&before).enumerate() {
         assert!((s - b).abs() < 0.05, "held setpoint drifted on joint {j}");
     }
-    assert_eq!(c.command(RtCommand::Start).0, Err("in fault: reset first"));
+    assert_eq!(c.command(RtCommand::Start).0, Err(reblend_rt::Refusal::InFault));
     // The robot comes back somewhere else (moved by hand in monitor mode), then grants command
     // mode again: reset holds *that* pose.
     robot.lost = false;
@@ -367,11 +367,11 @@ fn telemetry_shows_the_weights_now_and_their_targets_during_a_glide() {
 fn home_returns_to_the_start_pose_within_the_limits_and_the_next_start_is_from_there() {
     let home = reach_standin::HOME_DEG.map(f64::to_radians);
     let (mut c, mut robot, mut env) = setup(home);
-    assert_eq!(c.command(RtCommand::Home).0, Err("no environment state received yet"));
+    assert_eq!(c.command(RtCommand::Home).0, Err(reblend_rt::Refusal::NoEnvState));
     env.queue.push(EnvUpdate::new(0, 1, &[1.0, 0.7]));
     c.tick(1e-3, 1, &mut env, &mut robot);
     assert_eq!(c.command(RtCommand::Start).0, Ok("running"));
-    assert_eq!(c.command(RtCommand::Home).0, Err("running: stop first"));
+    assert_eq!(c.command(RtCommand::Home).0, Err(reblend_rt::Refusal::RunningStopFirst));
     run_to_done(&mut c, &mut robot, &mut env);
     let end = robot.q;
     let away = end.iter().zip(&home).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
@@ -385,7 +385,7 @@ fn home_returns_to_the_start_pose_within_the_limits_and_the_next_start_is_from_t
     assert_eq!(c.telemetry().state, ControllerState::Homing as u32);
     assert!(c.command(RtCommand::Status).1.is_none());
     assert_eq!(c.telemetry().state, ControllerState::Homing as u32);
-    assert_eq!(c.command(RtCommand::Start).0, Err("homing: wait for ready"));
+    assert_eq!(c.command(RtCommand::Start).0, Err(reblend_rt::Refusal::Homing));
     let mut ticks = 0;
     while c.state() == ControllerState::Homing {
         c.tick(1e-3, 100_000 + ticks, &mut env, &mut robot);
@@ -458,7 +458,7 @@ fn a_model_of_another_state_dimension_forgets_the_q_and_status_shows_none() {
     assert!(c.command(RtCommand::Swap(Box::new(other))).0.is_ok());
     c.tick(1e-3, 3, &mut env, &mut robot);
     assert_eq!(c.telemetry().q_dim, 0);
-    assert_eq!(c.command(RtCommand::Start).0, Err("no environment state received yet"));
+    assert_eq!(c.command(RtCommand::Start).0, Err(reblend_rt::Refusal::NoEnvState));
 }
 
 /// A robot whose joints track the command through a critically damped 20 Hz loop (as

@@ -194,7 +194,7 @@ fn apply_env(e: &mut Ends, q: &[f64]) {
 #[test]
 fn the_loop_applies_commands_and_updates_publishes_and_stops_without_allocating() {
     let (mut e, shutdown, rt) = reach_loop();
-    assert_eq!(call(&mut e, RtCommand::Start).result, Err("no environment state received yet"));
+    assert_eq!(call(&mut e, RtCommand::Start).result, Err(reblend_rt::Refusal::NoEnvState));
     apply_env(&mut e, &[0.8, 0.6]);
     e.record_on.store(true, Ordering::Release);
     let r = call(&mut e, RtCommand::Start);

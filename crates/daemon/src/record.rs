@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
+use reblend_ipc::ReplyCode;
 use reblend_record::{LoadedModel, Recorder, SessionInfo};
 use reblend_rt::RecordEvent;
 
@@ -37,12 +38,46 @@ pub struct Models {
     pub next: Option<LoadedModel>,
 }
 
+/// Why the recorder did not do what it was asked: the reply code follows from the kind.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RecordError {
+    /// A stop without a recording: refused, nothing is wrong.
+    NotRecording,
+    /// A start while recording (to this file): refused, stop it first.
+    AlreadyRecording(PathBuf),
+    /// The file could not be made or written, or the recorder thread is gone.
+    Failed(String),
+}
+
+impl RecordError {
+    /// The reply code a client gets.
+    pub fn code(&self) -> ReplyCode {
+        match self {
+            RecordError::NotRecording | RecordError::AlreadyRecording(_) => ReplyCode::Refused,
+            RecordError::Failed(_) => ReplyCode::Failed,
+        }
+    }
+}
+
+impl std::fmt::Display for RecordError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RecordError::NotRecording => f.write_str("not recording"),
+            RecordError::AlreadyRecording(p) => write!(f, "already recording to {}: stop it first", p.display()),
+            RecordError::Failed(e) => f.write_str(e),
+        }
+    }
+}
+
+/// What the recorder answers.
+pub type RecordResult = Result<String, RecordError>;
+
 /// A request to the recorder thread.
 pub enum Msg {
     /// Record into this new file.
-    Start { path: PathBuf, reply: mpsc::Sender<Result<String, String>> },
+    Start { path: PathBuf, reply: mpsc::Sender<RecordResult> },
     /// Finish the recording.
-    Stop { reply: mpsc::Sender<Result<String, String>> },
+    Stop { reply: mpsc::Sender<RecordResult> },
 }
 
 /// The command thread's handle on the recorder.
@@ -55,7 +90,7 @@ pub struct Handle {
 
 impl Handle {
     /// Starts recording to `path` (absolute; it must not exist).
-    pub fn start(&self, path: &Path) -> Result<String, String> {
+    pub fn start(&self, path: &Path) -> RecordResult {
         self.ask(|reply| Msg::Start { path: path.to_path_buf(), reply })
     }
 
@@ -74,15 +109,15 @@ impl Handle {
     }
 
     /// Ends the recording; the reply counts what the file holds.
-    pub fn stop(&self) -> Result<String, String> {
+    pub fn stop(&self) -> RecordResult {
         self.ask(|reply| Msg::Stop { reply })
     }
 
-    fn ask(&self, msg: impl FnOnce(mpsc::Sender<Result<String, String>>) -> Msg) -> Result<String, String> {
+    fn ask(&self, msg: impl FnOnce(mpsc::Sender<RecordResult>) -> Msg) -> RecordResult {
         let (tx, rx) = mpsc::channel();
-        self.tx.send(msg(tx)).map_err(|_| "the recorder thread is gone".to_string())?;
+        self.tx.send(msg(tx)).map_err(|_| RecordError::Failed("the recorder thread is gone".into()))?;
         rx.recv_timeout(Duration::from_secs(5))
-            .map_err(|_| "the recorder thread did not answer within 5 s".to_string())?
+            .map_err(|_| RecordError::Failed("the recorder thread did not answer within 5 s".into()))?
     }
 }
 
@@ -122,7 +157,7 @@ pub fn recorder_thread(
         match msg {
             Ok(Msg::Start { path, reply }) => {
                 let answer = if let Some(a) = &active {
-                    Err(format!("already recording to {}: stop it first", a.path.display()))
+                    Err(RecordError::AlreadyRecording(a.path.clone()))
                 } else {
                     let model = models.lock().map(|m| m.current.clone()).unwrap_or(None);
                     match create(&path).and_then(|file| {
@@ -136,20 +171,20 @@ pub fn recorder_thread(
                             on.store(true, Ordering::Release);
                             Ok(msg)
                         }
-                        Err(e) => Err(e),
+                        Err(e) => Err(RecordError::Failed(e)),
                     }
                 };
                 let _ = reply.send(answer);
             }
             Ok(Msg::Stop { reply }) => {
                 let answer = match active.take() {
-                    None => Err("not recording".to_string()),
+                    None => Err(RecordError::NotRecording),
                     Some(a) => {
                         on.store(false, Ordering::Release);
                         Ok(finish(a, &mut events, &models, &lost))
                     }
                 };
-                let _ = reply.send(answer.and_then(|r| r));
+                let _ = reply.send(answer.and_then(|r| r.map_err(RecordError::Failed)));
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => {

@@ -5,11 +5,12 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use reblend_config::daemon::Config;
-use reblend_ipc::{self as ipc, EnvUpdate, Open, ServiceNames, Telemetry};
+use reblend_ipc::{self as ipc, EnvUpdate, Iox, IoxNode, Open, Reply, Request, ServiceNames, Telemetry};
 use reblend_record::SessionInfo;
 use reblend_rt::{Garbage, LoopPorts, RecordEvent, RecordPorts, RtCommand, RtReply, TickSample};
 use reblend_sys::EventFd;
@@ -17,6 +18,8 @@ use reblend_sys::EventFd;
 use crate::commands::{Prepared, RtClient, prepare};
 
 const RING: usize = 64;
+
+type CommandServer = iceoryx2::port::server::Server<Iox, Request, (), Reply, ()>;
 const STATS_RING: usize = 1 << 16;
 const ENV_RING: usize = 1 << 14;
 
@@ -38,14 +41,7 @@ pub fn run(cfg: Config) -> Result<()> {
     if cleaned > 0 {
         eprintln!("reblendd: removed the stale iceoryx2 resources of {cleaned} dead node(s)");
     }
-    let shared = Arc::new(Shared {
-        shutdown: AtomicBool::new(false),
-        rt_ready: AtomicBool::new(false),
-        rt_failed: AtomicBool::new(false),
-        ingest_ready: AtomicBool::new(false),
-        env_dropped: Arc::new(AtomicU64::new(0)),
-        heartbeat: Arc::new(AtomicU64::new(0)),
-    });
+    let shared = Arc::new(Shared::new());
     {
         let s = shared.clone();
         ctrlc::set_handler(move || s.shutdown.store(true, Ordering::SeqCst))
@@ -58,15 +54,7 @@ pub fn run(cfg: Config) -> Result<()> {
     let awake = if cfg.keep_awake { crate::awake::keep_awake(shared.clone()) } else { Vec::new() };
 
     // The command server first: a second daemon on the same instance fails here.
-    let cmd_node = ipc::node(&format!("reblendd-{}-cmd", cfg.instance)).map_err(|e| anyhow!(e))?;
-    let cmd_service = ipc::command_service(&cmd_node, &names, Open::OrCreate)
-        .map_err(|e| anyhow!("opening the command service: {e}"))?;
-    let server = cmd_service
-        .server_builder()
-        .create()
-        .map_err(|e| anyhow!("another reblendd already serves instance '{}' ({e:?})", cfg.instance))?;
-
-    let cmd_wake = ipc::WakeListener::open(&cmd_node, &names.command_ready).map_err(|e| anyhow!(e))?;
+    let (_cmd_node, server, cmd_wake) = open_command_server(&cfg.instance, &names)?;
 
     let (cmd_tx, cmd_rx) = rtrb::RingBuffer::<(u64, RtCommand)>::new(RING);
     let (reply_tx, reply_rx) = rtrb::RingBuffer::<RtReply>::new(RING);
@@ -85,24 +73,8 @@ pub fn run(cfg: Config) -> Result<()> {
     let (write_tx, write_rx) = std::sync::mpsc::channel::<crate::stats::StatsRequest>();
     let (mut rec_tx, mut rec_rx) = rtrb::RingBuffer::<RecordEvent>::new(crate::record::RING);
     prefault(&mut rec_tx, &mut rec_rx, RecordEvent::End { tick: 0 });
-    let record_on = Arc::new(AtomicBool::new(false));
-    let record_lost = Arc::new(AtomicU64::new(0));
-    let models = Arc::new(Mutex::new(crate::record::Models::default()));
-    let (recorder_tx, recorder_rx) = std::sync::mpsc::channel();
-    let recorder = {
-        let info = SessionInfo {
-            instance: cfg.instance.clone(),
-            rate_hz: cfg.rate_hz,
-            dofs: cfg.home.len(),
-            limits: cfg.limits,
-            start_blend_s: cfg.start_blend.as_secs_f64(),
-        };
-        let (shared, on, lost, models) = (shared.clone(), record_on.clone(), record_lost.clone(), models.clone());
-        std::thread::Builder::new()
-            .name("reblendd-record".into())
-            .spawn(move || crate::record::recorder_thread(info, shared, on, lost, models, recorder_rx, rec_rx))?
-    };
-    let record = crate::record::Handle { tx: recorder_tx, models };
+    let (record_on, record_lost) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)));
+    let (recorder, record) = spawn_recorder(&cfg, &shared, &record_on, &record_lost, rec_rx)?;
 
     let stats = {
         let (cfg, shared) = (cfg.clone(), shared.clone());
@@ -148,50 +120,19 @@ pub fn run(cfg: Config) -> Result<()> {
             .name("reblendd-telemetry".into())
             .spawn(move || crate::telemetry::telemetry_thread(&instance, &names, shared, tel_rx, tel_ready))?
     };
-    let setup_deadline = Instant::now() + Duration::from_secs(10);
-    let up = || shared.rt_ready.load(Ordering::SeqCst) && shared.ingest_ready.load(Ordering::SeqCst);
-    let failed = || shared.rt_failed.load(Ordering::SeqCst) || ingest.is_finished();
-    while !up() && !failed() {
-        if Instant::now() > setup_deadline {
-            shared.rt_failed.store(true, Ordering::SeqCst);
-            eprintln!("reblendd: the RT or env thread did not come up within 10 s");
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    if ingest.is_finished() && !shared.rt_failed.load(Ordering::SeqCst) {
-        shared.rt_failed.store(true, Ordering::SeqCst);
-    }
-    if shared.rt_failed.load(Ordering::SeqCst) {
+    if !await_setup(&shared, &ingest) {
         shared.shutdown.store(true, Ordering::SeqCst);
         let _ = stats.join();
         let _ = telemetry.join();
-        if let Ok(Err(e)) = ingest.join() {
-            return Err(anyhow!("env thread: {e}"));
-        }
-        return match rt.join() {
-            Ok(r) => r,
-            Err(_) => Err(anyhow!("the RT thread panicked during setup")),
-        };
+        return setup_failure(rt, ingest);
     }
 
     let mut rtc = RtClient::new(cmd_tx, reply_rx, reply_ready);
-    if let Some(path) = &cfg.model {
-        match prepare(path, &cfg) {
-            Ok(Prepared { policy, loaded, .. }) => match rtc.call(RtCommand::Swap(Box::new(policy))) {
-                Some(RtReply { result: Ok(_), .. }) => {
-                    record.swapped(loaded);
-                    eprintln!("reblendd: loaded model {}", path.display())
-                }
-                Some(RtReply { result: Err(e), .. }) => eprintln!("reblendd: model {} refused: {e}", path.display()),
-                None => eprintln!("reblendd: the RT thread did not answer the model swap"),
-            },
-            Err(e) => {
-                shared.shutdown.store(true, Ordering::SeqCst);
-                let _ = rt.join();
-                let _ = stats.join();
-                return Err(anyhow!("loading the model: {e}"));
-            }
-        }
+    if let Err(e) = load_at_start(&cfg, &mut rtc, &record) {
+        shared.shutdown.store(true, Ordering::SeqCst);
+        let _ = rt.join();
+        let _ = stats.join();
+        return Err(e);
     }
     let pace = match cfg.pacing {
         reblend_config::daemon::Pacing::Timer => format!("running at {} Hz", cfg.rate_hz),
@@ -207,29 +148,147 @@ pub fn run(cfg: Config) -> Result<()> {
     reblend_sys::sd_notify("STOPPING=1");
     let writing = if cfg.stats_dir.is_some() { ", writing statistics" } else { "" };
     eprintln!("reblendd: shutting down: stopping, holding{writing}");
-    let rt_result = rt.join().map_err(|_| anyhow!("the RT thread panicked"))?;
+    let threads =
+        Threads { rt, recorder, telemetry, ingest, stats, others: awake.into_iter().chain(watchdog).collect() };
+    join_all(threads, workers, &mut garbage_rx)?;
+    eprintln!("reblendd: stopped");
+    Ok(())
+}
+
+impl Shared {
+    fn new() -> Self {
+        Self {
+            shutdown: AtomicBool::new(false),
+            rt_ready: AtomicBool::new(false),
+            rt_failed: AtomicBool::new(false),
+            ingest_ready: AtomicBool::new(false),
+            env_dropped: Arc::new(AtomicU64::new(0)),
+            heartbeat: Arc::new(AtomicU64::new(0)),
+        }
+    }
+}
+
+/// The command service's server and the clients' command-ready event. Fails if another
+/// reblendd serves `instance`.
+fn open_command_server(instance: &str, names: &ServiceNames) -> Result<(IoxNode, CommandServer, ipc::WakeListener)> {
+    let node = ipc::node(&format!("reblendd-{instance}-cmd")).map_err(|e| anyhow!(e))?;
+    let service =
+        ipc::command_service(&node, names, Open::OrCreate).map_err(|e| anyhow!("opening the command service: {e}"))?;
+    let server = service
+        .server_builder()
+        .create()
+        .map_err(|e| anyhow!("another reblendd already serves instance '{instance}' ({e:?})"))?;
+    let wake = ipc::WakeListener::open(&node, &names.command_ready).map_err(|e| anyhow!(e))?;
+    Ok((node, server, wake))
+}
+
+/// The error of a start whose RT or env thread failed (the env thread's first: the RT
+/// thread then only saw the shutdown).
+fn setup_failure(rt: JoinHandle<Result<()>>, ingest: JoinHandle<Result<(), String>>) -> Result<()> {
+    if let Ok(Err(e)) = ingest.join() {
+        return Err(anyhow!("env thread: {e}"));
+    }
+    match rt.join() {
+        Ok(r) => r,
+        Err(_) => Err(anyhow!("the RT thread panicked during setup")),
+    }
+}
+
+/// Starts the recorder thread: it writes the MCAP file of a recording the RT thread's
+/// events (`events`) describe, while `on`; `lost` counts the events a full ring dropped.
+fn spawn_recorder(
+    cfg: &Config,
+    shared: &Arc<Shared>,
+    on: &Arc<AtomicBool>,
+    lost: &Arc<AtomicU64>,
+    events: rtrb::Consumer<RecordEvent>,
+) -> Result<(JoinHandle<()>, crate::record::Handle)> {
+    let models = Arc::new(Mutex::new(crate::record::Models::default()));
+    let (tx, rx) = std::sync::mpsc::channel();
+    let info = SessionInfo {
+        instance: cfg.instance.clone(),
+        rate_hz: cfg.rate_hz,
+        dofs: cfg.home.len(),
+        limits: cfg.limits,
+        start_blend_s: cfg.start_blend.as_secs_f64(),
+    };
+    let (shared, on, lost, m) = (shared.clone(), on.clone(), lost.clone(), models.clone());
+    let thread = std::thread::Builder::new()
+        .name("reblendd-record".into())
+        .spawn(move || crate::record::recorder_thread(info, shared, on, lost, m, rx, events))?;
+    Ok((thread, crate::record::Handle { tx, models }))
+}
+
+/// Waits until the RT and env threads are up (true), or one of them failed or 10 s passed
+/// (false, with `rt_failed` set).
+fn await_setup<T>(shared: &Shared, ingest: &JoinHandle<T>) -> bool {
+    let setup_deadline = Instant::now() + Duration::from_secs(10);
+    let up = || shared.rt_ready.load(Ordering::SeqCst) && shared.ingest_ready.load(Ordering::SeqCst);
+    let failed = || shared.rt_failed.load(Ordering::SeqCst) || ingest.is_finished();
+    while !up() && !failed() {
+        if Instant::now() > setup_deadline {
+            shared.rt_failed.store(true, Ordering::SeqCst);
+            eprintln!("reblendd: the RT or env thread did not come up within 10 s");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    if ingest.is_finished() && !shared.rt_failed.load(Ordering::SeqCst) {
+        shared.rt_failed.store(true, Ordering::SeqCst);
+    }
+    !shared.rt_failed.load(Ordering::SeqCst)
+}
+
+/// Loads `--model`, if given, and swaps it in: a file that does not load is an error (the
+/// daemon does not start); a policy the RT thread refuses is logged and the daemon serves.
+fn load_at_start(cfg: &Config, rtc: &mut RtClient, record: &crate::record::Handle) -> Result<()> {
+    let Some(path) = &cfg.model else { return Ok(()) };
+    let Prepared { policy, loaded, .. } = prepare(path, cfg).map_err(|e| anyhow!("loading the model: {e}"))?;
+    match rtc.call(RtCommand::Swap(Box::new(policy))) {
+        Some(RtReply { result: Ok(_), .. }) => {
+            record.swapped(loaded);
+            eprintln!("reblendd: loaded model {}", path.display())
+        }
+        Some(RtReply { result: Err(e), .. }) => eprintln!("reblendd: model {} refused: {e}", path.display()),
+        None => eprintln!("reblendd: the RT thread did not answer the model swap"),
+    }
+    Ok(())
+}
+
+/// The threads `run` waits for at the end.
+struct Threads {
+    rt: JoinHandle<Result<()>>,
+    recorder: JoinHandle<()>,
+    telemetry: JoinHandle<Result<(), String>>,
+    ingest: JoinHandle<Result<(), String>>,
+    stats: JoinHandle<Result<(), String>>,
+    others: Vec<JoinHandle<()>>,
+}
+
+/// Joins every thread once the command loop ended (the RT thread first: it stops the arm
+/// and holds), drops the garbage the RT thread handed back, and reports what failed.
+fn join_all(t: Threads, workers: crate::commands::Workers, garbage: &mut rtrb::Consumer<Garbage>) -> Result<()> {
+    let rt_result = t.rt.join().map_err(|_| anyhow!("the RT thread panicked"))?;
     drop(workers); // the recorder finishes a recording in progress and ends
-    if recorder.join().is_err() {
+    if t.recorder.join().is_err() {
         eprintln!("reblendd: the recorder thread panicked");
     }
-    if let Ok(Err(e)) = telemetry.join() {
+    if let Ok(Err(e)) = t.telemetry.join() {
         eprintln!("reblendd: telemetry: {e}");
     }
-    if let Ok(Err(e)) = ingest.join() {
+    if let Ok(Err(e)) = t.ingest.join() {
         eprintln!("reblendd: env thread: {e}");
     }
-    while let Ok(g) = garbage_rx.pop() {
+    while let Ok(g) = garbage.pop() {
         drop(g);
     }
-    let stats_result = stats.join().map_err(|_| anyhow!("the statistics thread panicked"))?;
+    let stats_result = t.stats.join().map_err(|_| anyhow!("the statistics thread panicked"))?;
     rt_result?;
     if let Err(e) = stats_result {
         eprintln!("reblendd: {e}");
     }
-    for t in awake.into_iter().chain(watchdog) {
-        let _ = t.join();
+    for h in t.others {
+        let _ = h.join();
     }
-    eprintln!("reblendd: stopped");
     Ok(())
 }
 

@@ -11,223 +11,12 @@ use reblend_ipc::{
     Telemetry,
 };
 use reblend_lwr::limits::JointLimits;
-use reblend_maths::blend::BlendError;
-use reblend_maths::blend::{BlendOutput, BlendParams, BlendedPolicy, WeightFilter};
-use reblend_maths::metric::Metric;
-use reblend_maths::model::{Model, StateBounds};
+use reblend_maths::blend::{BlendError, WeightFilter};
 
-/// Why the robot link failed this tick.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LinkError {
-    /// No measurement arrived in time / the peer is gone.
-    Lost,
-    /// The robot is not accepting commands (FRI monitor mode, or stopped).
-    NotCommanding,
-    /// The transport failed.
-    Io,
-}
-
-impl LinkError {
-    /// The fault this link error causes.
-    pub fn fault_code(self) -> FaultCode {
-        match self {
-            LinkError::Lost => FaultCode::RobotLost,
-            LinkError::NotCommanding => FaultCode::NotCommanding,
-            LinkError::Io => FaultCode::LinkIo,
-        }
-    }
-
-    /// Human-readable.
-    pub fn describe(self) -> &'static str {
-        match self {
-            LinkError::Lost => "robot link lost",
-            LinkError::NotCommanding => "robot is not accepting commands",
-            LinkError::Io => "robot link I/O error",
-        }
-    }
-}
-
-/// The robot as the controller sees it.
-pub trait RobotLink {
-    /// Joints of the robot.
-    fn dofs(&self) -> usize;
-    /// Writes the newest measured joint positions \[rad\] into `q` (length `dofs()`).
-    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), LinkError>;
-    /// Sends a joint-position setpoint \[rad\]; `now_ns` is the controller's clock.
-    fn try_send(&mut self, setpoint: &[f64], now_ns: u64) -> Result<(), LinkError>;
-    /// For robot pacing: blocks until the robot's next measurement (or its timeout, a
-    /// fault). Links without a clock of their own return at once.
-    fn wait_for_measurement(&mut self) -> Result<(), LinkError> {
-        Ok(())
-    }
-    /// As [`wait_for_measurement`](Self::wait_for_measurement), returning at `until_ns`
-    /// (`CLOCK_MONOTONIC`) if that comes first: `Ok(true)` a measurement came, `Ok(false)`
-    /// `until_ns` came first and the robot's timeout runs on (the next call goes on
-    /// waiting for the same measurement), an error the timeout or a fault. The loop
-    /// answers commands in between. By default, blocks as `wait_for_measurement` does.
-    fn wait_for_measurement_until(&mut self, _until_ns: u64) -> Result<bool, LinkError> {
-        self.wait_for_measurement().map(|()| true)
-    }
-    /// True if the robot executes commands now (FRI: state CMD). A start needs it; losing it
-    /// while running is a fault.
-    fn is_commanding(&self) -> bool {
-        true
-    }
-    /// Called once when the daemon stops (FRI: request monitor mode).
-    fn release(&mut self) {}
-    /// Before each send: whether the controller executes a movement now (Running). FRI
-    /// links carry it in the command ([`reblend_lwr::fri::MOVING_INT`]); others ignore it.
-    fn set_moving(&mut self, _moving: bool) {}
-    /// For robot pacing: the robot's own cycle \[s\] (FRI: the newest measurement's
-    /// `desiredMsrSampleTime`, when it lies in FRI's 1–100 ms). The robot is the clock
-    /// master, so each tick steps this, whatever `loop.rate_hz` says. `None`: the link
-    /// declares none (the tick steps the configured period).
-    fn sample_time_s(&self) -> Option<f64> {
-        None
-    }
-    /// How long ago (at `now_ns`, `CLOCK_MONOTONIC`) the robot sent the newest measurement,
-    /// when the robot stamps its measurements on this host's clock (lwr-sim does:
-    /// [`reblend_lwr::fri::STAMP_INT`]). `None` when unknown.
-    fn measurement_age_ns(&self, _now_ns: u64) -> Option<u64> {
-        None
-    }
-    /// For robot pacing: measurements the robot sent, and this remote never saw, between the
-    /// last cycle's and this one's (from their sequence numbers): periods that passed
-    /// unserved. Links without a clock of their own: 0.
-    fn periods_missed(&self) -> u64 {
-        0
-    }
-    /// What the link received, for the daemon's log (links without frames: all zero).
-    fn counters(&self) -> LinkCounters {
-        LinkCounters::default()
-    }
-}
-
-/// A robot link's frame counts.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct LinkCounters {
-    /// Measurements received and decoded.
-    pub received: u64,
-    /// Measurements skipped for a newer one (a late wake-up).
-    pub skipped: u64,
-    /// Frames the decoder rejected.
-    pub rejected: u64,
-    /// Frames from anyone but the robot (FRI-UDP), or of a foreign schema (iceoryx2).
-    pub foreign: u64,
-    /// Robots heard from on the blackboard link (more than 1: it restarted; 0 elsewhere).
-    pub peers: u64,
-    /// Allocations iceoryx2 made in the one notification after each of them connected,
-    /// counted apart from the RT count (`rt::board_link`; 0 elsewhere).
-    pub connect_allocations: u64,
-}
-
-/// Where environment updates come from (the iceoryx2 subscriber in the daemon).
-pub trait EnvSource {
-    /// The next pending update, if any. Never blocks.
-    fn try_next(&mut self) -> Option<EnvUpdate>;
-}
-
-/// A robot whose measurement is its last setpoint (so the daemon can run alone).
-#[derive(Debug, Clone)]
-pub struct LoopbackLink {
-    q: [f64; MAX_DOF],
-    dofs: usize,
-}
-
-impl LoopbackLink {
-    /// A loopback robot starting at `home` (at most `MAX_DOF` joints).
-    pub fn new(home: &[f64]) -> Self {
-        let mut q = [0.0; MAX_DOF];
-        let dofs = home.len().min(MAX_DOF);
-        q[..dofs].copy_from_slice(&home[..dofs]);
-        Self { q, dofs }
-    }
-}
-
-impl RobotLink for LoopbackLink {
-    fn dofs(&self) -> usize {
-        self.dofs
-    }
-    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), LinkError> {
-        let n = q.len().min(self.dofs);
-        q[..n].copy_from_slice(&self.q[..n]);
-        Ok(())
-    }
-    fn try_send(&mut self, setpoint: &[f64], _now_ns: u64) -> Result<(), LinkError> {
-        let n = setpoint.len().min(self.dofs);
-        self.q[..n].copy_from_slice(&setpoint[..n]);
-        Ok(())
-    }
-}
+pub use crate::command::{CommandResult, Garbage, PreparedPolicy, Refusal, RtCommand};
+pub use crate::link::{EnvSource, LinkCounters, LinkError, LoopbackLink, RobotLink};
 
 pub use reblend_maths::blend::{DONE_POSITION_TOL, DONE_VELOCITY_TOL, DONE_WEIGHT_TOL};
-
-/// A policy ready to run: built off the real-time thread, handed over at a tick boundary.
-pub struct PreparedPolicy {
-    /// The blend.
-    pub policy: BlendedPolicy,
-    /// Its output buffer.
-    pub out: BlendOutput,
-    /// Accepted environment states.
-    pub bounds: StateBounds,
-}
-
-impl PreparedPolicy {
-    /// Builds from a loaded model with its own `α_m` and `α_s` (allocates: call off the RT
-    /// thread).
-    pub fn from_model(model: &Model, filter: WeightFilter) -> Result<Self, String> {
-        Self::with_params(model, model.blend_params(filter))
-    }
-
-    /// Builds from a loaded model with these blend parameters (allocates: call off the RT
-    /// thread).
-    pub fn with_params(model: &Model, params: BlendParams) -> Result<Self, String> {
-        if model.db.state_dim() > MAX_Q {
-            return Err(format!(
-                "the model's state has {} components; at most {MAX_Q} are supported",
-                model.db.state_dim()
-            ));
-        }
-        if model.db.dofs() > MAX_DOF {
-            return Err(format!("the model has {} DoF; at most {MAX_DOF} are supported", model.db.dofs()));
-        }
-        let policy = BlendedPolicy::new(&model.db, &model.metric, params).map_err(|e| e.to_string())?;
-        let out = policy.output();
-        Ok(Self { policy, out, bounds: model.q_bounds.clone() })
-    }
-}
-
-/// What a command asked of the controller, decoded (the daemon builds it off the RT thread).
-pub enum RtCommand {
-    /// Start executing.
-    Start,
-    /// Decelerate to a hold.
-    Stop,
-    /// Back to Ready: holding the commanded pose while the robot executes commands (a
-    /// brake in progress ends first), else the measured one.
-    Reset,
-    /// Move to the blend's start pose at the current q, then Ready.
-    Home,
-    /// New α_s \[1/s\].
-    SetAlphaS(f64),
-    /// New metric (same dimension).
-    SetMetric(Box<Metric>),
-    /// Swap in a new policy.
-    Swap(Box<PreparedPolicy>),
-    /// Only read the status.
-    Status,
-}
-
-/// Something the RT thread must hand back for freeing off the RT thread.
-pub enum Garbage {
-    /// A replaced policy.
-    Policy(Box<PreparedPolicy>),
-    /// A metric already copied in.
-    Metric(Box<Metric>),
-}
-
-/// Outcome of a command: accepted, or refused with a static reason.
-pub type CommandResult = Result<&'static str, &'static str>;
 
 /// Settings of the controller (validated by the daemon's config).
 #[derive(Debug, Clone, Copy)]
@@ -405,12 +194,12 @@ impl Controller {
                     (Ok("stopping: decelerating to a hold"), None)
                 }
                 ControllerState::Stopping => (Ok("already stopping"), None),
-                _ => (Err("not running"), None),
+                _ => (Err(Refusal::NotRunning), None),
             },
             RtCommand::Reset => match self.state {
-                ControllerState::Idle => (Err("no model loaded"), None),
+                ControllerState::Idle => (Err(Refusal::NoModel), None),
                 ControllerState::Running | ControllerState::Stopping | ControllerState::Homing => {
-                    (Err("running: stop first"), None)
+                    (Err(Refusal::RunningStopFirst), None)
                 }
                 _ if self.robot_commanding => {
                     // The command goes on braking to a hold where it is (the measured pose
@@ -425,19 +214,19 @@ impl Controller {
                 }
             },
             RtCommand::SetAlphaS(a) => match self.policy.as_mut() {
-                None => (Err("no model loaded"), None),
+                None => (Err(Refusal::NoModel), None),
                 Some(p) => {
                     let mut params = p.policy.params();
                     params.alpha_s = a;
                     match p.policy.set_params(params) {
                         Ok(()) => (Ok("alpha_s set"), None),
-                        Err(_) => (Err("alpha_s must be positive and finite"), None),
+                        Err(_) => (Err(Refusal::BadAlphaS), None),
                     }
                 }
             },
             RtCommand::SetMetric(m) => {
                 let r = match self.policy.as_mut() {
-                    None => Err("no model loaded"),
+                    None => Err(Refusal::NoModel),
                     Some(p) => match p.policy.set_metric(&m) {
                         Ok(()) => {
                             if self.has_q {
@@ -445,14 +234,14 @@ impl Controller {
                             }
                             Ok("metric set")
                         }
-                        Err(_) => Err("metric dimension differs from the model's state"),
+                        Err(_) => Err(Refusal::MetricDimension),
                     },
                 };
                 (r, Some(Garbage::Metric(m)))
             }
             RtCommand::Swap(new) => {
                 if new.policy.dofs() != self.dofs {
-                    return (Err("model DoF count differs from the robot's"), Some(Garbage::Policy(new)));
+                    return (Err(Refusal::ModelDofs), Some(Garbage::Policy(new)));
                 }
                 let old = self.policy.replace(new);
                 self.telemetry.model_generation += 1;
@@ -480,30 +269,30 @@ impl Controller {
 
     /// What a start and a homing share: a q and a commanding robot, then the blend
     /// restarted at q with its output at phase 0 (its start pose) in `out`.
-    fn rewind_at_q(&mut self) -> Result<(), &'static str> {
+    fn rewind_at_q(&mut self) -> Result<(), Refusal> {
         if !self.has_q {
-            return Err("no environment state received yet");
+            return Err(Refusal::NoEnvState);
         }
         if !self.robot_commanding {
-            return Err("the robot is not in command mode (yet)");
+            return Err(Refusal::RobotNotCommanding);
         }
-        let Some(p) = self.policy.as_mut() else { return Err("no model loaded") };
+        let Some(p) = self.policy.as_mut() else { return Err(Refusal::NoModel) };
         if p.policy.restart(&self.q[..self.q_dim]).is_err() || p.policy.evaluate(&mut p.out).is_err() {
-            return Err("the policy cannot start at this state");
+            return Err(Refusal::CannotStartHere);
         }
         Ok(())
     }
 
     fn start(&mut self) -> CommandResult {
         match self.state {
-            ControllerState::Idle => return Err("no model loaded"),
-            ControllerState::Fault => return Err("in fault: reset first"),
-            ControllerState::Running | ControllerState::Stopping => return Err("already running"),
-            ControllerState::Homing => return Err("homing: wait for ready"),
+            ControllerState::Idle => return Err(Refusal::NoModel),
+            ControllerState::Fault => return Err(Refusal::InFault),
+            ControllerState::Running | ControllerState::Stopping => return Err(Refusal::AlreadyRunning),
+            ControllerState::Homing => return Err(Refusal::Homing),
             ControllerState::Ready | ControllerState::Done => {}
         }
         self.rewind_at_q()?;
-        let Some(p) = self.policy.as_ref() else { return Err("no model loaded") };
+        let Some(p) = self.policy.as_ref() else { return Err(Refusal::NoModel) };
         // Bumpless: start from the command the robot is tracking now — position *and*
         // velocity (a start right after Done may come while still braking); the offset to
         // the blend's start fades out. (Starting from the measured pose instead would jump
@@ -525,14 +314,14 @@ impl Controller {
     /// demonstrations did (roll-outs independent of each other).
     fn home(&mut self) -> CommandResult {
         match self.state {
-            ControllerState::Idle => return Err("no model loaded"),
-            ControllerState::Fault => return Err("in fault: reset first"),
-            ControllerState::Running | ControllerState::Stopping => return Err("running: stop first"),
+            ControllerState::Idle => return Err(Refusal::NoModel),
+            ControllerState::Fault => return Err(Refusal::InFault),
+            ControllerState::Running | ControllerState::Stopping => return Err(Refusal::RunningStopFirst),
             ControllerState::Homing => return Ok("already homing"),
             ControllerState::Ready | ControllerState::Done => {}
         }
         self.rewind_at_q()?;
-        let Some(p) = self.policy.as_ref() else { return Err("no model loaded") };
+        let Some(p) = self.policy.as_ref() else { return Err(Refusal::NoModel) };
         for j in 0..self.dofs {
             self.home_to[j] = p.out.y[j].clamp(self.params.limits.pos_min[j], self.params.limits.pos_max[j]);
         }
@@ -620,47 +409,18 @@ impl Controller {
     }
 
     /// One tick of `dt` \[s\] at controller time `now_ns`. Allocation-free; never panics.
+    /// Its phases, in order: read the robot, take the newest valid env update, compute the
+    /// desired setpoint (the blend, a homing path, or a brake), limit it, send it.
     pub fn tick(&mut self, dt: f64, now_ns: u64, env: &mut dyn EnvSource, robot: &mut dyn RobotLink) -> TickReport {
         let mut report = TickReport::default();
         let dt = if dt.is_finite() && dt > 0.0 { dt.min(0.1) } else { 1e-3 };
         self.last_dt = dt;
         self.telemetry.tick += 1;
 
-        let measurement = robot.try_measure(&mut self.measured[..self.dofs]);
-        match measurement {
-            Ok(()) => {
-                if !self.initialised || self.measured[..self.dofs].iter().any(|v| !v.is_finite()) {
-                    match self.measured[..self.dofs].iter().position(|v| !v.is_finite()) {
-                        None => {
-                            self.hold_at_measured();
-                            self.initialised = true;
-                        }
-                        Some(j) => self.fault(&mut report, FaultCode::NonFiniteMeasurement, Some(j)),
-                    }
-                }
-            }
-            // Before the first measurement there is no link to lose: wait, don't fault.
-            Err(e) if self.initialised => self.fault(&mut report, e.fault_code(), None),
-            Err(_) => {}
-        }
-        self.robot_commanding = robot.is_commanding();
-        if matches!(self.state, ControllerState::Running | ControllerState::Stopping | ControllerState::Homing)
-            && !self.robot_commanding
-        {
-            self.fault(&mut report, FaultCode::NotCommanding, None); // FRI dropped to monitor mode under us
-        }
-        // Whenever the robot does not execute our commands (FRI monitor mode), mirror the
-        // measured pose (FRI's rule in monitor mode): never command the robot back to a
-        // setpoint computed before it was moved in MON. In Fault while it does execute them,
-        // brake the command it tracks instead (below): the measured pose lags the command
-        // (2v/ω, 16 ms of travel in lwr-sim's 20 Hz joints), so holding it would step the
-        // command back by the lag.
-        if !self.robot_commanding && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
-            self.hold_at_measured();
-        }
+        let measured = self.read_robot(robot, &mut report);
         // The brake advances one step per measurement: a robot that stalled (none arrives)
         // resumes from the command it last received, not from one braked on meanwhile.
-        let frozen = self.state == ControllerState::Fault && self.robot_commanding && measurement.is_err();
+        let frozen = self.state == ControllerState::Fault && self.robot_commanding && !measured;
         if let Some(u) = self.take_env(env) {
             self.pending_stamp_ns = u.stamp_ns;
             report.env_applied = Some(u);
@@ -670,83 +430,18 @@ impl Controller {
         }
 
         // Desired setpoint.
-        let mut moving = false;
-        if self.state == ControllerState::Running {
-            let mut stepped = Err(FaultCode::BlendStep);
-            if let Some(p) = self.policy.as_mut() {
-                if let Err(e) = p.policy.step(dt, &mut p.out) {
-                    stepped = Err(match e {
-                        BlendError::NonFiniteOutput => FaultCode::NonFiniteBlend,
-                        _ => FaultCode::BlendStep,
-                    });
-                } else {
-                    self.t_run += dt;
-                    let u = (self.t_run / self.params.start_blend.max(1e-9)).min(1.0);
-                    let fade = 1.0 - reblend_maths::trajectory::min_jerk(u);
-                    for j in 0..self.dofs {
-                        self.target[j] = p.out.y[j] + self.offset[j] * fade;
-                    }
-                    // Done when converged, not at phase 1: the weights may still glide (the
-                    // DMPs hold at their goals meanwhile), and the final pose is the static
-                    // blend's at the last q.
-                    stepped = Ok(u >= 1.0 && p.policy.is_settled(&p.out));
-                }
-            }
-            match stepped {
-                Ok(finished) => {
-                    moving = true;
-                    if finished {
-                        self.state = ControllerState::Done;
-                    }
-                }
-                Err(code) => self.fault(&mut report, code, None),
-            }
-        }
-        if self.state == ControllerState::Homing && self.home_braking {
-            self.brake_targets(dt);
-            moving = true;
-            if self.velocity[..self.dofs].iter().all(|v| v.abs() < 1e-9) {
-                self.begin_home_path();
-            }
-        } else if self.state == ControllerState::Homing {
-            self.t_run += dt;
-            let u = (self.t_run / self.home_duration).min(1.0);
-            let s = reblend_maths::trajectory::min_jerk(u);
-            for j in 0..self.dofs {
-                self.target[j] = self.home_from[j] + (self.home_to[j] - self.home_from[j]) * s;
-            }
-            moving = true;
-            if u >= 1.0 && self.velocity[..self.dofs].iter().all(|v| v.abs() < 1e-9) {
-                self.state = ControllerState::Ready;
-            }
-        }
+        let moving = self.step_blend(dt, &mut report) | self.step_homing(dt);
         if !moving && !frozen {
             self.brake_targets(dt);
         }
-        if self.state == ControllerState::Stopping && self.velocity[..self.dofs].iter().all(|v| v.abs() < 1e-9) {
+        if self.state == ControllerState::Stopping && self.at_rest() {
             self.state = ControllerState::Ready;
         }
 
         // Limit. The command state before this tick's step is kept: a send that fails did
         // not reach the robot, which goes on from the command it last received.
-        let (sent_setpoint, sent_velocity, sent_velocity_dt) = (self.setpoint, self.velocity, self.velocity_dt);
-        let mut limited = false;
-        if !frozen {
-            for j in 0..self.dofs {
-                let (p, v) = self.params.limits.step(
-                    j,
-                    self.setpoint[j],
-                    self.velocity[j],
-                    self.target[j],
-                    dt,
-                    self.velocity_dt,
-                );
-                limited |= (p - self.target[j]).abs() > 1e-9;
-                self.setpoint[j] = p;
-                self.velocity[j] = v;
-            }
-            self.velocity_dt = dt;
-        }
+        let before = (self.setpoint, self.velocity, self.velocity_dt);
+        let limited = !frozen && self.limit_step(dt);
 
         // Send (in Fault too: holding is a command as well).
         robot.set_moving(self.state == ControllerState::Running);
@@ -754,9 +449,7 @@ impl Controller {
             && match robot.try_send(&self.setpoint[..self.dofs], now_ns) {
                 Ok(()) => true,
                 Err(e) => {
-                    self.setpoint = sent_setpoint;
-                    self.velocity = sent_velocity;
-                    self.velocity_dt = sent_velocity_dt;
+                    (self.setpoint, self.velocity, self.velocity_dt) = before;
                     self.fault(&mut report, e.fault_code(), None);
                     false
                 }
@@ -774,6 +467,130 @@ impl Controller {
         self.pending_stamp_ns = 0;
         self.fill_telemetry();
         report
+    }
+
+    /// The tick's first phase: the robot's measurement (a lost link or a non-finite joint
+    /// faults; the first one initialises the hold) and whether it executes our commands.
+    /// True when a measurement came.
+    fn read_robot(&mut self, robot: &mut dyn RobotLink, report: &mut TickReport) -> bool {
+        let measurement = robot.try_measure(&mut self.measured[..self.dofs]);
+        match measurement {
+            Ok(()) => {
+                if !self.initialised || self.measured[..self.dofs].iter().any(|v| !v.is_finite()) {
+                    match self.measured[..self.dofs].iter().position(|v| !v.is_finite()) {
+                        None => {
+                            self.hold_at_measured();
+                            self.initialised = true;
+                        }
+                        Some(j) => self.fault(report, FaultCode::NonFiniteMeasurement, Some(j)),
+                    }
+                }
+            }
+            // Before the first measurement there is no link to lose: wait, don't fault.
+            Err(e) if self.initialised => self.fault(report, e.fault_code(), None),
+            Err(_) => {}
+        }
+        self.robot_commanding = robot.is_commanding();
+        if matches!(self.state, ControllerState::Running | ControllerState::Stopping | ControllerState::Homing)
+            && !self.robot_commanding
+        {
+            self.fault(report, FaultCode::NotCommanding, None); // FRI dropped to monitor mode under us
+        }
+        // Whenever the robot does not execute our commands (FRI monitor mode), mirror the
+        // measured pose (FRI's rule in monitor mode): never command the robot back to a
+        // setpoint computed before it was moved in MON. In Fault while it does execute them,
+        // brake the command it tracks instead (below): the measured pose lags the command
+        // (2v/ω, 16 ms of travel in lwr-sim's 20 Hz joints), so holding it would step the
+        // command back by the lag.
+        if !self.robot_commanding && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
+            self.hold_at_measured();
+        }
+        measurement.is_ok()
+    }
+
+    /// Running: one step of the blend, faded in from the start offset over `start_blend`;
+    /// Done once it converged. True when it moved the target.
+    fn step_blend(&mut self, dt: f64, report: &mut TickReport) -> bool {
+        if self.state != ControllerState::Running {
+            return false;
+        }
+        let mut stepped = Err(FaultCode::BlendStep);
+        if let Some(p) = self.policy.as_mut() {
+            if let Err(e) = p.policy.step(dt, &mut p.out) {
+                stepped = Err(match e {
+                    BlendError::NonFiniteOutput => FaultCode::NonFiniteBlend,
+                    _ => FaultCode::BlendStep,
+                });
+            } else {
+                self.t_run += dt;
+                let u = (self.t_run / self.params.start_blend.max(1e-9)).min(1.0);
+                let fade = 1.0 - reblend_maths::trajectory::min_jerk(u);
+                for j in 0..self.dofs {
+                    self.target[j] = p.out.y[j] + self.offset[j] * fade;
+                }
+                // Done when converged, not at phase 1: the weights may still glide (the
+                // DMPs hold at their goals meanwhile), and the final pose is the static
+                // blend's at the last q.
+                stepped = Ok(u >= 1.0 && p.policy.is_settled(&p.out));
+            }
+        }
+        match stepped {
+            Ok(finished) => {
+                if finished {
+                    self.state = ControllerState::Done;
+                }
+                true
+            }
+            Err(code) => {
+                self.fault(report, code, None);
+                false
+            }
+        }
+    }
+
+    /// Homing: brake to rest, then follow the minimum-jerk path to the start pose; Ready at
+    /// its end. True when it moved the target.
+    fn step_homing(&mut self, dt: f64) -> bool {
+        if self.state != ControllerState::Homing {
+            return false;
+        }
+        if self.home_braking {
+            self.brake_targets(dt);
+            if self.at_rest() {
+                self.begin_home_path();
+            }
+            return true;
+        }
+        self.t_run += dt;
+        let u = (self.t_run / self.home_duration).min(1.0);
+        let s = reblend_maths::trajectory::min_jerk(u);
+        for j in 0..self.dofs {
+            self.target[j] = self.home_from[j] + (self.home_to[j] - self.home_from[j]) * s;
+        }
+        if u >= 1.0 && self.at_rest() {
+            self.state = ControllerState::Ready;
+        }
+        true
+    }
+
+    /// Every joint's commanded velocity is (numerically) zero.
+    fn at_rest(&self) -> bool {
+        self.velocity[..self.dofs].iter().all(|v| v.abs() < 1e-9)
+    }
+
+    /// Steps the setpoint toward the target within the joint limits; true when a limit
+    /// changed the step.
+    fn limit_step(&mut self, dt: f64) -> bool {
+        let mut limited = false;
+        for j in 0..self.dofs {
+            let (p, v) =
+                self.params.limits.step(j, self.setpoint[j], self.velocity[j], self.target[j], dt, self.velocity_dt);
+            limited |= (p - self.target[j]).abs() > 1e-9;
+            self.setpoint[j] = p;
+            self.velocity[j] = v;
+        }
+        self.velocity_dt = dt;
+        limited
     }
 
     fn fill_telemetry(&mut self) {

@@ -7,8 +7,8 @@
 //! `$FRI_FRM_INT[1]` (the simulator crate emulates the KRL side).
 //!
 //! The FRI semantics live once, in [`FriLink`]; how the bytes travel is a [`FrameTransport`]:
-//! UDP datagrams ([`UdpTransport`], the real robot's wire) or iceoryx2 shared memory
-//! ([`crate::iox_link`], the same bytes as payload). Both decode with the same codec,
+//! UDP datagrams ([`UdpTransport`], the real robot's wire) or iceoryx2 blackboard entries
+//! ([`crate::board_link`], the same bytes as payload). Both decode with the same codec,
 //! so both validate the same way. The RT-thread side of either allocates nothing: fixed
 //! buffers, `ppoll` for the timeout (nanosecond resolution; `SO_RCVTIMEO` rounds up to the
 //! kernel tick).

@@ -23,15 +23,17 @@
 
 pub mod alloc;
 pub mod board_link;
+pub mod command;
 pub mod controller;
 pub mod fri_link;
+pub mod link;
 pub mod record;
 pub mod run;
 pub mod timer;
 
 pub use controller::{
     CommandResult, Controller, ControllerParams, EnvSource, Garbage, LinkCounters, LinkError, LoopbackLink,
-    PreparedPolicy, RobotLink, RtCommand, TickReport,
+    PreparedPolicy, Refusal, RobotLink, RtCommand, TickReport,
 };
 pub use fri_link::{FriLink, FriUdpLink};
 pub use reblend_ipc::{FaultCause, FaultCode};

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crate::alloc;
-use crate::controller::{CommandResult, Controller, EnvSource, Garbage, RobotLink, RtCommand};
+use crate::controller::{CommandResult, Controller, EnvSource, Garbage, RobotLink, RtCommand, TickReport};
 use crate::record::{RecordEvent, Tap};
 use crate::timer::{DeadlineTimer, Wake};
 use reblend_config::daemon::Pacing;
@@ -161,6 +161,74 @@ fn at_boundary(ctl: &mut Controller, ports: &mut LoopPorts, recording: &mut bool
     }
 }
 
+/// Paced by the robot, the wait for its measurement, which is the clock: the tick was due
+/// when the robot sent it (its stamp, on this host's clock, when it has one: lwr-sim), else
+/// one period after the previous wake-up. A timeout is a fault (the controller sees no
+/// fresh measurement). Measurements the robot sent that this loop never saw count as
+/// missed periods, and the tick steps the time they took. While the robot is silent, the
+/// commands that come are answered every COMMAND_SLICE_NS (a stalled robot must not stall
+/// a client's reset for the whole robot.timeout); they apply before the next tick all the
+/// same.
+fn wait_for_robot(
+    ctl: &mut Controller,
+    robot: &mut dyn RobotLink,
+    ports: &mut LoopPorts,
+    recording: &mut bool,
+    last_woke: &mut u64,
+    period_ns: u64,
+) -> Wake {
+    let fresh = loop {
+        match robot.wait_for_measurement_until(monotonic_ns() + COMMAND_SLICE_NS) {
+            Ok(true) => break true,
+            Ok(false) => at_boundary(ctl, ports, recording),
+            Err(_) => break false,
+        }
+    };
+    let woke = monotonic_ns();
+    let due = match robot.measurement_age_ns(woke) {
+        Some(age) if fresh => woke - age,
+        _ => (*last_woke + period_ns).min(woke), // no fresh stamp: not the last one's
+    };
+    *last_woke = woke;
+    let missed = if fresh { robot.periods_missed() } else { 0 };
+    Wake { deadline_ns: due, woke_ns: woke, missed }
+}
+
+/// Records one tick: the env update it applied, then what it measured and commanded.
+fn record_tick(rec: &mut RecordPorts, t: &Telemetry, report: &TickReport, dt: f64, tap: &Tap<'_>) {
+    if let Some(u) = report.env_applied {
+        rec.push(RecordEvent::Env { tick: t.tick, seq: u.seq, stamp_ns: u.stamp_ns, dim: u.dim, q: u.q });
+    }
+    rec.push(RecordEvent::Tick {
+        tick: t.tick,
+        dt,
+        link: tap.link,
+        send: tap.send,
+        commanding: tap.inner.is_commanding(),
+        measured: tap.measured,
+        setpoint: t.setpoint,
+        state: t.state,
+        phase: t.phase,
+        top_index: t.top_index,
+        top_weight: t.top_weight,
+        top_target: t.top_target,
+    });
+}
+
+/// A shutdown while running stops the movement before the next tick, like a client's stop,
+/// and is recorded as one: a replay of a run that ended in a shutdown stops where it did.
+fn stop_for_shutdown(ctl: &mut Controller, ports: &mut LoopPorts, recording: bool) {
+    let tick = ctl.telemetry().tick + 1;
+    let (result, _) = ctl.command(RtCommand::Stop);
+    if recording && let (Some(rec), Some(mut e)) = (ports.record.as_mut(), RecordEvent::command(&RtCommand::Stop, tick))
+    {
+        if let RecordEvent::Command { ok, .. } = &mut e {
+            *ok = result.is_ok();
+        }
+        rec.push(e);
+    }
+}
+
 /// How a [`run_loop`] ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LoopEnd {
@@ -196,32 +264,7 @@ pub fn run_loop(
     loop {
         let wake = match settings.pacing {
             Pacing::Timer => timer.wait(),
-            Pacing::Robot => {
-                // The robot's measurement is the clock: the tick was due when the robot
-                // sent it (its stamp, on this host's clock, when it has one: lwr-sim),
-                // else one period after the previous wake-up. A timeout is a fault (the
-                // controller sees no fresh measurement).
-                // Measurements the robot sent that this loop never saw count as missed
-                // periods, and the tick steps the time they took.
-                // While the robot is silent, the commands that come are answered every
-                // COMMAND_SLICE_NS (a stalled robot must not stall a client's reset for
-                // the whole robot.timeout); they apply before the next tick all the same.
-                let fresh = loop {
-                    match robot.wait_for_measurement_until(monotonic_ns() + COMMAND_SLICE_NS) {
-                        Ok(true) => break true,
-                        Ok(false) => at_boundary(ctl, ports, &mut recording),
-                        Err(_) => break false,
-                    }
-                };
-                let woke = monotonic_ns();
-                let due = match robot.measurement_age_ns(woke) {
-                    Some(age) if fresh => woke - age,
-                    _ => (last_woke + period_ns).min(woke), // no fresh stamp: not the last one's
-                };
-                last_woke = woke;
-                let missed = if fresh { robot.periods_missed() } else { 0 };
-                Wake { deadline_ns: due, woke_ns: woke, missed }
-            }
+            Pacing::Robot => wait_for_robot(ctl, robot, ports, &mut recording, &mut last_woke, period_ns),
         };
         let t0 = monotonic_ns();
         ticks += 1;
@@ -244,24 +287,7 @@ pub fn run_loop(
         let report = ctl.tick(tick_dt, t0, &mut RingEnv(&mut ports.env), &mut tap);
         let t1 = monotonic_ns();
         if recording && let Some(rec) = ports.record.as_mut() {
-            let t = ctl.telemetry();
-            if let Some(u) = report.env_applied {
-                rec.push(RecordEvent::Env { tick: t.tick, seq: u.seq, stamp_ns: u.stamp_ns, dim: u.dim, q: u.q });
-            }
-            rec.push(RecordEvent::Tick {
-                tick: t.tick,
-                dt: tick_dt,
-                link: tap.link,
-                send: tap.send,
-                commanding: tap.inner.is_commanding(),
-                measured: tap.measured,
-                setpoint: t.setpoint,
-                state: t.state,
-                phase: t.phase,
-                top_index: t.top_index,
-                top_weight: t.top_weight,
-                top_target: t.top_target,
-            });
+            record_tick(rec, ctl.telemetry(), &report, tick_dt, &tap);
         }
         {
             let t = ctl.telemetry_mut();
@@ -293,19 +319,7 @@ pub fn run_loop(
         if shutdown.load(Ordering::Relaxed) {
             let since = *stopping_since.get_or_insert(ticks);
             if ctl.state() == ControllerState::Running {
-                // Applied before the next tick, like a client's stop, and recorded as one:
-                // a replay of a run that ended in a shutdown must stop where it did.
-                let tick = ctl.telemetry().tick + 1;
-                let (result, _) = ctl.command(RtCommand::Stop);
-                if recording
-                    && let (Some(rec), Some(mut e)) =
-                        (ports.record.as_mut(), RecordEvent::command(&RtCommand::Stop, tick))
-                {
-                    if let RecordEvent::Command { ok, .. } = &mut e {
-                        *ok = result.is_ok();
-                    }
-                    rec.push(e);
-                }
+                stop_for_shutdown(ctl, ports, recording);
             }
             let still = ctl.state() != ControllerState::Stopping;
             if still || (ticks - since) as f64 * dt > settings.stop_within_s {
