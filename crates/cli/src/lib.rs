@@ -7,4 +7,5 @@ pub mod args;
 pub mod child;
 pub mod lab;
 pub mod online;
+pub mod process;
 pub mod record_cmd;

@@ -5,7 +5,7 @@ use std::ffi::OsString;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use reblend_cli::{lab, online, record_cmd};
+use reblend_cli::{lab, online, process, record_cmd};
 
 /// Reactive, task-specific manipulation by metric-weighted blending of demonstrated
 /// movement primitives (Hangl et al., ICAR 2015).
@@ -91,12 +91,7 @@ fn schema(a: SchemaArgs) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    // A closed stdout (`reblend status --json | head -1`) ends the process quietly, as it
-    // does any Unix filter, instead of panicking in println!.
-    // SAFETY: signal() with SIG_DFL installs no handler code; nothing else is running yet.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
+    process::quiet_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Lab(args) => return lab::forward(&args),
@@ -116,11 +111,5 @@ fn main() -> ExitCode {
         Command::Record(c) => record_cmd::record(c),
         Command::Replay(a) => record_cmd::replay(a),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    process::exit_code(result)
 }

@@ -281,6 +281,172 @@ pub struct Config {
     pub models: ModelLimits,
 }
 
+/// `realtime.cpu_dma_latency_us`: "auto" (held with SCHED_FIFO), -1 (none) or a bound in µs.
+fn cpu_latency(raw: &Option<RawLatency>) -> Result<CpuLatency, String> {
+    Ok(match raw {
+        None => CpuLatency::WithFifo,
+        Some(RawLatency::Word(w)) if w == "auto" => CpuLatency::WithFifo,
+        Some(RawLatency::Us(-1)) => CpuLatency::Off,
+        Some(RawLatency::Us(us @ 0..=1_000_000)) => CpuLatency::Hold(*us as u32),
+        Some(RawLatency::Us(us)) => {
+            return Err(format!(
+                "realtime.cpu_dma_latency_us = {us}: must be \"auto\", -1 (no request) or 0..1000000 µs"
+            ));
+        }
+        Some(RawLatency::Word(w)) => {
+            return Err(format!(
+                "realtime.cpu_dma_latency_us = {w:?}: must be \"auto\", -1 (no request) or 0..1000000 µs"
+            ));
+        }
+    })
+}
+
+/// `robot.link`, which must fit `loop.pacing`: the FRI links are the clock master.
+fn robot_link(name: Option<&str>, pacing: Pacing) -> Result<Link, String> {
+    let link = match name.unwrap_or("loopback") {
+        "loopback" => Link::Loopback,
+        other => match LinkKind::parse(other) {
+            Some(LinkKind::FriUdp) => Link::FriUdp,
+            Some(LinkKind::Iceoryx2Board) => Link::Iceoryx2Board,
+            None if LinkKind::removed(other).is_some() => {
+                return Err(format!("robot.link = {other:?}: {}", LinkKind::removed(other).unwrap_or_default()));
+            }
+            None => {
+                return Err(format!("robot.link = {other:?}: expected {}", LinkKind::expected(&["loopback"])));
+            }
+        },
+    };
+    match (link, pacing) {
+        (Link::FriUdp | Link::Iceoryx2Board, Pacing::Timer) => {
+            return Err(format!(
+                "robot.link = {:?} needs loop.pacing = \"robot\": the robot is the clock master",
+                name.unwrap_or_default()
+            ));
+        }
+        (Link::Loopback, Pacing::Robot) => {
+            return Err(
+                "loop.pacing = \"robot\" needs a robot with a clock: robot.link = \"iceoryx2-board\" or \"fri-udp\""
+                    .into(),
+            );
+        }
+        _ => {}
+    }
+    Ok(link)
+}
+
+/// `robot.fri_address` (reblendd's) and `robot.krc_address` (the robot's): distinct, the
+/// robot's a real address.
+fn fri_addresses(robot: &RawRobot) -> Result<(std::net::SocketAddr, std::net::SocketAddr), String> {
+    let fri_text = robot.fri_address.as_deref().unwrap_or("127.0.0.1:49938");
+    let fri_address: std::net::SocketAddr = fri_text
+        .parse()
+        .map_err(|_| format!("robot.fri_address = {fri_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49938\""))?;
+    let krc_text = robot.krc_address.as_deref().unwrap_or("127.0.0.1:49939");
+    let krc_address: std::net::SocketAddr = krc_text
+        .parse()
+        .map_err(|_| format!("robot.krc_address = {krc_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49939\""))?;
+    if krc_address.port() == 0 || krc_address.ip().is_unspecified() {
+        return Err(format!(
+            "robot.krc_address = {krc_text:?}: give the robot's own IP and port (the remote answers that address only)"
+        ));
+    }
+    if krc_address == fri_address {
+        return Err(format!(
+            "robot.krc_address = robot.fri_address = {krc_text:?}: the robot and reblendd need an address each (reblendd would answer itself)"
+        ));
+    }
+    Ok((fri_address, krc_address))
+}
+
+/// `robot.home_deg` and the `[limits]` \[deg\], checked against the LWR 4+'s and each
+/// other, as the home pose \[deg\] and the limits \[rad\].
+fn home_and_limits(robot: &RawRobot, lim: &RawLimits) -> Result<([f64; 7], JointLimits), String> {
+    let d2r = std::f64::consts::PI / 180.0;
+    let home = seven("robot.home_deg", robot.home_deg.clone(), reblend_lwr::HOME_DEG, false)?;
+    let lwr = JointLimits::lwr4(0.0);
+    let r2d = |a: [f64; MAX_DOF]| -> [f64; 7] { std::array::from_fn(|j| a[j] / d2r) };
+    let pos = seven("limits.position_deg", lim.position_deg.clone(), r2d(lwr.pos_max), true)?;
+    let vel = seven("limits.velocity_deg_s", lim.velocity_deg_s.clone(), r2d(lwr.vel_max), true)?;
+    let acc = seven("limits.acceleration_deg_s2", lim.acceleration_deg_s2.clone(), [300.0; 7], true)?;
+    // Never beyond the hardware: a setting may only tighten the LWR 4+'s limits.
+    for j in 0..7 {
+        let checks = [
+            ("limits.position_deg", pos[j], LWR4_POSITION_DEG[j], "°", "its joint range"),
+            ("limits.velocity_deg_s", vel[j], LWR4_VELOCITY_DEG_S[j], " °/s", "the KUKA manual's velocity"),
+            ("limits.acceleration_deg_s2", acc[j], ACCELERATION_CAP_DEG_S2, " °/s²", "reblend's assumed cap"),
+        ];
+        for (key, v, hw, unit, what) in checks {
+            if v > hw {
+                return Err(format!(
+                    "{key}[{j}] = {v}{unit} exceeds the LWR 4+'s {hw}{unit} ({what}; fri-lwr-facts §3.3): a setting may only tighten it"
+                ));
+            }
+        }
+    }
+    let mut limits = JointLimits::lwr4(0.0);
+    for j in 0..7 {
+        limits.pos_min[j] = -pos[j] * d2r;
+        limits.pos_max[j] = pos[j] * d2r;
+        limits.vel_max[j] = vel[j] * d2r;
+        limits.acc_max[j] = acc[j] * d2r;
+        if home[j].abs() > pos[j] {
+            // The default limits come from radians: 119.99999999999999° reads as 120.
+            let limit = (pos[j] * 1e6).round() / 1e6;
+            return Err(format!("robot.home_deg[{j}] = {} lies outside limits.position_deg ±{limit}", home[j]));
+        }
+    }
+    Ok((home, limits))
+}
+
+/// `blend.alpha_s`: "auto", "model" or a rate in (0, 1000] 1/s.
+fn alpha_s_setting(raw: &Option<toml::Value>) -> Result<AlphaS, String> {
+    Ok(match raw {
+        None => AlphaS::Auto,
+        Some(toml::Value::String(s)) if s == "auto" => AlphaS::Auto,
+        Some(toml::Value::String(s)) if s == "model" => AlphaS::Model,
+        Some(v) => match v.as_float().or_else(|| v.as_integer().map(|i| i as f64)) {
+            Some(a) if a.is_finite() && a > 0.0 && a <= 1000.0 => AlphaS::Fixed(a),
+            _ => {
+                return Err(format!("blend.alpha_s = {v}: expected \"auto\", \"model\" or a number in (0, 1000] 1/s"));
+            }
+        },
+    })
+}
+
+/// `[models]`: what a model file may be, and how long its load may take.
+fn model_limits(m: &RawModels) -> Result<ModelLimits, String> {
+    let max_file_mib = m.max_file_mib.unwrap_or(16.0);
+    if !(max_file_mib.is_finite() && max_file_mib > 0.0 && max_file_mib <= 256.0) {
+        return Err(format!("models.max_file_mib = {max_file_mib}: must be in (0, 256] MiB"));
+    }
+    let max_entries = m.max_entries.unwrap_or(1000);
+    if !(1..=100_000).contains(&max_entries) {
+        return Err(format!("models.max_entries = {max_entries}: must be 1..100000"));
+    }
+    let max_basis = m.max_basis.unwrap_or(500);
+    if !(2..=reblend_maths::dmp::MAX_BASIS as u64).contains(&max_basis) {
+        return Err(format!("models.max_basis = {max_basis}: must be 2..{}", reblend_maths::dmp::MAX_BASIS));
+    }
+    let tick_budget = m.tick_budget.unwrap_or(0.5);
+    if !(tick_budget.is_finite() && tick_budget > 0.0 && tick_budget <= 1.0) {
+        return Err(format!("models.tick_budget = {tick_budget}: must be a share of the period in (0, 1]"));
+    }
+    let load_timeout =
+        parse_duration(m.load_timeout.as_deref().unwrap_or("10s")).map_err(|e| format!("models.load_timeout: {e}"))?;
+    // Below the clients' wait for a load's reply (reblend_client::LOAD_TIMEOUT, 25 s), so
+    // a client hears how a load ended rather than "not answering".
+    if load_timeout < Duration::from_millis(100) || load_timeout > Duration::from_secs(20) {
+        return Err(format!("models.load_timeout = {load_timeout:?}: must be between 100 ms and 20 s"));
+    }
+    Ok(ModelLimits {
+        max_file_bytes: (max_file_mib * 1048576.0) as u64,
+        max_entries: max_entries as usize,
+        max_basis: max_basis as usize,
+        tick_budget,
+        load_timeout,
+    })
+}
+
 fn seven(key: &str, v: Option<Vec<f64>>, default: [f64; 7], positive: bool) -> Result<[f64; 7], String> {
     let Some(v) = v else { return Ok(default) };
     if v.len() != 7 {
@@ -343,68 +509,9 @@ impl Config {
             p => return Err(format!("realtime.fifo_priority = {p}: must be 0 (SCHED_OTHER) or 1..99")),
         };
         let cpu = crate::cpu_setting(raw.realtime.cpu.unwrap_or(-1))?;
-        let cpu_dma_latency_us = match &raw.realtime.cpu_dma_latency_us {
-            None => CpuLatency::WithFifo,
-            Some(RawLatency::Word(w)) if w == "auto" => CpuLatency::WithFifo,
-            Some(RawLatency::Us(-1)) => CpuLatency::Off,
-            Some(RawLatency::Us(us @ 0..=1_000_000)) => CpuLatency::Hold(*us as u32),
-            Some(RawLatency::Us(us)) => {
-                return Err(format!(
-                    "realtime.cpu_dma_latency_us = {us}: must be \"auto\", -1 (no request) or 0..1000000 µs"
-                ));
-            }
-            Some(RawLatency::Word(w)) => {
-                return Err(format!(
-                    "realtime.cpu_dma_latency_us = {w:?}: must be \"auto\", -1 (no request) or 0..1000000 µs"
-                ));
-            }
-        };
-        let link = match raw.robot.link.as_deref().unwrap_or("loopback") {
-            "loopback" => Link::Loopback,
-            other => match LinkKind::parse(other) {
-                Some(LinkKind::FriUdp) => Link::FriUdp,
-                Some(LinkKind::Iceoryx2Board) => Link::Iceoryx2Board,
-                None if LinkKind::removed(other).is_some() => {
-                    return Err(format!("robot.link = {other:?}: {}", LinkKind::removed(other).unwrap_or_default()));
-                }
-                None => {
-                    return Err(format!("robot.link = {other:?}: expected {}", LinkKind::expected(&["loopback"])));
-                }
-            },
-        };
-        match (link, pacing) {
-            (Link::FriUdp | Link::Iceoryx2Board, Pacing::Timer) => {
-                return Err(format!(
-                    "robot.link = {:?} needs loop.pacing = \"robot\": the robot is the clock master",
-                    raw.robot.link.as_deref().unwrap_or_default()
-                ));
-            }
-            (Link::Loopback, Pacing::Robot) => {
-                return Err(
-                    "loop.pacing = \"robot\" needs a robot with a clock: robot.link = \"iceoryx2-board\" or \"fri-udp\""
-                        .into(),
-                );
-            }
-            _ => {}
-        }
-        let fri_text = raw.robot.fri_address.as_deref().unwrap_or("127.0.0.1:49938");
-        let fri_address: std::net::SocketAddr = fri_text
-            .parse()
-            .map_err(|_| format!("robot.fri_address = {fri_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49938\""))?;
-        let krc_text = raw.robot.krc_address.as_deref().unwrap_or("127.0.0.1:49939");
-        let krc_address: std::net::SocketAddr = krc_text
-            .parse()
-            .map_err(|_| format!("robot.krc_address = {krc_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49939\""))?;
-        if krc_address.port() == 0 || krc_address.ip().is_unspecified() {
-            return Err(format!(
-                "robot.krc_address = {krc_text:?}: give the robot's own IP and port (the remote answers that address only)"
-            ));
-        }
-        if krc_address == fri_address {
-            return Err(format!(
-                "robot.krc_address = robot.fri_address = {krc_text:?}: the robot and reblendd need an address each (reblendd would answer itself)"
-            ));
-        }
+        let cpu_dma_latency_us = cpu_latency(&raw.realtime.cpu_dma_latency_us)?;
+        let link = robot_link(raw.robot.link.as_deref(), pacing)?;
+        let (fri_address, krc_address) = fri_addresses(&raw.robot)?;
         let robot_timeout = parse_duration(raw.robot.timeout.as_deref().unwrap_or("10ms"))
             .map_err(|e| format!("robot.timeout: {e}"))?;
         if robot_timeout < Duration::from_millis(1) || robot_timeout > Duration::from_secs(1) {
@@ -416,54 +523,10 @@ impl Config {
             return Err(format!("robot.spin = {robot_spin:?}: at most 1 ms"));
         }
         let d2r = std::f64::consts::PI / 180.0;
-        let home = seven("robot.home_deg", raw.robot.home_deg, reblend_lwr::HOME_DEG, false)?;
-        let lwr = JointLimits::lwr4(0.0);
-        let r2d = |a: [f64; MAX_DOF]| -> [f64; 7] { std::array::from_fn(|j| a[j] / d2r) };
-        let pos = seven("limits.position_deg", raw.limits.position_deg, r2d(lwr.pos_max), true)?;
-        let vel = seven("limits.velocity_deg_s", raw.limits.velocity_deg_s, r2d(lwr.vel_max), true)?;
-        let acc = seven("limits.acceleration_deg_s2", raw.limits.acceleration_deg_s2, [300.0; 7], true)?;
-        // Never beyond the hardware: a setting may only tighten the LWR 4+'s limits.
-        for j in 0..7 {
-            let checks = [
-                ("limits.position_deg", pos[j], LWR4_POSITION_DEG[j], "°", "its joint range"),
-                ("limits.velocity_deg_s", vel[j], LWR4_VELOCITY_DEG_S[j], " °/s", "the KUKA manual's velocity"),
-                ("limits.acceleration_deg_s2", acc[j], ACCELERATION_CAP_DEG_S2, " °/s²", "reblend's assumed cap"),
-            ];
-            for (key, v, hw, unit, what) in checks {
-                if v > hw {
-                    return Err(format!(
-                        "{key}[{j}] = {v}{unit} exceeds the LWR 4+'s {hw}{unit} ({what}; fri-lwr-facts §3.3): a setting may only tighten it"
-                    ));
-                }
-            }
-        }
-        let mut limits = JointLimits::lwr4(0.0);
-        for j in 0..7 {
-            limits.pos_min[j] = -pos[j] * d2r;
-            limits.pos_max[j] = pos[j] * d2r;
-            limits.vel_max[j] = vel[j] * d2r;
-            limits.acc_max[j] = acc[j] * d2r;
-            if home[j].abs() > pos[j] {
-                // The default limits come from radians: 119.99999999999999° reads as 120.
-                let limit = (pos[j] * 1e6).round() / 1e6;
-                return Err(format!("robot.home_deg[{j}] = {} lies outside limits.position_deg ±{limit}", home[j]));
-            }
-        }
+        let (home, limits) = home_and_limits(&raw.robot, &raw.limits)?;
         let filter: WeightFilter =
             raw.blend.filter.as_deref().unwrap_or("second").parse().map_err(|e| format!("blend.filter: {e}"))?;
-        let alpha_s = match &raw.blend.alpha_s {
-            None => AlphaS::Auto,
-            Some(toml::Value::String(s)) if s == "auto" => AlphaS::Auto,
-            Some(toml::Value::String(s)) if s == "model" => AlphaS::Model,
-            Some(v) => match v.as_float().or_else(|| v.as_integer().map(|i| i as f64)) {
-                Some(a) if a.is_finite() && a > 0.0 && a <= 1000.0 => AlphaS::Fixed(a),
-                _ => {
-                    return Err(format!(
-                        "blend.alpha_s = {v}: expected \"auto\", \"model\" or a number in (0, 1000] 1/s"
-                    ));
-                }
-            },
-        };
+        let alpha_s = alpha_s_setting(&raw.blend.alpha_s)?;
         let limit_margin = raw.blend.limit_margin.unwrap_or(DEFAULT_LIMIT_MARGIN);
         if !(limit_margin.is_finite() && limit_margin > 0.0 && limit_margin <= 1.0) {
             return Err(format!("blend.limit_margin = {limit_margin}: must be in (0, 1]"));
@@ -487,37 +550,7 @@ impl Config {
                 "telemetry.rate_hz = {telemetry_hz}: must be positive and at most loop.rate_hz ({rate_hz})"
             ));
         }
-        let m = &raw.models;
-        let max_file_mib = m.max_file_mib.unwrap_or(16.0);
-        if !(max_file_mib.is_finite() && max_file_mib > 0.0 && max_file_mib <= 256.0) {
-            return Err(format!("models.max_file_mib = {max_file_mib}: must be in (0, 256] MiB"));
-        }
-        let max_entries = m.max_entries.unwrap_or(1000);
-        if !(1..=100_000).contains(&max_entries) {
-            return Err(format!("models.max_entries = {max_entries}: must be 1..100000"));
-        }
-        let max_basis = m.max_basis.unwrap_or(500);
-        if !(2..=reblend_maths::dmp::MAX_BASIS as u64).contains(&max_basis) {
-            return Err(format!("models.max_basis = {max_basis}: must be 2..{}", reblend_maths::dmp::MAX_BASIS));
-        }
-        let tick_budget = m.tick_budget.unwrap_or(0.5);
-        if !(tick_budget.is_finite() && tick_budget > 0.0 && tick_budget <= 1.0) {
-            return Err(format!("models.tick_budget = {tick_budget}: must be a share of the period in (0, 1]"));
-        }
-        let load_timeout = parse_duration(m.load_timeout.as_deref().unwrap_or("10s"))
-            .map_err(|e| format!("models.load_timeout: {e}"))?;
-        // Below the clients' wait for a load's reply (reblend_client::LOAD_TIMEOUT, 25 s), so
-        // a client hears how a load ended rather than "not answering".
-        if load_timeout < Duration::from_millis(100) || load_timeout > Duration::from_secs(20) {
-            return Err(format!("models.load_timeout = {load_timeout:?}: must be between 100 ms and 20 s"));
-        }
-        let models = ModelLimits {
-            max_file_bytes: (max_file_mib * 1048576.0) as u64,
-            max_entries: max_entries as usize,
-            max_basis: max_basis as usize,
-            tick_budget,
-            load_timeout,
-        };
+        let models = model_limits(&raw.models)?;
         let stats_dir = match raw.stats.dir.as_deref().unwrap_or("stats") {
             "" => None,
             d => Some(PathBuf::from(d)),

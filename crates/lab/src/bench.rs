@@ -19,28 +19,27 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use hdrhistogram::Histogram;
-use reblend_client::Daemon;
-use reblend_config::LinkKind;
-use reblend_ipc::{ControllerState, Telemetry};
 use reblend_stats::{self as stats, hgrm};
 
-use crate::configs;
-use reblend_cli::child::{Proc, spawn_logged};
-use reblend_cli::online::Target;
+use reblend_cli::child::spawn_logged;
 
+mod daemon;
+mod matrix;
 mod report;
+
+use matrix::selects;
+pub use matrix::{Kind, ModelKind, Scenario, scenarios};
 
 /// Set by SIGINT/SIGTERM: the harness stops after the current scenario's processes are
 /// ended, and reports what it has.
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
-/// Steal time [s] in a `/proc/stat` text: the hypervisor kept this VM's runnable vCPUs
+/// Steal time \[s\] in a `/proc/stat` text: the hypervisor kept this VM's runnable vCPUs
 /// off a CPU this long, summed over all vCPUs (the `cpu` line's 8th value, in `tick_hz`
 /// ticks). `None` if the line is missing or malformed.
 pub fn parse_steal(stat: &str, tick_hz: f64) -> Option<f64> {
@@ -103,146 +102,6 @@ pub struct BenchArgs {
     /// must be at least 1 s. One slice (the default) is one window per scenario.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=60))]
     slices: u32,
-}
-
-/// The model a daemon scenario runs.
-#[derive(Clone, Copy, PartialEq, Eq, Debug)]
-pub enum ModelKind {
-    /// The IK reaching model of lwr-sim (15 entries × 7 DoF × 30 basis).
-    Reach,
-    /// A generated database of 1000 entries × 7 DoF × 30 basis (the compute goal's size).
-    Db1000,
-}
-
-/// What a scenario runs.
-#[derive(Clone, Copy, PartialEq, Eq, Debug)]
-pub enum Kind {
-    /// cyclictest alone: the machine's floor.
-    Floor,
-    /// reblendd on its own timer with the loopback robot.
-    Loop(ModelKind),
-    /// reblendd paced by lwr-sim over a robot link.
-    Robot(LinkKind),
-}
-
-/// One run of the matrix.
-#[derive(Clone, Debug)]
-pub struct Scenario {
-    pub name: String,
-    pub kind: Kind,
-    /// Env updates per second from the streaming client.
-    pub rate: f64,
-    /// stress-ng --cpu 2 beside it.
-    pub load: bool,
-    /// SCHED_FIFO (else SCHED_OTHER).
-    pub fifo: bool,
-    /// Busy-wait for the answer instead of sleeping [µs]: reblendd's `robot.spin` (the
-    /// blackboard link's RT thread) and lwr-sim's `realtime.spin`; 0 = block.
-    pub spin_us: u32,
-    /// reblendd's `realtime.keep_awake`: SCHED_IDLE busy threads keep every vCPU from halting.
-    pub awake: bool,
-    /// reblendd's RT thread and lwr-sim's cycle thread pinned to one CPU (the last), so the
-    /// exchange never wakes another CPU.
-    pub one_cpu: bool,
-    /// The PM QoS request of 0 µs on `/dev/cpu_dma_latency` is held through the window:
-    /// by reblendd (`realtime.cpu_dma_latency_us = 0`, the `-qos` scenarios) or by cyclictest,
-    /// which holds it unless told `--laptop` (every floor but `floor-noqos`).
-    pub qos: bool,
-}
-
-fn rate_name(rate: f64) -> String {
-    if rate >= 1000.0 { format!("{}khz", rate / 1000.0) } else { format!("{rate}hz") }
-}
-
-/// The whole matrix, idle first, then under load.
-pub fn scenarios() -> Vec<Scenario> {
-    let s = |kind: Kind, rate: f64, load: bool, fifo: bool, spin_us: u32| {
-        let base = match kind {
-            Kind::Floor => "floor".to_string(),
-            Kind::Loop(ModelKind::Reach) => format!("loop-reach-{}", rate_name(rate)),
-            Kind::Loop(ModelKind::Db1000) => format!("loop-db1000-{}", rate_name(rate)),
-            Kind::Robot(link) => format!("{}-{}", link.name(), rate_name(rate)),
-        };
-        let name = format!(
-            "{base}{}{}{}",
-            if spin_us > 0 { format!("-spin{spin_us}") } else { String::new() },
-            if load { "-load" } else { "" },
-            if fifo { "" } else { "-nofifo" }
-        );
-        // cyclictest holds the request by default; reblendd does not.
-        let qos = kind == Kind::Floor;
-        Scenario { name, kind, rate, load, fifo, spin_us, awake: false, one_cpu: false, qos }
-    };
-    let awake = |mut s: Scenario| {
-        s.name = s.name.replacen(&rate_name(s.rate), &format!("{}-awake", rate_name(s.rate)), 1);
-        s.awake = true;
-        s
-    };
-    // The floor without its request: cyclictest `--laptop`, to compare with the loop that
-    // holds none, as `floor` compares with the loop that holds the same (`-qos`).
-    let mut floor_noqos = s(Kind::Floor, 0.0, false, true, 0);
-    floor_noqos.name.push_str("-noqos");
-    floor_noqos.qos = false;
-    let mut v = vec![
-        s(Kind::Floor, 0.0, false, true, 0),
-        floor_noqos,
-        s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0),
-        s(Kind::Loop(ModelKind::Db1000), 10.0, false, true, 0),
-    ];
-    for link in LinkKind::ALL {
-        for rate in [10.0, 1000.0, 10_000.0] {
-            v.push(s(Kind::Robot(link), rate, false, true, 0));
-        }
-        // The documented mitigation for slow wake-ups: busy-wait for the answer.
-        v.push(s(Kind::Robot(link), 1000.0, false, true, 400));
-    }
-    // Both ends of the exchange on one CPU: each wake-up is a switch on a running CPU. With
-    // the request held (`-qos`) too: neither a vCPU to wake nor a scheduler's choice of
-    // where each side runs.
-    for qos in [false, true] {
-        for link in LinkKind::ALL {
-            let mut p = s(Kind::Robot(link), 1000.0, false, true, 0);
-            p.name.push_str(if qos { "-onecpu-qos" } else { "-onecpu" });
-            (p.one_cpu, p.qos) = (true, qos);
-            v.push(p);
-        }
-    }
-    // The PM QoS request cyclictest holds (0 µs), held by reblendd too: where the kernel has
-    // a cpuidle driver, no CPU idles in a state slower to leave than polling.
-    // reblendd's default under SCHED_FIFO (decision 48), so these are the default
-    // configuration's figures, spinning as well as blocking.
-    for (kind, rate, spin_us) in [
-        (Kind::Loop(ModelKind::Reach), 10.0, 0),
-        (Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, 0),
-        (Kind::Robot(LinkKind::FriUdp), 1000.0, 0),
-        (Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, 400),
-        (Kind::Robot(LinkKind::FriUdp), 1000.0, 400),
-    ] {
-        let mut p = s(kind, rate, false, true, spin_us);
-        p.name.push_str("-qos");
-        p.qos = true;
-        v.push(p);
-    }
-    // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
-    v.push(awake(s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0)));
-    v.push(awake(s(Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, false, true, 0)));
-    for fifo in [true, false] {
-        v.push(s(Kind::Floor, 0.0, true, fifo, 0));
-        v.push(s(Kind::Loop(ModelKind::Reach), 10.0, true, fifo, 0));
-    }
-    v.push(s(Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, true, false, 0));
-    // Under load: the blackboard link against FRI-UDP, blocking and spinning.
-    for link in LinkKind::ALL {
-        v.push(s(Kind::Robot(link), 1000.0, true, true, 0));
-        v.push(s(Kind::Robot(link), 1000.0, true, true, 400));
-    }
-    v
-}
-
-/// Whether `--only` word `w` selects scenario `name`: a full name only itself, any other
-/// word each name containing it.
-fn selects(w: &str, name: &str, names: &[String]) -> bool {
-    if names.iter().any(|n| n == w) { name == w } else { name.contains(w) }
 }
 
 /// What one scenario produced.
@@ -349,15 +208,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let names: Vec<String> = all.iter().map(|s| s.name.clone()).collect();
-    let chosen: Vec<Scenario> = all
-        .into_iter()
-        .filter(|s| !(a.no_load && s.load))
-        .filter(|s| a.only.is_empty() || a.only.iter().any(|w| selects(w, &s.name, &names)))
-        .collect();
-    if chosen.is_empty() {
-        bail!("no scenario matches --only {} (see reblend bench --list)", a.only.join(","));
-    }
+    let chosen = choose(&a, all)?;
     // SAFETY: geteuid has no preconditions.
     let root = unsafe { libc::geteuid() } == 0;
     let me = std::env::current_exe().context("locating this executable")?;
@@ -382,12 +233,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         println!("  not root: every run is SCHED_OTHER without mlockall (the FIFO rows say so)");
     }
 
-    println!("  models: the reaching model (IK demonstrations, PoWER metric) and a 1000-entry database");
-    let reach_model = a.out.join("reach.json");
-    crate::demo::reaching_model()?.save(&reach_model)?;
-    let db1000_model = a.out.join("db1000.json");
-    let db = reblend_sim::tasks::generated::database(1000, 7, 30, 2, 2)?;
-    reblend_maths::model::Model::new(db, Some("generated-1000".into())).save(&db1000_model)?;
+    let (reach_model, db1000_model) = write_models(&a.out)?;
 
     ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     let ctx = Ctx {
@@ -443,6 +289,33 @@ pub fn run(a: BenchArgs) -> Result<()> {
         bail!("every scenario failed");
     }
     Ok(())
+}
+
+/// The scenarios `--no-load` and `--only` leave of `all`, in the matrix's order; an error
+/// if none.
+fn choose(a: &BenchArgs, all: Vec<Scenario>) -> Result<Vec<Scenario>> {
+    let names: Vec<String> = all.iter().map(|s| s.name.clone()).collect();
+    let chosen: Vec<Scenario> = all
+        .into_iter()
+        .filter(|s| !(a.no_load && s.load))
+        .filter(|s| a.only.is_empty() || a.only.iter().any(|w| selects(w, &s.name, &names)))
+        .collect();
+    if chosen.is_empty() {
+        bail!("no scenario matches --only {} (see reblend bench --list)", a.only.join(","));
+    }
+    Ok(chosen)
+}
+
+/// Writes the daemon scenarios' models into `out`: the reaching model and the generated
+/// 1000-entry database; their paths.
+fn write_models(out: &Path) -> Result<(PathBuf, PathBuf)> {
+    println!("  models: the reaching model (IK demonstrations, PoWER metric) and a 1000-entry database");
+    let reach_model = out.join("reach.json");
+    crate::demo::reaching_model()?.save(&reach_model)?;
+    let db1000_model = out.join("db1000.json");
+    let db = reblend_sim::tasks::generated::database(1000, 7, 30, 2, 2)?;
+    reblend_maths::model::Model::new(db, Some("generated-1000".into())).save(&db1000_model)?;
+    Ok((reach_model, db1000_model))
 }
 
 /// One pass over `order`, each scenario in its own directory under `out`.
@@ -615,7 +488,7 @@ fn run_one(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Result<Outcome> {
     }
     let result = match s.kind {
         Kind::Floor => floor(ctx, s, dir),
-        _ => daemon_run(ctx, s, dir, tag),
+        _ => daemon::daemon_run(ctx, s, dir, tag),
     };
     if let Some(mut p) = stress {
         p.stop(libc::SIGTERM, Duration::from_secs(5));
@@ -707,232 +580,10 @@ pub fn cyclictest_histograms(text: &str, interval_ns: u64) -> Result<(Histogram<
     Ok((raw, corrected))
 }
 
-/// The client's q path: inside each model's bounds, never still.
-fn q_path(model: ModelKind, t: f64) -> [f64; 2] {
-    match model {
-        ModelKind::Reach => [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()],
-        ModelKind::Db1000 => [0.5 + 0.3 * (0.4 * t).sin(), 0.5 + 0.3 * (0.9 * t).cos()],
-    }
-}
-
-/// Streams q at `rate` until `stop`; `sent` counts updates published.
-fn stream(target: Target, model: ModelKind, rate: f64, stop: Arc<AtomicBool>, sent: Arc<AtomicU64>) -> Result<()> {
-    let d = Daemon::connect(&target.instance)?;
-    let mut publisher = d.env_publisher()?;
-    let period = 1.0 / rate;
-    let t0 = Instant::now();
-    let mut k = 0u64;
-    while !stop.load(Ordering::Relaxed) {
-        let now = t0.elapsed().as_secs_f64();
-        let due = k as f64 * period;
-        if now < due {
-            std::thread::sleep(Duration::from_secs_f64((due - now).min(0.05)));
-            continue;
-        }
-        publisher.send(&q_path(model, now)).context("sending an env update")?;
-        k += 1;
-        sent.store(k, Ordering::Relaxed);
-    }
-    Ok(())
-}
-
-fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Result<Outcome> {
-    let instance = format!("bench-{}-{tag}-{}", std::process::id(), s.name);
-    let (model_kind, link) = match s.kind {
-        Kind::Loop(m) => (m, None),
-        Kind::Robot(l) => (ModelKind::Reach, Some(l)),
-        Kind::Floor => unreachable!("floor runs no daemon"),
-    };
-    let model = match model_kind {
-        ModelKind::Reach => &ctx.reach_model,
-        ModelKind::Db1000 => &ctx.db1000_model,
-    };
-    let ports = configs::free_ports()?;
-    let prio = if s.fifo { ctx.priority } else { 0 };
-    let mut daemon_cfg = match link {
-        Some(l) => configs::daemon_on_robot(l, ports, prio.into(), s.spin_us.into(), s.awake),
-        None => configs::daemon_on_timer(prio.into(), s.awake),
-    };
-    let last_cpu = std::thread::available_parallelism().map_or(0, |n| n.get() - 1) as i64;
-    if s.one_cpu {
-        daemon_cfg.realtime.cpu = Some(last_cpu);
-    }
-    // Named either way, so that a scenario measures what its name says whatever the default.
-    daemon_cfg.realtime.cpu_dma_latency_us = Some(reblend_config::daemon::RawLatency::Us(if s.qos { 0 } else { -1 }));
-    configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
-    let live = dir.join("daemon-live");
-    let mut daemon = spawn_logged(
-        Command::new(ctx.bin_dir.join("reblendd"))
-            .arg("--config")
-            .arg(dir.join("reblendd.toml"))
-            .args(["--instance", &instance, "--model"])
-            .arg(model)
-            .arg("--stats-dir")
-            .arg(&live),
-        None,
-        &dir.join("reblendd.log"),
-    )?;
-    let target = Target { instance: instance.clone() };
-    let d =
-        reblend_cli::online::await_daemon(&target, &mut daemon, Duration::from_secs(15), &dir.join("reblendd.log"))?;
-    let mut sim = None;
-    if let Some(l) = link {
-        // The tolerant policy of the demo: the run measures timing, it does not end at the
-        // first poor-quality window (misses and resets are counted instead).
-        let fifo = if s.fifo { i64::from(prio) - 1 } else { 0 };
-        let mut sim_cfg = configs::tolerant_sim(l, ports, fifo, s.spin_us.into(), &dir.join("sim"));
-        if s.one_cpu {
-            sim_cfg.realtime.cpu = Some(last_cpu);
-        }
-        configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
-        sim = Some(spawn_logged(
-            Command::new(ctx.bin_dir.join("lwr-sim"))
-                .arg("--config")
-                .arg(dir.join("lwr-sim.toml"))
-                .args(["--instance", &instance]),
-            Some(&dir.join("lwr-sim.out")),
-            &dir.join("lwr-sim.log"),
-        )?);
-    }
-
-    let stop = Arc::new(AtomicBool::new(false));
-    let sent = Arc::new(AtomicU64::new(0));
-    let streamer = {
-        let (t, stop, sent, rate) = (target.clone(), stop.clone(), sent.clone(), s.rate);
-        std::thread::Builder::new()
-            .name("bench-client".into())
-            .spawn(move || stream(t, model_kind, rate, stop, sent))?
-    };
-    let result = measure(ctx, &d, dir, &live, &sent, sim.as_mut(), &mut daemon);
-    stop.store(true, Ordering::Relaxed);
-    let streamed = streamer.join().map_err(|_| anyhow!("the client thread panicked"))?;
-    // End: the robot first (its histograms and summary), then the daemon.
-    let mut sim_summary = BTreeMap::new();
-    if let Some(mut p) = sim {
-        p.stop(libc::SIGINT, Duration::from_secs(5));
-        sim_summary = configs::sim_summary(&std::fs::read_to_string(dir.join("lwr-sim.out")).unwrap_or_default());
-    }
-    let _ = d.shutdown();
-    if daemon.stop(0, Duration::from_secs(10)).is_none() {
-        eprintln!("    reblendd did not exit within 10 s of shutdown: killed");
-    }
-    let counters = result?;
-    streamed.context("the streaming client")?;
-    Ok(Outcome { scenario: s.clone(), dir: dir.to_path_buf(), error: None, counters, sim: sim_summary })
-}
-
-/// Warm-up (movement running), the window, the snapshot; counters over the window.
-fn measure(
-    ctx: &Ctx,
-    d: &Daemon,
-    dir: &Path,
-    live: &Path,
-    sent: &AtomicU64,
-    mut sim: Option<&mut Proc>,
-    daemon: &mut Proc,
-) -> Result<BTreeMap<&'static str, f64>> {
-    // Warm-up: until the movement runs (the robot grants command mode after its quality
-    // window), then one more second.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let mut k = Keeper::default();
-    while k.keep_moving(d)? != ControllerState::Running {
-        if interrupted() {
-            bail!("interrupted");
-        }
-        if let Some(p) = sim.as_deref_mut()
-            && let Some(st) = p.exited()
-        {
-            bail!("lwr-sim exited ({st}); see {}", dir.join("lwr-sim.log").display());
-        }
-        if Instant::now() > deadline {
-            bail!("the movement did not start within 30 s; see {}", dir.join("reblendd.log").display());
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    std::thread::sleep(Duration::from_secs(1));
-    k = Keeper::default();
-    d.write_stats(true).context("opening the window (write-stats --reset)")?;
-    if let Some(p) = sim {
-        p.signal(libc::SIGUSR2); // the robot opens its window too
-    }
-    let t0 = Instant::now();
-    let steal0 = steal_s();
-    let (s0, sent0) = (d.status()?, sent.load(Ordering::Relaxed));
-    while t0.elapsed().as_secs_f64() < ctx.seconds {
-        if interrupted() {
-            bail!("interrupted");
-        }
-        if let Some(st) = daemon.exited() {
-            bail!("reblendd exited during the run ({st}); see {}", dir.join("reblendd.log").display());
-        }
-        k.keep_moving(d)?;
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    d.write_stats(false).context("closing the window (write-stats)")?;
-    let (s1, sent1, secs) = (d.status()?, sent.load(Ordering::Relaxed), t0.elapsed().as_secs_f64());
-    let steal = steal_between(steal0, steal_s());
-    let out = dir.join("daemon");
-    std::fs::create_dir_all(&out)?;
-    for e in std::fs::read_dir(live).with_context(|| format!("reading {}", live.display()))? {
-        let p = e?.path();
-        if p.extension().is_some_and(|x| x == "hgrm" || x == "counts") {
-            std::fs::copy(&p, out.join(p.file_name().unwrap_or_default()))?;
-        }
-    }
-    let mut counters = window_counters(&s0, &s1, sent1 - sent0, secs, k.starts, k.resets);
-    counters.extend(steal);
-    Ok(counters)
-}
-
-/// Keeps a movement running: start on Ready or Done, reset a Fault; counts both.
-#[derive(Default)]
-struct Keeper {
-    starts: u64,
-    resets: u64,
-}
-
-impl Keeper {
-    fn keep_moving(&mut self, d: &Daemon) -> Result<ControllerState> {
-        let state = ControllerState::from_code(d.status()?.state).unwrap_or(ControllerState::Idle);
-        match state {
-            ControllerState::Ready | ControllerState::Done if d.start().is_ok() => self.starts += 1,
-            ControllerState::Fault => {
-                let _ = d.reset();
-                self.resets += 1;
-            }
-            _ => {}
-        }
-        Ok(state)
-    }
-}
-
-fn window_counters(
-    a: &Telemetry,
-    b: &Telemetry,
-    sent: u64,
-    secs: f64,
-    starts: u64,
-    resets: u64,
-) -> BTreeMap<&'static str, f64> {
-    let d = |x: u64, y: u64| y.saturating_sub(x) as f64;
-    BTreeMap::from([
-        ("seconds", secs),
-        ("ticks", d(a.tick, b.tick)),
-        ("missed_periods", d(a.missed_periods, b.missed_periods)),
-        ("rt_allocations", b.rt_allocations as f64),
-        ("env_sent", sent as f64),
-        ("env_received", d(a.env_received, b.env_received)),
-        ("env_applied", d(a.env_applied, b.env_applied)),
-        ("env_rejected", d(a.env_rejected, b.env_rejected)),
-        ("env_superseded", d(a.env_superseded, b.env_superseded)),
-        ("starts", starts as f64),
-        ("resets", resets as f64),
-    ])
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::configs;
 
     #[test]
     fn steal_is_the_cpu_lines_eighth_value_in_ticks() {
@@ -1007,41 +658,5 @@ mod tests {
         let e = merge_slices(&root, &parts).unwrap_err().to_string();
         assert_eq!(e, "slice 2 of 2: lwr-sim exited");
         let _ = std::fs::remove_dir_all(&root);
-    }
-
-    #[test]
-    fn only_takes_full_names_exactly_and_other_words_as_substrings() {
-        let names: Vec<String> = scenarios().into_iter().map(|s| s.name).collect();
-        let pick = |w: &str| names.iter().filter(|n| selects(w, n, &names)).count();
-        assert_eq!(pick("iceoryx2-board-1khz"), 1);
-        assert_eq!(pick("iceoryx2-board-1khz-spin400"), 1);
-        assert_eq!(pick("spin400"), 6, "both links spin at 1 kHz: idle, under load and with the request");
-        assert_eq!(pick("iceoryx2-board-1khz-load"), 1);
-        assert_eq!(pick("floor"), 1);
-        assert_eq!(pick("floor-"), 3);
-        assert_eq!(pick("nonesuch"), 0);
-    }
-
-    #[test]
-    fn scenario_names_are_unique_and_say_what_runs() {
-        let all = scenarios();
-        let mut names: Vec<&str> = all.iter().map(|s| s.name.as_str()).collect();
-        names.sort();
-        names.dedup();
-        assert_eq!(names.len(), all.len());
-        assert!(names.contains(&"floor") && names.contains(&"iceoryx2-board-10khz") && names.contains(&"fri-udp-1khz"));
-        assert!(names.contains(&"loop-reach-10hz-load-nofifo") && names.contains(&"floor-load"));
-        assert!(names.contains(&"iceoryx2-board-1khz-spin400") && names.contains(&"fri-udp-1khz-spin400"));
-        assert!(names.contains(&"loop-reach-10hz-awake") && names.contains(&"iceoryx2-board-1khz-awake"));
-        assert!(names.contains(&"iceoryx2-board-1khz-onecpu") && names.contains(&"fri-udp-1khz-onecpu"));
-        assert!(all.iter().all(|s| s.one_cpu == s.name.contains("-onecpu")));
-        assert!(names.contains(&"iceoryx2-board-1khz-onecpu-qos") && names.contains(&"fri-udp-1khz-onecpu-qos"));
-        assert!(names.contains(&"loop-reach-10hz-qos") && names.contains(&"iceoryx2-board-1khz-qos"));
-        assert!(names.contains(&"iceoryx2-board-1khz-spin400-qos") && names.contains(&"fri-udp-1khz-spin400-qos"));
-        let holds_request = |s: &Scenario| {
-            if s.kind == Kind::Floor { !s.name.ends_with("-noqos") } else { s.name.ends_with("-qos") }
-        };
-        assert!(names.contains(&"floor-noqos"));
-        assert!(all.iter().all(|s| s.qos == holds_request(s)), "cyclictest holds the request unless -noqos");
     }
 }

@@ -122,6 +122,43 @@ fn summary(dir: &Path, name: &str) -> Result<String> {
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
+    check_args(&a)?;
+    let fri_link = a.link.unwrap_or(FriLink::Iceoryx2Board);
+    let instance = a.instance.clone().unwrap_or_else(|| format!("demo-{}", std::process::id()));
+    ipc::check_instance(&instance).map_err(|e| anyhow!("--instance: {e}"))?;
+    reblend_cli::online::refuse_if_served(&instance)?;
+    let dir =
+        a.dir.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("reblend-demo-{}", std::process::id())));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let daemon_bin = reblendd_path()?;
+    if a.task == DemoTask::Pour && a.robot != Robot::LwrSim {
+        bail!("--task pour needs lwr-sim's pouring world (--robot lwr-sim)");
+    }
+    let demo = Demo { a, fri_link, instance, dir };
+
+    let model = demo_model(demo.a.robot, demo.a.task)?;
+    let model_path = demo.dir.join("model.json");
+    model.save(&model_path)?;
+
+    let daemon_args = demo.configure()?;
+    let (mut guard, mut sim_guard) = demo.spawn(&daemon_bin, &daemon_args, &model_path)?;
+    let dir = &demo.dir;
+    let target = Target { instance: demo.instance.clone() };
+    let daemon =
+        reblend_cli::online::await_daemon(&target, &mut guard, Duration::from_secs(10), &dir.join("reblendd.log"))?;
+    if let Some(st) = sim_guard.as_mut().and_then(|s| s.exited()) {
+        bail!("lwr-sim exited at start ({st}); see {}", dir.join("lwr-sim.log").display());
+    }
+    if demo.a.task == DemoTask::Pour {
+        let s = pour_live(&demo.instance, &model, demo.a.move_seconds)?;
+        return finish(daemon, guard, sim_guard, dir, s, None);
+    }
+    let s = demo.reach_live(&daemon)?;
+    finish(daemon, guard, sim_guard, dir, s, Some(&model))
+}
+
+/// The checks of the arguments alone: `--seconds`, the lwr-sim options, `--move-seconds`.
+fn check_args(a: &DemoArgs) -> Result<()> {
     if !(a.seconds.is_finite() && a.seconds >= 2.0 && a.seconds <= 3600.0) {
         bail!("--seconds must be between 2 and 3600, got {}", a.seconds);
     }
@@ -132,7 +169,6 @@ pub fn run(a: DemoArgs) -> Result<()> {
             }
         }
     }
-    let fri_link = a.link.unwrap_or(FriLink::Iceoryx2Board);
     if !(a.move_seconds.is_finite() && a.move_seconds >= 0.0 && a.move_seconds <= a.seconds) {
         bail!(
             "--move-seconds = {} must be between 0 and --seconds ({}): give a longer --seconds or a shorter --move-seconds",
@@ -140,18 +176,13 @@ pub fn run(a: DemoArgs) -> Result<()> {
             a.seconds
         );
     }
-    let instance = a.instance.unwrap_or_else(|| format!("demo-{}", std::process::id()));
-    ipc::check_instance(&instance).map_err(|e| anyhow!("--instance: {e}"))?;
-    reblend_cli::online::refuse_if_served(&instance)?;
-    let dir = a.dir.unwrap_or_else(|| std::env::temp_dir().join(format!("reblend-demo-{}", std::process::id())));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let daemon_bin = reblendd_path()?;
-    if a.task == DemoTask::Pour && a.robot != Robot::LwrSim {
-        bail!("--task pour needs lwr-sim's pouring world (--robot lwr-sim)");
-    }
+    Ok(())
+}
 
-    let model = match a.robot {
-        Robot::LwrSim if a.task == DemoTask::Pour => {
+/// Step 1/4: the model the demo runs, for its robot and task.
+fn demo_model(robot: Robot, task: DemoTask) -> Result<reblend_maths::model::Model> {
+    Ok(match robot {
+        Robot::LwrSim if task == DemoTask::Pour => {
             println!(
                 "1/4 the pouring model: 12 demonstrations of the scripted expert (17-26 s, 74 basis), its metric learned"
             );
@@ -180,17 +211,39 @@ pub fn run(a: DemoArgs) -> Result<()> {
             );
             model
         }
-    };
-    let model_path = dir.join("model.json");
-    model.save(&model_path)?;
+    })
+}
 
-    let mut sim_guard = None;
-    let mut daemon_args: Vec<String> = vec!["--instance".into(), instance.clone()];
-    if a.robot == Robot::LwrSim {
+/// What the demo's steps share: its arguments, the FRI link, the instance and the directory.
+struct Demo {
+    a: DemoArgs,
+    fri_link: FriLink,
+    instance: String,
+    dir: PathBuf,
+}
+
+impl Demo {
+    /// Step 2/4's configuration: writes the configs (lwr-sim's too) and says what starts;
+    /// reblendd's arguments besides the model and the statistics.
+    fn configure(&self) -> Result<Vec<String>> {
+        let mut daemon_args: Vec<String> = vec!["--instance".into(), self.instance.clone()];
+        if self.a.robot == Robot::LwrSim {
+            self.configure_lwr_sim()?;
+            daemon_args.extend(["--config".into(), self.dir.join("reblendd.toml").display().to_string()]);
+            self.explain_lwr_sim();
+        } else {
+            println!("2/4 starting reblendd (instance '{}', loopback robot, 1 kHz)", self.instance);
+        }
+        Ok(daemon_args)
+    }
+
+    /// Writes reblendd.toml (robot-paced) and lwr-sim.toml (its policy) into the directory.
+    fn configure_lwr_sim(&self) -> Result<()> {
+        let (a, dir) = (&self.a, &self.dir);
         let ports = configs::free_ports()?;
-        let link = fri_link.kind();
-        let wire = match fri_link {
-            FriLink::Iceoryx2Board => format!("iceoryx2 blackboard entries on instance '{instance}'"),
+        let link = self.fri_link.kind();
+        let wire = match self.fri_link {
+            FriLink::Iceoryx2Board => format!("iceoryx2 blackboard entries on instance '{}'", self.instance),
             FriLink::FriUdp => format!("UDP 127.0.0.1:{}", ports.remote),
         };
         let fifo = if unsafe { libc::geteuid() } == 0 { 80 } else { 0 };
@@ -202,17 +255,26 @@ pub fn run(a: DemoArgs) -> Result<()> {
         daemon_cfg.robot.timeout = Some("100ms".into());
         configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
         let (sim_fifo, stats) = ((fifo - 1).max(0), dir.join("sim-stats"));
-        let tolerant = a.tolerant || a.lockstep;
-        let sim_cfg = if tolerant {
+        let sim_cfg = if self.tolerant() {
             configs::tolerant_sim(link, ports, sim_fifo, 0, &stats)
         } else {
             configs::strict_sim(link, ports, sim_fifo, &stats)
         };
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
-        daemon_args.extend(["--config".into(), dir.join("reblendd.toml").display().to_string()]);
         let pacing = if a.lockstep { "lockstep: faster than real time" } else { "1 ms" };
         println!("2/4 starting lwr-sim (simulated LWR 4+, FRI 1.x over {wire}, {pacing}) and reblendd (robot-paced)");
-        if tolerant {
+        Ok(())
+    }
+
+    /// Whether lwr-sim runs the tolerant policy (`--tolerant`, or lockstep).
+    fn tolerant(&self) -> bool {
+        self.a.tolerant || self.a.lockstep
+    }
+
+    /// Prints lwr-sim's FRI policy and reblendd's link timeout.
+    fn explain_lwr_sim(&self) {
+        let a = &self.a;
+        if self.tolerant() {
             println!(
                 "    tolerant policy{}: command mode after 100 cycles at OK quality (default: PERFECT); never left",
                 if a.lockstep { " (lockstep has no timing to judge)" } else { "" }
@@ -228,124 +290,133 @@ pub fn run(a: DemoArgs) -> Result<()> {
             "    reblendd calls the link lost after 100 ms without a measurement (default 10 ms){}",
             if a.lockstep { "" } else { "; realtime.keep_awake on" }
         );
-    } else {
-        println!("2/4 starting reblendd (instance '{instance}', loopback robot, 1 kHz)");
-    }
-    let mut guard = spawn_logged(
-        Command::new(&daemon_bin)
-            .args(&daemon_args)
-            .arg("--model")
-            .arg(&model_path)
-            .arg("--stats-dir")
-            .arg(dir.join("stats")),
-        None,
-        &dir.join("reblendd.log"),
-    )?;
-    if a.robot == Robot::LwrSim {
-        let mut sim = Command::new(daemon_bin.with_file_name("lwr-sim"));
-        sim.arg("--config")
-            .arg(dir.join("lwr-sim.toml"))
-            .args(["--instance", &instance])
-            .args(if a.lockstep { vec!["--lockstep"] } else { vec![] })
-            .args(if a.task == DemoTask::Pour { vec!["--world", "pour"] } else { vec![] })
-            // Lockstep counts simulated seconds, which pass faster: the demo stops it.
-            .arg("--seconds")
-            .arg(if a.lockstep { "86400".to_string() } else { (a.seconds + 5.0).to_string() });
-        sim_guard = Some(spawn_logged(&mut sim, Some(&dir.join("lwr-sim.out")), &dir.join("lwr-sim.log"))?);
-    }
-    let target = Target { instance: instance.clone() };
-    let daemon =
-        reblend_cli::online::await_daemon(&target, &mut guard, Duration::from_secs(10), &dir.join("reblendd.log"))?;
-    if let Some(st) = sim_guard.as_mut().and_then(|s| s.exited()) {
-        bail!("lwr-sim exited at start ({st}); see {}", dir.join("lwr-sim.log").display());
-    }
-    if a.task == DemoTask::Pour {
-        let s = pour_live(&instance, &model, a.move_seconds)?;
-        return finish(daemon, guard, sim_guard, &dir, s, None);
     }
 
-    println!(
-        "3/4 streaming a target that moves for {} s at 10 Hz, then holds, and executing until the movement has settled (live status every 0.5 s)",
-        a.move_seconds
-    );
-    let mut publisher = daemon.env_publisher()?;
-    let path = |t: f64| [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()];
-    publisher.send(&path(0.0))?;
-    std::thread::sleep(Duration::from_millis(50));
-    start_when_granted(&daemon)?;
-    // The target moves on the robot's clock (reblendd's ticks, one per lwr-sim sample), so
-    // lockstep executes the scenario of real time: the target holds from --move-seconds
-    // on, well before the movement's end, and the movement settles at the q it holds. On
-    // the wall clock a lockstep movement would end while the target still moved, and a q
-    // sent after Done would not be the one the pose settled at.
-    let tick0 = daemon.status()?.tick;
-    let robot_time = |s: &ipc::Telemetry| s.tick.saturating_sub(tick0) as f64 * SAMPLE_TIME_S;
-    // In lockstep the robot's clock runs tens of times faster than the wall's: poll often
-    // enough to send at 10 Hz of robot time (a status call takes about 1 ms).
-    let poll = Duration::from_millis(if a.lockstep { 1 } else { 100 });
-    let t0 = Instant::now();
-    let (mut next_send, mut next_print) = (UPDATE_PERIOD_S, 0.5);
-    let mut unanswered = 0;
-    let mut restarts = 0;
-    loop {
-        std::thread::sleep(poll);
-        // A loaded machine can starve the daemon's command thread for a while (its RT thread
-        // runs on): say so and keep going, for a few calls.
-        let s = match daemon.status() {
-            Ok(s) => {
-                unanswered = 0;
-                s
+    /// Starts reblendd, then lwr-sim if the demo drives it.
+    fn spawn(&self, daemon_bin: &Path, daemon_args: &[String], model_path: &Path) -> Result<(Proc, Option<Proc>)> {
+        let (a, dir) = (&self.a, &self.dir);
+        let guard = spawn_logged(
+            Command::new(daemon_bin)
+                .args(daemon_args)
+                .arg("--model")
+                .arg(model_path)
+                .arg("--stats-dir")
+                .arg(dir.join("stats")),
+            None,
+            &dir.join("reblendd.log"),
+        )?;
+        let mut sim_guard = None;
+        if a.robot == Robot::LwrSim {
+            let mut sim = Command::new(daemon_bin.with_file_name("lwr-sim"));
+            sim.arg("--config")
+                .arg(dir.join("lwr-sim.toml"))
+                .args(["--instance", &self.instance])
+                .args(if a.lockstep { vec!["--lockstep"] } else { vec![] })
+                .args(if a.task == DemoTask::Pour { vec!["--world", "pour"] } else { vec![] })
+                // Lockstep counts simulated seconds, which pass faster: the demo stops it.
+                .arg("--seconds")
+                .arg(if a.lockstep { "86400".to_string() } else { (a.seconds + 5.0).to_string() });
+            sim_guard = Some(spawn_logged(&mut sim, Some(&dir.join("lwr-sim.out")), &dir.join("lwr-sim.log"))?);
+        }
+        Ok((guard, sim_guard))
+    }
+
+    /// Step 3/4 of reaching: streams the moving target, executes until the movement has
+    /// settled (restarting after a fault) or `--seconds` passed; the last status.
+    fn reach_live(&self, daemon: &reblend_client::Daemon) -> Result<ipc::Telemetry> {
+        let a = &self.a;
+        println!(
+            "3/4 streaming a target that moves for {} s at 10 Hz, then holds, and executing until the movement has settled (live status every 0.5 s)",
+            a.move_seconds
+        );
+        let mut publisher = daemon.env_publisher()?;
+        publisher.send(&target_path(0.0))?;
+        std::thread::sleep(Duration::from_millis(50));
+        start_when_granted(daemon)?;
+        // The target moves on the robot's clock (reblendd's ticks, one per lwr-sim sample), so
+        // lockstep executes the scenario of real time: the target holds from --move-seconds
+        // on, well before the movement's end, and the movement settles at the q it holds. On
+        // the wall clock a lockstep movement would end while the target still moved, and a q
+        // sent after Done would not be the one the pose settled at.
+        let tick0 = daemon.status()?.tick;
+        let robot_time = |s: &ipc::Telemetry| s.tick.saturating_sub(tick0) as f64 * SAMPLE_TIME_S;
+        // In lockstep the robot's clock runs tens of times faster than the wall's: poll often
+        // enough to send at 10 Hz of robot time (a status call takes about 1 ms).
+        let poll = Duration::from_millis(if a.lockstep { 1 } else { 100 });
+        let t0 = Instant::now();
+        let (mut next_send, mut next_print) = (UPDATE_PERIOD_S, 0.5);
+        let mut unanswered = 0;
+        let mut restarts = 0;
+        loop {
+            std::thread::sleep(poll);
+            // A loaded machine can starve the daemon's command thread for a while (its RT thread
+            // runs on): say so and keep going, for a few calls.
+            let s = match daemon.status() {
+                Ok(s) => {
+                    unanswered = 0;
+                    s
+                }
+                Err(e @ reblend_client::ClientError::NotAnswering { .. }) if unanswered < 4 => {
+                    unanswered += 1;
+                    println!("    (status: {e}; retrying)");
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            let t = robot_time(&s);
+            if t >= next_send {
+                publisher.send(&target_path(t.min(a.move_seconds)))?;
+                next_send = (t / UPDATE_PERIOD_S).floor() * UPDATE_PERIOD_S + UPDATE_PERIOD_S;
             }
-            Err(e @ reblend_client::ClientError::NotAnswering { .. }) if unanswered < 4 => {
-                unanswered += 1;
-                println!("    (status: {e}; retrying)");
+            if t >= next_print {
+                next_print = t + 0.5;
+                print_status(t, &s);
+            }
+            if ControllerState::from_code(s.state) == Some(ControllerState::Fault) {
+                println!("  the movement faulted: {}", s.last_fault.describe());
+                if restarts == MAX_RESTARTS {
+                    break;
+                }
+                // What an operator does when the robot dropped to monitor mode: reset and start
+                // again; the movement resumes from the measured pose, without a jump.
+                restarts += 1;
+                println!(
+                    "    reset and start again ({restarts} of at most {MAX_RESTARTS}; --tolerant for a loaded machine)"
+                );
+                let _ = daemon.reset();
+                start_when_granted(daemon)?;
                 continue;
             }
-            Err(e) => return Err(e.into()),
-        };
-        let t = robot_time(&s);
-        if t >= next_send {
-            publisher.send(&path(t.min(a.move_seconds)))?;
-            next_send = (t / UPDATE_PERIOD_S).floor() * UPDATE_PERIOD_S + UPDATE_PERIOD_S;
-        }
-        if t >= next_print {
-            next_print = t + 0.5;
-            println!(
-                "  t = {t:4.1} s  {:<8} phase {:.2}  q = ({:.3}, {:.3})  weight {:.3}→{:.3} (entry {})  joints [rad] {}  wake {:5.1} µs  compute {:4.1} µs",
-                ControllerState::from_code(s.state).map_or("?", ControllerState::name),
-                s.phase,
-                s.q[0],
-                s.q[1],
-                s.top_weight[0],
-                s.top_target[0],
-                s.top_index[0],
-                s.setpoint[..7].iter().map(|v| format!("{v:+.2}")).collect::<Vec<_>>().join(" "),
-                s.wake_latency_ns as f64 / 1e3,
-                s.compute_ns as f64 / 1e3
-            );
-        }
-        if ControllerState::from_code(s.state) == Some(ControllerState::Fault) {
-            println!("  the movement faulted: {}", s.last_fault.describe());
-            if restarts == MAX_RESTARTS {
+            if ControllerState::from_code(s.state) == Some(ControllerState::Done)
+                || t0.elapsed().as_secs_f64() > a.seconds
+            {
                 break;
             }
-            // What an operator does when the robot dropped to monitor mode: reset and start
-            // again; the movement resumes from the measured pose, without a jump.
-            restarts += 1;
-            println!(
-                "    reset and start again ({restarts} of at most {MAX_RESTARTS}; --tolerant for a loaded machine)"
-            );
-            let _ = daemon.reset();
-            start_when_granted(&daemon)?;
-            continue;
         }
-        if ControllerState::from_code(s.state) == Some(ControllerState::Done) || t0.elapsed().as_secs_f64() > a.seconds
-        {
-            break;
-        }
+        Ok(daemon.status()?)
     }
-    let s = daemon.status()?;
-    finish(daemon, guard, sim_guard, &dir, s, Some(&model))
+}
+
+/// The reaching demo's moving target q at robot time `t` [s].
+fn target_path(t: f64) -> [f64; 2] {
+    [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()]
+}
+
+/// The live status line of the reaching demo at robot time `t` [s].
+fn print_status(t: f64, s: &ipc::Telemetry) {
+    println!(
+        "  t = {t:4.1} s  {:<8} phase {:.2}  q = ({:.3}, {:.3})  weight {:.3}→{:.3} (entry {})  joints [rad] {}  wake {:5.1} µs  compute {:4.1} µs",
+        ControllerState::from_code(s.state).map_or("?", ControllerState::name),
+        s.phase,
+        s.q[0],
+        s.q[1],
+        s.top_weight[0],
+        s.top_target[0],
+        s.top_index[0],
+        s.setpoint[..7].iter().map(|v| format!("{v:+.2}")).collect::<Vec<_>>().join(" "),
+        s.wake_latency_ns as f64 / 1e3,
+        s.compute_ns as f64 / 1e3
+    );
 }
 
 /// lwr-sim's sample time, one reblendd tick in robot pacing \[s\] (FRI's 1 ms cycle).

@@ -38,12 +38,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    // A closed stdout (`reblend reproduce … | head -1`) ends the process quietly, as it does
-    // any Unix filter, instead of panicking in println!.
-    // SAFETY: signal() with SIG_DFL installs no handler code; nothing else is running yet.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
+    reblend_cli::process::quiet_sigpipe();
     let result = match Cli::parse().command {
         Command::Bench(a) => bench::run(a),
         Command::Demo(a) => demo::run(a),
@@ -53,11 +48,5 @@ fn main() -> ExitCode {
         Command::Eval(a) => learn_cmd::eval(a),
         Command::Reproduce(a) => reproduce::run(a),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    reblend_cli::process::exit_code(result)
 }

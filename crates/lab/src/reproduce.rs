@@ -4,7 +4,7 @@
 //! lwr-sim through reblendd (`reproduce_reach.rs`).
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -12,6 +12,7 @@ use reblend_maths::blend::WeightFilter;
 use reblend_maths::learn::init::{self, InitMethod};
 use reblend_maths::learn::power::{PowerConfig, Task as _, power};
 use reblend_maths::metric::Metric;
+use reblend_maths::model::Model;
 use reblend_maths::rng::Rng;
 use reblend_sim::tasks::obstacle::{self, ObstacleTask};
 use serde::Serialize;
@@ -218,198 +219,26 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     if seeds == 0 {
         anyhow::bail!("--seeds must be at least 1");
     }
+    synthetic(&a.out_dir, seeds)
+}
+
+/// Sec. VI-A with `seeds` seeds per RL state: tables, figures, results.json and tables.md in `out_dir`.
+fn synthetic(out_dir: &Path, seeds: u64) -> Result<()> {
     let t0 = Instant::now();
-    std::fs::create_dir_all(&a.out_dir).with_context(|| format!("creating {}", a.out_dir.display()))?;
+    std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let model = obstacle::model()?;
-    let mut task = ObstacleTask::new(&model.db)?;
-    let states = random_states();
-    let validation = validation_states();
-    let mean_over = |task: &mut ObstacleTask, f: &mut dyn FnMut(&mut ObstacleTask, &[f64]) -> f64| -> Vec<f64> {
-        states.iter().map(|q| f(task, q)).collect()
-    };
-
-    // Initialisations, compared on the random states.
-    println!("initial metrics (eq. 5 distances on {} samples):", obstacle::SAMPLES);
-    let d = init::distance_matrix(&model.db, obstacle::SAMPLES)?;
-    let qm = init::states(&model.db);
-    let mut inits = Vec::new();
-    for (method, metric) in [
-        (InitMethod::Mds, init::mds(&d, &qm)?),
-        (InitMethod::Corner, init::corner(&d, &qm, 0)?),
-        (InitMethod::Lsq, init::lsq(&d, &qm)?),
-        (InitMethod::Identity, Metric::identity(2)),
-    ] {
-        let r = mean_over(&mut task, &mut |t, q| t.reward(q, &metric, 1.0));
-        let mean = r.iter().sum::<f64>() / r.len() as f64;
-        let v = validation.iter().map(|q| task.reward(q, &metric, 1.0)).sum::<f64>() / validation.len() as f64;
-        println!(
-            "  {method:?}: M = {:?}, mean reward on {} validation states {v:.4}, on the {RANDOM_STATES} reported states {mean:.4}",
-            metric.m_rows(),
-            validation.len()
-        );
-        inits.push((
-            InitComparison { method, m: metric.m_rows(), mean_reward_validation: v, mean_reward_random: mean },
-            metric,
-        ));
-    }
-    let best = inits
-        .iter()
-        .filter(|(c, _)| c.method != InitMethod::Identity)
-        .max_by(|a, b| a.0.mean_reward_validation.total_cmp(&b.0.mean_reward_validation))
-        .map(|(c, m)| (c.method, m.clone()))
-        .context("no initialisation")?;
-    let (default_init, init_metric) = best;
-    println!("  → the default initialisation is {default_init:?} (best on the validation states)");
-
-    // Table I.
+    let task = ObstacleTask::new(&model.db)?;
     let cfg = PowerConfig { updates: UPDATES, ..PowerConfig::default() };
-    let mut table1 = Vec::new();
-    let mut convergence_seeds = Vec::new();
-    for (q, p_init, p_final, p_updates) in TABLE1 {
-        let mut curve = vec![0.0; UPDATES + 1];
-        let mut finals = Vec::new();
-        for seed in 1..=seeds {
-            let r = power(&mut task, &q, &init_metric, 1.0, &PowerConfig { seed, ..cfg }, |_| {})?;
-            curve[0] += r.initial_reward;
-            for h in &r.history {
-                curve[h.update] += h.mean_reward;
-            }
-            finals.push(r.history[UPDATES - 1].mean_reward);
-            if q == [1.9, 3.1] {
-                convergence_seeds.push(
-                    std::iter::once(r.initial_reward)
-                        .chain(r.history.iter().map(|h| h.mean_reward))
-                        .collect::<Vec<_>>(),
-                );
-            }
-        }
-        for c in &mut curve {
-            *c /= seeds as f64;
-        }
-        let final_mean = curve[UPDATES];
-        let updates_to_paper_final = curve.iter().position(|&c| c >= p_final);
-        let updates_to_convergence = converged_at(&curve);
-        println!(
-            "Table I {q:?}: initial {:.3} (paper {p_init}), final {final_mean:.4} (paper {p_final}), converged after {updates_to_convergence} updates (paper {p_updates}), reaches the paper's final after {}",
-            curve[0],
-            updates_to_paper_final.map_or("never".into(), |u| u.to_string())
-        );
-        table1.push(Table1Row {
-            q,
-            paper_initial: p_init,
-            paper_final: p_final,
-            paper_updates: p_updates,
-            initial: curve[0],
-            final_mean,
-            final_min_seed: finals.iter().copied().fold(f64::INFINITY, f64::min),
-            updates_to_paper_final,
-            updates_to_convergence,
-            curve,
-        });
-    }
+    let mut x = Synthetic { model, task, states: random_states(), cfg, seeds };
+    let validation = validation_states();
 
-    // Metrics learned at (1.4, 5.1), one per seed: Table II and the generalisation summary.
-    let learned: Vec<Metric> = (1..=seeds)
-        .map(|seed| {
-            power(&mut task, &Q_LEARN, &init_metric, 1.0, &PowerConfig { seed, ..cfg }, |_| {}).map(|r| r.metric)
-        })
-        .collect::<Result<_, _>>()?;
-    let identity = Metric::identity(2);
-    let learned_mean = |task: &mut ObstacleTask, q: &[f64]| {
-        learned.iter().map(|m| task.reward(q, m, 1.0)).sum::<f64>() / learned.len() as f64
-    };
-    let table2: Vec<Table2Row> = TABLE2
-        .iter()
-        .map(|&(q, paper)| Table2Row {
-            q,
-            paper,
-            learned: learned_mean(&mut task, &q),
-            initial: task.reward(&q, &init_metric, 1.0),
-            identity: task.reward(&q, &identity, 1.0),
-            nearest: task.reward_nearest(&q),
-        })
-        .collect();
-    for r in &table2 {
-        println!(
-            "Table II {:?}: learned {:.4} (paper {}), initial {:.4}, identity {:.4}, NN {:.4}",
-            r.q, r.learned, r.paper, r.initial, r.identity, r.nearest
-        );
-    }
-    let generalisation = vec![
-        summary("nearest neighbour", &mean_over(&mut task, &mut |t, q| t.reward_nearest(q))),
-        summary("identity metric", &mean_over(&mut task, &mut |t, q| t.reward(q, &identity, 1.0))),
-        summary("initial metric", &mean_over(&mut task, &mut |t, q| t.reward(q, &init_metric, 1.0))),
-        summary("learned metric", &mean_over(&mut task, &mut |t, q| learned_mean(t, q))),
-    ];
-    for s in &generalisation {
-        println!("{RANDOM_STATES} random states, {}: mean {:.4} ± {:.4}, min {:.4}", s.method, s.mean, s.sd, s.min);
-    }
-
-    // Figures.
-    let figs = plot::Figures { dir: a.out_dir.clone() };
-    let fig1_states: Vec<[f64; 2]> = TABLE1.iter().map(|r| r.0).collect();
-    let mut fig1 = Vec::new();
-    for q in &fig1_states {
-        let gt = obstacle::ground_truth(q).positions().to_vec();
-        let mut w = vec![0.0; model.db.len()];
-        init_metric.weights(q, &model.db.qs_flat(), 1.0, &mut w);
-        let initial = task.blend(&w).to_vec();
-        let r = power(&mut task, q, &init_metric, 1.0, &PowerConfig { seed: 1, ..cfg }, |_| {})?;
-        r.metric.weights(q, &model.db.qs_flat(), 1.0, &mut w);
-        let after = task.blend(&w).to_vec();
-        fig1.push(plot::Fig1Row { q: *q, ground_truth: gt, initial, learned: after });
-    }
-    figs.fig1(&fig1)?;
-    // Fig. 2 as the paper draws it: the trajectory at (1.9, 3.1) before RL and after the
-    // first updates (seed 1), against the ground truth; the reward curve beside it.
-    let q_fig2 = TABLE1[4].0;
-    let mut after_updates = Vec::new();
-    {
-        struct Keep<'a>(&'a mut Vec<Metric>);
-        impl reblend_maths::learn::power::Observer for Keep<'_> {
-            fn update(&mut self, _: &reblend_maths::learn::power::UpdateRecord, m: &Metric, _: f64) {
-                self.0.push(m.clone());
-            }
-        }
-        let mut metrics = Vec::new();
-        reblend_maths::learn::power::power_observed(
-            &mut task,
-            &q_fig2,
-            &init_metric,
-            1.0,
-            &PowerConfig { seed: 1, ..cfg },
-            &mut Keep(&mut metrics),
-        )?;
-        let mut w = vec![0.0; model.db.len()];
-        let after = |u: usize| &metrics[u.min(metrics.len()) - 1];
-        for (label, m) in [
-            ("before RL", &init_metric),
-            ("after 1 update", after(1)),
-            ("after 3", after(3)),
-            ("after 10", after(10)),
-            ("after 30", after(30)),
-        ] {
-            m.weights(&q_fig2, &model.db.qs_flat(), 1.0, &mut w);
-            after_updates.push((label, task.blend(&w).to_vec()));
-        }
-    }
-    figs.fig2(&convergence_seeds, TABLE1[4].2, obstacle::ground_truth(&q_fig2).positions(), &after_updates)?;
-    let mut switching = Vec::new();
-    for (label, filter, alpha_s) in [
-        ("α_s = 0.8", WeightFilter::First, 0.8),
-        ("α_s = 1.3", WeightFilter::First, 1.3),
-        ("hard switch", WeightFilter::None, 1.0),
-    ] {
-        let mut m = model.clone();
-        m.alpha_s = alpha_s;
-        m.metric = learned[0].clone();
-        let mut p = m.policy(None, filter)?;
-        let (pos, _) = p.rollout(&[1.4, 6.0], obstacle::DURATION, obstacle::SAMPLES, Some((1.5, &[1.4, 7.0])))?;
-        let (a1, _) = p.rollout(&[1.4, 6.0], obstacle::DURATION, obstacle::SAMPLES, None)?;
-        let (a2, _) = p.rollout(&[1.4, 7.0], obstacle::DURATION, obstacle::SAMPLES, None)?;
-        switching.push(plot::SwitchRow { label, q1: a1, q2: a2, executed: pos });
-    }
-    figs.fig3(&switching)?;
+    let inits = x.compare_inits(&validation)?;
+    let (default_init, init_metric) = default_init(&inits)?;
+    let (table1, convergence_seeds) = x.table1(&init_metric)?;
+    let learned = x.learn_metrics(&init_metric)?;
+    let table2 = x.table2(&learned, &init_metric);
+    let generalisation = x.generalisation(&learned, &init_metric);
+    x.figures(out_dir, &init_metric, &learned, &convergence_seeds)?;
 
     let results = Results {
         default_init,
@@ -418,16 +247,279 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         inits: inits.into_iter().map(|(c, _)| c).collect(),
         table1,
         table2,
-        random_states: states.clone(),
+        random_states: x.states.clone(),
         generalisation,
         learned_metrics: learned.iter().map(Metric::m_rows).collect(),
         seconds: t0.elapsed().as_secs_f64(),
     };
-    let json_path = a.out_dir.join("results.json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&results)? + "\n")
+    write_results(out_dir, &results, t0)
+}
+
+/// What the synthetic experiment's steps share: the obstacle model and task, the reported
+/// random states, the PoWER settings and the seeds per RL state.
+struct Synthetic {
+    model: Model,
+    task: ObstacleTask,
+    /// The [`RANDOM_STATES`] reported states.
+    states: Vec<[f64; 2]>,
+    cfg: PowerConfig,
+    seeds: u64,
+}
+
+impl Synthetic {
+    /// `f` at each reported random state, in order.
+    fn over_states(&mut self, f: &mut dyn FnMut(&mut ObstacleTask, &[f64]) -> f64) -> Vec<f64> {
+        self.states.iter().map(|q| f(&mut self.task, q)).collect()
+    }
+
+    /// The initialisations, compared on the validation and the random states.
+    fn compare_inits(&mut self, validation: &[[f64; 2]]) -> Result<Vec<(InitComparison, Metric)>> {
+        println!("initial metrics (eq. 5 distances on {} samples):", obstacle::SAMPLES);
+        let d = init::distance_matrix(&self.model.db, obstacle::SAMPLES)?;
+        let qm = init::states(&self.model.db);
+        let mut inits = Vec::new();
+        for (method, metric) in [
+            (InitMethod::Mds, init::mds(&d, &qm)?),
+            (InitMethod::Corner, init::corner(&d, &qm, 0)?),
+            (InitMethod::Lsq, init::lsq(&d, &qm)?),
+            (InitMethod::Identity, Metric::identity(2)),
+        ] {
+            let r = self.over_states(&mut |t, q| t.reward(q, &metric, 1.0));
+            let mean = r.iter().sum::<f64>() / r.len() as f64;
+            let v = validation.iter().map(|q| self.task.reward(q, &metric, 1.0)).sum::<f64>() / validation.len() as f64;
+            println!(
+                "  {method:?}: M = {:?}, mean reward on {} validation states {v:.4}, on the {RANDOM_STATES} reported states {mean:.4}",
+                metric.m_rows(),
+                validation.len()
+            );
+            inits.push((
+                InitComparison { method, m: metric.m_rows(), mean_reward_validation: v, mean_reward_random: mean },
+                metric,
+            ));
+        }
+        Ok(inits)
+    }
+
+    /// Table I: RL at each of its states, every seed; its rows and the reward curves of
+    /// each seed at (1.9, 3.1) (Fig. 2).
+    fn table1(&mut self, init_metric: &Metric) -> Result<(Vec<Table1Row>, Vec<Vec<f64>>)> {
+        let (cfg, seeds) = (self.cfg, self.seeds);
+        let mut table1 = Vec::new();
+        let mut convergence_seeds = Vec::new();
+        for (q, p_init, p_final, p_updates) in TABLE1 {
+            let mut curve = vec![0.0; UPDATES + 1];
+            let mut finals = Vec::new();
+            for seed in 1..=seeds {
+                let r = power(&mut self.task, &q, init_metric, 1.0, &PowerConfig { seed, ..cfg }, |_| {})?;
+                curve[0] += r.initial_reward;
+                for h in &r.history {
+                    curve[h.update] += h.mean_reward;
+                }
+                finals.push(r.history[UPDATES - 1].mean_reward);
+                if q == [1.9, 3.1] {
+                    convergence_seeds.push(
+                        std::iter::once(r.initial_reward)
+                            .chain(r.history.iter().map(|h| h.mean_reward))
+                            .collect::<Vec<_>>(),
+                    );
+                }
+            }
+            for c in &mut curve {
+                *c /= seeds as f64;
+            }
+            let final_mean = curve[UPDATES];
+            let updates_to_paper_final = curve.iter().position(|&c| c >= p_final);
+            let updates_to_convergence = converged_at(&curve);
+            println!(
+                "Table I {q:?}: initial {:.3} (paper {p_init}), final {final_mean:.4} (paper {p_final}), converged after {updates_to_convergence} updates (paper {p_updates}), reaches the paper's final after {}",
+                curve[0],
+                updates_to_paper_final.map_or("never".into(), |u| u.to_string())
+            );
+            table1.push(Table1Row {
+                q,
+                paper_initial: p_init,
+                paper_final: p_final,
+                paper_updates: p_updates,
+                initial: curve[0],
+                final_mean,
+                final_min_seed: finals.iter().copied().fold(f64::INFINITY, f64::min),
+                updates_to_paper_final,
+                updates_to_convergence,
+                curve,
+            });
+        }
+        Ok((table1, convergence_seeds))
+    }
+
+    /// Metrics learned at (1.4, 5.1), one per seed: Table II and the generalisation summary.
+    fn learn_metrics(&mut self, init_metric: &Metric) -> Result<Vec<Metric>> {
+        let cfg = self.cfg;
+        Ok((1..=self.seeds)
+            .map(|seed| {
+                power(&mut self.task, &Q_LEARN, init_metric, 1.0, &PowerConfig { seed, ..cfg }, |_| {})
+                    .map(|r| r.metric)
+            })
+            .collect::<Result<_, _>>()?)
+    }
+
+    /// Table II: the metrics `learned` at (1.4, 5.1) used at its states, beside the others.
+    fn table2(&mut self, learned: &[Metric], init_metric: &Metric) -> Vec<Table2Row> {
+        let identity = Metric::identity(2);
+        let task = &mut self.task;
+        let table2: Vec<Table2Row> = TABLE2
+            .iter()
+            .map(|&(q, paper)| Table2Row {
+                q,
+                paper,
+                learned: learned_mean(learned, task, &q),
+                initial: task.reward(&q, init_metric, 1.0),
+                identity: task.reward(&q, &identity, 1.0),
+                nearest: task.reward_nearest(&q),
+            })
+            .collect();
+        for r in &table2 {
+            println!(
+                "Table II {:?}: learned {:.4} (paper {}), initial {:.4}, identity {:.4}, NN {:.4}",
+                r.q, r.learned, r.paper, r.initial, r.identity, r.nearest
+            );
+        }
+        table2
+    }
+
+    /// The generalisation summary over the random states: nearest neighbour, identity,
+    /// initial and learned metric.
+    fn generalisation(&mut self, learned: &[Metric], init_metric: &Metric) -> Vec<Summary> {
+        let identity = Metric::identity(2);
+        let generalisation = vec![
+            summary("nearest neighbour", &self.over_states(&mut |t, q| t.reward_nearest(q))),
+            summary("identity metric", &self.over_states(&mut |t, q| t.reward(q, &identity, 1.0))),
+            summary("initial metric", &self.over_states(&mut |t, q| t.reward(q, init_metric, 1.0))),
+            summary("learned metric", &self.over_states(&mut |t, q| learned_mean(learned, t, q))),
+        ];
+        for s in &generalisation {
+            println!("{RANDOM_STATES} random states, {}: mean {:.4} ± {:.4}, min {:.4}", s.method, s.mean, s.sd, s.min);
+        }
+        generalisation
+    }
+
+    /// Figs. 1–3 in `out_dir`, each written as soon as it is computed.
+    fn figures(
+        &mut self,
+        out_dir: &Path,
+        init_metric: &Metric,
+        learned: &[Metric],
+        convergence_seeds: &[Vec<f64>],
+    ) -> Result<()> {
+        let figs = plot::Figures { dir: out_dir.to_path_buf() };
+        let fig1 = self.fig1_rows(init_metric)?;
+        figs.fig1(&fig1)?;
+        // Fig. 2 as the paper draws it: the trajectory at (1.9, 3.1) before RL and after the
+        // first updates (seed 1), against the ground truth; the reward curve beside it.
+        let q_fig2 = TABLE1[4].0;
+        let after_updates = self.fig2_trajectories(&q_fig2, init_metric)?;
+        figs.fig2(convergence_seeds, TABLE1[4].2, obstacle::ground_truth(&q_fig2).positions(), &after_updates)?;
+        let switching = self.fig3_rows(learned)?;
+        figs.fig3(&switching)
+    }
+
+    /// Fig. 1: ground truth, initial metric and after RL (seed 1) at the Table I states.
+    fn fig1_rows(&mut self, init_metric: &Metric) -> Result<Vec<plot::Fig1Row>> {
+        let cfg = self.cfg;
+        let fig1_states: Vec<[f64; 2]> = TABLE1.iter().map(|r| r.0).collect();
+        let mut fig1 = Vec::new();
+        for q in &fig1_states {
+            let gt = obstacle::ground_truth(q).positions().to_vec();
+            let mut w = vec![0.0; self.model.db.len()];
+            init_metric.weights(q, &self.model.db.qs_flat(), 1.0, &mut w);
+            let initial = self.task.blend(&w).to_vec();
+            let r = power(&mut self.task, q, init_metric, 1.0, &PowerConfig { seed: 1, ..cfg }, |_| {})?;
+            r.metric.weights(q, &self.model.db.qs_flat(), 1.0, &mut w);
+            let after = self.task.blend(&w).to_vec();
+            fig1.push(plot::Fig1Row { q: *q, ground_truth: gt, initial, learned: after });
+        }
+        Ok(fig1)
+    }
+
+    /// Fig. 2's trajectories at `q_fig2`: before RL and after 1, 3, 10 and 30 updates (seed 1).
+    fn fig2_trajectories(&mut self, q_fig2: &[f64; 2], init_metric: &Metric) -> Result<Vec<(&'static str, Vec<f64>)>> {
+        let mut after_updates = Vec::new();
+        struct Keep<'a>(&'a mut Vec<Metric>);
+        impl reblend_maths::learn::power::Observer for Keep<'_> {
+            fn update(&mut self, _: &reblend_maths::learn::power::UpdateRecord, m: &Metric, _: f64) {
+                self.0.push(m.clone());
+            }
+        }
+        let mut metrics = Vec::new();
+        reblend_maths::learn::power::power_observed(
+            &mut self.task,
+            q_fig2,
+            init_metric,
+            1.0,
+            &PowerConfig { seed: 1, ..self.cfg },
+            &mut Keep(&mut metrics),
+        )?;
+        let mut w = vec![0.0; self.model.db.len()];
+        let after = |u: usize| &metrics[u.min(metrics.len()) - 1];
+        for (label, m) in [
+            ("before RL", init_metric),
+            ("after 1 update", after(1)),
+            ("after 3", after(3)),
+            ("after 10", after(10)),
+            ("after 30", after(30)),
+        ] {
+            m.weights(q_fig2, &self.model.db.qs_flat(), 1.0, &mut w);
+            after_updates.push((label, self.task.blend(&w).to_vec()));
+        }
+        Ok(after_updates)
+    }
+
+    /// Fig. 3: switching from (1.4, 6.0) to (1.4, 7.0) at 1.5 s with the first seed's
+    /// learned metric, α_s = 0.8, 1.3 and a hard switch.
+    fn fig3_rows(&self, learned: &[Metric]) -> Result<Vec<plot::SwitchRow>> {
+        let mut switching = Vec::new();
+        for (label, filter, alpha_s) in [
+            ("α_s = 0.8", WeightFilter::First, 0.8),
+            ("α_s = 1.3", WeightFilter::First, 1.3),
+            ("hard switch", WeightFilter::None, 1.0),
+        ] {
+            let mut m = self.model.clone();
+            m.alpha_s = alpha_s;
+            m.metric = learned[0].clone();
+            let mut p = m.policy(None, filter)?;
+            let (pos, _) = p.rollout(&[1.4, 6.0], obstacle::DURATION, obstacle::SAMPLES, Some((1.5, &[1.4, 7.0])))?;
+            let (a1, _) = p.rollout(&[1.4, 6.0], obstacle::DURATION, obstacle::SAMPLES, None)?;
+            let (a2, _) = p.rollout(&[1.4, 7.0], obstacle::DURATION, obstacle::SAMPLES, None)?;
+            switching.push(plot::SwitchRow { label, q1: a1, q2: a2, executed: pos });
+        }
+        Ok(switching)
+    }
+}
+
+/// The best initialisation on the validation states (the identity aside): the default.
+fn default_init(inits: &[(InitComparison, Metric)]) -> Result<(InitMethod, Metric)> {
+    let best = inits
+        .iter()
+        .filter(|(c, _)| c.method != InitMethod::Identity)
+        .max_by(|a, b| a.0.mean_reward_validation.total_cmp(&b.0.mean_reward_validation))
+        .map(|(c, m)| (c.method, m.clone()))
+        .context("no initialisation")?;
+    let (default_init, _) = &best;
+    println!("  → the default initialisation is {default_init:?} (best on the validation states)");
+    Ok(best)
+}
+
+/// The mean reward at `q` over the metrics `learned` (one per seed).
+fn learned_mean(learned: &[Metric], task: &mut ObstacleTask, q: &[f64]) -> f64 {
+    learned.iter().map(|m| task.reward(q, m, 1.0)).sum::<f64>() / learned.len() as f64
+}
+
+/// Writes results.json and tables.md into `out_dir` and says so, with the time since `t0`.
+fn write_results(out_dir: &Path, results: &Results, t0: Instant) -> Result<()> {
+    let json_path = out_dir.join("results.json");
+    std::fs::write(&json_path, serde_json::to_string_pretty(results)? + "\n")
         .with_context(|| format!("writing {}", json_path.display()))?;
-    let md_path = a.out_dir.join("tables.md");
-    std::fs::write(&md_path, tables_md(&results)).with_context(|| format!("writing {}", md_path.display()))?;
+    let md_path = out_dir.join("tables.md");
+    std::fs::write(&md_path, tables_md(results)).with_context(|| format!("writing {}", md_path.display()))?;
     println!(
         "wrote {} and {}, figures fig1–fig3 (.svg, .png) in {:.1} s",
         md_path.display(),

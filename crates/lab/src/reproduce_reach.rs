@@ -31,8 +31,8 @@ use reblend_maths::metric::Metric;
 use reblend_maths::model::Model;
 use reblend_maths::rng::Rng;
 use reblend_sim::tasks::reach::{self, ReachTask};
-use serde::Serialize;
 
+use crate::reach_report::{Candidate, Curve, Method, Results, StateRow, Stats, fmt_states, stats, write_outputs};
 use crate::robot_task::{JsonLines, RobotReach};
 use crate::session::RobotSession;
 
@@ -43,9 +43,9 @@ const ROLLOUTS: usize = 5;
 /// The σ candidates.
 const SIGMAS: [f64; 4] = [0.3, 0.6, 1.0, 2.0];
 /// Learning-state candidates.
-const Q_RL_CANDIDATES: usize = 8;
+pub(crate) const Q_RL_CANDIDATES: usize = 8;
 /// Validation states.
-const VALIDATION: usize = 200;
+pub(crate) const VALIDATION: usize = 200;
 /// Seed of the learning runs.
 const SEED: u64 = 1;
 /// Every execution, one JSON line each as it ends, in the output directory.
@@ -82,28 +82,6 @@ fn kinematic_nearest(task: &ReachTask, qs: &[f64], q: &[f64]) -> f64 {
     kinematic(task, qs, q, &Metric::identity(2), 1e10)
 }
 
-#[derive(Serialize, Clone, Copy)]
-struct Stats {
-    mean_mm: f64,
-    sd_mm: f64,
-    max_mm: f64,
-}
-
-fn stats(errors_m: &[f64]) -> Stats {
-    let (mean, sd, max) = crate::robot_task::mean_sd_max(errors_m);
-    Stats { mean_mm: 1e3 * mean, sd_mm: 1e3 * sd, max_mm: 1e3 * max }
-}
-
-#[derive(Serialize)]
-struct Candidate {
-    init: InitMethod,
-    sigma: f64,
-    /// The learning states: one (the paper's way), or the first k candidates, the reward
-    /// of a roll-out then the mean over them.
-    q_rl: Vec<[f64; 2]>,
-    validation: Stats,
-}
-
 /// PoWER at one learning state, or at several through [`MeanOver`].
 fn learn_at(
     task: &mut dyn reblend_maths::learn::power::Task,
@@ -117,67 +95,6 @@ fn learn_at(
     }
     let mut mean = MeanOver { inner: task, states: states.iter().map(|q| q.to_vec()).collect() };
     Ok(power_observed(&mut mean, &states[0], init, 1.0, cfg, observer)?)
-}
-
-fn fmt_states(states: &[[f64; 2]]) -> String {
-    states.iter().map(|q| format!("({:.3}, {:.3})", q[0], q[1])).collect::<Vec<_>>().join(" ")
-}
-
-#[derive(Serialize)]
-struct Method {
-    name: &'static str,
-    executed: Stats,
-    kinematic: Stats,
-    /// Largest |executed − kinematic| over the states \[mm\].
-    max_abs_difference_mm: f64,
-    mean_difference_mm: f64,
-}
-
-#[derive(Serialize)]
-struct StateRow {
-    q: [f64; 2],
-    /// Executed error per method \[m\], in the order of `methods`.
-    executed_m: Vec<f64>,
-    /// Kinematic error per method \[m\].
-    kinematic_m: Vec<f64>,
-}
-
-#[derive(Serialize)]
-struct Curve {
-    update: usize,
-    offline: f64,
-    online: f64,
-}
-
-#[derive(Serialize)]
-struct Results {
-    demonstrations: usize,
-    basis: usize,
-    demo_seconds: [f64; 2],
-    updates: usize,
-    rollouts: usize,
-    n_best: usize,
-    seed: u64,
-    candidates: Vec<Candidate>,
-    chosen: usize,
-    tuned_identity_alpha: f64,
-    tuned_identity_validation: Stats,
-    curve: Vec<Curve>,
-    curve_max_abs_difference: f64,
-    learned_m: Vec<Vec<f64>>,
-    learned_alpha_m: f64,
-    /// `α_m M / (α_m M)_11`, the paper's eq. 15 normalisation.
-    learned_m_normalised: Vec<Vec<f64>>,
-    methods: Vec<Method>,
-    nearest_over_learned: f64,
-    held_out: Vec<StateRow>,
-    executions: usize,
-    /// Roll-outs executed again after a fault cut them short, with the causes.
-    retried: Vec<String>,
-    limited_ticks: u64,
-    execution_wall_s: f64,
-    sim_summary: String,
-    seconds: f64,
 }
 
 struct Curves {
@@ -230,12 +147,7 @@ pub fn run(a: ReachSettings) -> Result<()> {
     std::fs::create_dir_all(&a.out_dir).with_context(|| format!("creating {}", a.out_dir.display()))?;
 
     println!("1/5 demonstrations: 15 IK reaches through a via-point, 10-14 s, fitted with 30 basis functions");
-    let demos = reach::demo_states()
-        .iter()
-        .map(|q| reach::demonstration(q).map(|d| (q.to_vec(), d)))
-        .collect::<Result<Vec<_>, String>>()
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let db = TrajectoryDb::fit(&demos, 30)?;
+    let (db, demonstrations) = fit_demonstrations()?;
     let qs = db.qs_flat();
     let task = ReachTask::new(&db).map_err(|e| anyhow::anyhow!(e))?;
     let d = init::distance_matrix(&db, 1001)?;
@@ -245,43 +157,15 @@ pub fn run(a: ReachSettings) -> Result<()> {
     let q_rl_candidates = table_states(7, Q_RL_CANDIDATES);
     let validation = table_states(2024, VALIDATION);
     let held_out = table_states(2015, a.held_out);
-    let mean_on =
-        |states: &[[f64; 2]], f: &dyn Fn(&[f64]) -> f64| -> Vec<f64> { states.iter().map(|q| f(q)).collect() };
-
-    // Learning-state sets: each candidate alone, and the first k of them together.
-    let mut sets: Vec<Vec<[f64; 2]>> = q_rl_candidates.iter().map(|q| vec![*q]).collect();
-    for k in 2..=a.max_learning_states {
-        sets.push(q_rl_candidates[..k].to_vec());
-    }
+    let sets = learning_sets(&q_rl_candidates, a.max_learning_states);
     println!(
         "2/5 choosing the initialisation, σ and the learning states on {VALIDATION} validation states ({} candidates, kinematic shortcut)",
         inits.len() * SIGMAS.len() * sets.len()
     );
     let cfg =
         PowerConfig { updates: a.updates, rollouts: ROLLOUTS, n_best: 8, sigma: 1.0, learn_alpha: true, seed: SEED };
-    let mut candidates = Vec::new();
-    let mut best: Option<(f64, usize, Metric, f64)> = None;
-    for (init_method, init_metric) in &inits {
-        for &sigma in &SIGMAS {
-            for q_rl in &sets {
-                let mut t = ReachTask::new(&db).map_err(|e| anyhow::anyhow!(e))?;
-                let r = learn_at(
-                    &mut t,
-                    q_rl,
-                    init_metric,
-                    &PowerConfig { sigma, ..cfg },
-                    &mut Curves { rollouts: Vec::new() },
-                )?;
-                let errs = mean_on(&validation, &|q| kinematic(&task, &qs, q, &r.metric, r.alpha_m));
-                let s = stats(&errs);
-                if best.as_ref().is_none_or(|b| s.mean_mm < b.0) {
-                    best = Some((s.mean_mm, candidates.len(), r.metric.clone(), r.alpha_m));
-                }
-                candidates.push(Candidate { init: *init_method, sigma, q_rl: q_rl.clone(), validation: s });
-            }
-        }
-    }
-    let (_, chosen, _, _) = best.context("no candidate")?;
+    let shortcut = Shortcut { db: &db, task: &task, qs: &qs, validation: &validation };
+    let (candidates, chosen) = choose(&shortcut, &inits, &sets, cfg)?;
     let c = &candidates[chosen];
     let (sigma, q_rl) = (c.sigma, c.q_rl.clone());
     let init_metric = inits.iter().find(|(m, _)| *m == c.init).map(|(_, m)| m.clone()).context("init")?;
@@ -292,27 +176,193 @@ pub fn run(a: ReachSettings) -> Result<()> {
         c.validation.mean_mm,
         c.validation.sd_mm
     );
-    // The strongest simple baseline, also chosen on the validation set: the identity with
-    // the best α_m of a log-spaced sweep (kinematic only).
-    let (tuned_alpha, tuned_val) = (0..=60)
-        .map(|k| 10f64.powf(k as f64 / 20.0))
-        .map(|alpha| (alpha, stats(&mean_on(&validation, &|q| kinematic(&task, &qs, q, &Metric::identity(2), alpha)))))
-        .min_by(|x, y| x.1.mean_mm.total_cmp(&y.1.mean_mm))
-        .context("sweep")?;
+    let (tuned_alpha, tuned_val) = tuned_identity(&shortcut)?;
 
     println!(
         "3/5 learning: offline (kinematic shortcut), then online on lwr-sim through reblendd, same seed ({} executions per roll-out)",
         q_rl.len()
     );
-    let learn_cfg = PowerConfig { sigma, ..cfg };
+    let (mut rig, learning) = learn(&a, &db, &q_rl, &init_metric, PowerConfig { sigma, ..cfg })?;
+
+    println!(
+        "4/5 the held-out evaluation, executed: {} states × 4 methods on lwr-sim through reblendd",
+        held_out.len()
+    );
+    let (rows, execution_wall_s) = evaluate_held_out(&mut rig.robot, &shortcut, &held_out, &learning, &init_metric)?;
+    let executed = finish(rig, &rows);
+
+    println!("5/5 tables and figures");
+    let results = Results {
+        demonstrations,
+        basis: 30,
+        demo_seconds: [reach::duration(&[0.6, 0.5]), reach::duration(&[1.0, 0.5])],
+        updates: a.updates,
+        rollouts: ROLLOUTS,
+        n_best: cfg.n_best,
+        seed: SEED,
+        candidates,
+        chosen,
+        tuned_identity_alpha: tuned_alpha,
+        tuned_identity_validation: tuned_val,
+        curve: learning.curve,
+        curve_max_abs_difference: learning.curve_max,
+        learned_m: learning.metric.m_rows(),
+        learned_alpha_m: learning.alpha_m,
+        learned_m_normalised: learning.normalised,
+        nearest_over_learned: executed.methods[1].executed.mean_mm / executed.methods[0].executed.mean_mm,
+        methods: executed.methods,
+        held_out: rows,
+        executions: executed.executions,
+        retried: executed.retried,
+        limited_ticks: executed.limited_ticks,
+        execution_wall_s,
+        sim_summary: executed.sim_summary,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    let states =
+        [("q_rl_candidate", &q_rl_candidates[..]), ("validation", &validation[..]), ("held_out", &held_out[..])];
+    write_outputs(&a, &results, &states)
+}
+
+/// The 15 demonstrations fitted with 30 basis functions, and how many there are.
+fn fit_demonstrations() -> Result<(TrajectoryDb, usize)> {
+    let demos = reach::demo_states()
+        .iter()
+        .map(|q| reach::demonstration(q).map(|d| (q.to_vec(), d)))
+        .collect::<Result<Vec<_>, String>>()
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let db = TrajectoryDb::fit(&demos, 30)?;
+    Ok((db, demos.len()))
+}
+
+/// The errors of `f` at each of `states`.
+fn mean_on(states: &[[f64; 2]], f: &dyn Fn(&[f64]) -> f64) -> Vec<f64> {
+    states.iter().map(|q| f(q)).collect()
+}
+
+/// Learning-state sets: each candidate alone, and the first k of them together.
+fn learning_sets(q_rl_candidates: &[[f64; 2]], max_learning_states: usize) -> Vec<Vec<[f64; 2]>> {
+    let mut sets: Vec<Vec<[f64; 2]>> = q_rl_candidates.iter().map(|q| vec![*q]).collect();
+    for k in 2..=max_learning_states {
+        sets.push(q_rl_candidates[..k].to_vec());
+    }
+    sets
+}
+
+/// The kinematic shortcut every choice is made with, and the validation states.
+struct Shortcut<'a> {
+    db: &'a TrajectoryDb,
+    task: &'a ReachTask,
+    qs: &'a [f64],
+    validation: &'a [[f64; 2]],
+}
+
+impl Shortcut<'_> {
+    /// Kinematic final error \[m\] of `metric`, `alpha_m` at `q`.
+    fn error(&self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+        kinematic(self.task, self.qs, q, metric, alpha_m)
+    }
+}
+
+/// Step 2: every initialisation × σ × learning states learned with the kinematic shortcut
+/// and validated; the candidates and the index of the best.
+fn choose(
+    sc: &Shortcut,
+    inits: &[(InitMethod, Metric)],
+    sets: &[Vec<[f64; 2]>],
+    cfg: PowerConfig,
+) -> Result<(Vec<Candidate>, usize)> {
+    let mut candidates = Vec::new();
+    let mut best: Option<(f64, usize, Metric, f64)> = None;
+    for (init_method, init_metric) in inits {
+        for &sigma in &SIGMAS {
+            for q_rl in sets {
+                let mut t = ReachTask::new(sc.db).map_err(|e| anyhow::anyhow!(e))?;
+                let r = learn_at(
+                    &mut t,
+                    q_rl,
+                    init_metric,
+                    &PowerConfig { sigma, ..cfg },
+                    &mut Curves { rollouts: Vec::new() },
+                )?;
+                let errs = mean_on(sc.validation, &|q| sc.error(q, &r.metric, r.alpha_m));
+                let s = stats(&errs);
+                if best.as_ref().is_none_or(|b| s.mean_mm < b.0) {
+                    best = Some((s.mean_mm, candidates.len(), r.metric.clone(), r.alpha_m));
+                }
+                candidates.push(Candidate { init: *init_method, sigma, q_rl: q_rl.clone(), validation: s });
+            }
+        }
+    }
+    let (_, chosen, _, _) = best.context("no candidate")?;
+    Ok((candidates, chosen))
+}
+
+/// The strongest simple baseline, also chosen on the validation set: the identity with
+/// the best α_m of a log-spaced sweep (kinematic only).
+fn tuned_identity(sc: &Shortcut) -> Result<(f64, Stats)> {
+    (0..=60)
+        .map(|k| 10f64.powf(k as f64 / 20.0))
+        .map(|alpha| (alpha, stats(&mean_on(sc.validation, &|q| sc.error(q, &Metric::identity(2), alpha)))))
+        .min_by(|x, y| x.1.mean_mm.total_cmp(&y.1.mean_mm))
+        .context("sweep")
+}
+
+/// The robot session of steps 3 and 4; the executor drops before the session.
+struct Rig {
+    robot: RobotReach,
+    session: RobotSession,
+    /// The session's working directory, removed at the end.
+    work: PathBuf,
+}
+
+/// Step 3's outcome: the online-learned metric and both reward curves.
+struct Learning {
+    metric: Metric,
+    alpha_m: f64,
+    /// `α_m M / (α_m M)_11`.
+    normalised: Vec<Vec<f64>>,
+    curve: Vec<Curve>,
+    /// Largest |offline − online| over the curve.
+    curve_max: f64,
+}
+
+/// Step 3: PoWER offline (shortcut), then online on lwr-sim through reblendd with the same
+/// settings; the roll-outs and the learned model written.
+fn learn(
+    a: &ReachSettings,
+    db: &TrajectoryDb,
+    q_rl: &[[f64; 2]],
+    init_metric: &Metric,
+    learn_cfg: PowerConfig,
+) -> Result<(Rig, Learning)> {
     let mut offline_obs = Curves { rollouts: Vec::new() };
-    let mut t = ReachTask::new(&db).map_err(|e| anyhow::anyhow!(e))?;
-    let offline = learn_at(&mut t, &q_rl, &init_metric, &learn_cfg, &mut offline_obs)?;
+    let mut t = ReachTask::new(db).map_err(|e| anyhow::anyhow!(e))?;
+    let offline = learn_at(&mut t, q_rl, init_metric, &learn_cfg, &mut offline_obs)?;
     write_rollouts(&a.out_dir.join("rollouts_offline.csv"), &offline_obs.rollouts)?;
 
     let mut model = Model::new(db.clone(), Some("reach".into()));
     model.metric = init_metric.clone();
     model.alpha_m = 1.0;
+    let mut rig = start_robot(a, &model)?;
+    let mut online_obs = OnlineProgress { rollouts: Vec::new(), total: a.updates };
+    let online = learn_at(&mut rig.robot, q_rl, init_metric, &learn_cfg, &mut online_obs)?;
+    write_rollouts(&a.out_dir.join("rollouts_online.csv"), &online_obs.rollouts)?;
+    let (curve, curve_max) = curves(&offline, &online, a.updates);
+    let (learned, learned_alpha) = (online.metric.clone(), online.alpha_m);
+    let mut learned_model = model.clone();
+    learned_model.initial_metric = Some(init_metric.clone());
+    learned_model.metric = learned.clone();
+    learned_model.alpha_m = learned_alpha;
+    learned_model.save(&a.out_dir.join("model.json"))?;
+    let normalised = crate::robot_task::normalised_m(&learned);
+    println!("    {}", crate::robot_task::learned_metric_line(&learned, learned_alpha));
+    Ok((rig, Learning { metric: learned, alpha_m: learned_alpha, normalised, curve, curve_max }))
+}
+
+/// lwr-sim and reblendd started on `model` (the initial metric), the Ctrl-C handler, and the
+/// executor logging to [`EXECUTIONS_LOG`] in the learning phase.
+fn start_robot(a: &ReachSettings, model: &Model) -> Result<Rig> {
     let work = std::env::temp_dir().join(format!("reblend-reproduce-reaching-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
     let model_path = work.join("initial.json");
@@ -324,12 +374,18 @@ pub fn run(a: ReachSettings) -> Result<()> {
         let s = stop.clone();
         ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     }
-    let mut robot: RobotReach = crate::learn_cmd::robot_task(&instance, &model_path, &model, stop.clone())?;
+    let mut robot: RobotReach = crate::learn_cmd::robot_task(&instance, &model_path, model, stop.clone())?;
     let log = JsonLines::create(a.out_dir.join(EXECUTIONS_LOG), ("execution", "executions"))?;
     (robot.log, robot.phase) = (Some(log), "learning");
-    let mut online_obs = OnlineProgress { rollouts: Vec::new(), total: a.updates };
-    let online = learn_at(&mut robot, &q_rl, &init_metric, &learn_cfg, &mut online_obs)?;
-    write_rollouts(&a.out_dir.join("rollouts_online.csv"), &online_obs.rollouts)?;
+    Ok(Rig { robot, session, work })
+}
+
+/// The offline and online reward curves side by side and their largest difference, printed.
+fn curves(
+    offline: &reblend_maths::learn::power::PowerResult,
+    online: &reblend_maths::learn::power::PowerResult,
+    updates: usize,
+) -> (Vec<Curve>, f64) {
     let mut curve = vec![Curve { update: 0, offline: offline.initial_reward, online: online.initial_reward }];
     for (f, n) in offline.history.iter().zip(&online.history) {
         curve.push(Curve { update: f.update, offline: f.mean_reward, online: n.mean_reward });
@@ -337,41 +393,43 @@ pub fn run(a: ReachSettings) -> Result<()> {
     let curve_max = curve.iter().map(|c| (c.offline - c.online).abs()).fold(0.0, f64::max);
     println!(
         "    reward curves: offline {:.5} → {:.5}, online {:.5} → {:.5}; largest difference over the updates {curve_max:.2e}",
-        curve[0].offline, curve[a.updates].offline, curve[0].online, curve[a.updates].online
+        curve[0].offline, curve[updates].offline, curve[0].online, curve[updates].online
     );
-    let (learned, learned_alpha) = (online.metric.clone(), online.alpha_m);
-    let mut learned_model = model.clone();
-    learned_model.initial_metric = Some(init_metric.clone());
-    learned_model.metric = learned.clone();
-    learned_model.alpha_m = learned_alpha;
-    learned_model.save(&a.out_dir.join("model.json"))?;
-    let normalised = crate::robot_task::normalised_m(&learned);
-    println!("    {}", crate::robot_task::learned_metric_line(&learned, learned_alpha));
+    (curve, curve_max)
+}
 
-    println!(
-        "4/5 the held-out evaluation, executed: {} states × 4 methods on lwr-sim through reblendd",
-        held_out.len()
-    );
+/// The held-out methods, in the order of [`StateRow`]'s errors.
+const METHODS: [&str; 4] = ["learned (online)", "nearest neighbour", "identity, α_m = 1", "initial metric, α_m = 1"];
+
+/// Step 4: every held-out state executed with each of [`METHODS`], the kinematic error of
+/// the same metric beside; the rows and the seconds it took.
+fn evaluate_held_out(
+    robot: &mut RobotReach,
+    sc: &Shortcut,
+    held_out: &[[f64; 2]],
+    learning: &Learning,
+    init_metric: &Metric,
+) -> Result<(Vec<StateRow>, f64)> {
     robot.phase = "held-out";
     let identity = Metric::identity(2);
-    let names = ["learned (online)", "nearest neighbour", "identity, α_m = 1", "initial metric, α_m = 1"];
+    let (learned, learned_alpha) = (&learning.metric, learning.alpha_m);
     let exec_t0 = Instant::now();
     let mut rows = Vec::new();
     for (k, q) in held_out.iter().enumerate() {
         let executed = vec![
-            robot.error(q, &learned, learned_alpha),
+            robot.error(q, learned, learned_alpha),
             robot.error_nearest(q),
             robot.error(q, &identity, 1.0),
-            robot.error(q, &init_metric, 1.0),
+            robot.error(q, init_metric, 1.0),
         ];
         if let Some(why) = robot.failed() {
             bail!("{why}");
         }
         let kinematic = vec![
-            kinematic(&task, &qs, q, &learned, learned_alpha),
-            kinematic_nearest(&task, &qs, q),
-            kinematic(&task, &qs, q, &identity, 1.0),
-            kinematic(&task, &qs, q, &init_metric, 1.0),
+            sc.error(q, learned, learned_alpha),
+            kinematic_nearest(sc.task, sc.qs, q),
+            sc.error(q, &identity, 1.0),
+            sc.error(q, init_metric, 1.0),
         ];
         if (k + 1) % 10 == 0 || k + 1 == held_out.len() {
             println!(
@@ -387,11 +445,12 @@ pub fn run(a: ReachSettings) -> Result<()> {
         }
         rows.push(StateRow { q: *q, executed_m: executed, kinematic_m: kinematic });
     }
-    let execution_wall_s = exec_t0.elapsed().as_secs_f64();
-    let executions = robot.executions.len();
-    let retried = robot.retried.clone();
-    let limited_ticks: u64 = robot.executions.iter().map(|e| e.limited_ticks).sum();
-    let methods: Vec<Method> = names
+    Ok((rows, exec_t0.elapsed().as_secs_f64()))
+}
+
+/// Each of [`METHODS`]' executed and kinematic errors over the held-out rows.
+fn methods(rows: &[StateRow]) -> Vec<Method> {
+    METHODS
         .iter()
         .enumerate()
         .map(|(i, name)| {
@@ -406,203 +465,27 @@ pub fn run(a: ReachSettings) -> Result<()> {
                 mean_difference_mm: diffs.iter().sum::<f64>() / diffs.len() as f64,
             }
         })
-        .collect();
-    drop(robot);
-    let sim_summary = session.finish().trim().to_string();
-    let _ = std::fs::remove_dir_all(&work);
-
-    println!("5/5 tables and figures");
-    let results = Results {
-        demonstrations: demos.len(),
-        basis: 30,
-        demo_seconds: [reach::duration(&[0.6, 0.5]), reach::duration(&[1.0, 0.5])],
-        updates: a.updates,
-        rollouts: ROLLOUTS,
-        n_best: cfg.n_best,
-        seed: SEED,
-        candidates,
-        chosen,
-        tuned_identity_alpha: tuned_alpha,
-        tuned_identity_validation: tuned_val,
-        curve,
-        curve_max_abs_difference: curve_max,
-        learned_m: learned.m_rows(),
-        learned_alpha_m: learned_alpha,
-        learned_m_normalised: normalised,
-        nearest_over_learned: methods[1].executed.mean_mm / methods[0].executed.mean_mm,
-        methods,
-        held_out: rows,
-        executions,
-        retried,
-        limited_ticks,
-        execution_wall_s,
-        sim_summary,
-        seconds: t0.elapsed().as_secs_f64(),
-    };
-    let mut states_csv = String::from("set,x,y\n");
-    for (set, states) in [("q_rl_candidate", &q_rl_candidates), ("validation", &validation), ("held_out", &held_out)] {
-        for q in states.iter() {
-            let _ = writeln!(states_csv, "{set},{},{}", q[0], q[1]);
-        }
-    }
-    std::fs::write(a.out_dir.join("states.csv"), states_csv)?;
-    std::fs::write(a.out_dir.join("results.json"), serde_json::to_string_pretty(&results)? + "\n")?;
-    std::fs::write(a.out_dir.join("tables.md"), tables_md(&results))?;
-    let points = |i: usize| results.held_out.iter().map(|r| (r.q, 1e3 * r.executed_m[i])).collect::<Vec<_>>();
-    crate::plot::reach_errors(
-        &a.out_dir,
-        &[("learned metric (online), executed", points(0)), ("nearest neighbour, executed", points(1))],
-        &reach::demo_states(),
-    )?;
-    crate::plot::reach_learning(
-        &a.out_dir,
-        &results
-            .curve
-            .iter()
-            .map(|c| (c.update as f64, -1e3 * c.offline.ln(), -1e3 * c.online.ln()))
-            .collect::<Vec<_>>(),
-    )?;
-    println!("{}", summary_line(&results));
-    println!(
-        "wrote tables.md, results.json, states.csv, model.json, rollouts_*.csv and figures to {}",
-        a.out_dir.display()
-    );
-    Ok(())
+        .collect()
 }
 
-fn summary_line(r: &Results) -> String {
-    format!(
-        "held-out, executed ({} states): learned {:.2} ± {:.2} mm, nearest neighbour {:.2} ± {:.2} mm ({:.1}×), identity {:.1} mm, initial {:.1} mm; {:.0} s",
-        r.held_out.len(),
-        r.methods[0].executed.mean_mm,
-        r.methods[0].executed.sd_mm,
-        r.methods[1].executed.mean_mm,
-        r.methods[1].executed.sd_mm,
-        r.nearest_over_learned,
-        r.methods[2].executed.mean_mm,
-        r.methods[3].executed.mean_mm,
-        r.seconds
-    )
+/// What the executions added up to, the methods' errors, and lwr-sim's summary.
+struct Executed {
+    executions: usize,
+    retried: Vec<String>,
+    limited_ticks: u64,
+    methods: Vec<Method>,
+    sim_summary: String,
 }
 
-fn tables_md(r: &Results) -> String {
-    let mut s = String::new();
-    let c = &r.candidates[r.chosen];
-    let _ = writeln!(s, "# Reaching (Sec. VI-B), executed on the simulated LWR 4+ through reblendd\n");
-    let _ = writeln!(
-        s,
-        "Written by `reblend reproduce reaching --out-dir docs/results/reaching` in {:.0} s ({} executions on lwr-sim in lockstep, {:.0} s of them). \
-         {} demonstrations (IK reaches through a via-point {} m above the target, {}–{} s), {} basis functions. PoWER: {} updates × {} roll-outs, \
-         n_best = {}, log α_m learned, seed {}. Reward `1/exp‖e‖` on the final flange position; errors below are ‖e‖ in mm.\n",
-        r.seconds,
-        r.executions,
-        r.execution_wall_s,
-        r.demonstrations,
-        reach::VIA_HEIGHT,
-        r.demo_seconds[0],
-        r.demo_seconds[1],
-        r.basis,
-        r.updates,
-        r.rollouts,
-        r.n_best,
-        r.seed
-    );
-    let _ = writeln!(s, "{}\n", summary_line(r));
-    let _ = writeln!(
-        s,
-        "## Held-out evaluation ({} seeded random table positions, no choice tuned on them)\n\n| method | executed error | kinematic error, same metric | max \\|executed − kinematic\\| |\n|---|---|---|---|",
-        r.held_out.len()
-    );
-    for m in &r.methods {
-        let _ = writeln!(
-            s,
-            "| {} | **{:.2} ± {:.2} mm** (max {:.1}) | {:.2} ± {:.2} mm | {:.3} mm |",
-            m.name,
-            m.executed.mean_mm,
-            m.executed.sd_mm,
-            m.executed.max_mm,
-            m.kinematic.mean_mm,
-            m.kinematic.sd_mm,
-            m.max_abs_difference_mm
-        );
-    }
-    let _ = writeln!(
-        s,
-        "\nPaper (real robot, 83 states): learned 13 ± 9 mm, nearest neighbour 36 ± 17 mm (2.8×). Here: nearest neighbour / learned = **{:.1}×**. \
-         Limited ticks over all {} executions (homing included): {}. Roll-outs executed again because the daemon faulted during them: {}{}.\n",
-        r.nearest_over_learned,
-        r.executions,
-        r.limited_ticks,
-        r.retried.len(),
-        if r.retried.is_empty() { String::new() } else { format!(" ({})", r.retried.join("; ")) }
-    );
-    let m = &r.learned_m;
-    let n = &r.learned_m_normalised;
-    let deviation = n[0][1].abs().max((n[1][1] - 1.0).abs());
-    let verdict = if deviation <= 0.25 {
-        format!(
-            "within {deviation:.2} of the identity entry by entry: close to a multiple of the identity, as the paper found"
-        )
-    } else {
-        format!("{deviation:.2} away from the identity in its largest entry: not a multiple of the identity")
-    };
-    let _ = writeln!(
-        s,
-        "## Learned metric\n\nM = [[{:.3}, {:.3}], [{:.3}, {:.3}]], α_m = {:.2}; normalised like eq. 15 (÷ M₁₁): **[[1, {:.3}], [{:.3}, {:.3}]]** \
-         (paper: [[1, −0.17], [−0.17, 1.17]]) — {verdict}.\n",
-        m[0][0], m[0][1], m[1][0], m[1][1], r.learned_alpha_m, n[0][1], n[1][0], n[1][1]
-    );
-    let _ = writeln!(
-        s,
-        "## Learning: offline shortcut vs executed, same seed\n\nReward of the mean parameters after each update (with several learning states, the mean of their rewards; \"error\" is −ln of it, in mm). Largest difference: {:.2e}.\n\n| update | offline | online (executed) |\n|---|---|---|",
-        r.curve_max_abs_difference
-    );
-    for c in &r.curve {
-        let _ = writeln!(
-            s,
-            "| {} | {:.6} ({:.3} mm) | {:.6} ({:.3} mm) |",
-            c.update,
-            c.offline,
-            -1e3 * c.offline.ln(),
-            c.online,
-            -1e3 * c.online.ln()
-        );
-    }
-    let _ = writeln!(
-        s,
-        "\n## Choices, made on {} validation states (kinematic shortcut)\n\nCandidates: MDS or least-squares initialisation × σ × the learning states — each of {} seeded candidate states alone (the paper's way), or the first k of them together, a roll-out's reward then the mean over the k executions (beyond the paper). \
-         Chosen: **{:?}** initialisation, **σ = {}**, learning at **{}**: {:.2} ± {:.2} mm on the validation set. \
-         For comparison, the identity with the best α_m of a sweep on the validation set (α_m = {:.0} m⁻²) gives {:.2} ± {:.2} mm there.\n\n| init | σ | learning states | validation error |\n|---|---|---|---|",
-        VALIDATION,
-        Q_RL_CANDIDATES,
-        c.init,
-        c.sigma,
-        fmt_states(&c.q_rl),
-        c.validation.mean_mm,
-        c.validation.sd_mm,
-        r.tuned_identity_alpha,
-        r.tuned_identity_validation.mean_mm,
-        r.tuned_identity_validation.sd_mm
-    );
-    for c in &r.candidates {
-        let _ = writeln!(
-            s,
-            "| {:?} | {} | {} | {:.2} ± {:.2} mm |",
-            c.init,
-            c.sigma,
-            fmt_states(&c.q_rl),
-            c.validation.mean_mm,
-            c.validation.sd_mm
-        );
-    }
-    let _ = writeln!(
-        s,
-        "\n## Files\n\n- `states.csv` — the learning-state candidates, the validation and the held-out states (seeds 7, 2024, 2015).\n\
-         - `rollouts_offline.csv`, `rollouts_online.csv` — every roll-out: update, roll-out (0 = the mean parameters), θ, reward.\n\
-         - `model.json` — the online-learned model.\n\
-         - `reach_errors.svg`/`.png` — executed error over the table, learned vs nearest neighbour (crosses: demonstrations).\n\
-         - `reach_learning.svg`/`.png` — the offline and the executed learning curve.\n\
-         - `results.json` — everything above, and each held-out state's errors."
-    );
-    s
+/// The executions' totals and the methods' errors over `rows`; then the session ended (the
+/// executor first) and its working directory removed.
+fn finish(rig: Rig, rows: &[StateRow]) -> Executed {
+    let executions = rig.robot.executions.len();
+    let retried = rig.robot.retried.clone();
+    let limited_ticks: u64 = rig.robot.executions.iter().map(|e| e.limited_ticks).sum();
+    let methods = methods(rows);
+    drop(rig.robot);
+    let sim_summary = rig.session.finish().trim().to_string();
+    let _ = std::fs::remove_dir_all(&rig.work);
+    Executed { executions, retried, limited_ticks, methods, sim_summary }
 }

@@ -93,7 +93,7 @@ const RETRIES: usize = 3;
 /// daemon fault (a link that stalled on a loaded machine) is executed again once the link
 /// holds ([`Executor::recover`]: a robot still stalled is waited for, and uses no try),
 /// and one whose call the daemon did not answer (its process alive) once the daemon is at
-/// rest ([`Executor::settle`]); at most [`RETRIES`] times unless `stop` is set, each cause
+/// rest ([`Executor::settle`]); at most `RETRIES` times unless `stop` is set, each cause
 /// kept in `retried`. Other errors come back as `what: error`.
 pub fn retrying<T>(
     exec: &mut Executor,

@@ -210,23 +210,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2-board"))?;
     let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
     let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:49939")?;
-    let start_quality = match raw.fri.start_quality.as_deref().unwrap_or("perfect") {
-        "bad" => Quality::Bad,
-        "ok" => Quality::Ok,
-        "perfect" => Quality::Perfect,
-        other => return Err(format!("fri.start_quality = {other:?}: expected \"bad\", \"ok\" or \"perfect\"")),
-    };
-    let min_quality = match raw.fri.min_quality.as_deref().unwrap_or("ok") {
-        "unacceptable" => Quality::Unacceptable,
-        "bad" => Quality::Bad,
-        "ok" => Quality::Ok,
-        "perfect" => Quality::Perfect,
-        other => {
-            return Err(format!(
-                "fri.min_quality = {other:?}: expected \"unacceptable\", \"bad\", \"ok\" or \"perfect\""
-            ));
-        }
-    };
+    let (start_quality, min_quality) = qualities(&raw.fri)?;
     let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(20.0);
     if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
         return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
@@ -261,17 +245,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             return Err(format!("joints.home_deg[{j}] lies outside the joint limits"));
         }
     }
-    // Validated whatever the pacing: `lwr-sim --lockstep` uses it too.
-    let lockstep_timeout = parse_duration(raw.fri.lockstep_timeout.as_deref().unwrap_or("1s"))
-        .map_err(|e| format!("fri.lockstep_timeout: {e}"))?;
-    if lockstep_timeout.is_zero() || lockstep_timeout > std::time::Duration::from_secs(60) {
-        return Err(format!("fri.lockstep_timeout = {lockstep_timeout:?}: must be in (0, 60 s]"));
-    }
-    let lockstep = match raw.fri.pacing.as_deref().unwrap_or("realtime") {
-        "realtime" => None,
-        "lockstep" => Some(lockstep_timeout),
-        other => return Err(format!("fri.pacing = {other:?}: expected \"realtime\" or \"lockstep\"")),
-    };
+    let (lockstep_timeout, lockstep) = pacing(&raw.fri)?;
     let misses_to_mon = raw.fri.misses_to_mon.unwrap_or(3);
     if misses_to_mon < 2 {
         return Err(format!(
@@ -331,6 +305,45 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             d => Some(PathBuf::from(d)),
         },
     })
+}
+
+/// `fri.start_quality` and `fri.min_quality`.
+fn qualities(fri: &RawFri) -> Result<(Quality, Quality), String> {
+    let start_quality = match fri.start_quality.as_deref().unwrap_or("perfect") {
+        "bad" => Quality::Bad,
+        "ok" => Quality::Ok,
+        "perfect" => Quality::Perfect,
+        other => return Err(format!("fri.start_quality = {other:?}: expected \"bad\", \"ok\" or \"perfect\"")),
+    };
+    let min_quality = match fri.min_quality.as_deref().unwrap_or("ok") {
+        "unacceptable" => Quality::Unacceptable,
+        "bad" => Quality::Bad,
+        "ok" => Quality::Ok,
+        "perfect" => Quality::Perfect,
+        other => {
+            return Err(format!(
+                "fri.min_quality = {other:?}: expected \"unacceptable\", \"bad\", \"ok\" or \"perfect\""
+            ));
+        }
+    };
+    Ok((start_quality, min_quality))
+}
+
+/// `fri.lockstep_timeout` and `fri.pacing`: the timeout, and the lockstep's if the pacing is
+/// lockstep.
+fn pacing(fri: &RawFri) -> Result<(Duration, Option<Duration>), String> {
+    // Validated whatever the pacing: `lwr-sim --lockstep` uses it too.
+    let lockstep_timeout = parse_duration(fri.lockstep_timeout.as_deref().unwrap_or("1s"))
+        .map_err(|e| format!("fri.lockstep_timeout: {e}"))?;
+    if lockstep_timeout.is_zero() || lockstep_timeout > std::time::Duration::from_secs(60) {
+        return Err(format!("fri.lockstep_timeout = {lockstep_timeout:?}: must be in (0, 60 s]"));
+    }
+    let lockstep = match fri.pacing.as_deref().unwrap_or("realtime") {
+        "realtime" => None,
+        "lockstep" => Some(lockstep_timeout),
+        other => return Err(format!("fri.pacing = {other:?}: expected \"realtime\" or \"lockstep\"")),
+    };
+    Ok((lockstep_timeout, lockstep))
 }
 
 #[cfg(test)]

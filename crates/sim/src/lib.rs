@@ -6,6 +6,8 @@
 //! - [`config`]: lwr-sim's typed configuration (`config/lwr-sim.toml`);
 //! - [`tasks`]: the task worlds (the synthetic obstacle task, reaching, pouring) and
 //!   generated databases;
+//! - [`host`]: what the lwr-sim process serves around the arm (the link, the outcome
+//!   service, the pouring world's host);
 //! - [`outcome`]: the answers to outcome requests (`robot/outcome`): pose, reaching error,
 //!   the pouring world's readings.
 //!
@@ -14,5 +16,6 @@
 
 pub mod arm;
 pub mod config;
+pub mod host;
 pub mod outcome;
 pub mod tasks;
