@@ -72,12 +72,17 @@ def functions(lines):
     stack = []  # (name, start, depth at which its body opened) for functions awaiting their `{`
     open_fns = []  # (name, start, depth of its body)
     depth = 0
+    nest = 0  # ( and [ open: a `;` inside them (`[f64; 2]`) ends no declaration
     for k, raw in enumerate(lines):
         code, in_block = strip(raw, in_block)
         m = FN.match(code)
         if m:
             stack.append((m.group(5), k))
         for c in code:
+            if c in "([":
+                nest += 1
+            elif c in ")]":
+                nest = max(0, nest - 1)
             if c == "{":
                 depth += 1
                 if stack:
@@ -88,7 +93,7 @@ def functions(lines):
                     name, start, _ = open_fns.pop()
                     found.append((name, start + 1, k - start + 1))
                 depth -= 1
-            elif c == ";" and stack and depth == (open_fns[-1][2] if open_fns else depth):
+            elif c == ";" and nest == 0 and stack and depth == (open_fns[-1][2] if open_fns else depth):
                 stack.pop()  # a declaration without a body (trait method, extern fn)
     return found
 

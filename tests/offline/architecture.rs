@@ -82,3 +82,13 @@ fn every_source_file_of_the_crates_is_on_the_map() {
     }
     assert!(unnamed.is_empty(), "source files ARCHITECTURE.md does not name: {unnamed:?}");
 }
+
+/// The documents report: the map and the benchmark report stay short enough to read (each
+/// run's details live in its folder under docs/bench/runs/, each decision in its record).
+#[test]
+fn the_map_and_the_benchmark_report_stay_at_most_400_lines() {
+    for doc in ["ARCHITECTURE.md", "BENCHMARKS.md"] {
+        let n = std::fs::read_to_string(root().join(doc)).unwrap().lines().count();
+        assert!(n <= 400, "{doc} has {n} lines: move detail into docs/bench/runs/ or docs/decisions/");
+    }
+}

@@ -9,3 +9,4 @@ mod dmp;
 mod fri;
 mod layering;
 mod learn;
+mod sizes;

@@ -3,7 +3,8 @@
 //! - [`services`]: service names, every QoS value, and the builders (`open` for clients,
 //!   `open_or_create` for the daemon and the robot peers, as iceoryx2 names them);
 //! - [`wake`]: the wake-up events beside the env and command services;
-//! - [`robot`]: the iceoryx2 robot-frame ports (the bridge thread's and lwr-sim's);
+//! - [`outcome`]: the outcome service's request and answer (a client → lwr-sim);
+//! - [`board`] and [`futex`]: the blackboard robot link's ends and its futex wake-up;
 //! - [`schema`]: the contract as data, from which the Python client's module is generated.
 //!
 //! Nothing here runs on the RT thread: the daemon's real-time loop makes no iceoryx2 call.
