@@ -31,7 +31,7 @@ QOS_WAKE_MAX_NODES = 40
 
 
 class State(enum.IntEnum):
-    """`reblend::ipc::State` codes."""
+    """`reblend_ipc::ControllerState` codes."""
 
     IDLE = 0
     READY = 1
@@ -43,7 +43,7 @@ class State(enum.IntEnum):
 
 
 class CommandCode(enum.IntEnum):
-    """`reblend::ipc::CommandCode` codes."""
+    """`reblend_ipc::CommandCode` codes."""
 
     LOAD_MODEL = 1
     START = 2
@@ -60,7 +60,7 @@ class CommandCode(enum.IntEnum):
 
 
 class ReplyCode(enum.IntEnum):
-    """`reblend::ipc::ReplyCode` codes."""
+    """`reblend_ipc::ReplyCode` codes."""
 
     OK = 0
     BAD_REQUEST = 1
@@ -70,7 +70,7 @@ class ReplyCode(enum.IntEnum):
 
 
 class RejectReason(enum.IntEnum):
-    """`reblend::ipc::RejectReason` codes."""
+    """`reblend_ipc::RejectReason` codes."""
 
     NONE = 0
     SCHEMA = 1
@@ -81,7 +81,7 @@ class RejectReason(enum.IntEnum):
 
 
 class FaultCode(enum.IntEnum):
-    """`reblend::ipc::FaultCode` codes."""
+    """`reblend_ipc::FaultCode` codes."""
 
     NONE = 0
     ROBOT_LOST = 1
@@ -114,7 +114,7 @@ FAULT_CODES = {
 
 
 class Text(ctypes.Structure):
-    """`reblend::ipc::Text`: 260 bytes, aligned to 4."""
+    """`reblend_ipc::Text`: 260 bytes, aligned to 4."""
 
     _fields_ = [
         ("len", ctypes.c_uint32),
@@ -132,7 +132,7 @@ class Text(ctypes.Structure):
 
 
 class FaultCause(ctypes.Structure):
-    """`reblend::ipc::FaultCause`: 16 bytes, aligned to 8."""
+    """`reblend_ipc::FaultCause`: 16 bytes, aligned to 8."""
 
     _fields_ = [
         ("code", ctypes.c_uint32),
@@ -151,7 +151,7 @@ class FaultCause(ctypes.Structure):
 
 
 class EnvUpdate(ctypes.Structure):
-    """`reblend::ipc::EnvUpdate`: 88 bytes, aligned to 8."""
+    """`reblend_ipc::EnvUpdate`: 88 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -172,7 +172,7 @@ class EnvUpdate(ctypes.Structure):
 
 
 class Telemetry(ctypes.Structure):
-    """`reblend::ipc::Telemetry`: 400 bytes, aligned to 8."""
+    """`reblend_ipc::Telemetry`: 400 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -220,7 +220,7 @@ class Telemetry(ctypes.Structure):
 
 
 class Request(ctypes.Structure):
-    """`reblend::ipc::Request`: 800 bytes, aligned to 8."""
+    """`reblend_ipc::Request`: 800 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -243,7 +243,7 @@ class Request(ctypes.Structure):
 
 
 class Reply(ctypes.Structure):
-    """`reblend::ipc::Reply`: 680 bytes, aligned to 8."""
+    """`reblend_ipc::Reply`: 680 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),

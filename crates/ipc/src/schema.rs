@@ -229,7 +229,10 @@ pub fn python() -> String {
     }
     for (name, members) in codes() {
         let _ = writeln!(s, "\n\nclass {name}(enum.IntEnum):");
-        let _ = writeln!(s, "    \"\"\"`crate::{name}` codes.\"\"\"\n");
+        // The Python name of the controller's states is `State`, as before the Rust type
+        // became `ControllerState`.
+        let rust = if name == "State" { "ControllerState" } else { name };
+        let _ = writeln!(s, "    \"\"\"`reblend_ipc::{rust}` codes.\"\"\"\n");
         for (member, value) in members {
             let _ = writeln!(s, "    {member} = {value}");
         }
@@ -243,7 +246,7 @@ pub fn python() -> String {
     }
     for p in payloads() {
         let _ = writeln!(s, "\n\nclass {}(ctypes.Structure):", p.name);
-        let _ = writeln!(s, "    \"\"\"`crate::{}`: {} bytes, aligned to {}.\"\"\"\n", p.name, p.size, p.align);
+        let _ = writeln!(s, "    \"\"\"`reblend_ipc::{}`: {} bytes, aligned to {}.\"\"\"\n", p.name, p.size, p.align);
         let _ = writeln!(s, "    _fields_ = [");
         for f in &p.fields {
             let ty = match f.kind {
