@@ -49,6 +49,19 @@ pub fn home_duration(limits: &JointLimits, delta: &[f64]) -> f64 {
     t
 }
 
+/// A homing movement: a minimum-jerk path in joint space, after the brake in progress.
+#[derive(Debug, Clone, Copy)]
+struct HomePath {
+    /// From this pose…
+    from: [f64; MAX_DOF],
+    /// …to this one (the blend's start pose at the current q, within the limits)…
+    to: [f64; MAX_DOF],
+    /// …in this time \[s\] (elapsed: `t_run`).
+    duration: f64,
+    /// The brake in progress has not ended yet: the path starts when it does.
+    braking: bool,
+}
+
 /// The allocation-free controller.
 pub struct Controller {
     dofs: usize,
@@ -60,14 +73,8 @@ pub struct Controller {
     velocity: [f64; MAX_DOF],
     target: [f64; MAX_DOF],
     offset: [f64; MAX_DOF],
-    /// Homing: from this pose…
-    home_from: [f64; MAX_DOF],
-    /// …to this one…
-    home_to: [f64; MAX_DOF],
-    /// …in this time \[s\] (elapsed: `t_run`).
-    home_duration: f64,
-    /// Homing waits for the brake in progress to end before its path starts.
-    home_braking: bool,
+    /// The homing movement's path, while homing.
+    home: HomePath,
     /// The last tick's step \[s\].
     last_dt: f64,
     /// The step over which `velocity` is the command's mean velocity \[s\]: the limiter
@@ -112,10 +119,7 @@ impl Controller {
             velocity: [0.0; MAX_DOF],
             target: [0.0; MAX_DOF],
             offset: [0.0; MAX_DOF],
-            home_from: [0.0; MAX_DOF],
-            home_to: [0.0; MAX_DOF],
-            home_duration: 0.0,
-            home_braking: false,
+            home: HomePath { from: [0.0; MAX_DOF], to: [0.0; MAX_DOF], duration: 0.0, braking: false },
             last_dt: 1e-3,
             velocity_dt: 1e-3,
             initialised: false,
@@ -323,7 +327,7 @@ impl Controller {
         self.rewind_at_q()?;
         let Some(p) = self.policy.as_ref() else { return Err(Refusal::NoModel) };
         for j in 0..self.dofs {
-            self.home_to[j] = p.out.y[j].clamp(self.params.limits.pos_min[j], self.params.limits.pos_max[j]);
+            self.home.to[j] = p.out.y[j].clamp(self.params.limits.pos_min[j], self.params.limits.pos_max[j]);
         }
         self.state = ControllerState::Homing;
         let (v, a) = (&self.velocity[..self.dofs], &self.params.limits.acc_max[..self.dofs]);
@@ -333,22 +337,22 @@ impl Controller {
             // Still braking (a reset mid-brake; a brake that ends within a tick does not
             // count): the path starts where the brake ends. A rest-to-rest path from a
             // moving command would keep the limiter chasing it.
-            self.home_braking = true;
+            self.home.braking = true;
             return Ok("homing: braking to a hold first");
         }
         self.begin_home_path();
         Ok("homing")
     }
 
-    /// The homing path from the (resting) command to `home_to`.
+    /// The homing path from the (resting) command to `home.to`.
     fn begin_home_path(&mut self) {
         let mut delta = [0.0; MAX_DOF];
         for (j, d) in delta.iter_mut().enumerate().take(self.dofs) {
-            self.home_from[j] = self.setpoint[j];
-            *d = self.home_to[j] - self.setpoint[j];
+            self.home.from[j] = self.setpoint[j];
+            *d = self.home.to[j] - self.setpoint[j];
         }
-        self.home_duration = home_duration(&self.params.limits, &delta[..self.dofs]);
-        self.home_braking = false;
+        self.home.duration = home_duration(&self.params.limits, &delta[..self.dofs]);
+        self.home.braking = false;
         self.t_run = 0.0;
     }
 
@@ -554,7 +558,7 @@ impl Controller {
         if self.state != ControllerState::Homing {
             return false;
         }
-        if self.home_braking {
+        if self.home.braking {
             self.brake_targets(dt);
             if self.at_rest() {
                 self.begin_home_path();
@@ -562,10 +566,10 @@ impl Controller {
             return true;
         }
         self.t_run += dt;
-        let u = (self.t_run / self.home_duration).min(1.0);
+        let u = (self.t_run / self.home.duration).min(1.0);
         let s = reblend_maths::trajectory::min_jerk(u);
         for j in 0..self.dofs {
-            self.target[j] = self.home_from[j] + (self.home_to[j] - self.home_from[j]) * s;
+            self.target[j] = self.home.from[j] + (self.home.to[j] - self.home.from[j]) * s;
         }
         if u >= 1.0 && self.at_rest() {
             self.state = ControllerState::Ready;
