@@ -2,14 +2,14 @@
 # reblendd driving lwr-sim over one FRI link: the robot-side answer rate and the round
 # trip (measurement sent → answer received) from lwr-sim's own histograms.
 # Both processes SCHED_FIFO (root); a movement runs.
-#   usage: [SIM_SPIN=300us] [BRIDGE_SPIN=300us] [SIM_CPU=0] [DAEMON_CPU=1] scripts/bench-fri.sh [SECONDS=10] [OUT_DIR=target/bench-fri] [LINK=iceoryx2|fri-udp]
+#   usage: [SIM_SPIN=300us] [BRIDGE_SPIN=300us] [SIM_CPU=0] [DAEMON_CPU=1] scripts/bench-fri.sh [SECONDS=10] [OUT_DIR=target/bench-fri] [LINK=iceoryx2-board|fri-udp]
 # SIM_SPIN / BRIDGE_SPIN: lwr-sim's realtime.spin and reblendd's robot.spin (default 0us).
 # SIM_CPU / DAEMON_CPU: lwr-sim's and reblendd's realtime.cpu (default -1: any CPU).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-10}
 out=${2:-target/bench-fri}
-link=${3:-iceoryx2}
+link=${3:-iceoryx2-board}
 mkdir -p "$out"
 cargo build --release --quiet
 bin=target/release
@@ -24,6 +24,7 @@ pacing = "robot"
 link = "$link"
 fri_address = "127.0.0.1:$port"
 krc_address = "127.0.0.1:$krc"
+allow_unprivileged_port = true
 spin = "${BRIDGE_SPIN:-0us}"
 [realtime]
 fifo_priority = 80

@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 secs=${1:-60}
 shift || true
 targets=("$@")
-[ ${#targets[@]} -eq 0 ] && targets=(env_payload command_payload fri_frames daemon_config sim_config model_json demo_csv manifest)
+[ ${#targets[@]} -eq 0 ] && targets=(env_payload command_payload fri_frames daemon_config sim_config model_json demo_csv manifest recording)
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz
 cargo +nightly fuzz build >/dev/null 2>&1 || cargo +nightly fuzz build
 seed() { mkdir -p "fuzz/corpus/$1"; cp "${@:2}" "fuzz/corpus/$1/" 2>/dev/null || true; }
@@ -18,6 +18,8 @@ seed daemon_config config/reblendd.toml
 seed sim_config config/lwr-sim.toml
 seed demo_csv config/reach/reach_00.csv config/reach/reach_07.csv
 seed manifest config/reach/manifest.toml
+# Real recordings (`reblend record` of a short run, and the same cut short by a kill).
+seed recording fuzz/seeds/recording/*.mcap
 mkdir -p fuzz/corpus/model_json
 [ -f fuzz/corpus/model_json/standin.json ] ||
     cargo run --release --quiet --bin reblend -- fit --task reach-standin --out fuzz/corpus/model_json/standin.json >/dev/null

@@ -41,7 +41,10 @@ impl Link {
     fn daemon(self) -> String {
         match self {
             Link::Udp(port, krc) => {
-                format!("link = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\nkrc_address = \"127.0.0.1:{krc}\"\n")
+                // High test ports: a root reblendd (CI) needs the explicit override.
+                format!(
+                    "link = \"fri-udp\"\nfri_address = \"127.0.0.1:{port}\"\nkrc_address = \"127.0.0.1:{krc}\"\nallow_unprivileged_port = true\n"
+                )
             }
             Link::Board => "link = \"iceoryx2-board\"\n".into(),
         }

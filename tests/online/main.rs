@@ -6,10 +6,14 @@ mod util;
 
 mod bench;
 mod cli;
+mod clients_hardening;
 mod daemon;
 mod faults;
 mod fri_e2e;
 mod hostile;
 mod record;
+mod record_hardening;
 mod reproduce;
 mod service;
+mod service_hardening;
+mod stats_files;

@@ -207,6 +207,49 @@ class Status:
         )
 
 
+#: What a status request's text starts with to ask for an env publisher's account (the
+#: publisher's iceoryx2 id follows, 32 hex digits): `reblend_client::ENV_ACCOUNT_QUERY`.
+ENV_ACCOUNT_QUERY = "env-account "
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvAccount:
+    """What the daemon did with this client's own env updates, whatever other clients send
+    (the telemetry counts every client's together): `reblend_client::EnvAccount`."""
+
+    received: int
+    valid: int
+    rejected: int
+    unknown: int
+    dropped: int
+    jumps: int
+    last_seq: int
+    last: str
+    last_reject: str
+    model_dim: int
+    forwarded: int
+
+    @staticmethod
+    def parse(line: str) -> "EnvAccount":
+        if not line.startswith("env-account "):
+            raise ReblendError(f"this reblendd does not report a client's own env updates ({line!r}): update it")
+        kv = dict(pair.split("=", 1) for pair in line[len("env-account ") :].split(" "))
+        n = lambda k: int(kv.get(k, "0"))  # noqa: E731
+        return EnvAccount(
+            received=n("received"),
+            valid=n("valid"),
+            rejected=n("rejected"),
+            unknown=n("unknown"),
+            dropped=n("dropped"),
+            jumps=n("jumps"),
+            last_seq=n("last_seq"),
+            last=kv.get("last", "none"),
+            last_reject=S.REJECT_REASONS.get(n("last_reject"), "unknown"),
+            model_dim=n("model_dim"),
+            forwarded=n("forwarded"),
+        )
+
+
 @dataclasses.dataclass(frozen=True)
 class StreamResult:
     """What the daemon did with a stream of updates."""
@@ -580,14 +623,36 @@ class Daemon:
                 raise NotAnswering(f"the daemon accounted for {seen} of {sent} updates within {ANSWER_TIMEOUT:g} s")
             time.sleep(0.005)
 
+    def env_account(self) -> EnvAccount:
+        """What the daemon did with this client's own env updates so far (`EnvAccount`)."""
+        publisher_id = self._env().id.value
+        reply = self._request(S.CommandCode.STATUS, text=f"{ENV_ACCOUNT_QUERY}{publisher_id:032x}")
+        return EnvAccount.parse(_check(reply))
+
     def state(self, q: Sequence[float]) -> None:
         """Sends one environment state and waits until the daemon took it; raises `Rejected`
-        with the daemon's reason if it refused it."""
-        before = self.status()
+        with the daemon's reason if it refused it. Judged by this client's own account, not
+        the telemetry's counters (another client's rejection was reported as this one's,
+        and one streaming alongside hid this one's)."""
+        before = self.env_account()
         self.publish(q)
-        after = self._await_accounted(before, 1)
-        if after.env_rejected > before.env_rejected:
+        deadline = time.monotonic() + ANSWER_TIMEOUT
+        while True:
+            after = self.env_account()
+            if after.received + after.dropped > before.received + before.dropped:
+                break
+            if time.monotonic() > deadline:
+                raise NotAnswering(f"the daemon did not read the update within {ANSWER_TIMEOUT:g} s")
+            time.sleep(0.002)
+        # Until the control loop has taken it (applied or rejected it).
+        while self.status().env_received < after.forwarded and time.monotonic() < deadline:
+            time.sleep(0.002)
+        if after.dropped > before.dropped:
+            raise ReblendError("the update was dropped before the daemon read it (it was starved of CPU)")
+        if after.rejected > before.rejected:
             raise Rejected(after.last_reject)
+        if after.unknown > before.unknown:
+            raise ReblendError("the update arrived while the daemon swapped its model: whether it was applied cannot be told")
 
     def stream(self, states: Iterable[Sequence[float]], rate_hz: float) -> StreamResult:
         """Publishes `states` at `rate_hz` (absolute schedule) and returns what the daemon

@@ -38,7 +38,7 @@ enum Command {
     SetAlphaS(online::AlphaArgs),
     /// Send a model file's metric to the running policy (same state dimension).
     SetMetric(online::MetricArgs),
-    /// Record the running daemon's run to an MCAP file (`record start FILE`, `record stop`).
+    /// Record the running daemon's run to an MCAP file (`record start FILE`, `record stop`); `record recover IN OUT` completes a cut file.
     #[command(subcommand)]
     Record(record_cmd::RecordCommand),
     /// Re-execute a recording offline through the controller; write its setpoints, compare them with the recorded ones.

@@ -89,6 +89,12 @@ pub enum Simple {
 }
 
 pub fn simple(cmd: Simple, t: Target) -> Result<()> {
+    if let Simple::Stop = cmd {
+        // Over the stop service: it gets through while other processes hold every
+        // connection of the command service (reblend_client::stop).
+        println!("{}", reblend_client::stop(&t.instance)?);
+        return Ok(());
+    }
     let d = Daemon::connect(&t.instance)?;
     let command = match cmd {
         Simple::Start => Command::Start,
@@ -223,8 +229,33 @@ pub struct StateArgs {
     target: Target,
 }
 
+/// The largest CSV `reblend state --from` reads \[bytes\] (64 MiB: a million states of
+/// eight components).
+pub const MAX_STATES_BYTES: u64 = 64 << 20;
+
+/// Reads `state --from`'s file: a regular file (not a device or FIFO) of at most
+/// [`MAX_STATES_BYTES`].
+fn read_states_text(path: &PathBuf) -> Result<String> {
+    use std::io::Read;
+    let f = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let m = f.metadata().with_context(|| format!("reading {}", path.display()))?;
+    if !m.is_file() {
+        bail!("{}: not a regular file (a device, FIFO or directory): --from reads a CSV file", path.display());
+    }
+    let too_big = || anyhow::anyhow!("{}: more than the {} MiB --from reads", path.display(), MAX_STATES_BYTES >> 20);
+    if m.len() > MAX_STATES_BYTES {
+        return Err(too_big());
+    }
+    let mut bytes = Vec::with_capacity(m.len() as usize);
+    f.take(MAX_STATES_BYTES + 1).read_to_end(&mut bytes).with_context(|| format!("reading {}", path.display()))?;
+    if bytes.len() as u64 > MAX_STATES_BYTES {
+        return Err(too_big());
+    }
+    String::from_utf8(bytes).map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))
+}
+
 fn read_states(path: &PathBuf) -> Result<Vec<Vec<f64>>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = read_states_text(path)?;
     let mut rows = Vec::new();
     let mut dim = None;
     for (i, line) in text.lines().enumerate() {
@@ -279,7 +310,6 @@ pub fn state(a: StateArgs) -> Result<()> {
         bail!("--rate must be from 0.01 to 100000 Hz, got {rate:?}");
     }
     let d = Daemon::connect(&a.target.instance)?;
-    let before = d.status()?;
     let mut publisher = d.env_publisher()?;
     let period = Duration::from_secs_f64(1.0 / rate);
     let start = Instant::now();
@@ -294,22 +324,23 @@ pub fn state(a: StateArgs) -> Result<()> {
             sent += 1;
         }
     }
-    // Wait until the daemon has seen every update (it drains once per tick), or counted
-    // it dropped (lost unread while its ingest thread was starved).
+    // This publisher's own account, not the telemetry's counters (every client's
+    // together: another client's rejection or gap was reported as this one's). Wait until
+    // the daemon has read every update of this publisher's, or counted it dropped (lost
+    // unread while its ingest thread was starved), and its control loop has taken them.
     let deadline = Instant::now() + ANSWER_TIMEOUT;
-    let mut after = d.status()?;
-    let seen = |t: &Telemetry| (t.env_received - before.env_received) + (t.env_dropped - before.env_dropped);
-    while seen(&after) < sent && Instant::now() < deadline {
+    let mut acct = d.env_account(&publisher)?;
+    while acct.received + acct.dropped < sent && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(5));
-        after = d.status()?;
+        acct = d.env_account(&publisher)?;
     }
-    let received = after.env_received - before.env_received;
-    let dropped = after.env_dropped - before.env_dropped;
-    let rejected = after.env_rejected - before.env_rejected;
+    while acct.received > 0 && d.status()?.env_received < acct.forwarded && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let (received, dropped, rejected) = (acct.received, acct.dropped, acct.rejected);
     println!(
-        "sent {sent} update(s); the daemon received {received}: {} applied, {} superseded, {rejected} rejected; {dropped} dropped unread",
-        after.env_applied - before.env_applied,
-        after.env_superseded - before.env_superseded
+        "sent {sent} update(s); the daemon received {received}: {} valid (applied, or superseded within a tick), {rejected} rejected; {dropped} dropped unread",
+        acct.valid
     );
     if received + dropped < sent {
         bail!(
@@ -323,7 +354,13 @@ pub fn state(a: StateArgs) -> Result<()> {
     }
     if rejected > 0 {
         let sent_dim = rows.last().map_or(0, Vec::len);
-        bail!("{rejected} update(s) rejected: {}", reblend_client::rejection(&after, sent_dim));
+        bail!("{rejected} update(s) rejected: {}", acct.rejection(sent_dim));
+    }
+    if acct.unknown > 0 {
+        bail!(
+            "{} update(s) arrived while the daemon swapped its model: whether they were applied cannot be told (send again)",
+            acct.unknown
+        );
     }
     Ok(())
 }

@@ -11,6 +11,14 @@
 //! After each request and each env update the client notifies the daemon's wake-up event,
 //! so its threads sleep instead of polling.
 //!
+//! **Stop.** [`stop`] sends a stop on the daemon's stop service, which only stops use and
+//! the daemon serves first, so it gets through while other processes hold every
+//! connection of the command service.
+//!
+//! **A client's own updates.** The telemetry counts every client's env updates together;
+//! what the daemon did with *this* client's is its [`EnvAccount`] ([`Daemon::env_account`]):
+//! a status request whose text is [`ENV_ACCOUNT_QUERY`] and the publisher's id.
+//!
 //! ```no_run
 //! use reblend_client::Daemon;
 //! # fn main() -> Result<(), reblend_client::ClientError> {
@@ -24,6 +32,10 @@
 //! # }
 //! ```
 #![deny(missing_docs)]
+
+mod show;
+
+pub use show::*;
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -177,6 +189,77 @@ pub fn node_name(role: &str) -> String {
     format!("reblend-{role}-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
 }
 
+/// Sends `req` on `client` and waits for its reply: the protocol of the module's
+/// documentation (resends with the same id, every copy listened to, the awake clock).
+fn request_on(
+    client: &iceoryx2::port::client::Client<Iox, Request, (), Reply, ()>,
+    wake: &Waker,
+    instance: &str,
+    req: Request,
+    timeout: Duration,
+) -> Result<Reply, ClientError> {
+    let mut clock = AwakeClock::start();
+    // Every copy sent stays listened to (the daemon may answer the first while the
+    // resend waits in its queue), up to the port's limit of outstanding requests.
+    let mut copies = std::collections::VecDeque::new();
+    while clock.waited() < timeout {
+        if copies.len() == reblend_ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT - 1 {
+            copies.pop_front();
+        }
+        copies.push_back(client.send_copy(req).map_err(|e| ClientError::Ipc(format!("sending the request: {e:?}")))?);
+        wake.wake();
+        let resend = clock.waited() + RESEND_AFTER;
+        loop {
+            for pending in &copies {
+                match pending.receive() {
+                    // A reply to another request (a late one to an earlier request,
+                    // given up on) is not this request's answer: iceoryx2 can hand it
+                    // to a later request on the same channel.
+                    Ok(Some(r)) if r.payload().id != req.id => {}
+                    Ok(Some(r)) => return Ok(*r.payload()),
+                    Ok(None) => {}
+                    Err(e) => return Err(ClientError::Ipc(format!("receiving the reply: {e:?}"))),
+                }
+            }
+            // Checked after the receive: the first look after a stall is at the replies.
+            let waited = clock.tick();
+            if waited >= resend.min(timeout) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    let presence = ipc::daemon_presence(instance);
+    Err(ClientError::NotAnswering { instance: instance.into(), timeout, presence })
+}
+
+/// Stops `instance`'s movement (brakes to a hold) over its stop service, on a connection
+/// made for this one request; returns the daemon's message. The command service has
+/// [`ipc::qos::COMMAND_MAX_CLIENTS`] connections, which one process can hold all of: the
+/// stop service is for stops only, each holds its connection for milliseconds, and the
+/// daemon serves it first, so a stop gets through whatever other clients do. A daemon
+/// without a stop service (an older build) is sent the stop on its command service.
+pub fn stop(instance: &str) -> Result<String, ClientError> {
+    ipc::check_instance(instance).map_err(|e| ClientError::BadArgument(format!("--instance: {e}")))?;
+    let names = ServiceNames::new(instance);
+    let node = ipc::node(&node_name("stop")).map_err(ClientError::Ipc)?;
+    let Ok(service) = ipc::stop_service(&node, &names, Open::Existing) else {
+        return Daemon::connect(instance)?.stop();
+    };
+    let client = service
+        .client_builder()
+        .backpressure_strategy(iceoryx2::prelude::BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| ClientError::Ipc(format!("stop client: {e:?}")))?;
+    let wake = Waker::open(&node, &names.command_ready);
+    let req = Command::Stop.encode(next_request_id()).map_err(ClientError::BadArgument)?;
+    check(request_on(&client, &wake, instance, req, ANSWER_TIMEOUT)?).map(|r| message(&r))
+}
+
+pub use reblend_ipc::ENV_ACCOUNT_QUERY;
+
+pub use reblend_ipc::EnvAccount;
+
 /// A connection to one daemon instance's command service.
 pub struct Daemon {
     instance: String,
@@ -224,41 +307,7 @@ impl Daemon {
     /// stops the whole machine for seconds does not make a daemon that answers the moment
     /// it runs again "not answering".
     pub fn request_within(&self, req: Request, timeout: Duration) -> Result<Reply, ClientError> {
-        let mut clock = AwakeClock::start();
-        // Every copy sent stays listened to (the daemon may answer the first while the
-        // resend waits in its queue), up to the port's limit of outstanding requests.
-        let mut copies = std::collections::VecDeque::new();
-        while clock.waited() < timeout {
-            if copies.len() == reblend_ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT - 1 {
-                copies.pop_front();
-            }
-            copies.push_back(
-                self.client.send_copy(req).map_err(|e| ClientError::Ipc(format!("sending the request: {e:?}")))?,
-            );
-            self.wake.wake();
-            let resend = clock.waited() + RESEND_AFTER;
-            loop {
-                for pending in &copies {
-                    match pending.receive() {
-                        // A reply to another request (a late one to an earlier request,
-                        // given up on) is not this request's answer: iceoryx2 can hand it
-                        // to a later request on the same channel.
-                        Ok(Some(r)) if r.payload().id != req.id => {}
-                        Ok(Some(r)) => return Ok(*r.payload()),
-                        Ok(None) => {}
-                        Err(e) => return Err(ClientError::Ipc(format!("receiving the reply: {e:?}"))),
-                    }
-                }
-                // Checked after the receive: the first look after a stall is at the replies.
-                let waited = clock.tick();
-                if waited >= resend.min(timeout) {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(1));
-            }
-        }
-        let presence = ipc::daemon_presence(&self.instance);
-        Err(ClientError::NotAnswering { instance: self.instance.clone(), timeout, presence })
+        request_on(&self.client, &self.wake, &self.instance, req, timeout)
     }
 
     /// Sends `cmd` with a fresh id; any reply code is returned.
@@ -335,6 +384,17 @@ impl Daemon {
     /// Ends the recording; the daemon's reply counts the messages of every channel.
     pub fn record_stop(&self) -> Result<String, ClientError> {
         self.call(&Command::RecordStop).map(|r| message(&r))
+    }
+
+    /// What the daemon did with `publisher`'s updates so far: this client's own result,
+    /// whatever other clients send ([`EnvAccount`]).
+    pub fn env_account(&self, publisher: &EnvPublisher) -> Result<EnvAccount, ClientError> {
+        let mut req = Command::Status.encode(next_request_id()).map_err(ClientError::BadArgument)?;
+        req.text = ipc::Text::new(&format!("{ENV_ACCOUNT_QUERY}{:032x}", publisher.id()));
+        let r = check(self.request_raw(req)?)?;
+        EnvAccount::parse(&message(&r)).map_err(|e| {
+            ClientError::Ipc(format!("this reblendd does not report a client's own env updates ({e}): update it"))
+        })
     }
 
     /// A publisher of environment updates on this instance.
@@ -429,6 +489,11 @@ impl EnvPublisher {
     pub fn sent(&self) -> u64 {
         self.seq
     }
+
+    /// This publisher's iceoryx2 id (what its [`EnvAccount`] is kept by).
+    pub fn id(&self) -> u128 {
+        self.publisher.id().value()
+    }
 }
 
 /// Telemetry samples as the daemon publishes them (every `telemetry.rate_hz`).
@@ -454,162 +519,6 @@ impl TelemetryStream {
         }
         Ok(latest)
     }
-}
-
-/// The environment state's components in use (the length clamped).
-pub fn state_q(t: &Telemetry) -> &[f64] {
-    &t.q[..(t.q_dim as usize).min(ipc::MAX_Q)]
-}
-
-/// The joints (0-based) whose setpoint lies outside the position limits.
-pub fn outside_limits(t: &Telemetry) -> Vec<usize> {
-    (0..(t.dofs as usize).min(ipc::MAX_DOF)).filter(|j| t.outside_limits & (1 << j) != 0).collect()
-}
-
-/// The setpoint's joints in use (the length clamped).
-fn setpoint(t: &Telemetry) -> &[f64] {
-    &t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)]
-}
-
-/// The strongest entries shown: (index, weight now, target weight).
-fn top_weights(t: &Telemetry) -> impl Iterator<Item = (u32, f64, f64)> + '_ {
-    t.top_index
-        .iter()
-        .zip(t.top_weight.iter().zip(&t.top_target))
-        .filter(|(_, (w, target))| **w > 0.0 || **target > 0.0)
-        .map(|(&i, (&w, &target))| (i, w, target))
-}
-
-/// The weight filter in force: `none`, `first` (eq. 12) or `second`.
-pub fn filter_name(t: &Telemetry) -> &'static str {
-    reblend_maths::blend::WeightFilter::from_code(t.filter).map_or("unknown", reblend_maths::blend::WeightFilter::name)
-}
-
-/// The telemetry as JSON, with the field names the Python client's `Status` has
-/// (`reblend status --json`, `reblend monitor --json`).
-pub fn status_json(t: &Telemetry) -> serde_json::Value {
-    use reblend_ipc::FaultCode;
-    let (q, setpoint) = (state_q(t), setpoint(t));
-    let weights: Vec<serde_json::Value> =
-        top_weights(t).map(|(i, w, target)| serde_json::json!({ "index": i, "weight": w, "target": target })).collect();
-    let f = &t.last_fault;
-    let fault_code = FaultCode::from_code(f.code);
-    serde_json::json!({
-        "state": state_name(t),
-        "tick": t.tick,
-        "phase": t.phase,
-        "model_generation": t.model_generation,
-        "wake_latency_ns": t.wake_latency_ns,
-        "wake_latency_max_ns": t.wake_latency_max_ns,
-        "compute_ns": t.compute_ns,
-        "compute_max_ns": t.compute_max_ns,
-        "missed_periods": t.missed_periods,
-        "env_received": t.env_received,
-        "env_applied": t.env_applied,
-        "env_rejected": t.env_rejected,
-        "env_superseded": t.env_superseded,
-        "env_dropped": t.env_dropped,
-        "last_reject": RejectReason::from_code(t.last_reject).map_or("unknown", RejectReason::describe),
-        "q": q,
-        "weights": weights,
-        "setpoint": setpoint,
-        "rt_allocations": t.rt_allocations,
-        "faults": t.faults,
-        "limited_ticks": t.limited_ticks,
-        "realtime_ok": t.realtime_ok != 0,
-        "outside_limits": outside_limits(t),
-        "alpha_s": t.alpha_s,
-        "filter": filter_name(t),
-        "recording": t.recording != 0,
-        "last_fault": {
-            "code": fault_code.map_or("unknown", |c| c.describe()),
-            "index": (f.index != FaultCause::NO_INDEX).then_some(f.index),
-            "tick": f.tick,
-            "description": f.describe(),
-        },
-    })
-}
-
-/// Why the daemon rejected the last env update, from its telemetry `t`, with what it was
-/// checked against: "wrong dimension (the model's state has 2 values; the last update sent
-/// had 3)", "outside the model's state bounds (the model file's q_bounds)". `sent_dim`: the
-/// values of the last update sent.
-pub fn rejection(t: &Telemetry, sent_dim: usize) -> String {
-    let reason = RejectReason::from_code(t.last_reject);
-    let detail = match reason {
-        // A q applied since the model loaded has the model's dimension.
-        Some(RejectReason::Dim) if t.q_dim > 0 => {
-            format!(" (the model's state has {} values; the last update sent had {sent_dim})", t.q_dim)
-        }
-        Some(RejectReason::Dim) => format!(" (the last update sent had {sent_dim} values)"),
-        Some(RejectReason::OutOfBounds) => " (the model file's q_bounds)".to_string(),
-        _ => String::new(),
-    };
-    format!("{}{detail}", reason.map_or("unknown reason", RejectReason::describe))
-}
-
-/// The state's lower-case name.
-pub fn state_name(t: &Telemetry) -> &'static str {
-    ControllerState::from_code(t.state).map_or("unknown", ControllerState::name)
-}
-
-/// One human-readable status block (what `reblend status` and `monitor` print).
-pub fn describe(t: &Telemetry) -> String {
-    let q: Vec<String> = state_q(t).iter().map(|v| format!("{v:.3}")).collect();
-    let sp: Vec<String> = setpoint(t).iter().map(|v| format!("{v:.3}")).collect();
-    let top: Vec<String> = top_weights(t)
-        .map(
-            |(i, w, target)| {
-                if (w - target).abs() < 5e-4 { format!("#{i}:{w:.3}") } else { format!("#{i}:{w:.3}→{target:.3}") }
-            },
-        )
-        .collect();
-    let mut fault = if t.last_fault == FaultCause::NONE {
-        String::new()
-    } else {
-        format!("\nlast fault: {}", t.last_fault.describe())
-    };
-    let outside = outside_limits(t);
-    if !outside.is_empty() {
-        let joints: Vec<String> = outside.iter().map(|j| j.to_string()).collect();
-        fault += &format!(
-            "\nOUTSIDE the position limits: joint(s) {} (held there or brought inside, never jumped; a homing brings them in)",
-            joints.join(", ")
-        );
-    }
-    format!(
-        "state {}  tick {}  phase {:.3}  model generation {}\n\
-         wake latency {:.1} µs (max {:.1})  compute {:.1} µs (max {:.1})  missed periods {}\n\
-         env updates: {} received = {} applied + {} rejected + {} superseded (last rejection: {}); {} dropped unread\n\
-         q = [{}]  weights (now→target) {}  α_s {:.4} 1/s ({} filter){}\n\
-         setpoint [rad] = [{}]\n\
-         RT allocations after warm-up: {}  faults: {}  limited ticks: {}  real-time settings: {}{fault}",
-        state_name(t),
-        t.tick,
-        t.phase,
-        t.model_generation,
-        t.wake_latency_ns as f64 / 1e3,
-        t.wake_latency_max_ns as f64 / 1e3,
-        t.compute_ns as f64 / 1e3,
-        t.compute_max_ns as f64 / 1e3,
-        t.missed_periods,
-        t.env_received,
-        t.env_applied,
-        t.env_rejected,
-        t.env_superseded,
-        RejectReason::from_code(t.last_reject).map_or("unknown", RejectReason::describe),
-        t.env_dropped,
-        q.join(", "),
-        top.join(" "),
-        t.alpha_s,
-        filter_name(t),
-        if t.recording != 0 { "  recording" } else { "" },
-        sp.join(", "),
-        t.rt_allocations,
-        t.faults,
-        t.limited_ticks,
-        if t.realtime_ok != 0 { "as requested" } else { "DEGRADED (see the daemon's start-up log)" }
-    )
 }
 
 /// How long the daemon must stay out of Fault after a reset before a recovery (the lab's

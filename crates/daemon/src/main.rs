@@ -46,6 +46,25 @@ struct Args {
     stats_dir: Option<std::ffi::OsString>,
 }
 
+/// What a hostile local user could race or plant, checked and taken before anything else:
+/// the FRI socket (bound now: the port policy of `robot.allow_unprivileged_port`, and a
+/// port in use named with its holder), then the iceoryx2 root (another user's, or one
+/// others may write, is refused).
+fn guard_the_start(cfg: &reblend_config::daemon::Config) -> anyhow::Result<()> {
+    use reblend_config::daemon as config;
+    if cfg.link == config::Link::FriUdp {
+        config::fri_port_policy(
+            cfg.fri_address,
+            cfg.allow_unprivileged_port,
+            config::may_bind_privileged_ports(),
+            config::unprivileged_port_start(),
+        )
+        .map_err(anyhow::Error::msg)?;
+        reblend_rt::fri_link::reserve(cfg.fri_address).map_err(anyhow::Error::msg)?;
+    }
+    reblend_ipc::check_root().map_err(anyhow::Error::msg)
+}
+
 fn main() -> ExitCode {
     let args = Args::parse();
     let result = (|| -> anyhow::Result<()> {
@@ -63,6 +82,7 @@ fn main() -> ExitCode {
         if let Some(d) = args.stats_dir {
             cfg.stats_dir = if d.is_empty() { None } else { Some(PathBuf::from(d)) };
         }
+        guard_the_start(&cfg)?;
         service::run(cfg)
     })();
     match result {

@@ -16,6 +16,9 @@ use reblend_rt::RecordEvent;
 
 use crate::service::Shared;
 
+/// What a recording whose write failed keeps (the writer ends a chunk after the session).
+const KEPT: &str = "the rest of the run is not recorded; the file keeps what was written before it (`reblend replay` reads it, `reblend record recover` makes it a complete MCAP file)";
+
 /// Events the ring holds: 4 s of ticks at 1 kHz (the recorder drains it every 2 ms).
 pub const RING: usize = 4096;
 
@@ -150,7 +153,7 @@ pub fn recorder_thread(
                 && a.failed.is_none()
                 && let Err(err) = a.recorder.flush()
             {
-                eprintln!("reblendd: recording to {}: {err}; the rest of the run is not recorded", a.path.display());
+                eprintln!("reblendd: recording to {}: {err}; {KEPT}", a.path.display());
                 a.failed = Some(err);
             }
         }
@@ -232,7 +235,7 @@ fn drain(events: &mut rtrb::Consumer<RecordEvent>, active: &mut Option<Active>, 
             a.recorder.model_loaded(m);
         }
         if let Err(err) = a.recorder.write(&e) {
-            eprintln!("reblendd: recording to {}: {err}; the rest of the run is not recorded", a.path.display());
+            eprintln!("reblendd: recording to {}: {err}; {KEPT}", a.path.display());
             a.failed = Some(err);
         }
     }
@@ -255,7 +258,7 @@ fn finish(
     let Some(a) = slot else { return Err("the recording vanished while finishing".into()) };
     let lost_now = lost.load(Ordering::Relaxed) - a.lost_at_start;
     if let Some(e) = a.failed {
-        return Err(format!("{}: {e}", a.path.display()));
+        return Err(format!("{}: {e}; {KEPT}", a.path.display()));
     }
     let counts = a.recorder.finish().map_err(|e| format!("{}: {e}", a.path.display()))?;
     let complete = if lost_now == 0 {

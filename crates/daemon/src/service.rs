@@ -33,6 +33,9 @@ pub struct Shared {
     pub env_dropped: Arc<AtomicU64>,
     /// The RT thread's tick count (the watchdog's evidence that the loop runs).
     pub heartbeat: Arc<AtomicU64>,
+    /// The daemon came up (the RT loop runs, `--model` loaded): only then are the
+    /// statistics written at exit, so a failed start keeps the last run's files.
+    pub came_up: AtomicBool,
 }
 
 pub fn run(cfg: Config) -> Result<()> {
@@ -48,7 +51,10 @@ pub fn run(cfg: Config) -> Result<()> {
             .context("installing the SIGINT/SIGTERM handler")?;
     }
     if let Some(dir) = &cfg.stats_dir {
-        reblend_config::daemon::check_writable(dir)?;
+        // Refuses a directory another user owns or can write in before anything is
+        // written there, and probes it under a fresh name (check_writable's fixed probe
+        // name would follow a link planted in a sticky directory).
+        reblend_stats::prepare_dir(dir).map_err(|e| anyhow!(e))?;
     }
 
     let awake = if cfg.keep_awake { crate::awake::keep_awake(shared.clone()) } else { Vec::new() };
@@ -102,11 +108,7 @@ pub fn run(cfg: Config) -> Result<()> {
         })?
     };
     if cfg.link == reblend_config::daemon::Link::Iceoryx2Board {
-        // From this thread, not the RT one: a thread inherits its creator's SCHED_FIFO.
-        let shared = shared.clone();
-        reblend_ipc::board::watch_for_older_builds("reblendd", &cfg.instance, move || {
-            shared.shutdown.load(Ordering::Relaxed)
-        });
+        watch_board(&cfg.instance, &shared);
     }
     let ingest = {
         let (shared, names, instance, poll) = (shared.clone(), names.clone(), cfg.instance.clone(), cfg.env_poll);
@@ -134,25 +136,42 @@ pub fn run(cfg: Config) -> Result<()> {
         let _ = stats.join();
         return Err(e);
     }
+    announce_ready(&cfg, &shared);
+    // WATCHDOG=1 while the loop ticks; STOPPING=1 as soon as a shutdown begins, and pings
+    // through it until the process is about to exit (watchdog.rs).
+    let notifier = crate::watchdog::spawn(shared.clone());
+
+    let workers = crate::commands::Workers { stats: write_tx, record };
+    crate::commands::command_loop(&server, &cmd_wake, &cfg, &mut rtc, &shared, &workers, &mut garbage_rx);
+    let writing = if cfg.stats_dir.is_some() { ", writing statistics" } else { "" };
+    eprintln!("reblendd: shutting down: stopping, holding{writing}");
+    let threads = Threads { rt, recorder, telemetry, ingest, stats, others: awake };
+    let joined = join_all(threads, workers, &mut garbage_rx);
+    if let Some(n) = notifier {
+        n.finish(); // the last ping: the process exits now
+    }
+    joined?;
+    eprintln!("reblendd: stopped");
+    Ok(())
+}
+
+/// Watches, from this thread (not the RT one: a thread inherits its creator's SCHED_FIFO),
+/// for an older build's blackboards on the instance, and says so.
+fn watch_board(instance: &str, shared: &Arc<Shared>) {
+    let shared = shared.clone();
+    reblend_ipc::board::watch_for_older_builds("reblendd", instance, move || shared.shutdown.load(Ordering::Relaxed));
+}
+
+/// The daemon is up: it says so in its log and to systemd (`Type=notify`: ready once the RT
+/// thread runs and the services are up), and its statistics are worth writing at exit.
+fn announce_ready(cfg: &Config, shared: &Shared) {
     let pace = match cfg.pacing {
         reblend_config::daemon::Pacing::Timer => format!("running at {} Hz", cfg.rate_hz),
         reblend_config::daemon::Pacing::Robot => "paced by the robot (each tick steps its FRI sample time)".into(),
     };
     eprintln!("reblendd: instance '{}' {pace}; services under reblend/{}/", cfg.instance, cfg.instance);
-    // systemd (Type=notify): ready once the RT thread runs and the services are up.
+    shared.came_up.store(true, Ordering::SeqCst);
     reblend_sys::sd_notify(&format!("READY=1\nSTATUS=instance '{}' {pace}", cfg.instance));
-    let watchdog = crate::watchdog::spawn(shared.clone());
-
-    let workers = crate::commands::Workers { stats: write_tx, record };
-    crate::commands::command_loop(&server, &cmd_wake, &cfg, &mut rtc, &shared, &workers, &mut garbage_rx);
-    reblend_sys::sd_notify("STOPPING=1");
-    let writing = if cfg.stats_dir.is_some() { ", writing statistics" } else { "" };
-    eprintln!("reblendd: shutting down: stopping, holding{writing}");
-    let threads =
-        Threads { rt, recorder, telemetry, ingest, stats, others: awake.into_iter().chain(watchdog).collect() };
-    join_all(threads, workers, &mut garbage_rx)?;
-    eprintln!("reblendd: stopped");
-    Ok(())
 }
 
 impl Shared {
@@ -164,6 +183,7 @@ impl Shared {
             ingest_ready: AtomicBool::new(false),
             env_dropped: Arc::new(AtomicU64::new(0)),
             heartbeat: Arc::new(AtomicU64::new(0)),
+            came_up: AtomicBool::new(false),
         }
     }
 }

@@ -63,14 +63,10 @@ pub fn stats_thread(
             *missed += s.missed;
         }
     };
-    let write = |h: &HistogramSet, missed: u64, dir: &std::path::Path| -> Result<String, String> {
-        let files = h.write(dir)?;
+    let write = |h: &HistogramSet, missed: u64, dir: &std::path::Path| -> Result<Summary, String> {
+        let files = h.write(dir)?.len();
         let ticks = h.get("wake_latency").map_or(0, |w| w.len());
-        let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
-        Ok(format!(
-            "wrote {} ({ticks} ticks, {missed} missed periods; values in µs; each with its lossless .counts)",
-            names.join(", ")
-        ))
+        Ok(Summary { ticks, missed, files })
     };
     let dir = cfg.stats_dir.clone();
     let mut woken_by = None;
@@ -81,14 +77,13 @@ pub fn stats_thread(
                 Some(d) => write(&h, missed, d),
                 None => Err("statistics are disabled (stats.dir = \"\" or --stats-dir \"\")".into()),
             };
-            let r = match r {
-                Ok(m) if reset => {
+            let r = r.map(|sum| {
+                if reset {
                     h.reset();
                     missed = 0;
-                    Ok(format!("histograms reset (a new window) after this: {m}"))
                 }
-                other => other,
-            };
+                sum.message(dir.as_deref().unwrap_or(std::path::Path::new("")), reset)
+            });
             if let Err(e) = &r {
                 eprintln!("reblendd: {e}");
             }
@@ -112,9 +107,85 @@ pub fn stats_thread(
         };
     }
     match &dir {
-        Some(d) => write(&h, missed, d).map(|m| {
-            eprintln!("reblendd: {m}");
+        // A start that failed (the RT loop never ran, or --model did not load) keeps the
+        // statistics of the last run that did: its files are not replaced by a few ticks.
+        Some(d) if !shared.came_up.load(Ordering::SeqCst) => {
+            eprintln!("reblendd: statistics not written (the daemon did not come up); {} is as it was", d.display());
+            Ok(())
+        }
+        Some(d) => write(&h, missed, d).map(|sum| {
+            eprintln!("reblendd: {}", sum.message(d, false));
         }),
         None => Ok(()),
+    }
+}
+
+/// What a write of the statistics wrote.
+struct Summary {
+    ticks: u64,
+    missed: u64,
+    files: usize,
+}
+
+impl Summary {
+    /// The reply to `write-stats`: the summary first, then the directory, named once and
+    /// shortened from its front (`…` then its last bytes) so that the whole message fits
+    /// the reply's [`reblend_ipc::TEXT`] bytes whatever the path.
+    fn message(&self, dir: &std::path::Path, reset: bool) -> String {
+        let Summary { ticks, missed, files } = self;
+        // .hgrm in µs, each with its lossless .counts twin (ARCHITECTURE.md).
+        let head = format!(
+            "{ticks} ticks, {missed} missed periods; {files} .hgrm {}in ",
+            if reset { "(then histograms reset: a new window) " } else { "" }
+        );
+        let dir = dir.display().to_string();
+        let room = reblend_ipc::TEXT.saturating_sub(head.len());
+        if dir.len() <= room {
+            return head + &dir;
+        }
+        let mut cut = dir.len() - room.saturating_sub('…'.len_utf8());
+        while !dir.is_char_boundary(cut) {
+            cut += 1;
+        }
+        format!("{head}…{}", &dir[cut..])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The reply holds the tick and missed-period summary and fits the reply's 256 bytes
+    /// for a short path, a 200-character one, a multi-byte one and a 4096-byte one.
+    #[test]
+    fn the_write_stats_reply_keeps_its_summary_and_fits_the_reply() {
+        let sum = Summary { ticks: 18_446_744_073_709_551_615, missed: 18_446_744_073_709_551_614, files: 8 };
+        let long = format!("/{}", "d".repeat(199));
+        let wide = format!("/var/lib/{}", "é".repeat(150));
+        let huge = format!("/{}", "x/".repeat(2047));
+        for dir in ["stats", long.as_str(), wide.as_str(), huge.as_str()] {
+            for reset in [false, true] {
+                let m = sum.message(std::path::Path::new(dir), reset);
+                assert!(m.len() <= reblend_ipc::TEXT, "{} bytes: {m}", m.len());
+                assert!(
+                    m.starts_with("18446744073709551615 ticks, 18446744073709551614 missed periods"),
+                    "the summary comes first: {m}"
+                );
+                assert!(m.contains("; 8 .hgrm "), "{m}");
+                assert_eq!(m.contains("histograms reset"), reset, "{m}");
+                // The message is whole after the reply's cut: nothing is lost.
+                assert_eq!(reblend_ipc::Text::new(&m).get().unwrap(), m);
+                // The directory's end is kept.
+                let tail: String = dir.chars().rev().take(40).collect::<Vec<_>>().into_iter().rev().collect();
+                assert!(m.ends_with(&tail), "{m}");
+            }
+        }
+        // Realistic counts (115 days at 1 kHz): a 200-character path fits whole.
+        let real = Summary { ticks: 9_999_999_999, missed: 99_999, files: 8 };
+        let m = real.message(std::path::Path::new(&long), false);
+        assert!(
+            m.ends_with(&format!(" in {long}")) && m.len() <= reblend_ipc::TEXT,
+            "a 200-character path fits whole: {m}"
+        );
     }
 }

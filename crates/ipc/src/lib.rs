@@ -3,6 +3,7 @@
 //! - [`services`]: service names, every QoS value, and the builders (`open` for clients,
 //!   `open_or_create` for the daemon and the robot peers, as iceoryx2 names them);
 //! - [`wake`]: the wake-up events beside the env and command services;
+//! - [`account`]: the env account, one publisher's own results, as a text line;
 //! - [`outcome`]: the outcome service's request and answer (a client → lwr-sim);
 //! - [`board`] and [`futex`]: the blackboard robot link's ends and its futex wake-up;
 //! - [`schema`]: the contract as data, from which the Python client's module is generated.
@@ -34,6 +35,7 @@ pub const TEXT: usize = 256;
 /// Largest weights reported in telemetry.
 pub const TOP_WEIGHTS: usize = 4;
 
+pub mod account;
 pub mod board;
 pub mod futex;
 pub mod outcome;
@@ -42,6 +44,7 @@ pub mod schema;
 pub mod services;
 pub mod wake;
 
+pub use account::{ENV_ACCOUNT_QUERY, EnvAccount};
 pub use outcome::*;
 pub use payloads::*;
 pub use services::*;
@@ -82,6 +85,113 @@ pub fn iceoryx_config() -> Result<Config, String> {
         config.global.set_root_path(&path);
     }
     Ok(config)
+}
+
+/// The directory iceoryx2 keeps this process's records under: [`ROOT_ENV`]'s, or
+/// iceoryx2's default (`/tmp/iceoryx2/`), without its trailing slash.
+pub fn root_dir() -> Result<std::path::PathBuf, String> {
+    use iceoryx2_bb_system_types::path::SemanticString as _;
+    let config = iceoryx_config()?;
+    let bytes = config.global.root_path().as_bytes();
+    let text = std::str::from_utf8(bytes).map_err(|_| "the iceoryx2 root is not valid UTF-8".to_string())?;
+    let trimmed = text.trim_end_matches('/');
+    Ok(std::path::PathBuf::from(if trimmed.is_empty() { "/" } else { trimmed }))
+}
+
+/// Refuses an iceoryx2 root a daemon cannot trust ([`root_dir`]): one that exists and is
+/// another user's than this process's effective one and root's, or that others may write
+/// into (world-writable; group-writable unless it is this user's own), or that lies under a
+/// directory such a user could rename it in (a non-sticky directory writable by others, or
+/// one owned by another user). Whoever can write the root can pre-create
+/// `reblend/<instance>/command` and the other services with QoS and limits of their own
+/// (a daemon then fails to start, or serves on their terms). A root that does not exist yet
+/// is fine: it is created this process's own (0700 with [`ROOT_ENV`]).
+pub fn check_root() -> Result<(), String> {
+    let dir = root_dir()?;
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let euid = unsafe { libc::geteuid() };
+    check_root_dir(&dir, euid)
+}
+
+/// [`check_root`] for `dir` and the effective uid `euid`.
+pub fn check_root_dir(dir: &std::path::Path, euid: u32) -> Result<(), String> {
+    use std::os::unix::fs::MetadataExt as _;
+    let fix = if std::env::var_os(ROOT_ENV).is_some() {
+        format!("point {ROOT_ENV} at a directory of this user's (the systemd unit uses /run/reblend/iceoryx2)")
+    } else {
+        format!("set {ROOT_ENV} to a directory of this user's (the systemd unit uses /run/reblend/iceoryx2)")
+    };
+    let describe = |m: &std::fs::Metadata| format!("owner {}, mode {:04o}", user_name(m.uid()), m.mode() & 0o7777);
+    let meta = match std::fs::symlink_metadata(dir) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(format!("the iceoryx2 root {}: {e}", dir.display())),
+    };
+    let trusted = |uid: u32| uid == euid || uid == 0;
+    let target = if meta.file_type().is_symlink() {
+        if !trusted(meta.uid()) {
+            return Err(format!(
+                "the iceoryx2 root {} is a symbolic link of another user ({}): reblendd refuses it; remove it, or {fix}",
+                dir.display(),
+                describe(&meta)
+            ));
+        }
+        std::fs::metadata(dir).map_err(|e| format!("the iceoryx2 root {}: {e}", dir.display()))?
+    } else {
+        meta
+    };
+    if !target.is_dir() {
+        return Err(format!("the iceoryx2 root {} is not a directory ({})", dir.display(), describe(&target)));
+    }
+    let mode = target.mode();
+    let why = if !trusted(target.uid()) {
+        Some(format!("belongs to another user than this process's (uid {euid}) and root"))
+    } else if mode & 0o002 != 0 {
+        Some("is writable by every user".to_string())
+    } else if mode & 0o020 != 0 && target.uid() != euid {
+        Some(format!("is writable by its group and not this process's own (uid {euid})"))
+    } else {
+        None
+    };
+    if let Some(why) = why {
+        return Err(format!(
+            "the iceoryx2 root {} ({}) {why}: whoever can write it can pre-create reblend's services with limits of \
+             their own, so reblendd refuses it. Remove the directory (reblendd creates it, mode 0700), \
+             `chown {euid} {0}` and `chmod go-w {0}` it if its contents are trusted, or {fix}",
+            dir.display(),
+            describe(&target)
+        ));
+    }
+    // Its ancestors: nobody but this user and root may rename the root away and put theirs.
+    for parent in dir.ancestors().skip(1) {
+        let Ok(m) = std::fs::metadata(parent) else { continue };
+        let open = m.mode() & 0o022 != 0 && m.mode() & 0o1000 == 0;
+        if !trusted(m.uid()) || open {
+            return Err(format!(
+                "the iceoryx2 root {} lies under {} ({}), which {}: they could replace the root, so reblendd refuses it; {fix}",
+                dir.display(),
+                parent.display(),
+                describe(&m),
+                if open { "others may write without the sticky bit" } else { "belongs to another user" }
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// `uid N (name)` from /etc/passwd, or `uid N`.
+fn user_name(uid: u32) -> String {
+    let name = std::fs::read_to_string("/etc/passwd").ok().and_then(|p| {
+        p.lines().find_map(|l| {
+            let mut f = l.split(':');
+            let name = f.next()?;
+            (f.nth(1)?.parse::<u32>().ok()? == uid).then(|| name.to_string())
+        })
+    });
+    match name {
+        Some(n) => format!("uid {uid} ({n})"),
+        None => format!("uid {uid}"),
+    }
 }
 
 /// Creates a node named `name` with reblend's config and iceoryx2's own signal handling
@@ -189,6 +299,44 @@ pub fn check_instance(name: &str) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An iceoryx2 root of another user, or one others may write, is refused naming the
+    /// path, its owner and mode; this user's own (and a missing one) is used.
+    #[test]
+    fn a_root_of_another_user_or_writable_by_others_is_refused() {
+        use std::os::unix::fs::PermissionsExt as _;
+        let base = std::env::temp_dir().join(format!("reblend-ipc-root-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        std::fs::create_dir_all(&base).unwrap();
+        let euid = unsafe { libc::geteuid() };
+        let dir = base.join("iox");
+        assert!(check_root_dir(&dir, euid).is_ok(), "a missing root is created by the daemon");
+        std::fs::create_dir(&dir).unwrap();
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).unwrap();
+        assert!(check_root_dir(&dir, euid).is_ok());
+        // Seen as another user (uid 65534 is not the owner; the owner is not root for it
+        // unless we are root: then root's 0700 dir is trusted by anyone, as it should be).
+        if euid != 0 {
+            let e = check_root_dir(&dir, 65534).unwrap_err();
+            assert!(
+                e.contains(&dir.display().to_string()) && e.contains("another user") && e.contains("mode 0700"),
+                "{e}"
+            );
+        }
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let e = check_root_dir(&dir, euid).unwrap_err();
+        assert!(e.contains("writable by every user") && e.contains("mode 0777"), "{e}");
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o770)).unwrap();
+        assert!(check_root_dir(&dir, euid).is_ok(), "group-writable and our own: a deliberate group");
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).unwrap();
+        // A parent others may write without the sticky bit.
+        std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let e = check_root_dir(&dir, euid).unwrap_err();
+        assert!(e.contains("lies under") && e.contains("sticky"), "{e}");
+        std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o1777)).unwrap();
+        assert!(check_root_dir(&dir, euid).is_ok(), "a sticky parent, as /tmp");
+        std::fs::remove_dir_all(&base).unwrap();
+    }
 
     #[test]
     fn instance_names_are_checked() {

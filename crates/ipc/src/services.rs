@@ -32,6 +32,9 @@ pub struct ServiceNames {
     pub env: String,
     /// Commands, request-response.
     pub command: String,
+    /// Stop requests only, request-response: the daemon serves it before the command
+    /// service, and clients connect to it only for the one request (see [`stop_service`]).
+    pub stop: String,
     /// Telemetry, daemon → monitors.
     pub telemetry: String,
     /// Event: a client published env updates (wakes the daemon's ingest thread).
@@ -61,6 +64,7 @@ impl ServiceNames {
         Self {
             env: format!("{p}/env"),
             command: format!("{p}/command"),
+            stop: format!("{p}/stop"),
             telemetry: format!("{p}/telemetry"),
             env_ready: format!("{p}/env-ready"),
             command_ready: format!("{p}/command-ready"),
@@ -102,6 +106,12 @@ pub mod qos {
     pub const COMMAND_MAX_ACTIVE_PER_CLIENT: usize = 4;
     /// command: responses buffered per pending request.
     pub const COMMAND_RESPONSE_BUFFER: usize = 2;
+    /// stop: clients at most. Each `reblend stop` holds its connection for one request
+    /// (milliseconds), so this many stops at the same instant fit, whatever holds the
+    /// command service's [`COMMAND_MAX_CLIENTS`].
+    pub const STOP_MAX_CLIENTS: usize = 64;
+    /// stop: nodes (the clients' and the daemon's).
+    pub const STOP_MAX_NODES: usize = 72;
     /// wake events (env-ready, command-ready): one notifier per client port, at most
     /// those of the env or command service (16) and a margin for ports being replaced.
     pub const WAKE_MAX_NOTIFIERS: usize = 32;
@@ -217,19 +227,43 @@ pub fn telemetry_service(node: &Node<Iox>, names: &ServiceNames, how: Open) -> R
     open_as!(b, how, names.telemetry)
 }
 
+/// Opens the stop service with reblend's QoS (one server: the daemon): the same `Request` →
+/// `Reply` as the command service, for `stop` only. Why a service of its own: the command
+/// service has [`qos::COMMAND_MAX_CLIENTS`] connections, and one process holding them all
+/// (16 idle Python `Daemon` objects) made every other client's request fail with
+/// ExceedsMaxSupportedClients, `stop` included. A stop must reach the arm whatever other
+/// clients do, so it has a service no long-lived client connects to; the daemon serves
+/// it before every command batch. (Raising the command service's limit instead would only
+/// move the number a process has to hold, and iceoryx2 cannot drop an idle connection from
+/// the server's side.)
+pub fn stop_service(node: &Node<Iox>, names: &ServiceNames, how: Open) -> Result<CommandService, String> {
+    request_service(node, &names.stop, qos::STOP_MAX_CLIENTS, qos::STOP_MAX_NODES, how)
+}
+
 /// Opens the command service with reblend's QoS (one server: the daemon).
 pub fn command_service(node: &Node<Iox>, names: &ServiceNames, how: Open) -> Result<CommandService, String> {
+    request_service(node, &names.command, qos::COMMAND_MAX_CLIENTS, qos::COMMAND_MAX_NODES, how)
+}
+
+/// A `Request` → `Reply` service with one server and the command service's per-client QoS.
+fn request_service(
+    node: &Node<Iox>,
+    name: &str,
+    max_clients: usize,
+    max_nodes: usize,
+    how: Open,
+) -> Result<CommandService, String> {
     let b = node
-        .service_builder(&service_name(&names.command)?)
+        .service_builder(&service_name(name)?)
         .request_response::<Request, Reply>()
         .max_servers(1)
-        .max_clients(qos::COMMAND_MAX_CLIENTS)
-        .max_nodes(qos::COMMAND_MAX_NODES)
+        .max_clients(max_clients)
+        .max_nodes(max_nodes)
         .max_active_requests_per_client(qos::COMMAND_MAX_ACTIVE_PER_CLIENT)
         .max_response_buffer_size(qos::COMMAND_RESPONSE_BUFFER)
         .max_loaned_requests(qos::COMMAND_MAX_ACTIVE_PER_CLIENT)
         .enable_safe_overflow_for_requests(false)
         .enable_safe_overflow_for_responses(false)
         .enable_fire_and_forget_requests(false);
-    open_as!(b, how, names.command)
+    open_as!(b, how, name)
 }

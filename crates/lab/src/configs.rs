@@ -37,6 +37,9 @@ pub fn daemon_on_robot(
     c.robot.link = Some(link.name().into());
     c.robot.fri_address = Some(format!("127.0.0.1:{}", ports.remote));
     c.robot.krc_address = Some(format!("127.0.0.1:{}", ports.robot));
+    // Free high ports on loopback, for a run of the lab's own: a root reblendd refuses an
+    // unprivileged FRI port unless told (any local user could bind one first).
+    c.robot.allow_unprivileged_port = Some(true);
     c.robot.spin = Some(format!("{spin_us}us"));
     c.realtime = realtime(fifo, keep_awake);
     c

@@ -12,8 +12,19 @@
 //! | `/reblend/env` | environment update applied | the tick that applied it, the client's seq and stamp, `q` |
 //! | `/reblend/tick` | tick | the time step, the link's result, command mode, measured joints, setpoint, state, phase, strongest weights and targets |
 //!
-//! `log_time` is the run's time since the recording began \[ns\] (the sum of the ticks'
-//! time steps), so a plot's axis is the robot's time.
+//! `log_time` and `publish_time` are wall-clock nanoseconds since the Unix epoch: the
+//! `CLOCK_REALTIME` at the recording's start (the session's `start_unix_ns`) plus the run's
+//! time since then (the sum of the ticks' time steps), so Foxglove shows when the run was and
+//! a plot's axis is the robot's time. Replay reads the ticks from the messages, never the
+//! log times.
+//!
+//! The writer ends a chunk right after the header and again after the session and model
+//! messages, so a file cut later (a daemon killed, a full disk) keeps a readable start; a
+//! write that fails says why (`no space left on device`). [`read`] walks the file's records
+//! itself (`scan`), checking every length against what is left, and reads a file cut short up
+//! to its last whole record; [`recover`] writes such a file's records out as a complete MCAP
+//! (summary, indexes, footer) that every MCAP reader opens. [`read_file`] refuses anything
+//! but a regular file of at most [`MAX_FILE_BYTES`].
 //!
 //! [`replay`] re-executes a recording offline: a fresh [`Controller`] with the recorded
 //! limits, filter and α_s, the recorded model, and per tick the recorded time step,
@@ -24,8 +35,19 @@
 //! see [`Replayed::began_moving`]).
 #![deny(missing_docs)]
 
+mod read;
+mod recover;
+mod replay;
+mod scan;
+
+pub use read::*;
+pub use recover::*;
+pub use replay::*;
+
 use std::collections::{BTreeMap, HashMap};
-use std::io::{Seek, Write};
+use std::io::{Read, Seek, Write};
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::Path;
 
 use serde_json::{Value, json};
 
@@ -61,7 +83,7 @@ fn schema(topic: usize) -> Value {
             "type": "object",
             "properties": {
                 "format": {"type": "string"}, "version": {"type": "integer"}, "instance": {"type": "string"},
-                "rate_hz": {"type": "number"}, "dofs": {"type": "integer"},
+                "rate_hz": {"type": "number"}, "dofs": {"type": "integer"}, "start_unix_ns": {"type": "integer"},
                 "limits": {"type": "object", "properties": {"pos_min": nums, "pos_max": nums, "vel_max": nums, "acc_max": nums}},
                 "start_blend_s": {"type": "number"}, "filter": {"type": "string"}, "alpha_s": {"type": "number"},
                 "begin": {"type": "object", "properties": {"tick": {"type": "integer"}, "state": {"type": "string"}, "q": nums, "setpoint": nums}}
@@ -167,11 +189,15 @@ impl std::fmt::Display for Counts {
 
 /// Writes the events of one recording.
 pub struct Recorder<W: Write + Seek> {
-    w: mcap::Writer<W>,
+    /// `None` once a write failed: the file is left as it was then (mcap's writer would
+    /// otherwise rewrite the open chunk's header on drop, claiming records the disk never got).
+    w: Option<mcap::Writer<W>>,
+    failed: Option<String>,
     channels: [u16; 5],
     counts: Counts,
     sequence: u32,
     time_ns: u64,
+    start_unix_ns: u64,
     info: SessionInfo,
     model: Option<LoadedModel>,
     began: bool,
@@ -179,24 +205,47 @@ pub struct Recorder<W: Write + Seek> {
 }
 
 impl<W: Write + Seek> Recorder<W> {
-    /// A recording into `w` of a daemon described by `info`, whose model in force is `model`.
+    /// A recording into `w` of a daemon described by `info`, whose model in force is `model`;
+    /// its log times count from now (`CLOCK_REALTIME`).
     pub fn new(w: W, info: SessionInfo, model: Option<LoadedModel>) -> Result<Self, String> {
-        let mut w = mcap::Writer::new(w).map_err(|e| format!("MCAP: {e}"))?;
-        let mut channels = [0u16; 5];
-        for (k, topic) in TOPICS.iter().enumerate() {
-            let name = format!("reblend.{}", &topic["/reblend/".len()..]);
-            let schema = w
-                .add_schema(&name, "jsonschema", schema(k).to_string().as_bytes())
-                .map_err(|e| format!("MCAP schema: {e}"))?;
-            channels[k] =
-                w.add_channel(schema, topic, "json", &BTreeMap::new()).map_err(|e| format!("MCAP channel: {e}"))?;
-        }
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        Self::with_start(w, info, model, u64::try_from(now.as_nanos()).unwrap_or(u64::MAX))
+    }
+
+    /// As [`Recorder::new`], with the wall-clock time of the recording's start given \[ns since
+    /// the Unix epoch\]. The header, schemas and channels are written out at once (a file that
+    /// cannot be written fails here, saying why).
+    pub fn with_start(w: W, info: SessionInfo, model: Option<LoadedModel>, start_unix_ns: u64) -> Result<Self, String> {
+        let mut w = mcap::Writer::new(w).map_err(|e| mcap_error("MCAP", e))?;
+        let setup = |w: &mut mcap::Writer<W>| -> Result<[u16; 5], String> {
+            let mut channels = [0u16; 5];
+            for (k, topic) in TOPICS.iter().enumerate() {
+                let name = format!("reblend.{}", &topic["/reblend/".len()..]);
+                let schema = w
+                    .add_schema(&name, "jsonschema", schema(k).to_string().as_bytes())
+                    .map_err(|e| mcap_error("MCAP schema", e))?;
+                channels[k] = w
+                    .add_channel(schema, topic, "json", &BTreeMap::new())
+                    .map_err(|e| mcap_error("MCAP channel", e))?;
+            }
+            w.flush().map_err(|e| mcap_error("MCAP flush", e))?;
+            Ok(channels)
+        };
+        let channels = match setup(&mut w) {
+            Ok(c) => c,
+            Err(e) => {
+                drop(w.into_inner()); // as it is: no chunk header rewritten on drop
+                return Err(e);
+            }
+        };
         Ok(Self {
-            w,
+            w: Some(w),
+            failed: None,
             channels,
             counts: Counts::default(),
             sequence: 0,
             time_ns: 0,
+            start_unix_ns,
             info,
             model,
             began: false,
@@ -209,10 +258,11 @@ impl<W: Write + Seek> Recorder<W> {
         let header = mcap::records::MessageHeader {
             channel_id: self.channels[channel],
             sequence: self.sequence,
-            log_time: self.time_ns,
-            publish_time: self.time_ns,
+            log_time: self.start_unix_ns.saturating_add(self.time_ns),
+            publish_time: self.start_unix_ns.saturating_add(self.time_ns),
         };
-        self.w.write_to_known_channel(&header, v.to_string().as_bytes()).map_err(|e| format!("MCAP write: {e}"))?;
+        let data = v.to_string();
+        self.mcap("MCAP write", |w| w.write_to_known_channel(&header, data.as_bytes()))?;
         self.counts.0[channel] += 1;
         Ok(())
     }
@@ -243,7 +293,7 @@ impl<W: Write + Seek> Recorder<W> {
                 let l = &self.info.limits;
                 let v = json!({
                     "format": FORMAT, "version": VERSION, "instance": self.info.instance,
-                    "rate_hz": self.info.rate_hz, "dofs": d,
+                    "rate_hz": self.info.rate_hz, "dofs": d, "start_unix_ns": self.start_unix_ns,
                     "limits": {"pos_min": &l.pos_min[..d], "pos_max": &l.pos_max[..d], "vel_max": &l.vel_max[..d], "acc_max": &l.acc_max[..d]},
                     "start_blend_s": self.info.start_blend_s,
                     "filter": reblend_client::filter_name(status), "alpha_s": status.alpha_s,
@@ -255,6 +305,9 @@ impl<W: Write + Seek> Recorder<W> {
                 self.put(SESSION, &v)?;
                 self.put_model(tick, status.alpha_s)?;
                 self.began = true;
+                // The session and model in a chunk of their own, on the disk now: a file cut
+                // later still holds what a replay needs first.
+                self.flush()?;
             }
             RecordEvent::Command { tick, what, value, metric_dim, ref metric, ok } => {
                 let n = (metric_dim as usize).min(ipc::MAX_Q);
@@ -286,7 +339,7 @@ impl<W: Write + Seek> Recorder<W> {
                 ref top_weight,
                 ref top_target,
             } => {
-                self.time_ns += (dt * 1e9).round() as u64;
+                self.time_ns = self.time_ns.saturating_add((dt * 1e9).round() as u64);
                 let d = self.info.dofs.min(MAX_DOF);
                 let v = json!({
                     "tick": tick, "dt": dt, "link": link, "send": send, "commanding": commanding,
@@ -304,301 +357,325 @@ impl<W: Write + Seek> Recorder<W> {
     /// Ends the current chunk and writes it out, so a daemon killed later loses only what
     /// came after (see [`FLUSH_EVERY`]).
     pub fn flush(&mut self) -> Result<(), String> {
-        self.w.flush().map_err(|e| format!("MCAP flush: {e}"))
+        self.mcap("MCAP flush", |w| w.flush())
+    }
+
+    /// Runs `f` on the writer; after its first error the writer is let go of, untouched.
+    fn mcap<T>(
+        &mut self,
+        what: &str,
+        f: impl FnOnce(&mut mcap::Writer<W>) -> mcap::McapResult<T>,
+    ) -> Result<T, String> {
+        let Some(w) = self.w.as_mut() else {
+            return Err(self.failed.clone().unwrap_or_else(|| "the recording failed earlier".into()));
+        };
+        f(w).map_err(|e| {
+            let msg = mcap_error(what, e);
+            self.failed = Some(msg.clone());
+            if let Some(w) = self.w.take() {
+                drop(w.into_inner());
+            }
+            msg
+        })
     }
 
     /// Finishes the file (summary, indexes) and returns what it holds.
     pub fn finish(mut self) -> Result<Counts, String> {
-        self.w.finish().map_err(|e| format!("MCAP finish: {e}"))?;
+        self.mcap("MCAP finish", |w| w.finish().map(|_| ()))?;
         Ok(self.counts)
     }
 }
 
-/// One recorded event, read back.
-#[derive(Debug, Clone)]
-pub enum Recorded {
-    /// A command applied before tick `tick`.
-    Command {
-        /// The tick it preceded.
-        tick: u64,
-        /// What.
-        what: RecordedCommand,
-        /// Its value (α_s).
-        value: f64,
-        /// Its metric (set-metric).
-        metric: Option<Metric>,
-    },
-    /// A tick.
-    Tick {
-        /// Tick count after it.
-        tick: u64,
-        /// Time step \[s\].
-        dt: f64,
-        /// Link result code.
-        link: u32,
-        /// The send's result code (0: sent; absent in older recordings, read as 0).
-        send: u32,
-        /// Command mode.
-        commanding: bool,
-        /// Measured joints \[rad\].
-        measured: Vec<f64>,
-        /// Setpoint sent \[rad\].
-        setpoint: Vec<f64>,
-    },
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Cursor;
 
-/// A recording read back.
-#[derive(Debug, Clone)]
-pub struct Recording {
-    /// The session message.
-    pub session: Value,
-    /// The models, each with the tick it came in at and its α_s.
-    pub models: Vec<(u64, f64, Model)>,
-    /// Commands and ticks in the order they happened.
-    pub events: Vec<Recorded>,
-    /// Environment updates by the tick that applied them: (seq, q).
-    pub env: HashMap<u64, (u64, Vec<f64>)>,
-    /// Messages per channel.
-    pub counts: Counts,
-    /// Why the file ends early, if it does: a daemon killed while recording leaves a file
-    /// without its end, and what it holds up to there is read (the daemon ends a chunk
-    /// every [`FLUSH_EVERY`], so at most about that much of the run is lost).
-    pub cut_short: Option<String>,
-}
+    const START: u64 = 1_766_000_000_000_000_000;
 
-/// How often the daemon ends the recording's current chunk and writes it to the file.
-pub const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+    fn info(vel0: f64) -> SessionInfo {
+        let mut limits = JointLimits::lwr4(1.0);
+        limits.vel_max[0] = vel0;
+        SessionInfo { instance: "unit".into(), rate_hz: 1000.0, dofs: 7, limits, start_blend_s: 0.5 }
+    }
 
-fn nums(v: &Value, what: &str) -> Result<Vec<f64>, String> {
-    v.as_array()
-        .ok_or_else(|| format!("{what} is not an array"))?
-        .iter()
-        .map(|x| x.as_f64().ok_or_else(|| format!("{what} holds a non-number")))
-        .collect()
-}
+    fn status() -> ipc::Telemetry {
+        let mut s = ipc::Telemetry::empty();
+        s.alpha_s = 1.0;
+        s.filter = WeightFilter::First.code();
+        s.state = ControllerState::Ready as u32;
+        s
+    }
 
-fn uint(v: &Value, what: &str) -> Result<u64, String> {
-    v.as_u64().ok_or_else(|| format!("{what} is not a non-negative integer"))
-}
+    /// A recording of `ticks` ticks holding still, a chunk ended every `every` ticks, into `w`.
+    fn write_into<W: Write + Seek>(w: W, vel0: f64, ticks: u64, every: u64) -> Result<Counts, String> {
+        write_noting(w, vel0, ticks, every, &mut false)
+    }
 
-/// Reads a recording (the whole file in memory). Errors name the message that was wrong.
-/// A file that is cut short after its session message (the daemon was killed while
-/// recording) reads up to the last whole chunk, with [`Recording::cut_short`] saying where.
-pub fn read(bytes: &[u8]) -> Result<Recording, String> {
-    let mut session = None;
-    let (mut models, mut events, mut env) = (Vec::new(), Vec::new(), HashMap::new());
-    let mut counts = Counts::default();
-    let mut cut_short = None;
-    for (k, m) in mcap::MessageStream::new(bytes).map_err(|e| format!("not an MCAP file: {e}"))?.enumerate() {
-        let m = match m {
-            Ok(m) => m,
-            Err(e) if session.is_some() => {
-                cut_short = Some(format!("MCAP message {k}: {e}"));
-                break;
+    /// As `write_into`, noting in `began` that the session was written.
+    fn write_noting<W: Write + Seek>(
+        w: W,
+        vel0: f64,
+        ticks: u64,
+        every: u64,
+        began: &mut bool,
+    ) -> Result<Counts, String> {
+        let mut r = Recorder::with_start(w, info(vel0), None, START)?;
+        r.write(&RecordEvent::Begin { tick: 10, status: status() })?;
+        *began = true;
+        for k in 0..ticks {
+            r.write(&RecordEvent::Tick {
+                tick: 11 + k,
+                dt: 0.001,
+                link: 0,
+                send: 0,
+                commanding: true,
+                measured: [0.0; MAX_DOF],
+                setpoint: [0.0; MAX_DOF],
+                state: ControllerState::Ready as u32,
+                phase: 0.0,
+                top_index: [0; ipc::TOP_WEIGHTS],
+                top_weight: [0.0; ipc::TOP_WEIGHTS],
+                top_target: [0.0; ipc::TOP_WEIGHTS],
+            })?;
+            if (k + 1) % every == 0 {
+                r.flush()?;
             }
-            Err(e) => return Err(format!("MCAP message {k}: {e}")),
+        }
+        r.write(&RecordEvent::End { tick: 11 + ticks })?;
+        r.finish()
+    }
+
+    fn recording(ticks: u64) -> Vec<u8> {
+        let mut c = Cursor::new(Vec::new());
+        write_into(&mut c, 1.0, ticks, 100).unwrap();
+        c.into_inner()
+    }
+
+    /// `read`, with panics left to fail the test (read catches them).
+    fn read_raw(bytes: &[u8]) -> Result<Recording, String> {
+        read_inner(bytes)
+    }
+
+    #[test]
+    fn a_recording_reads_and_replays() {
+        let rec = read(&recording(300)).unwrap();
+        assert_eq!(rec.counts.ticks(), 300);
+        assert!(rec.cut_short.is_none());
+        assert_eq!(replay(&rec).unwrap().ticks.len(), 300);
+    }
+
+    /// Item 6: the log times are wall-clock (the start's CLOCK_REALTIME plus the run's time).
+    #[test]
+    fn log_times_are_wall_clock_nanoseconds() {
+        let bytes = recording(50);
+        let times: Vec<u64> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap().log_time).collect();
+        assert_eq!(times[0], START);
+        assert_eq!(*times.last().unwrap(), START + 50 * 1_000_000);
+        let rec = read(&bytes).unwrap();
+        assert_eq!(rec.session["start_unix_ns"], START);
+        // A recorder started now says so: within a minute of the clock.
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64;
+        let mut c = Cursor::new(Vec::new());
+        let mut r = Recorder::new(&mut c, info(1.0), None).unwrap();
+        r.write(&RecordEvent::Begin { tick: 1, status: status() }).unwrap();
+        r.finish().unwrap();
+        let t = mcap::MessageStream::new(c.get_ref()).unwrap().next().unwrap().unwrap().log_time;
+        assert!(t.abs_diff(now) < 60_000_000_000, "{t} vs {now}");
+    }
+
+    /// A disk that fills after `cap` bytes.
+    struct Full {
+        c: Cursor<Vec<u8>>,
+        cap: u64,
+    }
+    impl Write for Full {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            let room = self.cap.saturating_sub(self.c.position()) as usize;
+            if room == 0 {
+                return Err(std::io::Error::from_raw_os_error(28));
+            }
+            self.c.write(&b[..b.len().min(room)])
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    impl Seek for Full {
+        fn seek(&mut self, p: std::io::SeekFrom) -> std::io::Result<u64> {
+            self.c.seek(p)
+        }
+    }
+
+    /// Item 4: on a full disk the error says so, and what was written before reads back (the
+    /// session's chunk was on the disk before the ticks).
+    #[test]
+    fn a_full_disk_is_named_and_leaves_a_readable_start() {
+        let whole = {
+            let mut c = Cursor::new(Vec::new());
+            write_into(&mut c, 1.0, 3000, 1000).unwrap();
+            c.into_inner().len() as u64
         };
-        let Some(topic) = TOPICS.iter().position(|t| *t == m.channel.topic) else { continue };
-        counts.0[topic] += 1;
-        let v: Value = serde_json::from_slice(&m.data).map_err(|e| format!("{} message {k}: {e}", m.channel.topic))?;
-        let at = |what: &str| format!("{} message {k}: {what}", TOPICS[topic]);
-        match topic {
-            SESSION => {
-                if v["format"] != FORMAT || v["version"] != VERSION {
-                    return Err(at(&format!("not a {FORMAT} version {VERSION} session")));
-                }
-                session = Some(v);
-            }
-            MODEL => {
-                let model: Model =
-                    serde_json::from_value(v["model"].clone()).map_err(|e| at(&format!("model: {e}")))?;
-                model.validate().map_err(|e| at(&format!("model: {e}")))?;
-                let alpha_s = v["alpha_s"].as_f64().ok_or_else(|| at("alpha_s"))?;
-                models.push((uint(&v["tick"], &at("tick"))?, alpha_s, model));
-            }
-            COMMAND => {
-                let what = v["command"].as_str().and_then(command_from_name).ok_or_else(|| at("unknown command"))?;
-                if v["ok"] != true {
-                    continue; // refused: it changed nothing
-                }
-                let metric = if what == RecordedCommand::SetMetric {
-                    let n = uint(&v["metric_dim"], &at("metric_dim"))? as usize;
-                    let z = nums(&v["metric_z"], &at("metric_z"))?;
-                    Some(Metric::from_z(n, &z).map_err(|e| at(&format!("metric: {e}")))?)
-                } else {
-                    None
-                };
-                let value = v["value"].as_f64().ok_or_else(|| at("value"))?;
-                events.push(Recorded::Command { tick: uint(&v["tick"], &at("tick"))?, what, value, metric });
-            }
-            ENV => {
-                let q = nums(&v["q"], &at("q"))?;
-                env.insert(uint(&v["tick"], &at("tick"))?, (uint(&v["seq"], &at("seq"))?, q));
-            }
-            _ => events.push(Recorded::Tick {
-                tick: uint(&v["tick"], &at("tick"))?,
-                dt: v["dt"].as_f64().ok_or_else(|| at("dt"))?,
-                link: uint(&v["link"], &at("link"))? as u32,
-                send: if v["send"].is_null() { 0 } else { uint(&v["send"], &at("send"))? as u32 },
-                commanding: v["commanding"].as_bool().ok_or_else(|| at("commanding"))?,
-                measured: nums(&v["measured"], &at("measured"))?,
-                setpoint: nums(&v["setpoint"], &at("setpoint"))?,
-            }),
-        }
-    }
-    let session = session.ok_or("the recording has no /reblend/session message")?;
-    Ok(Recording { session, models, events, env, counts, cut_short })
-}
-
-/// What a replay produced.
-#[derive(Debug, Clone)]
-pub struct Replayed {
-    /// Per recorded tick: its tick number, the replayed setpoint and the recorded one.
-    pub ticks: Vec<(u64, Vec<f64>, Vec<f64>)>,
-    /// True if the recording began while the command may have moved (running, stopping,
-    /// homing, or in Fault, whose brake moves it): its state before the recording (DMP
-    /// states, weights, the command's velocity) is unknown, so the replay of that motion
-    /// may differ. A recording that begins at a hold replays bit for bit.
-    pub began_moving: bool,
-}
-
-impl Replayed {
-    /// The largest |replayed − recorded| over every tick and joint \[rad\], and the first
-    /// tick where they differ at all (bit for bit).
-    pub fn compare(&self) -> (f64, Option<u64>) {
-        let mut worst = 0.0f64;
-        let mut first = None;
-        for (tick, a, b) in &self.ticks {
-            for (x, y) in a.iter().zip(b) {
-                if x.to_bits() != y.to_bits() && first.is_none() {
-                    first = Some(*tick);
-                }
-                worst = worst.max((x - y).abs());
-            }
-        }
-        (worst, first)
-    }
-}
-
-struct ReplayRobot {
-    dofs: usize,
-    measured: [f64; MAX_DOF],
-    link: u32,
-    send: u32,
-    commanding: bool,
-}
-
-impl RobotLink for ReplayRobot {
-    fn dofs(&self) -> usize {
-        self.dofs
-    }
-    fn try_measure(&mut self, q: &mut [f64]) -> Result<(), LinkError> {
-        let n = q.len().min(MAX_DOF);
-        q.copy_from_slice(&self.measured[..n]);
-        link_result(self.link)
-    }
-    fn try_send(&mut self, _setpoint: &[f64], _now_ns: u64) -> Result<(), LinkError> {
-        link_result(self.send)
-    }
-    fn is_commanding(&self) -> bool {
-        self.commanding
-    }
-}
-
-struct ReplayEnv(Option<EnvUpdate>);
-
-impl EnvSource for ReplayEnv {
-    fn try_next(&mut self) -> Option<EnvUpdate> {
-        self.0.take()
-    }
-}
-
-fn session_f64(s: &Value, path: &[&str]) -> Result<f64, String> {
-    path.iter().fold(s, |v, k| &v[*k]).as_f64().ok_or_else(|| format!("session: {} missing", path.join(".")))
-}
-
-/// Re-executes a recording through the controller (see the module doc).
-pub fn replay(rec: &Recording) -> Result<Replayed, String> {
-    let s = &rec.session;
-    let dofs = s["dofs"].as_u64().filter(|d| (1..=MAX_DOF as u64).contains(d)).ok_or("session: dofs")? as usize;
-    let mut limits = JointLimits::lwr4(1.0);
-    for (key, arr) in [
-        ("pos_min", &mut limits.pos_min),
-        ("pos_max", &mut limits.pos_max),
-        ("vel_max", &mut limits.vel_max),
-        ("acc_max", &mut limits.acc_max),
-    ] {
-        let v = nums(&s["limits"][key], &format!("session: limits.{key}"))?;
-        if v.len() != dofs {
-            return Err(format!("session: limits.{key} has {} values for {dofs} DoF", v.len()));
-        }
-        arr[..dofs].copy_from_slice(&v);
-    }
-    let filter: WeightFilter =
-        s["filter"].as_str().ok_or("session: filter")?.parse().map_err(|e| format!("session: {e}"))?;
-    let start_blend = session_f64(s, &["start_blend_s"])?;
-    let mut ctl = Controller::new(dofs, ControllerParams { limits, start_blend, filter });
-    let mut models = rec.models.iter();
-    let mut swap = |ctl: &mut Controller, alpha_s: Option<f64>| -> Result<(), String> {
-        let (_, a, m) = models.next().ok_or("a swap without its /reblend/model message")?;
-        let params = BlendParams { alpha_s: alpha_s.unwrap_or(*a), ..m.blend_params(filter) };
-        let p = PreparedPolicy::with_params(m, params)?;
-        ctl.command(RtCommand::Swap(Box::new(p))).0.map(|_| ()).map_err(|e| format!("the recorded model: {e}"))
-    };
-    // The state at the start: the model in force, then one tick holding at the recorded
-    // setpoint with the recorded q.
-    let begin = &s["begin"];
-    // A fault's brake (decision 42) moves the command too: its velocity is not recorded.
-    let began_moving =
-        matches!(begin["state"].as_str(), Some("running") | Some("stopping") | Some("homing") | Some("fault"));
-    if rec.models.first().is_some_and(|(tick, ..)| Some(*tick) == begin["tick"].as_u64()) {
-        swap(&mut ctl, None)?;
-    }
-    let setpoint = nums(&begin["setpoint"], "session: begin.setpoint")?;
-    let mut robot = ReplayRobot { dofs, measured: [0.0; MAX_DOF], link: 0, send: 0, commanding: true };
-    robot.measured[..dofs.min(setpoint.len())].copy_from_slice(&setpoint[..dofs.min(setpoint.len())]);
-    let q0 = nums(&begin["q"], "session: begin.q")?;
-    let mut env = ReplayEnv((!q0.is_empty()).then(|| EnvUpdate::new(0, 0, &q0)));
-    let period = 1.0 / session_f64(s, &["rate_hz"])?;
-    ctl.tick(period, 0, &mut env, &mut robot);
-
-    let mut ticks = Vec::with_capacity(rec.counts.ticks() as usize);
-    for e in &rec.events {
-        match e {
-            Recorded::Command { what, value, metric, .. } => {
-                let cmd = match what {
-                    RecordedCommand::Swap => {
-                        swap(&mut ctl, Some(*value))?;
-                        continue;
+        let mut kept = 0;
+        for cap in [300, 3000, 6000, 20_000, 100_000, whole / 2, whole - 100] {
+            let mut full = Full { c: Cursor::new(Vec::new()), cap };
+            let mut begun = false;
+            let e = write_noting(&mut full, 1.0, 3000, 1000, &mut begun).unwrap_err();
+            assert!(e.contains("no space left on device"), "cap {cap}: {e}");
+            let bytes = full.c.into_inner();
+            match read_raw(&bytes) {
+                Ok(rec) => {
+                    match rec.cut_short.as_deref() {
+                        Some(cut) => assert!(cut.contains("cut short"), "{cut}"),
+                        // The disk filled in the summary, after the data end: all is there.
+                        None => assert_eq!(rec.counts.ticks(), 3000, "cap {cap}"),
                     }
-                    RecordedCommand::Start => RtCommand::Start,
-                    RecordedCommand::Stop => RtCommand::Stop,
-                    RecordedCommand::Reset => RtCommand::Reset,
-                    RecordedCommand::Home => RtCommand::Home,
-                    RecordedCommand::SetAlphaS => RtCommand::SetAlphaS(*value),
-                    RecordedCommand::SetMetric => {
-                        RtCommand::SetMetric(Box::new(metric.clone().ok_or("set-metric without its metric")?))
-                    }
-                };
-                let _ = ctl.command(cmd);
-            }
-            Recorded::Tick { tick, dt, link, send, commanding, measured, setpoint } => {
-                if measured.len() != dofs || setpoint.len() != dofs {
-                    return Err(format!(
-                        "tick {tick}: {} measured and {} setpoint values for {dofs} DoF",
-                        measured.len(),
-                        setpoint.len()
-                    ));
+                    replay(&rec).unwrap();
+                    kept += 1;
                 }
-                robot.measured[..dofs].copy_from_slice(measured);
-                robot.link = *link;
-                robot.send = *send;
-                robot.commanding = *commanding;
-                env.0 = rec.env.get(tick).map(|(seq, q)| EnvUpdate::new(*seq, 0, q));
-                ctl.tick(*dt, 0, &mut env, &mut robot);
-                ticks.push((*tick, ctl.setpoint()[..dofs].to_vec(), setpoint.clone()));
+                Err(e) => {
+                    assert!(!begun, "cap {cap}: the session was on the disk, yet: {e}");
+                    assert!(e.contains("cut short"), "cap {cap}: {e}");
+                }
+            }
+        }
+        assert!(kept >= 5, "{kept}");
+    }
+
+    /// Item 4: a file cut at any byte reads what it holds or says it is cut short; never a panic.
+    #[test]
+    fn a_file_cut_anywhere_reads_or_says_it_is_cut_short() {
+        let bytes = recording(400);
+        let session_end = {
+            // The end of the chunk holding the session: every cut after it reads.
+            let mut c = Cursor::new(Vec::new());
+            let mut r = Recorder::with_start(&mut c, info(1.0), None, START).unwrap();
+            r.write(&RecordEvent::Begin { tick: 10, status: status() }).unwrap();
+            std::mem::forget(r);
+            c.get_ref().len()
+        };
+        for at in (0..bytes.len()).step_by(37) {
+            match read_raw(&bytes[..at]) {
+                Ok(rec) => {
+                    assert!(at >= session_end || rec.cut_short.is_some());
+                    replay(&rec).unwrap();
+                }
+                Err(e) => {
+                    assert!(at < session_end, "cut at {at}: {e}");
+                    assert!(e.contains("cut short"), "cut at {at}: {e}");
+                }
             }
         }
     }
-    Ok(Replayed { ticks, began_moving })
+
+    fn put_u64(b: &mut [u8], at: usize, v: u64) {
+        b[at..at + 8].copy_from_slice(&v.to_le_bytes());
+    }
+
+    /// The offsets of the file's top-level records.
+    fn records(bytes: &[u8]) -> Vec<(usize, u8)> {
+        let mut out = Vec::new();
+        let mut pos = 8;
+        while pos + 9 <= bytes.len() {
+            out.push((pos, bytes[pos]));
+            pos += 9 + u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        }
+        out
+    }
+
+    /// Item 1: lengths near 2^64 (mcap 0.26 wrapped them and panicked) and other damage are
+    /// errors.
+    #[test]
+    fn damaged_lengths_are_errors_not_panics() {
+        let bytes = recording(400);
+        let recs = records(&bytes);
+        let mut n = 0;
+        for &(pos, op) in &recs {
+            for v in [u64::MAX - 8, u64::MAX - 30, 1 << 63, (1 << 62) + 5] {
+                let mut b = bytes.clone();
+                put_u64(&mut b, pos + 1, v);
+                let r = read_raw(&b);
+                if op == 0x06 {
+                    assert!(r.is_err(), "chunk at {pos} with length {v}: read");
+                }
+                n += 1;
+                // Inside the chunk: its records' lengths and sizes.
+                if op == 0x06 {
+                    for off in [9 + 16, 9 + 32, 9 + 40, 9 + 49] {
+                        let mut b = bytes.clone();
+                        put_u64(&mut b, pos + off, v);
+                        let _ = read_raw(&b).err().unwrap_or_else(|| panic!("chunk at {pos}, +{off} = {v}: read"));
+                    }
+                }
+            }
+        }
+        assert!(n > 10);
+        // Every byte flipped somewhere in the first 4 KiB: an answer, never a panic.
+        for at in 0..bytes.len().min(4096) {
+            let mut b = bytes.clone();
+            b[at] ^= 0xFF;
+            if let Ok(rec) = read_raw(&b) {
+                let _ = replay_inner(&rec);
+            }
+        }
+    }
+
+    /// Item 1: limits that would panic the limiter (f64::clamp) are refused when read.
+    #[test]
+    fn a_negative_velocity_limit_is_refused() {
+        let mut c = Cursor::new(Vec::new());
+        write_into(&mut c, -1.0, 10, 100).unwrap();
+        let e = read_raw(c.get_ref()).unwrap_err();
+        assert!(e.contains("vel_max[0]") && e.contains("positive"), "{e}");
+        // And a hand-made recording is checked again by replay.
+        let mut rec = read(&recording(10)).unwrap();
+        rec.session["limits"]["acc_max"][3] = json!(-2.0);
+        assert!(replay_inner(&rec).unwrap_err().contains("acc_max[3]"));
+        rec.session["limits"]["acc_max"][3] = json!(1.0);
+        rec.session["dofs"] = json!(1u64 << 40);
+        assert!(replay_inner(&rec).unwrap_err().contains("dofs"));
+    }
+
+    /// Item 6: a cut file recovered is a complete MCAP: the summary-using reader opens it,
+    /// and it replays as the cut file does.
+    #[test]
+    fn a_cut_file_recovers_into_a_complete_mcap() {
+        let bytes = recording(3000);
+        let cut = &bytes[..bytes.len() * 2 / 3];
+        assert!(mcap::Summary::read(cut).is_err() || mcap::Summary::read(cut).unwrap().is_none());
+        let rec = read(cut).unwrap();
+        assert!(rec.cut_short.is_some());
+        let mut out = Cursor::new(Vec::new());
+        let r = recover(cut, &mut out).unwrap();
+        assert_eq!(r.counts, rec.counts);
+        let out = out.into_inner();
+        let summary = mcap::Summary::read(&out).unwrap().expect("a summary");
+        let stats = summary.stats.as_ref().expect("statistics");
+        let total: u64 = rec.counts.0.iter().sum();
+        assert_eq!(stats.message_count, total);
+        let mut streamed = 0;
+        for index in &summary.chunk_indexes {
+            for m in summary.stream_chunk(&out, index).unwrap() {
+                let m = m.unwrap();
+                assert!(m.log_time >= START);
+                streamed += 1;
+            }
+        }
+        assert_eq!(streamed, total);
+        let back = read(&out).unwrap();
+        assert!(back.cut_short.is_none());
+        let (a, b) = (replay(&rec).unwrap(), replay(&back).unwrap());
+        assert_eq!(a.ticks, b.ticks);
+    }
+
+    /// The seed of the `recording` fuzz target: `REBLEND_FUZZ_SEED=DIR cargo test -p
+    /// reblend-record -- --ignored write_fuzz_seeds`.
+    #[test]
+    #[ignore]
+    fn write_fuzz_seeds() {
+        let dir = std::path::PathBuf::from(std::env::var("REBLEND_FUZZ_SEED").unwrap());
+        let bytes = recording(20);
+        std::fs::write(dir.join("synthetic.mcap"), &bytes).unwrap();
+        std::fs::write(dir.join("synthetic-cut.mcap"), &bytes[..bytes.len() * 3 / 4]).unwrap();
+    }
 }

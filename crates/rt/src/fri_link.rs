@@ -76,11 +76,112 @@ pub struct UdpTransport {
 impl UdpTransport {
     /// Binds `addr` (e.g. 127.0.0.1:49938) to talk to the robot at `krc`; a cycle waits at
     /// most `timeout` for its measurement.
+    /// A socket [`reserve`]d for `addr` is taken instead of binding again.
     pub fn bind(addr: SocketAddr, krc: SocketAddr, timeout: Duration) -> std::io::Result<Self> {
-        let sock = UdpSocket::bind(addr)?;
+        let sock = match take_reserved(addr) {
+            Some(sock) => sock,
+            None => UdpSocket::bind(addr)?,
+        };
         sock.set_nonblocking(true)?;
         Ok(Self { sock, krc, timeout_ns: timeout.max(Duration::from_micros(100)).as_nanos() as u64, foreign: 0 })
     }
+}
+
+/// Sockets bound by [`reserve`] until a [`UdpTransport::bind`] of the same address takes them.
+static RESERVED: std::sync::Mutex<Vec<(SocketAddr, UdpSocket)>> = std::sync::Mutex::new(Vec::new());
+
+/// Binds the FRI socket `addr` now, at the start of the process, and keeps it for the
+/// [`UdpTransport::bind`] of the same address (the RT thread's, later): nobody can bind it
+/// between the start and the link. An address in use is an error that says who holds it
+/// (uid and process, from `/proc/net/udp*` and `/proc/*/fd`) and what to check.
+pub fn reserve(addr: SocketAddr) -> Result<(), String> {
+    match UdpSocket::bind(addr) {
+        Ok(sock) => {
+            RESERVED.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push((addr, sock));
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => {
+            let holders = port_holders(addr.port());
+            let held = if holders.is_empty() {
+                "by a process this one cannot see".to_string()
+            } else {
+                format!("by {}", holders.join("; "))
+            };
+            Err(format!(
+                "binding the FRI socket {addr} (robot.fri_address): {e}: the port is held {held}. Whoever holds it \
+                 receives the robot's measurements and may answer them. Stop that process (`ss -ulpn 'sport = :{port}'` \
+                 shows it), check that no other reblendd, lwr-sim (fri.bind) or KRC tool uses this port, and prefer a \
+                 privileged port (< 1024) that no user can take",
+                port = addr.port()
+            ))
+        }
+        Err(e) => Err(format!("binding the FRI socket {addr} (robot.fri_address): {e}")),
+    }
+}
+
+fn take_reserved(addr: SocketAddr) -> Option<UdpSocket> {
+    let mut reserved = RESERVED.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let i = reserved.iter().position(|(a, _)| *a == addr)?;
+    Some(reserved.swap_remove(i).1)
+}
+
+/// Who holds a UDP socket on local port `port`: `uid N (name), pid P (comm)` per socket
+/// found in `/proc/net/udp` and `/proc/net/udp6` (the pid only when this process may read
+/// the holder's `/proc/P/fd`, as root may).
+pub fn port_holders(port: u16) -> Vec<String> {
+    let mut sockets: Vec<(String, u32, u64)> = Vec::new(); // (local address, uid, inode)
+    for table in ["/proc/net/udp", "/proc/net/udp6"] {
+        let Ok(text) = std::fs::read_to_string(table) else { continue };
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            let (Some(local), Some(uid), Some(inode)) = (f.get(1), f.get(7), f.get(9)) else { continue };
+            let Some(p) = local.rsplit(':').next().and_then(|p| u16::from_str_radix(p, 16).ok()) else { continue };
+            if p == port
+                && let (Ok(uid), Ok(inode)) = (uid.parse(), inode.parse())
+            {
+                sockets.push((local.to_string(), uid, inode));
+            }
+        }
+    }
+    sockets
+        .iter()
+        .map(|(_, uid, inode)| {
+            let mut who = format!("uid {uid}");
+            if let Some(name) = user_name(*uid) {
+                who.push_str(&format!(" ({name})"));
+            }
+            for (pid, comm) in socket_owners(*inode) {
+                who.push_str(&format!(", pid {pid} ({comm})"));
+            }
+            who
+        })
+        .collect()
+}
+
+/// The processes with a descriptor on socket `inode`.
+fn socket_owners(inode: u64) -> Vec<(u32, String)> {
+    let want = format!("socket:[{inode}]");
+    let mut out = Vec::new();
+    let Ok(procs) = std::fs::read_dir("/proc") else { return out };
+    for entry in procs.flatten() {
+        let Some(pid) = entry.file_name().to_str().and_then(|n| n.parse::<u32>().ok()) else { continue };
+        let Ok(fds) = std::fs::read_dir(entry.path().join("fd")) else { continue };
+        if fds.flatten().any(|fd| std::fs::read_link(fd.path()).is_ok_and(|l| l.as_os_str() == want.as_str())) {
+            let comm = std::fs::read_to_string(entry.path().join("comm")).unwrap_or_default();
+            out.push((pid, comm.trim().to_string()));
+        }
+    }
+    out
+}
+
+/// The name of `uid` in /etc/passwd.
+fn user_name(uid: u32) -> Option<String> {
+    let passwd = std::fs::read_to_string("/etc/passwd").ok()?;
+    passwd.lines().find_map(|l| {
+        let mut f = l.split(':');
+        let name = f.next()?;
+        (f.nth(1)?.parse::<u32>().ok()? == uid).then(|| name.to_string())
+    })
 }
 
 impl FrameTransport for UdpTransport {
@@ -373,5 +474,30 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
                 break;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A reserved FRI socket is the one the link takes later (no second bind to race), and
+    /// an address in use is refused naming who holds it.
+    #[test]
+    fn a_reserved_socket_is_taken_by_the_link_and_a_held_port_names_its_holder() {
+        let probe = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let addr = probe.local_addr().unwrap();
+        drop(probe);
+        reserve(addr).unwrap();
+        // Reserved: anybody else's bind of it fails now.
+        assert!(UdpSocket::bind(addr).is_err());
+        let krc: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        let link = FriUdpLink::bind(addr, krc, Duration::from_millis(10)).unwrap();
+        assert_eq!(link.local_addr().unwrap(), addr);
+        // Held by this process's link: a second reservation says so.
+        let e = reserve(addr).unwrap_err();
+        let me = format!("pid {}", std::process::id());
+        assert!(e.contains(&addr.to_string()) && e.contains("held by uid ") && e.contains(&me), "{e}");
+        assert!(e.contains("privileged port"), "{e}");
     }
 }

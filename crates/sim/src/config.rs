@@ -210,6 +210,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     let link = link_kind("fri.link", raw.fri.link.as_deref().unwrap_or("iceoryx2-board"))?;
     let remote = addr("fri.remote", raw.fri.remote.as_deref(), "127.0.0.1:49938")?;
     let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:49939")?;
+    check_fri_addresses(bind, remote)?;
     let (start_quality, min_quality) = qualities(&raw.fri)?;
     let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(20.0);
     if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
@@ -220,8 +221,9 @@ pub fn config(raw: Raw) -> Result<Config, String> {
         return Err("joints.home_deg: 7 finite angles [deg]".into());
     }
     let acc = raw.joints.acceleration_deg_s2.unwrap_or(600.0);
-    if !(acc.is_finite() && acc > 0.0) {
-        return Err(format!("joints.acceleration_deg_s2 = {acc}: must be positive"));
+    // At least reblendd's minimum (1 °/s²): a positive 5e-324 is 0 in radians.
+    if !(acc.is_finite() && acc >= 1.0) {
+        return Err(format!("joints.acceleration_deg_s2 = {acc}: must be at least 1 °/s²"));
     }
     let noise = raw.joints.noise_std_deg.unwrap_or(0.0);
     if !(noise.is_finite() && (0.0..=1.0).contains(&noise)) {
@@ -305,6 +307,28 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             d => Some(PathBuf::from(d)),
         },
     })
+}
+
+/// `fri.bind` (the robot's socket) and `fri.remote` (reblendd's): the remote one host (not
+/// unspecified, broadcast or multicast, a port given), and not the robot's own socket: a
+/// robot that sends its measurements to itself reads them back as answers. Call it again
+/// after a command line moved either (`lwr-sim --remote`).
+pub fn check_fri_addresses(bind: SocketAddr, remote: SocketAddr) -> Result<(), String> {
+    let r = remote.ip().to_canonical();
+    let many = r.is_unspecified() || r.is_multicast() || matches!(r, std::net::IpAddr::V4(v) if v.is_broadcast());
+    if remote.port() == 0 || many {
+        return Err(format!(
+            "fri.remote = \"{remote}\": give the remote's own IP and port (not unspecified, broadcast or multicast)"
+        ));
+    }
+    let b = bind.ip().to_canonical();
+    if bind.port() == remote.port() && (b == r || b.is_unspecified()) {
+        return Err(format!(
+            "fri.bind = \"{bind}\" is fri.remote = \"{remote}\": the robot and the remote need an address each \
+             (the robot would read its own measurements as answers)"
+        ));
+    }
+    Ok(())
 }
 
 /// `fri.start_quality` and `fri.min_quality`.
@@ -399,6 +423,29 @@ mod tests {
         assert_eq!((c.lockstep, c.lockstep_timeout), (None, std::time::Duration::from_millis(100)));
         let Err(e) = from_toml("[fri]\nlockstep_timeout = \"0s\"\n") else { panic!("0s was accepted") };
         assert!(e.contains("fri.lockstep_timeout"), "{e}");
+    }
+
+    /// The robot's socket is not the remote's, and the remote is one host.
+    #[test]
+    fn bind_and_remote_are_distinct_and_the_remote_is_one_host() {
+        let at = |bind: &str, remote: &str| from_toml(&format!("[fri]\nbind = \"{bind}\"\nremote = \"{remote}\"\n"));
+        for (bind, remote) in [
+            ("127.0.0.1:49938", "127.0.0.1:49938"),
+            ("0.0.0.0:49938", "127.0.0.1:49938"),
+            ("[::ffff:127.0.0.1]:49938", "127.0.0.1:49938"),
+        ] {
+            let Err(e) = at(bind, remote) else { panic!("{bind} → {remote} was accepted") };
+            assert!(e.contains("need an address each"), "{bind} → {remote}: {e}");
+        }
+        for remote in ["255.255.255.255:49938", "224.0.0.1:49938", "0.0.0.0:49938", "127.0.0.1:0"] {
+            let Err(e) = at("127.0.0.1:49939", remote) else { panic!("{remote} was accepted") };
+            assert!(e.contains("fri.remote") && e.contains("own IP and port"), "{remote}: {e}");
+        }
+        assert!(at("127.0.0.1:49939", "127.0.0.1:49938").is_ok());
+        assert!(at("127.0.0.1:0", "127.0.0.1:49938").is_ok(), "an ephemeral port for the robot");
+        assert!(check_fri_addresses("127.0.0.1:5".parse().unwrap(), "127.0.0.1:5".parse().unwrap()).is_err());
+        let Err(e) = from_toml("[joints]\nacceleration_deg_s2 = 5e-324\n") else { panic!("5e-324 was accepted") };
+        assert!(e.contains("joints.acceleration_deg_s2") && e.contains("at least 1"), "{e}");
     }
 
     /// Below its documented minimum, `fri.misses_to_mon` is an error, not quietly 2.

@@ -96,6 +96,11 @@ fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     let cfg = settings(&args)?;
+    if let Some(dir) = &cfg.stats_dir {
+        // At start, so that a directory another user owns or can write in stops the
+        // simulator before it runs (the write at the end checks it again).
+        reblend_stats::prepare_dir(dir).map_err(|e| anyhow!(e))?;
+    }
     let stop = Arc::new(AtomicBool::new(false));
     {
         let s = stop.clone();
@@ -156,6 +161,7 @@ fn settings(args: &Args) -> Result<config::Config> {
     };
     if let Some(r) = args.remote {
         cfg.remote = r;
+        reblend_sim::config::check_fri_addresses(cfg.bind, cfg.remote).map_err(|e| anyhow!("--remote: {e}"))?;
     }
     if let Some(l) = &args.link {
         cfg.link = link_kind("--link", l).map_err(|e| anyhow!(e))?;

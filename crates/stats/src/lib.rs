@@ -84,28 +84,126 @@ impl HistogramSet {
         out
     }
 
-    /// Writes every histogram into `dir` (created if missing) as `.hgrm` in µs, and beside
-    /// each its lossless [`counts_text`] (`.counts`), each file atomically (temporary file
-    /// + rename). Returns the `.hgrm` paths written.
+    /// Writes every histogram into `dir` (created if missing, see [`prepare_dir`]) as
+    /// `.hgrm` in µs, and beside each its lossless [`counts_text`] (`.counts`), each file
+    /// atomically ([`write_histogram`]). Refuses a directory [`check_dir`] refuses, checked
+    /// again at each write. Returns the `.hgrm` paths written.
     pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>, String> {
-        std::fs::create_dir_all(dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+        prepare_dir(dir)?;
         self.named().into_iter().map(|(name, h)| write_histogram(dir, &name, h)).collect()
     }
 }
 
+/// Creates `dir` if missing (mode 0755, less the umask) and checks it with [`check_dir`]:
+/// what a process calls at start, so that a directory it would refuse stops it there.
+pub fn prepare_dir(dir: &Path) -> Result<(), String> {
+    use std::os::unix::fs::DirBuilderExt;
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o755)
+        .create(dir)
+        .map_err(|e| format!("creating stats directory {}: {e}", dir.display()))?;
+    check_dir(dir)?;
+    // Writable? Probed the way the files are written (a fresh name, O_EXCL, no link).
+    let (probe, _) = create_temporary(dir, "reblend-write-test")
+        .map_err(|e| format!("stats directory {} is not writable: {e}", dir.display()))?;
+    let _ = std::fs::remove_file(probe);
+    Ok(())
+}
+
+/// The statistics directory policy: `dir` must be a directory owned by this process's
+/// effective user, and writable by no one else unless it has the sticky bit (as /tmp, or
+/// a tmpfs mounted there: others can add names but not rename or remove ours, and the
+/// writer creates only fresh names, never following a link); if `dir` is a symbolic link,
+/// the link must be this user's too. Otherwise another local user could plant or swap
+/// files in it, and a root process would write where they chose. The error names the
+/// directory, its owner and its mode.
+pub fn check_dir(dir: &Path) -> Result<(), String> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let euid = unsafe { libc::geteuid() };
+    let refuse = |why: String| {
+        Err(format!(
+            "refusing stats directory {}: {why}; statistics go only into a directory of user {euid} that no one \
+             else can write (e.g. mkdir -m 755 a fresh one, or --stats-dir \"\" for none)",
+            dir.display()
+        ))
+    };
+    let link = std::fs::symlink_metadata(dir).map_err(|e| format!("stats directory {}: {e}", dir.display()))?;
+    if link.file_type().is_symlink() && link.uid() != euid {
+        return refuse(format!("it is a symbolic link owned by user {}", link.uid()));
+    }
+    let m = std::fs::metadata(dir).map_err(|e| format!("stats directory {}: {e}", dir.display()))?;
+    if !m.is_dir() {
+        return refuse("it is not a directory".into());
+    }
+    if m.uid() != euid {
+        return refuse(format!("it is owned by user {}, not by this process's user", m.uid()));
+    }
+    if m.mode() & 0o022 != 0 && m.mode() & 0o1000 == 0 {
+        return refuse(format!(
+            "it is owned by user {} but mode {:04o} lets group or others write in it, without the sticky bit",
+            m.uid(),
+            m.mode() & 0o7777
+        ));
+    }
+    Ok(())
+}
+
+/// Temporary files made so far by this process (a part of each temporary name).
+static TEMPORARIES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// Writes `h` into `dir` as `NAME.hgrm` (µs) and `NAME.counts` (ns, lossless), each
-/// atomically (temporary file + rename). Returns the `.hgrm` path.
+/// atomically: written into a fresh temporary file, then renamed over the old one. The
+/// temporary is created new (`O_CREAT | O_EXCL | O_NOFOLLOW`, mode 0644), so that nothing
+/// planted in `dir` is followed or truncated, under a name no one can plant beforehand
+/// (process id, a counter and the clock's nanoseconds). `dir` is checked with
+/// [`check_dir`] first. Returns the `.hgrm` path.
 pub fn write_histogram(dir: &Path, name: &str, h: &Histogram<u64>) -> Result<PathBuf, String> {
+    check_dir(dir)?;
     let put = |ext: &str, text: String| -> Result<PathBuf, String> {
         let path = dir.join(format!("{name}.{ext}"));
-        let tmp = dir.join(format!(".{name}.{ext}.tmp"));
-        std::fs::write(&tmp, text)
-            .and_then(|()| std::fs::rename(&tmp, &path))
-            .map_err(|e| format!("writing {}: {e}", path.display()))?;
+        let (tmp, file) = create_temporary(dir, &format!("{name}.{ext}"))
+            .map_err(|e| format!("writing {}: creating its temporary file: {e}", path.display()))?;
+        let written = (|| -> std::io::Result<()> {
+            let mut file = file;
+            std::io::Write::write_all(&mut file, text.as_bytes())?;
+            drop(file);
+            std::fs::rename(&tmp, &path)
+        })();
+        if let Err(e) = written {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(format!("writing {}: {e}", path.display()));
+        }
         Ok(path)
     };
     put("counts", counts_text(h))?;
     put("hgrm", hgrm::percentile_distribution(h, 1000.0, 5))
+}
+
+/// A new file `.STEM.PID.N.NANOS.tmp` in `dir`, opened for writing: created exclusively,
+/// never through a symbolic link, mode 0644 (less the umask). Tries a few names if one
+/// exists.
+fn create_temporary(dir: &Path, stem: &str) -> std::io::Result<(PathBuf, std::fs::File)> {
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut last = None;
+    for _ in 0..8 {
+        let n = TEMPORARIES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+        let tmp = dir.join(format!(".{stem}.{}.{n}.{nanos:x}.tmp", std::process::id()));
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(0o644)
+            .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+            .open(&tmp)
+        {
+            Ok(f) => return Ok((tmp, f)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
+            Err(e) => return Err(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| std::io::Error::other("no temporary name")))
 }
 
 const COUNTS_HEADER: &str = "# reblend histogram counts: value_ns count";
@@ -168,6 +266,83 @@ mod tests {
         s.reset();
         assert!(s.named().iter().all(|(_, h)| h.is_empty()));
         let _ = std::fs::remove_dir_all(dir);
+    }
+
+    /// A fresh directory of this test's own, mode `mode`.
+    fn fresh_dir(tag: &str, mode: u32) -> PathBuf {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("reblend-stats-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir(&dir).unwrap();
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(mode)).unwrap();
+        dir
+    }
+
+    /// A symbolic link planted at any of the fixed temporary names the writer used
+    /// (`.NAME.hgrm.tmp`, `.NAME.counts.tmp`) is neither followed nor truncated: its target
+    /// keeps its bytes, and the files written are regular files.
+    #[test]
+    fn a_symlink_planted_at_a_temporary_name_is_not_followed() {
+        // Sticky and world-writable, as /tmp: the policy takes it, so the writer alone
+        // must not follow what is planted there.
+        let dir = fresh_dir("planted", 0o1777);
+        let victim = std::env::temp_dir().join(format!("reblend-stats-victim-{}", std::process::id()));
+        std::fs::write(&victim, "precious\n").unwrap();
+        let mut s = HistogramSet::new(1_000_000, &[("wake", true), ("jitter", false)]);
+        s.record(0, 2_500_000);
+        s.record(1, 40);
+        for (stem, _) in s.named() {
+            for ext in ["hgrm", "counts"] {
+                std::os::unix::fs::symlink(&victim, dir.join(format!(".{stem}.{ext}.tmp"))).unwrap();
+            }
+        }
+        let files = s.write(&dir).unwrap();
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious\n", "the link's target was written");
+        for f in &files {
+            assert!(std::fs::symlink_metadata(f).unwrap().file_type().is_file(), "{}", f.display());
+            assert!(std::fs::read_to_string(f).unwrap().contains("#[Max"));
+        }
+        let left: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".tmp"))
+            .collect();
+        assert_eq!(left.len(), 6, "only the planted links, no temporary of ours, are left: {left:?}");
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_file(&victim);
+    }
+
+    /// A directory that group or others can write (without the sticky bit), or that
+    /// another user owns, is refused with its name, owner and mode, and nothing is written.
+    #[test]
+    fn a_directory_another_user_could_write_in_is_refused() {
+        for mode in [0o777, 0o775, 0o757, 0o770] {
+            let dir = fresh_dir(&format!("mode{mode:o}"), mode);
+            let e = HistogramSet::new(1_000_000, &[("wake", true)]).write(&dir).unwrap_err();
+            assert!(e.contains(&format!("refusing stats directory {}", dir.display())), "{e}");
+            assert!(e.contains(&format!("mode {mode:04o}")), "{e}");
+            assert!(e.contains("owned by user"), "{e}");
+            assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "nothing written");
+            assert!(check_dir(&dir).is_err() && prepare_dir(&dir).is_err());
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } == 0 {
+            let dir = fresh_dir("nobody", 0o755);
+            std::os::unix::fs::chown(&dir, Some(65534), Some(65534)).unwrap();
+            let e = write_histogram(&dir, "wake", &histogram()).unwrap_err();
+            assert!(e.contains("owned by user 65534"), "{e}");
+            assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "nothing written");
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+        let ok = fresh_dir("mine", 0o755);
+        prepare_dir(&ok).unwrap();
+        let sticky = fresh_dir("sticky", 0o1777); // as /tmp: this user's, sticky
+        prepare_dir(&sticky).unwrap();
+        assert_eq!(std::fs::read_dir(&sticky).unwrap().count(), 0, "the probe is removed");
+        let _ = std::fs::remove_dir_all(&sticky);
+        prepare_dir(&ok.join("a/b")).unwrap(); // created, 0755 less the umask
+        let _ = std::fs::remove_dir_all(&ok);
     }
 
     /// Two windows' counts added give the histogram of both windows' samples, bucket for

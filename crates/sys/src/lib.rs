@@ -229,7 +229,8 @@ pub fn set_sched_idle() -> bool {
 
 /// Tells systemd something (sd_notify(3): `READY=1`, `WATCHDOG=1`, `STOPPING=1`, `STATUS=…`),
 /// without libsystemd: one datagram to `$NOTIFY_SOCKET` (a path, or `@name` for the
-/// abstract namespace). False when not run by systemd (no socket) or the send failed.
+/// abstract namespace), without blocking. False when not run by systemd (no socket), or
+/// the send failed or would have waited.
 pub fn sd_notify(state: &str) -> bool {
     use std::os::linux::net::SocketAddrExt as _;
     use std::os::unix::net::{SocketAddr, UnixDatagram};
@@ -241,7 +242,16 @@ pub fn sd_notify(state: &str) -> bool {
         None => return false,
     };
     let Ok(addr) = addr else { return false };
-    UnixDatagram::unbound().and_then(|s| s.send_to_addr(state.as_bytes(), &addr)).is_ok()
+    // Never waits: a notify socket whose reader is behind (its queue holds
+    // `net.unix.max_dgram_qlen` datagrams, 10 by default) would otherwise block the caller
+    // (the watchdog's thread, and the exit that joins it). A notification that does not
+    // fit is dropped, as systemd would have read it late anyway.
+    UnixDatagram::unbound()
+        .and_then(|s| {
+            s.set_nonblocking(true)?;
+            s.send_to_addr(state.as_bytes(), &addr)
+        })
+        .is_ok()
 }
 
 /// The watchdog interval systemd asks this process for (`$WATCHDOG_USEC`, when

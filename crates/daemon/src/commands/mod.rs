@@ -22,7 +22,7 @@ use crate::record::RecordError;
 use crate::service::Shared;
 use crate::stats::StatsRequest;
 use cache::{Cached, ReplyCache, same_request};
-use models::{Loader, MAX_ABANDONED, PendingLoad, finish_load};
+use models::{Abandoned, Loader, PendingLoad, finish_load, no_worker_reason};
 pub use models::{Prepared, prepare};
 pub use rt_client::RtClient;
 
@@ -30,6 +30,27 @@ pub use rt_client::RtClient;
 const COMMAND_FALLBACK_POLL: Duration = Duration::from_millis(5);
 
 type Active = ActiveRequest<Iox, Request, (), Reply, ()>;
+type Server = iceoryx2::port::server::Server<Iox, Request, (), Reply, ()>;
+
+/// The stop service's server ([`ipc::stop_service`]) and the node that holds it.
+struct StopServer {
+    _node: ipc::IoxNode,
+    server: Server,
+}
+
+impl StopServer {
+    /// The stop server of `instance`; `None` (logged) if it cannot be made: stops then
+    /// come only over the command service, as before it existed.
+    fn open(instance: &str) -> Option<Self> {
+        let names = ipc::ServiceNames::new(instance);
+        let made = ipc::node(&format!("reblendd-{instance}-stop")).and_then(|node| {
+            let service = ipc::stop_service(&node, &names, ipc::Open::OrCreate)?;
+            let server = service.server_builder().create().map_err(|e| format!("stop server: {e:?}"))?;
+            Ok(Self { _node: node, server })
+        });
+        made.map_err(|e| eprintln!("reblendd: no stop service ({e}); stops come over the command service only")).ok()
+    }
+}
 
 fn send_reply(active: Active, mut reply: Reply) {
     reply.id = active.payload().id;
@@ -53,7 +74,7 @@ pub struct Workers {
 
 /// Serves requests until shutdown; frees what the RT thread hands back.
 pub fn command_loop(
-    server: &iceoryx2::port::server::Server<Iox, Request, (), Reply, ()>,
+    server: &Server,
     cmd_wake: &ipc::WakeListener,
     cfg: &Config,
     rtc: &mut RtClient,
@@ -61,6 +82,12 @@ pub fn command_loop(
     workers: &Workers,
     garbage_rx: &mut rtrb::Consumer<Garbage>,
 ) {
+    let stops = StopServer::open(&cfg.instance);
+    // The rules clients' updates are judged by: the model given at start, if it went in.
+    crate::env::set_rules(match models::last_prepared_rules() {
+        Some(r) if status(rtc).model_generation > 0 => r,
+        _ => crate::env::Rules::NoModel,
+    });
     let mut s = Serving { cfg, cache: ReplyCache::default(), loads: Loads::new(cfg) };
     let mut batch = Vec::with_capacity(ipc::qos::COMMAND_MAX_CLIENTS * ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT);
     let mut turn = 0usize;
@@ -70,6 +97,7 @@ pub fn command_loop(
         }
         let l = &mut s.loads;
         finish_load(&mut l.pending, &mut l.loader, &mut l.abandoned, cfg, rtc, &mut s.cache, &workers.record);
+        s.serve_stops(stops.as_ref(), rtc);
         receive_batch(server, &mut batch);
         if batch.is_empty() {
             // Until a client's command-ready event; clients that do not notify are served
@@ -82,6 +110,8 @@ pub fn command_loop(
         batch.rotate_left(first);
         turn = turn.wrapping_add(1);
         for active in batch.drain(..) {
+            // A stop waits for no more than one request of the batch.
+            s.serve_stops(stops.as_ref(), rtc);
             s.serve(active, rtc, shared, workers);
         }
     }
@@ -98,7 +128,7 @@ pub fn command_loop(
 /// come ahead of the others' for as long as they kept sending: under a storm two of four
 /// clients got nothing for seconds. A batch holds at most one request per client (each
 /// waits for its reply; resends aside).
-fn receive_batch(server: &iceoryx2::port::server::Server<Iox, Request, (), Reply, ()>, batch: &mut Vec<Active>) {
+fn receive_batch(server: &Server, batch: &mut Vec<Active>) {
     loop {
         match server.receive() {
             Ok(Some(a)) => batch.push(a),
@@ -114,8 +144,8 @@ fn receive_batch(server: &iceoryx2::port::server::Server<Iox, Request, (), Reply
 /// The model worker and the load it is doing.
 struct Loads {
     loader: Option<Loader>,
-    /// Workers given up on (each abandoned load may leave one stuck).
-    abandoned: usize,
+    /// Workers given up on whose load may still run.
+    abandoned: Abandoned,
     pending: Option<PendingLoad>,
     /// Loads handed to a worker so far (each load's job number).
     jobs: u64,
@@ -123,7 +153,7 @@ struct Loads {
 
 impl Loads {
     fn new(cfg: &Config) -> Self {
-        Self { loader: Loader::spawn(cfg).ok(), abandoned: 0, pending: None, jobs: 0 }
+        Self { loader: Loader::spawn(cfg).ok(), abandoned: Abandoned::default(), pending: None, jobs: 0 }
     }
 }
 
@@ -135,6 +165,42 @@ struct Serving<'a> {
 }
 
 impl Serving<'_> {
+    /// Serves every pending request of the stop service: a stop (or its resend, from the
+    /// cache), anything else refused with where to send it.
+    fn serve_stops(&mut self, stops: Option<&StopServer>, rtc: &mut RtClient) {
+        let Some(stops) = stops else { return };
+        loop {
+            let active = match stops.server.receive() {
+                Ok(Some(a)) => a,
+                Ok(None) => return,
+                Err(e) => return eprintln!("reblendd: stop receive failed: {e:?}"),
+            };
+            let req = *active.payload();
+            let client = active.origin();
+            let reply = match self.cache.lookup(client, &req) {
+                Some(Cached::Resend(first)) => *first,
+                Some(Cached::Conflict) => ServeError::BadRequest(format!(
+                    "request id {} was already used by this client for a different request: send it with a new id",
+                    req.id
+                ))
+                .reply(status(rtc)),
+                None => {
+                    let reply = match req.decode() {
+                        Ok(ipc::Command::Stop) => rt_reply(rtc.call(RtCommand::Stop)),
+                        Ok(_) => ServeError::BadRequest(
+                            "the stop service takes only stop: send other commands to the command service".into(),
+                        )
+                        .reply(status(rtc)),
+                        Err(e) => ServeError::BadRequest(e).reply(status(rtc)),
+                    };
+                    self.cache.insert(client, req, reply);
+                    reply
+                }
+            };
+            send_reply(active, reply);
+        }
+    }
+
     /// Serves one request: a resend from the cache, a reused id refused, a load handed to
     /// the model worker, anything else at once.
     fn serve(&mut self, active: Active, rtc: &mut RtClient, shared: &Shared, workers: &Workers) {
@@ -172,7 +238,14 @@ impl Serving<'_> {
         match req.decode() {
             Ok(ipc::Command::LoadModel(path)) => self.start_load(active, client, req, path, rtc),
             decoded => {
-                let reply = guarded(|| handle(decoded, rtc, shared, workers));
+                let asked = matches!(decoded, Ok(ipc::Command::Status)).then(|| account_query(&req)).flatten();
+                let reply = match asked {
+                    Some(publisher) => {
+                        let line = crate::env::account(publisher).to_line();
+                        Reply::new(ReplyCode::Ok, &line, status(rtc))
+                    }
+                    None => guarded(|| handle(decoded, rtc, shared, workers)),
+                };
                 self.cache.insert(client, req, reply);
                 send_reply(active, reply);
             }
@@ -195,14 +268,7 @@ impl Serving<'_> {
         }
         let started = l.loader.as_ref().is_some_and(|w| w.jobs.send((l.jobs + 1, path.clone())).is_ok());
         if !started {
-            let e = ServeError::Failed(
-                if l.abandoned >= MAX_ABANDONED {
-                    "no model worker: earlier loads never finished (restart the daemon)"
-                } else {
-                    "the model worker is not running"
-                }
-                .into(),
-            );
+            let e = ServeError::Failed(no_worker_reason(&mut l.abandoned));
             return send_reply(active, e.reply(status(rtc)));
         }
         l.jobs += 1;
@@ -211,15 +277,19 @@ impl Serving<'_> {
     }
 }
 
+/// The publisher a status request asks the env account of: its text is
+/// [`reblend_client::ENV_ACCOUNT_QUERY`] and the publisher's iceoryx2 id in 32 hex digits,
+/// what [`reblend_client::Daemon::env_account`] sends. Any other text: a plain status.
+fn account_query(req: &Request) -> Option<u128> {
+    let hex = req.text.get().ok()?.strip_prefix(reblend_client::ENV_ACCOUNT_QUERY)?;
+    (hex.len() == 32).then(|| u128::from_str_radix(hex, 16).ok()).flatten()
+}
+
 /// A reply iceoryx2 dropped (a client whose response connection was not up yet — the
 /// shutdown request's own, typically) is asked for again after the client's resend
 /// interval: answer resends from the cache a little longer, and anything new with the
 /// reason, so no client is left without an answer by a daemon that just left.
-fn answer_after_shutdown(
-    server: &iceoryx2::port::server::Server<Iox, Request, (), Reply, ()>,
-    cmd_wake: &ipc::WakeListener,
-    cache: &ReplyCache,
-) {
+fn answer_after_shutdown(server: &Server, cmd_wake: &ipc::WakeListener, cache: &ReplyCache) {
     let grace = Instant::now() + SHUTDOWN_GRACE;
     while Instant::now() < grace {
         while let Ok(Some(active)) = server.receive() {
@@ -333,7 +403,12 @@ fn handle(decoded: Result<ipc::Command, String>, rtc: &mut RtClient, shared: &Sh
             };
         }
     };
-    match rtc.call(rt_cmd) {
+    rt_reply(rtc.call(rt_cmd))
+}
+
+/// The reply to a command the RT thread answered (`None`: it did not).
+fn rt_reply(answer: Option<RtReply>) -> Reply {
+    match answer {
         Some(RtReply { result: Ok(m), status, .. }) => Reply::new(ReplyCode::Ok, m, status),
         Some(RtReply { result: Err(r), status, .. }) => ServeError::from(r).reply(status),
         None => ServeError::Failed("the RT thread did not answer within 1 s".into()).reply(Telemetry::empty()),

@@ -33,6 +33,7 @@ pub struct Prepared {
 pub(super) struct Loader {
     pub(super) jobs: mpsc::Sender<(u64, PathBuf)>,
     done: mpsc::Receiver<(u64, Result<Prepared, String>)>,
+    thread: std::thread::JoinHandle<()>,
 }
 
 impl Loader {
@@ -40,7 +41,7 @@ impl Loader {
         let (jobs, job_rx) = mpsc::channel::<(u64, PathBuf)>();
         let (done_tx, done) = mpsc::channel();
         let cfg = cfg.clone();
-        std::thread::Builder::new().name("reblendd-loader".into()).spawn(move || {
+        let thread = std::thread::Builder::new().name("reblendd-loader".into()).spawn(move || {
             while let Ok((id, path)) = job_rx.recv() {
                 let result = guarded_load(|| prepare(&path, &cfg));
                 if done_tx.send((id, result)).is_err() {
@@ -48,12 +49,45 @@ impl Loader {
                 }
             }
         })?;
-        Ok(Self { jobs, done })
+        Ok(Self { jobs, done, thread })
+    }
+
+    /// Gives the worker up: its channels close, so it ends as soon as its load does (its
+    /// result is dropped); the handle tells when it has.
+    fn abandon(self) -> std::thread::JoinHandle<()> {
+        self.thread
     }
 }
 
-/// Stuck model workers tolerated (each abandoned load may leave one behind).
+/// Model workers given up on while their load may still be running: each abandoned load
+/// may leave one stuck (a read blocked on a network file system). Only those still running
+/// count against [`MAX_ABANDONED`]: one whose load ended late frees its slot again.
+#[derive(Default)]
+pub(super) struct Abandoned(Vec<std::thread::JoinHandle<()>>);
+
+impl Abandoned {
+    /// The abandoned workers still running (those that ended are forgotten).
+    pub(super) fn running(&mut self) -> usize {
+        self.0.retain(|h| !h.is_finished());
+        self.0.len()
+    }
+}
+
+/// Abandoned model workers tolerated while still running; with this many stuck, loads are
+/// refused until one of them ends.
 pub(super) const MAX_ABANDONED: usize = 4;
+
+/// Why no load can start now (no model worker), truthfully: stuck workers, or none could
+/// be started.
+pub(super) fn no_worker_reason(abandoned: &mut Abandoned) -> String {
+    match abandoned.running() {
+        n if n >= MAX_ABANDONED => format!(
+            "no model worker: {n} earlier loads that took longer than models.load_timeout are still running \
+             (each holds a worker); a load is possible again as soon as one of them ends"
+        ),
+        _ => "the model worker could not be started (see the daemon's log)".into(),
+    }
+}
 
 /// A load in progress: its request waits for the answer.
 pub(super) struct PendingLoad {
@@ -70,12 +104,16 @@ pub(super) struct PendingLoad {
 pub(super) fn finish_load(
     pending: &mut Option<PendingLoad>,
     loader: &mut Option<Loader>,
-    abandoned: &mut usize,
+    abandoned: &mut Abandoned,
     cfg: &Config,
     rtc: &mut RtClient,
     cache: &mut ReplyCache,
     record: &crate::record::Handle,
 ) {
+    // A worker for the next load, once fewer than MAX_ABANDONED stuck ones still run.
+    if loader.is_none() && pending.is_none() && abandoned.running() < MAX_ABANDONED {
+        *loader = Loader::spawn(cfg).map_err(|e| eprintln!("reblendd: could not start a model worker: {e}")).ok();
+    }
     let Some(l) = loader.as_ref() else { return };
     let result = match l.done.try_recv() {
         Ok((job, result)) if pending.as_ref().is_some_and(|p| p.job == job) => Some(result),
@@ -91,7 +129,17 @@ pub(super) fn finish_load(
     let reply = match result {
         Some(Ok(Prepared { policy, loaded, warning })) => {
             record.swapping(&loaded);
-            match rtc.call(RtCommand::Swap(Box::new(policy))) {
+            // Updates read during the swap are judged by an unknown model; after it, by
+            // the new one (or again the old one, if the RT thread refused it).
+            let new_rules = rules_of(&policy);
+            let old_rules = crate::env::swap_rules(crate::env::Rules::Unknown);
+            let answer = rtc.call(RtCommand::Swap(Box::new(policy)));
+            crate::env::set_rules(match &answer {
+                Some(RtReply { result: Ok(_), .. }) => new_rules,
+                Some(RtReply { result: Err(_), .. }) => old_rules,
+                None => crate::env::Rules::Unknown,
+            });
+            match answer {
                 Some(RtReply { result: Ok(m), status, .. }) => {
                     record.swapped(loaded);
                     match warning {
@@ -112,14 +160,33 @@ pub(super) fn finish_load(
             );
             eprintln!("reblendd: {msg}");
             // The old worker may never return (a read stuck on a network file system): a
-            // new one takes the next load, up to MAX_ABANDONED stuck workers.
-            *abandoned += 1;
-            *loader = if *abandoned < MAX_ABANDONED { Loader::spawn(cfg).ok() } else { None };
+            // new one takes the next load, while fewer than MAX_ABANDONED stuck ones run.
+            if let Some(old) = loader.take() {
+                abandoned.0.push(old.abandon());
+            }
+            if abandoned.running() < MAX_ABANDONED {
+                *loader = Loader::spawn(cfg).ok();
+            }
             Reply::new(ReplyCode::Failed, &msg, status(rtc))
         }
     };
     cache.insert(p.client, p.request, reply);
     send_reply(p.active, reply);
+}
+
+/// The rules `policy` judges env updates by, for the clients' own accounts (see
+/// [`crate::env::Rules`]).
+pub(super) fn rules_of(policy: &PreparedPolicy) -> crate::env::Rules {
+    crate::env::Rules::Model { dim: policy.policy.state_dim(), bounds: policy.bounds.clone() }
+}
+
+/// The rules of the model [`prepare`] built last: the command loop's first rules when
+/// the model given at start is in (the one `prepare` before the command loop runs).
+static LAST_PREPARED: std::sync::Mutex<Option<crate::env::Rules>> = std::sync::Mutex::new(None);
+
+/// The rules of the last model [`prepare`] built, if any.
+pub(super) fn last_prepared_rules() -> Option<crate::env::Rules> {
+    LAST_PREPARED.lock().unwrap_or_else(|e| e.into_inner()).clone()
 }
 
 /// Reads, validates, builds and times the model at `path` for this daemon's robot (off the
@@ -162,6 +229,7 @@ fn check_and_build(path: &Path, cfg: &Config) -> Result<Prepared, (bool, String)
         )));
     }
     let json = serde_json::to_value(&model).map_err(|e| unnamed(format!("the model does not serialise: {e}")))?;
+    *LAST_PREPARED.lock().unwrap_or_else(|e| e.into_inner()) = Some(rules_of(&policy));
     Ok(Prepared { policy, loaded: LoadedModel { path: path.display().to_string(), json }, warning })
 }
 

@@ -1,12 +1,16 @@
 //! reblendd's configuration: `RawConfig` (serde, every key optional) → `validate()` →
 //! `Config` (typed, checked). A bad file fails at start naming the file, key and reason.
 
+mod sections;
+
+pub use sections::*;
+
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use crate::LinkKind;
 use crate::parse_duration;
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow};
 use reblend_ipc::MAX_DOF;
 use reblend_lwr::limits::{ACCELERATION_CAP_DEG_S2, JointLimits, LWR4_POSITION_DEG, LWR4_VELOCITY_DEG_S};
 use reblend_maths::blend::{GlideBounds, WeightFilter};
@@ -110,6 +114,8 @@ pub struct RawRobot {
     pub timeout: Option<String>,
     /// `robot.spin`.
     pub spin: Option<String>,
+    /// `robot.allow_unprivileged_port`.
+    pub allow_unprivileged_port: Option<bool>,
 }
 
 /// The `[limits]` table of `config/reblendd.toml`, as written (every key optional).
@@ -136,6 +142,13 @@ pub enum AlphaS {
     /// This value \[1/s\].
     Fixed(f64),
 }
+
+/// The smallest `limits.position_deg` \[deg\] (a range of ±0.1°).
+pub const MIN_POSITION_DEG: f64 = 0.1;
+/// The smallest `limits.velocity_deg_s` \[deg/s\].
+pub const MIN_VELOCITY_DEG_S: f64 = 0.1;
+/// The smallest `limits.acceleration_deg_s2` \[deg/s²\].
+pub const MIN_ACCELERATION_DEG_S2: f64 = 1.0;
 
 /// Default `blend.limit_margin`.
 pub const DEFAULT_LIMIT_MARGIN: f64 = 0.7;
@@ -257,6 +270,9 @@ pub struct Config {
     pub fri_address: std::net::SocketAddr,
     /// FRI-UDP: the robot's address; every other sender is dropped.
     pub krc_address: std::net::SocketAddr,
+    /// FRI-UDP: a process that may bind privileged ports (root) still binds a
+    /// `fri_address` port any local user could bind first (see [`fri_port_policy`]).
+    pub allow_unprivileged_port: bool,
     /// Robot pacing: no measurement within this is a fault.
     pub robot_timeout: Duration,
     /// Blackboard link: how long the RT thread busy-waits for the next measurement.
@@ -279,190 +295,6 @@ pub struct Config {
     pub stats_dir: Option<PathBuf>,
     /// What a model must fit.
     pub models: ModelLimits,
-}
-
-/// `realtime.cpu_dma_latency_us`: "auto" (held with SCHED_FIFO), -1 (none) or a bound in µs.
-fn cpu_latency(raw: &Option<RawLatency>) -> Result<CpuLatency, String> {
-    Ok(match raw {
-        None => CpuLatency::WithFifo,
-        Some(RawLatency::Word(w)) if w == "auto" => CpuLatency::WithFifo,
-        Some(RawLatency::Us(-1)) => CpuLatency::Off,
-        Some(RawLatency::Us(us @ 0..=1_000_000)) => CpuLatency::Hold(*us as u32),
-        Some(RawLatency::Us(us)) => {
-            return Err(format!(
-                "realtime.cpu_dma_latency_us = {us}: must be \"auto\", -1 (no request) or 0..1000000 µs"
-            ));
-        }
-        Some(RawLatency::Word(w)) => {
-            return Err(format!(
-                "realtime.cpu_dma_latency_us = {w:?}: must be \"auto\", -1 (no request) or 0..1000000 µs"
-            ));
-        }
-    })
-}
-
-/// `robot.link`, which must fit `loop.pacing`: the FRI links are the clock master.
-fn robot_link(name: Option<&str>, pacing: Pacing) -> Result<Link, String> {
-    let link = match name.unwrap_or("loopback") {
-        "loopback" => Link::Loopback,
-        other => match LinkKind::parse(other) {
-            Some(LinkKind::FriUdp) => Link::FriUdp,
-            Some(LinkKind::Iceoryx2Board) => Link::Iceoryx2Board,
-            None if LinkKind::removed(other).is_some() => {
-                return Err(format!("robot.link = {other:?}: {}", LinkKind::removed(other).unwrap_or_default()));
-            }
-            None => {
-                return Err(format!("robot.link = {other:?}: expected {}", LinkKind::expected(&["loopback"])));
-            }
-        },
-    };
-    match (link, pacing) {
-        (Link::FriUdp | Link::Iceoryx2Board, Pacing::Timer) => {
-            return Err(format!(
-                "robot.link = {:?} needs loop.pacing = \"robot\": the robot is the clock master",
-                name.unwrap_or_default()
-            ));
-        }
-        (Link::Loopback, Pacing::Robot) => {
-            return Err(
-                "loop.pacing = \"robot\" needs a robot with a clock: robot.link = \"iceoryx2-board\" or \"fri-udp\""
-                    .into(),
-            );
-        }
-        _ => {}
-    }
-    Ok(link)
-}
-
-/// `robot.fri_address` (reblendd's) and `robot.krc_address` (the robot's): distinct, the
-/// robot's a real address.
-fn fri_addresses(robot: &RawRobot) -> Result<(std::net::SocketAddr, std::net::SocketAddr), String> {
-    let fri_text = robot.fri_address.as_deref().unwrap_or("127.0.0.1:49938");
-    let fri_address: std::net::SocketAddr = fri_text
-        .parse()
-        .map_err(|_| format!("robot.fri_address = {fri_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49938\""))?;
-    let krc_text = robot.krc_address.as_deref().unwrap_or("127.0.0.1:49939");
-    let krc_address: std::net::SocketAddr = krc_text
-        .parse()
-        .map_err(|_| format!("robot.krc_address = {krc_text:?}: expected IP:PORT, e.g. \"127.0.0.1:49939\""))?;
-    if krc_address.port() == 0 || krc_address.ip().is_unspecified() {
-        return Err(format!(
-            "robot.krc_address = {krc_text:?}: give the robot's own IP and port (the remote answers that address only)"
-        ));
-    }
-    if krc_address == fri_address {
-        return Err(format!(
-            "robot.krc_address = robot.fri_address = {krc_text:?}: the robot and reblendd need an address each (reblendd would answer itself)"
-        ));
-    }
-    Ok((fri_address, krc_address))
-}
-
-/// `robot.home_deg` and the `[limits]` \[deg\], checked against the LWR 4+'s and each
-/// other, as the home pose \[deg\] and the limits \[rad\].
-fn home_and_limits(robot: &RawRobot, lim: &RawLimits) -> Result<([f64; 7], JointLimits), String> {
-    let d2r = std::f64::consts::PI / 180.0;
-    let home = seven("robot.home_deg", robot.home_deg.clone(), reblend_lwr::HOME_DEG, false)?;
-    let lwr = JointLimits::lwr4(0.0);
-    let r2d = |a: [f64; MAX_DOF]| -> [f64; 7] { std::array::from_fn(|j| a[j] / d2r) };
-    let pos = seven("limits.position_deg", lim.position_deg.clone(), r2d(lwr.pos_max), true)?;
-    let vel = seven("limits.velocity_deg_s", lim.velocity_deg_s.clone(), r2d(lwr.vel_max), true)?;
-    let acc = seven("limits.acceleration_deg_s2", lim.acceleration_deg_s2.clone(), [300.0; 7], true)?;
-    // Never beyond the hardware: a setting may only tighten the LWR 4+'s limits.
-    for j in 0..7 {
-        let checks = [
-            ("limits.position_deg", pos[j], LWR4_POSITION_DEG[j], "°", "its joint range"),
-            ("limits.velocity_deg_s", vel[j], LWR4_VELOCITY_DEG_S[j], " °/s", "the KUKA manual's velocity"),
-            ("limits.acceleration_deg_s2", acc[j], ACCELERATION_CAP_DEG_S2, " °/s²", "reblend's assumed cap"),
-        ];
-        for (key, v, hw, unit, what) in checks {
-            if v > hw {
-                return Err(format!(
-                    "{key}[{j}] = {v}{unit} exceeds the LWR 4+'s {hw}{unit} ({what}; fri-lwr-facts §3.3): a setting may only tighten it"
-                ));
-            }
-        }
-    }
-    let mut limits = JointLimits::lwr4(0.0);
-    for j in 0..7 {
-        limits.pos_min[j] = -pos[j] * d2r;
-        limits.pos_max[j] = pos[j] * d2r;
-        limits.vel_max[j] = vel[j] * d2r;
-        limits.acc_max[j] = acc[j] * d2r;
-        if home[j].abs() > pos[j] {
-            // The default limits come from radians: 119.99999999999999° reads as 120.
-            let limit = (pos[j] * 1e6).round() / 1e6;
-            return Err(format!("robot.home_deg[{j}] = {} lies outside limits.position_deg ±{limit}", home[j]));
-        }
-    }
-    Ok((home, limits))
-}
-
-/// `blend.alpha_s`: "auto", "model" or a rate in (0, 1000] 1/s.
-fn alpha_s_setting(raw: &Option<toml::Value>) -> Result<AlphaS, String> {
-    Ok(match raw {
-        None => AlphaS::Auto,
-        Some(toml::Value::String(s)) if s == "auto" => AlphaS::Auto,
-        Some(toml::Value::String(s)) if s == "model" => AlphaS::Model,
-        Some(v) => match v.as_float().or_else(|| v.as_integer().map(|i| i as f64)) {
-            Some(a) if a.is_finite() && a > 0.0 && a <= 1000.0 => AlphaS::Fixed(a),
-            _ => {
-                return Err(format!("blend.alpha_s = {v}: expected \"auto\", \"model\" or a number in (0, 1000] 1/s"));
-            }
-        },
-    })
-}
-
-/// `[models]`: what a model file may be, and how long its load may take.
-fn model_limits(m: &RawModels) -> Result<ModelLimits, String> {
-    let max_file_mib = m.max_file_mib.unwrap_or(16.0);
-    if !(max_file_mib.is_finite() && max_file_mib > 0.0 && max_file_mib <= 256.0) {
-        return Err(format!("models.max_file_mib = {max_file_mib}: must be in (0, 256] MiB"));
-    }
-    let max_entries = m.max_entries.unwrap_or(1000);
-    if !(1..=100_000).contains(&max_entries) {
-        return Err(format!("models.max_entries = {max_entries}: must be 1..100000"));
-    }
-    let max_basis = m.max_basis.unwrap_or(500);
-    if !(2..=reblend_maths::dmp::MAX_BASIS as u64).contains(&max_basis) {
-        return Err(format!("models.max_basis = {max_basis}: must be 2..{}", reblend_maths::dmp::MAX_BASIS));
-    }
-    let tick_budget = m.tick_budget.unwrap_or(0.5);
-    if !(tick_budget.is_finite() && tick_budget > 0.0 && tick_budget <= 1.0) {
-        return Err(format!("models.tick_budget = {tick_budget}: must be a share of the period in (0, 1]"));
-    }
-    let load_timeout =
-        parse_duration(m.load_timeout.as_deref().unwrap_or("10s")).map_err(|e| format!("models.load_timeout: {e}"))?;
-    // Below the clients' wait for a load's reply (reblend_client::LOAD_TIMEOUT, 25 s), so
-    // a client hears how a load ended rather than "not answering".
-    if load_timeout < Duration::from_millis(100) || load_timeout > Duration::from_secs(20) {
-        return Err(format!("models.load_timeout = {load_timeout:?}: must be between 100 ms and 20 s"));
-    }
-    Ok(ModelLimits {
-        max_file_bytes: (max_file_mib * 1048576.0) as u64,
-        max_entries: max_entries as usize,
-        max_basis: max_basis as usize,
-        tick_budget,
-        load_timeout,
-    })
-}
-
-fn seven(key: &str, v: Option<Vec<f64>>, default: [f64; 7], positive: bool) -> Result<[f64; 7], String> {
-    let Some(v) = v else { return Ok(default) };
-    if v.len() != 7 {
-        return Err(format!("{key}: {} values given, the LWR 4+ has 7 joints", v.len()));
-    }
-    let mut out = [0.0; 7];
-    for (j, x) in v.iter().enumerate() {
-        if !x.is_finite() || (positive && *x <= 0.0) {
-            return Err(format!(
-                "{key}[{j}] = {x} must be {}",
-                if positive { "positive and finite" } else { "finite" }
-            ));
-        }
-        out[j] = *x;
-    }
-    Ok(out)
 }
 
 impl Config {
@@ -512,6 +344,7 @@ impl Config {
         let cpu_dma_latency_us = cpu_latency(&raw.realtime.cpu_dma_latency_us)?;
         let link = robot_link(raw.robot.link.as_deref(), pacing)?;
         let (fri_address, krc_address) = fri_addresses(&raw.robot)?;
+        let allow_unprivileged_port = raw.robot.allow_unprivileged_port.unwrap_or(false);
         let robot_timeout = parse_duration(raw.robot.timeout.as_deref().unwrap_or("10ms"))
             .map_err(|e| format!("robot.timeout: {e}"))?;
         if robot_timeout < Duration::from_millis(1) || robot_timeout > Duration::from_secs(1) {
@@ -571,6 +404,7 @@ impl Config {
             pacing,
             fri_address,
             krc_address,
+            allow_unprivileged_port,
             robot_timeout,
             robot_spin,
             home: home.iter().map(|h| h * d2r).collect(),
@@ -648,18 +482,6 @@ impl RawConfig {
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a RawConfig always serialises: plain options, strings and numbers")
     }
-}
-
-/// Fails unless `dir` can hold statistics files (used at start, so the user hears early).
-pub fn check_writable(dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating stats directory {}", dir.display()))?;
-    let probe = dir.join(".reblendd-write-test");
-    std::fs::write(&probe, b"").with_context(|| format!("stats directory {} is not writable", dir.display()))?;
-    let _ = std::fs::remove_file(probe);
-    if !dir.is_dir() {
-        bail!("{} is not a directory", dir.display());
-    }
-    Ok(())
 }
 
 #[cfg(test)]
@@ -761,6 +583,90 @@ mod tests {
         assert_eq!((c.models.max_entries, c.models.max_basis, c.models.max_file_bytes), (1000, 500, 16 << 20));
         assert!(parse("[models]\ntick_budget = 1.5\n").unwrap_err().to_string().contains("models.tick_budget"));
         assert!(parse("[models]\nmax_entries = 0\n").is_err());
+    }
+
+    /// Limits that are positive but degenerate (5e-324 °/s is 0 in radians: a home then
+    /// answers "homing" forever) are refused below sane minima; the minima themselves pass.
+    #[test]
+    fn limits_below_the_minima_are_refused() {
+        let at = |key: &str, j: usize, v: &str| {
+            let mut vals = ["50"; 7];
+            vals[j] = v;
+            parse(&format!("[limits]\n{key} = [{}]\n", vals.join(", ")))
+        };
+        for (key, j, bad) in [
+            ("velocity_deg_s", 3, "5e-324"),
+            ("velocity_deg_s", 0, "0.09"),
+            ("acceleration_deg_s2", 6, "1e-300"),
+            ("acceleration_deg_s2", 2, "0.5"),
+            ("position_deg", 1, "1e-9"),
+            ("position_deg", 4, "0.05"),
+        ] {
+            let e = at(key, j, bad).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("limits.{key}[{j}] = ")) && e.contains("below the minimum"),
+                "{key} {bad}: {e}"
+            );
+        }
+        // The minima are allowed (home at 0 fits a ±0.1° range).
+        let c = parse(
+            "[robot]\nhome_deg = [0, 0, 0, 0, 0, 0, 0]\n[limits]\nposition_deg = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]\n\
+             velocity_deg_s = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]\nacceleration_deg_s2 = [1, 1, 1, 1, 1, 1, 1]\n",
+        )
+        .unwrap();
+        assert!(c.limits.vel_max.iter().take(7).all(|v| *v > 1e-3) && c.limits.acc_max[0] > 1e-2);
+    }
+
+    /// The robot is one host: no broadcast, multicast or unspecified krc_address, and
+    /// reblendd bound to every address on the robot's port would answer itself.
+    #[test]
+    fn the_robot_address_is_one_host() {
+        for bad in [
+            "255.255.255.255:49939",
+            "224.0.0.1:49939",
+            "239.1.2.3:49939",
+            "[ff02::1]:49939",
+            "[::]:49939",
+            "0.0.0.0:49939",
+            "[::ffff:255.255.255.255]:49939",
+        ] {
+            let e = parse(&format!("[robot]\nkrc_address = \"{bad}\"\n")).unwrap_err().to_string();
+            assert!(e.contains("robot.krc_address") && e.contains("robot's own IP"), "{bad}: {e}");
+        }
+        for bad in ["255.255.255.255:49938", "224.0.0.1:49938"] {
+            let e = parse(&format!("[robot]\nfri_address = \"{bad}\"\n")).unwrap_err().to_string();
+            assert!(e.contains("robot.fri_address") && e.contains("unicast"), "{bad}: {e}");
+        }
+        let e = parse("[robot]\nfri_address = \"0.0.0.0:49939\"\n").unwrap_err().to_string();
+        assert!(e.contains("need an address each"), "{e}");
+        let e = parse("[robot]\nfri_address = \"127.0.0.1:49939\"\nkrc_address = \"[::ffff:127.0.0.1]:49939\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("need an address each"), "{e}");
+        // A real robot on its own network, reblendd on every address: fine.
+        let c = parse("[robot]\nfri_address = \"0.0.0.0:938\"\nkrc_address = \"192.168.0.20:49939\"\n").unwrap();
+        assert_eq!(c.krc_address, "192.168.0.20:49939".parse().unwrap());
+    }
+
+    /// Root (or CAP_NET_BIND_SERVICE) refuses an FRI port any user could bind first, unless
+    /// robot.allow_unprivileged_port says so; a daemon without the privilege is not refused.
+    #[test]
+    fn a_privileged_daemon_refuses_an_unprivileged_fri_port_unless_allowed() {
+        let a = |s: &str| s.parse::<std::net::SocketAddr>().unwrap();
+        let e = fri_port_policy(a("127.0.0.1:49938"), false, true, 1024).unwrap_err();
+        assert!(e.contains("port 49938 is unprivileged") && e.contains("robot.allow_unprivileged_port = true"), "{e}");
+        assert!(fri_port_policy(a("127.0.0.1:1024"), false, true, 1024).is_err());
+        assert!(fri_port_policy(a("127.0.0.1:0"), false, true, 1024).is_err(), "port 0 is an ephemeral port");
+        assert!(fri_port_policy(a("127.0.0.1:1023"), false, true, 1024).is_ok());
+        assert!(fri_port_policy(a("127.0.0.1:49938"), true, true, 1024).is_ok());
+        assert!(fri_port_policy(a("127.0.0.1:49938"), false, false, 1024).is_ok());
+        // A host that lets every user bind every port: no port is safe.
+        assert!(fri_port_policy(a("127.0.0.1:938"), false, true, 0).is_err());
+        assert!(!parse("").unwrap().allow_unprivileged_port);
+        assert!(parse("[robot]\nallow_unprivileged_port = true\n").unwrap().allow_unprivileged_port);
+        let mut raw = RawConfig::default();
+        raw.robot.allow_unprivileged_port = Some(true);
+        assert!(parse(&raw.to_toml()).unwrap().allow_unprivileged_port);
     }
 
     #[test]
