@@ -6,7 +6,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::util::{ChildGuard, Daemon, Raw, TempDir, model_file, status, stderr, stdout, streaming_client, wait_for};
+use crate::util::{
+    ChildGuard, Daemon, Raw, TempDir, model_file, output_within, status, stderr, stdout, streaming_client,
+    unique_instance, wait_for,
+};
 use reblend_ipc::{Command, ControllerState, EnvUpdate, Reply, ReplyCode};
 use reblend_maths::model::Model;
 use reblend_sim::tasks::generated;
@@ -62,6 +65,134 @@ fn stop_gets_through_while_one_process_holds_every_command_connection() {
     assert_eq!(last, Some(ControllerState::Ready as u32), "held after the stop");
     drop(held);
     assert_eq!(status(&d).state, ControllerState::Ready as u32);
+}
+
+/// One process holding every stop-service connection (64) as well as every command
+/// connection (16) made `reblend stop` fail (ExceedsMaxSupportedClients on the stop
+/// service): iceoryx2 cannot drop an idle connection from the server's side. A stop now
+/// goes as a datagram to the daemon's stop socket, which has no connections to hold; and a
+/// flood of junk datagrams on that socket neither stops the command service answering nor
+/// a later stop getting through.
+#[test]
+fn stop_gets_through_while_one_process_holds_every_stop_and_command_connection() {
+    let models = TempDir::new("models");
+    let model = model_file(&models);
+    let d = Daemon::start("hold-stops", CONFIG, &["--model", model.to_str().unwrap()]);
+    d.ok(&["state", "0.7,0.6"]);
+    d.ok(&["start"]);
+    let first = reblend_client::Daemon::connect(&d.instance).unwrap();
+    let telemetry = first.telemetry().unwrap();
+    let mut held = vec![first];
+    while let Ok(c) = reblend_client::Daemon::connect(&d.instance) {
+        held.push(c);
+        assert!(held.len() <= 256, "no limit on the command service's connections?");
+    }
+    assert_eq!(held.len(), reblend_ipc::qos::COMMAND_MAX_CLIENTS);
+    let node = reblend_ipc::node(&reblend_client::node_name("hold-stops")).unwrap();
+    let names = reblend_ipc::ServiceNames::new(&d.instance);
+    let service = reblend_ipc::stop_service(&node, &names, reblend_ipc::Open::Existing).unwrap();
+    let mut stops_held = Vec::new();
+    let refused = loop {
+        match service.client_builder().create() {
+            Ok(c) => stops_held.push(c),
+            Err(e) => break format!("{e:?}"),
+        }
+        assert!(stops_held.len() <= 256, "no limit on the stop service's connections?");
+    };
+    println!("{} command and {} stop connections held; the next stop one: {refused}", held.len(), stops_held.len());
+    assert_eq!(stops_held.len(), reblend_ipc::qos::STOP_MAX_CLIENTS);
+    assert!(!d.cli(&["status"]).status.success(), "the command service is full");
+    let t0 = Instant::now();
+    let o = d.cli(&["stop"]);
+    assert!(o.status.success(), "reblend stop: {}\n{}", stderr(&o), d.log());
+    println!("reblend stop took {:?}: {}", t0.elapsed(), stdout(&o).trim());
+    assert_eq!(stdout(&o).trim(), "stopping: decelerating to a hold");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut last = None;
+    while Instant::now() < deadline && last != Some(ControllerState::Ready as u32) {
+        if let Some(t) = telemetry.latest().unwrap() {
+            last = Some(t.state);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(last, Some(ControllerState::Ready as u32), "held after the stop");
+    drop((held, stops_held, telemetry));
+
+    // 10,000 junk datagrams on the stop socket while clients ask for status.
+    let path = reblend_ipc::stop_socket_path(&d.instance).unwrap();
+    let flood = std::thread::spawn(move || {
+        let s = std::os::unix::net::UnixDatagram::unbound().unwrap();
+        s.set_write_timeout(Some(Duration::from_secs(10))).unwrap();
+        (0..10_000u32).filter(|k| s.send_to(format!("junk {k}").as_bytes(), &path).is_ok()).count()
+    });
+    let t0 = Instant::now();
+    let mut answered = 0;
+    while !flood.is_finished() || answered < 3 {
+        let o = d.cli(&["status"]);
+        assert!(o.status.success(), "status during the flood: {}\n{}", stderr(&o), d.log());
+        answered += 1;
+    }
+    let sent = flood.join().unwrap();
+    println!("{sent} junk datagrams in {:?}; {answered} status answered meanwhile", t0.elapsed());
+    assert_eq!(sent, 10_000);
+    assert_eq!(status(&d).state, ControllerState::Ready as u32, "junk stops nothing");
+    assert!(d.log().contains("were not `stop` (ignored)"), "{}", d.log());
+    // A stop sent while another process floods the socket without pause gets through.
+    d.ok(&["start"]);
+    let path = reblend_ipc::stop_socket_path(&d.instance).unwrap();
+    let flooding = Arc::new(AtomicBool::new(true));
+    let flood = {
+        let flooding = flooding.clone();
+        std::thread::spawn(move || {
+            let s = std::os::unix::net::UnixDatagram::unbound().unwrap();
+            s.set_nonblocking(true).unwrap();
+            let mut sent = 0u64;
+            while flooding.load(Ordering::Relaxed) {
+                sent += u64::from(s.send_to(b"junk", &path).is_ok());
+            }
+            sent
+        })
+    };
+    std::thread::sleep(Duration::from_millis(100));
+    let t0 = Instant::now();
+    let o = d.cli(&["stop"]);
+    let took = t0.elapsed();
+    flooding.store(false, Ordering::Relaxed);
+    let sent = flood.join().unwrap();
+    assert!(o.status.success(), "reblend stop during a flood of {sent}: {}\n{}", stderr(&o), d.log());
+    assert_eq!(stdout(&o).trim(), "stopping: decelerating to a hold");
+    println!("reblend stop got through a flood of {sent} datagrams in {took:?}");
+    assert!(took < reblend_client::ANSWER_TIMEOUT, "over the socket, not after its timeout: {took:?}");
+    wait_for(&d, "Ready after the stop", Duration::from_secs(10), |s| s.state == ControllerState::Ready as u32);
+    // A stop of a daemon at rest is refused as over the command service, word for word.
+    let o = d.cli(&["stop"]);
+    let direct = reblend_client::Daemon::connect(&d.instance).unwrap().stop().unwrap_err().to_string();
+    assert!(!o.status.success());
+    assert_eq!(stderr(&o).trim(), format!("error: {direct}"));
+}
+
+/// A regular file planted at the stop socket's path is refused at start, named, and left
+/// as it is (the daemon removes only a socket there, a killed predecessor's).
+#[test]
+fn a_file_planted_at_the_stop_socket_path_is_refused_at_start() {
+    let dir = TempDir::new("stop-plant");
+    let root = dir.join("iox");
+    std::fs::create_dir(&root).unwrap();
+    let instance = unique_instance("plant");
+    let planted = root.join(format!("reblend-{instance}.stop"));
+    std::fs::write(&planted, "not a socket").unwrap();
+    let cfg = dir.write("reblendd.toml", CONFIG);
+    let mut c = std::process::Command::new(reblend_tests::bin("reblendd"));
+    c.arg("--config").arg(&cfg).args(["--instance", &instance, "--stats-dir", ""]);
+    c.env("REBLEND_IPC_ROOT", &root).current_dir(dir.path()).stdin(std::process::Stdio::null());
+    let o = output_within(c, Duration::from_secs(30));
+    let err = stderr(&o);
+    println!("{err}");
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    for want in [planted.display().to_string().as_str(), "a regular file", "not a socket", "refuses to start"] {
+        assert!(err.contains(want), "{want:?} missing: {err}");
+    }
+    assert_eq!(std::fs::read_to_string(&planted).unwrap(), "not a socket", "left as it was");
 }
 
 /// `reblend state 5,5` (rejected) exited 0 with "0 rejected" 12 of 12 times while another

@@ -11,9 +11,10 @@
 //! After each request and each env update the client notifies the daemon's wake-up event,
 //! so its threads sleep instead of polling.
 //!
-//! **Stop.** [`stop`] sends a stop on the daemon's stop service, which only stops use and
-//! the daemon serves first, so it gets through while other processes hold every
-//! connection of the command service.
+//! **Stop.** [`stop`] sends the datagram `stop` to the daemon's stop socket
+//! ([`ipc::stop_socket`]), which has no connections anyone could hold; a daemon without
+//! one (an older build) is sent the stop on its stop service, which only stops use and the
+//! daemon serves first, and one older still on its command service.
 //!
 //! **A client's own updates.** The telemetry counts every client's env updates together;
 //! what the daemon did with *this* client's is its [`EnvAccount`] ([`Daemon::env_account`]):
@@ -233,14 +234,19 @@ fn request_on(
     Err(ClientError::NotAnswering { instance: instance.into(), timeout, presence })
 }
 
-/// Stops `instance`'s movement (brakes to a hold) over its stop service, on a connection
-/// made for this one request; returns the daemon's message. The command service has
-/// [`ipc::qos::COMMAND_MAX_CLIENTS`] connections, which one process can hold all of: the
-/// stop service is for stops only, each holds its connection for milliseconds, and the
-/// daemon serves it first, so a stop gets through whatever other clients do. A daemon
-/// without a stop service (an older build) is sent the stop on its command service.
+/// Stops `instance`'s movement (brakes to a hold); returns the daemon's message. First
+/// over its stop socket ([`ipc::stop_socket`]): a datagram needs no connection, so
+/// nothing other clients hold can keep it out (the command service has
+/// [`ipc::qos::COMMAND_MAX_CLIENTS`] connections and the stop service
+/// [`ipc::qos::STOP_MAX_CLIENTS`], and one process can hold them all). Without an answer
+/// from the socket within [`ANSWER_TIMEOUT`] (an older daemon has none), over the stop
+/// service, on a connection made for this one request; a daemon without a stop service
+/// either is sent the stop on its command service.
 pub fn stop(instance: &str) -> Result<String, ClientError> {
     ipc::check_instance(instance).map_err(|e| ClientError::BadArgument(format!("--instance: {e}")))?;
+    if let Some(reply) = stop_by_datagram(instance) {
+        return check(reply).map(|r| message(&r));
+    }
     let names = ServiceNames::new(instance);
     let node = ipc::node(&node_name("stop")).map_err(ClientError::Ipc)?;
     let Ok(service) = ipc::stop_service(&node, &names, Open::Existing) else {
@@ -254,6 +260,52 @@ pub fn stop(instance: &str) -> Result<String, ClientError> {
     let wake = Waker::open(&node, &names.command_ready);
     let req = Command::Stop.encode(next_request_id()).map_err(ClientError::BadArgument)?;
     check(request_on(&client, &wake, instance, req, ANSWER_TIMEOUT)?).map(|r| message(&r))
+}
+
+/// [`stop`] over the stop socket: the daemon's answer as a reply (without telemetry), or
+/// `None` when there is no socket to send to or no answer came within [`ANSWER_TIMEOUT`].
+/// The answer comes to an abstract address of this process's, and the socket is connected
+/// to the daemon's path, so the kernel takes datagrams from that socket only.
+fn stop_by_datagram(instance: &str) -> Option<Reply> {
+    use std::io::ErrorKind;
+    let path = ipc::stop_socket_path(instance).ok()?;
+    let socket = reply_socket()?;
+    socket.connect(&path).ok()?; // no such socket, or nobody bound to it: an older daemon, or none
+    socket.set_write_timeout(Some(ANSWER_TIMEOUT)).ok()?;
+    socket.send(ipc::STOP_DATAGRAM).ok()?;
+    socket.set_read_timeout(Some(Duration::from_millis(10))).ok()?;
+    let mut clock = AwakeClock::start();
+    let mut buf = [0u8; 2 * ipc::TEXT];
+    while clock.tick() < ANSWER_TIMEOUT {
+        match socket.recv(&mut buf) {
+            Ok(n) => {
+                let (code, msg) = ipc::stop_socket::decode_answer(&buf[..n])?;
+                return Some(Reply::new(code, &msg, Telemetry::empty()));
+            }
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => {}
+            Err(_) => return None,
+        }
+    }
+    None
+}
+
+/// A datagram socket bound to a fresh abstract address (`reblend-stop-<pid>-<n>-<ns>`).
+fn reply_socket() -> Option<std::os::unix::net::UnixDatagram> {
+    use std::os::linux::net::SocketAddrExt as _;
+    use std::os::unix::net::{SocketAddr, UnixDatagram};
+    use std::sync::atomic::AtomicU64;
+    static N: AtomicU64 = AtomicU64::new(0);
+    for _ in 0..8 {
+        let n = N.fetch_add(1, Ordering::Relaxed);
+        let name = format!("reblend-stop-{}-{n}-{:x}", std::process::id(), monotonic_ns());
+        let addr = SocketAddr::from_abstract_name(name.as_bytes()).ok()?;
+        match UnixDatagram::bind_addr(&addr) {
+            Ok(s) => return Some(s),
+            Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => continue,
+            Err(_) => return None,
+        }
+    }
+    None
 }
 
 pub use reblend_ipc::ENV_ACCOUNT_QUERY;

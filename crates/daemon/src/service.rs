@@ -61,6 +61,8 @@ pub fn run(cfg: Config) -> Result<()> {
 
     // The command server first: a second daemon on the same instance fails here.
     let (_cmd_node, server, cmd_wake) = open_command_server(&cfg.instance, &names)?;
+    // Then the stop socket: a socket already at its path is a dead daemon's now.
+    let stop_socket = ipc::StopSocket::bind(&cfg.instance).map_err(|e| anyhow!(e))?;
 
     let (cmd_tx, cmd_rx) = rtrb::RingBuffer::<(u64, RtCommand)>::new(RING);
     let (reply_tx, reply_rx) = rtrb::RingBuffer::<RtReply>::new(RING);
@@ -142,7 +144,9 @@ pub fn run(cfg: Config) -> Result<()> {
     let notifier = crate::watchdog::spawn(shared.clone());
 
     let workers = crate::commands::Workers { stats: write_tx, record };
-    crate::commands::command_loop(&server, &cmd_wake, &cfg, &mut rtc, &shared, &workers, &mut garbage_rx);
+    let inbound = crate::commands::Inbound { server: &server, wake: &cmd_wake, stop_socket: &stop_socket };
+    crate::commands::command_loop(&inbound, &cfg, &mut rtc, &shared, &workers, &mut garbage_rx);
+    drop(stop_socket); // removed: a stop from now on finds no daemon to wait for
     let writing = if cfg.stats_dir.is_some() { ", writing statistics" } else { "" };
     eprintln!("reblendd: shutting down: stopping, holding{writing}");
     let threads = Threads { rt, recorder, telemetry, ingest, stats, others: awake };

@@ -5,6 +5,7 @@
 //! - [`wake`]: the wake-up events beside the env and command services;
 //! - [`account`]: the env account, one publisher's own results, as a text line;
 //! - [`outcome`]: the outcome service's request and answer (a client → lwr-sim);
+//! - [`stop_socket`]: the stop socket, the connectionless path of `stop` beside iceoryx2;
 //! - [`board`] and [`futex`]: the blackboard robot link's ends and its futex wake-up;
 //! - [`schema`]: the contract as data, from which the Python client's module is generated.
 //!
@@ -42,12 +43,14 @@ pub mod outcome;
 pub mod payloads;
 pub mod schema;
 pub mod services;
+pub mod stop_socket;
 pub mod wake;
 
 pub use account::{ENV_ACCOUNT_QUERY, EnvAccount};
 pub use outcome::*;
 pub use payloads::*;
 pub use services::*;
+pub use stop_socket::{STOP_DATAGRAM, STOP_DATAGRAMS_PER_PASS, StopSocket, stop_socket_path};
 pub use wake::{EventListener, TakenListener, TakenNotifier, WakeListener, Waker};
 
 use iceoryx2::prelude::*;

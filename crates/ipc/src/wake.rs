@@ -80,6 +80,14 @@ impl WakeListener {
     pub fn wait(&self, timeout: std::time::Duration) {
         self.0.wait(timeout.as_nanos() as u64);
     }
+
+    /// [`WakeListener::wait`], woken as well when `fd` is readable (the stop socket).
+    pub fn wait_or_readable(&self, fd: std::os::fd::RawFd, timeout: std::time::Duration) {
+        let [event, _] = reblend_sys::poll_readable([self.0.fd(), fd], timeout.as_nanos() as u64);
+        if event != 0 {
+            self.0.clear();
+        }
+    }
 }
 
 /// The daemon's side of the env-taken event ([`super::ServiceNames::env_taken`]): notified

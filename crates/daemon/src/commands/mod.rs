@@ -32,6 +32,17 @@ const COMMAND_FALLBACK_POLL: Duration = Duration::from_millis(5);
 type Active = ActiveRequest<Iox, Request, (), Reply, ()>;
 type Server = iceoryx2::port::server::Server<Iox, Request, (), Reply, ()>;
 
+/// Where requests come in: the command service's server, the clients' command-ready
+/// event, and the stop socket ([`ipc::StopSocket`], bound at start).
+pub struct Inbound<'a> {
+    /// The command service's server.
+    pub server: &'a Server,
+    /// The clients' command-ready event.
+    pub wake: &'a ipc::WakeListener,
+    /// The stop socket.
+    pub stop_socket: &'a ipc::StopSocket,
+}
+
 /// The stop service's server ([`ipc::stop_service`]) and the node that holds it.
 struct StopServer {
     _node: ipc::IoxNode,
@@ -74,21 +85,20 @@ pub struct Workers {
 
 /// Serves requests until shutdown; frees what the RT thread hands back.
 pub fn command_loop(
-    server: &Server,
-    cmd_wake: &ipc::WakeListener,
+    inbound: &Inbound,
     cfg: &Config,
     rtc: &mut RtClient,
     shared: &Shared,
     workers: &Workers,
     garbage_rx: &mut rtrb::Consumer<Garbage>,
 ) {
-    let stops = StopServer::open(&cfg.instance);
+    let stops = Stops { server: StopServer::open(&cfg.instance), socket: inbound.stop_socket };
     // The rules clients' updates are judged by: the model given at start, if it went in.
     crate::env::set_rules(match models::last_prepared_rules() {
         Some(r) if status(rtc).model_generation > 0 => r,
         _ => crate::env::Rules::NoModel,
     });
-    let mut s = Serving { cfg, cache: ReplyCache::default(), loads: Loads::new(cfg) };
+    let mut s = Serving { cfg, cache: ReplyCache::default(), loads: Loads::new(cfg), junk: 0 };
     let mut batch = Vec::with_capacity(ipc::qos::COMMAND_MAX_CLIENTS * ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT);
     let mut turn = 0usize;
     while !shared.shutdown.load(Ordering::SeqCst) {
@@ -97,12 +107,13 @@ pub fn command_loop(
         }
         let l = &mut s.loads;
         finish_load(&mut l.pending, &mut l.loader, &mut l.abandoned, cfg, rtc, &mut s.cache, &workers.record);
-        s.serve_stops(stops.as_ref(), rtc);
-        receive_batch(server, &mut batch);
+        s.serve_stops(&stops, rtc);
+        receive_batch(inbound.server, &mut batch);
         if batch.is_empty() {
-            // Until a client's command-ready event; clients that do not notify are served
-            // within COMMAND_FALLBACK_POLL (a load's end too).
-            cmd_wake.wait(COMMAND_FALLBACK_POLL);
+            // Until a client's command-ready event or a datagram on the stop socket;
+            // clients that do not notify are served within COMMAND_FALLBACK_POLL (a
+            // load's end too).
+            inbound.wake.wait_or_readable(inbound.stop_socket.fd(), COMMAND_FALLBACK_POLL);
             continue;
         }
         // The order rotates: the client answered last tends to miss the next batch.
@@ -111,7 +122,7 @@ pub fn command_loop(
         turn = turn.wrapping_add(1);
         for active in batch.drain(..) {
             // A stop waits for no more than one request of the batch.
-            s.serve_stops(stops.as_ref(), rtc);
+            s.serve_stops(&stops, rtc);
             s.serve(active, rtc, shared, workers);
         }
     }
@@ -119,7 +130,10 @@ pub fn command_loop(
         let msg = format!("{}: the daemon is shutting down; the load was abandoned", p.path.display());
         send_reply(p.active, Reply::new(ReplyCode::Failed, &msg, status(rtc)));
     }
-    answer_after_shutdown(server, cmd_wake, &s.cache);
+    if s.junk > 0 {
+        eprintln!("reblendd: {} datagram(s) on the stop socket were not `stop` (ignored)", s.junk);
+    }
+    answer_after_shutdown(inbound.server, inbound.wake, &s.cache);
 }
 
 /// Takes every pending request first, to serve them in turn. iceoryx2 0.10's
@@ -157,18 +171,51 @@ impl Loads {
     }
 }
 
+/// The two ways a stop comes in besides the command service.
+struct Stops<'a> {
+    /// The stop service (`None`: it could not be made).
+    server: Option<StopServer>,
+    /// The stop socket.
+    socket: &'a ipc::StopSocket,
+}
+
 /// What the command loop keeps between requests.
 struct Serving<'a> {
     cfg: &'a Config,
     cache: ReplyCache,
     loads: Loads,
+    /// Datagrams on the stop socket that were not `stop`, so far.
+    junk: u64,
 }
 
 impl Serving<'_> {
+    /// Serves the stops waiting: up to [`ipc::STOP_DATAGRAMS_PER_PASS`] datagrams of the
+    /// stop socket, then every pending request of the stop service.
+    fn serve_stops(&mut self, stops: &Stops, rtc: &mut RtClient) {
+        let drained = stops.socket.drain(ipc::STOP_DATAGRAMS_PER_PASS, || {
+            let r = stop_now(rtc);
+            (ReplyCode::from_code(r.code).unwrap_or(ReplyCode::Failed), reblend_client::message(&r))
+        });
+        if drained.ignored > 0 {
+            let before = self.junk;
+            self.junk += drained.ignored as u64;
+            // Said at 1, 2, 4, 8, … of them: a flood does not flood the log.
+            if (before + 1).next_power_of_two() <= self.junk {
+                eprintln!(
+                    "reblendd: {} datagram(s) on the stop socket {} were not `stop` (ignored)",
+                    self.junk,
+                    stops.socket.path().display()
+                );
+            }
+        }
+        if let Some(server) = &stops.server {
+            self.serve_stop_service(server, rtc);
+        }
+    }
+
     /// Serves every pending request of the stop service: a stop (or its resend, from the
     /// cache), anything else refused with where to send it.
-    fn serve_stops(&mut self, stops: Option<&StopServer>, rtc: &mut RtClient) {
-        let Some(stops) = stops else { return };
+    fn serve_stop_service(&mut self, stops: &StopServer, rtc: &mut RtClient) {
         loop {
             let active = match stops.server.receive() {
                 Ok(Some(a)) => a,
@@ -186,7 +233,7 @@ impl Serving<'_> {
                 .reply(status(rtc)),
                 None => {
                     let reply = match req.decode() {
-                        Ok(ipc::Command::Stop) => rt_reply(rtc.call(RtCommand::Stop)),
+                        Ok(ipc::Command::Stop) => stop_now(rtc),
                         Ok(_) => ServeError::BadRequest(
                             "the stop service takes only stop: send other commands to the command service".into(),
                         )
@@ -404,6 +451,12 @@ fn handle(decoded: Result<ipc::Command, String>, rtc: &mut RtClient, shared: &Sh
         }
     };
     rt_reply(rtc.call(rt_cmd))
+}
+
+/// Stops the movement (the RT thread brakes to a hold): the one Stop of the stop service
+/// and the stop socket.
+fn stop_now(rtc: &mut RtClient) -> Reply {
+    rt_reply(rtc.call(RtCommand::Stop))
 }
 
 /// The reply to a command the RT thread answered (`None`: it did not).
