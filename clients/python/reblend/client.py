@@ -17,6 +17,7 @@ import dataclasses
 import glob
 import os
 import re
+import socket
 import time
 from typing import Iterable, Iterator, List, Optional, Sequence
 
@@ -397,6 +398,44 @@ def _check(reply: S.Reply) -> str:
     raise Refused(rc, message, Status.from_telemetry(reply.status))
 
 
+_STOP_WORDS = {
+    "ok": S.ReplyCode.OK,
+    "bad-request": S.ReplyCode.BAD_REQUEST,
+    "refused": S.ReplyCode.REFUSED,
+    "failed": S.ReplyCode.FAILED,
+    "busy": S.ReplyCode.BUSY,
+}
+
+
+def _stop_by_datagram(instance: str) -> Optional[str]:
+    """`stop` over the daemon's stop socket (`<iceoryx2 root>/reblend-<instance>.stop`), as
+    the Rust client sends it: a datagram needs no connection, so no other client can keep it
+    out by holding connections. The daemon's message if it stopped; `Refused` or `Busy` as
+    `_check` raises them; None when there is no socket or no answer came (an older daemon)."""
+    root = os.environ.get(ROOT_ENV) or "/tmp/iceoryx2"
+    path = os.path.join(root.rstrip("/") or "/", f"reblend-{instance}.stop")
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    try:
+        s.bind(f"\0reblend-py-stop-{os.getpid()}-{time.monotonic_ns():x}")
+        s.connect(path)  # only the daemon's socket can answer a connected one
+        s.settimeout(ANSWER_TIMEOUT)
+        s.send(b"stop")
+        answer = s.recv(2 * S.TEXT)
+    except OSError:
+        return None
+    finally:
+        s.close()
+    word, _, message = answer.decode("utf-8", "replace").partition(" ")
+    code = _STOP_WORDS.get(word)
+    if code is None:
+        return None
+    if code == S.ReplyCode.OK:
+        return message
+    if code == S.ReplyCode.BUSY:
+        raise Busy(f"reblendd is busy: {message} (try again when it has finished)")
+    raise Refused(code, message, Status.from_telemetry(S.Telemetry()))
+
+
 class Daemon:
     """A connection to one reblendd instance (its `--instance`)."""
 
@@ -421,7 +460,15 @@ class Daemon:
             "command_ready": f"{prefix}/command-ready",
         }
         service = self._open("command", command_service, (S.Request, S.Reply))
-        self._client = service.client_builder().backpressure_strategy(iox2.BackpressureStrategy.DiscardData).create()
+        try:
+            self._client = (
+                service.client_builder().backpressure_strategy(iox2.BackpressureStrategy.DiscardData).create()
+            )
+        except Exception as e:  # iceoryx2's ClientCreateError: the service's clients are all taken
+            raise ReblendError(
+                f"cannot connect to reblendd instance '{instance}': {e!r} "
+                "(every connection of its command service is held; `stop` still gets through)"
+            ) from e
         self._command_wake = self._notifier("command_ready")
         self._env_wake = None
         self._publisher = None
@@ -547,7 +594,11 @@ class Daemon:
         return self._call(S.CommandCode.START)
 
     def stop(self) -> str:
-        """Decelerates to a hold."""
+        """Decelerates to a hold. Over the daemon's stop socket first, which no other client
+        can exhaust (see RELIABILITY.md), then as a request."""
+        answer = _stop_by_datagram(self.instance)
+        if answer is not None:
+            return answer
         return self._call(S.CommandCode.STOP)
 
     def reset(self) -> str:

@@ -294,3 +294,32 @@ def test_a_recording_opens_in_the_independent_mcap_reader_with_the_counts_the_da
         ticks = [json.loads(m.data) for _, ch, m in make_reader(f).iter_messages(topics=["/reblend/tick"])]
     assert len(ticks) == counts["/reblend/tick"] and len(ticks[-1]["setpoint"]) == 7
     assert ticks[-1]["state"] == "done" and {"index", "now", "target"} <= set(ticks[-1]["weights"])
+
+
+def test_stop_goes_over_the_stop_socket_while_every_command_connection_is_held(daemon):
+    """A process holding every connection of the command service cannot keep a stop out:
+    `Daemon.stop` sends it as a datagram to the daemon's stop socket first."""
+    held = []
+    try:
+        while True:  # as many clients as the command service takes
+            d = reblend.Daemon(daemon.instance)
+            d.status()
+            held.append(d)
+            if len(held) > 64:
+                break
+    except reblend.ReblendError:
+        pass
+    assert 8 <= len(held) <= 64, f"the command service took {len(held)} clients"
+    with pytest.raises(reblend.ReblendError):
+        reblend.Daemon(daemon.instance).status()
+    # Idle: the daemon's own refusal comes back over the socket (no connection needed),
+    # with its reason; `stop` takes that path first.
+    from reblend.client import _stop_by_datagram
+
+    with pytest.raises(reblend.Refused) as e:
+        _stop_by_datagram(daemon.instance)
+    assert e.value.code == reblend.ReplyCode.REFUSED and e.value.reason == "not running"
+    with pytest.raises(reblend.Refused) as e:
+        held[0].stop()
+    assert e.value.reason == "not running"
+    assert _stop_by_datagram(unique_instance("nobody")) is None, "no daemon: no socket, no answer"
