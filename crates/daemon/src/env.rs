@@ -217,28 +217,16 @@ pub enum Rules {
 }
 
 impl Rules {
-    /// The verdict on `u`: the RT thread's checks, in its order (schema, model, dimension,
-    /// finiteness, bounds). The RT thread stays the one that applies or rejects; this is
-    /// only what the client is told about its own update; each reason is pinned by a test.
+    /// The verdict on `u`: the RT thread's own checks ([`reblend_rt::env_rejection`]). The
+    /// RT thread stays the one that applies or rejects; this is only what the client is told
+    /// about its own update.
     pub fn judge(&self, u: &EnvUpdate) -> Verdict {
-        if u.schema != ipc::SCHEMA {
-            return Verdict::Rejected(RejectReason::Schema);
-        }
-        let (dim, bounds) = match self {
-            Rules::Unknown => return Verdict::Unknown,
-            Rules::NoModel => return Verdict::Rejected(RejectReason::NoModel),
-            Rules::Model { dim, bounds } => (*dim, bounds),
+        let reason = match self {
+            Rules::Unknown if u.schema == ipc::SCHEMA => return Verdict::Unknown,
+            Rules::Unknown | Rules::NoModel => reblend_rt::env_rejection(u, None),
+            Rules::Model { dim, bounds } => reblend_rt::env_rejection(u, Some((*dim, bounds))),
         };
-        let n = u.dim as usize;
-        if n != dim || n > ipc::MAX_Q {
-            Verdict::Rejected(RejectReason::Dim)
-        } else if u.q[..n].iter().any(|v| !v.is_finite()) {
-            Verdict::Rejected(RejectReason::NonFinite)
-        } else if !bounds.contains(&u.q[..n]) {
-            Verdict::Rejected(RejectReason::OutOfBounds)
-        } else {
-            Verdict::Valid
-        }
+        reason.map_or(Verdict::Valid, Verdict::Rejected)
     }
 }
 

@@ -12,6 +12,7 @@ use reblend_ipc::{
 };
 use reblend_lwr::limits::JointLimits;
 use reblend_maths::blend::{BlendError, WeightFilter};
+use reblend_maths::model::StateBounds;
 
 pub use crate::command::{CommandResult, Garbage, PreparedPolicy, Refusal, RtCommand};
 pub use crate::link::{EnvSource, LinkCounters, LinkError, LoopbackLink, RobotLink};
@@ -47,6 +48,28 @@ pub fn home_duration(limits: &JointLimits, delta: &[f64]) -> f64 {
         }
     }
     t
+}
+
+/// Why an environment update is rejected, or `None` if it is valid, against the model of
+/// state dimension `dim` and accepted states `bounds` (`None`: no model). The checks run
+/// in this order: schema, model, dimension, finiteness, bounds. The controller's env phase
+/// applies this; reblendd's env thread tells each client the same verdict on its own
+/// updates. Allocation-free.
+pub fn env_rejection(u: &EnvUpdate, model: Option<(usize, &StateBounds)>) -> Option<RejectReason> {
+    if u.schema != ipc::SCHEMA {
+        return Some(RejectReason::Schema);
+    }
+    let Some((dim, bounds)) = model else { return Some(RejectReason::NoModel) };
+    let n = u.dim as usize;
+    if n != dim || n > MAX_Q {
+        Some(RejectReason::Dim)
+    } else if u.q[..n].iter().any(|v| !v.is_finite()) {
+        Some(RejectReason::NonFinite)
+    } else if !bounds.contains(&u.q[..n]) {
+        Some(RejectReason::OutOfBounds)
+    } else {
+        None
+    }
 }
 
 /// A homing movement: a minimum-jerk path in joint space, after the brake in progress.
@@ -361,22 +384,7 @@ impl Controller {
         let t = &mut self.telemetry;
         while let Some(u) = env.try_next() {
             t.env_received += 1;
-            let reason = match &self.policy {
-                _ if u.schema != ipc::SCHEMA => Some(RejectReason::Schema),
-                None => Some(RejectReason::NoModel),
-                Some(p) => {
-                    let dim = u.dim as usize;
-                    if dim != p.policy.state_dim() || dim > MAX_Q {
-                        Some(RejectReason::Dim)
-                    } else if u.q[..dim].iter().any(|v| !v.is_finite()) {
-                        Some(RejectReason::NonFinite)
-                    } else if !p.bounds.contains(&u.q[..dim]) {
-                        Some(RejectReason::OutOfBounds)
-                    } else {
-                        None
-                    }
-                }
-            };
+            let reason = env_rejection(&u, self.policy.as_ref().map(|p| (p.policy.state_dim(), &p.bounds)));
             match reason {
                 Some(r) => {
                     t.env_rejected += 1;

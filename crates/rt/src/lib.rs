@@ -33,7 +33,7 @@ pub mod timer;
 
 pub use controller::{
     CommandResult, Controller, ControllerParams, EnvSource, Garbage, LinkCounters, LinkError, LoopbackLink,
-    PreparedPolicy, Refusal, RobotLink, RtCommand, TickReport,
+    PreparedPolicy, Refusal, RobotLink, RtCommand, TickReport, env_rejection,
 };
 pub use fri_link::{FriLink, FriUdpLink};
 pub use reblend_ipc::{FaultCause, FaultCode};
