@@ -202,7 +202,7 @@ pub enum Verdict {
 /// The model whose rules judge updates, as the command thread last swapped it in.
 #[derive(Debug, Clone, Default)]
 pub enum Rules {
-    /// Not known yet (before the command loop runs), or during a model swap.
+    /// Not known yet (before the model given at start is in), or during a model swap.
     #[default]
     Unknown,
     /// No model: every update is rejected.

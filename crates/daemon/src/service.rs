@@ -15,7 +15,7 @@ use reblend_record::SessionInfo;
 use reblend_rt::{Garbage, LoopPorts, RecordEvent, RecordPorts, RtCommand, RtReply, TickSample};
 use reblend_sys::EventFd;
 
-use crate::commands::{Prepared, RtClient, prepare};
+use crate::commands::{Prepared, RtClient, prepare, rules_of};
 
 const RING: usize = 64;
 
@@ -264,16 +264,29 @@ fn await_setup<T>(shared: &Shared, ingest: &JoinHandle<T>) -> bool {
 
 /// Loads `--model`, if given, and swaps it in: a file that does not load is an error (the
 /// daemon does not start); a policy the RT thread refuses is logged and the daemon serves.
+/// Also sets the rules clients' env updates are judged by (their own accounts, env.rs):
+/// the model's once it went in, else none (until then: unknown).
 fn load_at_start(cfg: &Config, rtc: &mut RtClient, record: &crate::record::Handle) -> Result<()> {
-    let Some(path) = &cfg.model else { return Ok(()) };
+    let Some(path) = &cfg.model else {
+        crate::env::set_rules(crate::env::Rules::NoModel);
+        return Ok(());
+    };
     let Prepared { policy, loaded, .. } = prepare(path, cfg).map_err(|e| anyhow!("loading the model: {e}"))?;
+    let rules = rules_of(&policy);
     match rtc.call(RtCommand::Swap(Box::new(policy))) {
         Some(RtReply { result: Ok(_), .. }) => {
+            crate::env::set_rules(rules);
             record.swapped(loaded);
             eprintln!("reblendd: loaded model {}", path.display())
         }
-        Some(RtReply { result: Err(e), .. }) => eprintln!("reblendd: model {} refused: {e}", path.display()),
-        None => eprintln!("reblendd: the RT thread did not answer the model swap"),
+        Some(RtReply { result: Err(e), .. }) => {
+            crate::env::set_rules(crate::env::Rules::NoModel);
+            eprintln!("reblendd: model {} refused: {e}", path.display())
+        }
+        None => {
+            crate::env::set_rules(crate::env::Rules::NoModel);
+            eprintln!("reblendd: the RT thread did not answer the model swap")
+        }
     }
     Ok(())
 }

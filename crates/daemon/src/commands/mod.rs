@@ -23,7 +23,7 @@ use crate::service::Shared;
 use crate::stats::StatsRequest;
 use cache::{Cached, ReplyCache, same_request};
 use models::{Abandoned, Loader, PendingLoad, finish_load, no_worker_reason};
-pub use models::{Prepared, prepare};
+pub use models::{Prepared, prepare, rules_of};
 pub use rt_client::RtClient;
 
 /// The command thread's longest sleep without a client's command-ready event.
@@ -93,11 +93,6 @@ pub fn command_loop(
     garbage_rx: &mut rtrb::Consumer<Garbage>,
 ) {
     let stops = Stops { server: StopServer::open(&cfg.instance), socket: inbound.stop_socket };
-    // The rules clients' updates are judged by: the model given at start, if it went in.
-    crate::env::set_rules(match models::last_prepared_rules() {
-        Some(r) if status(rtc).model_generation > 0 => r,
-        _ => crate::env::Rules::NoModel,
-    });
     let mut s = Serving { cfg, cache: ReplyCache::default(), loads: Loads::new(cfg), junk: 0 };
     let mut batch = Vec::with_capacity(ipc::qos::COMMAND_MAX_CLIENTS * ipc::qos::COMMAND_MAX_ACTIVE_PER_CLIENT);
     let mut turn = 0usize;

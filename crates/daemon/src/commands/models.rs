@@ -176,17 +176,8 @@ pub(super) fn finish_load(
 
 /// The rules `policy` judges env updates by, for the clients' own accounts (see
 /// [`crate::env::Rules`]).
-pub(super) fn rules_of(policy: &PreparedPolicy) -> crate::env::Rules {
+pub fn rules_of(policy: &PreparedPolicy) -> crate::env::Rules {
     crate::env::Rules::Model { dim: policy.policy.state_dim(), bounds: policy.bounds.clone() }
-}
-
-/// The rules of the model [`prepare`] built last: the command loop's first rules when
-/// the model given at start is in (the one `prepare` before the command loop runs).
-static LAST_PREPARED: std::sync::Mutex<Option<crate::env::Rules>> = std::sync::Mutex::new(None);
-
-/// The rules of the last model [`prepare`] built, if any.
-pub(super) fn last_prepared_rules() -> Option<crate::env::Rules> {
-    LAST_PREPARED.lock().unwrap_or_else(|e| e.into_inner()).clone()
 }
 
 /// Reads, validates, builds and times the model at `path` for this daemon's robot (off the
@@ -229,7 +220,6 @@ fn check_and_build(path: &Path, cfg: &Config) -> Result<Prepared, (bool, String)
         )));
     }
     let json = serde_json::to_value(&model).map_err(|e| unnamed(format!("the model does not serialise: {e}")))?;
-    *LAST_PREPARED.lock().unwrap_or_else(|e| e.into_inner()) = Some(rules_of(&policy));
     Ok(Prepared { policy, loaded: LoadedModel { path: path.display().to_string(), json }, warning })
 }
 
