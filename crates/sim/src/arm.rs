@@ -15,9 +15,14 @@
 //! if answer rate ≥ 0.99, mean latency < 0.5 T and jitter < 0.25 T; OK if answer rate ≥ 0.95;
 //! BAD if ≥ 0.8; else UNACCEPTABLE. CMD drops to MON below `min_quality` (default OK).
 //!
-//! **Joints**: each tracks its command as a critically damped second-order system of
-//! bandwidth `bandwidth_hz`, with velocity and acceleration limits, integrated in sub-steps;
-//! optional Gaussian sensor noise from a seeded generator: deterministic for a seed.
+//! **Joints** — what an LWR 4+ in FRI joint position control shows, by the model of
+//! decision 54 (its parameters are assumptions, stated there with their reasons): each joint
+//! tracks the command it received `delay_cycles` cycles ago as a second-order system of
+//! natural frequency `bandwidth_hz` and damping ratio `damping` (below 1: it overshoots a
+//! step), within the velocity and acceleration limits, integrated in sub-steps. The
+//! measured position is the true one plus seeded Gaussian noise (`noise_std`), rounded to
+//! the encoder's resolution (`quantum`): deterministic for a seed. Every one of these can
+//! be set to exact (damping 1, delay 0, noise 0, quantum 0) where a test needs it.
 
 use reblend_lwr::fri::{self, Cmd, FriState, Msr, Quality};
 use reblend_lwr::kinematics;
@@ -46,8 +51,15 @@ pub enum MonReason {
 pub struct SimParams {
     /// Sample time T \[s\] (1–100 ms).
     pub sample_time: f64,
-    /// Joint tracking bandwidth \[Hz\].
+    /// Natural frequency of each joint's position loop \[Hz\].
     pub bandwidth_hz: f64,
+    /// Damping ratio of each joint's position loop (1: critically damped, no overshoot).
+    pub damping: f64,
+    /// Cycles between a command's arrival and the position loop acting on it (at most
+    /// [`MAX_DELAY_CYCLES`]).
+    pub delay_cycles: usize,
+    /// Encoder resolution: measured positions are multiples of it \[rad\] (0 = exact).
+    pub quantum: f64,
     /// Joint limits (position, velocity, acceleration).
     pub limits: JointLimits,
     /// Sensor noise standard deviation \[rad\] (0 = none).
@@ -71,6 +83,9 @@ pub struct SimParams {
 
 const WINDOW: usize = 100;
 
+/// The longest transport delay of the joint loop [`SimParams::delay_cycles`] may ask for.
+pub const MAX_DELAY_CYCLES: usize = 16;
+
 /// The simulated robot.
 #[derive(Debug, Clone)]
 pub struct FriRobot {
@@ -92,6 +107,10 @@ pub struct FriRobot {
     q_cmd: [f64; 7],
     q_krl: [f64; 7],
     last_delta: [f64; 7],
+    /// The commands of the last cycles, newest at `delayed_at`: the loop acts on the one
+    /// `delay_cycles` old.
+    delayed: [[f64; 7]; MAX_DELAY_CYCLES + 1],
+    delayed_at: usize,
     time: f64,
     rng: Rng,
     /// Why the robot last left CMD.
@@ -126,6 +145,8 @@ impl FriRobot {
             q_cmd: home,
             q_krl: home,
             last_delta: [0.0; 7],
+            delayed: [home; MAX_DELAY_CYCLES + 1],
+            delayed_at: 0,
             time: 0.0,
             rng,
             mon_reason: MonReason::None,
@@ -198,6 +219,7 @@ impl FriRobot {
         self.good_run = 0; // friStart again only after a fresh run of good cycles
         self.q_krl = self.q;
         self.q_cmd = self.q; // hold where the arm is
+        self.delayed = [self.q; MAX_DELAY_CYCLES + 1];
         self.last_delta = [0.0; 7];
     }
 
@@ -282,17 +304,30 @@ impl FriRobot {
     }
 
     fn step_joints(&mut self, t: f64) {
+        // The command enters the delay line; the loop tracks the one `delay_cycles` old.
+        let n = self.delayed.len();
+        self.delayed_at = (self.delayed_at + 1) % n;
+        self.delayed[self.delayed_at] = self.q_cmd;
+        let delay = self.p.delay_cycles.min(MAX_DELAY_CYCLES);
+        let reference = self.delayed[(self.delayed_at + n - delay) % n];
         let w = std::f64::consts::TAU * self.p.bandwidth_hz;
+        let zeta = self.p.damping;
         let sub = 10;
         let h = t / sub as f64;
         for _ in 0..sub {
             for j in 0..7 {
-                let a = (w * w * (self.q_cmd[j] - self.q[j]) - 2.0 * w * self.dq[j])
+                let a = (w * w * (reference[j] - self.q[j]) - 2.0 * zeta * w * self.dq[j])
                     .clamp(-self.p.limits.acc_max[j], self.p.limits.acc_max[j]);
                 self.dq[j] = (self.dq[j] + a * h).clamp(-self.p.limits.vel_max[j], self.p.limits.vel_max[j]);
                 self.q[j] = (self.q[j] + self.dq[j] * h).clamp(self.p.limits.pos_min[j], self.p.limits.pos_max[j]);
             }
         }
+    }
+
+    /// A joint position as the encoder reports it: noise added, rounded to the resolution.
+    fn sensed(&mut self, q: f64) -> f64 {
+        let noisy = if self.p.noise_std > 0.0 { q + self.p.noise_std * self.rng.normal() } else { q };
+        if self.p.quantum > 0.0 { (noisy / self.p.quantum).round() * self.p.quantum } else { noisy }
     }
 
     fn measurement(&mut self, stat: fri::Statistics) -> Msr {
@@ -305,10 +340,8 @@ impl FriRobot {
         m.power = 0x7F;
         m.control = fri::Control::Position as u16;
         m.krl.int[0] = self.request;
-        let noise = self.p.noise_std;
         for j in 0..7 {
-            let n = if noise > 0.0 { noise * self.rng.normal() } else { 0.0 };
-            m.msr_jnt_pos[j] = (self.q[j] + n) as f32;
+            m.msr_jnt_pos[j] = self.sensed(self.q[j]) as f32;
             m.cmd_jnt_pos[j] = self.q_krl[j] as f32;
             m.cmd_jnt_pos_fri_offset[j] =
                 if self.state == FriState::Cmd { (self.q_cmd[j] - self.q_krl[j]) as f32 } else { 0.0 };
@@ -330,6 +363,9 @@ mod tests {
         SimParams {
             sample_time: 0.001,
             bandwidth_hz: 20.0,
+            damping: 1.0,
+            delay_cycles: 0,
+            quantum: 0.0,
             limits: JointLimits::lwr4(300f64.to_radians()),
             noise_std: 0.0,
             seed: 1,
@@ -465,6 +501,62 @@ mod tests {
         assert_eq!(m.state, FriState::Mon);
         assert_eq!(r.mon_reason, MonReason::Quality);
         assert!(m.quality < Quality::Ok);
+    }
+
+    /// A small step (no limit reached) overshoots by exp(−ζπ/√(1−ζ²)), the textbook
+    /// figure of a second-order loop, and settles on the command.
+    #[test]
+    fn a_step_overshoots_as_the_damping_says_and_settles() {
+        let (zeta, wn): (f64, f64) = (0.6, 10.0);
+        let mut r = FriRobot::new(SimParams { bandwidth_hz: wn, damping: zeta, ..params() });
+        let q0 = r.q[0];
+        r.q_cmd[0] = q0 + 5e-4;
+        let mut peak = 0.0f64;
+        for _ in 0..1000 {
+            r.step_joints(0.001);
+            peak = peak.max(r.q[0] - q0);
+        }
+        let overshoot = peak / 5e-4 - 1.0;
+        let expected = (-zeta * std::f64::consts::PI / (1.0 - zeta * zeta).sqrt()).exp();
+        assert!((overshoot - expected).abs() < 0.01, "overshoot {overshoot}, expected {expected}");
+        assert!((r.q[0] - q0 - 5e-4).abs() < 1e-7, "did not settle on the command");
+    }
+
+    /// The loop acts on a command `delay_cycles` cycles after it arrived.
+    #[test]
+    fn a_command_takes_effect_after_the_delay() {
+        let mut r = FriRobot::new(SimParams { delay_cycles: 3, ..params() });
+        let q0 = r.q[0];
+        r.q_cmd[0] = q0 + 1e-3;
+        for k in 0..3 {
+            r.step_joints(0.001);
+            assert_eq!(r.q[0], q0, "moved in cycle {k}, within the delay");
+        }
+        r.step_joints(0.001);
+        assert!(r.q[0] > q0, "did not move once the delay passed");
+    }
+
+    /// Measurements are multiples of the encoder's resolution, with the configured noise.
+    #[test]
+    fn measurements_are_quantised_and_noisy_as_configured() {
+        let quantum = 2e-5;
+        let mut r = FriRobot::new(SimParams { quantum, noise_std: 1e-4, ..params() });
+        let mut m = r.cycle(None);
+        let truth = r.q[1];
+        let (mut sum, mut sum2, n) = (0.0, 0.0, 4000);
+        for k in 0..n {
+            let c = answer(&m, k as u16, None);
+            m = r.cycle(Some((&c, 0.0002)));
+            let v = f64::from(m.msr_jnt_pos[1]);
+            let steps = v / quantum;
+            assert!((steps - steps.round()).abs() < 0.02, "{v} is not a multiple of {quantum}");
+            sum += v - truth;
+            sum2 += (v - truth) * (v - truth);
+        }
+        let mean = sum / f64::from(n);
+        let sd = (sum2 / f64::from(n) - mean * mean).sqrt();
+        assert!(mean.abs() < 1e-5, "biased: {mean}");
+        assert!((sd - 1e-4).abs() < 1e-5, "noise sd {sd}, configured 1e-4 (+ the rounding's 6e-6)");
     }
 
     #[test]

@@ -11,6 +11,17 @@ use reblend_lwr::fri::Quality;
 use reblend_lwr::limits::JointLimits;
 use serde::{Deserialize, Serialize};
 
+/// The joint loop's natural frequency by default \[Hz\] (decision 54).
+pub const DEFAULT_BANDWIDTH_HZ: f64 = 10.0;
+/// The joint loop's damping ratio by default: about 5 % overshoot on a step (decision 54).
+pub const DEFAULT_DAMPING: f64 = 0.7;
+/// Cycles from a command's arrival to the joint loop acting on it, by default (decision 54).
+pub const DEFAULT_DELAY_CYCLES: usize = 2;
+/// The measured joints' noise by default \[deg\] (decision 54).
+pub const DEFAULT_NOISE_STD_DEG: f64 = 0.001;
+/// The encoder resolution by default \[deg\] (decision 54).
+pub const DEFAULT_QUANTUM_DEG: f64 = 0.0005;
+
 /// Parses and validates a configuration's text.
 pub fn from_toml(text: &str) -> Result<Config, String> {
     let raw: Raw = toml::from_str(text).map_err(|e| e.to_string())?;
@@ -109,6 +120,12 @@ pub struct RawFri {
 pub struct RawJoints {
     /// `joints.bandwidth_hz`.
     pub bandwidth_hz: Option<f64>,
+    /// `joints.damping`.
+    pub damping: Option<f64>,
+    /// `joints.delay_cycles`.
+    pub delay_cycles: Option<usize>,
+    /// `joints.quantum_deg`.
+    pub quantum_deg: Option<f64>,
     /// `joints.home_deg`.
     pub home_deg: Option<Vec<f64>>,
     /// `joints.noise_std_deg`.
@@ -212,7 +229,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     let bind = addr("fri.bind", raw.fri.bind.as_deref(), "127.0.0.1:49939")?;
     check_fri_addresses(bind, remote)?;
     let (start_quality, min_quality) = qualities(&raw.fri)?;
-    let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(20.0);
+    let bandwidth_hz = raw.joints.bandwidth_hz.unwrap_or(DEFAULT_BANDWIDTH_HZ);
     if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
         return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
     }
@@ -225,9 +242,21 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     if !(acc.is_finite() && acc >= 1.0) {
         return Err(format!("joints.acceleration_deg_s2 = {acc}: must be at least 1 °/s²"));
     }
-    let noise = raw.joints.noise_std_deg.unwrap_or(0.0);
+    let noise = raw.joints.noise_std_deg.unwrap_or(DEFAULT_NOISE_STD_DEG);
     if !(noise.is_finite() && (0.0..=1.0).contains(&noise)) {
         return Err(format!("joints.noise_std_deg = {noise}: must be in [0, 1]"));
+    }
+    let damping = raw.joints.damping.unwrap_or(DEFAULT_DAMPING);
+    if !(damping.is_finite() && (0.1..=2.0).contains(&damping)) {
+        return Err(format!("joints.damping = {damping}: must be in [0.1, 2] (1 = critically damped)"));
+    }
+    let delay_cycles = raw.joints.delay_cycles.unwrap_or(DEFAULT_DELAY_CYCLES);
+    if delay_cycles > crate::arm::MAX_DELAY_CYCLES {
+        return Err(format!("joints.delay_cycles = {delay_cycles}: must be at most {}", crate::arm::MAX_DELAY_CYCLES));
+    }
+    let quantum = raw.joints.quantum_deg.unwrap_or(DEFAULT_QUANTUM_DEG);
+    if !(quantum.is_finite() && (0.0..=0.1).contains(&quantum)) {
+        return Err(format!("joints.quantum_deg = {quantum}: must be in [0, 0.1] (0 = exact)"));
     }
     let drop_rate = raw.faults.drop_rate.unwrap_or(0.0);
     if !(0.0..=1.0).contains(&drop_rate) {
@@ -273,6 +302,9 @@ pub fn config(raw: Raw) -> Result<Config, String> {
         params: SimParams {
             sample_time: t.as_secs_f64(),
             bandwidth_hz,
+            damping,
+            delay_cycles,
+            quantum: quantum.to_radians(),
             limits,
             noise_std: noise.to_radians(),
             seed: raw.joints.seed.unwrap_or(1),
@@ -412,6 +444,28 @@ mod tests {
         for bad in ["[fri]\npacing = \"fast\"\n", "[fri]\npacing = \"lockstep\"\nlockstep_timeout = \"0s\"\n"] {
             let Err(e) = from_toml(bad) else { panic!("{bad} was accepted") };
             assert!(e.contains("fri.pacing") || e.contains("fri.lockstep_timeout"), "{bad}: {e}");
+        }
+    }
+
+    /// The arm is realistic by default (decision 54) and exact on request; the joint
+    /// model's keys are checked.
+    #[test]
+    fn the_joint_model_is_realistic_by_default_exact_on_request_and_checked() {
+        let p = from_toml("").unwrap().params;
+        assert_eq!((p.bandwidth_hz, p.damping, p.delay_cycles), (DEFAULT_BANDWIDTH_HZ, DEFAULT_DAMPING, 2));
+        assert!(p.noise_std > 0.0 && p.quantum > 0.0 && p.damping < 1.0);
+        let exact = "[joints]\ndamping = 1.0\ndelay_cycles = 0\nnoise_std_deg = 0.0\nquantum_deg = 0.0\n";
+        let p = from_toml(exact).unwrap().params;
+        assert_eq!((p.damping, p.delay_cycles, p.noise_std, p.quantum), (1.0, 0, 0.0, 0.0));
+        for (bad, key) in [
+            ("damping = 0.0", "joints.damping"),
+            ("damping = nan", "joints.damping"),
+            ("delay_cycles = 17", "joints.delay_cycles"),
+            ("quantum_deg = -1.0", "joints.quantum_deg"),
+            ("quantum_deg = 1.0", "joints.quantum_deg"),
+        ] {
+            let Err(e) = from_toml(&format!("[joints]\n{bad}\n")) else { panic!("{bad} was accepted") };
+            assert!(e.contains(key), "{bad}: {e}");
         }
     }
 
