@@ -315,8 +315,8 @@ impl FriRobot {
         let sub = 10;
         let h = t / sub as f64;
         for _ in 0..sub {
-            for j in 0..7 {
-                let a = (w * w * (reference[j] - self.q[j]) - 2.0 * zeta * w * self.dq[j])
+            for (j, r) in reference.iter().enumerate() {
+                let a = (w * w * (r - self.q[j]) - 2.0 * zeta * w * self.dq[j])
                     .clamp(-self.p.limits.acc_max[j], self.p.limits.acc_max[j]);
                 self.dq[j] = (self.dq[j] + a * h).clamp(-self.p.limits.vel_max[j], self.p.limits.vel_max[j]);
                 self.q[j] = (self.q[j] + self.dq[j] * h).clamp(self.p.limits.pos_min[j], self.p.limits.pos_max[j]);
