@@ -27,6 +27,11 @@ pub enum OutcomeTask {
     PourGo = 3,
     /// Pouring: only read the balance and where the corn is. `q` is empty.
     Pour = 4,
+    /// The moving table target (`lwr-sim --world reach-target`): set the target's path —
+    /// `q` is the simulator's path, 5 values `x0, y0, x1, y1, move_s` (it validates them).
+    /// Its clock runs while the arm executes a movement ([`reblend_lwr::fri::MOVING_INT`]),
+    /// and meanwhile lwr-sim streams the target, seen through its camera, to reblendd.
+    ReachPath = 5,
 }
 
 /// The pouring world's state in an [`Outcome`] (NaN without a pouring world).
@@ -128,7 +133,12 @@ impl OutcomeRequest {
             2 => OutcomeTask::PourScene,
             3 => OutcomeTask::PourGo,
             4 => OutcomeTask::Pour,
-            t => return Err(format!("unknown outcome task {t} (0 pose, 1 reach, 2 pour-scene, 3 pour-go, 4 pour)")),
+            5 => OutcomeTask::ReachPath,
+            t => {
+                return Err(format!(
+                    "unknown outcome task {t} (0 pose, 1 reach, 2 pour-scene, 3 pour-go, 4 pour, 5 reach-path)"
+                ));
+            }
         };
         let n = self.q_dim as usize;
         if n > MAX_Q {

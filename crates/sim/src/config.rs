@@ -33,13 +33,33 @@ pub struct Raw {
     pub realtime: RawRealtime,
     /// `world`.
     pub world: RawWorld,
+    /// `camera`.
+    pub camera: RawCamera,
+}
+
+/// The `[camera]` table of `config/lwr-sim.toml`, as written (every key optional).
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RawCamera {
+    /// `camera.enabled`.
+    pub enabled: Option<bool>,
+    /// `camera.rate_hz`.
+    pub rate_hz: Option<f64>,
+    /// `camera.noise_mm`.
+    pub noise_mm: Option<f64>,
+    /// `camera.latency`.
+    pub latency: Option<String>,
+    /// `camera.drop_rate`.
+    pub drop_rate: Option<f64>,
+    /// `camera.seed`.
+    pub seed: Option<u64>,
 }
 
 /// The `[world]` table of `config/lwr-sim.toml`, as written (every key optional).
 #[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RawWorld {
-    /// `world.kind`: `"none"` or `"pour"`.
+    /// `world.kind`: `"none"`, `"pour"` or `"reach-target"`.
     pub kind: Option<String>,
     /// `world.pour_seed`.
     pub pour_seed: Option<u64>,
@@ -54,6 +74,8 @@ pub enum WorldKind {
     None,
     /// The pouring world of `crate::tasks::pour`.
     Pour,
+    /// The moving table target of `crate::tasks::reach_target`.
+    ReachTarget,
 }
 
 /// Parses a world name (`key` names the setting in errors).
@@ -61,7 +83,8 @@ pub fn world_kind(key: &str, v: &str) -> Result<WorldKind, String> {
     match v {
         "none" => Ok(WorldKind::None),
         "pour" => Ok(WorldKind::Pour),
-        other => Err(format!("{key} = {other:?}: expected \"none\" or \"pour\"")),
+        "reach-target" => Ok(WorldKind::ReachTarget),
+        other => Err(format!("{key} = {other:?}: expected \"none\", \"pour\" or \"reach-target\"")),
     }
 }
 
@@ -194,6 +217,9 @@ pub struct Config {
     /// In lockstep, how long the pouring world waits for reblendd to take each sample of
     /// cup B's position before the next measurement leaves (zero: it does not wait).
     pub lockstep_env_wait: std::time::Duration,
+    /// What the world's environment state goes to reblendd through (`None`: exactly, every
+    /// `tasks::pour::ENV_PERIOD`, as `camera.enabled = false` asks).
+    pub camera: Option<crate::camera::CameraSpec>,
 }
 
 /// Validates `raw`.
@@ -263,7 +289,9 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             "world.lockstep_env_wait = {lockstep_env_wait:?}: must be at most 1 s (reblendd's longest robot.timeout)"
         ));
     }
+    let camera = camera(&raw.camera, t)?;
     Ok(Config {
+        camera,
         lockstep_timeout,
         world,
         pour_seed,
@@ -329,6 +357,44 @@ pub fn check_fri_addresses(bind: SocketAddr, remote: SocketAddr) -> Result<(), S
         ));
     }
     Ok(())
+}
+
+/// The `[camera]` table at sample time `t`: `None` if disabled.
+fn camera(c: &RawCamera, t: Duration) -> Result<Option<crate::camera::CameraSpec>, String> {
+    let d = crate::camera::CameraSpec::DEFAULT;
+    let rate_hz = c.rate_hz.unwrap_or(d.rate_hz);
+    let max_rate = 1.0 / t.as_secs_f64();
+    if !(rate_hz.is_finite() && rate_hz >= 1.0 && rate_hz <= max_rate) {
+        return Err(format!(
+            "camera.rate_hz = {rate_hz}: must be from 1 Hz to one frame per sample time ({max_rate} Hz)"
+        ));
+    }
+    let noise_mm = c.noise_mm.unwrap_or(d.noise_m * 1e3);
+    if !(noise_mm.is_finite() && (0.0..=100.0).contains(&noise_mm)) {
+        return Err(format!("camera.noise_mm = {noise_mm}: must be in [0, 100] mm"));
+    }
+    let latency = match &c.latency {
+        Some(text) => parse_duration(text).map_err(|e| format!("camera.latency: {e}"))?.as_secs_f64(),
+        None => d.latency_s,
+    };
+    if latency > 1.0 || latency * rate_hz >= crate::camera::QUEUE as f64 {
+        return Err(format!(
+            "camera.latency = {latency} s: must be at most 1 s and hold fewer than {} frames in flight at camera.rate_hz",
+            crate::camera::QUEUE
+        ));
+    }
+    let drop_rate = c.drop_rate.unwrap_or(d.drop_rate);
+    if !(0.0..1.0).contains(&drop_rate) {
+        return Err(format!("camera.drop_rate = {drop_rate}: must be in [0, 1) (1 would send nothing)"));
+    }
+    let spec = crate::camera::CameraSpec {
+        rate_hz,
+        noise_m: noise_mm * 1e-3,
+        latency_s: latency,
+        drop_rate,
+        seed: c.seed.unwrap_or(d.seed),
+    };
+    Ok(c.enabled.unwrap_or(true).then_some(spec))
 }
 
 /// `fri.start_quality` and `fri.min_quality`.
@@ -446,6 +512,39 @@ mod tests {
         assert!(check_fri_addresses("127.0.0.1:5".parse().unwrap(), "127.0.0.1:5".parse().unwrap()).is_err());
         let Err(e) = from_toml("[joints]\nacceleration_deg_s2 = 5e-324\n") else { panic!("5e-324 was accepted") };
         assert!(e.contains("joints.acceleration_deg_s2") && e.contains("at least 1"), "{e}");
+    }
+
+    #[test]
+    fn the_camera_is_on_by_default_off_on_request_and_every_key_is_checked() {
+        use crate::camera::CameraSpec;
+        assert_eq!(from_toml("").unwrap().camera, Some(CameraSpec::DEFAULT));
+        assert_eq!(from_toml("[camera]\nenabled = false\n").unwrap().camera, None);
+        let c = from_toml("[camera]\nrate_hz = 10.0\nnoise_mm = 0.0\nlatency = \"150ms\"\ndrop_rate = 0.0\nseed = 9\n")
+            .unwrap()
+            .camera
+            .unwrap();
+        assert_eq!(c, CameraSpec { rate_hz: 10.0, noise_m: 0.0, latency_s: 0.15, drop_rate: 0.0, seed: 9 });
+        for (bad, key) in [
+            ("rate_hz = 0.5", "camera.rate_hz"),
+            ("rate_hz = 2000.0", "camera.rate_hz"),
+            ("rate_hz = nan", "camera.rate_hz"),
+            ("noise_mm = -1.0", "camera.noise_mm"),
+            ("noise_mm = inf", "camera.noise_mm"),
+            ("latency = \"2s\"", "camera.latency"),
+            ("latency = \"80\"", "camera.latency"),
+            ("drop_rate = 1.0", "camera.drop_rate"),
+            ("drop_rate = -0.1", "camera.drop_rate"),
+        ] {
+            let Err(e) = from_toml(&format!("[camera]\n{bad}\n")) else { panic!("{bad} was accepted") };
+            assert!(e.contains(key), "{bad}: {e}");
+        }
+        // Checked even when disabled: a typo is an error, not a surprise when enabled.
+        assert!(from_toml("[camera]\nenabled = false\nrate_hz = 0.0\n").is_err());
+        let Err(e) = from_toml("[camera]\nexposure = 1.0\n") else { panic!("an unknown key was accepted") };
+        assert!(e.contains("exposure"), "{e}");
+        assert_eq!(from_toml("[world]\nkind = \"reach-target\"\n").unwrap().world, WorldKind::ReachTarget);
+        let Err(e) = from_toml("[world]\nkind = \"reach\"\n") else { panic!("kind \"reach\" was accepted") };
+        assert!(e.contains("\"reach-target\""), "{e}");
     }
 
     /// Below its documented minimum, `fri.misses_to_mon` is an error, not quietly 2.

@@ -1,7 +1,7 @@
 //! What the lwr-sim process serves around the simulated arm: its end of the robot link
 //! ([`SimLink`], FRI-UDP or the blackboard), the outcome service ([`serve_outcomes`]), and
-//! the pouring world's host ([`PourHost`]: the world, its stream of cup B's position to
-//! reblendd, its traces).
+//! the worlds' hosts ([`WorldHost`]: the pouring world's [`PourHost`] — the world, its
+//! stream of cup B's position to reblendd, its traces — or the moving table target).
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::PathBuf;
@@ -59,20 +59,57 @@ pub fn open_outcomes(instance: &str) -> Option<(reblend_ipc::IoxNode, OutcomeSer
     }
 }
 
-/// Answers every pending outcome request with the pose measured now (and the pouring
-/// world's state, acting on it, if there is one).
+/// The world lwr-sim hosts around the arm (`world.kind`).
+pub enum WorldHost {
+    /// The pouring world.
+    Pour(PourHost),
+    /// The moving table target.
+    Target(crate::stream::TargetHost),
+}
+
+impl WorldHost {
+    /// One robot cycle of the world, the arm at `joints`, executing a movement if `moving`.
+    pub fn step(&mut self, dt: f64, joints: &[f64; 7], moving: bool) {
+        match self {
+            WorldHost::Pour(p) => p.step(dt, joints, moving),
+            WorldHost::Target(t) => t.step(dt, moving),
+        }
+    }
+
+    /// Its stream of the state to reblendd.
+    pub fn stream(&self) -> &crate::stream::EnvStream {
+        match self {
+            WorldHost::Pour(p) => &p.stream,
+            WorldHost::Target(t) => &t.stream,
+        }
+    }
+
+    /// See [`stream`](Self::stream).
+    pub fn stream_mut(&mut self) -> &mut crate::stream::EnvStream {
+        match self {
+            WorldHost::Pour(p) => &mut p.stream,
+            WorldHost::Target(t) => &mut t.stream,
+        }
+    }
+}
+
+/// Answers every pending outcome request with the pose measured now (and the world's
+/// state, acting on it, if there is one).
 pub fn serve_outcomes(
     server: &(reblend_ipc::IoxNode, OutcomeServer),
     joints: &[f64; 7],
     cycles: u64,
     sample_time: f64,
-    mut pour: Option<&mut PourHost>,
+    mut world: Option<&mut WorldHost>,
 ) {
     while let Ok(Some(active)) = server.1.receive() {
         let req = *active.payload();
-        let answer =
-            crate::outcome::answer(&req, joints, cycles, sample_time, pour.as_deref_mut().map(|p| &mut p.world));
-        if let Some(p) = pour.as_deref_mut()
+        let answer = match world.as_deref_mut() {
+            Some(WorldHost::Target(t)) => crate::outcome::answer_target(&req, joints, cycles, sample_time, t),
+            Some(WorldHost::Pour(p)) => crate::outcome::answer(&req, joints, cycles, sample_time, Some(&mut p.world)),
+            None => crate::outcome::answer(&req, joints, cycles, sample_time, None),
+        };
+        if let Some(WorldHost::Pour(p)) = world.as_deref_mut()
             && answer.code == reblend_ipc::ReplyCode::Ok as u32
         {
             p.answered(req.task);
@@ -88,22 +125,9 @@ pub fn serve_outcomes(
 pub struct PourHost {
     /// The world.
     pub world: crate::tasks::pour::World,
-    /// The instance whose env service gets cup B's position.
-    pub instance: String,
-    /// The env publisher, once reblendd is there.
-    pub env: Option<reblend_client::EnvPublisher>,
-    /// Keeps the publisher's node alive.
-    pub daemon: Option<reblend_client::Daemon>,
-    /// Env sends that failed.
-    pub env_errors: u64,
-    /// In lockstep: how long each sample waits for reblendd to take it (`world.lockstep_env_wait`).
-    pub env_wait: Option<std::time::Duration>,
-    /// reblendd's env-taken event, once connected (in lockstep).
-    pub taken: Option<reblend_ipc::TakenListener>,
-    /// Samples sent, and those reblendd did not take within `env_wait`.
-    pub env_sent: u64,
-    /// See `env_sent`.
-    pub env_late: u64,
+    /// The stream of `q = (m, x)` to reblendd: cup B's position `x` seen through the camera
+    /// (the amount `m` is told, not seen), or exact every 100 ms.
+    pub stream: crate::stream::EnvStream,
     /// Where each pour's trace goes (`--pour-trace`).
     pub trace_dir: Option<PathBuf>,
     /// The trace of the pour in progress (CSV).
@@ -115,25 +139,26 @@ pub struct PourHost {
 }
 
 impl PourHost {
-    /// A pouring world for `instance` whose k-th pour reads balance noise seeded `seed + k`.
-    pub fn new(instance: &str, seed: u64, trace_dir: Option<PathBuf>) -> Self {
+    /// A pouring world for `instance` whose k-th pour reads balance noise seeded `seed + k`,
+    /// cup B seen through `camera` (its k-th pour's frames drawn from the camera's seed + k)
+    /// or exact.
+    pub fn new(
+        instance: &str,
+        seed: u64,
+        trace_dir: Option<PathBuf>,
+        camera: Option<crate::camera::CameraSpec>,
+    ) -> Self {
         use crate::tasks::pour::{Scene, World};
         eprintln!(
-            "lwr-sim: pouring world: cup A {} kg of corn on the flange, cup B on its line, a balance under it",
-            crate::tasks::pour::INITIAL_MASS
+            "lwr-sim: pouring world: cup A {} kg of corn on the flange, cup B on its line, a balance under it; cup B's position {}",
+            crate::tasks::pour::INITIAL_MASS,
+            crate::stream::describe_camera(camera.as_ref())
         );
         let mut world = World::new(Scene::still(0.2, 1.1), seed);
         world.set_scene(Scene::still(0.2, 1.1));
         Self {
             world,
-            instance: instance.into(),
-            env: None,
-            daemon: None,
-            env_errors: 0,
-            env_wait: None,
-            taken: None,
-            env_sent: 0,
-            env_late: 0,
+            stream: crate::stream::EnvStream::new(instance, "pouring world: cup B's position", camera, &[false, true]),
             trace_dir,
             trace: String::new(),
             cycle: 0,
@@ -141,20 +166,20 @@ impl PourHost {
         }
     }
 
-    /// One robot cycle: the world moves on; every 100 ms of a running pour, cup B's
-    /// position goes to reblendd. A pour's clock starts at the first command of the
-    /// movement (`moving`: the command's [`reblend_lwr::fri::MOVING_INT`]), so the scene's
-    /// times are the movement's, as in the in-process pour, whatever the client's requests
-    /// between the go and the start took.
+    /// One robot cycle: the world moves on; while a pour runs, cup B's position goes to
+    /// reblendd (through the camera, at its rate; exact, every 100 ms). A pour's clock
+    /// starts at the first command of the movement (`moving`: the command's
+    /// [`reblend_lwr::fri::MOVING_INT`]), so the scene's times are the movement's, as in
+    /// the in-process pour, whatever the client's requests between the go and the start
+    /// took.
     pub fn step(&mut self, dt: f64, joints: &[f64; 7], moving: bool) {
         if !self.world.running() || (self.awaiting_motion && !moving) {
             return;
         }
         self.awaiting_motion = false;
         self.world.step(dt, joints);
-        let every = (crate::tasks::pour::ENV_PERIOD / dt).round().max(1.0) as u64;
-        if self.world.scene().stream && self.cycle.is_multiple_of(every) {
-            self.send_env();
+        if self.world.scene().stream {
+            self.stream.cycle(self.cycle, dt, self.world.time(), &self.world.q());
         }
         if self.trace_dir.is_some() && self.cycle.is_multiple_of((0.01 / dt).round().max(1.0) as u64) {
             let cup = crate::tasks::pour::cup_a_at(joints);
@@ -173,71 +198,13 @@ impl PourHost {
         self.cycle += 1;
     }
 
-    /// Sends cup B's position to reblendd (connecting first if need be).
-    pub fn send_env(&mut self) {
-        if self.env.is_none() {
-            match reblend_client::Daemon::connect(&self.instance).and_then(|d| {
-                let e = d.env_publisher()?;
-                Ok((d, e))
-            }) {
-                Ok((d, e)) => {
-                    if self.env_wait.is_some() {
-                        match d.env_taken() {
-                            Ok(t) => self.taken = Some(t),
-                            Err(e) => eprintln!(
-                                "lwr-sim: pouring world: reblendd announces no env-taken event ({e}): \
-                                 in lockstep cup B's position may reach it late"
-                            ),
-                        }
-                    }
-                    (self.daemon, self.env) = (Some(d), Some(e));
-                }
-                Err(e) => {
-                    if self.env_errors == 0 {
-                        eprintln!("lwr-sim: pouring world: cannot send cup B's position to reblendd: {e}");
-                    }
-                    self.env_errors += 1;
-                    return;
-                }
-            }
-        }
-        let q = self.world.q();
-        let Some(env) = &mut self.env else { return };
-        // In lockstep the next measurement waits until reblendd has the sample, so the tick
-        // it starts applies it; otherwise reblendd's env thread would take it a wake-up
-        // later, many lockstep ticks on a busy machine.
-        let sent = match (&self.taken, self.env_wait) {
-            (Some(t), Some(wait)) => env.send_taken(&q, t, wait).map(|taken| {
-                if !taken {
-                    if self.env_late < 10 {
-                        eprintln!(
-                            "lwr-sim: pouring world: pour {} at {:.1} s: reblendd took cup B's position no sooner than {wait:?}: it applies it late (counted)",
-                            self.world.pours(),
-                            self.world.time()
-                        );
-                    }
-                    self.env_late += 1;
-                }
-            }),
-            _ => env.send(&q),
-        };
-        match sent {
-            Ok(()) => self.env_sent += 1,
-            Err(e) => {
-                if self.env_errors == 0 {
-                    eprintln!("lwr-sim: pouring world: sending cup B's position: {e}");
-                }
-                self.env_errors += 1;
-            }
-        }
-    }
-
     /// After an accepted outcome request: a new scene pauses, go starts a pour (and its
     /// trace), a reading writes the trace.
     pub fn answered(&mut self, task: u32) {
         use reblend_ipc::OutcomeTask;
         if task == OutcomeTask::PourGo as u32 {
             self.cycle = 0;
+            self.stream.restart(self.world.pours());
             self.awaiting_motion = true;
             self.trace = String::from("t, cup_b_x, spout_x, tilt_deg, caught, spilled, balance\n");
         } else if task == OutcomeTask::Pour as u32

@@ -8,6 +8,9 @@
 //!   generated databases;
 //! - [`host`]: what the lwr-sim process serves around the arm (the link, the outcome
 //!   service, the pouring world's host);
+//! - [`camera`]: the seeded camera the worlds' environment state is seen through;
+//! - [`stream`]: the environment publisher (the state to reblendd, through the camera or
+//!   exact) and the moving table target's host;
 //! - [`outcome`]: the answers to outcome requests (`robot/outcome`): pose, reaching error,
 //!   the pouring world's readings.
 //!
@@ -15,7 +18,9 @@
 #![deny(missing_docs)]
 
 pub mod arm;
+pub mod camera;
 pub mod config;
 pub mod host;
 pub mod outcome;
+pub mod stream;
 pub mod tasks;

@@ -18,7 +18,7 @@ use reblend_rt::DeadlineTimer;
 use reblend_rt::timer::Wake;
 use reblend_sim::arm::FriRobot;
 use reblend_sim::config::{self as config, FaultWindow, LinkKind, Raw, link_kind};
-use reblend_sim::host::{PourHost, SimLink, open_board, open_outcomes, serve_outcomes};
+use reblend_sim::host::{PourHost, SimLink, WorldHost, open_board, open_outcomes, serve_outcomes};
 use reblend_stats::HistogramSet;
 use reblend_sys as sys;
 
@@ -67,11 +67,14 @@ struct Args {
     /// manifest.toml) into this directory and exit.
     #[arg(long)]
     write_pouring_demos: Option<PathBuf>,
-    /// The world around the robot, "none" or "pour" (overrides world.kind): cup A on the
-    /// flange, cup B on a line on the table with a balance under it (reblend_sim::tasks::pour),
-    /// driven through the outcome service; while a pour runs, lwr-sim sends cup B's position
-    /// to reblendd as the environment state q = (m, x) every 100 ms.
-    #[arg(long, value_parser = ["none", "pour"])]
+    /// The world around the robot, "none", "pour" or "reach-target" (overrides world.kind).
+    /// "pour": cup A on the flange, cup B on a line on the table with a balance under it
+    /// (reblend_sim::tasks::pour), driven through the outcome service; while a pour runs,
+    /// lwr-sim sends cup B's position to reblendd as the environment state q = (m, x),
+    /// seen through its camera ([camera]). "reach-target": a table target moving on the
+    /// path a client sets through the outcome service, streamed to reblendd the same way
+    /// while the arm moves (reblend_sim::tasks::reach_target).
+    #[arg(long, value_parser = ["none", "pour", "reach-target"])]
     world: Option<String>,
     /// With --world pour: write each pour's trace (every 10 ms: time, cup B's x, the
     /// spout's x, tilt, caught, spilled, balance) into this directory as `pour-N.csv`, when
@@ -112,13 +115,20 @@ fn run(args: Args) -> Result<()> {
     install_handler(libc::SIGUSR2, on_sigusr2);
     let link = open_link(&cfg, &args.instance, &stop)?;
     let outcomes = open_outcomes(&args.instance);
-    let mut pour = (cfg.world == config::WorldKind::Pour)
-        .then(|| PourHost::new(&args.instance, cfg.pour_seed, args.pour_trace.clone()));
-    if let Some(p) = &mut pour
+    let mut world = match cfg.world {
+        config::WorldKind::None => None,
+        config::WorldKind::Pour => {
+            Some(WorldHost::Pour(PourHost::new(&args.instance, cfg.pour_seed, args.pour_trace.clone(), cfg.camera)))
+        }
+        config::WorldKind::ReachTarget => {
+            Some(WorldHost::Target(reblend_sim::stream::TargetHost::new(&args.instance, cfg.camera)))
+        }
+    };
+    if let Some(w) = &mut world
         && cfg.lockstep.is_some()
         && !cfg.lockstep_env_wait.is_zero()
     {
-        p.env_wait = Some(cfg.lockstep_env_wait);
+        w.stream_mut().env_wait = Some(cfg.lockstep_env_wait);
     }
     if let Some(dir) = &args.pour_trace {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -138,7 +148,7 @@ fn run(args: Args) -> Result<()> {
         }
     );
     let end_cycles = args.seconds.map(|s| (s / cfg.params.sample_time).round() as u64);
-    let mut sim = Sim::new(&cfg, link, outcomes, pour);
+    let mut sim = Sim::new(&cfg, link, outcomes, world);
     let started = std::time::Instant::now();
     while !stop.load(Ordering::SeqCst) && end_cycles.is_none_or(|n| sim.cycles < n) {
         sim.cycle();
@@ -213,7 +223,7 @@ struct Sim<'a> {
     cfg: &'a config::Config,
     link: SimLink,
     outcomes: Option<(reblend_ipc::IoxNode, reblend_sim::host::OutcomeServer)>,
-    pour: Option<PourHost>,
+    world: Option<WorldHost>,
     period_ns: u64,
     robot: FriRobot,
     timer: DeadlineTimer,
@@ -248,14 +258,14 @@ impl<'a> Sim<'a> {
         cfg: &'a config::Config,
         link: SimLink,
         outcomes: Option<(reblend_ipc::IoxNode, reblend_sim::host::OutcomeServer)>,
-        pour: Option<PourHost>,
+        world: Option<WorldHost>,
     ) -> Self {
         let period_ns = (cfg.params.sample_time * 1e9).round() as u64;
         Self {
             cfg,
             link,
             outcomes,
-            pour,
+            world,
             period_ns,
             robot: FriRobot::new(cfg.params.clone()),
             timer: DeadlineTimer::new(period_ns),
@@ -305,7 +315,7 @@ impl<'a> Sim<'a> {
             eprintln!("lwr-sim: cycle {}: injected faults {}", self.cycles, if self.faults_on { "on" } else { "off" });
         }
         let mut msr = self.robot.cycle(self.answer.as_ref().map(|(c, l)| (c, *l)));
-        if let Some(p) = &mut self.pour {
+        if let Some(p) = &mut self.world {
             let moving = self.answer.as_ref().is_some_and(|(c, _)| c.krl.int[reblend_lwr::fri::MOVING_INT] == 1);
             p.step(cfg.params.sample_time, self.robot.joints(), moving);
         }
@@ -317,7 +327,7 @@ impl<'a> Sim<'a> {
         self.cycles += 1;
         self.answer = None;
         if let Some(server) = &self.outcomes {
-            serve_outcomes(server, self.robot.joints(), self.cycles, cfg.params.sample_time, self.pour.as_mut());
+            serve_outcomes(server, self.robot.joints(), self.cycles, cfg.params.sample_time, self.world.as_mut());
         }
         // Collect the answer for one sample time after the measurement actually left
         // (ppoll: nanosecond timeouts; SO_RCVTIMEO would round up to the kernel tick).
@@ -465,16 +475,10 @@ impl<'a> Sim<'a> {
             robot.rejected.total(),
             robot.state()
         );
-        // The pouring world's stream: samples sent, and those reblendd took late (lockstep).
-        let stream = match &self.pour {
+        // The world's stream: samples sent, and those reblendd took late (lockstep).
+        let stream = match self.world.as_ref().map(WorldHost::stream) {
             Some(p) => {
-                eprintln!(
-                    "lwr-sim: pouring world: {} samples of cup B's position sent, {} not taken within {:?}, {} send errors",
-                    p.env_sent,
-                    p.env_late,
-                    p.env_wait.unwrap_or_default(),
-                    p.env_errors
-                );
+                eprintln!("lwr-sim: {}", p.describe());
                 format!(" env_sent {} env_late {}", p.env_sent, p.env_late)
             }
             None => String::new(),

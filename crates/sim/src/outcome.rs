@@ -51,6 +51,10 @@ pub fn answer(
             o.target = t.to_array();
             o.error_m = (pose.translation - t).length();
         }
+        Ok((OutcomeTask::ReachPath, _)) => {
+            o.code = ReplyCode::BadRequest as u32;
+            o.message = Text::new("this robot has no moving target (start lwr-sim with --world reach-target)");
+        }
         Ok((task, q)) => match world {
             None => {
                 o.code = ReplyCode::BadRequest as u32;
@@ -82,6 +86,36 @@ pub fn answer(
                 };
             }
         },
+    }
+    o
+}
+
+/// [`answer`] for a robot with the moving table target (`--world reach-target`): a
+/// [`OutcomeTask::ReachPath`] request sets the target's path (validated first; a refused
+/// one changes nothing) and its answer holds the path's start as `target`; every other
+/// request is answered as [`answer`] does without a pouring world.
+pub fn answer_target(
+    req: &OutcomeRequest,
+    joints: &[f64; 7],
+    cycles: u64,
+    sample_time: f64,
+    host: &mut crate::stream::TargetHost,
+) -> Outcome {
+    let path = match req.decode() {
+        Ok((OutcomeTask::ReachPath, q)) => crate::tasks::reach_target::TargetPath::decode(q),
+        _ => return answer(req, joints, cycles, sample_time, None),
+    };
+    let pose = OutcomeRequest::new(OutcomeTask::Pose, &[]);
+    let mut o = answer(&pose, joints, cycles, sample_time, None);
+    match path {
+        Ok(p) => {
+            host.set_path(p);
+            o.target = crate::tasks::reach::target(&p.from).to_array();
+        }
+        Err(e) => {
+            o.code = ReplyCode::BadRequest as u32;
+            o.message = Text::new(&e);
+        }
     }
     o
 }
@@ -154,6 +188,36 @@ mod tests {
         let o = answer(&req(OutcomeTask::Pour, &[]), &home, 1, 1e-3, Some(&mut w));
         assert!((o.pour.time_s - 3.0).abs() < 1e-9 && (o.pour.cup_b_x - 0.95).abs() < 1e-9, "{:?}", o.pour);
         assert_eq!(o.pour.left, INITIAL_MASS, "the start pose holds cup A upright");
+    }
+
+    #[test]
+    fn a_target_path_is_set_only_on_a_robot_with_the_moving_target_and_only_if_valid() {
+        use crate::stream::TargetHost;
+        use crate::tasks::reach_target::TargetPath;
+        let home = reblend_lwr::HOME_DEG.map(f64::to_radians);
+        let path = TargetPath { from: [0.7, 0.55], to: [0.9, 0.65], move_s: 5.0 };
+        let req = OutcomeRequest::new(OutcomeTask::ReachPath, &path.encode());
+        let o = answer(&req, &home, 1, 1e-3, None);
+        assert_eq!(o.code, ReplyCode::BadRequest as u32);
+        assert!(o.message.get().unwrap().contains("--world reach-target"));
+        let mut host = TargetHost::new("unit", None);
+        let bad = OutcomeRequest::new(OutcomeTask::ReachPath, &[0.7, 0.55, 1.5, 0.65, 5.0]);
+        let o = answer_target(&bad, &home, 1, 1e-3, &mut host);
+        assert!(o.code == ReplyCode::BadRequest as u32 && o.message.get().unwrap().contains("x1 = 1.5"));
+        assert!(!host.world.armed(), "a refused path changes nothing");
+        let o = answer_target(&req, &home, 1, 1e-3, &mut host);
+        assert_eq!(o.code, ReplyCode::Ok as u32);
+        assert_eq!(o.target, crate::tasks::reach::target(&[0.7, 0.55]).to_array());
+        assert_eq!((host.world.path(), host.world.armed()), (&path, true));
+        // The clock stands until the arm moves, then runs; a reaching outcome still scores.
+        host.step(1e-3, false);
+        assert_eq!(host.world.time(), 0.0);
+        for _ in 0..100 {
+            host.step(1e-3, true);
+        }
+        assert!((host.world.time() - 0.1).abs() < 1e-9);
+        let reach = answer_target(&OutcomeRequest::new(OutcomeTask::Reach, &[0.8, 0.6]), &home, 1, 1e-3, &mut host);
+        assert!(reach.code == ReplyCode::Ok as u32 && reach.error_m.is_finite());
     }
 
     /// A go may carry the pour's number: the balance's noise is drawn from it, so a pour

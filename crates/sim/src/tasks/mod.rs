@@ -4,6 +4,7 @@
 //! - [`obstacle`]: the synthetic task of Sec. VI-A (eq. 14);
 //! - [`pour`]: pouring corn into a moving cup (Sec. VI-C), the world lwr-sim simulates;
 //! - [`reach`]: reaching table positions with the LWR 4+ (Sec. VI-B);
+//! - [`reach_target`]: the moving table target of lwr-sim's `reach-target` world;
 //! - [`reach_standin`]: an analytic 7-DoF fixture for tests and the loopback demo;
 //! - [`generated`]: databases of any size, for benchmarks.
 
@@ -12,6 +13,7 @@ pub mod obstacle;
 pub mod pour;
 pub mod reach;
 pub mod reach_standin;
+pub mod reach_target;
 
 /// Writes a 7-joint trajectory as a demonstration CSV (`t, a1, a2, e1, a3, a4, a5, a6`, the
 /// LWR's joint names, in rad) to `path`: the files of config/reach/ and config/pour/.
