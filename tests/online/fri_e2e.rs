@@ -997,7 +997,8 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
         // applied a tick late pours differently. Longer than this daemon's robot.timeout
         // (50 ms): a sample not taken that long faults the link, and the pour is executed
         // again under its number.
-        "[world]\nlockstep_env_wait = \"200ms\"\n",
+        // Cup B's position exact (no camera): what the in-process pour is sent.
+        "[world]\nlockstep_env_wait = \"200ms\"\n[camera]\nenabled = false\n",
         &["--world", "pour", "--pour-seed", "1"],
     );
     let base: Vec<String> = [

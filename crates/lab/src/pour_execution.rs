@@ -125,7 +125,9 @@ pub(crate) fn start_robot(a: &PourSettings, model: &Model, alpha_s: f64) -> Resu
     model.save(&model_path)?;
     let trace_dir = work.join("traces");
     let instance = format!("reproduce-pour-{}", std::process::id());
-    let session = RobotSession::start_with(
+    // Cup B's position exact, every 100 ms (no camera): what the in-process twin is sent,
+    // so the executed pours read what it predicts.
+    let session = RobotSession::start_configured(
         &work.join("session"),
         &instance,
         &model_path,
@@ -138,6 +140,7 @@ pub(crate) fn start_robot(a: &PourSettings, model: &Model, alpha_s: f64) -> Resu
             "--pour-trace".into(),
             trace_dir.display().to_string(),
         ],
+        &|c| c.camera.enabled = Some(false),
     )?;
     // Ctrl-C from here on stops the arm at the next poll and ends the experiment; the
     // session (dropped) then stops reblendd and lwr-sim and keeps their logs. Without the

@@ -35,6 +35,19 @@ impl RobotSession {
 
     /// As [`start`](Self::start), with more arguments for lwr-sim (its world, say).
     pub fn start_with(dir: &Path, instance: &str, model: &Path, link: LinkKind, sim_args: &[String]) -> Result<Self> {
+        Self::start_configured(dir, instance, model, link, sim_args, &|_| {})
+    }
+
+    /// As [`start_with`](Self::start_with), lwr-sim's configuration changed by `tune` (its
+    /// camera, say) after the session's own settings.
+    pub fn start_configured(
+        dir: &Path,
+        instance: &str,
+        model: &Path,
+        link: LinkKind,
+        sim_args: &[String],
+        tune: &dyn Fn(&mut reblend_sim::config::Raw),
+    ) -> Result<Self> {
         reblend_ipc::check_instance(instance).map_err(|e| anyhow::anyhow!("instance: {e}"))?;
         reblend_cli::online::refuse_if_served(instance)?;
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -53,6 +66,7 @@ impl RobotSession {
         // Each sample of cup B's position is in reblendd's hands before the next
         // measurement, however slow the minute (half its robot.timeout).
         sim_cfg.world.lockstep_env_wait = Some("500ms".into());
+        tune(&mut sim_cfg);
         configs::write(&dir.join("lwr-sim.toml"), &sim_cfg.to_toml())?;
         let mut daemon = spawn_logged(
             Command::new(&daemon_bin)
