@@ -71,7 +71,7 @@ struct Args {
     /// "pour": cup A on the flange, cup B on a line on the table with a balance under it
     /// (reblend_sim::tasks::pour), driven through the outcome service; while a pour runs,
     /// lwr-sim sends cup B's position to reblendd as the environment state q = (m, x),
-    /// seen through its camera ([camera]). "reach-target": a table target moving on the
+    /// seen through its camera (the `[camera]` table). "reach-target": a table target moving on the
     /// path a client sets through the outcome service, streamed to reblendd the same way
     /// while the arm moves (reblend_sim::tasks::reach_target).
     #[arg(long, value_parser = ["none", "pour", "reach-target"])]
