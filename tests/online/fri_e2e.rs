@@ -17,7 +17,7 @@ use reblend_maths::model::Model;
 
 /// One robot at a time: six simulators and daemons at SCHED_FIFO on two cores would test
 /// the machine's scheduler, not the protocol. Each test holds this for its whole run.
-fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+pub(crate) fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }

@@ -5,6 +5,7 @@
 mod util;
 
 mod bench;
+mod camera;
 mod cli;
 mod clients_hardening;
 mod daemon;

@@ -13,7 +13,7 @@ pub const VERBS: [&str; 7] = ["reproduce", "bench", "demo", "fit", "blend", "lea
 /// The help text's last paragraph: the research verbs.
 pub const AFTER_HELP: &str =
     "Research commands (run by the reblend-lab binary beside this one; `reblend <verb> --help`):
-  reproduce  reproduce an experiment of the paper (synthetic, reaching, pouring)
+  reproduce  reproduce an experiment (synthetic, reaching, pouring) or the camera trial
   bench      the latency harness: reblendd, lwr-sim and a client against cyclictest's floor
   demo       run the whole system once: reblendd driving lwr-sim, a moving target
   fit        fit a model (DMPs + metric) from a built-in task or demonstrations

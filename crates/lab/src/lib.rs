@@ -6,6 +6,8 @@
 pub mod args;
 pub mod bench;
 pub mod blend_cmd;
+pub mod camera_report;
+pub mod camera_trial;
 pub mod configs;
 pub mod demo;
 pub mod fit_cmd;

@@ -28,6 +28,9 @@ pub enum Experiment {
     Reaching,
     /// Sec. VI-C: pouring into a moving cup, executed on lwr-sim's pouring world through reblendd.
     Pouring,
+    /// Issue 36: the reaching model executed on lwr-sim's moving table target, seen through
+    /// its camera noise-free and with the default noise, latency and drops.
+    Camera,
 }
 
 /// Arguments of `reblend reproduce`.
@@ -60,23 +63,28 @@ pub struct ReproduceArgs {
     /// [default: 8].
     #[arg(long)]
     max_learning_states: Option<usize>,
+    /// Seeded target paths, each executed through both cameras (camera only) [default: 10].
+    #[arg(long)]
+    paths: Option<usize>,
 }
 
 impl ReproduceArgs {
     /// The options given that `experiment` does not use (each is ignored there otherwise).
     fn not_applying(&self) -> Vec<&'static str> {
         let given = [
-            ("--seeds", self.seeds.is_some(), [true, false, false]),
-            ("--held-out", self.held_out.is_some(), [false, true, true]),
-            ("--updates", self.updates.is_some(), [false, true, true]),
-            ("--validation", self.validation.is_some(), [false, false, true]),
-            ("--link", self.link.is_some(), [false, true, true]),
-            ("--max-learning-states", self.max_learning_states.is_some(), [false, true, false]),
+            ("--seeds", self.seeds.is_some(), [true, false, false, false]),
+            ("--held-out", self.held_out.is_some(), [false, true, true, false]),
+            ("--updates", self.updates.is_some(), [false, true, true, false]),
+            ("--validation", self.validation.is_some(), [false, false, true, false]),
+            ("--link", self.link.is_some(), [false, true, true, true]),
+            ("--max-learning-states", self.max_learning_states.is_some(), [false, true, false, false]),
+            ("--paths", self.paths.is_some(), [false, false, false, true]),
         ];
         let k = match self.experiment {
             Experiment::Synthetic => 0,
             Experiment::Reaching => 1,
             Experiment::Pouring => 2,
+            Experiment::Camera => 3,
         };
         given.iter().filter(|(_, set, applies)| *set && !applies[k]).map(|(name, ..)| *name).collect()
     }
@@ -203,6 +211,13 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             held_out: a.held_out.unwrap_or(20),
             updates: a.updates.unwrap_or(20),
             validation: a.validation.unwrap_or(60),
+            link,
+        });
+    }
+    if a.experiment == Experiment::Camera {
+        return crate::camera_trial::run(crate::camera_trial::CameraSettings {
+            out_dir: a.out_dir,
+            paths: a.paths.unwrap_or(10),
             link,
         });
     }
