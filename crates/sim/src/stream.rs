@@ -223,3 +223,36 @@ impl TargetHost {
         self.cycle += 1;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::host::PourHost;
+    use crate::tasks::pour::{Scene, start_pose};
+
+    /// A pour of `seconds` on a world whose stream goes nowhere (no reblendd on the
+    /// instance): every send is one failed connection, so the errors count the sends.
+    fn sends(camera: Option<CameraSpec>, seconds: f64) -> u64 {
+        let instance = format!("camera-unit-{}-{}", std::process::id(), camera.is_some());
+        let mut host = PourHost::new(&instance, 1, None, camera);
+        host.world.set_scene(Scene::moving(0.2, 0.9, 1.3, 0.0, 0.1));
+        host.world.go();
+        host.answered(reblend_ipc::OutcomeTask::PourGo as u32);
+        let joints = start_pose().unwrap();
+        host.step(1e-3, &joints, false);
+        assert_eq!((host.world.time(), host.stream.env_errors), (0.0, 0), "the clock waits for the movement");
+        for _ in 0..(seconds * 1000.0).round() as u64 {
+            host.step(1e-3, &joints, true);
+        }
+        assert_eq!(host.stream.env_sent, 0);
+        host.stream.env_errors
+    }
+
+    #[test]
+    fn the_pouring_world_streams_at_the_cameras_rate_and_exactly_every_100_ms_without_it() {
+        assert_eq!(sends(None, 2.0), 20);
+        let camera = CameraSpec { rate_hz: 25.0, latency_s: 0.1, drop_rate: 0.0, ..CameraSpec::DEFAULT };
+        // 50 frames captured in 2 s, the last 0.1 s of them still in flight.
+        assert_eq!(sends(Some(camera), 2.0), 48);
+    }
+}
