@@ -17,7 +17,7 @@ use reblend_maths::model::Model;
 
 /// One robot at a time: six simulators and daemons at SCHED_FIFO on two cores would test
 /// the machine's scheduler, not the protocol. Each test holds this for its whole run.
-fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+pub(crate) fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -997,7 +997,8 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
         // applied a tick late pours differently. Longer than this daemon's robot.timeout
         // (50 ms): a sample not taken that long faults the link, and the pour is executed
         // again under its number.
-        "[world]\nlockstep_env_wait = \"200ms\"\n",
+        // Cup B's position exact (no camera): what the in-process pour is sent.
+        "[world]\nlockstep_env_wait = \"200ms\"\n[camera]\nenabled = false\n",
         &["--world", "pour", "--pour-seed", "1"],
     );
     let base: Vec<String> = [
