@@ -94,6 +94,8 @@ pub struct FriRobot {
     last_delta: [f64; 7],
     time: f64,
     rng: Rng,
+    /// The drives are powered (see [`FriRobot::set_drives`]).
+    drives_on: bool,
     /// Why the robot last left CMD.
     pub mon_reason: MonReason,
     /// The last limit violation: (joint, commanded step \[rad\], allowed step \[rad\]).
@@ -128,6 +130,7 @@ impl FriRobot {
             last_delta: [0.0; 7],
             time: 0.0,
             rng,
+            drives_on: true,
             mon_reason: MonReason::None,
             limit_detail: None,
             rejected: fri::RejectCounts::default(),
@@ -152,6 +155,30 @@ impl FriRobot {
     /// The joint command in force \[rad\].
     pub fn command(&self) -> &[f64; 7] {
         &self.q_cmd
+    }
+
+    /// Switches the drives off or on (injected: `crate::drives`). Off, the brakes hold the
+    /// joints where they are (frozen at once, velocity zero), the measurement says
+    /// `power = 0`, and commands are neither executed nor checked against the limits; the
+    /// FRI state stays as it was (CMD stays CMD, as on a KRC) and the KRL command
+    /// (`cmdJntPos + cmdJntPosFriOffset`) reports the held pose, which the remote mirrors.
+    /// On again, the command in force is the held pose: the next command is checked
+    /// against it, so one far from it trips the step limit ([`MonReason::Limits`]).
+    pub fn set_drives(&mut self, on: bool) {
+        if !on && self.drives_on {
+            self.q_cmd = self.q;
+            if self.state != FriState::Cmd {
+                self.q_krl = self.q;
+            }
+            self.dq = [0.0; 7];
+            self.last_delta = [0.0; 7];
+        }
+        self.drives_on = on;
+    }
+
+    /// The drives are powered.
+    pub fn drives_on(&self) -> bool {
+        self.drives_on
     }
 
     /// Sequence number of the last measurement sent.
@@ -221,7 +248,7 @@ impl FriRobot {
                     self.miss_run = 0;
                     self.refl = cmd.header.send_seq;
                     self.request = cmd.krl.int[0];
-                    if self.state == FriState::Cmd {
+                    if self.state == FriState::Cmd && self.drives_on {
                         let mut ok = true;
                         for j in 0..7 {
                             let v = f64::from(cmd.jnt_pos[j]);
@@ -276,7 +303,9 @@ impl FriRobot {
             FriState::Cmd if self.quality < self.p.min_quality => self.enter_mon(MonReason::Quality),
             _ => {}
         }
-        self.step_joints(t);
+        if self.drives_on {
+            self.step_joints(t);
+        }
         self.time += t;
         self.measurement(stats)
     }
@@ -302,7 +331,7 @@ impl FriRobot {
         m.timestamp = self.time as f32;
         m.desired_msr_sample_time = self.p.sample_time as f32;
         m.desired_cmd_sample_time = self.p.sample_time as f32;
-        m.power = 0x7F;
+        m.power = if self.drives_on { 0x7F } else { 0 };
         m.control = fri::Control::Position as u16;
         m.krl.int[0] = self.request;
         let noise = self.p.noise_std;

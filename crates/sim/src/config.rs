@@ -129,6 +129,12 @@ pub struct RawFaults {
     pub extra_latency: Option<String>,
     /// `faults.when`.
     pub when: Option<String>,
+    /// `faults.drives_off_at`.
+    pub drives_off_at: Option<String>,
+    /// `faults.drives_off_for`.
+    pub drives_off_for: Option<String>,
+    /// `faults.drives_off_from`: `"open"`, `"cmd"` or `"moving"`.
+    pub drives_off_from: Option<String>,
 }
 
 /// The `[stats]` table of `config/lwr-sim.toml`, as written (every key optional).
@@ -173,6 +179,8 @@ pub struct Config {
     pub extra_latency: f64,
     /// When the injected faults apply.
     pub fault_window: FaultWindow,
+    /// Injected: the drives off once, for a while (`None`: always on).
+    pub drives_off: Option<crate::drives::DrivesWindow>,
     /// Directory of the `.hgrm` files (`None`: none written).
     pub stats_dir: Option<PathBuf>,
     /// SCHED_FIFO priority (`None`: SCHED_OTHER).
@@ -248,6 +256,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
         }
     }
     let (lockstep_timeout, lockstep) = pacing(&raw.fri)?;
+    let drives_off = drives_window(&raw.faults, t.as_secs_f64())?;
     let misses_to_mon = raw.fri.misses_to_mon.unwrap_or(3);
     if misses_to_mon < 2 {
         return Err(format!(
@@ -288,6 +297,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
         drop_rate,
         extra_latency: extra_latency.as_secs_f64(),
         fault_window,
+        drives_off,
         spin_ns: {
             let d = parse_duration(raw.realtime.spin.as_deref().unwrap_or("0us"))
                 .map_err(|e| format!("realtime.spin: {e}"))?;
@@ -351,6 +361,38 @@ fn qualities(fri: &RawFri) -> Result<(Quality, Quality), String> {
         }
     };
     Ok((start_quality, min_quality))
+}
+
+/// `faults.drives_off_at`, `faults.drives_off_for` and `faults.drives_off_from`: both
+/// durations or neither, the window at least one sample time `t` \[s\] long, each at most
+/// an hour.
+fn drives_window(f: &RawFaults, t: f64) -> Result<Option<crate::drives::DrivesWindow>, String> {
+    let from =
+        crate::drives::DrivesFrom::parse("faults.drives_off_from", f.drives_off_from.as_deref().unwrap_or("moving"))?;
+    let dur = |key: &str, v: &str| -> Result<f64, String> {
+        let d = parse_duration(v).map_err(|e| format!("{key}: {e}"))?.as_secs_f64();
+        if d > 3600.0 {
+            return Err(format!("{key} = {v:?}: must be at most 1 hour"));
+        }
+        Ok(d)
+    };
+    match (f.drives_off_at.as_deref(), f.drives_off_for.as_deref()) {
+        (None, None) if f.drives_off_from.is_some() => {
+            Err("faults.drives_off_from needs faults.drives_off_at and faults.drives_off_for".into())
+        }
+        (None, None) => Ok(None),
+        (Some(_), None) => {
+            Err("faults.drives_off_at needs faults.drives_off_for (how long the drives stay off)".into())
+        }
+        (None, Some(_)) => Err("faults.drives_off_for needs faults.drives_off_at (when the drives go off)".into()),
+        (Some(at), Some(len)) => {
+            let (at, duration) = (dur("faults.drives_off_at", at)?, dur("faults.drives_off_for", len)?);
+            if duration < t {
+                return Err(format!("faults.drives_off_for = {len:?}: must be at least one sample time"));
+            }
+            Ok(Some(crate::drives::DrivesWindow { from, at, duration }))
+        }
+    }
 }
 
 /// `fri.lockstep_timeout` and `fri.pacing`: the timeout, and the lockstep's if the pacing is
@@ -446,6 +488,33 @@ mod tests {
         assert!(check_fri_addresses("127.0.0.1:5".parse().unwrap(), "127.0.0.1:5".parse().unwrap()).is_err());
         let Err(e) = from_toml("[joints]\nacceleration_deg_s2 = 5e-324\n") else { panic!("5e-324 was accepted") };
         assert!(e.contains("joints.acceleration_deg_s2") && e.contains("at least 1"), "{e}");
+    }
+
+    /// The drives-off window: both keys or neither, a known trigger, one sample time at least.
+    #[test]
+    fn the_drives_off_window_needs_both_keys_a_known_trigger_and_a_length() {
+        use crate::drives::{DrivesFrom, DrivesWindow};
+        assert_eq!(from_toml("").unwrap().drives_off, None);
+        let c = from_toml("[faults]\ndrives_off_at = \"500ms\"\ndrives_off_for = \"1s\"\n").unwrap();
+        assert_eq!(c.drives_off, Some(DrivesWindow { from: DrivesFrom::Moving, at: 0.5, duration: 1.0 }));
+        let c = from_toml("[faults]\ndrives_off_at = \"0s\"\ndrives_off_for = \"1ms\"\ndrives_off_from = \"open\"\n");
+        assert_eq!(c.unwrap().drives_off.unwrap().from, DrivesFrom::Open);
+        for (bad, key) in [
+            ("drives_off_at = \"1s\"\n", "faults.drives_off_at"),
+            ("drives_off_for = \"1s\"\n", "faults.drives_off_for"),
+            ("drives_off_from = \"cmd\"\n", "faults.drives_off_from"),
+            ("drives_off_at = \"1s\"\ndrives_off_for = \"0s\"\n", "faults.drives_off_for"),
+            ("drives_off_at = \"1s\"\ndrives_off_for = \"2h\"\n", "faults.drives_off_for"),
+            ("drives_off_at = \"5000s\"\ndrives_off_for = \"1s\"\n", "faults.drives_off_at"),
+            (
+                "drives_off_at = \"1s\"\ndrives_off_for = \"1s\"\ndrives_off_from = \"start\"\n",
+                "faults.drives_off_from",
+            ),
+            ("drives_off = true\n", "drives_off"),
+        ] {
+            let Err(e) = from_toml(&format!("[faults]\n{bad}")) else { panic!("{bad} was accepted") };
+            assert!(e.contains(key), "{bad}: {e}");
+        }
     }
 
     /// Below its documented minimum, `fri.misses_to_mon` is an error, not quietly 2.

@@ -4,6 +4,7 @@
 //!
 //! - [`arm`]: the simulated LWR 4+ behind FRI 1.x, with the KRL side of a real KRC;
 //! - [`config`]: lwr-sim's typed configuration (`config/lwr-sim.toml`);
+//! - [`drives`]: the injected drives-off window and what the remote answers during it;
 //! - [`tasks`]: the task worlds (the synthetic obstacle task, reaching, pouring) and
 //!   generated databases;
 //! - [`host`]: what the lwr-sim process serves around the arm (the link, the outcome
@@ -16,6 +17,7 @@
 
 pub mod arm;
 pub mod config;
+pub mod drives;
 pub mod host;
 pub mod outcome;
 pub mod tasks;

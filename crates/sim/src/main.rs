@@ -241,6 +241,8 @@ struct Sim<'a> {
     /// check).
     mon_pose: Option<[f64; 7]>,
     moved_after_mon: f64,
+    /// The injected drives-off window (`faults.drives_off_*`) and the answers during it.
+    drives: reblend_sim::drives::DrivesFault,
 }
 
 impl<'a> Sim<'a> {
@@ -278,6 +280,7 @@ impl<'a> Sim<'a> {
             dropped: 0,
             mon_pose: None,
             moved_after_mon: 0.0,
+            drives: reblend_sim::drives::DrivesFault::new(cfg.drives_off, cfg.params.sample_time),
         }
     }
 
@@ -304,7 +307,11 @@ impl<'a> Sim<'a> {
             self.faults_on = !self.faults_on;
             eprintln!("lwr-sim: cycle {}: injected faults {}", self.cycles, if self.faults_on { "on" } else { "off" });
         }
+        if let Some(on) = self.drives.before_cycle(self.answer.as_ref().map(|(c, _)| c), &mut self.robot) {
+            eprintln!("lwr-sim: cycle {}: drives {} (injected)", self.cycles, if on { "on" } else { "off" });
+        }
         let mut msr = self.robot.cycle(self.answer.as_ref().map(|(c, l)| (c, *l)));
+        self.drives.after_cycle(&msr);
         if let Some(p) = &mut self.pour {
             let moving = self.answer.as_ref().is_some_and(|(c, _)| c.krl.int[reblend_lwr::fri::MOVING_INT] == 1);
             p.step(cfg.params.sample_time, self.robot.joints(), moving);
@@ -479,6 +486,7 @@ impl<'a> Sim<'a> {
             }
             None => String::new(),
         };
+        let stream = stream + &self.drives.summary();
         println!(
             "answer_rate {rate:.6} cycles {cycles} answers {answers} dropped {} rejected {} state {:?} reason {:?} moved_after_mon_rad {:.6} max_cmd_step_rad {:.6} sim_s {sim_s:.6} wall_s {wall_s:.6}{stream} joints {}",
             self.dropped,
