@@ -90,6 +90,7 @@ class FaultCode(enum.IntEnum):
     NOT_COMMANDING = 4
     NON_FINITE_BLEND = 5
     BLEND_STEP = 6
+    DRIVES_OFF = 7
 
 
 REJECT_REASONS = {
@@ -110,6 +111,7 @@ FAULT_CODES = {
     4: "the robot left command mode while moving",
     5: "the blend produced a non-finite value",
     6: "the blend refused to step",
+    7: "the robot's drives went off while moving (FRI power = 0)",
 }
 
 

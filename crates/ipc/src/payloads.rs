@@ -167,6 +167,8 @@ pub enum FaultCode {
     NonFiniteBlend = 5,
     /// The blend refused to step (a bad time step or output buffer: a bug).
     BlendStep = 6,
+    /// The robot's drives were switched off (FRI `power` = 0) while the arm was moving.
+    DrivesOff = 7,
 }
 
 impl FaultCode {
@@ -180,6 +182,7 @@ impl FaultCode {
             4 => Self::NotCommanding,
             5 => Self::NonFiniteBlend,
             6 => Self::BlendStep,
+            7 => Self::DrivesOff,
             _ => return None,
         })
     }
@@ -194,6 +197,7 @@ impl FaultCode {
             Self::NotCommanding => "the robot left command mode while moving",
             Self::NonFiniteBlend => "the blend produced a non-finite value",
             Self::BlendStep => "the blend refused to step",
+            Self::DrivesOff => "the robot's drives went off while moving (FRI power = 0)",
         }
     }
 }

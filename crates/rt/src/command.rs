@@ -100,6 +100,8 @@ pub enum Refusal {
     AlreadyRunning,
     /// Homing: wait for Ready.
     Homing,
+    /// The robot's drives are off (FRI `power` = 0).
+    DrivesOff,
 }
 
 impl Refusal {
@@ -118,6 +120,7 @@ impl Refusal {
             Refusal::InFault => "in fault: reset first",
             Refusal::AlreadyRunning => "already running",
             Refusal::Homing => "homing: wait for ready",
+            Refusal::DrivesOff => "the robot's drives are off: switch them on first",
         }
     }
 }

@@ -111,6 +111,8 @@ pub struct Controller {
     /// Sender stamp of the newest applied update not yet used by a setpoint (0 = none).
     pending_stamp_ns: u64,
     robot_commanding: bool,
+    /// The robot's drives are powered ([`RobotLink::drives_on`]).
+    drives_on: bool,
     telemetry: Telemetry,
 }
 
@@ -152,6 +154,7 @@ impl Controller {
             has_q: false,
             pending_stamp_ns: 0,
             robot_commanding: false,
+            drives_on: true,
             telemetry,
         }
     }
@@ -299,6 +302,9 @@ impl Controller {
     fn rewind_at_q(&mut self) -> Result<(), Refusal> {
         if !self.has_q {
             return Err(Refusal::NoEnvState);
+        }
+        if !self.drives_on {
+            return Err(Refusal::DrivesOff);
         }
         if !self.robot_commanding {
             return Err(Refusal::RobotNotCommanding);
@@ -502,19 +508,26 @@ impl Controller {
             Err(e) if self.initialised => self.fault(report, e.fault_code(), None),
             Err(_) => {}
         }
-        self.robot_commanding = robot.is_commanding();
+        // With the drives off the robot executes nothing, in CMD too (decision 0053).
+        self.drives_on = robot.drives_on();
+        self.robot_commanding = robot.is_commanding() && self.drives_on;
         if matches!(self.state, ControllerState::Running | ControllerState::Stopping | ControllerState::Homing)
             && !self.robot_commanding
         {
-            self.fault(report, FaultCode::NotCommanding, None); // FRI dropped to monitor mode under us
+            // FRI dropped to monitor mode under us, or the drives went off.
+            let code = if self.drives_on { FaultCode::NotCommanding } else { FaultCode::DrivesOff };
+            self.fault(report, code, None);
         }
         // Whenever the robot does not execute our commands (FRI monitor mode), mirror the
         // measured pose (FRI's rule in monitor mode): never command the robot back to a
         // setpoint computed before it was moved in MON. In Fault while it does execute them,
         // brake the command it tracks instead (below): the measured pose lags the command
         // (2v/ω, 16 ms of travel in lwr-sim's 20 Hz joints), so holding it would step the
-        // command back by the lag.
-        if !self.robot_commanding && !report.faulted && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
+        // command back by the lag. With the drives off the brakes hold the arm: mirrored
+        // from the faulting tick on (a fresh measurement), so that when they come back the
+        // command is the held pose at rest and the first step is zero.
+        let mirror = !report.faulted || (!self.drives_on && measurement.is_ok());
+        if !self.robot_commanding && mirror && self.measured[..self.dofs].iter().all(|v| v.is_finite()) {
             self.hold_at_measured();
         }
         measurement.is_ok()

@@ -338,7 +338,8 @@ impl<T: FrameTransport> FriLink<T> {
         c.krl.int[fri::MOVING_INT] = i32::from(self.moving);
         for j in 0..fri::JOINTS {
             c.jnt_pos[j] = match (m.state, setpoint) {
-                (FriState::Cmd, Some(s)) if j < s.len() => s[j] as f32,
+                // Mirrored unless in CMD with the drives on (facts §2.3; decision 0053).
+                (FriState::Cmd, Some(s)) if j < s.len() && m.power != 0 => s[j] as f32,
                 _ => m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j],
             };
         }
@@ -425,6 +426,12 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
 
     fn set_moving(&mut self, moving: bool) {
         self.moving = moving;
+    }
+
+    fn drives_on(&self) -> bool {
+        // Any drive bit: KUKA's sample remote and the other sources test `power != 0`
+        // (a simulator of the facts doc's reports 1, not 0x7F, for all on).
+        self.last.as_ref().is_none_or(|m| m.power != 0)
     }
 
     fn measurement_age_ns(&self, now_ns: u64) -> Option<u64> {

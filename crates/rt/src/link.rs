@@ -61,6 +61,13 @@ pub trait RobotLink {
     fn is_commanding(&self) -> bool {
         true
     }
+    /// True while the robot's drives are powered (FRI: the newest measurement's `power` is
+    /// not 0, as KUKA's and the other remotes read it; decision 0053). With them off the
+    /// brakes hold the arm and it executes no command: the controller mirrors the measured
+    /// pose, and a movement faults ([`FaultCode::DrivesOff`]). Links without drives: true.
+    fn drives_on(&self) -> bool {
+        true
+    }
     /// Called once when the daemon stops (FRI: request monitor mode).
     fn release(&mut self) {}
     /// Before each send: whether the controller executes a movement now (Running). FRI

@@ -77,6 +77,8 @@ pub enum RecordEvent {
         send: u32,
         /// The robot executed commands (FRI command mode).
         commanding: bool,
+        /// The robot's drives were on ([`RobotLink::drives_on`]).
+        drives_on: bool,
         /// What the robot measured \[rad\].
         measured: [f64; MAX_DOF],
         /// The setpoint sent \[rad\].
@@ -179,6 +181,9 @@ impl RobotLink for Tap<'_> {
     }
     fn is_commanding(&self) -> bool {
         self.inner.is_commanding()
+    }
+    fn drives_on(&self) -> bool {
+        self.inner.drives_on()
     }
     fn release(&mut self) {
         self.inner.release()

@@ -205,6 +205,7 @@ fn record_tick(rec: &mut RecordPorts, t: &Telemetry, report: &TickReport, dt: f6
         link: tap.link,
         send: tap.send,
         commanding: tap.inner.is_commanding(),
+        drives_on: tap.inner.drives_on(),
         measured: tap.measured,
         setpoint: t.setpoint,
         state: t.state,
