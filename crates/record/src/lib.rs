@@ -108,7 +108,7 @@ fn schema(topic: usize) -> Value {
             "type": "object",
             "properties": {
                 "tick": {"type": "integer"}, "dt": {"type": "number"}, "link": {"type": "integer"}, "send": {"type": "integer"},
-                "commanding": {"type": "boolean"}, "state": {"type": "string"}, "phase": {"type": "number"},
+                "commanding": {"type": "boolean"}, "drives_on": {"type": "boolean"}, "state": {"type": "string"}, "phase": {"type": "number"},
                 "measured": nums, "setpoint": nums,
                 "weights": {"type": "object", "properties": {"index": ints, "now": nums, "target": nums}}
             }
@@ -331,6 +331,7 @@ impl<W: Write + Seek> Recorder<W> {
                 link,
                 send,
                 commanding,
+                drives_on,
                 ref measured,
                 ref setpoint,
                 state,
@@ -342,7 +343,7 @@ impl<W: Write + Seek> Recorder<W> {
                 self.time_ns = self.time_ns.saturating_add((dt * 1e9).round() as u64);
                 let d = self.info.dofs.min(MAX_DOF);
                 let v = json!({
-                    "tick": tick, "dt": dt, "link": link, "send": send, "commanding": commanding,
+                    "tick": tick, "dt": dt, "link": link, "send": send, "commanding": commanding, "drives_on": drives_on,
                     "state": state_name(state), "phase": phase,
                     "measured": &measured[..d], "setpoint": &setpoint[..d],
                     "weights": {"index": top_index, "now": top_weight, "target": top_target}
@@ -430,6 +431,7 @@ mod tests {
                 link: 0,
                 send: 0,
                 commanding: true,
+                drives_on: true,
                 measured: [0.0; MAX_DOF],
                 setpoint: [0.0; MAX_DOF],
                 state: ControllerState::Ready as u32,

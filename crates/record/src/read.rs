@@ -29,6 +29,8 @@ pub enum Recorded {
         send: u32,
         /// Command mode.
         commanding: bool,
+        /// The drives were on (absent in older recordings, read as on).
+        drives_on: bool,
         /// Measured joints \[rad\].
         measured: Vec<f64>,
         /// Setpoint sent \[rad\].
@@ -305,6 +307,11 @@ pub(crate) fn read_inner(bytes: &[u8]) -> Result<Recording, String> {
                     link: u32_of(&v["link"], &at("link"))?,
                     send: if v["send"].is_null() { 0 } else { u32_of(&v["send"], &at("send"))? },
                     commanding: v["commanding"].as_bool().ok_or_else(|| at("commanding"))?,
+                    drives_on: if v["drives_on"].is_null() {
+                        true
+                    } else {
+                        v["drives_on"].as_bool().ok_or_else(|| at("drives_on"))?
+                    },
                     measured,
                     setpoint,
                 })

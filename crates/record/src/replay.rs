@@ -38,6 +38,7 @@ pub(crate) struct ReplayRobot {
     link: u32,
     send: u32,
     commanding: bool,
+    drives_on: bool,
 }
 
 impl RobotLink for ReplayRobot {
@@ -54,6 +55,9 @@ impl RobotLink for ReplayRobot {
     }
     fn is_commanding(&self) -> bool {
         self.commanding
+    }
+    fn drives_on(&self) -> bool {
+        self.drives_on
     }
 }
 
@@ -114,7 +118,7 @@ pub(crate) fn replay_inner(rec: &Recording) -> Result<Replayed, String> {
         swap(&mut ctl, None)?;
     }
     let setpoint = nums(&begin["setpoint"], "session: begin.setpoint")?;
-    let mut robot = ReplayRobot { dofs, measured: [0.0; MAX_DOF], link: 0, send: 0, commanding: true };
+    let mut robot = ReplayRobot { dofs, measured: [0.0; MAX_DOF], link: 0, send: 0, commanding: true, drives_on: true };
     robot.measured[..dofs.min(setpoint.len())].copy_from_slice(&setpoint[..dofs.min(setpoint.len())]);
     let q0 = nums(&begin["q"], "session: begin.q")?;
     let mut env = ReplayEnv((!q0.is_empty()).then(|| EnvUpdate::new(0, 0, &q0)));
@@ -141,7 +145,7 @@ pub(crate) fn replay_inner(rec: &Recording) -> Result<Replayed, String> {
                 };
                 let _ = ctl.command(cmd);
             }
-            Recorded::Tick { tick, dt, link, send, commanding, measured, setpoint } => {
+            Recorded::Tick { tick, dt, link, send, commanding, drives_on, measured, setpoint } => {
                 if !(0.0..=MAX_DT).contains(dt) {
                     return Err(format!("tick {tick}: dt = {dt} s: must be from 0 to {MAX_DT}"));
                 }
@@ -156,6 +160,7 @@ pub(crate) fn replay_inner(rec: &Recording) -> Result<Replayed, String> {
                 robot.link = *link;
                 robot.send = *send;
                 robot.commanding = *commanding;
+                robot.drives_on = *drives_on;
                 env.0 = rec.env.get(tick).map(|(seq, q)| EnvUpdate::new(*seq, 0, q));
                 ctl.tick(*dt, 0, &mut env, &mut robot);
                 ticks.push((*tick, ctl.setpoint()[..dofs].to_vec(), setpoint.clone()));
