@@ -17,14 +17,14 @@ use reblend_maths::model::Model;
 
 /// One robot at a time: six simulators and daemons at SCHED_FIFO on two cores would test
 /// the machine's scheduler, not the protocol. Each test holds this for its whole run.
-fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+pub(crate) fn one_robot_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Which link a test runs over.
 #[derive(Clone, Copy)]
-enum Link {
+pub(crate) enum Link {
     /// reblendd's port, lwr-sim's port.
     Udp(u16, u16),
     /// iceoryx2 blackboard entries.
@@ -32,7 +32,7 @@ enum Link {
 }
 
 impl Link {
-    fn udp() -> Self {
+    pub(crate) fn udp() -> Self {
         // Both bound at once, so the two are different.
         let (a, b) = (UdpSocket::bind("127.0.0.1:0").unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
         Link::Udp(a.local_addr().unwrap().port(), b.local_addr().unwrap().port())
@@ -60,7 +60,7 @@ impl Link {
     }
 }
 
-struct Sim(Option<Child>);
+pub(crate) struct Sim(Option<Child>);
 impl Drop for Sim {
     fn drop(&mut self) {
         if let Some(mut c) = self.0.take() {
@@ -80,7 +80,7 @@ impl Sim {
     }
 
     /// `fri` and `rest`: extra lines of the `[fri]` section and further sections.
-    fn start_with(d: &Daemon, link: Link, seconds: f64, fri: &str, rest: &str) -> Self {
+    pub(crate) fn start_with(d: &Daemon, link: Link, seconds: f64, fri: &str, rest: &str) -> Self {
         Self::start_args(d, link, seconds, fri, rest, &[])
     }
 
@@ -115,7 +115,7 @@ impl Sim {
     }
 
     /// Asks the simulator to stop (SIGTERM) and returns its summary line.
-    fn stop(&mut self, dir: &TempDir) -> String {
+    pub(crate) fn stop(&mut self, dir: &TempDir) -> String {
         self.signal("-TERM");
         self.finish(dir, Duration::from_secs(20))
     }
@@ -144,7 +144,7 @@ impl Sim {
     }
 }
 
-fn field<'a>(summary: &'a str, key: &str) -> &'a str {
+pub(crate) fn field<'a>(summary: &'a str, key: &str) -> &'a str {
     let mut it = summary.split_whitespace();
     while let Some(k) = it.next() {
         if k == key {
@@ -156,7 +156,7 @@ fn field<'a>(summary: &'a str, key: &str) -> &'a str {
 
 /// The reaching model: the IK demonstrations under `config/reach/`, fitted as
 /// `reblend fit --demos config/reach/manifest.toml --basis 30` does.
-fn model(dir: &TempDir) -> String {
+pub(crate) fn model(dir: &TempDir) -> String {
     let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/reach/manifest.toml");
     let mut m = Model::new(TrajectoryDb::from_manifest(&manifest, 30).unwrap(), Some("reach".into()));
     m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
@@ -167,7 +167,7 @@ fn model(dir: &TempDir) -> String {
 }
 
 /// reblendd on the robot in lockstep: `robot.timeout` 50 ms.
-fn fri_config(link: Link) -> String {
+pub(crate) fn fri_config(link: Link) -> String {
     daemon_on_robot(link, "50ms", false)
 }
 
@@ -176,7 +176,7 @@ fn fri_config(link: Link) -> String {
 /// wake-ups per cycle do not fit into 1 ms (measured: an answer rate of 0.6 on an idle
 /// machine, 1.0 with the spinners; BENCHMARKS.md). `robot.timeout` 500 ms: the host stalls a
 /// guest for up to ~100 ms at times, which is not what these tests are about.
-fn fri_config_rt(link: Link) -> String {
+pub(crate) fn fri_config_rt(link: Link) -> String {
     daemon_on_robot(link, "500ms", true)
 }
 
@@ -296,7 +296,7 @@ fn killing_reblendd_drops_the_robot_to_monitor_mode_and_it_holds() {
 }
 
 /// Waits (deadline 10 s) until `what` appears in the simulator's log after byte `from`.
-fn wait_sim_log(d: &Daemon, from: usize, what: &str) -> usize {
+pub(crate) fn wait_sim_log(d: &Daemon, from: usize, what: &str) -> usize {
     let t0 = Instant::now();
     loop {
         let log = std::fs::read_to_string(d.dir.join("sim.log")).unwrap_or_default();
@@ -308,12 +308,12 @@ fn wait_sim_log(d: &Daemon, from: usize, what: &str) -> usize {
     }
 }
 
-fn wait_state(d: &Daemon, want: ControllerState, within: Duration) {
+pub(crate) fn wait_state(d: &Daemon, want: ControllerState, within: Duration) {
     wait_for(d, &format!("{want:?}"), within, |s| s.state == want as u32);
 }
 
 /// `reset` and `start` until the robot grants command mode (deadline 15 s).
-fn reset_and_start(d: &Daemon) {
+pub(crate) fn reset_and_start(d: &Daemon) {
     let t0 = Instant::now();
     loop {
         let _ = d.cli(&["reset"]);

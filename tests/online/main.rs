@@ -8,6 +8,7 @@ mod bench;
 mod cli;
 mod clients_hardening;
 mod daemon;
+mod drives;
 mod faults;
 mod fri_e2e;
 mod hostile;

@@ -8,6 +8,7 @@ static GLOBAL: reblend_rt::alloc::CountingAlloc = reblend_rt::alloc::CountingAll
 
 mod alloc;
 mod controller;
+mod drives;
 mod fri_link;
 mod reaction;
 mod run_loop;
