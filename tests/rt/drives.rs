@@ -140,8 +140,8 @@ fn drives_off_mid_movement_mirror_the_held_pose_fault_and_resume_without_a_jump(
         });
         assert!(!link.drives_on());
         assert_eq!(c.state(), ControllerState::Fault, "tick {k} of the drives off");
-        for j in 0..7 {
-            assert_eq!(c.setpoint()[j], f64::from(held[j] as f32), "tick {k}: the setpoint is the measured pose");
+        for (s, h) in c.setpoint().iter().zip(&held) {
+            assert_eq!(*s, f64::from(*h as f32), "tick {k}: the setpoint is the measured pose");
         }
     }
     assert_eq!(allocations, 0, "ticks with the drives off allocate");

@@ -207,10 +207,10 @@ mod tests {
                 m = r.cycle(Some((&c, 0.0002)));
                 assert_eq!((m.state, m.power, r.mon_reason), (FriState::Cmd, 0, MonReason::None));
                 assert_eq!(r.joints(), &held, "the brakes hold");
-                for j in 0..7 {
-                    assert_eq!(m.msr_jnt_pos[j], held[j] as f32);
+                for (j, h) in held.iter().enumerate() {
+                    assert_eq!(m.msr_jnt_pos[j], *h as f32);
                     let krl = m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j];
-                    assert!((f64::from(krl) - held[j]).abs() < 1e-6, "the KRL command is the held pose");
+                    assert!((f64::from(krl) - h).abs() < 1e-6, "the KRL command is the held pose");
                 }
             }
             r.set_drives(true);
