@@ -2,7 +2,8 @@
 //! both robot links: lwr-sim's scheduled window (`faults.drives_off_*`, counted in the
 //! robot's cycles from the first answer that says a movement runs) with reblendd driving it.
 //! What the robot saw is lwr-sim's own summary: every answer to a `power = 0` measurement
-//! against the held pose, the largest command step in CMD, and why it last left CMD.
+//! against the held pose, the largest command step in CMD, and why it last left CMD; what
+//! the daemon did is its recording of the run, which also replays bit for bit.
 
 use std::time::{Duration, Instant};
 
@@ -39,6 +40,10 @@ fn drives_off_mid_movement(link: Link, lockstep: bool) {
     };
     let mut sim = Sim::start_with(&d, link, if lockstep { 1e9 } else { 120.0 }, fri, WINDOW);
     d.ok(&["state", "0.85,0.62"]);
+    // The daemon's own record of the run, read back below.
+    let file = d.dir.join("run.mcap");
+    let c = reblend_client::Daemon::connect(&d.instance).unwrap();
+    c.record_start(&file).unwrap();
     let t0 = Instant::now();
     while !d.cli(&["start"]).status.success() {
         assert!(t0.elapsed() < Duration::from_secs(15), "the robot never granted command mode:\n{}", d.log());
@@ -56,6 +61,9 @@ fn drives_off_mid_movement(link: Link, lockstep: bool) {
     // Reset and a new start run a movement to its end.
     reset_and_start(&d);
     wait_state(&d, ControllerState::Done, Duration::from_secs(40));
+    let stopped = c.record_stop().unwrap();
+    assert!(stopped.contains("0 events lost"), "{stopped}");
+    drop(c);
     d.ok(&["shutdown"]);
     assert!(d.signal_and_wait("-0", Duration::from_secs(15)).success());
     let summary = sim.stop(&d.dir);
@@ -73,4 +81,23 @@ fn drives_off_mid_movement(link: Link, lockstep: bool) {
     assert_eq!(field(&summary, "reason"), "Requested", "{summary}\n{log}");
     let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
     assert!(step > 0.0 && step < 3.2e-3, "largest command step {step} rad");
+
+    // The daemon's view: every tick with the drives off sent the measured pose, and the
+    // recording replays bit for bit (the fault included: it carries `drives_on`).
+    let rec = reblend_record::read_file(&file).unwrap();
+    let mut off = 0;
+    for e in &rec.events {
+        if let reblend_record::Recorded::Tick { tick, drives_on: false, measured, setpoint, .. } = e {
+            off += 1;
+            assert_eq!(measured, setpoint, "tick {tick}: with the drives off the setpoint is the measured pose");
+        }
+    }
+    assert!(off >= 100, "{off} recorded ticks with the drives off");
+    let out = reblend_record::replay(&rec).unwrap();
+    let (worst, first) = out.compare();
+    println!(
+        "{off} recorded ticks with the drives off; {} replayed, largest difference {worst:e} rad",
+        out.ticks.len()
+    );
+    assert_eq!(first, None, "the replay differs from the recording (largest {worst:e} rad)");
 }
