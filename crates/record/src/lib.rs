@@ -10,7 +10,7 @@
 //! | `/reblend/model` | model in force (at the start and at each swap) | the model file's JSON and the α_s it runs with |
 //! | `/reblend/command` | command applied | the tick it preceded, what it was (α_s, metric `Z`), accepted or not |
 //! | `/reblend/env` | environment update applied | the tick that applied it, the client's seq and stamp, `q` |
-//! | `/reblend/tick` | tick | the time step, the link's result, command mode, measured joints, setpoint, state, phase, strongest weights and targets |
+//! | `/reblend/tick` | tick | the time step, the link's result, command mode, the drives on, measured joints, setpoint, state, phase, strongest weights and targets |
 //!
 //! `log_time` and `publish_time` are wall-clock nanoseconds since the Unix epoch: the
 //! `CLOCK_REALTIME` at the recording's start (the session's `start_unix_ns`) plus the run's

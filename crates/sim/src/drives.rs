@@ -268,6 +268,31 @@ mod tests {
         assert!((f.off_answer_dev - 0.01).abs() < 1e-4, "{}", f.off_answer_dev);
     }
 
+    /// Counted from friStart: nothing happens in MON, the drives go off `at` after CMD.
+    #[test]
+    fn the_cmd_trigger_counts_from_the_first_cycle_in_command_mode() {
+        let mut r = FriRobot::new(params());
+        let mut m = r.cycle(None);
+        let w = DrivesWindow { from: DrivesFrom::Cmd, at: 0.005, duration: 0.001 };
+        let mut f = DrivesFault::new(Some(w), 0.001);
+        let (mut first_cmd, mut switches) = (None, Vec::new());
+        for k in 0..300u16 {
+            let c = answer(&m, k, None);
+            if let Some(on) = f.before_cycle(Some(&c), &mut r) {
+                switches.push((k, on));
+            }
+            m = r.cycle(Some((&c, 0.0002)));
+            f.after_cycle(&m);
+            if m.state == FriState::Cmd && first_cmd.is_none() {
+                first_cmd = Some(k);
+            }
+        }
+        // The robot entered CMD in cycle k; the next one is the count's first.
+        let k = first_cmd.expect("reached CMD");
+        assert_eq!(switches, [(k + 6, false), (k + 7, true)]);
+        assert_eq!(f.off_cycles, 1);
+    }
+
     #[test]
     fn without_a_window_nothing_switches() {
         let (mut r, m) = in_cmd();
