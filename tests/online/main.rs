@@ -9,6 +9,7 @@ mod camera;
 mod cli;
 mod clients_hardening;
 mod daemon;
+mod drives;
 mod faults;
 mod fri_e2e;
 mod hostile;
