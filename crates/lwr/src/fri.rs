@@ -40,8 +40,12 @@ pub const CMD_DATAGRAM_ID: u16 = 0x1005;
 /// Default UDP port of the remote side (`FRI_DEFAULT_SERVER_PORT`).
 pub const DEFAULT_PORT: u16 = 49938;
 
-/// KRL request codes in `$FRI_FRM_INT[1]` (`Cmd::krl.int[0]`), as the emulated KRL program
-/// (facts S7) reads them; acknowledged in `$FRI_TO_INT[1]`.
+pub mod handshake;
+
+pub use handshake::{Handshake, Preset};
+
+/// The request codes of reblend's own handshake ([`Preset::Reblend`]) in `$FRI_FRM_INT[1]`
+/// (`Cmd::krl.int[0]`); other conventions are [`Handshake`]s.
 pub mod request {
     /// No request.
     pub const NONE: i32 = 0;
@@ -211,11 +215,13 @@ pub struct Krl {
 /// writes), which [`Krl::stamp_age_ns`] treats as "no stamp" unless it is plausible.
 pub const STAMP_INT: usize = 12;
 
-/// reblend's motion flag in a command's KRL integers: `int[MOVING_INT]` (`$FRI_FRM_INT[2]`)
+/// reblend's motion flag in a command's KRL integers: `int[MOVING_INT]` (`$FRI_FRM_INT[15]`)
 /// is 1 while the remote executes a movement (reblendd: Running), else 0. A KRL program may
 /// read it; lwr-sim's pouring world starts its clock at the first command that sets it, so
-/// the world's time is the movement's.
-pub const MOVING_INT: usize = 1;
+/// the world's time is the movement's. It was `$FRI_FRM_INT[2]`, which is Centro Piaggio's
+/// start/stop request ([`Preset::CentroPiaggio`]); 15 is free in every convention we know
+/// (13..14 are [`STAMP_INT`]'s, 16 is Stanford's and Piaggio's own handshake slot).
+pub const MOVING_INT: usize = 14;
 
 impl Krl {
     /// Writes the send stamp `ns`.
