@@ -5,12 +5,14 @@
 //! - [`daemon`]: reblendd's (`config/reblendd.toml`); the latency harness builds its
 //!   daemons' files from the same `RawConfig`;
 //! - lwr-sim's (`config/lwr-sim.toml`) lives with the simulator (`reblend-sim`), which uses [`LinkKind`] and the parsers here;
-//! - the value parsers both use: [`parse_duration`], [`cpu_setting`].
+//! - what both share: the value parsers [`parse_duration`], [`cpu_setting`], and the
+//!   command-mode handshake's table ([`handshake`]).
 //!
 //! The fuzz targets and the proptests call these same functions.
 #![deny(missing_docs)]
 
 pub mod daemon;
+pub mod handshake;
 
 use std::time::Duration;
 

@@ -116,6 +116,8 @@ pub struct RawRobot {
     pub spin: Option<String>,
     /// `robot.allow_unprivileged_port`.
     pub allow_unprivileged_port: Option<bool>,
+    /// `[robot.handshake]`.
+    pub handshake: crate::handshake::RawHandshake,
 }
 
 /// The `[limits]` table of `config/reblendd.toml`, as written (every key optional).
@@ -273,6 +275,8 @@ pub struct Config {
     /// FRI-UDP: a process that may bind privileged ports (root) still binds a
     /// `fri_address` port any local user could bind first (see [`fri_port_policy`]).
     pub allow_unprivileged_port: bool,
+    /// The FRI links: the command-mode convention with the KRC's KRL program.
+    pub handshake: reblend_lwr::fri::Handshake,
     /// Robot pacing: no measurement within this is a fault.
     pub robot_timeout: Duration,
     /// Blackboard link: how long the RT thread busy-waits for the next measurement.
@@ -345,6 +349,7 @@ impl Config {
         let link = robot_link(raw.robot.link.as_deref(), pacing)?;
         let (fri_address, krc_address) = fri_addresses(&raw.robot)?;
         let allow_unprivileged_port = raw.robot.allow_unprivileged_port.unwrap_or(false);
+        let handshake = crate::handshake::handshake("robot.handshake", &raw.robot.handshake)?;
         let robot_timeout = parse_duration(raw.robot.timeout.as_deref().unwrap_or("10ms"))
             .map_err(|e| format!("robot.timeout: {e}"))?;
         if robot_timeout < Duration::from_millis(1) || robot_timeout > Duration::from_secs(1) {
@@ -405,6 +410,7 @@ impl Config {
             fri_address,
             krc_address,
             allow_unprivileged_port,
+            handshake,
             robot_timeout,
             robot_spin,
             home: home.iter().map(|h| h * d2r).collect(),
@@ -684,5 +690,28 @@ mod tests {
             let e = parse(&format!("[blend]\nlimit_margin = {bad}\n")).unwrap_err().to_string();
             assert!(e.contains("blend.limit_margin"), "{bad}: {e}");
         }
+    }
+
+    /// `[robot.handshake]`: reblend's convention by default, a preset by name, overrides
+    /// checked; a bad table fails naming its key, and the file names the config.
+    #[test]
+    fn the_robot_handshake_table_chooses_a_preset_and_refuses_bad_keys() {
+        use reblend_lwr::fri::Preset;
+        assert_eq!(parse("").unwrap().handshake, Preset::Reblend.handshake());
+        let c = parse("[robot.handshake]\npreset = \"kuka-first-app\"\n").unwrap();
+        assert_eq!(c.handshake, Preset::KukaFirstApp.handshake());
+        let c = parse("[robot.handshake]\npreset = \"centro-piaggio\"\nmon = 3\n").unwrap();
+        assert_eq!((c.handshake.request_index, c.handshake.cmd, c.handshake.mon), (1, 1, 3));
+        for (bad, key) in [
+            ("preset = \"piaggio\"", "robot.handshake.preset"),
+            ("index = 17", "robot.handshake.index"),
+            ("index = 15", "robot.handshake.index"),
+            ("cmd = 2", "robot.handshake"),
+        ] {
+            let e = parse(&format!("[robot.handshake]\n{bad}\n")).unwrap_err().to_string();
+            assert!(e.starts_with("config /etc/reblendd.toml: ") && e.contains(key), "{bad}: {e}");
+        }
+        let e = parse("[robot.handshake]\nstrategy = 10\n").unwrap_err().to_string();
+        assert!(e.contains("unknown field `strategy`"), "{e}");
     }
 }
