@@ -21,6 +21,7 @@ fn measurement(seq: u32, q: f32) -> [u8; MSR_SIZE] {
     let mut m = Msr::default();
     m.header.send_seq = seq as u16;
     m.state = FriState::Cmd;
+    m.krl.int[0] = reblend_lwr::fri::request::CMD; // reblend's KRL program acknowledges the grant
     m.msr_jnt_pos = [q; 7];
     m.cmd_jnt_pos = [q; 7];
     let mut out = [0u8; MSR_SIZE];
@@ -358,7 +359,7 @@ fn the_blackboards_futex_event_wakes_a_sleeping_reader_and_loses_no_frame() {
     robot.join().unwrap();
 }
 
-/// The command carries the controller's motion flag in `$FRI_FRM_INT[2]` (decision 43):
+/// The command carries the controller's motion flag in `$FRI_FRM_INT[15]` (decisions 43, 52):
 /// lwr-sim's pouring world starts its clock at the first command that sets it.
 #[test]
 fn the_command_carries_the_motion_flag_in_the_krl_integers() {
@@ -374,6 +375,43 @@ fn the_command_carries_the_motion_flag_in_the_krl_integers() {
         let c = Cmd::decode(&buf[..n]).unwrap();
         assert_eq!(c.krl.int[reblend_lwr::fri::MOVING_INT], i32::from(moving), "cycle {seq}");
         assert_eq!(c.krl.int[0], reblend_lwr::fri::request::CMD, "the request stays beside it");
+    }
+}
+
+/// Each handshake preset: the command carries its request (and Piaggio's strategy), the
+/// robot in CMD counts as commanding only with its program's acknowledgement, and a
+/// commanding robot gets the setpoint while one without the grant gets its own command back.
+#[test]
+fn the_configured_handshake_is_written_and_only_an_acknowledged_cmd_is_commanded() {
+    use reblend_lwr::fri::{MOVING_INT, Preset};
+    for p in Preset::ALL {
+        let h = p.handshake();
+        let (robot, robot_addr) = socket();
+        let (link, addr) = remote(robot_addr, Duration::from_millis(200));
+        let mut link = link.with_handshake(h);
+        let mut buf = [0u8; 2048];
+        let i = h.request_index;
+        for (seq, ack) in [(1u32, h.ack.map_or(0, |a| a.init)), (2, h.cmd)] {
+            let mut m = Msr::decode(&measurement(seq, 0.25)).unwrap();
+            m.krl.int = [0; 16];
+            m.krl.int[i] = ack;
+            let mut bytes = [0u8; MSR_SIZE];
+            m.encode(&mut bytes);
+            robot.send_to(&bytes, addr).unwrap();
+            link.wait_for_measurement().unwrap();
+            let granted = h.ack.is_none() || ack == h.cmd;
+            assert_eq!(link.is_commanding(), granted, "{} cycle {seq}", p.name());
+            link.set_moving(true);
+            link.try_send(&[0.5; 7], 0).unwrap();
+            let (n, _) = robot.recv_from(&mut buf).unwrap();
+            let c = Cmd::decode(&buf[..n]).unwrap();
+            assert_eq!(c.krl.int[i], h.cmd, "{}: the request", p.name());
+            assert_eq!(c.krl.int[MOVING_INT], 1);
+            if let Some((s, v)) = h.strategy {
+                assert_eq!(c.krl.int[s], v, "{}: the strategy", p.name());
+            }
+            assert_eq!(c.jnt_pos, if granted { [0.5; 7] } else { [0.25; 7] }, "{} cycle {seq}", p.name());
+        }
     }
 }
 

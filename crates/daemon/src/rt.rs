@@ -38,7 +38,8 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
         Link::Loopback => Box::new(LoopbackLink::new(&cfg.home)),
         Link::FriUdp => Box::new(
             rt::FriUdpLink::bind(cfg.fri_address, cfg.krc_address, cfg.robot_timeout)
-                .map_err(|e| fail(anyhow!("binding the FRI socket {}: {e}", cfg.fri_address)))?,
+                .map_err(|e| fail(anyhow!("binding the FRI socket {}: {e}", cfg.fri_address)))?
+                .with_handshake(cfg.handshake),
         ),
         Link::Iceoryx2Board => {
             let cleaned = reblend_ipc::remove_stale_resources();
@@ -47,7 +48,8 @@ pub fn rt_thread(cfg: Config, shared: Arc<Shared>, mut ports: LoopPorts) -> Resu
             }
             Box::new(
                 rt::board_link::link(&cfg.instance, cfg.robot_timeout, cfg.robot_spin)
-                    .map_err(|e| fail(anyhow!("opening the iceoryx2 blackboard robot link: {e}")))?,
+                    .map_err(|e| fail(anyhow!("opening the iceoryx2 blackboard robot link: {e}")))?
+                    .with_handshake(cfg.handshake),
             )
         }
     };

@@ -3,8 +3,11 @@
 //! The robot is the clock master: [`RobotLink::wait_for_measurement`] blocks for its next
 //! 916-byte measurement (`pacing = "robot"`), and every measurement gets one 376-byte answer:
 //! the setpoint while the robot is in CMD, the mirrored KRL command
-//! (`cmdJntPos + cmdJntPosFriOffset`) otherwise. Command mode is requested through
-//! `$FRI_FRM_INT[1]` (the simulator crate emulates the KRL side).
+//! (`cmdJntPos + cmdJntPosFriOffset`) otherwise. Command mode is requested through a KRL
+//! integer, as the configured [`Handshake`] says (reblend's own by default:
+//! `$FRI_FRM_INT[1]`; the KRC's KRL program, or the simulator crate's emulation of it,
+//! calls `friStart`), and the robot counts as commanding only in CMD with its program's
+//! acknowledgement, if the convention has one.
 //!
 //! The FRI semantics live once, in [`FriLink`]; how the bytes travel is a [`FrameTransport`]:
 //! UDP datagrams ([`UdpTransport`], the real robot's wire) or iceoryx2 blackboard entries
@@ -19,8 +22,7 @@ use std::time::Duration;
 
 use crate::controller::LinkCounters;
 use crate::{LinkError, RobotLink};
-use reblend_lwr::fri::request;
-use reblend_lwr::fri::{self, Cmd, FriState, Msr};
+use reblend_lwr::fri::{self, Cmd, FriState, Handshake, Msr};
 use reblend_sys::{monotonic_ns, wait_readable};
 
 /// Why a frame did not arrive.
@@ -233,7 +235,10 @@ pub struct FriLink<T: FrameTransport> {
     buf: [u8; 2048],
     out: [u8; fri::CMD_SIZE],
     seq: u16,
-    request: i32,
+    /// The convention with the robot's KRL program.
+    handshake: Handshake,
+    /// Asking for monitor mode ([`RobotLink::release`]).
+    releasing: bool,
     /// Frames rejected by the decoder, by reason.
     pub rejected: fri::RejectCounts,
     /// Measurements received (and decoded).
@@ -282,7 +287,8 @@ impl<T: FrameTransport> FriLink<T> {
             buf: [0; 2048],
             out: [0; fri::CMD_SIZE],
             seq: 0,
-            request: request::CMD,
+            handshake: Handshake::default(),
+            releasing: false,
             rejected: fri::RejectCounts::default(),
             received: 0,
             skipped: 0,
@@ -291,6 +297,13 @@ impl<T: FrameTransport> FriLink<T> {
             moving: false,
             cycle_deadline_ns: 0,
         }
+    }
+
+    /// The same remote, speaking `handshake` with the robot's KRL program (checked by the
+    /// configuration: [`Handshake::check`]).
+    pub fn with_handshake(mut self, handshake: Handshake) -> Self {
+        self.handshake = handshake;
+        self
     }
 
     /// The transport (its counters; a test's scripted one).
@@ -330,15 +343,17 @@ impl<T: FrameTransport> FriLink<T> {
     }
 
     fn answer(&mut self, setpoint: Option<&[f64]>) -> Result<(), LinkError> {
+        let commanding = self.is_commanding();
         let Some(m) = self.last.as_ref() else { return Err(LinkError::Lost) };
         self.seq = self.seq.wrapping_add(1);
         let mut c =
             Cmd { header: fri::Header { send_seq: self.seq, refl_seq: m.header.send_seq }, ..Default::default() };
-        c.krl.int[0] = self.request;
+        let request = self.handshake.remote_request(!self.releasing, m.state, &m.krl);
+        self.handshake.write(&mut c.krl, request);
         c.krl.int[fri::MOVING_INT] = i32::from(self.moving);
         for j in 0..fri::JOINTS {
-            c.jnt_pos[j] = match (m.state, setpoint) {
-                (FriState::Cmd, Some(s)) if j < s.len() => s[j] as f32,
+            c.jnt_pos[j] = match (commanding, setpoint) {
+                (true, Some(s)) if j < s.len() => s[j] as f32,
                 _ => m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j],
             };
         }
@@ -420,7 +435,7 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
     }
 
     fn is_commanding(&self) -> bool {
-        self.last.as_ref().is_some_and(|m| m.state == FriState::Cmd)
+        self.last.as_ref().is_some_and(|m| m.state == FriState::Cmd && self.handshake.granted(&m.krl))
     }
 
     fn set_moving(&mut self, moving: bool) {
@@ -455,7 +470,7 @@ impl<T: FrameTransport> RobotLink for FriLink<T> {
 
     fn release(&mut self) {
         // friStop: ask for monitor mode in the answer to the next measurements.
-        self.request = request::MON;
+        self.releasing = true;
         // A robot silent for two whole timeouts in a row is gone: nobody to ask (20
         // timeouts would hold a shutdown for 20 s at robot.timeout = 1 s). One late
         // cycle is not enough to leave a real KRC in command mode without its remote.
