@@ -4,12 +4,13 @@
 //! packets, its quality and its FRI state, steps the joints, and produces the next
 //! measurement.
 //!
-//! **KRL side, emulated** (as the facts doc's S7 program does it): the program calls
-//! `friOpen` at start (OFF → MON); the remote asks for command mode by writing
-//! `$FRI_FRM_INT[1] = 1` (`cmd.krl.int[0]`) and for monitor mode with `2`; the program calls
-//! `friStart` once it has seen the request and `cycles_to_cmd` consecutive cycles at
-//! PERFECT, and `friStop` on request 2. It acknowledges the last request in
-//! `$FRI_TO_INT[1]` (`msr.krl.int[0]`).
+//! **KRL side, emulated** ([`crate::krl`], under `handshake`: reblend's own by default,
+//! `krl/reblend.src`): the program calls `friOpen` at start (OFF → MON); the remote asks for
+//! command mode by writing `$FRI_FRM_INT[1] = 1` (`cmd.krl.int[0]`) and for monitor mode
+//! with `2`; the program calls `friStart` once it has seen the request and `cycles_to_cmd`
+//! consecutive cycles at `start_quality`, and `friStop` on request 2. It acknowledges the
+//! request it carried out in `$FRI_TO_INT[1]` (`msr.krl.int[0]`). The other presets move
+//! the slot and the values (`reblend_lwr::fri::Preset`).
 //!
 //! **Quality** — the facts doc's proposal (§2.4), an assumption, not KUKA's numbers: PERFECT
 //! if answer rate ≥ 0.99, mean latency < 0.5 T and jitter < 0.25 T; OK if answer rate ≥ 0.95;
@@ -24,7 +25,8 @@
 //! the encoder's resolution (`quantum`): deterministic for a seed. Every one of these can
 //! be set to exact (damping 1, delay 0, noise 0, quantum 0) where a test needs it.
 
-use reblend_lwr::fri::{self, Cmd, FriState, Msr, Quality};
+use crate::krl::{KrlAction, KrlEvent, KrlProgram};
+use reblend_lwr::fri::{self, Cmd, FriState, Handshake, Msr, Quality};
 use reblend_lwr::kinematics;
 use reblend_lwr::limits::JointLimits;
 use reblend_maths::rng::Rng;
@@ -79,6 +81,8 @@ pub struct SimParams {
     /// A command may move a joint at most this factor × `vel_max × T` per cycle since the
     /// last accepted command.
     pub step_tolerance: f64,
+    /// The command-mode convention the emulated KRL program follows.
+    pub handshake: Handshake,
 }
 
 const WINDOW: usize = 100;
@@ -101,7 +105,7 @@ pub struct FriRobot {
     miss_counter: u32,
     miss_run: u32,
     good_run: u32,
-    request: i32,
+    krl: KrlProgram,
     q: [f64; 7],
     dq: [f64; 7],
     q_cmd: [f64; 7],
@@ -126,6 +130,7 @@ impl FriRobot {
     pub fn new(p: SimParams) -> Self {
         let home = p.home;
         let rng = Rng::new(p.seed);
+        let krl = KrlProgram::new(p.handshake);
         Self {
             p,
             state: FriState::Off,
@@ -139,7 +144,7 @@ impl FriRobot {
             miss_counter: 0,
             miss_run: 0,
             good_run: 0,
-            request: request::NONE,
+            krl,
             q: home,
             dq: [0.0; 7],
             q_cmd: home,
@@ -173,6 +178,11 @@ impl FriRobot {
     /// The joint command in force \[rad\].
     pub fn command(&self) -> &[f64; 7] {
         &self.q_cmd
+    }
+
+    /// What the KRL program called in the last cycle, if anything (for the log).
+    pub fn krl_event(&self) -> Option<KrlEvent> {
+        self.krl.event()
     }
 
     /// Sequence number of the last measurement sent.
@@ -242,7 +252,7 @@ impl FriRobot {
                     let gap = f64::from(self.miss_run + 1);
                     self.miss_run = 0;
                     self.refl = cmd.header.send_seq;
-                    self.request = cmd.krl.int[0];
+                    self.krl.read(cmd);
                     if self.state == FriState::Cmd {
                         let mut ok = true;
                         for j in 0..7 {
@@ -288,19 +298,21 @@ impl FriRobot {
         // required PERFECT until the e2e tests ran on a loaded machine).
         self.good_run =
             if self.quality >= self.p.start_quality && self.state != FriState::Off { self.good_run + 1 } else { 0 };
-        match self.state {
-            FriState::Mon if self.request == request::CMD && self.good_run >= self.p.cycles_to_cmd => {
+        match self.krl.decide(self.state, self.good_run >= self.p.cycles_to_cmd) {
+            Some(KrlAction::Start) => {
                 self.state = FriState::Cmd; // friStart
                 self.mon_reason = MonReason::None;
                 self.q_krl = self.q_cmd;
             }
-            FriState::Cmd if self.request == request::MON => self.enter_mon(MonReason::Requested),
-            FriState::Cmd if self.quality < self.p.min_quality => self.enter_mon(MonReason::Quality),
+            Some(KrlAction::Stop) if self.state == FriState::Cmd => self.enter_mon(MonReason::Requested),
+            _ if self.state == FriState::Cmd && self.quality < self.p.min_quality => self.enter_mon(MonReason::Quality),
             _ => {}
         }
         self.step_joints(t);
         self.time += t;
-        self.measurement(stats)
+        let mut m = self.measurement(stats);
+        self.krl.write(&mut m);
+        m
     }
 
     fn step_joints(&mut self, t: f64) {
@@ -339,7 +351,6 @@ impl FriRobot {
         m.desired_cmd_sample_time = self.p.sample_time as f32;
         m.power = 0x7F;
         m.control = fri::Control::Position as u16;
-        m.krl.int[0] = self.request;
         for j in 0..7 {
             m.msr_jnt_pos[j] = self.sensed(self.q[j]) as f32;
             m.cmd_jnt_pos[j] = self.q_krl[j] as f32;
@@ -358,6 +369,7 @@ impl FriRobot {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use reblend_lwr::fri::Preset;
 
     fn params() -> SimParams {
         SimParams {
@@ -375,6 +387,7 @@ mod tests {
             min_quality: Quality::Ok,
             home: [0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0],
             step_tolerance: 1.5,
+            handshake: Handshake::default(),
         }
     }
 
@@ -573,5 +586,117 @@ mod tests {
             m.msr_jnt_pos
         };
         assert_eq!(run(), run());
+    }
+
+    /// A remote of convention `h`, as reblendd's FRI link answers: the request its
+    /// handshake gives for a remote that `wants` command mode, the mirrored KRL command.
+    fn speaking(h: &Handshake, m: &Msr, seq: u16, wants: bool) -> Cmd {
+        let mut c = Cmd { header: fri::Header { send_seq: seq, refl_seq: m.header.send_seq }, ..Default::default() };
+        h.write(&mut c.krl, h.remote_request(wants, m.state, &m.krl));
+        for j in 0..7 {
+            c.jnt_pos[j] = m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j];
+        }
+        c
+    }
+
+    /// `cycles` perfect answers from a remote of `remote` to a robot of `robot`: the last
+    /// measurement, whether the robot was ever in CMD, whether the remote ever commanded
+    /// (CMD with its program's grant, as `FriLink::is_commanding`).
+    fn converse(remote: Preset, robot: Preset, cycles: u16, wants: bool) -> (FriRobot, Msr, bool, bool) {
+        let mut r = FriRobot::new(SimParams { handshake: robot.handshake(), ..params() });
+        let h = remote.handshake();
+        let mut m = r.cycle(None);
+        let (mut in_cmd, mut commanded) = (false, false);
+        for k in 0..cycles {
+            let c = speaking(&h, &m, k, wants);
+            m = r.cycle(Some((&c, 0.0002)));
+            in_cmd |= m.state == FriState::Cmd;
+            commanded |= m.state == FriState::Cmd && h.granted(&m.krl);
+        }
+        (r, m, in_cmd, commanded)
+    }
+
+    /// Each preset's program grants command mode to a remote of its own convention after
+    /// `cycles_to_cmd` good cycles, acknowledges it in its own slot, and leaves on its own
+    /// stop value, acknowledging that too.
+    #[test]
+    fn each_preset_starts_on_its_own_request_and_stops_on_its_own_stop_value() {
+        for p in Preset::ALL {
+            let h = p.handshake();
+            let (mut r, mut m, _, commanded) = converse(p, p, 300, true);
+            assert!(commanded && m.state == FriState::Cmd, "{}: never in CMD", p.name());
+            let i = h.request_index;
+            match p {
+                Preset::Reblend => assert_eq!(m.krl.int[0], 1),
+                Preset::CentroPiaggio => assert_eq!((m.krl.int[0], m.krl.int[1]), (0, 1), "$FRI_TO_INT[2] = 1"),
+                Preset::KukaFirstApp => assert_eq!(m.krl.int[0], 0, "KUKA's program acknowledges nothing"),
+            }
+            let c = speaking(&h, &m, 400, false);
+            assert_eq!(c.krl.int[i], h.mon);
+            m = r.cycle(Some((&c, 0.0002)));
+            assert_eq!((m.state, r.mon_reason), (FriState::Mon, MonReason::Requested), "{}", p.name());
+            let e = r.krl_event().expect("friStop called");
+            assert_eq!((e.action, e.request), (KrlAction::Stop, (i + 1, h.mon)), "{}", p.name());
+            if h.ack.is_some() {
+                assert_eq!(m.krl.int[i], h.mon, "{}: the stop acknowledged", p.name());
+            }
+        }
+    }
+
+    /// Of every pair of different conventions, the remote never commands the robot, and
+    /// the robot's interface never enters CMD, with one exception the conventions
+    /// themselves make: Piaggio's strategy value, 10 in `$FRI_FRM_INT[1]`, is KUKA's start
+    /// request, so KUKA's program calls friStart; without KUKA's program acknowledging in
+    /// `$FRI_TO_INT[2]` the remote only mirrors the robot's own command.
+    #[test]
+    fn mismatched_presets_never_command_the_robot() {
+        for remote in Preset::ALL {
+            for robot in Preset::ALL.into_iter().filter(|p| *p != remote) {
+                let (_, _, in_cmd, commanded) = converse(remote, robot, 1000, true);
+                let pair = format!("remote {} → robot {}", remote.name(), robot.name());
+                assert!(!commanded, "{pair}: commanded");
+                let collision = (remote, robot) == (Preset::CentroPiaggio, Preset::KukaFirstApp);
+                assert_eq!(in_cmd, collision, "{pair}");
+            }
+        }
+    }
+
+    /// After a fall-back to MON the acknowledging program still says started; the remote
+    /// asks for friStop first (the program calls it in MON and says so), then starts again.
+    #[test]
+    fn after_a_fall_back_the_remote_rearms_an_acknowledging_program() {
+        let h = Preset::CentroPiaggio.handshake();
+        let (mut r, mut m, _, _) = converse(Preset::CentroPiaggio, Preset::CentroPiaggio, 300, true);
+        for _ in 0..3 {
+            m = r.cycle(None);
+        }
+        assert_eq!((m.state, r.mon_reason, m.krl.int[1]), (FriState::Mon, MonReason::Misses, 1));
+        let (mut stopped, mut back) = (false, false);
+        for k in 0..400u16 {
+            let c = speaking(&h, &m, 500 + k, true);
+            m = r.cycle(Some((&c, 0.0002)));
+            stopped |= r.krl_event().is_some_and(|e| e.action == KrlAction::Stop);
+            if m.state == FriState::Cmd {
+                back = true;
+                break;
+            }
+        }
+        assert!(stopped && back, "stopped {stopped}, back in CMD {back}");
+        assert_eq!(m.krl.int[1], 1);
+    }
+
+    /// Piaggio's program adopts the strategy the remote writes; lwr-sim models joint
+    /// position only, so a request with another strategy is never started.
+    #[test]
+    fn a_piaggio_request_with_another_strategy_is_never_started() {
+        let h = Handshake { strategy: Some((0, 20)), ..Preset::CentroPiaggio.handshake() };
+        let mut r = FriRobot::new(SimParams { handshake: Preset::CentroPiaggio.handshake(), ..params() });
+        let mut m = r.cycle(None);
+        for k in 0..500u16 {
+            let c = speaking(&h, &m, k, true);
+            m = r.cycle(Some((&c, 0.0002)));
+            assert_eq!(m.state, FriState::Mon);
+        }
+        assert_eq!(m.krl.int[1], 10, "still the init flag");
     }
 }

@@ -135,6 +135,8 @@ pub struct RawFri {
     pub pacing: Option<String>,
     /// `fri.lockstep_timeout`.
     pub lockstep_timeout: Option<String>,
+    /// `[fri.handshake]`: the convention the emulated KRL program follows.
+    pub handshake: reblend_config::handshake::RawHandshake,
 }
 
 /// The `[joints]` table of `config/lwr-sim.toml`, as written (every key optional).
@@ -342,6 +344,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             min_quality,
             home,
             step_tolerance: 1.5,
+            handshake: reblend_config::handshake::handshake("fri.handshake", &raw.fri.handshake)?,
         },
         remote,
         bind,
@@ -608,6 +611,19 @@ mod tests {
         for n in [0, 1] {
             let Err(e) = from_toml(&format!("[fri]\nmisses_to_mon = {n}\n")) else { panic!("{n} was accepted") };
             assert!(e.contains("fri.misses_to_mon") && e.contains("at least 2"), "{e}");
+        }
+    }
+
+    /// `[fri.handshake]` chooses the emulated KRL program's convention, checked as reblendd's.
+    #[test]
+    fn the_handshake_table_chooses_the_krl_programs_convention() {
+        use reblend_lwr::fri::Preset;
+        assert_eq!(from_toml("").unwrap().params.handshake, Preset::Reblend.handshake());
+        let c = from_toml("[fri.handshake]\npreset = \"centro-piaggio\"\n").unwrap();
+        assert_eq!(c.params.handshake, Preset::CentroPiaggio.handshake());
+        for (bad, key) in [("preset = \"stanford\"", "fri.handshake.preset"), ("index = 13", "fri.handshake.index")] {
+            let Err(e) = from_toml(&format!("[fri.handshake]\n{bad}\n")) else { panic!("{bad} was accepted") };
+            assert!(e.contains(key), "{bad}: {e}");
         }
     }
 }

@@ -3,6 +3,7 @@
 //! checks it) — but what the tests, the latency harness and the experiments run against.
 //!
 //! - [`arm`]: the simulated LWR 4+ behind FRI 1.x, with the KRL side of a real KRC;
+//! - [`krl`]: that KRL program, emulated under any command-mode handshake;
 //! - [`config`]: lwr-sim's typed configuration (`config/lwr-sim.toml`);
 //! - [`tasks`]: the task worlds (the synthetic obstacle task, reaching, pouring) and
 //!   generated databases;
@@ -21,6 +22,7 @@ pub mod arm;
 pub mod camera;
 pub mod config;
 pub mod host;
+pub mod krl;
 pub mod outcome;
 pub mod stream;
 pub mod tasks;

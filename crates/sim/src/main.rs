@@ -147,6 +147,9 @@ fn run(args: Args) -> Result<()> {
             None => String::new(),
         }
     );
+    let (h, i) = (cfg.params.handshake, cfg.params.handshake.krl_index());
+    let ack = if h.ack.is_some() { format!(", acknowledged in $FRI_TO_INT[{i}]") } else { String::new() };
+    eprintln!("lwr-sim: emulated KRL program: friStart on $FRI_FRM_INT[{i}] = {}, friStop on {}{ack}", h.cmd, h.mon);
     let end_cycles = args.seconds.map(|s| (s / cfg.params.sample_time).round() as u64);
     let mut sim = Sim::new(&cfg, link, outcomes, world);
     let started = std::time::Instant::now();
@@ -363,6 +366,9 @@ impl<'a> Sim<'a> {
         if msr.quality != self.last_quality {
             eprintln!("lwr-sim: cycle {cycles}: quality {:?} → {:?}", self.last_quality, msr.quality);
             self.last_quality = msr.quality;
+        }
+        if let Some(e) = self.robot.krl_event() {
+            eprintln!("lwr-sim: cycle {cycles}: KRL: {e}");
         }
         if msr.state == FriState::Mon && self.last_state == FriState::Cmd {
             self.mon_pose = Some(*self.robot.joints());
