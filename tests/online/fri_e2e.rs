@@ -9,6 +9,8 @@ use std::net::UdpSocket;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod handshake;
+
 use crate::util::{Daemon, TempDir, status, wait_for};
 use reblend_ipc::ControllerState;
 use reblend_maths::db::TrajectoryDb;
