@@ -1,7 +1,7 @@
 //! The command-mode handshake with the KRC's KRL program, as both configurations write it:
 //! reblendd's `[robot.handshake]` and lwr-sim's `[fri.handshake]` (a preset by name, and
 //! optional overrides in KRL's 1-based indices), validated into a
-//! [`Handshake`](reblend_lwr::fri::Handshake).
+//! `reblend_lwr::fri::Handshake`.
 
 use reblend_lwr::fri::{Handshake, Preset};
 use serde::{Deserialize, Serialize};
