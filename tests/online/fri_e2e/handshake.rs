@@ -115,8 +115,12 @@ fn mismatched_presets_never_reach_command_mode() {
         let cycles: u64 = field(&summary, "cycles").parse().unwrap();
         assert!(cycles > 500, "{pair}: only {cycles} cycles ran");
         assert_eq!(log.contains("Mon → Cmd"), robot_cmd, "{pair}:\n{log}");
-        // Never commanded: every command the robot took was its own pose mirrored back.
-        let step: f64 = field(&summary, "max_cmd_step_rad").parse().unwrap();
-        assert!(step < 1e-6, "{pair}: the robot was moved ({step} rad)");
+        // Never commanded: every command the robot took was its own pose mirrored back, so
+        // the arm stands where it started. (Not max_cmd_step_rad: entering CMD it compares
+        // the first command with the noisy measured pose.)
+        let joints: Vec<f64> = field(&summary, "joints").split(',').map(|v| v.parse().unwrap()).collect();
+        for (j, (q, h)) in joints.iter().zip(reblend_lwr::HOME_DEG).enumerate() {
+            assert!((q - h.to_radians()).abs() < 1e-6, "{pair}: joint {j} moved to {q} rad");
+        }
     }
 }
