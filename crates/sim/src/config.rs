@@ -286,17 +286,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     if !(quantum.is_finite() && (0.0..=0.1).contains(&quantum)) {
         return Err(format!("joints.quantum_deg = {quantum}: must be in [0, 0.1] (0 = exact)"));
     }
-    let drop_rate = raw.faults.drop_rate.unwrap_or(0.0);
-    if !(0.0..=1.0).contains(&drop_rate) {
-        return Err(format!("faults.drop_rate = {drop_rate}: must be in [0, 1]"));
-    }
-    let extra_latency = parse_duration(raw.faults.extra_latency.as_deref().unwrap_or("0us"))
-        .map_err(|e| format!("faults.extra_latency: {e}"))?;
-    let fault_window = match raw.faults.when.as_deref().unwrap_or("always") {
-        "always" => FaultWindow::Always,
-        "sigusr1" => FaultWindow::Sigusr1,
-        other => return Err(format!("faults.when = {other:?}: expected \"always\" or \"sigusr1\"")),
-    };
+    let (drop_rate, extra_latency, fault_window) = faults(&raw.faults)?;
     let home: [f64; 7] = std::array::from_fn(|j| home_deg[j].to_radians());
     let limits = JointLimits::lwr4(acc.to_radians());
     for (j, h) in home.iter().enumerate() {
@@ -430,6 +420,22 @@ fn camera(c: &RawCamera, t: Duration) -> Result<Option<crate::camera::CameraSpec
         seed: c.seed.unwrap_or(d.seed),
     };
     Ok(c.enabled.unwrap_or(true).then_some(spec))
+}
+
+/// `[faults]`: the share of answers dropped, the latency added, when they apply.
+fn faults(f: &RawFaults) -> Result<(f64, Duration, FaultWindow), String> {
+    let drop_rate = f.drop_rate.unwrap_or(0.0);
+    if !(0.0..=1.0).contains(&drop_rate) {
+        return Err(format!("faults.drop_rate = {drop_rate}: must be in [0, 1]"));
+    }
+    let extra_latency = parse_duration(f.extra_latency.as_deref().unwrap_or("0us"))
+        .map_err(|e| format!("faults.extra_latency: {e}"))?;
+    let fault_window = match f.when.as_deref().unwrap_or("always") {
+        "always" => FaultWindow::Always,
+        "sigusr1" => FaultWindow::Sigusr1,
+        other => return Err(format!("faults.when = {other:?}: expected \"always\" or \"sigusr1\"")),
+    };
+    Ok((drop_rate, extra_latency, fault_window))
 }
 
 /// `fri.start_quality` and `fri.min_quality`.
