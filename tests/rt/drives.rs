@@ -88,6 +88,7 @@ fn setup() -> (Controller, FriLink<SimTransport>, NoEnv) {
         min_quality: Quality::Unacceptable,
         home,
         step_tolerance: 1.5,
+        handshake: Default::default(),
     };
     let transport = SimTransport {
         robot: FriRobot::new(params),
