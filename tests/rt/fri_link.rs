@@ -24,6 +24,7 @@ fn measurement(seq: u32, q: f32) -> [u8; MSR_SIZE] {
     m.krl.int[0] = reblend_lwr::fri::request::CMD; // reblend's KRL program acknowledges the grant
     m.msr_jnt_pos = [q; 7];
     m.cmd_jnt_pos = [q; 7];
+    m.power = 0x7F; // all seven drives on
     let mut out = [0u8; MSR_SIZE];
     m.encode(&mut out);
     out
