@@ -273,12 +273,27 @@ pub fn learn(a: LearnArgs) -> Result<()> {
 pub enum Method {
     /// The model's (learned) metric.
     Model,
-    /// The model's metric before RL (falls back to the model's metric).
+    /// The model's metric before RL (falls back to the model's metric), at α_m = 1.
     Init,
-    /// The Euclidean metric.
+    /// The Euclidean metric at α_m = 1.
     Identity,
     /// The nearest database entry alone.
     Nn,
+    /// The Euclidean metric at the α_m that scores best on the validation states (a sweep
+    /// of 101 values).
+    IdentityTuned,
+    /// The model's initial metric (as `init`) at the α_m that scores best on the
+    /// validation states.
+    InitTuned,
+    /// A diagonal metric diag(a_1 … a_N), found on the validation states by a pattern
+    /// search over log a_i from the tuned identity.
+    DiagonalTuned,
+}
+
+impl Method {
+    fn tuned(self) -> bool {
+        matches!(self, Method::IdentityTuned | Method::InitTuned | Method::DiagonalTuned)
+    }
 }
 
 /// Arguments of `reblend eval`.
@@ -293,9 +308,81 @@ pub struct EvalArgs {
     /// States to evaluate at (repeat the option for more).
     #[arg(long, required = true, allow_hyphen_values = true)]
     q: Vec<Vector>,
-    /// Methods to compare (repeat or comma-separate) [default: all].
+    /// Methods to compare (repeat or comma-separate) [default: all; the tuned ones only
+    /// where there are validation states].
     #[arg(long, value_delimiter = ',')]
     method: Vec<Method>,
+    /// Validation states the tuned methods are tuned on (repeat the option for more); none
+    /// may be an evaluated --q state. Without it or --validation-csv, the reaching task
+    /// tunes on its seeded validation set (--validation-seed, --validation-states).
+    #[arg(long, allow_hyphen_values = true)]
+    validation_q: Vec<Vector>,
+    /// CSV of validation states, one per line, comma-separated (a header line that does
+    /// not parse as numbers is skipped).
+    #[arg(long)]
+    validation_csv: Option<PathBuf>,
+    /// Seed of the reaching task's validation set (uniform on the table; 2024 is the one
+    /// `reblend reproduce reaching` tunes on).
+    #[arg(long, default_value_t = 2024)]
+    validation_seed: u64,
+    /// Size of the reaching task's seeded validation set.
+    #[arg(long, default_value_t = 200)]
+    validation_states: usize,
+}
+
+/// The validation states of `a`: given (--validation-q, --validation-csv) or, for the
+/// reaching task, seeded on the table; None when there are none.
+fn validation_states(a: &EvalArgs, dim: usize) -> Result<Option<Vec<Vec<f64>>>> {
+    let mut states: Vec<Vec<f64>> = a.validation_q.iter().map(|v| v.0.clone()).collect();
+    if let Some(p) = &a.validation_csv {
+        let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        for (k, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            let parsed: Result<Vec<f64>, _> = line.split(',').map(|v| v.trim().parse::<f64>()).collect();
+            match parsed {
+                Ok(v) if v.len() == dim && v.iter().all(|x| x.is_finite()) => states.push(v),
+                Ok(v) => bail!("{} line {}: {} finite values wanted, got {v:?}", p.display(), k + 1, dim),
+                Err(_) if k == 0 => {}
+                Err(e) => bail!("{} line {}: {e}", p.display(), k + 1),
+            }
+        }
+    }
+    for v in &states {
+        if v.len() != dim || v.iter().any(|x| !x.is_finite()) {
+            bail!("--validation-q {v:?}: {dim} finite components wanted");
+        }
+    }
+    if !states.is_empty() {
+        return Ok(Some(states));
+    }
+    if a.task == Task::Reach {
+        if a.validation_states == 0 {
+            bail!("--validation-states must be at least 1");
+        }
+        let seeded = crate::reproduce_reach::table_states(a.validation_seed, a.validation_states);
+        return Ok(Some(seeded.iter().map(|q| q.to_vec()).collect()));
+    }
+    Ok(None)
+}
+
+/// The tuned methods' metrics and α_m, tuned on `validation` by the task's reward (the
+/// loss is −reward) and nothing else.
+pub fn tuned_methods(
+    task: &mut dyn reblend_maths::learn::power::Task,
+    model: &Model,
+    validation: &crate::baselines::Validation,
+) -> Result<[crate::baselines::Tuned; 3]> {
+    use crate::baselines::{tune_diagonal, tune_scale};
+    let qs = model.db.qs_flat();
+    let mut score = |q: &[f64], m: &Metric, a: f64| -task.reward(q, m, a);
+    let identity = tune_scale("identity-tuned", &Metric::identity(model.db.state_dim()), &qs, validation, &mut score);
+    let init_metric = model.initial_metric.as_ref().unwrap_or(&model.metric);
+    let init = tune_scale("init-tuned", init_metric, &qs, validation, &mut score);
+    let mut diagonal = tune_diagonal(&identity, validation, &mut score)?;
+    diagonal.name = "diagonal-tuned";
+    if let Some(e) = task.failure() {
+        bail!("tuning: {e}");
+    }
+    Ok([identity, init, diagonal])
 }
 
 pub fn eval(a: EvalArgs) -> Result<()> {
@@ -303,9 +390,44 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     for q in &a.q {
         check_dim("--q", q, &model)?;
     }
-    let methods =
-        if a.method.is_empty() { vec![Method::Model, Method::Init, Method::Identity, Method::Nn] } else { a.method };
+    let dim = model.db.state_dim();
+    let validation = validation_states(&a, dim)?;
+    let methods = if a.method.is_empty() {
+        let all = [Method::Model, Method::Init, Method::Identity, Method::Nn];
+        let tuned = [Method::IdentityTuned, Method::InitTuned, Method::DiagonalTuned];
+        let mut m = all.to_vec();
+        if validation.is_some() {
+            m.extend(tuned);
+        } else {
+            eprintln!("note: no validation states (--validation-q, --validation-csv): the tuned methods are left out");
+        }
+        m
+    } else {
+        a.method.clone()
+    };
     let mut task = task_for(a.task, &model)?;
+    let tuned = match (methods.iter().any(|m| m.tuned()), validation) {
+        (false, _) => None,
+        (true, None) => bail!(
+            "the tuned methods need validation states: give --validation-q (repeated) or --validation-csv (the reaching task has a seeded set)"
+        ),
+        (true, Some(states)) => {
+            let scored: Vec<Vec<f64>> = a.q.iter().map(|q| q.0.clone()).collect();
+            let v = crate::baselines::Validation::new(states, &scored)?;
+            let t = tuned_methods(task.as_mut(), &model, &v)?;
+            for x in &t {
+                println!(
+                    "{}: α_m M = {:.4?}, tuned on {} validation states ({} evaluations; mean validation reward {:.5})",
+                    x.name,
+                    x.scaled_m(),
+                    v.len(),
+                    x.evaluations,
+                    -x.validation_loss
+                );
+            }
+            Some(t)
+        }
+    };
     let identity = Metric::identity(model.db.state_dim());
     print!("| q |");
     for m in &methods {
@@ -321,10 +443,128 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                 Method::Init => task.reward(&q.0, model.initial_metric.as_ref().unwrap_or(&model.metric), 1.0),
                 Method::Identity => task.reward(&q.0, &identity, 1.0),
                 Method::Nn => task.reward_nearest(&q.0),
+                Method::IdentityTuned | Method::InitTuned | Method::DiagonalTuned => {
+                    let t = tuned.as_ref().context("tuned")?;
+                    let x = &t[match m {
+                        Method::IdentityTuned => 0,
+                        Method::InitTuned => 1,
+                        _ => 2,
+                    }];
+                    task.reward(&q.0, &x.metric, x.alpha_m)
+                }
             };
             print!(" {r:.4} |");
         }
         println!();
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use reblend_maths::learn::init::{InitMethod, initial_metric};
+    use reblend_maths::learn::power::Task as _;
+    use reblend_sim::tasks::reach::{self, ReachTask};
+
+    /// The reaching model as `reblend fit --demos config/reach/manifest.toml` builds it,
+    /// with its MDS initial metric at α_m = 1 (where learning starts).
+    fn reaching_model() -> Model {
+        let demos: Vec<(Vec<f64>, _)> = reach::demonstrations(reach::DEMO_SEED)
+            .unwrap()
+            .into_iter()
+            .map(|d| (d.q.to_vec(), d.trajectory))
+            .collect();
+        let mut m = Model::new(reblend_maths::db::TrajectoryDb::fit(&demos, 30).unwrap(), Some("reach".into()));
+        m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
+        m.initial_metric = Some(m.metric.clone());
+        m
+    }
+
+    /// The reaching task, remembering every state it was asked to score.
+    struct Recording {
+        inner: ReachTask,
+        seen: Vec<Vec<f64>>,
+    }
+
+    impl reblend_maths::learn::power::Task for Recording {
+        fn state_dim(&self) -> usize {
+            2
+        }
+        fn database_states(&self) -> &[f64] {
+            self.inner.database_states()
+        }
+        fn reward_with_weights(&mut self, q: &[f64], w: &[f64]) -> f64 {
+            self.seen.push(q.to_vec());
+            self.inner.reward_with_weights(q, w)
+        }
+    }
+
+    fn mean_error_mm(task: &mut ReachTask, states: &[Vec<f64>], metric: &Metric, alpha: f64) -> f64 {
+        states.iter().map(|q| -1e3 * task.reward(q, metric, alpha).ln()).sum::<f64>() / states.len() as f64
+    }
+
+    #[test]
+    fn the_tuned_methods_beat_the_alpha_1_strawmen_and_never_see_the_scored_states() {
+        let model = reaching_model();
+        let as_vecs = |s: Vec<[f64; 2]>| s.iter().map(|q| q.to_vec()).collect::<Vec<_>>();
+        let scored = as_vecs(crate::reproduce_reach::table_states(2015, 40));
+        let validation = as_vecs(crate::reproduce_reach::table_states(2024, 100));
+        let v = crate::baselines::Validation::new(validation.clone(), &scored).unwrap();
+        let mut rec = Recording { inner: ReachTask::new(&model.db).unwrap(), seen: Vec::new() };
+        let tuned = tuned_methods(&mut rec, &model, &v).unwrap();
+        assert!(!rec.seen.is_empty());
+        assert!(rec.seen.iter().all(|q| validation.contains(q) && !scored.contains(q)));
+
+        let mut task = ReachTask::new(&model.db).unwrap();
+        let identity = Metric::identity(2);
+        let init = model.initial_metric.clone().unwrap();
+        let strawman_identity = mean_error_mm(&mut task, &scored, &identity, 1.0);
+        let strawman_init = mean_error_mm(&mut task, &scored, &init, 1.0);
+        let [ti, tn, td] = tuned.each_ref().map(|t| mean_error_mm(&mut task, &scored, &t.metric, t.alpha_m));
+        println!(
+            "scored states: identity α_m=1 {strawman_identity:.2} mm, tuned {ti:.2} mm (α_m {:.0}); init α_m=1 {strawman_init:.2} mm, tuned {tn:.2} mm; diagonal {td:.2} mm {:?}",
+            tuned[0].alpha_m,
+            tuned[2].scaled_m()
+        );
+        assert!(ti < 0.5 * strawman_identity, "identity-tuned {ti} mm vs α_m = 1 {strawman_identity} mm");
+        assert!(tn < 0.5 * strawman_init, "init-tuned {tn} mm vs α_m = 1 {strawman_init} mm");
+        assert!(td < 0.5 * strawman_identity, "diagonal-tuned {td} mm vs identity at α_m = 1 {strawman_identity} mm");
+        // The diagonal search starts at the tuned identity and only moves to improve.
+        assert!(tuned[2].validation_loss <= tuned[0].validation_loss);
+        assert_eq!(tuned.map(|t| t.name), ["identity-tuned", "init-tuned", "diagonal-tuned"]);
+    }
+
+    fn args(validation_q: Vec<Vector>, csv: Option<PathBuf>, task: Task) -> EvalArgs {
+        EvalArgs {
+            model: "m.json".into(),
+            task,
+            q: vec![],
+            method: vec![],
+            validation_q,
+            validation_csv: csv,
+            validation_seed: 2024,
+            validation_states: 200,
+        }
+    }
+
+    #[test]
+    fn validation_states_come_from_the_options_a_csv_or_the_reaching_tasks_seed() {
+        let dir = std::env::temp_dir().join(format!("reblend-eval-validation-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("v.csv");
+        std::fs::write(&csv, "x,y\n0.7, 0.55\n\n0.9,0.65\n").unwrap();
+        let given = validation_states(&args(vec![Vector(vec![0.8, 0.6])], Some(csv.clone()), Task::Obstacle), 2);
+        assert_eq!(given.unwrap(), Some(vec![vec![0.8, 0.6], vec![0.7, 0.55], vec![0.9, 0.65]]));
+        let seeded = validation_states(&args(vec![], None, Task::Reach), 2).unwrap().unwrap();
+        assert_eq!(seeded.len(), 200);
+        assert_eq!(seeded[0], crate::reproduce_reach::table_states(2024, 1)[0].to_vec());
+        assert_eq!(validation_states(&args(vec![], None, Task::Obstacle), 2).unwrap(), None);
+        std::fs::write(&csv, "0.7,0.55\n0.9\n").unwrap();
+        let e = validation_states(&args(vec![], Some(csv), Task::Obstacle), 2).unwrap_err().to_string();
+        assert!(e.contains("line 2"), "{e}");
+        let e = validation_states(&args(vec![Vector(vec![1.0])], None, Task::Obstacle), 2).unwrap_err().to_string();
+        assert!(e.contains("--validation-q"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

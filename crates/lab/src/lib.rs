@@ -4,6 +4,7 @@
 //! task roll-outs on the robot ([`robot`]). Nothing of the product depends on this crate.
 
 pub mod args;
+pub mod baselines;
 pub mod bench;
 pub mod blend_cmd;
 pub mod configs;

@@ -41,19 +41,42 @@ pub(crate) fn fmt_states(states: &[[f64; 2]]) -> String {
 pub(crate) struct Method {
     pub(crate) name: &'static str,
     pub(crate) executed: Stats,
+    /// The kinematic shortcut's error at the true state.
     pub(crate) kinematic: Stats,
+    /// The kinematic shortcut's error (to the true target) of the blend at the state the
+    /// camera reported: what the robot was asked to reach.
+    pub(crate) kinematic_seen: Stats,
     /// Largest |executed − kinematic| over the states \[mm\].
     pub(crate) max_abs_difference_mm: f64,
     pub(crate) mean_difference_mm: f64,
+    /// Largest |executed − kinematic at the seen state| \[mm\]: the robot's share.
+    pub(crate) max_abs_robot_mm: f64,
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, Default)]
 pub(crate) struct StateRow {
     pub(crate) q: [f64; 2],
     /// Executed error per method \[m\], in the order of `methods`.
     pub(crate) executed_m: Vec<f64>,
-    /// Kinematic error per method \[m\].
+    /// Kinematic error per method \[m\], at the true state.
     pub(crate) kinematic_m: Vec<f64>,
+    /// Kinematic error per method \[m\] of the blend at the state the camera reported.
+    pub(crate) kinematic_seen_m: Vec<f64>,
+    /// The state the daemon was given, per method.
+    pub(crate) q_seen: Vec<[f64; 2]>,
+}
+
+/// One demonstration: where it was aimed, where it ended (its database state), and how it
+/// varied.
+#[derive(Serialize)]
+pub(crate) struct DemoRow {
+    pub(crate) intended: [f64; 2],
+    pub(crate) q: [f64; 2],
+    pub(crate) seconds: f64,
+    pub(crate) speed: f64,
+    pub(crate) skew: f64,
+    pub(crate) via_offset_mm: [f64; 3],
+    pub(crate) endpoint_offset_mm: [f64; 3],
 }
 
 #[derive(Serialize)]
@@ -66,16 +89,20 @@ pub(crate) struct Curve {
 #[derive(Serialize)]
 pub(crate) struct Results {
     pub(crate) demonstrations: usize,
+    pub(crate) demos: Vec<DemoRow>,
     pub(crate) basis: usize,
-    pub(crate) demo_seconds: [f64; 2],
+    /// The camera's noise on the target given to the daemon, per coordinate \[mm\].
+    pub(crate) camera_noise_mm: f64,
     pub(crate) updates: usize,
     pub(crate) rollouts: usize,
     pub(crate) n_best: usize,
     pub(crate) seed: u64,
     pub(crate) candidates: Vec<Candidate>,
     pub(crate) chosen: usize,
-    pub(crate) tuned_identity_alpha: f64,
-    pub(crate) tuned_identity_validation: Stats,
+    /// The baselines tuned on the validation set (kinematic shortcut).
+    pub(crate) baselines: Vec<crate::baselines::TunedRow>,
+    /// The α_m = 1 metrics on the held-out states, kinematic only.
+    pub(crate) strawmen: Vec<(&'static str, Stats)>,
     pub(crate) curve: Vec<Curve>,
     pub(crate) curve_max_abs_difference: f64,
     pub(crate) learned_m: Vec<Vec<f64>>,
@@ -129,36 +156,64 @@ pub(crate) fn write_outputs(a: &ReachSettings, results: &Results, sets: &[(&str,
 
 /// The held-out results in one line.
 fn summary_line(r: &Results) -> String {
+    let rest: Vec<String> = r.methods[2..].iter().map(|m| format!("{} {:.2} mm", m.name, m.executed.mean_mm)).collect();
     format!(
-        "held-out, executed ({} states): learned {:.2} ± {:.2} mm, nearest neighbour {:.2} ± {:.2} mm ({:.1}×), identity {:.1} mm, initial {:.1} mm; {:.0} s",
+        "held-out, executed ({} states, camera noise {} mm): learned {:.2} ± {:.2} mm, nearest neighbour {:.2} ± {:.2} mm ({:.1}×), {}; {:.0} s",
         r.held_out.len(),
+        r.camera_noise_mm,
         r.methods[0].executed.mean_mm,
         r.methods[0].executed.sd_mm,
         r.methods[1].executed.mean_mm,
         r.methods[1].executed.sd_mm,
         r.nearest_over_learned,
-        r.methods[2].executed.mean_mm,
-        r.methods[3].executed.mean_mm,
+        rest.join(", "),
         r.seconds
     )
+}
+
+/// The best tuned baseline by executed mean, and the sentence comparing it with learning.
+fn verdict(r: &Results) -> String {
+    let learned = &r.methods[0];
+    let Some(best) = r.methods[2..].iter().min_by(|a, b| a.executed.mean_mm.total_cmp(&b.executed.mean_mm)) else {
+        return String::new();
+    };
+    let (l, b) = (learned.executed.mean_mm, best.executed.mean_mm);
+    if l > b {
+        format!(
+            "**Learning does not beat a tuned baseline here**: the best, {}, reaches {b:.2} mm executed against the learned metric's {l:.2} mm \
+             ({:.0} % lower). The learned metric is close to a multiple of the identity (below), as the paper found, and a multiple of the \
+             identity tuned on the same validation set is as good or better: on this task PoWER's gain is the scale of the metric, \
+             which a one-parameter sweep finds too.",
+            best.name,
+            100.0 * (l - b) / l
+        )
+    } else {
+        format!(
+            "The learned metric ({l:.2} mm executed) is the best here; the best tuned baseline, {}, reaches {b:.2} mm ({:.0} % higher).",
+            best.name,
+            100.0 * (b - l) / l.max(1e-12)
+        )
+    }
 }
 
 /// The text of `tables.md`.
 fn tables_md(r: &Results) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# Reaching (Sec. VI-B), executed on the simulated LWR 4+ through reblendd\n");
+    let secs = r.demos.iter().map(|d| d.seconds);
+    let (lo, hi) = (secs.clone().fold(f64::MAX, f64::min), secs.fold(0.0, f64::max));
     let _ = writeln!(
         s,
         "Written by `reblend reproduce reaching --out-dir docs/results/reaching` in {:.0} s ({} executions on lwr-sim in lockstep, {:.0} s of them). \
-         {} demonstrations (IK reaches through a via-point {} m above the target, {}–{} s), {} basis functions. PoWER: {} updates × {} roll-outs, \
-         n_best = {}, log α_m learned, seed {}. Reward `1/exp‖e‖` on the final flange position; errors below are ‖e‖ in mm.\n",
+         {} demonstrations like a teacher's (IK reaches through a via-point about {} m above the target, {lo:.1}–{hi:.1} s, speed, path and endpoint \
+         varied; seed {}), each indexed by the table position it reached; {} basis functions. PoWER: {} updates × {} roll-outs, \
+         n_best = {}, log α_m learned, seed {}. Reward `1/exp‖e‖` on the final flange position; errors below are ‖e‖ in mm, to the true target.\n",
         r.seconds,
         r.executions,
         r.execution_wall_s,
         r.demonstrations,
         reach::VIA_HEIGHT,
-        r.demo_seconds[0],
-        r.demo_seconds[1],
+        reach::DEMO_SEED,
         r.basis,
         r.updates,
         r.rollouts,
@@ -166,34 +221,7 @@ fn tables_md(r: &Results) -> String {
         r.seed
     );
     let _ = writeln!(s, "{}\n", summary_line(r));
-    let _ = writeln!(
-        s,
-        "## Held-out evaluation ({} seeded random table positions, no choice tuned on them)\n\n| method | executed error | kinematic error, same metric | max \\|executed − kinematic\\| |\n|---|---|---|---|",
-        r.held_out.len()
-    );
-    for m in &r.methods {
-        let _ = writeln!(
-            s,
-            "| {} | **{:.2} ± {:.2} mm** (max {:.1}) | {:.2} ± {:.2} mm | {:.3} mm |",
-            m.name,
-            m.executed.mean_mm,
-            m.executed.sd_mm,
-            m.executed.max_mm,
-            m.kinematic.mean_mm,
-            m.kinematic.sd_mm,
-            m.max_abs_difference_mm
-        );
-    }
-    let _ = writeln!(
-        s,
-        "\nPaper (real robot, 83 states): learned 13 ± 9 mm, nearest neighbour 36 ± 17 mm (2.8×). Here: nearest neighbour / learned = **{:.1}×**. \
-         Limited ticks over all {} executions (homing included): {}. Roll-outs executed again because the daemon faulted during them: {}{}.\n",
-        r.nearest_over_learned,
-        r.executions,
-        r.limited_ticks,
-        r.retried.len(),
-        if r.retried.is_empty() { String::new() } else { format!(" ({})", r.retried.join("; ")) }
-    );
+    held_out_md(&mut s, r);
     let m = &r.learned_m;
     let n = &r.learned_m_normalised;
     let deviation = n[0][1].abs().max((n[1][1] - 1.0).abs());
@@ -210,9 +238,133 @@ fn tables_md(r: &Results) -> String {
          (paper: [[1, −0.17], [−0.17, 1.17]]) — {verdict}.\n",
         m[0][0], m[0][1], m[1][0], m[1][1], r.learned_alpha_m, n[0][1], n[1][0], n[1][1]
     );
+    demos_md(&mut s, r);
     learning_md(&mut s, r);
     choices_md(&mut s, r);
     s
+}
+
+/// The held-out section of `tables.md`: every method executed, the kinematic errors, what
+/// separates them, the tuned baselines and the verdict.
+fn held_out_md(s: &mut String, r: &Results) {
+    let _ = writeln!(
+        s,
+        "## Held-out evaluation ({} seeded random table positions, no choice tuned on them)\n\n\
+         **Perception.** Every executed roll-out (learning and evaluation) gave the daemon the target as a camera would see it: the true (x, y) plus \
+         Gaussian noise of {} mm per coordinate, one draw per roll-out (seed {}); every error is measured to the **true** target.\n\n\
+         | method | executed error | kinematic error, same metric, true q | kinematic error at the q the camera reported | max \\|executed − kinematic\\| | max \\|executed − kinematic at the reported q\\| |\n|---|---|---|---|---|---|",
+        r.held_out.len(),
+        r.camera_noise_mm,
+        crate::reproduce_reach::CAMERA_SEED
+    );
+    for m in &r.methods {
+        let _ = writeln!(
+            s,
+            "| {} | **{:.2} ± {:.2} mm** (max {:.1}) | {:.2} ± {:.2} mm (max {:.1}) | {:.2} ± {:.2} mm | {:.3} mm | {:.3} mm |",
+            m.name,
+            m.executed.mean_mm,
+            m.executed.sd_mm,
+            m.executed.max_mm,
+            m.kinematic.mean_mm,
+            m.kinematic.sd_mm,
+            m.kinematic.max_mm,
+            m.kinematic_seen.mean_mm,
+            m.kinematic_seen.sd_mm,
+            m.max_abs_difference_mm,
+            m.max_abs_robot_mm
+        );
+    }
+    let robot = r.methods.iter().map(|m| m.max_abs_robot_mm).fold(0.0, f64::max);
+    let perception = r.methods.iter().map(|m| m.kinematic_seen.mean_mm - m.kinematic.mean_mm).fold(0.0, f64::max);
+    let _ = writeln!(
+        s,
+        "\n**Why executed and kinematic differ.** The kinematic shortcut is the forward kinematics of the blend's settled goal pose `Σ w_i g_i` at the \
+         true q. Two things stand between it and the executed error. (1) *Perception*: the daemon blends for the q the camera reported, not the \
+         true one; the blend's goal moves with it (about one mm per mm of noise where the blend interpolates well), so the kinematic error at the \
+         reported q is up to {perception:.2} mm larger on average than at the true q. (2) *The robot*: the error lwr-sim reports is the forward kinematics \
+         of the joints it **measures** when the daemon reports Done — after the arm's tracking lag and settling (Done waits for the setpoint, not for \
+         the arm to be still to the µm), with its encoders' quantisation and measurement noise on each joint, amplified by the arm's ~0.8 m lever; \
+         the largest |executed − kinematic at the reported q| over every method and state is {robot:.3} mm. Both are far below the gaps between the \
+         methods.\n"
+    );
+    let _ = writeln!(
+        s,
+        "Paper (real robot, 83 states): learned 13 ± 9 mm, nearest neighbour 36 ± 17 mm (2.8×). Here: nearest neighbour / learned = **{:.1}×**. \
+         Limited ticks over all {} executions (homing included): {}. Roll-outs executed again because the daemon faulted during them: {}{}.\n",
+        r.nearest_over_learned,
+        r.executions,
+        r.limited_ticks,
+        r.retried.len(),
+        if r.retried.is_empty() { String::new() } else { format!(" ({})", r.retried.join("; ")) }
+    );
+    let _ = writeln!(s, "{}\n", verdict(r));
+    let _ = writeln!(
+        s,
+        "### The baselines, tuned on the {VALIDATION} validation states (kinematic shortcut, mean final error)\n\n\
+         The method's choices (initialisation × σ × learning states) scored {} candidates on the validation set, each a full PoWER run of {} \
+         roll-outs per learning state. Each baseline got its own budget of validation-set evaluations: a scale sweep of {} values of α_m \
+         (20 per decade, α_m m² = 0.01–1000 for the database's median nearest-neighbour distance m); the diagonal metric a pattern search over \
+         log a, log b from the tuned identity, steps of ½ to 1/32 of a decade.\n\n\
+         | baseline | α_m M | validation error | validation evaluations |\n|---|---|---|---|",
+        r.candidates.len(),
+        1 + r.updates * (r.rollouts + 1),
+        crate::baselines::SWEEP
+    );
+    for b in &r.baselines {
+        let m = &b.alpha_m_times_m;
+        let _ = writeln!(
+            s,
+            "| {} | [[{:.1}, {:.1}], [{:.1}, {:.1}]] m⁻² | {:.2} mm | {} |",
+            b.name,
+            m[0][0],
+            m[0][1],
+            m[1][0],
+            m[1][1],
+            1e3 * b.validation_loss,
+            b.evaluations
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nThe α_m = 1 strawmen the earlier report compared against, on the same held-out states (kinematic only, not executed): {}.\n",
+        r.strawmen
+            .iter()
+            .map(|(n, st)| format!("{n} {:.2} ± {:.2} mm", st.mean_mm, st.sd_mm))
+            .collect::<Vec<_>>()
+            .join("; ")
+    );
+}
+
+/// The demonstrations section of `tables.md`.
+fn demos_md(s: &mut String, r: &Results) {
+    let _ = writeln!(
+        s,
+        "## Demonstrations: a teacher's, indexed by where they ended\n\n\
+         Each entry's q is the table position its last pose reached (forward kinematics), not the grid point it was aimed at \
+         (docs/decisions/0056 argues the magnitudes).\n\n\
+         | aimed at | q (reached) | endpoint offset (x, y, z) | duration | speed | skew | via-point offset (x, y, z) |\n|---|---|---|---|---|---|---|"
+    );
+    for d in &r.demos {
+        let (e, v) = (d.endpoint_offset_mm, d.via_offset_mm);
+        let _ = writeln!(
+            s,
+            "| ({:.1}, {:.1}) | ({:.4}, {:.4}) | ({:.1}, {:.1}, {:.1}) mm | {:.2} s | ×{:.2} | {:.2} | ({:.0}, {:.0}, {:.0}) mm |",
+            d.intended[0],
+            d.intended[1],
+            d.q[0],
+            d.q[1],
+            e[0],
+            e[1],
+            e[2],
+            d.seconds,
+            d.speed,
+            d.skew,
+            v[0],
+            v[1],
+            v[2]
+        );
+    }
+    let _ = writeln!(s);
 }
 
 /// The learning section of `tables.md`: the offline and the executed reward curve.
@@ -241,8 +393,8 @@ fn choices_md(s: &mut String, r: &Results) {
     let _ = writeln!(
         s,
         "\n## Choices, made on {} validation states (kinematic shortcut)\n\nCandidates: MDS or least-squares initialisation × σ × the learning states — each of {} seeded candidate states alone (the paper's way), or the first k of them together, a roll-out's reward then the mean over the k executions (beyond the paper). \
-         Chosen: **{:?}** initialisation, **σ = {}**, learning at **{}**: {:.2} ± {:.2} mm on the validation set. \
-         For comparison, the identity with the best α_m of a sweep on the validation set (α_m = {:.0} m⁻²) gives {:.2} ± {:.2} mm there.\n\n| init | σ | learning states | validation error |\n|---|---|---|---|",
+         Chosen: **{:?}** initialisation, **σ = {}**, learning at **{}**: {:.2} ± {:.2} mm on the validation set \
+         (the tuned baselines' validation errors are in the table above).\n\n| init | σ | learning states | validation error |\n|---|---|---|---|",
         VALIDATION,
         Q_RL_CANDIDATES,
         c.init,
@@ -250,9 +402,6 @@ fn choices_md(s: &mut String, r: &Results) {
         fmt_states(&c.q_rl),
         c.validation.mean_mm,
         c.validation.sd_mm,
-        r.tuned_identity_alpha,
-        r.tuned_identity_validation.mean_mm,
-        r.tuned_identity_validation.sd_mm
     );
     for c in &r.candidates {
         let _ = writeln!(
@@ -268,6 +417,7 @@ fn choices_md(s: &mut String, r: &Results) {
     let _ = writeln!(
         s,
         "\n## Files\n\n- `states.csv` — the learning-state candidates, the validation and the held-out states (seeds 7, 2024, 2015).\n\
+         - `executions.jsonl` — every execution as it ended: phase, true q, the q the daemon was given, metric, error.\n\
          - `rollouts_offline.csv`, `rollouts_online.csv` — every roll-out: update, roll-out (0 = the mean parameters), θ, reward.\n\
          - `model.json` — the online-learned model.\n\
          - `reach_errors.svg`/`.png` — executed error over the table, learned vs nearest neighbour (crosses: demonstrations).\n\

@@ -60,6 +60,11 @@ pub struct ReproduceArgs {
     /// [default: 8].
     #[arg(long)]
     max_learning_states: Option<usize>,
+    /// Reaching only: the camera's noise on the target the daemon is given, standard
+    /// deviation per coordinate in mm (0: the true target); errors are measured to the true
+    /// target [default: 2].
+    #[arg(long)]
+    camera_noise_mm: Option<f64>,
 }
 
 impl ReproduceArgs {
@@ -72,6 +77,7 @@ impl ReproduceArgs {
             ("--validation", self.validation.is_some(), [false, false, true]),
             ("--link", self.link.is_some(), [false, true, true]),
             ("--max-learning-states", self.max_learning_states.is_some(), [false, true, false]),
+            ("--camera-noise-mm", self.camera_noise_mm.is_some(), [false, true, false]),
         ];
         let k = match self.experiment {
             Experiment::Synthetic => 0,
@@ -213,6 +219,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             updates: a.updates.unwrap_or(30),
             link,
             max_learning_states: a.max_learning_states.unwrap_or(8),
+            camera_noise_mm: a.camera_noise_mm.unwrap_or(2.0),
         });
     }
     let seeds = a.seeds.unwrap_or(10);

@@ -11,8 +11,14 @@
 //! 3. PoWER with the chosen settings, twice on the same seed: offline (shortcut) and online,
 //!    every roll-out executed on lwr-sim (lockstep) through reblendd.
 //! 4. The held-out evaluation, executed: the online-learned metric against the nearest
-//!    neighbour, the identity and the initial metric, each executed at every state; the
-//!    kinematic error of the same metric beside each executed one.
+//!    neighbour and baselines tuned on the validation set as carefully as the method
+//!    ([`crate::baselines`]: the identity, the MDS and the least-squares initial metric at
+//!    their best `α_m`, a diagonal metric), each executed at every state; the kinematic
+//!    error of the same metric beside each executed one.
+//!
+//! The demonstrations are a teacher's, not perfect ([`reach::demonstrations`]); every
+//! executed roll-out gives the daemon the target as a camera sees it (the true state plus
+//! seeded Gaussian noise, `--camera-noise-mm`), while its error is measured to the true one.
 //!
 //! Every execution of steps 3 and 4 is written to `executions.jsonl` in the output
 //! directory as it ends, so a run stopped by Ctrl-C or a fault keeps what it measured.
@@ -32,7 +38,8 @@ use reblend_maths::model::Model;
 use reblend_maths::rng::Rng;
 use reblend_sim::tasks::reach::{self, ReachTask};
 
-use crate::reach_report::{Candidate, Curve, Method, Results, StateRow, Stats, fmt_states, stats, write_outputs};
+use crate::baselines::Validation;
+use crate::reach_report::{Candidate, Curve, DemoRow, Method, Results, StateRow, fmt_states, stats, write_outputs};
 use crate::robot_task::{JsonLines, RobotReach};
 use crate::session::RobotSession;
 
@@ -50,6 +57,10 @@ pub(crate) const VALIDATION: usize = 200;
 const SEED: u64 = 1;
 /// Every execution, one JSON line each as it ends, in the output directory.
 const EXECUTIONS_LOG: &str = "executions.jsonl";
+/// Seed of the camera's noise.
+pub(crate) const CAMERA_SEED: u64 = 4242;
+/// Seeds of the learning-state candidates, the validation and the held-out states.
+pub(crate) const STATE_SEEDS: [u64; 3] = [7, 2024, 2015];
 
 /// Settings of `reblend reproduce reaching`.
 pub struct ReachSettings {
@@ -63,6 +74,8 @@ pub struct ReachSettings {
     pub link: reblend_config::LinkKind,
     /// Most learning states one candidate learns at (1: the paper's single state).
     pub max_learning_states: usize,
+    /// Standard deviation of the camera's noise on the target, per coordinate \[mm\] (0: exact).
+    pub camera_noise_mm: f64,
 }
 
 /// `n` seeded uniform table positions.
@@ -78,8 +91,12 @@ fn kinematic(task: &ReachTask, qs: &[f64], q: &[f64], metric: &Metric, alpha_m: 
     reach::error(q, &task.final_pose(&w))
 }
 
-fn kinematic_nearest(task: &ReachTask, qs: &[f64], q: &[f64]) -> f64 {
-    kinematic(task, qs, q, &Metric::identity(2), 1e10)
+/// Kinematic final error \[m\] to `q`'s target of the blend `metric`, `alpha_m` computes
+/// for the state `seen` (as the camera saw `q`).
+fn kinematic_seen(task: &ReachTask, qs: &[f64], q: &[f64], seen: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+    let mut w = vec![0.0; qs.len() / 2];
+    metric.weights(seen, qs, alpha_m, &mut w);
+    reach::error(q, &task.final_pose(&w))
 }
 
 /// PoWER at one learning state, or at several through [`MeanOver`].
@@ -143,23 +160,29 @@ pub fn run(a: ReachSettings) -> Result<()> {
     if !(1..=Q_RL_CANDIDATES).contains(&a.max_learning_states) {
         bail!("--max-learning-states must be 1 to {Q_RL_CANDIDATES}");
     }
+    if !(a.camera_noise_mm.is_finite() && (0.0..=50.0).contains(&a.camera_noise_mm)) {
+        bail!("--camera-noise-mm must be 0 to 50, got {}", a.camera_noise_mm);
+    }
     let t0 = Instant::now();
     std::fs::create_dir_all(&a.out_dir).with_context(|| format!("creating {}", a.out_dir.display()))?;
 
-    println!("1/5 demonstrations: 15 IK reaches through a via-point, 10-14 s, fitted with 30 basis functions");
-    let (db, demonstrations) = fit_demonstrations()?;
+    println!(
+        "1/5 demonstrations: 15 IK reaches through a via-point with a teacher's variability (seed {}), fitted with 30 basis functions",
+        reach::DEMO_SEED
+    );
+    let (db, demos) = fit_demonstrations()?;
     let qs = db.qs_flat();
     let task = ReachTask::new(&db).map_err(|e| anyhow::anyhow!(e))?;
     let d = init::distance_matrix(&db, 1001)?;
     let qm = init::states(&db);
     let inits = [(InitMethod::Mds, init::mds(&d, &qm)?), (InitMethod::Lsq, init::lsq(&d, &qm)?)];
 
-    let q_rl_candidates = table_states(7, Q_RL_CANDIDATES);
-    let validation = table_states(2024, VALIDATION);
-    let held_out = table_states(2015, a.held_out);
+    let q_rl_candidates = table_states(STATE_SEEDS[0], Q_RL_CANDIDATES);
+    let validation = table_states(STATE_SEEDS[1], VALIDATION);
+    let held_out = table_states(STATE_SEEDS[2], a.held_out);
     let sets = learning_sets(&q_rl_candidates, a.max_learning_states);
     println!(
-        "2/5 choosing the initialisation, σ and the learning states on {VALIDATION} validation states ({} candidates, kinematic shortcut)",
+        "2/5 choosing the initialisation, σ and the learning states on {VALIDATION} validation states ({} candidates, kinematic shortcut), and tuning the baselines there",
         inits.len() * SIGMAS.len() * sets.len()
     );
     let cfg =
@@ -176,34 +199,43 @@ pub fn run(a: ReachSettings) -> Result<()> {
         c.validation.mean_mm,
         c.validation.sd_mm
     );
-    let (tuned_alpha, tuned_val) = tuned_identity(&shortcut)?;
+    let baselines = tune_baselines(&shortcut, &inits, &held_out)?;
 
     println!(
-        "3/5 learning: offline (kinematic shortcut), then online on lwr-sim through reblendd, same seed ({} executions per roll-out)",
-        q_rl.len()
+        "3/5 learning: offline (kinematic shortcut), then online on lwr-sim through reblendd, same seed ({} executions per roll-out, camera noise {} mm)",
+        q_rl.len(),
+        a.camera_noise_mm
     );
     let (mut rig, learning) = learn(&a, &db, &q_rl, &init_metric, PowerConfig { sigma, ..cfg })?;
 
+    let methods = eval_methods(&learning, &baselines);
     println!(
-        "4/5 the held-out evaluation, executed: {} states × 4 methods on lwr-sim through reblendd",
-        held_out.len()
+        "4/5 the held-out evaluation, executed: {} states × {} methods on lwr-sim through reblendd",
+        held_out.len(),
+        methods.len()
     );
-    let (rows, execution_wall_s) = evaluate_held_out(&mut rig.robot, &shortcut, &held_out, &learning, &init_metric)?;
-    let executed = finish(rig, &rows);
+    let (rows, execution_wall_s) = evaluate_held_out(&mut rig.robot, &shortcut, &held_out, &methods)?;
+    let executed = finish(rig, &rows, &methods);
 
     println!("5/5 tables and figures");
+    let identity = Metric::identity(2);
+    let strawmen = vec![
+        ("identity, α_m = 1", stats(&mean_on(&held_out, &|q| shortcut.error(q, &identity, 1.0)))),
+        ("chosen initial metric, α_m = 1", stats(&mean_on(&held_out, &|q| shortcut.error(q, &init_metric, 1.0)))),
+    ];
     let results = Results {
-        demonstrations,
+        demonstrations: demos.len(),
+        demos,
         basis: 30,
-        demo_seconds: [reach::duration(&[0.6, 0.5]), reach::duration(&[1.0, 0.5])],
+        camera_noise_mm: a.camera_noise_mm,
         updates: a.updates,
         rollouts: ROLLOUTS,
         n_best: cfg.n_best,
         seed: SEED,
         candidates,
         chosen,
-        tuned_identity_alpha: tuned_alpha,
-        tuned_identity_validation: tuned_val,
+        baselines: baselines.iter().map(|b| b.row()).collect(),
+        strawmen,
         curve: learning.curve,
         curve_max_abs_difference: learning.curve_max,
         learned_m: learning.metric.m_rows(),
@@ -224,19 +256,28 @@ pub fn run(a: ReachSettings) -> Result<()> {
     write_outputs(&a, &results, &states)
 }
 
-/// The 15 demonstrations fitted with 30 basis functions, and how many there are.
-fn fit_demonstrations() -> Result<(TrajectoryDb, usize)> {
-    let demos = reach::demo_states()
+/// The 15 demonstrations of [`reach::demonstrations`] (the generator of config/reach/),
+/// each indexed by the table position it reached, fitted with 30 basis functions.
+fn fit_demonstrations() -> Result<(TrajectoryDb, Vec<DemoRow>)> {
+    let demos = reach::demonstrations(reach::DEMO_SEED).map_err(|e| anyhow::anyhow!(e))?;
+    let db = TrajectoryDb::fit(&demos.iter().map(|d| (d.q.to_vec(), d.trajectory.clone())).collect::<Vec<_>>(), 30)?;
+    let rows = demos
         .iter()
-        .map(|q| reach::demonstration(q).map(|d| (q.to_vec(), d)))
-        .collect::<Result<Vec<_>, String>>()
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let db = TrajectoryDb::fit(&demos, 30)?;
-    Ok((db, demos.len()))
+        .map(|d| DemoRow {
+            intended: d.intended,
+            q: d.q,
+            seconds: d.trajectory.duration(),
+            speed: d.variation.speed,
+            skew: d.variation.skew,
+            via_offset_mm: d.variation.via_offset.map(|v| 1e3 * v),
+            endpoint_offset_mm: d.variation.endpoint_offset.map(|v| 1e3 * v),
+        })
+        .collect();
+    Ok((db, rows))
 }
 
 /// The errors of `f` at each of `states`.
-fn mean_on(states: &[[f64; 2]], f: &dyn Fn(&[f64]) -> f64) -> Vec<f64> {
+pub(crate) fn mean_on(states: &[[f64; 2]], f: &dyn Fn(&[f64]) -> f64) -> Vec<f64> {
     states.iter().map(|q| f(q)).collect()
 }
 
@@ -250,16 +291,16 @@ fn learning_sets(q_rl_candidates: &[[f64; 2]], max_learning_states: usize) -> Ve
 }
 
 /// The kinematic shortcut every choice is made with, and the validation states.
-struct Shortcut<'a> {
-    db: &'a TrajectoryDb,
-    task: &'a ReachTask,
-    qs: &'a [f64],
-    validation: &'a [[f64; 2]],
+pub(crate) struct Shortcut<'a> {
+    pub(crate) db: &'a TrajectoryDb,
+    pub(crate) task: &'a ReachTask,
+    pub(crate) qs: &'a [f64],
+    pub(crate) validation: &'a [[f64; 2]],
 }
 
 impl Shortcut<'_> {
     /// Kinematic final error \[m\] of `metric`, `alpha_m` at `q`.
-    fn error(&self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+    pub(crate) fn error(&self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
         kinematic(self.task, self.qs, q, metric, alpha_m)
     }
 }
@@ -298,14 +339,39 @@ fn choose(
     Ok((candidates, chosen))
 }
 
-/// The strongest simple baseline, also chosen on the validation set: the identity with
-/// the best α_m of a log-spaced sweep (kinematic only).
-fn tuned_identity(sc: &Shortcut) -> Result<(f64, Stats)> {
-    (0..=60)
-        .map(|k| 10f64.powf(k as f64 / 20.0))
-        .map(|alpha| (alpha, stats(&mean_on(sc.validation, &|q| sc.error(q, &Metric::identity(2), alpha)))))
-        .min_by(|x, y| x.1.mean_mm.total_cmp(&y.1.mean_mm))
-        .context("sweep")
+/// The baselines of [`crate::baselines`], tuned on the validation set with the kinematic
+/// shortcut (mean final error): the identity, MDS and least squares at their best `α_m`,
+/// and the diagonal metric. The held-out states only go into the [`Validation`]'s check
+/// that none of them is a validation state; the tuners never see them.
+fn tune_baselines(
+    sc: &Shortcut,
+    inits: &[(InitMethod, Metric)],
+    held_out: &[[f64; 2]],
+) -> Result<Vec<crate::baselines::Tuned>> {
+    let validation = Validation::new(
+        sc.validation.iter().map(|q| q.to_vec()).collect(),
+        &held_out.iter().map(|q| q.to_vec()).collect::<Vec<_>>(),
+    )?;
+    let named: Vec<(&'static str, &Metric)> = inits
+        .iter()
+        .map(|(k, m)| (if *k == InitMethod::Mds { "initial MDS, tuned α_m" } else { "initial LSQ, tuned α_m" }, m))
+        .collect();
+    let (task, qs) = (sc.task, sc.qs);
+    let tuned = crate::baselines::tune_all(&named, qs, &validation, &mut |q, m, a| kinematic(task, qs, q, m, a))?;
+    for t in &tuned {
+        let m = t.scaled_m();
+        println!(
+            "    {}: α_m M = [[{:.1}, {:.1}], [{:.1}, {:.1}]], validation error {:.2} mm ({} evaluations)",
+            t.name,
+            m[0][0],
+            m[0][1],
+            m[1][0],
+            m[1][1],
+            1e3 * t.validation_loss,
+            t.evaluations
+        );
+    }
+    Ok(tuned)
 }
 
 /// The robot session of steps 3 and 4; the executor drops before the session.
@@ -374,7 +440,8 @@ fn start_robot(a: &ReachSettings, model: &Model) -> Result<Rig> {
         let s = stop.clone();
         ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     }
-    let mut robot: RobotReach = crate::learn_cmd::robot_task(&instance, &model_path, model, stop.clone())?;
+    let mut robot: RobotReach = crate::learn_cmd::robot_task(&instance, &model_path, model, stop.clone())?
+        .with_camera(1e-3 * a.camera_noise_mm, CAMERA_SEED)?;
     let log = JsonLines::create(a.out_dir.join(EXECUTIONS_LOG), ("execution", "executions"))?;
     (robot.log, robot.phase) = (Some(log), "learning");
     Ok(Rig { robot, session, work })
@@ -398,71 +465,89 @@ fn curves(
     (curve, curve_max)
 }
 
-/// The held-out methods, in the order of [`StateRow`]'s errors.
-const METHODS: [&str; 4] = ["learned (online)", "nearest neighbour", "identity, α_m = 1", "initial metric, α_m = 1"];
+/// A method of the held-out evaluation: a metric and its `α_m`, or the nearest neighbour.
+pub(crate) struct EvalMethod {
+    pub(crate) name: &'static str,
+    /// None: the nearest neighbour.
+    pub(crate) metric: Option<(Metric, f64)>,
+}
 
-/// Step 4: every held-out state executed with each of [`METHODS`], the kinematic error of
-/// the same metric beside; the rows and the seconds it took.
+/// The held-out methods, in the order of [`StateRow`]'s errors: the learned metric, the
+/// nearest neighbour, then the tuned baselines.
+fn eval_methods(learning: &Learning, baselines: &[crate::baselines::Tuned]) -> Vec<EvalMethod> {
+    let mut m = vec![
+        EvalMethod { name: "learned (online)", metric: Some((learning.metric.clone(), learning.alpha_m)) },
+        EvalMethod { name: "nearest neighbour", metric: None },
+    ];
+    m.extend(baselines.iter().map(|b| EvalMethod { name: b.name, metric: Some((b.metric.clone(), b.alpha_m)) }));
+    m
+}
+
+/// Step 4: every held-out state executed with each of `methods` (the daemon given the
+/// target as the camera saw it), the kinematic error of the same metric beside — at the
+/// true state and at the one the camera reported; the rows and the seconds it took.
 fn evaluate_held_out(
     robot: &mut RobotReach,
     sc: &Shortcut,
     held_out: &[[f64; 2]],
-    learning: &Learning,
-    init_metric: &Metric,
+    methods: &[EvalMethod],
 ) -> Result<(Vec<StateRow>, f64)> {
     robot.phase = "held-out";
-    let identity = Metric::identity(2);
-    let (learned, learned_alpha) = (&learning.metric, learning.alpha_m);
+    let nearest = (Metric::identity(2), 1e10);
     let exec_t0 = Instant::now();
     let mut rows = Vec::new();
     for (k, q) in held_out.iter().enumerate() {
-        let executed = vec![
-            robot.error(q, learned, learned_alpha),
-            robot.error_nearest(q),
-            robot.error(q, &identity, 1.0),
-            robot.error(q, init_metric, 1.0),
-        ];
-        if let Some(why) = robot.failed() {
-            bail!("{why}");
+        let mut row = StateRow { q: *q, ..Default::default() };
+        for m in methods {
+            let executed = match &m.metric {
+                Some((metric, alpha)) => robot.error(q, metric, *alpha),
+                None => robot.error_nearest(q),
+            };
+            if let Some(why) = robot.failed() {
+                bail!("{why}");
+            }
+            let (metric, alpha) = m.metric.as_ref().map_or((&nearest.0, nearest.1), |(m, a)| (m, *a));
+            let seen = [robot.last_seen[0], robot.last_seen[1]];
+            row.executed_m.push(executed);
+            row.kinematic_m.push(sc.error(q, metric, alpha));
+            row.kinematic_seen_m.push(kinematic_seen(sc.task, sc.qs, q, &seen, metric, alpha));
+            row.q_seen.push(seen);
         }
-        let kinematic = vec![
-            sc.error(q, learned, learned_alpha),
-            kinematic_nearest(sc.task, sc.qs, q),
-            sc.error(q, &identity, 1.0),
-            sc.error(q, init_metric, 1.0),
-        ];
         if (k + 1) % 10 == 0 || k + 1 == held_out.len() {
             println!(
                 "    {:>3}/{} states, {:.0} s: learned {:.2} mm, nearest neighbour {:.2} mm at ({:.3}, {:.3})",
                 k + 1,
                 held_out.len(),
                 exec_t0.elapsed().as_secs_f64(),
-                1e3 * executed[0],
-                1e3 * executed[1],
+                1e3 * row.executed_m[0],
+                1e3 * row.executed_m[1],
                 q[0],
                 q[1]
             );
         }
-        rows.push(StateRow { q: *q, executed_m: executed, kinematic_m: kinematic });
+        rows.push(row);
     }
     Ok((rows, exec_t0.elapsed().as_secs_f64()))
 }
 
-/// Each of [`METHODS`]' executed and kinematic errors over the held-out rows.
-fn methods(rows: &[StateRow]) -> Vec<Method> {
-    METHODS
+/// Each method's executed and kinematic errors over the held-out rows.
+fn method_stats(rows: &[StateRow], methods: &[EvalMethod]) -> Vec<Method> {
+    methods
         .iter()
         .enumerate()
-        .map(|(i, name)| {
-            let ex: Vec<f64> = rows.iter().map(|r| r.executed_m[i]).collect();
-            let ki: Vec<f64> = rows.iter().map(|r| r.kinematic_m[i]).collect();
+        .map(|(i, m)| {
+            let col = |f: fn(&StateRow) -> &Vec<f64>| rows.iter().map(|r| f(r)[i]).collect::<Vec<f64>>();
+            let (ex, ki, seen) = (col(|r| &r.executed_m), col(|r| &r.kinematic_m), col(|r| &r.kinematic_seen_m));
             let diffs: Vec<f64> = ex.iter().zip(&ki).map(|(e, k)| 1e3 * (e - k)).collect();
+            let robot = ex.iter().zip(&seen).map(|(e, k)| 1e3 * (e - k).abs()).fold(0.0, f64::max);
             Method {
-                name,
+                name: m.name,
                 executed: stats(&ex),
                 kinematic: stats(&ki),
+                kinematic_seen: stats(&seen),
                 max_abs_difference_mm: diffs.iter().map(|d| d.abs()).fold(0.0, f64::max),
-                mean_difference_mm: diffs.iter().sum::<f64>() / diffs.len() as f64,
+                mean_difference_mm: diffs.iter().sum::<f64>() / diffs.len().max(1) as f64,
+                max_abs_robot_mm: robot,
             }
         })
         .collect()
@@ -479,11 +564,11 @@ struct Executed {
 
 /// The executions' totals and the methods' errors over `rows`; then the session ended (the
 /// executor first) and its working directory removed.
-fn finish(rig: Rig, rows: &[StateRow]) -> Executed {
+fn finish(rig: Rig, rows: &[StateRow], methods: &[EvalMethod]) -> Executed {
     let executions = rig.robot.executions.len();
     let retried = rig.robot.retried.clone();
     let limited_ticks: u64 = rig.robot.executions.iter().map(|e| e.limited_ticks).sum();
-    let methods = methods(rows);
+    let methods = method_stats(rows, methods);
     drop(rig.robot);
     let sim_summary = rig.session.finish().trim().to_string();
     let _ = std::fs::remove_dir_all(&rig.work);

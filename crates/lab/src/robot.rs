@@ -366,12 +366,25 @@ impl Executor {
         metric: &Metric,
         alpha_m: f64,
     ) -> Result<Execution, ClientError> {
+        self.execute_seen(task, q, q, metric, alpha_m)
+    }
+
+    /// As [`execute`](Self::execute) with the daemon given `seen` (the state as a camera
+    /// saw it) while the outcome is scored at the true `q`.
+    pub fn execute_seen(
+        &mut self,
+        task: OutcomeTask,
+        q: &[f64],
+        seen: &[f64],
+        metric: &Metric,
+        alpha_m: f64,
+    ) -> Result<Execution, ClientError> {
         if !(alpha_m.is_finite() && alpha_m > 0.0) {
             return Err(ClientError::BadArgument(format!("α_m must be positive, got {alpha_m}")));
         }
         let t0 = Instant::now();
         let before = self.daemon.status()?;
-        self.home(q)?;
+        self.home(seen)?;
         self.send_metric(metric, alpha_m)?;
         let started = self.daemon.status()?.tick;
         self.daemon.start()?;

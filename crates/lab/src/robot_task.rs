@@ -30,6 +30,18 @@ pub struct RobotReach {
     pub log: Option<JsonLines>,
     /// What the run is doing, as the log's lines name it ("learning", "held-out").
     pub phase: &'static str,
+    /// The camera that tells the daemon where the target is: none sends the true state.
+    camera: Option<Camera>,
+    /// The state the daemon was given in the last roll-out (the camera's view of it).
+    pub last_seen: Vec<f64>,
+}
+
+/// A camera watching a still target: each roll-out it reports the true state plus seeded
+/// Gaussian noise of `sd_m` per coordinate, drawn once per roll-out (a roll-out executed
+/// again after a fault sees what its first attempt saw).
+struct Camera {
+    sd_m: f64,
+    rng: reblend_maths::rng::Rng,
 }
 
 /// One line of [`RobotReach::log`].
@@ -40,10 +52,12 @@ struct ReachLine<'a> {
     /// What the run was doing ("learning", "held-out").
     phase: &'a str,
     q: &'a [f64],
+    /// The state the daemon was given: `q` as the camera saw it (`q` without a camera).
+    q_seen: &'a [f64],
     /// The metric's `Z` (row-major) and `α_m`; none for the nearest neighbour.
     z: Option<&'a [f64]>,
     alpha_m: Option<f64>,
-    /// The final flange error the robot reported \[m\].
+    /// The final flange error the robot reported, to the true `q`'s target \[m\].
     error_m: f64,
     limited_ticks: u64,
     wall_s: f64,
@@ -148,25 +162,57 @@ impl RobotReach {
     /// later one.
     pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
         exec.stop = Some(stop.clone());
-        Self { exec, qs, failure: None, stop, executions: Vec::new(), retried: Vec::new(), log: None, phase: "" }
+        Self {
+            exec,
+            qs,
+            failure: None,
+            stop,
+            executions: Vec::new(),
+            retried: Vec::new(),
+            log: None,
+            phase: "",
+            camera: None,
+            last_seen: Vec::new(),
+        }
+    }
+
+    /// Gives the daemon the target as a camera sees it: the true state plus Gaussian noise
+    /// of `sd_m` \[m\] per coordinate, seeded by `seed` (0 sends the true state); errors stay
+    /// measured to the true target.
+    pub fn with_camera(mut self, sd_m: f64, seed: u64) -> anyhow::Result<Self> {
+        if !(sd_m.is_finite() && sd_m >= 0.0) {
+            anyhow::bail!("the camera's noise must be finite and ≥ 0, got {sd_m} m");
+        }
+        self.camera = (sd_m > 0.0).then(|| Camera { sd_m, rng: reblend_maths::rng::Rng::new(seed) });
+        Ok(self)
+    }
+
+    /// The state the camera reports for a still target at `q` this roll-out.
+    fn see(&mut self, q: &[f64]) -> Vec<f64> {
+        match &mut self.camera {
+            Some(c) => q.iter().map(|v| v + c.sd_m * c.rng.normal()).collect(),
+            None => q.to_vec(),
+        }
     }
 
     /// The final flange error \[m\] of executing `metric`, `alpha_m` at `q` (NaN on failure,
     /// with [`Task::failure`] saying why).
     pub fn error(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
-        self.run(q, Some((metric, alpha_m)), |e| e.execute(OutcomeTask::Reach, q, metric, alpha_m))
+        self.run(q, Some((metric, alpha_m)), |e, seen| e.execute_seen(OutcomeTask::Reach, q, seen, metric, alpha_m))
     }
 
-    /// The final error of the nearest neighbour executed.
+    /// The final error of the nearest neighbour executed (the nearest entry to the state
+    /// the daemon is given).
     pub fn error_nearest(&mut self, q: &[f64]) -> f64 {
-        self.run(q, None, |e| e.execute_nearest(OutcomeTask::Reach, q))
+        let nearest = Metric::identity(q.len());
+        self.run(q, None, |e, seen| e.execute_seen(OutcomeTask::Reach, q, seen, &nearest, 1e10))
     }
 
     fn run(
         &mut self,
         q: &[f64],
         metric: Option<(&Metric, f64)>,
-        mut f: impl FnMut(&mut Executor) -> Result<Execution, ClientError>,
+        mut f: impl FnMut(&mut Executor, &[f64]) -> Result<Execution, ClientError>,
     ) -> f64 {
         if self.failure.is_some() {
             return f64::NAN;
@@ -175,6 +221,9 @@ impl RobotReach {
             self.failure = Some("interrupted".into());
             return f64::NAN;
         }
+        let seen = self.see(q);
+        self.last_seen.clone_from(&seen);
+        let mut f = |e: &mut Executor| f(e, &seen);
         match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a roll-out", &mut f) {
             Ok(x) => {
                 self.executions.push(x);
@@ -183,6 +232,7 @@ impl RobotReach {
                         execution: self.executions.len(),
                         phase: self.phase,
                         q,
+                        q_seen: &self.last_seen,
                         z: metric.map(|m| m.0.z()),
                         alpha_m: metric.map(|m| m.1),
                         error_m: x.outcome.error_m,
