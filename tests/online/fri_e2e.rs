@@ -903,10 +903,12 @@ fn interrupting_online_learning_leaves_the_best_metric_so_far() {
 }
 
 /// `reblend reproduce reaching`, short (2 updates, 10 held-out states): the whole pipeline —
-/// choices on the validation set, learning offline and executed, the executed evaluation —
-/// runs on a clean checkout, and what it writes agrees with itself: the executed and the
-/// kinematic error of every method within 1 mm at every state, the two learning curves
-/// within execution noise. (The full run's figures are in docs/results/reaching.)
+/// choices and the tuned baselines on the validation set, learning offline and executed,
+/// the executed evaluation of six methods — runs on a clean checkout, and what it writes
+/// agrees with itself. The daemon is given each target as the camera saw it (2 mm noise by
+/// default): the state it was given differs from the true one, and the executed error of
+/// every method is within 1 mm of the kinematic error of the blend at that state (what is
+/// left is the arm's tracking at Done). (The full run's figures are in docs/results/reaching.)
 #[test]
 fn reproduce_reaching_short_runs_end_to_end_and_execution_matches_the_shortcut() {
     let _one = one_robot_at_a_time();
@@ -931,31 +933,44 @@ fn reproduce_reaching_short_runs_end_to_end_and_execution_matches_the_shortcut()
     assert!(o.status.success(), "{}\n{}", crate::util::stdout(&o), crate::util::stderr(&o));
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(r["camera_noise_mm"].as_f64(), Some(2.0));
     let rows = r["held_out"].as_array().unwrap();
     assert_eq!(rows.len(), 10);
+    const METHODS: usize = 6;
+    let f = |v: &serde_json::Value| v.as_f64().unwrap();
     for row in rows {
-        let (ex, ki) = (row["executed_m"].as_array().unwrap(), row["kinematic_m"].as_array().unwrap());
-        assert_eq!(ex.len(), 4);
-        for (e, k) in ex.iter().zip(ki) {
-            let (e, k) = (e.as_f64().unwrap(), k.as_f64().unwrap());
-            assert!((e - k).abs() < 1e-3, "executed {e} m vs kinematic {k} m at {}", row["q"]);
+        let (ex, seen) = (row["executed_m"].as_array().unwrap(), row["kinematic_seen_m"].as_array().unwrap());
+        assert_eq!(ex.len(), METHODS);
+        for (j, (e, k)) in ex.iter().zip(seen).enumerate() {
+            assert!(
+                (f(e) - f(k)).abs() < 1e-3,
+                "method {j}: executed {e} m vs kinematic at the seen q {k} m at {}",
+                row["q"]
+            );
+            let (q, qs) = (&row["q"], &row["q_seen"][j]);
+            let d = ((f(&q[0]) - f(&qs[0])).powi(2) + (f(&q[1]) - f(&qs[1])).powi(2)).sqrt();
+            assert!(d > 0.0 && d < 0.015, "method {j}: the camera saw {qs} for {q}");
         }
     }
-    assert!(r["curve_max_abs_difference"].as_f64().unwrap() < 1e-4);
     assert_eq!(r["limited_ticks"].as_u64(), Some(0));
-    assert_eq!(r["executions"].as_u64(), Some(1 + 2 * 6 + 40));
+    assert_eq!(r["baselines"].as_array().map(Vec::len), Some(4));
+    let executions = 1 + 2 * 6 + 10 * METHODS;
+    assert_eq!(r["executions"].as_u64(), Some(executions as u64));
     // Every execution logged as it ended: the learning's, then the evaluation's in the
-    // order of the table's methods.
+    // order of the table's methods, each with the state the daemon was given.
     let (log, lines) = json_lines(&out.join("executions.jsonl"));
-    assert_eq!(lines.len(), 1 + 2 * 6 + 40, "{log}");
+    assert_eq!(lines.len(), executions, "{log}");
     for (k, line) in lines.iter().enumerate() {
         assert_eq!(line["execution"].as_u64(), Some(k as u64 + 1), "{log}");
         assert_eq!(line["phase"].as_str(), Some(if k < 13 { "learning" } else { "held-out" }), "{log}");
+        assert_ne!(line["q_seen"], line["q"], "{log}");
     }
     let last = &rows[9]["executed_m"].as_array().unwrap();
-    assert_eq!(lines[13 + 36 + 1]["error_m"].as_f64(), last[1].as_f64(), "nearest neighbour, state 10: {log}");
-    assert!(lines[13 + 36 + 1]["z"].is_null() && lines[13 + 36]["z"].as_array().is_some_and(|z| z.len() == 4));
-    assert_eq!(lines[13 + 36 + 3]["error_m"].as_f64(), last[3].as_f64(), "initial metric, state 10: {log}");
+    let state10 = 13 + 9 * METHODS;
+    assert_eq!(lines[state10 + 1]["error_m"].as_f64(), last[1].as_f64(), "nearest neighbour, state 10: {log}");
+    assert_eq!(lines[state10 + 1]["q_seen"], rows[9]["q_seen"][1], "{log}");
+    assert!(lines[state10 + 1]["z"].is_null() && lines[state10]["z"].as_array().is_some_and(|z| z.len() == 4));
+    assert_eq!(lines[state10 + 5]["error_m"].as_f64(), last[5].as_f64(), "diagonal, state 10: {log}");
     for f in ["tables.md", "states.csv", "model.json", "rollouts_online.csv", "reach_errors.svg", "reach_errors.png"] {
         assert!(std::fs::metadata(out.join(f)).map(|m| m.len() > 100).unwrap_or(false), "{f} missing or empty");
     }

@@ -280,12 +280,13 @@ fn held_out_md(s: &mut String, r: &Results) {
         s,
         "\n**Why executed and kinematic differ.** The kinematic shortcut is the forward kinematics of the blend's settled goal pose `Σ w_i g_i` at the \
          true q. Two things stand between it and the executed error. (1) *Perception*: the daemon blends for the q the camera reported, not the \
-         true one; the blend's goal moves with it (about one mm per mm of noise where the blend interpolates well), so the kinematic error at the \
-         reported q is up to {perception:.2} mm larger on average than at the true q. (2) *The robot*: the error lwr-sim reports is the forward kinematics \
-         of the joints it **measures** when the daemon reports Done — after the arm's tracking lag and settling (Done waits for the setpoint, not for \
-         the arm to be still to the µm), with its encoders' quantisation and measurement noise on each joint, amplified by the arm's ~0.8 m lever; \
-         the largest |executed − kinematic at the reported q| over every method and state is {robot:.3} mm. Both are far below the gaps between the \
-         methods.\n"
+         true one, and the blend's goal moves with it; the kinematic error at the reported q is up to {perception:.2} mm larger on average than at \
+         the true q (per method, columns 3 and 4). (2) *The robot*: lwr-sim scores the arm's true pose when the daemon reports Done, and its arm \
+         tracks the setpoints through a second-order loop with a transport delay (decision 54): Done says the *setpoint* has converged (within \
+         1e-4 rad and 1e-3 rad/s), not that the arm has settled on it, so what the arm still lags or overshoots is in the executed error. Its \
+         encoders' quantisation and noise enter only what the daemon measures (the setpoints are the open-loop blend), not the \
+         scored pose. The largest |executed − kinematic at the reported q| over every method and state is \
+         {robot:.3} mm: the robot's whole share.\n"
     );
     let _ = writeln!(
         s,

@@ -44,6 +44,13 @@ struct Camera {
     rng: reblend_maths::rng::Rng,
 }
 
+impl Camera {
+    /// One report of a still target at `q`.
+    fn see(&mut self, q: &[f64]) -> Vec<f64> {
+        q.iter().map(|v| v + self.sd_m * self.rng.normal()).collect()
+    }
+}
+
 /// One line of [`RobotReach::log`].
 #[derive(Serialize)]
 struct ReachLine<'a> {
@@ -190,7 +197,7 @@ impl RobotReach {
     /// The state the camera reports for a still target at `q` this roll-out.
     fn see(&mut self, q: &[f64]) -> Vec<f64> {
         match &mut self.camera {
-            Some(c) => q.iter().map(|v| v + c.sd_m * c.rng.normal()).collect(),
+            Some(c) => c.see(q),
             None => q.to_vec(),
         }
     }
@@ -380,4 +387,24 @@ pub fn mean_sd_max(xs: &[f64]) -> (f64, f64, f64) {
     let mean = xs.iter().sum::<f64>() / n;
     let sd = (xs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n).sqrt();
     (mean, sd, xs.iter().copied().fold(0.0, f64::max))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_camera_reports_a_still_target_with_seeded_gaussian_noise_of_its_sd() {
+        let camera = || Camera { sd_m: 0.002, rng: reblend_maths::rng::Rng::new(4242) };
+        let (mut a, mut b) = (camera(), camera());
+        let q = [0.8, 0.6];
+        let draws: Vec<Vec<f64>> = (0..4000).map(|_| a.see(&q)).collect();
+        assert!(draws.iter().all(|d| d == &b.see(&q)), "the same seed, the same reports");
+        for i in 0..2 {
+            let e: Vec<f64> = draws.iter().map(|d| d[i] - q[i]).collect();
+            let (mean, sd, _) = mean_sd_max(&e);
+            assert!(mean.abs() < 2e-4 && (sd / 0.002 - 1.0).abs() < 0.05, "coordinate {i}: mean {mean}, sd {sd}");
+        }
+        assert_ne!(draws[0], draws[1], "a fresh draw per roll-out");
+    }
 }
