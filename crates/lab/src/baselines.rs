@@ -154,7 +154,7 @@ pub fn tune_scale(
 
 /// The diagonal metric `diag(a₁ … a_N)` (`α_m` = 1) with the best validation score a
 /// pattern search over `log₁₀ a_i` finds, starting from `isotropic` (a tuned identity):
-/// at each step size of [`STEPS`], move to the best of the `2N` neighbours `± step` along
+/// at each step size (half a decade down to 1/32 of one), move to the best of the `2N` neighbours `± step` along
 /// one axis while it improves (at most [`DIAGONAL_MOVES`] moves), then halve the step.
 pub fn tune_diagonal(
     isotropic: &Tuned,

@@ -171,29 +171,53 @@ fn summary_line(r: &Results) -> String {
     )
 }
 
-/// The best tuned baseline by executed mean, and the sentence comparing it with learning.
-fn verdict(r: &Results) -> String {
-    let learned = &r.methods[0];
-    let Some(best) = r.methods[2..].iter().min_by(|a, b| a.executed.mean_mm.total_cmp(&b.executed.mean_mm)) else {
+/// The learned metric against the best tuned baseline (by executed mean), paired over the
+/// same held-out states, in words.
+pub(crate) fn verdict(r: &Results) -> String {
+    let Some((k, best)) =
+        r.methods.iter().enumerate().skip(2).min_by(|a, b| a.1.executed.mean_mm.total_cmp(&b.1.executed.mean_mm))
+    else {
         return String::new();
     };
-    let (l, b) = (learned.executed.mean_mm, best.executed.mean_mm);
-    if l > b {
+    let d: Vec<f64> = r.held_out.iter().map(|row| 1e3 * (row.executed_m[0] - row.executed_m[k])).collect();
+    let n = d.len().max(1) as f64;
+    let mean = d.iter().sum::<f64>() / n;
+    let se = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt() / n.sqrt();
+    let wins = d.iter().filter(|x| **x < 0.0).count();
+    let (l, b) = (r.methods[0].executed.mean_mm, best.executed.mean_mm);
+    let relative = 100.0 * (l - b) / b;
+    let paired = format!(
+        "paired over the same {} states, learned − {} = {mean:+.2} ± {se:.2} mm (mean ± standard error; the learned metric lower at {wins} of them)",
+        d.len(),
+        best.name
+    );
+    let ratio = r.baselines.last().map_or(f64::NAN, |b| b.alpha_m_times_m[1][1] / b.alpha_m_times_m[0][0]);
+    let finding = if mean.abs() < 2.0 * se || relative.abs() < 10.0 {
         format!(
-            "**Learning does not beat a tuned baseline here**: the best, {}, reaches {b:.2} mm executed against the learned metric's {l:.2} mm \
-             ({:.0} % lower). The learned metric is close to a multiple of the identity (below), as the paper found, and a multiple of the \
-             identity tuned on the same validation set is as good or better: on this task PoWER's gain is the scale of the metric, \
-             which a one-parameter sweep finds too.",
-            best.name,
-            100.0 * (l - b) / l
+            "**Learning does not beat a tuned baseline here by any margin that matters**: the learned metric reaches {l:.2} mm executed, the best \
+             tuned baseline ({}) {b:.2} mm ({relative:+.0} %); {paired}. The learned metric is close to a multiple of the identity (below), as the \
+             paper found, and the diagonal search on the validation set ends at b/a = {ratio:.2}: on this task what matters is the \
+             metric's scale, which PoWER learns and a one-parameter sweep on the validation set finds too.",
+            best.name
+        )
+    } else if mean < 0.0 {
+        format!(
+            "The learned metric ({l:.2} mm executed) beats the best tuned baseline, {} ({b:.2} mm): {paired}.",
+            best.name
         )
     } else {
         format!(
-            "The learned metric ({l:.2} mm executed) is the best here; the best tuned baseline, {}, reaches {b:.2} mm ({:.0} % higher).",
-            best.name,
-            100.0 * (b - l) / l.max(1e-12)
+            "**Learning does not beat a tuned baseline here**: the best, {}, reaches {b:.2} mm executed against the learned metric's {l:.2} mm; {paired}.",
+            best.name
         )
-    }
+    };
+    let c = &r.candidates[r.chosen];
+    let v = r.baselines.iter().map(|b| format!("{} {:.2} mm", b.name, 1e3 * b.validation_loss)).collect::<Vec<_>>();
+    format!(
+        "{finding} On the validation set (kinematic) the chosen learning candidate scored {:.2} mm; the baselines {}.",
+        c.validation.mean_mm,
+        v.join(", ")
+    )
 }
 
 /// The text of `tables.md`.
