@@ -141,6 +141,15 @@ fn learn_and_eval_refuse_bad_input() {
         (vec!["eval", "--model", "m.json", "--task", "reaching", "--q", "1,2"], "reaching"),
         (vec!["eval", "--model", "m.json", "--task", "obstacle"], "--q"),
         (vec!["eval", "--model", "none.json", "--task", "obstacle", "--q", "1,2"], "none.json"),
+        // Tuning must never see a scored state; the obstacle task has no seeded validation set.
+        (
+            vec!["eval", "--model", "m.json", "--task", "obstacle", "--q", "1.4,5.1", "--validation-q", "1.4,5.1"],
+            "never see",
+        ),
+        (
+            vec!["eval", "--model", "m.json", "--task", "obstacle", "--q", "1.4,5.1", "--method", "identity-tuned"],
+            "--validation-q",
+        ),
     ] {
         let o = reblend(d.path(), &args, T);
         assert!(!o.status.success(), "{args:?} succeeded");
