@@ -300,6 +300,18 @@ fn held_out_md(s: &mut String, r: &Results) {
     }
     let robot = r.methods.iter().map(|m| m.max_abs_robot_mm).fold(0.0, f64::max);
     let perception = r.methods.iter().map(|m| m.kinematic_seen.mean_mm - m.kinematic.mean_mm).fold(0.0, f64::max);
+    let sharpest = r.methods[2..]
+        .iter()
+        .max_by(|a, b| a.max_abs_difference_mm.total_cmp(&b.max_abs_difference_mm))
+        .and_then(|m| r.baselines.iter().find(|b| b.name == m.name).map(|b| (m, b)))
+        .map_or(String::new(), |(m, b)| {
+            let a = &b.alpha_m_times_m;
+            format!(
+                "{} (up to {:.1} mm), whose α_m M = [[{:.0}, {:.0}], [{:.0}, {:.0}]] m⁻² is the sharpest: the sharper a metric along an axis, \
+                 the more the camera's noise along it moves the blend",
+                m.name, m.max_abs_difference_mm, a[0][0], a[0][1], a[1][0], a[1][1]
+            )
+        });
     let _ = writeln!(
         s,
         "\n**Why executed and kinematic differ.** The kinematic shortcut is the forward kinematics of the blend's settled goal pose `Σ w_i g_i` at the \
@@ -309,8 +321,10 @@ fn held_out_md(s: &mut String, r: &Results) {
          tracks the setpoints through a second-order loop with a transport delay (decision 54): Done says the *setpoint* has converged (within \
          1e-4 rad and 1e-3 rad/s), not that the arm has settled on it, so what the arm still lags or overshoots is in the executed error. Its \
          encoders' quantisation and noise enter only what the daemon measures (the setpoints are the open-loop blend), not the \
-         scored pose. The largest |executed − kinematic at the reported q| over every method and state is \
-         {robot:.3} mm: the robot's whole share.\n"
+         scored pose. Measured, the largest |executed − kinematic at the reported q| over every method and state is \
+         {robot:.3} mm: the robot's share is tiny, because a blended movement ends in its demonstrations' final rest, \
+         while the DMP creeps onto its goal, which is time enough for the joint loop to settle onto the converged setpoint. The executed error's \
+         difference from the kinematic one at the true q is then the perception's; it is largest for {sharpest}.\n"
     );
     let _ = writeln!(
         s,
@@ -396,7 +410,7 @@ fn demos_md(s: &mut String, r: &Results) {
 fn learning_md(s: &mut String, r: &Results) {
     let _ = writeln!(
         s,
-        "## Learning: offline shortcut vs executed, same seed\n\nReward of the mean parameters after each update (with several learning states, the mean of their rewards; \"error\" is −ln of it, in mm). Largest difference: {:.2e}.\n\n| update | offline | online (executed) |\n|---|---|---|",
+        "## Learning: offline shortcut vs executed, same seed\n\nReward of the mean parameters after each update (with several learning states, the mean of their rewards; \"error\" is −ln of it, in mm). Largest difference: {:.2e}. The executed roll-outs gave the daemon the camera's view of the learning states (the offline ones the true states), so the two curves differ by what that noise does to the reward, not only by execution.\n\n| update | offline | online (executed) |\n|---|---|---|",
         r.curve_max_abs_difference
     );
     for c in &r.curve {
