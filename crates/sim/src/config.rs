@@ -135,6 +135,8 @@ pub struct RawFri {
     pub pacing: Option<String>,
     /// `fri.lockstep_timeout`.
     pub lockstep_timeout: Option<String>,
+    /// `[fri.handshake]`: the convention the emulated KRL program follows.
+    pub handshake: reblend_config::handshake::RawHandshake,
 }
 
 /// The `[joints]` table of `config/lwr-sim.toml`, as written (every key optional).
@@ -267,7 +269,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     if !(bandwidth_hz.is_finite() && bandwidth_hz > 0.0 && bandwidth_hz <= 0.2 / t.as_secs_f64()) {
         return Err(format!("joints.bandwidth_hz = {bandwidth_hz}: must be positive and at most 0.2 / sample_time"));
     }
-    let home_deg = raw.joints.home_deg.unwrap_or_else(|| reblend_lwr::HOME_DEG.to_vec());
+    let home_deg = raw.joints.home_deg.clone().unwrap_or_else(|| reblend_lwr::HOME_DEG.to_vec());
     if home_deg.len() != 7 || home_deg.iter().any(|v| !v.is_finite()) {
         return Err("joints.home_deg: 7 finite angles [deg]".into());
     }
@@ -276,33 +278,8 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     if !(acc.is_finite() && acc >= 1.0) {
         return Err(format!("joints.acceleration_deg_s2 = {acc}: must be at least 1 °/s²"));
     }
-    let noise = raw.joints.noise_std_deg.unwrap_or(DEFAULT_NOISE_STD_DEG);
-    if !(noise.is_finite() && (0.0..=1.0).contains(&noise)) {
-        return Err(format!("joints.noise_std_deg = {noise}: must be in [0, 1]"));
-    }
-    let damping = raw.joints.damping.unwrap_or(DEFAULT_DAMPING);
-    if !(damping.is_finite() && (0.1..=2.0).contains(&damping)) {
-        return Err(format!("joints.damping = {damping}: must be in [0.1, 2] (1 = critically damped)"));
-    }
-    let delay_cycles = raw.joints.delay_cycles.unwrap_or(DEFAULT_DELAY_CYCLES);
-    if delay_cycles > crate::arm::MAX_DELAY_CYCLES {
-        return Err(format!("joints.delay_cycles = {delay_cycles}: must be at most {}", crate::arm::MAX_DELAY_CYCLES));
-    }
-    let quantum = raw.joints.quantum_deg.unwrap_or(DEFAULT_QUANTUM_DEG);
-    if !(quantum.is_finite() && (0.0..=0.1).contains(&quantum)) {
-        return Err(format!("joints.quantum_deg = {quantum}: must be in [0, 0.1] (0 = exact)"));
-    }
-    let drop_rate = raw.faults.drop_rate.unwrap_or(0.0);
-    if !(0.0..=1.0).contains(&drop_rate) {
-        return Err(format!("faults.drop_rate = {drop_rate}: must be in [0, 1]"));
-    }
-    let extra_latency = parse_duration(raw.faults.extra_latency.as_deref().unwrap_or("0us"))
-        .map_err(|e| format!("faults.extra_latency: {e}"))?;
-    let fault_window = match raw.faults.when.as_deref().unwrap_or("always") {
-        "always" => FaultWindow::Always,
-        "sigusr1" => FaultWindow::Sigusr1,
-        other => return Err(format!("faults.when = {other:?}: expected \"always\" or \"sigusr1\"")),
-    };
+    let JointModel { noise, damping, delay_cycles, quantum } = joint_model(&raw.joints)?;
+    let (drop_rate, extra_latency, fault_window) = faults(&raw.faults)?;
     let home: [f64; 7] = std::array::from_fn(|j| home_deg[j].to_radians());
     let limits = JointLimits::lwr4(acc.to_radians());
     for (j, h) in home.iter().enumerate() {
@@ -351,6 +328,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             min_quality,
             home,
             step_tolerance: 1.5,
+            handshake: reblend_config::handshake::handshake("fri.handshake", &raw.fri.handshake)?,
         },
         remote,
         bind,
@@ -377,6 +355,34 @@ pub fn config(raw: Raw) -> Result<Config, String> {
             d => Some(PathBuf::from(d)),
         },
     })
+}
+
+/// The joint model's keys of `[joints]` (decision 54), checked.
+struct JointModel {
+    noise: f64,
+    damping: f64,
+    delay_cycles: usize,
+    quantum: f64,
+}
+
+fn joint_model(joints: &RawJoints) -> Result<JointModel, String> {
+    let noise = joints.noise_std_deg.unwrap_or(DEFAULT_NOISE_STD_DEG);
+    if !(noise.is_finite() && (0.0..=1.0).contains(&noise)) {
+        return Err(format!("joints.noise_std_deg = {noise}: must be in [0, 1]"));
+    }
+    let damping = joints.damping.unwrap_or(DEFAULT_DAMPING);
+    if !(damping.is_finite() && (0.1..=2.0).contains(&damping)) {
+        return Err(format!("joints.damping = {damping}: must be in [0.1, 2] (1 = critically damped)"));
+    }
+    let delay_cycles = joints.delay_cycles.unwrap_or(DEFAULT_DELAY_CYCLES);
+    if delay_cycles > crate::arm::MAX_DELAY_CYCLES {
+        return Err(format!("joints.delay_cycles = {delay_cycles}: must be at most {}", crate::arm::MAX_DELAY_CYCLES));
+    }
+    let quantum = joints.quantum_deg.unwrap_or(DEFAULT_QUANTUM_DEG);
+    if !(quantum.is_finite() && (0.0..=0.1).contains(&quantum)) {
+        return Err(format!("joints.quantum_deg = {quantum}: must be in [0, 0.1] (0 = exact)"));
+    }
+    Ok(JointModel { noise, damping, delay_cycles, quantum })
 }
 
 /// `fri.bind` (the robot's socket) and `fri.remote` (reblendd's): the remote one host (not
@@ -437,6 +443,22 @@ fn camera(c: &RawCamera, t: Duration) -> Result<Option<crate::camera::CameraSpec
         seed: c.seed.unwrap_or(d.seed),
     };
     Ok(c.enabled.unwrap_or(true).then_some(spec))
+}
+
+/// `[faults]`: the share of answers dropped, the latency added, when they apply.
+fn faults(f: &RawFaults) -> Result<(f64, Duration, FaultWindow), String> {
+    let drop_rate = f.drop_rate.unwrap_or(0.0);
+    if !(0.0..=1.0).contains(&drop_rate) {
+        return Err(format!("faults.drop_rate = {drop_rate}: must be in [0, 1]"));
+    }
+    let extra_latency = parse_duration(f.extra_latency.as_deref().unwrap_or("0us"))
+        .map_err(|e| format!("faults.extra_latency: {e}"))?;
+    let fault_window = match f.when.as_deref().unwrap_or("always") {
+        "always" => FaultWindow::Always,
+        "sigusr1" => FaultWindow::Sigusr1,
+        other => return Err(format!("faults.when = {other:?}: expected \"always\" or \"sigusr1\"")),
+    };
+    Ok((drop_rate, extra_latency, fault_window))
 }
 
 /// `fri.start_quality` and `fri.min_quality`.
@@ -677,6 +699,19 @@ mod tests {
         for n in [0, 1] {
             let Err(e) = from_toml(&format!("[fri]\nmisses_to_mon = {n}\n")) else { panic!("{n} was accepted") };
             assert!(e.contains("fri.misses_to_mon") && e.contains("at least 2"), "{e}");
+        }
+    }
+
+    /// `[fri.handshake]` chooses the emulated KRL program's convention, checked as reblendd's.
+    #[test]
+    fn the_handshake_table_chooses_the_krl_programs_convention() {
+        use reblend_lwr::fri::Preset;
+        assert_eq!(from_toml("").unwrap().params.handshake, Preset::Reblend.handshake());
+        let c = from_toml("[fri.handshake]\npreset = \"centro-piaggio\"\n").unwrap();
+        assert_eq!(c.params.handshake, Preset::CentroPiaggio.handshake());
+        for (bad, key) in [("preset = \"stanford\"", "fri.handshake.preset"), ("index = 13", "fri.handshake.index")] {
+            let Err(e) = from_toml(&format!("[fri.handshake]\n{bad}\n")) else { panic!("{bad} was accepted") };
+            assert!(e.contains(key), "{bad}: {e}");
         }
     }
 }

@@ -152,6 +152,7 @@ mod tests {
             min_quality: Quality::Ok,
             home: [0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0],
             step_tolerance: 1.5,
+            handshake: Default::default(),
         }
     }
 
