@@ -211,7 +211,7 @@ fn drives_to_the_end_paced(link: Link, lockstep: bool) {
     let models = TempDir::new("fri-models");
     let config = if lockstep { fri_config(link) } else { fri_config_rt(link) };
     let d = Daemon::start("fri", &config, &["--model", &model(&models)]);
-    // The demonstrations last 10–14 s, like the paper's; this one about 12 s, plus settling.
+    // The demonstrations last 8–16 s (the paper's 10–14 s, varied like a teacher's); this one about 12 s, plus settling.
     let mut sim = if lockstep {
         Sim::start_with(
             &d,

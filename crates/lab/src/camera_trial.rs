@@ -54,7 +54,7 @@ pub const MIN_TRAVEL: f64 = 0.15;
 pub const WEIGHT_CHECK: f64 = 1e-9;
 
 /// `n` seeded paths across the demonstrations' square, each moving at least
-/// [`MIN_TRAVEL`] over 5 to 8 s (the movements last 10–14 s: the target moves through the
+/// [`MIN_TRAVEL`] over 5 to 8 s (the movements last 8–16 s: the target moves through the
 /// first half of each, then holds, and the movement settles on it).
 pub fn paths(n: usize) -> Vec<TargetPath> {
     let mut rng = Rng::new(PATH_SEED);

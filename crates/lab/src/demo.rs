@@ -190,7 +190,7 @@ fn demo_model(robot: Robot, task: DemoTask) -> Result<reblend_maths::model::Mode
         }
         Robot::LwrSim => {
             println!(
-                "1/4 the reaching model: 15 IK demonstrations on the LWR 4+ (10-14 s, 7 DoF, 30 basis), its metric learned on lwr-sim"
+                "1/4 the reaching model: 15 teacher-like demonstrations on the LWR 4+ (8-16 s, 7 DoF, 30 basis), its metric learned on lwr-sim"
             );
             reaching_model()?
         }
