@@ -592,7 +592,7 @@ fn report_reach_errors(final_q: &[f64; 2], measured: Option<[f64; 7]>, model: &r
 }
 
 /// The reaching model `reblend reproduce reaching` learned by executing on lwr-sim
-/// (docs/results/reaching/model.json, built into the binary): the 15 IK demonstrations,
+/// (docs/results/reaching/model.json, built into the binary): the 15 teacher-like IK demonstrations,
 /// fitted with 30 basis functions, and the metric learned with the settings it chose on its
 /// validation states.
 pub(crate) fn reaching_model() -> Result<reblend_maths::model::Model> {
