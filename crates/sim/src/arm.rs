@@ -398,11 +398,12 @@ impl FriRobot {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use reblend_lwr::fri::Preset;
 
-    fn params() -> SimParams {
+    /// An exact arm (no lag, delay or noise) behind a strict FRI front: the unit tests' robot.
+    pub(crate) fn params() -> SimParams {
         SimParams {
             sample_time: 0.001,
             bandwidth_hz: 20.0,
@@ -423,7 +424,7 @@ mod tests {
     }
 
     /// A perfect remote: mirrors in MON, requests CMD, commands `target(k)` once commanding.
-    fn answer(m: &Msr, seq: u16, target: Option<[f32; 7]>) -> Cmd {
+    pub(crate) fn answer(m: &Msr, seq: u16, target: Option<[f32; 7]>) -> Cmd {
         let mut c = Cmd { header: fri::Header { send_seq: seq, refl_seq: m.header.send_seq }, ..Default::default() };
         c.krl.int[0] = request::CMD;
         for j in 0..7 {
@@ -458,7 +459,7 @@ mod tests {
     }
 
     /// A robot answered perfectly for 300 cycles: in CMD.
-    fn in_cmd() -> (FriRobot, Msr) {
+    pub(crate) fn in_cmd() -> (FriRobot, Msr) {
         let mut r = FriRobot::new(params());
         let mut m = r.cycle(None);
         for k in 0..300u16 {

@@ -132,54 +132,8 @@ impl DrivesFault {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arm::{MonReason, SimParams, request};
-    use reblend_lwr::fri::{Header, Quality};
-    use reblend_lwr::limits::JointLimits;
-
-    fn params() -> SimParams {
-        SimParams {
-            sample_time: 0.001,
-            bandwidth_hz: 20.0,
-            damping: 1.0,
-            delay_cycles: 0,
-            quantum: 0.0,
-            limits: JointLimits::lwr4(300f64.to_radians()),
-            noise_std: 0.0,
-            seed: 1,
-            cycles_to_cmd: 100,
-            start_quality: Quality::Perfect,
-            misses_to_mon: 3,
-            min_quality: Quality::Ok,
-            home: [0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0],
-            step_tolerance: 1.5,
-            handshake: Default::default(),
-        }
-    }
-
-    /// A perfect remote's answer: `target` in CMD, else the mirrored KRL command.
-    fn answer(m: &Msr, seq: u16, target: Option<[f32; 7]>) -> Cmd {
-        let mut c = Cmd { header: Header { send_seq: seq, refl_seq: m.header.send_seq }, ..Default::default() };
-        c.krl.int[0] = request::CMD;
-        for j in 0..7 {
-            c.jnt_pos[j] = match (m.state, target) {
-                (FriState::Cmd, Some(t)) => t[j],
-                _ => m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j],
-            };
-        }
-        c
-    }
-
-    /// A robot answered perfectly for 300 cycles: in CMD.
-    fn in_cmd() -> (FriRobot, Msr) {
-        let mut r = FriRobot::new(params());
-        let mut m = r.cycle(None);
-        for k in 0..300u16 {
-            let c = answer(&m, k, None);
-            m = r.cycle(Some((&c, 0.0002)));
-        }
-        assert_eq!(m.state, FriState::Cmd);
-        (r, m)
-    }
+    use crate::arm::MonReason;
+    use crate::arm::tests::{answer, in_cmd, params};
 
     /// The mirrored command of `m` moved by `d` on every joint.
     fn moved(m: &Msr, d: f32) -> [f32; 7] {
