@@ -4,7 +4,6 @@
 use reblend_ipc::{ControllerState, EnvUpdate, FaultCause, FaultCode};
 use reblend_lwr::limits::JointLimits;
 use reblend_maths::blend::WeightFilter;
-use reblend_maths::learn::init::{InitMethod, initial_metric};
 use reblend_maths::metric::Metric;
 use reblend_rt::{Controller, ControllerParams, EnvSource, LinkError, PreparedPolicy, RobotLink, RtCommand};
 use reblend_sim::tasks::reach_standin;
@@ -66,15 +65,9 @@ fn limits() -> JointLimits {
 }
 
 fn setup(home: [f64; 7]) -> (Controller, TestRobot, Updates) {
-    let mut m = reach_standin::model().unwrap();
-    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
-    m.alpha_m = 400.0;
-    let prepared = PreparedPolicy::from_model(&m, WeightFilter::First).unwrap();
-    let mut c =
-        Controller::new(7, ControllerParams { limits: limits(), start_blend: 1.0, filter: WeightFilter::First });
+    let mut c = crate::standin_controller(limits());
     let mut robot = TestRobot { q: home, lost: false, monitor: false, sent: Vec::with_capacity(100_000), record: true };
     let mut env = Updates { queue: Vec::with_capacity(64) };
-    assert!(c.command(RtCommand::Swap(Box::new(prepared))).0.is_ok());
     c.tick(1e-3, 0, &mut env, &mut robot);
     (c, robot, env)
 }
@@ -328,10 +321,7 @@ fn telemetry_shows_the_weights_now_and_their_targets_during_a_glide() {
         c.tick(1e-3, k, &mut env, &mut robot);
     }
     // The entry q2 weights most, from an offline policy of the same model.
-    let mut m = reach_standin::model().unwrap();
-    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
-    m.alpha_m = 400.0;
-    let mut offline = m.policy(None, WeightFilter::First).unwrap();
+    let mut offline = crate::standin_model().policy(None, WeightFilter::First).unwrap();
     offline.restart(&q2).unwrap();
     let targets = offline.target_weights().to_vec();
     let best = (0..targets.len()).max_by(|&a, &b| targets[a].total_cmp(&targets[b])).unwrap();

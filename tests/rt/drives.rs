@@ -8,10 +8,8 @@
 use reblend_ipc::{ControllerState, EnvUpdate, FaultCode};
 use reblend_lwr::fri::{self, Cmd, FriState, Quality};
 use reblend_lwr::limits::JointLimits;
-use reblend_maths::blend::WeightFilter;
-use reblend_maths::learn::init::{InitMethod, initial_metric};
 use reblend_rt::fri_link::{FrameTransport, RecvError};
-use reblend_rt::{Controller, ControllerParams, EnvSource, FriLink, LinkError, PreparedPolicy, Refusal, RobotLink};
+use reblend_rt::{Controller, EnvSource, FriLink, LinkError, Refusal, RobotLink};
 use reblend_rt::{RtCommand, alloc};
 use reblend_sim::arm::{FriRobot, MonReason, SimParams};
 use reblend_sim::tasks::reach_standin;
@@ -97,14 +95,7 @@ fn setup() -> (Controller, FriLink<SimTransport>, NoEnv) {
         last_power: 0,
         waiting: false,
     };
-    let mut m = reach_standin::model().unwrap();
-    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
-    m.alpha_m = 400.0;
-    let prepared = PreparedPolicy::from_model(&m, WeightFilter::First).unwrap();
-    let mut c =
-        Controller::new(7, ControllerParams { limits: limits(), start_blend: 1.0, filter: WeightFilter::First });
-    assert!(c.command(RtCommand::Swap(Box::new(prepared))).0.is_ok());
-    (c, FriLink::new(transport), NoEnv(Some(EnvUpdate::new(0, 1, &[0.9, 0.55]))))
+    (crate::standin_controller(limits()), FriLink::new(transport), NoEnv(Some(EnvUpdate::new(0, 1, &[0.9, 0.55]))))
 }
 
 /// The largest step between consecutive answers the robot executed (answers to measurements

@@ -12,3 +12,26 @@ mod drives;
 mod fri_link;
 mod reaction;
 mod run_loop;
+
+/// The reaching stand-in's model with its MDS metric at α_m = 400: the policy these tests
+/// drive.
+pub(crate) fn standin_model() -> reblend_maths::model::Model {
+    let mut m = reblend_sim::tasks::reach_standin::model().unwrap();
+    m.metric =
+        reblend_maths::learn::init::initial_metric(&m.db, reblend_maths::learn::init::InitMethod::Mds, 1001).unwrap();
+    m.alpha_m = 400.0;
+    m
+}
+
+/// A 7-joint controller within `limits` (start blend 1 s, eq. 12's filter) with
+/// [`standin_model`]'s policy swapped in.
+pub(crate) fn standin_controller(limits: reblend_lwr::limits::JointLimits) -> reblend_rt::Controller {
+    use reblend_maths::blend::WeightFilter;
+    let prepared = reblend_rt::PreparedPolicy::from_model(&standin_model(), WeightFilter::First).unwrap();
+    let mut c = reblend_rt::Controller::new(
+        7,
+        reblend_rt::ControllerParams { limits, start_blend: 1.0, filter: WeightFilter::First },
+    );
+    assert!(c.command(reblend_rt::RtCommand::Swap(Box::new(prepared))).0.is_ok());
+    c
+}

@@ -12,7 +12,6 @@ use reblend_config::daemon::Pacing;
 use reblend_ipc::{ControllerState, EnvUpdate, Telemetry};
 use reblend_lwr::limits::JointLimits;
 use reblend_maths::blend::WeightFilter;
-use reblend_maths::learn::init::{InitMethod, initial_metric};
 use reblend_rt::{
     Controller, ControllerParams, Garbage, LoopPorts, LoopSettings, LoopbackLink, PreparedPolicy, RecordEvent,
     RecordPorts, RtCommand, RtReply, TickSample, run_loop,
@@ -136,18 +135,11 @@ fn reach_loop() -> (Ends, Arc<AtomicBool>, std::thread::JoinHandle<(Telemetry, u
 }
 
 /// The reaching stand-in with its metric, as [`reach_loop`] runs it.
-fn reach_model() -> reblend_maths::model::Model {
-    let mut m = reach_standin::model().unwrap();
-    m.metric = initial_metric(&m.db, InitMethod::Mds, 1001).unwrap();
-    m.alpha_m = 400.0;
-    m
-}
-
 /// As [`reach_loop`], on the robot `robot` makes from the home pose.
 fn reach_loop_on<R: reblend_rt::RobotLink + 'static>(
     robot: impl FnOnce(&[f64]) -> R + Send + 'static,
 ) -> (Ends, Arc<AtomicBool>, std::thread::JoinHandle<(Telemetry, u64)>) {
-    let m = reach_model();
+    let m = crate::standin_model();
     let prepared = PreparedPolicy::from_model(&m, WeightFilter::Second).unwrap();
     let home: Vec<f64> = reach_standin::HOME_DEG.iter().map(|d| d.to_radians()).collect();
     let (mut loop_ports, mut e) = ports();
@@ -404,8 +396,10 @@ fn a_recording_with_a_failed_send_replays_bit_for_bit() {
         limits: JointLimits::lwr4(300f64.to_radians()),
         start_blend_s: 1.0,
     };
-    let model =
-        reblend_record::LoadedModel { path: "reach".into(), json: serde_json::to_value(reach_model()).unwrap() };
+    let model = reblend_record::LoadedModel {
+        path: "reach".into(),
+        json: serde_json::to_value(crate::standin_model()).unwrap(),
+    };
     let path = std::env::temp_dir().join(format!("reblend-failed-send-{}.mcap", std::process::id()));
     let file = std::fs::File::create(&path).unwrap();
     let mut rec = reblend_record::Recorder::new(file, info, Some(model)).unwrap();
@@ -473,7 +467,7 @@ fn paced_by_a_silent_robot_the_loop_answers_commands_between_ticks() {
     // in turn, with what it did.
     let r = call(&mut e, RtCommand::Status);
     assert_eq!(r.status.tick, 0);
-    let prepared = PreparedPolicy::from_model(&reach_model(), WeightFilter::First).unwrap();
+    let prepared = PreparedPolicy::from_model(&crate::standin_model(), WeightFilter::First).unwrap();
     let r = call(&mut e, RtCommand::Swap(Box::new(prepared)));
     assert_eq!(r.result, Ok("model swapped in"));
     assert_eq!((r.status.tick, r.status.model_generation), (0, 1));
