@@ -350,15 +350,11 @@ fn held_out_md(s: &mut String, r: &Results) {
         crate::baselines::SWEEP
     );
     for b in &r.baselines {
-        let m = &b.alpha_m_times_m;
         let _ = writeln!(
             s,
-            "| {} | [[{:.1}, {:.1}], [{:.1}, {:.1}]] m⁻² | {:.2} mm | {} |",
+            "| {} | {} m⁻² | {:.2} mm | {} |",
             b.name,
-            m[0][0],
-            m[0][1],
-            m[1][0],
-            m[1][1],
+            crate::reproduce::fmt_2x2(&b.alpha_m_times_m, 1),
             1e3 * b.validation_loss,
             b.evaluations
         );

@@ -569,7 +569,7 @@ fn tables_md(r: &Results) -> String {
             s,
             "| {:?} | {} | {:.4} | {:.4} |",
             c.method,
-            fmt_m(&c.m),
+            fmt_2x2(&c.m, 3),
             c.mean_reward_validation,
             c.mean_reward_random
         );
@@ -636,6 +636,8 @@ fn tables_md(r: &Results) -> String {
     s
 }
 
-fn fmt_m(m: &[Vec<f64>]) -> String {
-    format!("[[{:.3}, {:.3}], [{:.3}, {:.3}]]", m[0][0], m[0][1], m[1][0], m[1][1])
+/// A 2 × 2 matrix given by its rows, as `[[a, b], [c, d]]` with `decimals` digits.
+pub(crate) fn fmt_2x2(m: &[Vec<f64>], decimals: usize) -> String {
+    let d = decimals;
+    format!("[[{:.d$}, {:.d$}], [{:.d$}, {:.d$}]]", m[0][0], m[0][1], m[1][0], m[1][1])
 }

@@ -359,14 +359,10 @@ fn tune_baselines(
     let (task, qs) = (sc.task, sc.qs);
     let tuned = crate::baselines::tune_all(&named, qs, &validation, &mut |q, m, a| kinematic(task, qs, q, m, a))?;
     for t in &tuned {
-        let m = t.scaled_m();
         println!(
-            "    {}: α_m M = [[{:.1}, {:.1}], [{:.1}, {:.1}]], validation error {:.2} mm ({} evaluations)",
+            "    {}: α_m M = {}, validation error {:.2} mm ({} evaluations)",
             t.name,
-            m[0][0],
-            m[0][1],
-            m[1][0],
-            m[1][1],
+            crate::reproduce::fmt_2x2(&t.scaled_m(), 1),
             1e3 * t.validation_loss,
             t.evaluations
         );
