@@ -225,16 +225,7 @@ fn drives_to_the_end_paced(link: Link, lockstep: bool) {
     };
     d.ok(&["state", "0.85,0.62"]);
     // Command mode is granted after 50 PERFECT (here: BAD-or-better) cycles.
-    let t0 = Instant::now();
-    loop {
-        let o = d.cli(&["start"]);
-        if o.status.success() {
-            break;
-        }
-        assert!(crate::util::stderr(&o).contains("command mode"), "{}", crate::util::stderr(&o));
-        assert!(t0.elapsed() < Duration::from_secs(10), "the robot never granted command mode");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_commanding(&d, "start", Duration::from_secs(10), || "the robot never granted command mode".into());
     let t0 = Instant::now();
     loop {
         let s = status(&d);
@@ -312,6 +303,21 @@ pub(crate) fn wait_sim_log(d: &Daemon, from: usize, what: &str) -> usize {
 
 pub(crate) fn wait_state(d: &Daemon, want: ControllerState, within: Duration) {
     wait_for(d, &format!("{want:?}"), within, |s| s.state == want as u32);
+}
+
+/// Sends `verb` until the daemon accepts it; every refusal must say the robot is not in
+/// command mode yet. Fails after `within` with `why()`.
+pub(crate) fn until_commanding(d: &Daemon, verb: &str, within: Duration, why: impl Fn() -> String) {
+    let t0 = Instant::now();
+    loop {
+        let o = d.cli(&[verb]);
+        if o.status.success() {
+            return;
+        }
+        assert!(crate::util::stderr(&o).contains("command mode"), "{}", crate::util::stderr(&o));
+        assert!(t0.elapsed() < within, "{}", why());
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 /// `reset` and `start` until the robot grants command mode (deadline 15 s).

@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use super::{Link, Sim, field, fri_config, model, one_robot_at_a_time, wait_state};
+use super::{Link, Sim, field, fri_config, model, one_robot_at_a_time, until_commanding, wait_state};
 use crate::util::{Daemon, TempDir, stderr};
 use reblend_ipc::ControllerState;
 use reblend_lwr::fri::Preset;
@@ -39,16 +39,7 @@ fn same_preset_commands_and_stops_with_its_own_values(preset: Preset) {
     let mut sim = sim(&d, preset);
     d.ok(&["state", "0.85,0.62"]);
     // A homing is refused until the robot grants command mode.
-    let t0 = Instant::now();
-    loop {
-        let o = d.cli(&["home"]);
-        if o.status.success() {
-            break;
-        }
-        assert!(stderr(&o).contains("command mode"), "{}", stderr(&o));
-        assert!(t0.elapsed() < Duration::from_secs(15), "never in command mode:\n{}", sim_log(&d));
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_commanding(&d, "home", Duration::from_secs(15), || format!("never in command mode:\n{}", sim_log(&d)));
     wait_state(&d, ControllerState::Ready, Duration::from_secs(30));
     d.ok(&["start"]);
     wait_state(&d, ControllerState::Done, Duration::from_secs(60));
