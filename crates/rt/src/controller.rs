@@ -522,7 +522,7 @@ impl Controller {
         // measured pose (FRI's rule in monitor mode): never command the robot back to a
         // setpoint computed before it was moved in MON. In Fault while it does execute them,
         // brake the command it tracks instead (below): the measured pose lags the command
-        // (2v/ω, 16 ms of travel in lwr-sim's 20 Hz joints), so holding it would step the
+        // (about 24 ms of travel in lwr-sim's joints, decision 54), so holding it would step the
         // command back by the lag. With the drives off the brakes hold the arm: mirrored
         // from the faulting tick on (a fresh measurement), so that when they come back the
         // command is the held pose at rest and the first step is zero.

@@ -343,7 +343,8 @@ impl<T: FrameTransport> FriLink<T> {
     }
 
     fn answer(&mut self, setpoint: Option<&[f64]>) -> Result<(), LinkError> {
-        let commanding = self.is_commanding();
+        // Mirrored unless commanding with the drives on (facts §2.3; decisions 0052, 0053).
+        let commanding = self.is_commanding() && self.drives_on();
         let Some(m) = self.last.as_ref() else { return Err(LinkError::Lost) };
         self.seq = self.seq.wrapping_add(1);
         let mut c =
@@ -353,8 +354,7 @@ impl<T: FrameTransport> FriLink<T> {
         c.krl.int[fri::MOVING_INT] = i32::from(self.moving);
         for j in 0..fri::JOINTS {
             c.jnt_pos[j] = match (commanding, setpoint) {
-                // Mirrored unless commanding with the drives on (facts §2.3; decisions 0052, 0053).
-                (true, Some(s)) if j < s.len() && m.power != 0 => s[j] as f32,
+                (true, Some(s)) if j < s.len() => s[j] as f32,
                 _ => m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j],
             };
         }
