@@ -59,7 +59,7 @@ def code_lines(text):
     lines = text.splitlines()
     for k, line in enumerate(lines):
         if line.startswith("#[cfg(test)]") and any(
-            l.startswith("mod ") for l in lines[k + 1 : k + 3]
+            l.startswith(("mod ", "pub(crate) mod ")) for l in lines[k + 1 : k + 3]
         ):
             return lines[:k]
     return lines
