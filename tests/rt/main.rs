@@ -10,6 +10,7 @@ mod alloc;
 mod controller;
 mod drives;
 mod fri_link;
+mod prune;
 mod reaction;
 mod run_loop;
 

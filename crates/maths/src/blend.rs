@@ -107,6 +107,20 @@ pub struct GlideBounds {
 }
 
 impl GlideBounds {
+    /// Bounds that allow nothing (every one infinite): where they were not computed, a
+    /// glide is never judged safe from them.
+    pub fn unknown(dofs: usize) -> Self {
+        let inf = vec![f64::INFINITY; dofs];
+        Self {
+            spread: inf.clone(),
+            rate_spread: inf.clone(),
+            rate: inf.clone(),
+            curvature: inf,
+            tau_min: 0.0,
+            tau_max: 0.0,
+        }
+    }
+
     /// Bounds on `|ẏ_n|` \[unit/s\] and `|ÿ_n|` \[unit/s²\] of DoF `n` with the
     /// second-order filter at `α_s`.
     pub fn motion_bound(&self, n: usize, alpha_s: f64) -> (f64, f64) {
@@ -194,6 +208,9 @@ pub enum BlendError {
     /// The blend produced a non-finite value (only with absurd model parameters).
     #[error("blend output is not finite")]
     NonFiniteOutput,
+    /// A pruned blend's index is built for its metric: a new metric needs a new policy.
+    #[error("a pruned blend's metric is fixed when it is built: load the model again with the new metric")]
+    PrunedMetric,
 }
 
 /// A movement is Done once past its nominal end, with the blend within this of the goal
@@ -267,7 +284,7 @@ pub struct BlendedPolicy {
     f1: Vec<f64>,
 }
 
-fn check_params(p: &BlendParams) -> Result<(), BlendError> {
+pub(crate) fn check_params(p: &BlendParams) -> Result<(), BlendError> {
     if !(p.alpha_m.is_finite() && p.alpha_m >= 0.0) {
         return Err(BlendError::BadParameter("alpha_m"));
     }
@@ -367,6 +384,11 @@ impl BlendedPolicy {
     /// Target weights for the last `q` given.
     pub fn target_weights(&self) -> &[f64] {
         &self.w_next
+    }
+
+    /// Every entry as `(entry, weight, target weight)`. Allocation-free.
+    pub fn weighted(&self) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
+        self.w.iter().zip(&self.w_next).enumerate().map(|(i, (&w, &t))| (i, w, t))
     }
 
     /// Shared phase `φ` (1 at the blended nominal end; it keeps growing after).

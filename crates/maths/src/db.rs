@@ -107,12 +107,16 @@ impl TrajectoryDb {
                 return Err(DbError::NonFiniteQ { entry: k });
             }
         }
-        for a in 0..entries.len() {
-            for b in a + 1..entries.len() {
-                if entries[a].q == entries[b].q {
-                    return Err(DbError::DuplicateQ { a, b, q: entries[a].q.clone() });
-                }
-            }
+        // Sorted by state (ties by index; −0 as 0, as `==` sees it): equal states are
+        // neighbours, and the first pair reported is the one a pairwise search finds first.
+        let key = |k: usize| entries[k].q.iter().map(|v| v + 0.0);
+        let mut order: Vec<usize> = (0..entries.len()).collect();
+        order.sort_by(|&a, &b| {
+            key(a).zip(key(b)).map(|(x, y)| x.total_cmp(&y)).find(|o| o.is_ne()).unwrap_or(a.cmp(&b))
+        });
+        let first = order.windows(2).filter(|p| entries[p[0]].q == entries[p[1]].q).map(|p| (p[0], p[1])).min();
+        if let Some((a, b)) = first {
+            return Err(DbError::DuplicateQ { a, b, q: entries[a].q.clone() });
         }
         Ok(Self { entries })
     }

@@ -6,6 +6,8 @@
 //! - [`db`]: the database of `(q_k, DMP)` entries and demonstration import;
 //! - [`metric`]: the Mahalanobis metric `M = ZᵀZ` and blend weights (eqs. 3–4);
 //! - [`blend`]: the blended policy (eq. 2) and the smooth switch (eq. 12);
+//! - [`prune`] with [`kdtree`]: the same blend for large databases, pruned to the entries
+//!   that matter, within a bound it tracks; [`policy`]: either one;
 //! - [`learn`]: metric initialisation (MDS, least squares) and PoWER;
 //! - [`model`]: the versioned model file;
 //! - [`rng`]: a seeded, bit-reproducible random-number generator.
@@ -44,8 +46,11 @@
 pub mod blend;
 pub mod db;
 pub mod dmp;
+pub mod kdtree;
 pub mod learn;
 pub mod metric;
 pub mod model;
+pub mod policy;
+pub mod prune;
 pub mod rng;
 pub mod trajectory;
