@@ -7,11 +7,13 @@ use reblend_ipc::{MAX_DOF, MAX_Q};
 use reblend_maths::blend::{BlendOutput, BlendParams, BlendedPolicy, WeightFilter};
 use reblend_maths::metric::Metric;
 use reblend_maths::model::{Model, StateBounds};
+use reblend_maths::policy::Policy;
+use reblend_maths::prune::{DEFAULT_TARGET_CAPACITY, PrunedPolicy};
 
 /// A policy ready to run: built off the real-time thread, handed over at a tick boundary.
 pub struct PreparedPolicy {
-    /// The blend.
-    pub policy: BlendedPolicy,
+    /// The blend, dense or pruned.
+    pub policy: Policy,
     /// Its output buffer.
     pub out: BlendOutput,
     /// Accepted environment states.
@@ -28,6 +30,12 @@ impl PreparedPolicy {
     /// Builds from a loaded model with these blend parameters (allocates: call off the RT
     /// thread).
     pub fn with_params(model: &Model, params: BlendParams) -> Result<Self, String> {
+        Self::pruned(model, params, 0.0)
+    }
+
+    /// As [`with_params`](Self::with_params), pruned to the entries within `prune` of the
+    /// strongest when `prune` > 0 ([`reblend_maths::prune`]); dense when it is 0.
+    pub fn pruned(model: &Model, params: BlendParams, prune: f64) -> Result<Self, String> {
         if model.db.state_dim() > MAX_Q {
             return Err(format!(
                 "the model's state has {} components; at most {MAX_Q} are supported",
@@ -37,7 +45,12 @@ impl PreparedPolicy {
         if model.db.dofs() > MAX_DOF {
             return Err(format!("the model has {} DoF; at most {MAX_DOF} are supported", model.db.dofs()));
         }
-        let policy = BlendedPolicy::new(&model.db, &model.metric, params).map_err(|e| e.to_string())?;
+        let policy = if prune == 0.0 {
+            Policy::Dense(BlendedPolicy::new(&model.db, &model.metric, params).map_err(|e| e.to_string())?)
+        } else {
+            let p = PrunedPolicy::new(&model.db, &model.metric, params, prune, DEFAULT_TARGET_CAPACITY);
+            Policy::Pruned(Box::new(p.map_err(|e| e.to_string())?))
+        };
         let out = policy.output();
         Ok(Self { policy, out, bounds: model.q_bounds.clone() })
     }

@@ -636,7 +636,7 @@ impl Controller {
             // The strongest entries by the larger of their weight and its target, so a
             // glide shows both the entries it leaves and those it goes to.
             let mut rank = [f64::NEG_INFINITY; TOP_WEIGHTS];
-            for (i, (&w, &target)) in p.policy.weights().iter().zip(p.policy.target_weights()).enumerate() {
+            p.policy.for_each_weight(|i, w, target| {
                 let r = w.max(target);
                 // insertion into the small sorted top list
                 let mut k = TOP_WEIGHTS;
@@ -655,7 +655,7 @@ impl Controller {
                     t.top_target[k] = target;
                     t.top_index[k] = i as u32;
                 }
-            }
+            });
         }
     }
 }

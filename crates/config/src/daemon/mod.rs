@@ -169,6 +169,8 @@ pub struct RawBlend {
     pub limit_margin: Option<f64>,
     /// `blend.start_blend`.
     pub start_blend: Option<String>,
+    /// `blend.prune`.
+    pub prune: Option<f64>,
 }
 
 /// The `[telemetry]` table of `config/reblendd.toml`, as written (every key optional).
@@ -293,6 +295,8 @@ pub struct Config {
     pub limit_margin: f64,
     /// Time over which a start's offset to the blend fades out.
     pub start_blend: Duration,
+    /// The pruned blend's `ε` (entries below `ε` of the strongest left out); 0: dense.
+    pub prune: f64,
     /// A telemetry snapshot every this many ticks.
     pub telemetry_every: u64,
     /// Directory of the `.hgrm` files (`None`: statistics disabled).
@@ -369,6 +373,10 @@ impl Config {
         if !(limit_margin.is_finite() && limit_margin > 0.0 && limit_margin <= 1.0) {
             return Err(format!("blend.limit_margin = {limit_margin}: must be in (0, 1]"));
         }
+        let prune = raw.blend.prune.unwrap_or(0.0);
+        if !(prune.is_finite() && (0.0..1e-2).contains(&prune)) {
+            return Err(format!("blend.prune = {prune}: must be 0 (dense) or in (0, 0.01)"));
+        }
         let start_blend = parse_duration(raw.blend.start_blend.as_deref().unwrap_or("1s"))
             .map_err(|e| format!("blend.start_blend: {e}"))?;
         if start_blend > Duration::from_secs(60) {
@@ -418,6 +426,7 @@ impl Config {
             filter,
             alpha_s,
             limit_margin,
+            prune,
             start_blend,
             telemetry_every: (rate_hz / telemetry_hz).round().max(1.0) as u64,
             stats_dir,

@@ -236,8 +236,8 @@ pub(super) fn alpha_s_setting(raw: &Option<toml::Value>) -> Result<AlphaS, Strin
 /// `[models]`: what a model file may be, and how long its load may take.
 pub(super) fn model_limits(m: &RawModels) -> Result<ModelLimits, String> {
     let max_file_mib = m.max_file_mib.unwrap_or(16.0);
-    if !(max_file_mib.is_finite() && max_file_mib > 0.0 && max_file_mib <= 256.0) {
-        return Err(format!("models.max_file_mib = {max_file_mib}: must be in (0, 256] MiB"));
+    if !(max_file_mib.is_finite() && max_file_mib > 0.0 && max_file_mib <= 2048.0) {
+        return Err(format!("models.max_file_mib = {max_file_mib}: must be in (0, 2048] MiB"));
     }
     let max_entries = m.max_entries.unwrap_or(1000);
     if !(1..=100_000).contains(&max_entries) {

@@ -6,10 +6,12 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use iceoryx2::identifiers::UniqueClientId;
+use reblend_config::daemon::AlphaS;
 use reblend_config::daemon::Config;
 use reblend_ipc::{Reply, ReplyCode, Request, Telemetry};
-use reblend_maths::blend::BlendParams;
+use reblend_maths::blend::{BlendParams, GlideBounds};
 use reblend_maths::model::Model;
+use reblend_maths::policy::Policy;
 use reblend_record::LoadedModel;
 use reblend_rt::{PreparedPolicy, RtCommand, RtReply};
 
@@ -198,17 +200,35 @@ fn check_and_build(path: &Path, cfg: &Config) -> Result<Prepared, (bool, String)
     check_model(&model, cfg).map_err(unnamed)?;
     // Built once: the glide bounds come from the policy the RT thread will run, and the
     // α_s they decide is set on it (the model's own α_s is valid: checked at load).
-    let mut policy = PreparedPolicy::from_model(&model, cfg.filter).map_err(unnamed)?;
-    let bounds = policy.policy.glide_bounds();
-    let (alpha_s, how) = cfg.alpha_s_for(&model, &bounds);
+    let mut policy = PreparedPolicy::pruned(&model, model.blend_params(cfg.filter), cfg.prune).map_err(unnamed)?;
+    let bounds = match (&policy.policy, cfg.alpha_s) {
+        (Policy::Dense(p), _) => Some(p.glide_bounds()),
+        // The same bounds, from the dense blend built for them: every entry run through
+        // its movement once (about 0.3 s per 1000 entries), only where auto needs them.
+        (Policy::Pruned(_), AlphaS::Auto) => {
+            Some(model.policy(None, cfg.filter).map_err(|e| unnamed(e.to_string()))?.glide_bounds())
+        }
+        (Policy::Pruned(_), _) => {
+            eprintln!(
+                "reblendd: {}: pruned blend with a set α_s: the glide bounds (and the warning on demonstrations \
+                 beyond the limits) are not computed; the limiter holds every setpoint as always",
+                path.display()
+            );
+            None
+        }
+    };
+    let (alpha_s, how) = match &bounds {
+        Some(b) => cfg.alpha_s_for(&model, b),
+        None => cfg.alpha_s_for(&model, &GlideBounds::unknown(model.db.dofs())),
+    };
     let params = BlendParams { alpha_s, ..model.blend_params(cfg.filter) };
     policy.policy.set_params(params).map_err(|e| unnamed(e.to_string()))?;
     eprintln!("reblendd: {}: {how}", path.display());
-    let warning = cfg.limits_warning(&bounds);
+    let warning = bounds.as_ref().and_then(|b| cfg.limits_warning(b));
     if let Some(w) = &warning {
         eprintln!("reblendd: {}: {w}", path.display());
     }
-    let step_ns = trial_step_ns(&model, cfg).map_err(unnamed)?;
+    let step_ns = trial_step_ns(&mut policy.policy, &model, cfg).map_err(unnamed)?;
     let budget_ns = limits.tick_budget * cfg.period_ns() as f64;
     if step_ns > budget_ns {
         return Err(unnamed(format!(
@@ -258,8 +278,10 @@ fn check_model(model: &Model, cfg: &Config) -> Result<(), String> {
 /// What one step of `model`'s blend costs \[ns\]: the fastest of three timed batches of
 /// 50 steps at the centre of its state bounds (the fastest, so that another process taking
 /// the CPU meanwhile does not count against the model).
-fn trial_step_ns(model: &Model, cfg: &Config) -> Result<f64, String> {
-    let mut policy = model.policy(None, cfg.filter).map_err(|e| e.to_string())?;
+///
+/// `policy` is the one the RT thread will run, and is left where it was built: restarted at
+/// the first entry's state.
+fn trial_step_ns(policy: &mut Policy, model: &Model, cfg: &Config) -> Result<f64, String> {
     let mut out = policy.output();
     let b = &model.q_bounds;
     let q: Vec<f64> = b.lo.iter().zip(&b.hi).map(|(lo, hi)| 0.5 * (lo + hi)).collect();
@@ -273,6 +295,7 @@ fn trial_step_ns(model: &Model, cfg: &Config) -> Result<f64, String> {
         }
         best = best.min(t0.elapsed().as_nanos() as f64 / 50.0);
     }
+    policy.restart(&model.db.entries()[0].q).map_err(|e| e.to_string())?;
     Ok(best)
 }
 
