@@ -8,13 +8,14 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// The verbs `reblend-lab` answers.
-pub const VERBS: [&str; 7] = ["reproduce", "bench", "demo", "fit", "blend", "learn", "eval"];
+pub const VERBS: [&str; 8] = ["reproduce", "bench", "bench-step", "demo", "fit", "blend", "learn", "eval"];
 
 /// The help text's last paragraph: the research verbs.
 pub const AFTER_HELP: &str =
     "Research commands (run by the reblend-lab binary beside this one; `reblend <verb> --help`):
   reproduce  reproduce an experiment (synthetic, reaching, pouring) or the camera trial
   bench      the latency harness: reblendd, lwr-sim and a client against cyclictest's floor
+  bench-step what one blend step costs, dense and pruned, for generated databases of any size
   demo       run the whole system once: reblendd driving lwr-sim, a moving target
   fit        fit a model (DMPs + metric) from a built-in task or demonstrations
   blend      blend the database at a state q and write the trajectory

@@ -190,6 +190,8 @@ struct Ctx {
     tools: Tools,
     reach_model: PathBuf,
     db1000_model: PathBuf,
+    /// Written only when a chosen scenario runs it (730 MB).
+    db100k_model: Option<PathBuf>,
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
@@ -234,6 +236,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }
 
     let (reach_model, db1000_model) = write_models(&a.out)?;
+    let db100k_model =
+        if chosen.iter().any(|s| s.model == ModelKind::Db100k) { Some(write_db100k(&a.out)?) } else { None };
 
     ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     let ctx = Ctx {
@@ -244,6 +248,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         tools,
         reach_model,
         db1000_model,
+        db100k_model,
     };
     let window = report::Window { seconds, slices };
     let rounds = a.rounds as usize;
@@ -304,6 +309,18 @@ fn choose(a: &BenchArgs, all: Vec<Scenario>) -> Result<Vec<Scenario>> {
         bail!("no scenario matches --only {} (see reblend bench --list)", a.only.join(","));
     }
     Ok(chosen)
+}
+
+/// Writes the 100,000-entry, 5-D database (as `reblend bench-step --entries 100000
+/// --state-dim 5` generates it) into `out`; its path.
+fn write_db100k(out: &Path) -> Result<PathBuf> {
+    println!("  models: a 100,000-entry database in 5-D (about 730 MB)");
+    let path = out.join("db100k.json");
+    let db = reblend_sim::tasks::generated::database(100_000, 7, 30, 5, 1)?;
+    let mut model = reblend_maths::model::Model::new(db, Some("generated-100000".into()));
+    (model.alpha_m, model.alpha_s) = (4.0 * 100_000f64.powf(0.4), 4.0);
+    model.save(&path)?;
+    Ok(path)
 }
 
 /// Writes the daemon scenarios' models into `out`: the reaching model and the generated

@@ -4,7 +4,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use reblend_lab::{bench, blend_cmd, demo, fit_cmd, learn_cmd, reproduce};
+use reblend_lab::{bench, bench_step, blend_cmd, demo, fit_cmd, learn_cmd, reproduce};
 
 /// The research bench of reblend: experiments, the latency harness, the demo, offline tools.
 #[derive(Parser)]
@@ -23,6 +23,12 @@ enum Command {
     /// when missing. Writes one directory per scenario (.hgrm files, logs), plot_*.svg/png
     /// and summary.md into --out. See BENCHMARKS.md for a measured run.
     Bench(bench::BenchArgs),
+    /// What one step of the blend costs, dense and pruned (k-d tree, `--prune EPS`), for generated databases of M entries in D dimensions, and how far apart the two are.
+    ///
+    /// One line per (M, D): step p50 / p99 / max in µs of each, the largest active set, the
+    /// largest position difference and the pruned blend's own bound on it. BENCHMARKS.md
+    /// gives a run.
+    BenchStep(bench_step::BenchStepArgs),
     /// Run the whole system once: reblendd driving lwr-sim (a simulated LWR 4+ over FRI; `--robot loopback` runs the daemon alone) with the reaching model, a moving target, live status, a latency summary.
     Demo(demo::DemoArgs),
     /// Fit a model (database of DMPs + metric) from a built-in task or recorded demonstrations.
@@ -41,6 +47,7 @@ fn main() -> ExitCode {
     reblend_cli::process::quiet_sigpipe();
     let result = match Cli::parse().command {
         Command::Bench(a) => bench::run(a),
+        Command::BenchStep(a) => bench_step::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Fit(a) => fit_cmd::run(a),
         Command::Blend(a) => blend_cmd::run(a),

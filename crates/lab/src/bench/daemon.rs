@@ -18,10 +18,12 @@ use reblend_cli::child::{Proc, spawn_logged};
 use reblend_cli::online::Target;
 
 /// The client's q path: inside each model's bounds, never still.
-fn q_path(model: ModelKind, t: f64) -> [f64; 2] {
+fn q_path(model: ModelKind, t: f64) -> Vec<f64> {
     match model {
-        ModelKind::Reach => [0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()],
-        ModelKind::Db1000 => [0.5 + 0.3 * (0.4 * t).sin(), 0.5 + 0.3 * (0.9 * t).cos()],
+        ModelKind::Reach => vec![0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()],
+        ModelKind::Db1000 => vec![0.5 + 0.3 * (0.4 * t).sin(), 0.5 + 0.3 * (0.9 * t).cos()],
+        // Five incommensurate sines across most of the unit box: the target set moves on.
+        ModelKind::Db100k => [0.4, 0.9, 0.55, 1.3, 0.7].iter().map(|w| 0.5 + 0.35 * (w * t).sin()).collect(),
     }
 }
 
@@ -50,12 +52,15 @@ pub(super) fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Resu
     let instance = format!("bench-{}-{tag}-{}", std::process::id(), s.name);
     let (model_kind, link) = match s.kind {
         Kind::Loop(m) => (m, None),
-        Kind::Robot(l) => (ModelKind::Reach, Some(l)),
+        Kind::Robot(l) => (s.model, Some(l)),
         Kind::Floor => unreachable!("floor runs no daemon"),
     };
     let model = match model_kind {
         ModelKind::Reach => &ctx.reach_model,
         ModelKind::Db1000 => &ctx.db1000_model,
+        ModelKind::Db100k => {
+            ctx.db100k_model.as_ref().ok_or_else(|| anyhow!("the 100,000-entry model was not written"))?
+        }
     };
     let ports = configs::free_ports()?;
     let prio = if s.fifo { ctx.priority } else { 0 };
@@ -69,6 +74,12 @@ pub(super) fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Resu
     }
     // Named either way, so that a scenario measures what its name says whatever the default.
     daemon_cfg.realtime.cpu_dma_latency_us = Some(reblend_config::daemon::RawLatency::Us(if s.qos { 0 } else { -1 }));
+    if model_kind == ModelKind::Db100k {
+        daemon_cfg.blend.prune = Some(1e-9);
+        daemon_cfg.blend.alpha_s = Some(toml::Value::Float(4.0));
+        daemon_cfg.models.max_entries = Some(100_000);
+        daemon_cfg.models.max_file_mib = Some(1024.0);
+    }
     configs::write(&dir.join("reblendd.toml"), &daemon_cfg.to_toml())?;
     let live = dir.join("daemon-live");
     let mut daemon = spawn_logged(
@@ -83,8 +94,12 @@ pub(super) fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Resu
         &dir.join("reblendd.log"),
     )?;
     let target = Target { instance: instance.clone() };
-    let d =
-        reblend_cli::online::await_daemon(&target, &mut daemon, Duration::from_secs(15), &dir.join("reblendd.log"))?;
+    let d = reblend_cli::online::await_daemon(
+        &target,
+        &mut daemon,
+        Duration::from_secs(if model_kind == ModelKind::Db100k { 180 } else { 15 }),
+        &dir.join("reblendd.log"),
+    )?;
     let mut sim = None;
     if let Some(l) = link {
         // The tolerant policy of the demo: the run measures timing, it does not end at the

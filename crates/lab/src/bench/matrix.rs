@@ -10,6 +10,9 @@ pub enum ModelKind {
     Reach,
     /// A generated database of 1000 entries × 7 DoF × 30 basis (the compute goal's size).
     Db1000,
+    /// A generated database of 100,000 entries × 7 DoF × 30 basis in 5-D, blended pruned
+    /// (`blend.prune = 1e-9`, α_m = 4 M^{2/5}, α_s = 4 1/s).
+    Db100k,
 }
 
 /// What a scenario runs.
@@ -28,6 +31,8 @@ pub enum Kind {
 pub struct Scenario {
     pub name: String,
     pub kind: Kind,
+    /// The model it runs (a loop's is its kind's; a robot's the reaching model unless said).
+    pub model: ModelKind,
     /// Env updates per second from the streaming client.
     pub rate: f64,
     /// stress-ng --cpu 2 beside it.
@@ -59,6 +64,7 @@ pub fn scenarios() -> Vec<Scenario> {
             Kind::Floor => "floor".to_string(),
             Kind::Loop(ModelKind::Reach) => format!("loop-reach-{}", rate_name(rate)),
             Kind::Loop(ModelKind::Db1000) => format!("loop-db1000-{}", rate_name(rate)),
+            Kind::Loop(ModelKind::Db100k) => format!("loop-db100k-{}", rate_name(rate)),
             Kind::Robot(link) => format!("{}-{}", link.name(), rate_name(rate)),
         };
         let name = format!(
@@ -69,7 +75,8 @@ pub fn scenarios() -> Vec<Scenario> {
         );
         // cyclictest holds the request by default; reblendd does not.
         let qos = kind == Kind::Floor;
-        Scenario { name, kind, rate, load, fifo, spin_us, awake: false, one_cpu: false, qos }
+        let model = if let Kind::Loop(m) = kind { m } else { ModelKind::Reach };
+        Scenario { name, kind, model, rate, load, fifo, spin_us, awake: false, one_cpu: false, qos }
     };
     let awake = |mut s: Scenario| {
         s.name = s.name.replacen(&rate_name(s.rate), &format!("{}-awake", rate_name(s.rate)), 1);
@@ -124,6 +131,11 @@ pub fn scenarios() -> Vec<Scenario> {
     // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
     v.push(awake(s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0)));
     v.push(awake(s(Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, false, true, 0)));
+    // Scale: 100,000 entries in 5-D, pruned, on the robot, the environment streamed at 1 kHz.
+    let mut big = s(Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, false, true, 0);
+    big.name.push_str("-db100k");
+    big.model = ModelKind::Db100k;
+    v.push(big);
     for fifo in [true, false] {
         v.push(s(Kind::Floor, 0.0, true, fifo, 0));
         v.push(s(Kind::Loop(ModelKind::Reach), 10.0, true, fifo, 0));

@@ -600,6 +600,7 @@ fn goals(md: &mut String, all: &[Outcome]) {
         if let Some(c) = o.rows(Metric::Compute, false) {
             let (limit, what) = match o.scenario.kind {
                 Kind::Loop(ModelKind::Db1000) => (250.0, "1000-entry database"),
+                _ if o.scenario.model == ModelKind::Db100k => (100.0, "100,000-entry 5-D database, pruned"),
                 _ => (10.0, "reaching model"),
             };
             let _ = writeln!(
@@ -754,6 +755,7 @@ mod tests {
             let scenario = Scenario {
                 name,
                 kind: Kind::Robot(link),
+                model: ModelKind::Reach,
                 rate: 1000.0,
                 load: false,
                 fifo: true,

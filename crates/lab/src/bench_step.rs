@@ -1,0 +1,219 @@
+//! `reblend bench-step`: what one step of the blend costs for a database of any size, dense
+//! and pruned side by side on the same walk of `q`, and how far apart they are.
+//!
+//! The database is generated ([`generated::database`]: states uniform in `[0, 1]^D`), with
+//! `α_m = 4 M^{2/D}`: the kernel's width is half the mean spacing `M^{−1/D}`, so a handful
+//! of entries share the weight whatever `M` and `D`. Each tick (1 ms) `q` walks (σ 0.002
+//! per coordinate), every 1,000 ticks it jumps to a random state, every 2,000 the movement
+//! restarts; the target is set every tick, as an environment stream at 1 kHz does. Both
+//! policies run the same ticks in turn, each step timed on its own.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use reblend_maths::blend::{BlendOutput, BlendParams, BlendedPolicy, WeightFilter};
+use reblend_maths::metric::Metric;
+use reblend_maths::model::Model;
+use reblend_maths::prune::{DEFAULT_TARGET_CAPACITY, PrunedPolicy};
+use reblend_maths::rng::Rng;
+use reblend_sim::tasks::generated;
+
+use crate::args::Vector;
+
+/// Arguments of `reblend bench-step`.
+#[derive(clap::Args)]
+pub struct BenchStepArgs {
+    /// Database sizes M, comma-separated (one line each, with every --state-dim).
+    #[arg(long, default_value = "1000")]
+    entries: Vector,
+    /// State dimensions D, comma-separated.
+    #[arg(long, default_value = "2")]
+    state_dim: Vector,
+    /// Degrees of freedom of every DMP.
+    #[arg(long, default_value_t = 7)]
+    dofs: usize,
+    /// Basis functions of every DMP.
+    #[arg(long, default_value_t = 30)]
+    basis: usize,
+    /// The pruned blend's ε (entries below ε of the strongest are left out); 0 runs the
+    /// dense blend alone.
+    #[arg(long, default_value_t = 1e-9)]
+    prune: f64,
+    /// Skip the dense blend (no difference is measured): for sizes it cannot step in time.
+    #[arg(long)]
+    no_dense: bool,
+    /// Ticks to run.
+    #[arg(long, default_value_t = 3000)]
+    ticks: usize,
+    /// Weight filter.
+    #[arg(long, default_value = "second")]
+    filter: WeightFilter,
+    /// α_s [1/s].
+    #[arg(long, default_value_t = 4.0)]
+    alpha_s: f64,
+    /// Seed of the database and the walk.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Also write the (first) generated database as a model file, with the α_m and α_s
+    /// benchmarked, for reblendd.
+    #[arg(long)]
+    save_model: Option<PathBuf>,
+}
+
+/// One configuration's figures.
+struct Figures {
+    dense: Option<[f64; 3]>,
+    pruned: Option<[f64; 3]>,
+    max_diff: f64,
+    max_bound: f64,
+    max_active: usize,
+}
+
+/// Runs `reblend bench-step`.
+pub fn run(a: BenchStepArgs) -> Result<()> {
+    let sizes = whole(&a.entries.0, "--entries")?;
+    let dims = whole(&a.state_dim.0, "--state-dim")?;
+    if a.dofs == 0 || a.basis < 2 || a.ticks == 0 {
+        bail!("--dofs must be ≥ 1, --basis ≥ 2 and --ticks ≥ 1");
+    }
+    if !(a.prune == 0.0 || (a.prune > 0.0 && a.prune < 1.0)) {
+        bail!("--prune must be 0 (dense only) or in (0, 1), got {}", a.prune);
+    }
+    if a.prune == 0.0 && a.no_dense {
+        bail!("--prune 0 with --no-dense leaves nothing to run");
+    }
+    if !(a.alpha_s.is_finite() && a.alpha_s > 0.0) {
+        bail!("--alpha-s must be positive, got {}", a.alpha_s);
+    }
+    println!(
+        "bench-step: {} DoF × {} basis, filter {}, α_s {} 1/s, ε {}, {} ticks of 1 ms; step times in µs (p50 / p99 / max)",
+        a.dofs,
+        a.basis,
+        a.filter.name(),
+        a.alpha_s,
+        a.prune,
+        a.ticks
+    );
+    let mut saved = a.save_model.is_none();
+    for &m in &sizes {
+        for &d in &dims {
+            eprintln!("bench-step: generating {m} entries in {d}-D…");
+            let db = generated::database(m, a.dofs, a.basis, d, a.seed).context("generating the database")?;
+            let alpha_m = 4.0 * (m as f64).powf(2.0 / d as f64);
+            let params = BlendParams { alpha_m, alpha_s: a.alpha_s, filter: a.filter };
+            if !saved && let Some(path) = &a.save_model {
+                let mut model = Model::new(db.clone(), Some("generated".into()));
+                (model.alpha_m, model.alpha_s) = (alpha_m, a.alpha_s);
+                model.save(path).with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("bench-step: wrote {}", path.display());
+                saved = true;
+            }
+            let f = measure(&db, params, &a)?;
+            let fmt = |t: Option<[f64; 3]>| {
+                t.map_or("—".into(), |[p50, p99, max]| format!("{p50:.1} / {p99:.1} / {max:.1}"))
+            };
+            println!(
+                "M {m:>6}  D {d}  α_m {alpha_m:>9.1}  dense {:>22}  pruned {:>20}  active ≤ {:>5}  max |Δy| {}  bound {}",
+                fmt(f.dense),
+                fmt(f.pruned),
+                f.max_active,
+                if f.dense.is_some() && f.pruned.is_some() { format!("{:.1e} rad", f.max_diff) } else { "—".into() },
+                if f.pruned.is_some() && f.dense.is_some() { format!("{:.1e} rad", f.max_bound) } else { "—".into() },
+            );
+        }
+    }
+    Ok(())
+}
+
+fn whole(v: &[f64], what: &str) -> Result<Vec<usize>> {
+    v.iter()
+        .map(|&x| {
+            if x >= 1.0 && x.fract() == 0.0 && x <= 1e7 {
+                Ok(x as usize)
+            } else {
+                bail!("{what}: {x} is not a whole number in [1, 10^7]")
+            }
+        })
+        .collect()
+}
+
+fn measure(db: &reblend_maths::db::TrajectoryDb, params: BlendParams, a: &BenchStepArgs) -> Result<Figures> {
+    let (d, metric) = (db.state_dim(), Metric::identity(db.state_dim()));
+    let mut dense = if a.no_dense { None } else { Some(BlendedPolicy::new(db, &metric, params)?) };
+    let mut pruned = if a.prune > 0.0 {
+        Some(PrunedPolicy::new(db, &metric, params, a.prune, DEFAULT_TARGET_CAPACITY)?)
+    } else {
+        None
+    };
+    // The bound needs the database's glide bounds: only where the dense blend runs anyway.
+    let bounds = match (&dense, &pruned) {
+        (Some(p), Some(_)) => Some(p.glide_bounds()),
+        _ => None,
+    };
+    let (mut od, mut op) = (
+        BlendOutput { y: vec![0.0; a.dofs], dy: vec![0.0; a.dofs] },
+        BlendOutput { y: vec![0.0; a.dofs], dy: vec![0.0; a.dofs] },
+    );
+    let (mut td, mut tp) = (Vec::with_capacity(a.ticks), Vec::with_capacity(a.ticks));
+    let mut rng = Rng::new(a.seed ^ 0x5eed);
+    let mut q: Vec<f64> = (0..d).map(|_| rng.uniform()).collect();
+    let mut f = Figures { dense: None, pruned: None, max_diff: 0.0, max_bound: 0.0, max_active: 0 };
+    for k in 0..a.ticks {
+        let restart = k % 2000 == 0;
+        if !restart {
+            for v in q.iter_mut() {
+                *v = if k % 1000 == 0 { rng.uniform() } else { (*v + 0.002 * rng.normal()).clamp(0.0, 1.0) };
+            }
+        }
+        if let Some(p) = &mut dense {
+            let t0 = Instant::now();
+            if restart {
+                p.restart(&q)?
+            } else {
+                p.set_target(&q)?
+            }
+            p.step(1e-3, &mut od)?;
+            td.push(t0.elapsed().as_nanos() as f64 * 1e-3);
+        }
+        if let Some(p) = &mut pruned {
+            let t0 = Instant::now();
+            if restart {
+                p.restart(&q)?
+            } else {
+                p.set_target(&q)?
+            }
+            p.step(1e-3, &mut op)?;
+            tp.push(t0.elapsed().as_nanos() as f64 * 1e-3);
+            f.max_active = f.max_active.max(p.active());
+            if let Some(b) = &bounds {
+                for n in 0..a.dofs {
+                    f.max_diff = f.max_diff.max((od.y[n] - op.y[n]).abs());
+                    f.max_bound = f.max_bound.max(p.position_error_bound(b, n));
+                }
+            }
+        }
+        if k % 1000 == 999 {
+            eprint!("\rbench-step: {}/{} ticks", k + 1, a.ticks);
+        }
+    }
+    eprintln!();
+    if let Some(p) = &pruned
+        && p.stats().overflows > 0
+    {
+        eprintln!("bench-step: {} target sets overflowed their capacity (counted in the bound)", p.stats().overflows);
+    }
+    f.dense = percentiles(&mut td);
+    f.pruned = percentiles(&mut tp);
+    Ok(f)
+}
+
+/// p50, p99 and max of `v` (sorted in place); `None` when empty.
+fn percentiles(v: &mut [f64]) -> Option<[f64; 3]> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let at = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+    Some([at(0.5), at(0.99), v[v.len() - 1]])
+}
