@@ -105,3 +105,17 @@ fn bad_thresholds_are_refused() {
     }
     assert!(PrunedPolicy::new(&db, &Metric::identity(3), params, 1e-6, 16).is_err());
 }
+
+#[test]
+fn a_pruned_policy_refuses_a_new_metric_with_its_reason() {
+    use reblend_maths::blend::WeightFilter;
+    use reblend_rt::{Controller, ControllerParams, PreparedPolicy, Refusal, RtCommand};
+    let model = crate::standin_model();
+    let prepared = PreparedPolicy::pruned(&model, model.blend_params(WeightFilter::Second), 1e-9).unwrap();
+    let limits = reblend_lwr::limits::JointLimits::lwr4(300f64.to_radians());
+    let mut c = Controller::new(7, ControllerParams { limits, start_blend: 1.0, filter: WeightFilter::Second });
+    assert!(c.command(RtCommand::Swap(Box::new(prepared))).0.is_ok());
+    let (r, _garbage) = c.command(RtCommand::SetMetric(Box::new(Metric::identity(2))));
+    assert_eq!(r.err(), Some(Refusal::PrunedMetric));
+    assert!(Refusal::PrunedMetric.reason().contains("load the model again"));
+}

@@ -115,6 +115,8 @@ pub enum Refusal {
     Homing,
     /// The robot's drives are off (FRI `power` = 0).
     DrivesOff,
+    /// A pruned blend's index is built for its metric: load the model again.
+    PrunedMetric,
 }
 
 impl Refusal {
@@ -126,6 +128,9 @@ impl Refusal {
             Refusal::RunningStopFirst => "running: stop first",
             Refusal::BadAlphaS => "alpha_s must be positive and finite",
             Refusal::MetricDimension => "metric dimension differs from the model's state",
+            Refusal::PrunedMetric => {
+                "a pruned blend's metric is fixed at load (blend.prune > 0): load the model again with it"
+            }
             Refusal::ModelDofs => "model DoF count differs from the robot's",
             Refusal::NoEnvState => "no environment state received yet",
             Refusal::RobotNotCommanding => "the robot is not in command mode (yet)",

@@ -264,6 +264,7 @@ impl Controller {
                             }
                             Ok("metric set")
                         }
+                        Err(BlendError::PrunedMetric) => Err(Refusal::PrunedMetric),
                         Err(_) => Err(Refusal::MetricDimension),
                     },
                 };

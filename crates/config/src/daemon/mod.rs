@@ -699,6 +699,12 @@ mod tests {
             let e = parse(&format!("[blend]\nlimit_margin = {bad}\n")).unwrap_err().to_string();
             assert!(e.contains("blend.limit_margin"), "{bad}: {e}");
         }
+        assert_eq!(parse("").unwrap().prune, 0.0, "dense by default");
+        assert_eq!(parse("[blend]\nprune = 1e-9\n").unwrap().prune, 1e-9);
+        for bad in ["-1e-9", "0.01", "0.5", "nan", "inf", "\"1e-9\""] {
+            let e = parse(&format!("[blend]\nprune = {bad}\n")).unwrap_err().to_string();
+            assert!(e.contains("prune"), "{bad}: {e}");
+        }
     }
 
     /// `[robot.handshake]`: reblend's convention by default, a preset by name, overrides
