@@ -32,6 +32,23 @@ pub trait Task {
         self.reward_with_weights(q, &w)
     }
 
+    /// Rewards of a batch of independent roll-outs, in the batch's order: `batch[i]` is the
+    /// state, metric and `α_m` of roll-out `i`. PoWER hands each update's roll-outs over as
+    /// one batch, so a task may execute them at once (on several robots); the result must
+    /// be what [`reward`](Self::reward) called on each in order gives. The default does
+    /// exactly that, and stops at the first roll-out that fails ([`failure`](Self::failure);
+    /// the rest score 0).
+    fn rewards(&mut self, batch: &[Rollout<'_>]) -> Vec<f64> {
+        let mut out = vec![0.0; batch.len()];
+        for (r, b) in out.iter_mut().zip(batch) {
+            *r = self.reward(b.q, b.metric, b.alpha_m);
+            if self.failure().is_some() {
+                break;
+            }
+        }
+        out
+    }
+
     /// Why the task could not score the last roll-out (an execution that failed, an
     /// interruption); PoWER stops with [`PowerError::Task`]. Tasks that cannot fail: `None`.
     fn failure(&mut self) -> Option<String> {
@@ -53,6 +70,17 @@ pub trait Task {
         w[nearest] = 1.0;
         self.reward_with_weights(q, &w)
     }
+}
+
+/// One roll-out of a batch ([`Task::rewards`]): where, and with which metric and `α_m`.
+#[derive(Debug, Clone, Copy)]
+pub struct Rollout<'a> {
+    /// The environment state.
+    pub q: &'a [f64],
+    /// The metric.
+    pub metric: &'a Metric,
+    /// Its `α_m`.
+    pub alpha_m: f64,
 }
 
 /// A task whose reward at any `q` is the mean of `inner`'s rewards at several learning
@@ -85,6 +113,22 @@ impl Task for MeanOver<'_> {
             }
         }
         sum / n
+    }
+    /// Every roll-out at every learning state, as one batch of the inner task's (roll-out
+    /// major, in the order [`reward`](Task::reward) executes them), each roll-out's mean
+    /// then taken in the same order of additions.
+    fn rewards(&mut self, batch: &[Rollout<'_>]) -> Vec<f64> {
+        let flat: Vec<Rollout<'_>> = batch
+            .iter()
+            .flat_map(|b| self.states.iter().map(move |q| Rollout { q, metric: b.metric, alpha_m: b.alpha_m }))
+            .collect();
+        let rewards = self.inner.rewards(&flat);
+        if self.inner.failure().is_some() {
+            return vec![0.0; batch.len()];
+        }
+        let n = self.states.len().max(1) as f64;
+        let per = self.states.len();
+        (0..batch.len()).map(|i| rewards[i * per..(i + 1) * per].iter().fold(0.0, |s, r| s + r) / n).collect()
     }
     fn failure(&mut self) -> Option<String> {
         self.inner.failure()
@@ -265,27 +309,40 @@ pub fn power_observed(
     if cfg.learn_alpha {
         theta.push(alpha_m.ln());
     }
-    let eval = |task: &mut dyn Task, theta: &[f64], update: usize, rollout: usize, observer: &mut dyn Observer| {
-        let (m, a) = decode(n, theta, cfg.learn_alpha, alpha_m);
-        let r = task.reward(q_rl, &m, a);
+    // Each batch of parameters is decoded and scored at once ([`Task::rewards`]), then
+    // reported roll-out by roll-out in its order: the samples are drawn in the rng's order
+    // first, so the result does not depend on how the task executes the batch.
+    let eval = |task: &mut dyn Task,
+                thetas: &[Vec<f64>],
+                update: usize,
+                first: usize,
+                observer: &mut dyn Observer|
+     -> Result<Vec<f64>, PowerError> {
+        let decoded: Vec<(Metric, f64)> = thetas.iter().map(|t| decode(n, t, cfg.learn_alpha, alpha_m)).collect();
+        let batch: Vec<Rollout<'_>> =
+            decoded.iter().map(|(m, a)| Rollout { q: q_rl, metric: m, alpha_m: *a }).collect();
+        let raw = task.rewards(&batch);
         if let Some(why) = task.failure() {
             return Err(PowerError::Task(why));
         }
-        let r = if r.is_finite() { r.max(0.0) } else { 0.0 };
-        observer.rollout(&RolloutRecord { update, rollout, theta: theta.to_vec(), reward: r });
-        Ok(r)
+        let mut out = Vec::with_capacity(thetas.len());
+        for (k, (theta, r)) in thetas.iter().zip(raw).enumerate() {
+            let r = if r.is_finite() { r.max(0.0) } else { 0.0 };
+            let rollout = if first == 0 { 0 } else { first + k };
+            observer.rollout(&RolloutRecord { update, rollout, theta: theta.clone(), reward: r });
+            out.push(r);
+        }
+        Ok(out)
     };
-    let initial_reward = eval(task, &theta, 0, 0, observer)?;
+    let initial_reward = eval(task, std::slice::from_ref(&theta), 0, 0, observer)?[0];
     let mut history: Vec<(f64, Vec<f64>)> = Vec::with_capacity(cfg.updates * cfg.rollouts);
     let mut records = Vec::with_capacity(cfg.updates);
     for update in 1..=cfg.updates {
-        let mut best_rollout = 0.0f64;
-        for k in 1..=cfg.rollouts {
-            let sample: Vec<f64> = theta.iter().map(|t| t + cfg.sigma * rng.normal()).collect();
-            let r = eval(task, &sample, update, k, observer)?;
-            best_rollout = best_rollout.max(r);
-            history.push((r, sample));
-        }
+        let samples: Vec<Vec<f64>> =
+            (0..cfg.rollouts).map(|_| theta.iter().map(|t| t + cfg.sigma * rng.normal()).collect()).collect();
+        let rewards = eval(task, &samples, update, 1, observer)?;
+        let best_rollout = rewards.iter().fold(0.0f64, |b, r| b.max(*r));
+        history.extend(rewards.into_iter().zip(samples));
         // Importance sampling: the n_best highest rewards of the whole history
         // (stable sort: ties keep their order, so runs are reproducible).
         let mut order: Vec<usize> = (0..history.len()).collect();
@@ -304,7 +361,8 @@ pub fn power_observed(
                 *t += st / total;
             }
         }
-        let rec = UpdateRecord { update, mean_reward: eval(task, &theta, update, 0, observer)?, best_rollout };
+        let mean_reward = eval(task, std::slice::from_ref(&theta), update, 0, observer)?[0];
+        let rec = UpdateRecord { update, mean_reward, best_rollout };
         let (m, a) = decode(n, &theta, cfg.learn_alpha, alpha_m);
         observer.update(&rec, &m, a);
         records.push(rec);
@@ -351,6 +409,75 @@ mod tests {
         let c =
             power(&mut toy(), &[0.0, 0.0], &Metric::identity(2), 1.0, &PowerConfig { seed: 4, ..cfg }, |_| {}).unwrap();
         assert_ne!(a.metric, c.metric, "another seed explores differently");
+    }
+
+    /// The toy, scoring each batch in reverse (as robots finishing out of order would) and
+    /// putting the rewards back in the batch's order; it keeps every batch's size.
+    struct Batching {
+        toy: Toy,
+        sizes: Vec<usize>,
+    }
+
+    impl Task for Batching {
+        fn state_dim(&self) -> usize {
+            2
+        }
+        fn database_states(&self) -> &[f64] {
+            &self.toy.qs
+        }
+        fn reward_with_weights(&mut self, q: &[f64], w: &[f64]) -> f64 {
+            self.toy.reward_with_weights(q, w)
+        }
+        fn rewards(&mut self, batch: &[Rollout<'_>]) -> Vec<f64> {
+            self.sizes.push(batch.len());
+            let mut out = vec![0.0; batch.len()];
+            for (i, b) in batch.iter().enumerate().rev() {
+                out[i] = self.reward(b.q, b.metric, b.alpha_m);
+            }
+            out
+        }
+    }
+
+    struct Order(Vec<(usize, usize, f64)>);
+    impl Observer for Order {
+        fn rollout(&mut self, r: &RolloutRecord) {
+            self.0.push((r.update, r.rollout, r.reward));
+        }
+    }
+
+    #[test]
+    fn an_update_is_one_batch_scored_as_one_roll_out_at_a_time_and_reported_in_order() {
+        let cfg = PowerConfig { updates: 6, rollouts: 4, seed: 9, learn_alpha: true, ..Default::default() };
+        let (q, id) = ([0.0, 0.0], Metric::identity(2));
+        let mut seq = Order(Vec::new());
+        let a = power_observed(&mut toy(), &q, &id, 1.0, &cfg, &mut seq).unwrap();
+        let mut batching = Batching { toy: toy(), sizes: Vec::new() };
+        let mut bat = Order(Vec::new());
+        let b = power_observed(&mut batching, &q, &id, 1.0, &cfg, &mut bat).unwrap();
+        assert_eq!(a, b, "batched, the same result bit for bit");
+        assert_eq!(seq.0, bat.0, "the same roll-outs, rewards and order");
+        // The initial parameters, then per update: its roll-outs together, then the mean.
+        let mut sizes = vec![1];
+        for _ in 0..cfg.updates {
+            sizes.extend([cfg.rollouts, 1]);
+        }
+        assert_eq!(batching.sizes, sizes);
+        let order: Vec<(usize, usize)> = bat.0.iter().map(|r| (r.0, r.1)).collect();
+        let mut want = vec![(0, 0)];
+        for u in 1..=cfg.updates {
+            want.extend((1..=cfg.rollouts).map(|k| (u, k)));
+            want.push((u, 0));
+        }
+        assert_eq!(order, want, "reported in roll-out order");
+        // Several learning states: each batch holds every roll-out at every state.
+        let mut inner = Batching { toy: toy(), sizes: Vec::new() };
+        let mut over = MeanOver { inner: &mut inner, states: vec![vec![0.0, 0.0], vec![0.5, 0.1], vec![-0.3, 0.2]] };
+        let c = power_observed(&mut over, &q, &id, 1.0, &cfg, &mut Order(Vec::new())).unwrap();
+        assert!(inner.sizes.iter().zip(&sizes).all(|(got, k)| *got == 3 * k), "{:?}", inner.sizes);
+        let mut plain = toy();
+        let mut mean = MeanOver { inner: &mut plain, states: vec![vec![0.0, 0.0], vec![0.5, 0.1], vec![-0.3, 0.2]] };
+        let d = power(&mut mean, &q, &id, 1.0, &cfg, |_| {}).unwrap();
+        assert_eq!(c, d, "MeanOver batched as it scores one roll-out at a time");
     }
 
     #[test]
