@@ -24,6 +24,13 @@
 //! measured position is the true one plus seeded Gaussian noise (`noise_std`), rounded to
 //! the encoder's resolution (`quantum`): deterministic for a seed. Every one of these can
 //! be set to exact (damping 1, delay 0, noise 0, quantum 0) where a test needs it.
+//!
+//! **Rest** (decision 58): a joint loop in floating point creeps onto a held command for
+//! ever, so its state would carry every earlier movement in its last bits. Once the command
+//! has been the same for the whole delay line and every joint is within [`REST_Q`] of it
+//! moving slower than [`REST_V`], the arm *is* at rest: exactly on the command, velocity
+//! zero. A movement started from rest then depends only on the command and not on what the
+//! arm did before; [`FriRobot::restart_noise`] does the same for the encoders' noise.
 
 use crate::krl::{KrlAction, KrlEvent, KrlProgram};
 use reblend_lwr::fri::{self, Cmd, FriState, Handshake, Msr, Quality};
@@ -86,6 +93,13 @@ pub struct SimParams {
 }
 
 const WINDOW: usize = 100;
+
+/// Within this of a held command \[rad\] (and slower than [`REST_V`]) the arm comes to rest
+/// on it exactly: far below the encoder's resolution (8.7e-6 rad by default), 0.1 nm at a
+/// metre's reach.
+pub const REST_Q: f64 = 1e-10;
+/// Slower than this \[rad/s\] (and within [`REST_Q`]) the arm comes to rest.
+pub const REST_V: f64 = 1e-8;
 
 /// The longest transport delay of the joint loop [`SimParams::delay_cycles`] may ask for.
 pub const MAX_DELAY_CYCLES: usize = 16;
@@ -365,6 +379,29 @@ impl FriRobot {
                 self.q[j] = (self.q[j] + self.dq[j] * h).clamp(self.p.limits.pos_min[j], self.p.limits.pos_max[j]);
             }
         }
+        let held = self.delayed.iter().all(|c| *c == reference);
+        let near = (0..7).all(|j| (reference[j] - self.q[j]).abs() <= REST_Q && self.dq[j].abs() <= REST_V);
+        if held && near {
+            self.q = reference;
+            self.dq = [0.0; 7];
+        }
+    }
+
+    /// The arm is at rest (see the module doc): exactly on a command held for the whole
+    /// delay line, velocity zero.
+    pub fn at_rest(&self) -> bool {
+        self.dq == [0.0; 7] && self.delayed.iter().all(|c| *c == self.q)
+    }
+
+    /// Restarts the encoders' noise from `joints.seed` and the pose the arm is at: called
+    /// as a movement starts from rest, the noise it is measured with then depends only on
+    /// the seed and where it starts, not on how many cycles came before.
+    pub fn restart_noise(&mut self) {
+        let mut h = self.p.seed;
+        for q in self.q {
+            h = (h ^ q.to_bits()).wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(29);
+        }
+        self.rng = Rng::new(h);
     }
 
     /// A joint position as the encoder reports it: noise added, rounded to the resolution.
@@ -618,6 +655,60 @@ pub(crate) mod tests {
             m.msr_jnt_pos
         };
         assert_eq!(run(), run());
+    }
+
+    /// Two arms of decision 54's model (lag, delay, noise, resolution) that moved
+    /// differently come to rest on the same held command in exactly the same state, and the
+    /// same movement from there, its noise restarted, measures and ends bit for bit alike.
+    #[test]
+    fn at_rest_the_arm_forgets_what_it_did_before() {
+        let realistic = || {
+            let mut p = params();
+            (p.damping, p.delay_cycles, p.noise_std, p.quantum) = (0.7, 2, 1e-4, 1e-5);
+            p.bandwidth_hz = 10.0;
+            p.cycles_to_cmd = 10;
+            p.limits = JointLimits::lwr4(600f64.to_radians());
+            p
+        };
+        let drive = |r: &mut FriRobot, m: &mut Msr, seq: &mut u16, to: [f32; 7], cycles: usize| {
+            // As reblendd sends a held setpoint: the same f32 every cycle once there.
+            // A gentle ramp (0.2 rad/s), as the daemon's limited setpoints are.
+            let mut cmd: [f32; 7] = std::array::from_fn(|j| m.cmd_jnt_pos[j] + m.cmd_jnt_pos_fri_offset[j]);
+            for _ in 0..cycles {
+                for j in 0..7 {
+                    cmd[j] =
+                        if (to[j] - cmd[j]).abs() < 2e-4 { to[j] } else { cmd[j] + 2e-4 * (to[j] - cmd[j]).signum() };
+                }
+                let c = answer(m, *seq, Some(cmd));
+                *seq = seq.wrapping_add(1);
+                *m = r.cycle(Some((&c, 0.0002)));
+            }
+        };
+        let held = [0.05f32, 0.55, 0.02, -1.15, 0.01, 0.62, 0.03];
+        let mut arms = Vec::new();
+        for (detour, idle) in
+            [([0.3f32, 0.8, -0.2, -0.9, 0.2, 0.3, 0.4], 0), ([-0.2, 0.3, 0.1, -1.5, -0.1, 0.9, -0.3], 777)]
+        {
+            let mut r = FriRobot::new(realistic());
+            let mut m = r.cycle(None);
+            let mut seq = 0u16;
+            for _ in 0..200 {
+                let c = answer(&m, seq, None);
+                seq += 1;
+                m = r.cycle(Some((&c, 0.0002)));
+            }
+            assert_eq!(m.state, FriState::Cmd);
+            drive(&mut r, &mut m, &mut seq, detour, 2500);
+            drive(&mut r, &mut m, &mut seq, held, 6000 + idle);
+            assert!(r.at_rest(), "not at rest after {} cycles", 6000 + idle);
+            assert_eq!(r.joints(), &held.map(f64::from), "exactly on the held command");
+            r.restart_noise();
+            let mut trace = Vec::new();
+            drive(&mut r, &mut m, &mut seq, [0.1, 0.5, 0.0, -1.2, 0.0, 0.6, 0.1], 400);
+            trace.push(m.msr_jnt_pos);
+            arms.push((*r.joints(), trace));
+        }
+        assert_eq!(arms[0], arms[1], "the same movement from rest, bit for bit");
     }
 
     /// A remote of convention `h`, as reblendd's FRI link answers: the request its

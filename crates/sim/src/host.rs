@@ -136,6 +136,10 @@ pub struct PourHost {
     pub cycle: u64,
     /// A pour's go came, and its clock waits for the movement's first command.
     pub awaiting_motion: bool,
+    /// The pour's movement is under way.
+    pub moved: bool,
+    /// The pour's movement ended: its clock stands until the next go.
+    pub ended: bool,
 }
 
 impl PourHost {
@@ -163,6 +167,8 @@ impl PourHost {
             trace: String::new(),
             cycle: 0,
             awaiting_motion: false,
+            moved: false,
+            ended: false,
         }
     }
 
@@ -171,12 +177,24 @@ impl PourHost {
     /// starts at the first command of the movement (`moving`: the command's
     /// [`reblend_lwr::fri::MOVING_INT`]), so the scene's times are the movement's, as in
     /// the in-process pour, whatever the client's requests between the go and the start
-    /// took.
+    /// took; it stops at the movement's end (the first command without the flag).
     pub fn step(&mut self, dt: f64, joints: &[f64; 7], moving: bool) {
         if !self.world.running() || (self.awaiting_motion && !moving) {
             return;
         }
-        self.awaiting_motion = false;
+        if self.awaiting_motion {
+            self.awaiting_motion = false;
+            self.moved = true;
+        } else if self.moved && !moving {
+            // The movement ended (Done, or a stop): the pour's clock stops with it, so its
+            // reading is the world at the movement's end however long the client takes to
+            // ask (decision 58).
+            self.moved = false;
+            self.ended = true;
+        }
+        if self.ended {
+            return;
+        }
         self.world.step(dt, joints);
         if self.world.scene().stream {
             self.stream.cycle(self.cycle, dt, self.world.time(), &self.world.q());
@@ -206,6 +224,7 @@ impl PourHost {
             self.cycle = 0;
             self.stream.restart(self.world.pours());
             self.awaiting_motion = true;
+            (self.moved, self.ended) = (false, false);
             self.trace = String::from("t, cup_b_x, spout_x, tilt_deg, caught, spilled, balance\n");
         } else if task == OutcomeTask::Pour as u32
             && let Some(dir) = &self.trace_dir

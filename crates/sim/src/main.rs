@@ -256,6 +256,8 @@ struct Sim<'a> {
     moved_after_mon: f64,
     /// The injected drives-off window (`faults.drives_off_*`) and the answers during it.
     drives: reblend_sim::drives::DrivesFault,
+    /// The last answer's motion flag ([`reblend_lwr::fri::MOVING_INT`]).
+    was_moving: bool,
 }
 
 impl<'a> Sim<'a> {
@@ -294,6 +296,7 @@ impl<'a> Sim<'a> {
             mon_pose: None,
             moved_after_mon: 0.0,
             drives: reblend_sim::drives::DrivesFault::new(cfg.drives_off, cfg.params.sample_time),
+            was_moving: false,
         }
     }
 
@@ -323,10 +326,15 @@ impl<'a> Sim<'a> {
         if let Some(on) = self.drives.before_cycle(self.answer.as_ref().map(|(c, _)| c), &mut self.robot) {
             eprintln!("lwr-sim: cycle {}: drives {} (injected)", self.cycles, if on { "on" } else { "off" });
         }
+        let moving = self.answer.as_ref().is_some_and(|(c, _)| c.krl.int[reblend_lwr::fri::MOVING_INT] == 1);
+        if moving && !self.was_moving {
+            // A movement starts: its measurements' noise from the seed and the start pose.
+            self.robot.restart_noise();
+        }
+        self.was_moving = moving;
         let mut msr = self.robot.cycle(self.answer.as_ref().map(|(c, l)| (c, *l)));
         self.drives.after_cycle(&msr);
         if let Some(p) = &mut self.world {
-            let moving = self.answer.as_ref().is_some_and(|(c, _)| c.krl.int[reblend_lwr::fri::MOVING_INT] == 1);
             p.step(cfg.params.sample_time, self.robot.joints(), moving);
         }
         self.watch(&msr);
