@@ -16,6 +16,7 @@ mod hostile;
 mod record;
 mod record_hardening;
 mod reproduce;
+mod robots;
 mod service;
 mod service_hardening;
 mod stats_files;

@@ -93,8 +93,8 @@ pub fn robot_task(instance: &str, model_path: &Path, model: &Model, stop: Arc<At
     if model.db.dofs() != 7 || model.db.state_dim() != 2 {
         bail!("online reaching needs a 7-DoF model with 2-D states");
     }
-    let exec = loaded_executor(instance, model_path, model)?;
-    Ok(RobotReach::new(exec, model.db.qs_flat(), stop))
+    let pool = crate::pool::RobotPool::attach(&[instance.to_string()], model_path, model, None, stop)?;
+    Ok(RobotReach::new(pool, model.db.qs_flat()))
 }
 
 /// The pouring task executed through reblendd + lwr-sim (`--world pour`) of `instance`,
@@ -103,8 +103,8 @@ pub fn robot_pour(instance: &str, model_path: &Path, model: &Model, stop: Arc<At
     if model.db.dofs() != 7 || model.db.state_dim() != 2 {
         bail!("online pouring needs a 7-DoF model with q = (m, x)");
     }
-    let exec = loaded_executor(instance, model_path, model)?;
-    Ok(RobotPour::new(exec, model.db.qs_flat(), stop))
+    let pool = crate::pool::RobotPool::attach(&[instance.to_string()], model_path, model, None, stop)?;
+    Ok(RobotPour::new(pool, model.db.qs_flat()))
 }
 
 /// Writes the roll-out CSV, drives the progress display and saves the best model so far.

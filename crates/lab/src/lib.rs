@@ -14,6 +14,7 @@ pub mod demo;
 pub mod fit_cmd;
 pub mod learn_cmd;
 pub mod plot;
+pub mod pool;
 pub mod pour_execution;
 pub mod pour_report;
 pub mod reach_report;

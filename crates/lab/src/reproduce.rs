@@ -71,6 +71,12 @@ pub struct ReproduceArgs {
     /// Seeded target paths, each executed through both cameras (camera only) [default: 10].
     #[arg(long)]
     paths: Option<usize>,
+    /// Reaching and pouring: robots (reblendd + lwr-sim pairs, each on an instance of its
+    /// own) the executions run on at once, at least 1. The results are the same for any
+    /// number (each roll-out is self-contained, decision 0058) [default: the cores this
+    /// process may use, std::thread::available_parallelism].
+    #[arg(long)]
+    robots: Option<usize>,
 }
 
 impl ReproduceArgs {
@@ -85,6 +91,7 @@ impl ReproduceArgs {
             ("--max-learning-states", self.max_learning_states.is_some(), [false, true, false, false]),
             ("--paths", self.paths.is_some(), [false, false, false, true]),
             ("--camera-noise-mm", self.camera_noise_mm.is_some(), [false, true, false, false]),
+            ("--robots", self.robots.is_some(), [false, true, true, false]),
         ];
         let k = match self.experiment {
             Experiment::Synthetic => 0,
@@ -211,6 +218,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         );
     }
     let link = a.link.map_or(reblend_config::LinkKind::Iceoryx2Board, crate::demo::FriLink::kind);
+    let robots = crate::pool::check_robots(a.robots.unwrap_or_else(crate::pool::default_robots))?;
     if a.experiment == Experiment::Pouring {
         return crate::reproduce_pour::run(crate::reproduce_pour::PourSettings {
             out_dir: a.out_dir,
@@ -218,6 +226,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             updates: a.updates.unwrap_or(20),
             validation: a.validation.unwrap_or(60),
             link,
+            robots,
         });
     }
     if a.experiment == Experiment::Camera {
@@ -235,6 +244,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             link,
             max_learning_states: a.max_learning_states.unwrap_or(8),
             camera_noise_mm: a.camera_noise_mm.unwrap_or(2.0),
+            robots,
         });
     }
     let seeds = a.seeds.unwrap_or(10);

@@ -68,8 +68,10 @@ pub struct PourSettings {
     pub updates: usize,
     /// Validation states.
     pub validation: usize,
-    /// Robot link of the session.
+    /// Robot link of the sessions.
     pub link: reblend_config::LinkKind,
+    /// Robots the executions run on at once ([`crate::pool`]); the results do not depend on it.
+    pub robots: usize,
 }
 
 /// `n` seeded uniform states in the paper's ranges.
@@ -114,6 +116,7 @@ pub fn run(a: PourSettings) -> Result<()> {
     if a.held_out < 3 || a.updates == 0 || a.validation < 3 {
         bail!("--held-out and --validation must be at least 3 and --updates at least 1");
     }
+    crate::pool::check_robots(a.robots)?;
     let t0 = Instant::now();
     std::fs::create_dir_all(&a.out_dir).with_context(|| format!("creating {}", a.out_dir.display()))?;
 

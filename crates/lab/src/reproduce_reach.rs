@@ -41,7 +41,6 @@ use reblend_sim::tasks::reach::{self, ReachTask};
 use crate::baselines::Validation;
 use crate::reach_report::{Candidate, Curve, DemoRow, Method, Results, StateRow, fmt_states, stats, write_outputs};
 use crate::robot_task::{JsonLines, RobotReach};
-use crate::session::RobotSession;
 
 /// The table: `[0.6, 1.0] × [0.5, 0.7]` m.
 const TABLE: [[f64; 2]; 2] = [[0.6, 1.0], [0.5, 0.7]];
@@ -55,8 +54,11 @@ pub(crate) const Q_RL_CANDIDATES: usize = 8;
 pub(crate) const VALIDATION: usize = 200;
 /// Seed of the learning runs.
 const SEED: u64 = 1;
-/// Every execution, one JSON line each as it ends, in the output directory.
+/// Every execution, one JSON line each, in the output directory (in execution order, as
+/// each batch ends).
 const EXECUTIONS_LOG: &str = "executions.jsonl";
+/// Held-out states whose executions go to the robots together (and are logged as they end).
+const HELD_OUT_BATCH: usize = 10;
 /// Seed of the camera's noise.
 pub(crate) const CAMERA_SEED: u64 = 4242;
 /// Seeds of the learning-state candidates, the validation and the held-out states.
@@ -76,6 +78,8 @@ pub struct ReachSettings {
     pub max_learning_states: usize,
     /// Standard deviation of the camera's noise on the target, per coordinate \[mm\] (0: exact).
     pub camera_noise_mm: f64,
+    /// Robots the executions run on at once ([`crate::pool`]); the results do not depend on it.
+    pub robots: usize,
 }
 
 /// `n` seeded uniform table positions.
@@ -154,9 +158,10 @@ fn write_rollouts(path: &std::path::Path, rows: &[RolloutRecord]) -> Result<()> 
 }
 
 pub fn run(a: ReachSettings) -> Result<()> {
-    if a.held_out < 10 || a.updates == 0 {
-        bail!("--held-out must be at least 10 and --updates at least 1");
+    if a.held_out < 2 || a.updates == 0 {
+        bail!("--held-out must be at least 2 and --updates at least 1");
     }
+    crate::pool::check_robots(a.robots)?;
     if !(1..=Q_RL_CANDIDATES).contains(&a.max_learning_states) {
         bail!("--max-learning-states must be 1 to {Q_RL_CANDIDATES}");
     }
@@ -370,11 +375,10 @@ fn tune_baselines(
     Ok(tuned)
 }
 
-/// The robot session of steps 3 and 4; the executor drops before the session.
+/// The robots of steps 3 and 4 (their pool ends before their working directory goes).
 struct Rig {
     robot: RobotReach,
-    session: RobotSession,
-    /// The session's working directory, removed at the end.
+    /// The sessions' working directory, removed at the end.
     work: PathBuf,
 }
 
@@ -422,25 +426,36 @@ fn learn(
     Ok((rig, Learning { metric: learned, alpha_m: learned_alpha, normalised, curve, curve_max }))
 }
 
-/// lwr-sim and reblendd started on `model` (the initial metric), the Ctrl-C handler, and the
-/// executor logging to [`EXECUTIONS_LOG`] in the learning phase.
+/// `a.robots` pairs of lwr-sim and reblendd started on `model` (the initial metric), the
+/// Ctrl-C handler (it stops every arm), and the task logging to [`EXECUTIONS_LOG`] in the
+/// learning phase.
 fn start_robot(a: &ReachSettings, model: &Model) -> Result<Rig> {
     let work = std::env::temp_dir().join(format!("reblend-reproduce-reaching-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
     let model_path = work.join("initial.json");
     model.save(&model_path)?;
-    let instance = format!("reproduce-{}", std::process::id());
-    let session = RobotSession::start(&work.join("session"), &instance, &model_path, a.link)?;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let s = stop.clone();
         ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
     }
-    let mut robot: RobotReach = crate::learn_cmd::robot_task(&instance, &model_path, model, stop.clone())?
-        .with_camera(1e-3 * a.camera_noise_mm, CAMERA_SEED)?;
+    let spec = crate::pool::PoolSpec {
+        robots: a.robots,
+        work: &work,
+        instance_base: &format!("reproduce-{}", std::process::id()),
+        model_path: &model_path,
+        model,
+        link: a.link,
+        sim_args: &|_| Vec::new(),
+        tune: &|_| {},
+        alpha_s: None,
+    };
+    let pool = crate::pool::RobotPool::start(&spec, stop)?;
+    println!("    on {} robot(s) (reblendd + lwr-sim each)", pool.robots());
+    let mut robot = RobotReach::new(pool, model.db.qs_flat()).with_camera(1e-3 * a.camera_noise_mm, CAMERA_SEED)?;
     let log = JsonLines::create(a.out_dir.join(EXECUTIONS_LOG), ("execution", "executions"))?;
     (robot.log, robot.phase) = (Some(log), "learning");
-    Ok(Rig { robot, session, work })
+    Ok(Rig { robot, work })
 }
 
 /// The offline and online reward curves side by side and their largest difference, printed.
@@ -481,7 +496,9 @@ fn eval_methods(learning: &Learning, baselines: &[crate::baselines::Tuned]) -> V
 
 /// Step 4: every held-out state executed with each of `methods` (the daemon given the
 /// target as the camera saw it), the kinematic error of the same metric beside — at the
-/// true state and at the one the camera reported; the rows and the seconds it took.
+/// true state and at the one the camera reported; the rows and the seconds it took. The
+/// executions go to the robots in batches of [`HELD_OUT_BATCH`] states (all their methods),
+/// in the order a single robot would run them.
 fn evaluate_held_out(
     robot: &mut RobotReach,
     sc: &Shortcut,
@@ -492,36 +509,41 @@ fn evaluate_held_out(
     let nearest = (Metric::identity(2), 1e10);
     let exec_t0 = Instant::now();
     let mut rows = Vec::new();
-    for (k, q) in held_out.iter().enumerate() {
-        let mut row = StateRow { q: *q, ..Default::default() };
-        for m in methods {
-            let executed = match &m.metric {
-                Some((metric, alpha)) => robot.error(q, metric, *alpha),
-                None => robot.error_nearest(q),
-            };
-            if let Some(why) = robot.failed() {
-                bail!("{why}");
+    for (c, chunk) in held_out.chunks(HELD_OUT_BATCH).enumerate() {
+        let batch: Vec<crate::robot_task::ReachItem<'_>> = chunk
+            .iter()
+            .flat_map(|q| methods.iter().map(move |m| (&q[..], m.metric.as_ref().map(|(m, a)| (m, *a)))))
+            .collect();
+        let errors = robot.errors(&batch);
+        if let Some(why) = robot.failed() {
+            bail!("{why}");
+        }
+        for (i, q) in chunk.iter().enumerate() {
+            let k = c * HELD_OUT_BATCH + i;
+            let mut row = StateRow { q: *q, ..Default::default() };
+            for (j, m) in methods.iter().enumerate() {
+                let at = i * methods.len() + j;
+                let (metric, alpha) = m.metric.as_ref().map_or((&nearest.0, nearest.1), |(m, a)| (m, *a));
+                let seen = [robot.seen[at][0], robot.seen[at][1]];
+                row.executed_m.push(errors[at]);
+                row.kinematic_m.push(sc.error(q, metric, alpha));
+                row.kinematic_seen_m.push(kinematic_seen(sc.task, sc.qs, q, &seen, metric, alpha));
+                row.q_seen.push(seen);
             }
-            let (metric, alpha) = m.metric.as_ref().map_or((&nearest.0, nearest.1), |(m, a)| (m, *a));
-            let seen = [robot.last_seen[0], robot.last_seen[1]];
-            row.executed_m.push(executed);
-            row.kinematic_m.push(sc.error(q, metric, alpha));
-            row.kinematic_seen_m.push(kinematic_seen(sc.task, sc.qs, q, &seen, metric, alpha));
-            row.q_seen.push(seen);
+            if (k + 1).is_multiple_of(10) || k + 1 == held_out.len() {
+                println!(
+                    "    {:>3}/{} states, {:.0} s: learned {:.2} mm, nearest neighbour {:.2} mm at ({:.3}, {:.3})",
+                    k + 1,
+                    held_out.len(),
+                    exec_t0.elapsed().as_secs_f64(),
+                    1e3 * row.executed_m[0],
+                    1e3 * row.executed_m[1],
+                    q[0],
+                    q[1]
+                );
+            }
+            rows.push(row);
         }
-        if (k + 1) % 10 == 0 || k + 1 == held_out.len() {
-            println!(
-                "    {:>3}/{} states, {:.0} s: learned {:.2} mm, nearest neighbour {:.2} mm at ({:.3}, {:.3})",
-                k + 1,
-                held_out.len(),
-                exec_t0.elapsed().as_secs_f64(),
-                1e3 * row.executed_m[0],
-                1e3 * row.executed_m[1],
-                q[0],
-                q[1]
-            );
-        }
-        rows.push(row);
     }
     Ok((rows, exec_t0.elapsed().as_secs_f64()))
 }
@@ -558,15 +580,14 @@ struct Executed {
     sim_summary: String,
 }
 
-/// The executions' totals and the methods' errors over `rows`; then the session ended (the
-/// executor first) and its working directory removed.
+/// The executions' totals and the methods' errors over `rows`; then the robots ended and
+/// their working directory removed.
 fn finish(rig: Rig, rows: &[StateRow], methods: &[EvalMethod]) -> Executed {
     let executions = rig.robot.executions.len();
     let retried = rig.robot.retried.clone();
     let limited_ticks: u64 = rig.robot.executions.iter().map(|e| e.limited_ticks).sum();
     let methods = method_stats(rows, methods);
-    drop(rig.robot);
-    let sim_summary = rig.session.finish().trim().to_string();
+    let sim_summary = crate::pool::summaries(rig.robot.finish());
     let _ = std::fs::remove_dir_all(&rig.work);
     Executed { executions, retried, limited_ticks, methods, sim_summary }
 }

@@ -137,6 +137,10 @@ pub struct Executor {
     /// Set (by a Ctrl-C handler, say): the wait in progress stops the arm and fails with
     /// [`ClientError::Interrupted`] at its next poll.
     pub stop: Option<std::sync::Arc<AtomicBool>>,
+    /// Wait for the arm to come to rest before each start and, reaching, before the outcome
+    /// (see [`settle_arm`](Self::settle_arm)): a pool's robots do, so every roll-out is
+    /// self-contained (decision 58). Off, the outcome is the pose when the poll saw Done.
+    pub at_rest: bool,
     /// Pours completed: the next is numbered one past (the robot draws its balance's noise
     /// from the number, so a pour executed again after a failure reads the same noise).
     pours: u64,
@@ -171,7 +175,16 @@ impl Executor {
                 Err(e) => return Err(e),
             }
         };
-        Ok(Self { daemon, env, outcomes, alpha_model, phase_timeout: Duration::from_secs(300), stop: None, pours: 0 })
+        Ok(Self {
+            daemon,
+            env,
+            outcomes,
+            alpha_model,
+            phase_timeout: Duration::from_secs(300),
+            stop: None,
+            at_rest: false,
+            pours: 0,
+        })
     }
 
     /// The daemon connection.
@@ -183,6 +196,13 @@ impl Executor {
     /// [`execute_pour`](Self::execute_pour)), and so the robot's trace name for it.
     pub fn pours(&self) -> u64 {
         self.pours
+    }
+
+    /// Numbers the next pour `number` (from 1): the robot draws its balance's noise from
+    /// the number, so a pool's robots pour the `k`-th pour of a run with the same noise
+    /// whichever of them pours it.
+    pub fn set_pour_number(&mut self, number: u64) {
+        self.pours = number.saturating_sub(1);
     }
 
     /// The robot's outcome service.
@@ -343,6 +363,38 @@ impl Executor {
         Ok(())
     }
 
+    /// Waits until the arm is at rest on the daemon's command (lwr-sim's arm comes to rest
+    /// exactly: `reblend_sim::arm::REST_Q`): its true joints equal the setpoint as sent
+    /// (f32), at two measurements of different cycles. From rest a movement depends only
+    /// on its command, not on what the arm did before, whatever robot it is (decision 58).
+    fn settle_arm(&self, what: &str) -> Result<(), ClientError> {
+        let deadline = Instant::now() + self.phase_timeout;
+        let mut since: Option<u64> = None;
+        loop {
+            self.check_stop(what)?;
+            let t = self.daemon.status()?;
+            if ControllerState::from_code(t.state) == Some(ControllerState::Fault) {
+                return Err(ClientError::Faulted { during: what.into(), cause: t.last_fault.describe() });
+            }
+            let o = self.outcomes.outcome(OutcomeTask::Pose, &[])?;
+            let dofs = (t.dofs as usize).min(o.joints.len());
+            let on = (0..dofs).all(|j| o.joints[j] == f64::from(t.setpoint[j] as f32));
+            match (on, since) {
+                (true, Some(c)) if o.cycles > c => return Ok(()),
+                (true, None) => since = Some(o.cycles),
+                (true, Some(_)) => {}
+                (false, _) => since = None,
+            }
+            if Instant::now() > deadline {
+                return Err(ClientError::BadArgument(format!(
+                    "{what}: the arm did not come to rest on the command within {} s",
+                    self.phase_timeout.as_secs_f64()
+                )));
+            }
+            std::thread::sleep(POLL);
+        }
+    }
+
     /// Sends `q` and waits until the daemon applied it; fails at once if it rejected it
     /// (a wrong dimension, a state outside the model's `q_bounds`).
     fn set_state(&mut self, q: &[f64]) -> Result<(), ClientError> {
@@ -358,7 +410,8 @@ impl Executor {
     }
 
     /// One roll-out: home, state `q`, `metric` with `alpha_m`, start, Done, the outcome of
-    /// `task` at `q`.
+    /// `task` at `q` (with [`at_rest`](Self::at_rest), the arm at rest before the start
+    /// and before the outcome).
     pub fn execute(
         &mut self,
         task: OutcomeTask,
@@ -385,11 +438,19 @@ impl Executor {
         let t0 = Instant::now();
         let before = self.daemon.status()?;
         self.home(seen)?;
+        if self.at_rest {
+            self.settle_arm("coming to rest at the start")?;
+        }
         self.send_metric(metric, alpha_m)?;
         let started = self.daemon.status()?.tick;
         self.daemon.start()?;
         let done =
             self.wait_for("executing", |t| ControllerState::from_code(t.state) == Some(ControllerState::Done))?;
+        // Scored at rest on the final command: the pose the movement ends in, the same
+        // however many cycles the client took to ask.
+        if self.at_rest {
+            self.settle_arm("coming to rest after Done")?;
+        }
         let outcome = self.outcomes.outcome(task, q)?;
         Ok(Execution {
             outcome,
@@ -461,6 +522,9 @@ impl Executor {
         let before = self.daemon.status()?;
         let q0 = scene.q_at(0.0);
         self.home(held_q.unwrap_or(&q0))?;
+        if self.at_rest {
+            self.settle_arm("coming to rest at the start")?;
+        }
         self.send_metric(metric, alpha_m)?;
         self.outcomes.outcome(OutcomeTask::PourGo, &[(self.pours + 1) as f64])?;
         let started = self.daemon.status()?.tick;

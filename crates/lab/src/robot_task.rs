@@ -1,32 +1,33 @@
-//! The reaching task scored by execution: each roll-out runs on lwr-sim through reblendd
-//! ([`crate::robot::Executor`]), and its reward is the paper's `1/exp‖e‖` of the
-//! final flange error the robot reports.
+//! The reaching and pouring tasks scored by execution: each roll-out runs on lwr-sim
+//! through reblendd ([`crate::robot::Executor`]) on one of a pool's robots
+//! ([`crate::pool::RobotPool`]; a batch of roll-outs at once), and its reward is the
+//! paper's `1/exp‖e‖` of the final flange error the robot reports (reaching) or
+//! `1/|m_des − m_balance|` (pouring).
 
 use std::io::Write as _;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context as _;
 use serde::Serialize;
 
+use crate::pool::{Job, RobotPool};
 use crate::robot::{Execution, Executor};
 use reblend_client::ClientError;
-use reblend_ipc::{OutcomeTask, Presence};
-use reblend_maths::learn::power::Task;
+use reblend_ipc::Presence;
+use reblend_maths::learn::power::{Rollout, Task};
 use reblend_maths::metric::Metric;
 
-/// Reaching executed on the robot.
+/// Reaching executed on the robots of a [`RobotPool`].
 pub struct RobotReach {
-    exec: Executor,
+    pool: RobotPool,
     qs: Vec<f64>,
     failure: Option<String>,
-    stop: Arc<AtomicBool>,
-    /// Every execution so far.
+    /// Every execution so far, in roll-out order.
     pub executions: Vec<Execution>,
     /// Roll-outs executed again after the daemon faulted during them, with the causes.
     pub retried: Vec<String>,
-    /// Where every execution is logged as it ends, if anywhere.
+    /// Where every execution is logged, in roll-out order as each batch ends, if anywhere.
     pub log: Option<JsonLines>,
     /// What the run is doing, as the log's lines name it ("learning", "held-out").
     pub phase: &'static str,
@@ -34,6 +35,8 @@ pub struct RobotReach {
     camera: Option<Camera>,
     /// The state the daemon was given in the last roll-out (the camera's view of it).
     pub last_seen: Vec<f64>,
+    /// The states the daemon was given in the last batch, in its order.
+    pub seen: Vec<Vec<f64>>,
 }
 
 /// A camera watching a still target: each roll-out it reports the true state plus seeded
@@ -50,6 +53,10 @@ impl Camera {
         q.iter().map(|v| v + self.sd_m * self.rng.normal()).collect()
     }
 }
+
+/// One execution of a batch ([`RobotReach::errors`]): the true state, and the metric with
+/// its `α_m` (none: the nearest neighbour).
+pub type ReachItem<'a> = (&'a [f64], Option<(&'a Metric, f64)>);
 
 /// One line of [`RobotReach::log`].
 #[derive(Serialize)]
@@ -164,22 +171,21 @@ pub fn retrying<T>(
 }
 
 impl RobotReach {
-    /// A task on `exec` for a database with states `qs` (row-major, 2-D); `stop` set (by
-    /// Ctrl-C) stops the arm and fails the roll-out in progress as interrupted, and every
-    /// later one.
-    pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
-        exec.stop = Some(stop.clone());
+    /// A task on `pool`'s robots for a database with states `qs` (row-major, 2-D); the
+    /// pool's `stop` set (by Ctrl-C) stops every arm and fails the roll-outs in progress as
+    /// interrupted, and every later one.
+    pub fn new(pool: RobotPool, qs: Vec<f64>) -> Self {
         Self {
-            exec,
+            pool,
             qs,
             failure: None,
-            stop,
             executions: Vec::new(),
             retried: Vec::new(),
             log: None,
             phase: "",
             camera: None,
             last_seen: Vec::new(),
+            seen: Vec::new(),
         }
     }
 
@@ -194,6 +200,11 @@ impl RobotReach {
         Ok(self)
     }
 
+    /// The robots it executes on.
+    pub fn robots(&self) -> usize {
+        self.pool.robots()
+    }
+
     /// The state the camera reports for a still target at `q` this roll-out.
     fn see(&mut self, q: &[f64]) -> Vec<f64> {
         match &mut self.camera {
@@ -205,67 +216,96 @@ impl RobotReach {
     /// The final flange error \[m\] of executing `metric`, `alpha_m` at `q` (NaN on failure,
     /// with [`Task::failure`] saying why).
     pub fn error(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
-        self.run(q, Some((metric, alpha_m)), |e, seen| e.execute_seen(OutcomeTask::Reach, q, seen, metric, alpha_m))
+        self.errors(&[(q, Some((metric, alpha_m)))])[0]
     }
 
     /// The final error of the nearest neighbour executed (the nearest entry to the state
     /// the daemon is given).
     pub fn error_nearest(&mut self, q: &[f64]) -> f64 {
-        let nearest = Metric::identity(q.len());
-        self.run(q, None, |e, seen| e.execute_seen(OutcomeTask::Reach, q, seen, &nearest, 1e10))
+        self.errors(&[(q, None)])[0]
     }
 
-    fn run(
-        &mut self,
-        q: &[f64],
-        metric: Option<(&Metric, f64)>,
-        mut f: impl FnMut(&mut Executor, &[f64]) -> Result<Execution, ClientError>,
-    ) -> f64 {
+    /// A batch of independent executions, each a state and a metric with its `α_m` (none:
+    /// the nearest neighbour), on the pool's robots: their final errors \[m\] in the batch's
+    /// order, NaN from the first that failed on ([`Task::failure`] says why). The camera's
+    /// reports are drawn in the batch's order before any is dispatched, the executions
+    /// logged in that order, and each state the daemon was given kept in
+    /// [`seen`](Self::seen).
+    pub fn errors(&mut self, batch: &[ReachItem<'_>]) -> Vec<f64> {
+        let mut out = vec![f64::NAN; batch.len()];
+        self.seen.clear();
         if self.failure.is_some() {
-            return f64::NAN;
+            return out;
         }
-        if self.stop.load(Ordering::SeqCst) {
+        if self.pool.stop.load(Ordering::SeqCst) {
             self.failure = Some("interrupted".into());
-            return f64::NAN;
+            return out;
         }
-        let seen = self.see(q);
-        self.last_seen.clone_from(&seen);
-        let mut f = |e: &mut Executor| f(e, &seen);
-        match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a roll-out", &mut f) {
-            Ok(x) => {
-                self.executions.push(x);
-                if let Some(log) = &mut self.log {
-                    let line = ReachLine {
-                        execution: self.executions.len(),
-                        phase: self.phase,
-                        q,
-                        q_seen: &self.last_seen,
-                        z: metric.map(|m| m.0.z()),
-                        alpha_m: metric.map(|m| m.1),
-                        error_m: x.outcome.error_m,
-                        limited_ticks: x.limited_ticks,
-                        wall_s: x.wall_s,
-                    };
-                    if let Err(e) = log.push(&line) {
-                        self.failure = Some(format!("{e:#}"));
-                        return f64::NAN;
-                    }
+        let nearest = (Metric::identity(2), 1e10);
+        let mut jobs = Vec::with_capacity(batch.len());
+        for (q, metric) in batch {
+            let seen = self.see(q);
+            let (m, a) = metric.map_or((&nearest.0, nearest.1), |(m, a)| (m, a));
+            jobs.push(Job::Reach { q: q.to_vec(), seen: seen.clone(), metric: m.clone(), alpha_m: a });
+            self.seen.push(seen);
+        }
+        let results = self.pool.run(jobs);
+        for (i, r) in results.into_iter().enumerate() {
+            let Some(r) = r else {
+                self.fail("executing a roll-out: not started after an earlier one failed".into());
+                break;
+            };
+            self.retried.extend(r.retried.iter().cloned());
+            let x = match r.reach() {
+                Ok(x) => x,
+                Err(e) => {
+                    self.fail(e);
+                    break;
                 }
-                x.outcome.error_m
+            };
+            self.executions.push(x);
+            let (q, metric) = batch[i];
+            if let Some(log) = &mut self.log {
+                let line = ReachLine {
+                    execution: self.executions.len(),
+                    phase: self.phase,
+                    q,
+                    q_seen: &self.seen[i],
+                    z: metric.map(|m| m.0.z()),
+                    alpha_m: metric.map(|m| m.1),
+                    error_m: x.outcome.error_m,
+                    limited_ticks: x.limited_ticks,
+                    wall_s: x.wall_s,
+                };
+                if let Err(e) = log.push(&line) {
+                    self.failure = Some(format!("{e:#}"));
+                    break;
+                }
             }
-            Err(e) => {
-                self.failure = Some(match &self.log {
-                    Some(log) => format!("{e} ({})", log.kept()),
-                    None => e,
-                });
-                f64::NAN
-            }
+            out[i] = x.outcome.error_m;
         }
+        if let Some(last) = self.seen.last() {
+            self.last_seen.clone_from(last);
+        }
+        out
+    }
+
+    /// Fails the task with `e`, saying where the executions before it are.
+    fn fail(&mut self, e: String) {
+        self.failure = Some(match &self.log {
+            Some(log) => format!("{e} ({})", log.kept()),
+            None => e,
+        });
     }
 
     /// The failure, if any, without clearing it.
     pub fn failed(&self) -> Option<&str> {
         self.failure.as_deref()
+    }
+
+    /// Ends the pool: its robots' lwr-sim summaries.
+    pub fn finish(self) -> Vec<String> {
+        self.pool.finish()
     }
 }
 
@@ -287,6 +327,11 @@ impl Task for RobotReach {
     fn reward(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
         (-self.error(q, metric, alpha_m)).exp()
     }
+    /// The batch on the pool's robots at once ([`errors`](Self::errors)).
+    fn rewards(&mut self, batch: &[Rollout<'_>]) -> Vec<f64> {
+        let items: Vec<ReachItem<'_>> = batch.iter().map(|r| (r.q, Some((r.metric, r.alpha_m)))).collect();
+        self.errors(&items).into_iter().map(|e| (-e).exp()).collect()
+    }
     fn reward_nearest(&mut self, q: &[f64]) -> f64 {
         (-self.error_nearest(q)).exp()
     }
@@ -297,12 +342,12 @@ impl Task for RobotReach {
 
 /// Pouring executed on the robot: each roll-out pours into a still cup B at `q = (m, x)`
 /// on `lwr-sim --world pour`; its reward is the paper's `1/|m_des − m_balance|` (capped,
-/// [`reblend_sim::tasks::pour::reward`]).
+/// [`reblend_sim::tasks::pour::reward`]). The pours are numbered in roll-out order, so the
+/// `k`-th reads the balance noise of `seed + k` on whichever robot of the pool pours it.
 pub struct RobotPour {
-    exec: Executor,
+    pool: RobotPool,
     qs: Vec<f64>,
     failure: Option<String>,
-    stop: Arc<AtomicBool>,
     /// Every pour so far.
     pub pours: Vec<crate::robot::PourExecution>,
     /// Pours executed again after the daemon faulted during them, with the causes.
@@ -310,33 +355,53 @@ pub struct RobotPour {
 }
 
 impl RobotPour {
-    /// A task on `exec` for a database with states `qs`; `stop` interrupts it.
-    pub fn new(mut exec: Executor, qs: Vec<f64>, stop: Arc<AtomicBool>) -> Self {
-        exec.stop = Some(stop.clone());
-        Self { exec, qs, failure: None, stop, pours: Vec::new(), retried: Vec::new() }
+    /// A task on `pool`'s robots for a database with states `qs`; the pool's `stop`
+    /// interrupts it.
+    pub fn new(pool: RobotPool, qs: Vec<f64>) -> Self {
+        Self { pool, qs, failure: None, pours: Vec::new(), retried: Vec::new() }
     }
 
-    fn pour(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
+    /// The batch poured (the nearest neighbour: the identity at 1e10), rewards in order.
+    fn pour_all(&mut self, batch: &[(&[f64], &Metric, f64)]) -> Vec<f64> {
+        let mut out = vec![0.0; batch.len()];
         if self.failure.is_some() {
-            return 0.0;
+            return out;
         }
-        if self.stop.load(Ordering::SeqCst) {
+        if self.pool.stop.load(Ordering::SeqCst) {
             self.failure = Some("interrupted".into());
-            return 0.0;
+            return out;
         }
-        let scene = reblend_sim::tasks::pour::Scene::still(q[0], q[1]);
-        let pour = &mut |e: &mut Executor| e.execute_pour(&scene, metric, alpha_m, false);
-        match retrying(&mut self.exec, &self.stop, &mut self.retried, "executing a pour", pour) {
-            Ok(x) => {
-                let r = reblend_sim::tasks::pour::reward(q[0], x.reading.balance);
-                self.pours.push(x);
-                r
-            }
-            Err(e) => {
-                self.failure = Some(e);
-                0.0
+        let first = self.pours.len() as u64 + 1;
+        let jobs = batch
+            .iter()
+            .enumerate()
+            .map(|(i, (q, metric, alpha_m))| Job::Pour {
+                scene: reblend_sim::tasks::pour::Scene::still(q[0], q[1]),
+                held_q: None,
+                metric: (*metric).clone(),
+                alpha_m: *alpha_m,
+                watch: false,
+                number: first + i as u64,
+            })
+            .collect();
+        for (i, r) in self.pool.run(jobs).into_iter().enumerate() {
+            let Some(r) = r else {
+                self.failure = Some("executing a pour: not started after an earlier one failed".into());
+                break;
+            };
+            self.retried.extend(r.retried.iter().cloned());
+            match r.pour() {
+                Ok(x) => {
+                    out[i] = reblend_sim::tasks::pour::reward(batch[i].0[0], x.reading.balance);
+                    self.pours.push(x);
+                }
+                Err(e) => {
+                    self.failure = Some(e);
+                    break;
+                }
             }
         }
+        out
     }
 }
 
@@ -354,10 +419,14 @@ impl Task for RobotPour {
         0.0
     }
     fn reward(&mut self, q: &[f64], metric: &Metric, alpha_m: f64) -> f64 {
-        self.pour(q, metric, alpha_m)
+        self.pour_all(&[(q, metric, alpha_m)])[0]
+    }
+    fn rewards(&mut self, batch: &[Rollout<'_>]) -> Vec<f64> {
+        let items: Vec<(&[f64], &Metric, f64)> = batch.iter().map(|r| (r.q, r.metric, r.alpha_m)).collect();
+        self.pour_all(&items)
     }
     fn reward_nearest(&mut self, q: &[f64]) -> f64 {
-        self.pour(q, &Metric::identity(2), 1e10)
+        self.pour_all(&[(q, &Metric::identity(2), 1e10)])[0]
     }
     fn failure(&mut self) -> Option<String> {
         self.failure.clone()
