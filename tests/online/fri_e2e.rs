@@ -1096,7 +1096,8 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
 /// run saying it was interrupted and where the session's files are, and stops its reblendd
 /// and lwr-sim. Before, no handler: SIGINT ended the process at once, mid-movement. The
 /// pours it had finished are kept, one line each (before, nothing was written before the
-/// end of the run): it is interrupted during its second pour.
+/// end of the run; now in order as each batch of pours ends, the interrupted batch's up to
+/// the pour interrupted): it is interrupted during its second pour.
 #[test]
 fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let _one = one_robot_at_a_time();
@@ -1106,7 +1107,7 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
     let mut run = crate::util::ChildGuard(
         Command::new(reblend_tests::bin("reblend"))
             .args(["reproduce", "pouring", "--out-dir", out.to_str().unwrap()])
-            .args(["--held-out", "3", "--updates", "1", "--validation", "3"])
+            .args(["--held-out", "3", "--updates", "1", "--validation", "3", "--robots", "1"])
             // The session's files it keeps go under the test's directory.
             .env("TMPDIR", dir.path())
             .stdin(Stdio::null())
@@ -1115,7 +1116,8 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
             .spawn()
             .unwrap(),
     );
-    let instance = format!("reproduce-pour-{}", run.0.id());
+    // The pool's one robot.
+    let instance = format!("reproduce-pour-{}-0", run.0.id());
     // The in-process candidates come first; then the session, then the executed pours.
     let t0 = Instant::now();
     let daemon = loop {
@@ -1129,11 +1131,17 @@ fn reproduce_pouring_interrupted_mid_pour_stops_the_arm_and_its_processes() {
         std::thread::sleep(Duration::from_millis(100));
     };
     let log = out.join("pours.jsonl");
-    let logged = || std::fs::read_to_string(&log).map(|t| t.lines().count()).unwrap_or(0);
+    // The second pour's movement: Running, then not, then Running again (a batch's pours are
+    // logged in order when it ends, so the log cannot tell).
     let t0 = Instant::now();
+    let mut movements = 0;
+    let mut was_running = false;
     loop {
         assert!(t0.elapsed() < Duration::from_secs(180), "the robot never finished a pour and began the next");
-        if logged() == 1 && daemon.status().is_ok_and(|s| s.state == ControllerState::Running as u32) {
+        let running = daemon.status().is_ok_and(|s| s.state == ControllerState::Running as u32);
+        movements += usize::from(running && !was_running);
+        was_running = running;
+        if movements == 2 {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
