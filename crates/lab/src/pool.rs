@@ -5,7 +5,7 @@
 //! roll-out self-contained on the robot's side, its result does not depend on which robot
 //! ran it or what that robot ran before, so the results are the same whatever `N` is.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
@@ -311,11 +311,6 @@ impl RobotPool {
                 let _ = t.join();
             }
         }
-    }
-
-    /// The sessions' directories (empty when attached).
-    pub fn dirs(&self) -> Vec<PathBuf> {
-        self.sessions.iter().map(|s| s.dir.clone()).collect()
     }
 }
 

@@ -138,8 +138,9 @@ pub struct Executor {
     /// [`ClientError::Interrupted`] at its next poll.
     pub stop: Option<std::sync::Arc<AtomicBool>>,
     /// Wait for the arm to come to rest before each start and, reaching, before the outcome
-    /// (see [`settle_arm`](Self::settle_arm)): a pool's robots do, so every roll-out is
-    /// self-contained (decision 58). Off, the outcome is the pose when the poll saw Done.
+    /// (its true joints on the daemon's setpoint as sent, at two measurements of different
+    /// cycles): a pool's robots do, so every roll-out is self-contained (decision 58). Off,
+    /// the outcome is the pose when the poll saw Done.
     pub at_rest: bool,
     /// Pours completed: the next is numbered one past (the robot draws its balance's noise
     /// from the number, so a pour executed again after a failure reads the same noise).
