@@ -65,7 +65,7 @@ impl KdTree {
         let mut t = Self {
             dim,
             cols: Vec::new(),
-            wide: crate::prune::wide_available(),
+            wide: crate::kernels::wide_available(),
             index: Vec::new(),
             nodes: Vec::new(),
             boxes: Vec::new(),
@@ -144,10 +144,10 @@ impl KdTree {
         #[cfg(target_arch = "x86_64")]
         if self.wide {
             // SAFETY: `wide` is true only where AVX2 was detected on this CPU.
-            unsafe { leaf_scan_avx2(&self.cols, n, a, p, &mut out[..len]) };
+            unsafe { crate::kernels::leaf_scan_avx2(&self.cols, n, a, p, &mut out[..len]) };
             return len;
         }
-        leaf_scan(&self.cols, n, a, p, &mut out[..len]);
+        crate::kernels::leaf_scan(&self.cols, n, a, p, &mut out[..len]);
         len
     }
 
@@ -347,24 +347,6 @@ impl KdTree {
         }
         (ball, d0)
     }
-}
-
-/// `out[j] = Σ_k (cols[k n + start + j] − p_k)²`, coordinate by coordinate.
-#[inline(always)]
-fn leaf_scan(cols: &[f64], n: usize, start: usize, p: &[f64], out: &mut [f64]) {
-    out.fill(0.0);
-    for (k, &pk) in p.iter().enumerate() {
-        let col = &cols[k * n + start..k * n + start + out.len()];
-        for (o, &x) in out.iter_mut().zip(col) {
-            *o += (x - pk) * (x - pk);
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn leaf_scan_avx2(cols: &[f64], n: usize, start: usize, p: &[f64], out: &mut [f64]) {
-    leaf_scan(cols, n, start, p, out);
 }
 
 #[cfg(test)]

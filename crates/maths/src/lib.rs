@@ -47,6 +47,7 @@ pub mod blend;
 pub mod db;
 pub mod dmp;
 pub mod kdtree;
+mod kernels;
 pub mod learn;
 pub mod metric;
 pub mod model;

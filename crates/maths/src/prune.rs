@@ -47,6 +47,7 @@ use crate::blend::{BlendError, BlendOutput, BlendParams, GlideBounds, WeightFilt
 use crate::db::TrajectoryDb;
 use crate::dmp::{Basis, canonical, rk4_transform};
 use crate::kdtree::KdTree;
+use crate::kernels::{accumulate, wide_available};
 use crate::metric::Metric;
 
 /// The most entries a target set holds by default.
@@ -672,44 +673,6 @@ impl PrunedPolicy {
         let (pos, vel, w) = self.settle_error(out);
         self.is_finished() && pos <= DONE_POSITION_TOL && vel <= DONE_VELOCITY_TOL && w <= DONE_WEIGHT_TOL
     }
-}
-
-/// `ay += w c`, `ad += dw c`: the blend's inner loop, one entry's coefficients into the
-/// aggregates. Built twice, for the baseline x86-64 and for AVX2, chosen at run time; the
-/// same additions in the same order either way (no fused multiply-add: Rust does not
-/// contract), so the results are bit-identical.
-#[inline]
-fn accumulate(wide: bool, ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if wide {
-        // SAFETY: `wide` is true only where `wide_available` found AVX2 on this CPU.
-        unsafe { accumulate_avx2(ay, ad, w, dw, c) };
-        return;
-    }
-    let _ = wide;
-    accumulate_plain(ay, ad, w, dw, c);
-}
-
-#[inline(always)]
-fn accumulate_plain(ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f64]) {
-    for ((y, d), &c) in ay.iter_mut().zip(ad.iter_mut()).zip(c) {
-        *y += w * c;
-        *d += dw * c;
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn accumulate_avx2(ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f64]) {
-    accumulate_plain(ay, ad, w, dw, c);
-}
-
-/// Whether this CPU has AVX2 (for the AVX2 builds of the inner loops).
-pub(crate) fn wide_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    return std::arch::is_x86_feature_detected!("avx2");
-    #[cfg(not(target_arch = "x86_64"))]
-    false
 }
 
 /// `Z q_k` for every row of `qs`.
