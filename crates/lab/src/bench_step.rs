@@ -5,8 +5,8 @@
 //! `α_m = 4 M^{2/D}`: the kernel's width is half the mean spacing `M^{−1/D}`, so a handful
 //! of entries share the weight whatever `M` and `D`. Each tick (1 ms) `q` walks (σ 0.002
 //! per coordinate), every 1,000 ticks it jumps to a random state, every 2,000 the movement
-//! restarts; the target is set every tick, as an environment stream at 1 kHz does. Both
-//! policies run the same ticks in turn, each step timed on its own.
+//! restarts; the target is set every tick, as an environment stream at 1 kHz does. The two
+//! policies run the same walk one after the other, every step timed.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -138,74 +138,100 @@ fn whole(v: &[f64], what: &str) -> Result<Vec<usize>> {
         .collect()
 }
 
-fn measure(db: &reblend_maths::db::TrajectoryDb, params: BlendParams, a: &BenchStepArgs) -> Result<Figures> {
-    let (d, metric) = (db.state_dim(), Metric::identity(db.state_dim()));
-    let mut dense = if a.no_dense { None } else { Some(BlendedPolicy::new(db, &metric, params)?) };
-    let mut pruned = if a.prune > 0.0 {
-        Some(PrunedPolicy::new(db, &metric, params, a.prune, DEFAULT_TARGET_CAPACITY)?)
-    } else {
-        None
-    };
-    // The bound needs the database's glide bounds: only where the dense blend runs anyway.
-    let bounds = match (&dense, &pruned) {
-        (Some(p), Some(_)) => Some(p.glide_bounds()),
-        _ => None,
-    };
-    let (mut od, mut op) = (
-        BlendOutput { y: vec![0.0; a.dofs], dy: vec![0.0; a.dofs] },
-        BlendOutput { y: vec![0.0; a.dofs], dy: vec![0.0; a.dofs] },
-    );
-    let (mut td, mut tp) = (Vec::with_capacity(a.ticks), Vec::with_capacity(a.ticks));
-    let mut rng = Rng::new(a.seed ^ 0x5eed);
+/// The walk: `(restart, q)` per tick.
+fn walk(d: usize, ticks: usize, seed: u64) -> Vec<(bool, Vec<f64>)> {
+    let mut rng = Rng::new(seed ^ 0x5eed);
     let mut q: Vec<f64> = (0..d).map(|_| rng.uniform()).collect();
-    let mut f = Figures { dense: None, pruned: None, max_diff: 0.0, max_bound: 0.0, max_active: 0 };
-    for k in 0..a.ticks {
-        let restart = k % 2000 == 0;
-        if !restart {
-            for v in q.iter_mut() {
-                *v = if k % 1000 == 0 { rng.uniform() } else { (*v + 0.002 * rng.normal()).clamp(0.0, 1.0) };
-            }
-        }
-        if let Some(p) = &mut dense {
-            let t0 = Instant::now();
-            if restart {
-                p.restart(&q)?
-            } else {
-                p.set_target(&q)?
-            }
-            p.step(1e-3, &mut od)?;
-            td.push(t0.elapsed().as_nanos() as f64 * 1e-3);
-        }
-        if let Some(p) = &mut pruned {
-            let t0 = Instant::now();
-            if restart {
-                p.restart(&q)?
-            } else {
-                p.set_target(&q)?
-            }
-            p.step(1e-3, &mut op)?;
-            tp.push(t0.elapsed().as_nanos() as f64 * 1e-3);
-            f.max_active = f.max_active.max(p.active());
-            if let Some(b) = &bounds {
-                for n in 0..a.dofs {
-                    f.max_diff = f.max_diff.max((od.y[n] - op.y[n]).abs());
-                    f.max_bound = f.max_bound.max(p.position_error_bound(b, n));
+    (0..ticks)
+        .map(|k| {
+            let restart = k % 2000 == 0;
+            if !restart {
+                for v in q.iter_mut() {
+                    *v = if k % 1000 == 0 { rng.uniform() } else { (*v + 0.002 * rng.normal()).clamp(0.0, 1.0) };
                 }
             }
-        }
+            (restart, q.clone())
+        })
+        .collect()
+}
+
+/// One pass of `policy` over `walk`: the step times \[µs\], and `seen(tick, policy, out)`
+/// after each step. One policy at a time, so that neither evicts the other's data from the
+/// caches (the dense blend of 10⁵ entries reads 170 MB a step).
+fn pass<P>(
+    policy: &mut P,
+    walk: &[(bool, Vec<f64>)],
+    dofs: usize,
+    mut go: impl FnMut(&mut P, bool, &[f64], &mut BlendOutput) -> Result<()>,
+    mut seen: impl FnMut(usize, &P, &BlendOutput),
+) -> Result<Vec<f64>> {
+    let mut out = BlendOutput { y: vec![0.0; dofs], dy: vec![0.0; dofs] };
+    let mut times = Vec::with_capacity(walk.len());
+    for (k, (restart, q)) in walk.iter().enumerate() {
+        let t0 = Instant::now();
+        go(policy, *restart, q, &mut out)?;
+        times.push(t0.elapsed().as_nanos() as f64 * 1e-3);
+        seen(k, policy, &out);
         if k % 1000 == 999 {
-            eprint!("\rbench-step: {}/{} ticks", k + 1, a.ticks);
+            eprint!("\rbench-step: {}/{} ticks", k + 1, walk.len());
         }
     }
     eprintln!();
-    if let Some(p) = &pruned
-        && p.stats().overflows > 0
-    {
-        eprintln!("bench-step: {} target sets overflowed their capacity (counted in the bound)", p.stats().overflows);
+    Ok(times)
+}
+
+fn measure(db: &reblend_maths::db::TrajectoryDb, params: BlendParams, a: &BenchStepArgs) -> Result<Figures> {
+    let (d, f, metric) = (db.state_dim(), a.dofs, Metric::identity(db.state_dim()));
+    let walk = walk(d, a.ticks, a.seed);
+    let mut fig = Figures { dense: None, pruned: None, max_diff: 0.0, max_bound: 0.0, max_active: 0 };
+    // The dense pass first, its positions kept for the pruned pass to be compared with.
+    let mut dense_y = Vec::new();
+    let mut bounds = None;
+    if !a.no_dense {
+        let mut p = BlendedPolicy::new(db, &metric, params)?;
+        if a.prune > 0.0 {
+            bounds = Some(p.glide_bounds());
+        }
+        dense_y.reserve(a.ticks * f);
+        let go = |p: &mut BlendedPolicy, restart: bool, q: &[f64], out: &mut BlendOutput| -> Result<()> {
+            if restart {
+                p.restart(q)?
+            } else {
+                p.set_target(q)?
+            }
+            Ok(p.step(1e-3, out)?)
+        };
+        let mut t = pass(&mut p, &walk, f, go, |_, _, out| dense_y.extend_from_slice(&out.y))?;
+        fig.dense = percentiles(&mut t);
     }
-    f.dense = percentiles(&mut td);
-    f.pruned = percentiles(&mut tp);
-    Ok(f)
+    if a.prune > 0.0 {
+        let mut p = PrunedPolicy::new(db, &metric, params, a.prune, DEFAULT_TARGET_CAPACITY)?;
+        let go = |p: &mut PrunedPolicy, restart: bool, q: &[f64], out: &mut BlendOutput| -> Result<()> {
+            if restart {
+                p.restart(q)?
+            } else {
+                p.set_target(q)?
+            }
+            Ok(p.step(1e-3, out)?)
+        };
+        let mut t = pass(&mut p, &walk, f, go, |k, p, out| {
+            fig.max_active = fig.max_active.max(p.active());
+            if let Some(b) = &bounds {
+                for n in 0..f {
+                    fig.max_diff = fig.max_diff.max((dense_y[k * f + n] - out.y[n]).abs());
+                    fig.max_bound = fig.max_bound.max(p.position_error_bound(b, n));
+                }
+            }
+        })?;
+        if p.stats().overflows > 0 {
+            eprintln!(
+                "bench-step: {} target sets overflowed their capacity (counted in the bound)",
+                p.stats().overflows
+            );
+        }
+        fig.pruned = percentiles(&mut t);
+    }
+    Ok(fig)
 }
 
 /// p50, p99 and max of `v` (sorted in place); `None` when empty.

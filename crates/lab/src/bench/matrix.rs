@@ -135,7 +135,9 @@ pub fn scenarios() -> Vec<Scenario> {
     let mut big = s(Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, false, true, 0);
     big.name.push_str("-db100k");
     big.model = ModelKind::Db100k;
-    v.push(big);
+    v.push(big.clone());
+    // Its caches kept warm: no vCPU halts between ticks.
+    v.push(awake(big));
     for fifo in [true, false] {
         v.push(s(Kind::Floor, 0.0, true, fifo, 0));
         v.push(s(Kind::Loop(ModelKind::Reach), 10.0, true, fifo, 0));
