@@ -24,6 +24,7 @@
 use crate::db::TrajectoryDb;
 use crate::dmp::{Basis, canonical, dot, rk4_transform};
 
+use crate::glide::{filter_first, second_step};
 use crate::metric::Metric;
 
 /// How the weights follow their target when `q` changes.
@@ -294,6 +295,31 @@ pub(crate) fn check_params(p: &BlendParams) -> Result<(), BlendError> {
     Ok(())
 }
 
+/// `q` has the state's dimension `dim` and is finite.
+pub(crate) fn check_state(q: &[f64], dim: usize) -> Result<(), BlendError> {
+    if q.len() != dim {
+        return Err(BlendError::StateDim { got: q.len(), expected: dim });
+    }
+    if let Some(index) = q.iter().position(|v| !v.is_finite()) {
+        return Err(BlendError::NonFiniteState { index });
+    }
+    Ok(())
+}
+
+/// `out` holds `dofs` positions and velocities.
+pub(crate) fn check_output(out: &BlendOutput, dofs: usize) -> Result<(), BlendError> {
+    if out.y.len() != dofs || out.dy.len() != dofs {
+        return Err(BlendError::OutputShape { got: out.y.len().min(out.dy.len()), expected: dofs });
+    }
+    Ok(())
+}
+
+/// The Done rule on a [`BlendedPolicy::settle_error`]: past the nominal end and within
+/// every tolerance.
+pub(crate) fn settled(finished: bool, (pos, vel, w): (f64, f64, f64)) -> bool {
+    finished && pos <= DONE_POSITION_TOL && vel <= DONE_VELOCITY_TOL && w <= DONE_WEIGHT_TOL
+}
+
 /// Forcing terms of every `(entry, DoF)` row at one phase: `out = amp ⊙ Σ_{b ∈ window}
 /// psi[b] · W[b, :]`, with `W` basis-major. Contiguous axpys: vectorised, no subnormals.
 #[inline]
@@ -427,8 +453,7 @@ impl BlendedPolicy {
     /// of `out`, within [`DONE_POSITION_TOL`], [`DONE_VELOCITY_TOL`] and [`DONE_WEIGHT_TOL`]
     /// (reblendd's Done, and the in-process pours'). Allocation-free.
     pub fn is_settled(&self, out: &BlendOutput) -> bool {
-        let (pos, vel, w) = self.settle_error(out);
-        self.is_finished() && pos <= DONE_POSITION_TOL && vel <= DONE_VELOCITY_TOL && w <= DONE_WEIGHT_TOL
+        settled(self.is_finished(), self.settle_error(out))
     }
 
     /// Blend parameters in force.
@@ -459,13 +484,7 @@ impl BlendedPolicy {
     }
 
     fn check_q(&self, q: &[f64]) -> Result<(), BlendError> {
-        if q.len() != self.state_dim {
-            return Err(BlendError::StateDim { got: q.len(), expected: self.state_dim });
-        }
-        if let Some(index) = q.iter().position(|v| !v.is_finite()) {
-            return Err(BlendError::NonFiniteState { index });
-        }
-        Ok(())
+        check_state(q, self.state_dim)
     }
 
     /// Restarts the movement at phase 0 for state `q`: every DMP at its start, the
@@ -508,27 +527,14 @@ impl BlendedPolicy {
                 self.dw.fill(0.0);
             }
             WeightFilter::First => {
-                let a = (-alpha_s * dt).exp();
-                let mut sum = 0.0;
-                for (w, &t) in self.w.iter_mut().zip(&self.w_next) {
-                    *w = t + (*w - t) * a;
-                    sum += *w;
-                }
-                for ((w, dw), &t) in self.w.iter_mut().zip(&mut self.dw).zip(&self.w_next) {
-                    *w /= sum;
-                    *dw = alpha_s * (t - *w);
-                }
+                filter_first(&mut self.w, &mut self.dw, &self.w_next, alpha_s, dt);
             }
             WeightFilter::Second => {
                 let omega = 2.0 * alpha_s;
                 let e_dt = (-omega * dt).exp();
                 let mut sum = 0.0;
                 for ((w, dw), &t) in self.w.iter_mut().zip(&mut self.dw).zip(&self.w_next) {
-                    let (e, v) = (*w - t, *dw);
-                    let c = v + omega * e;
-                    let e1 = (e + c * dt) * e_dt;
-                    *dw = (v - omega * c * dt) * e_dt;
-                    *w = (t + e1).max(0.0);
+                    second_step(w, dw, t, omega, e_dt, dt);
                     sum += *w;
                 }
                 for w in self.w.iter_mut() {
@@ -573,10 +579,7 @@ impl BlendedPolicy {
     }
 
     fn check_out(&self, out: &BlendOutput) -> Result<(), BlendError> {
-        if out.y.len() != self.dofs || out.dy.len() != self.dofs {
-            return Err(BlendError::OutputShape { got: out.y.len().min(out.dy.len()), expected: self.dofs });
-        }
-        Ok(())
+        check_output(out, self.dofs)
     }
 
     /// Writes the blended position and velocity at the current state without stepping

@@ -22,7 +22,7 @@ struct Node {
     right: u32,
 }
 
-/// What a [`KdTree::ball`] query found.
+/// What a [`KdTree::around_nearest`] query found.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ball {
     /// Points written to the output.
@@ -188,65 +188,6 @@ impl KdTree {
         }
         best
     }
-
-    /// Every point within squared distance `r2` of `p`, as caller indices into `out` with
-    /// their squared distances into `dist` (both at least `out.len()` long: the capacity),
-    /// and a bound on what was left out: for `alpha ≥ 0` and `d0_sq` (the nearest point's
-    /// squared distance, say), [`Ball::left_out`] ≥ `Σ exp(−alpha (d_k² − d0_sq))` over
-    /// every point not written. A subtree wholly outside the radius counts its size times
-    /// the term at its box's distance. Allocation-free.
-    pub fn ball(&self, p: &[f64], r2: f64, alpha: f64, d0_sq: f64, out: &mut [u32], dist: &mut [f64]) -> Ball {
-        let cap = out.len().min(dist.len());
-        let mut ball = Ball { found: 0, left_out: 0.0, overflowed: false };
-        let term = |d2: f64| (-alpha * (d2 - d0_sq)).exp();
-        let mut stack = [0u32; MAX_DEPTH];
-        let mut sp = 1;
-        while sp > 0 {
-            sp -= 1;
-            let id = stack[sp];
-            let node = self.nodes[id as usize];
-            let bd = self.box_dist_sq(id, p);
-            if bd > r2 {
-                ball.left_out += (node.end - node.start) as f64 * term(bd);
-                continue;
-            }
-            if node.left == NONE {
-                // The leaf's points left out count as many times its nearest left out: one
-                // exponential per leaf, not per point.
-                let (mut out_n, mut out_d2) = (0usize, f64::INFINITY);
-                let mut d = [0.0; LEAF];
-                let len = self.leaf_dist_sq(node, p, &mut d);
-                for (j, &d2) in d[..len].iter().enumerate() {
-                    let slot = node.start as usize + j;
-                    if d2 <= r2 && ball.found < cap {
-                        out[ball.found] = self.index[slot];
-                        dist[ball.found] = d2;
-                        ball.found += 1;
-                    } else {
-                        ball.overflowed |= d2 <= r2;
-                        out_n += 1;
-                        out_d2 = out_d2.min(d2);
-                    }
-                }
-                if out_n > 0 {
-                    ball.left_out += out_n as f64 * term(out_d2);
-                }
-                continue;
-            }
-            for c in [node.right, node.left] {
-                if sp < MAX_DEPTH {
-                    stack[sp] = c;
-                    sp += 1;
-                } else {
-                    // Unreachable for a balanced tree; counted, never silently lost.
-                    let n = self.nodes[c as usize];
-                    ball.left_out += (n.end - n.start) as f64;
-                    ball.overflowed = true;
-                }
-            }
-        }
-        ball
-    }
 }
 
 impl KdTree {
@@ -364,7 +305,7 @@ mod tests {
     }
 
     #[test]
-    fn nearest_and_ball_agree_with_brute_force() {
+    fn nearest_agrees_with_brute_force() {
         for (n, dim) in [(1, 1), (17, 2), (1000, 2), (3000, 5)] {
             let pts = cloud(n, dim, 7 + n as u64);
             let tree = KdTree::build(dim, &pts).unwrap();
@@ -376,23 +317,13 @@ mod tests {
                 let best = d.iter().copied().fold(f64::INFINITY, f64::min);
                 assert_eq!(d2, best);
                 assert_eq!(d[i], best);
-                let (r2, alpha) = (best + 0.02, 50.0);
-                let (mut out, mut dist) = (vec![0u32; n], vec![0.0; n]);
-                let ball = tree.ball(&p, r2, alpha, best, &mut out, &mut dist);
-                let mut got: Vec<u32> = out[..ball.found].to_vec();
-                got.sort_unstable();
-                let want: Vec<u32> = (0..n as u32).filter(|&k| d[k as usize] <= r2).collect();
-                assert_eq!(got, want);
-                assert!(!ball.overflowed);
-                let left: f64 = (0..n).filter(|&k| d[k] > r2).map(|k| (-alpha * (d[k] - best)).exp()).sum();
-                assert!(ball.left_out >= left * (1.0 - 1e-12), "bound {} < {left}", ball.left_out);
             }
         }
     }
 
     #[test]
-    fn the_one_pass_query_finds_what_nearest_and_ball_find() {
-        for (n, dim) in [(1, 1), (200, 2), (3000, 5)] {
+    fn the_one_pass_query_finds_what_brute_force_finds() {
+        for (n, dim) in [(1, 1), (17, 2), (200, 2), (1000, 2), (3000, 5)] {
             let pts = cloud(n, dim, 11 + n as u64);
             let tree = KdTree::build(dim, &pts).unwrap();
             let mut rng = Rng::new(5);
@@ -404,6 +335,7 @@ mod tests {
                 let (mut out, mut dist) = (vec![0u32; n], vec![0.0; n]);
                 let (ball, d0) = tree.around_nearest(&p, reach, alpha, &mut out, &mut dist);
                 assert_eq!(d0, best);
+                assert!(!ball.overflowed);
                 let mut got: Vec<u32> = out[..ball.found].to_vec();
                 got.sort_unstable();
                 let want: Vec<u32> = (0..n as u32).filter(|&k| d[k as usize] <= best + reach).collect();
@@ -419,10 +351,11 @@ mod tests {
         let pts = cloud(500, 2, 1);
         let tree = KdTree::build(2, &pts).unwrap();
         let (mut out, mut dist) = (vec![0u32; 10], vec![0.0; 10]);
-        let ball = tree.ball(&[0.5, 0.5], 10.0, 1.0, 0.0, &mut out, &mut dist);
+        let (ball, _) = tree.around_nearest(&[0.5, 0.5], 10.0, 1.0, &mut out, &mut dist);
         assert_eq!(ball.found, 10);
         assert!(ball.overflowed);
-        // 490 points left out, each term ≥ exp(−1 · 0.5) (every point within √0.5).
+        // 490 points left out, each term ≥ exp(−1 · 0.5) (every point within √0.5 of the
+        // query, so d² − d₀² ≤ 0.5).
         assert!(ball.left_out >= 490.0 * (-0.5f64).exp());
     }
 

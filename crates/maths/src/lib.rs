@@ -46,6 +46,7 @@
 pub mod blend;
 pub mod db;
 pub mod dmp;
+mod glide;
 pub mod kdtree;
 mod kernels;
 pub mod learn;

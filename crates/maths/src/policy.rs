@@ -56,32 +56,9 @@ impl Policy {
         each!(self, p => p.phase())
     }
 
-    /// Blended duration `τ` \[s\].
-    pub fn duration(&self) -> f64 {
-        each!(self, p => p.duration())
-    }
-
-    /// True once the phase has reached the nominal end.
-    pub fn is_finished(&self) -> bool {
-        each!(self, p => p.is_finished())
-    }
-
     /// Blend parameters in force.
     pub fn params(&self) -> BlendParams {
         each!(self, p => p.params())
-    }
-
-    /// The metric in force.
-    pub fn metric(&self) -> &Metric {
-        each!(self, p => p.metric())
-    }
-
-    /// The pruning threshold `ε`; 0 for the dense blend.
-    pub fn epsilon(&self) -> f64 {
-        match self {
-            Self::Dense(_) => 0.0,
-            Self::Pruned(p) => p.epsilon(),
-        }
     }
 
     /// Changes `α_m`, `α_s` and the filter.
@@ -116,12 +93,6 @@ impl Policy {
     /// Writes the blended position and velocity without stepping. Allocation-free.
     pub fn evaluate(&mut self, out: &mut BlendOutput) -> Result<(), BlendError> {
         each!(self, p => p.evaluate(out))
-    }
-
-    /// Position to the target's goal, speed, and weight to target (see
-    /// [`BlendedPolicy::settle_error`]).
-    pub fn settle_error(&self, out: &BlendOutput) -> (f64, f64, f64) {
-        each!(self, p => p.settle_error(out))
     }
 
     /// Whether the movement is over (see [`BlendedPolicy::is_settled`]).

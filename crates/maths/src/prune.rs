@@ -43,9 +43,10 @@
 //!
 //! Nothing here allocates after [`PrunedPolicy::new`].
 
-use crate::blend::{BlendError, BlendOutput, BlendParams, GlideBounds, WeightFilter};
+use crate::blend::{BlendError, BlendOutput, BlendParams, GlideBounds, WeightFilter, check_output, check_state};
 use crate::db::TrajectoryDb;
 use crate::dmp::{Basis, canonical, rk4_transform};
+use crate::glide::{filter_first, second_step};
 use crate::kdtree::KdTree;
 use crate::kernels::{accumulate, wide_available};
 use crate::metric::Metric;
@@ -309,13 +310,7 @@ impl PrunedPolicy {
     }
 
     fn check_q(&self, q: &[f64]) -> Result<(), BlendError> {
-        if q.len() != self.state_dim {
-            return Err(BlendError::StateDim { got: q.len(), expected: self.state_dim });
-        }
-        if let Some(index) = q.iter().position(|v| !v.is_finite()) {
-            return Err(BlendError::NonFiniteState { index });
-        }
-        Ok(())
+        check_state(q, self.state_dim)
     }
 
     /// Restarts at phase 0 for `q`, the weights set directly to their targets.
@@ -354,10 +349,7 @@ impl PrunedPolicy {
     /// The target set of `q` into `found` (indices; `found_d2` then holds their target
     /// weights), and `beta`.
     fn query(&mut self, q: &[f64]) {
-        let (n, z) = (self.state_dim, self.metric.z());
-        for i in 0..n {
-            self.zq[i] = (0..n).map(|j| z[i * n + j] * q[j]).sum();
-        }
+        transform(&self.metric, q, &mut self.zq);
         let alpha = self.params.alpha_m;
         let reach = if alpha > 0.0 { (1.0 / self.eps).ln() / alpha } else { f64::INFINITY };
         let (ball, d0) = self.tree.around_nearest(&self.zq, reach, alpha, &mut self.found, &mut self.found_d2);
@@ -495,16 +487,7 @@ impl PrunedPolicy {
                 self.trail_d.fill(0.0);
             }
             WeightFilter::First => {
-                let a = (-alpha_s * dt).exp();
-                let mut sum = 0.0;
-                for (w, &t) in w.iter_mut().zip(t) {
-                    *w = t + (*w - t) * a;
-                    sum += *w;
-                }
-                for ((w, dw), &t) in w.iter_mut().zip(dw.iter_mut()).zip(t) {
-                    *w /= sum;
-                    *dw = alpha_s * (t - *w);
-                }
+                let (a, sum) = filter_first(w, dw, t, alpha_s, dt);
                 self.werr = a * self.werr + (1.0 - a) * 2.0 * self.beta;
                 // The trail's weights all went w → w a / sum, ẇ = −α_s w.
                 let g = a / sum;
@@ -519,12 +502,8 @@ impl PrunedPolicy {
                 let mut sum = 0.0;
                 let clamped = &mut self.clamped[..na];
                 for (((w, dw), &t), cl) in w.iter_mut().zip(dw.iter_mut()).zip(t).zip(clamped.iter_mut()) {
-                    let (e, v) = (*w - t, *dw);
-                    let c = v + omega * e;
-                    let e1 = (e + c * dt) * e_dt;
-                    *dw = (v - omega * c * dt) * e_dt;
+                    let e1 = second_step(w, dw, t, omega, e_dt, dt);
                     *cl = if t + e1 < 0.0 { e1 } else { 0.0 };
-                    *w = (t + e1).max(0.0);
                     sum += *w;
                 }
                 for w in w.iter_mut() {
@@ -623,10 +602,7 @@ impl PrunedPolicy {
     }
 
     fn check_out(&self, out: &BlendOutput) -> Result<(), BlendError> {
-        if out.y.len() != self.dofs || out.dy.len() != self.dofs {
-            return Err(BlendError::OutputShape { got: out.y.len().min(out.dy.len()), expected: self.dofs });
-        }
-        Ok(())
+        check_output(out, self.dofs)
     }
 
     /// Writes the blended position and velocity at the current state. Allocation-free
@@ -669,14 +645,23 @@ impl PrunedPolicy {
 
     /// Whether the movement is over, by the dense blend's rule.
     pub fn is_settled(&self, out: &BlendOutput) -> bool {
-        use crate::blend::{DONE_POSITION_TOL, DONE_VELOCITY_TOL, DONE_WEIGHT_TOL};
-        let (pos, vel, w) = self.settle_error(out);
-        self.is_finished() && pos <= DONE_POSITION_TOL && vel <= DONE_VELOCITY_TOL && w <= DONE_WEIGHT_TOL
+        crate::blend::settled(self.is_finished(), self.settle_error(out))
+    }
+}
+
+/// `out = Z q`: the state where the metric is Euclidean. Allocation-free.
+fn transform(metric: &Metric, q: &[f64], out: &mut [f64]) {
+    let (n, z) = (metric.dim(), metric.z());
+    for (i, o) in out.iter_mut().enumerate().take(n) {
+        *o = (0..n).map(|j| z[i * n + j] * q[j]).sum();
     }
 }
 
 /// `Z q_k` for every row of `qs`.
 fn transform_all(metric: &Metric, qs: &[f64]) -> Vec<f64> {
-    let (n, z) = (metric.dim(), metric.z());
-    qs.chunks_exact(n).flat_map(|q| (0..n).map(move |i| (0..n).map(|j| z[i * n + j] * q[j]).sum::<f64>())).collect()
+    let mut out = vec![0.0; qs.len()];
+    for (q, o) in qs.chunks_exact(metric.dim()).zip(out.chunks_exact_mut(metric.dim())) {
+        transform(metric, q, o);
+    }
+    out
 }
