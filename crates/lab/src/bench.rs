@@ -317,9 +317,7 @@ fn write_db100k(out: &Path) -> Result<PathBuf> {
     println!("  models: a 100,000-entry database in 5-D (about 730 MB)");
     let path = out.join("db100k.json");
     let db = reblend_sim::tasks::generated::database(100_000, 7, 30, 5, 1)?;
-    let mut model = reblend_maths::model::Model::new(db, Some("generated-100000".into()));
-    (model.alpha_m, model.alpha_s) = (4.0 * 100_000f64.powf(0.4), 4.0);
-    model.save(&path)?;
+    crate::bench_step::generated_model(db, crate::bench_step::DEFAULT_ALPHA_S).save(&path)?;
     Ok(path)
 }
 

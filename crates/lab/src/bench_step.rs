@@ -15,11 +15,31 @@ use anyhow::{Context, Result, bail};
 use reblend_maths::blend::{BlendOutput, BlendParams, BlendedPolicy, WeightFilter};
 use reblend_maths::metric::Metric;
 use reblend_maths::model::Model;
+use reblend_maths::policy::Policy;
 use reblend_maths::prune::{DEFAULT_TARGET_CAPACITY, PrunedPolicy};
 use reblend_maths::rng::Rng;
 use reblend_sim::tasks::generated;
 
 use crate::args::Vector;
+
+/// The pruned blend's ε benchmarked by default (here and in `reblend bench`'s db100k).
+pub const DEFAULT_PRUNE: f64 = 1e-9;
+/// The α_s \[1/s\] benchmarked by default.
+pub const DEFAULT_ALPHA_S: f64 = 4.0;
+
+/// `α_m = 4 M^{2/D}`: a kernel of half the mean spacing `M^{−1/D}` of `M` states uniform in
+/// `[0, 1]^D`.
+pub fn kernel_alpha_m(entries: usize, state_dim: usize) -> f64 {
+    4.0 * (entries as f64).powf(2.0 / state_dim as f64)
+}
+
+/// `db` (generated) as a model for reblendd, with [`kernel_alpha_m`] and `alpha_s`.
+pub fn generated_model(db: reblend_maths::db::TrajectoryDb, alpha_s: f64) -> Model {
+    let (m, d) = (db.len(), db.state_dim());
+    let mut model = Model::new(db, Some(format!("generated-{m}")));
+    (model.alpha_m, model.alpha_s) = (kernel_alpha_m(m, d), alpha_s);
+    model
+}
 
 /// Arguments of `reblend bench-step`.
 #[derive(clap::Args)]
@@ -38,7 +58,7 @@ pub struct BenchStepArgs {
     basis: usize,
     /// The pruned blend's ε (entries below ε of the strongest are left out); 0 runs the
     /// dense blend alone.
-    #[arg(long, default_value_t = 1e-9)]
+    #[arg(long, default_value_t = DEFAULT_PRUNE)]
     prune: f64,
     /// Skip the dense blend (no difference is measured): for sizes it cannot step in time.
     #[arg(long)]
@@ -50,7 +70,7 @@ pub struct BenchStepArgs {
     #[arg(long, default_value = "second")]
     filter: WeightFilter,
     /// α_s [1/s].
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = DEFAULT_ALPHA_S)]
     alpha_s: f64,
     /// Seed of the database and the walk.
     #[arg(long, default_value_t = 1)]
@@ -100,12 +120,12 @@ pub fn run(a: BenchStepArgs) -> Result<()> {
         for &d in &dims {
             eprintln!("bench-step: generating {m} entries in {d}-D…");
             let db = generated::database(m, a.dofs, a.basis, d, a.seed).context("generating the database")?;
-            let alpha_m = 4.0 * (m as f64).powf(2.0 / d as f64);
+            let alpha_m = kernel_alpha_m(m, d);
             let params = BlendParams { alpha_m, alpha_s: a.alpha_s, filter: a.filter };
             if !saved && let Some(path) = &a.save_model {
-                let mut model = Model::new(db.clone(), Some("generated".into()));
-                (model.alpha_m, model.alpha_s) = (alpha_m, a.alpha_s);
-                model.save(path).with_context(|| format!("writing {}", path.display()))?;
+                generated_model(db.clone(), a.alpha_s)
+                    .save(path)
+                    .with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("bench-step: wrote {}", path.display());
                 saved = true;
             }
@@ -158,18 +178,21 @@ fn walk(d: usize, ticks: usize, seed: u64) -> Vec<(bool, Vec<f64>)> {
 /// One pass of `policy` over `walk`: the step times \[µs\], and `seen(tick, policy, out)`
 /// after each step. One policy at a time, so that neither evicts the other's data from the
 /// caches (the dense blend of 10⁵ entries reads 170 MB a step).
-fn pass<P>(
-    policy: &mut P,
+fn pass(
+    policy: &mut Policy,
     walk: &[(bool, Vec<f64>)],
-    dofs: usize,
-    mut go: impl FnMut(&mut P, bool, &[f64], &mut BlendOutput) -> Result<()>,
-    mut seen: impl FnMut(usize, &P, &BlendOutput),
+    mut seen: impl FnMut(usize, &Policy, &BlendOutput),
 ) -> Result<Vec<f64>> {
-    let mut out = BlendOutput { y: vec![0.0; dofs], dy: vec![0.0; dofs] };
+    let mut out = policy.output();
     let mut times = Vec::with_capacity(walk.len());
     for (k, (restart, q)) in walk.iter().enumerate() {
         let t0 = Instant::now();
-        go(policy, *restart, q, &mut out)?;
+        if *restart {
+            policy.restart(q)?;
+        } else {
+            policy.set_target(q)?;
+        }
+        policy.step(1e-3, &mut out)?;
         times.push(t0.elapsed().as_nanos() as f64 * 1e-3);
         seen(k, policy, &out);
         if k % 1000 == 999 {
@@ -188,33 +211,19 @@ fn measure(db: &reblend_maths::db::TrajectoryDb, params: BlendParams, a: &BenchS
     let mut dense_y = Vec::new();
     let mut bounds = None;
     if !a.no_dense {
-        let mut p = BlendedPolicy::new(db, &metric, params)?;
+        let dense = BlendedPolicy::new(db, &metric, params)?;
         if a.prune > 0.0 {
-            bounds = Some(p.glide_bounds());
+            bounds = Some(dense.glide_bounds());
         }
         dense_y.reserve(a.ticks * f);
-        let go = |p: &mut BlendedPolicy, restart: bool, q: &[f64], out: &mut BlendOutput| -> Result<()> {
-            if restart {
-                p.restart(q)?
-            } else {
-                p.set_target(q)?
-            }
-            Ok(p.step(1e-3, out)?)
-        };
-        let mut t = pass(&mut p, &walk, f, go, |_, _, out| dense_y.extend_from_slice(&out.y))?;
+        let mut t = pass(&mut Policy::Dense(dense), &walk, |_, _, out| dense_y.extend_from_slice(&out.y))?;
         fig.dense = percentiles(&mut t);
     }
     if a.prune > 0.0 {
-        let mut p = PrunedPolicy::new(db, &metric, params, a.prune, DEFAULT_TARGET_CAPACITY)?;
-        let go = |p: &mut PrunedPolicy, restart: bool, q: &[f64], out: &mut BlendOutput| -> Result<()> {
-            if restart {
-                p.restart(q)?
-            } else {
-                p.set_target(q)?
-            }
-            Ok(p.step(1e-3, out)?)
-        };
-        let mut t = pass(&mut p, &walk, f, go, |k, p, out| {
+        let pruned = PrunedPolicy::new(db, &metric, params, a.prune, DEFAULT_TARGET_CAPACITY)?;
+        let mut policy = Policy::Pruned(Box::new(pruned));
+        let mut t = pass(&mut policy, &walk, |k, p, out| {
+            let Policy::Pruned(p) = p else { return };
             fig.max_active = fig.max_active.max(p.active());
             if let Some(b) = &bounds {
                 for n in 0..f {
@@ -223,7 +232,9 @@ fn measure(db: &reblend_maths::db::TrajectoryDb, params: BlendParams, a: &BenchS
                 }
             }
         })?;
-        if p.stats().overflows > 0 {
+        if let Policy::Pruned(p) = &policy
+            && p.stats().overflows > 0
+        {
             eprintln!(
                 "bench-step: {} target sets overflowed their capacity (counted in the bound)",
                 p.stats().overflows

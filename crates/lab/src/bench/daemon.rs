@@ -75,8 +75,8 @@ pub(super) fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Resu
     // Named either way, so that a scenario measures what its name says whatever the default.
     daemon_cfg.realtime.cpu_dma_latency_us = Some(reblend_config::daemon::RawLatency::Us(if s.qos { 0 } else { -1 }));
     if model_kind == ModelKind::Db100k {
-        daemon_cfg.blend.prune = Some(1e-9);
-        daemon_cfg.blend.alpha_s = Some(toml::Value::Float(4.0));
+        daemon_cfg.blend.prune = Some(crate::bench_step::DEFAULT_PRUNE);
+        daemon_cfg.blend.alpha_s = Some(toml::Value::Float(crate::bench_step::DEFAULT_ALPHA_S));
         daemon_cfg.models.max_entries = Some(100_000);
         daemon_cfg.models.max_file_mib = Some(1024.0);
     }
