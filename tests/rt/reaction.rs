@@ -206,3 +206,36 @@ fn a_hard_switch_needs_the_limiter_and_eq_12_at_the_same_rate_does_too() {
         assert!(o.limited > 0, "{filter:?}: a hard switch must hit the limits");
     }
 }
+
+/// The telemetry carries what the plots of a viewer need each tick: the measurement the tick
+/// read (here the last setpoint, since the loopback robot tracks exactly), the command's
+/// velocity and its change per second, all consistent with the setpoints sent.
+#[test]
+fn telemetry_carries_the_measurement_and_the_commands_velocity_and_acceleration() {
+    let home: [f64; 7] = std::array::from_fn(|j| reblend_sim::tasks::reach_standin::HOME_DEG[j].to_radians());
+    let mut c = crate::standin_controller(reblend_lwr::limits::JointLimits::lwr4(1.0));
+    let mut robot = reblend_rt::LoopbackLink::new(&home);
+    let mut env = One(Some(EnvUpdate::new(0, 1, &[0.8, 0.6])));
+    c.tick(1e-3, 0, &mut env, &mut robot);
+    c.command(RtCommand::Start).0.unwrap();
+    let (mut last_sp, mut last_v) = (c.telemetry().setpoint, [0.0; 7]);
+    let mut moved = 0.0f64;
+    for k in 1..1500 {
+        c.tick(1e-3, k, &mut env, &mut robot);
+        let t = c.telemetry();
+        assert_eq!(t.measured[..7], last_sp[..7], "tick {k}: the measurement read is the last command");
+        for j in 0..7 {
+            let v = (t.setpoint[j] - last_sp[j]) / 1e-3;
+            assert!((t.velocity[j] - v).abs() < 1e-6, "tick {k} joint {j}: velocity {} vs {v}", t.velocity[j]);
+            if k > 1 {
+                let a = (t.velocity[j] - last_v[j]) / 1e-3;
+                assert!((t.acceleration[j] - a).abs() < 1e-6 * a.abs().max(1.0), "tick {k} joint {j}");
+            }
+            last_v[j] = t.velocity[j];
+            moved = moved.max(v.abs());
+        }
+        last_sp = t.setpoint;
+    }
+    assert_eq!(c.state(), ControllerState::Running);
+    assert!(moved > 1e-3, "the arm must move for the test to mean anything ({moved} rad/s)");
+}

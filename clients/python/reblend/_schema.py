@@ -5,7 +5,7 @@
 import ctypes
 import enum
 
-SCHEMA = 7
+SCHEMA = 8
 MAX_Q = 8
 MAX_DOF = 8
 MAX_METRIC = 64
@@ -174,7 +174,7 @@ class EnvUpdate(ctypes.Structure):
 
 
 class Telemetry(ctypes.Structure):
-    """`reblend_ipc::Telemetry`: 400 bytes, aligned to 8."""
+    """`reblend_ipc::Telemetry`: 592 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -199,6 +199,9 @@ class Telemetry(ctypes.Structure):
         ("dofs", ctypes.c_uint32),
         ("phase", ctypes.c_double),
         ("setpoint", ctypes.c_double * 8),
+        ("measured", ctypes.c_double * 8),
+        ("velocity", ctypes.c_double * 8),
+        ("acceleration", ctypes.c_double * 8),
         ("rt_allocations", ctypes.c_uint64),
         ("model_generation", ctypes.c_uint64),
         ("faults", ctypes.c_uint64),
@@ -211,9 +214,9 @@ class Telemetry(ctypes.Structure):
         ("last_fault", FaultCause),
     ]
 
-    SIZE = 400
+    SIZE = 592
     ALIGN = 8
-    OFFSETS = {"schema": 0, "state": 4, "tick": 8, "wake_latency_ns": 16, "wake_latency_max_ns": 24, "compute_ns": 32, "compute_max_ns": 40, "missed_periods": 48, "env_received": 56, "env_rejected": 64, "env_applied": 72, "env_superseded": 80, "env_dropped": 88, "last_reject": 96, "q_dim": 100, "q": 104, "top_index": 168, "top_weight": 184, "top_target": 216, "dofs": 248, "phase": 256, "setpoint": 264, "rt_allocations": 328, "model_generation": 336, "faults": 344, "limited_ticks": 352, "alpha_s": 360, "filter": 368, "recording": 372, "realtime_ok": 376, "outside_limits": 380, "last_fault": 384}
+    OFFSETS = {"schema": 0, "state": 4, "tick": 8, "wake_latency_ns": 16, "wake_latency_max_ns": 24, "compute_ns": 32, "compute_max_ns": 40, "missed_periods": 48, "env_received": 56, "env_rejected": 64, "env_applied": 72, "env_superseded": 80, "env_dropped": 88, "last_reject": 96, "q_dim": 100, "q": 104, "top_index": 168, "top_weight": 184, "top_target": 216, "dofs": 248, "phase": 256, "setpoint": 264, "measured": 328, "velocity": 392, "acceleration": 456, "rt_allocations": 520, "model_generation": 528, "faults": 536, "limited_ticks": 544, "alpha_s": 552, "filter": 560, "recording": 564, "realtime_ok": 568, "outside_limits": 572, "last_fault": 576}
 
     @staticmethod
     def type_name() -> str:
@@ -245,7 +248,7 @@ class Request(ctypes.Structure):
 
 
 class Reply(ctypes.Structure):
-    """`reblend_ipc::Reply`: 680 bytes, aligned to 8."""
+    """`reblend_ipc::Reply`: 872 bytes, aligned to 8."""
 
     _fields_ = [
         ("schema", ctypes.c_uint32),
@@ -255,7 +258,7 @@ class Reply(ctypes.Structure):
         ("status", Telemetry),
     ]
 
-    SIZE = 680
+    SIZE = 872
     ALIGN = 8
     OFFSETS = {"schema": 0, "code": 4, "id": 8, "message": 16, "status": 280}
 

@@ -140,6 +140,11 @@ class Status:
     q: np.ndarray
     weights: List[Weight]
     setpoint: np.ndarray
+    #: The robot's last measured joints [rad].
+    measured: np.ndarray
+    #: The command's velocity [rad/s] and change of velocity [rad/s²] at the last tick.
+    velocity: np.ndarray
+    acceleration: np.ndarray
     rt_allocations: int
     faults: int
     limited_ticks: int
@@ -196,6 +201,9 @@ class Status:
             q=np.array(t.q[:q_dim], dtype=np.float64),
             weights=weights,
             setpoint=np.array(t.setpoint[:dofs], dtype=np.float64),
+            measured=np.array(t.measured[:dofs], dtype=np.float64),
+            velocity=np.array(t.velocity[:dofs], dtype=np.float64),
+            acceleration=np.array(t.acceleration[:dofs], dtype=np.float64),
             rt_allocations=t.rt_allocations,
             faults=t.faults,
             limited_ticks=t.limited_ticks,

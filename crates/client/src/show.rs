@@ -15,7 +15,12 @@ pub fn outside_limits(t: &Telemetry) -> Vec<usize> {
 
 /// The setpoint's joints in use (the length clamped).
 pub(crate) fn setpoint(t: &Telemetry) -> &[f64] {
-    &t.setpoint[..(t.dofs as usize).min(ipc::MAX_DOF)]
+    joints(t, &t.setpoint)
+}
+
+/// The joints in use of one of the telemetry's per-joint arrays.
+pub(crate) fn joints<'a>(t: &Telemetry, values: &'a [f64; ipc::MAX_DOF]) -> &'a [f64] {
+    &values[..(t.dofs as usize).min(ipc::MAX_DOF)]
 }
 
 /// The strongest entries shown: (index, weight now, target weight).
@@ -60,6 +65,9 @@ pub fn status_json(t: &Telemetry) -> serde_json::Value {
         "q": q,
         "weights": weights,
         "setpoint": setpoint,
+        "measured": joints(t, &t.measured),
+        "velocity": joints(t, &t.velocity),
+        "acceleration": joints(t, &t.acceleration),
         "rt_allocations": t.rt_allocations,
         "faults": t.faults,
         "limited_ticks": t.limited_ticks,

@@ -24,7 +24,7 @@
 #![deny(missing_docs)]
 
 /// Schema version carried by every payload; bumped on any layout change.
-pub const SCHEMA: u32 = 7;
+pub const SCHEMA: u32 = 8;
 /// Largest environment-state dimension a payload carries.
 pub const MAX_Q: usize = 8;
 /// Largest DoF count a payload carries (the LWR 4+ has 7).

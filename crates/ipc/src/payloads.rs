@@ -345,6 +345,13 @@ pub struct Telemetry {
     pub phase: f64,
     /// Last setpoint sent to the robot \[rad\].
     pub setpoint: [f64; MAX_DOF],
+    /// The robot's last measured joint positions \[rad\] (the measurement this tick read;
+    /// the previous one when none came).
+    pub measured: [f64; MAX_DOF],
+    /// The command's velocity over the last tick's step \[rad/s\].
+    pub velocity: [f64; MAX_DOF],
+    /// The command's change of velocity between the last two ticks, per second \[rad/s²\].
+    pub acceleration: [f64; MAX_DOF],
     /// Allocations made on the RT thread after warm-up (must stay 0).
     pub rt_allocations: u64,
     /// Models loaded since start (a swap increments it).
@@ -395,6 +402,9 @@ impl Telemetry {
             dofs: 0,
             phase: 0.0,
             setpoint: [0.0; MAX_DOF],
+            measured: [0.0; MAX_DOF],
+            velocity: [0.0; MAX_DOF],
+            acceleration: [0.0; MAX_DOF],
             rt_allocations: 0,
             model_generation: 0,
             faults: 0,

@@ -132,6 +132,7 @@ pub fn payloads() -> Vec<Payload> {
             env_superseded: S(U64, 1), env_dropped: S(U64, 1), last_reject: S(U32, 1), q_dim: S(U32, 1),
             q: S(F64, MAX_Q), top_index: S(U32, TOP_WEIGHTS), top_weight: S(F64, TOP_WEIGHTS), top_target: S(F64, TOP_WEIGHTS),
             dofs: S(U32, 1), phase: S(F64, 1), setpoint: S(F64, MAX_DOF),
+            measured: S(F64, MAX_DOF), velocity: S(F64, MAX_DOF), acceleration: S(F64, MAX_DOF),
             rt_allocations: S(U64, 1), model_generation: S(U64, 1), faults: S(U64, 1),
             limited_ticks: S(U64, 1), alpha_s: S(F64, 1), filter: S(U32, 1), recording: S(U32, 1),
             realtime_ok: S(U32, 1), outside_limits: S(U32, 1), last_fault: Nested("FaultCause"),

@@ -625,6 +625,13 @@ impl Controller {
         t.q_dim = self.q_dim as u32;
         t.q = self.q;
         t.setpoint = self.setpoint;
+        t.measured = self.measured;
+        // Called once a tick: `t.velocity` is still the last tick's.
+        let dt = self.last_dt;
+        for j in 0..self.dofs {
+            t.acceleration[j] = if dt > 0.0 { (self.velocity[j] - t.velocity[j]) / dt } else { 0.0 };
+        }
+        t.velocity = self.velocity;
         t.dofs = self.dofs as u32;
         t.top_index = [0; TOP_WEIGHTS];
         t.top_weight = [0.0; TOP_WEIGHTS];
