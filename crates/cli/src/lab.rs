@@ -1,6 +1,8 @@
 //! `reblend <research verb>` runs `reblend-lab <research verb>`: the research bench is a
 //! binary of its own (crates/lab), so the operator's CLI and the daemon build without it,
-//! and its commands keep their one familiar entry point.
+//! and its commands keep their one familiar entry point. The tools that bring large
+//! dependencies of their own (a WebSocket server, a DDS stack) are binaries of their own in
+//! the same way: `reblend <tool> …` runs `reblend-<tool> …` ([`TOOLS`]).
 
 use std::ffi::OsString;
 use std::os::unix::process::CommandExt;
@@ -9,6 +11,9 @@ use std::process::ExitCode;
 
 /// The verbs `reblend-lab` answers.
 pub const VERBS: [&str; 8] = ["reproduce", "bench", "bench-step", "demo", "fit", "blend", "learn", "eval"];
+
+/// The verbs run by a binary of their own, `reblend-<verb>`.
+pub const TOOLS: [&str; 2] = ["view", "ros2"];
 
 /// The help text's last paragraph: the research verbs.
 pub const AFTER_HELP: &str =
@@ -20,38 +25,47 @@ pub const AFTER_HELP: &str =
   fit        fit a model (DMPs + metric) from a built-in task or demonstrations
   blend      blend the database at a state q and write the trajectory
   learn      refine a model's metric by PoWER at one state
-  eval       score blending methods at states";
+  eval       score blending methods at states
 
-/// Where `reblend-lab` is: beside the running `reblend`.
-pub fn lab_binary() -> std::io::Result<PathBuf> {
+Tools (each a binary of its own beside this one: `reblend <tool> --help`):
+  view       a live Foxglove view of the arm, the scene and the blend (WebSocket, 127.0.0.1)
+  ros2       a ROS 2 bridge over DDS: /joint_states, /diagnostics, ~/env, Trigger services";
+
+/// Where a binary `name` is: beside the running `reblend`.
+pub fn sibling_binary(name: &str) -> std::io::Result<PathBuf> {
     let exe = std::env::current_exe()?;
-    Ok(exe.with_file_name("reblend-lab"))
+    Ok(exe.with_file_name(name))
 }
 
-/// Replaces this process with `reblend-lab args…` when `args[0]` is a research verb (the
-/// exit status and signals are then the lab's own); otherwise, or when the lab binary is
-/// missing, prints why and returns the usage-error status.
+/// Replaces this process with `reblend-lab args…` when `args[0]` is a research verb, or
+/// with `reblend-<tool> args[1..]…` when it is one of [`TOOLS`] (the exit status and
+/// signals are then that binary's own); otherwise, or when the binary is missing, prints
+/// why and returns the usage-error status.
 pub fn forward(args: &[OsString]) -> ExitCode {
     let verb = args.first().map(|v| v.to_string_lossy().into_owned()).unwrap_or_default();
-    if !VERBS.contains(&verb.as_str()) {
+    let (binary, rest) = if VERBS.contains(&verb.as_str()) {
+        ("reblend-lab".to_string(), args)
+    } else if TOOLS.contains(&verb.as_str()) {
+        (format!("reblend-{verb}"), &args[1..])
+    } else {
         eprintln!("error: unrecognized subcommand '{verb}'\n\nFor more information, try 'reblend --help'.");
         return ExitCode::from(2);
-    }
-    let path = match lab_binary() {
+    };
+    let path = match sibling_binary(&binary) {
         Ok(p) if p.is_file() => p,
         Ok(p) => {
             eprintln!(
-                "error: `reblend {verb}` is run by reblend-lab, which is not installed beside this binary ({} is missing; `cargo build --release` at the workspace root builds it)",
+                "error: `reblend {verb}` is run by {binary}, which is not installed beside this binary ({} is missing; `cargo build --release` at the workspace root builds it)",
                 p.display()
             );
             return ExitCode::FAILURE;
         }
         Err(e) => {
-            eprintln!("error: finding reblend-lab beside this binary: {e}");
+            eprintln!("error: finding {binary} beside this binary: {e}");
             return ExitCode::FAILURE;
         }
     };
-    let err = std::process::Command::new(&path).args(args).exec();
+    let err = std::process::Command::new(&path).args(rest).exec();
     eprintln!("error: running {}: {err}", path.display());
     ExitCode::FAILURE
 }
@@ -65,6 +79,9 @@ mod tests {
         for verb in VERBS {
             assert!(AFTER_HELP.lines().any(|l| l.trim_start().starts_with(&format!("{verb} "))), "{verb}");
         }
-        assert_eq!(AFTER_HELP.lines().count(), VERBS.len() + 1);
+        for tool in TOOLS {
+            assert!(AFTER_HELP.lines().any(|l| l.trim_start().starts_with(&format!("{tool} "))), "{tool}");
+        }
+        assert_eq!(AFTER_HELP.lines().count(), VERBS.len() + TOOLS.len() + 3);
     }
 }
