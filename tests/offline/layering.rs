@@ -21,6 +21,7 @@ const LAYERS: &[(&str, bool)] = &[
     ("reblend-record", true),
     ("reblendd", true),
     ("reblend-cli", true),
+    ("reblend-view", true),
     ("reblend-sim", false),
     ("reblend-lab", false),
     ("reblend-tests", false),

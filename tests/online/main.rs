@@ -20,3 +20,4 @@ mod robots;
 mod service;
 mod service_hardening;
 mod stats_files;
+mod view;

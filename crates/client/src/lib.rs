@@ -34,6 +34,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod foxglove;
 mod show;
 
 pub use show::*;

@@ -45,6 +45,7 @@ pub mod schema;
 pub mod services;
 pub mod stop_socket;
 pub mod wake;
+pub mod world;
 
 pub use account::{ENV_ACCOUNT_QUERY, EnvAccount};
 pub use outcome::*;
@@ -52,6 +53,7 @@ pub use payloads::*;
 pub use services::*;
 pub use stop_socket::{STOP_DATAGRAM, STOP_DATAGRAMS_PER_PASS, StopSocket, stop_socket_path};
 pub use wake::{EventListener, TakenListener, TakenNotifier, WakeListener, Waker};
+pub use world::{WorldKind, WorldView};
 
 use iceoryx2::prelude::*;
 

@@ -320,18 +320,15 @@ pub struct Telemetry {
     pub env_applied: u64,
     /// Valid env updates superseded by a newer one in the same tick.
     pub env_superseded: u64,
-    /// Env updates lost before the daemon read them (a subscriber buffer overflowed while
-    /// its ingest thread was starved), counted from the gaps in each publisher's `seq`. Every
-    /// update a client sent is received or dropped.
+    /// Env updates lost before the daemon read them (a starved ingest thread's buffer
+    /// overflowed), from the gaps in each publisher's `seq`: sent = received + dropped.
     pub env_dropped: u64,
     /// Code of the last [`RejectReason`].
     pub last_reject: u32,
     /// Components used in `q`.
     pub q_dim: u32,
-    /// Current environment state: the newest valid one applied. While Running the blend
-    /// glides toward it; in Done it is what the next start blends at, and the pose held may
-    /// be the static blend of an earlier q (an update after the movement settled does not
-    /// move it: `top_weight` then differs from `top_target`).
+    /// The environment state in force (the newest valid one applied): Running glides toward
+    /// it; in Done the next start blends at it (the pose held may be an earlier q's).
     pub q: [f64; MAX_Q],
     /// Indices of the largest weights.
     pub top_index: [u32; TOP_WEIGHTS],
@@ -345,12 +342,11 @@ pub struct Telemetry {
     pub phase: f64,
     /// Last setpoint sent to the robot \[rad\].
     pub setpoint: [f64; MAX_DOF],
-    /// The robot's last measured joint positions \[rad\] (the measurement this tick read;
-    /// the previous one when none came).
+    /// The robot's last measurement \[rad\] (the previous one when none came).
     pub measured: [f64; MAX_DOF],
-    /// The command's velocity over the last tick's step \[rad/s\].
+    /// The command's velocity over the last step \[rad/s\]…
     pub velocity: [f64; MAX_DOF],
-    /// The command's change of velocity between the last two ticks, per second \[rad/s²\].
+    /// …and its change per second between the last two ticks \[rad/s²\].
     pub acceleration: [f64; MAX_DOF],
     /// Allocations made on the RT thread after warm-up (must stay 0).
     pub rt_allocations: u64,

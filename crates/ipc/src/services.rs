@@ -47,6 +47,8 @@ pub struct ServiceNames {
     pub env_taken: String,
     /// Outcomes of executions, request-response: clients ask the robot (lwr-sim).
     pub robot_outcome: String,
+    /// The world around the robot, lwr-sim → viewers ([`crate::WorldView`]).
+    pub robot_world: String,
     /// The blackboard link (`robot.link = "iceoryx2-board"`): the newest measurement…
     pub robot_msr_board: String,
     /// …the newest command…
@@ -70,6 +72,7 @@ impl ServiceNames {
             command_ready: format!("{p}/command-ready"),
             env_taken: format!("{p}/env-taken"),
             robot_outcome: format!("{p}/robot/outcome"),
+            robot_world: format!("{p}/robot/world"),
             robot_msr_board: format!("{p}/robot/msr-board"),
             robot_cmd_board: format!("{p}/robot/cmd-board"),
             robot_msr_board_ready: format!("{p}/robot/msr-board-ready"),
@@ -98,6 +101,10 @@ pub mod qos {
     pub const TELEMETRY_MAX_NODES: usize = 20;
     /// telemetry: samples a monitor may lag behind before old ones are overwritten.
     pub const TELEMETRY_BUFFER: usize = 16;
+    /// robot/world: viewers at most.
+    pub const WORLD_MAX_SUBSCRIBERS: usize = 8;
+    /// robot/world: samples a viewer may lag behind (older ones are overwritten).
+    pub const WORLD_BUFFER: usize = 4;
     /// command: clients at most.
     pub const COMMAND_MAX_CLIENTS: usize = 16;
     /// command: nodes.
@@ -210,6 +217,25 @@ pub fn env_service(node: &Node<Iox>, names: &ServiceNames, how: Open) -> Result<
         .history_size(0)
         .enable_safe_overflow(true);
     open_as!(b, how, names.env)
+}
+
+/// The world service (`robot/world`).
+pub type WorldService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Iox, crate::WorldView, ()>;
+
+/// Opens the world service with reblend's QoS: one publisher (lwr-sim), the newest
+/// snapshot kept for a viewer that connects, old ones overwritten for a slow one.
+pub fn world_service(node: &Node<Iox>, names: &ServiceNames, how: Open) -> Result<WorldService, String> {
+    let b = node
+        .service_builder(&service_name(&names.robot_world)?)
+        .publish_subscribe::<crate::WorldView>()
+        .max_publishers(1)
+        .max_subscribers(qos::WORLD_MAX_SUBSCRIBERS)
+        .max_nodes(qos::WORLD_MAX_SUBSCRIBERS + 2)
+        .subscriber_max_buffer_size(qos::WORLD_BUFFER)
+        .subscriber_max_borrowed_samples(2)
+        .history_size(1)
+        .enable_safe_overflow(true);
+    open_as!(b, how, names.robot_world)
 }
 
 /// Opens the telemetry service with reblend's QoS.

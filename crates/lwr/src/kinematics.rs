@@ -18,16 +18,21 @@ pub const ALPHA: [f64; JOINTS] = {
 /// `d_i` \[m\].
 pub const D: [f64; JOINTS] = [0.3105, 0.0, 0.4, 0.0, 0.39, 0.0, 0.078];
 
+/// Joint `i`'s frame in joint `i − 1`'s (the base's for `i = 0`) at joint angle `q`:
+/// `Rx(α_{i−1}) · Rz(q) · Tz(d_i)`.
+pub fn link_transform(i: usize, q: f64) -> DAffine3 {
+    DAffine3::from_rotation_x(ALPHA[i])
+        * DAffine3::from_rotation_z(q)
+        * DAffine3::from_translation(DVec3::new(0.0, 0.0, D[i]))
+}
+
 /// The frames of every joint and the flange, in the base frame: `frames[i]` is joint i's
 /// frame (its z axis is the joint axis), `frames[7]` the flange.
 pub fn frames(q: &[f64; JOINTS]) -> [DAffine3; JOINTS + 1] {
     let mut out = [DAffine3::IDENTITY; JOINTS + 1];
     let mut t = DAffine3::IDENTITY;
     for i in 0..JOINTS {
-        let link = DAffine3::from_rotation_x(ALPHA[i])
-            * DAffine3::from_rotation_z(q[i])
-            * DAffine3::from_translation(DVec3::new(0.0, 0.0, D[i]));
-        t *= link;
+        t *= link_transform(i, q[i]);
         out[i] = t;
     }
     out[JOINTS] = t;

@@ -14,3 +14,4 @@ pub const MAX_DOF: usize = 8;
 pub mod fri;
 pub mod kinematics;
 pub mod limits;
+pub mod urdf;

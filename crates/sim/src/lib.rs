@@ -28,3 +28,4 @@ pub mod krl;
 pub mod outcome;
 pub mod stream;
 pub mod tasks;
+pub mod view;

@@ -151,7 +151,10 @@ fn run(args: Args) -> Result<()> {
     let ack = if h.ack.is_some() { format!(", acknowledged in $FRI_TO_INT[{i}]") } else { String::new() };
     eprintln!("lwr-sim: emulated KRL program: friStart on $FRI_FRM_INT[{i}] = {}, friStop on {}{ack}", h.cmd, h.mon);
     let end_cycles = args.seconds.map(|s| (s / cfg.params.sample_time).round() as u64);
-    let mut sim = Sim::new(&cfg, link, outcomes, world);
+    // The world's snapshots for viewers, at 50 Hz.
+    let world_view =
+        reblend_sim::view::WorldPublisher::open(&args.instance, (0.02 / cfg.params.sample_time).round() as u64);
+    let mut sim = Sim::new(&cfg, link, outcomes, world, world_view);
     let started = std::time::Instant::now();
     while !stop.load(Ordering::SeqCst) && end_cycles.is_none_or(|n| sim.cycles < n) {
         sim.cycle();
@@ -227,6 +230,8 @@ struct Sim<'a> {
     link: SimLink,
     outcomes: Option<(reblend_ipc::IoxNode, reblend_sim::host::OutcomeServer)>,
     world: Option<WorldHost>,
+    /// The world's snapshots for viewers.
+    world_view: Option<reblend_sim::view::WorldPublisher>,
     period_ns: u64,
     robot: FriRobot,
     timer: DeadlineTimer,
@@ -266,6 +271,7 @@ impl<'a> Sim<'a> {
         link: SimLink,
         outcomes: Option<(reblend_ipc::IoxNode, reblend_sim::host::OutcomeServer)>,
         world: Option<WorldHost>,
+        world_view: Option<reblend_sim::view::WorldPublisher>,
     ) -> Self {
         let period_ns = (cfg.params.sample_time * 1e9).round() as u64;
         Self {
@@ -273,6 +279,7 @@ impl<'a> Sim<'a> {
             link,
             outcomes,
             world,
+            world_view,
             period_ns,
             robot: FriRobot::new(cfg.params.clone()),
             timer: DeadlineTimer::new(period_ns),
@@ -346,6 +353,9 @@ impl<'a> Sim<'a> {
         self.answer = None;
         if let Some(server) = &self.outcomes {
             serve_outcomes(server, self.robot.joints(), self.cycles, cfg.params.sample_time, self.world.as_mut());
+        }
+        if let Some(v) = &mut self.world_view {
+            v.cycle(self.cycles, self.world.as_ref());
         }
         // Collect the answer for one sample time after the measurement actually left
         // (ppoll: nanosecond timeouts; SO_RCVTIMEO would round up to the kernel tick).

@@ -1,0 +1,358 @@
+//! The daemon's telemetry as Foxglove messages: JSON on Foxglove's well-known schemas
+//! (`foxglove.FrameTransforms`, `foxglove.SceneUpdate`, `foxglove.Log`), which its 3D,
+//! Log and Plot panels read, and reblend's own plot-friendly messages. `reblend view`
+//! serves them live and `reblend record` writes them into recordings, so a recording opens
+//! in Foxglove as the live view does (the same topics, schemas and message builders).
+//!
+//! The arm's frames follow the URDF in `docs/foxglove/lwr4plus.urdf`
+//! ([`reblend_lwr::urdf`]): `world` → `lwr_link_0` → … → `lwr_link_7` → `lwr_flange`, from
+//! the measured joints, and the same tree under `cmd/` from the commanded ones.
+
+use serde_json::{Value, json};
+
+use reblend_ipc::{self as ipc, Telemetry};
+use reblend_lwr::kinematics::{self, JOINTS};
+use reblend_lwr::urdf;
+
+/// The topics and their schema names, in the order a viewer advertises them.
+pub const TOPICS: [(&str, &str); 8] = [
+    ("/tf", "foxglove.FrameTransforms"),
+    ("/scene", "foxglove.SceneUpdate"),
+    ("/reblend/world", "reblend.World"),
+    ("/reblend/log", "foxglove.Log"),
+    ("/reblend/joints", "reblend.Joints"),
+    ("/reblend/weights", "reblend.Weights"),
+    ("/reblend/loop", "reblend.Loop"),
+    ("/reblend/env_state", "reblend.EnvState"),
+];
+
+/// The prefix of the commanded arm's frames.
+pub const COMMANDED: &str = "cmd/";
+
+/// A Foxglove `time` from nanoseconds since the Unix epoch.
+pub fn time(ns: u64) -> Value {
+    json!({ "sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000 })
+}
+
+fn vec3(v: glam::DVec3) -> Value {
+    json!({ "x": v.x, "y": v.y, "z": v.z })
+}
+
+fn quat(q: glam::DQuat) -> Value {
+    json!({ "x": q.x, "y": q.y, "z": q.z, "w": q.w })
+}
+
+/// A pose (position and orientation).
+pub fn pose(position: glam::DVec3, orientation: glam::DQuat) -> Value {
+    json!({ "position": vec3(position), "orientation": quat(orientation) })
+}
+
+fn transform(stamp: &Value, parent: String, child: String, t: glam::DAffine3) -> Value {
+    let (_, rotation, translation) = t.to_scale_rotation_translation();
+    json!({
+        "timestamp": stamp, "parent_frame_id": parent, "child_frame_id": child,
+        "translation": vec3(translation), "rotation": quat(rotation),
+    })
+}
+
+/// The arm's frames at `joints` as transforms, each link from its parent (`prefix` is ""
+/// for the measured arm, [`COMMANDED`] for the commanded one).
+pub fn arm_transforms(joints: &[f64; JOINTS], prefix: &str, stamp_ns: u64) -> Vec<Value> {
+    let stamp = time(stamp_ns);
+    let mut out = Vec::with_capacity(JOINTS + 2);
+    out.push(transform(&stamp, "world".into(), format!("{prefix}{}", urdf::link(0)), glam::DAffine3::IDENTITY));
+    for (i, q) in joints.iter().enumerate() {
+        out.push(transform(
+            &stamp,
+            format!("{prefix}{}", urdf::link(i)),
+            format!("{prefix}{}", urdf::link(i + 1)),
+            kinematics::link_transform(i, *q),
+        ));
+    }
+    out.push(transform(
+        &stamp,
+        format!("{prefix}{}", urdf::link(JOINTS)),
+        format!("{prefix}{}", urdf::FLANGE),
+        glam::DAffine3::IDENTITY,
+    ));
+    out
+}
+
+/// The telemetry's 7 joints of `values` (zeros past the DoF in use).
+fn seven(t: &Telemetry, values: &[f64; ipc::MAX_DOF]) -> [f64; JOINTS] {
+    let n = (t.dofs as usize).min(JOINTS);
+    let mut out = [0.0; JOINTS];
+    out[..n].copy_from_slice(&values[..n]);
+    out
+}
+
+/// `/tf`: both arms, measured and commanded, at `stamp_ns`.
+pub fn frame_transforms(t: &Telemetry, stamp_ns: u64) -> Value {
+    let mut all = arm_transforms(&seven(t, &t.measured), "", stamp_ns);
+    all.extend(arm_transforms(&seven(t, &t.setpoint), COMMANDED, stamp_ns));
+    json!({ "transforms": all })
+}
+
+/// `/reblend/joints`: per joint, measured against commanded, and the command's velocity
+/// and acceleration beside the LWR 4+'s velocity limits.
+pub fn joints(t: &Telemetry, stamp_ns: u64) -> Value {
+    let n = (t.dofs as usize).min(ipc::MAX_DOF);
+    let names: Vec<String> = (0..n).map(urdf::joint).collect();
+    let vel_max: Vec<f64> = reblend_lwr::limits::LWR4_VELOCITY_DEG_S.iter().take(n).map(|v| v.to_radians()).collect();
+    let err: Vec<f64> = (0..n).map(|j| t.setpoint[j] - t.measured[j]).collect();
+    json!({
+        "timestamp": time(stamp_ns), "tick": t.tick, "name": names,
+        "measured": &t.measured[..n], "setpoint": &t.setpoint[..n], "tracking_error": err,
+        "velocity": &t.velocity[..n], "acceleration": &t.acceleration[..n], "velocity_limit": vel_max,
+    })
+}
+
+/// `/reblend/weights`: the strongest entries, their weights now and their targets.
+pub fn weights(t: &Telemetry, stamp_ns: u64) -> Value {
+    let top: Vec<(u32, f64, f64)> = crate::show::top_weights(t).collect();
+    json!({
+        "timestamp": time(stamp_ns), "tick": t.tick, "phase": t.phase, "alpha_s": t.alpha_s,
+        "filter": crate::filter_name(t),
+        "index": top.iter().map(|w| w.0).collect::<Vec<_>>(),
+        "weight": top.iter().map(|w| w.1).collect::<Vec<_>>(),
+        "target": top.iter().map(|w| w.2).collect::<Vec<_>>(),
+    })
+}
+
+/// `/reblend/loop`: the tick's wake-up latency, compute time and their sum (under robot
+/// pacing: from the measurement's send to the command's), and the loop's counters;
+/// `view_dropped` counts telemetry samples the consumer (the view) never saw.
+pub fn loop_stats(t: &Telemetry, stamp_ns: u64, view_dropped: u64) -> Value {
+    json!({
+        "timestamp": time(stamp_ns), "tick": t.tick, "state": crate::state_name(t),
+        "wake_latency_us": t.wake_latency_ns as f64 / 1e3, "compute_us": t.compute_ns as f64 / 1e3,
+        "round_trip_us": (t.wake_latency_ns as f64 + t.compute_ns as f64) / 1e3,
+        "missed_periods": t.missed_periods, "rt_allocations": t.rt_allocations,
+        "limited_ticks": t.limited_ticks, "faults": t.faults, "view_dropped": view_dropped,
+    })
+}
+
+/// `/reblend/env_state`: the environment state in force and the env counters.
+pub fn env_state(t: &Telemetry, stamp_ns: u64) -> Value {
+    json!({
+        "timestamp": time(stamp_ns), "tick": t.tick, "q": crate::state_q(t),
+        "received": t.env_received, "applied": t.env_applied, "rejected": t.env_rejected,
+        "superseded": t.env_superseded, "dropped": t.env_dropped,
+        "last_reject": ipc::RejectReason::from_code(t.last_reject).map_or("unknown", ipc::RejectReason::describe),
+    })
+}
+
+fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
+    json!({ "r": r, "g": g, "b": b, "a": a })
+}
+
+fn entity(id: &str, frame: &str, stamp: &Value, shapes: (&str, Value)) -> Value {
+    let mut e = json!({
+        "timestamp": stamp, "frame_id": frame, "id": id, "lifetime": { "sec": 1, "nsec": 0 },
+        "frame_locked": true, "cubes": [], "cylinders": [], "spheres": [],
+    });
+    e[shapes.0] = json!([shapes.1]);
+    e
+}
+
+fn cylinder(base: glam::DVec3, axis: glam::DVec3, radius: f64, height: f64, rgba: Value) -> Value {
+    let axis = axis.normalize_or(glam::DVec3::Z);
+    let orientation = glam::DQuat::from_rotation_arc(glam::DVec3::Z, axis);
+    json!({
+        "pose": pose(base + axis * (height / 2.0), orientation),
+        "size": vec3(glam::DVec3::new(2.0 * radius, 2.0 * radius, height)),
+        "bottom_scale": 1.0, "top_scale": 1.0, "color": rgba,
+    })
+}
+
+/// `/scene`: the table, the reaching target, cup A on the flange and cup B, from lwr-sim's
+/// world (each entity lives 1 s unless renewed, so a world that ends leaves nothing behind).
+pub fn scene(w: &ipc::WorldView, stamp_ns: u64) -> Value {
+    let stamp = time(stamp_ns);
+    let v = glam::DVec3::from_array;
+    let id = glam::DQuat::IDENTITY;
+    let table = json!({ "pose": pose(v(w.table_center), id), "size": vec3(v(w.table_size)), "color": color(0.6, 0.45, 0.3, 1.0) });
+    let mut entities = vec![entity("table", "world", &stamp, ("cubes", table))];
+    if w.target_valid == 1 {
+        let size = vec3(glam::DVec3::splat(0.03));
+        let target = json!({ "pose": pose(v(w.target), id), "size": size, "color": color(0.9, 0.1, 0.1, 1.0) });
+        entities.push(entity("target", "world", &stamp, ("spheres", target)));
+    }
+    if w.cups_valid == 1 {
+        let a = cylinder(v(w.cup_a_base), v(w.cup_a_axis), w.cup_a_radius, w.cup_a_height, color(0.9, 0.8, 0.2, 0.8));
+        entities.push(entity("cup_a", urdf::FLANGE, &stamp, ("cylinders", a)));
+        let b = cylinder(v(w.cup_b_base), glam::DVec3::Z, w.cup_b_radius, w.cup_b_height, color(0.2, 0.4, 0.9, 0.6));
+        entities.push(entity("cup_b", "world", &stamp, ("cylinders", b)));
+    }
+    json!({ "deletions": [], "entities": entities })
+}
+
+/// `/reblend/world`: the world's clock and where the corn is (the balance as a client reads
+/// it, and the truth beside it).
+pub fn world(w: &ipc::WorldView, stamp_ns: u64) -> Value {
+    let kind = match w.kind {
+        1 => "reach-target",
+        2 => "pour",
+        _ => "none",
+    };
+    json!({
+        "timestamp": time(stamp_ns), "kind": kind, "cycle": w.cycle, "world_time_s": w.world_time_s,
+        "target": w.target, "cup_b": w.cup_b_base, "balance_kg": w.balance_kg, "left_kg": w.left_kg,
+        "caught_kg": w.caught_kg, "spilled_kg": w.spilled_kg,
+    })
+}
+
+/// Foxglove's log levels.
+#[derive(Debug, Clone, Copy)]
+pub enum Level {
+    /// Information.
+    Info = 2,
+    /// A warning.
+    Warning = 3,
+    /// An error.
+    Error = 4,
+}
+
+/// `/reblend/log`: one line.
+pub fn log(level: Level, message: &str, stamp_ns: u64) -> Value {
+    json!({ "timestamp": time(stamp_ns), "level": level as u32, "message": message, "name": "reblendd", "file": "", "line": 0 })
+}
+
+/// The log lines a change from `before` to `now` makes: a state transition, a new fault
+/// (with its cause), a new rejected env update (with why).
+pub fn transitions(before: Option<&Telemetry>, now: &Telemetry, stamp_ns: u64) -> Vec<Value> {
+    let mut out = Vec::new();
+    let Some(b) = before else {
+        out.push(log(Level::Info, &format!("state {} (tick {})", crate::state_name(now), now.tick), stamp_ns));
+        return out;
+    };
+    if b.state != now.state {
+        let text = format!("state {} → {} (tick {})", crate::state_name(b), crate::state_name(now), now.tick);
+        out.push(log(Level::Info, &text, stamp_ns));
+    }
+    if now.faults > b.faults {
+        out.push(log(Level::Error, &format!("fault: {}", now.last_fault.describe()), stamp_ns));
+    }
+    if now.env_rejected > b.env_rejected {
+        out.push(log(
+            Level::Warning,
+            &format!(
+                "env update rejected: {}",
+                ipc::RejectReason::from_code(now.last_reject).map_or("unknown", ipc::RejectReason::describe)
+            ),
+            stamp_ns,
+        ));
+    }
+    out
+}
+
+/// A JSON Schema's text for each topic's schema name (Foxglove's well-known schemas for
+/// the fields reblend writes; its panels go by the name).
+pub fn schema(name: &str) -> Option<Value> {
+    let num = json!({ "type": "number" });
+    let int = json!({ "type": "integer" });
+    let text = json!({ "type": "string" });
+    let nums = json!({ "type": "array", "items": num });
+    let t = json!({ "type": "object", "properties": { "sec": int, "nsec": int } });
+    let v3 = json!({ "type": "object", "properties": { "x": num, "y": num, "z": num } });
+    let q4 = json!({ "type": "object", "properties": { "x": num, "y": num, "z": num, "w": num } });
+    let pose = json!({ "type": "object", "properties": { "position": v3, "orientation": q4 } });
+    let color = json!({ "type": "object", "properties": { "r": num, "g": num, "b": num, "a": num } });
+    let object = |title: &str, properties: Value| json!({ "title": title, "type": "object", "properties": properties });
+    Some(match name {
+        "foxglove.FrameTransforms" => object(
+            name,
+            json!({ "transforms": { "type": "array", "items": {
+            "type": "object", "properties": { "timestamp": t, "parent_frame_id": text, "child_frame_id": text,
+                "translation": v3, "rotation": q4 } } } }),
+        ),
+        "foxglove.SceneUpdate" => {
+            let shape = json!({ "type": "array", "items": { "type": "object", "properties": {
+                "pose": pose, "size": v3, "color": color, "bottom_scale": num, "top_scale": num } } });
+            let entity = json!({ "type": "object", "properties": { "timestamp": t, "frame_id": text, "id": text,
+                "lifetime": t, "frame_locked": { "type": "boolean" }, "cubes": shape, "cylinders": shape, "spheres": shape } });
+            object(name, json!({ "deletions": { "type": "array" }, "entities": { "type": "array", "items": entity } }))
+        }
+        "foxglove.Log" => object(
+            name,
+            json!({ "timestamp": t, "level": int, "message": text, "name": text, "file": text, "line": int }),
+        ),
+        "reblend.World" => object(
+            name,
+            json!({ "timestamp": t, "kind": text, "cycle": int, "world_time_s": num,
+            "target": nums, "cup_b": nums, "balance_kg": num, "left_kg": num, "caught_kg": num, "spilled_kg": num }),
+        ),
+        "reblend.Joints" => object(
+            name,
+            json!({ "timestamp": t, "tick": int, "name": { "type": "array", "items": text },
+            "measured": nums, "setpoint": nums, "tracking_error": nums, "velocity": nums, "acceleration": nums,
+            "velocity_limit": nums }),
+        ),
+        "reblend.Weights" => object(
+            name,
+            json!({ "timestamp": t, "tick": int, "phase": num, "alpha_s": num,
+            "filter": text, "index": { "type": "array", "items": int }, "weight": nums, "target": nums }),
+        ),
+        "reblend.Loop" => object(
+            name,
+            json!({ "timestamp": t, "tick": int, "state": text, "wake_latency_us": num,
+            "compute_us": num, "round_trip_us": num, "missed_periods": int, "rt_allocations": int,
+            "limited_ticks": int, "faults": int, "view_dropped": int }),
+        ),
+        "reblend.EnvState" => object(
+            name,
+            json!({ "timestamp": t, "tick": int, "q": nums, "received": int,
+            "applied": int, "rejected": int, "superseded": int, "dropped": int, "last_reject": text }),
+        ),
+        _ => return None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Composing `/tf`'s transforms from `world` to the flange gives the forward kinematics
+    /// of the same joints, for both trees.
+    #[test]
+    fn the_transform_chain_composes_to_the_forward_kinematics() {
+        let mut t = Telemetry::empty();
+        t.dofs = 7;
+        let q = [0.3, -0.7, 1.1, 1.4, -0.2, 0.9, 2.0];
+        t.measured[..7].copy_from_slice(&q);
+        t.setpoint[..7].copy_from_slice(&[0.0; 7]);
+        let msg = frame_transforms(&t, 1_700_000_000_123_456_789);
+        for (prefix, joints) in [("", q), (COMMANDED, [0.0; 7])] {
+            let mut pose = glam::DAffine3::IDENTITY;
+            let mut frame = "world".to_string();
+            let target = format!("{prefix}{}", urdf::FLANGE);
+            while frame != target {
+                let tr = msg["transforms"].as_array().unwrap().iter().find(|x| {
+                    let child = x["child_frame_id"].as_str().unwrap();
+                    x["parent_frame_id"] == frame
+                        && child.starts_with(prefix)
+                        && (prefix == COMMANDED) == child.starts_with(COMMANDED)
+                });
+                let tr = tr.unwrap();
+                let g = |v: &Value, k: &str| v[k].as_f64().unwrap();
+                let (tv, rv) = (&tr["translation"], &tr["rotation"]);
+                let r = glam::DQuat::from_xyzw(g(rv, "x"), g(rv, "y"), g(rv, "z"), g(rv, "w"));
+                let p = glam::DVec3::new(g(tv, "x"), g(tv, "y"), g(tv, "z"));
+                pose *= glam::DAffine3::from_rotation_translation(r, p);
+                frame = tr["child_frame_id"].as_str().unwrap().to_string();
+                assert_eq!(tr["timestamp"], json!({"sec": 1_700_000_000u64, "nsec": 123_456_789u64}));
+            }
+            let fk = kinematics::forward(&joints);
+            assert!((pose.translation - fk.translation).length() < 1e-12, "{prefix}");
+            assert!(pose.matrix3.abs_diff_eq(fk.matrix3, 1e-12), "{prefix}");
+        }
+    }
+
+    #[test]
+    fn every_topic_has_a_schema() {
+        for (_, name) in TOPICS {
+            assert_eq!(schema(name).unwrap()["title"], name);
+        }
+        assert!(schema("foxglove.Nothing").is_none());
+    }
+}

@@ -1,0 +1,151 @@
+//! `reblend view` end to end (issue 39), seen by Foxglove's own WebSocket protocol client
+//! (`@foxglove/ws-protocol`, in Node: tests/view/client.mjs): reblendd drives lwr-sim's
+//! pouring world over the blackboard link, the view serves both, and the client sees the
+//! advertised channels with Foxglove's schema names, subscribes, and decodes the arm's
+//! frames, whose chain ends at the flange where the forward kinematics of the joints in the
+//! same telemetry put it.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use glam::{DAffine3, DQuat, DVec3};
+use serde_json::Value;
+
+use crate::fri_e2e::{Link, Sim, fri_config_rt, model, until_commanding, wait_state};
+use crate::util::{ChildGuard, Daemon, TempDir};
+use reblend_ipc::ControllerState;
+use reblend_lwr::kinematics;
+
+/// Where the Node client and its packages are (`npm ci --prefix tests/view`, which .ci/run
+/// does).
+fn client_dir() -> std::path::PathBuf {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/view");
+    assert!(
+        dir.join("node_modules/@foxglove/ws-protocol").is_dir(),
+        "Foxglove's protocol client is not installed: run `npm ci --prefix tests/view` (.ci/run does)"
+    );
+    dir
+}
+
+/// Starts `reblend-view` on a free port; returns it and the port it printed.
+fn start_view(d: &Daemon) -> (ChildGuard, u16) {
+    let log = d.dir.join("view.log");
+    let child = Command::new(reblend_tests::bin("reblend-view"))
+        .args(["--instance", &d.instance, "--port", "0", "--seconds", "120"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let guard = ChildGuard(child);
+    let t0 = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        if let Some(port) = text.split("on ws://127.0.0.1:").nth(1).and_then(|r| r.split(' ').next()) {
+            return (guard, port.parse().unwrap());
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "the view did not start: {text}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The pose a `/tf` message's chain from `world` gives `target` (children of `prefix`).
+fn chain(tf: &Value, prefix: &str, target: &str) -> DAffine3 {
+    let all = tf["transforms"].as_array().unwrap();
+    let (mut pose, mut frame) = (DAffine3::IDENTITY, "world".to_string());
+    let g = |v: &Value, k: &str| v[k].as_f64().unwrap();
+    while frame != target {
+        let t = all
+            .iter()
+            .find(|t| {
+                let child = t["child_frame_id"].as_str().unwrap();
+                t["parent_frame_id"] == frame.as_str()
+                    && child.starts_with(prefix)
+                    && (prefix.is_empty() != child.starts_with("cmd/"))
+            })
+            .unwrap_or_else(|| panic!("no transform from {frame} toward {target}"));
+        let (p, r) = (&t["translation"], &t["rotation"]);
+        let rot = DQuat::from_xyzw(g(r, "x"), g(r, "y"), g(r, "z"), g(r, "w"));
+        pose *= DAffine3::from_rotation_translation(rot, DVec3::new(g(p, "x"), g(p, "y"), g(p, "z")));
+        frame = t["child_frame_id"].as_str().unwrap().to_string();
+    }
+    pose
+}
+
+fn seven(v: &Value) -> [f64; 7] {
+    std::array::from_fn(|j| v[j].as_f64().unwrap())
+}
+
+#[test]
+fn foxgloves_client_sees_the_arm_at_the_forward_kinematics_of_the_telemetrys_joints() {
+    let _one = crate::fri_e2e::one_robot_at_a_time();
+    let dir = client_dir();
+    let models = TempDir::new("view-models");
+    let d = Daemon::start("view", &fri_config_rt(Link::Board), &["--model", &model(&models)]);
+    let tolerant = "min_quality = \"unacceptable\"\nstart_quality = \"bad\"\nmisses_to_mon = 1000\n";
+    let mut sim = Sim::start_with(&d, Link::Board, 120.0, tolerant, "[world]\nkind = \"pour\"\n");
+    let (view, port) = start_view(&d);
+    d.ok(&["state", "0.85,0.62"]);
+    until_commanding(&d, "start", Duration::from_secs(20), || "the robot never granted command mode".into());
+    wait_state(&d, ControllerState::Running, Duration::from_secs(10));
+
+    let url = format!("ws://127.0.0.1:{port}");
+    // Its output to a file: a pipe nobody reads until it exits would fill.
+    let out_path = d.dir.join("client.out");
+    let mut node = Command::new("node");
+    node.current_dir(&dir).args(["client.mjs", &url, "40", "60", "/tf", "/reblend/joints", "/scene"]);
+    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::piped());
+    let o = crate::util::output_within_child(node.spawn().expect("node (Node.js) on PATH"), Duration::from_secs(60));
+    let out = std::fs::read_to_string(&out_path).unwrap();
+    assert!(o.status.success(), "the client failed: {}\n{}", out, String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+
+    // The advertised channels and their schema names.
+    let adv = lines.iter().find(|l| l["event"] == "advertise").expect("no advertise");
+    let schema_of = |topic: &str| {
+        adv["channels"].as_array().unwrap().iter().find(|c| c["topic"] == topic).map(|c| c["schemaName"].clone())
+    };
+    for (topic, name) in reblend_client::foxglove::TOPICS {
+        assert_eq!(schema_of(topic), Some(Value::from(name)), "{adv}");
+    }
+    assert_eq!(schema_of("/tf"), Some("foxglove.FrameTransforms".into()));
+    assert_eq!(schema_of("/scene"), Some("foxglove.SceneUpdate".into()));
+    assert_eq!(schema_of("/reblend/log"), Some("foxglove.Log".into()));
+
+    // Every /tf decoded, paired with the joints of the same telemetry (one stamp).
+    let msgs = |topic: &str| -> Vec<&Value> {
+        lines.iter().filter(|l| l["event"] == "message" && l["topic"] == topic).map(|l| &l["msg"]).collect()
+    };
+    let joints = msgs("/reblend/joints");
+    let (mut pairs, mut worst, mut first, mut moved) = (0, 0.0f64, None, 0.0f64);
+    for tf in msgs("/tf") {
+        let stamp = &tf["transforms"][0]["timestamp"];
+        let Some(j) = joints.iter().find(|j| &j["timestamp"] == stamp) else { continue };
+        for (prefix, field) in [("", "measured"), ("cmd/", "setpoint")] {
+            let q = seven(&j[field]);
+            let flange = chain(tf, prefix, &format!("{prefix}lwr_flange"));
+            worst = worst.max((flange.translation - kinematics::forward(&q).translation).length());
+        }
+        let q = seven(&j["measured"]);
+        let q0 = *first.get_or_insert(q);
+        moved = moved.max((0..7).map(|k| (q[k] - q0[k]).abs()).fold(0.0, f64::max));
+        pairs += 1;
+    }
+    println!(
+        "view: {pairs} /tf messages paired with their telemetry's joints; flange within {worst:.2e} m; arm moved {moved:.4} rad"
+    );
+    assert!(pairs >= 50, "{pairs} pairs");
+    assert!(worst < 1e-6, "the flange is {worst} m from the forward kinematics");
+    assert!(moved > 1e-3, "the arm must move while the client watches ({moved} rad)");
+
+    // The scene: the table, cup A on the flange and cup B, from lwr-sim's pouring world.
+    let scene = msgs("/scene");
+    let ids: Vec<&str> =
+        scene.last().unwrap()["entities"].as_array().unwrap().iter().map(|e| e["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["table", "cup_a", "cup_b"]);
+
+    drop(view);
+    d.ok(&["shutdown"]);
+    std::thread::sleep(Duration::from_millis(500));
+    sim.stop(&d.dir);
+}
