@@ -320,8 +320,7 @@ pub struct Telemetry {
     pub env_applied: u64,
     /// Valid env updates superseded by a newer one in the same tick.
     pub env_superseded: u64,
-    /// Env updates lost before the daemon read them (a starved ingest thread's buffer
-    /// overflowed), from the gaps in each publisher's `seq`: sent = received + dropped.
+    /// Env updates lost unread (a starved ingest thread's buffer overflowed), from `seq` gaps.
     pub env_dropped: u64,
     /// Code of the last [`RejectReason`].
     pub last_reject: u32,
