@@ -283,7 +283,18 @@ def test_a_recording_opens_in_the_independent_mcap_reader_with_the_counts_the_da
         summary = make_reader(f).get_summary()
     counts = {c.topic: summary.statistics.channel_message_counts.get(i, 0) for i, c in summary.channels.items()}
     assert counts == reported
-    assert set(counts) == {"/reblend/session", "/reblend/model", "/reblend/command", "/reblend/env", "/reblend/tick"}
+    assert set(counts) == {
+        "/reblend/session", "/reblend/model", "/reblend/command", "/reblend/env", "/reblend/tick",
+        "/tf", "/reblend/weights", "/reblend/log",
+    }
+    # Foxglove's schemas, so its 3D and Log panels show the recording as the live view.
+    names = {summary.schemas[c.schema_id].name: c.topic for c in summary.channels.values()}
+    assert names["foxglove.FrameTransforms"] == "/tf" and names["foxglove.Log"] == "/reblend/log"
+    assert counts["/tf"] >= counts["/reblend/tick"] // 20 > 0
+    # Log times on the wall clock, in this century, never going back.
+    with open(path, "rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert times[0] > 946_684_800 * 10**9 and all(a <= b for a, b in zip(times, times[1:]))
     # Every update applied while recording (60 sent; one superseded by the next in the same
     # tick is not applied, hence not recorded).
     assert counts["/reblend/env"] == d.status().env_applied - applied_before > 0

@@ -11,6 +11,8 @@
 //! | `/reblend/command` | command applied | the tick it preceded, what it was (α_s, metric `Z`), accepted or not |
 //! | `/reblend/env` | environment update applied | the tick that applied it, the client's seq and stamp, `q` |
 //! | `/reblend/tick` | tick | the time step, the link's result, command mode, the drives on, measured joints, setpoint, state, phase, strongest weights and targets |
+//! | `/tf`, `/reblend/weights` | 20 ms of ticks ([`FOXGLOVE_HZ`]) | `foxglove.FrameTransforms` of both arms, the strongest weights: what `reblend view` shows |
+//! | `/reblend/log` | state change | a `foxglove.Log` line |
 //!
 //! `log_time` and `publish_time` are wall-clock nanoseconds since the Unix epoch: the
 //! `CLOCK_REALTIME` at the recording's start (the session's `start_unix_ns`) plus the run's
@@ -51,6 +53,7 @@ use std::path::Path;
 
 use serde_json::{Value, json};
 
+use reblend_client::foxglove as fx;
 use reblend_ipc::{self as ipc, ControllerState, EnvUpdate, MAX_DOF};
 use reblend_lwr::limits::JointLimits;
 use reblend_maths::blend::{BlendParams, WeightFilter};
@@ -68,6 +71,26 @@ pub const VERSION: u32 = 1;
 /// The topics, in the order the channels are created.
 pub const TOPICS: [&str; 5] =
     ["/reblend/session", "/reblend/model", "/reblend/command", "/reblend/env", "/reblend/tick"];
+
+/// The topics on Foxglove's schemas beside them, as `reblend view` serves them
+/// (`reblend_client::foxglove`): the arm's frames and the strongest weights at
+/// [`FOXGLOVE_HZ`], and a log line at each state change. Replay does not read them.
+pub const FOXGLOVE_TOPICS: [&str; 3] = ["/tf", "/reblend/weights", "/reblend/log"];
+
+/// The rate of the Foxglove topics' samples \[Hz\] (the view's telemetry rate).
+pub const FOXGLOVE_HZ: f64 = 50.0;
+
+/// Every channel, in the order they are created: [`TOPICS`], then [`FOXGLOVE_TOPICS`].
+const CHANNELS: usize = TOPICS.len() + FOXGLOVE_TOPICS.len();
+
+fn topic_name(k: usize) -> &'static str {
+    if k < TOPICS.len() { TOPICS[k] } else { FOXGLOVE_TOPICS[k - TOPICS.len()] }
+}
+
+/// The channel index of `topic`, if a recording has it.
+pub(crate) fn channel_of(topic: &str) -> Option<usize> {
+    (0..CHANNELS).find(|&k| topic_name(k) == topic)
+}
 
 const SESSION: usize = 0;
 const MODEL: usize = 1;
@@ -169,9 +192,9 @@ pub struct LoadedModel {
     pub json: Value,
 }
 
-/// Messages written per channel, in [`TOPICS`] order.
+/// Messages written per channel, in [`TOPICS`] then [`FOXGLOVE_TOPICS`] order.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct Counts(pub [u64; 5]);
+pub struct Counts(pub [u64; CHANNELS]);
 
 impl Counts {
     /// Ticks recorded.
@@ -182,7 +205,7 @@ impl Counts {
 
 impl std::fmt::Display for Counts {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let parts: Vec<String> = TOPICS.iter().zip(self.0).map(|(t, n)| format!("{t} {n}")).collect();
+        let parts: Vec<String> = (0..CHANNELS).map(|k| format!("{} {}", topic_name(k), self.0[k])).collect();
         write!(f, "{}", parts.join(", "))
     }
 }
@@ -193,8 +216,12 @@ pub struct Recorder<W: Write + Seek> {
     /// otherwise rewrite the open chunk's header on drop, claiming records the disk never got).
     w: Option<mcap::Writer<W>>,
     failed: Option<String>,
-    channels: [u16; 5],
+    channels: [u16; CHANNELS],
     counts: Counts,
+    /// Ticks between the Foxglove topics' samples.
+    foxglove_every: u64,
+    /// The controller as the Foxglove messages show it (the last tick's).
+    shown: Option<ipc::Telemetry>,
     sequence: u32,
     time_ns: u64,
     start_unix_ns: u64,
@@ -217,14 +244,20 @@ impl<W: Write + Seek> Recorder<W> {
     /// cannot be written fails here, saying why).
     pub fn with_start(w: W, info: SessionInfo, model: Option<LoadedModel>, start_unix_ns: u64) -> Result<Self, String> {
         let mut w = mcap::Writer::new(w).map_err(|e| mcap_error("MCAP", e))?;
-        let setup = |w: &mut mcap::Writer<W>| -> Result<[u16; 5], String> {
-            let mut channels = [0u16; 5];
-            for (k, topic) in TOPICS.iter().enumerate() {
-                let name = format!("reblend.{}", &topic["/reblend/".len()..]);
+        let setup = |w: &mut mcap::Writer<W>| -> Result<[u16; CHANNELS], String> {
+            let mut channels = [0u16; CHANNELS];
+            for (k, channel) in channels.iter_mut().enumerate() {
+                let topic = topic_name(k);
+                let (name, text) = if k < TOPICS.len() {
+                    (format!("reblend.{}", &topic["/reblend/".len()..]), schema(k))
+                } else {
+                    let name = fx::TOPICS.iter().find(|t| t.0 == topic).map_or("", |t| t.1);
+                    (name.to_string(), fx::schema(name).unwrap_or_default())
+                };
                 let schema = w
-                    .add_schema(&name, "jsonschema", schema(k).to_string().as_bytes())
+                    .add_schema(&name, "jsonschema", text.to_string().as_bytes())
                     .map_err(|e| mcap_error("MCAP schema", e))?;
-                channels[k] = w
+                *channel = w
                     .add_channel(schema, topic, "json", &BTreeMap::new())
                     .map_err(|e| mcap_error("MCAP channel", e))?;
             }
@@ -243,6 +276,8 @@ impl<W: Write + Seek> Recorder<W> {
             failed: None,
             channels,
             counts: Counts::default(),
+            foxglove_every: (info.rate_hz / FOXGLOVE_HZ).round().max(1.0) as u64,
+            shown: None,
             sequence: 0,
             time_ns: 0,
             start_unix_ns,
@@ -264,6 +299,22 @@ impl<W: Write + Seek> Recorder<W> {
         let data = v.to_string();
         self.mcap("MCAP write", |w| w.write_to_known_channel(&header, data.as_bytes()))?;
         self.counts.0[channel] += 1;
+        Ok(())
+    }
+
+    /// The Foxglove topics at tick `now.tick` (the controller was `before` a tick earlier).
+    fn put_foxglove(&mut self, before: &ipc::Telemetry, now: &ipc::Telemetry) -> Result<(), String> {
+        let stamp = self.start_unix_ns.saturating_add(self.time_ns);
+        let base = TOPICS.len();
+        if now.tick.is_multiple_of(self.foxglove_every) {
+            self.put(base, &fx::frame_transforms(now, stamp))?;
+            self.put(base + 1, &fx::weights(now, stamp))?;
+        }
+        if before.state != now.state {
+            for line in fx::transitions(Some(before), now, stamp) {
+                self.put(base + 2, &line)?;
+            }
+        }
         Ok(())
     }
 
@@ -304,6 +355,7 @@ impl<W: Write + Seek> Recorder<W> {
                 });
                 self.put(SESSION, &v)?;
                 self.put_model(tick, status.alpha_s)?;
+                self.shown = Some(*status);
                 self.began = true;
                 // The session and model in a chunk of their own, on the disk now: a file cut
                 // later still holds what a replay needs first.
@@ -318,6 +370,12 @@ impl<W: Write + Seek> Recorder<W> {
                 self.put(COMMAND, &v)?;
                 if what == RecordedCommand::Swap && ok {
                     self.put_model(tick, value)?;
+                }
+                if ok
+                    && matches!(what, RecordedCommand::Swap | RecordedCommand::SetAlphaS)
+                    && let Some(t) = &mut self.shown
+                {
+                    t.alpha_s = value;
                 }
             }
             RecordEvent::Env { tick, seq, stamp_ns, dim, ref q } => {
@@ -349,6 +407,14 @@ impl<W: Write + Seek> Recorder<W> {
                     "weights": {"index": top_index, "now": top_weight, "target": top_target}
                 });
                 self.put(TICK, &v)?;
+                if let Some(mut t) = self.shown {
+                    let before = t;
+                    (t.tick, t.dofs, t.measured, t.setpoint, t.state, t.phase) =
+                        (tick, d as u32, *measured, *setpoint, state, phase);
+                    (t.top_index, t.top_weight, t.top_target) = (*top_index, *top_weight, *top_target);
+                    self.put_foxglove(&before, &t)?;
+                    self.shown = Some(t);
+                }
             }
             RecordEvent::End { .. } => self.ended = true,
         }
@@ -468,6 +534,30 @@ mod tests {
     }
 
     /// Item 6: the log times are wall-clock (the start's CLOCK_REALTIME plus the run's time).
+    #[test]
+    fn the_foxglove_topics_are_written_beside_at_50_hz_on_foxgloves_schemas() {
+        let bytes = recording(1000);
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let names: Vec<&str> =
+            summary.channels.values().filter_map(|c| c.schema.as_ref().map(|s| s.name.as_str())).collect();
+        for name in ["foxglove.FrameTransforms", "foxglove.Log", "reblend.Weights"] {
+            assert!(names.contains(&name), "{names:?}");
+        }
+        let rec = read(&bytes).unwrap();
+        // The ticks at 1 kHz, their frames every 20th.
+        assert_eq!(rec.counts.ticks(), 1000);
+        assert_eq!(rec.counts.0[TOPICS.len()], 50);
+        assert_eq!(rec.counts.0[TOPICS.len() + 1], 50);
+        let tf =
+            mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).find(|m| m.channel.topic == "/tf").unwrap();
+        let v: Value = serde_json::from_slice(&tf.data).unwrap();
+        assert_eq!(v["transforms"].as_array().unwrap().len(), 2 * 9);
+        assert_eq!(v["transforms"][0]["timestamp"], fx::time(tf.log_time));
+        // Log times never go back, whichever topic.
+        let times: Vec<u64> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap().log_time).collect();
+        assert!(times.windows(2).all(|w| w[0] <= w[1]));
+    }
+
     #[test]
     fn log_times_are_wall_clock_nanoseconds() {
         let bytes = recording(50);

@@ -220,7 +220,7 @@ pub(crate) fn read_inner(bytes: &[u8]) -> Result<Recording, String> {
     for item in &scan.items {
         let m = match item {
             scan::Item::Channel(c) => {
-                topics.insert(c.id, TOPICS.iter().position(|t| *t == c.topic));
+                topics.insert(c.id, crate::channel_of(c.topic));
                 continue;
             }
             scan::Item::Schema(_) => continue,
@@ -232,6 +232,9 @@ pub(crate) fn read_inner(bytes: &[u8]) -> Result<Recording, String> {
         };
         let Some(topic) = found else { continue };
         counts.0[topic] += 1;
+        if topic >= TOPICS.len() {
+            continue; // a Foxglove topic: for viewers, not for replay
+        }
         let v: Value = serde_json::from_slice(m.data).map_err(|e| format!("{} message {k}: {e}", TOPICS[topic]))?;
         let at = |what: &str| format!("{} message {k}: {what}", TOPICS[topic]);
         if topic != SESSION && session.is_none() {
