@@ -211,8 +211,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
 
 pub(crate) fn read_inner(bytes: &[u8]) -> Result<Recording, String> {
     let scan = scan::scan(bytes)?;
-    let mut session: Option<Value> = None;
-    let mut dofs = 0usize;
+    let (mut session, mut dofs): (Option<Value>, usize) = (None, 0);
     let (mut models, mut events, mut env) = (Vec::new(), Vec::new(), HashMap::new());
     let mut counts = Counts::default();
     let mut topics: HashMap<u16, Option<usize>> = HashMap::new();
