@@ -31,6 +31,7 @@ use reblend_cli::child::spawn_logged;
 mod daemon;
 mod matrix;
 mod report;
+mod view;
 
 use matrix::selects;
 pub use matrix::{Kind, ModelKind, Scenario, scenarios};

@@ -120,6 +120,7 @@ pub(super) fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Resu
         )?);
     }
 
+    let viewer = if s.viewer { Some(super::view::Viewer::start(&ctx.bin_dir, &instance, dir)?) } else { None };
     let stop = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicU64::new(0));
     let streamer = {
@@ -128,8 +129,15 @@ pub(super) fn daemon_run(ctx: &Ctx, s: &Scenario, dir: &Path, tag: &str) -> Resu
             .name("bench-client".into())
             .spawn(move || stream(t, model_kind, rate, stop, sent))?
     };
-    let result = measure(ctx, &d, dir, &live, &sent, sim.as_mut(), &mut daemon);
+    let mut result = measure(ctx, &d, dir, &live, &sent, sim.as_mut(), &mut daemon);
     stop.store(true, Ordering::Relaxed);
+    if let Some(v) = viewer {
+        let n = v.received.load(Ordering::Relaxed) as f64;
+        if let Ok(c) = &mut result {
+            c.insert("viewer_messages", n);
+        }
+        v.finish().context("the Foxglove viewer")?;
+    }
     let streamed = streamer.join().map_err(|_| anyhow!("the client thread panicked"))?;
     // End: the robot first (its histograms and summary), then the daemon.
     let mut sim_summary = BTreeMap::new();

@@ -51,6 +51,8 @@ pub struct Scenario {
     /// by reblendd (`realtime.cpu_dma_latency_us = 0`, the `-qos` scenarios) or by cyclictest,
     /// which holds it unless told `--laptop` (every floor but `floor-noqos`).
     pub qos: bool,
+    /// A Foxglove viewer follows it: `reblend-view` and a client subscribed to everything.
+    pub viewer: bool,
 }
 
 fn rate_name(rate: f64) -> String {
@@ -76,7 +78,7 @@ pub fn scenarios() -> Vec<Scenario> {
         // cyclictest holds the request by default; reblendd does not.
         let qos = kind == Kind::Floor;
         let model = if let Kind::Loop(m) = kind { m } else { ModelKind::Reach };
-        Scenario { name, kind, model, rate, load, fifo, spin_us, awake: false, one_cpu: false, qos }
+        Scenario { name, kind, model, rate, load, fifo, spin_us, awake: false, one_cpu: false, qos, viewer: false }
     };
     let awake = |mut s: Scenario| {
         s.name = s.name.replacen(&rate_name(s.rate), &format!("{}-awake", rate_name(s.rate)), 1);
@@ -131,6 +133,12 @@ pub fn scenarios() -> Vec<Scenario> {
     // The VM mitigation: no vCPU halts, so no wake-up pays for waking one.
     v.push(awake(s(Kind::Loop(ModelKind::Reach), 10.0, false, true, 0)));
     v.push(awake(s(Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, false, true, 0)));
+    // The view's cost: the default link at 1 kHz with a Foxglove viewer following it, to set
+    // beside `iceoryx2-board-1khz` (paired by `--rounds`).
+    let mut viewed = s(Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, false, true, 0);
+    viewed.name.push_str("-view");
+    viewed.viewer = true;
+    v.push(viewed);
     // Scale: 100,000 entries in 5-D, pruned, on the robot, the environment streamed at 1 kHz.
     let mut big = s(Kind::Robot(LinkKind::Iceoryx2Board), 1000.0, false, true, 0);
     big.name.push_str("-db100k");

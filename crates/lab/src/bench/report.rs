@@ -485,6 +485,15 @@ fn counters(md: &mut String, all: &[Outcome]) {
             o.counters.get("steal_s").map_or("–".into(), |v| format!("{v:.2}"))
         );
     }
+    for o in all.iter().filter(|o| o.error.is_none() && o.scenario.viewer) {
+        let n = o.counters.get("viewer_messages").copied().unwrap_or(f64::NAN);
+        let secs = o.counters.get("seconds").copied().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            md,
+            "\n{}: a Foxglove viewer (reblend-view and a client subscribed to every channel) received {n:.0} messages from the view's start to the end of the {secs:.0} s window.",
+            o.scenario.name
+        );
+    }
 }
 
 fn degradation(md: &mut String, all: &[Outcome]) {
@@ -763,6 +772,7 @@ mod tests {
                 awake: false,
                 one_cpu: false,
                 qos: false,
+                viewer: false,
             };
             Outcome {
                 scenario,
