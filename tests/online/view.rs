@@ -31,7 +31,8 @@ fn client_dir() -> std::path::PathBuf {
 fn start_view(d: &Daemon) -> (ChildGuard, u16) {
     let log = d.dir.join("view.log");
     let child = Command::new(reblend_tests::bin("reblend-view"))
-        .args(["--instance", &d.instance, "--port", "0", "--seconds", "120"])
+        .args(["--instance", &d.instance, "--port", "0", "--seconds", "120", "--config"])
+        .arg(d.dir.join("reblendd.toml"))
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -137,6 +138,11 @@ fn foxgloves_client_sees_the_arm_at_the_forward_kinematics_of_the_telemetrys_joi
     assert!(pairs >= 50, "{pairs} pairs");
     assert!(worst < 1e-6, "the flange is {worst} m from the forward kinematics");
     assert!(moved > 1e-3, "the arm must move while the client watches ({moved} rad)");
+
+    // The plots' limits are the daemon's own (its configuration).
+    let limits = reblend_config::daemon::Config::load(&d.dir.join("reblendd.toml")).unwrap().limits;
+    assert_eq!(seven(&joints[0]["acceleration_limit"]), limits.acc_max[..7]);
+    assert_eq!(seven(&joints[0]["velocity_limit"]), limits.vel_max[..7]);
 
     // The scene: the table, cup A on the flange and cup B, from lwr-sim's pouring world.
     let scene = msgs("/scene");

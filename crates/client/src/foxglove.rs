@@ -94,16 +94,17 @@ pub fn frame_transforms(t: &Telemetry, stamp_ns: u64) -> Value {
 }
 
 /// `/reblend/joints`: per joint, measured against commanded, and the command's velocity
-/// and acceleration beside the LWR 4+'s velocity limits.
-pub fn joints(t: &Telemetry, stamp_ns: u64) -> Value {
+/// and acceleration beside the daemon's `limits`.
+pub fn joints(t: &Telemetry, stamp_ns: u64, limits: &reblend_lwr::limits::JointLimits) -> Value {
     let n = (t.dofs as usize).min(ipc::MAX_DOF);
     let names: Vec<String> = (0..n).map(urdf::joint).collect();
-    let vel_max: Vec<f64> = reblend_lwr::limits::LWR4_VELOCITY_DEG_S.iter().take(n).map(|v| v.to_radians()).collect();
     let err: Vec<f64> = (0..n).map(|j| t.setpoint[j] - t.measured[j]).collect();
     json!({
         "timestamp": time(stamp_ns), "tick": t.tick, "name": names,
         "measured": &t.measured[..n], "setpoint": &t.setpoint[..n], "tracking_error": err,
-        "velocity": &t.velocity[..n], "acceleration": &t.acceleration[..n], "velocity_limit": vel_max,
+        "velocity": &t.velocity[..n], "acceleration": &t.acceleration[..n],
+        "position_min": &limits.pos_min[..n], "position_max": &limits.pos_max[..n],
+        "velocity_limit": &limits.vel_max[..n], "acceleration_limit": &limits.acc_max[..n],
     })
 }
 
@@ -286,7 +287,7 @@ pub fn schema(name: &str) -> Option<Value> {
             name,
             json!({ "timestamp": t, "tick": int, "name": { "type": "array", "items": text },
             "measured": nums, "setpoint": nums, "tracking_error": nums, "velocity": nums, "acceleration": nums,
-            "velocity_limit": nums }),
+            "position_min": nums, "position_max": nums, "velocity_limit": nums, "acceleration_limit": nums }),
         ),
         "reblend.Weights" => object(
             name,

@@ -23,6 +23,7 @@ use serde_json::Value;
 use reblend_client::foxglove as fx;
 use reblend_client::{Daemon, TelemetryStream};
 use reblend_ipc::{self as ipc, Open, ServiceNames, Telemetry, WorldView};
+use reblend_lwr::limits::JointLimits;
 
 /// The URDF's asset URI.
 const URDF_URI: &str = "package://reblend/lwr4plus.urdf";
@@ -55,6 +56,10 @@ struct Args {
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
     seconds: Option<f64>,
+    /// reblendd's configuration, for the joint limits the plots show (default: its built-in
+    /// defaults, those of a reblendd started without --config).
+    #[arg(long, value_name = "PATH")]
+    config: Option<PathBuf>,
     /// Write the LWR 4+'s URDF to this file ("-": standard output) and exit.
     #[arg(long, value_name = "PATH")]
     urdf: Option<PathBuf>,
@@ -130,10 +135,10 @@ impl Follow {
 }
 
 /// Publishes one telemetry sample on every telemetry topic, with one wall-clock stamp.
-fn publish_telemetry(ch: &Channels, f: &Follow, t: &Telemetry) {
+fn publish_telemetry(ch: &Channels, f: &Follow, t: &Telemetry, limits: &JointLimits) {
     let now = wall_ns();
     ch.log("/tf", &fx::frame_transforms(t, now), now);
-    ch.log("/reblend/joints", &fx::joints(t, now), now);
+    ch.log("/reblend/joints", &fx::joints(t, now, limits), now);
     ch.log("/reblend/weights", &fx::weights(t, now), now);
     ch.log("/reblend/loop", &fx::loop_stats(t, now, f.dropped), now);
     ch.log("/reblend/env_state", &fx::env_state(t, now), now);
@@ -179,6 +184,11 @@ fn main() -> Result<()> {
         return Ok(());
     }
     check(&a)?;
+    let config = match &a.config {
+        Some(p) => reblend_config::daemon::Config::load(p),
+        None => reblend_config::daemon::Config::defaults(),
+    };
+    let limits = config?.limits;
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
@@ -201,12 +211,12 @@ fn main() -> Result<()> {
         server.port(),
         fx::TOPICS.map(|t| t.0).join(", ")
     );
-    run(&a, &stop, &channels, &server);
+    run(&a, &stop, &channels, &server, &limits);
     server.stop().wait_blocking();
     Ok(())
 }
 
-fn run(a: &Args, stop: &AtomicBool, ch: &Channels, server: &foxglove::WebSocketServerHandle) {
+fn run(a: &Args, stop: &AtomicBool, ch: &Channels, server: &foxglove::WebSocketServerHandle, limits: &JointLimits) {
     let end = a.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let (mut follow, mut world): (Option<Follow>, Option<WorldSub>) = (None, None);
     let (mut last_try, mut last_status) = (Instant::now() - Duration::from_secs(1), Instant::now());
@@ -233,7 +243,7 @@ fn run(a: &Args, stop: &AtomicBool, ch: &Channels, server: &foxglove::WebSocketS
                 match f.stream.try_next() {
                     Ok(Some(t)) if t.schema == ipc::SCHEMA => {
                         f.count(&t);
-                        publish_telemetry(ch, f, &t);
+                        publish_telemetry(ch, f, &t, limits);
                         f.last = Some(t);
                     }
                     Ok(Some(_)) => {}
