@@ -285,7 +285,7 @@ def test_a_recording_opens_in_the_independent_mcap_reader_with_the_counts_the_da
     assert counts == reported
     assert set(counts) == {
         "/reblend/session", "/reblend/model", "/reblend/command", "/reblend/env", "/reblend/tick",
-        "/tf", "/reblend/weights", "/reblend/log",
+        "/tf", "/reblend/weights", "/reblend/joints", "/reblend/log",
     }
     # Foxglove's schemas, so its 3D and Log panels show the recording as the live view.
     names = {summary.schemas[c.schema_id].name: c.topic for c in summary.channels.values()}

@@ -11,7 +11,7 @@
 //! | `/reblend/command` | command applied | the tick it preceded, what it was (α_s, metric `Z`), accepted or not |
 //! | `/reblend/env` | environment update applied | the tick that applied it, the client's seq and stamp, `q` |
 //! | `/reblend/tick` | tick | the time step, the link's result, command mode, the drives on, measured joints, setpoint, state, phase, strongest weights and targets |
-//! | `/tf`, `/reblend/weights` | 20 ms of ticks ([`FOXGLOVE_HZ`]) | `foxglove.FrameTransforms` of both arms, the strongest weights: what `reblend view` shows |
+//! | `/tf`, `/reblend/weights`, `/reblend/joints` | 20 ms of ticks ([`FOXGLOVE_HZ`]) | `foxglove.FrameTransforms` of both arms, the strongest weights, the joints against the limits: what `reblend view` shows |
 //! | `/reblend/log` | state change | a `foxglove.Log` line |
 //!
 //! `log_time` and `publish_time` are wall-clock nanoseconds since the Unix epoch: the
@@ -73,9 +73,10 @@ pub const TOPICS: [&str; 5] =
     ["/reblend/session", "/reblend/model", "/reblend/command", "/reblend/env", "/reblend/tick"];
 
 /// The topics on Foxglove's schemas beside them, as `reblend view` serves them
-/// (`reblend_client::foxglove`): the arm's frames and the strongest weights at
-/// [`FOXGLOVE_HZ`], and a log line at each state change. Replay does not read them.
-pub const FOXGLOVE_TOPICS: [&str; 3] = ["/tf", "/reblend/weights", "/reblend/log"];
+/// (`reblend_client::foxglove`): the arm's frames, the strongest weights and the joints
+/// against the session's limits at [`FOXGLOVE_HZ`], and a log line at each state change.
+/// Replay does not read them.
+pub const FOXGLOVE_TOPICS: [&str; 4] = ["/tf", "/reblend/weights", "/reblend/joints", "/reblend/log"];
 
 /// The rate of the Foxglove topics' samples \[Hz\] (the view's telemetry rate).
 pub const FOXGLOVE_HZ: f64 = 50.0;
@@ -309,10 +310,11 @@ impl<W: Write + Seek> Recorder<W> {
         if now.tick.is_multiple_of(self.foxglove_every) {
             self.put(base, &fx::frame_transforms(now, stamp))?;
             self.put(base + 1, &fx::weights(now, stamp))?;
+            self.put(base + 2, &fx::joints(now, stamp, &self.info.limits))?;
         }
         if before.state != now.state {
             for line in fx::transitions(Some(before), now, stamp) {
-                self.put(base + 2, &line)?;
+                self.put(base + 3, &line)?;
             }
         }
         Ok(())
@@ -411,6 +413,11 @@ impl<W: Write + Seek> Recorder<W> {
                     let before = t;
                     (t.tick, t.dofs, t.measured, t.setpoint, t.state, t.phase) =
                         (tick, d as u32, *measured, *setpoint, state, phase);
+                    // The command's velocity and its change, as the controller reports them.
+                    for j in 0..d {
+                        t.velocity[j] = if dt > 0.0 { (setpoint[j] - before.setpoint[j]) / dt } else { 0.0 };
+                        t.acceleration[j] = if dt > 0.0 { (t.velocity[j] - before.velocity[j]) / dt } else { 0.0 };
+                    }
                     (t.top_index, t.top_weight, t.top_target) = (*top_index, *top_weight, *top_target);
                     self.put_foxglove(&before, &t)?;
                     self.shown = Some(t);
@@ -548,6 +555,7 @@ mod tests {
         assert_eq!(rec.counts.ticks(), 1000);
         assert_eq!(rec.counts.0[TOPICS.len()], 50);
         assert_eq!(rec.counts.0[TOPICS.len() + 1], 50);
+        assert_eq!(rec.counts.0[TOPICS.len() + 2], 50);
         let tf =
             mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).find(|m| m.channel.topic == "/tf").unwrap();
         let v: Value = serde_json::from_slice(&tf.data).unwrap();

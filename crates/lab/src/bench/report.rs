@@ -290,9 +290,17 @@ pub fn write(out: &Path, all: &[Outcome], window: Window, root: bool, quick: boo
 /// timer-paced loop with cyclictest under the same load and policy (its wake-up). An idle
 /// loop that holds no PM QoS request is compared with cyclictest holding none
 /// (`floor-noqos`) as well as with cyclictest as it runs by default (`floor`, which holds it).
+/// A scenario with a viewer (`-view`) is compared with its twin without one, in wake-up and
+/// round trip: the view's cost.
 pub fn pairs(chosen: &[&str], kind_of: impl Fn(&str) -> Option<Kind>) -> Vec<(String, String, Metric)> {
     let mut v = Vec::new();
     for &name in chosen {
+        if let Some(twin) = name.strip_suffix("-view") {
+            if chosen.contains(&twin) {
+                v.extend([Metric::Wake, Metric::RoundTrip].map(|m| (name.to_string(), twin.to_string(), m)));
+            }
+            continue;
+        }
         let references = match kind_of(name) {
             Some(Kind::Robot(link)) if link != LinkKind::FriUdp => {
                 vec![format!("{}{}", LinkKind::FriUdp.name(), &name[link.name().len()..])]
