@@ -274,7 +274,7 @@ def test_a_recording_opens_in_the_independent_mcap_reader_with_the_counts_the_da
     wait_until("Done", lambda: d.status().state == "done", within=60.0)
     reply = d.record_stop()
     assert "0 events lost" in reply
-    # "recorded to FILE: /reblend/session 1, /reblend/model 1, ...; 0 events lost"
+    # "recorded to FILE: /reblend/session 1, /reblend/model 1, ..., Foxglove 1439; 0 events lost"
     reported = {}
     for part in reply.split(": ", 1)[1].split(";")[0].split(", "):
         topic, count = part.rsplit(" ", 1)
@@ -282,7 +282,9 @@ def test_a_recording_opens_in_the_independent_mcap_reader_with_the_counts_the_da
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     counts = {c.topic: summary.statistics.channel_message_counts.get(i, 0) for i, c in summary.channels.items()}
-    assert counts == reported
+    foxglove = ["/tf", "/reblend/weights", "/reblend/joints", "/reblend/log"]
+    assert {t: n for t, n in counts.items() if t not in foxglove} == {t: n for t, n in reported.items() if t != "Foxglove"}
+    assert reported["Foxglove"] == sum(counts[t] for t in foxglove)
     assert set(counts) == {
         "/reblend/session", "/reblend/model", "/reblend/command", "/reblend/env", "/reblend/tick",
         "/tf", "/reblend/weights", "/reblend/joints", "/reblend/log",

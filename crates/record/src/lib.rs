@@ -206,8 +206,10 @@ impl Counts {
 
 impl std::fmt::Display for Counts {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let parts: Vec<String> = (0..CHANNELS).map(|k| format!("{} {}", topic_name(k), self.0[k])).collect();
-        write!(f, "{}", parts.join(", "))
+        // Foxglove's topics as one sum: the daemon's reply text has 256 bytes.
+        let parts: Vec<String> = TOPICS.iter().zip(self.0).map(|(t, n)| format!("{t} {n}")).collect();
+        let foxglove: u64 = self.0[TOPICS.len()..].iter().sum();
+        write!(f, "{}, Foxglove {foxglove}", parts.join(", "))
     }
 }
 
@@ -414,9 +416,10 @@ impl<W: Write + Seek> Recorder<W> {
                     (t.tick, t.dofs, t.measured, t.setpoint, t.state, t.phase) =
                         (tick, d as u32, *measured, *setpoint, state, phase);
                     // The command's velocity and its change, as the controller reports them.
-                    for j in 0..d {
-                        t.velocity[j] = if dt > 0.0 { (setpoint[j] - before.setpoint[j]) / dt } else { 0.0 };
-                        t.acceleration[j] = if dt > 0.0 { (t.velocity[j] - before.velocity[j]) / dt } else { 0.0 };
+                    let per_s = |x: f64| if dt > 0.0 { x / dt } else { 0.0 };
+                    for (j, (v, a)) in t.velocity.iter_mut().zip(&mut t.acceleration).enumerate().take(d) {
+                        *v = per_s(setpoint[j] - before.setpoint[j]);
+                        *a = per_s(*v - before.velocity[j]);
                     }
                     (t.top_index, t.top_weight, t.top_target) = (*top_index, *top_weight, *top_target);
                     self.put_foxglove(&before, &t)?;
