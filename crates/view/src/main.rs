@@ -1,5 +1,5 @@
 //! `reblend view` (the `reblend-view` binary): a Foxglove WebSocket server, fed by reblendd's
-//! telemetry and lwr-sim's world, for Foxglove's (or Lichtblick's) 3D, Plot and Log panels.
+//! telemetry and lwr-sim's world, for Foxglove's 3D, Plot and Log panels.
 //! It is a client like any other: it only reads the telemetry and world services, which
 //! overwrite what a slow reader has not taken (iceoryx2's safe overflow), so nothing it does
 //! can slow the daemon; what it missed it counts (`view_dropped` on `/reblend/loop`, and
@@ -36,7 +36,7 @@ const URDF_URI: &str = "package://reblend/lwr4plus.urdf";
     long_about = "Serve a live Foxglove view of a reblendd instance over Foxglove's WebSocket protocol: the \
 arm's frames from the measured and the commanded joints (/tf), the scene of lwr-sim's world (/scene), the \
 joints against the limits, the strongest weights, the loop's latencies, the environment state, and the \
-daemon's state changes and faults as a log. Open it in Foxglove or Lichtblick with \"Open connection\" → \
+daemon's state changes and faults as a log. Open it in Foxglove with \"Open connection\" → \
 ws://127.0.0.1:8765, and the layout docs/foxglove/reblend-layout.json. It waits for the daemon (and for a \
 world) to appear, and reconnects when it restarts."
 )]
@@ -204,6 +204,12 @@ fn main() -> Result<()> {
         .start_blocking()
         .with_context(|| format!("listening on {}:{}", a.host, a.port))?;
     let channels = Channels::new()?;
+    if !a.host.starts_with("127.") && a.host != "localhost" && a.host != "::1" {
+        eprintln!(
+            "reblend view: warning: listening on {} — the view has no authentication: whoever reaches it sees the robot",
+            a.host
+        );
+    }
     eprintln!(
         "reblend view: instance '{}' on ws://{}:{} (topics: {})",
         a.instance,
@@ -220,7 +226,7 @@ fn run(a: &Args, stop: &AtomicBool, ch: &Channels, server: &foxglove::WebSocketS
     let end = a.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let (mut follow, mut world): (Option<Follow>, Option<WorldSub>) = (None, None);
     let (mut last_try, mut last_status) = (Instant::now() - Duration::from_secs(1), Instant::now());
-    let mut said_waiting = false;
+    let (mut said_waiting, mut world_tries) = (false, 0u64);
     while !stop.load(Ordering::SeqCst) && end.is_none_or(|e| Instant::now() < e) {
         if last_try.elapsed() >= Duration::from_millis(500) {
             last_try = Instant::now();
@@ -233,9 +239,11 @@ fn run(a: &Args, stop: &AtomicBool, ch: &Channels, server: &foxglove::WebSocketS
                 }
                 said_waiting = follow.is_none();
             }
-            if world.is_none() {
+            // A robot without lwr-sim has no world: look again every 2 s, not every pass.
+            if world.is_none() && world_tries.is_multiple_of(4) {
                 world = open_world(&a.instance);
             }
+            world_tries += 1;
         }
         let mut lost = false;
         if let Some(f) = &mut follow {
