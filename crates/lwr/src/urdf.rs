@@ -1,7 +1,7 @@
 //! A URDF of the LWR 4+ with simple geometry, generated from the DH table
 //! ([`crate::kinematics`]) so that a viewer's arm and the controller's forward kinematics
 //! are one model: joint `lwr_joint_{i+1}` carries `lwr_link_{i+1}` on `lwr_link_i` with the
-//! origin `Rx(α_i) · Tz(d_i)` and the axis z, so its frame is [`kinematics::frames`]'s
+//! origin `Rx(α_i) · Tz(d_i)` and the axis z, so its frame is [`crate::kinematics::frames`]'s
 //! frame `i`. Each link is drawn as a sphere at its joint and a cylinder to the next one.
 //! The shipped copy is `docs/foxglove/lwr4plus.urdf` (`reblend view --urdf` writes it;
 //! a test checks that the two agree).
