@@ -453,7 +453,8 @@ impl BlendedPolicy {
     /// of `out`, within [`DONE_POSITION_TOL`], [`DONE_VELOCITY_TOL`] and [`DONE_WEIGHT_TOL`]
     /// (reblendd's Done, and the in-process pours'). Allocation-free.
     pub fn is_settled(&self, out: &BlendOutput) -> bool {
-        settled(self.is_finished(), self.settle_error(out))
+        // Before the nominal end the answer is no: the settle error is not needed.
+        self.is_finished() && settled(true, self.settle_error(out))
     }
 
     /// Blend parameters in force.

@@ -643,9 +643,10 @@ impl PrunedPolicy {
         (pos, vel, weights)
     }
 
-    /// Whether the movement is over, by the dense blend's rule.
+    /// Whether the movement is over, by the dense blend's rule (the settle error is only
+    /// computed past the nominal end: before it the answer is no).
     pub fn is_settled(&self, out: &BlendOutput) -> bool {
-        crate::blend::settled(self.is_finished(), self.settle_error(out))
+        self.is_finished() && crate::blend::settled(true, self.settle_error(out))
     }
 }
 
