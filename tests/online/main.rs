@@ -17,6 +17,7 @@ mod record;
 mod record_hardening;
 mod reproduce;
 mod robots;
+mod ros2;
 mod service;
 mod service_hardening;
 mod stats_files;

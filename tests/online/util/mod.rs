@@ -123,6 +123,8 @@ pub struct Daemon {
     pub instance: String,
     pub dir: TempDir,
     env: Vec<(String, String)>,
+    /// A command the daemon runs under (`ip netns exec NS`), empty for none.
+    wrap: Vec<String>,
 }
 
 impl Daemon {
@@ -137,8 +139,25 @@ impl Daemon {
         let dir = TempDir::new(tag);
         let instance = unique_instance(tag);
         dir.write("reblendd.toml", config);
-        let mut d =
-            Self { child: None, instance, dir, env: env.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect() };
+        let mut d = Self {
+            child: None,
+            instance,
+            dir,
+            env: env.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
+            wrap: Vec::new(),
+        };
+        d.spawn(extra);
+        d
+    }
+
+    /// As [`Daemon::start`], the daemon run under `wrap` (e.g. `ip netns exec NS`, which
+    /// execs it: the child is the daemon itself).
+    pub fn start_wrapped(tag: &str, config: &str, extra: &[&str], wrap: &[&str]) -> Self {
+        let dir = TempDir::new(tag);
+        let instance = unique_instance(tag);
+        dir.write("reblendd.toml", config);
+        let wrap = wrap.iter().map(|s| s.to_string()).collect();
+        let mut d = Self { child: None, instance, dir, env: Vec::new(), wrap };
         d.spawn(extra);
         d
     }
@@ -160,7 +179,14 @@ impl Daemon {
         let cfg = dir.join("reblendd.toml");
         let log =
             std::fs::OpenOptions::new().create(true).append(true).open(dir.join("reblendd.log")).expect("log file");
-        let mut cmd = Command::new(reblend_tests::bin("reblendd"));
+        let mut cmd = match self.wrap.split_first() {
+            Some((first, rest)) => {
+                let mut c = Command::new(first);
+                c.args(rest).arg(reblend_tests::bin("reblendd"));
+                c
+            }
+            None => Command::new(reblend_tests::bin("reblendd")),
+        };
         cmd.arg("--config").arg(&cfg).args(["--instance", instance.as_str()]);
         if !extra.contains(&"--stats-dir") {
             cmd.arg("--stats-dir").arg(dir.join("stats"));

@@ -1,0 +1,204 @@
+"""A foreign ROS 2 peer for reblend-ros2's tests: Eclipse Cyclone DDS (the DDS of
+rmw_cyclonedds_cpp) through its Python binding, with the ROS 2 message types defined by
+their DDS names, as a ROS 2 node on another host would see them. No ROS install.
+
+Driven over stdin, one JSON command a line; each answer is one JSON line on stdout:
+  {"cmd": "wait_joints", "timeout": S}      until a joint state arrives
+  {"cmd": "count", "seconds": S}            joint states received in the next S seconds
+  {"cmd": "env", "states": [[..], ..], "hz": R}   publishes each on ~/env at R per second
+  {"cmd": "rejections", "min": N, "timeout": S}   ~/env_rejected texts seen (waits for N)
+  {"cmd": "env_state", "timeout": S}        the last ~/env_state seen
+  {"cmd": "stop", "timeout": S}             calls ~/stop (std_srvs/Trigger, Cyclone's mapping)
+  {"cmd": "quit"}
+"""
+
+import json
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+from cyclonedds.core import Policy, Qos
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.idl import IdlStruct
+from cyclonedds.idl.types import float64, int32, int64, sequence, uint8, uint32, uint64
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+
+
+@dataclass
+class Time(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
+    sec: int32
+    nanosec: uint32
+
+
+@dataclass
+class Header(IdlStruct, typename="std_msgs::msg::dds_::Header_"):
+    stamp: Time
+    frame_id: str
+
+
+@dataclass
+class JointState(IdlStruct, typename="sensor_msgs::msg::dds_::JointState_"):
+    header: Header
+    name: sequence[str]
+    position: sequence[float64]
+    velocity: sequence[float64]
+    effort: sequence[float64]
+
+
+@dataclass
+class MultiArrayDimension(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayDimension_"):
+    label: str
+    size: uint32
+    stride: uint32
+
+
+@dataclass
+class MultiArrayLayout(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayLayout_"):
+    dim: sequence[MultiArrayDimension]
+    data_offset: uint32
+
+
+@dataclass
+class Float64MultiArray(IdlStruct, typename="std_msgs::msg::dds_::Float64MultiArray_"):
+    layout: MultiArrayLayout
+    data: sequence[float64]
+
+
+@dataclass
+class String(IdlStruct, typename="std_msgs::msg::dds_::String_"):
+    data: str
+
+
+# rmw_cyclonedds's service mapping: the request header (client GUID, sequence) first.
+@dataclass
+class TriggerRequest(IdlStruct, typename="std_srvs::srv::dds_::Trigger_Request_"):
+    client_guid: uint64
+    sequence: int64
+    structure_needs_at_least_one_member: uint8
+
+
+@dataclass
+class TriggerResponse(IdlStruct, typename="std_srvs::srv::dds_::Trigger_Response_"):
+    client_guid: uint64
+    sequence: int64
+    success: bool
+    message: str
+
+
+RELIABLE = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durability.Volatile, Policy.History.KeepLast(10))
+SENSOR = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(5))
+
+
+class Peer:
+    def __init__(self, domain, node):
+        self.dp = DomainParticipant(domain)
+        self.lock = threading.Lock()
+        self.joint_times = []
+        self.last_joint = None
+        self.rejections = []
+        self.env_state = None
+        self.replies = []
+        self.readers = []
+        self.listen(f"rt/joint_states", JointState, SENSOR, self.on_joint)
+        self.listen(f"rt/{node}/env_rejected", String, RELIABLE, lambda s: self.rejections.append(s.data))
+        self.listen(f"rt/{node}/env_state", Float64MultiArray, RELIABLE, self.on_env_state)
+        self.listen(f"rr/{node}/stopReply", TriggerResponse, RELIABLE, self.replies.append)
+        self.env = DataWriter(self.dp, Topic(self.dp, f"rt/{node}/env", Float64MultiArray), qos=RELIABLE)
+        self.stop_rq = DataWriter(self.dp, Topic(self.dp, f"rq/{node}/stopRequest", TriggerRequest), qos=RELIABLE)
+        self.guid = int.from_bytes(os.urandom(8), "little")
+        self.seq = 0
+
+    def listen(self, name, ty, qos, on_sample):
+        reader = DataReader(self.dp, Topic(self.dp, name, ty), qos=qos)
+        self.readers.append(reader)
+
+        def loop():
+            while True:
+                for s in reader.take_iter(timeout=duration(milliseconds=200)):
+                    with self.lock:
+                        on_sample(s)
+
+        threading.Thread(target=loop, daemon=True).start()
+
+    def on_joint(self, s):
+        self.joint_times.append(time.monotonic())
+        self.last_joint = s
+
+    def on_env_state(self, s):
+        self.env_state = list(s.data)
+
+    def wait(self, timeout, done):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if done():
+                    return True
+            time.sleep(0.01)
+        return False
+
+    def handle(self, c):
+        cmd = c["cmd"]
+        if cmd == "wait_joints":
+            t0 = time.monotonic()
+            n0 = len(self.joint_times)
+            ok = self.wait(c["timeout"], lambda: len(self.joint_times) > n0)
+            return {"ok": ok, "after_s": time.monotonic() - t0}
+        if cmd == "count":
+            t0 = time.monotonic()
+            time.sleep(c["seconds"])
+            t1 = time.monotonic()
+            with self.lock:
+                n = sum(1 for t in self.joint_times if t0 <= t < t1)
+                j = self.last_joint
+            names = list(j.name) if j else []
+            positions = list(j.position) if j else []
+            return {"received": n, "seconds": t1 - t0, "names": names, "positions": positions}
+        if cmd == "env":
+            period = 1.0 / c["hz"]
+            next_t = time.monotonic()
+            for q in c["states"]:
+                dim = MultiArrayDimension(label="q", size=len(q), stride=len(q))
+                self.env.write(Float64MultiArray(layout=MultiArrayLayout(dim=[dim], data_offset=0), data=q))
+                next_t += period
+                time.sleep(max(0.0, next_t - time.monotonic()))
+            return {"sent": len(c["states"])}
+        if cmd == "rejections":
+            self.wait(c["timeout"], lambda: len(self.rejections) >= c["min"])
+            with self.lock:
+                return {"rejections": list(self.rejections)}
+        if cmd == "env_state":
+            self.wait(c["timeout"], lambda: self.env_state is not None)
+            with self.lock:
+                return {"env_state": self.env_state}
+        if cmd == "stop":
+            self.seq += 1
+            n0 = len(self.replies)
+            self.stop_rq.write(TriggerRequest(client_guid=self.guid, sequence=self.seq, structure_needs_at_least_one_member=0))
+            self.wait(c["timeout"], lambda: len(self.replies) > n0)
+            with self.lock:
+                mine = [r for r in self.replies if r.client_guid == self.guid and r.sequence == self.seq]
+            if not mine:
+                return {"answered": False}
+            return {"answered": True, "success": mine[0].success, "message": mine[0].message}
+        raise ValueError(f"unknown command {cmd}")
+
+
+def main():
+    domain = int(sys.argv[1])
+    node = sys.argv[2]
+    peer = Peer(domain, node)
+    print(json.dumps({"ready": True}), flush=True)
+    for line in sys.stdin:
+        c = json.loads(line)
+        if c["cmd"] == "quit":
+            break
+        print(json.dumps(peer.handle(c)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
