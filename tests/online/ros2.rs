@@ -11,7 +11,7 @@ mod netns;
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
@@ -74,7 +74,7 @@ impl Peer {
             "<CycloneDDS><Domain><General><Interfaces><NetworkInterface name=\"{iface}\"/></Interfaces></General></Domain></CycloneDDS>"
         );
         let mut child = Command::new("ip")
-            .args(NetPair::exec(ns))
+            .args(&NetPair::exec(ns)[1..])
             .arg(python)
             .arg(script)
             .args([domain.to_string().as_str(), "reblend"])
@@ -119,7 +119,7 @@ impl Peer {
 /// A program of ours run inside `ns`, killed and reaped on drop.
 fn spawn_in(ns: &str, bin: &str, args: &[&str], log: PathBuf) -> ChildGuard {
     let child = Command::new("ip")
-        .args(NetPair::exec(ns))
+        .args(&NetPair::exec(ns)[1..])
         .arg(reblend_tests::bin(bin))
         .args(args)
         .stdin(Stdio::null())

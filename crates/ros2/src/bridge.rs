@@ -376,7 +376,7 @@ impl Bridge {
             _ => String::new(),
         };
         let data = format!(
-            "rejected by reblendd: {reason}{detail}; {new} more rejected ({} of {} updates this bridge sent)",
+            "rejected by reblendd: {reason}{detail} ({new} new; {} of the {} updates this bridge sent rejected so far)",
             a.rejected,
             self.env.sent()
         );
