@@ -7,6 +7,7 @@
 //! `target/ddsenv/bin/python`, which `.ci/run` makes). Without them the test says why and
 //! passes, except under CI (`CI=true`), where it fails.
 
+mod bench;
 mod netns;
 
 use std::io::{BufRead, BufReader, Write};
@@ -168,31 +169,60 @@ fn state(t: &Telemetry) -> Option<ControllerState> {
     ControllerState::from_code(t.state)
 }
 
+/// reblendd and lwr-sim in namespace `a` with the bridge, the peer in `b`. Dropped in
+/// field order: the peer, the bridge, the simulator, the daemon, then the namespaces.
+struct Rig {
+    peer: Peer,
+    bridge: Option<ChildGuard>,
+    _sim: ChildGuard,
+    d: Daemon,
+    _models: crate::util::TempDir,
+    domain: u16,
+    net: NetPair,
+}
+
+impl Rig {
+    fn start(python: &PathBuf, tag: &str) -> Self {
+        let net = NetPair::create();
+        let models = crate::util::TempDir::new("ros2-model");
+        let model = model_file(&models);
+        let d = Daemon::start_wrapped(tag, DAEMON, &["--model", model.to_str().unwrap()], &NetPair::exec(&net.a));
+        let sim_cfg = d.dir.write("lwr-sim.toml", SIM);
+        let sim_args = ["--config", sim_cfg.to_str().unwrap(), "--seconds", "3600", "--instance", &d.instance];
+        let sim = spawn_in(&net.a, "lwr-sim", &sim_args, d.dir.join("sim.log"));
+        wait_for(&d, "ticks from the robot", Duration::from_secs(20), |t| t.tick > 100);
+        let domain = (std::process::id() % 200) as u16 + 1;
+        let bridge = Some(bridge(&net.a, &d, domain, "bridge.log"));
+        let peer = Peer::start(python, &net.b, &net.if_b, domain, d.dir.join("peer.log"));
+        Rig { peer, bridge, _sim: sim, d, _models: models, domain, net }
+    }
+
+    /// Every process's log, for a failure message.
+    fn logs(&self) -> String {
+        let read = |f: &str| std::fs::read_to_string(self.d.dir.join(f)).unwrap_or_default();
+        format!(
+            "--- bridge:\n{}{}\n--- peer:\n{}\n--- sim:\n{}\n--- daemon:\n{}",
+            read("bridge.log"),
+            read("bridge2.log"),
+            read("peer.log"),
+            read("sim.log"),
+            self.d.log()
+        )
+    }
+}
+
 #[test]
 fn a_cyclone_dds_peer_on_another_host_gets_joint_states_sets_the_state_and_survives_a_bridge_restart() {
     let Some(python) = requirements() else { return };
     let _one = crate::fri_e2e::one_robot_at_a_time();
-    let net = NetPair::create();
-    let models = crate::util::TempDir::new("ros2-model");
-    let model = model_file(&models);
-    let d = Daemon::start_wrapped("ros2", DAEMON, &["--model", model.to_str().unwrap()], &NetPair::exec(&net.a));
-    let sim_cfg = d.dir.write("lwr-sim.toml", SIM);
-    let sim_args = ["--config", sim_cfg.to_str().unwrap(), "--seconds", "600", "--instance", &d.instance];
-    let _sim = spawn_in(&net.a, "lwr-sim", &sim_args, d.dir.join("sim.log"));
-    wait_for(&d, "ticks from the robot", Duration::from_secs(20), |t| t.tick > 100);
-    let domain = (std::process::id() % 200) as u16 + 1;
-    let b = bridge(&net.a, &d, domain, "bridge.log");
-    let mut peer = Peer::start(&python, &net.b, &net.if_b, domain, d.dir.join("peer.log"));
-    let logs = || {
-        let read = |f: &str| std::fs::read_to_string(d.dir.join(f)).unwrap_or_default();
-        format!("--- bridge:\n{}\n--- peer:\n{}\n--- daemon:\n{}", read("bridge.log"), read("peer.log"), d.log())
-    };
+    let mut rig = Rig::start(&python, "ros2");
+    let logs = |rig: &Rig| rig.logs();
 
     // Joint states, across the veth, at the configured rate, named as the URDF names them.
-    let first = peer.ask("{\"cmd\": \"wait_joints\", \"timeout\": 30}", Duration::from_secs(40));
-    assert_eq!(first["ok"], true, "no joint state reached the peer: {first}\n{}", logs());
+    let first = rig.peer.ask("{\"cmd\": \"wait_joints\", \"timeout\": 30}", Duration::from_secs(40));
+    assert_eq!(first["ok"], true, "no joint state reached the peer: {first}\n{}", logs(&rig));
     println!("first joint state {:.2} s after the peer started listening", first["after_s"].as_f64().unwrap());
-    let c = peer.count(3.0);
+    let c = rig.peer.count(3.0);
     assert_rate("joint states", &c);
     let names: Vec<String> = (1..=7).map(|j| format!("lwr_joint_{j}")).collect();
     assert_eq!(c["names"], serde_json::json!(names), "{c}");
@@ -200,12 +230,12 @@ fn a_cyclone_dds_peer_on_another_host_gets_joint_states_sets_the_state_and_survi
 
     // Environment states from the peer: the valid ones applied, a wrong dimension and a
     // non-finite value rejected and reported back on ~/env_rejected with the reason.
-    let before = status(&d);
+    let before = status(&rig.d);
     let mut states: Vec<&str> = ["[0.8, 0.6]", "[0.75, 0.55]", "[0.85, 0.65]", "[0.7, 0.6]"].repeat(5);
     states.extend(["[0.8, 0.6, 0.1]", "[0.9, 0.62]", "[NaN, 0.6]", "[0.82, 0.58]"]);
-    let sent = peer.ask(&env_cmd(&states), Duration::from_secs(20));
+    let sent = rig.peer.ask(&env_cmd(&states), Duration::from_secs(20));
     assert_eq!(sent["sent"].as_u64(), Some(states.len() as u64), "{sent}");
-    let after = wait_for(&d, "the peer's updates at the daemon", Duration::from_secs(10), |t| {
+    let after = wait_for(&rig.d, "the peer's updates at the daemon", Duration::from_secs(10), |t| {
         t.env_received - before.env_received >= states.len() as u64
     });
     let applied = after.env_applied - before.env_applied;
@@ -216,23 +246,23 @@ fn a_cyclone_dds_peer_on_another_host_gets_joint_states_sets_the_state_and_survi
         states.len(),
         states.len() - 2
     );
-    assert_eq!((applied + superseded, rejected), (states.len() as u64 - 2, 2), "{}", logs());
-    let r = peer.ask("{\"cmd\": \"rejections\", \"min\": 2, \"timeout\": 10}", Duration::from_secs(20));
+    assert_eq!((applied + superseded, rejected), (states.len() as u64 - 2, 2), "{}", logs(&rig));
+    let r = rig.peer.ask("{\"cmd\": \"rejections\", \"min\": 2, \"timeout\": 10}", Duration::from_secs(20));
     let texts: Vec<&str> = r["rejections"].as_array().unwrap().iter().filter_map(Value::as_str).collect();
     println!("rejections seen by the peer: {texts:?}");
-    assert!(texts.iter().any(|t| t.contains("wrong dimension")), "{r}\n{}", logs());
-    assert!(texts.iter().any(|t| t.contains("non-finite")), "{r}\n{}", logs());
+    assert!(texts.iter().any(|t| t.contains("wrong dimension")), "{r}\n{}", logs(&rig));
+    assert!(texts.iter().any(|t| t.contains("non-finite")), "{r}\n{}", logs(&rig));
     std::thread::sleep(Duration::from_millis(500));
-    let env_state = peer.ask("{\"cmd\": \"env_state\", \"timeout\": 5}", Duration::from_secs(10));
+    let env_state = rig.peer.ask("{\"cmd\": \"env_state\", \"timeout\": 5}", Duration::from_secs(10));
     println!("~/env_state seen by the peer: {}", env_state["env_state"]);
     assert_eq!(env_state["env_state"], serde_json::json!([0.82, 0.58]), "{env_state}");
 
     // The bridge killed: the daemon goes on (no fault, ticks, the same state); restarted,
     // the peer receives again.
-    let s0 = status(&d);
-    kill(b);
+    let s0 = status(&rig.d);
+    kill(rig.bridge.take().unwrap());
     std::thread::sleep(Duration::from_secs(1));
-    let s1 = status(&d);
+    let s1 = status(&rig.d);
     println!(
         "bridge killed: daemon {} → {}, ticks {} → {}, faults {} → {}",
         reblend_client::state_name(&s0),
@@ -242,28 +272,32 @@ fn a_cyclone_dds_peer_on_another_host_gets_joint_states_sets_the_state_and_survi
         s0.faults,
         s1.faults
     );
-    assert_eq!((state(&s1), s1.faults), (state(&s0), s0.faults), "{}", logs());
+    assert_eq!((state(&s1), s1.faults), (state(&s0), s0.faults), "{}", logs(&rig));
     assert!(s1.tick > s0.tick + 100, "the daemon's loop stalled: {} → {}", s0.tick, s1.tick);
-    let b = bridge(&net.a, &d, domain, "bridge2.log");
-    let again = peer.ask("{\"cmd\": \"wait_joints\", \"timeout\": 30}", Duration::from_secs(40));
-    assert_eq!(again["ok"], true, "the peer did not resume: {again}\n{}", logs());
+    rig.bridge = Some(bridge(&rig.net.a, &rig.d, rig.domain, "bridge2.log"));
+    let again = rig.peer.ask("{\"cmd\": \"wait_joints\", \"timeout\": 30}", Duration::from_secs(40));
+    assert_eq!(again["ok"], true, "the peer did not resume: {again}\n{}", logs(&rig));
     println!("restarted bridge: first joint state after {:.2} s", again["after_s"].as_f64().unwrap());
-    assert_rate("joint states after the restart", &peer.count(2.0));
+    assert_rate("joint states after the restart", &rig.peer.count(2.0));
 
     // A stop from the peer (std_srvs/Trigger over rmw_cyclonedds's mapping) reaches the arm.
     let t0 = Instant::now();
-    while d.cli(&["start"]).status.success().then_some(()).is_none() {
-        assert!(t0.elapsed() < Duration::from_secs(20), "the daemon never started: {}", logs());
+    while rig.d.cli(&["start"]).status.success().then_some(()).is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "the daemon never started: {}", logs(&rig));
         std::thread::sleep(Duration::from_millis(200));
     }
-    wait_for(&d, "running", Duration::from_secs(5), |t| state(t) == Some(ControllerState::Running));
-    let stop = peer.ask("{\"cmd\": \"stop\", \"timeout\": 10}", Duration::from_secs(20));
+    wait_for(&rig.d, "running", Duration::from_secs(5), |t| state(t) == Some(ControllerState::Running));
+    let stop = rig.peer.ask("{\"cmd\": \"stop\", \"timeout\": 10}", Duration::from_secs(20));
     println!("~/stop answered: {stop}");
-    assert_eq!((stop["answered"].as_bool(), stop["success"].as_bool()), (Some(true), Some(true)), "{stop}\n{}", logs());
-    let held = wait_for(&d, "the hold after ~/stop", Duration::from_secs(10), |t| {
+    assert_eq!(
+        (stop["answered"].as_bool(), stop["success"].as_bool()),
+        (Some(true), Some(true)),
+        "{stop}\n{}",
+        logs(&rig)
+    );
+    let held = wait_for(&rig.d, "the hold after ~/stop", Duration::from_secs(10), |t| {
         matches!(state(t), Some(ControllerState::Stopping | ControllerState::Ready | ControllerState::Idle))
     });
-    assert_eq!(held.faults, s0.faults, "{}", logs());
-    let _ = peer.ask("{\"cmd\": \"count\", \"seconds\": 0}", Duration::from_secs(5));
-    drop(b);
+    assert_eq!(held.faults, s0.faults, "{}", logs(&rig));
+    let _ = rig.peer.ask("{\"cmd\": \"count\", \"seconds\": 0}", Duration::from_secs(5));
 }

@@ -129,8 +129,11 @@ struct Bridge {
     account_rejected: u64,
     /// Updates the bridge refused itself (never sent).
     refused: u64,
-    /// Samples in, updates out (for the log at exit).
+    /// Samples in (for the log at exit).
     taken: u64,
+    /// Of the updates sent, those stamped with their sample's source time (the rest with
+    /// the time the bridge took them).
+    source_stamped: u64,
 }
 
 /// Runs the bridge until `stop` is set; the node must exist already (`main` made it and
@@ -156,6 +159,7 @@ pub fn run(cfg: Config, node: &mut Node, stop: Arc<AtomicBool>) -> anyhow::Resul
         account_rejected: 0,
         refused: 0,
         taken: 0,
+        source_stamped: 0,
     };
     let joint_period = Duration::from_secs_f64(1.0 / b.cfg.joint_state_rate_hz);
     let status_period = Duration::from_secs_f64(1.0 / b.cfg.status_rate_hz);
@@ -169,7 +173,11 @@ pub fn run(cfg: Config, node: &mut Node, stop: Arc<AtomicBool>) -> anyhow::Resul
         let now = Instant::now();
         // At most 100 ms asleep, to see `stop`.
         let wake = next_joint.min(next_status).min(now + Duration::from_millis(100));
-        poll.poll(&mut events, Some(wake.saturating_duration_since(now)))?;
+        match poll.poll(&mut events, Some(wake.saturating_duration_since(now))) {
+            // A signal (SIGTERM, Ctrl-C) interrupts the wait: `stop` says what to do.
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            r => r.context("waiting for DDS")?,
+        }
         // Edge-triggered: each readable source is drained, whatever woke the loop.
         b.take_env();
         let now = Instant::now();
@@ -184,9 +192,10 @@ pub fn run(cfg: Config, node: &mut Node, stop: Arc<AtomicBool>) -> anyhow::Resul
         }
     }
     eprintln!(
-        "reblend-ros2: stopped; {} env samples taken, {} updates sent, {} refused by the bridge, {} rejected by reblendd",
+        "reblend-ros2: stopped; {} env samples taken, {} updates sent ({} stamped with their source time), {} refused by the bridge, {} rejected by reblendd",
         b.taken,
         b.env.sent(),
+        b.source_stamped,
         b.refused,
         b.account_rejected
     );
@@ -277,7 +286,9 @@ impl Bridge {
         };
         match q {
             Ok(q) => {
-                let stamp = monotonic_stamp(info.source_timestamp().map(|t| t.to_nanos()), wall_ns(), monotonic_ns());
+                let mono = monotonic_ns();
+                let stamp = monotonic_stamp(info.source_timestamp().map(|t| t.to_nanos()), wall_ns(), mono);
+                self.source_stamped += u64::from(stamp != mono);
                 if let Err(e) = self.env.send_update(EnvUpdate::new(self.env.sent(), stamp, &q)) {
                     self.reject(&format!("not sent to reblendd: {e}"));
                 }
