@@ -22,6 +22,7 @@ const LAYERS: &[(&str, bool)] = &[
     ("reblendd", true),
     ("reblend-cli", true),
     ("reblend-view", true),
+    ("reblend-ros2", true),
     ("reblend-sim", false),
     ("reblend-lab", false),
     ("reblend-tests", false),

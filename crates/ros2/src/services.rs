@@ -22,6 +22,9 @@ use crate::msgs::{TriggerRequest, TriggerResponse};
 
 type Trigger = Server<TriggerRequest, TriggerResponse>;
 
+/// What ros2-client calls to check a parameter's new value.
+type Validator = Box<dyn Fn(&str, &ParameterValue) -> Result<(), String> + Send + Sync>;
+
 /// The verbs served as Trigger services.
 #[derive(Debug, Clone, Copy)]
 enum Verb {
@@ -133,7 +136,7 @@ fn call(verb: Verb, instance: &str, daemon: &mut Option<Daemon>) -> Result<Strin
 /// The validator of the node's parameters: `model` set to a path loads that model (the
 /// answer waits for the load, up to the client's load timeout); the empty path is the
 /// start value, accepted without a load. Other parameters are left to ros2-client.
-pub fn parameter_validator(instance: String) -> Box<dyn Fn(&str, &ParameterValue) -> Result<(), String> + Send + Sync> {
+pub fn parameter_validator(instance: String) -> Validator {
     Box::new(move |name, value| {
         if name != "model" {
             return Ok(());

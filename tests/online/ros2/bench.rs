@@ -175,5 +175,5 @@ fn ros2_bridge_latency() {
     std::fs::write(out.join("dds.counts"), reblend_stats::counts_text(&dds)).unwrap();
     std::fs::write(out.join("iceoryx2.counts"), reblend_stats::counts_text(&iox)).unwrap();
     println!("{md}");
-    assert!(dds.len() > 0 && iox.len() > 0, "no env → setpoint samples: {}", rig.logs());
+    assert!(!dds.is_empty() && !iox.is_empty(), "no env → setpoint samples: {}", rig.logs());
 }
