@@ -17,9 +17,8 @@ use ros2_client::{MessageInfo, MessageTypeName, Name, Node, Publisher, QosProfil
 use crate::config::{Axis, Config};
 use crate::msgs::*;
 
-/// The LWR 4+'s joints, as the URDF names them.
-pub const JOINT_NAMES: [&str; 7] =
-    ["lwr_joint_1", "lwr_joint_2", "lwr_joint_3", "lwr_joint_4", "lwr_joint_5", "lwr_joint_6", "lwr_joint_7"];
+/// The LWR 4+'s joints that `/joint_states` names: the URDF's (`reblend_lwr::urdf`).
+const JOINTS: usize = 7;
 
 /// Telemetry older than this makes `/diagnostics` say STALE.
 const STALE_AFTER: Duration = Duration::from_secs(1);
@@ -325,8 +324,8 @@ impl Bridge {
             return;
         }
         self.published_tick = Some(t.tick);
-        let n = (t.dofs as usize).min(JOINT_NAMES.len());
-        let name: Vec<String> = JOINT_NAMES[..n].iter().map(|s| s.to_string()).collect();
+        let n = (t.dofs as usize).min(JOINTS);
+        let name: Vec<String> = (0..n).map(reblend_lwr::urdf::joint).collect();
         let header = Header::now();
         let measured = JointState {
             header: header.clone(),
