@@ -55,7 +55,7 @@ fn requirements() -> Option<PathBuf> {
         Ok(p) => Some(p),
         Err(why) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("the ROS 2 bridge test cannot run: {why}"),
         Err(why) => {
-            eprintln!("SKIPPED (not under CI): the ROS 2 bridge test needs {why}");
+            eprintln!("SKIPPED (not under CI): the ROS 2 bridge test cannot run here: {why}");
             None
         }
     }
