@@ -14,6 +14,7 @@ if [ ! -x target/ddsenv/bin/python ]; then
   target/ddsenv/bin/pip install --quiet --disable-pip-version-check cyclonedds==11.0.1
 fi
 cargo build --release --quiet
+cargo test --release --quiet --no-run -p reblend-tests --test online
 for _ in $(seq 120); do
   load=$(cut -d' ' -f1 /proc/loadavg)
   if awk -v l="$load" 'BEGIN { exit !(l < 1.0) }'; then break; fi
