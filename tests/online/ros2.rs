@@ -177,6 +177,7 @@ struct Rig {
     _sim: ChildGuard,
     d: Daemon,
     _models: crate::util::TempDir,
+    model: PathBuf,
     domain: u16,
     net: NetPair,
 }
@@ -194,7 +195,7 @@ impl Rig {
         let domain = (std::process::id() % 200) as u16 + 1;
         let bridge = Some(bridge(&net.a, &d, domain, "bridge.log"));
         let peer = Peer::start(python, &net.b, &net.if_b, domain, d.dir.join("peer.log"));
-        Rig { peer, bridge, _sim: sim, d, _models: models, domain, net }
+        Rig { peer, bridge, _sim: sim, d, _models: models, model, domain, net }
     }
 
     /// Every process's log, for a failure message.
@@ -279,6 +280,19 @@ fn a_cyclone_dds_peer_on_another_host_gets_joint_states_sets_the_state_and_survi
     assert_eq!(again["ok"], true, "the peer did not resume: {again}\n{}", logs(&rig));
     println!("restarted bridge: first joint state after {:.2} s", again["after_s"].as_f64().unwrap());
     assert_rate("joint states after the restart", &rig.peer.count(2.0));
+
+    // The model as the parameter `model` (rcl_interfaces/SetParameters): a path the daemon
+    // reads loads it (a new generation); a missing one is refused with the daemon's reason.
+    let generation = status(&rig.d).model_generation;
+    let set = |path: &str| serde_json::json!({"cmd": "param_model", "path": path, "timeout": 30}).to_string();
+    let ok = rig.peer.ask(&set(rig.model.to_str().unwrap()), Duration::from_secs(40));
+    println!("model parameter set to the model: {ok}");
+    assert_eq!(ok["results"][0]["successful"], true, "{ok}\n{}", logs(&rig));
+    wait_for(&rig.d, "the new model", Duration::from_secs(5), |t| t.model_generation > generation);
+    let bad = rig.peer.ask(&set("/nonexistent/model.json"), Duration::from_secs(40));
+    println!("model parameter set to a missing file: {bad}");
+    assert_eq!(bad["results"][0]["successful"], false, "{bad}");
+    assert!(bad["results"][0]["reason"].as_str().unwrap().contains("/nonexistent/model.json"), "{bad}");
 
     // A stop from the peer (std_srvs/Trigger over rmw_cyclonedds's mapping) reaches the arm.
     let t0 = Instant::now();

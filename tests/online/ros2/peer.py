@@ -9,6 +9,8 @@ Driven over stdin, one JSON command a line; each answer is one JSON line on stdo
   {"cmd": "rejections", "min": N, "timeout": S}   ~/env_rejected texts seen (waits for N)
   {"cmd": "env_state", "timeout": S}        the last ~/env_state seen
   {"cmd": "stop", "timeout": S}             calls ~/stop (std_srvs/Trigger, Cyclone's mapping)
+  {"cmd": "param_model", "path": P, "timeout": S}   sets the parameter `model` (rcl_interfaces
+                                            SetParameters; the request plain, as in the enhanced mapping)
   {"cmd": "quit"}
 """
 
@@ -90,6 +92,44 @@ class TriggerResponse(IdlStruct, typename="std_srvs::srv::dds_::Trigger_Response
     message: str
 
 
+@dataclass
+class ParameterValue(IdlStruct, typename="rcl_interfaces::msg::dds_::ParameterValue_"):
+    type: uint8
+    bool_value: bool
+    integer_value: int64
+    double_value: float64
+    string_value: str
+    byte_array_value: sequence[uint8]
+    bool_array_value: sequence[bool]
+    integer_array_value: sequence[int64]
+    double_array_value: sequence[float64]
+    string_array_value: sequence[str]
+
+
+@dataclass
+class Parameter(IdlStruct, typename="rcl_interfaces::msg::dds_::Parameter_"):
+    name: str
+    value: ParameterValue
+
+
+@dataclass
+class SetParametersRequest(IdlStruct, typename="rcl_interfaces::srv::dds_::SetParameters_Request_"):
+    parameters: sequence[Parameter]
+
+
+@dataclass
+class SetParametersResult(IdlStruct, typename="rcl_interfaces::msg::dds_::SetParametersResult_"):
+    successful: bool
+    reason: str
+
+
+@dataclass
+class SetParametersResponse(IdlStruct, typename="rcl_interfaces::srv::dds_::SetParameters_Response_"):
+    results: sequence[SetParametersResult]
+
+
+PARAMETER_STRING = 4
+
 RELIABLE = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durability.Volatile, Policy.History.KeepLast(10))
 SENSOR = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(5))
 
@@ -108,6 +148,11 @@ class Peer:
         self.listen(f"rt/{node}/env_rejected", String, RELIABLE, lambda s: self.rejections.append(s.data))
         self.listen(f"rt/{node}/env_state", Float64MultiArray, RELIABLE, self.on_env_state)
         self.listen(f"rr/{node}/stopReply", TriggerResponse, RELIABLE, self.replies.append)
+        self.param_replies = []
+        self.listen(f"rr/{node}/set_parametersReply", SetParametersResponse, RELIABLE, self.param_replies.append)
+        self.param_rq = DataWriter(
+            self.dp, Topic(self.dp, f"rq/{node}/set_parametersRequest", SetParametersRequest), qos=RELIABLE
+        )
         self.env = DataWriter(self.dp, Topic(self.dp, f"rt/{node}/env", Float64MultiArray), qos=RELIABLE)
         self.stop_rq = DataWriter(self.dp, Topic(self.dp, f"rq/{node}/stopRequest", TriggerRequest), qos=RELIABLE)
         self.guid = int.from_bytes(os.urandom(8), "little")
@@ -185,6 +230,16 @@ class Peer:
             if not mine:
                 return {"answered": False}
             return {"answered": True, "success": mine[0].success, "message": mine[0].message}
+        if cmd == "param_model":
+            v = ParameterValue(PARAMETER_STRING, False, 0, 0.0, c["path"], [], [], [], [], [])
+            n0 = len(self.param_replies)
+            self.param_rq.write(SetParametersRequest(parameters=[Parameter(name="model", value=v)]))
+            self.wait(c["timeout"], lambda: len(self.param_replies) > n0)
+            with self.lock:
+                if len(self.param_replies) == n0:
+                    return {"answered": False}
+                r = self.param_replies[-1].results
+            return {"answered": True, "results": [{"successful": x.successful, "reason": x.reason} for x in r]}
         raise ValueError(f"unknown command {cmd}")
 
 
