@@ -29,7 +29,24 @@ const ROUNDS: usize = 3;
 /// of the harness itself).
 const UPDATES: usize = 400;
 const HZ: f64 = 50.0;
+/// Each gap between updates is lengthened by a uniform draw from 0 to this \[ms\]: a
+/// period of whole ticks (20 ms) would put every update at one phase of the robot's 1 ms
+/// cycle, and the figure would measure that phase, not the path (the first run did).
+const JITTER_MS: f64 = 1.0;
 const STATES: [[f64; 2]; 4] = [[0.8, 0.6], [0.75, 0.55], [0.85, 0.65], [0.7, 0.6]];
+
+/// Uniform draws in [0, 1) (SplitMix64).
+struct Uniform(u64);
+
+impl Uniform {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        (z ^ (z >> 31)) as f64 / (u64::MAX as f64 + 1.0)
+    }
+}
 
 /// The host's CPU time counters (/proc/stat's first line): (steal, total) in ticks.
 fn cpu_ticks() -> (u64, u64) {
@@ -110,8 +127,10 @@ fn ros2_bridge_latency() {
     let updates: usize =
         std::env::var("REBLEND_ROS2_BENCH_UPDATES").ok().and_then(|v| v.parse().ok()).unwrap_or(UPDATES);
     let states: Vec<String> = (0..updates).map(|i| format!("{:?}", STATES[i % STATES.len()])).collect();
-    let cmd = format!("{{\"cmd\": \"env\", \"hz\": {HZ}, \"states\": [{}]}}", states.join(", "));
+    let cmd =
+        format!("{{\"cmd\": \"env\", \"hz\": {HZ}, \"jitter_ms\": {JITTER_MS}, \"states\": [{}]}}", states.join(", "));
     let (mut dds, mut iox) = (reblend_stats::histogram(), reblend_stats::histogram());
+    let mut jitter = Uniform(0x9E37_79B9_7F4A_7C15);
     let (steal0, total0) = cpu_ticks();
     let (t0, wall0) = (Instant::now(), command_output("date", &["-u", "+%FT%TZ"]));
     for _ in 0..ROUNDS {
@@ -119,11 +138,10 @@ fn ros2_bridge_latency() {
             let _ = rig.peer.ask(&cmd, Duration::from_secs(60));
         });
         window(&rig.d, &mut iox, || {
-            let period = Duration::from_secs_f64(1.0 / HZ);
             let mut next = Instant::now();
             for i in 0..updates {
                 local.send(&STATES[i % STATES.len()]).unwrap();
-                next += period;
+                next += Duration::from_secs_f64(1.0 / HZ + jitter.next() * JITTER_MS / 1e3);
                 std::thread::sleep(next.saturating_duration_since(Instant::now()));
             }
         });
@@ -154,7 +172,7 @@ fn ros2_bridge_latency() {
     );
     let _ = writeln!(
         md,
-        "- {ROUNDS} rounds × ({updates} updates at {HZ} Hz from the Cyclone DDS peer in the other network namespace, over the veth, through reblend-ros2; then {updates} from an iceoryx2 client on the host), the arm kept moving ({starts} starts, {resets} resets)"
+        "- {ROUNDS} rounds × ({updates} updates at {HZ} Hz, each gap plus a uniform 0–{JITTER_MS} ms, from the Cyclone DDS peer in the other network namespace, over the veth, through reblend-ros2; then {updates} from an iceoryx2 client on the host), the arm kept moving ({starts} starts, {resets} resets)"
     );
     let _ = writeln!(
         md,

@@ -16,6 +16,7 @@ Driven over stdin, one JSON command a line; each answer is one JSON line on stdo
 
 import json
 import os
+import random
 import sys
 import threading
 import time
@@ -204,12 +205,15 @@ class Peer:
             positions = list(j.position) if j else []
             return {"received": n, "seconds": t1 - t0, "names": names, "positions": positions}
         if cmd == "env":
-            period = 1.0 / c["hz"]
+            # jitter_ms: each gap lengthened by a uniform draw, so the sends fall at every
+            # phase of the daemon's tick (a period of whole ticks would sit at one phase).
+            period, jitter = 1.0 / c["hz"], c.get("jitter_ms", 0.0) / 1e3
+            rng = random.Random(c.get("seed", 1))
             next_t = time.monotonic()
             for q in c["states"]:
                 dim = MultiArrayDimension(label="q", size=len(q), stride=len(q))
                 self.env.write(Float64MultiArray(layout=MultiArrayLayout(dim=[dim], data_offset=0), data=q))
-                next_t += period
+                next_t += period + rng.uniform(0.0, jitter)
                 time.sleep(max(0.0, next_t - time.monotonic()))
             return {"sent": len(c["states"])}
         if cmd == "rejections":
