@@ -258,6 +258,26 @@ fn a_cyclone_dds_peer_on_another_host_gets_joint_states_sets_the_state_and_survi
     println!("~/env_state seen by the peer: {}", env_state["env_state"]);
     assert_eq!(env_state["env_state"], serde_json::json!([0.82, 0.58]), "{env_state}");
 
+    // A PointStamped on ~/env_point, mapped by the default `[point] q = ["x", "y"]`.
+    let applied0 = status(&rig.d).env_applied;
+    rig.peer.ask("{\"cmd\": \"point\", \"xyz\": [0.78, 0.57, 0.3], \"frame\": \"table\"}", Duration::from_secs(10));
+    wait_for(&rig.d, "the point's state", Duration::from_secs(10), |t| {
+        t.env_applied > applied0 && reblend_client::state_q(t) == [0.78, 0.57]
+    });
+    println!("~/env_point (0.78, 0.57, 0.3) applied as q = [0.78, 0.57]");
+
+    // /diagnostics: the daemon's state and counters; ~/weights: rows of (index, weight, target).
+    let st = rig.peer.ask("{\"cmd\": \"status\", \"timeout\": 5}", Duration::from_secs(10));
+    println!("/diagnostics: {}\n~/weights: {}", st["diagnostics"], st["weights"]);
+    let diag = &st["diagnostics"];
+    assert_eq!((diag["level"].as_u64(), diag["name"].as_str()), (Some(0), Some("reblend: controller")), "{st}");
+    assert_eq!(diag["values"]["state"], "ready", "{st}");
+    assert_eq!(diag["values"]["last_fault"], "none", "{st}");
+    let w = &st["weights"];
+    let rows = w["dims"][0][1].as_u64().unwrap();
+    assert!(rows >= 1 && w["dims"][1] == serde_json::json!(["index_weight_target", 3, 3]), "{st}");
+    assert_eq!(w["data"].as_array().unwrap().len() as u64, 3 * rows, "{st}");
+
     // The bridge killed: the daemon goes on (no fault, ticks, the same state); restarted,
     // the peer receives again.
     let s0 = status(&rig.d);

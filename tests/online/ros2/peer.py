@@ -8,6 +8,8 @@ Driven over stdin, one JSON command a line; each answer is one JSON line on stdo
   {"cmd": "env", "states": [[..], ..], "hz": R}   publishes each on ~/env at R per second
   {"cmd": "rejections", "min": N, "timeout": S}   ~/env_rejected texts seen (waits for N)
   {"cmd": "env_state", "timeout": S}        the last ~/env_state seen
+  {"cmd": "point", "xyz": [x, y, z], "frame": F}   publishes a PointStamped on ~/env_point
+  {"cmd": "status", "timeout": S}           the last /diagnostics and ~/weights seen
   {"cmd": "stop", "timeout": S}             calls ~/stop (std_srvs/Trigger, Cyclone's mapping)
   {"cmd": "param_model", "path": P, "timeout": S}   sets the parameter `model` (rcl_interfaces
                                             SetParameters; the request plain, as in the enhanced mapping)
@@ -75,6 +77,40 @@ class Float64MultiArray(IdlStruct, typename="std_msgs::msg::dds_::Float64MultiAr
 @dataclass
 class String(IdlStruct, typename="std_msgs::msg::dds_::String_"):
     data: str
+
+
+@dataclass
+class Point(IdlStruct, typename="geometry_msgs::msg::dds_::Point_"):
+    x: float64
+    y: float64
+    z: float64
+
+
+@dataclass
+class PointStamped(IdlStruct, typename="geometry_msgs::msg::dds_::PointStamped_"):
+    header: Header
+    point: Point
+
+
+@dataclass
+class KeyValue(IdlStruct, typename="diagnostic_msgs::msg::dds_::KeyValue_"):
+    key: str
+    value: str
+
+
+@dataclass
+class DiagnosticStatus(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticStatus_"):
+    level: uint8
+    name: str
+    message: str
+    hardware_id: str
+    values: sequence[KeyValue]
+
+
+@dataclass
+class DiagnosticArray(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticArray_"):
+    header: Header
+    status: sequence[DiagnosticStatus]
 
 
 # rmw_cyclonedds's service mapping: the request header (client GUID, sequence) first.
@@ -154,6 +190,11 @@ class Peer:
         self.param_rq = DataWriter(
             self.dp, Topic(self.dp, f"rq/{node}/set_parametersRequest", SetParametersRequest), qos=RELIABLE
         )
+        self.diagnostics = None
+        self.weights = None
+        self.listen("rt/diagnostics", DiagnosticArray, RELIABLE, lambda s: setattr(self, "diagnostics", s))
+        self.listen(f"rt/{node}/weights", Float64MultiArray, RELIABLE, lambda s: setattr(self, "weights", s))
+        self.point = DataWriter(self.dp, Topic(self.dp, f"rt/{node}/env_point", PointStamped), qos=RELIABLE)
         self.env = DataWriter(self.dp, Topic(self.dp, f"rt/{node}/env", Float64MultiArray), qos=RELIABLE)
         self.stop_rq = DataWriter(self.dp, Topic(self.dp, f"rq/{node}/stopRequest", TriggerRequest), qos=RELIABLE)
         self.guid = int.from_bytes(os.urandom(8), "little")
@@ -234,6 +275,24 @@ class Peer:
             if not mine:
                 return {"answered": False}
             return {"answered": True, "success": mine[0].success, "message": mine[0].message}
+        if cmd == "point":
+            x, y, z = c["xyz"]
+            now = time.time()
+            stamp = Time(sec=int(now), nanosec=int((now % 1) * 1e9))
+            self.point.write(PointStamped(header=Header(stamp=stamp, frame_id=c["frame"]), point=Point(x=x, y=y, z=z)))
+            return {"sent": 1}
+        if cmd == "status":
+            self.wait(c["timeout"], lambda: self.diagnostics is not None and self.weights is not None)
+            with self.lock:
+                d, w = self.diagnostics, self.weights
+            out = {}
+            if d is not None and d.status:
+                st = d.status[0]
+                out["diagnostics"] = {"level": st.level, "name": st.name, "message": st.message,
+                                      "values": {kv.key: kv.value for kv in st.values}}
+            if w is not None:
+                out["weights"] = {"dims": [[x.label, x.size, x.stride] for x in w.layout.dim], "data": list(w.data)}
+            return out
         if cmd == "param_model":
             v = ParameterValue(PARAMETER_STRING, False, 0, 0.0, c["path"], [], [], [], [], [])
             n0 = len(self.param_replies)
