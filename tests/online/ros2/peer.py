@@ -168,7 +168,9 @@ class SetParametersResponse(IdlStruct, typename="rcl_interfaces::srv::dds_::SetP
 PARAMETER_STRING = 4
 
 RELIABLE = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durability.Volatile, Policy.History.KeepLast(10))
-SENSOR = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(5))
+# Best effort, as the sensor-data writer; a deep reader queue, so a peer thread that the
+# test machine's load holds off for a while loses nothing it was sent.
+SENSOR = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(1000))
 
 
 class Peer:
