@@ -1,9 +1,11 @@
 //! What the integration tests share: where the workspace's binaries are.
 //!
 //! Cargo gives `CARGO_BIN_EXE_<name>` only to the tests of the package that owns the
-//! binary; these tests drive the binaries of three packages (reblendd, reblend-cli,
-//! reblend-sim and reblend-lab), which `cargo test` at the workspace root builds into the
-//! same target directory as the test executables.
+//! binary; these tests drive the binaries of six packages (reblendd, reblend-cli,
+//! reblend-sim, reblend-lab, reblend-view and reblend-ros2), which `cargo test` at the
+//! workspace root builds into the same target directory as the test executables — because
+//! each of those packages has an integration test of its own (`tests/binary.rs`): cargo
+//! builds a package's binaries only for its integration tests.
 
 use std::path::PathBuf;
 

@@ -172,8 +172,17 @@ fn check(a: &Args) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
-    let a = Args::parse();
+fn main() -> std::process::ExitCode {
+    match serve(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("reblend view: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn serve(a: Args) -> Result<()> {
     if let Some(path) = &a.urdf {
         let text = reblend_lwr::urdf::urdf();
         if path.as_os_str() == "-" {
