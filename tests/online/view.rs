@@ -29,9 +29,13 @@ fn client_dir() -> std::path::PathBuf {
 
 /// Starts `reblend-view` on a free port; returns it and the port it printed.
 fn start_view(d: &Daemon) -> (ChildGuard, u16) {
+    start_view_for(d, 120)
+}
+
+fn start_view_for(d: &Daemon, seconds: u32) -> (ChildGuard, u16) {
     let log = d.dir.join("view.log");
     let child = Command::new(reblend_tests::bin("reblend-view"))
-        .args(["--instance", &d.instance, "--port", "0", "--seconds", "120", "--config"])
+        .args(["--instance", &d.instance, "--port", "0", "--seconds", &seconds.to_string(), "--config"])
         .arg(d.dir.join("reblendd.toml"))
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -154,4 +158,58 @@ fn foxgloves_client_sees_the_arm_at_the_forward_kinematics_of_the_telemetrys_joi
     d.ok(&["shutdown"]);
     std::thread::sleep(Duration::from_millis(500));
     sim.stop(&d.dir);
+}
+
+/// Backpressure: a view that falls behind (here stopped outright for 1.5 s, as a host under
+/// load might) never holds the daemon up — its ticks go on at 1 kHz, nothing waits on the
+/// view — and the view says what it missed (`view_dropped` on `/reblend/loop`).
+#[test]
+fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
+    let dir = client_dir();
+    let d = Daemon::start("view-stall", "[telemetry]\nrate_hz = 50\n", &[]);
+    let (view, port) = start_view_for(&d, 60);
+    let out_path = d.dir.join("client.out");
+    let mut node = Command::new("node");
+    let url = format!("ws://127.0.0.1:{port}");
+    node.current_dir(&dir).args(["client.mjs", &url, "30", "200", "/reblend/loop"]);
+    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::null());
+    let mut client = ChildGuard(node.spawn().expect("node (Node.js) on PATH"));
+    // Once the client sees the loop, stop the view for 1.5 s.
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(&out_path).unwrap_or_default().contains("\"/reblend/loop\"") {
+        assert!(t0.elapsed() < Duration::from_secs(20), "the client saw no /reblend/loop");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let pid = view.0.id().to_string();
+    let before = crate::util::status(&d).tick;
+    assert!(Command::new("kill").args(["-STOP", &pid]).status().unwrap().success());
+    std::thread::sleep(Duration::from_millis(1500));
+    let during = crate::util::status(&d).tick - before;
+    assert!(Command::new("kill").args(["-CONT", &pid]).status().unwrap().success());
+    let t1 = Instant::now();
+    let status = loop {
+        if let Some(st) = client.0.try_wait().unwrap() {
+            break st;
+        }
+        assert!(t1.elapsed() < Duration::from_secs(40), "the client did not finish");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "the client did not get its 200 messages");
+    let loops: Vec<Value> = std::fs::read_to_string(&out_path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|l| l["topic"] == "/reblend/loop")
+        .map(|l| l["msg"].clone())
+        .collect();
+    let dropped = loops.last().unwrap()["view_dropped"].as_u64().unwrap();
+    println!("view stalled 1.5 s: the daemon ran {during} ticks meanwhile; the view says it missed {dropped} samples");
+    assert!(during >= 500, "the daemon ran only {during} ticks in 1.5 s while the view was stopped");
+    // A sample every 20 ticks was published meanwhile; the view's subscriber kept the newest
+    // 16 (ipc::qos::TELEMETRY_BUFFER), so it missed the rest (± the samples around the stop).
+    let published = during / 20;
+    let kept = reblend_ipc::qos::TELEMETRY_BUFFER as u64;
+    assert!(dropped + kept + 3 >= published && dropped <= published + 3, "{dropped} missed of {published}");
+    assert_eq!(loops.first().unwrap()["view_dropped"].as_u64(), Some(0));
+    drop(view);
 }
