@@ -110,7 +110,7 @@ fn foxgloves_client_sees_the_arm_at_the_forward_kinematics_of_the_telemetrys_joi
     let schema_of = |topic: &str| {
         adv["channels"].as_array().unwrap().iter().find(|c| c["topic"] == topic).map(|c| c["schemaName"].clone())
     };
-    for (topic, name) in reblend_client::foxglove::TOPICS {
+    for (topic, name) in reblend_record::foxglove::TOPICS {
         assert_eq!(schema_of(topic), Some(Value::from(name)), "{adv}");
     }
     assert_eq!(schema_of("/tf"), Some("foxglove.FrameTransforms".into()));

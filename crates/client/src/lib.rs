@@ -34,7 +34,6 @@
 //! ```
 #![deny(missing_docs)]
 
-pub mod foxglove;
 mod show;
 
 pub use show::*;

@@ -24,7 +24,7 @@ pub(crate) fn joints<'a>(t: &Telemetry, values: &'a [f64; ipc::MAX_DOF]) -> &'a 
 }
 
 /// The strongest entries shown: (index, weight now, target weight).
-pub(crate) fn top_weights(t: &Telemetry) -> impl Iterator<Item = (u32, f64, f64)> + '_ {
+pub fn top_weights(t: &Telemetry) -> impl Iterator<Item = (u32, f64, f64)> + '_ {
     t.top_index
         .iter()
         .zip(t.top_weight.iter().zip(&t.top_target))

@@ -37,6 +37,7 @@
 //! see [`Replayed::began_moving`]).
 #![deny(missing_docs)]
 
+pub mod foxglove;
 mod read;
 mod recover;
 mod replay;
@@ -53,7 +54,7 @@ use std::path::Path;
 
 use serde_json::{Value, json};
 
-use reblend_client::foxglove as fx;
+use foxglove as fx;
 use reblend_ipc::{self as ipc, ControllerState, EnvUpdate, MAX_DOF};
 use reblend_lwr::limits::JointLimits;
 use reblend_maths::blend::{BlendParams, WeightFilter};
@@ -73,7 +74,7 @@ pub const TOPICS: [&str; 5] =
     ["/reblend/session", "/reblend/model", "/reblend/command", "/reblend/env", "/reblend/tick"];
 
 /// The topics on Foxglove's schemas beside them, as `reblend view` serves them
-/// (`reblend_client::foxglove`): the arm's frames, the strongest weights and the joints
+/// ([`foxglove`]): the arm's frames, the strongest weights and the joints
 /// against the session's limits at [`FOXGLOVE_HZ`], and a log line at each state change.
 /// Replay does not read them.
 pub const FOXGLOVE_TOPICS: [&str; 4] = ["/tf", "/reblend/weights", "/reblend/joints", "/reblend/log"];

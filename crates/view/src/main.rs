@@ -6,7 +6,7 @@
 //! its status line). A viewer slower than the view loses the oldest of its queued messages
 //! in the SDK's per-client queue (`--backlog`).
 //!
-//! The topics and their messages are `reblend_client::foxglove`'s, the same as a
+//! The topics and their messages are `reblend_record::foxglove`'s, the same as a
 //! recording's; the URDF of the arm is served as the asset `package://reblend/lwr4plus.urdf`.
 
 use std::io::Write;
@@ -20,10 +20,10 @@ use clap::Parser;
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use serde_json::Value;
 
-use reblend_client::foxglove as fx;
 use reblend_client::{Daemon, TelemetryStream};
 use reblend_ipc::{self as ipc, Open, ServiceNames, Telemetry, WorldView};
 use reblend_lwr::limits::JointLimits;
+use reblend_record::foxglove as fx;
 
 /// The URDF's asset URI.
 const URDF_URI: &str = "package://reblend/lwr4plus.urdf";

@@ -110,10 +110,10 @@ pub fn joints(t: &Telemetry, stamp_ns: u64, limits: &reblend_lwr::limits::JointL
 
 /// `/reblend/weights`: the strongest entries, their weights now and their targets.
 pub fn weights(t: &Telemetry, stamp_ns: u64) -> Value {
-    let top: Vec<(u32, f64, f64)> = crate::show::top_weights(t).collect();
+    let top: Vec<(u32, f64, f64)> = reblend_client::top_weights(t).collect();
     json!({
         "timestamp": time(stamp_ns), "tick": t.tick, "phase": t.phase, "alpha_s": t.alpha_s,
-        "filter": crate::filter_name(t),
+        "filter": reblend_client::filter_name(t),
         "index": top.iter().map(|w| w.0).collect::<Vec<_>>(),
         "weight": top.iter().map(|w| w.1).collect::<Vec<_>>(),
         "target": top.iter().map(|w| w.2).collect::<Vec<_>>(),
@@ -125,7 +125,7 @@ pub fn weights(t: &Telemetry, stamp_ns: u64) -> Value {
 /// `view_dropped` counts telemetry samples the consumer (the view) never saw.
 pub fn loop_stats(t: &Telemetry, stamp_ns: u64, view_dropped: u64) -> Value {
     json!({
-        "timestamp": time(stamp_ns), "tick": t.tick, "state": crate::state_name(t),
+        "timestamp": time(stamp_ns), "tick": t.tick, "state": reblend_client::state_name(t),
         "wake_latency_us": t.wake_latency_ns as f64 / 1e3, "compute_us": t.compute_ns as f64 / 1e3,
         "round_trip_us": (t.wake_latency_ns as f64 + t.compute_ns as f64) / 1e3,
         "missed_periods": t.missed_periods, "rt_allocations": t.rt_allocations,
@@ -136,7 +136,7 @@ pub fn loop_stats(t: &Telemetry, stamp_ns: u64, view_dropped: u64) -> Value {
 /// `/reblend/env_state`: the environment state in force and the env counters.
 pub fn env_state(t: &Telemetry, stamp_ns: u64) -> Value {
     json!({
-        "timestamp": time(stamp_ns), "tick": t.tick, "q": crate::state_q(t),
+        "timestamp": time(stamp_ns), "tick": t.tick, "q": reblend_client::state_q(t),
         "received": t.env_received, "applied": t.env_applied, "rejected": t.env_rejected,
         "superseded": t.env_superseded, "dropped": t.env_dropped,
         "last_reject": ipc::RejectReason::from_code(t.last_reject).map_or("unknown", ipc::RejectReason::describe),
@@ -224,11 +224,16 @@ pub fn log(level: Level, message: &str, stamp_ns: u64) -> Value {
 pub fn transitions(before: Option<&Telemetry>, now: &Telemetry, stamp_ns: u64) -> Vec<Value> {
     let mut out = Vec::new();
     let Some(b) = before else {
-        out.push(log(Level::Info, &format!("state {} (tick {})", crate::state_name(now), now.tick), stamp_ns));
+        out.push(log(Level::Info, &format!("state {} (tick {})", reblend_client::state_name(now), now.tick), stamp_ns));
         return out;
     };
     if b.state != now.state {
-        let text = format!("state {} → {} (tick {})", crate::state_name(b), crate::state_name(now), now.tick);
+        let text = format!(
+            "state {} → {} (tick {})",
+            reblend_client::state_name(b),
+            reblend_client::state_name(now),
+            now.tick
+        );
         out.push(log(Level::Info, &text, stamp_ns));
     }
     if now.faults > b.faults {
