@@ -165,10 +165,7 @@ fn check(a: &Args) -> Result<()> {
     {
         bail!("--seconds must be positive (and at most 1e9), got {s}");
     }
-    let ok = |c: char| c.is_ascii_alphanumeric() || "-_.".contains(c);
-    if a.instance.is_empty() || a.instance.len() > 64 || !a.instance.chars().all(ok) {
-        bail!("--instance must be 1 to 64 letters, digits, '-', '_' or '.', got {:?}", a.instance);
-    }
+    ipc::check_instance(&a.instance).map_err(|e| anyhow::anyhow!("--instance must be a daemon's: {e}"))?;
     Ok(())
 }
 
