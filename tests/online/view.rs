@@ -8,7 +8,6 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use glam::{DAffine3, DQuat, DVec3};
 use serde_json::Value;
 
 use crate::fri_e2e::{Link, Sim, fri_config_rt, model, until_commanding, wait_state};
@@ -52,29 +51,6 @@ fn start_view_for(d: &Daemon, seconds: u32) -> (ChildGuard, u16) {
         assert!(t0.elapsed() < Duration::from_secs(20), "the view did not start: {text}");
         std::thread::sleep(Duration::from_millis(50));
     }
-}
-
-/// The pose a `/tf` message's chain from `world` gives `target` (children of `prefix`).
-fn chain(tf: &Value, prefix: &str, target: &str) -> DAffine3 {
-    let all = tf["transforms"].as_array().unwrap();
-    let (mut pose, mut frame) = (DAffine3::IDENTITY, "world".to_string());
-    let g = |v: &Value, k: &str| v[k].as_f64().unwrap();
-    while frame != target {
-        let t = all
-            .iter()
-            .find(|t| {
-                let child = t["child_frame_id"].as_str().unwrap();
-                t["parent_frame_id"] == frame.as_str()
-                    && child.starts_with(prefix)
-                    && (prefix.is_empty() != child.starts_with("cmd/"))
-            })
-            .unwrap_or_else(|| panic!("no transform from {frame} toward {target}"));
-        let (p, r) = (&t["translation"], &t["rotation"]);
-        let rot = DQuat::from_xyzw(g(r, "x"), g(r, "y"), g(r, "z"), g(r, "w"));
-        pose *= DAffine3::from_rotation_translation(rot, DVec3::new(g(p, "x"), g(p, "y"), g(p, "z")));
-        frame = t["child_frame_id"].as_str().unwrap().to_string();
-    }
-    pose
 }
 
 fn seven(v: &Value) -> [f64; 7] {
@@ -128,7 +104,8 @@ fn foxgloves_client_sees_the_arm_at_the_forward_kinematics_of_the_telemetrys_joi
         let Some(j) = joints.iter().find(|j| &j["timestamp"] == stamp) else { continue };
         for (prefix, field) in [("", "measured"), ("cmd/", "setpoint")] {
             let q = seven(&j[field]);
-            let flange = chain(tf, prefix, &format!("{prefix}lwr_flange"));
+            let flange = reblend_record::foxglove::pose_in_world(tf, &format!("{prefix}lwr_flange"))
+                .unwrap_or_else(|| panic!("no chain from {prefix}lwr_flange to world in {tf}"));
             worst = worst.max((flange.translation - kinematics::forward(&q).translation).length());
         }
         let q = seven(&j["measured"]);

@@ -86,6 +86,26 @@ fn seven(t: &Telemetry, values: &[f64; ipc::MAX_DOF]) -> [f64; JOINTS] {
     out
 }
 
+/// The pose in `world` of `frame`, composed from a `/tf` message's transforms (each
+/// frame's from its parent, walked up to `world`); `None` if the chain breaks or loops.
+pub fn pose_in_world(tf: &Value, frame: &str) -> Option<glam::DAffine3> {
+    let all = tf["transforms"].as_array()?;
+    let (mut pose, mut frame) = (glam::DAffine3::IDENTITY, frame);
+    for _ in 0..=all.len() {
+        if frame == "world" {
+            return Some(pose);
+        }
+        let t = all.iter().find(|t| t["child_frame_id"] == frame)?;
+        let g = |v: &Value, k: &str| v[k].as_f64();
+        let (p, r) = (&t["translation"], &t["rotation"]);
+        let rotation = glam::DQuat::from_xyzw(g(r, "x")?, g(r, "y")?, g(r, "z")?, g(r, "w")?);
+        let translation = glam::DVec3::new(g(p, "x")?, g(p, "y")?, g(p, "z")?);
+        pose = glam::DAffine3::from_rotation_translation(rotation, translation) * pose;
+        frame = t["parent_frame_id"].as_str()?;
+    }
+    None
+}
+
 /// `/tf`: both arms, measured and commanded, at `stamp_ns`.
 pub fn frame_transforms(t: &Telemetry, stamp_ns: u64) -> Value {
     let mut all = arm_transforms(&seven(t, &t.measured), "", stamp_ns);
@@ -328,26 +348,11 @@ mod tests {
         t.measured[..7].copy_from_slice(&q);
         t.setpoint[..7].copy_from_slice(&[0.0; 7]);
         let msg = frame_transforms(&t, 1_700_000_000_123_456_789);
+        for t in msg["transforms"].as_array().unwrap() {
+            assert_eq!(t["timestamp"], json!({"sec": 1_700_000_000u64, "nsec": 123_456_789u64}));
+        }
         for (prefix, joints) in [("", q), (COMMANDED, [0.0; 7])] {
-            let mut pose = glam::DAffine3::IDENTITY;
-            let mut frame = "world".to_string();
-            let target = format!("{prefix}{}", urdf::FLANGE);
-            while frame != target {
-                let tr = msg["transforms"].as_array().unwrap().iter().find(|x| {
-                    let child = x["child_frame_id"].as_str().unwrap();
-                    x["parent_frame_id"] == frame
-                        && child.starts_with(prefix)
-                        && (prefix == COMMANDED) == child.starts_with(COMMANDED)
-                });
-                let tr = tr.unwrap();
-                let g = |v: &Value, k: &str| v[k].as_f64().unwrap();
-                let (tv, rv) = (&tr["translation"], &tr["rotation"]);
-                let r = glam::DQuat::from_xyzw(g(rv, "x"), g(rv, "y"), g(rv, "z"), g(rv, "w"));
-                let p = glam::DVec3::new(g(tv, "x"), g(tv, "y"), g(tv, "z"));
-                pose *= glam::DAffine3::from_rotation_translation(r, p);
-                frame = tr["child_frame_id"].as_str().unwrap().to_string();
-                assert_eq!(tr["timestamp"], json!({"sec": 1_700_000_000u64, "nsec": 123_456_789u64}));
-            }
+            let pose = pose_in_world(&msg, &format!("{prefix}{}", urdf::FLANGE)).unwrap();
             let fk = kinematics::forward(&joints);
             assert!((pose.translation - fk.translation).length() < 1e-12, "{prefix}");
             assert!(pose.matrix3.abs_diff_eq(fk.matrix3, 1e-12), "{prefix}");
