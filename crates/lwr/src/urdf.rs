@@ -21,14 +21,22 @@ const EFFORT_NM: [f64; JOINTS] = [176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0]
 /// Link radius \[m\] drawn.
 const RADIUS: f64 = 0.06;
 
-/// The name of link `i` (0 is the base, 7 the last).
-pub fn link(i: usize) -> String {
-    format!("lwr_link_{i}")
+/// The links' names: 0 is the base, 7 the last.
+pub const LINKS: [&str; JOINTS + 1] =
+    ["lwr_link_0", "lwr_link_1", "lwr_link_2", "lwr_link_3", "lwr_link_4", "lwr_link_5", "lwr_link_6", "lwr_link_7"];
+
+/// The joints' names, 0-based (the URDF names them 1 to 7: A1, A2, E1, A3, A4, A5, A6).
+pub const JOINT_NAMES: [&str; JOINTS] =
+    ["lwr_joint_1", "lwr_joint_2", "lwr_joint_3", "lwr_joint_4", "lwr_joint_5", "lwr_joint_6", "lwr_joint_7"];
+
+/// The name of link `i` (0 is the base, 7 the last; [`LINKS`]).
+pub fn link(i: usize) -> &'static str {
+    LINKS[i]
 }
 
-/// The name of joint `j` (0-based; the URDF names them 1 to 7, A1, A2, E1, A3, A4, A5, A6).
-pub fn joint(j: usize) -> String {
-    format!("lwr_joint_{}", j + 1)
+/// The name of joint `j` (0-based; [`JOINT_NAMES`]).
+pub fn joint(j: usize) -> &'static str {
+    JOINT_NAMES[j]
 }
 
 /// The segment from link `i`'s origin to the next joint's, in link `i`'s frame (it lies in
@@ -93,6 +101,16 @@ mod tests {
     use super::*;
     use crate::kinematics;
     use glam::{DAffine3, DVec3};
+
+    #[test]
+    fn the_names_count_links_from_0_and_joints_from_1() {
+        for (i, name) in LINKS.iter().enumerate() {
+            assert_eq!(*name, format!("lwr_link_{i}"));
+        }
+        for (j, name) in JOINT_NAMES.iter().enumerate() {
+            assert_eq!(*name, format!("lwr_joint_{}", j + 1));
+        }
+    }
 
     /// A URDF joint's transform from its `xyz`/`rpy` (roll only, as written) and angle.
     fn joint_transform(text: &str, j: usize, q: f64) -> DAffine3 {

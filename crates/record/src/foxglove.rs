@@ -8,6 +8,7 @@
 //! ([`reblend_lwr::urdf`]): `world` → `lwr_link_0` → … → `lwr_link_7` → `lwr_flange`, from
 //! the measured joints, and the same tree under `cmd/` from the commanded ones.
 
+use serde::Serialize;
 use serde_json::{Value, json};
 
 use reblend_ipc::{self as ipc, Telemetry};
@@ -29,53 +30,113 @@ pub const TOPICS: [(&str, &str); 8] = [
 /// The prefix of the commanded arm's frames.
 pub const COMMANDED: &str = "cmd/";
 
+/// A Foxglove `time`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Time {
+    /// Seconds since the Unix epoch.
+    pub sec: u64,
+    /// Nanoseconds past `sec`.
+    pub nsec: u64,
+}
+
 /// A Foxglove `time` from nanoseconds since the Unix epoch.
-pub fn time(ns: u64) -> Value {
-    json!({ "sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000 })
+pub fn time(ns: u64) -> Time {
+    Time { sec: ns / 1_000_000_000, nsec: ns % 1_000_000_000 }
 }
 
-fn vec3(v: glam::DVec3) -> Value {
-    json!({ "x": v.x, "y": v.y, "z": v.z })
+/// A Foxglove `Vector3`.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Vector3 {
+    x: f64,
+    y: f64,
+    z: f64,
 }
 
-fn quat(q: glam::DQuat) -> Value {
-    json!({ "x": q.x, "y": q.y, "z": q.z, "w": q.w })
+impl From<glam::DVec3> for Vector3 {
+    fn from(v: glam::DVec3) -> Self {
+        Self { x: v.x, y: v.y, z: v.z }
+    }
+}
+
+/// A Foxglove `Quaternion`.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Quaternion {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+impl From<glam::DQuat> for Quaternion {
+    fn from(q: glam::DQuat) -> Self {
+        Self { x: q.x, y: q.y, z: q.z, w: q.w }
+    }
 }
 
 /// A pose (position and orientation).
 pub fn pose(position: glam::DVec3, orientation: glam::DQuat) -> Value {
-    json!({ "position": vec3(position), "orientation": quat(orientation) })
+    json!({ "position": Vector3::from(position), "orientation": Quaternion::from(orientation) })
 }
 
-fn transform(stamp: &Value, parent: String, child: String, t: glam::DAffine3) -> Value {
+/// A Foxglove `FrameTransform`: `child_frame_id`'s frame in `parent_frame_id`'s.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Transform {
+    timestamp: Time,
+    parent_frame_id: &'static str,
+    child_frame_id: &'static str,
+    translation: Vector3,
+    rotation: Quaternion,
+}
+
+/// The frames of the arm's tree, `world` first: the links, then the flange.
+type Frames = [&'static str; JOINTS + 3];
+
+/// The measured arm's frames.
+const MEASURED_FRAMES: Frames = [
+    "world",
+    urdf::LINKS[0],
+    urdf::LINKS[1],
+    urdf::LINKS[2],
+    urdf::LINKS[3],
+    urdf::LINKS[4],
+    urdf::LINKS[5],
+    urdf::LINKS[6],
+    urdf::LINKS[7],
+    urdf::FLANGE,
+];
+
+/// The commanded arm's frames: the measured ones' names under [`COMMANDED`].
+const COMMANDED_FRAMES: Frames = [
+    "world",
+    "cmd/lwr_link_0",
+    "cmd/lwr_link_1",
+    "cmd/lwr_link_2",
+    "cmd/lwr_link_3",
+    "cmd/lwr_link_4",
+    "cmd/lwr_link_5",
+    "cmd/lwr_link_6",
+    "cmd/lwr_link_7",
+    "cmd/lwr_flange",
+];
+
+/// Transforms per arm: `world` → link 0 → … → link 7 → flange.
+const PER_ARM: usize = JOINTS + 2;
+
+/// Transform `k` of the arm at `joints` whose frames are `frames` (0: `world` to the base;
+/// 1 to 7: joint `k`; 8: the last link to the flange).
+fn arm_transform(k: usize, joints: &[f64; JOINTS], frames: &Frames, timestamp: Time) -> Transform {
+    let t = match k {
+        1..=JOINTS => kinematics::link_transform(k - 1, joints[k - 1]),
+        _ => glam::DAffine3::IDENTITY,
+    };
     let (_, rotation, translation) = t.to_scale_rotation_translation();
-    json!({
-        "timestamp": stamp, "parent_frame_id": parent, "child_frame_id": child,
-        "translation": vec3(translation), "rotation": quat(rotation),
-    })
-}
-
-/// The arm's frames at `joints` as transforms, each link from its parent (`prefix` is ""
-/// for the measured arm, [`COMMANDED`] for the commanded one).
-pub fn arm_transforms(joints: &[f64; JOINTS], prefix: &str, stamp_ns: u64) -> Vec<Value> {
-    let stamp = time(stamp_ns);
-    let mut out = Vec::with_capacity(JOINTS + 2);
-    out.push(transform(&stamp, "world".into(), format!("{prefix}{}", urdf::link(0)), glam::DAffine3::IDENTITY));
-    for (i, q) in joints.iter().enumerate() {
-        out.push(transform(
-            &stamp,
-            format!("{prefix}{}", urdf::link(i)),
-            format!("{prefix}{}", urdf::link(i + 1)),
-            kinematics::link_transform(i, *q),
-        ));
+    Transform {
+        timestamp,
+        parent_frame_id: frames[k],
+        child_frame_id: frames[k + 1],
+        translation: translation.into(),
+        rotation: rotation.into(),
     }
-    out.push(transform(
-        &stamp,
-        format!("{prefix}{}", urdf::link(JOINTS)),
-        format!("{prefix}{}", urdf::FLANGE),
-        glam::DAffine3::IDENTITY,
-    ));
-    out
 }
 
 /// The telemetry's 7 joints of `values` (zeros past the DoF in use).
@@ -106,38 +167,117 @@ pub fn pose_in_world(tf: &Value, frame: &str) -> Option<glam::DAffine3> {
     None
 }
 
+/// `/tf` (`foxglove.FrameTransforms`): both arms, measured and commanded.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameTransforms {
+    transforms: [Transform; 2 * PER_ARM],
+}
+
 /// `/tf`: both arms, measured and commanded, at `stamp_ns`.
-pub fn frame_transforms(t: &Telemetry, stamp_ns: u64) -> Value {
-    let mut all = arm_transforms(&seven(t, &t.measured), "", stamp_ns);
-    all.extend(arm_transforms(&seven(t, &t.setpoint), COMMANDED, stamp_ns));
-    json!({ "transforms": all })
+pub fn frame_transforms(t: &Telemetry, stamp_ns: u64) -> FrameTransforms {
+    let (measured, commanded, timestamp) = (seven(t, &t.measured), seven(t, &t.setpoint), time(stamp_ns));
+    FrameTransforms {
+        transforms: std::array::from_fn(|k| match k {
+            0..PER_ARM => arm_transform(k, &measured, &MEASURED_FRAMES, timestamp),
+            _ => arm_transform(k - PER_ARM, &commanded, &COMMANDED_FRAMES, timestamp),
+        }),
+    }
+}
+
+/// `/reblend/joints` (`reblend.Joints`).
+#[derive(Debug, Clone, Serialize)]
+pub struct Joints<'a> {
+    timestamp: Time,
+    tick: u64,
+    name: &'static [&'static str],
+    measured: &'a [f64],
+    setpoint: &'a [f64],
+    tracking_error: ErrorOf<'a>,
+    velocity: &'a [f64],
+    acceleration: &'a [f64],
+    position_min: &'a [f64],
+    position_max: &'a [f64],
+    velocity_limit: &'a [f64],
+    acceleration_limit: &'a [f64],
+}
+
+/// The tracking error, setpoint − measured, written as an array.
+#[derive(Debug, Clone)]
+struct ErrorOf<'a> {
+    setpoint: &'a [f64],
+    measured: &'a [f64],
+}
+
+impl Serialize for ErrorOf<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.setpoint.iter().zip(self.measured).map(|(c, m)| c - m))
+    }
 }
 
 /// `/reblend/joints`: per joint, measured against commanded, and the command's velocity
-/// and acceleration beside the daemon's `limits`.
-pub fn joints(t: &Telemetry, stamp_ns: u64, limits: &reblend_lwr::limits::JointLimits) -> Value {
-    let n = (t.dofs as usize).min(ipc::MAX_DOF);
-    let names: Vec<String> = (0..n).map(urdf::joint).collect();
-    let err: Vec<f64> = (0..n).map(|j| t.setpoint[j] - t.measured[j]).collect();
-    json!({
-        "timestamp": time(stamp_ns), "tick": t.tick, "name": names,
-        "measured": &t.measured[..n], "setpoint": &t.setpoint[..n], "tracking_error": err,
-        "velocity": &t.velocity[..n], "acceleration": &t.acceleration[..n],
-        "position_min": &limits.pos_min[..n], "position_max": &limits.pos_max[..n],
-        "velocity_limit": &limits.vel_max[..n], "acceleration_limit": &limits.acc_max[..n],
-    })
+/// and acceleration beside the daemon's `limits` (the URDF's joints; a DoF past them is
+/// left out).
+pub fn joints<'a>(t: &'a Telemetry, stamp_ns: u64, limits: &'a reblend_lwr::limits::JointLimits) -> Joints<'a> {
+    let n = (t.dofs as usize).min(JOINTS);
+    Joints {
+        timestamp: time(stamp_ns),
+        tick: t.tick,
+        name: &urdf::JOINT_NAMES[..n],
+        measured: &t.measured[..n],
+        setpoint: &t.setpoint[..n],
+        tracking_error: ErrorOf { setpoint: &t.setpoint[..n], measured: &t.measured[..n] },
+        velocity: &t.velocity[..n],
+        acceleration: &t.acceleration[..n],
+        position_min: &limits.pos_min[..n],
+        position_max: &limits.pos_max[..n],
+        velocity_limit: &limits.vel_max[..n],
+        acceleration_limit: &limits.acc_max[..n],
+    }
+}
+
+/// `/reblend/weights` (`reblend.Weights`).
+#[derive(Debug, Clone, Serialize)]
+pub struct Weights {
+    timestamp: Time,
+    tick: u64,
+    phase: f64,
+    alpha_s: f64,
+    filter: &'static str,
+    index: Top<u32>,
+    weight: Top<f64>,
+    target: Top<f64>,
+}
+
+/// The first `n` of the strongest entries' values.
+#[derive(Debug, Clone)]
+struct Top<T> {
+    values: [T; ipc::TOP_WEIGHTS],
+    n: usize,
+}
+
+impl<T: Serialize> Serialize for Top<T> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(&self.values[..self.n])
+    }
 }
 
 /// `/reblend/weights`: the strongest entries, their weights now and their targets.
-pub fn weights(t: &Telemetry, stamp_ns: u64) -> Value {
-    let top: Vec<(u32, f64, f64)> = reblend_client::top_weights(t).collect();
-    json!({
-        "timestamp": time(stamp_ns), "tick": t.tick, "phase": t.phase, "alpha_s": t.alpha_s,
-        "filter": reblend_client::filter_name(t),
-        "index": top.iter().map(|w| w.0).collect::<Vec<_>>(),
-        "weight": top.iter().map(|w| w.1).collect::<Vec<_>>(),
-        "target": top.iter().map(|w| w.2).collect::<Vec<_>>(),
-    })
+pub fn weights(t: &Telemetry, stamp_ns: u64) -> Weights {
+    let (mut index, mut weight, mut target) = ([0; ipc::TOP_WEIGHTS], [0.0; ipc::TOP_WEIGHTS], [0.0; ipc::TOP_WEIGHTS]);
+    let mut n = 0;
+    for (k, (i, w, g)) in reblend_client::top_weights(t).take(ipc::TOP_WEIGHTS).enumerate() {
+        (index[k], weight[k], target[k], n) = (i, w, g, k + 1);
+    }
+    Weights {
+        timestamp: time(stamp_ns),
+        tick: t.tick,
+        phase: t.phase,
+        alpha_s: t.alpha_s,
+        filter: reblend_client::filter_name(t),
+        index: Top { values: index, n },
+        weight: Top { values: weight, n },
+        target: Top { values: target, n },
+    }
 }
 
 /// `/reblend/loop`: the tick's wake-up latency, compute time and their sum (under robot
@@ -167,7 +307,7 @@ fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
     json!({ "r": r, "g": g, "b": b, "a": a })
 }
 
-fn entity(id: &str, frame: &str, stamp: &Value, shapes: (&str, Value)) -> Value {
+fn entity(id: &str, frame: &str, stamp: Time, shapes: (&str, Value)) -> Value {
     let mut e = json!({
         "timestamp": stamp, "frame_id": frame, "id": id, "lifetime": { "sec": 1, "nsec": 0 },
         "frame_locked": true, "cubes": [], "cylinders": [], "spheres": [],
@@ -181,7 +321,7 @@ fn cylinder(base: glam::DVec3, axis: glam::DVec3, radius: f64, height: f64, rgba
     let orientation = glam::DQuat::from_rotation_arc(glam::DVec3::Z, axis);
     json!({
         "pose": pose(base + axis * (height / 2.0), orientation),
-        "size": vec3(glam::DVec3::new(2.0 * radius, 2.0 * radius, height)),
+        "size": Vector3::from(glam::DVec3::new(2.0 * radius, 2.0 * radius, height)),
         "bottom_scale": 1.0, "top_scale": 1.0, "color": rgba,
     })
 }
@@ -192,18 +332,18 @@ pub fn scene(w: &ipc::WorldView, stamp_ns: u64) -> Value {
     let stamp = time(stamp_ns);
     let v = glam::DVec3::from_array;
     let id = glam::DQuat::IDENTITY;
-    let table = json!({ "pose": pose(v(w.table_center), id), "size": vec3(v(w.table_size)), "color": color(0.6, 0.45, 0.3, 1.0) });
-    let mut entities = vec![entity("table", "world", &stamp, ("cubes", table))];
+    let table = json!({ "pose": pose(v(w.table_center), id), "size": Vector3::from(v(w.table_size)), "color": color(0.6, 0.45, 0.3, 1.0) });
+    let mut entities = vec![entity("table", "world", stamp, ("cubes", table))];
     if w.target_valid == 1 {
-        let size = vec3(glam::DVec3::splat(0.03));
+        let size = Vector3::from(glam::DVec3::splat(0.03));
         let target = json!({ "pose": pose(v(w.target), id), "size": size, "color": color(0.9, 0.1, 0.1, 1.0) });
-        entities.push(entity("target", "world", &stamp, ("spheres", target)));
+        entities.push(entity("target", "world", stamp, ("spheres", target)));
     }
     if w.cups_valid == 1 {
         let a = cylinder(v(w.cup_a_base), v(w.cup_a_axis), w.cup_a_radius, w.cup_a_height, color(0.9, 0.8, 0.2, 0.8));
-        entities.push(entity("cup_a", urdf::FLANGE, &stamp, ("cylinders", a)));
+        entities.push(entity("cup_a", urdf::FLANGE, stamp, ("cylinders", a)));
         let b = cylinder(v(w.cup_b_base), glam::DVec3::Z, w.cup_b_radius, w.cup_b_height, color(0.2, 0.4, 0.9, 0.6));
-        entities.push(entity("cup_b", "world", &stamp, ("cylinders", b)));
+        entities.push(entity("cup_b", "world", stamp, ("cylinders", b)));
     }
     json!({ "deletions": [], "entities": entities })
 }
@@ -347,7 +487,8 @@ mod tests {
         let q = [0.3, -0.7, 1.1, 1.4, -0.2, 0.9, 2.0];
         t.measured[..7].copy_from_slice(&q);
         t.setpoint[..7].copy_from_slice(&[0.0; 7]);
-        let msg = frame_transforms(&t, 1_700_000_000_123_456_789);
+        let msg = serde_json::to_value(frame_transforms(&t, 1_700_000_000_123_456_789)).unwrap();
+        assert_eq!(msg["transforms"].as_array().unwrap().len(), 2 * PER_ARM);
         for t in msg["transforms"].as_array().unwrap() {
             assert_eq!(t["timestamp"], json!({"sec": 1_700_000_000u64, "nsec": 123_456_789u64}));
         }
@@ -356,6 +497,16 @@ mod tests {
             let fk = kinematics::forward(&joints);
             assert!((pose.translation - fk.translation).length() < 1e-12, "{prefix}");
             assert!(pose.matrix3.abs_diff_eq(fk.matrix3, 1e-12), "{prefix}");
+        }
+    }
+
+    #[test]
+    fn the_commanded_frames_are_the_measured_ones_under_cmd() {
+        assert_eq!(MEASURED_FRAMES[1..=JOINTS + 1], urdf::LINKS);
+        assert_eq!(MEASURED_FRAMES[JOINTS + 2], urdf::FLANGE);
+        assert_eq!((MEASURED_FRAMES[0], COMMANDED_FRAMES[0]), ("world", "world"));
+        for (m, c) in MEASURED_FRAMES.iter().zip(&COMMANDED_FRAMES).skip(1) {
+            assert_eq!(*c, format!("{COMMANDED}{m}"));
         }
     }
 

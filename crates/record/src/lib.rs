@@ -52,6 +52,7 @@ use std::io::{Read, Seek, Write};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::Path;
 
+use serde::Serialize;
 use serde_json::{Value, json};
 
 use foxglove as fx;
@@ -219,6 +220,8 @@ pub struct Recorder<W: Write + Seek> {
     /// `None` once a write failed: the file is left as it was then (mcap's writer would
     /// otherwise rewrite the open chunk's header on drop, claiming records the disk never got).
     w: Option<mcap::Writer<W>>,
+    /// The message being encoded (one buffer, reused).
+    buf: Vec<u8>,
     failed: Option<String>,
     channels: [u16; CHANNELS],
     counts: Counts,
@@ -233,6 +236,30 @@ pub struct Recorder<W: Write + Seek> {
     model: Option<LoadedModel>,
     began: bool,
     ended: bool,
+}
+
+/// A `/reblend/tick` message (its schema is [`schema`]'s).
+#[derive(Serialize)]
+struct TickMessage<'a> {
+    tick: u64,
+    dt: f64,
+    link: u32,
+    send: u32,
+    commanding: bool,
+    drives_on: bool,
+    state: &'static str,
+    phase: f64,
+    measured: &'a [f64],
+    setpoint: &'a [f64],
+    weights: TopWeights<'a>,
+}
+
+/// A tick's strongest weights: the entries, their weights now and their targets.
+#[derive(Serialize)]
+struct TopWeights<'a> {
+    index: &'a [u32; ipc::TOP_WEIGHTS],
+    now: &'a [f64; ipc::TOP_WEIGHTS],
+    target: &'a [f64; ipc::TOP_WEIGHTS],
 }
 
 impl<W: Write + Seek> Recorder<W> {
@@ -277,6 +304,7 @@ impl<W: Write + Seek> Recorder<W> {
         };
         Ok(Self {
             w: Some(w),
+            buf: Vec::new(),
             failed: None,
             channels,
             counts: Counts::default(),
@@ -292,7 +320,7 @@ impl<W: Write + Seek> Recorder<W> {
         })
     }
 
-    fn put(&mut self, channel: usize, v: &Value) -> Result<(), String> {
+    fn put(&mut self, channel: usize, v: &impl Serialize) -> Result<(), String> {
         self.sequence = self.sequence.wrapping_add(1);
         let header = mcap::records::MessageHeader {
             channel_id: self.channels[channel],
@@ -300,8 +328,13 @@ impl<W: Write + Seek> Recorder<W> {
             log_time: self.start_unix_ns.saturating_add(self.time_ns),
             publish_time: self.start_unix_ns.saturating_add(self.time_ns),
         };
-        let data = v.to_string();
-        self.mcap("MCAP write", |w| w.write_to_known_channel(&header, data.as_bytes()))?;
+        // One buffer for every message: a tick's costs no allocation.
+        let mut data = std::mem::take(&mut self.buf);
+        data.clear();
+        let encoded = serde_json::to_writer(&mut data, v).map_err(|e| format!("encoding a message: {e}"));
+        let written = encoded.and_then(|()| self.mcap("MCAP write", |w| w.write_to_known_channel(&header, &data)));
+        self.buf = data;
+        written?;
         self.counts.0[channel] += 1;
         Ok(())
     }
@@ -313,7 +346,8 @@ impl<W: Write + Seek> Recorder<W> {
         if now.tick.is_multiple_of(self.foxglove_every) {
             self.put(base, &fx::frame_transforms(now, stamp))?;
             self.put(base + 1, &fx::weights(now, stamp))?;
-            self.put(base + 2, &fx::joints(now, stamp, &self.info.limits))?;
+            let limits = self.info.limits;
+            self.put(base + 2, &fx::joints(now, stamp, &limits))?;
         }
         if before.state != now.state {
             for line in fx::transitions(Some(before), now, stamp) {
@@ -405,12 +439,19 @@ impl<W: Write + Seek> Recorder<W> {
             } => {
                 self.time_ns = self.time_ns.saturating_add((dt * 1e9).round() as u64);
                 let d = self.info.dofs.min(MAX_DOF);
-                let v = json!({
-                    "tick": tick, "dt": dt, "link": link, "send": send, "commanding": commanding, "drives_on": drives_on,
-                    "state": state_name(state), "phase": phase,
-                    "measured": &measured[..d], "setpoint": &setpoint[..d],
-                    "weights": {"index": top_index, "now": top_weight, "target": top_target}
-                });
+                let v = TickMessage {
+                    tick,
+                    dt,
+                    link,
+                    send,
+                    commanding,
+                    drives_on,
+                    state: state_name(state),
+                    phase,
+                    measured: &measured[..d],
+                    setpoint: &setpoint[..d],
+                    weights: TopWeights { index: top_index, now: top_weight, target: top_target },
+                };
                 self.put(TICK, &v)?;
                 if let Some(mut t) = self.shown {
                     let before = t;
@@ -564,7 +605,7 @@ mod tests {
             mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).find(|m| m.channel.topic == "/tf").unwrap();
         let v: Value = serde_json::from_slice(&tf.data).unwrap();
         assert_eq!(v["transforms"].as_array().unwrap().len(), 2 * 9);
-        assert_eq!(v["transforms"][0]["timestamp"], fx::time(tf.log_time));
+        assert_eq!(v["transforms"][0]["timestamp"], json!(fx::time(tf.log_time)));
         // Log times never go back, whichever topic.
         let times: Vec<u64> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap().log_time).collect();
         assert!(times.windows(2).all(|w| w[0] <= w[1]));

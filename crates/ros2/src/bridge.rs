@@ -325,7 +325,7 @@ impl Bridge {
         }
         self.published_tick = Some(t.tick);
         let n = (t.dofs as usize).min(JOINTS);
-        let name: Vec<String> = (0..n).map(reblend_lwr::urdf::joint).collect();
+        let name: Vec<String> = reblend_lwr::urdf::JOINT_NAMES[..n].iter().map(|s| s.to_string()).collect();
         let header = Header::now();
         let measured = JointState {
             header: header.clone(),

@@ -18,7 +18,6 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
-use serde_json::Value;
 
 use reblend_client::{Daemon, TelemetryStream};
 use reblend_ipc::{self as ipc, Open, ServiceNames, Telemetry, WorldView};
@@ -79,9 +78,9 @@ impl Channels {
         Ok(Self(out))
     }
 
-    fn log(&self, topic: &str, msg: &Value, stamp_ns: u64) {
+    fn log(&self, topic: &str, msg: &impl serde::Serialize, stamp_ns: u64) {
         if let Some(c) = self.0.iter().find(|c| c.topic() == topic) {
-            // Serialising a Value cannot fail.
+            // The messages are plain data with string keys: their encoding cannot fail.
             let bytes = serde_json::to_vec(msg).unwrap_or_default();
             c.log_with_meta(&bytes, PartialMetadata { log_time: Some(stamp_ns) });
         }
