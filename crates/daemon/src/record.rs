@@ -19,8 +19,11 @@ use crate::service::Shared;
 /// What a recording whose write failed keeps (the writer ends a chunk after the session).
 const KEPT: &str = "the rest of the run is not recorded; the file keeps what was written before it (`reblend replay` reads it, `reblend record recover` makes it a complete MCAP file)";
 
-/// Events the ring holds: 4 s of ticks at 1 kHz (the recorder drains it every 2 ms).
-pub const RING: usize = 4096;
+/// Events the ring holds: 16 s of ticks at 1 kHz (the recorder drains it every 2 ms),
+/// 10 MB. Under lwr-sim's lockstep the ticks come 6 to 75 times faster, and the recorder
+/// shares the CPUs with the pair: 4096 (0.05 to 0.7 s of lockstep) lost events on a busy
+/// 2-CPU CI host.
+pub const RING: usize = 16384;
 
 /// How often a recorder that records drains the ring.
 const DRAIN_EVERY: Duration = Duration::from_millis(2);

@@ -386,13 +386,13 @@ pub fn streaming_client(d: &Daemon, csv: &Path, rate: &str, repeat: &str) -> std
         .expect("spawn reblend state")
 }
 
-/// A process's resident set size \[KiB\] and open file descriptors, from /proc.
 /// What each open descriptor of `pid` refers to (for a failure message).
 pub fn descriptors(pid: u32) -> Vec<String> {
     let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/fd")) else { return Vec::new() };
     dir.flatten().filter_map(|e| std::fs::read_link(e.path()).ok()).map(|p| p.display().to_string()).collect()
 }
 
+/// A process's resident set size \[KiB\] and open file descriptors, from /proc.
 pub fn resources(pid: u32) -> (u64, usize) {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("/proc/PID/status");
     let rss = status
