@@ -10,7 +10,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// The verbs `reblend-lab` answers.
-pub const VERBS: [&str; 8] = ["reproduce", "bench", "bench-step", "demo", "fit", "blend", "learn", "eval"];
+pub const VERBS: [&str; 9] =
+    ["reproduce", "bench", "bench-step", "bench-grains", "demo", "fit", "blend", "learn", "eval"];
 
 /// The verbs run by a binary of their own, `reblend-<verb>`.
 pub const TOOLS: [&str; 2] = ["view", "ros2"];
@@ -21,6 +22,7 @@ pub const AFTER_HELP: &str =
   reproduce  reproduce an experiment (synthetic, reaching, pouring) or the camera trial
   bench      the latency harness: reblendd, lwr-sim and a client against cyclictest's floor
   bench-step what one blend step costs, dense and pruned, for generated databases of any size
+  bench-grains the physics pouring world's kernels: angle of repose, Beverloo, pours, step cost
   demo       run the whole system once: reblendd driving lwr-sim, a moving target
   fit        fit a model (DMPs + metric) from a built-in task or demonstrations
   blend      blend the database at a state q and write the trajectory

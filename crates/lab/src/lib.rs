@@ -6,6 +6,7 @@
 pub mod args;
 pub mod baselines;
 pub mod bench;
+pub mod bench_grains;
 pub mod bench_step;
 pub mod blend_cmd;
 pub mod camera_report;

@@ -4,7 +4,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use reblend_lab::{bench, bench_step, blend_cmd, demo, fit_cmd, learn_cmd, reproduce};
+use reblend_lab::{bench, bench_grains, bench_step, blend_cmd, demo, fit_cmd, learn_cmd, reproduce};
 
 /// The research bench of reblend: experiments, the latency harness, the demo, offline tools.
 #[derive(Parser)]
@@ -29,6 +29,11 @@ enum Command {
     /// largest position difference and the pruned blend's own bound on it. BENCHMARKS.md
     /// gives a run.
     BenchStep(bench_step::BenchStepArgs),
+    /// The physics pouring world's maize kernels: a heap's angle of repose, a silo's discharge against Beverloo's law, and pours beside the surrogate's, with what a physics step costs.
+    ///
+    /// Prints one line per scene (and writes them as JSON with --out); about 2 min on 2
+    /// CPUs. BENCHMARKS.md gives a run.
+    BenchGrains(bench_grains::BenchGrainsArgs),
     /// Run the whole system once: reblendd driving lwr-sim (a simulated LWR 4+ over FRI; `--robot loopback` runs the daemon alone) with the reaching model, a moving target, live status, a latency summary.
     Demo(demo::DemoArgs),
     /// Fit a model (database of DMPs + metric) from a built-in task or recorded demonstrations.
@@ -48,6 +53,7 @@ fn main() -> ExitCode {
     let result = match Cli::parse().command {
         Command::Bench(a) => bench::run(a),
         Command::BenchStep(a) => bench_step::run(a),
+        Command::BenchGrains(a) => bench_grains::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Fit(a) => fit_cmd::run(a),
         Command::Blend(a) => blend_cmd::run(a),

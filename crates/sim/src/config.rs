@@ -70,7 +70,7 @@ pub struct RawCamera {
 #[derive(Debug, Default, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RawWorld {
-    /// `world.kind`: `"none"`, `"pour"` or `"reach-target"`.
+    /// `world.kind`: `"none"`, `"pour"`, `"pour-physics"` or `"reach-target"`.
     pub kind: Option<String>,
     /// `world.pour_seed`.
     pub pour_seed: Option<u64>,
@@ -83,8 +83,10 @@ pub struct RawWorld {
 pub enum WorldKind {
     /// Nothing: the arm alone.
     None,
-    /// The pouring world of `crate::tasks::pour`.
+    /// The pouring world of `crate::tasks::pour`: the surrogate (a formula).
     Pour,
+    /// The pouring world on a physics engine (`crate::tasks::pour::physics`).
+    PourPhysics,
     /// The moving table target of `crate::tasks::reach_target`.
     ReachTarget,
 }
@@ -94,8 +96,9 @@ pub fn world_kind(key: &str, v: &str) -> Result<WorldKind, String> {
     match v {
         "none" => Ok(WorldKind::None),
         "pour" => Ok(WorldKind::Pour),
+        "pour-physics" => Ok(WorldKind::PourPhysics),
         "reach-target" => Ok(WorldKind::ReachTarget),
-        other => Err(format!("{key} = {other:?}: expected \"none\", \"pour\" or \"reach-target\"")),
+        other => Err(format!("{key} = {other:?}: expected \"none\", \"pour\", \"pour-physics\" or \"reach-target\"")),
     }
 }
 

@@ -124,7 +124,7 @@ pub fn serve_outcomes(
 /// traces.
 pub struct PourHost {
     /// The world.
-    pub world: crate::tasks::pour::World,
+    pub world: crate::tasks::pour::PourWorld,
     /// The stream of `q = (m, x)` to reblendd: cup B's position `x` seen through the camera
     /// (the amount `m` is told, not seen), or exact every 100 ms.
     pub stream: crate::stream::EnvStream,
@@ -149,17 +149,30 @@ impl PourHost {
     pub fn new(
         instance: &str,
         seed: u64,
+        physics: bool,
         trace_dir: Option<PathBuf>,
         camera: Option<crate::camera::CameraSpec>,
     ) -> Self {
-        use crate::tasks::pour::{Scene, World};
+        use crate::tasks::pour::{PourWorld, Scene, World, physics as phys};
+        let how = if physics {
+            format!("{} maize kernels on rapier3d", phys::kernel_count())
+        } else {
+            "the surrogate's formula".into()
+        };
         eprintln!(
-            "lwr-sim: pouring world: cup A {} kg of corn on the flange, cup B on its line, a balance under it; cup B's position {}",
+            "lwr-sim: pouring world ({how}): cup A {} kg of corn on the flange, cup B on its line, a balance under it; cup B's position {}",
             crate::tasks::pour::INITIAL_MASS,
             crate::stream::describe_camera(camera.as_ref())
         );
-        let mut world = World::new(Scene::still(0.2, 1.1), seed);
-        world.set_scene(Scene::still(0.2, 1.1));
+        let scene = Scene::still(0.2, 1.1);
+        let mut world = if physics {
+            eprintln!("lwr-sim: settling cup A's fill (1 s of physics)…");
+            let home = crate::tasks::pour::start_pose().unwrap_or(reblend_lwr::HOME_DEG.map(f64::to_radians));
+            PourWorld::Physics(Box::new(phys::World::new(scene, seed, &home)))
+        } else {
+            PourWorld::Surrogate(World::new(scene, seed))
+        };
+        world.set_scene(scene);
         Self {
             world,
             stream: crate::stream::EnvStream::new(instance, "pouring world: cup B's position", camera, &[false, true]),
@@ -179,6 +192,8 @@ impl PourHost {
     /// the in-process pour, whatever the client's requests between the go and the start
     /// took; it stops at the movement's end (the first command without the flag).
     pub fn step(&mut self, dt: f64, joints: &[f64; 7], moving: bool) {
+        // Cup A follows the flange even while no pour runs (a pour's fill starts there).
+        self.world.see(joints);
         if !self.world.running() || (self.awaiting_motion && !moving) {
             return;
         }

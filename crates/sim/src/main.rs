@@ -67,16 +67,19 @@ struct Args {
     /// manifest.toml) into this directory and exit.
     #[arg(long)]
     write_pouring_demos: Option<PathBuf>,
-    /// The world around the robot, "none", "pour" or "reach-target" (overrides world.kind).
-    /// "pour": cup A on the flange, cup B on a line on the table with a balance under it
-    /// (reblend_sim::tasks::pour), driven through the outcome service; while a pour runs,
-    /// lwr-sim sends cup B's position to reblendd as the environment state q = (m, x),
-    /// seen through its camera (the `[camera]` table). "reach-target": a table target moving on the
-    /// path a client sets through the outcome service, streamed to reblendd the same way
-    /// while the arm moves (reblend_sim::tasks::reach_target).
-    #[arg(long, value_parser = ["none", "pour", "reach-target"])]
+    /// The world around the robot, "none", "pour", "pour-physics" or "reach-target"
+    /// (overrides world.kind). "pour": cup A on the flange, cup B on a line on the table with
+    /// a balance under it (reblend_sim::tasks::pour), driven through the outcome service;
+    /// while a pour runs, lwr-sim sends cup B's position to reblendd as the environment
+    /// state q = (m, x), seen through its camera (the `[camera]` table). "pour" computes the
+    /// flow from a formula (the fast surrogate); "pour-physics" simulates 0.45 kg of maize
+    /// kernels (about 1,700 rigid bodies, rapier3d: slower than real time on 2 CPUs, so run
+    /// it in lockstep). "reach-target": a table target moving on the path a client sets
+    /// through the outcome service, streamed to reblendd the same way while the arm moves
+    /// (reblend_sim::tasks::reach_target).
+    #[arg(long, value_parser = ["none", "pour", "pour-physics", "reach-target"])]
     world: Option<String>,
-    /// With --world pour: write each pour's trace (every 10 ms: time, cup B's x, the
+    /// With --world pour or pour-physics: write each pour's trace (every 10 ms: time, cup B's x, the
     /// spout's x, tilt, caught, spilled, balance) into this directory as `pour-N.csv`, when
     /// the pour is read.
     #[arg(long)]
@@ -117,9 +120,13 @@ fn run(args: Args) -> Result<()> {
     let outcomes = open_outcomes(&args.instance);
     let mut world = match cfg.world {
         config::WorldKind::None => None,
-        config::WorldKind::Pour => {
-            Some(WorldHost::Pour(PourHost::new(&args.instance, cfg.pour_seed, args.pour_trace.clone(), cfg.camera)))
-        }
+        config::WorldKind::Pour | config::WorldKind::PourPhysics => Some(WorldHost::Pour(PourHost::new(
+            &args.instance,
+            cfg.pour_seed,
+            cfg.world == config::WorldKind::PourPhysics,
+            args.pour_trace.clone(),
+            cfg.camera,
+        ))),
         config::WorldKind::ReachTarget => {
             Some(WorldHost::Target(reblend_sim::stream::TargetHost::new(&args.instance, cfg.camera)))
         }
@@ -200,8 +207,8 @@ fn settings(args: &Args) -> Result<config::Config> {
     if let Some(s) = args.pour_seed {
         cfg.pour_seed = s;
     }
-    if args.pour_trace.is_some() && cfg.world != config::WorldKind::Pour {
-        bail!("--pour-trace needs the pouring world (--world pour or world.kind = \"pour\")");
+    if args.pour_trace.is_some() && !matches!(cfg.world, config::WorldKind::Pour | config::WorldKind::PourPhysics) {
+        bail!("--pour-trace needs a pouring world (--world pour or pour-physics, or world.kind)");
     }
     Ok(cfg)
 }

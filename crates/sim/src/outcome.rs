@@ -3,7 +3,7 @@
 
 use reblend_ipc::{Outcome, OutcomeRequest, OutcomeTask, PourReading, ReplyCode, SCHEMA, Text};
 
-use crate::tasks::pour::{Scene, World};
+use crate::tasks::pour::{PourWorld, Scene};
 
 /// The outcome of measured `joints` after `cycles` of `sample_time` \[s\] for `req`, acting
 /// on the pouring `world` if the robot has one; a request that fails validation (the
@@ -13,7 +13,7 @@ pub fn answer(
     joints: &[f64; 7],
     cycles: u64,
     sample_time: f64,
-    world: Option<&mut World>,
+    world: Option<&mut PourWorld>,
 ) -> Outcome {
     let mut o = Outcome {
         schema: SCHEMA,
@@ -58,7 +58,8 @@ pub fn answer(
         Ok((task, q)) => match world {
             None => {
                 o.code = ReplyCode::BadRequest as u32;
-                o.message = Text::new("this robot has no pouring world (start lwr-sim with --world pour)");
+                o.message =
+                    Text::new("this robot has no pouring world (start lwr-sim with --world pour or pour-physics)");
             }
             Some(w) => {
                 match task {
@@ -153,14 +154,14 @@ mod tests {
 
     #[test]
     fn pouring_outcomes_set_the_scene_start_the_pour_and_read_the_balance() {
-        use crate::tasks::pour::{INITIAL_MASS, Scene, World};
+        use crate::tasks::pour::{INITIAL_MASS, PourWorld, Scene, World};
         let home = crate::tasks::pour::start_pose().unwrap();
         let scene = Scene::moving(0.2, 0.9, 1.3, 2.0, 0.05);
         let req = |t, q: &[f64]| OutcomeRequest::new(t, q);
         // No world: refused, naming how to get one.
         let o = answer(&req(OutcomeTask::PourGo, &[]), &home, 1, 1e-3, None);
         assert!(o.message.get().unwrap().contains("--world pour"));
-        let mut w = World::new(Scene::still(0.1, 1.1), 7);
+        let mut w = PourWorld::Surrogate(World::new(Scene::still(0.1, 1.1), 7));
         for (bad, says) in [
             (vec![0.2, 0.9], "8 values"),
             (vec![0.9, 0.9, 1.3, 2.0, 0.05, -1.0, 0.2, 1.0], "m = 0.9"),
@@ -225,11 +226,12 @@ mod tests {
     /// a fresh world) read, whatever was poured in between.
     #[test]
     fn a_numbered_go_draws_the_balance_noise_of_its_number() {
-        use crate::tasks::pour::{Scene, World};
+        use crate::tasks::pour::{PourWorld, Scene, World};
         let home = crate::tasks::pour::start_pose().unwrap();
-        let go =
-            |w: &mut World, q: &[f64]| answer(&OutcomeRequest::new(OutcomeTask::PourGo, q), &home, 1, 1e-3, Some(w));
-        let readings = |w: &mut World| -> Vec<f64> {
+        let go = |w: &mut PourWorld, q: &[f64]| {
+            answer(&OutcomeRequest::new(OutcomeTask::PourGo, q), &home, 1, 1e-3, Some(w))
+        };
+        let readings = |w: &mut PourWorld| -> Vec<f64> {
             (0..200)
                 .map(|_| {
                     answer(&OutcomeRequest::new(OutcomeTask::Pour, &[]), &home, 1, 1e-3, Some(&mut *w)).pour.balance
@@ -237,7 +239,7 @@ mod tests {
                 .collect()
         };
         let scene = Scene::still(0.2, 1.1);
-        let mut w = World::new(scene, 7);
+        let mut w = PourWorld::Surrogate(World::new(scene, 7));
         for (bad, says) in [
             (vec![0.0], "pour number 0"),
             (vec![2.5], "pour number 2.5"),
@@ -251,7 +253,7 @@ mod tests {
         }
         assert_eq!(w.pours(), 0, "a refused go starts nothing");
         // The third pour of a fresh world, unnumbered...
-        let mut fresh = World::new(scene, 7);
+        let mut fresh = PourWorld::Surrogate(World::new(scene, 7));
         for _ in 0..3 {
             go(&mut fresh, &[]);
         }

@@ -87,8 +87,13 @@ mod tests {
 
     #[test]
     fn the_pouring_worlds_snapshot_has_its_cups_where_the_world_has_them() {
-        let host =
-            WorldHost::Pour(crate::host::PourHost::new(&format!("view-unit-{}", std::process::id()), 1, None, None));
+        let host = WorldHost::Pour(crate::host::PourHost::new(
+            &format!("view-unit-{}", std::process::id()),
+            1,
+            false,
+            None,
+            None,
+        ));
         let v = snapshot(40, Some(&host));
         assert_eq!(v.check(), Ok(WorldKind::Pour));
         let WorldHost::Pour(p) = &host else { unreachable!() };

@@ -63,10 +63,15 @@ use glam::{DAffine3, DVec3};
 use reblend_lwr::kinematics::{JOINTS, forward};
 use reblend_maths::rng::Rng;
 
+pub mod calibrate;
 mod demos;
+mod either;
+pub mod grains;
+pub mod physics;
 mod run;
 
 pub use demos::*;
+pub use either::PourWorld;
 pub use run::*;
 
 /// Cup A's inner radius \[m\].
