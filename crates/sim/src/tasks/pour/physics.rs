@@ -387,3 +387,51 @@ mod tests {
         assert_ne!(s1, s3, "another pour number, the same grains");
     }
 }
+
+/// A diagnostic, not a check: cup A's full fill tilted about its spout at 30°/s to 127°,
+/// the kernels still inside printed beside what the surrogate's capacity holds.
+#[cfg(test)]
+mod probe {
+    use super::*;
+    #[test]
+    #[ignore = "a diagnostic that prints; run with --ignored --nocapture"]
+    fn tilt_probe() {
+        let mut fill = settle_fill(3);
+        fill.sort_by(|a, b| a.0.z.total_cmp(&b.0.z));
+        let n = fill.len();
+        let mass = n as f64 * KERNEL_MASS;
+        eprintln!("surrogate: {mass:.3} kg held up to tilt {:.1} deg", super::super::tilt_holding(mass).to_degrees());
+        let mut bed = Bed::new();
+        let base = DAffine3::from_translation(DVec3::new(0.0, 0.0, 0.5));
+        let (cup, _) = bed.add_body(
+            RigidBodyBuilder::kinematic_position_based().pose(grains::pose(&base)),
+            grains::cup(CUP_A_RADIUS, CUP_A_HEIGHT, WALL, STAVES),
+        );
+        for (p, q) in fill.iter() {
+            bed.add_kernel(base.transform_point3(*p), *q, DVec3::ZERO);
+        }
+        let rate = 30f64.to_radians();
+        let mut out = String::new();
+        for k in 0..(130f64.to_radians() / rate / STEP) as usize {
+            let th = k as f64 * STEP * rate;
+            // Tilt about the x axis through the rim's lowest point (the spout) on -y.
+            let spout = DVec3::new(0.0, -CUP_A_RADIUS, CUP_A_HEIGHT + 0.5);
+            let t = DAffine3::from_translation(spout)
+                * DAffine3::from_rotation_x(-th)
+                * DAffine3::from_translation(-spout)
+                * base;
+            bed.move_to(cup, &t);
+            bed.step();
+            if k % 250 == 0 {
+                let inv = t.inverse();
+                let inside = bed
+                    .kernel_states()
+                    .filter(|(p, _)| inside(inv.transform_point3(*p), CUP_A_RADIUS, CUP_A_HEIGHT))
+                    .count();
+                let held = (super::super::capacity(th) / KERNEL_MASS).min(n as f64);
+                out += &format!(" {:.0}°:{}/{:.0}", th.to_degrees(), inside, held);
+            }
+        }
+        eprintln!("kernels inside by tilt (physics/surrogate):{out}");
+    }
+}
