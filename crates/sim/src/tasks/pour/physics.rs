@@ -429,7 +429,9 @@ mod probe {
                     .filter(|(p, _)| inside(inv.transform_point3(*p), CUP_A_RADIUS, CUP_A_HEIGHT))
                     .count();
                 let held = (super::super::capacity(th) / KERNEL_MASS).min(n as f64);
-                out += &format!(" {:.0}°:{}/{:.0}", th.to_degrees(), inside, held);
+                let actual =
+                    bed.world.bodies.get(cup).map(|b| b.rotation().to_axis_angle().1.to_degrees()).unwrap_or(f32::NAN);
+                out += &format!(" {:.0}°(body {:.0}°):{}/{:.0}", th.to_degrees(), actual, inside, held);
             }
         }
         eprintln!("kernels inside by tilt (physics/surrogate):{out}");
