@@ -85,6 +85,16 @@ pub fn pose(t: &DAffine3) -> Pose {
 pub fn kernel(at: DVec3, orientation: DQuat, velocity: DVec3) -> (RigidBodyBuilder, Vec<ColliderBuilder>) {
     let q = Rotation::from_xyzw(orientation.x as f32, orientation.y as f32, orientation.z as f32, orientation.w as f32);
     let body = RigidBodyBuilder::dynamic().pose(Pose::from_parts(v(at), q)).linvel(v(velocity));
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    let kf = env("KF").unwrap_or(KERNEL_FRICTION);
+    if std::env::var("SPHERE").is_ok() {
+        let r = (3.0 * kernel_volume() / (4.0 * std::f64::consts::PI)).cbrt();
+        let c = ColliderBuilder::ball(r as f32)
+            .mass(KERNEL_MASS as f32)
+            .friction(kf as f32)
+            .restitution(KERNEL_RESTITUTION as f32);
+        return (body, vec![c]);
+    }
     let shapes: Vec<ColliderBuilder> = (0..3)
         .map(|k| {
             let a = 2.0 * std::f64::consts::PI * k as f64 / 3.0;
@@ -95,18 +105,20 @@ pub fn kernel(at: DVec3, orientation: DQuat, velocity: DVec3) -> (RigidBodyBuild
     let n = shapes.len() as f64;
     let shapes = shapes
         .into_iter()
-        .map(|c| {
-            c.mass((KERNEL_MASS / n) as f32).friction(KERNEL_FRICTION as f32).restitution(KERNEL_RESTITUTION as f32)
-        })
+        .map(|c| c.mass((KERNEL_MASS / n) as f32).friction(kf as f32).restitution(KERNEL_RESTITUTION as f32))
         .collect();
     (body, shapes)
 }
 
 /// A wall's collider of `shape` at `at` in its body's frame, of the wall material.
 pub fn wall(shape: SharedShape, at: Pose) -> ColliderBuilder {
+    let wf = std::env::var("WF")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .unwrap_or(2.0 * WALL_PAIR_FRICTION - KERNEL_FRICTION);
     ColliderBuilder::new(shape)
         .position(at)
-        .friction((2.0 * WALL_PAIR_FRICTION - KERNEL_FRICTION) as f32)
+        .friction(wf as f32)
         .restitution((2.0 * WALL_PAIR_RESTITUTION - KERNEL_RESTITUTION) as f32)
 }
 
@@ -163,7 +175,11 @@ impl Bed {
         // sinks into itself under its own weight (a silo's fill settled at 920–960 kg/m³),
         // at 60 Hz it stands at maize's 720–780. Stiffer still (100–1000 Hz) the heap
         // slumps (16° at 200 Hz), whatever the friction (see `calibrate`).
-        let (hz, zeta) = (CONTACT_HZ as f32, CONTACT_DAMPING as f32);
+        let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f32>().ok());
+        let (hz, zeta) = (env("HZ").unwrap_or(CONTACT_HZ as f32), env("ZETA").unwrap_or(CONTACT_DAMPING as f32));
+        if let Some(it) = env("ITER") {
+            world.integration_parameters.num_solver_iterations = it as usize;
+        }
         world.integration_parameters.contact_softness = SpringCoefficients::new(hz, zeta);
         world.integration_parameters.static_contact_softness = SpringCoefficients::new(2.0 * hz, zeta);
         Self { world, kernels: Vec::new() }

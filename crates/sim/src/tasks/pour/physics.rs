@@ -40,6 +40,9 @@ const STAVES: usize = 24;
 
 /// The kernels that make [`INITIAL_MASS`].
 pub fn kernel_count() -> usize {
+    if let Some(n) = std::env::var("N").ok().and_then(|v| v.parse().ok()) {
+        return n;
+    }
     (INITIAL_MASS / KERNEL_MASS).round() as usize
 }
 
@@ -410,7 +413,8 @@ mod probe {
         for (p, q) in fill.iter() {
             bed.add_kernel(base.transform_point3(*p), *q, DVec3::ZERO);
         }
-        let rate = 30f64.to_radians();
+        let rate = std::env::var("RATE").ok().and_then(|v| v.parse::<f64>().ok()).unwrap_or(30.0).to_radians();
+        let every = (7.5f64.to_radians() / rate / STEP).round() as usize;
         let mut out = String::new();
         for k in 0..(130f64.to_radians() / rate / STEP) as usize {
             let th = k as f64 * STEP * rate;
@@ -422,7 +426,7 @@ mod probe {
                 * base;
             bed.move_to(cup, &t);
             bed.step();
-            if k % 250 == 0 {
+            if k % every == 0 {
                 let inv = t.inverse();
                 let inside = bed
                     .kernel_states()
