@@ -84,8 +84,11 @@ pub fn pose(t: &DAffine3) -> Pose {
 /// `velocity`: the body and its colliders.
 pub fn kernel(at: DVec3, orientation: DQuat, velocity: DVec3) -> (RigidBodyBuilder, Vec<ColliderBuilder>) {
     let q = Rotation::from_xyzw(orientation.x as f32, orientation.y as f32, orientation.z as f32, orientation.w as f32);
-    let body = RigidBodyBuilder::dynamic().pose(Pose::from_parts(v(at), q)).linvel(v(velocity));
     let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    let body = RigidBodyBuilder::dynamic()
+        .pose(Pose::from_parts(v(at), q))
+        .linvel(v(velocity))
+        .angular_damping(env("ANGD").unwrap_or(0.0) as f32);
     let kf = env("KF").unwrap_or(KERNEL_FRICTION);
     if std::env::var("SPHERE").is_ok() {
         let r = (3.0 * kernel_volume() / (4.0 * std::f64::consts::PI)).cbrt();
