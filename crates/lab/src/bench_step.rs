@@ -5,8 +5,9 @@
 //! `α_m = 4 M^{2/D}`: the kernel's width is half the mean spacing `M^{−1/D}`, so a handful
 //! of entries share the weight whatever `M` and `D`. Each tick (1 ms) `q` walks (σ 0.002
 //! per coordinate), every 1,000 ticks it jumps to a random state, every 2,000 the movement
-//! restarts; the target is set every tick, as an environment stream at 1 kHz does. The two
-//! policies run the same walk one after the other, every step timed.
+//! restarts (`--walk sines`: the daemon benchmark's stream instead); the target is set every
+//! tick, as an environment stream at 1 kHz does. The two policies run the same walk one
+//! after the other, every step timed (`--paced`: one step a millisecond, as in reblendd).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -75,11 +76,32 @@ pub struct BenchStepArgs {
     /// Seed of the database and the walk.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The path of q: `random` (a random walk with jumps and restarts) or `sines` (the
+    /// stream of `reblend bench`'s db100k client: incommensurate sines across the box, the
+    /// movement never restarted).
+    #[arg(long, default_value = "random")]
+    walk: Walk,
+    /// Sleep to the next 1 ms boundary between steps, as reblendd's tick does, so each step
+    /// runs on the caches an idle period left (the default steps back to back).
+    #[arg(long)]
+    paced: bool,
     /// Also write the (first) generated database as a model file, with the α_m and α_s
     /// benchmarked, for reblendd.
     #[arg(long)]
     save_model: Option<PathBuf>,
 }
+
+/// The path of q (`--walk`).
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Walk {
+    /// A random walk (σ 0.002 a tick), a jump every 1,000 ticks, a restart every 2,000.
+    Random,
+    /// `q_k = 0.5 + 0.35 sin(w_k t)`, `w = 0.4, 0.9, 0.55, 1.3, 0.7` (cycled past 5-D).
+    Sines,
+}
+
+/// The frequencies \[rad/s\] of the sines walk: `reblend bench`'s db100k client's.
+pub const SINES: [f64; 5] = [0.4, 0.9, 0.55, 1.3, 0.7];
 
 /// One configuration's figures.
 struct Figures {
@@ -88,6 +110,8 @@ struct Figures {
     max_diff: f64,
     max_bound: f64,
     max_active: usize,
+    /// Candidate caches the pruned blend built.
+    rebuilds: u64,
 }
 
 /// Runs `reblend bench-step`.
@@ -134,10 +158,11 @@ pub fn run(a: BenchStepArgs) -> Result<()> {
                 t.map_or("—".into(), |[p50, p99, max]| format!("{p50:.1} / {p99:.1} / {max:.1}"))
             };
             println!(
-                "M {m:>6}  D {d}  α_m {alpha_m:>9.1}  dense {:>22}  pruned {:>20}  active ≤ {:>5}  max |Δy| {}  bound {}",
+                "M {m:>6}  D {d}  α_m {alpha_m:>9.1}  dense {:>22}  pruned {:>20}  active ≤ {:>5}  rebuilds {:>5}  max |Δy| {}  bound {}",
                 fmt(f.dense),
                 fmt(f.pruned),
                 f.max_active,
+                f.rebuilds,
                 if f.dense.is_some() && f.pruned.is_some() { format!("{:.1e} rad", f.max_diff) } else { "—".into() },
                 if f.pruned.is_some() && f.dense.is_some() { format!("{:.1e} rad", f.max_bound) } else { "—".into() },
             );
@@ -159,7 +184,15 @@ fn whole(v: &[f64], what: &str) -> Result<Vec<usize>> {
 }
 
 /// The walk: `(restart, q)` per tick.
-fn walk(d: usize, ticks: usize, seed: u64) -> Vec<(bool, Vec<f64>)> {
+fn walk(kind: Walk, d: usize, ticks: usize, seed: u64) -> Vec<(bool, Vec<f64>)> {
+    if kind == Walk::Sines {
+        return (0..ticks)
+            .map(|k| {
+                let t = k as f64 * 1e-3;
+                (k == 0, (0..d).map(|j| 0.5 + 0.35 * (SINES[j % SINES.len()] * t).sin()).collect())
+            })
+            .collect();
+    }
     let mut rng = Rng::new(seed ^ 0x5eed);
     let mut q: Vec<f64> = (0..d).map(|_| rng.uniform()).collect();
     (0..ticks)
@@ -181,11 +214,19 @@ fn walk(d: usize, ticks: usize, seed: u64) -> Vec<(bool, Vec<f64>)> {
 fn pass(
     policy: &mut Policy,
     walk: &[(bool, Vec<f64>)],
+    paced: bool,
     mut seen: impl FnMut(usize, &Policy, &BlendOutput),
 ) -> Result<Vec<f64>> {
     let mut out = policy.output();
     let mut times = Vec::with_capacity(walk.len());
+    let start = Instant::now();
     for (k, (restart, q)) in walk.iter().enumerate() {
+        if paced {
+            let due = start + std::time::Duration::from_micros(k as u64 * 1000);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
         let t0 = Instant::now();
         if *restart {
             policy.restart(q)?;
@@ -205,8 +246,8 @@ fn pass(
 
 fn measure(db: &reblend_maths::db::TrajectoryDb, params: BlendParams, a: &BenchStepArgs) -> Result<Figures> {
     let (d, f, metric) = (db.state_dim(), a.dofs, Metric::identity(db.state_dim()));
-    let walk = walk(d, a.ticks, a.seed);
-    let mut fig = Figures { dense: None, pruned: None, max_diff: 0.0, max_bound: 0.0, max_active: 0 };
+    let walk = walk(a.walk, d, a.ticks, a.seed);
+    let mut fig = Figures { dense: None, pruned: None, max_diff: 0.0, max_bound: 0.0, max_active: 0, rebuilds: 0 };
     // The dense pass first, its positions kept for the pruned pass to be compared with.
     let mut dense_y = Vec::new();
     let mut bounds = None;
@@ -216,13 +257,13 @@ fn measure(db: &reblend_maths::db::TrajectoryDb, params: BlendParams, a: &BenchS
             bounds = Some(dense.glide_bounds());
         }
         dense_y.reserve(a.ticks * f);
-        let mut t = pass(&mut Policy::Dense(dense), &walk, |_, _, out| dense_y.extend_from_slice(&out.y))?;
+        let mut t = pass(&mut Policy::Dense(dense), &walk, a.paced, |_, _, out| dense_y.extend_from_slice(&out.y))?;
         fig.dense = percentiles(&mut t);
     }
     if a.prune > 0.0 {
         let pruned = PrunedPolicy::new(db, &metric, params, a.prune, DEFAULT_TARGET_CAPACITY)?;
         let mut policy = Policy::Pruned(Box::new(pruned));
-        let mut t = pass(&mut policy, &walk, |k, p, out| {
+        let mut t = pass(&mut policy, &walk, a.paced, |k, p, out| {
             let Policy::Pruned(p) = p else { return };
             fig.max_active = fig.max_active.max(p.active());
             if let Some(b) = &bounds {
@@ -232,13 +273,15 @@ fn measure(db: &reblend_maths::db::TrajectoryDb, params: BlendParams, a: &BenchS
                 }
             }
         })?;
-        if let Policy::Pruned(p) = &policy
-            && p.stats().overflows > 0
-        {
-            eprintln!(
-                "bench-step: {} target sets overflowed their capacity (counted in the bound)",
-                p.stats().overflows
-            );
+        if let Policy::Pruned(p) = &policy {
+            let stats = p.stats();
+            fig.rebuilds = stats.rebuilds;
+            if stats.overflows > 0 {
+                eprintln!(
+                    "bench-step: {} target sets overflowed their capacity (counted in the bound)",
+                    stats.overflows
+                );
+            }
         }
         fig.pruned = percentiles(&mut t);
     }

@@ -2,7 +2,10 @@
 //! once (allocates), queried without allocating.
 //!
 //! Nodes split at the median of their box's widest side; leaves hold at most [`LEAF`]
-//! points, stored contiguously in tree order. Every node keeps its points' bounding box, so
+//! points, stored contiguously in tree order. Queries answer in tree positions
+//! ([`KdTree::index`] maps them to the caller's): points near each other in space are near
+//! each other in that order, so a caller that stores its own per-point data in it reads
+//! a query's answers from a few contiguous runs of memory. Every node keeps its points' bounding box, so
 //! a query knows how near any point of a subtree can be and can bound what it leaves out.
 //! The tree is balanced: its depth is at most `⌈log₂(n / LEAF)⌉ + 1`, far below the
 //! query stack's [`MAX_DEPTH`] for any `n` that fits in memory.
@@ -38,8 +41,10 @@ pub struct Ball {
 #[derive(Debug, Clone)]
 pub struct KdTree {
     dim: usize,
-    /// The points in tree order, one coordinate after the other (`cols[k n + slot]`): a
-    /// leaf's distances are then contiguous runs the compiler vectorises.
+    /// The points in tree order, leaf by leaf; within a leaf of `len` points starting at
+    /// `start`, one coordinate after the other (`cols[start dim + k len + j]`): a leaf is
+    /// one contiguous block (a page or two, however large the tree), its distances
+    /// contiguous runs the compiler vectorises.
     cols: Vec<f64>,
     /// Whether this CPU runs the AVX2 build of the leaf scan.
     wide: bool,
@@ -71,7 +76,13 @@ impl KdTree {
             boxes: Vec::new(),
         };
         t.split(points, &mut order, 0);
-        t.cols = (0..dim).flat_map(|k| order.iter().map(move |&i| points[i as usize * dim + k])).collect();
+        t.cols = Vec::with_capacity(points.len());
+        for node in t.nodes.iter().filter(|node| node.left == NONE) {
+            let leaf = &order[node.start as usize..node.end as usize];
+            for k in 0..dim {
+                t.cols.extend(leaf.iter().map(|&i| points[i as usize * dim + k]));
+            }
+        }
         t.index = order;
         Some(t)
     }
@@ -123,6 +134,11 @@ impl KdTree {
         self.dim
     }
 
+    /// The caller's index of the point at each tree position (what the queries return).
+    pub fn index(&self) -> &[u32] {
+        &self.index
+    }
+
     /// Squared distance from `p` to node `id`'s box.
     #[inline]
     fn box_dist_sq(&self, id: u32, p: &[f64]) -> f64 {
@@ -139,19 +155,14 @@ impl KdTree {
     /// The squared distances from `p` of leaf `node`'s points, into `out[..len]`.
     #[inline]
     fn leaf_dist_sq(&self, node: Node, p: &[f64], out: &mut [f64; LEAF]) -> usize {
-        let (n, a, b) = (self.index.len(), node.start as usize, node.end as usize);
+        let (a, b) = (node.start as usize, node.end as usize);
         let len = (b - a).min(LEAF);
-        #[cfg(target_arch = "x86_64")]
-        if self.wide {
-            // SAFETY: `wide` is true only where AVX2 was detected on this CPU.
-            unsafe { crate::kernels::leaf_scan_avx2(&self.cols, n, a, p, &mut out[..len]) };
-            return len;
-        }
-        crate::kernels::leaf_scan(&self.cols, n, a, p, &mut out[..len]);
+        let block = &self.cols[a * self.dim..(a + len) * self.dim];
+        crate::kernels::distances(self.wide, block, len, p, &mut out[..len]);
         len
     }
 
-    /// The nearest point to `p` (length `dim`): its caller index and squared distance.
+    /// The nearest point to `p` (length `dim`): its tree position and squared distance.
     /// Allocation-free.
     pub fn nearest(&self, p: &[f64]) -> (usize, f64) {
         let mut best = (0usize, f64::INFINITY);
@@ -170,7 +181,7 @@ impl KdTree {
                 for (j, &d2) in d[..len].iter().enumerate() {
                     let slot = node.start as usize + j;
                     if d2 < best.1 {
-                        best = (self.index[slot] as usize, d2);
+                        best = (slot, d2);
                     }
                 }
                 continue;
@@ -192,7 +203,7 @@ impl KdTree {
 
 impl KdTree {
     /// In one pass: the nearest point's squared distance `d₀²` to `p`, and every point with
-    /// `d² ≤ d₀² + reach` into `out` / `dist` (capacity `out.len()`), with [`Ball::left_out`]
+    /// `d² ≤ d₀² + reach` (its tree position) into `out` / `dist` (capacity `out.len()`), with [`Ball::left_out`]
     /// ≥ `Σ exp(−alpha (d_k² − d₀²))` over every point not written. Nearer subtrees are
     /// visited first, so `d₀²` is found early and the radius shrinks to its final value
     /// while the search runs; points collected under a larger radius are moved to the bound
@@ -235,7 +246,7 @@ impl KdTree {
                     let slot = node.start as usize + j;
                     d0 = d0.min(d2);
                     if d2 <= d0 + reach && ball.found < cap {
-                        out[ball.found] = self.index[slot];
+                        out[ball.found] = slot as u32;
                         dist[ball.found] = d2;
                         ball.found += 1;
                     } else if d2 <= d0 + 2.0 * reach {
@@ -290,6 +301,91 @@ impl KdTree {
     }
 }
 
+/// Points left out of a [`KdTree::within`] query: `count` of them, none nearer to the
+/// query than `√d2`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Group {
+    /// How many points.
+    pub count: f64,
+    /// A lower bound on their squared distances to the query.
+    pub d2: f64,
+}
+
+impl KdTree {
+    /// Every point with `d² ≤ r2` from `p`: their tree positions into `out` (in tree order)
+    /// and their coordinates into `coords` (coordinate `k` of the `j`-th at
+    /// `coords[k out.len() + j]`); every other point into `groups` (a subtree at its box's
+    /// distance, a leaf's far points at the nearest of them; a full `groups` merges into
+    /// its last). Returns the points written and the groups used, or `None` if `out` was
+    /// too small. Allocation-free.
+    pub fn within(
+        &self,
+        p: &[f64],
+        r2: f64,
+        out: &mut [u32],
+        coords: &mut [f64],
+        groups: &mut [Group],
+    ) -> Option<(usize, usize)> {
+        let (cap, d) = (out.len(), self.dim);
+        if coords.len() < cap * d || groups.is_empty() {
+            return None;
+        }
+        let (mut found, mut n_groups) = (0usize, 0usize);
+        let mut add = |groups: &mut [Group], g: Group| {
+            if n_groups < groups.len() {
+                groups[n_groups] = g;
+                n_groups += 1;
+            } else {
+                let last = &mut groups[n_groups - 1];
+                (last.count, last.d2) = (last.count + g.count, last.d2.min(g.d2));
+            }
+        };
+        let mut stack = [0u32; MAX_DEPTH];
+        let mut sp = 1;
+        while sp > 0 {
+            sp -= 1;
+            let id = stack[sp];
+            let node = self.nodes[id as usize];
+            let bd = self.box_dist_sq(id, p);
+            if bd > r2 {
+                add(groups, Group { count: (node.end - node.start) as f64, d2: bd });
+                continue;
+            }
+            if node.left == NONE {
+                let mut dist = [0.0; LEAF];
+                let len = self.leaf_dist_sq(node, p, &mut dist);
+                let block = &self.cols[node.start as usize * d..(node.start as usize + len) * d];
+                let mut far = Group { count: 0.0, d2: f64::INFINITY };
+                for (j, &d2) in dist[..len].iter().enumerate() {
+                    if d2 > r2 {
+                        (far.count, far.d2) = (far.count + 1.0, far.d2.min(d2));
+                        continue;
+                    }
+                    if found == cap {
+                        return None;
+                    }
+                    out[found] = node.start + j as u32;
+                    for k in 0..d {
+                        coords[k * cap + found] = block[k * len + j];
+                    }
+                    found += 1;
+                }
+                if far.count > 0.0 {
+                    add(groups, far);
+                }
+                continue;
+            }
+            // Left first (pushed last): the points come out in tree order.
+            if sp + 2 > MAX_DEPTH {
+                return None;
+            }
+            (stack[sp], stack[sp + 1]) = (node.right, node.left);
+            sp += 2;
+        }
+        Some((found, n_groups))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -316,7 +412,7 @@ mod tests {
                 let (i, d2) = tree.nearest(&p);
                 let best = d.iter().copied().fold(f64::INFINITY, f64::min);
                 assert_eq!(d2, best);
-                assert_eq!(d[i], best);
+                assert_eq!(d[tree.index()[i] as usize], best);
             }
         }
     }
@@ -336,13 +432,50 @@ mod tests {
                 let (ball, d0) = tree.around_nearest(&p, reach, alpha, &mut out, &mut dist);
                 assert_eq!(d0, best);
                 assert!(!ball.overflowed);
-                let mut got: Vec<u32> = out[..ball.found].to_vec();
+                let mut got: Vec<u32> = out[..ball.found].iter().map(|&s| tree.index()[s as usize]).collect();
                 got.sort_unstable();
                 let want: Vec<u32> = (0..n as u32).filter(|&k| d[k as usize] <= best + reach).collect();
                 assert_eq!(got, want);
                 let left: f64 = (0..n).filter(|&k| d[k] > best + reach).map(|k| (-alpha * (d[k] - best)).exp()).sum();
                 assert!(ball.left_out >= left * (1.0 - 1e-12), "bound {} < {left}", ball.left_out);
             }
+        }
+    }
+
+    #[test]
+    fn the_fixed_radius_query_finds_what_brute_force_finds_and_groups_the_rest() {
+        for (n, dim) in [(1, 1), (17, 2), (1000, 2), (3000, 5)] {
+            let pts = cloud(n, dim, 13 + n as u64);
+            let tree = KdTree::build(dim, &pts).unwrap();
+            let mut rng = Rng::new(9);
+            for _ in 0..30 {
+                let p: Vec<f64> = (0..dim).map(|_| rng.uniform() * 1.2 - 0.1).collect();
+                let d = brute(&pts, dim, &p);
+                let r2 = 0.02 + 0.1 * rng.uniform();
+                let (mut out, mut coords, mut groups) = (vec![0u32; n], vec![0.0; n * dim], vec![Group::default(); 8]);
+                let (found, ng) = tree.within(&p, r2, &mut out, &mut coords, &mut groups).unwrap();
+                let got: Vec<u32> = out[..found].to_vec();
+                assert!(got.windows(2).all(|w| w[0] < w[1]), "tree order");
+                let mut ids: Vec<u32> = got.iter().map(|&s| tree.index()[s as usize]).collect();
+                ids.sort_unstable();
+                let want: Vec<u32> = (0..n as u32).filter(|&k| d[k as usize] <= r2).collect();
+                assert_eq!(ids, want);
+                for (j, &s) in got.iter().enumerate() {
+                    let i = tree.index()[s as usize] as usize;
+                    for k in 0..dim {
+                        assert_eq!(coords[k * n + j], pts[i * dim + k]);
+                    }
+                }
+                // The groups hold every other point, none nearer than its group says.
+                let left = n - found;
+                assert_eq!(groups[..ng].iter().map(|g| g.count).sum::<f64>(), left as f64);
+                let nearest_left = (0..n).filter(|&k| d[k] > r2).map(|k| d[k]).fold(f64::INFINITY, f64::min);
+                let nearest_group = groups[..ng].iter().map(|g| g.d2).fold(f64::INFINITY, f64::min);
+                assert!(nearest_group <= nearest_left && (left == 0 || nearest_group > r2));
+            }
+            // Too small an output: refused, not truncated.
+            let (mut out, mut coords, mut groups) = (vec![0u32; 0], vec![0.0; 0], vec![Group::default(); 8]);
+            assert_eq!(tree.within(&pts[..dim], 10.0, &mut out, &mut coords, &mut groups), None);
         }
     }
 

@@ -41,13 +41,26 @@ pub(crate) fn wide_available() -> bool {
     false
 }
 
-/// `out[j] = Σ_k (cols[k n + start + j] − p_k)²`, coordinate by coordinate.
+/// `out[j] = Σ_k (cols[k stride + j] − p_k)²`, coordinate by coordinate (a leaf's block,
+/// `stride` its length; or the candidate cache's columns).
+#[inline]
+pub(crate) fn distances(wide: bool, cols: &[f64], stride: usize, p: &[f64], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if wide {
+        // SAFETY: `wide` is true only where `wide_available` found AVX2 on this CPU.
+        unsafe { distances_avx2(cols, stride, p, out) };
+        return;
+    }
+    let _ = wide;
+    distances_plain(cols, stride, p, out);
+}
+
 #[inline(always)]
-pub(crate) fn leaf_scan(cols: &[f64], n: usize, start: usize, p: &[f64], out: &mut [f64]) {
+fn distances_plain(cols: &[f64], stride: usize, p: &[f64], out: &mut [f64]) {
+    let len = out.len();
     out.fill(0.0);
     for (k, &pk) in p.iter().enumerate() {
-        let col = &cols[k * n + start..k * n + start + out.len()];
-        for (o, &x) in out.iter_mut().zip(col) {
+        for (o, &x) in out.iter_mut().zip(&cols[k * stride..k * stride + len]) {
             *o += (x - pk) * (x - pk);
         }
     }
@@ -55,6 +68,6 @@ pub(crate) fn leaf_scan(cols: &[f64], n: usize, start: usize, p: &[f64], out: &m
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-pub(crate) fn leaf_scan_avx2(cols: &[f64], n: usize, start: usize, p: &[f64], out: &mut [f64]) {
-    leaf_scan(cols, n, start, p, out);
+fn distances_avx2(cols: &[f64], stride: usize, p: &[f64], out: &mut [f64]) {
+    distances_plain(cols, stride, p, out);
 }

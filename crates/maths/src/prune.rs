@@ -51,6 +51,9 @@ use crate::kdtree::KdTree;
 use crate::kernels::{accumulate, wide_available};
 use crate::metric::Metric;
 
+mod candidates;
+use candidates::Candidates;
+
 /// The most entries a target set holds by default.
 pub const DEFAULT_TARGET_CAPACITY: usize = 4096;
 
@@ -69,6 +72,9 @@ pub struct PruneStats {
     pub max_active: usize,
     /// The largest target set so far.
     pub max_target: usize,
+    /// Candidate caches built (a query the cache could not serve rebuilt it; see
+    /// `prune/candidates.rs`).
+    pub rebuilds: u64,
 }
 
 /// A database of DMPs blended by a metric, pruned to the entries whose weights exceed `ε`
@@ -84,6 +90,9 @@ pub struct PrunedPolicy {
     params: BlendParams,
     eps: f64,
     tree: KdTree,
+    cache: Candidates,
+    /// Per entry, its duration; this and every per-entry array below is in the tree's
+    /// order, and the sets hold tree positions ([`KdTree::index`] maps them to entries).
     tau: Vec<f64>,
     tau_range: (f64, f64),
     coef: Vec<f64>,
@@ -159,8 +168,10 @@ impl PrunedPolicy {
         let zq_all = transform_all(metric, &db.qs_flat());
         let tree = KdTree::build(n, &zq_all).ok_or(BlendError::BadParameter("database states"))?;
         let width = b + 3;
+        // Per-entry data in the tree's order: a target set is a few contiguous runs of it.
+        let entries: Vec<_> = tree.index().iter().map(|&i| &db.entries()[i as usize]).collect();
         let mut coef = Vec::with_capacity(m * f * width);
-        for e in db.entries() {
+        for e in &entries {
             let d = &e.dmp;
             for j in 0..f {
                 let g = d.goal()[j];
@@ -168,10 +179,11 @@ impl PrunedPolicy {
                 coef.extend(d.weights(j).iter().map(|w| d.amplitude(j) * w));
             }
         }
-        let tau: Vec<f64> = db.entries().iter().map(|e| e.dmp.tau()).collect();
+        let tau: Vec<f64> = entries.iter().map(|e| e.dmp.tau()).collect();
         let tau_range = (tau.iter().copied().fold(f64::INFINITY, f64::min), tau.iter().copied().fold(0.0, f64::max));
         let cap_t = target_capacity.clamp(1, m);
         let cap_a = (4 * cap_t).min(m);
+        let cache = Candidates::new(n, (8 * cap_t).min(m));
         let mut p = Self {
             entries: m,
             dofs: f,
@@ -181,6 +193,7 @@ impl PrunedPolicy {
             params,
             eps,
             tree,
+            cache,
             tau,
             tau_range,
             coef,
@@ -287,7 +300,8 @@ impl PrunedPolicy {
     /// The active entries as `(entry, weight, target weight)`; every other entry's weight
     /// and target are 0 here. Allocation-free.
     pub fn weighted(&self) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
-        (0..self.n_act).map(|s| (self.act[s] as usize, self.w[s], self.t[s]))
+        let index = self.tree.index();
+        (0..self.n_act).map(move |s| (index[self.act[s] as usize] as usize, self.w[s], self.t[s]))
     }
 
     /// The bound `E` on `‖w̃ − w‖₁` against the dense blend (see the [module](self)).
@@ -306,6 +320,7 @@ impl PrunedPolicy {
     pub fn set_params(&mut self, params: BlendParams) -> Result<(), BlendError> {
         crate::blend::check_params(&params)?;
         self.params = params;
+        self.cache.clear();
         Ok(())
     }
 
@@ -352,7 +367,12 @@ impl PrunedPolicy {
         transform(&self.metric, q, &mut self.zq);
         let alpha = self.params.alpha_m;
         let reach = if alpha > 0.0 { (1.0 / self.eps).ln() / alpha } else { f64::INFINITY };
-        let (ball, d0) = self.tree.around_nearest(&self.zq, reach, alpha, &mut self.found, &mut self.found_d2);
+        let cached = self.cache.around_nearest(&self.tree, &self.zq, reach, alpha, &mut self.found, &mut self.found_d2);
+        let (ball, d0) = match cached {
+            Some(answer) => answer,
+            None => self.tree.around_nearest(&self.zq, reach, alpha, &mut self.found, &mut self.found_d2),
+        };
+        self.stats.rebuilds = self.cache.rebuilds;
         self.n_found = ball.found;
         self.stats.overflows += ball.overflowed as u64;
         self.stats.max_target = self.stats.max_target.max(ball.found);
@@ -612,13 +632,18 @@ impl PrunedPolicy {
         let (f, k) = (self.dofs, self.width);
         self.agg_y.copy_from_slice(&self.trail_y);
         self.agg_d.copy_from_slice(&self.trail_d);
-        for s in 0..self.n_act {
-            if self.trail[s] {
+        // The entries off the trail are the last target set's (those with a slot), found in
+        // the tree's order: their coefficients are read in address order, which the
+        // hardware prefetches.
+        for &i in &self.found[..self.n_found] {
+            let (i, s) = (i as usize, self.slot[i as usize]);
+            if s == NO_SLOT {
                 continue;
             }
-            let (wi, dwi, i) = (self.w[s], self.dw[s], self.act[s] as usize);
+            let s = s as usize;
+            debug_assert!(!self.trail[s]);
             let rows = &self.coef[i * f * k..(i + 1) * f * k];
-            accumulate(self.wide, &mut self.agg_y, &mut self.agg_d, wi, dwi, rows);
+            accumulate(self.wide, &mut self.agg_y, &mut self.agg_d, self.w[s], self.dw[s], rows);
         }
         let inv_tau = 1.0 / self.tau_blend;
         for n in 0..f {
