@@ -100,8 +100,13 @@ pub enum Walk {
     Sines,
 }
 
-/// The frequencies \[rad/s\] of the sines walk: `reblend bench`'s db100k client's.
-pub const SINES: [f64; 5] = [0.4, 0.9, 0.55, 1.3, 0.7];
+/// The sines walk at `t` \[s\] in `d` dimensions: `reblend bench`'s db100k client streams
+/// it too. Incommensurate frequencies \[rad/s\] across most of the unit box, cycled past
+/// 5-D: the target set moves on, never still.
+pub fn sines(t: f64, d: usize) -> Vec<f64> {
+    const W: [f64; 5] = [0.4, 0.9, 0.55, 1.3, 0.7];
+    (0..d).map(|j| 0.5 + 0.35 * (W[j % W.len()] * t).sin()).collect()
+}
 
 /// One configuration's figures.
 struct Figures {
@@ -186,12 +191,7 @@ fn whole(v: &[f64], what: &str) -> Result<Vec<usize>> {
 /// The walk: `(restart, q)` per tick.
 fn walk(kind: Walk, d: usize, ticks: usize, seed: u64) -> Vec<(bool, Vec<f64>)> {
     if kind == Walk::Sines {
-        return (0..ticks)
-            .map(|k| {
-                let t = k as f64 * 1e-3;
-                (k == 0, (0..d).map(|j| 0.5 + 0.35 * (SINES[j % SINES.len()] * t).sin()).collect())
-            })
-            .collect();
+        return (0..ticks).map(|k| (k == 0, sines(k as f64 * 1e-3, d))).collect();
     }
     let mut rng = Rng::new(seed ^ 0x5eed);
     let mut q: Vec<f64> = (0..d).map(|_| rng.uniform()).collect();

@@ -289,7 +289,7 @@ impl PrunedPolicy {
 
     /// What the pruning did so far.
     pub fn stats(&self) -> PruneStats {
-        self.stats
+        PruneStats { rebuilds: self.cache.rebuilds, ..self.stats }
     }
 
     /// Entries in the active set now.
@@ -372,7 +372,6 @@ impl PrunedPolicy {
             Some(answer) => answer,
             None => self.tree.around_nearest(&self.zq, reach, alpha, &mut self.found, &mut self.found_d2),
         };
-        self.stats.rebuilds = self.cache.rebuilds;
         self.n_found = ball.found;
         self.stats.overflows += ball.overflowed as u64;
         self.stats.max_target = self.stats.max_target.max(ball.found);

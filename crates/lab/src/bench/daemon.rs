@@ -22,8 +22,7 @@ fn q_path(model: ModelKind, t: f64) -> Vec<f64> {
     match model {
         ModelKind::Reach => vec![0.65 + 0.3 * (0.5 - 0.5 * (0.4 * t).cos()), 0.6 + 0.08 * (0.9 * t).sin()],
         ModelKind::Db1000 => vec![0.5 + 0.3 * (0.4 * t).sin(), 0.5 + 0.3 * (0.9 * t).cos()],
-        // Five incommensurate sines across most of the unit box: the target set moves on.
-        ModelKind::Db100k => [0.4, 0.9, 0.55, 1.3, 0.7].iter().map(|w| 0.5 + 0.35 * (w * t).sin()).collect(),
+        ModelKind::Db100k => crate::bench_step::sines(t, 5),
     }
 }
 
