@@ -724,6 +724,43 @@ fn the_pouring_demo_pours_0_3_kg_into_the_moving_cup() {
     assert!(out.contains("0 RT allocations after warm-up"), "{out}");
 }
 
+/// A command the robot did not get in time does not end the movement: the KRL variable that
+/// flags it keeps the last command's value, as on a KRC. A real-time run misses some (the
+/// demo's on this project's VMs: 3 to 16 a run); before, lwr-sim took the first miss for the
+/// movement's end, the pouring world's clock stopped there for good, and the demo poured
+/// nothing. Here 2 % of reblendd's answers are dropped from the first cycle on.
+#[test]
+fn a_real_time_pour_that_misses_commands_runs_its_world_to_the_movements_end() {
+    use reblend_sim::tasks::pour::Scene;
+    let _one = one_robot_at_a_time();
+    // The demo's pour: its learned model and its scene (0.3 kg, cup B from 0.9 m at 4.5 s,
+    // 0.05 m/s: at 1.3 m by 12.5 s, as the corn flows).
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/results/pouring/model.json");
+    let model = Model::load(&path).unwrap();
+    let d = Daemon::start("pour-drops", &fri_config_rt(Link::Board), &["--model", path.to_str().unwrap()]);
+    let tolerant = "min_quality = \"unacceptable\"\nstart_quality = \"bad\"\nmisses_to_mon = 1000\n";
+    let rest = "[faults]\ndrop_rate = 0.02\n[world]\nkind = \"pour\"\n[camera]\nenabled = false\n";
+    let mut sim = Sim::start_with(&d, Link::Board, 300.0, tolerant, rest);
+    let mut exec = reblend_lab::robot::Executor::connect(&d.instance, model.alpha_m).unwrap();
+    exec.daemon().set_alpha_s(model.alpha_s).unwrap();
+    let scene = Scene::moving(0.3, 0.9, 1.3, 4.5, 0.05);
+    let x = exec.execute_pour(&scene, &model.metric, model.alpha_m, false).unwrap();
+    let summary = sim.stop(&d.dir);
+    let dropped: u64 = field(&summary, "dropped").parse().unwrap();
+    let r = &x.reading;
+    let movement_s = x.execution.ticks as f64 * 1e-3;
+    println!("{dropped} answers dropped; the movement {movement_s:.2} s, the world's clock {:.2} s, {r:?}", r.time_s);
+    assert!(dropped > 100, "the faults were not injected: {summary}");
+    // The world's clock ran from the movement's first command to its last.
+    assert!(
+        (r.time_s - movement_s).abs() < 0.5,
+        "the world stood at {:.2} s of a {movement_s:.2} s movement",
+        r.time_s
+    );
+    assert!((r.cup_b_x - 1.3).abs() < 1e-6, "cup B at {} m", r.cup_b_x);
+    assert!((r.balance - 0.3).abs() <= 0.015 && r.spilled <= 0.005, "{r:?}");
+}
+
 /// Both runs of `reblend learn` with `base` (its arguments but `--out`): online on `d`'s
 /// robot, then in-process; the daemon is shut down and lwr-sim stopped after.
 struct Learned {

@@ -333,7 +333,12 @@ impl<'a> Sim<'a> {
         if let Some(on) = self.drives.before_cycle(self.answer.as_ref().map(|(c, _)| c), &mut self.robot) {
             eprintln!("lwr-sim: cycle {}: drives {} (injected)", self.cycles, if on { "on" } else { "off" });
         }
-        let moving = self.answer.as_ref().is_some_and(|(c, _)| c.krl.int[reblend_lwr::fri::MOVING_INT] == 1);
+        // The KRL variable that flags a movement holds the last command's value, as a KRC's
+        // $FRI_FRM_INT does: a cycle without an answer neither ends the movement (which
+        // stopped the pouring world's clock for good) nor, on the next answer, starts a new
+        // one (which restarted the measurement noise).
+        let moving =
+            self.answer.as_ref().map_or(self.was_moving, |(c, _)| c.krl.int[reblend_lwr::fri::MOVING_INT] == 1);
         if moving && !self.was_moving {
             // A movement starts: its measurements' noise from the seed and the start pose.
             self.robot.restart_noise();
