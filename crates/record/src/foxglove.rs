@@ -437,7 +437,10 @@ pub fn schema(name: &str) -> Option<Value> {
                 "pose": pose, "size": v3, "color": color, "bottom_scale": num, "top_scale": num } } });
             let entity = json!({ "type": "object", "properties": { "timestamp": t, "frame_id": text, "id": text,
                 "lifetime": t, "frame_locked": { "type": "boolean" }, "cubes": shape, "cylinders": shape, "spheres": shape } });
-            object(name, json!({ "deletions": { "type": "array" }, "entities": { "type": "array", "items": entity } }))
+            // foxglove.SceneEntityDeletion; Foxglove's parser needs every array's items typed.
+            let deletion = json!({ "type": "object", "properties": { "timestamp": t, "type": int, "id": text } });
+            let deletions = json!({ "type": "array", "items": deletion });
+            object(name, json!({ "deletions": deletions, "entities": { "type": "array", "items": entity } }))
         }
         "foxglove.Log" => object(
             name,
@@ -508,6 +511,40 @@ mod tests {
         for (m, c) in MEASURED_FRAMES.iter().zip(&COMMANDED_FRAMES).skip(1) {
             assert_eq!(*c, format!("{COMMANDED}{m}"));
         }
+    }
+
+    /// What Foxglove's (and Lichtblick's) JSON-schema parser for a channel accepts
+    /// (`parseJsonSchema` in their mcap-support package): an object at the top; every
+    /// property a boolean, string, number, integer, object or array; every array's items one
+    /// of those but an array. A channel it cannot parse shows nothing, with only an alert.
+    fn foxglove_parses(schema: &Value, path: &str) -> Result<(), String> {
+        if schema["type"] != "object" {
+            return Err(format!("{path}: not an object"));
+        }
+        for (field, s) in schema["properties"].as_object().into_iter().flatten() {
+            let at = format!("{path}.{field}");
+            match s["type"].as_str() {
+                Some("boolean" | "string" | "number" | "integer") => {}
+                Some("object") => foxglove_parses(s, &at)?,
+                Some("array") => match s["items"]["type"].as_str() {
+                    Some("boolean" | "string" | "number" | "integer") => {}
+                    Some("object") => foxglove_parses(&s["items"], &at)?,
+                    other => return Err(format!("{at}: array items of type {other:?}")),
+                },
+                other => return Err(format!("{at}: type {other:?}")),
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn foxgloves_json_schema_parser_takes_every_topics_schema() {
+        for (topic, name) in TOPICS {
+            foxglove_parses(&schema(name).unwrap(), topic).unwrap();
+        }
+        // The rule catches what it is for: an array without typed items.
+        let bad = json!({ "type": "object", "properties": { "deletions": { "type": "array" } } });
+        assert!(foxglove_parses(&bad, "/scene").is_err());
     }
 
     #[test]
