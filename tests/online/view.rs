@@ -190,3 +190,108 @@ fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
     assert_eq!(loops.first().unwrap()["view_dropped"].as_u64(), Some(0));
     drop(view);
 }
+
+/// Backpressure the other way: a viewer that stops reading (a stalled browser) never holds
+/// the daemon or the other viewers up. Foxglove's SDK queues at most `--backlog` messages for
+/// it and drops the oldest; the view says so on its log and on `/reblend/log`.
+#[test]
+fn a_viewer_that_stops_reading_is_dropped_from_and_the_view_says_so() {
+    let dir = client_dir();
+    let d = Daemon::start("view-slow", "[telemetry]\nrate_hz = 50\n", &[]);
+    let log = d.dir.join("view.log");
+    let view = Command::new(reblend_tests::bin("reblend-view"))
+        .args(["--instance", &d.instance, "--port", "0", "--seconds", "90", "--backlog", "16"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let _view = ChildGuard(view);
+    let view_log = || std::fs::read_to_string(&log).unwrap_or_default();
+    let t0 = Instant::now();
+    let port: u16 = loop {
+        if let Some(p) = view_log().split("on ws://127.0.0.1:").nth(1).and_then(|r| r.split(' ').next()) {
+            break p.parse().unwrap();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "the view did not start: {}", view_log());
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // A viewer that reads, connected once the view follows the daemon (its first state line
+    // is out): the next line on /reblend/log is the warning about the other viewer.
+    while !view_log().contains("following reblendd") {
+        assert!(t0.elapsed() < Duration::from_secs(20), "the view never found the daemon: {}", view_log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let out_path = d.dir.join("client.out");
+    let mut node = Command::new("node");
+    node.current_dir(&dir).args(["client.mjs", &format!("ws://127.0.0.1:{port}"), "60", "1", "/reblend/log"]);
+    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::null());
+    let mut reader = ChildGuard(node.spawn().expect("node (Node.js) on PATH"));
+    while !std::fs::read_to_string(&out_path).unwrap_or_default().contains("\"/reblend/log\"") {
+        assert!(t0.elapsed() < Duration::from_secs(30), "the reading viewer did not connect");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let before = crate::util::status(&d).tick;
+    let slow_out = d.dir.join("slow.out");
+    let slow = Command::new("python3")
+        .arg(dir.join("stalled_client.py"))
+        .args([&port.to_string(), "60"])
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(&slow_out).unwrap())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("python3 on PATH");
+    let _slow = ChildGuard(slow);
+    let t1 = Instant::now();
+    while !view_log().contains("outbox for client") {
+        assert!(
+            t1.elapsed() < Duration::from_secs(45),
+            "the view never said a viewer's outbox was full; the stalled client: {:?}; the view: {}",
+            std::fs::read_to_string(&slow_out),
+            view_log()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(std::fs::read_to_string(&slow_out).unwrap().starts_with("subscribed 8"));
+    let t2 = Instant::now();
+    let status = loop {
+        if let Some(st) = reader.0.try_wait().unwrap() {
+            break st;
+        }
+        assert!(t2.elapsed() < Duration::from_secs(30), "the reading viewer got no warning");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let got = std::fs::read_to_string(&out_path).unwrap();
+    assert!(status.success() && got.contains("a viewer reads too slowly"), "the reading viewer got: {got}");
+    std::thread::sleep(Duration::from_secs(1));
+    assert!(crate::util::status(&d).tick > before + 500, "the daemon stalled");
+    let full = view_log().matches("Foxglove SDK INFO: outbox for client").count();
+    println!("the view's log says a viewer's outbox was full {full} time(s)");
+}
+
+/// A viewer built before the SDK (Lichtblick before 1.22.1, the open-source Foxglove Studio)
+/// offers the protocol only as `foxglove.websocket.v1`, which the SDK's server refuses; the
+/// view's front door renames it in the handshake, and the viewer gets its channels and
+/// messages under the name it asked for.
+#[test]
+fn a_viewer_that_knows_only_the_protocols_old_name_is_served() {
+    let dir = client_dir();
+    let d = Daemon::start("view-legacy", "[telemetry]\nrate_hz = 50\n", &[]);
+    let (_view, port) = start_view_for(&d, 60);
+    let out_path = d.dir.join("client.out");
+    let mut node = Command::new("node");
+    node.current_dir(&dir).env("LEGACY", "1");
+    node.args(["client.mjs", &format!("ws://127.0.0.1:{port}"), "30", "3", "/reblend/loop", "/tf"]);
+    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::piped());
+    let o = crate::util::output_within_child(node.spawn().expect("node (Node.js) on PATH"), Duration::from_secs(40));
+    let out = std::fs::read_to_string(&out_path).unwrap();
+    assert!(o.status.success(), "the legacy viewer failed: {out}\n{}", String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let open = lines.iter().find(|l| l["event"] == "open").expect("no open");
+    assert_eq!(open["protocol"], "foxglove.websocket.v1");
+    let adv = lines.iter().find(|l| l["event"] == "advertise").expect("no advertise");
+    assert!(adv["channels"].as_array().unwrap().iter().any(|c| c["schemaName"] == "foxglove.FrameTransforms"));
+    let loops = lines.iter().filter(|l| l["event"] == "message" && l["topic"] == "/reblend/loop").count();
+    assert!(loops >= 3, "{out}");
+}

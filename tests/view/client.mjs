@@ -14,8 +14,12 @@ const out = (o) => writeSync(1, JSON.stringify(o) + "\n");
 const counts = new Map(want.map((t) => [t, 0]));
 const topics = new Map();
 const decoder = new TextDecoder();
-// The SDK's server negotiates the v1 protocol under its current name.
-const client = new FoxgloveClient({ ws: new WebSocket(url, ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL]) });
+// The protocol under both its names, or (LEGACY=1) only under the old one, as viewers built
+// before the SDK offer it (Lichtblick before 1.22.1, the open-source Foxglove Studio).
+const offered = process.env.LEGACY === "1" ? ["foxglove.websocket.v1"] : ["foxglove.sdk.v1", "foxglove.websocket.v1"];
+const ws = new WebSocket(url, offered);
+ws.on("open", () => out({ event: "open", protocol: ws.protocol }));
+const client = new FoxgloveClient({ ws });
 const done = (code) => {
   client.close();
   process.exit(code);

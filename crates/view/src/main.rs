@@ -12,7 +12,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, bail};
@@ -23,6 +23,8 @@ use reblend_client::{Daemon, TelemetryStream};
 use reblend_ipc::{self as ipc, Open, ServiceNames, Telemetry, WorldView};
 use reblend_lwr::limits::JointLimits;
 use reblend_record::foxglove as fx;
+
+mod front;
 
 /// The URDF's asset URI.
 const URDF_URI: &str = "package://reblend/lwr4plus.urdf";
@@ -62,6 +64,47 @@ struct Args {
     /// Write the LWR 4+'s URDF to this file ("-": standard output) and exit.
     #[arg(long, value_name = "PATH")]
     urdf: Option<PathBuf>,
+}
+
+/// How often Foxglove's SDK said a viewer's outbox was full: it then drops that viewer's
+/// oldest messages, and says so (at most every 30 s) in a `tracing` event, which [`SdkLog`]
+/// counts here.
+static OUTBOX_FULL: AtomicU64 = AtomicU64::new(0);
+
+/// The SDK reports through `tracing`: this subscriber writes its events from INFO up to the
+/// view's log (a viewer's outbox full, a failed connection…) and counts the outbox events.
+struct SdkLog;
+
+impl tracing::Subscriber for SdkLog {
+    fn enabled(&self, m: &tracing::Metadata<'_>) -> bool {
+        *m.level() <= tracing::Level::INFO && m.target().starts_with("foxglove")
+    }
+    fn max_level_hint(&self) -> Option<tracing::level_filters::LevelFilter> {
+        Some(tracing::level_filters::LevelFilter::INFO)
+    }
+    fn new_span(&self, _: &tracing::span::Attributes<'_>) -> tracing::span::Id {
+        tracing::span::Id::from_u64(1)
+    }
+    fn record(&self, _: &tracing::span::Id, _: &tracing::span::Record<'_>) {}
+    fn record_follows_from(&self, _: &tracing::span::Id, _: &tracing::span::Id) {}
+    fn event(&self, e: &tracing::Event<'_>) {
+        struct Text(String);
+        impl tracing::field::Visit for Text {
+            fn record_debug(&mut self, f: &tracing::field::Field, v: &dyn std::fmt::Debug) {
+                use std::fmt::Write as _;
+                let _ =
+                    if f.name() == "message" { write!(self.0, "{v:?}") } else { write!(self.0, " {}={v:?}", f.name()) };
+            }
+        }
+        let mut text = Text(String::new());
+        e.record(&mut text);
+        if text.0.starts_with("outbox for client") {
+            OUTBOX_FULL.fetch_add(1, Ordering::Relaxed);
+        }
+        eprintln!("reblend view: Foxglove SDK {}: {}", e.metadata().level(), text.0);
+    }
+    fn enter(&self, _: &tracing::span::Id) {}
+    fn exit(&self, _: &tracing::span::Id) {}
 }
 
 /// The advertised channels, in `fx::TOPICS` order.
@@ -198,16 +241,25 @@ fn serve(a: Args) -> Result<()> {
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the signal handler")?;
 
+    // Only fails if a subscriber is already set, and none is.
+    let _ = tracing::subscriber::set_global_default(SdkLog);
     let urdf = reblend_lwr::urdf::urdf();
+    // Viewers reach the SDK's server through the front door (front.rs), which lets in those
+    // that name the protocol by its old name.
+    let listener = std::net::TcpListener::bind((a.host.as_str(), a.port))
+        .with_context(|| format!("listening on {}:{}", a.host, a.port))?;
+    let port = listener.local_addr()?.port();
     let server = WebSocketServer::new()
         .name(format!("reblend view of instance '{}'", a.instance))
-        .bind(&a.host, a.port)
+        .bind("127.0.0.1", 0)
         .message_backlog_size(a.backlog)
         .fetch_asset_handler_blocking_fn(move |_client, uri: String| {
             if uri == URDF_URI { Ok(urdf.clone().into_bytes()) } else { Err(format!("no asset {uri}")) }
         })
         .start_blocking()
-        .with_context(|| format!("listening on {}:{}", a.host, a.port))?;
+        .context("starting Foxglove's WebSocket server on a loopback port")?;
+    front::serve(listener, std::net::SocketAddr::from(([127, 0, 0, 1], server.port())))
+        .context("starting the view's listener thread")?;
     let channels = Channels::new()?;
     if !a.host.starts_with("127.") && a.host != "localhost" && a.host != "::1" {
         eprintln!(
@@ -219,7 +271,7 @@ fn serve(a: Args) -> Result<()> {
         "reblend view: instance '{}' on ws://{}:{} (topics: {})",
         a.instance,
         a.host,
-        server.port(),
+        port,
         fx::TOPICS.map(|t| t.0).join(", ")
     );
     run(&a, &stop, &channels, &server, &limits);
@@ -231,7 +283,7 @@ fn run(a: &Args, stop: &AtomicBool, ch: &Channels, server: &foxglove::WebSocketS
     let end = a.seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let (mut follow, mut world): (Option<Follow>, Option<WorldSub>) = (None, None);
     let (mut last_try, mut last_status) = (Instant::now() - Duration::from_secs(1), Instant::now());
-    let (mut said_waiting, mut world_tries) = (false, 0u64);
+    let (mut said_waiting, mut world_tries, mut outbox_full) = (false, 0u64, 0u64);
     while !stop.load(Ordering::SeqCst) && end.is_none_or(|e| Instant::now() < e) {
         if last_try.elapsed() >= Duration::from_millis(500) {
             last_try = Instant::now();
@@ -288,11 +340,21 @@ fn run(a: &Args, stop: &AtomicBool, ch: &Channels, server: &foxglove::WebSocketS
                 ch.log("/reblend/world", &fx::world(&w, now), now);
             }
         }
+        let full = OUTBOX_FULL.load(Ordering::Relaxed);
+        if full > outbox_full {
+            outbox_full = full;
+            let now = wall_ns();
+            let text = format!(
+                "a viewer reads too slowly: the view drops its oldest messages (more than --backlog {} queued)",
+                a.backlog
+            );
+            ch.log("/reblend/log", &fx::log(fx::Level::Warning, &text, now), now);
+        }
         if last_status.elapsed() >= Duration::from_secs(10) {
             last_status = Instant::now();
             if let Some(f) = &follow {
                 eprintln!(
-                    "reblend view: {} viewer(s); {} telemetry samples, {} missed (the view was late)",
+                    "reblend view: {} viewer(s); {} telemetry samples, {} missed (the view was late); a viewer's outbox full {outbox_full} time(s)",
                     server.client_count(),
                     f.received,
                     f.dropped
