@@ -9,11 +9,9 @@
 # Needs node ≥ 20 with corepack, chromium (Debian: apt-get install chromium), and the
 # registry. Takes ~5 min the first time (install and build), ~1 min after.
 #
-# Three changes to Lichtblick 1.18.0 before it is built, none to what it shows:
-# - it offers only the `foxglove.websocket.v1` subprotocol, which the Foxglove SDK's server
-#   (0.30) refuses; Lichtblick 1.22.1 added `foxglove.sdk.v1` (the same protocol under its
-#   new name, upstream commit f798c47): that change is backported here, in the player and
-#   in its @foxglove/ws-protocol client;
+# Lichtblick 1.18.0 offers the protocol only under its old name, `foxglove.websocket.v1`,
+# as viewers built before Foxglove's SDK do: the view's front door lets it in.
+# Two changes to it before it is built, neither to what it shows:
 # - @mcap/core 2.1.6 and a git dependency of the desktop build are replaced by registry
 #   versions (2.1.7, @electron/node-gyp 10.2.0-electron.1), for mirrors that lack them;
 # - the type check beside webpack (ForkTsChecker) is dropped: it only slows the build.
@@ -43,16 +41,8 @@ s = open("packages/suite-base/webpack.ts").read()
 a = s.index("      new ForkTsCheckerWebpackPlugin({")
 b = s.index("      }),\n    ],\n    node:")
 open("packages/suite-base/webpack.ts", "w").write(s[:a] + s[b + len("      }),\n"):])
-f = "packages/suite-base/src/players/FoxgloveWebSocketPlayer/index.ts"
-s = open(f).read()
-assert s.count("[FoxgloveClient.SUPPORTED_SUBPROTOCOL]") == 2
-open(f, "w").write(s.replace("[FoxgloveClient.SUPPORTED_SUBPROTOCOL]", '[FoxgloveClient.SUPPORTED_SUBPROTOCOL, "foxglove.sdk.v1"]'))
 PY
   yarn install
-  for f in node_modules/@foxglove/ws-protocol/dist/{esm,cjs}/src/FoxgloveClient.js; do
-    sed -i 's/if (this.#ws.protocol !== FoxgloveClient.SUPPORTED_SUBPROTOCOL) {/if (this.#ws.protocol !== FoxgloveClient.SUPPORTED_SUBPROTOCOL \&\& this.#ws.protocol !== "foxglove.sdk.v1") {/' "$f"
-    grep -q '"foxglove.sdk.v1"' "$f"
-  done
   yarn web:build:dev
 fi
 
