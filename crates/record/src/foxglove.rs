@@ -478,7 +478,7 @@ pub fn schema(name: &str) -> Option<Value> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Composing `/tf`'s transforms from `world` to the flange gives the forward kinematics
@@ -517,7 +517,7 @@ mod tests {
     /// (`parseJsonSchema` in their mcap-support package): an object at the top; every
     /// property a boolean, string, number, integer, object or array; every array's items one
     /// of those but an array. A channel it cannot parse shows nothing, with only an alert.
-    fn foxglove_parses(schema: &Value, path: &str) -> Result<(), String> {
+    pub(crate) fn foxglove_parses(schema: &Value, path: &str) -> Result<(), String> {
         if schema["type"] != "object" {
             return Err(format!("{path}: not an object"));
         }

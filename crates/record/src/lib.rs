@@ -526,6 +526,14 @@ mod tests {
         s
     }
 
+    /// The recording's own topics open in Foxglove too: its JSON-schema parser takes them.
+    #[test]
+    fn foxgloves_json_schema_parser_takes_the_recordings_own_schemas() {
+        for (topic, name) in TOPICS.iter().enumerate() {
+            crate::foxglove::tests::foxglove_parses(&schema(topic), name).unwrap();
+        }
+    }
+
     /// A recording of `ticks` ticks holding still, a chunk ended every `every` ticks, into `w`.
     fn write_into<W: Write + Seek>(w: W, vel0: f64, ticks: u64, every: u64) -> Result<Counts, String> {
         write_noting(w, vel0, ticks, every, &mut false)
