@@ -8,7 +8,7 @@
 /// same additions in the same order either way (no fused multiply-add: Rust does not
 /// contract), so the results are bit-identical.
 #[inline]
-pub(crate) fn accumulate(wide: bool, ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f64]) {
+pub(crate) fn accumulate(wide: bool, ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f32]) {
     #[cfg(target_arch = "x86_64")]
     if wide {
         // SAFETY: `wide` is true only where `wide_available` found AVX2 on this CPU.
@@ -20,8 +20,9 @@ pub(crate) fn accumulate(wide: bool, ay: &mut [f64], ad: &mut [f64], w: f64, dw:
 }
 
 #[inline(always)]
-fn accumulate_plain(ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f64]) {
+fn accumulate_plain(ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f32]) {
     for ((y, d), &c) in ay.iter_mut().zip(ad.iter_mut()).zip(c) {
+        let c = f64::from(c);
         *y += w * c;
         *d += dw * c;
     }
@@ -29,7 +30,7 @@ fn accumulate_plain(ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f64]) 
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn accumulate_avx2(ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f64]) {
+fn accumulate_avx2(ay: &mut [f64], ad: &mut [f64], w: f64, dw: f64, c: &[f32]) {
     accumulate_plain(ay, ad, w, dw, c);
 }
 

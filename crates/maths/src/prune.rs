@@ -39,7 +39,10 @@
 //!
 //! The blended duration `τ = Σ w_i τ_i` then differs by at most `½E(τ_max − τ_min)`, so the
 //! phase by `Φ ← Φ + Δt ½E(τ_max − τ_min)/τ_min²`, and a position by at most
-//! `½ E D_n + Z₁_n Φ` (`D_n`, `Z₁_n`: [`GlideBounds`]' spread and rate), plus round-off.
+//! `½ E D_n + Z₁_n Φ` (`D_n`, `Z₁_n`: [`GlideBounds`]' spread and rate). The coefficients
+//! are kept as `f32` (half the memory a step reads), which adds `W Σ_b ρ_nb |r_b|`: `W` the
+//! weights' sum, `ρ_nb` the largest rounding of coefficient `b` of DoF `n`, `r_b` the
+//! shared responses. Plus round-off.
 //!
 //! Nothing here allocates after [`PrunedPolicy::new`].
 
@@ -95,7 +98,10 @@ pub struct PrunedPolicy {
     /// order, and the sets hold tree positions ([`KdTree::index`] maps them to entries).
     tau: Vec<f64>,
     tau_range: (f64, f64),
-    coef: Vec<f64>,
+    /// The coefficients, rounded to `f32`: half the memory a step reads. `round[n k + b]`
+    /// bounds coefficient `b`'s rounding for DoF `n` over the entries (for the bound).
+    coef: Vec<f32>,
+    round: Vec<f64>,
     basis: Basis,
     // the shared responses: `ry = [1, R_e, R_z, R_b…]` (positions), `rz` their phase velocities
     phase: f64,
@@ -171,12 +177,21 @@ impl PrunedPolicy {
         // Per-entry data in the tree's order: a target set is a few contiguous runs of it.
         let entries: Vec<_> = tree.index().iter().map(|&i| &db.entries()[i as usize]).collect();
         let mut coef = Vec::with_capacity(m * f * width);
+        let mut round = vec![0.0f64; f * width];
         for e in &entries {
             let d = &e.dmp;
             for j in 0..f {
                 let g = d.goal()[j];
-                coef.extend_from_slice(&[g, d.y0()[j] - g, d.z0()[j]]);
-                coef.extend(d.weights(j).iter().map(|w| d.amplitude(j) * w));
+                let row =
+                    [g, d.y0()[j] - g, d.z0()[j]].into_iter().chain(d.weights(j).iter().map(|w| d.amplitude(j) * w));
+                for (x, r) in row.zip(&mut round[j * width..(j + 1) * width]) {
+                    let x32 = x as f32;
+                    if !x32.is_finite() {
+                        return Err(BlendError::BadParameter("a coefficient beyond f32's range"));
+                    }
+                    *r = r.max((x - f64::from(x32)).abs());
+                    coef.push(x32);
+                }
             }
         }
         let tau: Vec<f64> = entries.iter().map(|e| e.dmp.tau()).collect();
@@ -197,6 +212,7 @@ impl PrunedPolicy {
             tau,
             tau_range,
             coef,
+            round,
             basis: Basis::new(b).map_err(|_| BlendError::BadParameter("basis"))?,
             phase: 0.0,
             ry: vec![0.0; width],
@@ -309,10 +325,14 @@ impl PrunedPolicy {
         self.werr
     }
 
-    /// The bound on `|ỹ_n − y_n|` for DoF `n`: `½ E D_n + Z₁_n Φ`, with `bounds` the
-    /// database's [`GlideBounds`].
+    /// The bound on `|ỹ_n − y_n|` for DoF `n`: `½ E D_n + Z₁_n Φ + W Σ_b ρ_nb |r_b|`, with
+    /// `bounds` the database's [`GlideBounds`], `W = Σ |w̃_i|`, `ρ_nb` the coefficients'
+    /// rounding to `f32` and `r_b` the shared responses now.
     pub fn position_error_bound(&self, bounds: &GlideBounds, n: usize) -> f64 {
-        0.5 * self.werr * bounds.spread[n] + bounds.rate[n] * self.phase_err
+        let k = self.width;
+        let w: f64 = self.w[..self.n_act].iter().map(|w| w.abs()).sum();
+        let rounding: f64 = self.round[n * k..(n + 1) * k].iter().zip(&self.ry).map(|(r, y)| r * y.abs()).sum();
+        0.5 * self.werr * bounds.spread[n] + bounds.rate[n] * self.phase_err + w * rounding
     }
 
     /// Changes `α_m`, `α_s` and the filter; the target set is recomputed at the next
@@ -659,7 +679,8 @@ impl PrunedPolicy {
         let (f, k) = (self.dofs, self.width);
         let (mut pos, mut vel) = (0.0f64, 0.0f64);
         for n in 0..f.min(out.y.len()).min(out.dy.len()) {
-            let goal: f64 = (0..self.n_act).map(|s| self.t[s] * self.coef[(self.act[s] as usize * f + n) * k]).sum();
+            let goal: f64 =
+                (0..self.n_act).map(|s| self.t[s] * f64::from(self.coef[(self.act[s] as usize * f + n) * k])).sum();
             pos = pos.max((out.y[n] - goal).abs());
             vel = vel.max(out.dy[n].abs());
         }
