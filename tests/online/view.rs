@@ -32,10 +32,16 @@ fn start_view(d: &Daemon) -> (ChildGuard, u16) {
 }
 
 fn start_view_for(d: &Daemon, seconds: u32) -> (ChildGuard, u16) {
+    start_view_with(d, seconds, &[])
+}
+
+/// As [`start_view_for`], with more arguments; its log is `view.log` in the daemon's dir.
+fn start_view_with(d: &Daemon, seconds: u32, extra: &[&str]) -> (ChildGuard, u16) {
     let log = d.dir.join("view.log");
     let child = Command::new(reblend_tests::bin("reblend-view"))
         .args(["--instance", &d.instance, "--port", "0", "--seconds", &seconds.to_string(), "--config"])
         .arg(d.dir.join("reblendd.toml"))
+        .args(extra)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -49,6 +55,18 @@ fn start_view_for(d: &Daemon, seconds: u32) -> (ChildGuard, u16) {
             return (guard, port.parse().unwrap());
         }
         assert!(t0.elapsed() < Duration::from_secs(20), "the view did not start: {text}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Waits for `child` to exit, at most `deadline`; `what` names the wait in the failure.
+fn exit_within(child: &mut ChildGuard, deadline: Duration, what: &str) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = child.0.try_wait().unwrap() {
+            return st;
+        }
+        assert!(t0.elapsed() < deadline, "{what}");
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -163,14 +181,7 @@ fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
     std::thread::sleep(Duration::from_millis(1500));
     let during = crate::util::status(&d).tick - before;
     assert!(Command::new("kill").args(["-CONT", &pid]).status().unwrap().success());
-    let t1 = Instant::now();
-    let status = loop {
-        if let Some(st) = client.0.try_wait().unwrap() {
-            break st;
-        }
-        assert!(t1.elapsed() < Duration::from_secs(40), "the client did not finish");
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = exit_within(&mut client, Duration::from_secs(40), "the client did not finish");
     assert!(status.success(), "the client did not get its 200 messages");
     let loops: Vec<Value> = std::fs::read_to_string(&out_path)
         .unwrap()
@@ -198,24 +209,9 @@ fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
 fn a_viewer_that_stops_reading_is_dropped_from_and_the_view_says_so() {
     let dir = client_dir();
     let d = Daemon::start("view-slow", "[telemetry]\nrate_hz = 50\n", &[]);
-    let log = d.dir.join("view.log");
-    let view = Command::new(reblend_tests::bin("reblend-view"))
-        .args(["--instance", &d.instance, "--port", "0", "--seconds", "90", "--backlog", "16"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
-    let _view = ChildGuard(view);
-    let view_log = || std::fs::read_to_string(&log).unwrap_or_default();
+    let (_view, port) = start_view_with(&d, 90, &["--backlog", "16"]);
+    let view_log = || std::fs::read_to_string(d.dir.join("view.log")).unwrap_or_default();
     let t0 = Instant::now();
-    let port: u16 = loop {
-        if let Some(p) = view_log().split("on ws://127.0.0.1:").nth(1).and_then(|r| r.split(' ').next()) {
-            break p.parse().unwrap();
-        }
-        assert!(t0.elapsed() < Duration::from_secs(20), "the view did not start: {}", view_log());
-        std::thread::sleep(Duration::from_millis(50));
-    };
     // A viewer that reads, connected once the view follows the daemon (its first state line
     // is out): the next line on /reblend/log is the warning about the other viewer.
     while !view_log().contains("following reblendd") {
@@ -254,14 +250,7 @@ fn a_viewer_that_stops_reading_is_dropped_from_and_the_view_says_so() {
         std::thread::sleep(Duration::from_millis(100));
     }
     assert!(std::fs::read_to_string(&slow_out).unwrap().starts_with("subscribed 8"));
-    let t2 = Instant::now();
-    let status = loop {
-        if let Some(st) = reader.0.try_wait().unwrap() {
-            break st;
-        }
-        assert!(t2.elapsed() < Duration::from_secs(30), "the reading viewer got no warning");
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = exit_within(&mut reader, Duration::from_secs(30), "the reading viewer got no warning");
     let got = std::fs::read_to_string(&out_path).unwrap();
     assert!(status.success() && got.contains("a viewer reads too slowly"), "the reading viewer got: {got}");
     std::thread::sleep(Duration::from_secs(1));
