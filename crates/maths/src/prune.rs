@@ -55,7 +55,9 @@ use crate::kernels::{accumulate, wide_available};
 use crate::metric::Metric;
 
 mod candidates;
+mod coef;
 use candidates::Candidates;
+use coef::{transform, transform_all};
 
 /// The most entries a target set holds by default.
 pub const DEFAULT_TARGET_CAPACITY: usize = 4096;
@@ -176,24 +178,7 @@ impl PrunedPolicy {
         let width = b + 3;
         // Per-entry data in the tree's order: a target set is a few contiguous runs of it.
         let entries: Vec<_> = tree.index().iter().map(|&i| &db.entries()[i as usize]).collect();
-        let mut coef = Vec::with_capacity(m * f * width);
-        let mut round = vec![0.0f64; f * width];
-        for e in &entries {
-            let d = &e.dmp;
-            for j in 0..f {
-                let g = d.goal()[j];
-                let row =
-                    [g, d.y0()[j] - g, d.z0()[j]].into_iter().chain(d.weights(j).iter().map(|w| d.amplitude(j) * w));
-                for (x, r) in row.zip(&mut round[j * width..(j + 1) * width]) {
-                    let x32 = x as f32;
-                    if !x32.is_finite() {
-                        return Err(BlendError::BadParameter("a coefficient beyond f32's range"));
-                    }
-                    *r = r.max((x - f64::from(x32)).abs());
-                    coef.push(x32);
-                }
-            }
-        }
+        let (coef, round) = coef::rounded(&entries, f, width)?;
         let tau: Vec<f64> = entries.iter().map(|e| e.dmp.tau()).collect();
         let tau_range = (tau.iter().copied().fold(f64::INFINITY, f64::min), tau.iter().copied().fold(0.0, f64::max));
         let cap_t = target_capacity.clamp(1, m);
@@ -693,21 +678,4 @@ impl PrunedPolicy {
     pub fn is_settled(&self, out: &BlendOutput) -> bool {
         self.is_finished() && crate::blend::settled(true, self.settle_error(out))
     }
-}
-
-/// `out = Z q`: the state where the metric is Euclidean. Allocation-free.
-fn transform(metric: &Metric, q: &[f64], out: &mut [f64]) {
-    let (n, z) = (metric.dim(), metric.z());
-    for (i, o) in out.iter_mut().enumerate().take(n) {
-        *o = (0..n).map(|j| z[i * n + j] * q[j]).sum();
-    }
-}
-
-/// `Z q_k` for every row of `qs`.
-fn transform_all(metric: &Metric, qs: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; qs.len()];
-    for (q, o) in qs.chunks_exact(metric.dim()).zip(out.chunks_exact_mut(metric.dim())) {
-        transform(metric, q, o);
-    }
-    out
 }
