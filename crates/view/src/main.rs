@@ -248,7 +248,8 @@ fn serve(a: Args) -> Result<()> {
     // that name the protocol by its old name.
     let listener = std::net::TcpListener::bind((a.host.as_str(), a.port))
         .with_context(|| format!("listening on {}:{}", a.host, a.port))?;
-    let port = listener.local_addr()?.port();
+    // The address as bound: a port of 0 resolved, an IPv6 host in brackets.
+    let bound = listener.local_addr()?;
     let server = WebSocketServer::new()
         .name(format!("reblend view of instance '{}'", a.instance))
         .bind("127.0.0.1", 0)
@@ -268,10 +269,8 @@ fn serve(a: Args) -> Result<()> {
         );
     }
     eprintln!(
-        "reblend view: instance '{}' on ws://{}:{} (topics: {})",
+        "reblend view: instance '{}' on ws://{bound} (topics: {})",
         a.instance,
-        a.host,
-        port,
         fx::TOPICS.map(|t| t.0).join(", ")
     );
     run(&a, &stop, &channels, &server, &limits);
