@@ -17,6 +17,27 @@ use reblend_lwr::kinematics;
 
 /// Where the Node client and its packages are (`npm ci --prefix tests/view`, which .ci/run
 /// does).
+/// Foxglove's protocol client (`tests/view/client.mjs`) on the view at `port`: it follows
+/// `topics` until it has `per_topic` messages of each or `seconds` have passed, and writes
+/// one JSON line an event to `out` (standard error piped).
+fn ws_client(
+    dir: &std::path::Path,
+    port: u16,
+    seconds: &str,
+    per_topic: &str,
+    topics: &[&str],
+    out: &std::path::Path,
+) -> Command {
+    let mut node = Command::new("node");
+    node.current_dir(dir)
+        .arg("client.mjs")
+        .arg(format!("ws://127.0.0.1:{port}"))
+        .args([seconds, per_topic])
+        .args(topics);
+    node.stdin(Stdio::null()).stdout(std::fs::File::create(out).unwrap()).stderr(Stdio::piped());
+    node
+}
+
 fn client_dir() -> std::path::PathBuf {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/view");
     assert!(
@@ -88,12 +109,9 @@ fn foxgloves_client_sees_the_arm_at_the_forward_kinematics_of_the_telemetrys_joi
     until_commanding(&d, "start", Duration::from_secs(20), || "the robot never granted command mode".into());
     wait_state(&d, ControllerState::Running, Duration::from_secs(10));
 
-    let url = format!("ws://127.0.0.1:{port}");
     // Its output to a file: a pipe nobody reads until it exits would fill.
     let out_path = d.dir.join("client.out");
-    let mut node = Command::new("node");
-    node.current_dir(&dir).args(["client.mjs", &url, "40", "60", "/tf", "/reblend/joints", "/scene"]);
-    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::piped());
+    let mut node = ws_client(&dir, port, "40", "60", &["/tf", "/reblend/joints", "/scene"], &out_path);
     let o = crate::util::output_within_child(node.spawn().expect("node (Node.js) on PATH"), Duration::from_secs(60));
     let out = std::fs::read_to_string(&out_path).unwrap();
     assert!(o.status.success(), "the client failed: {}\n{}", out, String::from_utf8_lossy(&o.stderr));
@@ -164,10 +182,8 @@ fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
     let d = Daemon::start("view-stall", "[telemetry]\nrate_hz = 50\n", &[]);
     let (view, port) = start_view_for(&d, 60);
     let out_path = d.dir.join("client.out");
-    let mut node = Command::new("node");
-    let url = format!("ws://127.0.0.1:{port}");
-    node.current_dir(&dir).args(["client.mjs", &url, "30", "200", "/reblend/loop"]);
-    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::null());
+    let mut node = ws_client(&dir, port, "30", "200", &["/reblend/loop"], &out_path);
+    node.stderr(Stdio::null());
     let mut client = ChildGuard(node.spawn().expect("node (Node.js) on PATH"));
     // Once the client sees the loop, stop the view for 1.5 s.
     let t0 = Instant::now();
@@ -220,9 +236,8 @@ fn a_viewer_that_stops_reading_is_dropped_from_and_the_view_says_so() {
     }
     std::thread::sleep(Duration::from_millis(500));
     let out_path = d.dir.join("client.out");
-    let mut node = Command::new("node");
-    node.current_dir(&dir).args(["client.mjs", &format!("ws://127.0.0.1:{port}"), "60", "1", "/reblend/log"]);
-    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::null());
+    let mut node = ws_client(&dir, port, "60", "1", &["/reblend/log"], &out_path);
+    node.stderr(Stdio::null());
     let mut reader = ChildGuard(node.spawn().expect("node (Node.js) on PATH"));
     while !std::fs::read_to_string(&out_path).unwrap_or_default().contains("\"/reblend/log\"") {
         assert!(t0.elapsed() < Duration::from_secs(30), "the reading viewer did not connect");
@@ -269,10 +284,8 @@ fn a_viewer_that_knows_only_the_protocols_old_name_is_served() {
     let d = Daemon::start("view-legacy", "[telemetry]\nrate_hz = 50\n", &[]);
     let (_view, port) = start_view_for(&d, 60);
     let out_path = d.dir.join("client.out");
-    let mut node = Command::new("node");
-    node.current_dir(&dir).env("LEGACY", "1");
-    node.args(["client.mjs", &format!("ws://127.0.0.1:{port}"), "30", "3", "/reblend/loop", "/tf"]);
-    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::piped());
+    let mut node = ws_client(&dir, port, "30", "3", &["/reblend/loop", "/tf"], &out_path);
+    node.env("LEGACY", "1");
     let o = crate::util::output_within_child(node.spawn().expect("node (Node.js) on PATH"), Duration::from_secs(40));
     let out = std::fs::read_to_string(&out_path).unwrap();
     assert!(o.status.success(), "the legacy viewer failed: {out}\n{}", String::from_utf8_lossy(&o.stderr));
