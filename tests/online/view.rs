@@ -17,6 +17,27 @@ use reblend_lwr::kinematics;
 
 /// Where the Node client and its packages are (`npm ci --prefix tests/view`, which .ci/run
 /// does).
+/// Foxglove's protocol client (`tests/view/client.mjs`) on the view at `port`: it follows
+/// `topics` until it has `per_topic` messages of each or `seconds` have passed, and writes
+/// one JSON line an event to `out` (standard error piped).
+fn ws_client(
+    dir: &std::path::Path,
+    port: u16,
+    seconds: &str,
+    per_topic: &str,
+    topics: &[&str],
+    out: &std::path::Path,
+) -> Command {
+    let mut node = Command::new("node");
+    node.current_dir(dir)
+        .arg("client.mjs")
+        .arg(format!("ws://127.0.0.1:{port}"))
+        .args([seconds, per_topic])
+        .args(topics);
+    node.stdin(Stdio::null()).stdout(std::fs::File::create(out).unwrap()).stderr(Stdio::piped());
+    node
+}
+
 fn client_dir() -> std::path::PathBuf {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/view");
     assert!(
@@ -32,10 +53,16 @@ fn start_view(d: &Daemon) -> (ChildGuard, u16) {
 }
 
 fn start_view_for(d: &Daemon, seconds: u32) -> (ChildGuard, u16) {
+    start_view_with(d, seconds, &[])
+}
+
+/// As [`start_view_for`], with more arguments; its log is `view.log` in the daemon's dir.
+fn start_view_with(d: &Daemon, seconds: u32, extra: &[&str]) -> (ChildGuard, u16) {
     let log = d.dir.join("view.log");
     let child = Command::new(reblend_tests::bin("reblend-view"))
         .args(["--instance", &d.instance, "--port", "0", "--seconds", &seconds.to_string(), "--config"])
         .arg(d.dir.join("reblendd.toml"))
+        .args(extra)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -49,6 +76,18 @@ fn start_view_for(d: &Daemon, seconds: u32) -> (ChildGuard, u16) {
             return (guard, port.parse().unwrap());
         }
         assert!(t0.elapsed() < Duration::from_secs(20), "the view did not start: {text}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Waits for `child` to exit, at most `deadline`; `what` names the wait in the failure.
+fn exit_within(child: &mut ChildGuard, deadline: Duration, what: &str) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = child.0.try_wait().unwrap() {
+            return st;
+        }
+        assert!(t0.elapsed() < deadline, "{what}");
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -70,12 +109,9 @@ fn foxgloves_client_sees_the_arm_at_the_forward_kinematics_of_the_telemetrys_joi
     until_commanding(&d, "start", Duration::from_secs(20), || "the robot never granted command mode".into());
     wait_state(&d, ControllerState::Running, Duration::from_secs(10));
 
-    let url = format!("ws://127.0.0.1:{port}");
     // Its output to a file: a pipe nobody reads until it exits would fill.
     let out_path = d.dir.join("client.out");
-    let mut node = Command::new("node");
-    node.current_dir(&dir).args(["client.mjs", &url, "40", "60", "/tf", "/reblend/joints", "/scene"]);
-    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::piped());
+    let mut node = ws_client(&dir, port, "40", "60", &["/tf", "/reblend/joints", "/scene"], &out_path);
     let o = crate::util::output_within_child(node.spawn().expect("node (Node.js) on PATH"), Duration::from_secs(60));
     let out = std::fs::read_to_string(&out_path).unwrap();
     assert!(o.status.success(), "the client failed: {}\n{}", out, String::from_utf8_lossy(&o.stderr));
@@ -146,10 +182,8 @@ fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
     let d = Daemon::start("view-stall", "[telemetry]\nrate_hz = 50\n", &[]);
     let (view, port) = start_view_for(&d, 60);
     let out_path = d.dir.join("client.out");
-    let mut node = Command::new("node");
-    let url = format!("ws://127.0.0.1:{port}");
-    node.current_dir(&dir).args(["client.mjs", &url, "30", "200", "/reblend/loop"]);
-    node.stdin(Stdio::null()).stdout(std::fs::File::create(&out_path).unwrap()).stderr(Stdio::null());
+    let mut node = ws_client(&dir, port, "30", "200", &["/reblend/loop"], &out_path);
+    node.stderr(Stdio::null());
     let mut client = ChildGuard(node.spawn().expect("node (Node.js) on PATH"));
     // Once the client sees the loop, stop the view for 1.5 s.
     let t0 = Instant::now();
@@ -163,14 +197,7 @@ fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
     std::thread::sleep(Duration::from_millis(1500));
     let during = crate::util::status(&d).tick - before;
     assert!(Command::new("kill").args(["-CONT", &pid]).status().unwrap().success());
-    let t1 = Instant::now();
-    let status = loop {
-        if let Some(st) = client.0.try_wait().unwrap() {
-            break st;
-        }
-        assert!(t1.elapsed() < Duration::from_secs(40), "the client did not finish");
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = exit_within(&mut client, Duration::from_secs(40), "the client did not finish");
     assert!(status.success(), "the client did not get its 200 messages");
     let loops: Vec<Value> = std::fs::read_to_string(&out_path)
         .unwrap()
@@ -189,4 +216,84 @@ fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
     assert!(dropped + kept + 3 >= published && dropped <= published + 3, "{dropped} missed of {published}");
     assert_eq!(loops.first().unwrap()["view_dropped"].as_u64(), Some(0));
     drop(view);
+}
+
+/// Backpressure the other way: a viewer that stops reading (a stalled browser) never holds
+/// the daemon or the other viewers up. Foxglove's SDK queues at most `--backlog` messages for
+/// it and drops the oldest; the view says so on its log and on `/reblend/log`.
+#[test]
+fn a_viewer_that_stops_reading_is_dropped_from_and_the_view_says_so() {
+    let dir = client_dir();
+    let d = Daemon::start("view-slow", "[telemetry]\nrate_hz = 50\n", &[]);
+    let (_view, port) = start_view_with(&d, 90, &["--backlog", "16"]);
+    let view_log = || std::fs::read_to_string(d.dir.join("view.log")).unwrap_or_default();
+    let t0 = Instant::now();
+    // A viewer that reads, connected once the view follows the daemon (its first state line
+    // is out): the next line on /reblend/log is the warning about the other viewer.
+    while !view_log().contains("following reblendd") {
+        assert!(t0.elapsed() < Duration::from_secs(20), "the view never found the daemon: {}", view_log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let out_path = d.dir.join("client.out");
+    let mut node = ws_client(&dir, port, "60", "1", &["/reblend/log"], &out_path);
+    node.stderr(Stdio::null());
+    let mut reader = ChildGuard(node.spawn().expect("node (Node.js) on PATH"));
+    while !std::fs::read_to_string(&out_path).unwrap_or_default().contains("\"/reblend/log\"") {
+        assert!(t0.elapsed() < Duration::from_secs(30), "the reading viewer did not connect");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let before = crate::util::status(&d).tick;
+    let slow_out = d.dir.join("slow.out");
+    let slow = Command::new("python3")
+        .arg(dir.join("stalled_client.py"))
+        .args([&port.to_string(), "60"])
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(&slow_out).unwrap())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("python3 on PATH");
+    let _slow = ChildGuard(slow);
+    let t1 = Instant::now();
+    while !view_log().contains("outbox for client") {
+        assert!(
+            t1.elapsed() < Duration::from_secs(45),
+            "the view never said a viewer's outbox was full; the stalled client: {:?}; the view: {}",
+            std::fs::read_to_string(&slow_out),
+            view_log()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(std::fs::read_to_string(&slow_out).unwrap().starts_with("subscribed 8"));
+    let status = exit_within(&mut reader, Duration::from_secs(30), "the reading viewer got no warning");
+    let got = std::fs::read_to_string(&out_path).unwrap();
+    assert!(status.success() && got.contains("a viewer reads too slowly"), "the reading viewer got: {got}");
+    std::thread::sleep(Duration::from_secs(1));
+    assert!(crate::util::status(&d).tick > before + 500, "the daemon stalled");
+    let full = view_log().matches("Foxglove SDK INFO: outbox for client").count();
+    println!("the view's log says a viewer's outbox was full {full} time(s)");
+}
+
+/// A viewer built before the SDK (Lichtblick before 1.22.1, the open-source Foxglove Studio)
+/// offers the protocol only as `foxglove.websocket.v1`, which the SDK's server refuses; the
+/// view's front door renames it in the handshake, and the viewer gets its channels and
+/// messages under the name it asked for.
+#[test]
+fn a_viewer_that_knows_only_the_protocols_old_name_is_served() {
+    let dir = client_dir();
+    let d = Daemon::start("view-legacy", "[telemetry]\nrate_hz = 50\n", &[]);
+    let (_view, port) = start_view_for(&d, 60);
+    let out_path = d.dir.join("client.out");
+    let mut node = ws_client(&dir, port, "30", "3", &["/reblend/loop", "/tf"], &out_path);
+    node.env("LEGACY", "1");
+    let o = crate::util::output_within_child(node.spawn().expect("node (Node.js) on PATH"), Duration::from_secs(40));
+    let out = std::fs::read_to_string(&out_path).unwrap();
+    assert!(o.status.success(), "the legacy viewer failed: {out}\n{}", String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let open = lines.iter().find(|l| l["event"] == "open").expect("no open");
+    assert_eq!(open["protocol"], "foxglove.websocket.v1");
+    let adv = lines.iter().find(|l| l["event"] == "advertise").expect("no advertise");
+    assert!(adv["channels"].as_array().unwrap().iter().any(|c| c["schemaName"] == "foxglove.FrameTransforms"));
+    let loops = lines.iter().filter(|l| l["event"] == "message" && l["topic"] == "/reblend/loop").count();
+    assert!(loops >= 3, "{out}");
 }

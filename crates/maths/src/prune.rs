@@ -39,7 +39,10 @@
 //!
 //! The blended duration `τ = Σ w_i τ_i` then differs by at most `½E(τ_max − τ_min)`, so the
 //! phase by `Φ ← Φ + Δt ½E(τ_max − τ_min)/τ_min²`, and a position by at most
-//! `½ E D_n + Z₁_n Φ` (`D_n`, `Z₁_n`: [`GlideBounds`]' spread and rate), plus round-off.
+//! `½ E D_n + Z₁_n Φ` (`D_n`, `Z₁_n`: [`GlideBounds`]' spread and rate). The coefficients
+//! are kept as `f32` (half the memory a step reads), which adds `W Σ_b ρ_nb |r_b|`: `W` the
+//! weights' sum, `ρ_nb` the largest rounding of coefficient `b` of DoF `n`, `r_b` the
+//! shared responses. Plus round-off.
 //!
 //! Nothing here allocates after [`PrunedPolicy::new`].
 
@@ -50,6 +53,11 @@ use crate::glide::{filter_first, second_step};
 use crate::kdtree::KdTree;
 use crate::kernels::{accumulate, wide_available};
 use crate::metric::Metric;
+
+mod candidates;
+mod coef;
+use candidates::Candidates;
+use coef::{transform, transform_all};
 
 /// The most entries a target set holds by default.
 pub const DEFAULT_TARGET_CAPACITY: usize = 4096;
@@ -69,6 +77,9 @@ pub struct PruneStats {
     pub max_active: usize,
     /// The largest target set so far.
     pub max_target: usize,
+    /// Candidate caches built (a query the cache could not serve rebuilt it; see
+    /// `prune/candidates.rs`).
+    pub rebuilds: u64,
 }
 
 /// A database of DMPs blended by a metric, pruned to the entries whose weights exceed `ε`
@@ -84,9 +95,15 @@ pub struct PrunedPolicy {
     params: BlendParams,
     eps: f64,
     tree: KdTree,
+    cache: Candidates,
+    /// Per entry, its duration; this and every per-entry array below is in the tree's
+    /// order, and the sets hold tree positions ([`KdTree::index`] maps them to entries).
     tau: Vec<f64>,
     tau_range: (f64, f64),
-    coef: Vec<f64>,
+    /// The coefficients, rounded to `f32`: half the memory a step reads. `round[n k + b]`
+    /// bounds coefficient `b`'s rounding for DoF `n` over the entries (for the bound).
+    coef: Vec<f32>,
+    round: Vec<f64>,
     basis: Basis,
     // the shared responses: `ry = [1, R_e, R_z, R_b…]` (positions), `rz` their phase velocities
     phase: f64,
@@ -159,19 +176,14 @@ impl PrunedPolicy {
         let zq_all = transform_all(metric, &db.qs_flat());
         let tree = KdTree::build(n, &zq_all).ok_or(BlendError::BadParameter("database states"))?;
         let width = b + 3;
-        let mut coef = Vec::with_capacity(m * f * width);
-        for e in db.entries() {
-            let d = &e.dmp;
-            for j in 0..f {
-                let g = d.goal()[j];
-                coef.extend_from_slice(&[g, d.y0()[j] - g, d.z0()[j]]);
-                coef.extend(d.weights(j).iter().map(|w| d.amplitude(j) * w));
-            }
-        }
-        let tau: Vec<f64> = db.entries().iter().map(|e| e.dmp.tau()).collect();
+        // Per-entry data in the tree's order: a target set is a few contiguous runs of it.
+        let entries: Vec<_> = tree.index().iter().map(|&i| &db.entries()[i as usize]).collect();
+        let (coef, round) = coef::rounded(&entries, f, width)?;
+        let tau: Vec<f64> = entries.iter().map(|e| e.dmp.tau()).collect();
         let tau_range = (tau.iter().copied().fold(f64::INFINITY, f64::min), tau.iter().copied().fold(0.0, f64::max));
         let cap_t = target_capacity.clamp(1, m);
         let cap_a = (4 * cap_t).min(m);
+        let cache = Candidates::new(n, (8 * cap_t).min(m));
         let mut p = Self {
             entries: m,
             dofs: f,
@@ -181,9 +193,11 @@ impl PrunedPolicy {
             params,
             eps,
             tree,
+            cache,
             tau,
             tau_range,
             coef,
+            round,
             basis: Basis::new(b).map_err(|_| BlendError::BadParameter("basis"))?,
             phase: 0.0,
             ry: vec![0.0; width],
@@ -276,7 +290,7 @@ impl PrunedPolicy {
 
     /// What the pruning did so far.
     pub fn stats(&self) -> PruneStats {
-        self.stats
+        PruneStats { rebuilds: self.cache.rebuilds, ..self.stats }
     }
 
     /// Entries in the active set now.
@@ -287,7 +301,8 @@ impl PrunedPolicy {
     /// The active entries as `(entry, weight, target weight)`; every other entry's weight
     /// and target are 0 here. Allocation-free.
     pub fn weighted(&self) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
-        (0..self.n_act).map(|s| (self.act[s] as usize, self.w[s], self.t[s]))
+        let index = self.tree.index();
+        (0..self.n_act).map(move |s| (index[self.act[s] as usize] as usize, self.w[s], self.t[s]))
     }
 
     /// The bound `E` on `‖w̃ − w‖₁` against the dense blend (see the [module](self)).
@@ -295,10 +310,14 @@ impl PrunedPolicy {
         self.werr
     }
 
-    /// The bound on `|ỹ_n − y_n|` for DoF `n`: `½ E D_n + Z₁_n Φ`, with `bounds` the
-    /// database's [`GlideBounds`].
+    /// The bound on `|ỹ_n − y_n|` for DoF `n`: `½ E D_n + Z₁_n Φ + W Σ_b ρ_nb |r_b|`, with
+    /// `bounds` the database's [`GlideBounds`], `W = Σ |w̃_i|`, `ρ_nb` the coefficients'
+    /// rounding to `f32` and `r_b` the shared responses now.
     pub fn position_error_bound(&self, bounds: &GlideBounds, n: usize) -> f64 {
-        0.5 * self.werr * bounds.spread[n] + bounds.rate[n] * self.phase_err
+        let k = self.width;
+        let w: f64 = self.w[..self.n_act].iter().map(|w| w.abs()).sum();
+        let rounding: f64 = self.round[n * k..(n + 1) * k].iter().zip(&self.ry).map(|(r, y)| r * y.abs()).sum();
+        0.5 * self.werr * bounds.spread[n] + bounds.rate[n] * self.phase_err + w * rounding
     }
 
     /// Changes `α_m`, `α_s` and the filter; the target set is recomputed at the next
@@ -306,6 +325,7 @@ impl PrunedPolicy {
     pub fn set_params(&mut self, params: BlendParams) -> Result<(), BlendError> {
         crate::blend::check_params(&params)?;
         self.params = params;
+        self.cache.clear();
         Ok(())
     }
 
@@ -352,7 +372,11 @@ impl PrunedPolicy {
         transform(&self.metric, q, &mut self.zq);
         let alpha = self.params.alpha_m;
         let reach = if alpha > 0.0 { (1.0 / self.eps).ln() / alpha } else { f64::INFINITY };
-        let (ball, d0) = self.tree.around_nearest(&self.zq, reach, alpha, &mut self.found, &mut self.found_d2);
+        let cached = self.cache.around_nearest(&self.tree, &self.zq, reach, alpha, &mut self.found, &mut self.found_d2);
+        let (ball, d0) = match cached {
+            Some(answer) => answer,
+            None => self.tree.around_nearest(&self.zq, reach, alpha, &mut self.found, &mut self.found_d2),
+        };
         self.n_found = ball.found;
         self.stats.overflows += ball.overflowed as u64;
         self.stats.max_target = self.stats.max_target.max(ball.found);
@@ -612,13 +636,18 @@ impl PrunedPolicy {
         let (f, k) = (self.dofs, self.width);
         self.agg_y.copy_from_slice(&self.trail_y);
         self.agg_d.copy_from_slice(&self.trail_d);
-        for s in 0..self.n_act {
-            if self.trail[s] {
+        // The entries off the trail are the last target set's (those with a slot), found in
+        // the tree's order: their coefficients are read in address order, which the
+        // hardware prefetches.
+        for &i in &self.found[..self.n_found] {
+            let (i, s) = (i as usize, self.slot[i as usize]);
+            if s == NO_SLOT {
                 continue;
             }
-            let (wi, dwi, i) = (self.w[s], self.dw[s], self.act[s] as usize);
+            let s = s as usize;
+            debug_assert!(!self.trail[s]);
             let rows = &self.coef[i * f * k..(i + 1) * f * k];
-            accumulate(self.wide, &mut self.agg_y, &mut self.agg_d, wi, dwi, rows);
+            accumulate(self.wide, &mut self.agg_y, &mut self.agg_d, self.w[s], self.dw[s], rows);
         }
         let inv_tau = 1.0 / self.tau_blend;
         for n in 0..f {
@@ -635,7 +664,8 @@ impl PrunedPolicy {
         let (f, k) = (self.dofs, self.width);
         let (mut pos, mut vel) = (0.0f64, 0.0f64);
         for n in 0..f.min(out.y.len()).min(out.dy.len()) {
-            let goal: f64 = (0..self.n_act).map(|s| self.t[s] * self.coef[(self.act[s] as usize * f + n) * k]).sum();
+            let goal: f64 =
+                (0..self.n_act).map(|s| self.t[s] * f64::from(self.coef[(self.act[s] as usize * f + n) * k])).sum();
             pos = pos.max((out.y[n] - goal).abs());
             vel = vel.max(out.dy[n].abs());
         }
@@ -648,21 +678,4 @@ impl PrunedPolicy {
     pub fn is_settled(&self, out: &BlendOutput) -> bool {
         self.is_finished() && crate::blend::settled(true, self.settle_error(out))
     }
-}
-
-/// `out = Z q`: the state where the metric is Euclidean. Allocation-free.
-fn transform(metric: &Metric, q: &[f64], out: &mut [f64]) {
-    let (n, z) = (metric.dim(), metric.z());
-    for (i, o) in out.iter_mut().enumerate().take(n) {
-        *o = (0..n).map(|j| z[i * n + j] * q[j]).sum();
-    }
-}
-
-/// `Z q_k` for every row of `qs`.
-fn transform_all(metric: &Metric, qs: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; qs.len()];
-    for (q, o) in qs.chunks_exact(metric.dim()).zip(out.chunks_exact_mut(metric.dim())) {
-        transform(metric, q, o);
-    }
-    out
 }
