@@ -10,6 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod handshake;
+mod physics;
 
 use crate::util::{Daemon, TempDir, status, wait_for};
 use reblend_ipc::ControllerState;

@@ -4,13 +4,13 @@
 //! physics step costs (kernels, µs per step, real-time factor).
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::json;
 
-use reblend_sim::tasks::pour::{self, calibrate, grains, physics};
+use reblend_sim::tasks::pour::dem::{MAIZE, SUBSTEP};
+use reblend_sim::tasks::pour::{self, calibrate, physics};
 
 /// Arguments of `reblend bench-grains`.
 #[derive(Args, Debug)]
@@ -54,9 +54,9 @@ fn state(s: &str) -> Result<[f64; 2]> {
 pub fn run(a: BenchGrainsArgs) -> Result<()> {
     let states: Vec<[f64; 2]> = a.pours.iter().map(|s| state(s)).collect::<Result<_>>()?;
     eprintln!("bench-grains: a heap of {} kernels…", a.heap);
-    let heap = calibrate::heap(a.heap, a.seed);
+    let heap = calibrate::heap(MAIZE, a.heap, a.seed);
     println!(
-        "heap: {} kernels, flank {:.1}° (maize 23–30°), apex {:.1} mm; {} steps at {:.0} µs",
+        "heap: {} kernels, flank {:.1}° (maize 23–30°), apex {:.1} mm; {} substeps at {:.0} µs",
         heap.kernels,
         heap.angle_deg,
         heap.height * 1e3,
@@ -64,12 +64,12 @@ pub fn run(a: BenchGrainsArgs) -> Result<()> {
         heap.step_s * 1e6
     );
     eprintln!("bench-grains: a silo of {} kernels…", a.silo);
-    let silo = calibrate::silo(calibrate::SILO_RADIUS, calibrate::SILO_ORIFICE, a.silo, 2, 0.3, a.seed);
+    let silo = calibrate::silo(MAIZE, calibrate::SILO_RADIUS, calibrate::SILO_ORIFICE, a.silo, 3, 0.25, a.seed);
     println!(
-        "silo: {} kernels, orifice {:.0} mm ({:.1} kernels), fill {:.0} mm at {:.0} kg/m³; rates {} kg/s against Beverloo's {:.3}; {} steps at {:.0} µs",
+        "silo: {} kernels, orifice {:.0} mm ({:.1} kernels), fill {:.0} mm at {:.0} kg/m³; rates {} kg/s against Beverloo's {:.3}; {} substeps at {:.0} µs",
         silo.kernels,
         silo.orifice * 1e3,
-        silo.orifice / calibrate::kernel_diameter(),
+        silo.orifice / calibrate::grain_diameter(&MAIZE),
         silo.fill_height * 1e3,
         silo.bulk_density,
         silo.rates.iter().map(|r| format!("{r:.3}")).collect::<Vec<_>>().join(", "),
@@ -78,7 +78,7 @@ pub fn run(a: BenchGrainsArgs) -> Result<()> {
         silo.step_s * 1e6
     );
     eprintln!("bench-grains: settling cup A's fill ({} kernels)…", physics::kernel_count());
-    let fill = Arc::new(physics::settle_fill(a.seed));
+    let fill = physics::settle_fill(a.seed, physics::kernel_count());
     let mut pours = Vec::new();
     for q in &states {
         let (traj, _) = pour::demonstration(q).map_err(|e| anyhow::anyhow!(e))?;
@@ -88,11 +88,11 @@ pub fn run(a: BenchGrainsArgs) -> Result<()> {
         w.go();
         let mut j = [0.0; 7];
         let settle = 1.5;
-        let steps = ((traj.duration() + settle) / grains::STEP).round() as usize;
+        let steps = ((traj.duration() + settle) / physics::STEP).round() as usize;
         let started = std::time::Instant::now();
         for k in 0..steps {
-            traj.at(traj.times()[0] + (k as f64 * grains::STEP).min(traj.duration()), &mut j);
-            w.step(grains::STEP, &j);
+            traj.at(traj.times()[0] + (k as f64 * physics::STEP).min(traj.duration()), &mut j);
+            w.step(physics::STEP, &j);
         }
         let step_s = started.elapsed().as_secs_f64() / steps as f64;
         let (m, c) = (w.masses(), w.census());
@@ -107,17 +107,17 @@ pub fn run(a: BenchGrainsArgs) -> Result<()> {
             surrogate.caught,
             steps,
             step_s * 1e6,
-            grains::STEP / step_s
+            physics::STEP / step_s
         );
         pours.push(json!({
             "m": q[0], "x": q[1], "physics": {"caught": m.caught, "spilled": m.spilled, "left": m.left, "flying": c.flying},
             "surrogate": {"caught": surrogate.caught, "spilled": surrogate.spilled, "left": surrogate.left},
-            "steps": steps, "step_us": step_s * 1e6, "real_time_factor": grains::STEP / step_s,
+            "steps": steps, "step_us": step_s * 1e6, "real_time_factor": physics::STEP / step_s,
         }));
     }
     if let Some(out) = &a.out {
         let v = json!({
-            "kernels": physics::kernel_count(), "kernel_mass_kg": grains::KERNEL_MASS, "step_s": grains::STEP,
+            "kernels": physics::kernel_count(), "kernel_mean_mass_kg": MAIZE.mean_mass(), "step_s": physics::STEP, "substep_s": SUBSTEP,
             "heap": {"kernels": heap.kernels, "angle_deg": heap.angle_deg, "height_m": heap.height, "steps": heap.steps, "step_us": heap.step_s * 1e6},
             "silo": {"kernels": silo.kernels, "orifice_m": silo.orifice, "fill_height_m": silo.fill_height, "bulk_density": silo.bulk_density,
                      "rates_kg_s": silo.rates, "beverloo_kg_s": silo.beverloo, "steps": silo.steps, "step_us": silo.step_s * 1e6},

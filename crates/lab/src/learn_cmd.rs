@@ -328,6 +328,39 @@ pub struct EvalArgs {
     /// Size of the reaching task's seeded validation set.
     #[arg(long, default_value_t = 200)]
     validation_states: usize,
+    /// The pouring task's world: "surrogate" (the formula, fast) or "physics" (maize
+    /// kernels of the discrete-element model: about a minute of CPU a pour at the full
+    /// 0.45 kg). Both in-process.
+    #[arg(long, default_value = "surrogate", value_parser = ["surrogate", "physics"])]
+    world: String,
+    /// With --world physics: the kernels in cup A (10 to 5000; default 0.45 kg's worth,
+    /// about 1,600).
+    #[arg(long)]
+    kernels: Option<u64>,
+    /// With --world physics: the seed of cup A's settled fill.
+    #[arg(long, default_value_t = 1)]
+    fill_seed: u64,
+}
+
+/// The physics world's fill `eval --world physics` pours from (`None`: the surrogate).
+fn physics_fill(a: &EvalArgs) -> Result<Option<reblend_sim::tasks::pour::physics::Fill>> {
+    use reblend_sim::tasks::pour::physics;
+    if a.world == "surrogate" {
+        if a.kernels.is_some() {
+            bail!("--kernels needs --world physics");
+        }
+        return Ok(None);
+    }
+    if a.task != Task::Pour {
+        bail!("--world physics is the pouring task's (--task pour)");
+    }
+    let n = match a.kernels {
+        None => physics::kernel_count(),
+        Some(k) if (10..=5000).contains(&k) => k as usize,
+        Some(k) => bail!("--kernels {k}: must be 10 to 5000 (0.45 kg of maize is about 1,600)"),
+    };
+    eprintln!("eval: settling cup A's fill of {n} kernels (seed {})…", a.fill_seed);
+    Ok(Some(physics::settle_fill(a.fill_seed, n)))
 }
 
 /// The validation states of `a`: given (--validation-q, --validation-csv) or, for the
@@ -405,7 +438,20 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     } else {
         a.method.clone()
     };
-    let mut task = task_for(a.task, &model)?;
+    let fill = physics_fill(&a)?;
+    let mut task: Box<dyn reblend_maths::learn::power::Task> = match &fill {
+        None => task_for(a.task, &model)?,
+        Some(f) => {
+            let mut t = reblend_sim::tasks::pour::PourTask::new(&model, 1).map_err(|e| anyhow::anyhow!(e))?;
+            t.physics = Some(f.clone());
+            Box::new(t)
+        }
+    };
+    match &fill {
+        Some(f) => println!("scored in-process on the physics world ({} maize kernels, DEM)", f.len()),
+        None if a.task == Task::Pour => println!("scored in-process on the surrogate world"),
+        None => {}
+    }
     let tuned = match (methods.iter().any(|m| m.tuned()), validation) {
         (false, _) => None,
         (true, None) => bail!(
@@ -545,7 +591,26 @@ mod tests {
             validation_csv: csv,
             validation_seed: 2024,
             validation_states: 200,
+            world: "surrogate".into(),
+            kernels: None,
+            fill_seed: 1,
         }
+    }
+
+    #[test]
+    fn the_physics_world_is_the_pouring_tasks_and_kernels_are_checked() {
+        let mut a = args(vec![], None, Task::Reach);
+        a.world = "physics".into();
+        assert!(physics_fill(&a).unwrap_err().to_string().contains("--task pour"));
+        a.task = Task::Pour;
+        a.kernels = Some(9);
+        assert!(physics_fill(&a).unwrap_err().to_string().contains("10 to 5000"));
+        a.kernels = Some(20);
+        assert_eq!(physics_fill(&a).unwrap().unwrap().len(), 20);
+        let mut b = args(vec![], None, Task::Pour);
+        b.kernels = Some(20);
+        assert!(physics_fill(&b).unwrap_err().to_string().contains("--world physics"));
+        assert!(physics_fill(&args(vec![], None, Task::Pour)).unwrap().is_none());
     }
 
     #[test]

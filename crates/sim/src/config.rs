@@ -74,6 +74,8 @@ pub struct RawWorld {
     pub kind: Option<String>,
     /// `world.pour_seed`.
     pub pour_seed: Option<u64>,
+    /// `world.kernels`.
+    pub kernels: Option<u64>,
     /// `world.lockstep_env_wait`.
     pub lockstep_env_wait: Option<String>,
 }
@@ -99,6 +101,18 @@ pub fn world_kind(key: &str, v: &str) -> Result<WorldKind, String> {
         "pour-physics" => Ok(WorldKind::PourPhysics),
         "reach-target" => Ok(WorldKind::ReachTarget),
         other => Err(format!("{key} = {other:?}: expected \"none\", \"pour\", \"pour-physics\" or \"reach-target\"")),
+    }
+}
+
+/// The fewest and most kernels the physics pouring world takes.
+pub const KERNELS: (u64, u64) = (10, 5000);
+
+/// Checks a kernel count (`key` names the setting in errors).
+pub fn kernel_count(key: &str, k: u64) -> Result<usize, String> {
+    if (KERNELS.0..=KERNELS.1).contains(&k) {
+        Ok(k as usize)
+    } else {
+        Err(format!("{key} = {k}: must be {} to {} (0.45 kg of maize is about 1,600)", KERNELS.0, KERNELS.1))
     }
 }
 
@@ -244,6 +258,10 @@ pub struct Config {
     pub world: WorldKind,
     /// The pouring world's balance-noise seed (the `k`-th pour reads `seed + k`).
     pub pour_seed: u64,
+    /// The physics pouring world's kernels in cup A (`None`: [`INITIAL_MASS`]'s worth).
+    ///
+    /// [`INITIAL_MASS`]: crate::tasks::pour::INITIAL_MASS
+    pub kernels: Option<usize>,
     /// In lockstep, how long the pouring world waits for reblendd to take each sample of
     /// cup B's position before the next measurement leaves (zero: it does not wait).
     pub lockstep_env_wait: std::time::Duration,
@@ -300,6 +318,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
     }
     let world = world_kind("world.kind", raw.world.kind.as_deref().unwrap_or("none"))?;
     let pour_seed = raw.world.pour_seed.unwrap_or(1);
+    let kernels = raw.world.kernels.map(|k| kernel_count("world.kernels", k)).transpose()?;
     let lockstep_env_wait = parse_duration(raw.world.lockstep_env_wait.as_deref().unwrap_or("5ms"))
         .map_err(|e| format!("world.lockstep_env_wait: {e}"))?;
     if lockstep_env_wait > std::time::Duration::from_secs(1) {
@@ -313,6 +332,7 @@ pub fn config(raw: Raw) -> Result<Config, String> {
         lockstep_timeout,
         world,
         pour_seed,
+        kernels,
         lockstep_env_wait,
         lockstep,
         link,

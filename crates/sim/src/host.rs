@@ -143,32 +143,30 @@ pub struct PourHost {
 }
 
 impl PourHost {
-    /// A pouring world for `instance` whose k-th pour reads balance noise seeded `seed + k`,
+    /// A pouring world for `instance` (`physics`: the physics world with that many kernels,
+    /// else the surrogate) whose k-th pour reads balance noise seeded `seed + k`,
     /// cup B seen through `camera` (its k-th pour's frames drawn from the camera's seed + k)
     /// or exact.
     pub fn new(
         instance: &str,
         seed: u64,
-        physics: bool,
+        physics: Option<usize>,
         trace_dir: Option<PathBuf>,
         camera: Option<crate::camera::CameraSpec>,
     ) -> Self {
         use crate::tasks::pour::{PourWorld, Scene, World, physics as phys};
-        let how = if physics {
-            format!("{} maize kernels on rapier3d", phys::kernel_count())
-        } else {
-            "the surrogate's formula".into()
-        };
+        let how =
+            if let Some(n) = physics { format!("{n} maize kernels (DEM)") } else { "the surrogate's formula".into() };
         eprintln!(
             "lwr-sim: pouring world ({how}): cup A {} kg of corn on the flange, cup B on its line, a balance under it; cup B's position {}",
             crate::tasks::pour::INITIAL_MASS,
             crate::stream::describe_camera(camera.as_ref())
         );
         let scene = Scene::still(0.2, 1.1);
-        let mut world = if physics {
+        let mut world = if let Some(n) = physics {
             eprintln!("lwr-sim: settling cup A's fill (1 s of physics)…");
             let home = crate::tasks::pour::start_pose().unwrap_or(reblend_lwr::HOME_DEG.map(f64::to_radians));
-            PourWorld::Physics(Box::new(phys::World::new(scene, seed, &home)))
+            PourWorld::Physics(Box::new(phys::World::with_fill(scene, seed, &home, phys::settle_fill(seed, n))))
         } else {
             PourWorld::Surrogate(World::new(scene, seed))
         };

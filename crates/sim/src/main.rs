@@ -73,8 +73,8 @@ struct Args {
     /// while a pour runs, lwr-sim sends cup B's position to reblendd as the environment
     /// state q = (m, x), seen through its camera (the `[camera]` table). "pour" computes the
     /// flow from a formula (the fast surrogate); "pour-physics" simulates 0.45 kg of maize
-    /// kernels (about 1,700 rigid bodies, rapier3d: slower than real time on 2 CPUs, so run
-    /// it in lockstep). "reach-target": a table target moving on the path a client sets
+    /// kernels (about 1,600 grains of a discrete-element model: slower than real time on 2
+    /// CPUs, so run it in lockstep). "reach-target": a table target moving on the path a client sets
     /// through the outcome service, streamed to reblendd the same way while the arm moves
     /// (reblend_sim::tasks::reach_target).
     #[arg(long, value_parser = ["none", "pour", "pour-physics", "reach-target"])]
@@ -88,6 +88,11 @@ struct Args {
     /// reads noise seeded seed + k, as reblend's in-process pouring task does.
     #[arg(long)]
     pour_seed: Option<u64>,
+    /// With --world pour-physics: the kernels in cup A (overrides world.kernels; 10 to
+    /// 5000). The default, about 1,600, is the world's 0.45 kg; fewer make a short,
+    /// cheap pour for tests.
+    #[arg(long)]
+    kernels: Option<u64>,
 }
 
 fn run(args: Args) -> Result<()> {
@@ -123,7 +128,8 @@ fn run(args: Args) -> Result<()> {
         config::WorldKind::Pour | config::WorldKind::PourPhysics => Some(WorldHost::Pour(PourHost::new(
             &args.instance,
             cfg.pour_seed,
-            cfg.world == config::WorldKind::PourPhysics,
+            (cfg.world == config::WorldKind::PourPhysics)
+                .then(|| cfg.kernels.unwrap_or_else(reblend_sim::tasks::pour::physics::kernel_count)),
             args.pour_trace.clone(),
             cfg.camera,
         ))),
@@ -206,6 +212,12 @@ fn settings(args: &Args) -> Result<config::Config> {
     }
     if let Some(s) = args.pour_seed {
         cfg.pour_seed = s;
+    }
+    if let Some(k) = args.kernels {
+        cfg.kernels = Some(config::kernel_count("--kernels", k).map_err(|e| anyhow!(e))?);
+    }
+    if cfg.kernels.is_some() && cfg.world != config::WorldKind::PourPhysics {
+        bail!("--kernels (world.kernels) needs the physics pouring world (--world pour-physics)");
     }
     if args.pour_trace.is_some() && !matches!(cfg.world, config::WorldKind::Pour | config::WorldKind::PourPhysics) {
         bail!("--pour-trace needs a pouring world (--world pour or pour-physics, or world.kind)");

@@ -234,7 +234,7 @@ mod tests {
     /// instance): every send is one failed connection, so the errors count the sends.
     fn sends(camera: Option<CameraSpec>, seconds: f64) -> u64 {
         let instance = format!("camera-unit-{}-{}", std::process::id(), camera.is_some());
-        let mut host = PourHost::new(&instance, 1, false, None, camera);
+        let mut host = PourHost::new(&instance, 1, None, None, camera);
         host.world.set_scene(Scene::moving(0.2, 0.9, 1.3, 0.0, 0.1));
         host.world.go();
         host.answered(reblend_ipc::OutcomeTask::PourGo as u32);

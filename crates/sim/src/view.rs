@@ -90,7 +90,7 @@ mod tests {
         let host = WorldHost::Pour(crate::host::PourHost::new(
             &format!("view-unit-{}", std::process::id()),
             1,
-            false,
+            None,
             None,
             None,
         ));

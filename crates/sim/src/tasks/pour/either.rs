@@ -1,5 +1,5 @@
 //! lwr-sim's pouring world, either of the two: the surrogate (`--world pour`, a formula,
-//! fast) or the physics world (`--world pour-physics`, kernels on rapier3d), behind one
+//! fast) or the physics world (`--world pour-physics`, kernels of a DEM material), behind one
 //! interface.
 
 use super::{Masses, Scene, World, physics};

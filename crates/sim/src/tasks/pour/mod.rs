@@ -64,9 +64,9 @@ use reblend_lwr::kinematics::{JOINTS, forward};
 use reblend_maths::rng::Rng;
 
 pub mod calibrate;
+pub mod dem;
 mod demos;
 mod either;
-pub mod grains;
 pub mod physics;
 mod run;
 

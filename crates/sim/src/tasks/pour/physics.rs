@@ -1,7 +1,8 @@
 //! The pouring world on a physics engine (`lwr-sim --world pour-physics`): the corn is
-//! [`INITIAL_MASS`] of maize kernels ([`super::grains`]) in rapier3d, not a formula.
+//! [`INITIAL_MASS`] of maize kernels, grains of a discrete-element material ([`super::dem`]),
+//! not a formula.
 //!
-//! - **Cup A** is a kinematic body of a base and staves ([`grains::cup`]) with the
+//! - **Cup A** is a kinematic body of a base and a wall ([`walls::cup`]) with the
 //!   surrogate's dimensions, where [`super::cup_a`] puts it: its axis the flange's x axis,
 //!   its base [`super::CUP_A_OFFSET`] out along the flange's z. Its pose is the forward
 //!   kinematics of the joints the world is stepped with, at every physics step.
@@ -20,10 +21,10 @@
 //! seeded angle (pour `k`: `seed + k`), a symmetry of the cup, so every pour's grains lie
 //! differently and the same seed and number give the same pour, bit for bit.
 
-use glam::{DAffine3, DMat3, DQuat, DVec3};
-use rapier3d::prelude::{RigidBodyBuilder, RigidBodyHandle};
+use glam::{DAffine3, DMat3, DVec3};
 
-use super::grains::{self, Bed, KERNEL_MASS, STEP};
+use super::dem::walls::{Ring, cup};
+use super::dem::{Bed, MAIZE};
 use super::{
     BALANCE_LAG, BALANCE_NOISE, BALANCE_RESOLUTION, CUP_A_HEIGHT, CUP_A_OFFSET, CUP_A_RADIUS, CUP_B_HEIGHT,
     CUP_B_RADIUS, INITIAL_MASS, Masses, Scene, cup_b_position,
@@ -35,15 +36,13 @@ use reblend_maths::rng::Rng;
 pub const RESTING: f64 = 0.05;
 /// The cups' wall thickness \[m\].
 const WALL: f64 = 0.004;
-/// Staves around each cup.
-const STAVES: usize = 24;
+/// The world's step \[s\]: the cups move to their next poses once a step (the grains'
+/// own substeps are [`super::dem::SUBSTEP`]).
+pub const STEP: f64 = 0.001;
 
-/// The kernels that make [`INITIAL_MASS`].
+/// The kernels that make [`INITIAL_MASS`] on average.
 pub fn kernel_count() -> usize {
-    if let Some(n) = std::env::var("N").ok().and_then(|v| v.parse().ok()) {
-        return n;
-    }
-    (INITIAL_MASS / KERNEL_MASS).round() as usize
+    (INITIAL_MASS / MAIZE.mean_mass()).round() as usize
 }
 
 /// Cup A's frame at flange pose `flange`: its base centre at the origin, its axis z
@@ -66,51 +65,44 @@ fn inside(p: DVec3, radius: f64, height: f64) -> bool {
     p.z >= -0.001 && p.z <= height && p.truncate().length() <= radius
 }
 
-/// Cup A's settled fill (kernels' poses in cup A's frame) for `seed`: the kernels dropped
+/// A settled fill: each kernel's centre in cup A's frame and its radius.
+pub type Fill = std::sync::Arc<Vec<(DVec3, f64)>>;
+
+/// Cup A's settled fill of `count` kernels for `seed`: the kernels (seeded radii) dropped
 /// from a loose lattice into the upright cup (its wall raised to hold the column) and
 /// settled for 1 s.
-pub fn settle_fill(seed: u64) -> Vec<(DVec3, DQuat)> {
-    let mut bed = Bed::new();
-    let sleeve = grains::cup(CUP_A_RADIUS, 0.6, WALL, STAVES);
-    bed.add_body(RigidBodyBuilder::fixed(), sleeve);
+pub fn settle_fill(seed: u64, count: usize) -> Fill {
+    let mut bed = Bed::new(MAIZE);
+    let [base, wall] = cup(CUP_A_RADIUS, 0.6, WALL);
+    bed.add_body(vec![base, wall], DAffine3::IDENTITY);
     let mut rng = Rng::new(seed);
-    let pitch = 2.0 * grains::kernel_reach() + 0.0005;
-    let reach = CUP_A_RADIUS - grains::kernel_reach();
+    let r_max = MAIZE.radius * (1.0 + MAIZE.spread);
+    let pitch = 2.0 * r_max + 0.0005;
+    let reach = CUP_A_RADIUS - r_max;
     let n = (reach / pitch).floor() as i64;
     let layer: Vec<(f64, f64)> = (-n..=n)
         .flat_map(|i| (-n..=n).map(move |j| (i as f64 * pitch, j as f64 * pitch)))
         .filter(|(x, y)| x.hypot(*y) <= reach)
         .collect();
-    let total = kernel_count();
-    let mut k = 0usize;
-    while bed.kernels.len() < total {
+    for k in 0..count {
         let (x, y) = layer[k % layer.len()];
         let z = pitch * ((k / layer.len()) as f64 + 0.5);
-        let o = DQuat::from_xyzw(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalize();
-        bed.add_kernel(DVec3::new(x, y, z), o, DVec3::ZERO);
-        k += 1;
+        let jitter = DVec3::new(rng.range(-2e-4, 2e-4), rng.range(-2e-4, 2e-4), 0.0);
+        let r = bed.radius_at(rng.uniform());
+        bed.add(DVec3::new(x, y, z) + jitter, DVec3::ZERO, r);
     }
-    for _ in 0..(1.0 / STEP) as usize {
-        bed.step();
-    }
-    bed.kernels
-        .iter()
-        .filter_map(|h| bed.world.bodies.get(*h))
-        .map(|b| {
-            let q = b.rotation();
-            (grains::d(b.translation()), DQuat::from_xyzw(q.x.into(), q.y.into(), q.z.into(), q.w.into()))
-        })
-        .collect()
+    bed.advance(1.0);
+    std::sync::Arc::new(bed.positions().iter().copied().zip(bed.radii().iter().copied()).collect())
 }
 
-/// The pouring world on rapier3d; its interface is the surrogate's ([`super::World`]).
+/// The pouring world on grains; its interface is the surrogate's ([`super::World`]).
 pub struct World {
     scene: Scene,
     t: f64,
     bed: Bed,
-    cup_a: RigidBodyHandle,
-    cup_b: RigidBodyHandle,
-    fill: std::sync::Arc<Vec<(DVec3, DQuat)>>,
+    cup_a: usize,
+    cup_b: usize,
+    fill: Fill,
     joints: [f64; JOINTS],
     unstepped: f64,
     balance: f64,
@@ -124,22 +116,17 @@ impl World {
     /// A world with cup A full (at the arm's `joints`), cup B empty at the scene's start,
     /// running; `seed` drives the fill and the balance's noise as the surrogate's does.
     pub fn new(scene: Scene, seed: u64, joints: &[f64; JOINTS]) -> Self {
-        Self::with_fill(scene, seed, joints, std::sync::Arc::new(settle_fill(seed)))
+        Self::with_fill(scene, seed, joints, settle_fill(seed, kernel_count()))
     }
 
     /// As [`World::new`], with the settled fill given (see [`settle_fill`]).
-    pub fn with_fill(
-        scene: Scene,
-        seed: u64,
-        joints: &[f64; JOINTS],
-        fill: std::sync::Arc<Vec<(DVec3, DQuat)>>,
-    ) -> Self {
+    pub fn with_fill(scene: Scene, seed: u64, joints: &[f64; JOINTS], fill: Fill) -> Self {
         let mut w = Self {
             scene,
             t: 0.0,
-            bed: Bed::new(),
-            cup_a: RigidBodyHandle::invalid(),
-            cup_b: RigidBodyHandle::invalid(),
+            bed: Bed::new(MAIZE),
+            cup_a: 0,
+            cup_b: 0,
             fill,
             joints: *joints,
             unstepped: 0.0,
@@ -156,26 +143,15 @@ impl World {
     /// A fresh bed: the table, cup B at the scene's start, cup A at the arm's joints with
     /// the fill turned by `turn` about its axis.
     fn build(&mut self, turn: f64) {
-        let mut bed = Bed::new();
-        let table = grains::wall(
-            rapier3d::prelude::SharedShape::cuboid(1.5, 1.5, 0.01),
-            rapier3d::prelude::Pose::from_translation(rapier3d::prelude::Vector::new(0.0, 0.0, -0.01)),
-        );
-        bed.add_body(RigidBodyBuilder::fixed(), vec![table]);
+        let mut bed = Bed::new(MAIZE);
+        bed.add_body(vec![Ring { inner: 0.0, outer: 1.5, bottom: -0.02, top: 0.0 }], DAffine3::IDENTITY);
         let a = cup_a_frame(&forward(&self.joints));
-        let (cup_a, _) = bed.add_body(
-            RigidBodyBuilder::kinematic_position_based().pose(grains::pose(&a)),
-            grains::cup(CUP_A_RADIUS, CUP_A_HEIGHT, WALL, STAVES),
-        );
+        let cup_a = bed.add_body(cup(CUP_A_RADIUS, CUP_A_HEIGHT, WALL).to_vec(), a);
         let b = cup_b_frame(self.scene.x_at(0.0));
-        let (cup_b, _) = bed.add_body(
-            RigidBodyBuilder::kinematic_position_based().pose(grains::pose(&b)),
-            grains::cup(CUP_B_RADIUS, CUP_B_HEIGHT, WALL, STAVES),
-        );
-        let spin = DQuat::from_rotation_z(turn);
-        let world_q = DQuat::from_mat3(&a.matrix3.into());
-        for (p, q) in self.fill.iter() {
-            bed.add_kernel(a.transform_point3(spin * *p), world_q * spin * *q, DVec3::ZERO);
+        let cup_b = bed.add_body(cup(CUP_B_RADIUS, CUP_B_HEIGHT, WALL).to_vec(), b);
+        let spin = DAffine3::from_rotation_z(turn);
+        for (p, r) in self.fill.iter() {
+            bed.add(a.transform_point3(spin.transform_point3(*p)), DVec3::ZERO, *r);
         }
         (self.bed, self.cup_a, self.cup_b) = (bed, cup_a, cup_b);
     }
@@ -257,22 +233,26 @@ impl World {
         let a = cup_a_frame(&forward(&self.joints)).inverse();
         let b_at = cup_b_frame(self.cup_b_x());
         let b = b_at.inverse();
-        let b_vel = DVec3::new(0.0, -self.scene.dx_at(self.t), 0.0);
+        let b_vel = b_at.translation - cup_b_frame(self.scene.x_at(self.t - STEP)).translation;
+        let b_vel = b_vel / STEP;
         let mut c = Census::default();
-        for (p, vel) in self.bed.kernel_states() {
-            let in_b = b.transform_point3(p);
-            if inside(a.transform_point3(p), CUP_A_RADIUS, CUP_A_HEIGHT) {
-                c.left += 1;
+        let grains = self.bed.positions().iter().zip(self.bed.velocities()).zip(self.bed.masses());
+        for ((p, vel), m) in grains {
+            let in_b = b.transform_point3(*p);
+            let (count, mass) = if inside(a.transform_point3(*p), CUP_A_RADIUS, CUP_A_HEIGHT) {
+                (&mut c.left, &mut c.left_kg)
             } else if inside(in_b, CUP_B_RADIUS, CUP_B_HEIGHT) {
-                c.caught += 1;
-                if (vel - b_vel).length() < RESTING {
-                    c.resting += 1;
+                if (*vel - b_vel).length() < RESTING {
+                    c.resting_kg += m;
                 }
+                (&mut c.caught, &mut c.caught_kg)
             } else if p.z < b_at.translation.z + CUP_B_HEIGHT {
-                c.spilled += 1;
+                (&mut c.spilled, &mut c.spilled_kg)
             } else {
-                c.flying += 1;
-            }
+                (&mut c.flying, &mut c.flying_kg)
+            };
+            *count += 1;
+            *mass += m;
         }
         c
     }
@@ -280,8 +260,7 @@ impl World {
     /// Where the corn is \[kg\] (a kernel in flight is in none of the three).
     pub fn masses(&self) -> Masses {
         let c = self.census();
-        let kg = |n: usize| n as f64 * KERNEL_MASS;
-        Masses { left: kg(c.left), caught: kg(c.caught), spilled: kg(c.spilled) }
+        Masses { left: c.left_kg, caught: c.caught_kg, spilled: c.spilled_kg }
     }
 
     /// Notes the arm's joints while no pour runs (the next pour's fill goes where cup A is).
@@ -303,29 +282,41 @@ impl World {
         while self.unstepped >= STEP * 0.999 {
             self.unstepped -= STEP;
             self.t += STEP;
-            self.bed.move_to(self.cup_a, &a);
-            let b = cup_b_frame(self.scene.x_at(self.t));
-            self.bed.move_to(self.cup_b, &b);
-            self.bed.step();
-            let resting = self.census().resting as f64 * KERNEL_MASS;
+            self.bed.move_body(self.cup_a, a);
+            self.bed.move_body(self.cup_b, cup_b_frame(self.scene.x_at(self.t)));
+            self.bed.advance(STEP);
+            let resting = self.census().resting_kg;
             self.balance += (resting - self.balance) * (1.0 - (-STEP / BALANCE_LAG).exp());
         }
     }
+
+    /// The grains (for tests and views).
+    pub fn bed(&self) -> &Bed {
+        &self.bed
+    }
 }
 
-/// Kernels by where they are (see [`World::census`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// Kernels by where they are (see [`World::census`]): counts and masses \[kg\].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Census {
     /// In cup A.
     pub left: usize,
     /// In cup B.
     pub caught: usize,
-    /// In cup B and at rest there.
-    pub resting: usize,
     /// Below cup B's rim, in neither cup.
     pub spilled: usize,
     /// Above it, in neither cup.
     pub flying: usize,
+    /// Their masses.
+    pub left_kg: f64,
+    /// In cup B.
+    pub caught_kg: f64,
+    /// Spilled.
+    pub spilled_kg: f64,
+    /// In flight.
+    pub flying_kg: f64,
+    /// In cup B and at rest there.
+    pub resting_kg: f64,
 }
 
 #[cfg(test)]
@@ -333,16 +324,8 @@ mod tests {
     use super::*;
     use crate::tasks::pour::{demonstration, start_pose};
 
-    /// The lowest `n` kernels of a settled fill: a small world for tests.
-    fn small_fill(n: usize) -> std::sync::Arc<Vec<(DVec3, DQuat)>> {
-        let mut fill = settle_fill(3);
-        fill.sort_by(|a, b| a.0.z.total_cmp(&b.0.z));
-        fill.truncate(n);
-        std::sync::Arc::new(fill)
-    }
-
     /// Steps `w` along the demonstration `traj` at 1 kHz, then `settle` more seconds.
-    fn pour_along(w: &mut World, traj: &reblend_maths::trajectory::Trajectory, settle: f64) {
+    pub(super) fn pour_along(w: &mut World, traj: &reblend_maths::trajectory::Trajectory, settle: f64) {
         let mut q = [0.0; JOINTS];
         let steps = (traj.duration() / 1e-3).round() as usize + (settle / 1e-3) as usize;
         for k in 0..=steps {
@@ -353,23 +336,24 @@ mod tests {
 
     #[test]
     fn the_fill_settles_inside_cup_a_and_an_upright_cup_keeps_it() {
-        let fill = settle_fill(1);
+        let fill = settle_fill(1, kernel_count());
         assert_eq!(fill.len(), kernel_count());
         let above = fill.iter().filter(|(p, _)| !inside(*p, CUP_A_RADIUS, CUP_A_HEIGHT)).count();
         assert_eq!(above, 0, "kernels outside cup A after settling");
         let home = start_pose().unwrap();
-        let mut w = World::with_fill(Scene::still(0.2, 1.1), 1, &home, std::sync::Arc::new(fill));
+        let mut w = World::with_fill(Scene::still(0.2, 1.1), 1, &home, fill);
         w.go();
-        for _ in 0..500 {
+        for _ in 0..300 {
             w.step(1e-3, &home);
         }
         let c = w.census();
         assert_eq!((c.left, c.caught, c.spilled, c.flying), (kernel_count(), 0, 0, 0), "{c:?}");
+        assert!((c.left_kg / INITIAL_MASS - 1.0).abs() < 0.01, "{c:?}");
     }
 
     #[test]
     fn a_pour_is_the_same_bit_for_bit_for_the_same_seed_and_number_and_conserves_the_kernels() {
-        let fill = small_fill(300);
+        let fill = settle_fill(3, 300);
         // The deepest pour (0.38 kg of 0.45): the tilt that leaves 0.07 kg in cup A empties
         // most of these 300 kernels (84 g).
         let (traj, _) = demonstration(&[0.38, 1.1]).unwrap();
@@ -377,8 +361,7 @@ mod tests {
             let mut w = World::with_fill(Scene::still(0.2, 1.1), 5, &start_pose().unwrap(), fill.clone());
             w.go_numbered(k);
             pour_along(&mut w, &traj, 1.0);
-            let states: Vec<(DVec3, DVec3)> = w.bed.kernel_states().collect();
-            (w.census(), states)
+            (w.census(), w.bed().positions().to_vec())
         };
         let (c1, s1) = run(2);
         let (c2, s2) = run(2);
@@ -399,45 +382,62 @@ mod probe {
     #[test]
     #[ignore = "a diagnostic that prints; run with --ignored --nocapture"]
     fn tilt_probe() {
-        let mut fill = settle_fill(3);
-        fill.sort_by(|a, b| a.0.z.total_cmp(&b.0.z));
+        let fill = settle_fill(3, kernel_count());
+        let mass: f64 = fill.iter().map(|(_, r)| MAIZE.mass(*r)).sum();
         let n = fill.len();
-        let mass = n as f64 * KERNEL_MASS;
         eprintln!("surrogate: {mass:.3} kg held up to tilt {:.1} deg", super::super::tilt_holding(mass).to_degrees());
-        let mut bed = Bed::new();
+        // Diagnostic only: the material's friction and rolling friction from MU, MUR, WMU.
+        let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok()).unwrap_or(d);
+        let material = super::super::dem::Material {
+            friction: env("MU", MAIZE.friction),
+            rolling: env("MUR", MAIZE.rolling),
+            wall_rolling: env("MUR", MAIZE.rolling),
+            wall_friction: env("WMU", MAIZE.wall_friction),
+            ..MAIZE
+        };
+        let mut bed = Bed::new(material);
         let base = DAffine3::from_translation(DVec3::new(0.0, 0.0, 0.5));
-        let (cup, _) = bed.add_body(
-            RigidBodyBuilder::kinematic_position_based().pose(grains::pose(&base)),
-            grains::cup(CUP_A_RADIUS, CUP_A_HEIGHT, WALL, STAVES),
-        );
-        for (p, q) in fill.iter() {
-            bed.add_kernel(base.transform_point3(*p), *q, DVec3::ZERO);
+        let cup_a = bed.add_body(cup(CUP_A_RADIUS, CUP_A_HEIGHT, WALL).to_vec(), base);
+        bed.add_body(vec![Ring { inner: 0.0, outer: 1.0, bottom: -0.02, top: 0.0 }], DAffine3::IDENTITY);
+        for (p, r) in fill.iter() {
+            bed.add(base.transform_point3(*p), DVec3::ZERO, *r);
         }
-        let rate = std::env::var("RATE").ok().and_then(|v| v.parse::<f64>().ok()).unwrap_or(30.0).to_radians();
-        let every = (7.5f64.to_radians() / rate / STEP).round() as usize;
-        let mut out = String::new();
-        for k in 0..(130f64.to_radians() / rate / STEP) as usize {
-            let th = k as f64 * STEP * rate;
-            // Tilt about the x axis through the rim's lowest point (the spout) on -y.
-            let spout = DVec3::new(0.0, -CUP_A_RADIUS, CUP_A_HEIGHT + 0.5);
-            let t = DAffine3::from_translation(spout)
+        // Tilted at RATE °/s to each angle, held there HOLD s, counted at the hold's end.
+        let rate = env("RATE", 30.0).to_radians();
+        let hold = env("HOLD", 1.0);
+        let spout = DVec3::new(0.0, -CUP_A_RADIUS, CUP_A_HEIGHT + 0.5);
+        let at = |th: f64| {
+            DAffine3::from_translation(spout)
                 * DAffine3::from_rotation_x(-th)
                 * DAffine3::from_translation(-spout)
-                * base;
-            bed.move_to(cup, &t);
-            bed.step();
-            if k % every == 0 {
-                let inv = t.inverse();
-                let inside = bed
-                    .kernel_states()
-                    .filter(|(p, _)| inside(inv.transform_point3(*p), CUP_A_RADIUS, CUP_A_HEIGHT))
-                    .count();
-                let held = (super::super::capacity(th) / KERNEL_MASS).min(n as f64);
-                let actual =
-                    bed.world.bodies.get(cup).map(|b| b.rotation().to_axis_angle().1.to_degrees()).unwrap_or(f32::NAN);
-                out += &format!(" {:.0}°(body {:.0}°):{}/{:.0}", th.to_degrees(), actual, inside, held);
+                * base
+        };
+        let mut out = String::new();
+        let started = std::time::Instant::now();
+        let mut th = 0.0;
+        for stop in [30.0f64, 45.0, 60.0, 75.0, 90.0, 105.0, 120.0] {
+            while th < stop.to_radians() {
+                th = (th + rate * STEP).min(stop.to_radians());
+                bed.move_body(cup_a, at(th));
+                bed.advance(STEP);
             }
+            bed.advance(hold);
+            let inv = at(th).inverse();
+            let inside = bed
+                .positions()
+                .iter()
+                .filter(|p| inside(inv.transform_point3(**p), CUP_A_RADIUS, CUP_A_HEIGHT))
+                .count();
+            let held = (super::super::capacity(th) / MAIZE.mean_mass()).min(n as f64);
+            out += &format!(" {stop:.0}°:{inside}/{held:.0}");
         }
-        eprintln!("kernels inside by tilt (physics/surrogate):{out}");
+        eprintln!("kernels inside after {hold} s at each tilt (physics/surrogate):{out}");
+        let ms = bed.steps as f64 * super::super::dem::SUBSTEP * 1e3;
+        eprintln!(
+            "{:.2} ms a ms; {} rebuilds in {} substeps",
+            started.elapsed().as_secs_f64() * 1e3 / ms,
+            bed.rebuilds,
+            bed.steps
+        );
     }
 }

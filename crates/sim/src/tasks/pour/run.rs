@@ -49,23 +49,33 @@ pub fn table_x(p: DVec3) -> f64 {
 }
 
 /// Runs `policy` in-process at 1 kHz the way reblendd runs it through a fresh world
-/// (noise seed `seed`): restarted at the scene's first state and sent the state every
-/// [`ENV_PERIOD`] if the scene streams it, or held at `held_q` throughout; until Done.
+/// (noise seed `seed`; the surrogate, or the physics world from `physics`'s fill):
+/// restarted at the scene's first state and sent the state every [`ENV_PERIOD`] if the
+/// scene streams it, or held at `held_q` throughout; until Done.
 pub fn simulate(
     policy: &mut BlendedPolicy,
     scene: &Scene,
     held_q: Option<&[f64]>,
     seed: u64,
     trace: bool,
+    physics: Option<&super::physics::Fill>,
 ) -> Result<PourRun, String> {
     let dt = 1e-3;
     let q0 = scene.q_at(0.0);
     policy.restart(held_q.unwrap_or(&q0)).map_err(|e| e.to_string())?;
     let mut out: BlendOutput = policy.output();
     policy.evaluate(&mut out).map_err(|e| e.to_string())?;
-    let mut world = World::new(*scene, seed);
     let vmax = reblend_lwr::limits::LWR4_VELOCITY_DEG_S.map(f64::to_radians);
     let mut q: [f64; 7] = out.y.as_slice().try_into().map_err(|_| "the pouring model needs 7 DoF".to_string())?;
+    let mut world = match physics {
+        None => PourWorld::Surrogate(World::new(*scene, seed)),
+        Some(fill) => {
+            // The fill in cup A where the policy starts, turned by the pour's seed.
+            let mut w = super::physics::World::with_fill(*scene, seed, &q, fill.clone());
+            w.go_numbered(0);
+            PourWorld::Physics(Box::new(w))
+        }
+    };
     let mut rows = Vec::new();
     let mut over = 0;
     let limit = (policy.duration() * 3.0 + 60.0) / dt;
@@ -207,6 +217,8 @@ pub struct PourTask {
     fast_pour: Option<std::sync::Arc<StaticPour>>,
     /// Every run so far.
     pub runs: Vec<PourRun>,
+    /// Pour in the physics world from this fill instead of the surrogate (no fast path).
+    pub physics: Option<super::physics::Fill>,
 }
 
 impl PourTask {
@@ -229,6 +241,7 @@ impl PourTask {
             fast: true,
             fast_pour: None,
             runs: Vec::new(),
+            physics: None,
         })
     }
 
@@ -254,7 +267,7 @@ impl PourTask {
         self.pours += 1;
         let seed = self.seed.wrapping_add(self.pours);
         let still = scene.x0 == scene.x1 && !scene.t_change.is_finite();
-        if still && self.fast {
+        if still && self.fast && self.physics.is_none() {
             let fast = match &self.fast_pour {
                 Some(f) => f,
                 None => self.fast_pour.insert(std::sync::Arc::new(StaticPour::new(&self.model.db)?)),
@@ -268,7 +281,7 @@ impl PourTask {
         }
         let params = BlendParams { alpha_m, alpha_s: self.glide.1, filter: self.glide.0 };
         let mut policy = BlendedPolicy::new(&self.model.db, metric, params).map_err(|e| e.to_string())?;
-        let r = simulate(&mut policy, scene, held_q, seed, false)?;
+        let r = simulate(&mut policy, scene, held_q, seed, false, self.physics.as_ref())?;
         self.runs.push(r.clone());
         Ok(r)
     }
