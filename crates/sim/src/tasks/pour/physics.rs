@@ -2,7 +2,7 @@
 //! [`INITIAL_MASS`] of maize kernels, grains of a discrete-element material ([`super::dem`]),
 //! not a formula.
 //!
-//! - **Cup A** is a kinematic body of a base and a wall ([`walls::cup`]) with the
+//! - **Cup A** is a kinematic body of a base and a wall ([`cup`]) with the
 //!   surrogate's dimensions, where [`super::cup_a`] puts it: its axis the flange's x axis,
 //!   its base [`super::CUP_A_OFFSET`] out along the flange's z. Its pose is the forward
 //!   kinematics of the joints the world is stepped with, at every physics step.
