@@ -185,9 +185,12 @@ fn a_stalled_view_never_holds_the_daemon_up_and_says_what_it_missed() {
     let mut node = ws_client(&dir, port, "30", "200", &["/reblend/loop"], &out_path);
     node.stderr(Stdio::null());
     let mut client = ChildGuard(node.spawn().expect("node (Node.js) on PATH"));
-    // Once the client sees the loop, stop the view for 1.5 s.
+    // Once the client has a loop message (not only the topic's advertisement, which names it
+    // too: CI once stopped the view between the two, and the first message then missed 60),
+    // stop the view for 1.5 s.
     let t0 = Instant::now();
-    while !std::fs::read_to_string(&out_path).unwrap_or_default().contains("\"/reblend/loop\"") {
+    let first_loop = "\"event\":\"message\",\"topic\":\"/reblend/loop\"";
+    while !std::fs::read_to_string(&out_path).unwrap_or_default().contains(first_loop) {
         assert!(t0.elapsed() < Duration::from_secs(20), "the client saw no /reblend/loop");
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -48,7 +48,7 @@ const HEAP_DISC_AT: f64 = 0.2;
 /// funnel's mouth (a disc of radius 6 mm) kept 3 cm above the apex, onto a steel disc of
 /// radius [`HEAP_BASE_RADIUS`] with a lip one grain high, standing 0.2 m above the floor; lets the heap settle for 1 s
 /// and measures its flank: the surface height in 5 mm rings around the axis, a line fitted
-/// through the rings between 20 % and 80 % of the apex's height. Enough kernels overfill
+/// through the rings from 5 to 55 mm (see `flank`). Enough kernels overfill
 /// the disc, so the cone is whole.
 pub fn heap(material: Material, kernels: usize, seed: u64) -> Heap {
     let mut bed = Bed::new(material);

@@ -55,10 +55,14 @@ pub fn cup_a_frame(flange: &DAffine3) -> DAffine3 {
     }
 }
 
-/// Cup B's frame at table position `x`: its base centre, upright.
+/// Cup B's frame at table position `x`: upright, the top of its base (its floor) one wall
+/// above the table, so that the base stands on the table instead of sharing its face.
 fn cup_b_frame(x: f64) -> DAffine3 {
-    DAffine3::from_translation(cup_b_position(x))
+    DAffine3::from_translation(cup_b_position(x) + DVec3::Z * WALL)
 }
+
+/// Cup B's inner height above its floor: its rim stays at [`CUP_B_HEIGHT`] above the table.
+const CUP_B_INNER: f64 = CUP_B_HEIGHT - WALL;
 
 /// Whether `p` (in a cup's frame) is inside a cup of `radius` and `height`.
 fn inside(p: DVec3, radius: f64, height: f64) -> bool {
@@ -148,7 +152,7 @@ impl World {
         let a = cup_a_frame(&forward(&self.joints));
         let cup_a = bed.add_body(cup(CUP_A_RADIUS, CUP_A_HEIGHT, WALL).to_vec(), a);
         let b = cup_b_frame(self.scene.x_at(0.0));
-        let cup_b = bed.add_body(cup(CUP_B_RADIUS, CUP_B_HEIGHT, WALL).to_vec(), b);
+        let cup_b = bed.add_body(cup(CUP_B_RADIUS, CUP_B_INNER, WALL).to_vec(), b);
         let spin = DAffine3::from_rotation_z(turn);
         for (p, r) in self.fill.iter() {
             bed.add(a.transform_point3(spin.transform_point3(*p)), DVec3::ZERO, *r);
@@ -230,8 +234,9 @@ impl World {
     /// The kernels now: in cup A, in cup B, spilled, and in flight (the last not in
     /// [`Masses`]), with what rests in cup B.
     pub fn census(&self) -> Census {
-        let a = cup_a_frame(&forward(&self.joints)).inverse();
-        let b_at = cup_b_frame(self.cup_b_x());
+        // The cups where the bed has them (cup A moves only while a pour runs).
+        let a = self.bed.body_pose(self.cup_a).inverse();
+        let b_at = *self.bed.body_pose(self.cup_b);
         let b = b_at.inverse();
         let b_vel = b_at.translation - cup_b_frame(self.scene.x_at(self.t - STEP)).translation;
         let b_vel = b_vel / STEP;
@@ -241,12 +246,12 @@ impl World {
             let in_b = b.transform_point3(*p);
             let (count, mass) = if inside(a.transform_point3(*p), CUP_A_RADIUS, CUP_A_HEIGHT) {
                 (&mut c.left, &mut c.left_kg)
-            } else if inside(in_b, CUP_B_RADIUS, CUP_B_HEIGHT) {
+            } else if inside(in_b, CUP_B_RADIUS, CUP_B_INNER) {
                 if (*vel - b_vel).length() < RESTING {
                     c.resting_kg += m;
                 }
                 (&mut c.caught, &mut c.caught_kg)
-            } else if p.z < b_at.translation.z + CUP_B_HEIGHT {
+            } else if p.z < b_at.translation.z + CUP_B_INNER {
                 (&mut c.spilled, &mut c.spilled_kg)
             } else {
                 (&mut c.flying, &mut c.flying_kg)
@@ -271,17 +276,20 @@ impl World {
     }
 
     /// Advances the world by `dt` \[s\] with the robot at joints `q`: whole physics steps
-    /// of [`STEP`], cup A moving to the flange's pose and cup B to the scene's position.
+    /// of [`STEP`], cup A moving to the flange's pose (at a constant rate over the steps a
+    /// long `dt` spans) and cup B to the scene's position.
     pub fn step(&mut self, dt: f64, q: &[f64; JOINTS]) {
         self.joints = *q;
-        if !self.running {
+        if !self.running || dt.is_nan() || dt <= 0.0 {
             return;
         }
         self.unstepped += dt;
-        let a = cup_a_frame(&forward(q));
-        while self.unstepped >= STEP * 0.999 {
+        let (from, to) = (*self.bed.body_pose(self.cup_a), cup_a_frame(&forward(q)));
+        let n = (self.unstepped / STEP + 0.001).floor().max(0.0) as usize;
+        for k in 1..=n {
             self.unstepped -= STEP;
             self.t += STEP;
+            let a = if k == n { to } else { super::dem::walls::between(&from, &to, k as f64 / n as f64) };
             self.bed.move_body(self.cup_a, a);
             self.bed.move_body(self.cup_b, cup_b_frame(self.scene.x_at(self.t)));
             self.bed.advance(STEP);

@@ -77,7 +77,7 @@ pub const MAIZE: Material = Material {
 /// or touches anything (it fell past every wall; the worlds put their floor above it).
 pub const RETIRED_BELOW: f64 = -1.0;
 
-/// The integration step \[s\]: 1/16 ms, about a twentieth of a contact's duration.
+/// The integration step \[s\]: 1/12 ms, a fourteenth of two kernels' contact (1.18 ms).
 pub const SUBSTEP: f64 = 1.0 / 12_000.0;
 
 impl Material {
@@ -261,6 +261,9 @@ impl Bed {
     /// Advances `duration` \[s\] in whole substeps of [`SUBSTEP`], each moved body going to
     /// its target at a constant rate.
     pub fn advance(&mut self, duration: f64) {
+        if duration.is_nan() || duration <= 0.0 {
+            return;
+        }
         let n = (duration / SUBSTEP).round().max(1.0) as usize;
         for k in 0..n {
             let s = (k + 1) as f64 / n as f64;
@@ -350,6 +353,9 @@ impl Bed {
             let inv = body.now.inverse();
             let spin = angular_velocity(&body.now, &body.next, dt);
             for i in 0..self.x.len() {
+                if self.x[i].z < RETIRED_BELOW {
+                    continue;
+                }
                 let local = inv.transform_point3(self.x[i]);
                 for (s, ring) in body.rings.iter().enumerate() {
                     let h = &mut self.wall_hist[i * self.rings + first + s];
@@ -428,7 +434,8 @@ impl Bed {
                 for &j in &self.order[self.start[b] as usize..self.start[b + 1] as usize] {
                     let j = j as usize;
                     let reach = self.r[i] + self.r[j] + self.skin;
-                    if j > i && self.x[i].distance_squared(self.x[j]) < reach * reach {
+                    let near = self.x[i].distance_squared(self.x[j]) < reach * reach;
+                    if j > i && near && self.x[j].z >= RETIRED_BELOW {
                         self.spare_pairs.push((i as u32, j as u32));
                     }
                 }

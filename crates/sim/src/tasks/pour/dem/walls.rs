@@ -38,7 +38,8 @@ impl Ring {
             return None;
         }
         let e = if rho > 1e-12 { DVec3::new(p.x / rho, p.y / rho, 0.0) } else { DVec3::X };
-        let (cr, cz) = (rho.clamp(self.inner, self.outer), p.z.clamp(self.bottom, self.top));
+        // max then min, not clamp: a ring built inside out does not panic (it touches less).
+        let (cr, cz) = (rho.max(self.inner).min(self.outer), p.z.max(self.bottom).min(self.top));
         let (dr, dz) = (rho - cr, p.z - cz);
         let d = dr.hypot(dz);
         if d > 0.0 {
@@ -66,7 +67,8 @@ impl Ring {
 pub fn cup(radius: f64, height: f64, wall: f64) -> [Ring; 2] {
     [
         Ring { inner: 0.0, outer: radius + wall, bottom: -wall, top: 0.0 },
-        Ring { inner: radius, outer: radius + wall, bottom: -wall, top: height },
+        // From the floor up: below it the base's own faces are the cup's (no face twice).
+        Ring { inner: radius, outer: radius + wall, bottom: 0.0, top: height },
     ]
 }
 
