@@ -64,7 +64,10 @@ struct Args {
     #[arg(long, conflicts_with = "write_pouring_demos")]
     write_reaching_demos: Option<PathBuf>,
     /// Write the pouring demonstrations (the scripted expert of reblend_sim::tasks::pour, CSV +
-    /// manifest.toml) into this directory and exit.
+    /// manifest.toml) into this directory and exit. With --world pour-physics, the expert's
+    /// motions on a grid of peak tilt × cup B's position are executed on the physics world
+    /// (--kernels, the fill seeded by --pour-seed) and indexed by what they poured there:
+    /// about a minute of CPU each, two at a time.
     #[arg(long)]
     write_pouring_demos: Option<PathBuf>,
     /// The world around the robot, "none", "pour", "pour-physics" or "reach-target"
@@ -97,7 +100,16 @@ struct Args {
 
 fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.write_pouring_demos {
-        let files = reblend_sim::tasks::pour::write_demos(dir).map_err(|e| anyhow!(e))?;
+        let files = if args.world.as_deref() == Some("pour-physics") {
+            let kernels = match args.kernels {
+                Some(k) => config::kernel_count("--kernels", k).map_err(|e| anyhow!(e))?,
+                None => reblend_sim::tasks::pour::physics::kernel_count(),
+            };
+            let seed = args.pour_seed.unwrap_or(1);
+            reblend_sim::tasks::pour::physics_demos::write_physics_demos(dir, kernels, seed).map_err(|e| anyhow!(e))?
+        } else {
+            reblend_sim::tasks::pour::write_demos(dir).map_err(|e| anyhow!(e))?
+        };
         println!("wrote {} files to {}", files.len(), dir.display());
         return Ok(());
     }

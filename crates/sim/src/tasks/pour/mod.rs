@@ -68,6 +68,7 @@ pub mod dem;
 mod demos;
 mod either;
 pub mod physics;
+pub mod physics_demos;
 mod run;
 
 pub use demos::*;
