@@ -1040,17 +1040,11 @@ fn pour_model(dir: &TempDir) -> String {
     p.to_str().unwrap().to_string()
 }
 
-/// `reblend learn --task pour --online` pours every roll-out on lwr-sim's pouring world
-/// through reblendd; the in-process pour (`--task pour` without `--online`) with the same
-/// seeds reads the same balance: the fast path the experiments learn with is execution.
-#[test]
-fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predicts() {
-    let _one = one_robot_at_a_time();
-    let dir = TempDir::new("learn-pour");
-    let model = pour_model(&dir);
-    let d = Daemon::start("learn-pour", &fri_config(Link::Board), &["--model", &model]);
-    let mut sim = Sim::start_args(
-        &d,
+/// lwr-sim in lockstep over the blackboard with a pouring world (`world_args`), for
+/// reblendd `d`.
+pub(crate) fn pouring_sim(d: &Daemon, world_args: &[&str]) -> Sim {
+    Sim::start_args(
+        d,
         Link::Board,
         1e9,
         "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n",
@@ -1060,8 +1054,20 @@ fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predict
         // again under its number.
         // Cup B's position exact (no camera): what the in-process pour is sent.
         "[world]\nlockstep_env_wait = \"200ms\"\n[camera]\nenabled = false\n",
-        &["--world", "pour", "--pour-seed", "1"],
-    );
+        world_args,
+    )
+}
+
+/// `reblend learn --task pour --online` pours every roll-out on lwr-sim's pouring world
+/// through reblendd; the in-process pour (`--task pour` without `--online`) with the same
+/// seeds reads the same balance: the fast path the experiments learn with is execution.
+#[test]
+fn online_pouring_through_reblendd_reads_the_balance_the_in_process_pour_predicts() {
+    let _one = one_robot_at_a_time();
+    let dir = TempDir::new("learn-pour");
+    let model = pour_model(&dir);
+    let d = Daemon::start("learn-pour", &fri_config(Link::Board), &["--model", &model]);
+    let mut sim = pouring_sim(&d, &["--world", "pour", "--pour-seed", "1"]);
     let base: Vec<String> = [
         "learn",
         "--model",

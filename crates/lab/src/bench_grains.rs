@@ -86,14 +86,8 @@ pub fn run(a: BenchGrainsArgs) -> Result<()> {
         let start = pour::start_pose().map_err(|e| anyhow::anyhow!(e))?;
         let mut w = physics::World::with_fill(pour::Scene::still(q[0], q[1]), a.seed, &start, fill.clone());
         w.go();
-        let mut j = [0.0; 7];
-        let settle = 1.5;
-        let steps = ((traj.duration() + settle) / physics::STEP).round() as usize;
         let started = std::time::Instant::now();
-        for k in 0..steps {
-            traj.at(traj.times()[0] + (k as f64 * physics::STEP).min(traj.duration()), &mut j);
-            w.step(physics::STEP, &j);
-        }
+        let steps = w.follow(&traj, 1.5);
         let step_s = started.elapsed().as_secs_f64() / steps as f64;
         let (m, c) = (w.masses(), w.census());
         println!(

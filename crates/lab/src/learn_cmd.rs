@@ -356,8 +356,7 @@ fn physics_fill(a: &EvalArgs) -> Result<Option<reblend_sim::tasks::pour::physics
     }
     let n = match a.kernels {
         None => physics::kernel_count(),
-        Some(k) if (10..=5000).contains(&k) => k as usize,
-        Some(k) => bail!("--kernels {k}: must be 10 to 5000 (0.45 kg of maize is about 1,600)"),
+        Some(k) => reblend_sim::config::kernel_count("--kernels", k).map_err(|e| anyhow::anyhow!(e))?,
     };
     eprintln!("eval: settling cup A's fill of {n} kernels (seed {})…", a.fill_seed);
     Ok(Some(physics::settle_fill(a.fill_seed, n)))

@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use super::{Learned, Link, Sim, fri_config, learn_online_then_offline, one_robot_at_a_time, pour_model};
+use super::{Learned, Link, fri_config, learn_online_then_offline, one_robot_at_a_time, pour_model, pouring_sim};
 use crate::util::{Daemon, TempDir};
 
 /// The kernels in cup A: 84 g of maize, a short pour.
@@ -18,23 +18,9 @@ fn physics_pours_executed_through_reblendd_move_kernels_into_cup_b_and_the_balan
     let model = pour_model(&dir);
     let traces = dir.join("traces");
     let d = Daemon::start("pour-physics", &fri_config(Link::Board), &["--model", &model]);
-    let mut sim = Sim::start_args(
-        &d,
-        Link::Board,
-        1e9,
-        "pacing = \"lockstep\"\nlockstep_timeout = \"2s\"\n",
-        "[world]\nlockstep_env_wait = \"200ms\"\n[camera]\nenabled = false\n",
-        &[
-            "--world",
-            "pour-physics",
-            "--kernels",
-            KERNELS,
-            "--pour-seed",
-            "1",
-            "--pour-trace",
-            traces.to_str().unwrap(),
-        ],
-    );
+    let args =
+        ["--world", "pour-physics", "--kernels", KERNELS, "--pour-seed", "1", "--pour-trace", traces.to_str().unwrap()];
+    let mut sim = pouring_sim(&d, &args);
     // The deepest pour the model knows (its peak tilt past 100°: 84 g of kernels lie on
     // the wall of a level cup, as the surrogate's 0.17 kg at 90° would), so that most leaves.
     let base: Vec<String> =

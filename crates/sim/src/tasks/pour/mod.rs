@@ -107,6 +107,22 @@ pub const BALANCE_RESOLUTION: f64 = 0.001;
 pub const BALANCE_LAG: f64 = 0.2;
 /// The balance's noise, standard deviation \[kg\].
 pub const BALANCE_NOISE: f64 = 0.0003;
+/// The balance's lagged mass `lagged` \[kg\] after `dt` \[s\] carrying `mass`: a first-order
+/// lag of [`BALANCE_LAG`] (the surrogate's and the physics world's balance alike).
+pub fn balance_lag(lagged: f64, mass: f64, dt: f64) -> f64 {
+    lagged + (mass - lagged) * (1.0 - (-dt / BALANCE_LAG).exp())
+}
+
+/// `mass` \[kg\] rounded to the balance's resolution.
+pub fn balance_rounded(mass: f64) -> f64 {
+    (mass / BALANCE_RESOLUTION).round() * BALANCE_RESOLUTION
+}
+
+/// One reading of a balance whose lagged mass is `lagged` \[kg\]: noisy, rounded.
+pub fn balance_reading(lagged: f64, rng: &mut Rng) -> f64 {
+    balance_rounded(lagged + BALANCE_NOISE * rng.normal())
+}
+
 /// The smallest pouring error the reward distinguishes \[kg\]: the balance's resolution.
 /// The reward `1/|m_des − m_mes|` is capped at `1/REWARD_FLOOR` so it cannot divide by 0.
 pub const REWARD_FLOOR: f64 = BALANCE_RESOLUTION;
@@ -404,7 +420,7 @@ impl World {
 
     /// The balance's lagged mass rounded to its resolution, without drawing noise.
     pub fn balance_rounded(&self) -> f64 {
-        (self.balance / BALANCE_RESOLUTION).round() * BALANCE_RESOLUTION
+        balance_rounded(self.balance)
     }
 
     /// Whether the scene's clock runs (between [`go`](Self::go) and the next scene).
@@ -444,8 +460,7 @@ impl World {
 
     /// One reading of the balance \[kg\]: lagged, noisy, rounded to its resolution.
     pub fn read_balance(&mut self) -> f64 {
-        let noisy = self.balance + BALANCE_NOISE * self.rng.normal();
-        (noisy / BALANCE_RESOLUTION).round() * BALANCE_RESOLUTION
+        balance_reading(self.balance, &mut self.rng)
     }
 
     /// Advances the world by `dt` \[s\] with the robot at joints `q`.
@@ -469,7 +484,7 @@ impl World {
                 self.masses.spilled += out;
             }
         }
-        self.balance += (self.masses.caught - self.balance) * (1.0 - (-dt / BALANCE_LAG).exp());
+        self.balance = balance_lag(self.balance, self.masses.caught, dt);
         self.t += dt;
     }
 

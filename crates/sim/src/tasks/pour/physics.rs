@@ -26,8 +26,7 @@ use glam::{DAffine3, DMat3, DVec3};
 use super::dem::walls::{Ring, cup};
 use super::dem::{Bed, MAIZE};
 use super::{
-    BALANCE_LAG, BALANCE_NOISE, BALANCE_RESOLUTION, CUP_A_HEIGHT, CUP_A_OFFSET, CUP_A_RADIUS, CUP_B_HEIGHT,
-    CUP_B_RADIUS, INITIAL_MASS, Masses, Scene, cup_b_position,
+    CUP_A_HEIGHT, CUP_A_OFFSET, CUP_A_RADIUS, CUP_B_HEIGHT, CUP_B_RADIUS, INITIAL_MASS, Masses, Scene, cup_b_position,
 };
 use reblend_lwr::kinematics::{JOINTS, forward};
 use reblend_maths::rng::Rng;
@@ -222,13 +221,12 @@ impl World {
 
     /// The balance's lagged mass rounded to its resolution, without drawing noise.
     pub fn balance_rounded(&self) -> f64 {
-        (self.balance / BALANCE_RESOLUTION).round() * BALANCE_RESOLUTION
+        super::balance_rounded(self.balance)
     }
 
     /// One reading of the balance \[kg\]: lagged, noisy, rounded to its resolution.
     pub fn read_balance(&mut self) -> f64 {
-        let noisy = self.balance + BALANCE_NOISE * self.rng.normal();
-        (noisy / BALANCE_RESOLUTION).round() * BALANCE_RESOLUTION
+        super::balance_reading(self.balance, &mut self.rng)
     }
 
     /// The kernels now: in cup A, in cup B, spilled, and in flight (the last not in
@@ -294,8 +292,21 @@ impl World {
             self.bed.move_body(self.cup_b, cup_b_frame(self.scene.x_at(self.t)));
             self.bed.advance(STEP);
             let resting = self.census().resting_kg;
-            self.balance += (resting - self.balance) * (1.0 - (-STEP / BALANCE_LAG).exp());
+            self.balance = super::balance_lag(self.balance, resting, STEP);
         }
+    }
+
+    /// Steps the world along the joint trajectory `traj` at [`STEP`] (interpolated, held at
+    /// its end) and on for `settle` \[s\]; the steps taken.
+    pub fn follow(&mut self, traj: &reblend_maths::trajectory::Trajectory, settle: f64) -> usize {
+        let t0 = traj.times()[0];
+        let mut q = [0.0; JOINTS];
+        let steps = ((traj.duration() + settle) / STEP).round() as usize;
+        for k in 0..=steps {
+            traj.at(t0 + (k as f64 * STEP).min(traj.duration()), &mut q);
+            self.step(STEP, &q);
+        }
+        steps + 1
     }
 
     /// The grains (for tests and views).
@@ -332,16 +343,6 @@ mod tests {
     use super::*;
     use crate::tasks::pour::{demonstration, start_pose};
 
-    /// Steps `w` along the demonstration `traj` at 1 kHz, then `settle` more seconds.
-    pub(super) fn pour_along(w: &mut World, traj: &reblend_maths::trajectory::Trajectory, settle: f64) {
-        let mut q = [0.0; JOINTS];
-        let steps = (traj.duration() / 1e-3).round() as usize + (settle / 1e-3) as usize;
-        for k in 0..=steps {
-            traj.at(traj.times()[0] + (k as f64 * 1e-3).min(traj.duration()), &mut q);
-            w.step(1e-3, &q);
-        }
-    }
-
     #[test]
     fn the_fill_settles_inside_cup_a_and_an_upright_cup_keeps_it() {
         let fill = settle_fill(1, kernel_count());
@@ -368,7 +369,7 @@ mod tests {
         let run = |k: u64| {
             let mut w = World::with_fill(Scene::still(0.2, 1.1), 5, &start_pose().unwrap(), fill.clone());
             w.go_numbered(k);
-            pour_along(&mut w, &traj, 1.0);
+            w.follow(&traj, 1.0);
             (w.census(), w.bed().positions().to_vec())
         };
         let (c1, s1) = run(2);

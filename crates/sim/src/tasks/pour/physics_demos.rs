@@ -46,17 +46,11 @@ pub struct PhysicsDemo {
 pub fn physics_demo(theta: f64, x: f64, fill: &Fill, seed: u64) -> Result<PhysicsDemo, String> {
     let expected = (INITIAL_MASS - capacity(theta)).clamp(M_RANGE.0, M_RANGE.1);
     let trajectory = demonstration_with(x, expected, theta)?;
-    let t0 = trajectory.times()[0];
     let mut q = [0.0; 7];
-    trajectory.at(t0, &mut q);
+    trajectory.at(trajectory.times()[0], &mut q);
     let mut w = physics::World::with_fill(Scene::still(expected, x), seed, &q, fill.clone());
     w.go_numbered(0);
-    let dt = physics::STEP;
-    let steps = ((trajectory.duration() + SETTLE) / dt).round() as usize;
-    for k in 0..=steps {
-        trajectory.at(t0 + (k as f64 * dt).min(trajectory.duration()), &mut q);
-        w.step(dt, &q);
-    }
+    w.follow(&trajectory, SETTLE);
     let m = w.masses();
     Ok(PhysicsDemo { trajectory, theta, x, balance: w.read_balance(), caught: m.caught, spilled: m.spilled })
 }
