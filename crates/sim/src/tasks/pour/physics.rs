@@ -23,6 +23,7 @@
 
 use glam::{DAffine3, DMat3, DVec3};
 
+use super::dem::sleep::Hold;
 use super::dem::walls::{Ring, cup};
 use super::dem::{Bed, MAIZE};
 use super::{
@@ -33,6 +34,9 @@ use reblend_maths::rng::Rng;
 
 /// A kernel in cup B moving slower than this relative to it rests there \[m/s\].
 pub const RESTING: f64 = 0.05;
+/// Kernels sleep in a cup only while it stands within this of upright \[°\]: well short of
+/// the angle where a settled fill's flat surface starts to flow (maize's repose, 23–30°).
+pub const SLEEP_TILT_DEG: f64 = 15.0;
 /// The cups' wall thickness \[m\].
 const WALL: f64 = 0.004;
 /// The world's step \[s\]: the cups move to their next poses once a step (the grains'
@@ -113,6 +117,7 @@ pub struct World {
     running: bool,
     seed: u64,
     pours: u64,
+    sleeping: bool,
 }
 
 impl World {
@@ -138,20 +143,36 @@ impl World {
             running: true,
             seed,
             pours: 0,
+            sleeping: false,
         };
         w.build(0.0);
         w
+    }
+
+    /// Whether kernels at rest in a cup or on the table sleep ([`super::dem::sleep`]; off by
+    /// default, so the committed physics demonstrations regenerate bit for bit), from now
+    /// and in every pour after.
+    pub fn set_sleeping(&mut self, on: bool) {
+        self.sleeping = on;
+        self.bed.set_sleeping(on);
     }
 
     /// A fresh bed: the table, cup B at the scene's start, cup A at the arm's joints with
     /// the fill turned by `turn` about its axis.
     fn build(&mut self, turn: f64) {
         let mut bed = Bed::new(MAIZE);
-        bed.add_body(vec![Ring { inner: 0.0, outer: 1.5, bottom: -0.02, top: 0.0 }], DAffine3::IDENTITY);
+        let table = bed.add_body(vec![Ring { inner: 0.0, outer: 1.5, bottom: -0.02, top: 0.0 }], DAffine3::IDENTITY);
         let a = cup_a_frame(&forward(&self.joints));
         let cup_a = bed.add_body(cup(CUP_A_RADIUS, CUP_A_HEIGHT, WALL).to_vec(), a);
         let b = cup_b_frame(self.scene.x_at(0.0));
         let cup_b = bed.add_body(cup(CUP_B_RADIUS, CUP_B_INNER, WALL).to_vec(), b);
+        // Kernels may sleep inside either cup, and on the table in a layer two kernels deep,
+        // while the cup or table is within SLEEP_TILT of upright.
+        let hold = |radius, top| Hold { radius, bottom: 0.0, top, max_tilt: SLEEP_TILT_DEG.to_radians() };
+        bed.set_hold(table, hold(1.5, 4.0 * MAIZE.radius));
+        bed.set_hold(cup_a, hold(CUP_A_RADIUS, CUP_A_HEIGHT));
+        bed.set_hold(cup_b, hold(CUP_B_RADIUS, CUP_B_INNER));
+        bed.set_sleeping(self.sleeping);
         let spin = DAffine3::from_rotation_z(turn);
         for (p, r) in self.fill.iter() {
             bed.add(a.transform_point3(spin.transform_point3(*p)), DVec3::ZERO, *r);
@@ -448,5 +469,59 @@ mod probe {
             bed.rebuilds,
             bed.steps
         );
+    }
+}
+
+/// A diagnostic, not a check: the expert's pours with the full fill, with and without
+/// sleeping kernels, timed, with what each caught.
+#[cfg(test)]
+mod sleep_probe {
+    use super::*;
+    use crate::tasks::pour::{demonstration, start_pose};
+    #[test]
+    #[ignore = "a diagnostic that prints; run with --ignored --nocapture"]
+    fn sleep_probe() {
+        let n = std::env::var("KERNELS").ok().and_then(|v| v.parse().ok()).unwrap_or(kernel_count());
+        let fill = settle_fill(1, n);
+        // SLEEP=1 or 0 for one mode only, POURS=k pour numbers 1..=k at the first state.
+        let modes: Vec<bool> = match std::env::var("SLEEP").as_deref() {
+            Ok("1") => vec![true],
+            Ok("0") => vec![false],
+            _ => vec![true, false],
+        };
+        // POURS=k or POURS=a-b: the pour numbers.
+        let range = std::env::var("POURS").unwrap_or_else(|_| "1".into());
+        let (lo, hi) = match range.split_once('-') {
+            Some((a, b)) => (a.parse().unwrap_or(1), b.parse().unwrap_or(1)),
+            None => (1, range.parse().unwrap_or(1)),
+        };
+        let pours: u64 = hi - lo + 1;
+        let first =
+            match std::env::var("Q").ok().map(|v| v.split(',').filter_map(|x| x.parse().ok()).collect::<Vec<f64>>()) {
+                Some(v) if v.len() == 2 => [v[0], v[1]],
+                _ => [0.2, 1.1],
+            };
+        let states: Vec<[f64; 2]> = if pours > 1 { vec![first] } else { vec![first, [0.3, 1.0], [0.1, 1.2]] };
+        for (q, k) in states.iter().flat_map(|q| (lo..=hi).map(move |k| (*q, k))) {
+            let (traj, _) = demonstration(&q).unwrap();
+            for &sleeping in &modes {
+                let mut w = World::with_fill(Scene::still(q[0], q[1]), 1, &start_pose().unwrap(), fill.clone());
+                w.set_sleeping(sleeping);
+                w.go_numbered(k);
+                let t = std::time::Instant::now();
+                let steps = w.follow(&traj, 1.0);
+                let c = w.census();
+                let asleep = w.bed().slept as f64 / (w.bed().steps as f64 * n as f64);
+                eprintln!(
+                    "q {q:?} pour {k} sleeping {sleeping}: caught {:.4} spilled {:.4} left {:.4} balance {:.4}; {:.0} µs a step; {:.0} % asleep",
+                    c.caught_kg,
+                    c.spilled_kg,
+                    c.left_kg,
+                    w.balance_rounded(),
+                    t.elapsed().as_secs_f64() / steps as f64 * 1e6,
+                    asleep * 100.0
+                );
+            }
+        }
     }
 }

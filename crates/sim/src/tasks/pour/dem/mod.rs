@@ -24,11 +24,13 @@
 //! moved half the skin) over a sorted cell grid.
 
 pub mod contact;
+pub mod sleep;
 pub mod walls;
 
 use contact::{History, Law, Touch, push};
 use glam::{DAffine3, DVec3};
-use walls::{Body, Ring, angular_velocity, between};
+use sleep::{BodyMotion, NONE, WAKE_SPEED};
+use walls::{Body, Ring, between};
 
 /// The contact law's inputs for a granular material and its walls.
 #[derive(Debug, Clone, Copy)]
@@ -132,8 +134,25 @@ pub struct Bed {
     /// Each grain's history with each ring (grain-major, [`Bed::rings`] per grain).
     wall_hist: Vec<History>,
     rings: usize,
+    /// Whether grains may sleep ([`sleep`]), and each body's motion as sleepers see it.
+    sleeping: bool,
+    motion: Vec<BodyMotion>,
+    /// Each grain's body plus one if it sleeps there, 0 if awake; where it lies in that
+    /// body's frame; the body's effective gravity when it fell asleep; whether it is to
+    /// wake at the substep's end.
+    owner: Vec<u32>,
+    local: Vec<DVec3>,
+    slept_g: Vec<DVec3>,
+    wake: Vec<bool>,
+    /// Each awake grain's holder this substep ([`NONE`] if none), whether it is calm
+    /// there, and for how many substeps it has been.
+    holder: Vec<u32>,
+    holder_calm: Vec<bool>,
+    calm: Vec<u32>,
     /// Substeps taken.
     pub steps: u64,
+    /// Grain-substeps spent asleep (over `steps` × grains, the fraction asleep).
+    pub slept: u64,
     /// Neighbour lists built.
     pub rebuilds: u64,
 }
@@ -166,7 +185,17 @@ impl Bed {
             active: Vec::new(),
             wall_hist: Vec::new(),
             rings: 0,
+            sleeping: false,
+            motion: Vec::new(),
+            owner: Vec::new(),
+            local: Vec::new(),
+            slept_g: Vec::new(),
+            wake: Vec::new(),
+            holder: Vec::new(),
+            holder_calm: Vec::new(),
+            calm: Vec::new(),
             steps: 0,
+            slept: 0,
             rebuilds: 0,
         }
     }
@@ -186,6 +215,13 @@ impl Bed {
         self.f.push(DVec3::ZERO);
         self.tq.push(DVec3::ZERO);
         self.wall_hist.extend(std::iter::repeat_n(History::default(), self.rings));
+        self.owner.push(0);
+        self.local.push(DVec3::ZERO);
+        self.slept_g.push(DVec3::ZERO);
+        self.wake.push(false);
+        self.holder.push(NONE);
+        self.holder_calm.push(false);
+        self.calm.push(0);
         // A grain the list has not seen forces a rebuild at the next step.
         self.anchor.push(DVec3::splat(f64::INFINITY));
         self.x.len() - 1
@@ -206,6 +242,7 @@ impl Bed {
             hist.extend(std::iter::repeat_n(History::default(), added));
         }
         self.wall_hist = hist;
+        self.motion.push(BodyMotion::new(&pose.matrix3));
         self.bodies.push(Body::new(rings, pose));
         self.active.push(true);
         self.bodies.len() - 1
@@ -264,6 +301,7 @@ impl Bed {
         if duration.is_nan() || duration <= 0.0 {
             return;
         }
+        self.track_gravity(duration);
         let n = (duration / SUBSTEP).round().max(1.0) as usize;
         for k in 0..n {
             let s = (k + 1) as f64 / n as f64;
@@ -288,6 +326,7 @@ impl Bed {
         if self.x.iter().zip(&self.anchor).any(moved) {
             self.rebuild();
         }
+        self.sleepers_follow(dt);
         let g = DVec3::new(0.0, 0.0, -super::G);
         for i in 0..self.x.len() {
             self.f[i] = g * self.m[i];
@@ -296,6 +335,10 @@ impl Bed {
         self.grain_contacts(dt);
         self.wall_contacts(dt);
         for i in 0..self.x.len() {
+            if self.owner[i] != 0 {
+                self.slept += 1;
+                continue;
+            }
             if self.x[i].z < RETIRED_BELOW {
                 (self.v[i], self.w[i]) = (DVec3::ZERO, DVec3::ZERO);
                 continue;
@@ -305,6 +348,7 @@ impl Bed {
             let inertia = 0.4 * self.m[i] * self.r[i] * self.r[i];
             self.w[i] += self.tq[i] / inertia * dt;
         }
+        self.settle();
         self.steps += 1;
     }
 
@@ -312,6 +356,10 @@ impl Bed {
     fn grain_contacts(&mut self, dt: f64) {
         for (k, &(i, j)) in self.pairs.iter().enumerate() {
             let (i, j) = (i as usize, j as usize);
+            let (oi, oj) = (self.owner[i], self.owner[j]);
+            if oi != 0 && oi == oj {
+                continue; // asleep on the same body: the contact is as it was
+            }
             let d = self.x[i] - self.x[j];
             let reach = self.r[i] + self.r[j];
             let dist2 = d.length_squared();
@@ -331,18 +379,27 @@ impl Bed {
                 radius: self.r[i] * self.r[j] / reach,
             };
             let p = push(&self.grain, &t, &mut self.hist[k], dt);
-            self.f[i] += p.force;
-            self.f[j] -= p.force;
-            self.tq[i] += (-self.r[i] * n).cross(p.friction) + p.roll_torque;
-            self.tq[j] += (self.r[j] * n).cross(-p.friction) - p.roll_torque;
+            if oi == 0 {
+                self.f[i] += p.force;
+                self.tq[i] += (-self.r[i] * n).cross(p.friction) + p.roll_torque;
+            }
+            if oj == 0 {
+                self.f[j] -= p.force;
+                self.tq[j] += (self.r[j] * n).cross(-p.friction) - p.roll_torque;
+            }
+            if (oi | oj) != 0 && v_rel.length_squared() > WAKE_SPEED * WAKE_SPEED {
+                self.wake[i] |= oi != 0;
+                self.wake[j] |= oj != 0;
+            }
         }
     }
 
     #[inline(never)]
     fn wall_contacts(&mut self, dt: f64) {
         let mut first = 0;
-        for (b, body) in self.bodies.iter().enumerate() {
-            let count = body.rings.len();
+        self.holder.fill(NONE);
+        for b in 0..self.bodies.len() {
+            let count = self.bodies[b].rings.len();
             if !self.active[b] {
                 for g in 0..self.x.len() {
                     self.wall_hist[g * self.rings + first..g * self.rings + first + count].fill(History::default());
@@ -350,19 +407,28 @@ impl Bed {
                 first += count;
                 continue;
             }
-            let inv = body.now.inverse();
-            let spin = angular_velocity(&body.now, &body.next, dt);
+            let inv = self.bodies[b].now.inverse();
+            let spin = self.motion[b].spin;
             for i in 0..self.x.len() {
-                if self.x[i].z < RETIRED_BELOW {
-                    continue;
+                if self.x[i].z < RETIRED_BELOW || self.owner[i] == b as u32 + 1 {
+                    continue; // retired, or asleep on this body: its contacts are as they were
                 }
                 let local = inv.transform_point3(self.x[i]);
+                let asleep = self.owner[i] != 0;
+                if self.sleeping && !asleep {
+                    self.note_holder(i, b, local, dt);
+                }
+                let body = &self.bodies[b];
                 for (s, ring) in body.rings.iter().enumerate() {
                     let h = &mut self.wall_hist[i * self.rings + first + s];
                     let Some(hit) = ring.touch(local, self.r[i]) else {
                         *h = History::default();
                         continue;
                     };
+                    if asleep {
+                        self.wake[i] = true; // another body's wall: awake from the next substep
+                        continue;
+                    }
                     let n = body.now.transform_vector3(hit.normal);
                     let wall_v = (body.next.transform_point3(hit.point) - body.now.transform_point3(hit.point)) / dt;
                     let lever = -self.r[i] * n;
