@@ -330,7 +330,7 @@ pub struct EvalArgs {
     validation_states: usize,
     /// The pouring task's world: "surrogate" (the formula, fast) or "physics" (maize
     /// kernels of the discrete-element model: about a minute of CPU a pour at the full
-    /// 0.45 kg). Both in-process.
+    /// 0.45 kg). Both in-process; on the physics world the table's pours run two at a time.
     #[arg(long, default_value = "surrogate", value_parser = ["surrogate", "physics"])]
     world: String,
     /// With --world physics: the kernels in cup A (10 to 5000; default 0.45 kg's worth,
@@ -474,20 +474,14 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         }
     };
     let identity = Metric::identity(model.db.state_dim());
-    print!("| q |");
-    for m in &methods {
-        print!(" {m:?} |");
-    }
-    println!();
-    println!("|---|{}", "---|".repeat(methods.len()));
+    let mut cells: Vec<(Vec<f64>, Cell)> = Vec::new();
     for q in &a.q {
-        print!("| {:?} |", q.0);
         for m in &methods {
-            let r = match m {
-                Method::Model => task.reward(&q.0, &model.metric, model.alpha_m),
-                Method::Init => task.reward(&q.0, model.initial_metric.as_ref().unwrap_or(&model.metric), 1.0),
-                Method::Identity => task.reward(&q.0, &identity, 1.0),
-                Method::Nn => task.reward_nearest(&q.0),
+            let cell = match m {
+                Method::Model => Some((model.metric.clone(), model.alpha_m)),
+                Method::Init => Some((model.initial_metric.clone().unwrap_or_else(|| model.metric.clone()), 1.0)),
+                Method::Identity => Some((identity.clone(), 1.0)),
+                Method::Nn => None,
                 Method::IdentityTuned | Method::InitTuned | Method::DiagonalTuned => {
                     let t = tuned.as_ref().context("tuned")?;
                     let x = &t[match m {
@@ -495,9 +489,25 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                         Method::InitTuned => 1,
                         _ => 2,
                     }];
-                    task.reward(&q.0, &x.metric, x.alpha_m)
+                    Some((x.metric.clone(), x.alpha_m))
                 }
             };
+            cells.push((q.0.clone(), cell));
+        }
+    }
+    let rewards = match &fill {
+        Some(f) => score_in_physics(&model, f, &cells)?,
+        None => cells.iter().map(|(q, c)| cell_reward(task.as_mut(), q, c)).collect(),
+    };
+    print!("| q |");
+    for m in &methods {
+        print!(" {m:?} |");
+    }
+    println!();
+    println!("|---|{}", "---|".repeat(methods.len()));
+    for (q, row) in a.q.iter().zip(rewards.chunks(methods.len())) {
+        print!("| {:?} |", q.0);
+        for r in row {
             print!(" {r:.4} |");
         }
         println!();
@@ -505,12 +515,92 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// One cell of eval's table: the metric and α_m to pour with, or `None` for the nearest
+/// entry alone.
+type Cell = Option<(Metric, f64)>;
+
+fn cell_reward(task: &mut dyn reblend_maths::learn::power::Task, q: &[f64], cell: &Cell) -> f64 {
+    match cell {
+        Some((metric, alpha)) => task.reward(q, metric, *alpha),
+        None => task.reward_nearest(q),
+    }
+}
+
+/// The table's pours on the physics world, two at a time on two threads. Cell `k` (in the
+/// table's order) is pour number [`PHYSICS_TABLE_POURS`] + `k` of noise seed 1, whichever
+/// thread pours it, so the table does not depend on the threads or on the tuning's pours.
+fn score_in_physics(
+    model: &Model,
+    fill: &reblend_sim::tasks::pour::physics::Fill,
+    cells: &[(Vec<f64>, Cell)],
+) -> Result<Vec<f64>> {
+    use reblend_sim::tasks::pour::PourTask;
+    let half = cells.len().div_ceil(2).max(1);
+    let mut out = vec![0.0; cells.len()];
+    std::thread::scope(|s| -> Result<()> {
+        let mut threads = Vec::new();
+        for (h, slots) in out.chunks_mut(half).enumerate() {
+            threads.push(s.spawn(move || -> Result<()> {
+                for (i, slot) in slots.iter_mut().enumerate() {
+                    let k = h * half + i;
+                    let mut t = PourTask::new(model, 1).map_err(|e| anyhow::anyhow!(e))?;
+                    t.physics = Some(fill.clone());
+                    t.pours = PHYSICS_TABLE_POURS + k as u64 - 1;
+                    let (q, cell) = &cells[k];
+                    *slot = cell_reward(&mut t, q, cell);
+                    eprintln!("eval: cell {} of {} poured", k + 1, cells.len());
+                }
+                Ok(())
+            }));
+        }
+        for t in threads {
+            t.join().map_err(|_| anyhow::anyhow!("a pouring thread panicked"))??;
+        }
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// The first pour number of eval's table on the physics world (the tuning's pours come
+/// before it).
+pub const PHYSICS_TABLE_POURS: u64 = 1001;
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use reblend_maths::learn::init::{InitMethod, initial_metric};
     use reblend_maths::learn::power::Task as _;
     use reblend_sim::tasks::reach::{self, ReachTask};
+
+    /// eval's physics table, poured two at a time, is the table poured one cell after the
+    /// other with the same pour numbers, bit for bit (a fill of 40 kernels, to be quick).
+    #[test]
+    fn the_physics_table_does_not_depend_on_its_threads() {
+        let model = Model::from_json(
+            include_str!("../../../docs/results/pouring-physics/model.json"),
+            std::path::Path::new("model.json"),
+        )
+        .unwrap();
+        let fill = reblend_sim::tasks::pour::physics::settle_fill(3, 40);
+        let cells: Vec<(Vec<f64>, Cell)> = vec![
+            (vec![0.15, 1.1], Some((model.metric.clone(), 30.0))),
+            (vec![0.15, 1.1], None),
+            (vec![0.3, 0.9], Some((model.metric.clone(), 30.0))),
+        ];
+        let threaded = score_in_physics(&model, &fill, &cells).unwrap();
+        let one_by_one: Vec<f64> = cells
+            .iter()
+            .enumerate()
+            .map(|(k, (q, cell))| {
+                let mut t = reblend_sim::tasks::pour::PourTask::new(&model, 1).unwrap();
+                t.physics = Some(fill.clone());
+                t.pours = PHYSICS_TABLE_POURS + k as u64 - 1;
+                cell_reward(&mut t, q, cell)
+            })
+            .collect();
+        assert_eq!(threaded, one_by_one);
+        assert!(threaded.iter().all(|r| r.is_finite() && *r > 0.0), "{threaded:?}");
+    }
 
     /// The reaching model as `reblend fit --demos config/reach/manifest.toml` builds it,
     /// with its MDS initial metric at α_m = 1 (where learning starts).
