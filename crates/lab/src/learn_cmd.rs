@@ -561,8 +561,9 @@ fn score_in_physics(
     Ok(out)
 }
 
-/// The first pour number of eval's table on the physics world (the tuning's pours come
-/// before it).
+/// The first pour number of eval's table on the physics world. The tuning's pours come
+/// before it, numbered from 1: a tuning of more than 1,000 pours would reuse the table's
+/// fills and noise (the 101-value α_m sweep on 10 validation states is that many).
 pub const PHYSICS_TABLE_POURS: u64 = 1001;
 
 #[cfg(test)]

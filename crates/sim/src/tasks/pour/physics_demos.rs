@@ -100,19 +100,23 @@ pub fn physics_sweep(fill: &Fill, seed: u64) -> Result<Vec<(f64, f64)>, String> 
 }
 
 /// The peak tilt \[rad\] that pours `m` by the sweep: linear between the two sweep points
-/// around it, on the sweep made non-decreasing (a dip is the pours' scatter); the sweep's
-/// end tilts for amounts past its ends.
-pub fn tilt_for(m: f64, sweep: &[(f64, f64)]) -> f64 {
+/// around it, on the sweep made non-decreasing (a dip is the pours' scatter, raised to the
+/// reading before it; on a flat stretch the highest tilt of it); the sweep's end tilts for
+/// amounts past its ends. An empty sweep or a value not finite is an error.
+pub fn tilt_for(m: f64, sweep: &[(f64, f64)]) -> Result<f64, String> {
+    if sweep.is_empty() || !m.is_finite() || sweep.iter().any(|(t, p)| !t.is_finite() || !p.is_finite()) {
+        return Err(format!("no tilt for {m} kg from the sweep {sweep:?}: it needs finite points"));
+    }
     let mut rising: Vec<(f64, f64)> = Vec::with_capacity(sweep.len());
     for &(t, p) in sweep {
-        let floor = rising.last().map_or(f64::NEG_INFINITY, |l| l.1);
+        let floor = rising.last().map_or(p, |l| l.1);
         rising.push((t, p.max(floor)));
     }
-    match rising.windows(2).find(|w| m >= w[0].1 && m <= w[1].1 && w[1].1 > w[0].1) {
+    Ok(match rising.windows(2).find(|w| m >= w[0].1 && m <= w[1].1 && w[1].1 > w[0].1) {
         Some(w) => w[0].0 + (m - w[0].1) / (w[1].1 - w[0].1) * (w[1].0 - w[0].0),
-        None if rising.first().is_some_and(|f| m < f.1) => rising[0].0,
-        None => rising.last().map_or(0.0, |l| l.0),
-    }
+        None if m < rising[0].1 => rising[0].0,
+        None => rising[rising.len() - 1].0,
+    })
 }
 
 /// Every physics demonstration of the layout, in order (amount-major), two at a time. The
@@ -121,7 +125,7 @@ pub fn tilt_for(m: f64, sweep: &[(f64, f64)]) -> f64 {
 pub fn physics_demos(fill: &Fill, seed: u64, sweep: &[(f64, f64)]) -> Result<Vec<(f64, PhysicsDemo)>, String> {
     let grid: Vec<(f64, f64)> = PHYSICS_AMOUNTS.iter().flat_map(|m| PHYSICS_XS.iter().map(move |x| (*m, *x))).collect();
     two_at_a_time(&grid, |k, &(aim, x)| {
-        let theta = tilt_for(aim, sweep);
+        let theta = tilt_for(aim, sweep)?;
         let d = physics_demo(theta, x, fill, seed.wrapping_add(k as u64))?;
         eprintln!(
             "physics demo {k}: aiming at {aim:.3} kg, peak tilt {:.1}°, x = {x} m: the balance read {:.3} kg (spilled {:.3})",
@@ -202,11 +206,15 @@ mod tests {
     #[test]
     fn the_tilt_for_an_amount_is_interpolated_on_the_rising_sweep() {
         let sweep = [(1.0, 0.05), (1.1, 0.15), (1.2, 0.12), (1.3, 0.35)];
-        assert!((tilt_for(0.10, &sweep) - 1.05).abs() < 1e-12);
+        let at = |m| tilt_for(m, &sweep).unwrap();
+        assert!((at(0.10) - 1.05).abs() < 1e-12);
         // 0.12 at 1.2 is a dip: the sweep reads 0.15 there, so 0.25 lies between 1.2 and 1.3.
-        assert!((tilt_for(0.25, &sweep) - 1.25).abs() < 1e-12, "{}", tilt_for(0.25, &sweep));
-        assert_eq!(tilt_for(0.01, &sweep), 1.0);
-        assert_eq!(tilt_for(0.4, &sweep), 1.3);
+        assert!((at(0.25) - 1.25).abs() < 1e-12, "{}", at(0.25));
+        assert_eq!(at(0.01), 1.0);
+        assert_eq!(at(0.4), 1.3);
+        assert!(tilt_for(0.1, &[]).is_err());
+        assert!(tilt_for(f64::NAN, &sweep).is_err());
+        assert!(tilt_for(0.1, &[(1.0, f64::NAN), (1.1, 0.2)]).is_err());
     }
 
     #[test]

@@ -148,6 +148,9 @@ pub struct Bed {
     /// there, and for how many substeps it has been.
     holder: Vec<u32>,
     holder_calm: Vec<bool>,
+    /// The bodies whose walls touched each grain this substep, a bit each (body 63 stands
+    /// for every body past it).
+    touched: Vec<u64>,
     calm: Vec<u32>,
     /// Substeps taken.
     pub steps: u64,
@@ -193,6 +196,7 @@ impl Bed {
             wake: Vec::new(),
             holder: Vec::new(),
             holder_calm: Vec::new(),
+            touched: Vec::new(),
             calm: Vec::new(),
             steps: 0,
             slept: 0,
@@ -221,6 +225,7 @@ impl Bed {
         self.wake.push(false);
         self.holder.push(NONE);
         self.holder_calm.push(false);
+        self.touched.push(0);
         self.calm.push(0);
         // A grain the list has not seen forces a rebuild at the next step.
         self.anchor.push(DVec3::splat(f64::INFINITY));
@@ -398,6 +403,9 @@ impl Bed {
     fn wall_contacts(&mut self, dt: f64) {
         let mut first = 0;
         self.holder.fill(NONE);
+        if self.sleeping {
+            self.touched.fill(0);
+        }
         for b in 0..self.bodies.len() {
             let count = self.bodies[b].rings.len();
             if !self.active[b] {
@@ -428,6 +436,9 @@ impl Bed {
                     if asleep {
                         self.wake[i] = true; // another body's wall: awake from the next substep
                         continue;
+                    }
+                    if self.sleeping {
+                        self.touched[i] |= 1u64 << b.min(63);
                     }
                     let n = body.now.transform_vector3(hit.normal);
                     let wall_v = (body.next.transform_point3(hit.point) - body.now.transform_point3(hit.point)) / dt;

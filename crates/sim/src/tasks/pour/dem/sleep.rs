@@ -28,7 +28,11 @@
 //! toward its pour, every grain stays awake.
 //!
 //! An awake grain against a sleeper meets it as it would a wall, and the sleeper feels
-//! nothing until it wakes: the approximation this makes. Its effect on a pour is measured
+//! nothing until it wakes: the approximation this makes. Two more, known and not yet
+//! fixed (docs/physics.md): the springs of contacts between sleepers keep their stretch in
+//! world axes, so a cup that turns about the vertical while its fill sleeps wakes it with
+//! those springs turned wrong; and a body's felt gravity is updated once an
+//! [`super::Bed::advance`], from its translation alone. Its effect on a pour is measured
 //! against the same pour without sleeping (`physics`' tests, docs/physics.md).
 
 use glam::{DMat3, DVec3};
@@ -159,14 +163,14 @@ impl Bed {
                 continue;
             }
             let b = (o - 1) as usize;
-            let m = &self.motion[b];
-            if !self.active[b] || !m.holds || m.gravity.distance_squared(self.slept_g[i]) > wake2 {
-                self.owner[i] = 0;
-                continue;
-            }
+            // The body's motion at the grain, whether it sleeps on or wakes with it.
             let next = self.bodies[b].next.transform_point3(self.local[i]);
             self.v[i] = (next - self.x[i]) / dt;
             self.w[i] = self.motion[b].spin;
+            let m = &self.motion[b];
+            if !self.active[b] || !m.holds || m.gravity.distance_squared(self.slept_g[i]) > wake2 {
+                self.owner[i] = 0;
+            }
         }
     }
 
@@ -190,7 +194,9 @@ impl Bed {
             }
             self.wake[i] = false;
             let h = self.holder[i];
-            if h == NONE || !self.holder_calm[i] {
+            // Against another body's wall, a grain is not calm: asleep, that wall would wake it.
+            let elsewhere = h != NONE && self.touched[i] & !(1u64 << h.min(63)) != 0;
+            if h == NONE || !self.holder_calm[i] || elsewhere {
                 self.calm[i] = 0;
                 continue;
             }
