@@ -526,39 +526,37 @@ fn cell_reward(task: &mut dyn reblend_maths::learn::power::Task, q: &[f64], cell
     }
 }
 
-/// The table's pours on the physics world, two at a time on two threads. Cell `k` (in the
-/// table's order) is pour number [`PHYSICS_TABLE_POURS`] + `k` of noise seed 1, whichever
-/// thread pours it, so the table does not depend on the threads or on the tuning's pours.
+/// The table's pours on the physics world, two at a time on two threads
+/// ([`two_at_a_time`](reblend_sim::tasks::pour::physics_demos::two_at_a_time)).
 fn score_in_physics(
     model: &Model,
     fill: &reblend_sim::tasks::pour::physics::Fill,
     cells: &[(Vec<f64>, Cell)],
 ) -> Result<Vec<f64>> {
-    use reblend_sim::tasks::pour::PourTask;
-    let half = cells.len().div_ceil(2).max(1);
-    let mut out = vec![0.0; cells.len()];
-    std::thread::scope(|s| -> Result<()> {
-        let mut threads = Vec::new();
-        for (h, slots) in out.chunks_mut(half).enumerate() {
-            threads.push(s.spawn(move || -> Result<()> {
-                for (i, slot) in slots.iter_mut().enumerate() {
-                    let k = h * half + i;
-                    let mut t = PourTask::new(model, 1).map_err(|e| anyhow::anyhow!(e))?;
-                    t.physics = Some(fill.clone());
-                    t.pours = PHYSICS_TABLE_POURS + k as u64 - 1;
-                    let (q, cell) = &cells[k];
-                    *slot = cell_reward(&mut t, q, cell);
-                    eprintln!("eval: cell {} of {} poured", k + 1, cells.len());
-                }
-                Ok(())
-            }));
+    let scored = reblend_sim::tasks::pour::physics_demos::two_at_a_time(cells, |k, cell| {
+        let r = physics_cell(model, fill, k, cell);
+        if r.is_ok() {
+            eprintln!("eval: cell {} of {} poured", k + 1, cells.len());
         }
-        for t in threads {
-            t.join().map_err(|_| anyhow::anyhow!("a pouring thread panicked"))??;
-        }
-        Ok(())
-    })?;
-    Ok(out)
+        r
+    })
+    .map_err(|e| anyhow::anyhow!(e))?;
+    scored.into_iter().collect()
+}
+
+/// Cell `k` of the table (in the table's order) poured on the physics world: pour number
+/// [`PHYSICS_TABLE_POURS`] + `k` of noise seed 1, whichever thread pours it, so the table
+/// does not depend on the threads or on the tuning's pours.
+fn physics_cell(
+    model: &Model,
+    fill: &reblend_sim::tasks::pour::physics::Fill,
+    k: usize,
+    (q, cell): &(Vec<f64>, Cell),
+) -> Result<f64> {
+    let mut t = reblend_sim::tasks::pour::PourTask::new(model, 1).map_err(|e| anyhow::anyhow!(e))?;
+    t.physics = Some(fill.clone());
+    t.pours = PHYSICS_TABLE_POURS + k as u64 - 1;
+    Ok(cell_reward(&mut t, q, cell))
 }
 
 /// The first pour number of eval's table on the physics world. The tuning's pours come
@@ -589,16 +587,8 @@ mod tests {
             (vec![0.3, 0.9], Some((model.metric.clone(), 30.0))),
         ];
         let threaded = score_in_physics(&model, &fill, &cells).unwrap();
-        let one_by_one: Vec<f64> = cells
-            .iter()
-            .enumerate()
-            .map(|(k, (q, cell))| {
-                let mut t = reblend_sim::tasks::pour::PourTask::new(&model, 1).unwrap();
-                t.physics = Some(fill.clone());
-                t.pours = PHYSICS_TABLE_POURS + k as u64 - 1;
-                cell_reward(&mut t, q, cell)
-            })
-            .collect();
+        let one_by_one: Vec<f64> =
+            cells.iter().enumerate().map(|(k, cell)| physics_cell(&model, &fill, k, cell).unwrap()).collect();
         assert_eq!(threaded, one_by_one);
         assert!(threaded.iter().all(|r| r.is_finite() && *r > 0.0), "{threaded:?}");
     }

@@ -67,22 +67,31 @@ pub fn physics_demo(theta: f64, x: f64, fill: &Fill, seed: u64) -> Result<Physic
 }
 
 /// `f` of each of `items` in order, two at a time on two threads: the first half on one,
-/// the second on the other, so the result does not depend on how the threads run.
-fn two_at_a_time<T: Sync, R: Send>(items: &[T], f: impl Fn(usize, &T) -> R + Sync) -> Vec<R> {
+/// the second on the other, so the result does not depend on how the threads run. An
+/// error if a thread panicked.
+pub fn two_at_a_time<T: Sync, R: Send>(items: &[T], f: impl Fn(usize, &T) -> R + Sync) -> Result<Vec<R>, String> {
     let half = items.len().div_ceil(2).max(1);
     let mut out: Vec<Option<R>> = std::iter::repeat_with(|| None).take(items.len()).collect();
-    std::thread::scope(|s| {
-        for (h, slots) in out.chunks_mut(half).enumerate() {
-            let f = &f;
-            s.spawn(move || {
-                for (i, slot) in slots.iter_mut().enumerate() {
-                    let k = h * half + i;
-                    *slot = Some(f(k, &items[k]));
-                }
-            });
-        }
+    let joined: Vec<_> = std::thread::scope(|s| {
+        let threads: Vec<_> = out
+            .chunks_mut(half)
+            .enumerate()
+            .map(|(h, slots)| {
+                let f = &f;
+                s.spawn(move || {
+                    for (i, slot) in slots.iter_mut().enumerate() {
+                        let k = h * half + i;
+                        *slot = Some(f(k, &items[k]));
+                    }
+                })
+            })
+            .collect();
+        threads.into_iter().map(|t| t.join()).collect()
     });
-    out.into_iter().map(|r| r.expect("every slot is filled by its thread")).collect()
+    if joined.iter().any(|j| j.is_err()) {
+        return Err("a pouring thread panicked".into());
+    }
+    Ok(out.into_iter().map(|r| r.expect("every slot is filled by its thread")).collect())
 }
 
 /// The sweep the expert plans from: its motion at each of [`SWEEP_TILTS_DEG`] over cup B at
@@ -94,7 +103,7 @@ pub fn physics_sweep(fill: &Fill, seed: u64) -> Result<Vec<(f64, f64)>, String> 
         let d = physics_demo(theta, SWEEP_X, fill, seed.wrapping_add(100 + k as u64))?;
         eprintln!("sweep {k}: peak tilt {:.1}°: the balance read {:.3} kg", theta.to_degrees(), d.balance);
         Ok((theta, d.balance))
-    })
+    })?
     .into_iter()
     .collect()
 }
@@ -134,7 +143,7 @@ pub fn physics_demos(fill: &Fill, seed: u64, sweep: &[(f64, f64)]) -> Result<Vec
             d.spilled
         );
         Ok((aim, d))
-    })
+    })?
     .into_iter()
     .collect()
 }
@@ -220,6 +229,6 @@ mod tests {
     #[test]
     fn two_at_a_time_keeps_the_order() {
         let v: Vec<usize> = (0..7).collect();
-        assert_eq!(two_at_a_time(&v, |k, x| k * 10 + x), vec![0, 11, 22, 33, 44, 55, 66]);
+        assert_eq!(two_at_a_time(&v, |k, x| k * 10 + x).unwrap(), vec![0, 11, 22, 33, 44, 55, 66]);
     }
 }

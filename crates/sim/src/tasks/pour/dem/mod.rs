@@ -402,8 +402,8 @@ impl Bed {
     #[inline(never)]
     fn wall_contacts(&mut self, dt: f64) {
         let mut first = 0;
-        self.holder.fill(NONE);
         if self.sleeping {
+            self.holder.fill(NONE);
             self.touched.fill(0);
         }
         for b in 0..self.bodies.len() {
